@@ -22,6 +22,7 @@ import math
 from dataclasses import dataclass, field
 
 from ..errors import ConfigError
+from ..jit import kernel
 from ..schema import meta
 from .base import ActuatorPath, ActuatorWrapper
 
@@ -50,6 +51,7 @@ _LOG_H = 0.1          # first log-domain step: 0.1 |z*| / lambda*, then growing 
 _TINY = 1e-16
 
 
+@kernel
 def shape(zeta: float, s: float, beta: float, chi: float, n: float) -> float:
     """f(zeta, v_dot) of (7)/(11) for an input moving with sign `s` (+1/-1)."""
     a = abs(zeta)
@@ -57,6 +59,7 @@ def shape(zeta: float, s: float, beta: float, chi: float, n: float) -> float:
     return 1.0 - s * beta * an1 * zeta - chi * an1 * a
 
 
+@kernel
 def _rk4(z: float, h: float, m: int, s: float, beta: float, chi: float, n: float,
          a: float, b: float) -> float:
     """m RK4 sub-steps of h of d zeta/dx = f/(a + b f); stops at the bound."""
@@ -89,6 +92,18 @@ def _rk4(z: float, h: float, m: int, s: float, beta: float, chi: float, n: float
     return z
 
 
+@kernel
+def _du_log(uu: float, w_lin: float, lam: float, zs: float, s: float, beta: float, chi: float,
+            n: float, a: float, b: float) -> float:
+    """du/d|v| in u = ln w, w = |z* - zeta| (the long-step tail of advance_input_domain)."""
+    ww = math.exp(uu) if uu < 0.0 else 1.0
+    if ww < w_lin:
+        return -lam
+    f = shape(zs - s * ww, s, beta, chi, n)
+    return -f / ((a + b * f) * ww)
+
+
+@kernel
 def advance_input_domain(zeta: float, dx: float, beta: float, chi: float, n: float,
                          a: float = 1.0, b: float = 0.0) -> float:
     """Integrate d zeta / d x = f(zeta, sgn dx) / (a + b f) over the input change dx.
@@ -151,15 +166,7 @@ def advance_input_domain(zeta: float, dx: float, beta: float, chi: float, n: flo
     if u - lam * rem < -745.0:   # e^u underflows long before the end: zeta is the bound
         return zs
     exp = math.exp
-
     w_lin = 1e-6 * zb     # below this f = lam w (1 + O(w)) loses digits to cancellation
-
-    def du(uu: float) -> float:
-        ww = exp(uu) if uu < 0.0 else 1.0
-        if ww < w_lin:
-            return -lam
-        f = shape(zs - s * ww, s, beta, chi, n)
-        return -f / ((a + b * f) * ww)
 
     # du/d|v| = -lam + O(w): steps may grow like 1/w and stay equally accurate
     h0 = _LOG_H * zb / lam
@@ -168,10 +175,10 @@ def advance_input_domain(zeta: float, dx: float, beta: float, chi: float, n: flo
         if hu > rem:
             hu = rem
         hh = 0.5 * hu
-        k1 = du(u)
-        k2 = du(u + hh * k1)
-        k3 = du(u + hh * k2)
-        k4 = du(u + hu * k3)
+        k1 = _du_log(u, w_lin, lam, zs, s, beta, chi, n, a, b)
+        k2 = _du_log(u + hh * k1, w_lin, lam, zs, s, beta, chi, n, a, b)
+        k3 = _du_log(u + hh * k2, w_lin, lam, zs, s, beta, chi, n, a, b)
+        k4 = _du_log(u + hu * k3, w_lin, lam, zs, s, beta, chi, n, a, b)
         u += hu * (k1 + 2.0 * (k2 + k3) + k4) / 6.0
         rem -= hu
         if rem <= 0.0:
@@ -225,6 +232,8 @@ class HysteresisWrapper(ActuatorWrapper):
         p = self.params
         self._mu1, self._mu2, self._beta, self._chi, self._n = p.mu1, p.mu2, p.beta, p.chi, p.n
         self.reset_own()
+        # compile (or load from the cache) now, not on the loop's first tick
+        advance_input_domain(0.0, 1e-3, self._beta, self._chi, self._n, 1.0, 0.0)
 
     def reset_own(self) -> None:
         self.zeta = 0.0     # zeta(0) = 0
@@ -236,7 +245,10 @@ class HysteresisWrapper(ActuatorWrapper):
         if not _isfinite(v):      # keep zeta sane; safety stops on the NaN
             self.u_f = math.nan
             return math.nan
-        self.zeta = advance_input_domain(self.zeta, v - self.v_prev, self._beta, self._chi, self._n)
+        # every argument passed: a compiled kernel called with defaults omitted
+        # takes numba's slow dispatch path (~25 us instead of ~0.4 us)
+        self.zeta = advance_input_domain(self.zeta, v - self.v_prev, self._beta, self._chi, self._n,
+                                         1.0, 0.0)
         self.v_prev = v
         self.u_f = self._mu1 * v + self._mu2 * self.zeta     # (5)
         return self.u_f

@@ -1,15 +1,16 @@
 """HIFTC tuned: the paper's law (9)–(26) plus switchable, documented extensions.
 
-The core is `rtctl.controllers.hiftc.HIFTC` unchanged (stabilising sign,
-adaptive laws (22)–(25), projection (26), inverse (9)–(11) or the exact one).
-This module only uses its two hooks:
+The core is the paper's law of `rtctl.controllers.hiftc.HIFTC` unchanged
+(stabilising sign, adaptive laws (22)–(25), projection (26), inverse (9)–(11)
+or the exact one); the extensions are the kernel's switchable terms
+(`rtctl.controllers.hiftc_kernel`, G[TUNED] = 1), in two places:
 
-* `errors(x, t)` — θ_e and the velocity in u_a and (21) are taken against a
+* the errors — θ_e and the velocity in u_a and (21) are taken against a
   smooth reference θ_r(t) (rtctl.controllers.reference) instead of the step
   θ_d: θ_e = θ − θ_r, velocity = θ̇ − θ̇_r. Metrics stay against θ_d.
   Optional integral action inside u_a: θ_e ← θ_e + λ_i ∫θ_e dt (clamped).
-* `augment(u_fd, x, t, dt)` — terms added to u_fd *before* the hysteresis
-  inverse, so the inverse compensates them too:
+* terms added to u_fd *before* the hysteresis inverse, so the inverse
+  compensates them too:
     - feedforward J θ̈_r, J = I + ρL³/3 the nominal rigid inertia (a switch;
       off in the shipped set, where it makes no difference);
     - filtered root-strain feedback (the beam damping the paper's law lacks):
@@ -22,6 +23,9 @@ This module only uses its two hooks:
       −20 dB/decade, which keeps modes 3–5 (68–213 Hz) from going unstable
       through the sampled strain channel. Its DC gain G/a is finite, so a
       static strain never shifts the steady state.
+* after a host stall (overrun): the reference is bridged from the measured
+  θ, θ̇ back onto the plan, the integral and the strain filter see one
+  period, and the strain channel is softened for a while.
 
 Every extension is a key of `[extensions]` in `presets/gains/tuned.toml` and
 can be switched off (docs/study.md lists them with why). The gain keys of
@@ -36,17 +40,16 @@ HIFTCGains sit at the top level of the same file.
 from __future__ import annotations
 
 import math
-from math import isfinite as _isfinite
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Mapping
 
 from ..errors import ConfigError
 from ..schema import from_mapping, meta
-from ..state import State
+from . import hiftc_kernel as K
 from .gains import GAINS_DIR, HIFTCGains, load_gains_file
-from .hiftc import HIFTC
-from .reference import KINDS, SmoothReference
+from .hiftc import HIFTC, _Slot
+from .reference import KINDS, R_SIZE, reference_block
 
 TUNED_PATH = GAINS_DIR / "tuned.toml"
 WHERE = "controller.params"
@@ -94,85 +97,47 @@ class TunedHIFTC(HIFTC):
     """HIFTC with a smooth reference, feedforward and filtered root-strain feedback."""
 
     name = "hiftc-tuned"
+    strain_state = _Slot("_s", K.STRAIN_STATE)   # G/(s+a) filter output [1/m]
+    tau_strain = _Slot("_s", K.TAU_STRAIN)
+    tau_ff = _Slot("_s", K.TAU_FF)
+    _ie = _Slot("_s", K.IE)                      # ∫(θ − θ_r) dt
+    replans = _Slot("_s", K.REPLANS, int)        # reference bridges after overruns
 
     def __init__(self, gains: HIFTCGains, ext: TunedExtensions | None = None):
         self.ext = e = ext or TunedExtensions()
-        self.ref = SmoothReference(e.reference, e.reference_time_s)
+        self._ref_block = reference_block(e.reference, e.reference_time_s)
         self.J = gains.I_nom + e.rho_nom * e.L_nom ** 3 / 3.0       # rigid-link inertia
-        self._zr_per_acc = -e.rho_nom * e.L_nom ** 3 / (3.0 * e.EI_nom)
-        self._ff = 1.0 if e.feedforward else 0.0
-        self._sref = 1.0 if e.strain_reference else 0.0
-        self._G = e.strain_gain if e.strain_feedback else 0.0
-        self._a = e.strain_corner_rad_s
-        self._EI = e.EI_nom
-        self._li = e.integral_rate
-        self._ilim = e.integral_limit_rad / e.integral_rate if e.integral_rate > 0.0 else 0.0
         super().__init__(gains, name="hiftc-tuned")
         self.overrun_factor = e.overrun_factor if e.overrun_recovery else 0.0
         self.freeze_saturated = e.saturation_freeze
-        self._bridge_s = e.overrun_bridge_s
-        self._strain_after_overrun = e.overrun_strain_factor
-        self._hold_s = e.overrun_hold_s
         self.overrun_freeze_s = e.overrun_bridge_s     # no adaptation while bridging back
 
-    def reset(self) -> None:
-        super().reset()
-        self._started = False
-        self._ie = 0.0               # ∫(θ − θ_r) dt
-        self._t_prev = 0.0
-        self._acc_r = 0.0
-        self.strain_state = 0.0      # G/(s+a) filter output [1/m]
-        self._s_prev = 0.0           # its previous input
-        self.tau_strain = 0.0
-        self.tau_ff = 0.0
-        self.replans = 0
-        self._degraded_until = -math.inf
-
-    def on_overrun(self, x: State, t: float, dt: float) -> None:
+    def _params(self, G: list) -> None:
+        e = self.ext
+        G[K.TUNED] = 1.0
+        G[K.FF] = 1.0 if e.feedforward else 0.0
+        G[K.J] = self.J
+        G[K.SREF] = 1.0 if e.strain_reference else 0.0
+        G[K.ZR_PER_ACC] = -e.rho_nom * e.L_nom ** 3 / (3.0 * e.EI_nom)
+        G[K.G_STRAIN] = e.strain_gain if e.strain_feedback else 0.0
+        G[K.A_STRAIN] = e.strain_corner_rad_s
+        G[K.EI] = e.EI_nom
+        G[K.L_I] = e.integral_rate
+        G[K.I_LIM] = e.integral_limit_rad / e.integral_rate if e.integral_rate > 0.0 else 0.0
         # The plant ran open-loop on the held torque: measured θ, θ̇ are far from
         # the plan, and kp = 103 N m/rad would answer a 10 mrad gap with the full
         # torque limit (held through the next stall, that trips the run). Bridge
         # the reference from where the hub is, moving as it moves (e = ė = 0
         # now), back onto the plan over overrun_bridge_s.
-        if self._bridge_s > 0.0 and self._started and _isfinite(x.theta) and _isfinite(x.theta_dot):
-            self.ref.bridge(t, x.theta, x.theta_dot, self._bridge_s)
-            self.replans += 1
-        self._t_prev = t - self._period      # the integral sees one period, not the gap
-        self._degraded_until = t + self._hold_s
+        G[K.BRIDGE_S] = e.overrun_bridge_s
+        G[K.STRAIN_AFTER_OVERRUN] = e.overrun_strain_factor
+        G[K.HOLD_S] = e.overrun_hold_s
 
-    def errors(self, x: State, t: float) -> tuple[float, float]:
-        if not self._started:
-            self.ref.start(x.theta, x.theta_d)
-            self._started = True
-            self._t_prev = t
-        th_r, thd_r, self._acc_r = self.ref.at(t)
-        e = x.theta - th_r
-        if self._li > 0.0:
-            # conditional integration: not after a tick whose torque was clipped
-            sat = self.freeze_saturated and self.actuator_saturated
-            ie = self._ie + (0.0 if sat else e * (t - self._t_prev))
-            lim = self._ilim              # clamp: a saturated actuator must not wind it up
-            self._ie = lim if ie > lim else (-lim if ie < -lim else ie)
-            self._t_prev = t
-            e += self._li * self._ie
-        return e, x.theta_dot - thd_r
-
-    def augment(self, u_fd: float, x: State, t: float, dt: float) -> float:
-        self.tau_ff = self._ff * self.J * self._acc_r
-        s_in = x.zpp0 - self._sref * self._zr_per_acc * self._acc_r
-        if not math.isfinite(s_in):
-            return math.nan
-        if self._G > 0.0:
-            if dt > 0.0:
-                # Tustin of y' = -a y + G u over the measured dt
-                c = 0.5 * dt
-                self.strain_state = ((1.0 - self._a * c) * self.strain_state
-                                     + self._G * c * (s_in + self._s_prev)) / (1.0 + self._a * c)
-            self.tau_strain = self._EI * self.strain_state
-            if t < self._degraded_until:     # host stalls are recent: a softer strain channel
-                self.tau_strain *= self._strain_after_overrun
-        self._s_prev = s_in
-        return u_fd + self.tau_ff + self.tau_strain
+    def reset(self) -> None:
+        super().reset()
+        S = self._s
+        S[K.REF:K.REF + R_SIZE] = self._ref_block
+        S[K.DEGRADED_UNTIL] = -math.inf
 
 
 def load_tuned_file(path: str | Path = TUNED_PATH) -> dict:

@@ -27,78 +27,123 @@ from __future__ import annotations
 
 import math
 
+from ..jit import buffer, kernel
+
 KINDS = ("step", "minjerk")
+
+# The reference's state block [T, 1/T, 1/T², θ0, θ_d − θ0, bridge t0, T_b, d0, v0]
+# — a buffer of its own in SmoothReference, a slice of the controller's state
+# in the HIFTC kernel (rtctl.controllers.hiftc_kernel), at offset `o`.
+R_T, R_IT, R_IT2, R_THETA0, R_SPAN, R_B_T0, R_B_T, R_B_D0, R_B_V0 = range(9)
+R_SIZE = 9
+
+
+@kernel
+def reference_plan(R, o: int, t: float):
+    """(θ_r, θ̇_r, θ̈_r) of the plan (no bridge) at time t."""
+    T = R[o + R_T]
+    if T <= 0.0 or t >= T:
+        return R[o + R_THETA0] + R[o + R_SPAN], 0.0, 0.0
+    if t <= 0.0:
+        return R[o + R_THETA0], 0.0, 0.0
+    iT = R[o + R_IT]
+    s = t * iT
+    s2 = s * s
+    s3 = s2 * s
+    p = s3 * (10.0 - 15.0 * s + 6.0 * s2)
+    pd = 30.0 * s2 * (1.0 - 2.0 * s + s2) * iT
+    pdd = 60.0 * s * (1.0 - 3.0 * s + 2.0 * s2) * R[o + R_IT2]
+    a = R[o + R_SPAN]
+    return R[o + R_THETA0] + a * p, a * pd, a * pdd
+
+
+@kernel
+def reference_at(R, o: int, t: float):
+    """(θ_r, θ̇_r, θ̈_r) at time t since the start: plan + bridge (ends the
+    bridge once it has run its course)."""
+    th, thd, thdd = reference_plan(R, o, t)
+    T = R[o + R_B_T]
+    if T > 0.0:
+        tb = t - R[o + R_B_T0]
+        if tb >= T:
+            R[o + R_B_T] = 0.0
+            return th, thd, thdd
+        if tb < 0.0:
+            tb = 0.0
+        s = tb / T
+        s2 = s * s
+        d0, v0 = R[o + R_B_D0], R[o + R_B_V0]
+        p = s * s2 * (10.0 - 15.0 * s + 6.0 * s2)
+        pd = 30.0 * s2 * (1.0 - 2.0 * s + s2)
+        pdd = 60.0 * s * (1.0 - 3.0 * s + 2.0 * s2)
+        # d0 (1 - p) + v0 T (s - 6 s^3 + 8 s^4 - 3 s^5), and its derivatives
+        th += d0 * (1.0 - p) + v0 * T * s * (1.0 - s2 * (6.0 - 8.0 * s + 3.0 * s2))
+        thd += -d0 * pd / T + v0 * (1.0 - s2 * (18.0 - 32.0 * s + 15.0 * s2))
+        thdd += (-d0 * pdd / T + v0 * s * (-36.0 + 96.0 * s - 60.0 * s2)) / T
+    return th, thd, thdd
+
+
+@kernel
+def reference_start(R, o: int, theta0: float, theta_d: float) -> None:
+    R[o + R_THETA0] = theta0
+    R[o + R_SPAN] = theta_d - theta0
+    R[o + R_B_T] = 0.0
+
+
+@kernel
+def reference_bridge(R, o: int, t0: float, theta: float, theta_dot: float, duration_s: float) -> None:
+    """From t0, θ_r starts at (theta, theta_dot) and rejoins the plan over
+    duration_s (replaces any bridge still running)."""
+    th, thd, _ = reference_plan(R, o, t0)
+    R[o + R_B_T0] = t0
+    R[o + R_B_D0] = theta - th
+    R[o + R_B_V0] = theta_dot - thd
+    R[o + R_B_T] = duration_s if duration_s > 0.0 else 0.0
+
+
+def reference_block(kind: str, duration_s: float) -> list:
+    """The initial state block of a reference of `kind` over `duration_s`."""
+    if kind not in KINDS:
+        raise ValueError(f"reference kind {kind!r}; use one of {KINDS}")
+    if not (math.isfinite(duration_s) and duration_s >= 0.0):
+        raise ValueError("reference duration must be a finite number >= 0")
+    T = float(duration_s) if kind != "step" else 0.0
+    iT = 1.0 / T if T > 0.0 else 0.0
+    return [T, iT, iT * iT, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
 
 
 class SmoothReference:
     """θ_r(t), θ̇_r(t), θ̈_r(t) from θ0 to θ_d (reset with `start`)."""
 
-    __slots__ = ("kind", "T", "theta0", "span", "_iT", "_iT2", "b_t0", "b_T", "b_d0", "b_v0")
+    __slots__ = ("kind", "T", "_R")
 
     def __init__(self, kind: str = "minjerk", duration_s: float = 0.5):
-        if kind not in KINDS:
-            raise ValueError(f"reference kind {kind!r}; use one of {KINDS}")
-        if not (math.isfinite(duration_s) and duration_s >= 0.0):
-            raise ValueError("reference duration must be a finite number >= 0")
+        block = reference_block(kind, duration_s)
         self.kind = kind
-        self.T = float(duration_s) if kind != "step" else 0.0
-        self._iT = 1.0 / self.T if self.T > 0.0 else 0.0
-        self._iT2 = self._iT * self._iT
-        self.theta0 = 0.0
-        self.span = 0.0
-        self.b_T = 0.0              # no bridge
-        self.b_t0 = self.b_d0 = self.b_v0 = 0.0
+        self.T = block[R_T]
+        self._R = buffer(block)
+
+    @property
+    def theta0(self) -> float:
+        return float(self._R[R_THETA0])
+
+    @property
+    def span(self) -> float:
+        return float(self._R[R_SPAN])
 
     def start(self, theta0: float, theta_d: float) -> None:
-        self.theta0 = float(theta0)
-        self.span = float(theta_d) - self.theta0
-        self.b_T = 0.0
+        reference_start(self._R, 0, float(theta0), float(theta_d))
 
     def bridge(self, t0: float, theta: float, theta_dot: float, duration_s: float) -> None:
         """From t0, θ_r starts at (theta, theta_dot) and rejoins the plan over
         duration_s (replaces any bridge still running)."""
-        th, thd, _ = self._plan(t0)
-        self.b_t0, self.b_d0, self.b_v0 = float(t0), float(theta) - th, float(theta_dot) - thd
-        self.b_T = float(duration_s) if duration_s > 0.0 else 0.0
+        reference_bridge(self._R, 0, float(t0), float(theta), float(theta_dot), float(duration_s))
 
     def at(self, t: float) -> tuple[float, float, float]:
         """(θ_r, θ̇_r, θ̈_r) at time t since the start (plan + bridge)."""
-        if self.b_T > 0.0:
-            th, thd, thdd = self._plan(t)
-            tb = t - self.b_t0
-            T = self.b_T
-            if tb >= T:
-                self.b_T = 0.0
-                return th, thd, thdd
-            if tb < 0.0:
-                tb = 0.0
-            s = tb / T
-            s2 = s * s
-            d0, v0 = self.b_d0, self.b_v0
-            p = s * s2 * (10.0 - 15.0 * s + 6.0 * s2)
-            pd = 30.0 * s2 * (1.0 - 2.0 * s + s2)
-            pdd = 60.0 * s * (1.0 - 3.0 * s + 2.0 * s2)
-            # d0 (1 - p) + v0 T (s - 6 s^3 + 8 s^4 - 3 s^5), and its derivatives
-            th += d0 * (1.0 - p) + v0 * T * s * (1.0 - s2 * (6.0 - 8.0 * s + 3.0 * s2))
-            thd += -d0 * pd / T + v0 * (1.0 - s2 * (18.0 - 32.0 * s + 15.0 * s2))
-            thdd += (-d0 * pdd / T + v0 * s * (-36.0 + 96.0 * s - 60.0 * s2)) / T
-            return th, thd, thdd
-        return self._plan(t)
-
-    def _plan(self, t: float) -> tuple[float, float, float]:
-        if self.T <= 0.0 or t >= self.T:
-            return self.theta0 + self.span, 0.0, 0.0
-        if t <= 0.0:
-            return self.theta0, 0.0, 0.0
-        s = t * self._iT
-        s2 = s * s
-        s3 = s2 * s
-        p = s3 * (10.0 - 15.0 * s + 6.0 * s2)
-        pd = 30.0 * s2 * (1.0 - 2.0 * s + s2) * self._iT
-        pdd = 60.0 * s * (1.0 - 3.0 * s + 2.0 * s2) * self._iT2
-        a = self.span
-        return self.theta0 + a * p, a * pd, a * pdd
+        return reference_at(self._R, 0, float(t))
 
     def peak_acceleration(self) -> float:
         """max |θ̈_r| = 10/√3 |θ_d − θ0| / T² (at s = (3 ∓ √3)/6)."""
-        return 10.0 / math.sqrt(3.0) * abs(self.span) * self._iT2 if self.T > 0.0 else math.inf
+        R = self._R
+        return 10.0 / math.sqrt(3.0) * abs(self.span) * float(R[R_IT2]) if self.T > 0.0 else math.inf

@@ -1,0 +1,57 @@
+"""Optional compilation of the per-tick numeric kernels with numba.
+
+The hot-path kernels (the HIFTC step, the Bouc–Wen input-domain integrator,
+the simulator's sample) are written once, as plain Python on scalars and
+flat float64 buffers, and decorated with `kernel`. With numba installed they
+are compiled to machine code on first use (and cached on disk, so later
+processes load them in milliseconds); without it — or with `RTCTL_JIT=0` in
+the environment — the very same functions run as Python. Both paths compute
+the same IEEE-754 arithmetic (numba is used without fast-math, so no
+reassociation or FMA contraction): a run is the same run either way, and
+tests/core/test_jit.py checks that on whole closed-loop records.
+
+Why numba (docs/loop.md "Lockstep speed" has the numbers): a 10 s lockstep
+run at 1 kHz took 186 ms in pure Python, 60 % of it in the controller and
+the actuator path; compiled it takes well under the 100 ms the study needs.
+
+`buffer(values)` makes the state buffer a kernel works on: a float64 numpy
+array when compiled (numba needs typed memory), a plain list when not
+(indexing a list from Python is ~4× cheaper than indexing an array).
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+_WANT = os.environ.get("RTCTL_JIT", "1").strip().lower() not in ("0", "off", "false", "no")
+
+ENABLED = False
+REASON = "disabled by RTCTL_JIT=0" if not _WANT else ""
+if _WANT:
+    try:
+        import numba as _numba
+        ENABLED = True
+        REASON = f"numba {_numba.__version__}"
+    except Exception as e:  # noqa: BLE001 - any import failure means: run as Python
+        REASON = f"numba not available ({type(e).__name__}: {e}); kernels run as Python"
+
+
+def kernel(fn):
+    """Compile `fn` with numba (nopython, cached, no fast-math) if available."""
+    if not ENABLED:
+        return fn
+    return _numba.njit(cache=True, nogil=True, fastmath=False, error_model="python")(fn)
+
+
+def buffer(values) -> "np.ndarray | list":
+    """A kernel's mutable state buffer holding `values` (float64)."""
+    if ENABLED:
+        return np.array(values, dtype=np.float64)
+    return [float(v) for v in values]
+
+
+def describe() -> str:
+    """One line for summaries and `rtctl doctor`."""
+    return ("compiled kernels: " + REASON) if ENABLED else ("Python kernels: " + REASON)
