@@ -35,6 +35,7 @@ import math
 import numpy as np
 
 from rtctl.errors import ConfigError, SimulationDiverged
+from rtctl.jit import kernel
 from rtctl.schema import check_range
 
 from .model import LinkModel
@@ -56,6 +57,17 @@ def _check_finite(model: LinkModel, x, t: float, u: float) -> None:
             "check the parameters, the time step and the commanded torque")
 
 
+@kernel
+def zoh_period(Phi_aug, a, tmp, u: float, nx: int, n: int, N: int):
+    """One period in place on the augmented buffer a = [x; u]: x ← Φ x + Γ u
+    (np.dot, the same BLAS product compiled or not); returns the outputs
+    (θ, θ̇, z(L), q_1) the plant samples."""
+    a[nx] = u
+    np.dot(Phi_aug, a, tmp[:nx])
+    a[:nx] = tmp[:nx]
+    return a[0], a[n], a[N], a[1]
+
+
 class ZOHPropagator:
     """Exact zero-order-hold propagation over a period `dt`."""
 
@@ -64,16 +76,15 @@ class ZOHPropagator:
         self.model = model
         self.dt = float(dt)
         self.nx = nx = model.nx
-        self.Phi_aug = model.zoh_matrix(self.dt)           # [Φ Γ], nx × (nx+1)
+        self.Phi_aug = np.ascontiguousarray(model.zoh_matrix(self.dt))   # [Φ Γ], nx × (nx+1)
         self.Phi = self.Phi_aug[:, :nx]
         self.Gamma = self.Phi_aug[:, nx]
-        # Two augmented buffers [x; u], swapped each period (np.dot needs out ≠ in).
-        self._a = np.zeros(nx + 1)
-        self._b = np.zeros(nx + 1)
+        self._a = np.zeros(nx + 1)            # [x; u], advanced in place
         self._tmp = np.zeros(nx + 1)
-        self._view = {id(self._a): self._a[:nx], id(self._b): self._b[:nx]}
-        self._nx, self._n = nx, model.n
+        self._nx, self._n, self._N = nx, model.n, model.N
         self.k = 0
+        # compile (or load from the cache) now, not on a loop's first tick
+        zoh_period(self.Phi_aug, self._tmp.copy(), np.zeros(nx + 1), 0.0, nx, self._n, self._N)
 
     # -- functional API -----------------------------------------------------
     def step(self, x: np.ndarray, u: float) -> np.ndarray:
@@ -99,23 +110,21 @@ class ZOHPropagator:
 
     @property
     def buf(self) -> np.ndarray:
-        """The current augmented buffer [x; u] (physical state in [:nx]);
-        changes identity every period — fetch it again after advance()."""
+        """The augmented buffer [x; u] (physical state in [:nx])."""
         return self._a
 
     @property
     def t(self) -> float:
         return self.k * self.dt
 
-    def advance(self, u: float) -> None:
-        a, b = self._a, self._b
-        a[self._nx] = u
-        np.dot(self.Phi_aug, a, out=self._view[id(b)])
-        self._a, self._b = b, a
+    def advance(self, u: float):
+        """One period with u held; returns (θ, θ̇, z(L), q_1) after it."""
+        out = zoh_period(self.Phi_aug, self._a, self._tmp, u, self._nx, self._n, self._N)
         self.k += 1
         # Φ is dense: a non-finite entry anywhere reaches θ and θ̇ at once.
-        if not (math.isfinite(b[0]) and math.isfinite(b[self._n])):
-            _check_finite(self.model, b, self.k * self.dt, u)
+        if not (math.isfinite(out[0]) and math.isfinite(out[1])):
+            _check_finite(self.model, self._a, self.k * self.dt, u)
+        return out
 
 
 class ExplicitIntegrator:

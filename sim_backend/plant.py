@@ -199,22 +199,23 @@ class SimPlant(Plant):
         integ = self.integ
         if integ is None:
             raise PlantError("sim plant read() before open(rate_hz, pacing)")
+        out = None
         if self._first:
             self._first = False
             self._t0_ns = time.perf_counter_ns()
         elif self.pacing == "lockstep":
-            integ.advance(self._u)
+            out = integ.advance(self._u)
         else:
             target = (time.perf_counter_ns() - self._t0_ns) // self._period_ns
             u = self._u
             while integ.k < target:
-                integ.advance(u)
-        x = integ.buf if self._zoh else integ.x
-        n = self.model.n
-        th = float(x[0])
-        thd = float(x[n])
-        zl = float(x[self.model.N])
-        zpp = float(x[1]) * self.model._zpp_scale
+                out = integ.advance(u)
+        if out is None or not self._zoh:
+            out = self.model.outputs(integ.x)
+            th, thd, zl, zpp = out
+        else:                             # the ZOH kernel's (θ, θ̇, z(L), q_1)
+            th, thd, zl, q1 = out
+            zpp = q1 * self.model._zpp_scale
         m = self._m
         m.t = integ.t
         m.seq = integ.k
