@@ -11,6 +11,7 @@ Tests and third parties may also call `register_plant(name, factory)`.
 
 from __future__ import annotations
 
+import functools
 from importlib import metadata
 from typing import Callable
 
@@ -24,6 +25,13 @@ def register_plant(name: str, factory: Callable) -> None:
 
 
 def _entry_points(group: str) -> dict:
+    return dict(_installed_entry_points(group))
+
+
+@functools.lru_cache(maxsize=None)
+def _installed_entry_points(group: str) -> dict:
+    # Reading the installed distributions' metadata costs ~3 ms; what is
+    # installed does not change while a process runs (studies call run() 100s of times).
     return {ep.name: ep for ep in metadata.entry_points(group=group)}
 
 

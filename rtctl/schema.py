@@ -9,6 +9,7 @@ problem — unknown key, wrong type, out-of-range value — becomes one
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import types
 import typing
@@ -128,6 +129,13 @@ def _coerce(key: str, value: Any, tp: Any) -> Any:
     return value
 
 
+@functools.lru_cache(maxsize=None)
+def _fields_of(cls: type) -> tuple[dict, dict]:
+    """(type hints, init fields) of a dataclass; resolving string annotations
+    costs ~0.5 ms a class, and configs are built hundreds of times by a study."""
+    return typing.get_type_hints(cls), {f.name: f for f in dataclasses.fields(cls) if f.init}
+
+
 def from_mapping(cls: type, data: Mapping[str, Any] | None, where: str = "") -> Any:
     """Build dataclass `cls` from `data`, rejecting unknown keys and bad values.
 
@@ -138,8 +146,7 @@ def from_mapping(cls: type, data: Mapping[str, Any] | None, where: str = "") -> 
     data = {} if data is None else data
     if not isinstance(data, Mapping):
         raise ConfigError(f"{where or cls.__name__} must be a table, got {type(data).__name__}")
-    hints = typing.get_type_hints(cls)
-    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    hints, fields = _fields_of(cls)
     prefix = f"{where}." if where else ""
     unknown = [k for k in data if k not in fields]
     if unknown:

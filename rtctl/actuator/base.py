@@ -51,8 +51,7 @@ class ActuatorPath:
         if fast is None:
             fast = self._fast_values = _has_fast_values(self)
         if fast:
-            for i in range(len(out)):
-                out[i] = _NAN
+            out[:] = _NANS[:len(out)]
             self.write_values(out)
             return
         d: dict = {}
@@ -62,6 +61,7 @@ class ActuatorPath:
 
 
 _NAN = math.nan
+_NANS = [_NAN] * len(PATH_STATE_NAMES)
 
 
 def _defining_class(cls: type, name: str) -> type | None:

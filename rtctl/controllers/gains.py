@@ -7,6 +7,8 @@ the paper omits; `rtctl/presets/gains/paper.toml` spells the same values out
 
 from __future__ import annotations
 
+import copy
+import functools
 import math
 import tomllib
 from dataclasses import dataclass, field
@@ -136,14 +138,21 @@ class PDCGains:
     kp: float = field(default=8.0, metadata=NONNEG)
 
 
+@functools.lru_cache(maxsize=64)
+def _parse_toml(path: str, mtime_ns: int, size: int) -> dict:
+    """Parsed once per file version (a study builds hundreds of controllers)."""
+    with open(path, "rb") as fh:
+        return tomllib.load(fh)
+
+
 def load_gains_file(name_or_path: str) -> dict:
     """A gains TOML as a dict: a preset name under presets/gains/ or a path."""
     p = Path(name_or_path)
     if not p.suffix:
         p = GAINS_DIR / f"{name_or_path}.toml"
     try:
-        with open(p, "rb") as fh:
-            return tomllib.load(fh)
+        st = p.stat()
+        return copy.deepcopy(_parse_toml(str(p.resolve()), st.st_mtime_ns, st.st_size))
     except FileNotFoundError:
         presets = ", ".join(sorted(x.stem for x in GAINS_DIR.glob("*.toml")))
         raise ConfigError(f"gain set {name_or_path!r} not found; presets: {presets or 'none'}, "

@@ -89,7 +89,6 @@ class HIFTC(Controller):
         h_rate=K.H_RATE, mu1_rate=K.MU1_RATE, mu2_rate=K.MU2_RATE, _thaw_t=K.THAW_T))
     overruns = _Slot("_s", K.OVERRUNS, int)          # ticks handled as an overrun
     frozen_ticks = _Slot("_s", K.FROZEN_TICKS, int)  # ticks with (22)-(25) frozen
-    actuator_saturated = _Slot("_s", K.SATURATED, bool)   # set by the loop after each write
     overrun_factor = _Slot("_g", K.OVERRUN_FACTOR)   # > 0: overrun recovery on (needs a period)
     freeze_saturated = _Slot("_g", K.FREEZE_SATURATED, bool)   # anti-windup at the torque limit
     overrun_freeze_s = _Slot("_g", K.OVERRUN_FREEZE_S)         # (22)-(25) frozen after an overrun
@@ -128,9 +127,13 @@ class HIFTC(Controller):
         self._g = jit.buffer(G)
         self._s = jit.buffer([0.0] * K.state_size(n))
         self._np = not isinstance(self._s, list)
+        self._head = self._s[:8] if self._np else None   # a view: INTERNAL_NAMES
+        # set by the loop after each write (the last torque was clipped); a plain
+        # attribute, handed to the kernel with each step
+        self.actuator_saturated = False
         self.reset()
         # compile (or load from the cache) now, not on the loop's first tick
-        K.hiftc_step(self._s.copy(), self._g, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        K.hiftc_step(self._s.copy(), self._g, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, False)
 
     def _params(self, G: list) -> None:
         """Extensions' entries of G (none in the paper's law)."""
@@ -179,7 +182,8 @@ class HIFTC(Controller):
         out[:self._n] = [float(h) for h in tmp]
 
     def step(self, x: State, t: float, dt: float) -> float:
-        return K.hiftc_step(self._s, self._g, x.theta, x.theta_dot, x.z_tip, x.zpp0, x.theta_d, t, dt)
+        return K.hiftc_step(self._s, self._g, x.theta, x.theta_dot, x.z_tip, x.zpp0, x.theta_d, t, dt,
+                            self.actuator_saturated)
 
     # p_hat's rate (25) with the norm projection, expanded: c_j H_i - k p_ji
     @property
@@ -194,7 +198,7 @@ class HIFTC(Controller):
 
     def internals(self, out: list) -> None:
         # INTERNAL_NAMES are the first eight entries of S, in order
-        out[:] = self._s[:8].tolist() if self._np else self._s[:8]
+        out[:] = self._head.tolist() if self._np else self._s[:8]
 
 
 assert INTERNAL_NAMES == ("u_a", "u_fd", "zeta_d", "rho_hat", "h_hat", "mu1_hat", "mu2_hat", "p_norm")

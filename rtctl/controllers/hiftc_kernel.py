@@ -34,7 +34,7 @@ from .reference import R_SIZE, reference_at, reference_bridge, reference_start
 (U_A, U_FD, ZETA_D, RHO, H_HAT, MU1, MU2, P_NORM,
  Z1, V, U_FD_PREV,
  RHO_RATE, H_RATE, MU1_RATE, MU2_RATE, PC1, PC2, PK,   # rates for the next interval
- SATURATED,            # set by the loop: the last torque was clipped (1.0 / 0.0)
+ SATURATED,            # the last torque was clipped (1.0 / 0.0), from hiftc_step's argument
  OVERRUNS, THAW_T, FROZEN_TICKS,
  # tuned extensions
  STARTED, IE, T_PREV, ACC_R, STRAIN_STATE, S_PREV, TAU_STRAIN, TAU_FF, REPLANS,
@@ -262,8 +262,10 @@ def _tuned_terms(S, G, zpp0: float, t: float, dt: float) -> bool:
 
 @kernel
 def hiftc_step(S, G, theta: float, theta_dot: float, z_tip: float, zpp0: float,
-               theta_d: float, t: float, dt: float) -> float:
-    """One HIFTC tick → v, the command of (9) (NaN on non-finite input)."""
+               theta_d: float, t: float, dt: float, saturated: bool) -> float:
+    """One HIFTC tick → v, the command of (9) (NaN on non-finite input).
+    `saturated`: the torque of the last tick was clipped (anti-windup)."""
+    S[SATURATED] = 1.0 if saturated else 0.0
     tuned = G[TUNED] != 0.0
     dt_laws = dt
     of = G[OVERRUN_FACTOR]
