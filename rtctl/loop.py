@@ -13,8 +13,8 @@
 
 ros2_control style read → update → write, with `t` the plant's sample time
 since the first sample and `dt` the *measured* step (0 on the first tick).
-The record buffer is preallocated (float64 [n_ticks, N_COLUMNS]); scalar work
-is plain Python floats; the controller's internals and the actuator path's
+The record buffer is preallocated (float64 [n_ticks, N_COLUMNS]) and each
+row is packed into it whole; scalar work is plain Python floats; the controller's internals and the actuator path's
 state are written into small reused lists.
 
 Every way out of `run()` — the duration reached, a safety trip, a signal, an
@@ -25,6 +25,7 @@ rows so far stay in the buffer for the recorder.
 from __future__ import annotations
 
 import math
+import struct
 import time
 
 import numpy as np
@@ -81,6 +82,11 @@ class ControlLoop:
         plant, est, ctrl, path, safety, pacer, tel = (self.plant, self.estimator, self.controller,
                                                       self.path, self.safety, self.pacer, self.telemetry)
         rows = self.rows
+        # The row goes into the record by struct.pack_into on the buffer's bytes:
+        # ~2x cheaper than numpy converting a 33-element list (rows[i] = row).
+        rows_bytes = memoryview(rows).cast("B")
+        pack_row = struct.Struct(f"={N_COLUMNS}d").pack_into
+        stride = N_COLUMNS * 8
         n_grid = self.n_ticks
         hardware = pacer.mode == "hardware"
         # Bound methods and column indices, looked up once.
@@ -188,7 +194,7 @@ class ControlLoop:
                 row[C_COMP] = (t_comp - t_read) * 1e-3
                 row[C_MISS] = missed
                 row[C_WALL] = (t_read - t_start) * 1e-9
-                rows[i] = row
+                pack_row(rows_bytes, i * stride, *row)
                 if live_tel:
                     push(rows[i])
                 i += 1
@@ -218,6 +224,7 @@ class ControlLoop:
             except Exception as e:  # the contract says it never raises; keep the record anyway
                 if out.exception is None:
                     out.exception = e
+            rows_bytes.release()
             out.wall_s = (_clock() - t_start) * 1e-9
             out.n = i
             out.final_command_nm = last_written
