@@ -8,19 +8,11 @@ entry-point group (see pyproject.toml), so rtctl never imports them itself.
 
 from __future__ import annotations
 
+# (rtctl/__init__.py, imported first, sets one BLAS thread before numpy loads)
+import argparse
+import importlib
 import os
-
-# One BLAS thread: the per-tick products are tiny (a 40x41 matvec), and OpenBLAS's
-# worker threads only spin on the second core that telemetry needs (measured:
-# `python -m rtctl.study` 225 ms wall / 327 ms CPU per 10 s run with them,
-# 201 ms / 201 ms without). Set before anything imports numpy; the user's own
-# setting wins.
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
-
-import argparse  # noqa: E402
-import importlib  # noqa: E402
-import sys  # noqa: E402
+import sys
 
 from . import __version__
 from .errors import RtctlError

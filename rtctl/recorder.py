@@ -51,6 +51,8 @@ def versions() -> dict:
             except ImportError:
                 continue
         out[mod] = getattr(m, "__version__", "?")
+    from . import jit
+    out["kernels"] = jit.describe()
     return out
 
 

@@ -47,6 +47,10 @@ def check_python() -> list[tuple]:
             out.append((OK, name, metadata.version(name), ""))
         except metadata.PackageNotFoundError:
             out.append((FAIL, name, "not installed", "pip install -e '.[test]' from the repository"))
+    from .. import jit
+    out.append((OK if jit.ENABLED else WARN, "kernels", jit.describe(),
+                "" if jit.ENABLED else "pip install numba (a lockstep run is ~2.5x slower without it); "
+                                       "RTCTL_JIT=0 turns it off on purpose"))
     return out
 
 

@@ -1,0 +1,111 @@
+"""The compiled kernels (rtctl.jit): the same run as the Python path, and no
+compilation inside the control loop."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from rtctl import jit
+from rtctl.config import load_run_config
+from rtctl.record import COLUMNS
+from rtctl.runner import StallSpec, run
+
+# Host-clock columns differ between any two runs; everything else is the signal path.
+WALL = {"wake_latency_us", "compute_us", "wall_s"}
+SIGNALS = [j for j, c in enumerate(COLUMNS) if c not in WALL]
+OVERRIDES = {"run.pace": "lockstep", "run.duration_s": 2.0, "telemetry.enabled": False}
+# (preset, controller, initial tip deflection): the rig-faithful rotflex sim has
+# an encoder, a noisy strain gauge and the SRV02 motor model
+CASES = [("paper-sim", "hiftc-tuned", 0.088), ("paper-sim", "hiftc-paper", 0.02),
+         ("rotflex", "hiftc-tuned", 0.02)]
+STALLS = dict(probability=0.01, seed=7, min_periods=3, max_periods=20)
+
+_CHILD = """
+import sys, numpy as np
+from rtctl import jit
+from rtctl.config import load_run_config
+from rtctl.runner import StallSpec, run
+assert not jit.ENABLED, jit.REASON
+out = {}
+for preset, ctrl, tip in %(cases)r:
+    cfg = load_run_config(preset, {**%(over)r, "controller.name": ctrl, "plant.initial_tip_m": tip})
+    out[preset + "/" + ctrl] = run(cfg, record_dir=None, telemetry=None, stalls=StallSpec(**%(stalls)r)).ticks
+np.savez(sys.argv[1], **out)
+"""
+
+
+def _compiled_runs() -> dict:
+    out = {}
+    for preset, ctrl, tip in CASES:
+        cfg = load_run_config(preset, {**OVERRIDES, "controller.name": ctrl, "plant.initial_tip_m": tip})
+        out[f"{preset}/{ctrl}"] = run(cfg, record_dir=None, telemetry=None, stalls=StallSpec(**STALLS)).ticks
+    return out
+
+
+@pytest.mark.skipif(not jit.ENABLED, reason=f"no compiled kernels here ({jit.REASON})")
+def test_compiled_and_python_kernels_give_the_same_record(tmp_path):
+    """Closed loop with hysteresis, the paper's faults, an 88 mm start and host
+    stalls (overrun recovery): every signal column equal to the last bit."""
+    path = tmp_path / "python.npz"
+    env = {**os.environ, "RTCTL_JIT": "0"}
+    code = _CHILD % {"over": OVERRIDES, "stalls": STALLS, "cases": CASES}
+    subprocess.run([sys.executable, "-c", code, str(path)], check=True, env=env, timeout=300)
+    py = np.load(path)
+    compiled = _compiled_runs()
+    assert set(py.files) == set(compiled)
+    for name, ticks in compiled.items():
+        a, b = ticks[:, SIGNALS], py[name][:, SIGNALS]
+        assert a.shape == b.shape and a.shape[0] > 1500, name   # 2001 grid points less the stalls
+        assert not np.isnan(a[:, COLUMNS.index("tau")]).any(), name
+        diff = [COLUMNS[SIGNALS[j]] for j in range(a.shape[1])
+                if not np.array_equal(a[:, j], b[:, j], equal_nan=True)]
+        assert not diff, f"{name}: columns differ between compiled and Python kernels: {diff}"
+
+
+@pytest.mark.skipif(not jit.ENABLED, reason=f"no compiled kernels here ({jit.REASON})")
+def test_the_loop_never_compiles():
+    """Every kernel is compiled (or loaded from the cache) when its component is
+    built, so the first tick of a real-time run does not stall for a compile."""
+    from rtctl.actuator.hysteresis import advance_input_domain
+    from rtctl.controllers.hiftc_kernel import hiftc_step
+    from sim_backend.integrators import zoh_period
+
+    kernels = (hiftc_step, advance_input_domain, zoh_period)
+    import rtctl.loop as loop_mod
+
+    seen = {}
+    real_run = loop_mod.ControlLoop.run
+
+    def run_and_look(self):
+        seen["before"] = [len(k.signatures) for k in kernels]
+        out = real_run(self)
+        seen["after"] = [len(k.signatures) for k in kernels]
+        return out
+
+    loop_mod.ControlLoop.run = run_and_look
+    try:
+        cfg = load_run_config("paper-sim", {**OVERRIDES, "run.duration_s": 0.5})
+        run(cfg, record_dir=None, telemetry=None)
+    finally:
+        loop_mod.ControlLoop.run = real_run
+    assert all(n >= 1 for n in seen["before"]), seen
+    assert seen["after"] == seen["before"], f"a kernel was compiled inside the loop: {seen}"
+
+
+def test_buffer_type_follows_the_mode():
+    b = jit.buffer([1, 2.5])
+    assert list(b) == [1.0, 2.5]
+    assert isinstance(b, np.ndarray) == jit.ENABLED
+    assert jit.describe().startswith("compiled" if jit.ENABLED else "Python")
+
+
+def test_rtctl_jit_0_turns_compilation_off():
+    code = "from rtctl import jit; print(jit.ENABLED, jit.REASON)"
+    out = subprocess.run([sys.executable, "-c", code], env={**os.environ, "RTCTL_JIT": "0"},
+                         capture_output=True, text=True, check=True).stdout
+    assert out.startswith("False disabled by RTCTL_JIT=0")
