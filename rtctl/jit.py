@@ -38,11 +38,23 @@ if _WANT:
         REASON = f"numba not available ({type(e).__name__}: {e}); kernels run as Python"
 
 
-def kernel(fn):
-    """Compile `fn` with numba (nopython, cached, no fast-math) if available."""
-    if not ENABLED:
-        return fn
-    return _numba.njit(cache=True, nogil=True, fastmath=False, error_model="python")(fn)
+def kernel(fn_or_signature):
+    """Compile a function with numba (nopython, cached, no fast-math) if available.
+
+    `@kernel` compiles on first call, for the argument types of that call.
+    `@kernel("float64(float64, ...)")` compiles now, for that signature only,
+    and never again: arguments are converted to it (an int where a float64 is
+    declared is fine) or rejected with TypeError. The kernels the control loop
+    calls are declared this way, so no input can make the loop stop to compile.
+    """
+    opts = dict(cache=True, nogil=True, fastmath=False, error_model="python")
+    if callable(fn_or_signature):
+        return _numba.njit(**opts)(fn_or_signature) if ENABLED else fn_or_signature
+    sig = fn_or_signature
+
+    def decorate(fn):
+        return _numba.njit(sig, **opts)(fn) if ENABLED else fn
+    return decorate
 
 
 def buffer(values) -> "np.ndarray | list":

@@ -57,7 +57,7 @@ def _check_finite(model: LinkModel, x, t: float, u: float) -> None:
             "check the parameters, the time step and the commanded torque")
 
 
-@kernel
+@kernel("UniTuple(float64, 4)(float64[:, ::1], float64[::1], float64[::1], float64, int64, int64, int64)")
 def zoh_period(Phi_aug, a, tmp, u: float, nx: int, n: int, N: int):
     """One period in place on the augmented buffer a = [x; u]: x ← Φ x + Γ u
     (np.dot, the same BLAS product compiled or not); returns the outputs
@@ -83,8 +83,6 @@ class ZOHPropagator:
         self._tmp = np.zeros(nx + 1)
         self._nx, self._n, self._N = nx, model.n, model.N
         self.k = 0
-        # compile (or load from the cache) now, not on a loop's first tick
-        zoh_period(self.Phi_aug, self._tmp.copy(), np.zeros(nx + 1), 0.0, nx, self._n, self._N)
 
     # -- functional API -----------------------------------------------------
     def step(self, x: np.ndarray, u: float) -> np.ndarray:

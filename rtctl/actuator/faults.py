@@ -223,15 +223,20 @@ class FaultWrapper(ActuatorWrapper):
     def apply(self, u: float, t: float, dt: float) -> float:
         u_f = self.inner.apply(u, t, dt)
         w = self.schedule.window_at(t)
-        was = self.window
-        if w is None:
-            self.sigma, self.bias, self.fault_active = 1.0, 0.0, False
+        if w is self.window:
+            self._transition = 0
+            if w is None:
+                return u_f                       # (14) with sigma = 1, bias = 0
         else:
-            self.sigma, self.bias, self.fault_active = w.sigma, w.bias_at(t), True
-        # +1 a window opened, -1 it closed, 0 no change (back-to-back windows: +1)
-        self._transition = 0 if w is was else (1 if w is not None else -1)
-        self.window = w
-        return self.sigma * u_f + self.bias      # (14)
+            # +1 a window opened, -1 it closed (back-to-back windows: +1)
+            self._transition = 1 if w is not None else -1
+            self.window = w
+            if w is None:
+                self.sigma, self.bias, self.fault_active = 1.0, 0.0, False
+                return u_f
+            self.sigma, self.fault_active = w.sigma, True
+        bias = self.bias = w.bias_at(t)
+        return self.sigma * u_f + bias           # (14)
 
     def transition(self) -> int:
         """+1 if a fault window opened at the last apply(), -1 if one closed, else 0."""

@@ -103,9 +103,9 @@ def _du_log(uu: float, w_lin: float, lam: float, zs: float, s: float, beta: floa
     return -f / ((a + b * f) * ww)
 
 
-@kernel
+@kernel("float64(float64, float64, float64, float64, float64, float64, float64)")
 def advance_input_domain(zeta: float, dx: float, beta: float, chi: float, n: float,
-                         a: float = 1.0, b: float = 0.0) -> float:
+                         a: float, b: float) -> float:
     """Integrate d zeta / d x = f(zeta, sgn dx) / (a + b f) over the input change dx.
 
     a = 1, b = 0 is Bouc–Wen (6); a = mu1_hat, b = mu2_hat is the exact
@@ -232,8 +232,6 @@ class HysteresisWrapper(ActuatorWrapper):
         p = self.params
         self._mu1, self._mu2, self._beta, self._chi, self._n = p.mu1, p.mu2, p.beta, p.chi, p.n
         self.reset_own()
-        # compile (or load from the cache) now, not on the loop's first tick
-        advance_input_domain(0.0, 1e-3, self._beta, self._chi, self._n, 1.0, 0.0)
 
     def reset_own(self) -> None:
         self.zeta = 0.0     # zeta(0) = 0
@@ -245,8 +243,6 @@ class HysteresisWrapper(ActuatorWrapper):
         if not _isfinite(v):      # keep zeta sane; safety stops on the NaN
             self.u_f = math.nan
             return math.nan
-        # every argument passed: a compiled kernel called with defaults omitted
-        # takes numba's slow dispatch path (~25 us instead of ~0.4 us)
         self.zeta = advance_input_domain(self.zeta, v - self.v_prev, self._beta, self._chi, self._n,
                                          1.0, 0.0)
         self.v_prev = v

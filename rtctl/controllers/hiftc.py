@@ -132,8 +132,6 @@ class HIFTC(Controller):
         # attribute, handed to the kernel with each step
         self.actuator_saturated = False
         self.reset()
-        # compile (or load from the cache) now, not on the loop's first tick
-        K.hiftc_step(self._s.copy(), self._g, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, False)
 
     def _params(self, G: list) -> None:
         """Extensions' entries of G (none in the paper's law)."""

@@ -260,7 +260,8 @@ def _tuned_terms(S, G, zpp0: float, t: float, dt: float) -> bool:
     return True
 
 
-@kernel
+@kernel("float64(float64[::1], float64[::1], float64, float64, float64, float64, float64, float64, "
+        "float64, boolean)")
 def hiftc_step(S, G, theta: float, theta_dot: float, z_tip: float, zpp0: float,
                theta_d: float, t: float, dt: float, saturated: bool) -> float:
     """One HIFTC tick → v, the command of (9) (NaN on non-finite input).

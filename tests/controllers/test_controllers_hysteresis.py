@@ -51,13 +51,13 @@ def test_uf_is_5_and_loading_branch_matches_closed_form_n1():
 def test_rate_independent_and_substeps_converged():
     # one big step == 1000 small ones == a 1000x finer reference (paper parameters)
     for z0, dv in ((0.0, 2.0), (0.3, -2.0)):
-        z_big = advance_input_domain(z0, dv, 1.0, 0.8, 1.2)
+        z_big = advance_input_domain(z0, dv, 1.0, 0.8, 1.2, 1.0, 0.0)
         z = z0
         for _ in range(1000):
-            z = advance_input_domain(z, dv / 1000, 1.0, 0.8, 1.2)
+            z = advance_input_domain(z, dv / 1000, 1.0, 0.8, 1.2, 1.0, 0.0)
         zf = z0
         for _ in range(100000):
-            zf = advance_input_domain(zf, dv / 100000, 1.0, 0.8, 1.2)
+            zf = advance_input_domain(zf, dv / 100000, 1.0, 0.8, 1.2, 1.0, 0.0)
         assert z_big == pytest.approx(zf, abs=3e-7)
         assert z == pytest.approx(zf, abs=3e-7)
     # the wrapper gives the same zeta whatever the time step between samples

@@ -57,25 +57,35 @@ def _fine(z, dx, *p):
     return z
 
 
+def _py(f):
+    """The Python function behind a compiled kernel (itself if not compiled)."""
+    return getattr(f, "py_func", f)
+
+
 def test_long_input_steps_are_bounded_and_accurate(monkeypatch):
     calls = {"n": 0}
-    shape = hyst.shape
+    shape = _py(hyst.shape)
 
     def counting(*a):
         calls["n"] += 1
         return shape(*a)
 
+    # count on the Python path: a compiled kernel has its callees frozen in
     monkeypatch.setattr(hyst, "shape", counting)
+    monkeypatch.setattr(hyst, "_rk4", _py(hyst._rk4))
+    monkeypatch.setattr(hyst, "_du_log", _py(hyst._du_log))
+    step = _py(hyst.advance_input_domain)
     for dx in (1e6, -1e6, 3.0, 0.65):
         calls["n"] = 0
-        advance_input_domain(-0.55, dx, 1.0, 0.8, 1.2, 0.32, 0.32)
-        assert calls["n"] <= 4 * hyst.MAX_SUBSTEPS        # four shape() per RK4 step
-    monkeypatch.setattr(hyst, "shape", shape)
+        step(-0.55, dx, 1.0, 0.8, 1.2, 0.32, 0.32)
+        assert 4 <= calls["n"] <= 4 * hyst.MAX_SUBSTEPS   # four shape() per RK4 step
+    monkeypatch.undo()
     zb = hyst.zeta_bound(1.0, 0.8, 1.2)
-    assert advance_input_domain(0.0, 1e6, 1.0, 0.8, 1.2) == pytest.approx(zb, abs=1e-15)
-    assert advance_input_domain(0.2, -1e6, 1.0, 0.8, 1.2) == pytest.approx(-zb, abs=1e-15)
+    assert advance_input_domain(0.0, 1e6, 1.0, 0.8, 1.2, 1.0, 0.0) == pytest.approx(zb, abs=1e-15)
+    assert advance_input_domain(0.2, -1e6, 1.0, 0.8, 1.2, 1.0, 0.0) == pytest.approx(-zb, abs=1e-15)
     # against a 100x finer uniform RK4: the paper's shape, the exact inverse, and n = 1
-    for p in ((1.0, 0.8, 1.2), (1.0, 0.8, 1.2, 0.32, 0.32), (1.0, 0.5, 1.0), (5.0, 4.5, 3.0)):
+    for p in ((1.0, 0.8, 1.2, 1.0, 0.0), (1.0, 0.8, 1.2, 0.32, 0.32), (1.0, 0.5, 1.0, 1.0, 0.0),
+              (5.0, 4.5, 3.0, 1.0, 0.0)):
         for z0, dx in ((0.0, 2.5), (0.3, -4.0), (-0.4, 1.2), (0.1, 9.0)):
             assert advance_input_domain(z0, dx, *p) == pytest.approx(_fine(z0, dx, *p), abs=2e-6)
 
@@ -83,5 +93,5 @@ def test_long_input_steps_are_bounded_and_accurate(monkeypatch):
 def test_n1_long_step_matches_closed_form():
     # n = 1, rising from 0: zeta = (1 - e^{-(beta+chi) v}) / (beta + chi)
     for v in (0.7, 1.5, 3.0, 10.0):
-        z = advance_input_domain(0.0, v, 1.0, 0.5, 1.0)
+        z = advance_input_domain(0.0, v, 1.0, 0.5, 1.0, 1.0, 0.0)
         assert z == pytest.approx((1 - math.exp(-1.5 * v)) / 1.5, abs=5e-9)

@@ -69,8 +69,9 @@ def test_compiled_and_python_kernels_give_the_same_record(tmp_path):
 
 @pytest.mark.skipif(not jit.ENABLED, reason=f"no compiled kernels here ({jit.REASON})")
 def test_the_loop_never_compiles():
-    """Every kernel is compiled (or loaded from the cache) when its component is
-    built, so the first tick of a real-time run does not stall for a compile."""
+    """The loop's kernels are compiled (or loaded from the cache) at import, for
+    one declared signature, so the first tick of a real-time run does not stall
+    for a compile — and no input type makes a later tick do it."""
     from rtctl.actuator.hysteresis import advance_input_domain
     from rtctl.controllers.hiftc_kernel import hiftc_step
     from sim_backend.integrators import zoh_period
@@ -109,3 +110,21 @@ def test_rtctl_jit_0_turns_compilation_off():
     out = subprocess.run([sys.executable, "-c", code], env={**os.environ, "RTCTL_JIT": "0"},
                          capture_output=True, text=True, check=True).stdout
     assert out.startswith("False disabled by RTCTL_JIT=0")
+
+
+@pytest.mark.skipif(not jit.ENABLED, reason=f"no compiled kernels here ({jit.REASON})")
+def test_odd_input_types_are_converted_not_compiled():
+    """An int or numpy scalar from a driver is converted to the declared float64;
+    a type that cannot be converted is a TypeError (the loop stops safely on it)."""
+    from rtctl.controllers.hiftc import HIFTC
+    from rtctl.controllers.hiftc_kernel import hiftc_step
+    from rtctl.state import State
+
+    c = HIFTC()
+    v = c.step(State(theta=0.1, theta_dot=0.0, theta_d=0.26, z_tip=0.0), 0.5, 0.001)
+    c.reset()
+    w = c.step(State(theta=np.float64(0.1), theta_dot=0, theta_d=0.26, z_tip=np.float32(0.0)), 0.5, 0.001)
+    assert v == w
+    assert len(hiftc_step.signatures) == 1
+    with pytest.raises(TypeError):
+        c.step(State(theta="0.1"), 0.5, 0.001)
