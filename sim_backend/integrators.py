@@ -65,7 +65,9 @@ def zoh_period(Phi_aug, a, tmp, u: float, nx: int, n: int, N: int):
     a[nx] = u
     np.dot(Phi_aug, a, tmp[:nx])
     a[:nx] = tmp[:nx]
-    return a[0], a[n], a[N], a[1]
+    # float(): Python floats on the Python path (numpy scalars would slow every
+    # later operation of the tick ~5x); a no-op when compiled
+    return float(a[0]), float(a[n]), float(a[N]), float(a[1])
 
 
 class ZOHPropagator:
