@@ -17,6 +17,7 @@ import os
 import platform
 import shutil
 import sys
+import time
 from importlib import metadata
 from pathlib import Path
 
@@ -48,7 +49,10 @@ def check_python() -> list[tuple]:
         except metadata.PackageNotFoundError:
             out.append((FAIL, name, "not installed", "pip install -e '.[test]' from the repository"))
     from .. import jit
-    out.append((OK if jit.ENABLED else WARN, "kernels", jit.describe(),
+    t0 = time.perf_counter()
+    importlib.import_module("rtctl.controllers.hiftc_kernel")   # compiles once, then loads the cache
+    took = f" (ready in {time.perf_counter() - t0:.1f} s)" if jit.ENABLED else ""
+    out.append((OK if jit.ENABLED else WARN, "kernels", jit.describe() + took,
                 "" if jit.ENABLED else "pip install numba (a lockstep run is ~2.5x slower without it); "
                                        "RTCTL_JIT=0 turns it off on purpose"))
     return out
