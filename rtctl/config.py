@@ -24,7 +24,7 @@ from .errors import ConfigError
 from .schema import from_mapping, meta, to_mapping
 
 DEFAULT_PRESET = "paper-sim"
-PACE_MODES = ("realtime", "lockstep", "hardware", "auto")
+PACE_MODES = ("realtime", "paced", "lockstep", "hardware", "auto")
 
 
 @dataclass(frozen=True)

@@ -14,6 +14,13 @@ The loop body is the same in every mode; only `pacer.wait()` differs:
 * `HardwarePacer` — the plant's `read()` blocks on the device's own sample
   clock (Quanser `task_read`); `wait()` returns at once.
 * `LockstepPacer` — simulated time, no waiting (tests, batch studies).
+* `PacedPacer` — simulated time paced to the host clock (`run.pace =
+  "paced"`, the simulator's default): the plant is in lockstep (each read
+  advances exactly one period), and the host sleeps to each deadline like
+  `SoftwarePacer`, so a run looks real time in the viewer and gives the
+  lockstep run's result to the bit. After a host stall nothing is skipped:
+  the simulation was paused with the host, the grid is re-anchored one period
+  after the late tick, and the pause is counted (`pauses`, `paused_ns`).
 
 `wait()` returns the number of periods missed before this tick; afterwards
 `pacer.k` is the grid index of the tick and `pacer.latency_ns` how late the
@@ -105,6 +112,17 @@ class SoftwarePacer:
         deadline is >= its clock origin + k*T, so read k samples period k."""
         self.t0_ns = int(t_ns)
 
+    def _until(self, deadline: int, now: int) -> int:
+        """Sleep to `spin` (+ the learned overshoot) before `deadline`, then spin to it."""
+        wake_early = deadline - self.spin_ns - self.oversleep_ns
+        if now < wake_early:
+            _sleep((wake_early - now) * 1e-9)
+            now = _clock()
+            self._learn(now - wake_early)
+        while now < deadline:   # the short spin
+            now = _clock()
+        return now
+
     def wait(self) -> int:
         period = self.period_ns
         t0 = self.t0_ns
@@ -120,21 +138,54 @@ class SoftwarePacer:
             k = k_next
             deadline = t0 + k * period
         if k > 0:
-            wake_early = deadline - self.spin_ns - self.oversleep_ns
-            if now < wake_early:
-                _sleep((wake_early - now) * 1e-9)
-                now = _clock()
-                self._learn(now - wake_early)
-            while now < deadline:   # the short spin
-                now = _clock()
+            now = self._until(deadline, now)
         self.latency_ns = now - deadline
         self.k = k
         self.missed_total += missed
         return missed
 
 
+class PacedPacer(SoftwarePacer):
+    """Host-clock deadlines over a lockstep plant; a late tick pauses, never skips."""
+
+    mode = "paced"
+
+    def start(self) -> None:
+        super().start()
+        self.pauses = 0
+        self.paused_ns = 0
+
+    def wait(self) -> int:
+        k = self.k + 1
+        deadline = self.t0_ns + k * self.period_ns
+        now = _clock()
+        if now > deadline and k > 0:
+            # Late: run now. Less than a period late, the grid stays (the next
+            # ticks catch up); a period or more (a host stall), the next
+            # deadline is one period after this tick. Either way the lockstep
+            # plant lost nothing: it was paused with the host.
+            late = now - deadline
+            if late >= self.period_ns:
+                self.pauses += 1
+                self.paused_ns += late
+                self.t0_ns += late
+            self.k = k
+            self.latency_ns = late
+            return 0
+        if k > 0:                      # on time: sleep + spin to the deadline
+            now = self._until(deadline, now)
+        self.k = k
+        self.latency_ns = now - deadline
+        return 0
+
+    def describe(self) -> str:
+        return (f"paced: simulated time paused {self.pauses} times for {self.paused_ns * 1e-6:.0f} ms "
+                "in total (host stalls)") if self.pauses else "paced: simulated time never paused"
+
+
 def make_pacer(mode: str, rate_hz: float, spin_us: float = 150.0):
-    """`mode` is the plant pacing mode: "software", "hardware" or "lockstep"."""
+    """`mode`: "software", "hardware", "lockstep" (the plant's pacing) or "paced"
+    (a lockstep plant on host deadlines)."""
     period_ns = round(1e9 / rate_hz)
     if mode == "software":
         return SoftwarePacer(period_ns, round(spin_us * 1000))
@@ -142,4 +193,6 @@ def make_pacer(mode: str, rate_hz: float, spin_us: float = 150.0):
         return HardwarePacer(period_ns)
     if mode == "lockstep":
         return LockstepPacer(period_ns)
+    if mode == "paced":
+        return PacedPacer(period_ns, round(spin_us * 1000))
     raise ValueError(f"unknown pacing mode {mode!r}")

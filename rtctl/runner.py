@@ -34,7 +34,9 @@ from .telemetry import NullTelemetry, open_telemetry
 from .timing import timing_stats
 
 _DEFAULT = object()
-PACE_TO_PLANT = {"realtime": "software", "lockstep": "lockstep", "hardware": "hardware"}
+# run.pace → the plant's pacing. "paced" is a lockstep plant on host deadlines
+# (rtctl.pacing.PacedPacer): simulated time that looks real time.
+PACE_TO_PLANT = {"realtime": "software", "paced": "lockstep", "lockstep": "lockstep", "hardware": "hardware"}
 TELEMETRY_PROFILE_HZ = 30.0
 
 
@@ -193,7 +195,7 @@ def run(cfg: RunConfig, *, record_dir=_DEFAULT, telemetry=_DEFAULT, status=None,
     status: callable(row, missed_deadlines_so_far, telemetry) at cfg.run.status_hz, or None.
     install_signals: route SIGINT/SIGTERM(/SIGBREAK) to a safe stop (main thread only).
     record_profile_hz: sample plant.beam_profile() at this rate into RunResult.profiles.
-    realtime_tuning: SCHED_FIFO/affinity/mlockall (default: on unless lockstep).
+    realtime_tuning: SCHED_FIFO/affinity/mlockall (default: on unless run.pace = lockstep).
     plant / controller: pre-built objects (tests, studies) instead of by name.
     on_start: callable(run_dir, notes) after the plant is open (the CLI prints a banner).
     stalls: lockstep only — inject seeded host stalls (StallSpec): skipped periods
@@ -214,9 +216,11 @@ def run(cfg: RunConfig, *, record_dir=_DEFAULT, telemetry=_DEFAULT, status=None,
     path = build_actuator(cfg)
     est = Estimator(cfg.estimator, info, rc.theta_d)
     safety = SafetySupervisor(cfg.safety, info.torque_limit_nm)
-    pacer = make_pacer(mode, rc.rate_hz, rc.spin_us)
+    paced = rc.pace == "paced"
+    wall_clock = mode != "lockstep" or paced       # host deadlines: tune the host for them
+    pacer = make_pacer("paced" if paced else mode, rc.rate_hz, rc.spin_us)
     if stalls is not None:
-        if mode != "lockstep":
+        if mode != "lockstep" or paced:
             raise ConfigError("stall injection (stalls=) needs run.pace = lockstep")
         pacer = _StallPacer(pacer.period_ns, stalls)
         plant = _StallingPlant(plant, pacer)
@@ -233,8 +237,8 @@ def run(cfg: RunConfig, *, record_dir=_DEFAULT, telemetry=_DEFAULT, status=None,
     rows = np.empty((0, len(COLUMNS)))
     out = None
     notes: list[str] = []
-    tuning = (mode != "lockstep") if realtime_tuning is None else realtime_tuning
-    gc_guard = GcGuard(collect=mode != "lockstep")
+    tuning = wall_clock if realtime_tuning is None else realtime_tuning
+    gc_guard = GcGuard(collect=wall_clock)
     started = time.time()
     # Signals are routed to a safe stop from before the plant opens until the
     # record is written: a stop during set-up trips on the first tick.
@@ -260,7 +264,7 @@ def run(cfg: RunConfig, *, record_dir=_DEFAULT, telemetry=_DEFAULT, status=None,
                 if on_start is not None:
                     on_start(run_dir, notes)
                 tel.event(0, 0.0, "info", f"run started: {cfg.controller.name} on {info.name}, "
-                                          f"{rc.rate_hz:g} Hz {mode}")
+                                          f"{rc.rate_hz:g} Hz {'paced' if paced else mode}")
                 with gc_guard:
                     out = loop.run()
             rows = loop.rows[:out.n]
@@ -276,9 +280,11 @@ def run(cfg: RunConfig, *, record_dir=_DEFAULT, telemetry=_DEFAULT, status=None,
                     tel_stats = tel.close()
                 except Exception as e:  # telemetry must never cost the record
                     tel_stats = {"error": f"{type(e).__name__}: {e}"}
-            if mode == "software":
+            if mode == "software" or paced:
                 notes.append(f"spin {rc.spin_us:g} us + learned sleep overshoot "
                              f"{pacer.oversleep_ns / 1000:.0f} us")
+            if paced:
+                notes.append(pacer.describe())
             summary = _summary(cfg, info, mode, path, est, safety, out, rows, notes, gc_guard.runs,
                                tel_stats, started, run_dir, ctrl, _plant_stats(plant))
             if run_dir is not None:
@@ -302,7 +308,8 @@ def _summary(cfg, info, mode, path, est, safety, out, rows, notes, gc_runs, tel_
              run_dir, ctrl, plant_stats=None) -> dict:
     cols = {name: rows[:, j] for j, name in enumerate(COLUMNS)}
     n = rows.shape[0]
-    timing = timing_stats(rate_hz=cfg.run.rate_hz, pace=mode, grid_index=cols["tick"],
+    pace = "paced" if cfg.run.pace == "paced" else mode
+    timing = timing_stats(rate_hz=cfg.run.rate_hz, pace=pace, grid_index=cols["tick"],
                           missed=cols["missed"], wake_latency_us=cols["wake_latency_us"],
                           compute_us=cols["compute_us"], gc_runs=gc_runs, notes=notes)
     metrics = metrics_from_ticks(cols) if n >= 2 else {}

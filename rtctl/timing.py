@@ -35,7 +35,7 @@ def timing_stats(*, rate_hz: float, pace: str, grid_index: np.ndarray, missed: n
     # software pacing, a lost device sample with hardware pacing).
     ideal = n + int(np.sum(missed)) if n else 0
     deficit = 100.0 * (ideal - n) / ideal if ideal else 0.0
-    lat = wake_latency_us if pace == "software" else np.empty(0)
+    lat = wake_latency_us if pace in ("software", "paced") else np.empty(0)
     return {
         "rate_hz": float(rate_hz),
         "pace": pace,

@@ -52,7 +52,10 @@ def register(sub) -> None:
                    help="a controller parameter, repeatable")
     p.add_argument("--duration", type=float, metavar="S", help="run length [s]")
     p.add_argument("--rate", type=float, metavar="HZ", help="loop rate [Hz]")
-    p.add_argument("--pace", choices=("realtime", "lockstep", "hardware", "auto"))
+    p.add_argument("--pace", choices=("realtime", "paced", "lockstep", "hardware", "auto"),
+                   help="realtime: the plant on the host clock; paced: a simulator's own time, ticked "
+                        "at the rate of the host clock (a host stall pauses it); lockstep: as fast as "
+                        "possible; hardware: the device clock; auto: hardware if the plant has one")
     p.add_argument("--theta-d", type=float, metavar="RAD", help="hub angle reference [rad]")
     p.add_argument("--faults", metavar="SPEC", help="none | paper | FILE.toml | random:seed=N,...")
     p.add_argument("--hysteresis", choices=("on", "off"), help="inject Bouc-Wen hysteresis")
@@ -128,7 +131,7 @@ def summary_table(s: dict) -> str:
     from ..timing import format_timing
     m = s.get("metrics") or {}
     lines = [
-        f"rtctl run: {s['controller']} on {s['plant']['name']} ({s['plant']['pacing']}), "
+        f"rtctl run: {s['controller']} on {s['plant']['name']} ({s['timing']['pace']}), "
         f"{s['ticks']} ticks, {s['duration_s']:.3f} s, stop: {s['stop_reason']}",
         f"  overshoot      {_fmt(m.get('overshoot_pct'), ' %')}",
         f"  settling       {_fmt(m.get('settling_time_s'), ' s')}",
@@ -202,7 +205,7 @@ def main(a) -> int:
         host = ""
         if code == EXIT_TRIP and tm["missed_deadlines"] and s["plant"]["pacing"] == "software":
             host = (f"; the host missed {tm['missed_deadlines']} deadlines ({tm['cycle_deficit_pct']:.1f} %) "
-                    "before it - on a loaded or virtual machine try --pace lockstep")
+                    "before it - on a loaded or virtual machine try --pace paced (or lockstep)")
         print(f"rtctl: stopped: {s['stop_reason']} at tick {s['stop_tick']}"
               + (f" ({s['stop_detail']})" if s.get("stop_detail") else "") + where + host, file=sys.stderr)
     return code

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import rtctl.pacing as pacing
-from rtctl.pacing import LockstepPacer, SoftwarePacer, make_pacer
+from rtctl.pacing import LockstepPacer, PacedPacer, SoftwarePacer, make_pacer
 from rtctl.timing import distribution, timing_stats
 
 MS = 1_000_000
@@ -131,3 +131,22 @@ def test_learns_sleep_overshoot_but_not_stalls(monkeypatch):
     f.now += 100_000
     p.wait()
     assert p.oversleep_ns <= before
+
+
+def test_paced_pacer_pauses_after_a_stall_instead_of_skipping(fake):
+    p = PacedPacer(MS, spin_ns=150_000)
+    p.start()
+    t0 = p.t0_ns
+    assert p.wait() == 0 and p.k == 0
+    assert p.wait() == 0 and p.k == 1 and 0 <= p.latency_ns < 1_000   # slept to deadline 1
+    fake.now = t0 + 5 * MS + 400_000          # a 4.4 ms host stall after tick 1
+    assert p.wait() == 0 and p.k == 2         # nothing skipped: the simulation was paused
+    late_tick = fake.now
+    assert p.latency_ns == pytest.approx(3.4 * MS, abs=1_000)
+    assert p.pauses == 1 and p.paused_ns == p.latency_ns
+    assert p.wait() == 0 and p.k == 3         # the next deadline is one period after the late tick
+    assert fake.now - late_tick == pytest.approx(MS, abs=2_000)
+    fake.now += MS + 200_000                   # late by less than a period: catch up, no pause
+    assert p.wait() == 0 and p.k == 4 and p.pauses == 1
+    assert "paused 1 times" in p.describe()
+    assert make_pacer("paced", 1000.0).mode == "paced"

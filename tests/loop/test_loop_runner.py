@@ -131,3 +131,27 @@ def test_cli_flags_map_to_config_keys():
     cfg = load_run_config(None, o)
     assert cfg.plant.factory_config() == {"name": "serial", "rig": "rotflex", "port": "/dev/pts/3",
                                           "baud": 115200, "preset": "rotflex"}
+
+
+def test_paced_run_equals_the_lockstep_run(rigid_plant, pd_controller, lockstep_cfg):
+    """Paced: the simulator's time, ticked on host deadlines — the lockstep result
+    to the bit (signal columns), with the wall clock's timing columns."""
+    from rtctl.config import load_run_config
+    over = {"run.duration_s": 0.3, "telemetry.enabled": False, "plant.initial_tip_m": 0.02}
+    lock = run(load_run_config("paper-sim", {**over, "run.pace": "lockstep"}), record_dir=None)
+    paced = run(load_run_config("paper-sim", {**over, "run.pace": "paced"}), record_dir=None,
+                realtime_tuning=False)
+    assert paced.ok and paced.summary["timing"]["pace"] == "paced"
+    assert paced.summary["plant"]["pacing"] == "lockstep"
+    assert paced.summary["wall_s"] >= 0.29                       # it took real time
+    assert any(h.startswith("paced:") for h in paced.summary["timing"]["host"])
+    for name in ("t", "theta", "z_tip", "v_cmd", "tau", "tau_applied", "u_fd", "zeta", "missed"):
+        assert np.array_equal(paced.col(name), lock.col(name), equal_nan=True), name
+    assert paced.summary["timing"]["wake_latency_us"]["p50"] is not None
+
+
+def test_paced_needs_a_plant_with_lockstep(rigid_plant, pd_controller, lockstep_cfg):
+    from rtctl.errors import ConfigError
+    with pytest.raises(ConfigError, match="does not support lockstep pacing"):
+        run(lockstep_cfg(**{"run.pace": "paced"}), plant=rigid_plant(pacing=("hardware",)),
+            controller=pd_controller(), record_dir=None)
