@@ -22,11 +22,13 @@ array when compiled (numba needs typed memory), a plain list when not
 from __future__ import annotations
 
 import os
+import warnings
 
 import numpy as np
 
 _WANT = os.environ.get("RTCTL_JIT", "1").strip().lower() not in ("0", "off", "false", "no")
 
+FALLBACKS: list[str] = []     # kernels this numba could not compile (they run as Python)
 ENABLED = False
 REASON = "disabled by RTCTL_JIT=0" if not _WANT else ""
 if _WANT:
@@ -53,7 +55,14 @@ def kernel(fn_or_signature):
     sig = fn_or_signature
 
     def decorate(fn):
-        return _numba.njit(sig, **opts)(fn) if ENABLED else fn
+        if not ENABLED:
+            return fn
+        try:
+            return _numba.njit(sig, **opts)(fn)
+        except Exception as e:  # noqa: BLE001 - a numba that cannot compile it: run it as Python
+            FALLBACKS.append(f"{fn.__name__} runs as Python ({type(e).__name__}: {str(e).splitlines()[0][:120]})")
+            warnings.warn(f"rtctl.jit: {FALLBACKS[-1]}", RuntimeWarning, stacklevel=2)
+            return fn
     return decorate
 
 
@@ -66,4 +75,6 @@ def buffer(values) -> "np.ndarray | list":
 
 def describe() -> str:
     """One line for summaries and `rtctl doctor`."""
-    return ("compiled kernels: " + REASON) if ENABLED else ("Python kernels: " + REASON)
+    if not ENABLED:
+        return "Python kernels: " + REASON
+    return "compiled kernels: " + REASON + "".join("; " + f for f in FALLBACKS)

@@ -128,3 +128,17 @@ def test_odd_input_types_are_converted_not_compiled():
     assert len(hiftc_step.signatures) == 1
     with pytest.raises(TypeError):
         c.step(State(theta="0.1"), 0.5, 0.001)
+
+
+@pytest.mark.skipif(not jit.ENABLED, reason=f"no compiled kernels here ({jit.REASON})")
+def test_a_kernel_numba_cannot_compile_runs_as_python():
+    before = list(jit.FALLBACKS)
+    with pytest.warns(RuntimeWarning, match="runs as Python"):
+        @jit.kernel("float64(float64)")
+        def needs_objects(x):
+            return float(len(type(x).__name__))   # type objects: not nopython
+    try:
+        assert needs_objects(2.0) == 5.0 and not hasattr(needs_objects, "signatures")
+        assert "needs_objects runs as Python" in jit.describe()
+    finally:
+        jit.FALLBACKS[:] = before
