@@ -24,7 +24,6 @@ tip and turn the hub), so the whole command runs in CI.
 
 from __future__ import annotations
 
-import argparse
 import datetime
 import math
 import sys

@@ -17,7 +17,6 @@ host goes quiet. SIGTERM/SIGINT end it cleanly (exit code 0).
 
 from __future__ import annotations
 
-import argparse
 import errno
 import gc
 import math

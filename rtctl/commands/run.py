@@ -14,7 +14,6 @@ import math
 import os
 import signal
 import sys
-import time
 import tomllib
 
 from ..errors import ConfigError, RtctlError

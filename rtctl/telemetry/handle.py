@@ -24,7 +24,7 @@ from . import layout
 from .viewer import has_display
 from .ring import (H_BATCHES, H_DROPPED, H_EV_DROPPED, H_EV_RSEQ, H_EV_WSEQ, H_LIVE, H_LIVE_DROPPED,
                    H_PR_DROPPED, H_PR_RSEQ, H_PR_WSEQ, H_RRD_BYTES, H_RSEQ, H_STATE, H_STOP, LEVEL_CODE, LIVE_CONNECTING,
-                   LIVE_NAMES, LIVE_OFF, STATE_FAILED, STATE_FINISHED, STATE_RUNNING, STATE_STARTING,
+                   LIVE_NAMES, STATE_FAILED, STATE_FINISHED, STATE_RUNNING, STATE_STARTING,
                    TEXT_MAX, SharedBlock, ring_spec)
 
 RRD_NAME = "telemetry.rrd"

@@ -8,7 +8,6 @@ import sys
 
 import numpy as np
 import pyarrow.parquet as pq
-import pytest
 
 # This shared VM stalls for tens of ms at times: a longer watchdog/stale limit
 # keeps these functional tests about function (timing is measured separately,

@@ -6,7 +6,7 @@ import math
 import pytest
 
 from rtctl.scenarios import load_scenarios
-from rtctl.study import run_study, table_json, write_tables
+from rtctl.study import run_study, write_tables
 from rtctl.figures import write_figures
 
 SCEN = '''
