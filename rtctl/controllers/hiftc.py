@@ -75,18 +75,26 @@ class _Slot:
         getattr(obj, self.buf)[self.index] = float(value)
 
 
-def _state_slots(**names: int) -> dict:
-    return {n: _Slot("_s", i) for n, i in names.items()}
-
-
 class HIFTC(Controller):
     name = "hiftc"
 
     # the state the law carries (S) and the switches of the loop (G), by name
-    locals().update(_state_slots(
-        u_a=K.U_A, u_fd=K.U_FD, zeta_d=K.ZETA_D, rho=K.RHO, h=K.H_HAT, mu1=K.MU1, mu2=K.MU2,
-        p_norm=K.P_NORM, z1=K.Z1, v=K.V, u_fd_prev=K.U_FD_PREV, rho_rate=K.RHO_RATE,
-        h_rate=K.H_RATE, mu1_rate=K.MU1_RATE, mu2_rate=K.MU2_RATE, _thaw_t=K.THAW_T))
+    u_a = _Slot("_s", K.U_A)                # (20) alpha theta_dot + beta2 theta_e
+    u_fd = _Slot("_s", K.U_FD)              # (20) the desired actuator output
+    zeta_d = _Slot("_s", K.ZETA_D)          # (10)-(11) the inverse's hysteresis state
+    rho = _Slot("_s", K.RHO)                # (22)
+    h = _Slot("_s", K.H_HAT)                # (23)
+    mu1 = _Slot("_s", K.MU1)                # (24), in the box of (26)
+    mu2 = _Slot("_s", K.MU2)
+    p_norm = _Slot("_s", K.P_NORM)          # |p_hat| (25), on or inside its ball
+    z1 = _Slot("_s", K.Z1)                  # (21)
+    v = _Slot("_s", K.V)                    # (9) the command
+    u_fd_prev = _Slot("_s", K.U_FD_PREV)
+    rho_rate = _Slot("_s", K.RHO_RATE)      # rates for the next interval
+    h_rate = _Slot("_s", K.H_RATE)
+    mu1_rate = _Slot("_s", K.MU1_RATE)
+    mu2_rate = _Slot("_s", K.MU2_RATE)
+    _thaw_t = _Slot("_s", K.THAW_T)         # adaptation frozen until then (overrun recovery)
     overruns = _Slot("_s", K.OVERRUNS, int)          # ticks handled as an overrun
     frozen_ticks = _Slot("_s", K.FROZEN_TICKS, int)  # ticks with (22)-(25) frozen
     overrun_factor = _Slot("_g", K.OVERRUN_FACTOR)   # > 0: overrun recovery on (needs a period)
