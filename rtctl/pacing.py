@@ -150,6 +150,11 @@ class PacedPacer(SoftwarePacer):
 
     mode = "paced"
 
+    def __init__(self, period_ns: int, spin_ns: int = 150_000):
+        super().__init__(period_ns, spin_ns)
+        self.pauses = 0
+        self.paused_ns = 0
+
     def start(self) -> None:
         super().start()
         self.pauses = 0
