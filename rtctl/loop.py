@@ -14,7 +14,9 @@
 ros2_control style read → update → write, with `t` the plant's sample time
 since the first sample and `dt` the *measured* step (0 on the first tick).
 The record buffer is preallocated (float64 [n_ticks, N_COLUMNS]) and each
-row is packed into it whole; scalar work is plain Python floats; the controller's internals and the actuator path's
+row is packed into it whole; scalar work is plain Python floats (the
+controller, the Bouc-Wen integrator and the simulator step are compiled
+kernels, rtctl/jit.py); the controller's internals and the actuator path's
 state are written into small reused lists.
 
 Every way out of `run()` — the duration reached, a safety trip, a signal, an
