@@ -60,7 +60,8 @@ def kernel(fn_or_signature):
         try:
             return _numba.njit(sig, **opts)(fn)
         except Exception as e:  # noqa: BLE001 - a numba that cannot compile it: run it as Python
-            FALLBACKS.append(f"{fn.__name__} runs as Python ({type(e).__name__}: {str(e).splitlines()[0][:120]})")
+            first = (str(e).splitlines() or [""])[0][:120]
+            FALLBACKS.append(f"{fn.__name__} runs as Python ({type(e).__name__}: {first})")
             warnings.warn(f"rtctl.jit: {FALLBACKS[-1]}", RuntimeWarning, stacklevel=2)
             return fn
     return decorate

@@ -27,10 +27,11 @@ stalled and the plant ran open-loop on the held torque) integrates the
 adaptive laws over one period only — their rates are from before the stall,
 and the interval was not observed; the tuned variant's filters get that one
 period too, so they do not integrate a held value over the gap, and it
-re-plans its reference from the measured state — and freezes (22)-(25) for `overrun_freeze_s`: the transient that follows an
-outage is the loop's own, not information about the plant, and ρ̂ would grow
-with its z1 u_a² (at 500 Hz, ρ̂ ≈ 2 is past the tuned set's sampled-loop
-stability margin of 1.5× loop gain). With
+re-plans its reference from the measured state — and freezes (22)-(25) for
+`overrun_freeze_s`: the transient that follows an outage is the loop's own,
+not information about the plant, and ρ̂ would grow with its z1 u_a² (at
+500 Hz, ρ̂ ≈ 2 is past the tuned set's sampled-loop stability margin of 1.5×
+loop gain). With
 `freeze_saturated`, (22)-(25) are not integrated over an interval that
 followed a tick whose torque the loop had to clip (`actuator_saturated`,
 set by the loop after each write: safety saturation/slew or the plant's own
