@@ -47,6 +47,9 @@ from .plant import Measurement, PlantInfo, StrainCalibration
 from .state import State
 
 _isfinite = math.isfinite
+# A h above this is a long step for FilteredDerivative (a stall, not a tick):
+# 0.15 ms-worth at A = 150 rad/s would be 0.0225; a 1 kHz tick is A h = 0.15.
+LONG_STEP = 1.0
 
 
 class FilteredDerivative:
@@ -72,8 +75,15 @@ class FilteredDerivative:
             return self.y
         if h > 0.0:
             ah = self.A * h
-            inv = 1.0 / (2.0 + ah)
-            self.y = (2.0 - ah) * inv * self.y + 2.0 * self.A * inv * (x - self.x_prev)
+            if ah <= LONG_STEP:
+                inv = 1.0 / (2.0 + ah)
+                self.y = (2.0 - ah) * inv * self.y + 2.0 * self.A * inv * (x - self.x_prev)
+            else:
+                # a long step (a host stall, lost samples): Tustin's pole (2 - Ah)/(2 + Ah)
+                # goes negative past Ah = 2 and the estimate rings with alternating sign;
+                # the exact response to x ramping over the step has the pole e^(-Ah)
+                e = math.exp(-ah)
+                self.y = e * self.y + (1.0 - e) * (x - self.x_prev) / h
             self.x_prev = x
         return self.y                # h <= 0 (a repeated sample): hold
 

@@ -34,6 +34,33 @@ def test_ramp_slope_exact_with_jittered_dt():
     assert y == pytest.approx(2.5, rel=1e-9)
 
 
+def test_a_long_step_never_flips_the_velocity_estimate():
+    """After a host stall (a 30 ms step at A = 150: A h = 4.5) Tustin's pole
+    (2 - Ah)/(2 + Ah) = -0.38 would report a hub that stopped as moving
+    backwards; the long-step update decays the old estimate by e^(-Ah) and adds
+    the mean slope over the step."""
+    d = FilteredDerivative(150.0)
+    d.update(0.0, 0.0)
+    x = 0.0
+    for _ in range(200):                      # moving at 2 rad/s, 1 kHz
+        x += 0.002
+        y = d.update(x, 0.001)
+    assert y == pytest.approx(2.0, rel=1e-6)
+    y = d.update(x, 0.030)                    # stalled 30 ms; the hub stood still meanwhile
+    assert y == pytest.approx(2.0 * math.exp(-4.5), rel=1e-12) and y > 0.0
+    d2 = FilteredDerivative(150.0)
+    d2.update(0.0, 0.0)
+    assert d2.update(0.06, 0.030) == pytest.approx((1 - math.exp(-4.5)) * 2.0)   # the slope over the step
+    # ramps stay exact through long steps too
+    d3 = FilteredDerivative(150.0)
+    d3.update(0.0, 0.0)
+    t = 0.0
+    for h in [0.001] * 300 + [0.025] + [0.001] * 5 + [0.04]:
+        t += h
+        y = d3.update(2.5 * t, h)
+    assert y == pytest.approx(2.5, rel=1e-9)
+
+
 @pytest.mark.parametrize("A, f_hz", [(150.0, 4.0), (150.0, 25.0), (50.0, 4.0), (150.0, 150.0)])
 def test_sine_gain_and_phase_match_design(A, f_hz):
     h = 1e-3

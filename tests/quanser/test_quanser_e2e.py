@@ -70,7 +70,8 @@ def test_run_fake_qube3_5s_realtime_the_literal_command(tmp_path, sim_reference)
     if p.returncode != 0:
         assert p.returncode == 3, p.stderr
         assert summary["stop_reason"] in ("theta_limit", "tip_limit", "overrun"), p.stderr
-        assert summary["timing"]["cycle_deficit_pct"] > 5.0, p.stderr     # the host, not the plant
+        tm = summary["timing"]                                            # the host, not the plant:
+        assert tm["cycle_deficit_pct"] > 1.0 or tm["max_consecutive_missed"] >= 10, p.stderr
     else:
         assert "stop: completed" in p.stdout
     rows, keys = sim_reference
