@@ -5,6 +5,11 @@ discretised with Tustin (s ← (2/h)(1 − z⁻¹)/(1 + z⁻¹)) at the *measure
 
     y_k = c1 y_{k−1} + c2 (x_k − x_{k−1}),   c1 = (2 − A h)/(2 + A h),  c2 = 2A/(2 + A h)
 
+A measured step with A h > 1 (a host stall or lost samples, not a tick) uses
+the exact response to x ramping over the step instead,
+y_k = e^(−Ah) y_{k−1} + (1 − e^(−Ah)) (x_k − x_{k−1})/h: Tustin's pole
+(2 − Ah)/(2 + Ah) is negative past Ah = 2 and would report a hub that stood
+still during a 30 ms stall as moving backwards at 0.38× its old speed.
 A ramp x = a t gives y = a exactly in steady state; a sine of frequency ω
 is passed with gain A/√(A² + ω²)·(warping) and phase lead 90° − atan(ω/A).
 Default A = 150 rad/s at 1 kHz (Quanser uses 50 rad/s at 500 Hz): at the
