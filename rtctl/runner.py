@@ -146,17 +146,19 @@ class _StallingPlant:
         return getattr(self._plant, name)
 
 
-def resolve_pacing(pace: str, supported: tuple, plant_name: str) -> str:
-    """Run-config pace → the plant's pacing mode, checked against the plant."""
+def resolve_pacing(pace: str, supported: tuple, plant_name: str) -> tuple[str, str]:
+    """Run-config pace → (the plant's pacing mode, the pace the loop keeps),
+    checked against the plant. `auto`: the device clock if the plant has one,
+    else paced if it can run lockstep (a simulator), else the host clock."""
     if pace == "auto":
-        mode = "hardware" if "hardware" in supported else "software"
-    else:
-        mode = PACE_TO_PLANT[pace]
+        pace = ("hardware" if "hardware" in supported else
+                "paced" if "lockstep" in supported else "realtime")
+    mode = PACE_TO_PLANT[pace]
     if mode not in supported:
         allowed = [k for k, v in PACE_TO_PLANT.items() if v in supported]
         raise ConfigError(f"run.pace = {pace!r}: plant {plant_name!r} does not support {mode} pacing; "
                           f"use one of {', '.join(allowed + ['auto'])}")
-    return mode
+    return mode, ("software" if pace == "realtime" else pace)
 
 
 def build_actuator(cfg: RunConfig):
@@ -197,7 +199,8 @@ def run(cfg: RunConfig, *, record_dir=_DEFAULT, telemetry=_DEFAULT, status=None,
     record_profile_hz: sample plant.beam_profile() at this rate into RunResult.profiles.
     realtime_tuning: SCHED_FIFO/affinity/mlockall (default: on unless run.pace = lockstep).
     plant / controller: pre-built objects (tests, studies) instead of by name.
-    on_start: callable(run_dir, notes) after the plant is open (the CLI prints a banner).
+    on_start: callable(run_dir, notes, pace) after the plant is open (the CLI prints a
+        banner); pace is the one the loop keeps (`auto` resolved).
     stalls: lockstep only — inject seeded host stalls (StallSpec): skipped periods
         with the torque held, as a stalled real-time run sees them.
     """
@@ -207,7 +210,7 @@ def run(cfg: RunConfig, *, record_dir=_DEFAULT, telemetry=_DEFAULT, status=None,
         from .registry import create_plant
         plant = create_plant(cfg.plant.name, cfg.plant.factory_config())
     info = plant.describe()
-    mode = resolve_pacing(rc.pace, tuple(info.pacing), cfg.plant.name)
+    mode, pace = resolve_pacing(rc.pace, tuple(info.pacing), cfg.plant.name)
     lo, hi = info.rates_hz
     if not lo <= rc.rate_hz <= hi:
         raise ConfigError(f"run.rate_hz = {rc.rate_hz:g} is outside what plant {info.name!r} supports "
@@ -216,7 +219,7 @@ def run(cfg: RunConfig, *, record_dir=_DEFAULT, telemetry=_DEFAULT, status=None,
     path = build_actuator(cfg)
     est = Estimator(cfg.estimator, info, rc.theta_d)
     safety = SafetySupervisor(cfg.safety, info.torque_limit_nm)
-    paced = rc.pace == "paced"
+    paced = pace == "paced"
     wall_clock = mode != "lockstep" or paced       # host deadlines: tune the host for them
     pacer = make_pacer("paced" if paced else mode, rc.rate_hz, rc.spin_us)
     if stalls is not None:
@@ -262,7 +265,7 @@ def run(cfg: RunConfig, *, record_dir=_DEFAULT, telemetry=_DEFAULT, status=None,
             with RealtimeSetup(rc.rt_priority, rc.cpu, rc.lock_memory, enabled=tuning) as rt:
                 notes = list(rt.notes)
                 if on_start is not None:
-                    on_start(run_dir, notes)
+                    on_start(run_dir, notes, "realtime" if pace == "software" else pace)
                 tel.event(0, 0.0, "info", f"run started: {cfg.controller.name} on {info.name}, "
                                           f"{rc.rate_hz:g} Hz {'paced' if paced else mode}")
                 with gc_guard:
@@ -285,7 +288,7 @@ def run(cfg: RunConfig, *, record_dir=_DEFAULT, telemetry=_DEFAULT, status=None,
                              f"{pacer.oversleep_ns / 1000:.0f} us")
             if paced:
                 notes.append(pacer.describe())
-            summary = _summary(cfg, info, mode, path, est, safety, out, rows, notes, gc_guard.runs,
+            summary = _summary(cfg, info, mode, pace, path, est, safety, out, rows, notes, gc_guard.runs,
                                tel_stats, started, run_dir, ctrl, _plant_stats(plant))
             if run_dir is not None:
                 write_ticks(run_dir, rows)
@@ -304,11 +307,10 @@ def _plant_stats(plant) -> dict:
         return {"error": f"stats() failed: {e}"}
 
 
-def _summary(cfg, info, mode, path, est, safety, out, rows, notes, gc_runs, tel_stats, started,
+def _summary(cfg, info, mode, pace, path, est, safety, out, rows, notes, gc_runs, tel_stats, started,
              run_dir, ctrl, plant_stats=None) -> dict:
     cols = {name: rows[:, j] for j, name in enumerate(COLUMNS)}
     n = rows.shape[0]
-    pace = "paced" if cfg.run.pace == "paced" else mode
     timing = timing_stats(rate_hz=cfg.run.rate_hz, pace=pace, grid_index=cols["tick"],
                           missed=cols["missed"], wake_latency_us=cols["wake_latency_us"],
                           compute_us=cols["compute_us"], gc_runs=gc_runs, notes=notes)

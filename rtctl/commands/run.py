@@ -171,10 +171,11 @@ def main(a) -> int:
     show_status = not a.quiet and (a.status or sys.stderr.isatty()) and cfg.run.status_hz > 0
     status = StatusLine() if show_status else None
 
-    def banner(run_dir, notes):
+    def banner(run_dir, notes, pace):
         if not a.quiet:
+            shown = f"auto: {pace}" if cfg.run.pace == "auto" else pace
             print(f"rtctl run: {cfg.controller.name} on {cfg.plant.name}, {cfg.run.duration_s:g} s at "
-                  f"{cfg.run.rate_hz:g} Hz ({cfg.run.pace}); host: {', '.join(notes) or '-'}"
+                  f"{cfg.run.rate_hz:g} Hz ({shown}); host: {', '.join(notes) or '-'}"
                   + preset_note + (f"; recording to {run_dir}" if run_dir else ""),
                   file=sys.stderr, flush=True)
 

@@ -120,7 +120,8 @@ def _rtctl_run(tmp: Path, name: str, seconds: float, rate: float, extra: list[st
     # at rest and wide safety limits: on a loaded VM, host stalls (tens of ms)
     # destabilise the adaptive tracking run and trip or blow it up before the
     # end, and this benchmark is about the loop's timing, not the control.
-    cfg.write_text(f'extends = "paper-sim"\n[run]\nduration_s = {seconds}\nrate_hz = {rate}\ntheta_d = 0.0\n'
+    cfg.write_text(f'extends = "paper-sim"\n[run]\npace = "realtime"\nduration_s = {seconds}\nrate_hz = {rate}\n'
+                   'theta_d = 0.0\n'
                    '[plant]\ninitial_tip_m = 0.0\n[controller]\nname = "pdc"\n'
                    '[safety]\ntip_limit_m = 1.0\ntheta_min = -100.0\ntheta_max = 100.0\n'
                    'max_consecutive_missed = 10000000\n'

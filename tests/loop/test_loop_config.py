@@ -55,7 +55,7 @@ MALFORMED = [
 def test_presets_load():
     assert {"paper-sim", "rotflex", "qube-servo3"} <= set(preset_names())
     c = load_run_config(None)
-    assert c.run.pace == "paced" and c.run.rate_hz == 1000.0 and c.run.duration_s == 10.0
+    assert c.run.pace == "auto" and c.run.rate_hz == 1000.0 and c.run.duration_s == 10.0
     assert c.run.theta_d == pytest.approx(math.pi / 12)
     assert c.plant.name == "sim" and c.controller.name == "hiftc-tuned" and c.actuator.faults == "paper"
     r = load_run_config("rotflex")

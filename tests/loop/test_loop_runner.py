@@ -155,3 +155,12 @@ def test_paced_needs_a_plant_with_lockstep(rigid_plant, pd_controller, lockstep_
     with pytest.raises(ConfigError, match="does not support lockstep pacing"):
         run(lockstep_cfg(**{"run.pace": "paced"}), plant=rigid_plant(pacing=("hardware",)),
             controller=pd_controller(), record_dir=None)
+
+
+def test_auto_pace_is_the_device_clock_else_paced_else_the_host_clock():
+    from rtctl.runner import resolve_pacing
+    assert resolve_pacing("auto", ("hardware", "software", "lockstep"), "q") == ("hardware", "hardware")
+    assert resolve_pacing("auto", ("lockstep", "software"), "sim") == ("lockstep", "paced")
+    assert resolve_pacing("auto", ("software",), "x") == ("software", "software")
+    assert resolve_pacing("realtime", ("lockstep", "software"), "sim") == ("software", "software")
+    assert resolve_pacing("lockstep", ("lockstep", "software"), "sim") == ("lockstep", "lockstep")
