@@ -54,7 +54,8 @@ def register(sub) -> None:
     p.add_argument("--pace", choices=("realtime", "paced", "lockstep", "hardware", "auto"),
                    help="realtime: the plant on the host clock; paced: a simulator's own time, ticked "
                         "at the rate of the host clock (a host stall pauses it); lockstep: as fast as "
-                        "possible; hardware: the device clock; auto: hardware if the plant has one")
+                        "possible; hardware: the device clock; auto (default): hardware if the plant "
+                        "has a device clock, else paced for a simulator")
     p.add_argument("--theta-d", type=float, metavar="RAD", help="hub angle reference [rad]")
     p.add_argument("--faults", metavar="SPEC", help="none | paper | FILE.toml | random:seed=N,...")
     p.add_argument("--hysteresis", choices=("on", "off"), help="inject Bouc-Wen hysteresis")
