@@ -31,7 +31,8 @@ PACE_MODES = ("realtime", "paced", "lockstep", "hardware", "auto")
 class RunSection:
     duration_s: float = field(default=10.0, metadata=meta(0.0, 86_400.0, lo_open=True))
     rate_hz: float = field(default=1000.0, metadata=meta(1.0, 10_000.0))
-    pace: str = field(default="realtime", metadata=meta(choices=PACE_MODES))
+    pace: str = field(default="auto", metadata=meta(
+        choices=PACE_MODES, doc="auto: the device clock for a rig, paced for a simulator (rtctl.runner)"))
     theta_d: float = field(default=math.pi / 12, metadata=meta(-math.pi, math.pi,
                            doc="hub angle reference [rad]; the paper's pi/12"))
     record_dir: str = "runs"
