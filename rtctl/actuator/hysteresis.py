@@ -116,33 +116,6 @@ def advance_input_domain(zeta: float, dx: float, beta: float, chi: float, n: flo
         return zeta
     s = 1.0 if dx > 0.0 else -1.0
     adx = dx if dx > 0.0 else -dx
-    if adx < H_MAX:
-        # one sub-step (every tick of a settled loop): _rk4 with shape() inlined,
-        # the same arithmetic
-        e = n - 1.0
-        sb = s * beta
-        hh = 0.5 * dx
-        z = zeta
-        q = abs(z)
-        w = q ** e if n != 1.0 else 1.0
-        f1 = 1.0 - sb * w * z - chi * w * q
-        k1 = f1 / (a + b * f1) if b != 0.0 else f1 * (1.0 / a)
-        z = zeta + hh * k1
-        q = abs(z)
-        w = q ** e if n != 1.0 else 1.0
-        f2 = 1.0 - sb * w * z - chi * w * q
-        k2 = f2 / (a + b * f2) if b != 0.0 else f2 * (1.0 / a)
-        z = zeta + hh * k2
-        q = abs(z)
-        w = q ** e if n != 1.0 else 1.0
-        f3 = 1.0 - sb * w * z - chi * w * q
-        k3 = f3 / (a + b * f3) if b != 0.0 else f3 * (1.0 / a)
-        z = zeta + dx * k3
-        q = abs(z)
-        w = q ** e if n != 1.0 else 1.0
-        f4 = 1.0 - sb * w * z - chi * w * q
-        k4 = f4 / (a + b * f4) if b != 0.0 else f4 * (1.0 / a)
-        return zeta + dx * (k1 + 2.0 * (k2 + k3) + k4) / 6.0
     if adx < MAX_SUBSTEPS * H_MAX:
         m = int(adx / H_MAX) + 1
         return _rk4(zeta, dx / m, m, s, beta, chi, n, a, b)
