@@ -57,17 +57,18 @@ def _check_finite(model: LinkModel, x, t: float, u: float) -> None:
             "check the parameters, the time step and the commanded torque")
 
 
-@kernel("UniTuple(float64, 4)(float64[:, ::1], float64[::1], float64[::1], float64, int64, int64, int64)")
-def zoh_period(Phi_aug, a, tmp, u: float, nx: int, n: int, N: int):
+@kernel("UniTuple(float64, 4)(float64[:, ::1], float64[::1], float64[::1], float64, int64, int64, int64, "
+        "float64)")
+def zoh_period(Phi_aug, a, tmp, u: float, nx: int, n: int, N: int, zpp_scale: float):
     """One period in place on the augmented buffer a = [x; u]: x ← Φ x + Γ u
-    (np.dot, the same BLAS product compiled or not); returns the outputs
-    (θ, θ̇, z(L), q_1) the plant samples."""
+    (np.dot, the same BLAS product compiled or not); returns the outputs the
+    plant samples, (θ, θ̇, z(L), z''(0) = q_1 · zpp_scale) as `LinkModel.outputs`."""
     a[nx] = u
     np.dot(Phi_aug, a, tmp[:nx])
     a[:nx] = tmp[:nx]
     # float(): Python floats on the Python path (numpy scalars would slow every
     # later operation of the tick ~5x); a no-op when compiled
-    return float(a[0]), float(a[n]), float(a[N]), float(a[1])
+    return float(a[0]), float(a[n]), float(a[N]), float(a[1]) * zpp_scale
 
 
 class ZOHPropagator:
@@ -118,8 +119,10 @@ class ZOHPropagator:
         return self.k * self.dt
 
     def advance(self, u: float):
-        """One period with u held; returns (θ, θ̇, z(L), q_1) after it."""
-        out = zoh_period(self.Phi_aug, self._a, self._tmp, u, self._nx, self._n, self._N)
+        """One period with u held; returns (θ, θ̇, z(L), z''(0)) after it, as
+        `LinkModel.outputs` gives them."""
+        out = zoh_period(self.Phi_aug, self._a, self._tmp, u, self._nx, self._n, self._N,
+                         self.model._zpp_scale)
         self.k += 1
         # Φ is dense: a non-finite entry anywhere reaches θ and θ̇ at once.
         if not (math.isfinite(out[0]) and math.isfinite(out[1])):

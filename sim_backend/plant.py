@@ -210,12 +210,9 @@ class SimPlant(Plant):
             u = self._u
             while integ.k < target:
                 out = integ.advance(u)
-        if out is None or not self._zoh:
+        if out is None:                   # the first read, or the explicit integrator
             out = self.model.outputs(integ.x)
-            th, thd, zl, zpp = out
-        else:                             # the ZOH kernel's (θ, θ̇, z(L), q_1)
-            th, thd, zl, q1 = out
-            zpp = q1 * self.model._zpp_scale
+        th, thd, zl, zpp = out
         m = self._m
         m.t = integ.t
         m.seq = integ.k
