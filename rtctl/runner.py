@@ -219,11 +219,10 @@ def run(cfg: RunConfig, *, record_dir=_DEFAULT, telemetry=_DEFAULT, status=None,
     path = build_actuator(cfg)
     est = Estimator(cfg.estimator, info, rc.theta_d)
     safety = SafetySupervisor(cfg.safety, info.torque_limit_nm)
-    paced = pace == "paced"
-    wall_clock = mode != "lockstep" or paced       # host deadlines: tune the host for them
-    pacer = make_pacer("paced" if paced else mode, rc.rate_hz, rc.spin_us)
+    wall_clock = pace != "lockstep"                # host deadlines: tune the host for them
+    pacer = make_pacer(pace, rc.rate_hz, rc.spin_us)
     if stalls is not None:
-        if mode != "lockstep" or paced:
+        if pace != "lockstep":
             raise ConfigError("stall injection (stalls=) needs run.pace = lockstep")
         pacer = _StallPacer(pacer.period_ns, stalls)
         plant = _StallingPlant(plant, pacer)
@@ -267,7 +266,7 @@ def run(cfg: RunConfig, *, record_dir=_DEFAULT, telemetry=_DEFAULT, status=None,
                 if on_start is not None:
                     on_start(run_dir, notes, "realtime" if pace == "software" else pace)
                 tel.event(0, 0.0, "info", f"run started: {cfg.controller.name} on {info.name}, "
-                                          f"{rc.rate_hz:g} Hz {'paced' if paced else mode}")
+                                          f"{rc.rate_hz:g} Hz {pace}")
                 with gc_guard:
                     out = loop.run()
             rows = loop.rows[:out.n]
@@ -283,10 +282,10 @@ def run(cfg: RunConfig, *, record_dir=_DEFAULT, telemetry=_DEFAULT, status=None,
                     tel_stats = tel.close()
                 except Exception as e:  # telemetry must never cost the record
                     tel_stats = {"error": f"{type(e).__name__}: {e}"}
-            if mode == "software" or paced:
+            if pace in ("software", "paced"):
                 notes.append(f"spin {rc.spin_us:g} us + learned sleep overshoot "
                              f"{pacer.oversleep_ns / 1000:.0f} us")
-            if paced:
+            if pace == "paced":
                 notes.append(pacer.describe())
             summary = _summary(cfg, info, mode, pace, path, est, safety, out, rows, notes, gc_guard.runs,
                                tel_stats, started, run_dir, ctrl, _plant_stats(plant))
