@@ -127,13 +127,11 @@ def _rates(S, G, u_a: float, z1: float, v: float, zd: float, dt: float) -> None:
     three scalars PC1, PC2, PK and the H of the last tick."""
     n = int(G[N_RBF])
     oh, o1, o2 = S_ARRAYS, S_ARRAYS + n, S_ARRAYS + 2 * n
-    s1 = 0.0
-    s2 = 0.0
+    ss = 0.0
     if dt > 0.0:
         # p += dt (c_j H_i - k p_ji) with the previous H, c, k (k = 0 off the
         # ball's surface, where this is exactly p + dt c_j H_i)
         c1, c2, k = S[PC1], S[PC2], S[PK]
-        ss = 0.0
         for i in range(n):
             hi = S[oh + i]
             a = S[o1 + i] + dt * (c1 * hi - k * S[o1 + i])
@@ -141,11 +139,14 @@ def _rates(S, G, u_a: float, z1: float, v: float, zd: float, dt: float) -> None:
             S[o1 + i] = a
             S[o2 + i] = b
             ss += a * a + b * b
-        rbf(G, v, zd, S, oh)
-        for i in range(n):       # (24)'s sums p_j^T H with the updated p
-            hi = S[oh + i]
-            s1 += S[o1 + i] * hi
-            s2 += S[o2 + i] * hi
+    rbf(G, v, zd, S, oh)
+    s1 = 0.0
+    s2 = 0.0
+    for i in range(n):           # (24)'s sums p_j^T H with the new H (and the stepped p)
+        hi = S[oh + i]
+        s1 += S[o1 + i] * hi
+        s2 += S[o2 + i] * hi
+    if dt > 0.0:
         pn = math.sqrt(ss)
         pmax = G[P_MAX]
         if pn > pmax:            # back onto the ball (then the sums again)
@@ -161,12 +162,6 @@ def _rates(S, G, u_a: float, z1: float, v: float, zd: float, dt: float) -> None:
                 s2 += b * S[oh + i]
             pn = pmax
         S[P_NORM] = pn
-    else:
-        rbf(G, v, zd, S, oh)
-        for i in range(n):
-            hi = S[oh + i]
-            s1 += S[o1 + i] * hi
-            s2 += S[o2 + i] * hi
     # (22) rho_dot = gamma_rho z1 u_a^2 - gamma_rho kappa (rho - target)
     S[RHO_RATE] = G[G_RHO] * (z1 * u_a * u_a - G[K_RHO] * (S[RHO] - G[RHO_TARGET]))
     # (23) h_dot = gamma_h u_a - gamma_h kappa (h - target)
