@@ -5,7 +5,6 @@ import math
 
 import numpy as np
 import pytest
-import scipy.linalg
 
 from sim_backend.integrators import ExplicitIntegrator, ZOHPropagator
 from sim_backend.model import LinkModel
@@ -95,25 +94,58 @@ def _power_independent(p, x, N, tau):
     return tau * x[N + 1] - p.c * np.dot(trap, qd ** 2)
 
 
+def _abs_quadratic(y, n, M, K):
+    """½|q̇|ᵀ|M||q̇| + ½|q|ᵀ|K||q|: the size of the terms summed in E(y), which
+    bounds its round-off (γ_n of that sum, with cancellation)."""
+    q, qd = np.abs(y[:n]), np.abs(y[n:])
+    return 0.5 * qd @ np.abs(M) @ qd + 0.5 * q @ np.abs(K) @ q
+
+
 def test_energy_balance_with_damping_and_torque():
+    """∇E·ẋ = τθ̇ − c∫q̇² at states along a ZOH run, ẋ = A x + B τ.
+
+    E is a quadratic form, so (E(x + s ẋ) − E(x − s ẋ))/(2s) is ∇E·ẋ exactly in
+    exact arithmetic — no step-size truncation, no matrix exponential. What is
+    left is round-off, bounded from the operands (not from one run): 8·nx·ε ×
+    (the terms of the two energies / 2s, the elastic-kinetic exchange K q·q̇
+    through the computed M⁻¹ inside A, amplified by cond(M), and the terms of
+    the power). The bound is ~1e-9 W against powers of 1e-5–1e-1 W; damping on
+    ż only is off by 1e-6–1e-2 W, so a wrong balance fails by > 1000×.
+    """
     p = PAPER.with_overrides(c=0.4)                # 10× the paper's damping: a visible loss
     m = LinkModel(p)
+    n = m.n
+    eps = np.finfo(float).eps
+    minv_norm = np.linalg.norm(np.linalg.inv(m.M), 2)
+    cond_m = np.linalg.cond(m.M)
     zoh = ZOHPropagator(m, 1e-3)
     zoh.reset(m.initial_state(TIP))
-    delta = 1e-7
-    fwd = scipy.linalg.expm(np.block([[m.A, m.B[:, None]], [np.zeros((1, m.nx + 1))]]) * delta)
-    bwd = scipy.linalg.expm(np.block([[m.A, m.B[:, None]], [np.zeros((1, m.nx + 1))]]) * -delta)
     checked = 0
     for k in range(400):
         tau = 0.05 * math.sin(0.02 * k) + (0.03 if (k // 50) % 2 else -0.03)
         if k % 40 == 7:
-            xa = np.append(zoh.x, tau)
-            dE = (m.energy((fwd @ xa)[:-1]) - m.energy((bwd @ xa)[:-1])) / (2 * delta)
-            pw = _power_independent(p, zoh.x, p.segments, tau)
-            assert m.power(zoh.x, tau) == pytest.approx(pw, rel=1e-12, abs=1e-15)
+            x = zoh.x.copy()
+            q, qd = x[:n], x[n:]
+            xdot = m.A @ x + m.B * tau
+            s = float(np.linalg.norm(x) / np.linalg.norm(xdot))
+            dE = (m.energy(x + s * xdot) - m.energy(x - s * xdot)) / (2 * s)
+            pw = _power_independent(p, x, p.segments, tau)
+            assert m.power(x, tau) == pytest.approx(pw, rel=1e-12, abs=1e-15)
             assert abs(pw) > 1e-6
-            assert abs(dE - pw) <= 1e-5 * abs(pw) + 1e-9
-            loss = tau * zoh.x[m.n] - pw
+            exchange = (cond_m * minv_norm * np.linalg.norm(m.M @ qd)
+                        * np.linalg.norm(m.K @ q + m.C @ qd - m.Bq * tau))
+            evaluation = (_abs_quadratic(x + s * xdot, n, m.M, m.K)
+                          + _abs_quadratic(x - s * xdot, n, m.M, m.K)) / (2 * s)
+            power_terms = abs(tau * qd[0]) + np.abs(qd) @ np.abs(m.C) @ np.abs(qd)
+            bound = 8 * m.nx * eps * (exchange + evaluation + power_terms)
+            assert abs(dE - pw) <= bound
+            # The check can fail: damping on ż only (not on q̇ = yθ̇ + ż).
+            h = p.L / p.segments
+            trap = np.full(p.segments, h)
+            trap[-1] = h / 2
+            wrong = tau * qd[0] - p.c * np.dot(trap, qd[1:] ** 2)
+            assert abs(dE - wrong) > 1000 * bound
+            loss = tau * qd[0] - pw
             assert loss > 0                        # damping removes energy
             checked += 1
         zoh.advance(tau)
