@@ -53,9 +53,28 @@ def _unavailable(name: str, err: Exception) -> int:
     return 2
 
 
+def _unknown_options(parser: argparse.ArgumentParser, args, extras: list[str]) -> None:
+    """One line for options the command does not have, with the closest one it
+    does (`--duraton` -> `--duration`) and the command's own --help."""
+    import difflib
+    command = getattr(args, "command", None)
+    subs = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    target = subs[0].choices.get(command) if subs and command else None
+    target = target or parser
+    known = [o for a in target._actions for o in a.option_strings if o.startswith("--")]
+    first = next((x for x in extras if x.startswith("-")), extras[0])
+    close = difflib.get_close_matches(first.split("=", 1)[0], known, n=1, cutoff=0.6)
+    hint = f"; did you mean {close[0]}?" if close else ""
+    what = f"for `{target.prog}`" if target is not parser else ""
+    target.exit(2, f"rtctl: error: unrecognized argument{'s' if len(extras) > 1 else ''} "
+                   f"{' '.join(extras)} {what}{hint} (see `{target.prog} --help`)\n".replace("  ", " "))
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, extras = parser.parse_known_args(argv)
+    if extras:
+        _unknown_options(parser, args, extras)
     if not getattr(args, "func", None):
         parser.print_help()
         return 2

@@ -137,6 +137,11 @@ class RunConfig:
     source: str = ""                 # where it came from (preset name or path), for the record
 
     def validate(self) -> None:
+        lo, hi, ref = self.safety.theta_min, self.safety.theta_max, self.run.theta_d
+        if not lo < ref < hi:     # the hub would trip theta_limit on its way to the reference
+            raise ConfigError(f"run.theta_d = {ref:g} rad is outside the safety limits "
+                              f"({lo:g}, {hi:g}) rad: choose --theta-d inside them, or widen "
+                              "safety.theta_min/theta_max if the rig allows it")
         nyquist = math.pi * self.run.rate_hz
         for key in ("velocity_cutoff_rad_s", "deflection_cutoff_rad_s"):
             a = getattr(self.estimator, key)

@@ -22,6 +22,7 @@ array when compiled (numba needs typed memory), a plain list when not
 from __future__ import annotations
 
 import os
+import sys
 import warnings
 
 import numpy as np
@@ -51,20 +52,49 @@ def kernel(fn_or_signature):
     """
     opts = dict(cache=True, nogil=True, fastmath=False, error_model="python")
     if callable(fn_or_signature):
-        return _numba.njit(**opts)(fn_or_signature) if ENABLED else fn_or_signature
+        if not ENABLED:
+            return fn_or_signature
+        disp = _numba.njit(**opts)(fn_or_signature)
+        _announce_if_cold(disp)
+        return disp
     sig = fn_or_signature
 
     def decorate(fn):
         if not ENABLED:
             return fn
         try:
-            return _numba.njit(sig, **opts)(fn)
+            disp = _numba.njit(**opts)(fn)      # what njit(sig) does, with a look at the cache first
+            _announce_if_cold(disp)
+            disp.compile(sig)
+            disp.disable_compile()
+            return disp
         except Exception as e:  # noqa: BLE001 - a numba that cannot compile it: run it as Python
             first = (str(e).splitlines() or [""])[0][:120]
             FALLBACKS.append(f"{fn.__name__} runs as Python ({type(e).__name__}: {first})")
             warnings.warn(f"rtctl.jit: {FALLBACKS[-1]}", RuntimeWarning, stacklevel=2)
             return fn
     return decorate
+
+
+COLD_CACHE_NOTE = "rtctl: compiling kernels once, ~10 s (cached on disk for later runs)"
+_announced = False
+
+
+def _announce_if_cold(disp) -> None:
+    """Say so before the first compilation on a machine: a cold cache makes the
+    first command silent for ~10 s otherwise. Looks at numba's cache index (a
+    private API: if it changed, say nothing rather than fail)."""
+    global _announced
+    if _announced:
+        return
+    try:
+        index = disp._cache._cache_file._load_index()      # {} when absent or stale
+        cold = not index              # one signature per kernel: any entry is this machine's
+    except Exception:  # noqa: BLE001
+        return
+    if cold:
+        _announced = True
+        print(COLD_CACHE_NOTE, file=sys.stderr, flush=True)
 
 
 def buffer(values) -> "np.ndarray | list":

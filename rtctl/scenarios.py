@@ -83,7 +83,7 @@ class Scenario:
         if not _NAME_RE.match(self.name):
             raise ConfigError(f"scenario name {self.name!r} is not allowed; use letters, digits, '.', '_' "
                               "and '-' (it names files)")
-        fault_schedule_from(self.faults, where=f"scenario {self.name}: faults")
+        fault_schedule_from(self.faults, where="faults")
 
     # -- what the study and the tables need --------------------------------
     @property
@@ -127,8 +127,11 @@ def _scenario(data: Mapping, where: str) -> Scenario:
         data["bouc_wen"] = bw
     if "name" not in data:
         raise ConfigError(f"missing key {where}.name (letters, digits, . _ -)")
-    return from_mapping(Scenario, data, where=f"{where} {data['name']!r}" if isinstance(data["name"], str)
-                        else where)
+    label = f"{where} {data['name']!r}" if isinstance(data["name"], str) else where
+    try:
+        return from_mapping(Scenario, data)
+    except ConfigError as e:   # name the file and the scenario first, then the key path
+        raise ConfigError(f"{label}: {e}") from None
 
 
 def _fmt(v: Any) -> str:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import time
 
 import numpy as np
@@ -39,8 +40,34 @@ def _number(name: str, text, kind=float, lo=None, lo_open=False):
     return v
 
 
+# The model is dense: M, C, K, D1, D2, M^-1, A and eigh's copies peak at ~13 (N+1)^2
+# float64 (measured with tracemalloc at N = 500 and 1000); 16 leaves room for LAPACK's
+# workspace. Time grows as N^3 too (N = 1000: ~3 s for the modes on one core).
+DENSE_DOUBLES_PER_NODE_SQUARED = 16
+
+
+def _physical_memory_bytes() -> int:
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (AttributeError, ValueError, OSError):   # Windows has no sysconf: assume a small PC
+        return 8 << 30
+
+
+def check_model_size(segments: int, memory_bytes: int | None = None) -> None:
+    """Refuse, in one line, a grid whose dense matrices would not fit in half the RAM."""
+    budget = 0.5 * (memory_bytes or _physical_memory_bytes())
+    need = DENSE_DOUBLES_PER_NODE_SQUARED * 8 * (segments + 1) ** 2
+    if need > budget:
+        most = int(math.sqrt(budget / (DENSE_DOUBLES_PER_NODE_SQUARED * 8))) - 1
+        raise ConfigError(f"--segments {segments} needs ~{need / 1e9:.3g} GB for the dense model matrices, "
+                          f"more than half of this machine's {2 * budget / 1e9:.3g} GB; use at most {most} "
+                          "(the error falls 4x per doubling: 76 segments are within 0.02 %)")
+
+
 def _params(args, **over) -> LinkParams:
     segments = _number("--segments", args.segments, int, 4)
+    if segments is not None:
+        check_model_size(segments)
     return preset(args.preset).with_overrides(segments=segments, **over)
 
 

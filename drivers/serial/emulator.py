@@ -338,8 +338,14 @@ class PtyLink:
         self.url = self.path
         self.link = None
         if link_path:
+            if os.path.islink(link_path) and os.path.exists(link_path):
+                # A pty slave exists only while its master is open: another emulator serves it.
+                target = os.readlink(link_path)
+                self.close()
+                raise PlantError(f"--link {link_path!r} is live (-> {target}, served by another "
+                                 "`rtctl emulate`); stop that one first or choose another --link path")
             try:
-                if os.path.islink(link_path):
+                if os.path.islink(link_path):          # dangling: left by an emulator that died
                     os.unlink(link_path)
                 os.symlink(self.path, link_path)
             except OSError as e:
@@ -380,7 +386,8 @@ class PtyLink:
                 pass
         if self.link:
             try:
-                os.unlink(self.link)
+                if os.readlink(self.link) == self.path:     # never delete another emulator's link
+                    os.unlink(self.link)
             except OSError:
                 pass
             self.link = None

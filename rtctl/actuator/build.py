@@ -132,8 +132,17 @@ def _number(key: str, text: str) -> float:
 def _windows(tables: Any, where: str) -> WindowSchedule:
     if not isinstance(tables, (list, tuple)):
         raise ConfigError(f"{where} must be a list of window tables (start, end, sigma, bias, bias_decay)")
-    return WindowSchedule([from_mapping(FaultWindow, tbl, where=f"{where}[{i}]")
-                           for i, tbl in enumerate(tables)])
+    windows = []
+    for i, tbl in enumerate(tables):
+        key = f"{where}[{i}]"
+        try:
+            windows.append(from_mapping(FaultWindow, tbl, where=key))
+        except ConfigError as e:        # a key error names the path already; a bad window does not
+            raise ConfigError(str(e) if key in str(e) else f"{key}: {e}") from None
+    try:
+        return WindowSchedule(windows)
+    except ConfigError as e:            # order/overlap: say which list it is
+        raise ConfigError(f"{where}: {e}") from None
 
 
 def _windows_file(path: str, where: str) -> WindowSchedule:
