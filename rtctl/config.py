@@ -302,12 +302,19 @@ def config_from_mapping(data: Mapping, source: str = "") -> RunConfig:
     return cfg
 
 
-def preset_for_rig(rig: str) -> str | None:
-    """The shipped preset whose `[run] rigs` lists `rig`, if any."""
-    for name in preset_names():
-        data, _ = _load_mapping(name)
-        if rig in data.get("run", {}).get("rigs", ()):
-            return name
+def preset_for_rig(rig: str | None, plant: str | None = None) -> str | None:
+    """The shipped preset whose `[run] rigs` lists the rig, if any.
+
+    Entries are Quanser profile names (`fake-qube3`), `PLANT:RIG` for another
+    plant's rig (`serial:rotflex`), or a bare plant name (`serial`: that plant
+    with its default rig)."""
+    wanted = ([f"{plant}:{rig}"] if plant and rig else []) + ([rig] if rig else []) \
+        + ([plant] if plant and not rig else [])
+    for key in wanted:
+        for name in preset_names():
+            data, _ = _load_mapping(name)
+            if key in data.get("run", {}).get("rigs", ()):
+                return name
     return None
 
 

@@ -61,6 +61,9 @@ class SerialConfig:
                                       doc="cutoff A of the A s/(s+A) speed estimate used for back-EMF"))
     counts_per_rev: int = field(default=0, metadata=meta(0, 2 ** 31 - 1, doc="0 = what the device reports"))
     encoder_sign: int = field(default=1, metadata=meta(choices=(1, -1)))
+    zero_encoder_at_open: bool = field(default=True, metadata=meta(
+        doc="theta = 0 where the hub is at open (as the Quanser driver's set_encoder_counts); "
+            "false = the device's own count"))
     strain: StrainCalibration = field(default_factory=lambda: EMULATOR_STRAIN)
     watchdog_ms: int = field(default=100, metadata=meta(5, 5000, doc="device watchdog to request"))
     open_timeout_s: float = field(default=2.0, metadata=meta(0.05, 60.0))
@@ -125,6 +128,7 @@ class SerialPlant(Plant):
         self._sent_this_tick = False
         self._last_seq: int | None = None
         self._t0_us: int | None = None
+        self._enc0: int | None = None        # encoder count taken as theta = 0
         self._t_us_prev = 0
         self._t_wraps = 0
         self._theta_prev = 0.0
@@ -446,7 +450,9 @@ class SerialPlant(Plant):
         if self._t0_us is None:
             self._t0_us = t_abs_us
         t = (t_abs_us - self._t0_us) * 1e-6
-        theta = s.encoder * self._rad_per_count
+        if self._enc0 is None:                         # the first sample after open
+            self._enc0 = s.encoder if self.cfg.zero_encoder_at_open else 0
+        theta = ((s.encoder - self._enc0 + 2 ** 31) % 2 ** 32 - 2 ** 31) * self._rad_per_count
         # speed for back-EMF compensation: Tustin of A s/(s+A) on device time
         dt = t - self._t_prev
         if self.samples > 1 and dt > 0.0:

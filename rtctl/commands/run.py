@@ -127,7 +127,24 @@ def _fmt(v, unit="", scale=1.0, digits=4) -> str:
     return f"{v * scale:.{digits}g}{unit}"
 
 
-def summary_table(s: dict) -> str:
+def saturation_line(s: dict, plant_clipped: int = 0) -> str:
+    """Ticks whose command was clipped (safety torque limit, or the plant's
+    volt limit), with their fraction: gains too stiff for the rig show here
+    first. Empty when nothing was clipped."""
+    safety = s.get("safety") or {}
+    limited, n = int(safety.get("saturated_ticks", 0)), max(int(s.get("ticks", 0)), 1)
+    if not limited and not plant_clipped:
+        return ""
+    parts = []
+    if limited:
+        parts.append(f"{limited} of {s['ticks']} ticks ({100.0 * limited / n:.1f} %) at the "
+                     f"{safety.get('torque_limit_nm', float('nan')):g} N m safety torque limit")
+    if plant_clipped:
+        parts.append(f"{plant_clipped} ({100.0 * plant_clipped / n:.1f} %) clipped by the plant")
+    return "  saturated      " + ";  ".join(parts)
+
+
+def summary_table(s: dict, plant_clipped: int = 0) -> str:
     from ..timing import format_timing
     m = s.get("metrics") or {}
     lines = [
@@ -142,6 +159,9 @@ def summary_table(s: dict) -> str:
         f"{s['final_command_nm']:g} N m",
         format_timing(s["timing"]),
     ]
+    sat = saturation_line(s, plant_clipped)
+    if sat:
+        lines.insert(6, sat)
     if s.get("run_dir"):
         lines.append(f"  record         {s['run_dir']}/ticks.parquet, summary.json")
     return "\n".join(lines)
@@ -164,10 +184,11 @@ def main(a) -> int:
 
     config = a.config
     preset_note = ""
-    if config is None and a.rig:
-        config = preset_for_rig(a.rig)      # e.g. a QUBE needs gains sized for its 0.056 N m motor
+    if config is None and (a.rig or a.plant):
+        config = preset_for_rig(a.rig, a.plant)   # e.g. a QUBE needs gains sized for its 0.056 N m motor
         if config:
-            preset_note = f"; preset {config!r} for rig {a.rig!r} (--config to choose another)"
+            what = f"rig {a.rig!r}" if a.rig else f"plant {a.plant!r}"
+            preset_note = f"; preset {config!r} for {what} (--config to choose another)"
     cfg = load_run_config(config, overrides_from_args(a))
     show_status = not a.quiet and (a.status or sys.stderr.isatty()) and cfg.run.status_hz > 0
     status = StatusLine() if show_status else None
@@ -198,7 +219,8 @@ def main(a) -> int:
         status.end()
     s = result.summary
     if not a.quiet:
-        print(summary_table(s))
+        clipped = int((result.col("saturated") > 0.0).sum()) if len(result.ticks) else 0
+        print(summary_table(s, clipped))
     code = exit_code_for(s["stop_reason"])
     if code:
         where = f"; record in {s['run_dir']}" if s.get("run_dir") else ""

@@ -1,0 +1,67 @@
+"""`rtctl run --plant serial` starts from a preset sized for the rig (issue 13):
+before, the serial rig ran the paper simulation's gains (46 % of ticks at the
+torque limit on the emulator's SRV02 + ROTFLEX). The closed loop runs against
+the emulator's own device and physics in simulated device time
+(drivers/serial/loopback.py: device-timed SAMPLEs, the command applied at the
+next device tick, strain noise as `rtctl emulate`), so it is deterministic."""
+
+import pytest
+
+import rtctl.registry as registry
+from rtctl.commands.run import summary_table
+from rtctl.config import load_run_config, preset_for_rig
+from rtctl.runner import run
+
+
+def test_the_serial_plant_and_its_rigs_map_to_presets():
+    assert preset_for_rig(None, "serial") == "serial-rotflex"
+    assert preset_for_rig("rotflex", "serial") == "serial-rotflex"
+    assert preset_for_rig("qube-servo3", "serial") == "qube-servo3"     # the QUBE motor's gains
+    assert preset_for_rig("fake-srv02", "quanser") == "rotflex"         # Quanser profiles as before
+    assert preset_for_rig(None, "sim") is None                          # -> the default paper-sim
+
+
+def test_the_serial_preset_is_rotflex_with_the_serial_plant():
+    s, r = load_run_config("serial-rotflex"), load_run_config("rotflex")
+    assert s.plant.name == "serial" and s.plant.options["rig"] == "rotflex"
+    # a retune of rotflex carries over: gains, estimator and limits are its own
+    assert s.controller == r.controller and s.estimator == r.estimator and s.safety == r.safety
+
+
+def _loopback_factory(tip0_m: float):
+    from drivers.serial import plant as SP
+    from drivers.serial.loopback import DevicePort, make_device
+
+    def factory(config):
+        device = make_device(rate_hz=1000.0, strain_noise_v=0.002, tip0_m=tip0_m)   # `rtctl emulate`'s
+        return SP.SerialPlant(SP.load_config({**config, "port": "loopback://"}),
+                              port_factory=lambda *a, **k: DevicePort(device))
+    return factory
+
+
+def _run_on_the_emulated_rig(monkeypatch, preset, tip0_m=0.0, seconds=6.0):
+    monkeypatch.setitem(registry._PLANTS, "serial", _loopback_factory(tip0_m))
+    cfg = load_run_config(preset, {"plant.name": "serial", "plant.port": "loopback://", "run.rate_hz": 500.0,
+                                   "run.pace": "hardware", "run.duration_s": seconds,
+                                   "telemetry.enabled": False})
+    return run(cfg, record_dir=None, telemetry=None)
+
+
+@pytest.mark.parametrize("tip0_m", [0.0, 0.088])
+def test_the_serial_preset_meets_its_documented_numbers_on_the_emulated_rig(monkeypatch, tip0_m):
+    r = _run_on_the_emulated_rig(monkeypatch, preset_for_rig(None, "serial"), tip0_m)
+    m, safety = r.summary["metrics"], r.summary["safety"]
+    assert r.ok
+    # docs/serial.md "The emulated rig in closed loop": overshoot 1.4-2.0 %, settling 1.03-1.05 s
+    # at 500 Hz (0/20/88 mm); the bounds below are those documented in the preset
+    assert m["overshoot_pct"] <= 3.0 and m["settling_time_s"] <= 1.3
+    assert safety["saturated_ticks"] == 0 and (r.col("saturated") > 0).sum() == 0
+
+
+def test_the_console_summary_says_when_ticks_saturated(monkeypatch):
+    r = _run_on_the_emulated_rig(monkeypatch, "paper-sim", seconds=3.0)     # the old default: too stiff
+    n = r.summary["safety"]["saturated_ticks"]
+    assert n > 0.2 * r.summary["ticks"]
+    text = summary_table(r.summary)
+    assert f"saturated      {n} of {r.summary['ticks']} ticks ({100 * n / r.summary['ticks']:.1f} %)" in text
+    assert "saturated" not in summary_table({**r.summary, "safety": {**r.summary["safety"], "saturated_ticks": 0}})
