@@ -1,10 +1,13 @@
 """`rtctl check-gains [CONFIG] [--controller NAME]`: Lemma 4 and (58)–(62) offline.
 
-CONFIG is a run config (TOML): its [controller] (name, params) picks the gain
-set, its [plant] gives EI, rho, T, c, L, I (flat keys or a [plant.link]
-table; missing ones take the paper's values), [actuator] the true mu
-(bouc_wen) and the smallest sigma of the fault schedule. Without CONFIG the
-paper's plant and faults are used. Exit 0 only if every condition holds.
+CONFIG is a run config (TOML file) or a preset (rotflex, qube-servo3, ...):
+its [controller] (name, params) picks the gain set; the plant parameters EI,
+rho, T, c, L, I come from [plant] (flat keys or a [plant.link] table), else
+from the configured plant's link model (the simulator's preset), else from
+the controller's nominal model (EI_nom, ... of a rig preset), else the
+paper's; the report says which. [actuator] gives the true mu (bouc_wen) and
+the smallest sigma of the fault schedule. Without CONFIG the paper's plant
+and faults are used. Exit 0 only if every condition holds.
 """
 
 from __future__ import annotations
@@ -22,7 +25,8 @@ PLANT_KEYS = ("EI", "rho", "T", "c", "L", "I")
 def register(subparsers) -> None:
     p = subparsers.add_parser("check-gains", help="check a HIFTC gain set against Lemma 4 and (58)-(62)",
                               description=__doc__.splitlines()[0])
-    p.add_argument("config", nargs="?", help="run config TOML (controller, plant, actuator sections)")
+    p.add_argument("config", nargs="?", metavar="CONFIG|PRESET",
+                   help="run config TOML or preset (controller, plant, actuator sections)")
     p.add_argument("--controller", help="controller name (default: the config's, else hiftc-paper)")
     p.set_defaults(func=run)
 
@@ -43,16 +47,45 @@ def _load(path: str) -> dict:
         raise ConfigError(f"cannot read config {path!r}: {e}") from None
 
 
-def _plant_params(plant: Mapping[str, Any]):
+NOMINAL_KEYS = {"EI": "EI_nom", "rho": "rho_nom", "T": "T_nom", "L": "L_nom", "I": "I_nom"}
+
+
+def _plant_object_params(plant: Mapping[str, Any]) -> dict:
+    """EI, rho, T, c, L, I of the configured plant, if it carries a link model
+    (the simulator's `params`, whatever preset it names); {} for a rig."""
+    from ..errors import PlantError
+    from ..registry import create_plant
+    cfg = dict(plant)
+    name = cfg.pop("name", "sim")
+    try:
+        obj = create_plant(name, cfg)          # a bad [plant] is a ConfigError line, as for `rtctl run`
+    except (PlantError, ImportError, OSError):  # a rig whose driver cannot load here: no link model
+        return {}
+    link = getattr(obj, "params", None)
+    return {k: float(getattr(link, k)) for k in PLANT_KEYS if isinstance(getattr(link, k, None), (int, float))}
+
+
+def _plant_params(plant: Mapping[str, Any], controller_params: Mapping[str, Any] | None = None):
+    """The plant the conditions are checked on, key by key: [plant] (flat or
+    [plant.link]) > the configured plant's own link model (simulator presets:
+    paper, rotflex, ...) > the controller's nominal model (EI_nom, ... of a rig
+    preset: the link the gains were designed for) > the paper's values.
+    Returns (PlantParams, {key: where it came from})."""
     from ..controllers.lyapunov import PlantParams
     src = dict(plant.get("link", {})) if isinstance(plant.get("link"), Mapping) else {}
     src.update({k: plant[k] for k in PLANT_KEYS if k in plant})
-    missing = [k for k in PLANT_KEYS if k not in src]
-    named = plant.get("preset", plant.get("link"))
-    if missing and isinstance(named, str) and named != "paper":
-        raise ConfigError(f"plant preset {named!r}: check-gains knows only the paper's parameters; "
-                          f"give {', '.join(missing)} in [plant] (or [plant.link])")
-    return from_mapping(PlantParams, {k: src[k] for k in PLANT_KEYS if k in src}, where="plant"), missing
+    origin = {k: "[plant]" for k in src}
+    for k, v in _plant_object_params(plant).items():
+        if k not in src:
+            src[k], origin[k] = v, f"plant {plant.get('name', 'sim')!r}" + (
+                f" preset {plant['preset']!r}" if isinstance(plant.get("preset"), str) else "")
+    nominal = controller_params or {}
+    for k, nk in NOMINAL_KEYS.items():
+        if k not in src and isinstance(nominal.get(nk), (int, float)):
+            src[k], origin[k] = float(nominal[nk]), f"controller {nk}"
+    for k in PLANT_KEYS:
+        origin.setdefault(k, "the paper's value")
+    return from_mapping(PlantParams, {k: src[k] for k in PLANT_KEYS if k in src}, where="plant"), origin
 
 
 def _sigma_min(faults: Any) -> float:
@@ -99,7 +132,7 @@ def run(args) -> int:
     if not isinstance(gains, HIFTCGains):
         raise ConfigError(f"check-gains applies to HIFTC gain sets; controller {name!r} has none "
                           "(its conditions (58)-(62) are HIFTC's)")
-    plant, missing = _plant_params(cfg.get("plant", {}) or {}) if cfg else (PlantParams(), [])
+    plant, origin = _plant_params(cfg.get("plant", {}) or {}, params) if cfg else (PlantParams(), {})
     act = cfg.get("actuator", {}) or {}
     bw = act.get("bouc_wen", {}) or {}
     mu_true = (float(bw.get("mu1", 0.3)), float(bw.get("mu2", 0.3)))
@@ -107,8 +140,11 @@ def run(args) -> int:
     rep = check_gains(gains, plant, mu_true=mu_true, sigma_min=sigma_min)
     title = (f"check-gains: controller {name}, plant EI={plant.EI:g} rho={plant.rho:g} T={plant.T:g} "
              f"c={plant.c:g} L={plant.L:g} I={plant.I:g}")
-    if missing and cfg:
-        title += f"\nnote: {', '.join(missing)} not in [plant]: the paper's values are used"
+    by_origin: dict[str, list[str]] = {}
+    for k, where in origin.items():
+        by_origin.setdefault(where, []).append(k)
+    if by_origin:
+        title += "\nplant parameters from: " + "; ".join(f"{', '.join(ks)}: {w}" for w, ks in by_origin.items())
     for line in format_report(rep, title):
         print(line)
     _print_effective(gains, float((cfg.get("run", {}) or {}).get("theta_d", math.pi / 12)), sigma_min)

@@ -63,7 +63,7 @@ def test_cli_non_hiftc_is_one_line_error(capsys):
 
 def test_cli_unknown_plant_preset_is_one_line(tmp_path, capsys):
     f = tmp_path / "run.toml"
-    f.write_text('[controller]\nname = "hiftc-paper"\n[plant]\nname = "sim"\npreset = "rotflex"\n')
+    f.write_text('[controller]\nname = "hiftc-paper"\n[plant]\nname = "sim"\npreset = "nosuch"\n')
     assert main(["check-gains", str(f)]) == 2
     err = capsys.readouterr().err
-    assert "give EI, rho, T, c, L, I" in err and err.count("\n") == 1
+    assert err.startswith("rtctl: error:") and "nosuch" in err and err.count("\n") == 1
