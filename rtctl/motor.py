@@ -8,7 +8,8 @@ the output shaft (hub), with speed ω = θ̇:
     V   = R_m τ / (η_g K_g η_m k_t) + K_g k_m ω         (torque → volts with
                                                          back-EMF compensation)
 
-Constants per motor are the Quanser data sheet values listed in DESIGN.md.
+Constants per motor are Quanser's data-sheet values (SRV02 and QUBE-Servo 2/3
+user manuals), tabulated with their sources in docs/sources.md "Motors".
 """
 
 from __future__ import annotations
@@ -61,7 +62,7 @@ class MotorParams:
         return self.torque_for_volts(self.volt_limit, 0.0)
 
 
-# Data-sheet presets (DESIGN.md, hardware facts).
+# Data-sheet presets (docs/sources.md "Motors and amplifiers").
 MOTORS = {
     "srv02": MotorParams(),  # SRV02 high gear, VoltPAQ gain 1, ±10 V
     "qube-servo2": MotorParams(R_m=8.4, k_t=0.042, k_m=0.042, K_g=1.0, eta_g=1.0, eta_m=1.0,

@@ -74,7 +74,7 @@ def _params(args, **over) -> LinkParams:
 # -- rtctl model modes ---------------------------------------------------------------
 def _freq_equation_free(r: float, count: int) -> list[float]:
     """Roots λ = βL of r λ³ (1 + cos λ cosh λ) + sin λ cosh λ − cos λ sinh λ = 0
-    (hub free, T = 0; DESIGN.md), scaled by cosh to keep it O(1)."""
+    (hub free, T = 0; docs/sources.md "The paper"), scaled by cosh to keep it O(1)."""
     from scipy.optimize import brentq
 
     def g(lam):

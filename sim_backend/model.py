@@ -127,7 +127,7 @@ class LinkModel:
         It satisfies z(0) = z'(0) = z''(L) = 0 (3); as any tip-loaded shape it
         carries a tip shear, i.e. it does not satisfy (2) — it is an initial
         condition, not an equilibrium.  The paper's "z(y,0) = 0.5 s² m" is
-        garbled (DESIGN.md); this is our documented replacement.
+        garbled (docs/sources.md, "The paper"); this is our documented replacement.
         """
         x = np.zeros(self.nx)
         xi = self.y[1:] / self.params.L

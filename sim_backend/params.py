@@ -6,8 +6,8 @@ Two presets:
   T = 0.1 N, L = 0.419 m, rho = 0.1 kg/m, c = 0.04 N s/m², I = 0.0038 kg m².
   The paper's Δy = 0.0221 m does not divide L (L/Δy ≈ 18.96), so the integer
   choice of 19 segments is the default resolution.
-* ``ROTFLEX`` — the Quanser rotary flexible link on an SRV02 (DESIGN.md,
-  hardware facts): L = 0.419 m and m = 0.065 kg give rho = m/L; EI is chosen so
+* ``ROTFLEX`` — the Quanser rotary flexible link on an SRV02 (docs/sources.md
+  "The flexible link", from Quanser's Rotary Flexible Link manual): L = 0.419 m and m = 0.065 kg give rho = m/L; EI is chosen so
   the first cantilever (hub-locked) mode is 3.3 Hz, the middle of the
   documented 3–3.5 Hz; no axial tension (T = 0); c gives ≈1 % modal damping of
   that first mode (zeta_n = c/(2 rho omega_n)), a typical value for a thin
@@ -31,7 +31,8 @@ from dataclasses import dataclass
 from rtctl.errors import ConfigError
 from rtctl.schema import check_range
 
-# Cantilever (clamped-free) eigenvalues beta_n L, n = 1..5 (DESIGN.md).
+# Cantilever (clamped-free) eigenvalues beta_n L, n = 1..5 (Euler-Bernoulli beam
+# theory; docs/sources.md "The paper", closed forms).
 CANTILEVER_BETA_L = (1.875104068711961, 4.694091132974175, 7.854757438237613,
                      10.995540734875467, 14.137168391046471)
 

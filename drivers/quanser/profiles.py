@@ -44,7 +44,7 @@ class CardConfig:
     tcp_port: int = field(default=0, metadata=meta(0, 65535, doc="0 = identifier has no {port}"))
     # "sdk": Quanser's quanser.hardware; "fake": drivers.quanser.fake_hil (test double)
     provider: Literal["sdk", "fake"] = "sdk"
-    # Operating systems whose Quanser SDK supports this card (DESIGN.md hardware facts).
+    # Operating systems whose Quanser SDK supports this card (HIL SDK docs; docs/sources.md).
     platforms: tuple[str, ...] = ("linux", "windows")
 
     def resolved_identifier(self) -> str:
@@ -72,7 +72,7 @@ class HubConfig:
     zero_encoder_at_open: bool = True   # rest position at open is theta = 0
     pot_channel: int = field(default=NONE, metadata=meta(-1, 63))       # analog input
     # SRV02 potentiometer: 35.2 deg/V = 0.6144 rad/V; the sign is the wiring's
-    # (DESIGN.md lists -0.614); `rtctl calibrate` checks it against the encoder.
+    # (-0.614 in the usual wiring, docs/sources.md); `rtctl calibrate` checks it against the encoder.
     pot_rad_per_volt: float = -0.6144
     pot_offset_v: float = 0.0            # pot volts at theta = 0 (calibration)
     # Both sensors present: |encoder - pot| beyond this stops the run.

@@ -1,4 +1,4 @@
-"""rtctl.motor against hand-computed SRV02 values (DESIGN.md constants)."""
+"""rtctl.motor against hand-computed SRV02 values (SRV02 User Manual constants, docs/sources.md)."""
 
 import pytest
 
