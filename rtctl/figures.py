@@ -1,9 +1,9 @@
 """PNG figures of one scenario like the paper's Figs. 2–5 (matplotlib, Agg).
 
     fig2  deflection surface z(y, t) (from the runner's recorded beam profiles),
-          one panel per HIFTC variant
-    fig3  hub angle θ(t) of every controller against θ_d
-    fig4  tip deflection z(L, t) of every controller
+          one panel per HIFTC variant, all on one z and colour scale
+    fig3  hub angle θ(t) of every controller against θ_d, and a zoom on the 2 % band
+    fig4  tip deflection z(L, t) of every controller, and a zoom on ±3 mm
     fig5  u_fd (the law's output) against u_f (after the hysteresis) for HIFTC,
           fault windows shaded
 
@@ -63,21 +63,27 @@ def write_figures(s: Scenario, outcomes: dict, out_dir: Path) -> list[Path]:
     surf = [(c, o) for c, o in runs.items() if o.profiles is not None and c.startswith("hiftc")]
     surf.sort(key=lambda co: 0 if co[0] == "hiftc-tuned" else 1)
     if surf:
-        fig = plt.figure(figsize=(6.0 * len(surf), 4.6))
-        for i, (c, o) in enumerate(surf):
+        fig = plt.figure(figsize=(6.0 * len(surf), 4.8))
+        shown = []
+        for c, o in surf:
             t, y, Z = o.profiles
             keep = t <= SURFACE_SECONDS + 1e-9      # the decay is over in the first seconds
-            t, Z = t[keep], Z[keep]
-            ax = fig.add_subplot(1, len(surf), i + 1, projection="3d")
+            shown.append((c, t[keep], y, Z[keep] * 1e3))
+        # one z axis and one colour scale for every panel: side by side they compare
+        zmax = max(float(np.nanmax(np.abs(Z))) for *_, Z in shown) or 1.0
+        for i, (c, t, y, Zmm) in enumerate(shown):
+            ax = fig.add_subplot(1, len(shown), i + 1, projection="3d")
             Y, T = np.meshgrid(y, t)
-            ax.plot_surface(T, Y, Z * 1e3, cmap="viridis", linewidth=0, antialiased=False,
-                            rcount=min(len(t), 400), ccount=len(y))
+            ax.plot_surface(T, Y, Zmm, cmap="viridis", vmin=-zmax, vmax=zmax, linewidth=0,
+                            antialiased=False, rcount=min(len(t), 400), ccount=len(y))
+            ax.set_zlim(-zmax, zmax)
             ax.set_xlabel("t [s]")
             ax.set_ylabel("y [m]")
-            ax.set_zlabel("z(y,t) [mm]")
+            ax.set_zlabel("z(y,t) [mm]", labelpad=8)
             ax.view_init(elev=28, azim=-70)
             ax.set_title(f"{c}")
-        fig.suptitle(f"Fig. 2 - deflection z(y,t). {title}", fontsize=9)
+        fig.suptitle(f"Fig. 2 - deflection z(y,t), same z scale in both panels\n{title}", fontsize=9)
+        fig.subplots_adjust(left=0.02, right=0.93, top=0.86, bottom=0.04, wspace=0.12)
         p = out_dir / f"{s.name}-fig2-surface.png"
         fig.savefig(p, dpi=90)
         plt.close(fig)
@@ -86,41 +92,53 @@ def write_figures(s: Scenario, outcomes: dict, out_dir: Path) -> list[Path]:
     first = next(iter(runs.values())).traces if runs else None
 
     def line_figure(key, scale, ylabel, tag, what, decorate, zoom=None):
-        fig, axes = plt.subplots(2 if zoom else 1, 1, figsize=(8, 6.4 if zoom else 4.2), squeeze=False)
+        """One panel, plus a zoom panel `zoom = (lo, hi, title)` when given; the
+        title above both, the legend outside the traces (right of the panels)."""
+        fig, axes = plt.subplots(2 if zoom else 1, 1, figsize=(9, 6.6 if zoom else 4.4), squeeze=False,
+                                 layout="constrained")
         for j, ax in enumerate(axes[:, 0]):
             for c, o in runs.items():
                 ax.plot(o.traces["t"], o.traces[key] * scale, label=c, color=COLORS.get(c),
                         lw=1.6 if c == "hiftc-tuned" else 1.0)
-            decorate(ax)
+            decorate(ax, j)
             if first is not None:
                 _shade_faults(ax, first)
             ax.set_ylabel(ylabel)
             ax.grid(alpha=0.3)
             if j == 1:
-                ax.set_ylim(-zoom, zoom)
-                ax.set_title(f"zoom: +-{zoom:g}", fontsize=8)
+                ax.set_ylim(zoom[0], zoom[1])
+                ax.set_title(zoom[2], fontsize=8)
         ax.set_xlabel("t [s] (grey: fault windows)")
-        axes[0, 0].set_title(f"{what}. {title}", fontsize=8)
-        axes[0, 0].legend(fontsize=8)
+        fig.suptitle(f"{what}\n{title}", fontsize=9)
+        handles, labels = axes[0, 0].get_legend_handles_labels()
+        fig.legend(handles, labels, loc="outside right upper", fontsize=8)
         p = out_dir / f"{s.name}-{tag}.png"
-        fig.tight_layout()
         fig.savefig(p, dpi=100)
         plt.close(fig)
         paths.append(p)
 
-    def theta_marks(ax):
-        ax.axhline(s.theta_d, color="k", ls="--", lw=0.8, label="theta_d")
-        band = 0.02 * abs(s.theta_d)
-        ax.axhspan(s.theta_d - band, s.theta_d + band, color="k", alpha=0.08, lw=0)
+    band = 0.02 * abs(s.theta_d)              # the settling band of the metrics (2 %)
 
-    def tip_marks(ax):
+    def theta_marks(ax, panel):
+        ax.axhline(s.theta_d, color="k", ls="--", lw=0.8, label="theta_d" if panel == 0 else None)
+        ax.axhspan(s.theta_d - band, s.theta_d + band, color="tab:purple", alpha=0.18, lw=0,
+                   label="2 % band" if panel == 0 else None)
+        for edge in (s.theta_d - band, s.theta_d + band):
+            ax.axhline(edge, color="tab:purple", ls=":", lw=0.8)
+
+    def tip_marks(ax, panel):
         for lvl in (-1.0, 1.0):
             ax.axhline(lvl, color="k", ls=":", lw=0.7)
         ax.axvline(1.5, color="k", ls="--", lw=0.7)
 
-    line_figure("theta", 1.0, "theta [rad]", "fig3-theta", "Fig. 3 - hub angle (band: 2 %)", theta_marks)
+    zoom_rad = 5 * band if band > 0 else 0.05
+    line_figure("theta", 1.0, "theta [rad]", "fig3-theta", "Fig. 3 - hub angle theta(t) against theta_d",
+                theta_marks, zoom=(s.theta_d - zoom_rad, s.theta_d + zoom_rad,
+                                   f"zoom: theta_d +-{zoom_rad * 1e3:.3g} mrad; shaded: the 2 % settling band "
+                                   f"(+-{band * 1e3:.3g} mrad)"))
     line_figure("z_tip", 1e3, "z(L,t) [mm]", "fig4-tip",
-                "Fig. 4 - tip deflection (dotted: +-1 mm, dashed: 1.5 s)", tip_marks, zoom=3.0)
+                "Fig. 4 - tip deflection z(L,t) (dotted: +-1 mm, dashed: t = 1.5 s)", tip_marks,
+                zoom=(-3.0, 3.0, "zoom: z(L) within +-3 mm"))
 
     # Fig. 5: u_fd vs u_f for the HIFTC variants
     hif = [(c, o) for c, o in runs.items() if c.startswith("hiftc")]
@@ -134,7 +152,7 @@ def write_figures(s: Scenario, outcomes: dict, out_dir: Path) -> list[Path]:
             if np.any(np.isfinite(uf)):
                 ax.plot(tr["t"], uf, label="u_f (after hysteresis)", lw=1.0, ls="--")
             ax.plot(tr["t"], tr["tau_cmd"], label="tau (after faults)", lw=0.8, alpha=0.7)
-            ax.set_ylabel("[N m]")
+            ax.set_ylabel("hub torque [N m]")
             ax.set_title(f"{c}", fontsize=9)
             ax.grid(alpha=0.3)
             ax.legend(fontsize=7, loc="upper right")
@@ -142,7 +160,7 @@ def write_figures(s: Scenario, outcomes: dict, out_dir: Path) -> list[Path]:
             if math.isfinite(lim) and lim > 0:
                 ax.set_ylim(-1.1 * lim, 1.1 * lim)
         axes[-1, 0].set_xlabel("t [s] (grey: fault windows)")
-        fig.suptitle(f"Fig. 5 - control inputs. {title}", fontsize=8)
+        fig.suptitle(f"Fig. 5 - control inputs of the HIFTC variants\n{title}", fontsize=9)
         fig.tight_layout()
         p = out_dir / f"{s.name}-fig5-inputs.png"
         fig.savefig(p, dpi=100)

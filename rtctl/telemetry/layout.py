@@ -41,7 +41,9 @@ SERIES: tuple[Series, ...] = (
     Series("true_z_tip", "/beam/true_tip", "z(L) (sim truth)", OLIVE),
     Series("zpp0", "/beam/zpp0", "z''(0)", PURPLE),
     Series("strain_v", "/sensors/strain_v", "strain gauge [V]", BROWN),
-    Series("u_a", "/control/u_a", "u_a", PINK),
+    # u_a = alpha theta_dot + beta2 theta_e is the error signal that (20) multiplies, not a torque:
+    # it gets its own view, away from the [N m] control chain
+    Series("u_a", "/law/u_a", "u_a = α θ̇ + β2 θ_e", PINK),
     Series("u_fd", "/control/u_fd", "u_fd (desired)", BLUE),
     Series("v_cmd", "/control/v_cmd", "v (controller output)", PURPLE),
     Series("u_f", "/control/u_f", "u_f (after hysteresis)", ORANGE),
@@ -102,6 +104,7 @@ def blueprint():
             ),
             rrb.Vertical(
                 plot("Control chain u_fd → v → u_f → τ [N m]", "/control/**"),
+                plot("HIFTC error signal u_a = α θ̇ + β2 (θ − θ_d)", "/law/u_a"),
                 plot("Motor volts [V]", "/motor/volts"),
                 plot("Adaptive estimates", "/adapt/**"),
                 plot("Fault σ(t), bias, active", "/fault/**"),
