@@ -20,6 +20,31 @@ def inputs(k):
     return 0.03 * np.sin(0.01 * k + np.arange(M)) + 0.01 * ((k // 37) % 2)
 
 
+def matvec_roundoff_bound(P, V_steps):
+    """Componentwise bound on |x_batch − x_single| after len(V_steps) steps of
+    x⁺ = P v, v = [x; u], computed by two different summation orders (GEMM
+    blocks vs GEMV, whatever the BLAS does): each product is within
+    γ_m |P||v| of exact (m = len(v), γ_m = mε/(1 − mε); FMA only helps), so
+    the difference obeys e⁺ = Φ e + δ, |δ| ≤ 2 γ_m |P||v|, and after K steps
+    |e_K| ≤ Σ_k |Φ^(K−1−k)| |δ_k| (first order: the γ² terms are ~1e-26).
+    Derived from the method, not from one run; a wrong input or propagator is
+    off by ~1e-3 of the state, far above it."""
+    eps = np.finfo(float).eps
+    m = P.shape[1]
+    gamma = m * eps / (1 - m * eps)
+    Phi, absP = P[:, :-1], np.abs(P)
+    bound, power = np.zeros((P.shape[0],) + V_steps[0].shape[1:]), np.eye(P.shape[0])
+    for V in reversed(V_steps):                   # Φ^0 for the last step, Φ^1 before it, ...
+        bound += np.abs(power) @ (2 * gamma * absP @ np.abs(V))
+        power = Phi @ power
+    return bound
+
+
+def assert_within_roundoff(got, want, bound):
+    err = np.abs(got - want)
+    assert np.all(err <= 1.01 * bound), f"max |diff| / bound = {np.max(err / np.maximum(bound, 1e-300)):.3g}"
+
+
 def run_both(models, steps, thetas=0.0):
     """The batch and one ZOHPropagator per scenario, same inputs; returns
     (batch, stacked single-run states)."""
@@ -31,13 +56,16 @@ def run_both(models, steps, thetas=0.0):
         z = ZOHPropagator(m, 1e-3)
         z.reset(m.initial_state(TIPS[j], thetas))
         singles.append(z)
+    V = [[] for _ in per]
     for k in range(steps):
         u = inputs(k)
         sim.advance(u)
         for j, z in enumerate(singles):
+            V[j].append(np.append(z.x, u[j])[:, None])
             z.advance(u[j])
     X = np.stack([z.x for z in singles], axis=1)
-    np.testing.assert_allclose(sim.X, X, rtol=1e-9, atol=1e-12)   # GEMM vs GEMV rounding
+    bound = np.hstack([matvec_roundoff_bound(m.zoh_matrix(1e-3), V[j]) for j, m in enumerate(per)])
+    assert_within_roundoff(sim.X, X, bound)                       # GEMM vs GEMV rounding
     return sim, X
 
 
@@ -69,11 +97,13 @@ def test_blocked_gemm_with_padding_equals_stacked_path():
     for s in (a, b):
         s.reset(tips=tips)
     rng = np.random.default_rng(5)
+    V = []
     for _ in range(50):
         u = 0.05 * rng.standard_normal(count)
+        V.append(np.vstack([b.X, u[None, :]]))
         a.advance(u)
         b.advance(u)
-    np.testing.assert_allclose(a.X, b.X, rtol=1e-9, atol=1e-12)
+    assert_within_roundoff(a.X, b.X, matvec_roundoff_bound(m.zoh_matrix(1e-3), V))
     assert a.X.shape == (m.nx, count) and a.theta.shape == (count,)
     assert np.ptp(a.theta) > 0
 

@@ -34,7 +34,13 @@ def test_discrete_energy_is_the_papers_energy():
     m = LinkModel(PAPER)
     rng = np.random.default_rng(1)
     x = rng.standard_normal(m.nx) * 1e-2
-    assert abs(m.energy(x) - paper_energy(PAPER, x, PAPER.segments)) < 1e-12 * abs(m.energy(x)) + 1e-15
+    # Both are sums of ~nx products of the same terms, in different orders (BLAS
+    # quadratic form vs written-out trapezoid): each is within γ_(nx+5) of the
+    # sum of the terms' sizes (_abs_quadratic; K's assembly adds as much again), so
+    # 4 (nx + 5) ε Ē bounds the difference, ~7e-14 E here (no cancellation for a
+    # random state), whatever the BLAS.
+    bound = 4 * (m.nx + 5) * np.finfo(float).eps * _abs_quadratic(x, m.n, m.M, m.K)
+    assert abs(m.energy(x) - paper_energy(PAPER, x, PAPER.segments)) <= bound
 
 
 def test_static_shape_energy_converges_to_continuum():
@@ -130,13 +136,14 @@ def test_energy_balance_with_damping_and_torque():
             s = float(np.linalg.norm(x) / np.linalg.norm(xdot))
             dE = (m.energy(x + s * xdot) - m.energy(x - s * xdot)) / (2 * s)
             pw = _power_independent(p, x, p.segments, tau)
-            assert m.power(x, tau) == pytest.approx(pw, rel=1e-12, abs=1e-15)
+            power_terms = abs(tau * qd[0]) + np.abs(qd) @ np.abs(m.C) @ np.abs(qd)
+            # two orders of the same ~nx-term sum (C's assembly, the trapezoid): 4 γ_(nx+2)
+            assert abs(m.power(x, tau) - pw) <= 4 * (m.nx + 2) * eps * power_terms
             assert abs(pw) > 1e-6
             exchange = (cond_m * minv_norm * np.linalg.norm(m.M @ qd)
                         * np.linalg.norm(m.K @ q + m.C @ qd - m.Bq * tau))
             evaluation = (_abs_quadratic(x + s * xdot, n, m.M, m.K)
                           + _abs_quadratic(x - s * xdot, n, m.M, m.K)) / (2 * s)
-            power_terms = abs(tau * qd[0]) + np.abs(qd) @ np.abs(m.C) @ np.abs(qd)
             bound = 8 * m.nx * eps * (exchange + evaluation + power_terms)
             assert abs(dE - pw) <= bound
             # The check can fail: damping on ż only (not on q̇ = yθ̇ + ż).
