@@ -82,26 +82,68 @@ def evaluate(metrics: dict, s: Scenario, stop_reason: str = "completed") -> tupl
     return not failed, failed
 
 
+# -- the run config a study starts from ---------------------------------------
+
+DEFAULT_CONFIG = "paper-sim"
+
+
+@dataclass(frozen=True)
+class StudyConfig:
+    """The run config every run of a study starts from (`rtctl compare --config`),
+    resolved to plain data (RunConfig.to_dict) so a job carries it to any worker
+    process or machine and table.json can record exactly what ran."""
+
+    source: str
+    data: dict
+    given: bool = False          # False: the paper-sim study as it always was
+
+    def record(self) -> dict:
+        return {"source": self.source, "given": self.given, "resolved": self.data}
+
+
+def study_config(spec: str | None = None) -> StudyConfig:
+    """A preset name or TOML path (None = paper-sim), validated; its plant must be
+    the simulator: the study's metrics are on the simulator's true θ and z(L)."""
+    from .config import load_run_config
+    cfg = load_run_config(spec or DEFAULT_CONFIG)
+    if cfg.plant.name != "sim":
+        raise ConfigError(f"--config {spec}: its plant is {cfg.plant.name!r}, but a study runs on the "
+                          "simulator (metrics on its true theta and z(L)); use a config with [plant] "
+                          "name = \"sim\" (e.g. rotflex, paper-sim)")
+    data = cfg.to_dict()
+    data.pop("source", None)
+    return StudyConfig(cfg.source, data, given=spec is not None)
+
+
 # -- one run --------------------------------------------------------------------
 
-def run_config(s: Scenario, controller: str, faults_dir: Path | None = None, params: dict | None = None):
-    """The RunConfig of one (scenario, controller) run."""
-    from .config import load_run_config
+def run_config(s: Scenario, controller: str, faults_dir: Path | None = None, params: dict | None = None,
+               base: StudyConfig | None = None):
+    """The RunConfig of one (scenario, controller) run: the study's config with the
+    scenario's keys on top. The config's [controller.params] apply when it names
+    this controller; `params` (--param) override them key by key."""
+    from .config import apply_overrides, config_from_mapping
+    base = base or study_config(None)
     faults = s.faults
     if not isinstance(faults, str):
         faults = _faults_spec(s, faults_dir)
+    torque_limit = s.torque_limit_nm
+    if base.given:                # a scenario never raises the config's own safety limit
+        torque_limit = min(torque_limit, base.data["safety"]["torque_limit_nm"])
     ov = {
         "run.duration_s": s.duration_s, "run.rate_hz": s.rate_hz, "run.pace": "lockstep",
-        "run.theta_d": s.theta_d, "run.rt_priority": 0, "run.lock_memory": False,
-        "plant.name": "sim", "plant.preset": "paper", "plant.initial_tip_m": s.initial_tip_m,
+        "run.theta_d": s.theta_d, "run.rt_priority": 0, "run.lock_memory": False, "run.cpu": -1,
+        "plant.initial_tip_m": s.initial_tip_m,
         "actuator.hysteresis": s.hysteresis, "actuator.faults": faults,
         "actuator.bouc_wen": {k: getattr(s.bouc_wen, k) for k in ("mu1", "mu2", "beta", "n", "chi")},
-        "controller.name": controller, "controller.params": dict(params or {}),
-        "safety.torque_limit_nm": s.torque_limit_nm, "telemetry.enabled": False,
+        "controller.name": controller,
+        "safety.torque_limit_nm": torque_limit, "telemetry.enabled": False,
     }
+    for k, v in (params or {}).items():     # dotted: merges into the config's params
+        ov[f"controller.params.{k}"] = v
     for k, v in s.plant.overrides().items():
         ov[f"plant.{k}"] = v
-    return load_run_config("paper-sim", ov)
+    return config_from_mapping(apply_overrides(base.data, ov), base.source)
 
 
 def _faults_spec(s: Scenario, faults_dir: Path | None) -> str:
@@ -143,12 +185,12 @@ class RunOutcome:
 
 
 def run_one(job: tuple) -> RunOutcome:
-    """Worker: (scenario, controller, want_figures, faults_dir, params) → RunOutcome."""
-    s, controller, figures, faults_dir, params = job
+    """Worker: (scenario, controller, want_figures, faults_dir, params, base config) → RunOutcome."""
+    s, controller, figures, faults_dir, params, base = job
     from .runner import run
     t0 = time.perf_counter()
     try:
-        cfg = run_config(s, controller, faults_dir, params)
+        cfg = run_config(s, controller, faults_dir, params, base)
         res = run(cfg, record_dir=None, telemetry=None, realtime_tuning=False,
                   record_profile_hz=PROFILE_HZ if figures else 0.0)
     except RtctlError as e:       # a trip raised from inside the loop, a bad config...
@@ -179,6 +221,7 @@ class StudyResult:
     controllers: tuple
     outcomes: dict            # (scenario name, controller) → RunOutcome
     wall_s: float
+    config: StudyConfig | None = None
 
     def row(self, s: Scenario, c: str) -> dict:
         o = self.outcomes[(s.name, c)]
@@ -198,7 +241,7 @@ class StudyResult:
 def run_study(scenarios: list[Scenario], controllers: Iterable[str] = CONTROLLERS, *, jobs: int = 2,
               figures: bool = False, faults_dir: Path | None = None,
               on_scenario: Callable[[int, int, Scenario, dict, float], None] | None = None,
-              params: dict | None = None) -> StudyResult:
+              params: dict | None = None, config: StudyConfig | None = None) -> StudyResult:
     """Run every (scenario, controller); call `on_scenario(k, n, s, rows_by_controller, elapsed)`
     as each scenario completes (all its controllers)."""
     from .controllers.registry import controller_names
@@ -211,10 +254,10 @@ def run_study(scenarios: list[Scenario], controllers: Iterable[str] = CONTROLLER
     if not (isinstance(jobs, int) and jobs >= 1):
         raise ConfigError(f"--jobs = {jobs!r} is out of range; allowed: an integer >= 1")
     params = params or {}
-    from .controllers.registry import create_controller
+    config = config or study_config(None)
     for c in controllers:            # bad gains: one line now, not a failed run per scenario
-        create_controller(c, params.get(c))
-    job_list = [(s, c, figures, faults_dir, params.get(c)) for s in scenarios for c in controllers]
+        _check_gains(run_config(scenarios[0], c, faults_dir, params.get(c), config))
+    job_list = [(s, c, figures, faults_dir, params.get(c), config) for s in scenarios for c in controllers]
     t0 = time.perf_counter()
     outcomes: dict = {}
     pending = {s.name: len(controllers) for s in scenarios}
@@ -242,7 +285,12 @@ def run_study(scenarios: list[Scenario], controllers: Iterable[str] = CONTROLLER
         with mp.get_context(_mp_method()).Pool(workers) as pool:
             for o in pool.imap_unordered(run_one, job_list, chunksize=1):
                 collect(o)
-    return StudyResult(list(scenarios), controllers, outcomes, time.perf_counter() - t0)
+    return StudyResult(list(scenarios), controllers, outcomes, time.perf_counter() - t0, config)
+
+
+def _check_gains(cfg) -> None:
+    from .controllers.registry import create_controller
+    create_controller(cfg.controller.name, cfg.controller.params)
 
 
 def _mp_method() -> str:
@@ -312,6 +360,7 @@ def table_markdown(study: StudyResult) -> str:
 
 def table_json(study: StudyResult) -> dict:
     return {"criteria": criteria(), "controllers": list(study.controllers),
+            "config": (study.config or study_config(None)).record(),
             "tuned_all_pass": study.tuned_all_pass(), "wall_s": round(study.wall_s, 3),
             "results": study.rows()}
 

@@ -22,6 +22,10 @@ def register(sub) -> None:
     p.add_argument("--scenario", default="paper", metavar="NAME|FILE",
                    help="a shipped set (paper, robust), one scenario name from them, or a TOML file "
                         "of [[scenario]] tables (default: paper)")
+    p.add_argument("--config", default=None, metavar="FILE|PRESET",
+                   help="run the study on this run config (a preset such as rotflex, or a TOML file): "
+                        "its simulated plant with its rig realism, estimator, safety and controller "
+                        "params, with each scenario's keys on top (default: paper-sim, the paper's study)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="override every scenario's duration [s]")
     p.add_argument("--out", default="compare-out", metavar="DIR",
@@ -68,8 +72,9 @@ def _controllers(text: str | None) -> tuple:
 def main(args) -> int:
     from ..figures import write_figures
     from ..scenarios import load_scenarios
-    from ..study import TUNED, default_jobs, run_study, scenario_line, write_tables
+    from ..study import TUNED, default_jobs, run_study, scenario_line, study_config, write_tables
 
+    config = study_config(args.config)
     scenarios = [s.with_duration(args.duration) for s in load_scenarios(args.scenario)]
     controllers = _controllers(args.controllers)
     params = _params(args.param)
@@ -84,13 +89,14 @@ def main(args) -> int:
     except OSError as e:
         raise ConfigError(f"--out {str(out)!r}: cannot create the directory ({e.strerror})") from None
     print(f"rtctl compare: {len(scenarios)} scenario(s) x {len(controllers)} controller(s) "
-          f"({', '.join(controllers)}), {jobs} process(es), lockstep -> {out}", flush=True)
+          f"({', '.join(controllers)}), {jobs} process(es), lockstep, config {config.source} -> {out}",
+          flush=True)
 
     def progress(k, n, s, rows, elapsed):
         print(scenario_line(k, n, s, rows, elapsed), flush=True)
 
     study = run_study(scenarios, controllers, jobs=jobs, figures=figures, faults_dir=out / "faults",
-                      on_scenario=progress, params=params)
+                      on_scenario=progress, params=params, config=config)
     md, js = write_tables(study, out)
     pngs = []
     if figures:

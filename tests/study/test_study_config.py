@@ -1,0 +1,107 @@
+"""`rtctl compare --config`: the study on any run config, scenario keys on top."""
+
+import json
+import math
+import subprocess
+import sys
+
+import pytest
+
+from rtctl.config import load_run_config
+from rtctl.errors import ConfigError
+from rtctl.metrics import metrics_from_ticks
+from rtctl.scenarios import load_scenarios
+from rtctl.study import run_config, run_study, study_config
+
+SCEN = '''
+[[scenario]]
+name = "rig"
+duration_s = 1.0
+rate_hz = 500.0
+theta_d = 0.2
+initial_tip_m = 0.03
+hysteresis = true
+bouc_wen = {mu1 = 0.25, mu2 = 0.35}
+faults = "none"
+plant = { EI = 0.15, c = 0.05 }
+'''
+
+
+@pytest.fixture(scope="module")
+def scen(tmp_path_factory):
+    f = tmp_path_factory.mktemp("cfg") / "s.toml"
+    f.write_text(SCEN)
+    return load_scenarios(str(f))
+
+
+def test_config_keeps_its_plant_estimator_safety_and_gains_under_the_scenario(scen):
+    (s,) = scen
+    cfg = run_config(s, "hiftc-tuned", None, {"beta2": 40.0}, study_config("rotflex"))
+    rot = load_run_config("rotflex")
+    opts = cfg.plant.options
+    # the config's rig realism ...
+    for k in ("preset", "actuator", "encoder_counts_per_rev", "tip_sensor", "tachometer"):
+        assert opts[k] == rot.plant.options[k]
+    assert cfg.estimator == rot.estimator
+    assert (cfg.safety.theta_min, cfg.safety.tip_limit_m) == (rot.safety.theta_min, rot.safety.tip_limit_m)
+    # ... with the scenario's keys on top
+    assert (opts["initial_tip_m"], opts["EI"], opts["c"]) == (0.03, 0.15, 0.05)
+    assert (cfg.run.rate_hz, cfg.run.theta_d, cfg.run.duration_s, cfg.run.pace) == (500.0, 0.2, 1.0, "lockstep")
+    assert cfg.actuator.faults == "none" and cfg.actuator.bouc_wen["mu2"] == 0.35
+    # the config's gains, --param on top key by key; another controller gets none of them
+    assert cfg.controller.params == {**rot.controller.params, "beta2": 40.0}
+    assert run_config(s, "pdc", None, None, study_config("rotflex")).controller.params == {}
+
+
+def test_compare_config_runs_what_an_independent_run_config_runs(scen, tmp_path):
+    """The study's number for (scenario, rotflex) equals a run of the same config
+    written by hand through load_run_config, on the true theta (not the encoder's)."""
+    from rtctl.runner import run
+    (s,) = scen
+    st = run_study(scen, ("hiftc-tuned",), jobs=1, config=study_config("rotflex"))
+    got = st.outcomes[("rig", "hiftc-tuned")]
+    by_hand = load_run_config("rotflex", {
+        "run.duration_s": 1.0, "run.rate_hz": 500.0, "run.theta_d": 0.2, "run.pace": "lockstep",
+        "run.rt_priority": 0, "run.lock_memory": False, "telemetry.enabled": False,
+        "plant.initial_tip_m": 0.03, "plant.EI": 0.15, "plant.c": 0.05, "actuator.faults": "none",
+        "actuator.bouc_wen": {"mu1": 0.25, "mu2": 0.35, "beta": 1.0, "n": 1.2, "chi": 0.8}})
+    res = run(by_hand, record_dir=None, telemetry=None, realtime_tuning=False)
+    assert got.stop_reason == res.stop_reason == "completed"
+    assert got.metrics == metrics_from_ticks(res.columns)
+    cols = res.columns
+    assert not all(cols["theta"] == cols["true_theta"])     # 4096-count encoder: metrics use the truth
+    plain = run_study(scen, ("hiftc-tuned",), jobs=1).outcomes[("rig", "hiftc-tuned")]
+    assert plain.metrics != got.metrics                      # the paper plant is another plant
+
+
+def test_cli_records_the_resolved_config(scen, tmp_path):
+    f = tmp_path / "s.toml"
+    f.write_text(SCEN)
+    out = tmp_path / "out"
+    r = subprocess.run([sys.executable, "-m", "rtctl", "compare", "--config", "rotflex", "--scenario", str(f),
+                        "--controllers", "hiftc-tuned", "--out", str(out), "--param", "hiftc-tuned.alpha=0.5"],
+                       capture_output=True, text=True)
+    assert r.returncode in (0, 1), r.stderr
+    data = json.loads((out / "table.json").read_text())
+    rec = data["config"]
+    assert rec["source"] == "preset:rotflex" and rec["given"] is True
+    assert rec["resolved"] == {k: v for k, v in load_run_config("rotflex").to_dict().items() if k != "source"}
+    assert rec["resolved"]["plant"]["encoder_counts_per_rev"] == 4096
+    assert "config preset:rotflex" in r.stdout
+
+
+def test_non_sim_config_is_one_line():
+    with pytest.raises(ConfigError, match=r"plant is 'quanser'.*simulator"):
+        study_config("qube-servo3")
+    r = subprocess.run([sys.executable, "-m", "rtctl", "compare", "--config", "nope-preset"],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "unknown preset" in r.stderr
+
+
+def test_default_study_is_the_paper_sim_config():
+    b = study_config(None)
+    assert b.source == "preset:paper-sim" and not b.given
+    (s,) = load_scenarios("paper")
+    cfg = run_config(s, "hiftc-tuned")
+    assert cfg.plant.options["preset"] == "paper" and cfg.controller.params == {}
+    assert cfg.run.theta_d == pytest.approx(math.pi / 12)
