@@ -38,7 +38,7 @@ def _check_stopped(res, plant, reason, tmp_path):
 @pytest.mark.parametrize("reason, plant_kw, ctrl_kw, cfg_kw", [
     ("nan_guard", {}, {"nan_at": 50}, {}),
     ("nan_guard", {"nan_at": 80}, {}, {}),                       # a NaN from a sensor
-    ("theta_limit", {}, {"const": 0.5}, {"safety.theta_max": 0.2}),
+    ("theta_limit", {}, {"const": 0.5}, {"safety.theta_max": 0.2, "run.theta_d": 0.1}),  # a reference inside
     ("tip_limit", {"z0": 0.05}, {}, {"safety.tip_limit_m": 0.03}),
     ("stale_sensor", {"stale_from": 100}, {}, {"safety.stale_ticks": 5}),
     ("plant_fault", {"fault_at": 120}, {}, {}),
