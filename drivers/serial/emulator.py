@@ -43,7 +43,9 @@ CMD_V_PER_UNIT = 0.001                              # 1 unit = 1 mV (a DAC devic
 # strain bridge: volts per 1/m of z''(0) (2 V: ±10 V spans ±5 1/m, which covers the
 # root bending of a full-torque hub acceleration); the plant's default calibration.
 GAUGE_V_PER_CURVATURE = 1.0 / EMULATOR_STRAIN.curvature_per_volt
-DEVICE_NAME = b"rtctl-emulator"
+# DEVICE_INFO.name: "emu@RIG" names the rig it emulates (PROTOCOL.md §3.2), so the host
+# refuses a run sized for another one; the rig of each motor (drivers.serial.plant.RIGS)
+RIG_OF_MOTOR = {"srv02": "rotflex", "qube-servo2": "qube-servo2", "qube-servo3": "qube-servo3"}
 SRV02_VISCOUS_FRICTION = 0.015   # B_eq [N m s/rad], SRV02 high gear (SRV02 User Manual, Table 3.1)
 TX_BACKLOG_LIMIT = 4096                             # bytes queued before frames are dropped
 
@@ -109,7 +111,7 @@ class EmulatedRig:
     Viscous hub friction acts in both.
     """
 
-    def __init__(self, tick_s: float, *, motor: MotorParams, link: str = "rotflex",
+    def __init__(self, tick_s: float, *, motor: MotorParams, rig: str = "rotflex", link: str = "rotflex",
                  counts_per_rev: int = 4096, tip0_m: float = 0.0, strain_noise_v: float = 0.002,
                  hub_friction_nm_s: float = SRV02_VISCOUS_FRICTION, seed: int = 0) -> None:
         from sim_backend.integrators import ZOHPropagator
@@ -117,6 +119,7 @@ class EmulatedRig:
         from sim_backend.params import preset
 
         self.motor = motor
+        self.rig_name = rig
         params = preset(link)
         self.g = motor.torque_per_amp / motor.R_m
         self.b = self.g * motor.emf_per_rad_s
@@ -221,7 +224,7 @@ class Device:
         return P.encode("DEVICE_INFO", P.MAGIC, P.PROTOCOL_MAJOR, P.PROTOCOL_MINOR, 1, 2, 0, P.ACT_DAC,
                         P.INFO_HAS_CURRENT | P.INFO_HAS_ENABLE, 0, self.rig.cpr, ADC_LSB_V, CURRENT_LSB_A,
                         CMD_V_PER_UNIT, -self.cmd_limit, self.cmd_limit, round(1e6 / self.base_tick_us),
-                        self.watchdog_ms, 1000, DEVICE_NAME)
+                        self.watchdog_ms, 1000, f"emu@{self.rig.rig_name}".encode()[:16])
 
     def _zero(self) -> None:
         self.enabled = False
@@ -634,7 +637,8 @@ def main(args) -> int:
         raise ConfigError("--tip must be within ±0.2 m, --strain-noise >= 0 and --hub-friction 0..10 N m s/rad")
     faults = Faults.parse(args.faults)
     motor = MOTORS[args.motor]
-    rig = EmulatedRig(tick_us * 1e-6, motor=motor, link=args.link_model, counts_per_rev=args.counts_per_rev,
+    rig = EmulatedRig(tick_us * 1e-6, motor=motor, rig=RIG_OF_MOTOR.get(args.motor, args.motor),
+                      link=args.link_model, counts_per_rev=args.counts_per_rev,
                       tip0_m=args.tip, strain_noise_v=args.strain_noise, hub_friction_nm_s=args.hub_friction,
                       seed=faults.seed)
     device = Device(rig, base_tick_us=tick_us, watchdog_ms=args.watchdog_ms, volt_limit=motor.volt_limit)

@@ -269,6 +269,12 @@ class SerialPlant(Plant):
         if i.magic != P.MAGIC or i.major != P.PROTOCOL_MAJOR:
             raise PlantError(f"device on {port!r} speaks protocol {i.major}.{i.minor} (magic {i.magic!r}); "
                              f"rtctl speaks {P.PROTOCOL_MAJOR}.x: update the firmware or rtctl")
+        name = i.name.rstrip(b"\0").decode(errors="replace")
+        dev_rig = name.rpartition("@")[2] if "@" in name else ""
+        if dev_rig in RIGS and dev_rig != self.cfg.rig:     # gains and motor model for another rig
+            raise PlantError(f"device on {port!r} reports rig {dev_rig!r} (name {name!r}) but this run is "
+                             f"sized for rig {self.cfg.rig!r}; run with `--plant serial --rig {dev_rig}` "
+                             "(its preset) or set plant.rig to match the device")
         cpr = self.cfg.counts_per_rev or i.counts_per_rev
         if cpr <= 0:
             raise PlantError(f"device on {port!r} reports counts_per_rev = {i.counts_per_rev}; "

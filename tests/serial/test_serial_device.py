@@ -40,7 +40,7 @@ def test_device_info_describes_the_emulated_board():
     assert (info.magic, info.major, info.counts_per_rev, info.max_rate_hz) == (P.MAGIC, 1, 4096, 1000)
     assert info.watchdog_ms == 40 and info.cmd_max == 10000 and info.cmd_min == -10000
     assert info.adc_volts_per_lsb == pytest.approx(10 / 32768) and info.flags & P.INFO_HAS_CURRENT
-    assert info.name.rstrip(b"\0") == b"rtctl-emulator"
+    assert info.name.rstrip(b"\0") == b"emu@rotflex"              # PROTOCOL.md: name@RIG
 
 
 def test_watchdog_zeroes_and_latches_until_hello():

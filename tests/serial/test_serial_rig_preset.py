@@ -65,3 +65,18 @@ def test_the_console_summary_says_when_ticks_saturated(monkeypatch):
     text = summary_table(r.summary)
     assert f"saturated      {n} of {r.summary['ticks']} ticks ({100 * n / r.summary['ticks']:.1f} %)" in text
     assert "saturated" not in summary_table({**r.summary, "safety": {**r.summary["safety"], "saturated_ticks": 0}})
+
+
+def test_a_device_naming_another_rig_is_refused_before_the_loop_runs():
+    """DEVICE_INFO.name "emu@qube-servo3": a run sized for the SRV02 (rotflex) must
+    not drive the QUBE's motor; the plant refuses at open, output never enabled."""
+    from drivers.serial.loopback import make_device, open_plant
+    from rtctl.errors import PlantError
+    with pytest.raises(PlantError, match=r"reports rig 'qube-servo3'.*--plant serial --rig qube-servo3"):
+        open_plant(make_device(motor="qube-servo3"), rig="rotflex")
+    plant, port = open_plant(make_device(motor="qube-servo3"), rig="qube-servo3")
+    try:
+        assert plant.describe().notes.startswith("device 'emu@qube-servo3'")
+    finally:
+        plant.safe_stop()
+        plant.close()
