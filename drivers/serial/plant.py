@@ -225,6 +225,23 @@ class SerialPlant(Plant):
             self._close()
             raise
 
+    def identify(self) -> str | None:
+        """The rig the device names in DEVICE_INFO (`NAME@RIG`), or None. Opens
+        the port for one handshake and closes it (HELLO leaves the output 0 and
+        disabled); `rtctl run --plant serial` picks its preset from the answer.
+        A dead port or a silent device raises the PlantError open() would."""
+        port = self.cfg.port
+        try:
+            self._port = self._port_factory(port, baudrate=self.cfg.baud, timeout=0.05, write_timeout=0.1)
+        except (serial.SerialException, OSError, ValueError) as e:
+            raise PlantError(f"cannot open serial port {port!r} ({_one_line(e)}); check the device is plugged "
+                             "in and powered and the port name") from None
+        try:
+            self._decoder = P.FrameDecoder(P.TO_HOST)
+            return device_rig(self._handshake())[0] or None
+        finally:
+            self._close()
+
     def _check_baud(self, rate_hz: float) -> None:
         needed = P.SAMPLE.frame_size * UART_BITS_PER_BYTE * rate_hz
         if self.cfg.baud < needed and not self.cfg.port.startswith("socket://"):
@@ -269,9 +286,8 @@ class SerialPlant(Plant):
         if i.magic != P.MAGIC or i.major != P.PROTOCOL_MAJOR:
             raise PlantError(f"device on {port!r} speaks protocol {i.major}.{i.minor} (magic {i.magic!r}); "
                              f"rtctl speaks {P.PROTOCOL_MAJOR}.x: update the firmware or rtctl")
-        name = i.name.rstrip(b"\0").decode(errors="replace")
-        dev_rig = name.rpartition("@")[2] if "@" in name else ""
-        if dev_rig in RIGS and dev_rig != self.cfg.rig:     # gains and motor model for another rig
+        dev_rig, name = device_rig(i)
+        if dev_rig and dev_rig != self.cfg.rig:              # gains and motor model for another rig
             raise PlantError(f"device on {port!r} reports rig {dev_rig!r} (name {name!r}) but this run is "
                              f"sized for rig {self.cfg.rig!r}; run with `--plant serial --rig {dev_rig}` "
                              "(its preset) or set plant.rig to match the device")
@@ -574,6 +590,14 @@ class SerialPlant(Plant):
 
 _POLL = P.encode("POLL")
 _LAT_CAP = 2_000_000                    # latency samples kept (≈ 33 min at 1 kHz)
+
+
+def device_rig(info) -> tuple[str, str]:
+    """(rig, name) from DEVICE_INFO: the rig a name `NAME@RIG` gives, if it is one
+    of RIGS, else ""."""
+    name = info.name.rstrip(b"\0").decode(errors="replace")
+    rig = name.rpartition("@")[2] if "@" in name else ""
+    return (rig if rig in RIGS else ""), name
 
 
 def _no_nagle(port) -> None:

@@ -178,18 +178,34 @@ def exit_code_for(stop_reason: str) -> int:
     return EXIT_TRIP
 
 
+def _rig_the_device_reports(a) -> str | None:
+    """Ask the plant what rig it is, if it can tell before a run (a serial device's
+    DEVICE_INFO names it), so the preset fits the motor it will drive."""
+    from ..registry import create_plant
+    options = {**({"port": a.port} if a.port else {}), **dict(_kv(t) for t in a.plant_opt)}
+    identify = getattr(create_plant(a.plant, options), "identify", None)
+    return identify() if callable(identify) else None
+
+
 def main(a) -> int:
     from ..config import load_run_config, preset_for_rig
     from ..runner import run
 
     config = a.config
     preset_note = ""
-    if config is None and (a.rig or a.plant):
-        config = preset_for_rig(a.rig, a.plant)   # e.g. a QUBE needs gains sized for its 0.056 N m motor
+    rig, said = a.rig, ""
+    if config is None and a.plant and not rig:
+        rig = _rig_the_device_reports(a)
+        said = " (the device says so)" if rig else ""
+    if config is None and (rig or a.plant):
+        config = preset_for_rig(rig, a.plant)     # e.g. a QUBE needs gains sized for its 0.056 N m motor
         if config:
-            what = f"rig {a.rig!r}" if a.rig else f"plant {a.plant!r}"
+            what = f"rig {rig!r}{said}" if rig else f"plant {a.plant!r}"
             preset_note = f"; preset {config!r} for {what} (--config to choose another)"
-    cfg = load_run_config(config, overrides_from_args(a))
+    overrides = overrides_from_args(a)
+    if said:
+        overrides["plant.rig"] = rig              # size the plant's motor model for it too
+    cfg = load_run_config(config, overrides)
     show_status = not a.quiet and (a.status or sys.stderr.isatty()) and cfg.run.status_hz > 0
     status = StatusLine() if show_status else None
 

@@ -80,3 +80,23 @@ def test_a_device_naming_another_rig_is_refused_before_the_loop_runs():
     finally:
         plant.safe_stop()
         plant.close()
+
+
+def test_rtctl_run_plant_serial_starts_from_the_preset_of_the_rig_the_device_names(monkeypatch, tmp_path):
+    """`rtctl run --plant serial --port P` (no --config, no --rig) asks the device:
+    an emulated QUBE (emu@qube-servo3) gets the QUBE preset and its 0.05 N m limit."""
+    import json
+
+    from drivers.serial import plant as SP
+    from drivers.serial.loopback import DevicePort, make_device
+    from rtctl.cli import main
+
+    def factory(config):
+        device = make_device(motor="qube-servo3")
+        return SP.SerialPlant(SP.load_config(config), port_factory=lambda *a, **k: DevicePort(device))
+    monkeypatch.setitem(registry._PLANTS, "serial", factory)
+    code = main(["run", "--plant", "serial", "--port", "loopback://", "--pace", "hardware", "--duration", "0.2",
+                 "--no-telemetry", "-q", "--record", str(tmp_path)])
+    summary = json.loads(next(tmp_path.glob("*/summary.json")).read_text())
+    assert code == 0 and summary["config_source"] == "preset:qube-servo3"
+    assert summary["safety"]["torque_limit_nm"] <= 0.056
