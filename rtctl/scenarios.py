@@ -37,16 +37,18 @@ import itertools
 import math
 import re
 import tomllib
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, Mapping
 
 from .actuator.build import fault_schedule_from
 from .actuator.hysteresis import BoucWenParams
+from .config import RunSection
 from .errors import ConfigError
 from .schema import from_mapping, meta, to_mapping
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "presets" / "scenarios"
+_RUN_FIELDS = {f.name: f for f in fields(RunSection)}
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
 _FILE_KEYS = ("defaults", "scenario", "matrix")
 
@@ -70,7 +72,8 @@ class Scenario:
     name: str = field(metadata=meta(doc="letters, digits, . _ -"))
     theta_d: float = field(default=math.pi / 12, metadata=meta(-math.pi, math.pi, doc="[rad]"))
     duration_s: float = field(default=10.0, metadata=meta(0.0, 3600.0, lo_open=True))
-    rate_hz: float = field(default=1000.0, metadata=meta(10.0, 20_000.0))
+    # The run config's own range (one range, checked when the file loads, not mid-study).
+    rate_hz: float = field(default=1000.0, metadata=_RUN_FIELDS["rate_hz"].metadata)
     initial_tip_m: float = field(default=0.0, metadata=meta(-0.2, 0.2))
     hysteresis: bool = True
     bouc_wen: BoucWenParams = field(default_factory=BoucWenParams)
@@ -237,3 +240,21 @@ def load_scenarios(name_or_file: str) -> list[Scenario]:
                 return [s]
     raise ConfigError(f"unknown scenario {spec!r}; sets: {', '.join(set_names())}, a scenario name from "
                       "them, or a path to a .toml file")
+
+
+def source_record(name_or_file: str) -> dict:
+    """Where `load_scenarios(name_or_file)` read its scenarios: the spec, the
+    file, its SHA-256 and its text (table.json carries it, so a study can be
+    rerun without this checkout's preset files)."""
+    import hashlib
+    spec = str(name_or_file).strip()
+    if spec.endswith(".toml") or "/" in spec or "\\" in spec:
+        path = Path(spec)
+    else:
+        set_name = spec.partition(":")[0]
+        if set_name not in set_names():          # a scenario name: the shipped set that has it
+            set_name = next(n for n in set_names() if any(s.name == spec for s in load_scenarios(n)))
+        path = SCENARIO_DIR / f"{set_name}.toml"
+    data = path.read_bytes()
+    return {"spec": spec, "file": str(path.resolve()), "sha256": hashlib.sha256(data).hexdigest(),
+            "text": data.decode("utf-8")}

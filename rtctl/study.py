@@ -20,18 +20,20 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Iterable
+from typing import TYPE_CHECKING, Callable, Iterable
 
 import numpy as np
 
 from .errors import ConfigError, RtctlError
 from .metrics import METRIC_KEYS, metrics_from_ticks
 from .scenarios import Scenario
+
+if TYPE_CHECKING:
+    from .executor import ExecutorSpec, TaskPool
 
 CONTROLLERS = ("hiftc-paper", "hiftc-tuned", "bc", "pdc")
 TUNED = "hiftc-tuned"
@@ -222,6 +224,8 @@ class StudyResult:
     outcomes: dict            # (scenario name, controller) → RunOutcome
     wall_s: float
     config: StudyConfig | None = None
+    complete: bool = True     # False: interrupted (Ctrl-C); outcomes holds what finished
+    params: dict = field(default_factory=dict)    # --param overrides {controller: {key: value}}
 
     def row(self, s: Scenario, c: str) -> dict:
         o = self.outcomes[(s.name, c)]
@@ -230,10 +234,12 @@ class StudyResult:
                 "pass": ok, "failed": failed, "stop_reason": o.stop_reason, "wall_s": round(o.wall_s, 4)}
 
     def rows(self) -> list[dict]:
-        return [self.row(s, c) for s in self.scenarios for c in self.controllers]
+        """One row per finished (scenario, controller), in study order."""
+        return [self.row(s, c) for s in self.scenarios for c in self.controllers
+                if (s.name, c) in self.outcomes]
 
     def tuned_all_pass(self) -> bool:
-        if TUNED not in self.controllers:
+        if TUNED not in self.controllers or not self.complete:
             return False
         return all(self.row(s, TUNED)["pass"] for s in self.scenarios)
 
@@ -241,18 +247,22 @@ class StudyResult:
 def run_study(scenarios: list[Scenario], controllers: Iterable[str] = CONTROLLERS, *, jobs: int = 2,
               figures: bool = False, faults_dir: Path | None = None,
               on_scenario: Callable[[int, int, Scenario, dict, float], None] | None = None,
-              params: dict | None = None, config: StudyConfig | None = None) -> StudyResult:
-    """Run every (scenario, controller); call `on_scenario(k, n, s, rows_by_controller, elapsed)`
-    as each scenario completes (all its controllers)."""
+              params: dict | None = None, config: StudyConfig | None = None,
+              executor: "ExecutorSpec | TaskPool | None" = None) -> StudyResult:
+    """Run every (scenario, controller) on `executor` (an ExecutorSpec, an open
+    TaskPool to share, or None = the local pool of `jobs` processes); call
+    `on_scenario(k, n, s, rows_by_controller, elapsed)` as each scenario completes
+    (all its controllers). Ctrl-C returns what finished (`complete = False`)."""
     from .controllers.registry import controller_names
+    from .executor import ExecutorSpec, TaskPool, parse_spec
     controllers = tuple(controllers)
     if not scenarios:
         raise ConfigError("no scenarios to run")
     for c in controllers:
         if c not in controller_names():
             raise ConfigError(f"--controllers: unknown controller {c!r}; use any of {', '.join(CONTROLLERS)}")
-    if not (isinstance(jobs, int) and jobs >= 1):
-        raise ConfigError(f"--jobs = {jobs!r} is out of range; allowed: an integer >= 1")
+    if executor is None:
+        executor = parse_spec(jobs, None)
     params = params or {}
     config = config or study_config(None)
     for c in controllers:            # bad gains: one line now, not a failed run per scenario
@@ -276,26 +286,27 @@ def run_study(scenarios: list[Scenario], controllers: Iterable[str] = CONTROLLER
                 on_scenario(done, len(scenarios), s, {c: res.row(s, c) for c in controllers},
                             time.perf_counter() - t0)
 
-    workers = min(jobs, len(job_list))
-    if workers <= 1:
-        for j in job_list:
-            collect(run_one(j))
-    else:
-        import multiprocessing as mp
-        with mp.get_context(_mp_method()).Pool(workers) as pool:
-            for o in pool.imap_unordered(run_one, job_list, chunksize=1):
-                collect(o)
-    return StudyResult(list(scenarios), controllers, outcomes, time.perf_counter() - t0, config)
+    own = not isinstance(executor, TaskPool)
+    if own and isinstance(executor, ExecutorSpec) and executor.cluster is None:
+        executor = ExecutorSpec(jobs=min(executor.jobs, len(job_list)))
+    pool = TaskPool(executor) if own else executor
+    complete = True
+    try:
+        for _, o in pool.map_unordered(run_one, job_list):
+            collect(o)
+    except KeyboardInterrupt:        # keep what finished; the caller writes it, marked incomplete
+        complete = False
+        pool.close(cancel=True)
+    finally:
+        if own and complete:
+            pool.close()
+    return StudyResult(list(scenarios), controllers, outcomes, time.perf_counter() - t0, config, complete,
+                       params)
 
 
 def _check_gains(cfg) -> None:
     from .controllers.registry import create_controller
     create_controller(cfg.controller.name, cfg.controller.params)
-
-
-def _mp_method() -> str:
-    # fork is cheapest where it exists and is safe (Linux); elsewhere spawn.
-    return "fork" if sys.platform.startswith("linux") else "spawn"
 
 
 # -- tables -----------------------------------------------------------------------
@@ -316,24 +327,39 @@ def _cell(v, fmt: str) -> str:
     return f"{v * 1000:.3f}" if fmt == "mm" else fmt.format(v)
 
 
-def gains_note() -> list[str]:
-    """Effective linear gains of the two HIFTC gain sets (why the paper's does not track)."""
-    from .controllers.gains import hiftc_gains
-    from .controllers.hiftc_tuned import effective_gains, tuned_config
+def gains_note(study: StudyResult) -> list[str]:
+    """Effective linear gains of the HIFTC sets the study ran — with the config's
+    params and --param overrides, as the runs had them (why the paper's set does
+    not track)."""
+    from .controllers.gains import HIFTCGains
+    from .controllers.hiftc_tuned import effective_gains
+    from .controllers.registry import create_controller
     lines = []
-    for label, g in (("hiftc-paper", hiftc_gains(None, base="paper")), ("hiftc-tuned", tuned_config()[0])):
+    for c in study.controllers:
+        cfg = run_config(study.scenarios[0], c, None, study.params.get(c), study.config)
+        ctrl = create_controller(c, cfg.controller.params)
+        g = getattr(ctrl, "gains", None)
+        if not isinstance(g, HIFTCGains):    # BC, PDC: no z1, rho_hat
+            continue
         e = effective_gains(g)
-        lines.append(f"- `{label}`: z1(0) = {e['z1']:.4f}, effective kp = rho_hat z1 beta2 = "
+        over = study.params.get(c)
+        note = f"; overrides {', '.join(f'{k} = {v}' for k, v in over.items())}" if over else ""
+        lines.append(f"- `{c}`: z1(0) = {e['z1']:.4f}, effective kp = rho_hat z1 beta2 = "
                      f"{e['kp_nm_per_rad']:.4g} N m/rad, kd = rho_hat z1 alpha = {e['kd_nm_s_per_rad']:.4g} "
-                     f"N m s/rad (rho_hat(0) = {g.rho0:g}, alpha = {g.alpha:g}, beta2 = {g.beta2:g})")
+                     f"N m s/rad (rho_hat(0) = {g.rho0:g}, alpha = {g.alpha:g}, beta2 = {g.beta2:g}{note})")
     return lines
 
 
 def table_markdown(study: StudyResult) -> str:
     rows = study.rows()
+    cfg = study.config or study_config(None)
     out = ["# rtctl compare", "",
            f"{len(study.scenarios)} scenario(s) x {len(study.controllers)} controller(s), lockstep through "
-           f"rtctl.runner, {study.wall_s:.1f} s wall. Metrics against theta_d from t = 0.", ""]
+           f"rtctl.runner on config {cfg.source}, {study.wall_s:.1f} s wall. Metrics against theta_d from "
+           "t = 0, on the simulator's true theta and z(L).", ""]
+    if not study.complete:
+        out += [f"**INCOMPLETE (interrupted): {len(rows)} of {len(study.scenarios) * len(study.controllers)} "
+                "runs finished; only those are below.**", ""]
     header = ["scenario", "controller"] + [h for _, h, _ in _MD_COLS] + ["pass"]
     out.append("| " + " | ".join(header) + " |")
     out.append("|" + "---|" * len(header))
@@ -350,7 +376,9 @@ def table_markdown(study: StudyResult) -> str:
     out.append("- initial tip < 50 mm: " + ", ".join(f"{k} {op} {b:g}" for k, op, b in SMALL_TIP_BOUNDS))
     out.append("- initial tip >= 50 mm: " + ", ".join(f"{k} {op} {b:g}" for k, op, b in LARGE_TIP_BOUNDS))
     out.append("- all: peak_abs_torque_nm <= the scenario's torque_limit_nm (1.0 N m by default), run completed")
-    out += ["", "## Effective gains of the HIFTC sets (at u_a = 0, t = 0)", ""] + gains_note()
+    note = gains_note(study)
+    if note:
+        out += ["", "## Effective gains of the HIFTC sets (at u_a = 0, t = 0)", ""] + note
     fails = [r for r in rows if not r["pass"] and r["controller"] == TUNED]
     if fails:
         out += ["", "## hiftc-tuned misses", ""]
@@ -358,20 +386,28 @@ def table_markdown(study: StudyResult) -> str:
     return "\n".join(out) + "\n"
 
 
-def table_json(study: StudyResult) -> dict:
+def table_json(study: StudyResult, provenance: dict | None = None) -> dict:
+    """Everything to rerun the study: the resolved config, the --param overrides,
+    each scenario's settings (and, in `provenance`, the command, the scenario
+    file's contents and hash, the versions)."""
+    rows = study.rows()
     return {"criteria": criteria(), "controllers": list(study.controllers),
+            "complete": study.complete, "runs_finished": len(rows),
+            "runs_total": len(study.scenarios) * len(study.controllers),
             "config": (study.config or study_config(None)).record(),
+            "overrides": study.params,
+            **(provenance or {}),
             "tuned_all_pass": study.tuned_all_pass(), "wall_s": round(study.wall_s, 3),
-            "results": study.rows()}
+            "results": rows}
 
 
-def write_tables(study: StudyResult, out_dir: Path) -> tuple[Path, Path]:
+def write_tables(study: StudyResult, out_dir: Path, provenance: dict | None = None) -> tuple[Path, Path]:
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     md = out_dir / "table.md"
     js = out_dir / "table.json"
     md.write_text(table_markdown(study), "utf-8")
-    js.write_text(json.dumps(table_json(study), indent=1, default=_json_default) + "\n", "utf-8")
+    js.write_text(json.dumps(table_json(study, provenance), indent=1, default=_json_default) + "\n", "utf-8")
     return md, js
 
 
@@ -395,10 +431,6 @@ def scenario_line(k: int, n: int, s: Scenario, rows: dict, elapsed: float) -> st
         why = "  [" + "; ".join(tuned["failed"]) + "]"
     return (f"[{k:>{len(str(n))}}/{n}] {s.name:<28} " + " | ".join(parts)
             + f"   ({elapsed:.1f} s, eta {eta:.0f} s){why}")
-
-
-def default_jobs() -> int:
-    return max(1, min(2, os.cpu_count() or 1))
 
 
 # -- benchmark: python -m rtctl.study [--repeat N] [--controller NAME] [--scenario NAME] ---------

@@ -2,7 +2,8 @@
 simulator with hysteresis and faults, scenario by scenario (rtctl.study).
 
 Exit code: 0 only if `hiftc-tuned` was among the controllers and passed every
-scenario; 1 if it failed any (or was not run); 2 for a usage/config error.
+scenario; 1 if it failed any (or was not run); 2 for a usage/config error;
+130 after Ctrl-C (what finished is written, table.json marked incomplete).
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ import sys
 from pathlib import Path
 
 from ..errors import ConfigError
+from ..executor import add_arguments as add_executor_arguments
 
 FIGURES_AUTO_MAX = 4      # figures by default only for small scenario sets
 
@@ -32,8 +34,7 @@ def register(sub) -> None:
                    help="output directory for table.md, table.json and figures (default: compare-out)")
     p.add_argument("--controllers", default=None, metavar="LIST",
                    help="comma-separated subset of hiftc-paper,hiftc-tuned,bc,pdc (default: all four)")
-    p.add_argument("--jobs", type=int, default=None, metavar="N",
-                   help="worker processes (default: 2, or fewer CPUs)")
+    add_executor_arguments(p)
     p.add_argument("--figures", choices=("auto", "on", "off"), default="auto",
                    help=f"PNG figures per scenario (auto: when at most {FIGURES_AUTO_MAX} scenarios)")
     p.add_argument("--param", action="append", default=[], metavar="CONTROLLER.KEY=VALUE",
@@ -69,10 +70,33 @@ def _controllers(text: str | None) -> tuple:
     return names
 
 
+def writable_dir(path: Path, option: str = "--out") -> Path:
+    """Create `path` and prove a file can be written there — before any simulation,
+    so a study never runs only to lose its results."""
+    import tempfile
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=path):
+            pass
+    except OSError as e:
+        raise ConfigError(f"{option} {str(path)!r}: cannot write there ({e.strerror or e}); give a writable "
+                          "directory") from None
+    return path
+
+
+def provenance(scenario_spec: str) -> dict:
+    """What table.json needs beyond the results to rerun the study."""
+    from ..recorder import versions
+    from ..scenarios import source_record
+    return {"command": ["rtctl", *sys.argv[1:]], "scenario_source": source_record(scenario_spec),
+            "versions": versions()}
+
+
 def main(args) -> int:
+    from ..executor import TaskPool, parse_spec
     from ..figures import write_figures
     from ..scenarios import load_scenarios
-    from ..study import TUNED, default_jobs, run_study, scenario_line, study_config, write_tables
+    from ..study import TUNED, run_study, scenario_line, study_config, write_tables
 
     config = study_config(args.config)
     scenarios = [s.with_duration(args.duration) for s in load_scenarios(args.scenario)]
@@ -81,23 +105,28 @@ def main(args) -> int:
     for c in params:
         if c not in controllers:
             raise ConfigError(f"--param for {c!r}, which is not among the controllers ({', '.join(controllers)})")
-    jobs = default_jobs() if args.jobs is None else args.jobs
+    spec = parse_spec(args.jobs, args.cluster)
     figures = args.figures == "on" or (args.figures == "auto" and len(scenarios) <= FIGURES_AUTO_MAX)
-    out = Path(args.out)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise ConfigError(f"--out {str(out)!r}: cannot create the directory ({e.strerror})") from None
-    print(f"rtctl compare: {len(scenarios)} scenario(s) x {len(controllers)} controller(s) "
-          f"({', '.join(controllers)}), {jobs} process(es), lockstep, config {config.source} -> {out}",
-          flush=True)
+    out = writable_dir(Path(args.out))
+    prov = provenance(args.scenario)
 
     def progress(k, n, s, rows, elapsed):
         print(scenario_line(k, n, s, rows, elapsed), flush=True)
 
-    study = run_study(scenarios, controllers, jobs=jobs, figures=figures, faults_dir=out / "faults",
-                      on_scenario=progress, params=params, config=config)
-    md, js = write_tables(study, out)
+    if spec.cluster is None:
+        spec = type(spec)(jobs=min(spec.jobs, len(scenarios) * len(controllers)))
+    with TaskPool(spec) as pool:
+        print(f"rtctl compare: {len(scenarios)} scenario(s) x {len(controllers)} controller(s) "
+              f"({', '.join(controllers)}), {pool.describe()}, lockstep, config {config.source} -> {out}",
+              flush=True)
+        study = run_study(scenarios, controllers, figures=figures, faults_dir=out / "faults",
+                          on_scenario=progress, params=params, config=config, executor=pool)
+    md, js = write_tables(study, out, prov)
+    if not study.complete:
+        n = len(study.outcomes)
+        print(f"\nrtctl compare: interrupted; wrote the {n} of {len(scenarios) * len(controllers)} runs that "
+              f"finished to {md} and {js} (marked incomplete)", file=sys.stderr)
+        return 130
     pngs = []
     if figures:
         for s in scenarios:

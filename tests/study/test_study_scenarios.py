@@ -58,7 +58,7 @@ def test_window_faults_and_plant_overrides(tmp_path):
 
 
 BAD = [
-    ('[[scenario]]\nname = "a"\nrate_hz = 5.0\n', "rate_hz"),
+    ('[[scenario]]\nname = "a"\nrate_hz = 15000.0\n', "rate_hz"),
     ('[[scenario]]\nname = "a"\nspeed = 1\n', "unknown key"),
     ('[[scenario]]\nname = "a b"\n', "name"),
     ('[[scenario]]\nname = "a"\nfaults = "sometimes"\n', "faults"),
@@ -102,7 +102,7 @@ def test_unknown_set_and_missing_file():
 
 def test_cli_bad_scenario_file_is_one_line(tmp_path):
     f = tmp_path / "bad.toml"
-    f.write_text('[[scenario]]\nname = "a"\nrate_hz = 5.0\n')
+    f.write_text('[[scenario]]\nname = "a"\nrate_hz = 15000.0\n')
     p = subprocess.run([sys.executable, "-m", "rtctl", "compare", "--scenario", str(f), "--out",
                         str(tmp_path / "o")], capture_output=True, text=True, timeout=120)
     assert p.returncode == 2
