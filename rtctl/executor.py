@@ -294,7 +294,8 @@ def bench(argv: list[str] | None = None) -> int:
     job = (s, "hiftc-tuned", False, None, None, study_config(None))
     run_one(job)                                          # warm-up (kernels)
     t0 = time.perf_counter()
-    inproc = [run_one(job).wall_s for _ in range(a.tasks)]
+    for _ in range(a.tasks):
+        run_one(job)
     t_inproc = time.perf_counter() - t0
     with TaskPool(parse_spec(None, a.cluster)) as pool:
         n = pool.workers

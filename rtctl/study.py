@@ -69,11 +69,31 @@ def bounds_for(s: Scenario) -> tuple:
     return LARGE_TIP_BOUNDS if abs(s.initial_tip_m) >= LARGE_TIP_M else SMALL_TIP_BOUNDS
 
 
+def checks_for(s: Scenario) -> tuple:
+    """(metric, op, bound) of every criterion a run of `s` is judged by."""
+    return bounds_for(s) + (("peak_abs_torque_nm", "<=", s.torque_limit_nm),)
+
+
+WORST_MARGIN = -10.0        # a failed run, a metric that never happened; margins are clipped here
+
+
+def margins(metrics: dict, s: Scenario, stop_reason: str = "completed") -> dict:
+    """Normalised margin 1 - value/bound of each criterion (> 0: met with room;
+    `rtctl tune` maximises their minimum), clipped to [WORST_MARGIN, 1]; a metric
+    that never happened, or a run that did not complete, is WORST_MARGIN."""
+    out = {}
+    for key, _, bound in checks_for(s):
+        v = metrics.get(key)
+        m = 1.0 - v / bound if v is not None and math.isfinite(v) else WORST_MARGIN
+        out[key] = min(1.0, max(WORST_MARGIN, m))
+    out["completed"] = 1.0 if stop_reason == "completed" else WORST_MARGIN
+    return out
+
+
 def evaluate(metrics: dict, s: Scenario, stop_reason: str = "completed") -> tuple[bool, list[str]]:
     """(pass, list of failed checks as 'metric value op bound')."""
     failed = []
-    checks = bounds_for(s) + (("peak_abs_torque_nm", "<=", s.torque_limit_nm),)
-    for key, op, bound in checks:
+    for key, op, bound in checks_for(s):
         v = metrics.get(key)
         ok = v is not None and math.isfinite(v) and (v <= bound if op == "<=" else v < bound)
         if not ok:

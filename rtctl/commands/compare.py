@@ -84,11 +84,28 @@ def writable_dir(path: Path, option: str = "--out") -> Path:
     return path
 
 
-def provenance(scenario_spec: str) -> dict:
+def rerun_command(name: str, args) -> list[str]:
+    """The command line that reruns this study: every option, defaults included."""
+    cmd = ["rtctl", name]
+    for key, value in vars(args).items():
+        if key in ("func", "command") or value is None or value is False:
+            continue
+        flag = "--" + key.replace("_", "-")
+        if value is True:
+            cmd.append(flag)
+        elif isinstance(value, list):
+            for v in value:
+                cmd += [flag, str(v)]
+        else:
+            cmd += [flag, str(value)]
+    return cmd
+
+
+def provenance(args) -> dict:
     """What table.json needs beyond the results to rerun the study."""
     from ..recorder import versions
     from ..scenarios import source_record
-    return {"command": ["rtctl", *sys.argv[1:]], "scenario_source": source_record(scenario_spec),
+    return {"command": rerun_command("compare", args), "scenario_source": source_record(args.scenario),
             "versions": versions()}
 
 
@@ -108,7 +125,7 @@ def main(args) -> int:
     spec = parse_spec(args.jobs, args.cluster)
     figures = args.figures == "on" or (args.figures == "auto" and len(scenarios) <= FIGURES_AUTO_MAX)
     out = writable_dir(Path(args.out))
-    prov = provenance(args.scenario)
+    prov = provenance(args)
 
     def progress(k, n, s, rows, elapsed):
         print(scenario_line(k, n, s, rows, elapsed), flush=True)

@@ -1,0 +1,558 @@
+"""`rtctl tune`: a robust gain search with Optuna, on the study's executor.
+
+The objective of a parameter set is its **worst normalised margin**: over
+every run of the scenario set and every criterion of the study
+(`rtctl.study.checks_for`), the minimum of 1 − value/bound (> 0: every
+criterion met, with that much room; a failed run or a trip is
+`study.WORST_MARGIN`). Optuna's seeded TPE (or CMA-ES) sampler proposes the
+sets; each trial's runs are tasks on the executor (`rtctl.executor`), so
+trials run in parallel on the local pool or a Dask cluster.
+
+Trials are asked in batches of `batch` and told back in trial order when the
+batch has finished, so the sampler sees the same history whatever executor ran
+the runs and however fast: a study depends on its options (config, scenarios,
+space, sampler, seed, batch), not on where it ran.
+
+The Optuna storage (a journal file, `optuna.storages.JournalStorage`) holds
+every finished trial; `resume=True` continues a study after Ctrl-C or a crash:
+finished trials are never evaluated again (a proposal equal to a finished
+trial takes that trial's result), and the trials that were in flight are
+evaluated once more with the same parameters. The study in a storage file is
+named after a fingerprint of the options, so a file from another study is
+refused instead of mixed in.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+from .errors import ConfigError
+from .scenarios import Scenario
+from .schema import from_mapping, meta
+
+SAMPLERS = ("tpe", "cmaes")
+DEFAULT_BATCH = 4
+INSTALL_HINT = "pip install 'rtctl[tune]' (Optuna)"
+STUDY_PREFIX = "rtctl-tune-"
+
+
+@dataclass(frozen=True)
+class Dim:
+    """One searched key: `key = {low = .., high = .., log = true}` in a --space file."""
+
+    low: float = field(metadata=meta(doc="lowest value"))
+    high: float = field(metadata=meta(doc="highest value"))
+    log: bool = False
+
+    def check(self, key: str) -> None:
+        if not self.low < self.high:
+            raise ConfigError(f"space.{key}: low = {self.low:g} must be below high = {self.high:g}")
+        if self.log and self.low <= 0.0:
+            raise ConfigError(f"space.{key}: log = true needs low > 0 (got {self.low:g})")
+
+
+# The default space for hiftc-tuned: its law's gains and the extensions' numeric
+# keys, wide ranges that contain the shipped set (presets/gains/tuned.toml) but
+# are not centred on it (in the unit cube of the space the shipped set sits at
+# 0.40, 0.63, 0.39, 0.41, 0.26, 0.30). docs/tune.md gives each range's reason.
+DEFAULT_SPACE = {
+    "beta2": Dim(40.0, 400.0, log=True),             # kp = rho z1 beta2 [N m/rad]; shipped 100.8
+    "alpha": Dim(0.5, 5.0, log=True),                # kd = rho z1 alpha [N m s/rad]; shipped 2.153
+    "strain_gain": Dim(150.0, 5000.0, log=True),     # G [1/s] of EI G/(s+a); shipped 593.6
+    "strain_corner_rad_s": Dim(2.0, 50.0, log=True), # a [rad/s]; shipped 7.58
+    "integral_rate": Dim(0.0, 20.0),                 # lambda_i [1/s]; shipped 5.18
+    "reference_time_s": Dim(0.3, 1.2),               # min-jerk duration [s]; shipped 0.57
+}
+DEFAULT_SPACE_FOR = "hiftc-tuned"
+
+
+def _optuna():
+    try:
+        import optuna
+    except ImportError:
+        raise ConfigError(f"rtctl tune needs Optuna, which is not installed: {INSTALL_HINT}") from None
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    return optuna
+
+
+# -- the space ------------------------------------------------------------------
+
+def load_space(path: str | None, controller: str) -> dict[str, Dim]:
+    """--space FILE (TOML of `key = {low, high, log}`), or the default space."""
+    if path is None:
+        if controller not in (DEFAULT_SPACE_FOR, "hiftc"):
+            raise ConfigError(f"the default space is for {DEFAULT_SPACE_FOR}; the config's controller is "
+                              f"{controller!r}: give --space FILE with its keys")
+        return dict(DEFAULT_SPACE)
+    from .config import read_toml_file
+    data = read_toml_file(path, "space file")
+    if not data:
+        raise ConfigError(f"space file {path!r} has no keys; write lines like beta2 = {{low = 40, high = 400, "
+                          "log = true}}")
+    space = {}
+    for key, spec in data.items():
+        if not isinstance(spec, dict):
+            raise ConfigError(f"{path}: {key} must be a table {{low = .., high = .., log = false}}")
+        d = from_mapping(Dim, spec, where=f"{path}: {key}")
+        d.check(key)
+        space[key] = d
+    return space
+
+
+def check_space(space: dict[str, Dim], controller: str, config) -> None:
+    """Every key a parameter of the controller, both ends accepted by its schema:
+    one line naming the key now, not a failed study."""
+    from .controllers.registry import create_controller
+    from .scenarios import load_scenarios
+    from .study import run_config
+    s = load_scenarios("paper")[0]
+    for key, d in space.items():
+        d.check(key)
+        for end in (d.low, d.high):
+            cfg = run_config(s, controller, None, {key: end}, config)
+            try:
+                create_controller(controller, cfg.controller.params)
+            except ConfigError as e:
+                if "unknown key" in str(e):
+                    raise ConfigError(f"space: unknown key {key!r} for controller {controller} ({e})") from None
+                raise ConfigError(f"space: {key} = {end:g} is not accepted by {controller}: {e}") from None
+
+
+# -- scoring --------------------------------------------------------------------
+
+def score(scenarios: list[Scenario], outcomes: dict) -> dict:
+    """The objective and what it is made of, from {scenario name: RunOutcome}:
+    worst margin, per criterion its worst margin and binding scenario, passes."""
+    from .study import evaluate, margins
+    per_crit: dict[str, tuple[float, str]] = {}
+    per_scen: dict[str, float] = {}
+    passes = 0
+    for s in scenarios:
+        o = outcomes[s.name]
+        m = margins(o.metrics, s, o.stop_reason)
+        per_scen[s.name] = min(m.values())
+        passes += evaluate(o.metrics, s, o.stop_reason)[0]
+        for k, v in m.items():
+            if k not in per_crit or v < per_crit[k][0]:
+                per_crit[k] = (v, s.name)
+    worst_value = {}                 # the largest value of each criterion's metric (None: never happened)
+    for k in per_crit:
+        vals = [outcomes[s.name].metrics.get(k) for s in scenarios if k in outcomes[s.name].metrics]
+        if vals:
+            worst_value[k] = None if any(v is None for v in vals) else max(vals)
+    crit, (value, scen) = min(per_crit.items(), key=lambda kv: kv[1][0])
+    return {"margin": value, "binding_criterion": crit, "binding_scenario": scen, "passes": passes,
+            "runs": len(scenarios),
+            "criteria": {k: {"margin": v, "scenario": n} for k, (v, n) in per_crit.items()},
+            "scenario_margins": per_scen, "worst_values": worst_value}
+
+
+# -- the study in its storage -----------------------------------------------------
+
+def fingerprint(config, controller: str, scenarios: list[Scenario], space: dict[str, Dim], sampler: str,
+                seed: int, batch: int) -> str:
+    what = {"config": config.data, "controller": controller,
+            "scenarios": [{"name": s.name, **s.params()} for s in scenarios],
+            "space": {k: [d.low, d.high, d.log] for k, d in sorted(space.items())},
+            "sampler": sampler, "seed": seed, "batch": batch}
+    return hashlib.sha256(json.dumps(what, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def open_storage(path: Path):
+    _optuna()
+    from optuna.storages import JournalStorage
+    from optuna.storages.journal import JournalFileBackend, JournalFileOpenLock
+    lock = JournalFileOpenLock(str(path)) if sys.platform.startswith("win") else None  # symlinks need rights there
+    try:
+        return JournalStorage(JournalFileBackend(str(path), lock_obj=lock))
+    except Exception as e:        # a file that is not an Optuna journal
+        raise ConfigError(f"--storage {str(path)!r} is not an Optuna journal file ({type(e).__name__}: {e}); "
+                          "give a new file name") from None
+
+
+def open_study(storage_path: Path, name: str, resume: bool, sampler: str, seed: int):
+    """The study `name` in the storage file: new (the file must hold no other
+    study), or resumed (it must be there). A resumed study's sampler draws a new
+    stream (seed + trials so far), so the first run's random start-up
+    proposals do not come back."""
+    optuna = _optuna()
+    exists = storage_path.exists() and storage_path.stat().st_size > 0
+    if resume and not exists:
+        raise ConfigError(f"--resume: nothing to resume, {str(storage_path)!r} does not exist; run without "
+                          "--resume to start the study")
+    storage = open_storage(storage_path)
+    try:
+        names = [s.study_name for s in optuna.get_all_study_summaries(storage, include_best_trial=False)]
+    except Exception as e:
+        raise ConfigError(f"--storage {str(storage_path)!r} is not an Optuna journal file ({type(e).__name__}); "
+                          "give a new file name") from None
+    if names and name not in names:
+        raise ConfigError(f"--storage {str(storage_path)!r} holds another study ({', '.join(names)}): other "
+                          "config, scenarios, space, sampler, seed or batch; give a new --storage file, or the "
+                          "options that study was started with")
+    if name in names and not resume:
+        raise ConfigError(f"--storage {str(storage_path)!r} already holds this study; pass --resume to "
+                          "continue it, or give a new --storage file")
+    study = optuna.create_study(study_name=name, storage=storage, direction="maximize", load_if_exists=True,
+                                sampler=optuna.samplers.RandomSampler(seed=seed))
+    study.sampler = make_sampler(sampler, seed + len(study.trials))
+    return study
+
+
+def make_sampler(kind: str, seed: int):
+    optuna = _optuna()
+    if kind == "tpe":
+        return optuna.samplers.TPESampler(seed=seed, multivariate=True, constant_liar=True)
+    if kind == "cmaes":
+        import importlib.util
+        if importlib.util.find_spec("cmaes") is None:     # Optuna's CMA-ES sampler is built on it
+            raise ConfigError("--sampler cmaes needs the cmaes package: pip install 'rtctl[tune]'") from None
+        return optuna.samplers.CmaEsSampler(seed=seed)
+    raise ConfigError(f"--sampler {kind!r}: use one of {', '.join(SAMPLERS)}")
+
+
+# -- running it ------------------------------------------------------------------
+
+@dataclass
+class TuneResult:
+    study: Any
+    space: dict
+    best: dict | None             # {"number", "params", "score"}
+    wall_s: float
+    trials_run: int               # trials evaluated by this invocation
+    interrupted: bool = False
+    reference: dict | None = None  # the config's own set on the scenario set
+    validate: dict | None = None   # {"set", "best": score, "reference": score}
+
+
+def tune(*, config, controller: str, scenarios: list[Scenario], space: dict[str, Dim], trials: int,
+         pool, storage_path: Path, resume: bool = False, sampler: str = "tpe", seed: int = 0,
+         batch: int = DEFAULT_BATCH, faults_dir: Path | None = None,
+         progress: Callable[[str], None] | None = None) -> TuneResult:
+    """Run the study until `trials` trials are complete (counting those already in
+    the storage). Ctrl-C stops it cleanly: the finished trials stay, the ones in
+    flight are marked failed and evaluated again on --resume."""
+    _optuna()
+    from optuna.distributions import FloatDistribution
+    from optuna.trial import TrialState
+    from .study import run_one
+
+    if not (isinstance(trials, int) and trials >= 1):
+        raise ConfigError(f"--trials = {trials!r}: give at least 1 trial")
+    if not (isinstance(batch, int) and batch >= 1):
+        raise ConfigError(f"--batch = {batch!r}: give an integer >= 1")
+    name = STUDY_PREFIX + fingerprint(config, controller, scenarios, space, sampler, seed, batch)
+    study = open_study(storage_path, name, resume, sampler, seed)
+    study.set_user_attr("rtctl", {"controller": controller, "config": config.source,
+                                  "scenarios": [s.name for s in scenarios], "seed": seed, "sampler": sampler,
+                                  "batch": batch, "space": {k: vars(d) for k, d in space.items()}})
+    for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):   # a crash left them
+        study.tell(t.number, state=TrialState.FAIL)
+        study.enqueue_trial(t.params, user_attrs={"requeued_from": t.number})
+    dists = {k: FloatDistribution(d.low, d.high, log=d.log) for k, d in space.items()}
+    by_params = {_key(t.params): t for t in study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))}
+
+    def n_complete() -> int:
+        return len(study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)))
+
+    t0 = time.perf_counter()
+    ran = 0
+    best_seen = max([t.value for t in by_params.values()], default=-math.inf)
+    interrupted = False
+    in_flight: list = []
+    try:
+        while n_complete() < trials:
+            before = n_complete()
+            want = min(batch, trials - before)
+            in_flight = [study.ask(dists) for _ in range(want)]
+            tasks: dict[int, tuple[int, str]] = {}        # task id → (index in batch, scenario)
+            results: list[dict] = [{} for _ in in_flight]
+            reuse: dict[int, Any] = {}
+            for i, trial in enumerate(in_flight):
+                old = by_params.get(_key(trial.params))
+                if old is not None:                       # never evaluate the same set twice
+                    reuse[i] = old
+                    continue
+                for s in scenarios:
+                    job = (s, controller, False, faults_dir, dict(trial.params), config)
+                    tasks[pool.submit(run_one, job)] = (i, s.name)
+            left = {i: len(scenarios) for i in range(len(in_flight)) if i not in reuse}
+            finished = len(reuse)
+            while tasks:
+                tid, outcome = pool.next_done()
+                i, sname = tasks.pop(tid)
+                results[i][sname] = outcome
+                left[i] -= 1
+                if left[i] == 0:
+                    finished += 1
+                    last = score(scenarios, results[i])["margin"]
+                    best_seen = max(best_seen, last)
+                    if progress is not None:
+                        progress(_progress_line(before + finished, trials, best_seen, last, t0, ran + finished))
+            for i, trial in enumerate(in_flight):          # tell in trial order: the same history anywhere
+                if i in reuse:
+                    old = reuse[i]
+                    for k, v in old.user_attrs.items():
+                        trial.set_user_attr(k, v)
+                    trial.set_user_attr("same_as_trial", old.number)
+                    study.tell(trial, old.value)
+                    continue
+                sc = score(scenarios, results[i])
+                wall = sum(o.wall_s for o in results[i].values())
+                for k in ("binding_criterion", "binding_scenario", "passes", "criteria", "scenario_margins",
+                          "worst_values"):
+                    trial.set_user_attr(k, sc[k])
+                trial.set_user_attr("cpu_s", wall)
+                study.tell(trial, sc["margin"])
+                by_params[_key(trial.params)] = study.trials[trial.number]
+                ran += 1
+            in_flight = []
+    except KeyboardInterrupt:
+        interrupted = True
+        pool.close(cancel=True)
+        for trial in in_flight:
+            try:
+                study.tell(trial, state=TrialState.FAIL)
+            except Exception:       # already told
+                pass
+    wall = time.perf_counter() - t0
+    best = None
+    done = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
+    if done:
+        b = max(done, key=lambda t: (t.value, -t.number))
+        best = {"number": b.number, "params": dict(b.params), "margin": b.value, "attrs": dict(b.user_attrs)}
+    return TuneResult(study, space, best, wall, ran, interrupted)
+
+
+def _key(params: dict) -> tuple:
+    return tuple(sorted((k, float(v)) for k, v in params.items()))
+
+
+def _progress_line(done: int, total: int, best: float, last: float, t0: float, ran: int) -> str:
+    el = time.perf_counter() - t0
+    rate = ran / el if el > 0 else 0.0
+    eta = (total - done) / rate if rate > 0 else float("nan")
+    return (f"trials {done}/{total}  best margin {best:+.4f}  last {last:+.4f}  "
+            f"{rate * 60:.1f} trials/min  eta {_hms(eta)}")
+
+
+def _hms(s: float) -> str:
+    if not math.isfinite(s):
+        return "?"
+    s = int(round(s))
+    return f"{s // 3600}h{s % 3600 // 60:02d}m" if s >= 3600 else f"{s // 60}m{s % 60:02d}s"
+
+
+def evaluate_set(scenarios: list[Scenario], controller: str, params: dict, config, pool,
+                 faults_dir: Path | None) -> dict:
+    """One parameter set on a scenario set (the reference, --validate): its score."""
+    from .study import run_study
+    st = run_study(scenarios, (controller,), faults_dir=faults_dir, params={controller: params},
+                   config=config, executor=pool)
+    if not st.complete:
+        raise KeyboardInterrupt
+    return score(scenarios, {s.name: st.outcomes[(s.name, controller)] for s in scenarios})
+
+
+# -- outputs ----------------------------------------------------------------------
+
+def best_toml(result: TuneResult, config, controller: str, scen_label: str) -> str:
+    """A run config that extends the tuned one with the winning params."""
+    b = result.best
+    src = config.source
+    base = src[len("preset:"):] if src.startswith("preset:") else str(Path(src).resolve())
+    lines = [f"# rtctl tune: trial {b['number']}, the best of {_n_complete(result)} trials on {scen_label}:",
+             f"# worst normalised margin {b['margin']:+.4f} (binding: {b['attrs'].get('binding_criterion')} "
+             f"on {b['attrs'].get('binding_scenario')}).",
+             "# Use it at once: rtctl run --config best.toml; rtctl compare --config best.toml",
+             f"extends = {json.dumps(base)}", "", "[controller]", f"name = {json.dumps(controller)}", "",
+             "[controller.params]"]
+    lines += [f"{k} = {float(v)!r}" for k, v in sorted(b["params"].items())]
+    return "\n".join(lines) + "\n"
+
+
+def _n_complete(result: TuneResult) -> int:
+    from optuna.trial import TrialState
+    return len(result.study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)))
+
+
+def trials_table(result: TuneResult):
+    """Every trial: parameters, objective, per-criterion margins, binding case."""
+    import pyarrow as pa
+    rows = []
+    crits = sorted({c for t in result.study.trials for c in (t.user_attrs.get("criteria") or {})})
+    scen = sorted({c for t in result.study.trials for c in (t.user_attrs.get("scenario_margins") or {})})
+    for t in result.study.trials:
+        a = t.user_attrs
+        r = {"trial": t.number, "state": t.state.name, "margin": t.value,
+             "passes": a.get("passes"), "binding_criterion": a.get("binding_criterion"),
+             "binding_scenario": a.get("binding_scenario"), "same_as_trial": a.get("same_as_trial"),
+             "cpu_s": a.get("cpu_s")}
+        for k in result.space:
+            r[f"param.{k}"] = t.params.get(k)
+        for c in crits:
+            r[f"margin.{c}"] = (a.get("criteria") or {}).get(c, {}).get("margin")
+        for k, v in (a.get("worst_values") or {}).items():
+            r[f"worst.{k}"] = v
+        for n in scen:
+            r[f"scenario_margin.{n}"] = (a.get("scenario_margins") or {}).get(n)
+        rows.append(r)
+    cols = list(dict.fromkeys(k for r in rows for k in r))
+    return pa.table({c: [r.get(c) for r in rows] for c in cols})
+
+
+def write_plots(result: TuneResult, out: Path) -> list[Path]:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from optuna.trial import TrialState
+    done = [t for t in result.study.trials if t.state == TrialState.COMPLETE]
+    x = [t.number for t in done]
+    y = [t.value for t in done]
+    best, acc = [], -math.inf
+    for v in y:
+        acc = max(acc, v)
+        best.append(acc)
+    paths = []
+    fig, ax = plt.subplots(figsize=(7, 4), layout="constrained")
+    ax.plot(x, y, ".", color="0.5", label="trial")
+    ax.step(x, best, where="post", color="C0", label="best so far")
+    if result.reference is not None:
+        ax.axhline(result.reference["margin"], color="C1", ls="--", label="the config's own set")
+    ax.axhline(0.0, color="k", lw=0.6)
+    lo = max(min(y + [0.0]) - 0.05, -1.0) if y else -1.0
+    ax.set_ylim(lo, 1.0)
+    ax.set_xlabel("trial")
+    ax.set_ylabel("worst normalised margin  min(1 - value/bound)")
+    ax.set_title("rtctl tune: margin per trial (failed runs clipped at the axis)")
+    ax.legend(loc="lower right")
+    paths.append(out / "history.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+    keys = list(result.space)
+    cols = min(3, len(keys))
+    rows = math.ceil(len(keys) / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 3 * rows), layout="constrained", squeeze=False)
+    for ax, k in zip(axes.flat, keys):
+        d = result.space[k]
+        px = [t.params[k] for t in done]
+        sc = ax.scatter(px, y, c=x, s=10, cmap="viridis")
+        if result.best is not None:
+            ax.plot([result.best["params"][k]], [result.best["margin"]], "r*", ms=12)
+        ax.set_xscale("log" if d.log else "linear")
+        ax.set_xlim(d.low, d.high)
+        ax.set_ylim(lo, 1.0)
+        ax.set_xlabel(k)
+        ax.set_ylabel("worst margin")
+    for ax in list(axes.flat)[len(keys):]:
+        ax.set_visible(False)
+    fig.colorbar(sc, ax=axes, label="trial")
+    fig.suptitle("slice plot: worst margin vs each parameter (red star: best)")
+    paths.append(out / "slice.png")
+    fig.savefig(paths[-1], dpi=100)
+    plt.close(fig)
+    return paths
+
+
+def importances(result: TuneResult) -> dict:
+    """Optuna's PED-ANOVA parameter importances (no extra dependency), {} if too few trials."""
+    optuna = _optuna()
+    import warnings
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            ev = optuna.importance.PedAnovaImportanceEvaluator()
+            imp = optuna.importance.get_param_importances(result.study, evaluator=ev)
+        return {k: float(v) for k, v in imp.items()}
+    except Exception:          # too few complete trials, a degenerate distribution
+        return {}
+
+
+def report(result: TuneResult, *, config, controller: str, scen_label: str, command: list[str],
+           executor: str, sampler: str, seed: int, batch: int, trials: int, storage: Path) -> dict:
+    from optuna.trial import TrialState
+    from .recorder import versions
+    done = result.study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
+    top = sorted(done, key=lambda t: (-t.value, t.number))[:10]
+    return {
+        "command": command, "config": config.source, "controller": controller, "scenarios": scen_label,
+        "executor": executor, "sampler": sampler, "seed": seed, "batch": batch, "trials_wanted": trials,
+        "trials_complete": len(done), "trials_run_now": result.trials_run, "interrupted": result.interrupted,
+        "wall_s": round(result.wall_s, 3),
+        "trials_per_minute": round(result.trials_run / result.wall_s * 60, 3) if result.wall_s > 0 else None,
+        "storage": str(storage), "study_name": result.study.study_name,
+        "space": {k: vars(d) for k, d in result.space.items()},
+        "best": result.best, "reference": result.reference, "validate": result.validate,
+        "importance": importances(result) if len(done) >= 4 else {},
+        "top": [{"trial": t.number, "margin": t.value, "passes": t.user_attrs.get("passes"),
+                 "binding": f"{t.user_attrs.get('binding_criterion')} on {t.user_attrs.get('binding_scenario')}",
+                 "params": dict(t.params)} for t in top],
+        "versions": versions(),
+    }
+
+
+def report_markdown(rep: dict) -> str:
+    b = rep["best"]
+    out = ["# rtctl tune", "",
+           f"`{' '.join(rep['command'])}`", "",
+           f"Config `{rep['config']}`, controller `{rep['controller']}`, scenarios `{rep['scenarios']}`; "
+           f"{rep['trials_complete']} complete trials ({rep['trials_run_now']} evaluated by this run"
+           f"{', INTERRUPTED' if rep['interrupted'] else ''}), sampler {rep['sampler']} seed {rep['seed']} batch "
+           f"{rep['batch']}, on {rep['executor']}: {rep['wall_s']:.1f} s wall"
+           + (f", {rep['trials_per_minute']:.2f} trials/min" if rep["trials_per_minute"] else "") + ".", "",
+           "Objective: the worst normalised margin, min over runs and criteria of (1 - value/bound); "
+           "> 0 means every criterion of every run is met (a failed run counts as -10).", ""]
+    if b is None:
+        return "\n".join(out + ["No trial completed."]) + "\n"
+    a = b["attrs"]
+    out += ["## Best set", "", f"Trial {b['number']}: worst margin **{b['margin']:+.4f}**, "
+            f"{a.get('passes')}/{len(a.get('scenario_margins') or {})} scenarios pass; binding: "
+            f"`{a.get('binding_criterion')}` on `{a.get('binding_scenario')}`.", "",
+            "| key | value | range | scale |", "|---|---|---|---|"]
+    for k, v in b["params"].items():
+        d = rep["space"][k]
+        out.append(f"| {k} | {v:.6g} | [{d['low']:g}, {d['high']:g}] | {'log' if d['log'] else 'linear'} |")
+    out += ["", "Margin per criterion (worst over the scenarios) and where it binds:", "",
+            "| criterion | margin | binding scenario |", "|---|---|---|"]
+    for k, v in sorted(a.get("criteria", {}).items(), key=lambda kv: kv[1]["margin"]):
+        out.append(f"| {k} | {v['margin']:+.4f} | {v['scenario']} |")
+    ref = rep.get("reference")
+    if ref is not None:
+        out += ["", "## The config's own set (reference, not a trial)", "",
+                f"Worst margin {ref['margin']:+.4f}, {ref['passes']}/{ref['runs']} pass; binding "
+                f"`{ref['binding_criterion']}` on `{ref['binding_scenario']}`. Best / reference = "
+                + (f"{b['margin'] / ref['margin']:.3f}" if ref["margin"] > 0 else "n/a (reference margin <= 0)")
+                + "."]
+    val = rep.get("validate")
+    if val is not None:
+        vb, vr = val["best"], val.get("reference")
+        out += ["", f"## Held-out set `{val['set']}` (--validate; not tuned on)", "",
+                "| set | worst margin | passes | binding |", "|---|---|---|---|",
+                f"| best (trial {b['number']}) | {vb['margin']:+.4f} | {vb['passes']}/{vb['runs']} | "
+                f"{vb['binding_criterion']} on {vb['binding_scenario']} |"]
+        if vr is not None:
+            out.append(f"| the config's own set | {vr['margin']:+.4f} | {vr['passes']}/{vr['runs']} | "
+                       f"{vr['binding_criterion']} on {vr['binding_scenario']} |")
+        fails = [n for n, m in vb["scenario_margins"].items() if m <= 0]
+        if fails:
+            out.append("")
+            out.append("Best set misses: " + ", ".join(f"`{n}` ({vb['scenario_margins'][n]:+.3f})" for n in fails))
+    if rep.get("importance"):
+        out += ["", "## Parameter importance (Optuna PED-ANOVA)", ""]
+        out += [f"- {k}: {v:.3f}" for k, v in rep["importance"].items()]
+    out += ["", "## Top trials", "", "| trial | margin | passes | binding | " + " | ".join(rep["space"]) + " |",
+            "|" + "---|" * (4 + len(rep["space"]))]
+    for t in rep["top"]:
+        out.append(f"| {t['trial']} | {t['margin']:+.4f} | {t['passes']} | {t['binding']} | "
+                   + " | ".join(f"{t['params'][k]:.4g}" for k in rep["space"]) + " |")
+    out += ["", "Files: `best.toml` (extends the config with the best `[controller.params]`), `report.json`, "
+            "`trials.parquet` (every trial), `history.png`, `slice.png`; the Optuna journal: "
+            f"`{rep['storage']}` (`--resume` continues it)."]
+    return "\n".join(out) + "\n"
