@@ -51,6 +51,11 @@ class ExecutorSpec:
     jobs: int = 1
     cluster: str | None = None     # None | "local:N" | "tcp://host:port"
 
+    @property
+    def same_host(self) -> bool:
+        """The workers see this machine's files (the pool, a LocalCluster)."""
+        return self.cluster is None or self.cluster.startswith("local:")
+
     def label(self) -> str:
         if self.cluster is None:
             return f"{self.jobs} process(es)" if self.jobs > 1 else "1 process (in this one)"
@@ -305,11 +310,13 @@ def bench(argv: list[str] | None = None) -> int:
         t_via = time.perf_counter() - t0
         label = pool.describe()
     per_run = t_inproc / a.tasks
-    over = t_via * n / a.tasks - sum(via) / a.tasks      # wall per task beyond the run itself
+    in_task = sum(via) / a.tasks
+    over = t_via * n / a.tasks - in_task                 # wall per task beyond the run itself
     print(f"{a.tasks} x 10 s lockstep runs: in this process {per_run * 1e3:.1f} ms per run; through "
           f"{label}: {t_via / a.tasks * 1e3:.1f} ms per task wall ({n} worker(s)), run inside the task "
           f"{sum(via) / a.tasks * 1e3:.1f} ms")
-    print(f"overhead per task: {over * 1e3:.2f} ms = {over / per_run * 100:.1f} % of a run")
+    print(f"overhead per task: {over * 1e3:.2f} ms = {over / in_task * 100:.1f} % of the run inside the task, "
+          f"{over / per_run * 100:.1f} % of the run in this process")
     return 0
 
 

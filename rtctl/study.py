@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import sys
 import time
 from dataclasses import dataclass, field
@@ -174,20 +175,25 @@ def _faults_spec(s: Scenario, faults_dir: Path | None) -> str:
     if isinstance(f, dict) and set(f) == {"random"}:
         return "random:" + ",".join(f"{k}={v}" for k, v in f["random"].items())
     windows = f["window"] if isinstance(f, dict) else f
-    d = Path(faults_dir) if faults_dir is not None else Path(_tmpdir())
-    d.mkdir(parents=True, exist_ok=True)
-    path = d / f"{s.name}.faults.toml"
     lines = []
     for w in windows:
         lines.append("[[window]]")
         lines += [f"{k} = {float(v)!r}" for k, v in w.items()]
-    path.write_text("\n".join(lines) + "\n", "utf-8")
+    text = "\n".join(lines) + "\n"
+    if faults_dir is not None:
+        d, name = Path(faults_dir), f"{s.name}.faults.toml"
+    else:          # named by its contents: any worker, on any machine, writes the same file once
+        import hashlib
+        import tempfile
+        d = Path(tempfile.gettempdir())
+        name = f"rtctl-faults-{hashlib.sha256(text.encode()).hexdigest()[:16]}.toml"
+    d.mkdir(parents=True, exist_ok=True)
+    path = d / name
+    # Runs of one scenario may write it at once (one per controller): replace, never truncate.
+    tmp = d / f".{name}.{os.getpid()}.tmp"
+    tmp.write_text(text, "utf-8")
+    os.replace(tmp, path)
     return str(path)
-
-
-def _tmpdir() -> str:
-    import tempfile
-    return tempfile.mkdtemp(prefix="rtctl-faults-")
 
 
 def _decimate(n: int) -> slice:

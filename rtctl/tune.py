@@ -412,6 +412,7 @@ def write_plots(result: TuneResult, out: Path) -> list[Path]:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
     from optuna.trial import TrialState
     done = [t for t in result.study.trials if t.state == TrialState.COMPLETE]
     x = [t.number for t in done]
@@ -447,6 +448,7 @@ def write_plots(result: TuneResult, out: Path) -> list[Path]:
         if result.best is not None:
             ax.plot([result.best["params"][k]], [result.best["margin"]], "r*", ms=12)
         ax.set_xscale("log" if d.log else "linear")
+        ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())   # no overlapping 2x10^1 labels
         ax.set_xlim(d.low, d.high)
         ax.set_ylim(lo, 1.0)
         ax.set_xlabel(k)

@@ -136,7 +136,9 @@ def main(args) -> int:
         print(f"rtctl compare: {len(scenarios)} scenario(s) x {len(controllers)} controller(s) "
               f"({', '.join(controllers)}), {pool.describe()}, lockstep, config {config.source} -> {out}",
               flush=True)
-        study = run_study(scenarios, controllers, figures=figures, faults_dir=out / "faults",
+        # fault-window files: under --out, or (workers elsewhere) in each worker's temp dir
+        faults = out / "faults" if spec.same_host else None
+        study = run_study(scenarios, controllers, figures=figures, faults_dir=faults,
                           on_scenario=progress, params=params, config=config, executor=pool)
     md, js = write_tables(study, out, prov)
     if not study.complete:

@@ -75,7 +75,7 @@ def main(args) -> int:
     spec = parse_spec(args.jobs, args.cluster)
     out = writable_dir(Path(args.out))
     storage = Path(args.storage) if args.storage else out / "study.journal"
-    faults = out / "faults"
+    faults = out / "faults" if spec.same_host else None     # else: each worker's temp dir
     tty = sys.stdout.isatty()
 
     def progress(line: str) -> None:
