@@ -11,6 +11,8 @@ import time
 
 import pytest
 
+from rtctl.cli import main
+
 pytest.importorskip("distributed")
 pytest.importorskip("optuna")
 pq = pytest.importorskip("pyarrow.parquet")
@@ -42,11 +44,6 @@ def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
-
-
-def _rtctl(*args, **kw):
-    return subprocess.run([sys.executable, "-m", "rtctl", *args], capture_output=True, text=True,
-                          timeout=180, **kw)
 
 
 @pytest.fixture(scope="module")
@@ -85,41 +82,39 @@ def _results(path):
     return [{k: v for k, v in r.items() if k != "wall_s"} for r in data["results"]]
 
 
-def test_compare_through_the_cluster_equals_the_local_run(cluster, tmp_path):
+def test_compare_through_the_cluster_equals_the_local_run(cluster, tmp_path, capsys):
     addr, _ = cluster
     f = tmp_path / "s.toml"
     f.write_text(SCEN)
     common = ["compare", "--scenario", str(f), "--controllers", "hiftc-tuned", "--figures", "off"]
-    via = _rtctl(*common, "--cluster", addr, "--out", str(tmp_path / "dask"))
-    local = _rtctl(*common, "--jobs", "1", "--out", str(tmp_path / "local"))
-    assert via.returncode == local.returncode and via.returncode in (0, 1), via.stderr
-    assert f"Dask {addr}" in via.stdout
+    rc_via = main([*common, "--cluster", addr, "--out", str(tmp_path / "dask")])
+    assert f"Dask {addr}" in capsys.readouterr().out
+    rc_local = main([*common, "--jobs", "1", "--out", str(tmp_path / "local")])
+    assert rc_via == rc_local and rc_via in (0, 1)
     a, b = _results(tmp_path / "dask" / "table.json"), _results(tmp_path / "local" / "table.json")
     assert len(a) == 4 and a == b
 
 
-def test_tune_survives_a_killed_worker_and_matches_the_local_tune(cluster, tmp_path):
+def test_tune_survives_a_killed_worker_and_matches_the_local_tune(cluster, tmp_path, monkeypatch, capsys):
+    import rtctl.tune
     addr, workers = cluster
     f = tmp_path / "t.toml"
     f.write_text(TUNE_SCEN)
     common = ["tune", "--scenario", str(f), "--trials", "6", "--batch", "2", "--seed", "3"]
-    p = subprocess.Popen([sys.executable, "-m", "rtctl", *common, "--cluster", addr, "--out", str(tmp_path / "dask")],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        lines = []
-        for line in p.stdout:                      # kill a worker once the first trial is in
-            lines.append(line)
-            if "trials 1/6" in line:
-                workers[0].kill()
-                break
-        out, err = p.communicate(timeout=180)
-    finally:
-        p.kill()
-    assert workers[0].poll() is not None           # the worker really is gone
-    assert p.returncode in (0, 1), err
-    assert "trials 6/6" in "".join(lines) + out
-    local = _rtctl(*common, "--jobs", "1", "--out", str(tmp_path / "local"))
-    assert local.returncode == p.returncode, local.stderr
+    line = rtctl.tune._progress_line
+
+    def kill_after_the_first_trial(done, *a):
+        if done == 1:                   # the batch's other trial is still running
+            workers[0].kill()
+            workers[0].wait(timeout=30)
+        return line(done, *a)
+
+    monkeypatch.setattr(rtctl.tune, "_progress_line", kill_after_the_first_trial)
+    rc = main([*common, "--cluster", addr, "--out", str(tmp_path / "dask")])
+    out = capsys.readouterr().out
+    assert workers[0].poll() is not None and "trials 6/6" in out      # the study went on without it
+    monkeypatch.setattr(rtctl.tune, "_progress_line", line)
+    assert main([*common, "--jobs", "1", "--out", str(tmp_path / "local")]) == rc
     ta, tb = (pq.read_table(tmp_path / d / "trials.parquet").to_pydict() for d in ("dask", "local"))
     assert ta["state"] == ["COMPLETE"] * 6
     for col in ta:                                 # batches are told in trial order: the same study

@@ -2,11 +2,10 @@
 
 import json
 import math
-import subprocess
-import sys
 
 import pytest
 
+from rtctl.cli import main
 from rtctl.config import load_run_config
 from rtctl.errors import ConfigError
 from rtctl.metrics import metrics_from_ticks
@@ -74,28 +73,27 @@ def test_compare_config_runs_what_an_independent_run_config_runs(scen, tmp_path)
     assert plain.metrics != got.metrics                      # the paper plant is another plant
 
 
-def test_cli_records_the_resolved_config(scen, tmp_path):
+def test_cli_records_the_resolved_config(scen, tmp_path, capsys):
     f = tmp_path / "s.toml"
     f.write_text(SCEN)
     out = tmp_path / "out"
-    r = subprocess.run([sys.executable, "-m", "rtctl", "compare", "--config", "rotflex", "--scenario", str(f),
-                        "--controllers", "hiftc-tuned", "--out", str(out), "--param", "hiftc-tuned.alpha=0.5"],
-                       capture_output=True, text=True)
-    assert r.returncode in (0, 1), r.stderr
+    rc = main(["compare", "--config", "rotflex", "--scenario", str(f), "--controllers", "hiftc-tuned",
+               "--out", str(out), "--param", "hiftc-tuned.alpha=0.5", "--jobs", "1", "--figures", "off"])
+    assert rc in (0, 1)
     data = json.loads((out / "table.json").read_text())
     rec = data["config"]
     assert rec["source"] == "preset:rotflex" and rec["given"] is True
     assert rec["resolved"] == {k: v for k, v in load_run_config("rotflex").to_dict().items() if k != "source"}
     assert rec["resolved"]["plant"]["encoder_counts_per_rev"] == 4096
-    assert "config preset:rotflex" in r.stdout
+    assert "config preset:rotflex" in capsys.readouterr().out
 
 
-def test_non_sim_config_is_one_line():
+def test_non_sim_config_is_one_line(capsys):
     with pytest.raises(ConfigError, match=r"plant is 'quanser'.*simulator"):
         study_config("qube-servo3")
-    r = subprocess.run([sys.executable, "-m", "rtctl", "compare", "--config", "nope-preset"],
-                       capture_output=True, text=True)
-    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "unknown preset" in r.stderr
+    assert main(["compare", "--config", "nope-preset"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "unknown preset" in err
 
 
 def test_default_study_is_the_paper_sim_config():

@@ -30,13 +30,13 @@ def test_in_process_and_pool_give_the_same_results_in_any_order():
 
 
 def test_a_killed_local_worker_costs_a_retry_not_the_study():
-    n = 3 * 10 ** 7                             # ~0.3-1 s of work per task
+    n = 10 ** 7                                 # ~0.1-0.3 s of work per task
     with TaskPool(ExecutorSpec(jobs=2)) as pool:
         ids = [pool.submit(sum, range(n + i)) for i in range(4)]
         deadline = time.monotonic() + 20
         while not pool._backend._processes and time.monotonic() < deadline:   # the pool's workers are up
             time.sleep(0.01)
-        time.sleep(0.1)
+        time.sleep(0.05)
         victim = next(iter(pool._backend._processes.values()))
         victim.kill()                           # as the OOM killer would
         got = {}
