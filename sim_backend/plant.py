@@ -27,6 +27,7 @@ Actuator:
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import random
 import time
@@ -76,6 +77,9 @@ class SimConfig:
     T: float | None = field(default=None, metadata=meta(0.0, doc="tension [N]"))
     c: float | None = field(default=None, metadata=meta(0.0, doc="damping [N s/m^2]"))
     hub_friction_nm_s: float | None = field(default=None, metadata=meta(0.0, 10.0))
+    # The motor's data-sheet constants, overridable (what `rtctl identify` fits; None = the preset's).
+    motor_k_t: float | None = field(default=None, metadata=_pos("motor torque constant [N m/A]"))
+    motor_R_m: float | None = field(default=None, metadata=_pos("armature resistance [ohm]"))
     initial_tip_m: float = field(default=0.0, metadata=meta(-0.2, 0.2))
     initial_theta: float = field(default=0.0, metadata=meta(-10.0, 10.0))
     actuator: str | None = field(default=None, metadata=meta(choices=ACTUATORS + (None,)))
@@ -95,6 +99,17 @@ class SimConfig:
         v = getattr(self, key)
         return PRESET_DEFAULTS[self.preset][key] if v is None else v
 
+    def motor_params(self) -> MotorParams | None:
+        """The motor (None for an ideal torque source), with the overridden constants."""
+        act = self.resolved("actuator")
+        if act == "torque":
+            if self.motor_k_t is not None or self.motor_R_m is not None:
+                raise ConfigError("plant.motor_k_t / plant.motor_R_m need a motor actuator "
+                                  f"({', '.join(MOTORS)}), not actuator = 'torque'")
+            return None
+        over = {k: v for k, v in (("k_t", self.motor_k_t), ("R_m", self.motor_R_m)) if v is not None}
+        return dataclasses.replace(MOTORS[act], **over) if over else MOTORS[act]
+
     def link_params(self) -> LinkParams:
         try:
             return preset(self.preset).with_overrides(
@@ -102,6 +117,17 @@ class SimConfig:
                 segments=self.segments)
         except ConfigError as e:
             raise ConfigError(f"plant: {e}") from None
+
+
+def driven_model(params: LinkParams, motor: MotorParams | None, hub_friction: float) -> LinkModel:
+    """The link as its actuator drives it: input torque [N m] for an ideal
+    source, else motor volts with τ = g V − b θ̇ (g = η_g K_g η_m k_t / R_m the
+    hub torque per volt at standstill, b = g K_g k_m the back-EMF damping),
+    plus viscous hub friction."""
+    if motor is None:
+        return LinkModel(params, hub_damping=hub_friction)
+    g = motor.torque_per_amp / motor.R_m
+    return LinkModel(params, input_gain=g, hub_damping=g * motor.emf_per_rad_s + hub_friction)
 
 
 class SimPlant(Plant):
@@ -113,14 +139,9 @@ class SimPlant(Plant):
         self.params = p = cfg.link_params()
         act = self.actuator = cfg.resolved("actuator")
         self.hub_friction = cfg.resolved("hub_friction_nm_s")   # viscous, at the hub
-        self.motor: MotorParams | None = None if act == "torque" else MOTORS[act]
-        if self.motor is None:
-            self.model = LinkModel(p, hub_damping=self.hub_friction)
-        else:
-            mot = self.motor
-            g = mot.torque_per_amp / mot.R_m           # hub torque per volt at standstill
-            self.model = LinkModel(p, input_gain=g,
-                                   hub_damping=g * mot.emf_per_rad_s + self.hub_friction)
+        self.motor: MotorParams | None = cfg.motor_params()
+        self.model = driven_model(p, self.motor, self.hub_friction)
+        if self.motor is not None:
             # Amplifier disabled: open armature, no torque and no back-EMF braking.
             self._model_off = LinkModel(p, hub_damping=self.hub_friction)
         # The commanded-torque clip; a motor is otherwise limited by its volts only

@@ -4,6 +4,7 @@
     create_controller("hiftc-paper", {"k": 2.0})  # keys of HIFTCGains override, validated
     create_controller("hiftc")                     # = hiftc-tuned (rtctl.controllers.hiftc_tuned)
     create_controller("bc") / ("pdc")              # (44) / (43), keys of BCGains / PDCGains
+    create_controller("excite", {"signal": "chirp"})  # identification experiment (rtctl.controllers.excite)
 """
 
 from __future__ import annotations
@@ -45,12 +46,18 @@ def _pdc(params: Mapping[str, Any] | None) -> Controller:
     return PDC(from_mapping(PDCGains, params, where=WHERE))
 
 
+def _excite(params: Mapping[str, Any] | None) -> Controller:
+    from .excite import create
+    return create(params)
+
+
 _FACTORIES: dict[str, Callable[[Mapping[str, Any] | None], Controller]] = {
     "hiftc-paper": _hiftc_paper,
     "hiftc-tuned": _hiftc_tuned,
     "hiftc": _hiftc_tuned,        # "hiftc" means the tuned one
     "bc": _bc,
     "pdc": _pdc,
+    "excite": _excite,
 }
 
 

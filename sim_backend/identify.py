@@ -1,0 +1,538 @@
+"""`rtctl identify`: fit the simulator's model of the link to recorded runs.
+
+    rtctl identify RUN_DIR [RUN_DIR ...] --config BASE --out FILE.toml
+                   [--holdout RUN_DIR ...] [--json FILE] [--fit KEY,KEY,...]
+
+Output error on the project's own model (`sim_backend.rig_model`: the FD
+link, the motor, the hub friction, the exact ZOH at the record's rate),
+driven by the command each record says the plant applied, compared with
+only what the rig measures: θ and the strain-gauge volts.  Steps:
+
+1. Load and check the records (`sim_backend.recording`) and that they come
+   from the rig BASE describes (actuator kind, torque limit, encoder quantum).
+2. First estimate, cheap: the peaks of the measured command → strain
+   spectrum (Welch cross-spectrum / input spectrum, parabolic peak
+   interpolation) are matched by the model's first two oscillatory poles,
+   moving EI and I (the poles include the hub damping the motor's back-EMF
+   adds, so they are not the hub-free or hub-locked modes).
+3. Can the records identify each parameter?  The Jacobian at that start
+   with the sensors' noise floor gives each one's attainable relative
+   error; above 100 % the parameter is held at BASE (warned), and if that
+   is every dynamic parameter the records carry no excitation (an error).
+4. The input delay of the rig (0–3 periods: a serial device latches a
+   command one tick after the sample) by a short fit for each.
+5. `scipy.optimize.least_squares` (`sim_backend.output_error`) on all
+   records, each channel scaled by its spread; then again with each
+   channel scaled by its residual (maximum likelihood for white sensor
+   noise) and a robust soft-L1 loss.
+6. Standard errors from the Jacobian, warnings for huge errors and flat
+   directions, the fitted modes next to the measured peaks, NRMSE on the
+   fitting records and on held-out ones (their θ zero, strain offset and
+   initial deflection re-fitted, nothing else).
+
+Writes FILE.toml (a run config that `extends` BASE with the fitted [plant]
+keys and the estimator's strain calibration) and, with --json, the numbers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from rtctl.errors import ConfigError
+
+from .output_error import (GAIN_KEY, OFFSET_KEY, Nuisance, Problem, Progress, channel_scales,
+                           fit_nuisance)
+from .recording import RecordError, Recording, load_recording
+from .rig_model import DYNAMIC_KEYS, FIT_KEYS, HELD_KEYS, MOTOR_KEYS, RigModel, base_config
+
+UNITS = {"EI": "N m^2", "c": "N s/m^2", "I": "kg m^2", "T": "N", "hub_friction_nm_s": "N m s/rad",
+         "motor_k_t": "N m/A", "motor_R_m": "ohm", GAIN_KEY: "V per 1/m", OFFSET_KEY: "V"}
+MAX_DELAY = 3                 # periods of input delay tried
+DELAY_SCAN_S = 8.0            # record length the delay scan fits
+UNIDENTIFIABLE = 1.0          # attainable relative error above this: held at BASE
+HUGE_ERROR = 0.25             # fitted relative standard error above this: warned
+FLAT_CORRELATION = 0.995      # |correlation| of two estimates above this: a flat direction
+WELCH_SEGMENT = 4096
+
+
+def default_keys(model: RigModel) -> list[str]:
+    keys = ["EI", "c", "I", "hub_friction_nm_s", GAIN_KEY, OFFSET_KEY]
+    if model.has_motor:
+        keys.insert(4, "motor_k_t")
+    return keys
+
+
+def parse_fit_keys(text: str | None, model: RigModel) -> list[str]:
+    if not text:
+        return default_keys(model)
+    keys = [k.strip() for k in text.split(",") if k.strip()]
+    for k in keys:
+        if k in HELD_KEYS:
+            raise ConfigError(f"--fit {k}: {k} is measured (scale and ruler), not fitted; set it in the "
+                              "base config's [plant]")
+        if k not in FIT_KEYS:
+            raise ConfigError(f"--fit {k}: not a fittable [plant] key; use some of {', '.join(FIT_KEYS)}")
+        if k in MOTOR_KEYS and not model.has_motor:
+            raise ConfigError(f"--fit {k}: the base config's actuator is an ideal torque source (no motor)")
+    if len(set(keys)) != len(keys):
+        raise ConfigError(f"--fit {text!r} names a key twice")
+    if not keys:
+        raise ConfigError("--fit needs at least one key")
+    return keys
+
+
+# -- checks ------------------------------------------------------------------------
+def check_same_rig(rec: Recording, model: RigModel, base_name: str) -> None:
+    """One line if `rec` cannot come from the rig `model` describes."""
+    why = []
+    kind = "volts" if model.has_motor else "torque"
+    if rec.input_kind != kind:
+        why.append(f"its plant applied {'motor volts' if rec.input_kind == 'volts' else 'torque (no motor)'}, "
+                   f"BASE has {'a motor' if model.has_motor else 'an ideal torque source'}")
+    lim_rec = (rec.summary.get("plant") or {}).get("torque_limit_nm")
+    lim = model.torque_limit_nm()
+    if isinstance(lim_rec, (int, float)) and math.isfinite(lim) and math.isfinite(lim_rec) and \
+            abs(lim_rec - lim) > 0.05 * lim:
+        why.append(f"its actuator delivers at most {lim_rec:.4g} N m, BASE's {lim:.4g} N m")
+    q = model.encoder_quantum()
+    qr = encoder_quantum(rec.theta)
+    if q > 0.0 and qr > 0.0 and abs(qr - q) > 0.01 * q:
+        why.append(f"its hub angle comes in steps of {qr * 1e3:.4g} mrad, BASE's encoder in "
+                   f"{q * 1e3:.4g} mrad ({round(2 * math.pi / q)} counts/rev)")
+    if why:
+        raise RecordError(f"{rec.path} was recorded on a different rig than BASE {base_name!r}: "
+                          + "; ".join(why) + ". Identify it against the base config of its own rig "
+                          "(e.g. --config qube-servo3 for a QUBE)")
+
+
+def encoder_quantum(theta: np.ndarray) -> float:
+    """The step of a quantised angle signal (0 if it is not quantised)."""
+    d = np.abs(np.diff(theta))
+    d = d[d > 1e-12]
+    if len(d) < 20:
+        return 0.0
+    q = float(np.min(d))
+    k = (theta - theta[0]) / q
+    return q if np.max(np.abs(k - np.rint(k))) < 1e-6 else 0.0
+
+
+# -- first estimate ------------------------------------------------------------------
+def strain_peaks(rec: Recording, delay: int = 0, count: int = 2) -> list[float]:
+    """Frequencies [Hz] of the first `count` resonance peaks of command → strain."""
+    from scipy import signal
+
+    if rec.strain is None:
+        return []
+    u = rec.input_on_grid(delay)[rec.grid]
+    n = len(u)
+    seg = min(WELCH_SEGMENT, 2 ** int(math.floor(math.log2(max(n // 4, 16)))))
+    f, puy = signal.csd(u, rec.strain, fs=rec.rate_hz, nperseg=seg)
+    _, puu = signal.welch(u, fs=rec.rate_hz, nperseg=seg)
+    ok = puu > 1e-6 * np.max(puu) if np.max(puu) > 0 else np.zeros_like(puu, bool)
+    ok[0] = False
+    if not ok.any():
+        return []
+    logh = np.full(len(f), -np.inf)
+    logh[ok] = np.log(np.abs(puy[ok]) / puu[ok] + 1e-300)
+    idx = np.flatnonzero(ok)
+    pk, _ = signal.find_peaks(logh[idx], prominence=0.5)
+    out = []
+    for i in idx[pk][:count]:
+        a, b, c = logh[i - 1], logh[i], logh[i + 1]
+        den = a - 2.0 * b + c
+        d = 0.5 * (a - c) / den if np.isfinite(den) and den < 0 else 0.0
+        out.append(float(f[i] + max(-0.5, min(0.5, d)) * (f[1] - f[0])))
+    return out
+
+
+def model_poles_hz(model: RigModel, values: dict, rate_hz: float, count: int = 2) -> list[float]:
+    """Damped frequencies [Hz] of the model's first oscillatory poles (hub
+    damping of the motor and friction included: what the spectrum shows)."""
+    m, _ = model.propagator(values, rate_hz)
+    lam = np.linalg.eigvals(m.A)
+    im = np.sort(lam.imag[lam.imag > 1e-6])
+    return [float(v) / (2.0 * math.pi) for v in im[:count]]
+
+
+def match_peaks(model: RigModel, values: dict, peaks: list[float], rate_hz: float) -> dict:
+    """EI (and I, with two peaks) so the model's poles sit on the peaks."""
+    from scipy.optimize import least_squares
+
+    if not peaks:
+        return dict(values)
+    keys = ["EI", "I"][:len(peaks)]
+    target = np.log(np.array(peaks))
+
+    def res(z):
+        v = dict(values)
+        for k, zi in zip(keys, z):
+            v[k] = values[k] * math.exp(zi)
+        p = model_poles_hz(model, v, rate_hz, len(peaks))
+        if len(p) < len(peaks):
+            return np.full(len(peaks), 10.0)
+        return np.log(np.array(p)) - target
+
+    sol = least_squares(res, np.zeros(len(keys)), bounds=(-1.6, 1.6), xtol=1e-10)
+    out = dict(values)
+    for k, zi in zip(keys, sol.x):
+        out[k] = values[k] * math.exp(zi)
+    return out
+
+
+def noise_floor(rec: Recording, quantum: float) -> tuple[float, float]:
+    """(σ_θ, σ_strain) of the sensors alone: the encoder's quantisation q/√12, and
+    the strain gauge's sample-to-sample scatter (an upper bound: it includes
+    the signal's own change per period)."""
+    st = quantum / math.sqrt(12.0) if quantum > 0 else 1e-5
+    ss = float(np.std(np.diff(rec.strain)) / math.sqrt(2.0)) if rec.strain is not None else 1.0
+    return st, max(ss, 1e-9)
+
+
+def attainable_errors(pb: Problem, x: np.ndarray) -> dict:
+    """Relative standard error each fitted key could reach from these records
+    (the Jacobian at x with the residual scale = the noise floor)."""
+    J = pb.jacobian(x)
+    cov = _covariance(J)
+    out = {}
+    for i, k in enumerate(pb.log_keys):
+        out[k] = math.sqrt(cov[i, i]) if np.isfinite(cov[i, i]) and cov[i, i] >= 0 else math.inf
+    return out
+
+
+def _covariance(J: np.ndarray) -> np.ndarray:
+    """(JᵀJ)⁻¹ through the SVD, inf along directions the data do not see."""
+    scale = np.sqrt(np.sum(J * J, axis=0))
+    scale[scale == 0] = 1.0
+    Js = J / scale
+    _, s, vt = np.linalg.svd(Js, full_matrices=False)
+    tiny = s <= s[0] * 1e-12 if len(s) and s[0] > 0 else np.ones_like(s, bool)
+    inv = np.where(tiny, 0.0, 1.0 / np.where(tiny, 1.0, s) ** 2)
+    cov = (vt.T * inv) @ vt / np.outer(scale, scale)
+    if tiny.any():
+        for v in vt[tiny]:
+            big = np.abs(v) > 1e-3
+            cov[np.ix_(big, big)] = np.inf
+    return cov
+
+
+# -- the result ------------------------------------------------------------------------
+@dataclass
+class Identification:
+    base_name: str
+    keys: list[str]
+    values: dict                      # every key: fitted or held value
+    base: dict
+    stderr: dict                      # fitted keys: absolute standard error
+    held: list[str]
+    delay: int
+    modes_hz: dict
+    poles_hz: list[float]             # model poles with the hub damping (what the spectrum shows)
+    peaks_hz: list[float]             # measured command → strain peaks
+    nrmse: dict
+    holdout_nrmse: dict
+    warnings: list[str]
+    runs: list[str]
+    holdout_runs: list[str]
+    nuisance: list[Nuisance]
+    seconds: float
+    samples: int
+    input_kind: str
+    holdout_nuisance: list[Nuisance] = field(default_factory=list)
+
+    def fitted(self) -> dict:
+        return {k: self.values[k] for k in self.keys}
+
+    def to_json(self) -> dict:
+        return {"params": self.fitted(), "stderr": {k: self.stderr[k] for k in self.keys},
+                "base": {k: self.base[k] for k in self.keys},
+                "modes_hz": self.modes_hz, "nrmse": self.nrmse, "holdout_nrmse": self.holdout_nrmse,
+                "warnings": self.warnings}
+
+
+def _pooled_nrmse(recs: list[Recording], preds: list) -> dict:
+    """Per channel: rms of the residual over all records / rms of the signal
+    about each record's mean."""
+    num = {"theta": 0.0, "strain_v": 0.0}
+    den = {"theta": 0.0, "strain_v": 0.0}
+    for r, (pt, ps) in zip(recs, preds):
+        num["theta"] += float(np.sum((r.theta - pt) ** 2))
+        den["theta"] += float(np.sum((r.theta - r.theta.mean()) ** 2))
+        if ps is not None:
+            num["strain_v"] += float(np.sum((r.strain - ps) ** 2))
+            den["strain_v"] += float(np.sum((r.strain - r.strain.mean()) ** 2))
+    return {c: math.sqrt(num[c] / den[c]) for c in num if den[c] > 0}
+
+
+def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout: list[str] = (),
+             progress: Progress | None = None) -> Identification:
+    from rtctl.config import load_run_config
+
+    t_start = time.perf_counter()
+    cfg = load_run_config(base_spec)
+    model = RigModel(base_config(cfg.plant.factory_config()))
+    keys = parse_fit_keys(fit, model)
+    recs = [load_recording(r) for r in runs]
+    held_out = [load_recording(r) for r in holdout]
+    for r in recs + held_out:
+        check_same_rig(r, model, base_spec)
+    warnings: list[str] = []
+    if any(r.strain is None for r in recs):
+        if all(r.strain is None for r in recs):
+            dropped = [k for k in keys if k in (GAIN_KEY, OFFSET_KEY)]
+            keys = [k for k in keys if k not in (GAIN_KEY, OFFSET_KEY)]
+            if dropped:
+                warnings.append(f"no strain-gauge samples in the records: {', '.join(dropped)} held at BASE")
+    base = model.base_values()
+    prog = progress
+    stage = (lambda s: prog.set_stage(s)) if prog is not None else (lambda s: None)
+
+    # 2. first estimate from the spectrum peaks
+    stage("first estimate (spectrum peaks)")
+    first = next((r for r in recs if r.strain is not None), None)
+    peaks = strain_peaks(first) if first is not None else []
+    start = dict(base)
+    if {"EI", "I"} & set(keys) and peaks:
+        matched = match_peaks(model, base, peaks if "I" in keys else peaks[:1], first.rate_hz)
+        for k in ("EI", "I"):
+            if k in keys:
+                start[k] = matched[k]
+
+    # 3. identifiability at the start, with the sensors' noise floor
+    stage("identifiability check")
+    q = model.encoder_quantum() or encoder_quantum(recs[0].theta)
+    floor = [noise_floor(r, q) for r in recs]
+    probe = Problem(model, recs, keys, start, sigmas=floor, progress=prog)
+    attain = attainable_errors(probe, probe.x0())
+    cannot = [k for k in probe.log_keys if not attain[k] <= UNIDENTIFIABLE]
+    dyn_fitted = [k for k in keys if k in DYNAMIC_KEYS]
+    if dyn_fitted and all(k in cannot for k in dyn_fitted):
+        quiet = all(float(np.std(r.command)) < 1e-9 for r in recs)
+        raise RecordError(
+            f"{', '.join(r.name for r in recs)}: no excitation — "
+            + ("the applied command is constant" if quiet else "the command barely moves the link")
+            + f", so {', '.join(cannot)} cannot be identified from it; record a run with "
+            "`rtctl run --controller excite ...` (docs/identify.md)")
+    held = []
+    if cannot:
+        for k in cannot:
+            warnings.append(f"{k} is not identifiable from these records (attainable error "
+                            f"{_pct(attain[k])}): held at BASE {base[k]:.6g}")
+        held = cannot
+        keys = [k for k in keys if k not in cannot]
+        start.update({k: base[k] for k in cannot})
+
+    # 4. input delay
+    delay = 0
+    if len(recs[0].t) > 10:
+        stage("input delay scan")
+        short = [r.slice(DELAY_SCAN_S) for r in recs]
+        costs = []
+        for d in range(MAX_DELAY + 1):
+            pb = Problem(model, short, keys, start, delay=d, progress=prog)
+            costs.append(pb.solve(max_nfev=12).cost)
+        delay = int(np.argmin(costs))
+
+    # 5. the fit: spread-scaled, then residual-scaled with a robust loss
+    stage(f"fit, {len(recs)} record(s), {sum(r.duration_s for r in recs):.1f} s")
+    pb = Problem(model, recs, keys, start, delay=delay, progress=prog)
+    sol = pb.solve(max_nfev=60)
+    sig = []
+    for r, (pt, ps), s0 in zip(recs, pb.predictions(sol.x), pb.sigmas):
+        st = math.sqrt(float(np.mean((r.theta - pt) ** 2))) or s0[0]
+        ss = math.sqrt(float(np.mean((r.strain - ps) ** 2))) if ps is not None else s0[1]
+        sig.append((max(st, 1e-12), max(ss or s0[1], 1e-15)))
+    stage("fit, residual-weighted, robust loss")
+    pb2 = Problem(model, recs, keys, pb.values(sol.x), delay=delay, sigmas=sig,
+                  nuisance=pb.nuisances(sol.x), progress=prog)
+    sol2 = pb2.solve(loss="soft_l1", max_nfev=40)
+    x = sol2.x
+    values = pb2.values(x)
+
+    # 6. statistics
+    stage("standard errors")
+    J = pb2.jacobian(x)
+    r = pb2.residuals(x)
+    dof = max(1, len(r) - pb2.n)
+    cov = _covariance(J) * (float(r @ r) / dof)
+    nus = pb2.nuisances(x)
+    stderr = {}
+    for i, k in enumerate(pb2.log_keys):
+        stderr[k] = values[k] * math.sqrt(cov[i, i]) if np.isfinite(cov[i, i]) else math.inf
+    if OFFSET_KEY in keys:
+        # one value per record; the reported offset is their mean
+        j0 = len(pb2.log_keys) + 2
+        idx = [j0 + pb2.per_rec * i for i in range(len(recs))]
+        values[OFFSET_KEY] = float(np.mean([n.strain_offset for n in nus]))
+        sub = cov[np.ix_(idx, idx)]
+        stderr[OFFSET_KEY] = math.sqrt(float(np.sum(sub)) / len(idx) ** 2) if np.isfinite(sub).all() else math.inf
+    for k in keys:
+        if k in stderr and not stderr[k] <= HUGE_ERROR * abs(values[k]) and k != OFFSET_KEY:
+            warnings.append(f"{k} is poorly identified: standard error {_pct(stderr[k] / abs(values[k]))} "
+                            "of its value; excite longer or harder, or hold it (--fit without it)")
+    corr_keys = pb2.log_keys
+    for i in range(len(corr_keys)):
+        for j in range(i + 1, len(corr_keys)):
+            d = math.sqrt(cov[i, i] * cov[j, j])
+            if np.isfinite(d) and d > 0 and abs(cov[i, j] / d) > FLAT_CORRELATION:
+                warnings.append(f"flat direction: {corr_keys[i]} and {corr_keys[j]} trade off "
+                                f"(correlation {cov[i, j] / d:+.4f}); only a combination is identified — "
+                                "hold one of them (--fit)")
+    if any(np.isinf(cov[i, i]) for i in range(len(pb2.log_keys))):
+        warnings.append("flat direction: the records do not determine "
+                        + ", ".join(k for i, k in enumerate(pb2.log_keys) if np.isinf(cov[i, i]))
+                        + " separately; hold some of them (--fit)")
+    for k in keys:
+        if k in pb2.log_keys:
+            i = pb2.log_keys.index(k)
+            lo, hi = pb2.bounds()
+            if x[i] - lo[i] < 1e-6 or hi[i] - x[i] < 1e-6:
+                warnings.append(f"{k} ended at the edge of its search box ({values[k]:.4g}): the model "
+                                "may not describe this rig; check BASE's fixed values")
+
+    preds = pb2.predictions(x)
+    nrmse = _pooled_nrmse(recs, preds)
+    hold_preds, hold_nus = [], []
+    for hr in held_out:
+        nu, pt, ps = fit_nuisance(model, values, hr, delay)
+        hold_preds.append((pt, ps))
+        hold_nus.append(nu)
+    holdout_nrmse = _pooled_nrmse(held_out, hold_preds) if held_out else {}
+    if not held_out:
+        warnings.append("no held-out run: pass --holdout RUN_DIR (a second excite run) to check that the "
+                        "fit predicts a record it has not seen")
+    if delay >= 2:
+        warnings.append(f"the rig's input delay is {delay} periods; the simulator models at most one "
+                        "(plant.sensor_delay), so FILE.toml's twin has one")
+    if prog is not None:
+        prog.end()
+    modes = model.modes_hz(values, 2)
+    return Identification(
+        base_name=base_spec, keys=keys, values=values, base=base, stderr=stderr, held=held, delay=delay,
+        modes_hz=modes, poles_hz=model_poles_hz(model, values, recs[0].rate_hz, 2), peaks_hz=peaks,
+        nrmse=nrmse, holdout_nrmse=holdout_nrmse, warnings=warnings, runs=[str(r.path) for r in recs],
+        holdout_runs=[str(r.path) for r in held_out], nuisance=nus, holdout_nuisance=hold_nus,
+        seconds=time.perf_counter() - t_start, samples=sum(len(r.t) for r in recs),
+        input_kind=recs[0].input_kind)
+
+
+def _pct(x: float) -> str:
+    return f"{100 * x:.3g} %" if math.isfinite(x) else "unbounded"
+
+
+# -- output ----------------------------------------------------------------------------
+def format_report(ident: Identification) -> str:
+    lines = [f"rtctl identify: {len(ident.runs)} record(s), {ident.samples} samples, against "
+             f"{ident.base_name}; input {'motor volts' if ident.input_kind == 'volts' else 'torque'}, "
+             f"delay {ident.delay} period(s); {ident.seconds:.1f} s",
+             f"  {'parameter':30s} {'fitted':>12s} {'std error':>12s} {'base':>12s} {'change':>9s}"]
+    for k in ident.keys + ident.held:
+        v, b = ident.values[k], ident.base[k]
+        se = ident.stderr.get(k)
+        se_s = "held" if k in ident.held else (f"± {100 * se / abs(v):.2g} %" if k != OFFSET_KEY and v
+                                               else f"± {se:.3g}")
+        ch = f"{100 * (v / b - 1):+.1f} %" if b else f"{v - b:+.3g}"
+        lines.append(f"  {k + ' [' + UNITS.get(k, '') + ']':30s} {v:12.6g} {se_s:>12s} {b:12.6g} {ch:>9s}")
+    m = ident.modes_hz
+    lines.append(f"  modes [Hz]            hub free {' '.join(f'{f:.3f}' for f in m['free'])}   "
+                 f"hub locked {' '.join(f'{f:.3f}' for f in m['locked'])}")
+    lines.append(f"  strain spectrum peaks {' '.join(f'{f:.3f}' for f in ident.peaks_hz) or '-'} Hz;  the "
+                 f"fitted model's poles with the hub damping {' '.join(f'{f:.3f}' for f in ident.poles_hz)} Hz")
+    fit = ", ".join(f"{c} {100 * v:.2f} %" for c, v in ident.nrmse.items())
+    hold = ", ".join(f"{c} {100 * v:.2f} %" for c, v in ident.holdout_nrmse.items()) or "-"
+    lines.append(f"  NRMSE  fit: {fit};  held-out: {hold}")
+    for w in ident.warnings:
+        lines.append(f"  warning: {w}")
+    return "\n".join(lines)
+
+
+def _toml_number(v: float) -> str:
+    return repr(float(v))
+
+
+def write_toml(ident: Identification, out: Path) -> None:
+    base = ident.base_name
+    from rtctl.config import looks_like_path
+    if looks_like_path(base):
+        base = os.path.relpath(os.path.abspath(base), os.path.abspath(out.parent) or ".").replace(os.sep, "/")
+    stamp = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+    lines = [f"# Written by `rtctl identify` at {stamp} from {', '.join(ident.runs)}.",
+             "# The simulator's [plant] keys fitted to the records (BASE's values in the comments),",
+             "# and the strain-gauge calibration the estimator uses on the rig.",
+             f"# NRMSE fit {json.dumps(ident.nrmse)}, held-out {json.dumps(ident.holdout_nrmse)}",
+             f"# modes [Hz]: hub free {ident.modes_hz['free']}, hub locked {ident.modes_hz['locked']}",
+             f'extends = "{base}"', "", "[plant]", 'name = "sim"']
+    for k in ident.keys:
+        se = ident.stderr.get(k, math.nan)
+        lines.append(f"{k} = {_toml_number(ident.values[k])}    # ± {se:.3g} (base {ident.base[k]:.6g})")
+    if ident.delay >= 1:
+        lines.append("sensor_delay = true    # the rig's command takes effect one period late")
+    if GAIN_KEY in ident.keys:
+        lines += ["", "[estimator]",
+                  f"curvature_per_volt = {_toml_number(1.0 / ident.values[GAIN_KEY])}    # 1/strain gain",
+                  "# offset_v is left to `rtctl calibrate` (it drifts between sessions); this record's was "
+                  f"{ident.values.get(OFFSET_KEY, 0.0):.5g} V"]
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(out.name + ".part")
+    tmp.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    os.replace(tmp, out)
+
+
+def write_json(ident: Identification, out: Path) -> None:
+    def clean(x):
+        if isinstance(x, dict):
+            return {k: clean(v) for k, v in x.items()}
+        if isinstance(x, list):
+            return [clean(v) for v in x]
+        return x if not isinstance(x, float) or math.isfinite(x) else None
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(clean(ident.to_json()), indent=2) + "\n", encoding="utf-8")
+
+
+# -- CLI ---------------------------------------------------------------------------------
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "identify", help="fit the simulator's link model (EI, c, I, friction, strain gain, motor) to runs",
+        description="Output-error fit of the simulator's FD link model to recorded runs (only what the "
+                    "rig measures: theta, strain volts, the applied command). Writes a run config that "
+                    "extends BASE with the fitted [plant] keys. docs/identify.md")
+    p.add_argument("runs", nargs="+", metavar="RUN_DIR", help="run directories to fit (runs/<stamp>)")
+    p.add_argument("--config", "-c", required=True, metavar="BASE",
+                   help="the run config describing the rig (preset or TOML), e.g. rotflex")
+    p.add_argument("--out", "-o", required=True, metavar="FILE.toml", help="the fitted run config to write")
+    p.add_argument("--holdout", action="append", default=[], metavar="RUN_DIR",
+                   help="a run NOT fitted, only predicted (repeatable)")
+    p.add_argument("--json", metavar="FILE", help="also write the numbers as JSON")
+    p.add_argument("--fit", metavar="KEY,KEY,...",
+                   help=f"which [plant] keys to fit (default EI,c,I,hub_friction_nm_s,[motor_k_t,]"
+                        f"{GAIN_KEY},{OFFSET_KEY}); allowed: {', '.join(FIT_KEYS)}")
+    p.add_argument("--quiet", "-q", action="store_true", help="no progress display")
+    p.set_defaults(func=main)
+
+
+def main(args: argparse.Namespace) -> int:
+    out = Path(args.out)
+    if out.suffix != ".toml":
+        raise ConfigError(f"--out {args.out!r} must be a .toml file (a run config)")
+    overlap = set(map(os.path.abspath, args.runs)) & set(map(os.path.abspath, args.holdout))
+    if overlap:
+        raise ConfigError(f"{sorted(overlap)[0]} is both fitted and held out; a held-out run must be another run")
+    ident = identify(args.runs, args.config, fit=args.fit, holdout=args.holdout,
+                     progress=None if args.quiet else Progress())
+    print(format_report(ident))
+    write_toml(ident, out)
+    written = [str(out)]
+    if args.json:
+        write_json(ident, Path(args.json))
+        written.append(args.json)
+    print(f"  wrote {', '.join(written)}")
+    sys.stdout.flush()
+    return 0
