@@ -74,13 +74,15 @@ def zoh_period(Phi_aug, a, tmp, u: float, nx: int, n: int, N: int, zpp_scale: fl
 @kernel("void(float64[:, ::1], float64[::1], float64[::1], float64[::1], float64[:, ::1])")
 def zoh_trajectory(Phi_aug, u, a, tmp, out):
     """The whole input sequence at once (identification, replay): from the state
-    in a[:nx], x ← Φ x + Γ u[k] for every k, with out[k] = (θ, q_1) of the state
-    at the start of period k — what a sample taken at that tick reads (z''(0) =
-    q_1 · 2/h²). Same product as `zoh_period`, so the same bits as the plant."""
+    in a[:nx], x ← Φ x + Γ u[k] for every k, with out[k] = (θ, q_1, z(L)) of the
+    state at the start of period k — what a sample taken at that tick reads
+    (z''(0) = q_1 · 2/h²). Same product as `zoh_period`, so the same bits as the plant."""
     nx = Phi_aug.shape[0]
+    tip = nx // 2 - 1
     for k in range(u.shape[0]):
         out[k, 0] = a[0]
         out[k, 1] = a[1]
+        out[k, 2] = a[tip]
         a[nx] = u[k]
         np.dot(Phi_aug, a, tmp[:nx])
         a[:nx] = tmp[:nx]

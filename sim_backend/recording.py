@@ -27,6 +27,7 @@ from rtctl.errors import RtctlError
 
 MEASURED = ("t", "theta", "strain_v", "volts", "tau_applied")
 TRUTH = ("true_theta", "true_z_tip")
+ESTIMATE = ("z_tip",)           # the loop's estimate of z(L) (drawn by replay, never fitted)
 
 
 class RecordError(RtctlError):
@@ -45,6 +46,7 @@ class Recording:
     input_kind: str               # "volts" (motor) or "torque" (ideal torque source)
     summary: dict = field(default_factory=dict)
     truth: dict = field(default_factory=dict)      # true_theta, true_z_tip (simulator only)
+    z_tip_estimate: np.ndarray | None = None       # the estimator's z(L) during the run
 
     @property
     def name(self) -> str:
@@ -77,7 +79,8 @@ class Recording:
         return Recording(self.path, self.rate_hz, self.grid[:n], self.t[:n], self.theta[:n],
                          None if self.strain is None else self.strain[:n], self.command[:n],
                          self.input_kind, self.summary,
-                         {k: v[:n] for k, v in self.truth.items()})
+                         {k: v[:n] for k, v in self.truth.items()},
+                         None if self.z_tip_estimate is None else self.z_tip_estimate[:n])
 
 
 def _read_summary(run_dir: Path) -> dict:
@@ -106,7 +109,7 @@ def _read_columns(path: Path) -> dict:
         raise RecordError(f"{path} has no column(s) {', '.join(missing)}: not an rtctl record "
                           "(rtctl.record.COLUMNS); record it with `rtctl run`")
     out = {}
-    for name in MEASURED + TRUTH:
+    for name in MEASURED + TRUTH + ESTIMATE:
         if name in table.column_names:
             out[name] = np.asarray(table.column(name).to_numpy(zero_copy_only=False), dtype=float)
     return out
@@ -164,8 +167,10 @@ def load_recording(run_dir: str | Path) -> Recording:
         raise RecordError(f"{ticks}: time does not advance by a period at sample {i} (t = {t[i]:.6f} s "
                           f"after {t[i - 1]:.6f} s at {rate:g} Hz): repeated or reordered samples; re-record")
     truth = {k: cols[k] for k in TRUTH if k in cols and np.isfinite(cols[k]).all()}
+    zt = cols.get("z_tip")
     return Recording(path=p, rate_hz=rate, grid=grid, t=t, theta=cols["theta"], strain=strain,
-                     command=command, input_kind=kind, summary=summary, truth=truth)
+                     command=command, input_kind=kind, summary=summary, truth=truth,
+                     z_tip_estimate=zt if zt is not None and np.isfinite(zt).all() else None)
 
 
 def _rate(summary: dict, t: np.ndarray, where: Path) -> float:

@@ -106,19 +106,21 @@ class RigModel:
 
     # -- simulation -------------------------------------------------------------
     def simulate(self, values: dict, rec: Recording, delay: int = 0, tip0: float = 0.0,
-                 u: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                 u: np.ndarray | None = None, with_tip: bool = False) -> tuple[np.ndarray, ...]:
         """(θ, z''(0)) the model predicts at each recorded sample, driven by the
-        recorded command (or `u` on the grid), from rest with z(L) = tip0."""
+        recorded command (or `u` on the grid), from rest with z(L) = tip0;
+        `with_tip` adds z(L) (what a tip sensor would read)."""
         model, phi = self.propagator(values, rec.rate_hz)
         nx = model.nx
         a = np.zeros(nx + 1)
         if tip0:
             a[:nx] = model.initial_state(tip=tip0)
         uu = rec.input_on_grid(delay) if u is None else u
-        out = np.empty((len(uu), 2))
+        out = np.empty((len(uu), 3))
         zoh_trajectory(phi, np.ascontiguousarray(uu, dtype=float), a, np.zeros(nx + 1), out)
         idx = rec.grid
-        return out[idx, 0].copy(), out[idx, 1] * model._zpp_scale
+        res = (out[idx, 0].copy(), out[idx, 1] * model._zpp_scale)
+        return res + (out[idx, 2].copy(),) if with_tip else res
 
     def free_release(self, values: dict, rec: Recording) -> tuple[np.ndarray, np.ndarray]:
         """(θ, z''(0)) of the link released from z(L) = 1 m with no input: the
