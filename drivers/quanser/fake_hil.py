@@ -223,7 +223,9 @@ class LinkPhysics:
     With the amplifier enabled the hub torque is tau = g V - b theta_dot,
     g = eta_g K_g eta_m k_t / R_m and b = g K_g k_m (back-EMF); disabled, the
     armature is open and the motor delivers no torque (a second model with
-    no input and no back-EMF damping)."""
+    no input and no back-EMF damping).  `[fake.sim]` holds the hidden link
+    truth: a link preset, LinkParams overrides (EI, c, I, ...), the viscous
+    hub friction `hub_friction_nm_s` (in both, default 0) and `tip0_m`."""
 
     def __init__(self, motor, sim: dict, dt: float):
         from sim_backend.integrators import ZOHPropagator
@@ -232,11 +234,12 @@ class LinkPhysics:
 
         sim = dict(sim)
         tip0 = float(sim.pop("tip0_m", 0.0))
+        friction = float(sim.pop("hub_friction_nm_s", 0.0))
         params = preset(str(sim.pop("preset", "rotflex"))).with_overrides(**sim)
         g = motor.torque_per_amp / motor.R_m
         self.motor = motor
-        self._on = LinkModel(params, input_gain=g, hub_damping=g * motor.emf_per_rad_s)
-        self._off = LinkModel(params, input_gain=1.0, hub_damping=0.0)
+        self._on = LinkModel(params, input_gain=g, hub_damping=g * motor.emf_per_rad_s + friction)
+        self._off = LinkModel(params, input_gain=1.0, hub_damping=friction)
         self._zoh = ZOHPropagator
         self.L = params.L
         self.x = self._on.initial_state(tip=tip0)

@@ -111,13 +111,16 @@ class EmulatedRig:
 
     def __init__(self, tick_s: float, *, motor: MotorParams, link: str = "rotflex",
                  counts_per_rev: int = 4096, tip0_m: float = 0.0, strain_noise_v: float = 0.002,
-                 hub_friction_nm_s: float = SRV02_VISCOUS_FRICTION, seed: int = 0) -> None:
+                 hub_friction_nm_s: float = SRV02_VISCOUS_FRICTION, seed: int = 0,
+                 link_overrides: dict | None = None,
+                 strain_gain_v_per_curvature: float = GAUGE_V_PER_CURVATURE) -> None:
         from sim_backend.integrators import ZOHPropagator
         from sim_backend.model import LinkModel
         from sim_backend.params import preset
 
         self.motor = motor
-        params = preset(link)
+        params = preset(link).with_overrides(**(link_overrides or {}))
+        self.gauge = float(strain_gain_v_per_curvature)
         self.g = motor.torque_per_amp / motor.R_m
         self.b = self.g * motor.emf_per_rad_s
         self.model = LinkModel(params, input_gain=self.g, hub_damping=self.b + hub_friction_nm_s)
@@ -145,7 +148,7 @@ class EmulatedRig:
         theta, omega, _z_tip, zpp0 = self.model.outputs(self.zoh.x)
         enc = math.floor(theta * self.cpr / (2.0 * math.pi))
         enc = (enc + 2 ** 31) % 2 ** 32 - 2 ** 31                      # int32 counter wrap
-        v = GAUGE_V_PER_CURVATURE * zpp0 + (self.rng.gauss(0.0, self.noise) if self.noise else 0.0)
+        v = self.gauge * zpp0 + (self.rng.gauss(0.0, self.noise) if self.noise else 0.0)
         lim = 2 ** (ADC_BITS - 1)
         strain = max(-lim, min(lim - 1, round(v / ADC_LSB_V)))
         amps = (self.volts - self.motor.emf_per_rad_s * omega) / self.motor.R_m if self.enabled else 0.0
@@ -584,6 +587,31 @@ class Emulator:
 
 
 # ------------------------------------------------------------------- CLI
+LINK_PARAM_KEYS = ("EI", "c", "I", "rho", "L", "T")
+
+
+def parse_link_params(spec: str) -> dict:
+    """`EI=0.15,c=0.05,I=0.0024` → {"EI": 0.15, ...} (the link preset's overrides)."""
+    out: dict = {}
+    for item in (spec or "").split(","):
+        item = item.strip()
+        if not item:
+            continue
+        key, sep, val = item.partition("=")
+        key = key.strip()
+        if key not in LINK_PARAM_KEYS:
+            raise ConfigError(f"--link-param {item!r}: unknown key; use {', '.join(LINK_PARAM_KEYS)}")
+        try:
+            v = float(val)
+            if not sep or not math.isfinite(v) or v < 0.0 or (v == 0.0 and key not in ("c", "T")):
+                raise ValueError
+        except ValueError:
+            raise ConfigError(f"--link-param {item!r}: the value must be a positive number "
+                              "(c and T may be 0)") from None
+        out[key] = v
+    return out
+
+
 def register(subparsers) -> None:
     p = subparsers.add_parser(
         "emulate", help="serial device emulator (pty or TCP) backed by the simulator",
@@ -608,6 +636,12 @@ def register(subparsers) -> None:
     p.add_argument("--strain-noise", type=float, default=0.002, help="strain-gauge noise sigma [V]")
     p.add_argument("--hub-friction", type=float, default=SRV02_VISCOUS_FRICTION,
                    help="viscous hub friction [N m s/rad] (SRV02 B_eq)")
+    p.add_argument("--link-param", default="", metavar="KEY=VALUE,...",
+                   help="override the link preset's parameters (EI, c, I, rho, L, T), e.g. "
+                        "EI=0.15,c=0.05,I=0.0024 — a rig whose truth the host does not know")
+    p.add_argument("--strain-gain", type=float, default=GAUGE_V_PER_CURVATURE, metavar="V_PER_CURVATURE",
+                   help=f"strain bridge volts per 1/m of z''(0) (default {GAUGE_V_PER_CURVATURE:g}, what "
+                        "the serial plant's default calibration assumes)")
     p.add_argument("--rt-priority", type=int, default=70,
                    help="SCHED_FIFO priority where permitted (0 = don't); a real device has its own CPU")
     p.set_defaults(func=main)
@@ -625,11 +659,14 @@ def main(args) -> int:
         raise ConfigError(f"--counts-per-rev {args.counts_per_rev} must be a positive integer")
     if not (abs(args.tip) < 0.2 and args.strain_noise >= 0.0 and 0.0 <= args.hub_friction <= 10.0):
         raise ConfigError("--tip must be within ±0.2 m, --strain-noise >= 0 and --hub-friction 0..10 N m s/rad")
+    if not (math.isfinite(args.strain_gain) and args.strain_gain > 0.0):
+        raise ConfigError(f"--strain-gain {args.strain_gain:g} must be a positive number of volts per 1/m")
     faults = Faults.parse(args.faults)
     motor = MOTORS[args.motor]
     rig = EmulatedRig(tick_us * 1e-6, motor=motor, link=args.link_model, counts_per_rev=args.counts_per_rev,
                       tip0_m=args.tip, strain_noise_v=args.strain_noise, hub_friction_nm_s=args.hub_friction,
-                      seed=faults.seed)
+                      seed=faults.seed, link_overrides=parse_link_params(args.link_param),
+                      strain_gain_v_per_curvature=args.strain_gain)
     device = Device(rig, base_tick_us=tick_us, watchdog_ms=args.watchdog_ms, volt_limit=motor.volt_limit)
     if args.tcp is not None:
         if not 0 <= args.tcp <= 65535:
