@@ -49,14 +49,13 @@ import numpy as np
 
 from rtctl.errors import ConfigError
 
-from .output_error import (GAIN_KEY, OFFSET_KEY, Nuisance, Problem, Progress, channel_scales,
+from .output_error import (GAIN_KEY, MAX_DELAY, OFFSET_KEY, Nuisance, Problem, Progress,
                            fit_nuisance)
 from .recording import RecordError, Recording, load_recording
 from .rig_model import DYNAMIC_KEYS, FIT_KEYS, HELD_KEYS, MOTOR_KEYS, RigModel, base_config
 
 UNITS = {"EI": "N m^2", "c": "N s/m^2", "I": "kg m^2", "T": "N", "hub_friction_nm_s": "N m s/rad",
          "motor_k_t": "N m/A", "motor_R_m": "ohm", GAIN_KEY: "V per 1/m", OFFSET_KEY: "V"}
-MAX_DELAY = 3                 # periods of input delay tried
 DELAY_SCAN_S = 8.0            # record length the delay scan fits
 UNIDENTIFIABLE = 1.0          # attainable relative error above this: held at BASE
 HUGE_ERROR = 0.25             # fitted relative standard error above this: warned
@@ -132,10 +131,13 @@ def strain_peaks(rec: Recording, delay: int = 0, count: int = 2) -> list[float]:
 
     if rec.strain is None:
         return []
-    u = rec.input_on_grid(delay)[rec.grid]
+    # on the period grid (a lost sample is a gap in time: skipping it would
+    # compress time and shift every peak up by the fraction lost)
+    u = rec.input_on_grid(delay)
+    y = np.interp(np.arange(rec.periods), rec.grid, rec.strain)
     n = len(u)
     seg = min(WELCH_SEGMENT, 2 ** int(math.floor(math.log2(max(n // 4, 16)))))
-    f, puy = signal.csd(u, rec.strain, fs=rec.rate_hz, nperseg=seg)
+    f, puy = signal.csd(u, y, fs=rec.rate_hz, nperseg=seg)
     _, puu = signal.welch(u, fs=rec.rate_hz, nperseg=seg)
     ok = puu > 1e-6 * np.max(puu) if np.max(puu) > 0 else np.zeros_like(puu, bool)
     ok[0] = False
@@ -233,7 +235,9 @@ class Identification:
     base: dict
     stderr: dict                      # fitted keys: absolute standard error
     held: list[str]
-    delay: int
+    delay: float                      # input delay [periods]
+    delay_stderr: float
+    rate_hz: float
     modes_hz: dict
     poles_hz: list[float]             # model poles with the hub damping (what the spectrum shows)
     peaks_hz: list[float]             # measured command → strain peaks
@@ -330,20 +334,18 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
         keys = [k for k in keys if k not in cannot]
         start.update({k: base[k] for k in cannot})
 
-    # 4. input delay
-    delay = 0
-    if len(recs[0].t) > 10:
-        stage("input delay scan")
-        short = [r.slice(DELAY_SCAN_S) for r in recs]
-        costs = []
-        for d in range(MAX_DELAY + 1):
-            pb = Problem(model, short, keys, start, delay=d, progress=prog)
-            costs.append(pb.solve(max_nfev=12).cost)
-        delay = int(np.argmin(costs))
+    # 4. input delay: the best whole number of periods on a short fit, refined in the fit
+    stage("input delay scan")
+    short = [r.slice(DELAY_SCAN_S) for r in recs]
+    costs = []
+    for d in range(int(MAX_DELAY) + 1):
+        pb = Problem(model, short, keys, start, delay=d, progress=prog)
+        costs.append(pb.solve(max_nfev=12).cost)
+    delay = float(np.argmin(costs))
 
     # 5. the fit: spread-scaled, then residual-scaled with a robust loss
     stage(f"fit, {len(recs)} record(s), {sum(r.duration_s for r in recs):.1f} s")
-    pb = Problem(model, recs, keys, start, delay=delay, progress=prog)
+    pb = Problem(model, recs, keys, start, delay=delay, progress=prog, fit_delay=True)
     sol = pb.solve(max_nfev=60)
     sig = []
     for r, (pt, ps), s0 in zip(recs, pb.predictions(sol.x), pb.sigmas):
@@ -351,11 +353,12 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
         ss = math.sqrt(float(np.mean((r.strain - ps) ** 2))) if ps is not None else s0[1]
         sig.append((max(st, 1e-12), max(ss or s0[1], 1e-15)))
     stage("fit, residual-weighted, robust loss")
-    pb2 = Problem(model, recs, keys, pb.values(sol.x), delay=delay, sigmas=sig,
-                  nuisance=pb.nuisances(sol.x), progress=prog)
+    pb2 = Problem(model, recs, keys, pb.values(sol.x), delay=pb.delay_at(sol.x), sigmas=sig,
+                  nuisance=pb.nuisances(sol.x), progress=prog, fit_delay=True)
     sol2 = pb2.solve(loss="soft_l1", max_nfev=40)
     x = sol2.x
     values = pb2.values(x)
+    delay = pb2.delay_at(x)
 
     # 6. statistics
     stage("standard errors")
@@ -369,7 +372,7 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
         stderr[k] = values[k] * math.sqrt(cov[i, i]) if np.isfinite(cov[i, i]) else math.inf
     if OFFSET_KEY in keys:
         # one value per record; the reported offset is their mean
-        j0 = len(pb2.log_keys) + 2
+        j0 = pb2.n_global + 2
         idx = [j0 + pb2.per_rec * i for i in range(len(recs))]
         values[OFFSET_KEY] = float(np.mean([n.strain_offset for n in nus]))
         sub = cov[np.ix_(idx, idx)]
@@ -409,14 +412,17 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
     if not held_out:
         warnings.append("no held-out run: pass --holdout RUN_DIR (a second excite run) to check that the "
                         "fit predicts a record it has not seen")
-    if delay >= 2:
-        warnings.append(f"the rig's input delay is {delay} periods; the simulator models at most one "
-                        "(plant.sensor_delay), so FILE.toml's twin has one")
+    twin_delay = int(round(delay))
+    if twin_delay >= 2 or abs(delay - twin_delay) > 0.25:
+        warnings.append(f"the rig's command takes effect {delay:.2f} periods late; the simulator's twin "
+                        f"can only be 0 or 1 period late (plant.sensor_delay), FILE.toml has "
+                        f"{min(twin_delay, 1)}; pass `rtctl replay --delay {delay:.2f}` to replay with it")
     if prog is not None:
         prog.end()
     modes = model.modes_hz(values, 2)
     return Identification(
         base_name=base_spec, keys=keys, values=values, base=base, stderr=stderr, held=held, delay=delay,
+        delay_stderr=math.sqrt(cov[len(pb2.log_keys), len(pb2.log_keys)]), rate_hz=recs[0].rate_hz,
         modes_hz=modes, poles_hz=model_poles_hz(model, values, recs[0].rate_hz, 2), peaks_hz=peaks,
         nrmse=nrmse, holdout_nrmse=holdout_nrmse, warnings=warnings, runs=[str(r.path) for r in recs],
         holdout_runs=[str(r.path) for r in held_out], nuisance=nus, holdout_nuisance=hold_nus,
@@ -432,7 +438,8 @@ def _pct(x: float) -> str:
 def format_report(ident: Identification) -> str:
     lines = [f"rtctl identify: {len(ident.runs)} record(s), {ident.samples} samples, against "
              f"{ident.base_name}; input {'motor volts' if ident.input_kind == 'volts' else 'torque'}, "
-             f"delay {ident.delay} period(s); {ident.seconds:.1f} s",
+             f"{ident.delay:.3f} ± {ident.delay_stderr:.2g} period(s) late "
+             f"({1e3 * ident.delay / ident.rate_hz:.3g} ms); {ident.seconds:.1f} s",
              f"  {'parameter':30s} {'fitted':>12s} {'std error':>12s} {'base':>12s} {'change':>9s}"]
     for k in ident.keys + ident.held:
         v, b = ident.values[k], ident.base[k]
@@ -473,8 +480,8 @@ def write_toml(ident: Identification, out: Path) -> None:
     for k in ident.keys:
         se = ident.stderr.get(k, math.nan)
         lines.append(f"{k} = {_toml_number(ident.values[k])}    # ± {se:.3g} (base {ident.base[k]:.6g})")
-    if ident.delay >= 1:
-        lines.append("sensor_delay = true    # the rig's command takes effect one period late")
+    if round(ident.delay) >= 1:
+        lines.append(f"sensor_delay = true    # the rig's command takes effect {ident.delay:.3f} periods late")
     if GAIN_KEY in ident.keys:
         lines += ["", "[estimator]",
                   f"curvature_per_volt = {_toml_number(1.0 / ident.values[GAIN_KEY])}    # 1/strain gain",

@@ -71,21 +71,44 @@ def zoh_period(Phi_aug, a, tmp, u: float, nx: int, n: int, N: int, zpp_scale: fl
     return float(a[0]), float(a[n]), float(a[N]), float(a[1]) * zpp_scale
 
 
-@kernel("void(float64[:, ::1], float64[::1], float64[::1], float64[::1], float64[:, ::1])")
-def zoh_trajectory(Phi_aug, u, a, tmp, out):
-    """The whole input sequence at once (identification, replay): from the state
-    in a[:nx], x ← Φ x + Γ u[k] for every k, with out[k] = (θ, q_1, z(L)) of the
-    state at the start of period k — what a sample taken at that tick reads
-    (z''(0) = q_1 · 2/h²). Same product as `zoh_period`, so the same bits as the plant."""
+@kernel("void(float64[:, ::1], float64[:, ::1], float64[::1], float64[::1], float64[:, ::1])")
+def zoh_trajectory(Phi_aug, U, a, tmp, out):
+    """A whole input sequence at once (identification, replay): from the state
+    in a[:nx], x ← Φ x + Γ U[k] for every period k, where [Φ Γ] = Phi_aug is
+    nx × (nx + m) and U[k] the m inputs held over period k (m = 1: the plain
+    ZOH; m = 2: a command that changes inside the period, see
+    `delayed_zoh_matrix`).  out[k] = (θ, q_1, z(L)) of the state at the start
+    of period k — what a sample taken at that tick reads (z''(0) = q_1 · 2/h²).
+    The same product as `zoh_period`, so the same bits as the plant for m = 1."""
     nx = Phi_aug.shape[0]
+    m = U.shape[1]
     tip = nx // 2 - 1
-    for k in range(u.shape[0]):
+    for k in range(U.shape[0]):
         out[k, 0] = a[0]
         out[k, 1] = a[1]
         out[k, 2] = a[tip]
-        a[nx] = u[k]
+        for j in range(m):
+            a[nx + j] = U[k, j]
         np.dot(Phi_aug, a, tmp[:nx])
         a[:nx] = tmp[:nx]
+
+
+def delayed_zoh_matrix(model: LinkModel, dt: float, frac: float) -> np.ndarray:
+    """[Φ Γ_a Γ_b] for a command that reaches the plant `frac` of a period late:
+    over a period the previous command acts for frac·dt, then the new one, so
+    x⁺ = Φ x + Γ_a u_prev + Γ_b u, exactly (Γ_a = Φ((1−f)dt) Γ(f dt),
+    Γ_b = Γ((1−f)dt)).  frac = 0 is the plain ZOH (Γ_a = 0)."""
+    nx = model.nx
+    early = model.zoh_matrix(frac * dt) if frac > 0.0 else None
+    late = model.zoh_matrix((1.0 - frac) * dt)
+    out = np.zeros((nx, nx + 2))
+    if early is None:
+        out[:, :nx + 1] = late
+        return out
+    out[:, :nx] = late[:, :nx] @ early[:, :nx]
+    out[:, nx] = late[:, :nx] @ early[:, nx]
+    out[:, nx + 1] = late[:, nx]
+    return out
 
 
 class ZOHPropagator:

@@ -29,6 +29,8 @@ from .rig_model import DYNAMIC_KEYS, RigModel
 GAIN_KEY = "strain_gain_v_per_curvature"
 OFFSET_KEY = "strain_offset_v"
 FD_STEP = 1e-6                 # forward-difference step in log(parameter)
+DELAY_FD_STEP = 1e-4           # ... and in the input delay [periods]
+MAX_DELAY = 3.0                # longest input delay fitted [periods]
 # Search box around the start, in log units (a factor 5 / 1000 either way).
 LOG_BOUND = {"EI": math.log(5.0), "I": math.log(5.0), GAIN_KEY: math.log(5.0),
              "motor_k_t": math.log(5.0), "motor_R_m": math.log(5.0), "T": math.log(1e3),
@@ -49,9 +51,10 @@ class Problem:
     """One output-error problem: a model, records, which keys, the weights."""
 
     def __init__(self, model: RigModel, recs: list[Recording], keys: list[str], start: dict,
-                 delay: int = 0, sigmas: list[tuple[float, float]] | None = None,
-                 nuisance: list[Nuisance] | None = None, progress=None):
-        self.model, self.recs, self.delay = model, recs, int(delay)
+                 delay: float = 0.0, sigmas: list[tuple[float, float]] | None = None,
+                 nuisance: list[Nuisance] | None = None, progress=None, fit_delay: bool = False):
+        self.model, self.recs, self.delay = model, recs, float(delay)
+        self.fit_delay = bool(fit_delay)
         self.keys = list(keys)
         self.start = dict(start)                        # every key's value (fitted or held)
         self.log_keys = [k for k in self.keys if k in DYNAMIC_KEYS or k == GAIN_KEY]
@@ -61,7 +64,8 @@ class Problem:
         self.ref = {k: (self.start[k] if self.start[k] > 0 else ZERO_REF.get(k, 1.0)) for k in self.log_keys}
         self.sigmas = sigmas or [channel_scales(r) for r in recs]
         self.per_rec = 3 if self.fit_offset else 2     # θ offset, tip0, (strain offset)
-        self.n = len(self.log_keys) + self.per_rec * len(recs)
+        self.n_global = len(self.log_keys) + (1 if self.fit_delay else 0)   # (+ the input delay)
+        self.n = self.n_global + self.per_rec * len(recs)
         self._nuis0 = nuisance or [Nuisance(theta_offset=float(r.theta[0]),
                                             strain_offset=self.start.get(OFFSET_KEY, 0.0))
                                    for r in recs]
@@ -76,7 +80,9 @@ class Problem:
         for i, k in enumerate(self.log_keys):
             x[i] = math.log(max(self.start[k], 1e-300) / self.ref[k]) if self.start[k] > 0 else \
                 -LOG_BOUND[k] * 0.5
-        j = len(self.log_keys)
+        if self.fit_delay:
+            x[len(self.log_keys)] = self.delay
+        j = self.n_global
         for nu in self._nuis0:
             x[j], x[j + 1] = nu.theta_offset, nu.tip0
             if self.fit_offset:
@@ -89,7 +95,9 @@ class Problem:
         x0 = self.x0()
         for i, k in enumerate(self.log_keys):
             lo[i], hi[i] = x0[i] - LOG_BOUND[k], x0[i] + LOG_BOUND[k]
-        j = len(self.log_keys)
+        if self.fit_delay:
+            lo[len(self.log_keys)], hi[len(self.log_keys)] = 0.0, MAX_DELAY
+        j = self.n_global
         for _ in self.recs:
             lo[j + 1], hi[j + 1] = -0.2, 0.2              # initial tip within ±0.2 m
             j += self.per_rec
@@ -97,8 +105,8 @@ class Problem:
 
     def x_scale(self) -> np.ndarray:
         """Typical size of a step in each unknown: 10 % in log space, σ for offsets."""
-        s = np.full(self.n, 0.1)
-        j = len(self.log_keys)
+        s = np.full(self.n, 0.1)          # (and 0.1 period for the delay)
+        j = self.n_global
         for sg in self.sigmas:
             s[j] = sg[0]
             s[j + 1] = 1e-3
@@ -114,8 +122,11 @@ class Problem:
             v[k] = self.ref[k] * math.exp(x[i])
         return v
 
+    def delay_at(self, x: np.ndarray) -> float:
+        return float(x[len(self.log_keys)]) if self.fit_delay else self.delay
+
     def nuisances(self, x: np.ndarray) -> list[Nuisance]:
-        out, j = [], len(self.log_keys)
+        out, j = [], self.n_global
         for _ in self.recs:
             so = x[j + 2] if self.fit_offset else self.start.get(OFFSET_KEY, 0.0)
             out.append(Nuisance(theta_offset=float(x[j]), tip0=float(x[j + 1]), strain_offset=float(so)))
@@ -123,11 +134,11 @@ class Problem:
         return out
 
     # -- model predictions ----------------------------------------------------------
-    def _simulate(self, values: dict, nus: list[Nuisance]):
+    def _simulate(self, values: dict, nus: list[Nuisance], delay: float):
         self.evaluations += 1
         if self.progress is not None:
             self.progress.tick()
-        return [self.model.simulate(values, r, self.delay, nu.tip0) for r, nu in zip(self.recs, nus)]
+        return [self.model.simulate(values, r, delay, nu.tip0) for r, nu in zip(self.recs, nus)]
 
     def predictions(self, x: np.ndarray) -> list[tuple[np.ndarray, np.ndarray | None]]:
         """Per record (θ, strain_v) the model predicts (strain None without a gauge)."""
@@ -140,7 +151,7 @@ class Problem:
     def _sims(self, x, values, nus):
         key = x.tobytes()
         if self._cache_x != key:
-            self._cache = self._simulate(values, nus)
+            self._cache = self._simulate(values, nus, self.delay_at(x))
             self._cache_x = key
         return self._cache
 
@@ -158,23 +169,26 @@ class Problem:
         g = values.get(GAIN_KEY, 1.0)
         nrows = sum(len(r.theta) * (2 if hs else 1) for r, hs in zip(self.recs, self.has_strain))
         J = np.zeros((nrows, self.n))
-        # dynamic keys: forward differences of the whole simulation
-        for i, k in enumerate(self.log_keys):
-            if k == GAIN_KEY:
-                continue
+        # dynamic keys (and the delay): forward differences of the whole simulation
+        delay = self.delay_at(x)
+        cols = [i for i, k in enumerate(self.log_keys) if k != GAIN_KEY]
+        if self.fit_delay:
+            cols.append(len(self.log_keys))
+        for i in cols:
             xp = x.copy()
-            xp[i] += FD_STEP
-            pert = self._simulate(self.values(xp), nus)
+            step = FD_STEP if i < len(self.log_keys) else DELAY_FD_STEP
+            xp[i] += step
+            pert = self._simulate(self.values(xp), nus, self.delay_at(xp))
             row = 0
             for (th0, k0), (th1, k1), (st, ss), hs in zip(base, pert, self.sigmas, self.has_strain):
                 n = len(th0)
-                J[row:row + n, i] = -(th1 - th0) / FD_STEP / st
+                J[row:row + n, i] = -(th1 - th0) / step / st
                 row += n
                 if hs:
-                    J[row:row + n, i] = -g * (k1 - k0) / FD_STEP / ss
+                    J[row:row + n, i] = -g * (k1 - k0) / step / ss
                     row += n
         # linear in the outputs: analytic
-        row, j = 0, len(self.log_keys)
+        row, j = 0, self.n_global
         gi = self.log_keys.index(GAIN_KEY) if GAIN_KEY in self.log_keys else -1
         for r, (th0, k0), (st, ss), hs, nu in zip(self.recs, base, self.sigmas, self.has_strain, nus):
             n = len(th0)
@@ -219,7 +233,7 @@ def nrmse(meas: np.ndarray, pred: np.ndarray) -> float:
     return float(np.sqrt(np.mean((meas - pred) ** 2)) / d) if d > 0 else math.inf
 
 
-def fit_nuisance(model: RigModel, values: dict, rec: Recording, delay: int,
+def fit_nuisance(model: RigModel, values: dict, rec: Recording, delay: float,
                  sigma: tuple[float, float] | None = None) -> tuple[Nuisance, np.ndarray, np.ndarray | None]:
     """With the dynamics and the gain fixed, the per-record nuisances (θ zero,
     strain offset, initial tip) solve a small linear least-squares problem:

@@ -161,7 +161,15 @@ def load_recording(run_dir: str | Path) -> Recording:
                               f"first at sample {i} (t = {t[min(i, n - 1)]:.4f} s): a sensor dropped out; "
                               "re-record the run (or check the wiring)")
     rate = _rate(summary, t, ticks)
-    grid = np.rint((t - t[0]) * rate).astype(np.int64)
+    pos = (t - t[0]) * rate
+    grid = np.rint(pos).astype(np.int64)
+    off = np.abs(pos - grid) > 0.1
+    if off.any():
+        i = int(np.flatnonzero(off)[0])
+        raise RecordError(f"{ticks}: sample {i} (t = {t[i]:.6f} s) is off the {rate:g} Hz period grid "
+                          f"by {abs(pos[i] - grid[i]):.2f} periods: the device's clock is not the loop's "
+                          "(a serial device that resynchronised after a stall?); record at the device's "
+                          "own tick rate")
     if np.any(np.diff(grid) <= 0):
         i = int(np.flatnonzero(np.diff(grid) <= 0)[0]) + 1
         raise RecordError(f"{ticks}: time does not advance by a period at sample {i} (t = {t[i]:.6f} s "

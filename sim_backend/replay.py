@@ -42,7 +42,7 @@ class Replay:
     t: np.ndarray
     traces: dict          # channel -> {source: array}
     nrmse: dict           # "theta", "strain_v" (+ "true_theta", "true_z_tip" on a simulator record)
-    delay: int
+    delay: float
     config: str
 
     def spectra(self) -> dict:
@@ -62,7 +62,7 @@ class Replay:
         return out
 
 
-def replay(run_dir: str, config: str) -> Replay:
+def replay(run_dir: str, config: str, delay: float | None = None) -> Replay:
     from rtctl.config import load_run_config
 
     cfg = load_run_config(config)
@@ -71,7 +71,8 @@ def replay(run_dir: str, config: str) -> Replay:
     rec = load_recording(run_dir)
     check_same_rig(rec, model, config)
     values = model.base_values()
-    delay = 1 if base.sensor_delay else 0
+    if delay is None:
+        delay = 1.0 if base.sensor_delay else 0.0
     nu, pt, ps = fit_nuisance(model, values, rec, delay)
     th, _k, zl = model.simulate(values, rec, delay, nu.tip0, with_tip=True)
     traces = {"theta": {"measured": rec.theta, "model": pt}}
@@ -125,7 +126,7 @@ def write_png(rp: Replay, path: Path) -> Path:
         sx.set_ylabel(f"{unit}²/Hz")
     axes[-1][0].set_xlabel("t [s]")
     axes[-1][1].set_xlabel("f [Hz]")
-    fig.suptitle(f"rtctl replay {rp.rec.path.name} with {rp.config} (delay {rp.delay} period(s))", fontsize=11)
+    fig.suptitle(f"rtctl replay {rp.rec.path.name} with {rp.config} (command {rp.delay:.3g} period(s) late)", fontsize=11)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=90)
@@ -182,11 +183,16 @@ def register(subparsers) -> None:
                    help="the run config whose [plant] is the model (e.g. what `rtctl identify` wrote)")
     p.add_argument("--out", "-o", metavar="DIR", help="where to write replay.png/.rrd/.json "
                                                        "(default RUN_DIR/replay-<config name>)")
+    p.add_argument("--delay", type=float, metavar="PERIODS",
+                   help="the command reaches the plant this many periods late (what `rtctl identify` "
+                        "reported; default 1 if the config has plant.sensor_delay, else 0)")
     p.set_defaults(func=main)
 
 
 def main(args: argparse.Namespace) -> int:
-    rp = replay(args.run, args.config)
+    if args.delay is not None and not 0.0 <= args.delay <= 10.0:
+        raise ConfigError(f"--delay {args.delay:g} must be 0..10 periods")
+    rp = replay(args.run, args.config, args.delay)
     out = Path(args.out) if args.out else rp.rec.path / f"replay-{Path(args.config).stem}"
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out {str(out)!r} exists and is not a directory")
@@ -195,7 +201,7 @@ def main(args: argparse.Namespace) -> int:
     (out / "replay.json").write_text(json.dumps({"run": str(rp.rec.path), "config": args.config,
                                                  "delay_periods": rp.delay, "nrmse": rp.nrmse}, indent=2) + "\n",
                                      encoding="utf-8")
-    print(f"rtctl replay: {rp.rec.path} through {args.config} ({len(rp.t)} samples, delay {rp.delay} period(s))")
+    print(f"rtctl replay: {rp.rec.path} through {args.config} ({len(rp.t)} samples, command {rp.delay:.3g} period(s) late)")
     for ch, v in rp.nrmse.items():
         print(f"  NRMSE {ch:12s} {100 * v:8.3f} %")
     print(f"  wrote {png}, {rrd} (open with `rerun {rrd}`), {out / 'replay.json'}")

@@ -26,7 +26,7 @@ import numpy as np
 from rtctl.errors import ConfigError
 from rtctl.schema import from_mapping
 
-from .integrators import zoh_trajectory
+from .integrators import delayed_zoh_matrix, zoh_trajectory
 from .model import LinkModel
 from .plant import SimConfig, driven_model
 from .recording import Recording
@@ -87,12 +87,18 @@ class RigModel:
         cfg = self.config({k: v for k, v in values.items() if k in DYNAMIC_KEYS})
         return driven_model(cfg.link_params(), cfg.motor_params(), float(cfg.resolved("hub_friction_nm_s")))
 
-    def propagator(self, values: dict, rate_hz: float) -> tuple[LinkModel, np.ndarray]:
-        key = (tuple(sorted((k, float(v)) for k, v in values.items() if k in DYNAMIC_KEYS)), float(rate_hz))
+    def propagator(self, values: dict, rate_hz: float, frac: float = 0.0) -> tuple[LinkModel, np.ndarray]:
+        """The model and its period map [Φ Γ] (frac = 0) or [Φ Γ_a Γ_b] (a command
+        `frac` of a period late), cached."""
+        key = (tuple(sorted((k, float(v)) for k, v in values.items() if k in DYNAMIC_KEYS)), float(rate_hz),
+               float(frac))
         hit = self._cache.get(key)
         if hit is None:
-            model = self.link(values)
-            hit = (model, np.ascontiguousarray(model.zoh_matrix(1.0 / rate_hz)))
+            base = self._cache.get(key[:2] + (0.0,))
+            model = base[0] if base is not None else self.link(values)
+            dt = 1.0 / rate_hz
+            phi = model.zoh_matrix(dt) if frac == 0.0 else delayed_zoh_matrix(model, dt, frac)
+            hit = (model, np.ascontiguousarray(phi))
             if len(self._cache) > 64:
                 self._cache.clear()
             self._cache[key] = hit
@@ -105,19 +111,31 @@ class RigModel:
                 "locked": [float(f) for f in m.natural_frequencies_hz("locked", count)]}
 
     # -- simulation -------------------------------------------------------------
-    def simulate(self, values: dict, rec: Recording, delay: int = 0, tip0: float = 0.0,
+    def simulate(self, values: dict, rec: Recording, delay: float = 0.0, tip0: float = 0.0,
                  u: np.ndarray | None = None, with_tip: bool = False) -> tuple[np.ndarray, ...]:
         """(θ, z''(0)) the model predicts at each recorded sample, driven by the
-        recorded command (or `u` on the grid), from rest with z(L) = tip0;
-        `with_tip` adds z(L) (what a tip sensor would read)."""
-        model, phi = self.propagator(values, rec.rate_hz)
+        recorded command (or `u` on the grid) reaching the plant `delay` periods
+        late (any real number >= 0), from rest with z(L) = tip0; `with_tip`
+        adds z(L) (what a tip sensor would read)."""
+        d = int(math.floor(delay + 1e-12))
+        frac = max(0.0, float(delay) - d)
+        if frac < 1e-9:
+            frac = 0.0
+        model, phi = self.propagator(values, rec.rate_hz, frac)
         nx = model.nx
-        a = np.zeros(nx + 1)
+        m = 1 if frac == 0.0 else 2
+        a = np.zeros(nx + m)
         if tip0:
             a[:nx] = model.initial_state(tip=tip0)
-        uu = rec.input_on_grid(delay) if u is None else u
-        out = np.empty((len(uu), 3))
-        zoh_trajectory(phi, np.ascontiguousarray(uu, dtype=float), a, np.zeros(nx + 1), out)
+        if u is not None:
+            U = np.zeros((len(u), m))
+            U[:, m - 1] = u
+        elif m == 1:
+            U = rec.input_on_grid(d)[:, None]
+        else:                                  # [the command before, the one after the switch]
+            U = np.stack([rec.input_on_grid(d + 1), rec.input_on_grid(d)], axis=1)
+        out = np.empty((len(U), 3))
+        zoh_trajectory(phi, np.ascontiguousarray(U, dtype=float), a, np.zeros(nx + m), out)
         idx = rec.grid
         res = (out[idx, 0].copy(), out[idx, 1] * model._zpp_scale)
         return res + (out[idx, 2].copy(),) if with_tip else res
@@ -125,7 +143,7 @@ class RigModel:
     def free_release(self, values: dict, rec: Recording) -> tuple[np.ndarray, np.ndarray]:
         """(θ, z''(0)) of the link released from z(L) = 1 m with no input: the
         response is linear in the initial deflection, so this is its derivative."""
-        return self.simulate(values, rec, tip0=1.0, u=np.zeros(rec.periods))
+        return self.simulate(values, rec, tip0=1.0, u=np.zeros(rec.periods))   # (no input: delay moot)
 
     # -- the rig's signature (is a record from this rig?) ---------------------------
     def torque_limit_nm(self) -> float:
