@@ -310,11 +310,24 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
             if k in keys:
                 start[k] = matched[k]
 
+    # ... and the sensor constants at those dynamics, by linear least squares (one simulation)
+    nuis0 = []
+    for r in recs:
+        th, k = model.simulate(start, r)
+        so = start[OFFSET_KEY]
+        if r.strain is not None and GAIN_KEY in keys:
+            A = np.column_stack([k, np.ones_like(k)]) if OFFSET_KEY in keys else k[:, None]
+            sol = np.linalg.lstsq(A, r.strain - (0.0 if OFFSET_KEY in keys else so), rcond=None)[0]
+            if sol[0] > 0.0 and r is recs[0]:
+                start[GAIN_KEY] = float(sol[0])
+            so = float(sol[1]) if OFFSET_KEY in keys else so
+        nuis0.append(Nuisance(theta_offset=float(np.mean(r.theta - th)), strain_offset=so))
+
     # 3. identifiability at the start, with the sensors' noise floor
     stage("identifiability check")
     q = model.encoder_quantum() or encoder_quantum(recs[0].theta)
     floor = [noise_floor(r, q) for r in recs]
-    probe = Problem(model, recs, keys, start, sigmas=floor, progress=prog)
+    probe = Problem(model, recs, keys, start, sigmas=floor, nuisance=nuis0, progress=prog)
     attain = attainable_errors(probe, probe.x0())
     cannot = [k for k in probe.log_keys if not attain[k] <= UNIDENTIFIABLE]
     dyn_fitted = [k for k in keys if k in DYNAMIC_KEYS]
@@ -334,19 +347,13 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
         keys = [k for k in keys if k not in cannot]
         start.update({k: base[k] for k in cannot})
 
-    # 4. input delay: the best whole number of periods on a short fit, refined in the fit
-    stage("input delay scan")
-    short = [r.slice(DELAY_SCAN_S) for r in recs]
-    costs = []
-    for d in range(int(MAX_DELAY) + 1):
-        pb = Problem(model, short, keys, start, delay=d, progress=prog)
-        costs.append(pb.solve(max_nfev=12).cost)
-    delay = float(np.argmin(costs))
+    # 4. the input delay starts at 0 and is fitted with the rest (the cost is smooth in it)
+    delay = 0.0
 
     # 5. the fit: spread-scaled, then residual-scaled with a robust loss
     stage(f"fit, {len(recs)} record(s), {sum(r.duration_s for r in recs):.1f} s")
-    pb = Problem(model, recs, keys, start, delay=delay, progress=prog, fit_delay=True)
-    sol = pb.solve(max_nfev=60)
+    pb = Problem(model, recs, keys, start, delay=delay, nuisance=nuis0, progress=prog, fit_delay=True)
+    sol = pb.solve(max_nfev=60, tol=1e-6)          # near enough: the second pass refines
     sig = []
     for r, (pt, ps), s0 in zip(recs, pb.predictions(sol.x), pb.sigmas):
         st = math.sqrt(float(np.mean((r.theta - pt) ** 2))) or s0[0]

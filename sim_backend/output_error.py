@@ -208,7 +208,7 @@ class Problem:
 
     # -- solving ------------------------------------------------------------------
     def solve(self, x0: np.ndarray | None = None, loss: str = "linear", max_nfev: int = 60,
-              f_scale: float = 3.0):
+              f_scale: float = 3.0, tol: float = 1e-10):
         from scipy.optimize import least_squares
 
         x0 = self.x0() if x0 is None else x0
@@ -216,7 +216,7 @@ class Problem:
         x0 = np.clip(x0, lo + 1e-12, hi - 1e-12)
         return least_squares(self.residuals, x0, jac=self.jacobian, bounds=(lo, hi), x_scale=self.x_scale(),
                              loss=loss, f_scale=f_scale, method="trf", max_nfev=max_nfev,
-                             xtol=1e-10, ftol=1e-10, gtol=1e-10)
+                             xtol=tol, ftol=tol, gtol=tol)
 
 
 def channel_scales(rec: Recording) -> tuple[float, float]:

@@ -1,0 +1,165 @@
+"""Identification against hidden truth: the check and the benchmark.
+
+    python -m sim_backend.identify_check --draws 10            # accuracy on 10 hidden draws
+    python -m sim_backend.identify_check --bench --seconds 30  # time `identify` on one 30 s record
+
+A draw is a rig the fit is not told: EI, c, I, hub friction and the strain
+gain each uniform within ±30 % of the `rotflex` preset (seeded), simulated
+with the preset's rig realism (SRV02 motor with back-EMF, 4096-count
+encoder, a noisy strain gauge, no tip sensor, no tachometer).  Each draw
+records one `excite` run (multisine) to fit and one PRBS run to hold out,
+through `rtctl.runner.run` exactly as `rtctl run` records them, then runs
+`identify` against the plain `rotflex` preset and compares with the truth.
+The tests (tests/sim/test_sim_identify.py) use the same functions on short
+records; this command runs the longer, heavier version.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import random
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from .params import ROTFLEX
+from .plant import PRESET_DEFAULTS
+
+SPREAD = 0.30                  # each hidden parameter within ±30 % of the preset
+HIDDEN_KEYS = ("EI", "c", "I", "hub_friction_nm_s", "strain_gain_v_per_curvature")
+# Done-when bounds of issue 11 (relative errors)
+BOUNDS = {"EI": 0.03, "strain_gain_v_per_curvature": 0.03, "I": 0.05, "c": 0.30, "hub_friction_nm_s": 0.30}
+MODE_BOUND = 0.01
+NRMSE_BOUND = 0.05
+
+
+def preset_values() -> dict:
+    rig = PRESET_DEFAULTS["rotflex"]
+    return {"EI": ROTFLEX.EI, "c": ROTFLEX.c, "I": ROTFLEX.I, "hub_friction_nm_s": rig["hub_friction_nm_s"],
+            "strain_gain_v_per_curvature": rig["strain_gain_v_per_curvature"]}
+
+
+def hidden_draw(seed: int) -> dict:
+    """Seeded truth: each key uniform in preset × [0.7, 1.3]."""
+    rng = random.Random(1_000_003 * seed + 17)
+    return {k: v * rng.uniform(1.0 - SPREAD, 1.0 + SPREAD) for k, v in preset_values().items()}
+
+
+def excite_overrides(duration_s: float, signal: str = "multisine", seed: int = 0) -> dict:
+    """Run-config overrides of an excite run: the whole record is excitation
+    except 0.5 s of rest first and ~20 % free decay at the end."""
+    quiet = 0.5
+    excite = max(1.0, 0.8 * duration_s - quiet)
+    return {"controller.name": "excite", "controller.params.signal": signal, "controller.params.seed": seed,
+            "controller.params.quiet_s": quiet, "controller.params.excite_s": excite,
+            "actuator.faults": "none", "actuator.hysteresis": False, "run.duration_s": duration_s,
+            "run.pace": "lockstep", "telemetry.enabled": False}
+
+
+def record_sim(truth: dict, root: Path, duration_s: float, signal: str = "multisine", seed: int = 0,
+               extra: dict | None = None) -> Path:
+    """One lockstep `rotflex` run of the simulator with hidden `truth` ([plant] keys)."""
+    from rtctl.config import load_run_config
+    from rtctl.runner import run
+
+    o = excite_overrides(duration_s, signal, seed)
+    o.update({"plant.initial_tip_m": 0.0, "plant.seed": seed})
+    o.update({f"plant.{k}": v for k, v in truth.items()})
+    o.update(extra or {})
+    r = run(load_run_config("rotflex", o), record_dir=root, telemetry=False)
+    if not r.ok:
+        raise RuntimeError(f"excite run stopped: {r.stop_reason} {r.summary.get('stop_detail')}")
+    return r.run_dir
+
+
+def errors(ident, truth: dict) -> dict:
+    """Relative error of each hidden key and of the first two hub-free modes."""
+    from .rig_model import RigModel, base_config
+    from rtctl.config import load_run_config
+
+    out = {k: ident.values[k] / truth[k] - 1.0 for k in HIDDEN_KEYS}
+    model = RigModel(base_config(load_run_config("rotflex").plant.factory_config()))
+    true_modes = model.modes_hz({**model.base_values(), **truth}, 2)["free"]
+    for i, (f, ft) in enumerate(zip(ident.modes_hz["free"], true_modes)):
+        out[f"mode{i + 1}_free"] = f / ft - 1.0
+    return out
+
+
+def failures(ident, truth: dict) -> list[str]:
+    """What misses the done-when bounds (empty = all met)."""
+    bad = []
+    for k, e in errors(ident, truth).items():
+        lim = BOUNDS.get(k, MODE_BOUND)
+        if not abs(e) <= lim:
+            bad.append(f"{k} {100 * e:+.2f} % (bound {100 * lim:g} %)")
+    for ch in ("theta", "strain_v"):
+        v = ident.holdout_nrmse.get(ch, math.inf)
+        if not v < NRMSE_BOUND:
+            bad.append(f"held-out NRMSE {ch} {100 * v:.2f} % (bound {100 * NRMSE_BOUND:g} %)")
+    return bad
+
+
+def check(draws: int, seconds: float, holdout_s: float, first_seed: int) -> int:
+    from .identify import identify
+
+    worst: dict = {}
+    failed = 0
+    with tempfile.TemporaryDirectory() as tmp:
+        for seed in range(first_seed, first_seed + draws):
+            truth = hidden_draw(seed)
+            fit_dir = record_sim(truth, Path(tmp) / f"fit{seed}", seconds, "multisine", seed)
+            hold_dir = record_sim(truth, Path(tmp) / f"hold{seed}", holdout_s, "prbs", seed + 1000)
+            t0 = time.perf_counter()
+            ident = identify([str(fit_dir)], "rotflex", holdout=[str(hold_dir)])
+            dt = time.perf_counter() - t0
+            err = errors(ident, truth)
+            bad = failures(ident, truth)
+            failed += bool(bad)
+            for k, e in err.items():
+                worst[k] = max(worst.get(k, 0.0), abs(e))
+            for ch, v in ident.holdout_nrmse.items():
+                worst[f"holdout_{ch}"] = max(worst.get(f"holdout_{ch}", 0.0), v)
+            print(f"draw {seed}: {dt:5.1f} s  " + "  ".join(f"{k} {100 * e:+.3f}%" for k, e in err.items())
+                  + f"  held-out NRMSE theta {100 * ident.holdout_nrmse['theta']:.2f}% strain "
+                  f"{100 * ident.holdout_nrmse['strain_v']:.2f}%" + (f"  FAIL: {'; '.join(bad)}" if bad else ""))
+    print("worst |error|: " + ", ".join(f"{k} {100 * v:.3f} %" for k, v in worst.items()))
+    print(f"{draws - failed} of {draws} draws within the bounds")
+    return 1 if failed else 0
+
+
+def bench(seconds: float, seed: int) -> int:
+    from .identify import identify
+    from .output_error import Progress
+
+    truth = hidden_draw(seed)
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        d = record_sim(truth, Path(tmp), seconds, "multisine", seed)
+        t_rec = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        ident = identify([str(d)], "rotflex", progress=Progress())
+        t_id = time.perf_counter() - t0
+    bad = [b for b in failures(ident, truth) if "held-out" not in b]
+    print(f"identify of a {seconds:g} s record ({ident.samples} samples at 1 kHz): {t_id:.1f} s "
+          f"(recording it in lockstep took {t_rec:.1f} s); "
+          + ("within the bounds" if not bad else "MISSED: " + "; ".join(bad)))
+    return 0 if t_id <= 60.0 and not bad else 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m sim_backend.identify_check", description=__doc__.splitlines()[0])
+    p.add_argument("--draws", type=int, default=10, help="hidden draws to check (default 10)")
+    p.add_argument("--seconds", type=float, default=16.0, help="length of each excite record [s]")
+    p.add_argument("--holdout-seconds", type=float, default=10.0, help="length of the held-out record [s]")
+    p.add_argument("--seed", type=int, default=1, help="first draw's seed")
+    p.add_argument("--bench", action="store_true", help="time identify on one record of --seconds instead")
+    a = p.parse_args(argv)
+    if a.bench:
+        return bench(a.seconds, a.seed)
+    return check(a.draws, a.seconds, a.holdout_seconds, a.seed)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
