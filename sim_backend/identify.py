@@ -60,7 +60,7 @@ DELAY_SCAN_S = 8.0            # record length the delay scan fits
 UNIDENTIFIABLE = 1.0          # attainable relative error above this: held at BASE
 HUGE_ERROR = 0.25             # fitted relative standard error above this: warned
 FLAT_CORRELATION = 0.995      # |correlation| of two estimates above this: a flat direction
-WELCH_SEGMENT = 4096
+WELCH_SEGMENT = 8192           # longest Welch segment (0.12 Hz at 1 kHz)
 
 
 def default_keys(model: RigModel) -> list[str]:
@@ -136,7 +136,9 @@ def strain_peaks(rec: Recording, delay: int = 0, count: int = 2) -> list[float]:
     u = rec.input_on_grid(delay)
     y = np.interp(np.arange(rec.periods), rec.grid, rec.strain)
     n = len(u)
-    seg = min(WELCH_SEGMENT, 2 ** int(math.floor(math.log2(max(n // 4, 16)))))
+    # the longest power-of-two segment with >= 2 half-overlapping segments in the
+    # record: resolution first (a short record's peaks otherwise shift by a bin)
+    seg = min(WELCH_SEGMENT, 2 ** int(math.floor(math.log2(max(0.6 * n, 16)))))
     f, puy = signal.csd(u, y, fs=rec.rate_hz, nperseg=seg)
     _, puu = signal.welch(u, fs=rec.rate_hz, nperseg=seg)
     ok = puu > 1e-6 * np.max(puu) if np.max(puu) > 0 else np.zeros_like(puu, bool)
@@ -199,15 +201,28 @@ def noise_floor(rec: Recording, quantum: float) -> tuple[float, float]:
     return st, max(ss, 1e-9)
 
 
-def attainable_errors(pb: Problem, x: np.ndarray) -> dict:
-    """Relative standard error each fitted key could reach from these records
-    (the Jacobian at x with the residual scale = the noise floor)."""
-    J = pb.jacobian(x)
-    cov = _covariance(J)
-    out = {}
-    for i, k in enumerate(pb.log_keys):
-        out[k] = math.sqrt(cov[i, i]) if np.isfinite(cov[i, i]) and cov[i, i] >= 0 else math.inf
-    return out
+# Which key of a flat direction to hold first: the least trusted to fit.
+HOLD_ORDER = ("motor_R_m", "motor_k_t", "T", "hub_friction_nm_s", "c", "I", "EI", GAIN_KEY)
+
+
+def unidentifiable(pb: Problem, J: np.ndarray) -> tuple[list[str], list[list[str]]]:
+    """Keys to hold because the records cannot determine them: while some
+    fitted key's attainable relative error (J at the noise floor) exceeds
+    UNIDENTIFIABLE, hold the first of those in HOLD_ORDER and look again
+    (dropping a column of J: no new simulation).  Returns the held keys and,
+    for each, the keys that traded off with it when it was held."""
+    n_log = len(pb.log_keys)
+    keep = list(range(J.shape[1]))
+    held, groups = [], []
+    while True:
+        cov = _covariance(J[:, keep])
+        bad = [pb.log_keys[c] for i, c in enumerate(keep) if c < n_log and not cov[i, i] <= UNIDENTIFIABLE ** 2]
+        if not bad:
+            return held, groups
+        k = next((h for h in HOLD_ORDER if h in bad), bad[0])
+        held.append(k)
+        groups.append(bad)
+        keep.remove(pb.log_keys.index(k))
 
 
 def _covariance(J: np.ndarray) -> np.ndarray:
@@ -328,32 +343,35 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
     q = model.encoder_quantum() or encoder_quantum(recs[0].theta)
     floor = [noise_floor(r, q) for r in recs]
     probe = Problem(model, recs, keys, start, sigmas=floor, nuisance=nuis0, progress=prog)
-    attain = attainable_errors(probe, probe.x0())
-    cannot = [k for k in probe.log_keys if not attain[k] <= UNIDENTIFIABLE]
+    held, flat = unidentifiable(probe, probe.jacobian(probe.x0()))
     dyn_fitted = [k for k in keys if k in DYNAMIC_KEYS]
-    if dyn_fitted and all(k in cannot for k in dyn_fitted):
+    if dyn_fitted and all(k in held for k in dyn_fitted):
         quiet = all(float(np.std(r.command)) < 1e-9 for r in recs)
         raise RecordError(
             f"{', '.join(r.name for r in recs)}: no excitation — "
             + ("the applied command is constant" if quiet else "the command barely moves the link")
-            + f", so {', '.join(cannot)} cannot be identified from it; record a run with "
+            + f", so {', '.join(held)} cannot be identified from it; record a run with "
             "`rtctl run --controller excite ...` (docs/identify.md)")
-    held = []
-    if cannot:
-        for k in cannot:
-            warnings.append(f"{k} is not identifiable from these records (attainable error "
-                            f"{_pct(attain[k])}): held at BASE {base[k]:.6g}")
-        held = cannot
-        keys = [k for k in keys if k not in cannot]
-        start.update({k: base[k] for k in cannot})
+    for k, group in zip(held, flat):
+        if len(group) > 1:
+            warnings.append(f"flat direction: {', '.join(group)} are not separately identifiable from these "
+                            f"records (only a combination is): held {k} at BASE {base[k]:.6g}")
+        else:
+            warnings.append(f"{k} is not identifiable from these records: held at BASE {base[k]:.6g}")
+    keys = [k for k in keys if k not in held]
+    start.update({k: base[k] for k in held})
 
     # 4. the input delay starts at 0 and is fitted with the rest (the cost is smooth in it)
     delay = 0.0
 
     # 5. the fit: spread-scaled, then residual-scaled with a robust loss
     stage(f"fit, {len(recs)} record(s), {sum(r.duration_s for r in recs):.1f} s")
-    pb = Problem(model, recs, keys, start, delay=delay, nuisance=nuis0, progress=prog, fit_delay=True)
-    sol = pb.solve(max_nfev=60, tol=1e-6)          # near enough: the second pass refines
+    pb = Problem(model, recs, keys, start, delay=delay, nuisance=nuis0, progress=prog)
+    sol = pb.solve(max_nfev=60, tol=1e-6)          # near enough: the next passes refine
+    stage("fit with the input delay")
+    pb = Problem(model, recs, keys, pb.values(sol.x), delay=delay, nuisance=pb.nuisances(sol.x),
+                 progress=prog, fit_delay=True)
+    sol = pb.solve(max_nfev=40, tol=1e-6)
     sig = []
     for r, (pt, ps), s0 in zip(recs, pb.predictions(sol.x), pb.sigmas):
         st = math.sqrt(float(np.mean((r.theta - pt) ** 2))) or s0[0]
