@@ -74,6 +74,26 @@ def record_sim(truth: dict, root: Path, duration_s: float, signal: str = "multis
     return r.run_dir
 
 
+def record_fake_quanser(truth: dict, root: Path, duration_s: float, signal: str = "multisine",
+                        seed: int = 0) -> Path:
+    """One lockstep run through the Quanser driver against its fake HIL
+    (`--rig fake-srv02`), the fake's link and strain gauge given `truth`
+    ([fake.sim] EI, c, I, hub friction; [fake] strain volts per metre of tip)."""
+    from rtctl.config import load_run_config
+    from rtctl.runner import run
+
+    sim = {k: truth[k] for k in ("EI", "c", "I", "hub_friction_nm_s")}
+    fake = {"sim": sim, "seed": seed,
+            "strain_tip_m_per_volt": ROTFLEX.L ** 2 / 3.0 / truth["strain_gain_v_per_curvature"]}
+    o = excite_overrides(duration_s, signal, seed)
+    o.update({"plant.name": "quanser", "plant.rig": "fake-srv02", "plant.calibration": "none",
+              "plant.profile": {"fake": fake}})
+    r = run(load_run_config("rotflex", o), record_dir=root, telemetry=False)
+    if not r.ok:
+        raise RuntimeError(f"excite run stopped: {r.stop_reason} {r.summary.get('stop_detail')}")
+    return r.run_dir
+
+
 def errors(ident, truth: dict) -> dict:
     """Relative error of each hidden key and of the first two hub-free modes."""
     from .rig_model import RigModel, base_config

@@ -1,0 +1,106 @@
+"""Identification through the real drivers' paths, each rig given a truth the
+fit is not told: the Quanser driver against its fake HIL (`--rig fake-srv02`,
+lockstep on the fake's virtual clock) and the serial driver against `rtctl
+emulate` (a separate process in real time, over TCP).  Same bounds as the
+simulator records (issue 11)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from sim_backend.identify import identify
+from sim_backend.identify_check import BOUNDS, MODE_BOUND, NRMSE_BOUND, errors, record_fake_quanser
+
+
+def _check(ident, truth, delay: tuple[float, float]):
+    err = errors(ident, truth)
+    for k, lim in BOUNDS.items():
+        assert abs(err[k]) <= lim, (k, err)
+    assert abs(err["mode1_free"]) <= MODE_BOUND and abs(err["mode2_free"]) <= MODE_BOUND, err
+    for ch in ("theta", "strain_v"):
+        assert ident.holdout_nrmse[ch] < NRMSE_BOUND, ident.holdout_nrmse
+    assert delay[0] <= ident.delay <= delay[1], ident.delay
+
+
+def test_quanser_driver_with_fake_hil(tmp_path):
+    # a link stiffer and lighter-hubbed than the preset, a gauge the profile does not know
+    truth = {"EI": 0.19, "c": 0.05, "I": 0.0024, "hub_friction_nm_s": 0.012,
+             "strain_gain_v_per_curvature": 5.9}
+    fit = record_fake_quanser(truth, tmp_path / "fit", 4.0, "multisine", 3)
+    hold = record_fake_quanser(truth, tmp_path / "hold", 2.0, "prbs", 4)
+    summary = json.loads((fit / "summary.json").read_text())
+    assert summary["plant"]["kind"] == "quanser-fake"
+    ident = identify([str(fit)], "rotflex", holdout=[str(hold)])
+    _check(ident, truth, delay=(0.0, 0.05))   # the card's write applies from the sample on
+
+
+class Emulator:
+    def __init__(self, *args: str):
+        self.proc = subprocess.Popen([sys.executable, "-m", "rtctl", "emulate", "--tcp", "0", *args],
+                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        line = self.proc.stdout.readline()
+        if not line.startswith("port: "):
+            self.proc.kill()
+            raise RuntimeError(f"emulator did not start: {line!r} {self.proc.stderr.read()}")
+        self.port = line.split(" ", 1)[1].strip()
+
+    def stop(self):
+        if self.proc.poll() is None:
+            self.proc.terminate()
+        try:
+            self.proc.wait(10)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+        self.proc.stdout.close()
+        self.proc.stderr.close()
+
+
+@pytest.fixture
+def emulator():
+    started = []
+
+    def start(*args):
+        e = Emulator(*args)
+        started.append(e)
+        return e
+    yield start
+    for e in started:
+        e.stop()
+
+
+def _serial_run(port: str, root, duration: float, signal: str, seed: int):
+    """`rtctl run --plant serial --port PORT --pace hardware --rate 1000 --controller excite`
+    (the runner in this process: the same loop, without a second interpreter's start-up)."""
+    from rtctl.config import load_run_config
+    from rtctl.runner import run
+    from sim_backend.identify_check import excite_overrides
+
+    o = excite_overrides(duration, signal, seed)
+    o.update({"plant.name": "serial", "plant.port": port, "plant.watchdog_ms": 400, "plant.stale_ms": 150,
+              "run.pace": "hardware", "run.rate_hz": 1000.0,
+              "safety.stale_ticks": 100})          # this shared VM stalls: loosen the stale limits
+    r = run(load_run_config("rotflex", o), record_dir=root, telemetry=False)
+    assert r.ok, r.summary["stop_reason"]
+    return r.run_dir
+
+
+def test_serial_driver_with_emulator(emulator, tmp_path):
+    truth = {"EI": 0.15, "c": 0.075, "I": 0.0026, "hub_friction_nm_s": 0.018,
+             "strain_gain_v_per_curvature": 2.4}
+    # --catch-up: the emulated physics never pauses when the emulator process stalls
+    # (a real device's link does not either); its device clock stays the physics' clock
+    emu = emulator("--rate", "1000", "--catch-up", "--watchdog-ms", "500",
+                   "--link-param", f"EI={truth['EI']},c={truth['c']},I={truth['I']}",
+                   "--hub-friction", str(truth["hub_friction_nm_s"]),
+                   "--strain-gain", str(truth["strain_gain_v_per_curvature"]))
+    fit = _serial_run(emu.port, tmp_path / "fit", 4.0, "multisine", 5)
+    hold = _serial_run(emu.port, tmp_path / "hold", 2.0, "prbs", 6)
+    ident = identify([str(fit)], "rotflex", holdout=[str(hold)])
+    # the device latches a command at its next tick: one period late, later when
+    # the host was slow to answer a sample (never earlier)
+    _check(ident, truth, delay=(0.95, 1.5))
