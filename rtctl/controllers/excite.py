@@ -143,17 +143,17 @@ class Excite(Controller):
 
     def __init__(self, params: ExciteParams | None = None):
         self.params = params or ExciteParams()
-        self.torque_limit = 1.0
+        self.torque_limit = 1.0              # until the loop says (configure_loop)
         self.rate_hz = 1000.0
-        self._configure()
+        self._configure(check=False)
         self.reset()
 
-    def _configure(self) -> None:
+    def _configure(self, check: bool = True) -> None:
         p, lim = self.params, self.torque_limit
         self.amplitude = p.amplitude if p.amplitude is not None else AMPLITUDE_OF_LIMIT * lim
         self.kp = p.kp if p.kp is not None else KP_OF_LIMIT * lim
         self.kd = p.kd if p.kd is not None else KD_OF_LIMIT * lim
-        if math.isfinite(lim) and self.amplitude > 0.5 * lim:
+        if check and math.isfinite(lim) and self.amplitude > 0.5 * lim:
             raise ConfigError(f"controller.params.amplitude = {self.amplitude:g} N m is more than half the "
                               f"torque limit {lim:g} N m: the hold would saturate; use <= {0.5 * lim:g}")
         self.excitation = Excitation(p, self.amplitude, self.rate_hz)
