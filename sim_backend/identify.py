@@ -60,7 +60,8 @@ DELAY_SCAN_S = 8.0            # record length the delay scan fits
 UNIDENTIFIABLE = 1.0          # attainable relative error above this: held at BASE
 HUGE_ERROR = 0.25             # fitted relative standard error above this: warned
 FLAT_CORRELATION = 0.995      # |correlation| of two estimates above this: a flat direction
-WELCH_SEGMENT = 8192           # longest Welch segment (0.12 Hz at 1 kHz)
+WELCH_SEGMENT = 4096           # longest Welch segment (0.24 Hz at 1 kHz)
+COHERENT = 0.9                # coherence of command and strain for a bin to count
 
 
 def default_keys(model: RigModel) -> list[str]:
@@ -141,13 +142,24 @@ def strain_peaks(rec: Recording, delay: int = 0, count: int = 2) -> list[float]:
     seg = min(WELCH_SEGMENT, 2 ** int(math.floor(math.log2(max(0.6 * n, 16)))))
     f, puy = signal.csd(u, y, fs=rec.rate_hz, nperseg=seg)
     _, puu = signal.welch(u, fs=rec.rate_hz, nperseg=seg)
-    ok = puu > 1e-6 * np.max(puu) if np.max(puu) > 0 else np.zeros_like(puu, bool)
+    _, pyy = signal.welch(y, fs=rec.rate_hz, nperseg=seg)
+    # only bins where the strain is explained by the command (coherence; between a
+    # multisine's lines the ratio is noise over noise and makes false peaks)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        coh = np.abs(puy) ** 2 / (puu * pyy)
+    ok = (coh > COHERENT) & (puu > 0)
     ok[0] = False
-    if not ok.any():
+    if ok.sum() < 5:
         return []
-    logh = np.full(len(f), -np.inf)
-    logh[ok] = np.log(np.abs(puy[ok]) / puu[ok] + 1e-300)
     idx = np.flatnonzero(ok)
+    logh = np.log(np.abs(puy[idx]) / puu[idx])
+    # on the band between the first and last coherent bin, gaps bridged linearly
+    band = np.arange(idx[0], idx[-1] + 1)
+    logh = np.interp(band, idx, logh)
+    idx = band
+    logh_full = np.full(len(f), -np.inf)
+    logh_full[idx] = logh
+    logh = logh_full
     pk, _ = signal.find_peaks(logh[idx], prominence=0.5)
     out = []
     for i in idx[pk][:count]:
@@ -190,6 +202,45 @@ def match_peaks(model: RigModel, values: dict, peaks: list[float], rate_hz: floa
     for k, zi in zip(keys, sol.x):
         out[k] = values[k] * math.exp(zi)
     return out
+
+
+def linear_start(model: RigModel, values: dict, recs: list[Recording], keys: list[str]) -> tuple[dict, list]:
+    """At fixed dynamics the sensor constants are linear: strain gain and offset
+    by least squares on strain ≈ G z''(0) + o, the θ zero by the mean residual.
+    Returns the updated values, the per-record nuisances and the cost
+    (Σ NRMSE² over records and channels) they leave."""
+    out = dict(values)
+    nus, cost = [], 0.0
+    for r in recs:
+        th, k = model.simulate(out, r)
+        so = out[OFFSET_KEY]
+        if r.strain is not None and GAIN_KEY in keys:
+            A = np.column_stack([k, np.ones_like(k)]) if OFFSET_KEY in keys else k[:, None]
+            sol = np.linalg.lstsq(A, r.strain - (0.0 if OFFSET_KEY in keys else so), rcond=None)[0]
+            if sol[0] > 0.0 and r is recs[0]:
+                out[GAIN_KEY] = float(sol[0])
+            so = float(sol[1]) if OFFSET_KEY in keys else so
+        off = float(np.mean(r.theta - th))
+        nus.append(Nuisance(theta_offset=off, strain_offset=so))
+        cost += float(np.var(r.theta - th - off) / max(np.var(r.theta), 1e-300))
+        if r.strain is not None:
+            cost += float(np.mean((r.strain - out[GAIN_KEY] * k - so) ** 2) / max(np.var(r.strain), 1e-300))
+    return out, nus, cost
+
+
+def scan_start(model: RigModel, values: dict, recs: list[Recording], keys: list[str]) -> dict:
+    """Coordinate scans of EI (± 12 %, then ± 3 %) and I (± 40 %) on the time-domain
+    cost with the sensor constants solved at each point: the spectrum's peaks can
+    sit a line of a multisine away from a sharp resonance, which is outside the
+    basin of the full fit on a long record; a scan is a few dozen simulations."""
+    best = dict(values)
+    for key, span, n in (("EI", 0.12, 25), ("I", 0.40, 17), ("EI", 0.03, 13)):
+        if key not in keys:
+            continue
+        grid = best[key] * np.exp(np.linspace(-span, span, n))
+        costs = [linear_start(model, {**best, key: float(v)}, recs, keys)[2] for v in grid]
+        best[key] = float(grid[int(np.argmin(costs))])
+    return best
 
 
 def noise_floor(rec: Recording, quantum: float) -> tuple[float, float]:
@@ -325,18 +376,9 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
             if k in keys:
                 start[k] = matched[k]
 
-    # ... and the sensor constants at those dynamics, by linear least squares (one simulation)
-    nuis0 = []
-    for r in recs:
-        th, k = model.simulate(start, r)
-        so = start[OFFSET_KEY]
-        if r.strain is not None and GAIN_KEY in keys:
-            A = np.column_stack([k, np.ones_like(k)]) if OFFSET_KEY in keys else k[:, None]
-            sol = np.linalg.lstsq(A, r.strain - (0.0 if OFFSET_KEY in keys else so), rcond=None)[0]
-            if sol[0] > 0.0 and r is recs[0]:
-                start[GAIN_KEY] = float(sol[0])
-            so = float(sol[1]) if OFFSET_KEY in keys else so
-        nuis0.append(Nuisance(theta_offset=float(np.mean(r.theta - th)), strain_offset=so))
+    stage("first estimate (scans of EI and I)")
+    start = scan_start(model, start, recs, keys)
+    start, nuis0, _ = linear_start(model, start, recs, keys)
 
     # 3. identifiability at the start, with the sensors' noise floor
     stage("identifiability check")
