@@ -11,16 +11,20 @@ only what the rig measures: θ and the strain-gauge volts.  Steps:
 1. Load and check the records (`sim_backend.recording`) and that they come
    from the rig BASE describes (actuator kind, torque limit, encoder quantum).
 2. First estimate, cheap: the peaks of the measured command → strain
-   spectrum (Welch cross-spectrum / input spectrum, parabolic peak
-   interpolation) are matched by the model's first two oscillatory poles,
-   moving EI and I (the poles include the hub damping the motor's back-EMF
-   adds, so they are not the hub-free or hub-locked modes).
+   spectrum (Welch cross-spectrum / input spectrum on the coherent bins,
+   parabolic peak interpolation) are matched by the model's first two
+   oscillatory poles, moving EI and I (the poles include the hub damping the
+   motor's back-EMF adds, so they are not the hub-free or hub-locked modes);
+   then coordinate scans of EI and I on the time-domain cost, the sensor
+   constants (strain gain, offsets) solved linearly at each point.
 3. Can the records identify each parameter?  The Jacobian at that start
    with the sensors' noise floor gives each one's attainable relative
-   error; above 100 % the parameter is held at BASE (warned), and if that
-   is every dynamic parameter the records carry no excitation (an error).
-4. The input delay of the rig (0–3 periods: a serial device latches a
-   command one tick after the sample) by a short fit for each.
+   error; above 100 % the parameter is held at BASE (warned, naming the
+   keys it trades off with), and if that is every dynamic parameter the
+   records carry no excitation (an error).
+4. The input delay of the rig — a command that takes effect late, by any
+   real number of periods (a serial device latches it at its next tick) —
+   is fitted with the rest (`integrators.delayed_zoh_matrix`, exact).
 5. `scipy.optimize.least_squares` (`sim_backend.output_error`) on all
    records, each channel scaled by its spread; then again with each
    channel scaled by its residual (maximum likelihood for white sensor
@@ -355,36 +359,72 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
     for r in recs + held_out:
         check_same_rig(r, model, base_spec)
     warnings: list[str] = []
-    if any(r.strain is None for r in recs):
-        if all(r.strain is None for r in recs):
-            dropped = [k for k in keys if k in (GAIN_KEY, OFFSET_KEY)]
-            keys = [k for k in keys if k not in (GAIN_KEY, OFFSET_KEY)]
-            if dropped:
-                warnings.append(f"no strain-gauge samples in the records: {', '.join(dropped)} held at BASE")
+    if all(r.strain is None for r in recs):
+        dropped = [k for k in keys if k in (GAIN_KEY, OFFSET_KEY)]
+        keys = [k for k in keys if k not in (GAIN_KEY, OFFSET_KEY)]
+        if dropped:
+            warnings.append(f"no strain-gauge samples in the records: {', '.join(dropped)} held at BASE")
     base = model.base_values()
-    prog = progress
-    stage = (lambda s: prog.set_stage(s)) if prog is not None else (lambda s: None)
+    stage = progress.set_stage if progress is not None else (lambda s: None)
 
-    # 2. first estimate from the spectrum peaks
+    start, nuis0, peaks = first_estimate(model, recs, keys, base, stage)
+    stage("identifiability check")
+    keys, held = hold_unidentifiable(model, recs, keys, start, nuis0, base, warnings, progress)
+    start.update({k: base[k] for k in held})
+    pb, x = fit_records(model, recs, keys, start, nuis0, progress, stage)
+    stage("standard errors")
+    values, stderr, delay_se = statistics(pb, x, keys, warnings)
+    delay = pb.delay_at(x)
+
+    nrmse = _pooled_nrmse(recs, pb.predictions(x))
+    hold_preds, hold_nus = [], []
+    for hr in held_out:
+        nu, pt, ps = fit_nuisance(model, values, hr, delay)
+        hold_preds.append((pt, ps))
+        hold_nus.append(nu)
+    holdout_nrmse = _pooled_nrmse(held_out, hold_preds) if held_out else {}
+    if not held_out:
+        warnings.append("no held-out run: pass --holdout RUN_DIR (a second excite run) to check that the "
+                        "fit predicts a record it has not seen")
+    twin_delay = int(round(delay))
+    if twin_delay >= 2 or abs(delay - twin_delay) > 0.25:
+        warnings.append(f"the rig's command takes effect {delay:.2f} periods late; the simulator's twin "
+                        f"can only be 0 or 1 period late (plant.sensor_delay), FILE.toml has "
+                        f"{min(twin_delay, 1)}; pass `rtctl replay --delay {delay:.2f}` to replay with it")
+    if progress is not None:
+        progress.end()
+    return Identification(
+        base_name=base_spec, keys=keys, values=values, base=base, stderr=stderr, held=held, delay=delay,
+        delay_stderr=delay_se, rate_hz=recs[0].rate_hz, modes_hz=model.modes_hz(values, 2),
+        poles_hz=model_poles_hz(model, values, recs[0].rate_hz, 2), peaks_hz=peaks,
+        nrmse=nrmse, holdout_nrmse=holdout_nrmse, warnings=warnings, runs=[str(r.path) for r in recs],
+        holdout_runs=[str(r.path) for r in held_out], nuisance=pb.nuisances(x), holdout_nuisance=hold_nus,
+        seconds=time.perf_counter() - t_start, samples=sum(len(r.t) for r in recs),
+        input_kind=recs[0].input_kind)
+
+
+def first_estimate(model: RigModel, recs: list[Recording], keys: list[str], base: dict, stage):
+    """Spectrum peaks → EI, I (pole match); scans of EI and I; sensor constants
+    by least squares.  Returns the start values, per-record nuisances, the peaks."""
     stage("first estimate (spectrum peaks)")
     first = next((r for r in recs if r.strain is not None), None)
     peaks = strain_peaks(first) if first is not None else []
     start = dict(base)
     if {"EI", "I"} & set(keys) and peaks:
         matched = match_peaks(model, base, peaks if "I" in keys else peaks[:1], first.rate_hz)
-        for k in ("EI", "I"):
-            if k in keys:
-                start[k] = matched[k]
-
+        start.update({k: matched[k] for k in ("EI", "I") if k in keys})
     stage("first estimate (scans of EI and I)")
     start = scan_start(model, start, recs, keys)
     start, nuis0, _ = linear_start(model, start, recs, keys)
+    return start, nuis0, peaks
 
-    # 3. identifiability at the start, with the sensors' noise floor
-    stage("identifiability check")
+
+def hold_unidentifiable(model, recs, keys, start, nuis0, base, warnings, progress):
+    """The noise-floor Jacobian at the start: keys the records cannot determine
+    are held at BASE (warned); none left among the dynamic keys → no excitation."""
     q = model.encoder_quantum() or encoder_quantum(recs[0].theta)
-    floor = [noise_floor(r, q) for r in recs]
-    probe = Problem(model, recs, keys, start, sigmas=floor, nuisance=nuis0, progress=prog)
+    probe = Problem(model, recs, keys, start, sigmas=[noise_floor(r, q) for r in recs], nuisance=nuis0,
+                    progress=progress)
     held, flat = unidentifiable(probe, probe.jacobian(probe.x0()))
     dyn_fitted = [k for k in keys if k in DYNAMIC_KEYS]
     if dyn_fitted and all(k in held for k in dyn_fitted):
@@ -400,19 +440,19 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
                             f"records (only a combination is): held {k} at BASE {base[k]:.6g}")
         else:
             warnings.append(f"{k} is not identifiable from these records: held at BASE {base[k]:.6g}")
-    keys = [k for k in keys if k not in held]
-    start.update({k: base[k] for k in held})
+    return [k for k in keys if k not in held], held
 
-    # 4. the input delay starts at 0 and is fitted with the rest (the cost is smooth in it)
-    delay = 0.0
 
-    # 5. the fit: spread-scaled, then residual-scaled with a robust loss
+def fit_records(model, recs, keys, start, nuis0, progress, stage) -> tuple[Problem, np.ndarray]:
+    """Three passes of least squares: channels scaled by their spread with the
+    delay held at 0 (near enough), then with the delay free, then scaled by
+    their residuals (maximum likelihood for white sensor noise), robust loss."""
     stage(f"fit, {len(recs)} record(s), {sum(r.duration_s for r in recs):.1f} s")
-    pb = Problem(model, recs, keys, start, delay=delay, nuisance=nuis0, progress=prog)
-    sol = pb.solve(max_nfev=60, tol=1e-6)          # near enough: the next passes refine
+    pb = Problem(model, recs, keys, start, nuisance=nuis0, progress=progress)
+    sol = pb.solve(max_nfev=60, tol=1e-6)
     stage("fit with the input delay")
-    pb = Problem(model, recs, keys, pb.values(sol.x), delay=delay, nuisance=pb.nuisances(sol.x),
-                 progress=prog, fit_delay=True)
+    pb = Problem(model, recs, keys, pb.values(sol.x), nuisance=pb.nuisances(sol.x), progress=progress,
+                 fit_delay=True)
     sol = pb.solve(max_nfev=40, tol=1e-6)
     sig = []
     for r, (pt, ps), s0 in zip(recs, pb.predictions(sol.x), pb.sigmas):
@@ -421,80 +461,45 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
         sig.append((max(st, 1e-12), max(ss or s0[1], 1e-15)))
     stage("fit, residual-weighted, robust loss")
     pb2 = Problem(model, recs, keys, pb.values(sol.x), delay=pb.delay_at(sol.x), sigmas=sig,
-                  nuisance=pb.nuisances(sol.x), progress=prog, fit_delay=True)
-    sol2 = pb2.solve(loss="soft_l1", max_nfev=40)
-    x = sol2.x
-    values = pb2.values(x)
-    delay = pb2.delay_at(x)
+                  nuisance=pb.nuisances(sol.x), progress=progress, fit_delay=True)
+    return pb2, pb2.solve(loss="soft_l1", max_nfev=40).x
 
-    # 6. statistics
-    stage("standard errors")
-    J = pb2.jacobian(x)
-    r = pb2.residuals(x)
-    dof = max(1, len(r) - pb2.n)
-    cov = _covariance(J) * (float(r @ r) / dof)
-    nus = pb2.nuisances(x)
-    stderr = {}
-    for i, k in enumerate(pb2.log_keys):
-        stderr[k] = values[k] * math.sqrt(cov[i, i]) if np.isfinite(cov[i, i]) else math.inf
+
+def statistics(pb: Problem, x: np.ndarray, keys: list[str], warnings: list[str]):
+    """Fitted values, their standard errors ((JᵀJ)⁻¹ s², s² the residual variance)
+    and the delay's; warnings for huge errors, flat directions, box edges."""
+    values = pb.values(x)
+    J = pb.jacobian(x)
+    r = pb.residuals(x)
+    cov = _covariance(J) * (float(r @ r) / max(1, len(r) - pb.n))
+    nus = pb.nuisances(x)
+    n_log = len(pb.log_keys)
+    stderr = {k: values[k] * math.sqrt(cov[i, i]) if np.isfinite(cov[i, i]) else math.inf
+              for i, k in enumerate(pb.log_keys)}
     if OFFSET_KEY in keys:
         # one value per record; the reported offset is their mean
-        j0 = pb2.n_global + 2
-        idx = [j0 + pb2.per_rec * i for i in range(len(recs))]
+        idx = [pb.n_global + 2 + pb.per_rec * i for i in range(len(pb.recs))]
         values[OFFSET_KEY] = float(np.mean([n.strain_offset for n in nus]))
         sub = cov[np.ix_(idx, idx)]
-        stderr[OFFSET_KEY] = math.sqrt(float(np.sum(sub)) / len(idx) ** 2) if np.isfinite(sub).all() else math.inf
-    for k in keys:
-        if k in stderr and not stderr[k] <= HUGE_ERROR * abs(values[k]) and k != OFFSET_KEY:
+        stderr[OFFSET_KEY] = math.sqrt(float(np.sum(sub))) / len(idx) if np.isfinite(sub).all() else math.inf
+    for k in pb.log_keys:
+        if not stderr[k] <= HUGE_ERROR * abs(values[k]):
             warnings.append(f"{k} is poorly identified: standard error {_pct(stderr[k] / abs(values[k]))} "
                             "of its value; excite longer or harder, or hold it (--fit without it)")
-    corr_keys = pb2.log_keys
-    for i in range(len(corr_keys)):
-        for j in range(i + 1, len(corr_keys)):
+    for i in range(n_log):
+        for j in range(i + 1, n_log):
             d = math.sqrt(cov[i, i] * cov[j, j])
             if np.isfinite(d) and d > 0 and abs(cov[i, j] / d) > FLAT_CORRELATION:
-                warnings.append(f"flat direction: {corr_keys[i]} and {corr_keys[j]} trade off "
+                warnings.append(f"flat direction: {pb.log_keys[i]} and {pb.log_keys[j]} trade off "
                                 f"(correlation {cov[i, j] / d:+.4f}); only a combination is identified — "
                                 "hold one of them (--fit)")
-    if any(np.isinf(cov[i, i]) for i in range(len(pb2.log_keys))):
-        warnings.append("flat direction: the records do not determine "
-                        + ", ".join(k for i, k in enumerate(pb2.log_keys) if np.isinf(cov[i, i]))
-                        + " separately; hold some of them (--fit)")
-    for k in keys:
-        if k in pb2.log_keys:
-            i = pb2.log_keys.index(k)
-            lo, hi = pb2.bounds()
-            if x[i] - lo[i] < 1e-6 or hi[i] - x[i] < 1e-6:
-                warnings.append(f"{k} ended at the edge of its search box ({values[k]:.4g}): the model "
-                                "may not describe this rig; check BASE's fixed values")
-
-    preds = pb2.predictions(x)
-    nrmse = _pooled_nrmse(recs, preds)
-    hold_preds, hold_nus = [], []
-    for hr in held_out:
-        nu, pt, ps = fit_nuisance(model, values, hr, delay)
-        hold_preds.append((pt, ps))
-        hold_nus.append(nu)
-    holdout_nrmse = _pooled_nrmse(held_out, hold_preds) if held_out else {}
-    if not held_out:
-        warnings.append("no held-out run: pass --holdout RUN_DIR (a second excite run) to check that the "
-                        "fit predicts a record it has not seen")
-    twin_delay = int(round(delay))
-    if twin_delay >= 2 or abs(delay - twin_delay) > 0.25:
-        warnings.append(f"the rig's command takes effect {delay:.2f} periods late; the simulator's twin "
-                        f"can only be 0 or 1 period late (plant.sensor_delay), FILE.toml has "
-                        f"{min(twin_delay, 1)}; pass `rtctl replay --delay {delay:.2f}` to replay with it")
-    if prog is not None:
-        prog.end()
-    modes = model.modes_hz(values, 2)
-    return Identification(
-        base_name=base_spec, keys=keys, values=values, base=base, stderr=stderr, held=held, delay=delay,
-        delay_stderr=math.sqrt(cov[len(pb2.log_keys), len(pb2.log_keys)]), rate_hz=recs[0].rate_hz,
-        modes_hz=modes, poles_hz=model_poles_hz(model, values, recs[0].rate_hz, 2), peaks_hz=peaks,
-        nrmse=nrmse, holdout_nrmse=holdout_nrmse, warnings=warnings, runs=[str(r.path) for r in recs],
-        holdout_runs=[str(r.path) for r in held_out], nuisance=nus, holdout_nuisance=hold_nus,
-        seconds=time.perf_counter() - t_start, samples=sum(len(r.t) for r in recs),
-        input_kind=recs[0].input_kind)
+    lo, hi = pb.bounds()
+    for i, k in enumerate(pb.log_keys):
+        if x[i] - lo[i] < 1e-6 or hi[i] - x[i] < 1e-6:
+            warnings.append(f"{k} ended at the edge of its search box ({values[k]:.4g}): the model "
+                            "may not describe this rig; check BASE's fixed values")
+    delay_se = math.sqrt(cov[n_log, n_log]) if pb.fit_delay and np.isfinite(cov[n_log, n_log]) else math.nan
+    return values, stderr, delay_se
 
 
 def _pct(x: float) -> str:
