@@ -4,7 +4,7 @@ Drives the model of FILE's `[plant]` (usually the run config `rtctl
 identify` wrote) with the command the record says the plant applied, and
 overlays model and measurement — θ, the strain-gauge volts, z(L), and their
 spectra (Welch) — in `replay.png` and in `replay.rrd` for the Rerun viewer
-(`rerun replay.rrd`, or `rtctl view` on the directory), with the NRMSE per
+(`rerun replay.rrd`), with the NRMSE per
 channel (`replay.json`).  Only the session's own zeros are fitted to the
 record — the θ zero, the strain offset and an initial tip deflection, by
 linear least squares; the dynamics are FILE's.  On a simulator record the
