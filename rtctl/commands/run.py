@@ -46,7 +46,7 @@ def register(sub) -> None:
     p.add_argument("--port", metavar="PORT", help="device/serial port (plant key `port`)")
     p.add_argument("--plant-opt", metavar="KEY=VALUE", action="append", default=[],
                    help="any [plant] key, repeatable (e.g. initial_tip_m=0.01)")
-    p.add_argument("--controller", metavar="NAME", help="hiftc (= hiftc-tuned), hiftc-paper, bc, pdc")
+    p.add_argument("--controller", metavar="NAME", help="hiftc (= hiftc-tuned), hiftc-paper, bc, pdc, excite")
     p.add_argument("--param", metavar="KEY=VALUE", action="append", default=[],
                    help="a controller parameter, repeatable")
     p.add_argument("--duration", type=float, metavar="S", help="run length [s]")

@@ -11,7 +11,7 @@ from rtctl.errors import ConfigError
 
 
 def test_names():
-    assert set(controller_names()) == {"hiftc-paper", "hiftc-tuned", "hiftc", "bc", "pdc"}
+    assert set(controller_names()) == {"hiftc-paper", "hiftc-tuned", "hiftc", "bc", "pdc", "excite"}
     c = create_controller("hiftc-paper")
     assert isinstance(c, HIFTC) and c.name == "hiftc-paper" and c.gains.k_theta == 4.5
 

@@ -2,7 +2,13 @@
 fit is not told: the Quanser driver against its fake HIL (`--rig fake-srv02`,
 lockstep on the fake's virtual clock) and the serial driver against `rtctl
 emulate` (a separate process in real time, over TCP).  Same bounds as the
-simulator records (issue 11)."""
+simulator records (issue 11).
+
+The serial rig runs at 500 Hz, the emulator's own tick rate: a command reaches
+the device's output at its next tick, one period late, or later when this
+shared VM stalls the host between sample and command — a late command is a
+model error of the size of the command's change over a period, so the held-out
+run is a smooth chirp rather than a PRBS (whose every switch would be one)."""
 
 from __future__ import annotations
 
@@ -14,6 +20,8 @@ import pytest
 
 from sim_backend.identify import identify
 from sim_backend.identify_check import BOUNDS, MODE_BOUND, NRMSE_BOUND, errors, record_fake_quanser
+
+RATE = 500.0      # the serial rig's loop and device tick [Hz]
 
 
 def _check(ident, truth, delay: tuple[float, float]):
@@ -74,7 +82,7 @@ def emulator():
 
 
 def _serial_run(port: str, root, duration: float, signal: str, seed: int):
-    """`rtctl run --plant serial --port PORT --pace hardware --rate 1000 --controller excite`
+    """`rtctl run --plant serial --port PORT --pace hardware --rate 500 --controller excite`
     (the runner in this process: the same loop, without a second interpreter's start-up)."""
     from rtctl.config import load_run_config
     from rtctl.runner import run
@@ -82,7 +90,7 @@ def _serial_run(port: str, root, duration: float, signal: str, seed: int):
 
     o = excite_overrides(duration, signal, seed)
     o.update({"plant.name": "serial", "plant.port": port, "plant.watchdog_ms": 400, "plant.stale_ms": 150,
-              "run.pace": "hardware", "run.rate_hz": 1000.0,
+              "run.pace": "hardware", "run.rate_hz": RATE,
               "safety.stale_ticks": 100})          # this shared VM stalls: loosen the stale limits
     r = run(load_run_config("rotflex", o), record_dir=root, telemetry=False)
     assert r.ok, r.summary["stop_reason"]
@@ -94,12 +102,12 @@ def test_serial_driver_with_emulator(emulator, tmp_path):
              "strain_gain_v_per_curvature": 2.4}
     # --catch-up: the emulated physics never pauses when the emulator process stalls
     # (a real device's link does not either); its device clock stays the physics' clock
-    emu = emulator("--rate", "1000", "--catch-up", "--watchdog-ms", "500",
+    emu = emulator("--rate", str(RATE), "--catch-up", "--watchdog-ms", "500",
                    "--link-param", f"EI={truth['EI']},c={truth['c']},I={truth['I']}",
                    "--hub-friction", str(truth["hub_friction_nm_s"]),
                    "--strain-gain", str(truth["strain_gain_v_per_curvature"]))
     fit = _serial_run(emu.port, tmp_path / "fit", 4.0, "multisine", 5)
-    hold = _serial_run(emu.port, tmp_path / "hold", 2.0, "prbs", 6)
+    hold = _serial_run(emu.port, tmp_path / "hold", 2.0, "chirp", 6)
     ident = identify([str(fit)], "rotflex", holdout=[str(hold)])
     # the device latches a command at its next tick: one period late, later when
     # the host was slow to answer a sample (never earlier)
