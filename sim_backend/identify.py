@@ -511,17 +511,17 @@ def format_report(ident: Identification) -> str:
     lines = [f"rtctl identify: {len(ident.runs)} record(s), {ident.samples} samples, against "
              f"{ident.base_name}; input {'motor volts' if ident.input_kind == 'volts' else 'torque'}, "
              f"{ident.delay:.3f} ± {ident.delay_stderr:.2g} period(s) late "
-             f"({1e3 * ident.delay / ident.rate_hz:.3g} ms); {ident.seconds:.1f} s",
-             f"  {'parameter':30s} {'fitted':>12s} {'std error':>12s} {'base':>12s} {'change':>9s}"]
+             f"({1e3 * ident.delay / ident.rate_hz:.2f} ms); {ident.seconds:.1f} s",
+             f"  {'parameter':40s} {'fitted':>12s} {'std error':>12s} {'base':>12s} {'change':>9s}"]
     for k in ident.keys + ident.held:
         v, b = ident.values[k], ident.base[k]
         se = ident.stderr.get(k)
         se_s = "held" if k in ident.held else (f"± {100 * se / abs(v):.2g} %" if k != OFFSET_KEY and v
                                                else f"± {se:.3g}")
         ch = f"{100 * (v / b - 1):+.1f} %" if b else f"{v - b:+.3g}"
-        lines.append(f"  {k + ' [' + UNITS.get(k, '') + ']':30s} {v:12.6g} {se_s:>12s} {b:12.6g} {ch:>9s}")
+        lines.append(f"  {k + ' [' + UNITS.get(k, '') + ']':40s} {v:12.6g} {se_s:>12s} {b:12.6g} {ch:>9s}")
     m = ident.modes_hz
-    lines.append(f"  modes [Hz]            hub free {' '.join(f'{f:.3f}' for f in m['free'])}   "
+    lines.append(f"  modes [Hz]                      hub free {' '.join(f'{f:.3f}' for f in m['free'])}   "
                  f"hub locked {' '.join(f'{f:.3f}' for f in m['locked'])}")
     lines.append(f"  strain spectrum peaks {' '.join(f'{f:.3f}' for f in ident.peaks_hz) or '-'} Hz;  the "
                  f"fitted model's poles with the hub damping {' '.join(f'{f:.3f}' for f in ident.poles_hz)} Hz")
