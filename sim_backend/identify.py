@@ -15,8 +15,7 @@ only what the rig measures: θ and the strain-gauge volts.  Steps:
    parabolic peak interpolation) are matched by the model's first two
    oscillatory poles, moving EI and I (the poles include the hub damping the
    motor's back-EMF adds, so they are not the hub-free or hub-locked modes);
-   then coordinate scans of EI and I on the time-domain cost, the sensor
-   constants (strain gain, offsets) solved linearly at each point.
+   then the sensor constants (strain gain, offsets) by linear least squares.
 3. Can the records identify each parameter?  The Jacobian at that start
    with the sensors' noise floor gives each one's attainable relative
    error; above 100 % the parameter is held at BASE (warned, naming the
@@ -25,10 +24,12 @@ only what the rig measures: θ and the strain-gauge volts.  Steps:
 4. The input delay of the rig — a command that takes effect late, by any
    real number of periods (a serial device latches it at its next tick) —
    is fitted with the rest (`integrators.delayed_zoh_matrix`, exact).
-5. `scipy.optimize.least_squares` (`sim_backend.output_error`) on all
-   records, each channel scaled by its spread; then again with each
-   channel scaled by its residual (maximum likelihood for white sensor
-   noise) and a robust soft-L1 loss.
+5. `scipy.optimize.least_squares` (`sim_backend.output_error`) on growing
+   windows of the records (2 s, 4 s, ... the whole: the basin around a
+   sharp resonance narrows with the cycles fitted), each channel scaled by
+   its spread; the whole records with the delay free; then each channel
+   scaled by its residual (maximum likelihood for white sensor noise) with
+   a robust soft-L1 loss.
 6. Standard errors from the Jacobian, warnings for huge errors and flat
    directions, the fitted modes next to the measured peaks, NRMSE on the
    fitting records and on held-out ones (their θ zero, strain offset and
@@ -60,12 +61,12 @@ from .rig_model import DYNAMIC_KEYS, FIT_KEYS, HELD_KEYS, MOTOR_KEYS, RigModel, 
 
 UNITS = {"EI": "N m^2", "c": "N s/m^2", "I": "kg m^2", "T": "N", "hub_friction_nm_s": "N m s/rad",
          "motor_k_t": "N m/A", "motor_R_m": "ohm", GAIN_KEY: "V per 1/m", OFFSET_KEY: "V"}
-DELAY_SCAN_S = 8.0            # record length the delay scan fits
 UNIDENTIFIABLE = 1.0          # attainable relative error above this: held at BASE
 HUGE_ERROR = 0.25             # fitted relative standard error above this: warned
 FLAT_CORRELATION = 0.995      # |correlation| of two estimates above this: a flat direction
 WELCH_SEGMENT = 4096           # longest Welch segment (0.24 Hz at 1 kHz)
 COHERENT = 0.9                # coherence of command and strain for a bin to count
+FIRST_WINDOW_S = 2.0          # the first fit's window [s] (then doubled up to the whole record)
 
 
 def default_keys(model: RigModel) -> list[str]:
@@ -232,21 +233,6 @@ def linear_start(model: RigModel, values: dict, recs: list[Recording], keys: lis
     return out, nus, cost
 
 
-def scan_start(model: RigModel, values: dict, recs: list[Recording], keys: list[str]) -> dict:
-    """Coordinate scans of EI (± 12 %, then ± 3 %) and I (± 40 %) on the time-domain
-    cost with the sensor constants solved at each point: the spectrum's peaks can
-    sit a line of a multisine away from a sharp resonance, which is outside the
-    basin of the full fit on a long record; a scan is a few dozen simulations."""
-    best = dict(values)
-    for key, span, n in (("EI", 0.12, 25), ("I", 0.40, 17), ("EI", 0.03, 13)):
-        if key not in keys:
-            continue
-        grid = best[key] * np.exp(np.linspace(-span, span, n))
-        costs = [linear_start(model, {**best, key: float(v)}, recs, keys)[2] for v in grid]
-        best[key] = float(grid[int(np.argmin(costs))])
-    return best
-
-
 def noise_floor(rec: Recording, quantum: float) -> tuple[float, float]:
     """(σ_θ, σ_strain) of the sensors alone: the encoder's quantisation q/√12, and
     the strain gauge's sample-to-sample scatter (an upper bound: it includes
@@ -404,7 +390,7 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
 
 
 def first_estimate(model: RigModel, recs: list[Recording], keys: list[str], base: dict, stage):
-    """Spectrum peaks → EI, I (pole match); scans of EI and I; sensor constants
+    """Spectrum peaks → EI, I (pole match), then the sensor constants
     by least squares.  Returns the start values, per-record nuisances, the peaks."""
     stage("first estimate (spectrum peaks)")
     first = next((r for r in recs if r.strain is not None), None)
@@ -413,8 +399,6 @@ def first_estimate(model: RigModel, recs: list[Recording], keys: list[str], base
     if {"EI", "I"} & set(keys) and peaks:
         matched = match_peaks(model, base, peaks if "I" in keys else peaks[:1], first.rate_hz)
         start.update({k: matched[k] for k in ("EI", "I") if k in keys})
-    stage("first estimate (scans of EI and I)")
-    start = scan_start(model, start, recs, keys)
     start, nuis0, _ = linear_start(model, start, recs, keys)
     return start, nuis0, peaks
 
@@ -444,11 +428,24 @@ def hold_unidentifiable(model, recs, keys, start, nuis0, base, warnings, progres
 
 
 def fit_records(model, recs, keys, start, nuis0, progress, stage) -> tuple[Problem, np.ndarray]:
-    """Three passes of least squares: channels scaled by their spread with the
-    delay held at 0 (near enough), then with the delay free, then scaled by
-    their residuals (maximum likelihood for white sensor noise), robust loss."""
+    """Least squares on growing windows — the first FIRST_WINDOW_S of each
+    record, then twice that, ... : a lightly damped mode rings for many cycles
+    in a long record, and the basin of the fit around its frequency narrows
+    with the number of cycles (a start a few % off converges on 2 s, not on
+    30 s) — with channels scaled by their spread and the delay held at 0; then
+    the whole records with the delay free; then channels scaled by their
+    residuals (maximum likelihood for white sensor noise) with a robust loss."""
+    values, nus = start, nuis0
+    longest = max(r.duration_s for r in recs)
+    w = FIRST_WINDOW_S
+    while w < longest:
+        stage(f"fit, first {w:g} s of {longest:.1f} s")
+        pb = Problem(model, [r.slice(w) for r in recs], keys, values, nuisance=nus, progress=progress)
+        sol = pb.solve(max_nfev=40, tol=1e-6)
+        values, nus = pb.values(sol.x), pb.nuisances(sol.x)
+        w *= 2.0
     stage(f"fit, {len(recs)} record(s), {sum(r.duration_s for r in recs):.1f} s")
-    pb = Problem(model, recs, keys, start, nuisance=nuis0, progress=progress)
+    pb = Problem(model, recs, keys, values, nuisance=nus, progress=progress)
     sol = pb.solve(max_nfev=60, tol=1e-6)
     stage("fit with the input delay")
     pb = Problem(model, recs, keys, pb.values(sol.x), nuisance=pb.nuisances(sol.x), progress=progress,
