@@ -54,7 +54,7 @@ import numpy as np
 
 from rtctl.errors import ConfigError
 
-from .output_error import (GAIN_KEY, MAX_DELAY, OFFSET_KEY, Nuisance, Problem, Progress,
+from .output_error import (GAIN_KEY, OFFSET_KEY, Nuisance, Problem, Progress,
                            fit_nuisance)
 from .recording import RecordError, Recording, load_recording
 from .rig_model import DYNAMIC_KEYS, FIT_KEYS, HELD_KEYS, MOTOR_KEYS, RigModel, base_config

@@ -170,7 +170,6 @@ class Problem:
         nrows = sum(len(r.theta) * (2 if hs else 1) for r, hs in zip(self.recs, self.has_strain))
         J = np.zeros((nrows, self.n))
         # dynamic keys (and the delay): forward differences of the whole simulation
-        delay = self.delay_at(x)
         cols = [i for i, k in enumerate(self.log_keys) if k != GAIN_KEY]
         if self.fit_delay:
             cols.append(len(self.log_keys))
