@@ -538,7 +538,11 @@ def write_toml(ident: Identification, out: Path) -> None:
     base = ident.base_name
     from rtctl.config import looks_like_path
     if looks_like_path(base):
-        base = os.path.relpath(os.path.abspath(base), os.path.abspath(out.parent) or ".").replace(os.sep, "/")
+        try:       # relative to FILE.toml (how `extends` resolves a path)
+            base = os.path.relpath(os.path.abspath(base), os.path.abspath(out.parent) or ".")
+        except ValueError:       # Windows: another drive
+            base = os.path.abspath(base)
+        base = base.replace(os.sep, "/")
     stamp = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
     lines = [f"# Written by `rtctl identify` at {stamp} from {', '.join(ident.runs)}.",
              "# The simulator's [plant] keys fitted to the records (BASE's values in the comments),",

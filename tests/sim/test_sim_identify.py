@@ -145,3 +145,17 @@ def test_flat_direction_is_flagged(draws):
     assert len(flat) == 1 and "motor_R_m" in flat[0] and "motor_k_t" in flat[0], ident.warnings
     assert "motor_R_m" not in ident.keys and "motor_k_t" in ident.keys       # one held, the other fitted
     assert ident.values["motor_R_m"] == ident.base["motor_R_m"]
+
+
+def test_base_given_as_a_file_the_documented_way(draws, tmp_path):
+    """docs/identify.md step 1: a site file extending rotflex with the measured
+    rho and L; FILE.toml written elsewhere extends it by a relative path."""
+    _, fit_dir, _ = draws[SEEDS[0]]
+    site = tmp_path / "site" / "my-rig.toml"
+    site.parent.mkdir()
+    site.write_text('extends = "rotflex"\n[plant]\nrho = 0.15513126491646778\nL = 0.419\n')
+    out = tmp_path / "fits" / "my-rig-fitted.toml"
+    assert cli(["identify", str(fit_dir), "--config", str(site), "--out", str(out), "--quiet"]) == 0
+    assert 'extends = "../site/my-rig.toml"' in out.read_text()
+    cfg = load_run_config(str(out))
+    assert cfg.plant.options["rho"] == 0.15513126491646778 and "EI" in cfg.plant.options
