@@ -239,6 +239,14 @@ class TaskPool:
             self.retries += 1
             self._launch(tid, fn, args, tries + 1)
 
+    def finished(self) -> list[tuple[int, Any]]:
+        """(id, result) of the tasks already done, without waiting (what to keep
+        when a study is stopped)."""
+        out = []
+        for fut in [f for f in self._tasks if f.done() and not f.cancelled() and f.exception() is None]:
+            out.append((self._tasks.pop(fut)[0], fut.result()))
+        return sorted(out, key=lambda x: x[0])
+
     def map_unordered(self, fn: Callable, items: list) -> Iterator[tuple[int, Any]]:
         """(index, fn(item)) for every item, in completion order. In this process
         one task at a time (each result is reported, and kept on Ctrl-C, as it

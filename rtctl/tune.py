@@ -253,9 +253,7 @@ def tune(*, config, controller: str, scenarios: list[Scenario], space: dict[str,
     study.set_user_attr("rtctl", {"controller": controller, "config": config.source,
                                   "scenarios": [s.name for s in scenarios], "seed": seed, "sampler": sampler,
                                   "batch": batch, "space": {k: vars(d) for k, d in space.items()}})
-    for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):   # a crash left them
-        study.tell(t.number, state=TrialState.FAIL)
-        study.enqueue_trial(t.params, user_attrs={"requeued_from": t.number})
+    _requeue_unfinished(study)
     dists = {k: FloatDistribution(d.low, d.high, log=d.log) for k, d in space.items()}
     by_params = {_key(t.params): t for t in study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))}
 
@@ -267,14 +265,41 @@ def tune(*, config, controller: str, scenarios: list[Scenario], space: dict[str,
     best_seen = max([t.value for t in by_params.values()], default=-math.inf)
     interrupted = False
     in_flight: list = []
+    results: list[dict] = []
+    reuse: dict[int, Any] = {}
+    tasks: dict[int, tuple[int, str]] = {}        # task id → (index in batch, scenario)
+
+    def tell(i: int) -> bool:
+        """Tell trial i of the batch if its runs are all in; False if not."""
+        nonlocal ran
+        trial = in_flight[i]
+        if i in reuse:
+            old = reuse[i]
+            for k, v in old.user_attrs.items():
+                trial.set_user_attr(k, v)
+            trial.set_user_attr("same_as_trial", old.number)
+            study.tell(trial, old.value)
+            return True
+        if len(results[i]) < len(scenarios):
+            return False
+        sc = score(scenarios, results[i])
+        for k in ("binding_criterion", "binding_scenario", "passes", "criteria", "scenario_margins",
+                  "worst_values"):
+            trial.set_user_attr(k, sc[k])
+        trial.set_user_attr("cpu_s", sum(o.wall_s for o in results[i].values()))
+        study.tell(trial, sc["margin"])
+        by_params[_key(trial.params)] = study.trials[trial.number]
+        ran += 1
+        return True
+
     try:
         while n_complete() < trials:
             before = n_complete()
             want = min(batch, trials - before)
             in_flight = [study.ask(dists) for _ in range(want)]
-            tasks: dict[int, tuple[int, str]] = {}        # task id → (index in batch, scenario)
-            results: list[dict] = [{} for _ in in_flight]
-            reuse: dict[int, Any] = {}
+            tasks = {}
+            results = [{} for _ in in_flight]
+            reuse = {}
             for i, trial in enumerate(in_flight):
                 old = by_params.get(_key(trial.params))
                 if old is not None:                       # never evaluate the same set twice
@@ -283,45 +308,30 @@ def tune(*, config, controller: str, scenarios: list[Scenario], space: dict[str,
                 for s in scenarios:
                     job = (s, controller, False, faults_dir, dict(trial.params), config)
                     tasks[pool.submit(run_one, job)] = (i, s.name)
-            left = {i: len(scenarios) for i in range(len(in_flight)) if i not in reuse}
             finished = len(reuse)
             while tasks:
                 tid, outcome = pool.next_done()
                 i, sname = tasks.pop(tid)
                 results[i][sname] = outcome
-                left[i] -= 1
-                if left[i] == 0:
+                if len(results[i]) == len(scenarios):
                     finished += 1
                     last = score(scenarios, results[i])["margin"]
                     best_seen = max(best_seen, last)
                     if progress is not None:
                         progress(_progress_line(before + finished, trials, best_seen, last, t0, ran + finished))
-            for i, trial in enumerate(in_flight):          # tell in trial order: the same history anywhere
-                if i in reuse:
-                    old = reuse[i]
-                    for k, v in old.user_attrs.items():
-                        trial.set_user_attr(k, v)
-                    trial.set_user_attr("same_as_trial", old.number)
-                    study.tell(trial, old.value)
-                    continue
-                sc = score(scenarios, results[i])
-                wall = sum(o.wall_s for o in results[i].values())
-                for k in ("binding_criterion", "binding_scenario", "passes", "criteria", "scenario_margins",
-                          "worst_values"):
-                    trial.set_user_attr(k, sc[k])
-                trial.set_user_attr("cpu_s", wall)
-                study.tell(trial, sc["margin"])
-                by_params[_key(trial.params)] = study.trials[trial.number]
-                ran += 1
+            for i in range(len(in_flight)):                # tell in trial order: the same history anywhere
+                tell(i)
             in_flight = []
     except KeyboardInterrupt:
         interrupted = True
+        for tid, outcome in pool.finished():    # runs done but not yet collected
+            if tid in tasks:
+                i, sname = tasks[tid]
+                results[i][sname] = outcome
         pool.close(cancel=True)
-        for trial in in_flight:
-            try:
+        for i, trial in enumerate(in_flight):   # keep what finished; the rest is evaluated on --resume
+            if not tell(i):
                 study.tell(trial, state=TrialState.FAIL)
-            except Exception:       # already told
-                pass
     wall = time.perf_counter() - t0
     best = None
     done = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
@@ -329,6 +339,21 @@ def tune(*, config, controller: str, scenarios: list[Scenario], space: dict[str,
         b = max(done, key=lambda t: (t.value, -t.number))
         best = {"number": b.number, "params": dict(b.params), "margin": b.value, "attrs": dict(b.user_attrs)}
     return TuneResult(study, space, best, wall, ran, interrupted)
+
+
+def _requeue_unfinished(study) -> None:
+    """Trials that never finished (a crash left them RUNNING, Ctrl-C marked them
+    FAIL) are proposed again, first, with the same parameters — once each."""
+    from optuna.trial import TrialState
+    for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
+        study.tell(t.number, state=TrialState.FAIL)
+    trials = study.get_trials(deepcopy=False)
+    done = {_key(t.params) for t in trials if t.state == TrialState.COMPLETE}
+    queued = {t.user_attrs.get("requeued_from") for t in trials}
+    for t in trials:
+        if t.state == TrialState.FAIL and t.number not in queued and _key(t.params) not in done:
+            study.enqueue_trial(t.params, user_attrs={"requeued_from": t.number})
+            done.add(_key(t.params))
 
 
 def _key(params: dict) -> tuple:

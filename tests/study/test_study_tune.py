@@ -115,6 +115,32 @@ def test_resume_evaluates_only_the_new_trials_and_outputs_are_usable(files, tmp_
     capsys.readouterr()
 
 
+def test_ctrl_c_keeps_finished_trials_and_resume_evaluates_each_set_once(files, tmp_path, monkeypatch, capsys):
+    import rtctl.study
+    real = rtctl.study.run_one
+    evaluated = []                       # (params) of every trial run that really ran
+
+    def counting(job, stop_at=[7]):
+        if job[4]:                       # a trial's run (the reference set has no params)
+            if len(evaluated) + 1 == stop_at[0]:
+                stop_at[0] = -1
+                raise KeyboardInterrupt  # Ctrl-C during the 4th trial's first run
+            evaluated.append(tuple(sorted(job[4].items())))
+        return real(job)
+
+    monkeypatch.setattr(rtctl.study, "run_one", counting)
+    out = tmp_path / "c"
+    assert _tune(files, out, "--trials", "5") == 130
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["interrupted"] and rep["trials_complete"] == 3      # trial 2 finished with trial 3 in flight
+    assert _tune(files, out, "--trials", "5", "--resume") in (0, 1)
+    t = pq.read_table(out / "trials.parquet").to_pydict()
+    assert t["state"].count("COMPLETE") == 5 and t["state"][3] == "FAIL"
+    assert (t["param.beta2"][4], t["param.alpha"][4]) == (t["param.beta2"][3], t["param.alpha"][3])
+    assert len(evaluated) == 5 * 2 and len(set(evaluated)) == 5     # 5 sets x 2 scenarios, each once
+    capsys.readouterr()
+
+
 def test_validate_is_reported(files, tmp_path):
     out = tmp_path / "v"
     assert _tune(files, out, "--trials", "2", "--validate", str(files[0])) in (0, 1)
