@@ -137,6 +137,11 @@ class RunConfig:
     source: str = ""                 # where it came from (preset name or path), for the record
 
     def validate(self) -> None:
+        lo, hi, ref = self.safety.theta_min, self.safety.theta_max, self.run.theta_d
+        if not lo < ref < hi:     # the hub would trip theta_limit on its way to the reference
+            raise ConfigError(f"run.theta_d = {ref:g} rad is outside the safety limits "
+                              f"({lo:g}, {hi:g}) rad: choose --theta-d inside them, or widen "
+                              "safety.theta_min/theta_max if the rig allows it")
         nyquist = math.pi * self.run.rate_hz
         for key in ("velocity_cutoff_rad_s", "deflection_cutoff_rad_s"):
             a = getattr(self.estimator, key)
@@ -297,12 +302,19 @@ def config_from_mapping(data: Mapping, source: str = "") -> RunConfig:
     return cfg
 
 
-def preset_for_rig(rig: str) -> str | None:
-    """The shipped preset whose `[run] rigs` lists `rig`, if any."""
-    for name in preset_names():
-        data, _ = _load_mapping(name)
-        if rig in data.get("run", {}).get("rigs", ()):
-            return name
+def preset_for_rig(rig: str | None, plant: str | None = None) -> str | None:
+    """The shipped preset whose `[run] rigs` lists the rig, if any.
+
+    Entries are Quanser profile names (`fake-qube3`), `PLANT:RIG` for another
+    plant's rig (`serial:rotflex`), or a bare plant name (`serial`: that plant
+    with its default rig)."""
+    wanted = ([f"{plant}:{rig}"] if plant and rig else []) + ([rig] if rig else []) \
+        + ([plant] if plant and not rig else [])
+    for key in wanted:
+        for name in preset_names():
+            data, _ = _load_mapping(name)
+            if key in data.get("run", {}).get("rigs", ()):
+                return name
     return None
 
 

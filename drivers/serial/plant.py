@@ -61,6 +61,9 @@ class SerialConfig:
                                       doc="cutoff A of the A s/(s+A) speed estimate used for back-EMF"))
     counts_per_rev: int = field(default=0, metadata=meta(0, 2 ** 31 - 1, doc="0 = what the device reports"))
     encoder_sign: int = field(default=1, metadata=meta(choices=(1, -1)))
+    zero_encoder_at_open: bool = field(default=True, metadata=meta(
+        doc="theta = 0 where the hub is at open (as the Quanser driver's set_encoder_counts); "
+            "false = the device's own count"))
     strain: StrainCalibration = field(default_factory=lambda: EMULATOR_STRAIN)
     watchdog_ms: int = field(default=100, metadata=meta(5, 5000, doc="device watchdog to request"))
     open_timeout_s: float = field(default=2.0, metadata=meta(0.05, 60.0))
@@ -125,6 +128,7 @@ class SerialPlant(Plant):
         self._sent_this_tick = False
         self._last_seq: int | None = None
         self._t0_us: int | None = None
+        self._enc0: int | None = None        # encoder count taken as theta = 0
         self._t_us_prev = 0
         self._t_wraps = 0
         self._theta_prev = 0.0
@@ -221,6 +225,23 @@ class SerialPlant(Plant):
             self._close()
             raise
 
+    def identify(self) -> str | None:
+        """The rig the device names in DEVICE_INFO (`NAME@RIG`), or None. Opens
+        the port for one handshake and closes it (HELLO leaves the output 0 and
+        disabled); `rtctl run --plant serial` picks its preset from the answer.
+        A dead port or a silent device raises the PlantError open() would."""
+        port = self.cfg.port
+        try:
+            self._port = self._port_factory(port, baudrate=self.cfg.baud, timeout=0.05, write_timeout=0.1)
+        except (serial.SerialException, OSError, ValueError) as e:
+            raise PlantError(f"cannot open serial port {port!r} ({_one_line(e)}); check the device is plugged "
+                             "in and powered and the port name") from None
+        try:
+            self._decoder = P.FrameDecoder(P.TO_HOST)
+            return device_rig(self._handshake())[0] or None
+        finally:
+            self._close()
+
     def _check_baud(self, rate_hz: float) -> None:
         needed = P.SAMPLE.frame_size * UART_BITS_PER_BYTE * rate_hz
         if self.cfg.baud < needed and not self.cfg.port.startswith("socket://"):
@@ -265,6 +286,11 @@ class SerialPlant(Plant):
         if i.magic != P.MAGIC or i.major != P.PROTOCOL_MAJOR:
             raise PlantError(f"device on {port!r} speaks protocol {i.major}.{i.minor} (magic {i.magic!r}); "
                              f"rtctl speaks {P.PROTOCOL_MAJOR}.x: update the firmware or rtctl")
+        dev_rig, name = device_rig(i)
+        if dev_rig and dev_rig != self.cfg.rig:              # gains and motor model for another rig
+            raise PlantError(f"device on {port!r} reports rig {dev_rig!r} (name {name!r}) but this run is "
+                             f"sized for rig {self.cfg.rig!r}; run with `--plant serial --rig {dev_rig}` "
+                             "(its preset) or set plant.rig to match the device")
         cpr = self.cfg.counts_per_rev or i.counts_per_rev
         if cpr <= 0:
             raise PlantError(f"device on {port!r} reports counts_per_rev = {i.counts_per_rev}; "
@@ -446,7 +472,9 @@ class SerialPlant(Plant):
         if self._t0_us is None:
             self._t0_us = t_abs_us
         t = (t_abs_us - self._t0_us) * 1e-6
-        theta = s.encoder * self._rad_per_count
+        if self._enc0 is None:                         # the first sample after open
+            self._enc0 = s.encoder if self.cfg.zero_encoder_at_open else 0
+        theta = ((s.encoder - self._enc0 + 2 ** 31) % 2 ** 32 - 2 ** 31) * self._rad_per_count
         # speed for back-EMF compensation: Tustin of A s/(s+A) on device time
         dt = t - self._t_prev
         if self.samples > 1 and dt > 0.0:
@@ -562,6 +590,14 @@ class SerialPlant(Plant):
 
 _POLL = P.encode("POLL")
 _LAT_CAP = 2_000_000                    # latency samples kept (≈ 33 min at 1 kHz)
+
+
+def device_rig(info) -> tuple[str, str]:
+    """(rig, name) from DEVICE_INFO: the rig a name `NAME@RIG` gives, if it is one
+    of RIGS, else ""."""
+    name = info.name.rstrip(b"\0").decode(errors="replace")
+    rig = name.rpartition("@")[2] if "@" in name else ""
+    return (rig if rig in RIGS else ""), name
 
 
 def _no_nagle(port) -> None:

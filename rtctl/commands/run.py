@@ -127,7 +127,24 @@ def _fmt(v, unit="", scale=1.0, digits=4) -> str:
     return f"{v * scale:.{digits}g}{unit}"
 
 
-def summary_table(s: dict) -> str:
+def saturation_line(s: dict, plant_clipped: int = 0) -> str:
+    """Ticks whose command was clipped (safety torque limit, or the plant's
+    volt limit), with their fraction: gains too stiff for the rig show here
+    first. Empty when nothing was clipped."""
+    safety = s.get("safety") or {}
+    limited, n = int(safety.get("saturated_ticks", 0)), max(int(s.get("ticks", 0)), 1)
+    if not limited and not plant_clipped:
+        return ""
+    parts = []
+    if limited:
+        parts.append(f"{limited} of {s['ticks']} ticks ({100.0 * limited / n:.1f} %) at the "
+                     f"{safety.get('torque_limit_nm', float('nan')):g} N m safety torque limit")
+    if plant_clipped:
+        parts.append(f"{plant_clipped} ({100.0 * plant_clipped / n:.1f} %) clipped by the plant")
+    return "  saturated      " + ";  ".join(parts)
+
+
+def summary_table(s: dict, plant_clipped: int = 0) -> str:
     from ..timing import format_timing
     m = s.get("metrics") or {}
     lines = [
@@ -142,6 +159,9 @@ def summary_table(s: dict) -> str:
         f"{s['final_command_nm']:g} N m",
         format_timing(s["timing"]),
     ]
+    sat = saturation_line(s, plant_clipped)
+    if sat:
+        lines.insert(6, sat)
     if s.get("run_dir"):
         lines.append(f"  record         {s['run_dir']}/ticks.parquet, summary.json")
     return "\n".join(lines)
@@ -158,17 +178,34 @@ def exit_code_for(stop_reason: str) -> int:
     return EXIT_TRIP
 
 
+def _rig_the_device_reports(a) -> str | None:
+    """Ask the plant what rig it is, if it can tell before a run (a serial device's
+    DEVICE_INFO names it), so the preset fits the motor it will drive."""
+    from ..registry import create_plant
+    options = {**({"port": a.port} if a.port else {}), **dict(_kv(t) for t in a.plant_opt)}
+    identify = getattr(create_plant(a.plant, options), "identify", None)
+    return identify() if callable(identify) else None
+
+
 def main(a) -> int:
     from ..config import load_run_config, preset_for_rig
     from ..runner import run
 
     config = a.config
     preset_note = ""
-    if config is None and a.rig:
-        config = preset_for_rig(a.rig)      # e.g. a QUBE needs gains sized for its 0.056 N m motor
+    rig, said = a.rig, ""
+    if config is None and a.plant and not rig:
+        rig = _rig_the_device_reports(a)
+        said = " (the device says so)" if rig else ""
+    if config is None and (rig or a.plant):
+        config = preset_for_rig(rig, a.plant)     # e.g. a QUBE needs gains sized for its 0.056 N m motor
         if config:
-            preset_note = f"; preset {config!r} for rig {a.rig!r} (--config to choose another)"
-    cfg = load_run_config(config, overrides_from_args(a))
+            what = f"rig {rig!r}{said}" if rig else f"plant {a.plant!r}"
+            preset_note = f"; preset {config!r} for {what} (--config to choose another)"
+    overrides = overrides_from_args(a)
+    if said:
+        overrides["plant.rig"] = rig              # size the plant's motor model for it too
+    cfg = load_run_config(config, overrides)
     show_status = not a.quiet and (a.status or sys.stderr.isatty()) and cfg.run.status_hz > 0
     status = StatusLine() if show_status else None
 
@@ -198,7 +235,8 @@ def main(a) -> int:
         status.end()
     s = result.summary
     if not a.quiet:
-        print(summary_table(s))
+        clipped = int((result.col("saturated") > 0.0).sum()) if len(result.ticks) else 0
+        print(summary_table(s, clipped))
     code = exit_code_for(s["stop_reason"])
     if code:
         where = f"; record in {s['run_dir']}" if s.get("run_dir") else ""
