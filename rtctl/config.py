@@ -75,7 +75,45 @@ class ActuatorSection:
 
 
 @dataclass(frozen=True)
+class KalmanSection:
+    """`[estimator.kalman]`: the model-based estimator (rtctl.kalman) -- the link's
+    reduced modal model, the motor, the sensors' noise and the process noise."""
+
+    modes: int = field(default=2, metadata=meta(1, 200, doc="flexible modes in the model"))
+    feedback_modes: int = field(default=0, metadata=meta(0, 200,
+                                doc="modes the z''(0) given to the controller is built from; 0 = all"))
+    sensors: tuple[str, ...] = field(default=(), metadata=meta(
+        doc="fused Measurement fields (theta, strain_v, theta_dot); empty = all the plant has"))
+    EI: float = field(default=0.157, metadata=meta(0.0, lo_open=True, doc="[N m^2]"))
+    rho: float = field(default=0.1, metadata=meta(0.0, lo_open=True, doc="[kg/m]"))
+    L: float = field(default=0.419, metadata=meta(0.0, lo_open=True, doc="[m]"))
+    I: float = field(default=0.0038, metadata=meta(0.0, lo_open=True, doc="hub inertia [kg m^2]"))
+    T: float = field(default=0.1, metadata=meta(0.0, doc="tension [N]"))
+    c: float = field(default=0.04, metadata=meta(0.0, doc="damping [N s/m^2]"))
+    segments: int = field(default=19, metadata=meta(4, 200))
+    motor: str = field(default="none", metadata=meta(doc="none (the command is hub torque) or an "
+                                                         "rtctl.motor name: the command is volts"))
+    hub_friction_nm_s: float = field(default=0.0, metadata=meta(0.0, 10.0))
+    encoder_counts_per_rev: int = field(default=0, metadata=meta(0, 10_000_000,
+                                        doc="quantisation noise (2 pi/counts)^2/12; 0 = none"))
+    encoder_midpoint: bool = field(default=True, metadata=meta(
+        doc="add half a count: a floor-quantised encoder reads Δ/2 low on average"))
+    theta_noise_rad: float = field(default=0.0, metadata=meta(0.0, 1.0))
+    strain_noise_v: float = field(default=0.002, metadata=meta(0.0, 100.0))
+    tach_noise_rad_s: float = field(default=0.01, metadata=meta(0.0, 100.0))
+    torque_noise_nm_sqrt_s: float = field(default=1e-3, metadata=meta(0.0, 100.0,
+        doc="process noise: white hub torque, sqrt of its PSD [N m sqrt(s)]"))
+    disturbance: bool = field(default=True, metadata=meta(doc="estimate an input torque bias"))
+    bias_drift_nm_per_sqrt_s: float = field(default=0.1, metadata=meta(0.0, 100.0,
+        doc="the bias is a random walk of this intensity [N m/sqrt(s)]"))
+
+
+@dataclass(frozen=True)
 class EstimatorSection:
+    state: str = field(default="filters", metadata=meta(choices=("filters", "kalman"), doc=(
+        "filters = differentiator + strain calibration; kalman = steady-state Kalman filter on "
+        "the link's modal model ([estimator.kalman])")))
+    kalman: KalmanSection = field(default_factory=KalmanSection)
     velocity: str = field(default="auto", metadata=meta(choices=("auto", "differentiator", "tachometer"),
                           doc="auto = tachometer if the plant has one"))
     velocity_cutoff_rad_s: float = field(default=150.0, metadata=meta(1.0, 5000.0, doc="A of A s/(s+A)"))

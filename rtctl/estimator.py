@@ -223,3 +223,12 @@ class Estimator:
         st.z_tip_dot = self.d_tip.update(z_tip, dt)
         st.zpp0_dot = self.d_zpp0.update(zpp0, dt)
         return st
+
+
+def build_estimator(cfg, info: PlantInfo, theta_d: float, rate_hz: float):
+    """The estimator `[estimator] state` selects: these filters, or the model-based
+    Kalman filter (rtctl.kalman), which needs the loop rate for its offline gains."""
+    if cfg.state == "kalman":
+        from .kalman import KalmanEstimator
+        return KalmanEstimator(cfg, info, theta_d, rate_hz)
+    return Estimator(cfg, info, theta_d)

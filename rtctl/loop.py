@@ -102,6 +102,8 @@ class ControlLoop:
         fill_path = type(path) is not ActuatorPath
         push = tel.push
         tell_sat = hasattr(ctrl, "actuator_saturated")   # optional anti-windup input
+        # a model-based estimator predicts with what the plant applied (rtctl.kalman)
+        est_input = est.input if getattr(est, "wants_input", False) else None
         live_tel = not isinstance(tel, NullTelemetry)
         ibuf = [NAN] * len(INTERNAL_NAMES)
         pbuf = [NAN] * len(PATH_STATE_NAMES)
@@ -164,6 +166,8 @@ class ControlLoop:
                 t_comp = _clock()
                 applied = write(tau)
                 last_written = tau
+                if est_input is not None:
+                    est_input(applied)
                 if tell_sat:
                     ctrl.actuator_saturated = tau != tau_cmd or applied.saturated
                 heartbeat()

@@ -22,7 +22,7 @@ import numpy as np
 
 from .config import RunConfig
 from .errors import ConfigError
-from .estimator import Estimator
+from .estimator import build_estimator
 from .loop import ControlLoop
 from .metrics import metrics_from_ticks
 from .pacing import LockstepPacer, make_pacer
@@ -217,7 +217,7 @@ def run(cfg: RunConfig, *, record_dir=_DEFAULT, telemetry=_DEFAULT, status=None,
                           f"({lo:g}..{hi:g} Hz)")
     ctrl = controller if controller is not None else build_controller(cfg)
     path = build_actuator(cfg)
-    est = Estimator(cfg.estimator, info, rc.theta_d)
+    est = build_estimator(cfg.estimator, info, rc.theta_d, rc.rate_hz)
     safety = SafetySupervisor(cfg.safety, info.torque_limit_nm)
     wall_clock = pace != "lockstep"                # host deadlines: tune the host for them
     pacer = make_pacer(pace, rc.rate_hz, rc.spin_us)

@@ -1,0 +1,434 @@
+"""Model-based state estimation: a steady-state Kalman filter on the link's modal model.
+
+`[estimator] state = "kalman"` replaces the filtered differentiator and the
+strain calibration (rtctl.estimator) with one filter on the reduced model of
+rtctl.modal — the rigid hub plus the first `modes` flexible modes of the
+simulator's FD model — with the motor:
+
+    state  s = [η (r), η̇ (r), d]          r = 1 + modes;  d = input torque bias
+    η̈ + Φᵀ(C + b e_θ e_θᵀ)Φ η̇ + diag(ω²) η = Φᵀ e_θ (g u + d + w)
+
+u is what the loop wrote to the plant: hub torque for a torque source, or
+volts for a DC motor (`motor = "srv02"`), whose hub torque is g V − b_emf θ̇
+(g = η_g K_g η_m k_t / R_m, b_emf = g K_g k_m; rtctl.motor) — the back-EMF
+damping and the viscous friction are in b.  d is a random walk (intensity
+`bias_drift`): the friction the model lacks, a torque fault on a real
+actuator, model mismatch; with it in the state a steady torque the model does
+not know shifts d̂, not θ̇.  w is white torque noise (ZOH over the period,
+PSD `torque_noise²`).
+
+Measurements (`sensors`): the encoder θ with quantisation noise Δ²/12
+(Δ = 2π/counts; half a count added back, a floor quantiser reads Δ/2 low on
+average), the strain gauge's root curvature z''(0) = (v − offset)·curvature_per_volt
+with the gauge's noise × curvature_per_volt, the tachometer θ̇.
+
+Discretisation: exact ZOH of the continuous model over the measured step
+(expm of the augmented matrix), process noise Q = S_w/Δ B_τ B_τᵀ + q_d² Δ e_d e_dᵀ.
+Gains: the steady-state prior covariance P from the discrete algebraic
+Riccati equation (scipy.linalg.solve_discrete_are), K = P Cᵀ (C P Cᵀ + R)⁻¹,
+applied in the current-estimate form
+
+    s⁻ = A s + B u_prev                 (predict over the measured step)
+    s  = s⁻ + K (y − C s⁻)              (correct with this tick's sample)
+
+so θ, θ̇ for this tick's control use this tick's sample.  The loop period's
+matrices are computed at construction (offline, from the config); a measured
+step that differs (a host stall, lost samples: a whole number of periods; or
+a device whose step jitters, to 1/64 of a period) gets its own exact
+prediction and the gain of that one step from the steady-state covariance
+(`KalmanDesign.gap_gains`), computed once and cached.  The filtered covariance (I − K C) P is what
+`steady_state_covariance()` returns; tests/loop check it against Monte-Carlo
+errors on the simulator.
+
+The per-tick update is one compiled kernel (rtctl.jit) on flat buffers.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from . import jit
+from .errors import ConfigError
+from .modal import LinkGeometry, ModalModel, modal_model
+from .motor import MOTORS
+from .plant import Measurement, PlantInfo, StrainCalibration
+from .state import State
+
+WHERE = "estimator.kalman"
+SENSOR_NAMES = ("theta", "strain_v", "theta_dot")
+# outputs, in the order of the kernel's output block
+OUT_NAMES = ("theta", "theta_dot", "z_tip", "z_tip_dot", "zpp0", "zpp0_dot", "bias")
+N_OUT = len(OUT_NAMES)
+STEP_RESOLUTION = 64          # measured steps are matched to 1/64 of the loop period
+MAX_CACHED_STEPS = 64
+
+_isfinite = math.isfinite
+
+
+def _floats(seq) -> list:
+    """Plain Python floats from a buffer slice (an array when compiled, a list when not)."""
+    return seq.tolist() if isinstance(seq, np.ndarray) else seq
+
+
+@jit.kernel("void(float64[:], float64[:], int64, int64)")
+def kalman_step(S, G, ns, ny):
+    """One predict-correct step on flat buffers.
+
+    S = [s (ns) | s⁻ (ns) | y (ny) | u | out (N_OUT)]    (state, scratch, inputs, outputs)
+    G = [A (ns·ns) | B (ns) | K (ns·ny) | C (ny·ns) | O (N_OUT·ns)]   row-major
+    """
+    iB = ns * ns
+    iK = iB + ns
+    iC = iK + ns * ny
+    iO = iC + ny * ns
+    iy = 2 * ns
+    u = S[iy + ny]
+    for i in range(ns):                    # s⁻ = A s + B u
+        acc = G[iB + i] * u
+        r = i * ns
+        for j in range(ns):
+            acc += G[r + j] * S[j]
+        S[ns + i] = acc
+    for i in range(ns):                    # s = s⁻
+        S[i] = S[ns + i]
+    for k in range(ny):                    # s += K[:, k] (y_k − C_k s⁻)
+        e = S[iy + k]
+        r = iC + k * ns
+        for j in range(ns):
+            e -= G[r + j] * S[ns + j]
+        for i in range(ns):
+            S[i] += G[iK + i * ny + k] * e
+    io = iy + ny + 1
+    for o in range(N_OUT):                 # outputs = O s
+        acc = 0.0
+        r = iO + o * ns
+        for j in range(ns):
+            acc += G[r + j] * S[j]
+        S[io + o] = acc
+
+
+class KalmanDesign:
+    """The continuous model, its noise, and the discrete filter for a step."""
+
+    def __init__(self, cfg, info: PlantInfo, cal: StrainCalibration):
+        """`cfg` is an `rtctl.config.KalmanSection`."""
+        self.cfg = cfg
+        have = set(info.sensors)
+        chosen = tuple(cfg.sensors) or tuple(s for s in SENSOR_NAMES if s in have)
+        for s in chosen:
+            if s not in SENSOR_NAMES:
+                raise ConfigError(f"{WHERE}.sensors: {s!r} is not a sensor the filter fuses; use "
+                                  f"some of {', '.join(SENSOR_NAMES)}")
+            if s not in have:
+                raise ConfigError(f"{WHERE}.sensors lists {s!r} but plant {info.name!r} has no such "
+                                  f"sensor (it has {', '.join(sorted(have))}); drop it")
+        if len(set(chosen)) != len(chosen):
+            raise ConfigError(f"{WHERE}.sensors lists a sensor twice: {list(chosen)}")
+        self.sensors = chosen
+        if cfg.motor == "none":
+            self.motor = None
+            g, b_emf = 1.0, 0.0
+        else:
+            if cfg.motor not in MOTORS:
+                raise ConfigError(f"{WHERE}.motor = {cfg.motor!r} is not known; use 'none' or one of "
+                                  f"{', '.join(MOTORS)}")
+            if not _isfinite(info.volt_limit_v):
+                raise ConfigError(f"{WHERE}.motor = {cfg.motor!r} but plant {info.name!r} is a torque "
+                                  "source (it reports no volts); use motor = 'none'")
+            self.motor = mot = MOTORS[cfg.motor]
+            g = mot.torque_per_amp / mot.R_m
+            b_emf = g * mot.emf_per_rad_s
+        self.input_gain = g
+        if cfg.feedback_modes > cfg.modes:
+            raise ConfigError(f"{WHERE}.feedback_modes = {cfg.feedback_modes} is more than the "
+                              f"model's {WHERE}.modes = {cfg.modes}")
+        if cfg.modes > cfg.segments:
+            raise ConfigError(f"{WHERE}.modes = {cfg.modes} is more than {WHERE}.segments = {cfg.segments}")
+        geo = LinkGeometry(EI=cfg.EI, rho=cfg.rho, L=cfg.L, I=cfg.I, T=cfg.T, c=cfg.c,
+                           segments=cfg.segments)
+        self.model: ModalModel = modal_model(geo, cfg.modes, hub_damping=b_emf + cfg.hub_friction_nm_s)
+        mm = self.model
+        r = mm.r
+        nd = 1 if cfg.disturbance else 0
+        self.ns = ns = 2 * r + nd
+        Minv = np.linalg.inv(mm.M)
+        Ac = np.zeros((ns, ns))
+        Ac[:r, r:2 * r] = np.eye(r)
+        Ac[r:2 * r, :r] = -Minv @ mm.K
+        Ac[r:2 * r, r:2 * r] = -Minv @ mm.C
+        b_tau = np.zeros(ns)                      # a hub torque's column
+        b_tau[r:2 * r] = Minv[:, 0]
+        if nd:
+            Ac[:, 2 * r] = b_tau
+        self.Ac, self.b_tau = Ac, b_tau
+        self.Bc = g * b_tau
+        # outputs; z''(0) for the controller from the first feedback_modes modes
+        fb = cfg.feedback_modes or cfg.modes
+        keep = np.zeros(r)
+        keep[1:1 + fb] = 1.0         # p = (θ, η_1..η_m)
+        O = np.zeros((N_OUT, ns))
+        O[0, :r] = mm.theta_row
+        O[1, r:2 * r] = mm.theta_row
+        O[2, :r] = mm.tip_row
+        O[3, r:2 * r] = mm.tip_row
+        O[4, :r] = mm.zpp0_row * keep
+        O[5, r:2 * r] = mm.zpp0_row * keep
+        if nd:
+            O[6, 2 * r] = 1.0
+        self.O = O
+        # measurements
+        rows, var = [], []
+        delta = 2.0 * math.pi / cfg.encoder_counts_per_rev if cfg.encoder_counts_per_rev else 0.0
+        self.theta_offset = 0.5 * delta if cfg.encoder_midpoint else 0.0
+        for s in chosen:
+            row = np.zeros(ns)
+            if s == "theta":
+                row[:r] = mm.theta_row
+                v = delta * delta / 12.0 + cfg.theta_noise_rad ** 2
+                key = "encoder_counts_per_rev / theta_noise_rad"
+            elif s == "strain_v":
+                row[:r] = mm.zpp0_row
+                v = (cfg.strain_noise_v * cal.curvature_per_volt) ** 2
+                key = "strain_noise_v"
+            else:
+                row[r:2 * r] = mm.theta_row
+                v = cfg.tach_noise_rad_s ** 2
+                key = "tach_noise_rad_s"
+            if not v > 0.0:
+                raise ConfigError(f"{WHERE}.{key}: the {s} measurement has zero noise; a Kalman filter "
+                                  "needs every fused sensor's noise > 0")
+            rows.append(row)
+            var.append(v)
+        if not rows:
+            raise ConfigError(f"{WHERE}.sensors: no sensor to fuse; plant {info.name!r} has none of "
+                              f"{', '.join(SENSOR_NAMES)}")
+        self.C = np.array(rows)
+        self.R = np.diag(var)
+        self.ny = len(rows)
+        self._filtered: dict[float, np.ndarray] = {}
+        self._check_observable()
+
+    # -- discretisation and gains -------------------------------------------------
+    def discrete(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(A, B, Q) for a step of dt with the input held (exact ZOH)."""
+        import scipy.linalg
+        ns = self.ns
+        aug = np.zeros((ns + 1, ns + 1))
+        aug[:ns, :ns] = self.Ac
+        aug[:ns, ns] = self.b_tau
+        E = scipy.linalg.expm(aug * dt)
+        A = E[:ns, :ns]
+        b_tau = E[:ns, ns]
+        cfg = self.cfg
+        Q = (cfg.torque_noise_nm_sqrt_s ** 2 / dt) * np.outer(b_tau, b_tau)
+        if cfg.disturbance:
+            Q[ns - 1, ns - 1] += cfg.bias_drift_nm_per_sqrt_s ** 2 * dt
+        return A, self.input_gain * b_tau, Q
+
+    def gains(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(A, B, K, P): the steady-state gain for steps of dt and its prior covariance P."""
+        import scipy.linalg
+        A, B, Q = self.discrete(dt)
+        C, R = self.C, self.R
+        try:
+            with np.errstate(all="ignore"):
+                P = scipy.linalg.solve_discrete_are(A.T, C.T, Q, R)
+        except (np.linalg.LinAlgError, ValueError) as e:
+            raise ConfigError(f"{WHERE}: the Riccati equation has no stabilising solution at a "
+                              f"{dt * 1e3:.3g} ms step ({str(e).splitlines()[0][:80]}); raise "
+                              f"{WHERE}.torque_noise_nm_sqrt_s or bias_drift_nm_per_sqrt_s") from None
+        if not np.all(np.isfinite(P)):
+            raise ConfigError(f"{WHERE}: the Riccati solution is not finite at a {dt * 1e3:.3g} ms step; "
+                              f"raise {WHERE}.torque_noise_nm_sqrt_s or the sensors' noise")
+        P = 0.5 * (P + P.T)
+        K = P @ C.T @ np.linalg.inv(C @ P @ C.T + R)
+        if max(abs(np.linalg.eigvals((np.eye(self.ns) - K @ C) @ A))) >= 1.0:
+            raise ConfigError(f"{WHERE}: the filter is not stable at a {dt * 1e3:.3g} ms step; "
+                              f"raise {WHERE}.torque_noise_nm_sqrt_s")
+        return A, B, K, P
+
+    def gap_gains(self, dt: float, period: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(A, B, K) for one step of dt between steady-state steps of `period`
+        (a host stall, lost samples): the exact prediction over dt, and the
+        Kalman gain of that one step from the steady-state filtered covariance,
+        P⁻ = A P_f Aᵀ + Q(dt), K = P⁻Cᵀ(C P⁻ Cᵀ + R)⁻¹ — what the time-varying
+        filter does at an irregular step (a DARE at dt would be the gain for a
+        loop running at dt, and fails where dt aliases the model's modes)."""
+        A, B, Q = self.discrete(dt)
+        Pf = self._filtered.get(period)
+        if Pf is None:
+            Pf = self._filtered[period] = self.filtered_covariance(period)
+        Pm = A @ Pf @ A.T + Q
+        C = self.C
+        K = Pm @ C.T @ np.linalg.inv(C @ Pm @ C.T + self.R)
+        return A, B, K
+
+    def filtered_covariance(self, dt: float) -> np.ndarray:
+        """Steady-state covariance of s − ŝ after the correction (what the loop uses)."""
+        _, _, K, P = self.gains(dt)
+        IKC = np.eye(self.ns) - K @ self.C
+        return IKC @ P @ IKC.T + K @ self.R @ K.T         # Joseph form: symmetric, PSD
+
+    def output_covariance(self, dt: float) -> np.ndarray:
+        """Steady-state error covariance of the outputs OUT_NAMES."""
+        return self.O @ self.filtered_covariance(dt) @ self.O.T
+
+    def _check_observable(self) -> None:
+        """Each mode must show in some sensor (the PBH test, mode by mode: the modal
+        blocks are decoupled apart from damping, which does not change the rank).
+        The rigid angle shows only in the encoder: θ̇ and z''(0) see it not at all."""
+        if "theta" not in self.sensors:
+            raise ConfigError(f"{WHERE}.sensors = {list(self.sensors)}: the hub angle is not observable "
+                              "from these sensors; add theta (the encoder)")
+        # the hub angle couples every link mode through M_r; the PBH test on the
+        # eigenvectors of the (small) continuous model confirms it for the modes kept
+        ev, V = np.linalg.eig(self.Ac)
+        Cn = self.C / np.linalg.norm(self.C, axis=1, keepdims=True)
+        for lam, v in zip(ev, V.T):
+            if abs(lam) < 1e-9:
+                continue              # the rigid angle and the bias: seen by the encoder
+            if np.linalg.norm(Cn @ v) <= 1e-9 * np.linalg.norm(v):
+                raise ConfigError(f"{WHERE}.sensors = {list(self.sensors)}: the mode at "
+                                  f"{abs(lam) / (2 * math.pi):.3g} Hz is not observable from these "
+                                  f"sensors; fewer {WHERE}.modes or another sensor")
+
+    def describe(self) -> str:
+        f = ", ".join(f"{x:.3g}" for x in self.model.cantilever_hz)
+        return (f"steady-state Kalman filter: rigid hub + {self.cfg.modes} hub-locked modes ({f} Hz)"
+                + (", input bias" if self.cfg.disturbance else "")
+                + (f", motor {self.cfg.motor}" if self.motor is not None else "")
+                + f"; fuses {', '.join(self.sensors)}")
+
+
+class KalmanEstimator:
+    """The `Estimator` interface (reset, update, state, theta_d, sources) with the filter."""
+
+    wants_input = True        # the loop calls input(applied) after each write
+
+    def __init__(self, cfg, info: PlantInfo, theta_d: float, rate_hz: float):
+        """`cfg` is an `rtctl.config.EstimatorSection` with state = "kalman"."""
+        cal = info.strain
+        self.cal = StrainCalibration(
+            curvature_per_volt=cal.curvature_per_volt if cfg.curvature_per_volt is None else cfg.curvature_per_volt,
+            offset_v=cal.offset_v if cfg.offset_v is None else cfg.offset_v,
+            tip_per_curvature=cal.tip_per_curvature if cfg.tip_per_curvature is None else cfg.tip_per_curvature)
+        self.design = d = KalmanDesign(cfg.kalman, info, self.cal)
+        self.period = 1.0 / float(rate_hz)
+        self.ns, self.ny = d.ns, d.ny
+        self.use_volts = d.motor is not None
+        sensors = d.sensors
+        self._strain_k = sensors.index("strain_v") if "strain_v" in sensors else -1
+        self._tach_k = sensors.index("theta_dot") if "theta_dot" in sensors else -1
+        self._theta_k = sensors.index("theta") if "theta" in sensors else -1
+        self.iy = 2 * self.ns
+        self.iu = self.iy + self.ny
+        self.io = self.iu + 1
+        self._steps: dict[int, object] = {}
+        self._G0 = self._matrices(STEP_RESOLUTION)           # the loop period, offline
+        self.S = jit.buffer([0.0] * (self.io + N_OUT))
+        self.theta_d = float(theta_d)
+        self.state = State(theta_d=self.theta_d)
+        self.u = 0.0
+        self.primed = False
+        self.sources = {"state": d.describe(),
+                        "input": "volts written (motor model " + d.cfg.motor + ")" if self.use_volts
+                        else "hub torque written"}
+
+    def _matrices(self, key: int):
+        """The flat G buffer for a step of key/STEP_RESOLUTION periods (cached)."""
+        G = self._steps.get(key)
+        if G is None:
+            if len(self._steps) >= MAX_CACHED_STEPS:
+                self._steps = {STEP_RESOLUTION: self._G0}
+            dt = key * self.period / STEP_RESOLUTION
+            if key == STEP_RESOLUTION:
+                A, B, K, _ = self.design.gains(dt)
+            else:
+                A, B, K = self.design.gap_gains(dt, self.period)
+            G = jit.buffer(np.concatenate([A.ravel(), B, K.ravel(), self.design.C.ravel(),
+                                           self.design.O.ravel()]))
+            self._steps[key] = G
+        return G
+
+    def reset(self) -> None:
+        S = self.S
+        for i in range(len(S)):
+            S[i] = 0.0
+        self.u = 0.0
+        self.primed = False
+        st = self.state
+        st.t = st.theta = st.theta_dot = st.z_tip = st.z_tip_dot = st.zpp0 = st.zpp0_dot = 0.0
+        st.theta_d = self.theta_d
+
+    def input(self, applied) -> None:
+        """What the plant applied over the coming step (called after write)."""
+        self.u = applied.volts if self.use_volts else applied.torque_nm
+
+    def _measurements(self, m: Measurement) -> list[float]:
+        y = [0.0] * self.ny
+        if self._theta_k >= 0:
+            y[self._theta_k] = m.theta + self.design.theta_offset
+        if self._strain_k >= 0:
+            y[self._strain_k] = (m.strain_v - self.cal.offset_v) * self.cal.curvature_per_volt
+        if self._tach_k >= 0:
+            y[self._tach_k] = m.theta_dot
+        return y
+
+    def _prime(self, y: list[float]) -> None:
+        """The first sample: the link at rest, in the shape the sample implies.
+
+        A Gaussian prior with zero mean, the hub angle free, mode i's amplitude
+        with variance ∝ ω_i⁻⁴ (the static response to a load at the tip: an
+        initial deflection is mostly mode 1), velocities and bias zero; the
+        estimate is that prior's conditional mean given y."""
+        d = self.design
+        mm = d.model
+        r = mm.r
+        var = np.zeros(d.ns)
+        var[0] = 1e4
+        w2 = np.diag(mm.K)[1:] / np.diag(mm.M)[1:]     # ω_i² of the link shapes
+        for i in range(1, r):
+            var[i] = (w2[0] / w2[i - 1]) ** 2 / max(mm.tip_row[1] ** 2, 1e-30)
+        Pi = np.diag(var)
+        C = d.C
+        s0 = Pi @ C.T @ np.linalg.solve(C @ Pi @ C.T + d.R, np.asarray(y))
+        S = self.S
+        for i in range(d.ns):
+            S[i] = float(s0[i])
+        out = d.O @ s0
+        for o in range(N_OUT):
+            S[self.io + o] = float(out[o])
+
+    def update(self, m: Measurement, t: float, dt: float) -> State:
+        st = self.state
+        st.t = t
+        S = self.S
+        y = self._measurements(m)
+        finite = all(_isfinite(v) for v in y)
+        if finite:
+            if not self.primed:
+                self._prime(y)
+                self.primed = True
+            elif dt > 0.0:
+                ratio = dt / self.period
+                key = round(ratio * STEP_RESOLUTION)
+                G = self._G0 if key == STEP_RESOLUTION else self._matrices(max(key, 1))
+                iy = self.iy
+                for k in range(self.ny):
+                    S[iy + k] = y[k]
+                S[self.iu] = self.u
+                kalman_step(S, G, self.ns, self.ny)
+            io = self.io
+            (st.theta, st.theta_dot, st.z_tip, st.z_tip_dot, st.zpp0,
+             st.zpp0_dot) = _floats(S[io:io + 6])
+        else:       # a sensor that should be there returned NaN: let the safety supervisor see it
+            st.theta = m.theta
+            st.theta_dot = st.z_tip = st.z_tip_dot = st.zpp0 = st.zpp0_dot = math.nan
+        return st
+
+    @property
+    def bias(self) -> float:
+        """The estimated input torque bias d̂ [N m] (0 without the disturbance state)."""
+        return float(self.S[self.io + 6])

@@ -1,0 +1,120 @@
+"""Reduced modal model of the link for model-based estimation (rtctl.kalman).
+
+The simulator's model (sim_backend/model.py, docs/simulator.md) is the
+ghost-point finite-difference discretisation of (1)–(4) built from the
+discrete energy: generalised coordinates q = (θ, z_1 … z_N) on N segments
+(h = L/N), mass M from ½ I θ̇² + ½ Σ w_i ρ (y_i θ̇ + ż_i)² (w_i = h, the tip a
+half cell), stiffness K from ½ EI Σ v_j κ_j² + ½ T Σ h s_k² (curvatures κ_j
+with the clamped-root ghost z_{−1} = z_1, so κ_0 = z''(0) = 2 z_1/h²; v_0 =
+h/2), damping C = c Σ w_i q̇_i² (+ the hub's b θ̇² from back-EMF and
+friction), input B τ on θ.  `rtctl/` may not import the simulator, so the same
+matrices are assembled here from the physical parameters alone — on a rig
+from the identified EI, ρ, L, I, T, c — and tests/loop check that both agree.
+
+The reduction keeps the hub angle and the first `modes` hub-locked modes Ψ
+of the link (Craig–Bampton: z = Ψ η, Ψᵀ M_zz Ψ = 1):
+
+    M_r p̈ + C_r ṗ + K_r p = e_θ τ,   p = (θ, η),  M_r = Tᵀ M T, … T = diag(1, Ψ)
+
+with z(L) = Ψ[N] η and z''(0) = (2/h²) Ψ[1] η.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+
+@dataclass(frozen=True)
+class LinkGeometry:
+    """Physical parameters of the link the model is built from (SI)."""
+
+    EI: float
+    rho: float
+    L: float
+    I: float
+    T: float = 0.0
+    c: float = 0.0
+    segments: int = 19
+
+
+def fd_matrices(p: LinkGeometry, hub_damping: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(M, C, K) of the energy-consistent FD model, coordinates (θ, z_1..z_N)."""
+    N = int(p.segments)
+    h = p.L / N
+    y = h * np.arange(1, N + 1)
+    w = np.full(N, h)
+    w[-1] = h / 2.0                                   # the tip half cell
+    M = np.zeros((N + 1, N + 1))
+    M[0, 0] = p.I + p.rho * float(w @ (y * y))
+    M[0, 1:] = M[1:, 0] = p.rho * w * y
+    M[1:, 1:] = np.diag(p.rho * w)
+    # c acts on the total velocity y θ̇ + ż (the hub's own I is not damped by c)
+    C = (p.c / p.rho) * M
+    C[0, 0] -= p.c / p.rho * p.I
+    C[0, 0] += hub_damping
+    # curvature κ_j, j = 0..N-1, from z_1..z_N: κ_0 = 2 z_1/h², then the 3-point stencil
+    D2 = (np.eye(N, k=-2) - 2.0 * np.eye(N, k=-1) + np.eye(N)) / (h * h)
+    D2[0, :] = 0.0
+    D2[0, 0] = 2.0 / (h * h)
+    v = np.full(N, h)
+    v[0] = h / 2.0
+    D1 = (np.eye(N) - np.eye(N, k=-1)) / h            # slopes s_1..s_N (z_0 = 0)
+    K = np.zeros((N + 1, N + 1))
+    K[1:, 1:] = p.EI * (D2.T * v) @ D2 + p.T * h * (D1.T @ D1)
+    return M, C, K
+
+
+@dataclass(frozen=True)
+class ModalModel:
+    """Reduced coordinates p = (θ, η_1..η_m); M p̈ + C ṗ + K p = e_θ τ."""
+
+    M: np.ndarray            # [r, r] reduced mass
+    C: np.ndarray            # [r, r] reduced damping (c and the hub's b)
+    K: np.ndarray            # [r, r] reduced stiffness (diag(0, ω_c²) for unit modal masses)
+    theta_row: np.ndarray    # [r] θ = theta_row · p
+    tip_row: np.ndarray      # [r] z(L)
+    zpp0_row: np.ndarray     # [r] z''(0)
+    cantilever_hz: np.ndarray  # [m] the hub-locked modes kept
+
+    @property
+    def r(self) -> int:
+        return self.M.shape[0]
+
+    def frequencies_hz(self, count: int | None = None) -> np.ndarray:
+        """Hub-free natural frequencies of the reduced model [Hz] (rigid mode dropped)."""
+        w2 = scipy.linalg.eigh(self.K, self.M, eigvals_only=True)
+        return np.sqrt(np.clip(np.sort(w2)[1:count], 0.0, None)) / (2.0 * math.pi)
+
+
+def modal_model(p: LinkGeometry, modes: int, hub_damping: float = 0.0) -> ModalModel:
+    """Craig–Bampton reduction with the hub angle as the interface: the rigid
+    rotation (z = 0) plus the first `modes` hub-locked (clamped-free) modes of
+    the FD link, q = T p with T = diag(1, Ψ).  The hub's damping (back-EMF,
+    friction) and its coupling to the link stay exact; only link shapes above
+    mode `modes` are dropped (the statics of the kept shapes are exact)."""
+    M, C, K = fd_matrices(p, hub_damping)
+    N = int(p.segments)
+    if not 1 <= modes <= N:
+        raise ValueError(f"modes = {modes} must be 1..{N} (the model's segments)")
+    w2, Psi = scipy.linalg.eigh(K[1:, 1:], M[1:, 1:])     # ascending; Ψᵀ M_zz Ψ = 1
+    Psi = Psi[:, :modes]
+    Psi = Psi * np.where(Psi[-1] < 0.0, -1.0, 1.0)        # sign: each mode's tip positive
+    nm = Psi.shape[1]
+    T = np.zeros((N + 1, nm + 1))
+    T[0, 0] = 1.0
+    T[1:, 1:] = Psi
+    h = p.L / N
+    e = np.zeros(nm + 1)
+    theta_row = e.copy()
+    theta_row[0] = 1.0
+    tip_row = e.copy()
+    tip_row[1:] = Psi[-1]
+    zpp0_row = e.copy()
+    zpp0_row[1:] = (2.0 / (h * h)) * Psi[0]
+    return ModalModel(M=T.T @ M @ T, C=T.T @ C @ T, K=T.T @ K @ T, theta_row=theta_row,
+                      tip_row=tip_row, zpp0_row=zpp0_row,
+                      cantilever_hz=np.sqrt(np.clip(w2[:modes], 0.0, None)) / (2.0 * math.pi))
