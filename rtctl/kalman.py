@@ -377,21 +377,23 @@ class KalmanEstimator:
         return y
 
     def _prime(self, y: list[float]) -> None:
-        """The first sample: the link at rest, in the shape the sample implies.
+        """The first sample: the link at rest, deflected as by a static tip force.
 
-        A Gaussian prior with zero mean, the hub angle free, mode i's amplitude
-        with variance ∝ ω_i⁻⁴ (the static response to a load at the tip: an
-        initial deflection is mostly mode 1), velocities and bias zero; the
-        estimate is that prior's conditional mean given y."""
+        A Gaussian prior with zero mean: the hub angle free, the link's shape the
+        static tip-load deflection times a free amplitude (how a link is held
+        before it is let go; the study's initial condition is that shape) plus a
+        little of every mode, velocities and bias zero; the estimate is that
+        prior's conditional mean given this sample (θ, z''(0), θ̇)."""
         d = self.design
         mm = d.model
         r = mm.r
-        var = np.zeros(d.ns)
-        var[0] = 1e4
-        w2 = np.diag(mm.K)[1:] / np.diag(mm.M)[1:]     # ω_i² of the link shapes
+        Pi = np.zeros((d.ns, d.ns))
+        Pi[0, 0] = 1e4                                    # [rad²]
+        a = mm.tip_load_shape
+        Pi[:r, :r] += 1.0 * np.outer(a, a)                # tip amplitude ~ 1 m
+        w2 = np.diag(mm.K)[1:] / np.diag(mm.M)[1:]        # ω_i² of the link shapes
         for i in range(1, r):
-            var[i] = (w2[0] / w2[i - 1]) ** 2 / max(mm.tip_row[1] ** 2, 1e-30)
-        Pi = np.diag(var)
+            Pi[i, i] += 1e-6 * (w2[0] / w2[i - 1]) ** 2 / max(mm.tip_row[1] ** 2, 1e-30)
         C = d.C
         s0 = Pi @ C.T @ np.linalg.solve(C @ Pi @ C.T + d.R, np.asarray(y))
         S = self.S

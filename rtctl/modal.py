@@ -79,6 +79,7 @@ class ModalModel:
     tip_row: np.ndarray      # [r] z(L)
     zpp0_row: np.ndarray     # [r] z''(0)
     cantilever_hz: np.ndarray  # [m] the hub-locked modes kept
+    tip_load_shape: np.ndarray  # [r] p of the static deflection under a tip force, z(L) = 1
 
     @property
     def r(self) -> int:
@@ -115,6 +116,11 @@ def modal_model(p: LinkGeometry, modes: int, hub_damping: float = 0.0) -> ModalM
     tip_row[1:] = Psi[-1]
     zpp0_row = e.copy()
     zpp0_row[1:] = (2.0 / (h * h)) * Psi[0]
+    # the static tip-load deflection K_zz z = e_N f, scaled to z(L) = 1, in these coordinates
+    z_static = np.linalg.solve(K[1:, 1:], np.eye(N)[-1])
+    z_static /= z_static[-1]
+    static = np.zeros(nm + 1)
+    static[1:] = Psi.T @ (M[1:, 1:] @ z_static)
     return ModalModel(M=T.T @ M @ T, C=T.T @ C @ T, K=T.T @ K @ T, theta_row=theta_row,
-                      tip_row=tip_row, zpp0_row=zpp0_row,
+                      tip_row=tip_row, zpp0_row=zpp0_row, tip_load_shape=static,
                       cantilever_hz=np.sqrt(np.clip(w2[:modes], 0.0, None)) / (2.0 * math.pi))

@@ -1,0 +1,226 @@
+"""The model-based estimator (rtctl.kalman, rtctl.modal) against truth it did not write:
+the simulator's FD matrices and natural frequencies, and Monte-Carlo errors on the
+simulator against the filter's own designed steady-state covariance."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from rtctl.config import EstimatorSection, KalmanSection, load_run_config
+from rtctl.errors import ConfigError
+from rtctl.estimator import build_estimator
+from rtctl.kalman import OUT_NAMES, KalmanEstimator
+from rtctl.modal import LinkGeometry, fd_matrices, modal_model
+from rtctl.plant import Applied, Measurement
+from sim_backend.model import LinkModel
+from sim_backend.params import PAPER, ROTFLEX
+from sim_backend.plant import SimConfig, SimPlant
+
+H = 1e-3
+
+
+def _geometry(p, segments=None) -> LinkGeometry:
+    return LinkGeometry(EI=p.EI, rho=p.rho, L=p.L, I=p.I, T=p.T, c=p.c, segments=segments or p.segments)
+
+
+def _kalman(p, **kw) -> KalmanSection:
+    return KalmanSection(**{"EI": p.EI, "rho": p.rho, "L": p.L, "I": p.I, "T": p.T, "c": p.c,
+                            "segments": p.segments, **kw})
+
+
+@pytest.mark.parametrize("params", [PAPER, ROTFLEX], ids=["paper", "rotflex"])
+def test_fd_matrices_are_the_simulators(params):
+    """rtctl may not import the simulator: the same energy-consistent FD matrices,
+    assembled independently from the physical parameters, to round-off."""
+    sim = LinkModel(params, hub_damping=0.08)
+    M, C, K = fd_matrices(_geometry(params), hub_damping=0.08)
+    eps = 64 * np.finfo(float).eps
+    assert np.abs(M - sim.M).max() <= eps * np.abs(sim.M).max()
+    assert np.abs(C - sim.C).max() <= eps * np.abs(sim.C).max()
+    assert np.abs(K - sim.K).max() <= eps * np.abs(sim.K).max()
+
+
+@pytest.mark.parametrize("params", [PAPER, ROTFLEX], ids=["paper", "rotflex"])
+def test_reduced_model_frequencies(params):
+    """All modes kept: the hub-free frequencies are the simulator's (a change of
+    coordinates); few modes: Craig-Bampton's kept frequencies are upper bounds
+    (Rayleigh-Ritz) that converge from above; the hub-locked ones are exact."""
+    full = LinkModel(params).natural_frequencies_hz("free", 5)
+    locked = LinkModel(params).natural_frequencies_hz("locked", 3)
+    mm = modal_model(_geometry(params), params.segments)
+    np.testing.assert_allclose(mm.frequencies_hz(6), full, rtol=1e-9)
+    prev = None
+    for m in (2, 3, 5, 8):
+        f = modal_model(_geometry(params), m).frequencies_hz(3)[:2]
+        assert np.all(f >= full[:2] * (1 - 1e-9))
+        if prev is not None:
+            assert np.all(f <= prev * (1 + 1e-9))
+        prev = f
+    np.testing.assert_allclose(modal_model(_geometry(params), 3).cantilever_hz, locked, rtol=1e-9)
+
+
+def _monte_carlo(kc: KalmanSection, plant_cfg: SimConfig, n: int, *, noise_scale=1.0, bias_step=0.0,
+                 seed=5, burn=3000):
+    """Drive the simulator with the process the filter was designed for: a known
+    input, plus white ZOH torque noise (PSD torque_noise²) and a random-walk bias
+    (the filter is not told either), sensors = truth + Gaussian noise of the
+    design's variance × noise_scale. Returns errors [n - burn, 5] of
+    (θ, θ̇, z(L), z''(0), bias) and the filter."""
+    plant = SimPlant(plant_cfg)
+    info = plant.describe()
+    est = KalmanEstimator(EstimatorSection(state="kalman", kalman=kc), info, 0.0, 1.0 / H)
+    plant.open(1.0 / H, "lockstep")
+    rng = np.random.default_rng(seed)
+    meas, app = Measurement(), Applied()
+    sw = kc.torque_noise_nm_sqrt_s / math.sqrt(H)
+    sd = kc.bias_drift_nm_per_sqrt_s * math.sqrt(H)
+    gain = 1.0 / info.strain.curvature_per_volt
+    s_th = noise_scale * kc.theta_noise_rad
+    s_sv = noise_scale * kc.strain_noise_v
+    w = rng.normal(0.0, 1.0, size=(n, 4))
+    bias = 0.0
+    errs = np.empty((n, 5))
+    i_thd = plant.model.n
+    for k in range(n):
+        m = plant.read()
+        meas.t, meas.seq = m.t, m.seq
+        meas.theta = m.true_theta + s_th * w[k, 0]
+        meas.strain_v = gain * m.true_zpp0 + s_sv * w[k, 1]
+        st = est.update(meas, k * H, H if k else 0.0)
+        errs[k] = (st.theta - m.true_theta, st.theta_dot - plant.state[i_thd], st.z_tip - m.true_z_tip,
+                   st.zpp0 - m.true_zpp0, est.bias - bias)
+        u = 0.1 * math.sin(2 * math.pi * 0.7 * k * H) - 0.3 * m.true_theta
+        app.torque_nm = u
+        est.input(app)
+        plant.write(u + bias + bias_step + sw * w[k, 2])
+        bias += sd * w[k, 3]
+    return errs[burn:], est
+
+
+def _batch_check(e: np.ndarray, var: float, batches: int = 25) -> float:
+    """z-score of mean(e²) against the designed variance; the standard error
+    from batch means (the errors are correlated in time)."""
+    b = (e[: len(e) // batches * batches] ** 2).reshape(batches, -1).mean(axis=1)
+    se = b.std(ddof=1) / math.sqrt(batches)
+    return (b.mean() - var) / se
+
+
+MC_KALMAN = dict(encoder_counts_per_rev=0, theta_noise_rad=5e-4, strain_noise_v=0.002, modes=8,
+                 torque_noise_nm_sqrt_s=3e-3, bias_drift_nm_per_sqrt_s=0.05)
+MC_PLANT = dict(preset="rotflex", segments=8, actuator="torque", hub_friction_nm_s=0.0,
+                encoder_counts_per_rev=0, strain_noise_v=0.0)
+
+
+def test_designed_covariance_matches_monte_carlo_on_the_simulator():
+    """The filter's model = the simulator's FD model (8 segments, all modes kept, so
+    the exact-ZOH prediction is the plant's): its steady-state filtered covariance
+    must be what the simulator's errors show, within the sampling error (4 standard
+    errors from 25 batch means of 1.4 s each) — and a sensor noise 1.5x the design
+    must be caught by the same statistic."""
+    p = ROTFLEX
+    kc = _kalman(p, segments=8, **MC_KALMAN)
+    e, est = _monte_carlo(kc, SimConfig(**MC_PLANT), 38_000)
+    var = np.diag(est.design.output_covariance(H))
+    design = {name: var[i] for i, name in enumerate(OUT_NAMES)}
+    for j, name in enumerate(("theta", "theta_dot", "z_tip", "zpp0")):
+        z = _batch_check(e[:, j], design[name])
+        assert abs(z) < 4.0, (name, z, np.mean(e[:, j] ** 2), design[name])
+        assert abs(np.mean(e[:, j])) < 4.0 * math.sqrt(design[name] / 25.0) + 1e-12, name
+    # the same check fails when the world is not what the filter was designed for
+    e2, _ = _monte_carlo(kc, SimConfig(**MC_PLANT), 20_000, noise_scale=1.5)
+    assert _batch_check(e2[:, 0], design["theta"]) > 4.0
+
+
+def test_an_unknown_torque_bias_does_not_bias_theta_dot():
+    """A constant 0.05 N m the filter is not told about: with the bias state, θ̇ is
+    unbiased and d̂ finds the torque; without it, θ̇ is off by many standard errors."""
+    p = ROTFLEX
+    kc = _kalman(p, segments=8, **{**MC_KALMAN, "bias_drift_nm_per_sqrt_s": 0.05})
+    e, est = _monte_carlo(kc, SimConfig(**MC_PLANT), 20_000, bias_step=0.05)
+    sd = np.sqrt(np.diag(est.design.output_covariance(H)))
+    thd = e[:, 1]
+    se = thd.reshape(20, -1).mean(axis=1).std(ddof=1) / math.sqrt(20)
+    assert abs(thd.mean()) < 4 * se
+    assert abs(e[:, 4].mean() + 0.05) < 0.05 * 0.1        # d̂ ≈ 0.05 + the random walk (err = d̂ - d_walk)
+    kc0 = _kalman(p, segments=8, **{**MC_KALMAN, "disturbance": False})
+    e0, _ = _monte_carlo(kc0, SimConfig(**MC_PLANT), 20_000, bias_step=0.05)
+    assert abs(e0[:, 1].mean()) > 10 * max(se, sd[1] / 100)
+
+
+def test_a_long_step_predicts_exactly():
+    """A stall of n periods: the prediction is the exact ZOH over n·h, i.e. Aⁿ and
+    Σ Aʲ B of the one-period model, to round-off."""
+    p = ROTFLEX
+    plant = SimPlant(SimConfig(preset="rotflex"))
+    est = KalmanEstimator(EstimatorSection(state="kalman", kalman=_kalman(p, modes=3, motor="srv02",
+                                                                          encoder_counts_per_rev=4096)),
+                          plant.describe(), 0.0, 1000.0)
+    A1, B1, _ = est.design.discrete(H)
+    A7, B7, K7 = est.design.gap_gains(7 * H, H)
+    An = np.linalg.matrix_power(A1, 7)
+    Bn = sum(np.linalg.matrix_power(A1, j) @ B1 for j in range(7))
+    assert np.abs(A7 - An).max() < 1e-9 * np.abs(An).max()
+    assert np.abs(B7 - Bn).max() < 1e-9 * np.abs(Bn).max()
+    # after a gap the measurement weighs more than in steady state (the prior grew)
+    _, _, K1, _ = est.design.gains(H)
+    assert abs(K7[0, 0]) > abs(K1[0, 0])
+
+
+def test_rotflex_preset_runs_on_the_kalman_filter():
+    cfg = load_run_config("rotflex", {"run.pace": "lockstep", "run.duration_s": 1.0, "telemetry.enabled": False})
+    from rtctl.runner import run
+    res = run(cfg, record_dir=None, telemetry=None, realtime_tuning=False)
+    assert res.stop_reason == "completed"
+    assert "Kalman" in res.summary["estimator"]["state"]
+    c = res.columns
+    assert np.all(np.isfinite(c["theta_dot"]))
+    assert np.max(np.abs(c["theta"] - c["true_theta"])) < 2 * 2 * math.pi / 4096
+
+
+def _build(over: dict, plant_over: dict | None = None):
+    plant = SimPlant(SimConfig(**{"preset": "rotflex", **(plant_over or {})}))
+    cfg = load_run_config("rotflex", {f"estimator.kalman.{k}": v for k, v in over.items()})
+    return build_estimator(cfg.estimator, plant.describe(), 0.0, 1000.0)
+
+
+@pytest.mark.parametrize("over, plant_over, key", [
+    ({"sensors": ["strain_v"]}, None, "estimator.kalman.sensors"),
+    ({"sensors": ["theta_dot"]}, None, "estimator.kalman.sensors"),             # the plant has no tachometer
+    ({"sensors": ["theta", "z_tip"]}, None, "estimator.kalman.sensors"),
+    ({"strain_noise_v": -0.1}, None, "estimator.kalman.strain_noise_v"),
+    ({"strain_noise_v": 0.0}, None, "estimator.kalman.strain_noise_v"),
+    ({"encoder_counts_per_rev": 0, "theta_noise_rad": 0.0}, None, "estimator.kalman.encoder_counts_per_rev"),
+    ({"torque_noise_nm_sqrt_s": 0.0, "bias_drift_nm_per_sqrt_s": 0.0}, None,
+     "estimator.kalman.torque_noise_nm_sqrt_s"),
+    ({"motor": "srv02"}, {"actuator": "torque"}, "estimator.kalman.motor"),
+    ({"motor": "no-such-motor"}, None, "estimator.kalman.motor"),
+    ({"modes": 3, "feedback_modes": 4}, None, "estimator.kalman.feedback_modes"),
+    ({"modes": 25}, None, "estimator.kalman.modes"),
+    ({"EI": -1.0}, None, "estimator.kalman.EI"),
+])
+def test_bad_kalman_configs_are_one_line_naming_the_key(over, plant_over, key):
+    with pytest.raises(ConfigError) as ei:
+        _build(over, plant_over)
+    msg = str(ei.value)
+    assert key in msg and "\n" not in msg, msg
+
+
+def test_kalman_compiled_and_python_give_the_same_bits():
+    """The per-tick kernel on one buffer, compiled and as Python (`.py_func`)."""
+    from rtctl import jit
+    from rtctl.kalman import kalman_step
+    if not jit.ENABLED:
+        pytest.skip(jit.REASON)
+    rng = np.random.default_rng(1)
+    ns, ny = 9, 2
+    n = 2 * ns + ny + 1 + len(OUT_NAMES)
+    G = 0.1 * rng.normal(size=ns * ns + ns + 2 * ns * ny + len(OUT_NAMES) * ns)   # |A| < 1: stays finite
+    S1 = rng.normal(size=n)
+    S2 = [float(v) for v in S1]
+    for _ in range(50):
+        kalman_step(S1, G, ns, ny)
+        kalman_step.py_func(S2, list(G), ns, ny)
+    assert S1.tolist() == S2
