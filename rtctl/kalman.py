@@ -72,19 +72,18 @@ def _floats(seq) -> list:
     return seq.tolist() if isinstance(seq, np.ndarray) else seq
 
 
-@jit.kernel("void(float64[:], float64[:], int64, int64)")
-def kalman_step(S, G, ns, ny):
-    """One predict-correct step on flat buffers.
+@jit.kernel("void(float64[:], float64[:], int64, int64, float64, float64, float64, float64)")
+def kalman_step(S, G, ns, ny, y0, y1, y2, u):
+    """One predict-correct step on flat buffers: the measurements y0..y(ny-1),
+    the input u held over the step.
 
-    S = [s (ns) | s⁻ (ns) | y (ny) | u | out (N_OUT)]    (state, scratch, inputs, outputs)
+    S = [s (ns) | s⁻ (ns) | out (N_OUT)]                          state, scratch, outputs
     G = [A (ns·ns) | B (ns) | K (ns·ny) | C (ny·ns) | O (N_OUT·ns)]   row-major
     """
     iB = ns * ns
     iK = iB + ns
     iC = iK + ns * ny
     iO = iC + ny * ns
-    iy = 2 * ns
-    u = S[iy + ny]
     for i in range(ns):                    # s⁻ = A s + B u
         acc = G[iB + i] * u
         r = i * ns
@@ -94,13 +93,13 @@ def kalman_step(S, G, ns, ny):
     for i in range(ns):                    # s = s⁻
         S[i] = S[ns + i]
     for k in range(ny):                    # s += K[:, k] (y_k − C_k s⁻)
-        e = S[iy + k]
+        e = y0 if k == 0 else (y1 if k == 1 else y2)
         r = iC + k * ns
         for j in range(ns):
             e -= G[r + j] * S[ns + j]
         for i in range(ns):
             S[i] += G[iK + i * ny + k] * e
-    io = iy + ny + 1
+    io = 2 * ns
     for o in range(N_OUT):                 # outputs = O s
         acc = 0.0
         r = iO + o * ns
@@ -322,12 +321,11 @@ class KalmanEstimator:
         self._strain_k = sensors.index("strain_v") if "strain_v" in sensors else -1
         self._tach_k = sensors.index("theta_dot") if "theta_dot" in sensors else -1
         self._theta_k = sensors.index("theta") if "theta" in sensors else -1
-        self.iy = 2 * self.ns
-        self.iu = self.iy + self.ny
-        self.io = self.iu + 1
+        self.io = 2 * self.ns
         self._steps: dict[int, object] = {}
         self._G0 = self._matrices(STEP_RESOLUTION)           # the loop period, offline
         self.S = jit.buffer([0.0] * (self.io + N_OUT))
+        self._per_period = STEP_RESOLUTION / self.period
         self.theta_d = float(theta_d)
         self.state = State(theta_d=self.theta_d)
         self.u = 0.0
@@ -367,6 +365,7 @@ class KalmanEstimator:
         self.u = applied.volts if self.use_volts else applied.torque_nm
 
     def _measurements(self, m: Measurement) -> list[float]:
+        """(θ, z''(0), θ̇) in the order of the design's sensors, as calibrated numbers."""
         y = [0.0] * self.ny
         if self._theta_k >= 0:
             y[self._theta_k] = m.theta + self.design.theta_offset
@@ -406,25 +405,20 @@ class KalmanEstimator:
     def update(self, m: Measurement, t: float, dt: float) -> State:
         st = self.state
         st.t = t
-        S = self.S
         y = self._measurements(m)
-        finite = all(_isfinite(v) for v in y)
-        if finite:
+        if _isfinite(y[0]) and (self.ny < 2 or _isfinite(y[1])) and (self.ny < 3 or _isfinite(y[2])):
             if not self.primed:
                 self._prime(y)
                 self.primed = True
             elif dt > 0.0:
-                ratio = dt / self.period
-                key = round(ratio * STEP_RESOLUTION)
+                key = round(dt * self._per_period)
                 G = self._G0 if key == STEP_RESOLUTION else self._matrices(max(key, 1))
-                iy = self.iy
-                for k in range(self.ny):
-                    S[iy + k] = y[k]
-                S[self.iu] = self.u
-                kalman_step(S, G, self.ns, self.ny)
+                y.append(0.0)
+                y.append(0.0)
+                kalman_step(self.S, G, self.ns, self.ny, y[0], y[1], y[2], self.u)
             io = self.io
             (st.theta, st.theta_dot, st.z_tip, st.z_tip_dot, st.zpp0,
-             st.zpp0_dot) = _floats(S[io:io + 6])
+             st.zpp0_dot) = _floats(self.S[io:io + 6])
         else:       # a sensor that should be there returned NaN: let the safety supervisor see it
             st.theta = m.theta
             st.theta_dot = st.z_tip = st.z_tip_dot = st.zpp0 = st.zpp0_dot = math.nan

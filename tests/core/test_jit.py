@@ -20,7 +20,8 @@ WALL = {"wake_latency_us", "compute_us", "wall_s"}
 SIGNALS = [j for j, c in enumerate(COLUMNS) if c not in WALL]
 OVERRIDES = {"run.pace": "lockstep", "run.duration_s": 2.0, "telemetry.enabled": False}
 # (preset, controller, initial tip deflection): the rig-faithful rotflex sim has
-# an encoder, a noisy strain gauge and the SRV02 motor model
+# an encoder, a noisy strain gauge and the SRV02 motor model, and its estimator is the
+# Kalman filter (rtctl.kalman: its per-tick kernel runs compiled and as Python here)
 CASES = [("paper-sim", "hiftc-tuned", 0.088), ("paper-sim", "hiftc-paper", 0.02),
          ("rotflex", "hiftc-tuned", 0.02)]
 STALLS = dict(probability=0.01, seed=7, min_periods=3, max_periods=20)

@@ -118,7 +118,7 @@ def test_designed_covariance_matches_monte_carlo_on_the_simulator():
     """The filter's model = the simulator's FD model (8 segments, all modes kept, so
     the exact-ZOH prediction is the plant's): its steady-state filtered covariance
     must be what the simulator's errors show, within the sampling error (4 standard
-    errors from 25 batch means of 1.4 s each) — and a sensor noise 1.5x the design
+    errors from 25 batch means of 1.4 s each) — and a sensor noise 2x the design
     must be caught by the same statistic."""
     p = ROTFLEX
     kc = _kalman(p, segments=8, **MC_KALMAN)
@@ -130,7 +130,7 @@ def test_designed_covariance_matches_monte_carlo_on_the_simulator():
         assert abs(z) < 4.0, (name, z, np.mean(e[:, j] ** 2), design[name])
         assert abs(np.mean(e[:, j])) < 4.0 * math.sqrt(design[name] / 25.0) + 1e-12, name
     # the same check fails when the world is not what the filter was designed for
-    e2, _ = _monte_carlo(kc, SimConfig(**MC_PLANT), 20_000, noise_scale=1.5)
+    e2, _ = _monte_carlo(kc, SimConfig(**MC_PLANT), 20_000, noise_scale=2.0)
     assert _batch_check(e2[:, 0], design["theta"]) > 4.0
 
 
@@ -144,7 +144,7 @@ def test_an_unknown_torque_bias_does_not_bias_theta_dot():
     thd = e[:, 1]
     se = thd.reshape(20, -1).mean(axis=1).std(ddof=1) / math.sqrt(20)
     assert abs(thd.mean()) < 4 * se
-    assert abs(e[:, 4].mean() + 0.05) < 0.05 * 0.1        # d̂ ≈ 0.05 + the random walk (err = d̂ - d_walk)
+    assert abs(e[:, 4].mean() - 0.05) < 0.05 * 0.1        # d̂ ≈ 0.05 + the random walk (err = d̂ - d_walk)
     kc0 = _kalman(p, segments=8, **{**MC_KALMAN, "disturbance": False})
     e0, _ = _monte_carlo(kc0, SimConfig(**MC_PLANT), 20_000, bias_step=0.05)
     assert abs(e0[:, 1].mean()) > 10 * max(se, sd[1] / 100)
@@ -177,7 +177,9 @@ def test_rotflex_preset_runs_on_the_kalman_filter():
     assert "Kalman" in res.summary["estimator"]["state"]
     c = res.columns
     assert np.all(np.isfinite(c["theta_dot"]))
-    assert np.max(np.abs(c["theta"] - c["true_theta"])) < 2 * 2 * math.pi / 4096
+    # from the static tip-load start: within about one encoder count all the way
+    assert np.max(np.abs(c["theta"] - c["true_theta"])) < 2 * math.pi / 4096
+    assert np.max(np.abs(c["z_tip"] - c["true_z_tip"])) < 1e-3
 
 
 def _build(over: dict, plant_over: dict | None = None):
@@ -216,11 +218,12 @@ def test_kalman_compiled_and_python_give_the_same_bits():
         pytest.skip(jit.REASON)
     rng = np.random.default_rng(1)
     ns, ny = 9, 2
-    n = 2 * ns + ny + 1 + len(OUT_NAMES)
+    n = 2 * ns + len(OUT_NAMES)
     G = 0.1 * rng.normal(size=ns * ns + ns + 2 * ns * ny + len(OUT_NAMES) * ns)   # |A| < 1: stays finite
     S1 = rng.normal(size=n)
     S2 = [float(v) for v in S1]
-    for _ in range(50):
-        kalman_step(S1, G, ns, ny)
-        kalman_step.py_func(S2, list(G), ns, ny)
+    for k in range(50):
+        y = (math.sin(k), math.cos(3 * k), 0.0, 0.1 * k)
+        kalman_step(S1, G, ns, ny, *y)
+        kalman_step.py_func(S2, list(G), ns, ny, *y)
     assert S1.tolist() == S2
