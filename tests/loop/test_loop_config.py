@@ -73,14 +73,15 @@ def test_overrides_and_plant_switch():
     # another controller drops the preset's HIFTC gains; a --param still applies
     p = load_run_config("rotflex", {"controller.name": "pdc", "controller.params.kp": 3.0})
     assert p.controller.params == {"kp": 3.0}
-    assert load_run_config("rotflex", {"controller.name": "hiftc"}).controller.params["beta2"] == 32.0
+    assert (load_run_config("rotflex", {"controller.name": "hiftc"}).controller.params["beta2"]
+            == load_run_config("rotflex").controller.params["beta2"])
 
 
 def test_extending_file_merges_params_of_the_same_controller(tmp_path):
     f = tmp_path / "lab.toml"
     f.write_text('extends = "rotflex"\n[controller.params]\nbeta2 = 30.0\n')
     p = load_run_config(str(f)).controller.params
-    assert p["beta2"] == 30.0 and p["alpha"] == 0.4 and p["EI_nom"] == 0.16628   # the rig set kept
+    assert p["beta2"] == 30.0 and p["alpha"] == 1.275 and p["EI_nom"] == 0.16628   # the rig set kept
     f.write_text('extends = "rotflex"\n[controller]\nname = "pdc"\n[controller.params]\nkp = 0.5\n')
     assert load_run_config(str(f)).controller.params == {"kp": 0.5}
     with pytest.raises(ConfigError, match="run.rate_hz"):

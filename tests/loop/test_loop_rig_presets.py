@@ -45,10 +45,14 @@ def test_rotflex_preset_completes_without_chatter(tip0):
     assert abs(res.col("theta")[-1] - math.pi / 12) < 3e-3
 
 
-def test_rotflex_preset_estimator_uses_the_strain_lowpass():
+def test_rotflex_preset_estimator_is_the_kalman_filter_on_the_rotflex_link():
     cfg = load_run_config("rotflex")
+    k = cfg.estimator.kalman
+    assert cfg.estimator.state == "kalman" and k.motor == "srv02" and k.encoder_counts_per_rev == 4096
+    p = cfg.controller.params
+    assert (k.EI, k.rho, k.I) == pytest.approx((p["EI_nom"], p["rho_nom"], p["I_nom"]), rel=1e-4)
+    # the filters estimator stays configured for `state = "filters"`
     assert cfg.estimator.strain_lowpass_hz == 12.0 and cfg.estimator.velocity == "differentiator"
-    assert cfg.controller.params["beta2"] == 32.0
 
 
 def test_qube_preset_completes_on_the_fake_hil():
