@@ -103,6 +103,8 @@ class KalmanSection:
     tach_noise_rad_s: float = field(default=0.01, metadata=meta(0.0, 100.0))
     torque_noise_nm_sqrt_s: float = field(default=1e-3, metadata=meta(0.0, 100.0,
         doc="process noise: white hub torque, sqrt of its PSD [N m sqrt(s)]"))
+    sensor_delay_samples: int = field(default=0, metadata=meta(0, 1,
+        doc="1: the sensors report the previous period's sample (the filter models it)"))
     disturbance: bool = field(default=True, metadata=meta(doc="estimate an input torque bias"))
     bias_drift_nm_per_sqrt_s: float = field(default=0.1, metadata=meta(0.0, 100.0,
         doc="the bias is a random walk of this intensity [N m/sqrt(s)]"))

@@ -111,8 +111,8 @@ def kalman_step(S, G, ns, ny, y0, y1, y2, u):
 class KalmanDesign:
     """The continuous model, its noise, and the discrete filter for a step."""
 
-    def __init__(self, cfg, info: PlantInfo, cal: StrainCalibration):
-        """`cfg` is an `rtctl.config.KalmanSection`."""
+    def __init__(self, cfg, info: PlantInfo, cal: StrainCalibration, rate_hz: float):
+        """`cfg` is an `rtctl.config.KalmanSection`; `rate_hz` the loop rate."""
         self.cfg = cfg
         have = set(info.sensors)
         chosen = tuple(cfg.sensors) or tuple(s for s in SENSOR_NAMES if s in have)
@@ -151,7 +151,7 @@ class KalmanDesign:
         mm = self.model
         r = mm.r
         nd = 1 if cfg.disturbance else 0
-        self.ns = ns = 2 * r + nd
+        self.nx = ns = 2 * r + nd                 # the model's states
         Minv = np.linalg.inv(mm.M)
         Ac = np.zeros((ns, ns))
         Ac[:r, r:2 * r] = np.eye(r)
@@ -203,28 +203,56 @@ class KalmanDesign:
         if not rows:
             raise ConfigError(f"{WHERE}.sensors: no sensor to fuse; plant {info.name!r} has none of "
                               f"{', '.join(SENSOR_NAMES)}")
-        self.C = np.array(rows)
+        self.Cm = np.array(rows)                  # the sensors, on the model's states
         self.R = np.diag(var)
-        self.ny = len(rows)
+        self.ny = ny = len(rows)
+        # A sensor path one sample late (`sensor_delay_samples = 1`): the sample read at
+        # t_k is C s(t_k − h); the model carries it as ny more states m_k (y = m + v)
+        self.delay = cfg.sensor_delay_samples
+        self.ns = ns + (ny if self.delay else 0)
+        if self.delay:
+            self.C = np.hstack([np.zeros((ny, ns)), np.eye(ny)])
+            self.O = np.hstack([O, np.zeros((N_OUT, ny))])
+        else:
+            self.C = self.Cm
+        self.period = 1.0 / rate_hz
         self._filtered: dict[float, np.ndarray] = {}
         self._check_observable()
 
     # -- discretisation and gains -------------------------------------------------
+    def _zoh(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """(A, b_τ) of the model over dt with a hub torque held (exact: expm)."""
+        import scipy.linalg
+        nx = self.nx
+        if dt <= 0.0:
+            return np.eye(nx), np.zeros(nx)
+        aug = np.zeros((nx + 1, nx + 1))
+        aug[:nx, :nx] = self.Ac
+        aug[:nx, nx] = self.b_tau
+        E = scipy.linalg.expm(aug * dt)
+        return E[:nx, :nx], E[:nx, nx]
+
     def discrete(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(A, B, Q) for a step of dt with the input held (exact ZOH)."""
-        import scipy.linalg
-        ns = self.ns
-        aug = np.zeros((ns + 1, ns + 1))
-        aug[:ns, :ns] = self.Ac
-        aug[:ns, ns] = self.b_tau
-        E = scipy.linalg.expm(aug * dt)
-        A = E[:ns, :ns]
-        b_tau = E[:ns, ns]
+        nx = self.nx
+        A, b_tau = self._zoh(dt)
         cfg = self.cfg
         Q = (cfg.torque_noise_nm_sqrt_s ** 2 / dt) * np.outer(b_tau, b_tau)
         if cfg.disturbance:
-            Q[ns - 1, ns - 1] += cfg.bias_drift_nm_per_sqrt_s ** 2 * dt
-        return A, self.input_gain * b_tau, Q
+            Q[nx - 1, nx - 1] += cfg.bias_drift_nm_per_sqrt_s ** 2 * dt
+        if not self.delay:
+            return A, self.input_gain * b_tau, Q
+        # m⁺ = C s(t + dt − h): exact for a one-period step (m⁺ = C s); over a longer
+        # step the noise that falls before t + dt − h is left out of m's covariance
+        A0, b0 = self._zoh(dt - self.period)
+        ns = self.ns
+        Aa = np.zeros((ns, ns))
+        Aa[:nx, :nx] = A
+        Aa[nx:, :nx] = self.Cm @ A0
+        Ba = np.concatenate([b_tau, self.Cm @ b0])
+        Qa = np.zeros((ns, ns))
+        Qa[:nx, :nx] = Q
+        return Aa, self.input_gain * Ba, Qa
 
     def gains(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(A, B, K, P): the steady-state gain for steps of dt and its prior covariance P."""
@@ -284,7 +312,7 @@ class KalmanDesign:
         # the hub angle couples every link mode through M_r; the PBH test on the
         # eigenvectors of the (small) continuous model confirms it for the modes kept
         ev, V = np.linalg.eig(self.Ac)
-        Cn = self.C / np.linalg.norm(self.C, axis=1, keepdims=True)
+        Cn = self.Cm / np.linalg.norm(self.Cm, axis=1, keepdims=True)
         for lam, v in zip(ev, V.T):
             if abs(lam) < 1e-9:
                 continue              # the rigid angle and the bias: seen by the encoder
@@ -298,6 +326,7 @@ class KalmanDesign:
         return (f"steady-state Kalman filter: rigid hub + {self.cfg.modes} hub-locked modes ({f} Hz)"
                 + (", input bias" if self.cfg.disturbance else "")
                 + (f", motor {self.cfg.motor}" if self.motor is not None else "")
+                + (", sensors one sample late" if self.delay else "")
                 + f"; fuses {', '.join(self.sensors)}")
 
 
@@ -313,7 +342,7 @@ class KalmanEstimator:
             curvature_per_volt=cal.curvature_per_volt if cfg.curvature_per_volt is None else cfg.curvature_per_volt,
             offset_v=cal.offset_v if cfg.offset_v is None else cfg.offset_v,
             tip_per_curvature=cal.tip_per_curvature if cfg.tip_per_curvature is None else cfg.tip_per_curvature)
-        self.design = d = KalmanDesign(cfg.kalman, info, self.cal)
+        self.design = d = KalmanDesign(cfg.kalman, info, self.cal, rate_hz)
         self.period = 1.0 / float(rate_hz)
         self.ns, self.ny = d.ns, d.ny
         self.use_volts = d.motor is not None
@@ -386,15 +415,17 @@ class KalmanEstimator:
         d = self.design
         mm = d.model
         r = mm.r
-        Pi = np.zeros((d.ns, d.ns))
+        Pi = np.zeros((d.nx, d.nx))
         Pi[0, 0] = 1e4                                    # [rad²]
         a = mm.tip_load_shape
         Pi[:r, :r] += 1.0 * np.outer(a, a)                # tip amplitude ~ 1 m
         w2 = np.diag(mm.K)[1:] / np.diag(mm.M)[1:]        # ω_i² of the link shapes
         for i in range(1, r):
             Pi[i, i] += 1e-6 * (w2[0] / w2[i - 1]) ** 2 / max(mm.tip_row[1] ** 2, 1e-30)
-        C = d.C
+        C = d.Cm
         s0 = Pi @ C.T @ np.linalg.solve(C @ Pi @ C.T + d.R, np.asarray(y))
+        if d.delay:            # the first sample has nothing older: it is this one
+            s0 = np.concatenate([s0, np.asarray(y)])
         S = self.S
         for i in range(d.ns):
             S[i] = float(s0[i])
