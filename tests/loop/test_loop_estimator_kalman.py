@@ -63,11 +63,11 @@ def test_reduced_model_frequencies(params):
 
 
 def _monte_carlo(kc: KalmanSection, plant_cfg: SimConfig, n: int, *, noise_scale=1.0, bias_step=0.0,
-                 seed=5, burn=3000):
+                 seed=5, burn=3000, delay=False):
     """Drive the simulator with the process the filter was designed for: a known
     input, plus white ZOH torque noise (PSD torque_noise²) and a random-walk bias
     (the filter is not told either), sensors = truth + Gaussian noise of the
-    design's variance × noise_scale. Returns errors [n - burn, 5] of
+    design's variance × noise_scale (`delay`: the previous tick's). Returns errors [n - burn, 5] of
     (θ, θ̇, z(L), z''(0), bias) and the filter."""
     plant = SimPlant(plant_cfg)
     info = plant.describe()
@@ -84,11 +84,15 @@ def _monte_carlo(kc: KalmanSection, plant_cfg: SimConfig, n: int, *, noise_scale
     bias = 0.0
     errs = np.empty((n, 5))
     i_thd = plant.model.n
+    prev = None
     for k in range(n):
         m = plant.read()
         meas.t, meas.seq = m.t, m.seq
-        meas.theta = m.true_theta + s_th * w[k, 0]
-        meas.strain_v = gain * m.true_zpp0 + s_sv * w[k, 1]
+        now = (m.true_theta, m.true_zpp0)
+        seen = now if (prev is None or not delay) else prev
+        prev = now
+        meas.theta = seen[0] + s_th * w[k, 0]
+        meas.strain_v = gain * seen[1] + s_sv * w[k, 1]
         st = est.update(meas, k * H, H if k else 0.0)
         errs[k] = (st.theta - m.true_theta, st.theta_dot - plant.state[i_thd], st.z_tip - m.true_z_tip,
                    st.zpp0 - m.true_zpp0, est.bias - bias)
@@ -227,3 +231,19 @@ def test_kalman_compiled_and_python_give_the_same_bits():
         kalman_step(S1, G, ns, ny, *y)
         kalman_step.py_func(S2, list(G), ns, ny, *y)
     assert S1.tolist() == S2
+
+
+def test_a_one_sample_sensor_delay_is_modelled_exactly_over_a_period():
+    """sensor_delay_samples = 1: the sample read at t_k is C s(t_k − h), carried as
+    ny extra states: over one period m⁺ = C s (no input, no noise), and the
+    delayed filter on a delayed simulator is as good as the plain one on a plain one."""
+    p = ROTFLEX
+    kc = _kalman(p, segments=8, **{**MC_KALMAN, "sensor_delay_samples": 1})
+    e, est = _monte_carlo(kc, SimConfig(**MC_PLANT), 12_000, delay=True)
+    d = est.design
+    A, B, Q = d.discrete(H)
+    nx = d.nx
+    assert np.array_equal(A[nx:, :nx], d.Cm) and not A[nx:, nx:].any() and not B[nx:].any()
+    var = np.diag(d.output_covariance(H))
+    for j, name in enumerate(("theta", "theta_dot")):
+        assert abs(_batch_check(e[:, j], var[OUT_NAMES.index(name)], batches=15)) < 4.0, name
