@@ -7,6 +7,7 @@
     tau = path.apply(v, t, dt)       injected hysteresis (5)–(6) + faults (14)
     a   = safety.limit(tau, x)       saturation, slew, limits, e-stop; never NaN
     applied = plant.write(a)
+    estimator.input(applied)         (a model-based estimator predicts with it)
     controller.actuator_saturated = a != tau or applied.saturated   (if it has one)
     plant.heartbeat()
     row → record buffer → telemetry.push(row)     (O(1), never blocks)
