@@ -2,11 +2,11 @@
 
 `[estimator] state = "kalman"` replaces the filtered differentiator and the
 strain calibration (rtctl.estimator) with one filter on the reduced model of
-rtctl.modal — the rigid hub plus the first `modes` flexible modes of the
-simulator's FD model — with the motor:
+rtctl.modal — the hub angle plus the first `modes` hub-locked modes of the
+simulator's FD link (Craig–Bampton coordinates p = (θ, η)) — with the motor:
 
-    state  s = [η (r), η̇ (r), d]          r = 1 + modes;  d = input torque bias
-    η̈ + Φᵀ(C + b e_θ e_θᵀ)Φ η̇ + diag(ω²) η = Φᵀ e_θ (g u + d + w)
+    state  s = [p (r), ṗ (r), d]          r = 1 + modes;  d = input torque bias
+    M_r p̈ + (C_r + b e_θ e_θᵀ) ṗ + K_r p = e_θ (g u + d + w)
 
 u is what the loop wrote to the plant: hub torque for a torque source, or
 volts for a DC motor (`motor = "srv02"`), whose hub torque is g V − b_emf θ̇
@@ -16,6 +16,9 @@ damping and the viscous friction are in b.  d is a random walk (intensity
 actuator, model mismatch; with it in the state a steady torque the model does
 not know shifts d̂, not θ̇.  w is white torque noise (ZOH over the period,
 PSD `torque_noise²`).
+
+A sensor path one sample late (`sensor_delay_samples = 1`) is modelled: the
+sample read at t_k is C s(t_k − h), carried as extra states.
 
 Measurements (`sensors`): the encoder θ with quantisation noise Δ²/12
 (Δ = 2π/counts; half a count added back, a floor quantiser reads Δ/2 low on
@@ -36,9 +39,9 @@ matrices are computed at construction (offline, from the config); a measured
 step that differs (a host stall, lost samples: a whole number of periods; or
 a device whose step jitters, to 1/64 of a period) gets its own exact
 prediction and the gain of that one step from the steady-state covariance
-(`KalmanDesign.gap_gains`), computed once and cached.  The filtered covariance (I − K C) P is what
-`steady_state_covariance()` returns; tests/loop check it against Monte-Carlo
-errors on the simulator.
+(`KalmanDesign.gap_gains`), computed once and cached.  The steady-state
+filtered covariance (`KalmanDesign.filtered_covariance`, `output_covariance`)
+is what tests/loop check against Monte-Carlo errors on the simulator.
 
 The per-tick update is one compiled kernel (rtctl.jit) on flat buffers.
 """

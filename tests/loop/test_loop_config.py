@@ -81,7 +81,8 @@ def test_extending_file_merges_params_of_the_same_controller(tmp_path):
     f = tmp_path / "lab.toml"
     f.write_text('extends = "rotflex"\n[controller.params]\nbeta2 = 30.0\n')
     p = load_run_config(str(f)).controller.params
-    assert p["beta2"] == 30.0 and p["alpha"] == 1.275 and p["EI_nom"] == 0.16628   # the rig set kept
+    rig = load_run_config("rotflex").controller.params
+    assert p["beta2"] == 30.0 and p["alpha"] == rig["alpha"] and p["EI_nom"] == 0.16628   # the rig set kept
     f.write_text('extends = "rotflex"\n[controller]\nname = "pdc"\n[controller.params]\nkp = 0.5\n')
     assert load_run_config(str(f)).controller.params == {"kp": 0.5}
     with pytest.raises(ConfigError, match="run.rate_hz"):
