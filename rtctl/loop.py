@@ -7,6 +7,7 @@
     tau = path.apply(v, t, dt)       injected hysteresis (5)–(6) + faults (14)
     a   = safety.limit(tau, x)       saturation, slew, limits, e-stop; never NaN
     applied = plant.write(a)
+    estimator.input(applied)         (a model-based estimator predicts with it)
     controller.actuator_saturated = a != tau or applied.saturated   (if it has one)
     plant.heartbeat()
     row → record buffer → telemetry.push(row)     (O(1), never blocks)
@@ -102,6 +103,8 @@ class ControlLoop:
         fill_path = type(path) is not ActuatorPath
         push = tel.push
         tell_sat = hasattr(ctrl, "actuator_saturated")   # optional anti-windup input
+        # a model-based estimator predicts with what the plant applied (rtctl.kalman)
+        est_input = est.input if getattr(est, "wants_input", False) else None
         live_tel = not isinstance(tel, NullTelemetry)
         ibuf = [NAN] * len(INTERNAL_NAMES)
         pbuf = [NAN] * len(PATH_STATE_NAMES)
@@ -164,6 +167,8 @@ class ControlLoop:
                 t_comp = _clock()
                 applied = write(tau)
                 last_written = tau
+                if est_input is not None:
+                    est_input(applied)
                 if tell_sat:
                     ctrl.actuator_saturated = tau != tau_cmd or applied.saturated
                 heartbeat()
