@@ -13,15 +13,21 @@
 
 ros2_control style read → update → write, with `t` the plant's sample time
 since the first sample and `dt` the *measured* step (0 on the first tick).
-The record buffer is preallocated (float64 [n_ticks, N_COLUMNS]) and each
-row is packed into it whole; scalar work is plain Python floats (the
+The record buffer (`rtctl.recorder.RowBuffer`) is preallocated — the whole
+run for a programmatic run without a record directory, else a ring of a few
+seconds that the record writer thread empties to disk — and each row is
+packed into it whole; scalar work is plain Python floats (the
 controller, the Bouc-Wen integrator and the simulator step are compiled
 kernels, rtctl/jit.py); the controller's internals and the actuator path's
 state are written into small reused lists.
 
 Every way out of `run()` — the duration reached, a safety trip, a signal, an
 exception — passes through the same `finally`: write(0), safe_stop(), and the
-rows so far stay in the buffer for the recorder.
+rows so far stay in the buffer for the recorder. A plant that raises
+`PlantError` in write() (a device that already zeroed itself, e.g. a Quanser
+card whose watchdog expired) trips `plant_fault` on that tick, and its row is
+recorded; `final_command_nm` is then the driver's own report of what the
+device holds (`plant.held_torque_nm()`, NaN if it cannot tell).
 """
 
 from __future__ import annotations
@@ -34,7 +40,9 @@ import numpy as np
 
 from .actuator.base import PATH_STATE_NAMES, ActuatorPath
 from .controllers.base import INTERNAL_NAMES, Controller
+from .errors import PlantError
 from .record import COL, N_COLUMNS
+from .recorder import RowBuffer
 from .telemetry import NullTelemetry
 
 _clock = time.perf_counter_ns
@@ -63,7 +71,8 @@ class ControlLoop:
 
     def __init__(self, *, plant, estimator, controller, path, safety, pacer, telemetry,
                  n_ticks: int, rate_hz: float, status=None, status_hz: float = 0.0,
-                 profile_hz: float = 0.0, record_profile_hz: float = 0.0):
+                 profile_hz: float = 0.0, record_profile_hz: float = 0.0, buffer: RowBuffer | None = None,
+                 room_wait_s: float = 10.0):
         self.plant = plant
         self.estimator = estimator
         self.controller = controller
@@ -74,7 +83,10 @@ class ControlLoop:
         self.n_ticks = int(n_ticks)
         self.rate_hz = float(rate_hz)
         self.status = status
-        self.rows = np.full((self.n_ticks, N_COLUMNS), NAN)
+        self.buffer = buffer if buffer is not None else RowBuffer(N_COLUMNS, max(1, self.n_ticks), bounded=False)
+        self.rows = self.buffer.rows
+        # lockstep (no deadlines): wait this long for the record writer when the ring is full
+        self.room_wait_s = float(room_wait_s)
         self.status_every = _every(rate_hz, status_hz) if status is not None else 0
         self.profile_every = _every(rate_hz, profile_hz)
         self.record_profile_every = _every(rate_hz, record_profile_hz)
@@ -84,6 +96,10 @@ class ControlLoop:
         plant, est, ctrl, path, safety, pacer, tel = (self.plant, self.estimator, self.controller,
                                                       self.path, self.safety, self.pacer, self.telemetry)
         rows = self.rows
+        buf = self.buffer
+        cap = buf.capacity
+        soft = cap // 2 if buf.bounded else 1 << 62      # next row index at which to see the writer
+        wait_room = 0.0 if pacer.has_deadlines or pacer.mode == "hardware" else self.room_wait_s
         # The row goes into the record by struct.pack_into on the buffer's bytes:
         # ~2x cheaper than numpy converting a 33-element list (rows[i] = row).
         rows_bytes = memoryview(rows).cast("B")
@@ -162,8 +178,13 @@ class ControlLoop:
                 else:
                     v = tau_cmd = tau = 0.0
                 t_comp = _clock()
-                applied = write(tau)
-                last_written = tau
+                try:
+                    applied = write(tau)
+                    last_written = tau
+                except PlantError as e:    # the device refused (it may have zeroed itself)
+                    safety.trip("plant_fault", k, str(e))
+                    applied = _FAILED_WRITE
+                    last_written = NAN
                 if tell_sat:
                     ctrl.actuator_saturated = tau != tau_cmd or applied.saturated
                 heartbeat()
@@ -196,10 +217,18 @@ class ControlLoop:
                 row[C_COMP] = (t_comp - t_read) * 1e-3
                 row[C_MISS] = missed
                 row[C_WALL] = (t_read - t_start) * 1e-9
-                pack_row(rows_bytes, i * stride, *row)
-                if live_tel:
-                    push(rows[i])
+                if i >= soft:              # the ring: wake the writer; full → wait (lockstep) or trip
+                    soft, _end = buf.room(i, wait_room)
+                    if soft < 0:
+                        safety.trip("record_failed", k, "the record writer fell "
+                                    f"{cap} rows behind (disk too slow or stuck)")
+                        break
+                j = i % cap
+                pack_row(rows_bytes, j * stride, *row)
                 i += 1
+                buf.n = i
+                if live_tel:
+                    push(rows[j])
                 if safety.tripped:
                     break
                 # -- off the critical path: profiles and status, at a few Hz -------------
@@ -220,12 +249,18 @@ class ControlLoop:
                 plant.write(0.0)
                 last_written = 0.0
             except Exception:   # a dead device: safe_stop() below still disables it
-                pass
+                last_written = NAN
             try:
                 plant.safe_stop()
             except Exception as e:  # the contract says it never raises; keep the record anyway
                 if out.exception is None:
                     out.exception = e
+            if last_written != last_written:      # the last write failed: ask the driver
+                held = getattr(plant, "held_torque_nm", None)
+                try:
+                    last_written = float(held()) if held is not None else NAN
+                except Exception:   # noqa: BLE001 - unknown is reported as unknown
+                    last_written = NAN
             rows_bytes.release()
             out.wall_s = (_clock() - t_start) * 1e-9
             out.n = i
@@ -241,6 +276,17 @@ class ControlLoop:
                 out.stop_detail = str(e)
                 out.stop_tick = tick_k
         return out
+
+
+class _FailedWrite:
+    """`Applied` of a write the device refused: nothing known was applied."""
+    torque_nm = NAN
+    volts = NAN
+    saturated = False
+    enabled = False
+
+
+_FAILED_WRITE = _FailedWrite()
 
 
 def _every(rate_hz: float, hz: float) -> int:

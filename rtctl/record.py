@@ -41,3 +41,17 @@ TIMING_COLUMNS = (
 COLUMNS = SIGNAL_COLUMNS + TIMING_COLUMNS
 COL = {name: i for i, name in enumerate(COLUMNS)}
 N_COLUMNS = len(COLUMNS)
+
+# Units of every column, carried into ticks.parquet as field metadata (b"unit").
+UNITS = {
+    "tick": "1", "t": "s", "theta": "rad", "theta_dot": "rad/s", "theta_d": "rad", "z_tip": "m",
+    "zpp0": "1/m", "true_theta": "rad", "true_z_tip": "m", "strain_v": "V",
+    "v_cmd": "controller output (HIFTC: v of (9); BC/PDC: N m)", "tau_cmd": "N m", "tau": "N m",
+    "tau_applied": "N m", "volts": "V", "saturated": "1 (flag)",
+    "u_a": "HIFTC virtual control (see docs/controllers.md)", "u_fd": "N m", "zeta_d": "N m",
+    "rho_hat": "1", "h_hat": "adaptive estimate (23)", "mu1_hat": "adaptive estimate",
+    "mu2_hat": "adaptive estimate", "p_norm": "adaptive estimate",
+    "zeta": "N m", "u_f": "N m", "sigma": "1", "bias": "N m", "fault_active": "1 (flag)",
+    "wake_latency_us": "us", "compute_us": "us", "missed": "periods", "wall_s": "s",
+}
+assert set(UNITS) == set(COLUMNS), "every record column needs a unit"

@@ -1,11 +1,32 @@
-"""The run record: `runs/<timestamp>/ticks.parquet` + `summary.json`.
+"""The run record: `runs/<timestamp>/ticks.parquet` + `summary.json`, streamed.
 
 `ticks.parquet` holds every column of `rtctl.record.COLUMNS` for every tick
-that ran (float64, one row per tick).  `summary.json` carries what scripts
-read: stop_reason, ticks, final_command_nm, timing, metrics, config, versions.
-Both are written on every exit path — completed, tripped, signalled or
-crashed — with whatever rows exist; files are written to a temporary name and
-renamed so a reader never sees half a file.
+that ran (float64, one row per tick, the unit of each column in its field
+metadata under b"unit"). `summary.json` carries what scripts read:
+stop_reason, finished, ticks, final_command_nm, timing, metrics, config,
+versions.
+
+The record is written *while the loop runs*, never by the control thread:
+
+* the loop packs each row into a bounded `RowBuffer` (a ring of a few
+  seconds of rows: memory does not grow with the run length) and publishes
+  how many rows exist;
+* a `RecordWriter` thread wakes every `FLUSH_S` (1 s), or when the ring is
+  half full, and writes the new rows as one complete Parquet file
+  `ticks.parts/part-NNNNNN.parquet` (write to `.part`, then rename), every
+  `PARTS_PER_SEGMENT` parts merged into one `seg-NNNNN.parquet` (one row
+  group per part); after each flush it rewrites `summary.json` atomically
+  (write + fsync + rename) with `"finished": false`;
+* at the end `finish()` merges the segments and parts into the single
+  `ticks.parquet` and writes the final summary (`"finished": true`).
+
+So a SIGKILL, an OOM kill or a power loss loses at most the last ~1 s of
+rows: `ticks.parts/` stays readable (`read_ticks(run_dir)` reads it, as does
+`pyarrow.parquet.read_table(run_dir / "ticks.parts")`), and summary.json
+says the run did not finish. A write error (disk full, I/O error) calls
+`on_failure(message)`: the runner turns it into the safety trip
+`record_failed` (a safe stop), the rows already on disk stay readable.
+`prepare_run_dir` checks the directory before the plant opens.
 """
 
 from __future__ import annotations
@@ -15,14 +36,29 @@ import json
 import math
 import os
 import platform
+import shutil
 import sys
+import threading
+import time
 from pathlib import Path
 
 import numpy as np
 
-from .record import COLUMNS
+from .errors import ConfigError
+from .record import COL, COLUMNS, UNITS
+
+FLUSH_S = 1.0                 # rows reach the disk at least this often
+PARTS_PER_SEGMENT = 64        # then merged, so a day-long run keeps a few thousand files at most
+PARTS_DIR = "ticks.parts"
+TICKS_NAME = "ticks.parquet"
+SUMMARY_NAME = "summary.json"
+# Measured at 1 kHz (docs/loop.md): ticks.parquet ~14 MB/min, telemetry.rrd ~21 MB/min.
+BYTES_PER_TICK = {"ticks": 240, "telemetry": 360}
+_T = COL["t"]
+MIN_FREE_S = 60.0             # refuse a run unless the disk holds this much record (or all of it)
 
 
+# -- before the plant opens ----------------------------------------------------------
 def new_run_dir(root: str | os.PathLike) -> Path:
     """runs/<UTC timestamp>/ (suffixed -2, -3 … if it exists)."""
     stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%d-%H%M%S")
@@ -39,6 +75,131 @@ def new_run_dir(root: str | os.PathLike) -> Path:
             n += 1
 
 
+def estimate_bytes(n_ticks: int, telemetry: bool) -> int:
+    per = BYTES_PER_TICK["ticks"] + (BYTES_PER_TICK["telemetry"] if telemetry else 0)
+    return int(n_ticks * per)
+
+
+def prepare_run_dir(root: str | os.PathLike, *, n_ticks: int, rate_hz: float,
+                    telemetry: bool) -> tuple[Path, str]:
+    """Create runs/<stamp>/ under `root` and prove it writable (a probe file
+    written, fsynced, removed) with room for the record, before anything is
+    switched on. Returns (run_dir, note); note is "" or a one-line warning that
+    the disk cannot hold the whole run. Raises ConfigError naming the
+    directory and the fix."""
+    root = Path(root)
+    fix = "choose a writable directory with --record DIR (or [run] record_dir)"
+    try:
+        d = new_run_dir(root)
+    except (NotADirectoryError, FileExistsError):
+        raise ConfigError(f"record directory {root} is a file, not a directory; {fix}") from None
+    except OSError as e:
+        raise ConfigError(f"record directory {root} cannot be created ({e.strerror or e}); {fix}") from None
+    probe = d / ".write-probe"
+    try:
+        with open(probe, "wb") as f:
+            f.write(b"\0" * 4096)
+            f.flush()
+            os.fsync(f.fileno())
+        probe.unlink()
+    except OSError as e:
+        _remove_quietly(probe)
+        _rmdir_quietly(d)
+        raise ConfigError(f"record directory {root} is not writable ({e.strerror or e}); {fix}") from None
+    need = estimate_bytes(n_ticks, telemetry)
+    free = shutil.disk_usage(d).free
+    floor = min(need, estimate_bytes(int(MIN_FREE_S * rate_hz), telemetry))
+    mb = lambda b: f"{b / 1e6:.0f} MB" if b >= 1e6 else f"{b / 1e3:.0f} kB"   # noqa: E731
+    if free < floor:
+        _rmdir_quietly(d)
+        raise ConfigError(f"record directory {root} has {mb(free)} free, the run needs ~{mb(need)} "
+                          f"(at least {mb(floor)} to start); free space there or {fix}")
+    note = ""
+    if free < need:
+        note = (f"the record needs ~{mb(need)} and {root} has {mb(free)} free: the run stops safely "
+                "(record_failed) if the disk fills")
+    return d, note
+
+
+def _remove_quietly(p: Path) -> None:
+    try:
+        p.unlink()
+    except OSError:
+        pass
+
+
+def _rmdir_quietly(p: Path) -> None:
+    try:
+        p.rmdir()
+    except OSError:
+        pass
+
+
+# -- the loop's buffer ---------------------------------------------------------------
+def _pow2_at_least(n: int) -> int:
+    return 1 << max(0, int(n - 1).bit_length())
+
+
+class RowBuffer:
+    """Record rows, row i at `rows[i % capacity]`.
+
+    Unbounded (`bounded=False`, capacity = the whole run: programmatic runs
+    without a record directory keep every row in memory for the caller) or
+    a ring of a few seconds that a `RecordWriter` empties. The loop is the
+    only writer of `n` (rows published) and of the slots; the writer thread
+    the only writer of `flushed` (rows on disk). The loop never writes a slot
+    whose row is not yet on disk (`room`)."""
+
+    def __init__(self, n_columns: int, capacity: int, bounded: bool):
+        self.capacity = int(capacity)
+        self.bounded = bool(bounded)
+        self.rows = np.full((self.capacity, n_columns), math.nan)
+        self.n = 0
+        self.flushed = 0
+        self.kick = threading.Event()      # wake the writer early
+        self.moved = threading.Event()     # the writer advanced `flushed`
+        self.writer_failed = False
+
+    @classmethod
+    def for_run(cls, n_columns: int, n_ticks: int, rate_hz: float, streamed: bool) -> "RowBuffer":
+        if not streamed:
+            return cls(n_columns, max(1, n_ticks), bounded=False)
+        return cls(n_columns, min(_pow2_at_least(max(16384, int(4 * rate_hz))),
+                                  _pow2_at_least(max(1, n_ticks))), bounded=True)
+
+    def room(self, i: int, wait_s: float) -> tuple[int, int]:
+        """Called by the loop when row `i` reaches the soft mark: wake the
+        writer; if the ring is full, wait up to `wait_s` for it. Returns
+        (next soft mark, first row index without room); no room → (-1, -1)."""
+        cap = self.capacity
+        self.kick.set()
+        if i >= self.flushed + cap and wait_s > 0.0:
+            deadline = time.monotonic() + wait_s
+            while i >= self.flushed + cap and not self.writer_failed and time.monotonic() < deadline:
+                self.moved.wait(0.05)
+                self.moved.clear()
+                self.kick.set()
+        end = self.flushed + cap
+        if i >= end:
+            return -1, -1
+        return min(i + cap // 8, end), end
+
+    def copy(self, a: int, b: int) -> np.ndarray:
+        """Rows [a, b) in order (a copy)."""
+        cap = self.capacity
+        m = b - a
+        if m <= 0:
+            return self.rows[:0].copy()
+        ia = a % cap
+        if ia + m <= cap:
+            return self.rows[ia:ia + m].copy()
+        return np.concatenate([self.rows[ia:], self.rows[:ia + m - cap]])
+
+    def last(self) -> np.ndarray | None:
+        return self.rows[(self.n - 1) % self.capacity] if self.n else None
+
+
+# -- files -----------------------------------------------------------------------------
 def versions() -> dict:
     out = {"python": sys.version.split()[0], "platform": platform.platform()}
     from . import __version__
@@ -73,38 +234,198 @@ def _jsonable(x):
 
 def _atomic_write_bytes(path: Path, data: bytes) -> None:
     tmp = path.with_name(path.name + ".part")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except OSError:
+        _remove_quietly(tmp)
+        raise
+
+
+def ticks_schema():
+    import pyarrow as pa
+
+    return pa.schema([pa.field(name, pa.float64(), metadata={"unit": UNITS[name]}) for name in COLUMNS])
+
+
+def _table(rows: np.ndarray, schema):
+    import pyarrow as pa
+
+    rows = np.asarray(rows, float)
+    return pa.Table.from_arrays([pa.array(np.ascontiguousarray(rows[:, j])) for j in range(len(COLUMNS))],
+                                schema=schema)
 
 
 def write_ticks(run_dir: Path, rows: np.ndarray) -> Path:
-    import pyarrow as pa
+    """All rows at once (programmatic use; `rtctl run` streams, RecordWriter)."""
     import pyarrow.parquet as pq
 
-    rows = np.asarray(rows, float)
-    table = pa.table({name: pa.array(np.ascontiguousarray(rows[:, j])) for j, name in enumerate(COLUMNS)})
-    path = Path(run_dir) / "ticks.parquet"
+    path = Path(run_dir) / TICKS_NAME
     tmp = path.with_name(path.name + ".part")
-    pq.write_table(table, tmp)
+    pq.write_table(_table(rows, ticks_schema()), tmp)
     os.replace(tmp, path)
     return path
 
 
 def write_summary(run_dir: Path, summary: dict) -> Path:
-    path = Path(run_dir) / "summary.json"
+    path = Path(run_dir) / SUMMARY_NAME
     _atomic_write_bytes(path, (json.dumps(_jsonable(summary), indent=2) + "\n").encode("utf-8"))
     return path
 
 
-def read_ticks(path: str | os.PathLike) -> dict:
-    """ticks.parquet → {column: numpy array} (for tests, studies, reports)."""
+def _parquet_files(parts_dir: Path) -> list[Path]:
+    """Segments then parts, in row order (the names sort by sequence)."""
+    if not parts_dir.is_dir():
+        return []
+    segs = sorted(parts_dir.glob("seg-*.parquet"))
+    parts = sorted(parts_dir.glob("part-*.parquet"))
+    return segs + parts
+
+
+def _merge(files: list[Path], out: Path, schema) -> None:
+    """Concatenate parquet files into `out` (atomically), one row group per
+    input row group: memory is one row group, never the whole run."""
+    import pyarrow.parquet as pq
+
+    tmp = out.with_name(out.name + ".part")
+    try:
+        with pq.ParquetWriter(tmp, schema) as w:
+            for f in files:
+                pf = pq.ParquetFile(f)
+                for g in range(pf.num_row_groups):
+                    w.write_table(pf.read_row_group(g))
+                pf.close()
+        os.replace(tmp, out)
+    except BaseException:
+        _remove_quietly(tmp)
+        raise
+
+
+def read_ticks(path: str | os.PathLike, columns: list[str] | None = None) -> dict:
+    """ticks.parquet → {column: numpy array} (tests, studies, reports). A run
+    directory whose run did not finish (killed) is read from ticks.parts/."""
+    import pyarrow as pa
     import pyarrow.parquet as pq
 
     p = Path(path)
+    if p.is_dir() and p.name != PARTS_DIR:
+        if (p / TICKS_NAME).is_file():
+            p = p / TICKS_NAME
+        else:
+            p = p / PARTS_DIR
     if p.is_dir():
-        p = p / "ticks.parquet"
-    t = pq.read_table(p)
+        files = _parquet_files(p)
+        if not files:
+            raise FileNotFoundError(f"no ticks in {p}")
+        t = pa.concat_tables([pq.read_table(f, columns=columns) for f in files])
+    else:
+        t = pq.read_table(p, columns=columns)
     return {name: t.column(name).to_numpy() for name in t.column_names}
+
+
+# -- the writer thread -----------------------------------------------------------------
+class RecordWriter(threading.Thread):
+    """Streams a RowBuffer to `run_dir` (see the module doc)."""
+
+    def __init__(self, run_dir: Path, buf: RowBuffer, progress=None, on_failure=None):
+        super().__init__(name="rtctl-record-writer", daemon=True)
+        self.run_dir = Path(run_dir)
+        self.parts_dir = self.run_dir / PARTS_DIR
+        self.buf = buf
+        self.progress = progress            # () -> dict: the summary while running
+        self.on_failure = on_failure        # (message) -> None, once
+        self.schema = ticks_schema()
+        self.error: str | None = None
+        self.last_t = 0.0                    # plant time of the last row on disk [s]
+        self._stopping = False
+        self._part = 0
+        self._seg = 0
+        self.parts_dir.mkdir(exist_ok=True)
+
+    # thread
+    def run(self) -> None:
+        kick = self.buf.kick
+        while True:
+            kick.wait(FLUSH_S)
+            kick.clear()
+            stopping = self._stopping
+            self._flush()
+            if stopping or self.error:
+                break
+
+    def _fail(self, what: str, e: BaseException) -> None:
+        why = getattr(e, "strerror", None) or str(e) or type(e).__name__
+        self.error = f"writing {what}: {why}"
+        self.buf.writer_failed = True
+        self.buf.moved.set()
+        if self.on_failure is not None:
+            self.on_failure(self.error)
+
+    def _flush(self) -> None:
+        import pyarrow.parquet as pq
+
+        buf = self.buf
+        n, f = buf.n, buf.flushed
+        if n > f:
+            path = self.parts_dir / f"part-{self._part:06d}.parquet"
+            tmp = path.with_name(path.name + ".tmp")
+            rows = buf.copy(f, n)
+            try:
+                pq.write_table(_table(rows, self.schema), tmp)
+                os.replace(tmp, path)
+            except Exception as e:  # noqa: BLE001 - disk full, I/O error: a safety event
+                _remove_quietly(tmp)
+                self._fail(f"{PARTS_DIR}/{path.name}", e)
+                return
+            self._part += 1
+            self.last_t = float(rows[-1, _T])
+            buf.flushed = n
+            buf.moved.set()
+            if self._part % PARTS_PER_SEGMENT == 0:
+                self._segment()
+        if self.progress is not None and not self.error:
+            try:
+                write_summary(self.run_dir, self.progress())
+            except Exception as e:  # noqa: BLE001
+                self._fail(SUMMARY_NAME, e)
+
+    def _segment(self) -> None:
+        parts = sorted(self.parts_dir.glob("part-*.parquet"))
+        seg = self.parts_dir / f"seg-{self._seg:05d}.parquet"
+        try:
+            _merge(parts, seg, self.schema)
+        except Exception as e:  # noqa: BLE001
+            self._fail(f"{PARTS_DIR}/{seg.name}", e)
+            return
+        self._seg += 1
+        for p in parts:
+            _remove_quietly(p)
+
+    # owner
+    def stop(self, timeout_s: float = 30.0) -> bool:
+        """Flush what is left and end the thread. False: it did not end in
+        time (a hung disk); the rows it had written stay."""
+        self._stopping = True
+        self.buf.kick.set()
+        self.join(timeout_s)
+        return not self.is_alive()
+
+    def finish(self) -> tuple[bool, str]:
+        """After stop(): merge everything into ticks.parquet. Returns (ok, where):
+        where = the path holding the rows."""
+        files = _parquet_files(self.parts_dir)
+        if self.error is None and self.buf.flushed == self.buf.n:
+            try:
+                if files:
+                    _merge(files, self.run_dir / TICKS_NAME, self.schema)
+                else:
+                    write_ticks(self.run_dir, np.zeros((0, len(COLUMNS))))
+            except Exception as e:  # noqa: BLE001
+                self._fail(TICKS_NAME, e)
+            else:
+                shutil.rmtree(self.parts_dir, ignore_errors=True)
+                return True, str(self.run_dir / TICKS_NAME)
+        return False, str(self.parts_dir)

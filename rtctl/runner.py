@@ -7,15 +7,23 @@ controller (`rtctl.controllers.registry`), actuator path
 
 Called programmatically (hundreds of lockstep runs for `rtctl compare`) it is
 side-effect free when asked: `record_dir=None, telemetry=None` touches no
-disk, no network, no signal handlers, no scheduler settings.  Lockstep runs
-are deterministic: nothing in the signal path depends on the host clock.
+disk, no network, no signal handlers, no scheduler settings, and keeps every
+row in memory (`RunResult.ticks`).  With a record directory the rows stream
+to disk while the loop runs (rtctl.recorder) and memory stays flat in the
+run length; `RunResult.ticks` then reads them back on first use.  Lockstep
+runs are deterministic: nothing in the signal path depends on the host clock.
+
+Order: the record directory is created and proven writable before the plant
+opens; then the plant, the telemetry, the writer thread, the loop; on every
+way out the plant is closed first, then the telemetry (bounded waits; a
+second signal cuts them short), then the record is finished.
 """
 
 from __future__ import annotations
 
 import random
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -26,8 +34,8 @@ from .estimator import Estimator
 from .loop import ControlLoop
 from .metrics import metrics_from_ticks
 from .pacing import LockstepPacer, make_pacer
-from .record import COLUMNS
-from .recorder import new_run_dir, versions, write_summary, write_ticks
+from .record import COLUMNS, N_COLUMNS
+from .recorder import RecordWriter, RowBuffer, prepare_run_dir, read_ticks, versions, write_summary
 from .rt import GcGuard, RealtimeSetup
 from .safety import SafetySupervisor, SignalStop
 from .telemetry import NullTelemetry, open_telemetry
@@ -40,12 +48,28 @@ PACE_TO_PLANT = {"realtime": "software", "paced": "lockstep", "lockstep": "locks
 TELEMETRY_PROFILE_HZ = 30.0
 
 
-@dataclass
 class RunResult:
-    ticks: np.ndarray                  # [n, len(COLUMNS)] float64
-    summary: dict
-    profiles: list = field(default_factory=list)   # [(t, y[ny], z[ny]), ...] if asked
-    run_dir: Path | None = None
+    """One run: the summary, the tick record (in memory, or read back from
+    `run_dir` on first use of `ticks`), the recorded beam profiles."""
+
+    def __init__(self, ticks: np.ndarray | None, summary: dict, profiles: list | None = None,
+                 run_dir: Path | None = None):
+        self._ticks = ticks
+        self.summary = summary
+        self.profiles = profiles or []       # [(t, y[ny], z[ny]), ...] if asked
+        self.run_dir = run_dir
+
+    @property
+    def ticks(self) -> np.ndarray:
+        """[n, len(COLUMNS)] float64."""
+        if self._ticks is None:
+            if self.run_dir is None:
+                self._ticks = np.empty((0, len(COLUMNS)))
+            else:
+                cols = read_ticks(self.run_dir)
+                self._ticks = np.column_stack([cols[c] for c in COLUMNS]) if len(cols["t"]) else \
+                    np.empty((0, len(COLUMNS)))
+        return self._ticks
 
     @property
     def columns(self) -> dict:
@@ -218,7 +242,7 @@ def run(cfg: RunConfig, *, record_dir=_DEFAULT, telemetry=_DEFAULT, status=None,
     ctrl = controller if controller is not None else build_controller(cfg)
     path = build_actuator(cfg)
     est = Estimator(cfg.estimator, info, rc.theta_d)
-    safety = SafetySupervisor(cfg.safety, info.torque_limit_nm)
+    safety = SafetySupervisor(cfg.safety, info.torque_limit_nm, info.hub_inertia)
     wall_clock = pace != "lockstep"                # host deadlines: tune the host for them
     pacer = make_pacer(pace, rc.rate_hz, rc.spin_us)
     if stalls is not None:
@@ -236,19 +260,30 @@ def run(cfg: RunConfig, *, record_dir=_DEFAULT, telemetry=_DEFAULT, status=None,
     if record_dir is _DEFAULT:
         record_dir = rc.record_dir
     tel = None
-    rows = np.empty((0, len(COLUMNS)))
     out = None
     notes: list[str] = []
     tuning = wall_clock if realtime_tuning is None else realtime_tuning
     gc_guard = GcGuard(collect=wall_clock)
     started = time.time()
+    writer = None
     # Signals are routed to a safe stop from before the plant opens until the
     # record is written: a stop during set-up trips on the first tick.
-    with SignalStop(safety, enabled=install_signals):
+    with SignalStop(safety, enabled=install_signals) as signals:
+        if record_dir is not None:     # before the plant opens: a bad directory costs nothing
+            wants_tel = telemetry is not None and telemetry is not False and (
+                telemetry is not _DEFAULT or cfg.telemetry.enabled)
+            run_dir, disk_note = prepare_run_dir(record_dir, n_ticks=n_ticks, rate_hz=rc.rate_hz,
+                                                 telemetry=wants_tel)
+            if disk_note:
+                notes.append(disk_note)
+        buf = RowBuffer.for_run(N_COLUMNS, n_ticks, rc.rate_hz, streamed=run_dir is not None)
+        if run_dir is not None:
+            base = _progress_base(cfg, info, mode, pace, ctrl, started, run_dir)
+            writer = RecordWriter(run_dir, buf, progress=lambda: _progress(base, writer),
+                                  on_failure=lambda msg: safety.request_stop("record_failed", msg))
+            write_summary(run_dir, _progress(base, writer))
         plant.open(rc.rate_hz, mode)
         try:
-            if record_dir is not None:
-                run_dir = new_run_dir(record_dir)
             if telemetry is _DEFAULT:
                 tel = open_telemetry_for(cfg, run_dir, rc.rate_hz, mode)
             elif not telemetry:
@@ -260,26 +295,29 @@ def run(cfg: RunConfig, *, record_dir=_DEFAULT, telemetry=_DEFAULT, status=None,
                                pacer=pacer, telemetry=tel, n_ticks=n_ticks, rate_hz=rc.rate_hz,
                                status=status, status_hz=rc.status_hz,
                                profile_hz=TELEMETRY_PROFILE_HZ if live_tel else 0.0,
-                               record_profile_hz=record_profile_hz)
+                               record_profile_hz=record_profile_hz, buffer=buf)
+            if writer is not None:
+                writer.start()
             with RealtimeSetup(rc.rt_priority, rc.cpu, rc.lock_memory, enabled=tuning) as rt:
-                notes = list(rt.notes)
+                notes += list(rt.notes)
                 if on_start is not None:
                     on_start(run_dir, notes, "realtime" if pace == "software" else pace)
                 tel.event(0, 0.0, "info", f"run started: {cfg.controller.name} on {info.name}, "
                                           f"{rc.rate_hz:g} Hz {pace}")
-                with gc_guard:
+                with gc_guard, _short_switch_interval(writer is not None):
                     out = loop.run()
-            rows = loop.rows[:out.n]
             if out.stop_reason != "completed":
-                t_stop = float(rows[-1, COLUMNS.index("t")]) if out.n else 0.0
+                last = buf.last()
+                t_stop = float(last[COLUMNS.index("t")]) if last is not None else 0.0
                 tel.event(max(out.stop_tick, 0), t_stop, "error",
                           f"stopped: {out.stop_reason} {out.stop_detail}".strip())
         finally:
+            signals.shutting_down()
             plant.close()        # safe_stop + release, on every path
             tel_stats = {}
             if tel is not None:
                 try:
-                    tel_stats = tel.close()
+                    tel_stats = tel.close(give_up=signals.hurry)
                 except Exception as e:  # telemetry must never cost the record
                     tel_stats = {"error": f"{type(e).__name__}: {e}"}
             if pace in ("software", "paced"):
@@ -287,15 +325,118 @@ def run(cfg: RunConfig, *, record_dir=_DEFAULT, telemetry=_DEFAULT, status=None,
                              f"{pacer.oversleep_ns / 1000:.0f} us")
             if pace == "paced":
                 notes.append(pacer.describe())
-            summary = _summary(cfg, info, mode, pace, path, est, safety, out, rows, notes, gc_guard.runs,
-                               tel_stats, started, run_dir, ctrl, _plant_stats(plant))
+            record = {"streamed": writer is not None}
+            n_run = out.n if out is not None else 0
+            if writer is None:
+                cols = {name: buf.rows[:n_run, j] for j, name in enumerate(COLUMNS)}
+            else:
+                record.update(_finish_record(writer, n_run))
+                cols = _record_columns(run_dir, record)
+            summary = _summary(cfg, info, mode, pace, path, est, safety, out, cols, notes, gc_guard.runs,
+                               tel_stats, started, run_dir, ctrl, _plant_stats(plant), record)
             if run_dir is not None:
-                write_ticks(run_dir, rows)
-                write_summary(run_dir, summary)
-    result = RunResult(ticks=rows, summary=summary, profiles=out.profiles if out else [], run_dir=run_dir)
+                try:
+                    write_summary(run_dir, summary)
+                    record["summary_written"] = True
+                except OSError as e:
+                    record["summary_written"] = False
+                    record["summary_error"] = f"writing summary.json: {e.strerror or e}"
+    result = RunResult(ticks=None if writer is not None else buf.rows[:n_run], summary=summary,
+                       profiles=out.profiles if out else [], run_dir=run_dir)
     if out is not None and out.exception is not None:
-        raise out.exception
+        e = out.exception
+        if run_dir is not None:
+            e.add_note(record_sentence(summary))
+        raise e
     return result
+
+
+# The summary's columns: what metrics and timing read (the rest stays on disk).
+_SUMMARY_COLUMNS = ["tick", "t", "theta", "theta_d", "true_theta", "z_tip", "true_z_tip", "tau_cmd",
+                    "missed", "wake_latency_us", "compute_us"]
+
+
+def _finish_record(writer: RecordWriter, n_run: int) -> dict:
+    stopped = writer.stop()
+    ok, where = writer.finish() if stopped else (False, str(writer.parts_dir))
+    d = {"complete": ok, "ticks_path": where, "ticks_on_disk": writer.buf.flushed, "ticks_run": n_run,
+         "error": writer.error if stopped else "the record writer did not finish within 30 s (disk stuck)"}
+    return d
+
+
+def _record_columns(run_dir: Path, record: dict) -> dict:
+    try:
+        return read_ticks(record["ticks_path"] if not record["complete"] else run_dir, columns=_SUMMARY_COLUMNS)
+    except Exception:   # noqa: BLE001 - nothing readable on disk: an empty summary, said so
+        return {c: np.empty(0) for c in _SUMMARY_COLUMNS}
+
+
+def record_sentence(summary: dict) -> str:
+    """One truthful sentence about what the record holds (for the console)."""
+    rec = summary.get("record") or {}
+    if not summary.get("run_dir"):
+        return "no record was asked for"
+    if not rec.get("streamed"):
+        return f"the record is in {summary['run_dir']}"
+    n = rec.get("ticks_on_disk", 0)
+    tail = "" if rec.get("summary_written", True) else \
+        f"; summary.json NOT updated ({rec.get('summary_error')}): it still says the run did not finish"
+    if rec.get("complete"):
+        return f"the record was written: {rec['ticks_path']} ({n} ticks){tail}"
+    why = rec.get("error") or "unknown"
+    return (f"the record is INCOMPLETE ({why}): {n} of {rec.get('ticks_run', n)} ticks are readable "
+            f"in {rec.get('ticks_path')}{tail}")
+
+
+class _short_switch_interval:
+    """While the record writer thread runs beside the loop, let the interpreter
+    hand the GIL back to the control thread within 0.2 ms (default 5 ms)."""
+
+    def __init__(self, enabled: bool):
+        self.enabled = enabled
+        self.old = None
+
+    def __enter__(self):
+        import sys
+        if self.enabled:
+            self.old = sys.getswitchinterval()
+            sys.setswitchinterval(0.0002)
+        return self
+
+    def __exit__(self, *exc):
+        import sys
+        if self.old is not None:
+            sys.setswitchinterval(self.old)
+
+
+def _progress_base(cfg, info, mode, pace, ctrl, started, run_dir) -> dict:
+    return {
+        "stop_reason": "unfinished",
+        "stop_detail": "the run has not finished: it is still running, or the process was killed "
+                       "or crashed before it could write its final summary; the ticks so far are in "
+                       "ticks.parts/",
+        "stop_tick": -1,
+        "finished": False,
+        "ticks": 0,
+        "duration_s": 0.0,
+        "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(started)),
+        "controller": getattr(ctrl, "name", cfg.controller.name),
+        "plant": {"name": info.name, "kind": info.kind, "pacing": mode},
+        "pace": pace,
+        "config": cfg.to_dict(),
+        "config_source": cfg.source,
+        "versions": versions(),
+        "run_dir": str(run_dir),
+    }
+
+
+def _progress(base: dict, writer: RecordWriter | None) -> dict:
+    d = dict(base)
+    if writer is not None:
+        d["ticks"] = writer.buf.flushed
+        d["duration_s"] = writer.last_t
+        d["updated_utc"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+    return d
 
 
 def _plant_stats(plant) -> dict:
@@ -306,10 +447,9 @@ def _plant_stats(plant) -> dict:
         return {"error": f"stats() failed: {e}"}
 
 
-def _summary(cfg, info, mode, pace, path, est, safety, out, rows, notes, gc_runs, tel_stats, started,
-             run_dir, ctrl, plant_stats=None) -> dict:
-    cols = {name: rows[:, j] for j, name in enumerate(COLUMNS)}
-    n = rows.shape[0]
+def _summary(cfg, info, mode, pace, path, est, safety, out, cols, notes, gc_runs, tel_stats, started,
+             run_dir, ctrl, plant_stats=None, record=None) -> dict:
+    n = len(cols["t"])
     timing = timing_stats(rate_hz=cfg.run.rate_hz, pace=pace, grid_index=cols["tick"],
                           missed=cols["missed"], wake_latency_us=cols["wake_latency_us"],
                           compute_us=cols["compute_us"], gc_runs=gc_runs, notes=notes)
@@ -320,7 +460,9 @@ def _summary(cfg, info, mode, pace, path, est, safety, out, rows, notes, gc_runs
         stop = {"stop_reason": out.stop_reason, "stop_detail": out.stop_detail, "stop_tick": out.stop_tick}
     return {
         **stop,
+        "finished": True,
         "ticks": int(n),
+        # what the device was left at: NaN (null) when neither the last write nor the driver can say
         "final_command_nm": 0.0 if out is None else float(out.final_command_nm),
         "duration_s": float(cols["t"][-1]) if n else 0.0,
         "wall_s": 0.0 if out is None else out.wall_s,
@@ -339,4 +481,5 @@ def _summary(cfg, info, mode, pace, path, est, safety, out, rows, notes, gc_runs
         "config_source": cfg.source,
         "versions": versions(),
         "run_dir": str(run_dir) if run_dir else None,
+        "record": record or {},
     }

@@ -12,24 +12,42 @@ Trip reasons (summary.json `stop_reason`; see docs/loop.md for what to do):
     theta_limit      hub angle outside [theta_min, theta_max]
     tip_limit        |z(L)| above tip_limit_m
     stale_sensor     sample sequence / time not advancing for stale_ticks reads
-    plant_fault      the plant reported a stop reason (device error, lost data)
+    time_backwards   a sample's time earlier than the previous sample's
+    seq_backwards    a sample's sequence number below the previous one's
+    theta_jump       the hub angle moved further in one step than the actuator can
+                     move it (torque limit / hub inertia, with margin: a sensor spike,
+                     a glitch, an encoder offset)
+    plant_fault      the plant reported a stop reason (device error, lost data) or
+                     refused a write
     overrun          max_consecutive_missed deadlines missed in a row
-    signal SIGINT    operator e-stop (Ctrl-C), likewise SIGTERM / SIGBREAK
+    record_failed    the record could not be written (disk full, I/O error, writer stuck)
+    signal SIGINT    operator e-stop (Ctrl-C), likewise SIGTERM / SIGHUP (terminal
+                     closed, SSH dropped) / SIGBREAK and the console-close event on Windows
 """
 
 from __future__ import annotations
 
 import math
 import signal
+import sys
+import threading
 
 _isfinite = math.isfinite
+
+# theta_jump: the measured second difference of θ may exceed the actuator's own
+# (torque_limit / hub_inertia) dt² by this factor (the beam's root moment, sensor
+# noise and estimator-free raw samples), plus an absolute floor for encoder
+# quantisation (a few counts of even a coarse 1024-count encoder).
+JUMP_MARGIN = 20.0
+JUMP_FLOOR_RAD = 0.02
 
 
 class SafetySupervisor:
     """Saturation + slew shaping and latched trips."""
 
-    def __init__(self, cfg, plant_torque_limit_nm: float = math.inf):
-        """`cfg` is an `rtctl.config.SafetySection`."""
+    def __init__(self, cfg, plant_torque_limit_nm: float = math.inf, hub_inertia: float = math.nan):
+        """`cfg` is an `rtctl.config.SafetySection`; `hub_inertia` [kg m²] from the
+        plant (PlantInfo.hub_inertia; NaN: no theta_jump check)."""
         lim = float(cfg.torque_limit_nm)
         if _isfinite(plant_torque_limit_nm) and plant_torque_limit_nm > 0.0:
             lim = min(lim, float(plant_torque_limit_nm))
@@ -40,6 +58,9 @@ class SafetySupervisor:
         self.slew = float(cfg.slew_limit_nm_per_s)
         self.stale_ticks = int(cfg.stale_ticks)
         self.max_missed = int(cfg.max_consecutive_missed)
+        # largest hub acceleration the actuator can produce [rad/s²] (inf: unknown → no check)
+        self.accel_max = (lim / hub_inertia if _isfinite(hub_inertia) and hub_inertia > 0.0 and _isfinite(lim)
+                          else math.inf)
         self.reset()
 
     def reset(self) -> None:
@@ -52,9 +73,12 @@ class SafetySupervisor:
         self.slew_limited_ticks = 0
         self._seq = None
         self._t = None
+        self._th1 = self._th2 = math.nan   # the two previous raw hub angles
+        self._dt1 = 0.0                     # the step between them [s]
         self._stale = 0
         self._missed_run = 0
-        self.estop: str | None = None   # set asynchronously (signal handler)
+        self.estop: str | None = None   # set asynchronously (signal handler, record writer)
+        self.estop_detail = "operator stop"
 
     def trip(self, reason: str, tick: int, detail: str = "") -> float:
         if not self.tripped:
@@ -65,9 +89,10 @@ class SafetySupervisor:
         self.last = 0.0
         return 0.0
 
-    def request_stop(self, reason: str) -> None:
+    def request_stop(self, reason: str, detail: str = "operator stop") -> None:
         """Async-safe e-stop (only sets a flag; the loop acts on it next tick)."""
         if self.estop is None:
+            self.estop_detail = detail
             self.estop = reason
 
     def check_sample(self, m, tick: int, missed: int, plant_stop: str | None) -> bool:
@@ -75,7 +100,7 @@ class SafetySupervisor:
         if self.tripped:
             return False
         if self.estop is not None:
-            self.trip(self.estop, tick, "operator stop")
+            self.trip(self.estop, tick, self.estop_detail)
             return False
         if plant_stop is not None:
             self.trip("plant_fault", tick, str(plant_stop))
@@ -88,17 +113,42 @@ class SafetySupervisor:
         else:
             self._missed_run = 0
         seq, t = m.seq, m.t
-        if seq == self._seq or (self._t is not None and not t > self._t):
+        seq0, t0 = self._seq, self._t
+        if t0 is not None and t < t0:
+            self.trip("time_backwards", tick, f"sample time {t!r} s after {t0!r} s")
+            return False
+        if seq0 is not None and seq < seq0 and seq0 - seq < 1 << 31:   # (a 32-bit counter may wrap)
+            self.trip("seq_backwards", tick, f"sample sequence {seq} after {seq0}")
+            return False
+        if seq == seq0 or (t0 is not None and not t > t0):
             self._stale += 1
             if self._stale >= self.stale_ticks:
                 self.trip("stale_sensor", tick, f"sample seq {seq} / t {t!r} not advancing for "
                                                 f"{self._stale} reads")
                 return False
-        else:
-            self._stale = 0
+            self._seq = seq
+            return True
+        self._stale = 0
         self._seq = seq
+        th = m.theta
         if _isfinite(t):
+            dt = t - t0 if t0 is not None else 0.0
             self._t = t
+            if _isfinite(th):
+                th1 = self._th1
+                if th1 == th1 and dt > 0.0:
+                    # predicted from the last step's rate; what is left must be the
+                    # actuator's doing: |Δ²θ| <= margin · a_max · dt · max(dt, dt_prev) + floor
+                    dt1 = self._dt1
+                    th2 = self._th2
+                    pred = th1 + ((th1 - th2) * dt / dt1 if th2 == th2 and dt1 > 0.0 else 0.0)
+                    bound = JUMP_MARGIN * self.accel_max * dt * max(dt, dt1) + JUMP_FLOOR_RAD
+                    if abs(th - pred) > bound:
+                        self.trip("theta_jump", tick, f"hub angle {th:.4f} rad, {th - pred:+.4f} rad from "
+                                                      f"where the last step led ({th1:.4f} rad); the actuator "
+                                                      f"can move it {bound:.4f} rad at most")
+                        return False
+                self._th2, self._th1, self._dt1 = th1, th, dt
         return True
 
     def limit(self, u: float, x, tick: int, dt: float) -> float:
@@ -144,21 +194,42 @@ class SafetySupervisor:
                 "saturated_ticks": self.saturated_ticks, "slew_limited_ticks": self.slew_limited_ticks}
 
 
-STOP_SIGNALS = tuple(s for s in (getattr(signal, n, None) for n in ("SIGINT", "SIGTERM", "SIGBREAK"))
+STOP_SIGNALS = tuple(s for s in (getattr(signal, n, None) for n in ("SIGINT", "SIGTERM", "SIGHUP", "SIGBREAK"))
                      if s is not None)
+CONSOLE_CLOSE_GRACE_S = 4.5   # Windows ends the process ~5 s after a console-close event
 
 
 class SignalStop:
-    """Route SIGINT/SIGTERM (and SIGBREAK on Windows) to `supervisor.request_stop`
-    for the duration of a `with` block (main thread only), then restore."""
+    """Route SIGINT/SIGTERM/SIGHUP (and SIGBREAK + the console-close event on
+    Windows) to `supervisor.request_stop` for the duration of a `with` block
+    (main thread only), then restore.
+
+    The first signal stops the loop safely (the next tick trips). `hurry()`
+    becomes true on a second signal, or on any signal once `shutting_down()`
+    was called: the runner then stops waiting for helpers (the telemetry
+    process) and only finishes the record."""
 
     def __init__(self, supervisor: SafetySupervisor, enabled: bool = True):
         self.sup = supervisor
         self.enabled = enabled
+        self.count = 0
+        self._late = False
+        self._down = False
         self._old: dict = {}
+        self._console = None
+        self.done = threading.Event()      # set on exit: the console-close handler may return
 
     def _handler(self, signum, frame) -> None:
+        self.count += 1
+        if self._down:
+            self._late = True
         self.sup.request_stop(f"signal {signal.Signals(signum).name}")
+
+    def shutting_down(self) -> None:
+        self._down = True
+
+    def hurry(self) -> bool:
+        return self.count >= 2 or self._late
 
     def __enter__(self) -> "SignalStop":
         if self.enabled:
@@ -167,13 +238,55 @@ class SignalStop:
                     self._old[s] = signal.signal(s, self._handler)
                 except (ValueError, OSError):   # not the main thread / not supported
                     pass
+            if sys.platform == "win32":
+                self._console = _install_console_close(self)
         return self
 
     def __exit__(self, *exc) -> None:
+        self.done.set()
         for s, old in self._old.items():
             try:
                 signal.signal(s, old)
             except (ValueError, OSError):
                 pass
         self._old.clear()
+        if self._console is not None:
+            _remove_console_close(self._console)
+            self._console = None
 
+
+def _install_console_close(stop: SignalStop):
+    """Windows: closing the console window (CTRL_CLOSE_EVENT), logoff and
+    shutdown end the process ~5 s after the event, whatever Python does. The
+    handler runs on its own thread: request the safe stop, then hold the
+    process until the record is finished (`stop.done`) or the grace is over."""
+    try:
+        import ctypes
+        from ctypes import wintypes
+
+        kernel32 = ctypes.windll.kernel32
+        HANDLER = ctypes.WINFUNCTYPE(wintypes.BOOL, wintypes.DWORD)
+        CLOSE_EVENTS = {2: "console closed", 5: "logoff", 6: "shutdown"}
+
+        def on_event(kind):
+            if kind not in CLOSE_EVENTS:
+                return False            # Ctrl-C / Ctrl-Break: Python's own SIGINT/SIGBREAK
+            stop.count += 1
+            stop.sup.request_stop("signal SIGHUP", f"Windows {CLOSE_EVENTS[kind]}")
+            stop.done.wait(CONSOLE_CLOSE_GRACE_S)
+            return True
+
+        fn = HANDLER(on_event)
+        if not kernel32.SetConsoleCtrlHandler(fn, True):
+            return None
+        return fn                       # keep a reference: the callback must stay alive
+    except Exception:   # noqa: BLE001 - no console / no ctypes: signals still work
+        return None
+
+
+def _remove_console_close(fn) -> None:
+    try:
+        import ctypes
+        ctypes.windll.kernel32.SetConsoleCtrlHandler(fn, False)
+    except Exception:   # noqa: BLE001
+        pass

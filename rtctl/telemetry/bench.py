@@ -170,7 +170,7 @@ def bench_loop(seconds: float, rate_hz: float, keep: Path | None) -> dict:
                 v = table.column(ser.column).to_numpy()
                 if np.isnan(v).all():
                     continue
-                got = rec.scalars.get(ser.path)
+                got = rec.scalars.get(ser.column)
                 if got is None:
                     bad.append(ser.path)
                     continue

@@ -35,13 +35,14 @@ import numpy as np
 from . import layout
 from .events import EventDeriver
 from .ring import (H_BATCHES, H_DROPPED, H_EV_DROPPED, H_EV_RSEQ, H_EV_WSEQ, H_LIVE, H_LIVE_DROPPED,
-                   H_PR_DROPPED, H_PR_RSEQ, H_PR_WSEQ, H_RRD_BYTES, H_RSEQ, H_STATE, H_STOP, H_WSEQ,
+                   H_BEAT, H_PR_DROPPED, H_PR_RSEQ, H_PR_WSEQ, H_RRD_BYTES, H_RSEQ, H_STATE, H_STOP, H_WSEQ,
                    LEVELS, LIVE_CONNECTING, LIVE_FAILED, LIVE_OK, LIVE_STALLED, LIVE_UNDELIVERED, STATE_FAILED,
                    STATE_FINISHED, STATE_RUNNING, RingSpec, SharedBlock, read_ring)
 
 APPLICATION_ID = "rtctl"
 LIVE_QUEUE_BATCHES = 50      # ~2 s of batches held for a slow viewer, then dropped
 STALL_S = 1.0                # a live send taking longer than this = viewer stalled
+FILE_CHUNK_S = 1.0           # rows reach telemetry.rrd in ~1 s chunks (size: timelines once per chunk)
 
 
 @dataclass
@@ -62,24 +63,27 @@ class Batch:
 
 class Sender:
     """Turns a batch into Rerun chunks once (`Chunk.from_columns`, the same
-    model as `send_columns`), so the file and the live stream share them."""
+    model as `send_columns`), so the file and the live stream share them.
+    One chunk per entity: a Scalars column of k components per row (the
+    entity's series, layout.series_for) on both timelines."""
 
     def __init__(self, columns: tuple[str, ...]):
         import rerun as rr
 
-        self.series = layout.series_for(columns)
+        self.groups = [(path, np.array([j for j, _s in members], dtype=np.intp), [s for _j, s in members])
+                       for path, members in layout.series_for(columns)]
         self.jt = columns.index(layout.TIME_COLUMN)
         self.jk = columns.index(layout.TICK_COLUMN) if layout.TICK_COLUMN in columns else None
-        # Scalars columns built directly (descriptor + one-per-row offsets): the
-        # archetype helper costs twice as much and this runs ~600 times a second.
+        # Scalars columns built directly (descriptor + offsets): the archetype
+        # helper costs twice as much.
         self.scalar_desc = list(rr.Scalars.columns(scalars=[0.0]))[0].component_descriptor()
-        self.offsets = np.arange(1, dtype=np.int32)
 
     def send_static(self, rec, bp) -> None:
         import rerun as rr
 
-        for _j, s in self.series:
-            rec.log(s.path, rr.SeriesLines(names=s.name, colors=[s.color], widths=1.5), static=True)
+        for path, _cols, series in self.groups:
+            rec.log(path, rr.SeriesLines(names=[s.name for s in series], colors=[s.color for s in series],
+                                         widths=[1.5] * len(series)), static=True)
         rec.log(layout.PROFILE_PATH, rr.LineStrips2D.from_fields(colors=[layout.GREEN], radii=0.002),
                 static=True)
         rec.send_blueprint(bp, make_active=True, make_default=True)
@@ -96,24 +100,21 @@ class Sender:
 
     def chunks(self, b: Batch) -> list:
         import rerun as rr
-        from rerun.chunk import Chunk
-
         from rerun._baseclasses import ComponentColumn
+        from rerun.chunk import Chunk
 
         out = []
         n = len(b.rows)
         if n:
-            if len(self.offsets) <= n:
-                self.offsets = np.arange(2 * n + 1, dtype=np.int32)
-            offsets = self.offsets[:n + 1]
             idx = self._indexes(b.rows[:, self.jt], None if self.jk is None else b.rows[:, self.jk])
-            for j, s in self.series:
-                v = b.rows[:, j]
-                if np.isnan(v).all():      # signal absent in this batch (documented)
+            for path, cols, _series in self.groups:
+                v = b.rows[:, cols]                 # (n, k) copy, row-major: row i = tick i's k scalars
+                if np.isnan(v).all():               # an entity absent in this batch (documented)
                     continue
-                col = ComponentColumn(self.scalar_desc, rr.components.ScalarBatch(np.ascontiguousarray(v)),
-                                      offsets=offsets)
-                out.append(Chunk.from_columns(s.path, idx, [col]))
+                k = len(cols)
+                col = ComponentColumn(self.scalar_desc, rr.components.ScalarBatch(v.reshape(-1)),
+                                      offsets=np.arange(0, (n + 1) * k, k, dtype=np.int32))
+                out.append(Chunk.from_columns(path, idx, [col]))
         if len(b.ev_t):
             out.append(Chunk.from_columns(layout.EVENTS_PATH, self._indexes(b.ev_t, b.ev_tick),
                                           rr.TextLog.columns(text=b.ev_text, level=b.ev_level)))
@@ -121,6 +122,19 @@ class Sender:
             out.append(Chunk.from_columns(layout.PROFILE_PATH, self._indexes(b.pr_t, b.pr_tick),
                                           rr.LineStrips2D.columns(strips=b.strips)))
         return out
+
+
+def merge_batches(batches: list[Batch]) -> Batch:
+    """One batch holding several drains in order (the file gets ~1 s chunks:
+    fewer, larger chunks store each timeline once per second, not 20 times)."""
+    if len(batches) == 1:
+        return batches[0]
+    rows = np.concatenate([b.rows for b in batches])
+    cat = lambda name: np.concatenate([getattr(b, name) for b in batches])   # noqa: E731
+    pr_tick = None if batches[0].pr_tick is None else cat("pr_tick")
+    return Batch(rows, cat("ev_tick"), cat("ev_t"), [x for b in batches for x in b.ev_level],
+                 [x for b in batches for x in b.ev_text], cat("pr_t"), pr_tick,
+                 [x for b in batches for x in b.strips])
 
 
 class LiveSink(threading.Thread):
@@ -160,6 +174,12 @@ class LiveSink(threading.Thread):
         if busy is not None and time.monotonic() - busy > STALL_S:
             return LIVE_STALLED
         return LIVE_OK if self.started_ok else LIVE_CONNECTING
+
+    def final_state(self) -> int:
+        """The state at the end: a viewer that missed rows did not keep up,
+        whatever the last send did."""
+        st = self.state()
+        return LIVE_STALLED if st in (LIVE_OK, LIVE_CONNECTING) and self.unsent_rows() else st
 
     def _open(self):
         import rerun as rr
@@ -306,6 +326,22 @@ def _lower_priority() -> None:
         pass
 
 
+def _ignore_stop_signals() -> None:
+    """Ctrl-C, a closed terminal or a service stop reach the whole process
+    group; the owner decides when this process stops (H_STOP, or its death
+    seen on the lifeline) so the .rrd gets the rows up to the safe stop.
+    The owner kills it (SIGKILL) if it hangs."""
+    import signal
+
+    for name in ("SIGINT", "SIGTERM", "SIGHUP", "SIGBREAK"):
+        s = getattr(signal, name, None)
+        if s is not None:
+            try:
+                signal.signal(s, signal.SIG_IGN)
+            except (OSError, ValueError):
+                pass
+
+
 def _watch_lifeline() -> threading.Event:
     """Set when stdin reaches EOF: the owning process has exited (or crashed)."""
     gone = threading.Event()
@@ -330,6 +366,7 @@ def main(cfg: dict) -> None:
     else:  # rerun's own warnings (viewer unreachable...) are reported via status instead
         os.environ["RUST_LOG"] = "off"
     _lower_priority()
+    _ignore_stop_signals()
     block = SharedBlock(RingSpec(**cfg["spec"]), name=cfg["block"])
     h = block.header
     code = 0
@@ -355,7 +392,10 @@ def main(cfg: dict) -> None:
         lossless = bool(cfg.get("lossless"))
         h[H_STATE] = STATE_RUNNING
         batches = 0
+        pending: list[Batch] = []          # drained, not yet in the file
         next_drain = time.monotonic() + period
+        next_file = time.monotonic() + FILE_CHUNK_S
+        beat = 0
         while True:
             # Wait one period (or until told to stop), then drain. H_STOP is
             # set only after the owner's last push, and read before draining,
@@ -363,16 +403,21 @@ def main(cfg: dict) -> None:
             while not (h[H_STOP] or parent_gone.is_set()) and time.monotonic() < next_drain:
                 time.sleep(min(0.01, period))
             next_drain = max(next_drain + period, time.monotonic())
+            beat += 1
+            h[H_BEAT] = beat                 # the owner's proof that this process is not stuck
             stop = bool(h[H_STOP])
             b = drainer.drain(no_tearing=stop or lossless)
             stop = stop or parent_gone.is_set()
             if not b.empty:
-                chunks = sender.chunks(b)
-                rec.send_chunks(chunks)
+                pending.append(b)
+                if live is not None:         # the viewer gets every drain (50 ms), the file ~1 s
+                    live.submit(len(b.rows), sender.chunks(b))
+            if pending and (stop or time.monotonic() >= next_file):
+                rec.send_chunks(sender.chunks(merge_batches(pending)))
+                pending = []
+                next_file = time.monotonic() + FILE_CHUNK_S
                 batches += 1
                 h[H_BATCHES] = batches
-                if live is not None:
-                    live.submit(len(b.rows), chunks)
             if live is not None:
                 h[H_LIVE], h[H_LIVE_DROPPED] = live.state(), live.dropped_rows
             if stop:
@@ -383,7 +428,7 @@ def main(cfg: dict) -> None:
         h[H_RRD_BYTES] = os.path.getsize(cfg["rrd"])
         if live is not None:
             live.finish(timeout_s=float(cfg.get("live_close_s", 3.0)))
-            h[H_LIVE], h[H_LIVE_DROPPED] = live.state(), live.unsent_rows()
+            h[H_LIVE], h[H_LIVE_DROPPED] = live.final_state(), live.unsent_rows()
         h[H_STATE] = STATE_FINISHED
     except BaseException as e:  # report, keep what the file has, exit
         block.set_message(f"telemetry consumer failed: {type(e).__name__}: {e}".splitlines()[0])

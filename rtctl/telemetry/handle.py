@@ -23,7 +23,8 @@ from ..errors import ConfigError, RtctlError
 from . import layout
 from .viewer import has_display
 from .ring import (H_BATCHES, H_DROPPED, H_EV_DROPPED, H_EV_RSEQ, H_EV_WSEQ, H_LIVE, H_LIVE_DROPPED,
-                   H_PR_DROPPED, H_PR_RSEQ, H_PR_WSEQ, H_RRD_BYTES, H_RSEQ, H_STATE, H_STOP, LEVEL_CODE, LIVE_CONNECTING,
+                   H_BEAT, H_PR_DROPPED, H_PR_RSEQ, H_PR_WSEQ, H_RRD_BYTES, H_RSEQ, H_STATE, H_STOP, LEVEL_CODE,
+                   LIVE_CONNECTING,
                    LIVE_NAMES, STATE_FAILED, STATE_FINISHED, STATE_RUNNING, STATE_STARTING,
                    TEXT_MAX, SharedBlock, ring_spec)
 
@@ -31,7 +32,9 @@ RRD_NAME = "telemetry.rrd"
 DEFAULT_PORT = 9876
 DRAIN_PERIOD_S = 0.05          # consumer drains every 50 ms (brief: 20–50 ms)
 START_TIMEOUT_S = 60.0         # spawn + `import rerun` on a loaded 2-core VM
-CLOSE_TIMEOUT_S = 60.0
+CLOSE_TIMEOUT_S = 60.0         # finishing the .rrd, at most, while the consumer shows progress
+STUCK_S = 5.0                  # no heartbeat for this long: the consumer is stuck (SIGSTOP, hung I/O)
+LOSSLESS_WAIT_S = 1.0          # lockstep/paced: wait this long for ring room, then go lossy
 DEFAULT_PROFILE_POINTS = 128   # profile_points=0: room for this many; longer profiles are thinned
 URL_SCHEMES = ("rerun+http://", "rerun+https://", "rerun://")
 
@@ -98,7 +101,7 @@ class NullTelemetry:
     def status(self) -> str:
         return "tel off"
 
-    def close(self) -> dict:
+    def close(self, give_up=None) -> dict:
         return {"enabled": False}
 
 
@@ -160,6 +163,7 @@ class TelemetryHandle:
         self._ev_text_off = b.offsets["ev_text"]
         self._buf = b.shm.buf
         self.lossless = bool(lossless)
+        self.went_lossy_at = -1          # row at which a stalled consumer ended the lossless mode
         if self.lossless:   # lockstep: simulated time, so waiting for the consumer costs nothing real
             self.push = self._push_lossless
         cfg = {"block": b.name, "spec": spec.to_dict(), "columns": list(columns),
@@ -254,17 +258,34 @@ class TelemetryHandle:
         """push() for lockstep runs: wait while the ring is full instead of
         overwriting (the consumer is dead → stop waiting, rows count as dropped)."""
         s = self._wseq
-        if s - int(self._hdr[H_RSEQ]) >= self._spec.capacity:
+        if self.lossless and s - int(self._hdr[H_RSEQ]) >= self._spec.capacity:
             self._wait_room(H_RSEQ, s, self._spec.capacity)
         TelemetryHandle.push(self, row)
 
     def _wait_room(self, rslot: int, s: int, capacity: int) -> None:
+        """Lossless mode, ring full: wait for the consumer at most
+        LOSSLESS_WAIT_S, then give the lossless mode up for the rest of the run
+        (a stopped, hung or dead consumer must never hold the loop: rows are
+        overwritten from then on, counted as dropped and reported)."""
         n = 0
+        deadline = time.monotonic() + LOSSLESS_WAIT_S
         while s - int(self._hdr[rslot]) >= capacity:
             if self._hdr[H_STATE] != STATE_RUNNING or (n % 200 == 0 and not self._alive()):
                 return          # consumer gone: overwrite; close() counts the loss
+            if time.monotonic() > deadline:
+                self._go_lossy()
+                return
             time.sleep(0.0005)
             n += 1
+
+    def _go_lossy(self) -> None:
+        if not self.lossless:
+            return
+        self.lossless = False
+        self.went_lossy_at = self._wseq
+        print(f"rtctl: warning: the telemetry process did not drain for {LOSSLESS_WAIT_S:g} s (stopped or "
+              f"stuck); the run goes on and telemetry.rrd may miss rows from row {self._wseq} "
+              "(ticks.parquet has them all)", file=sys.stderr, flush=True)
 
     def event(self, tick: int, t: float, level: str, text: str) -> None:
         """A rare, human-readable event (trip, fault window, overrun...)."""
@@ -337,9 +358,13 @@ class TelemetryHandle:
                 out += f" live_drops={int(h[H_LIVE_DROPPED])}"
         return out
 
-    def close(self) -> dict:
+    def close(self, give_up=None) -> dict:
         """Drain everything, finish the .rrd, stop the consumer. Idempotent.
-        Returns the statistics for summary.json."""
+        Returns the statistics for summary.json. Bounded: a consumer that
+        shows no progress (heartbeat) for STUCK_S, or that takes longer than
+        CLOSE_TIMEOUT_S, or `give_up()` turning true (a second signal), is
+        killed — SIGKILL, which also ends a SIGSTOPped process — and reaped;
+        the .rrd then keeps what it had (readable, without its footer)."""
         if self._closed:
             return dict(self._stats or {})
         self._closed = True
@@ -349,15 +374,38 @@ class TelemetryHandle:
             pass
         h = self._hdr
         h[H_STOP] = 1
-        deadline = time.monotonic() + CLOSE_TIMEOUT_S
-        while h[H_STATE] == STATE_RUNNING and self._alive() and time.monotonic() < deadline:
+        t0 = time.monotonic()
+        deadline = t0 + CLOSE_TIMEOUT_S
+        beat, beat_at = int(h[H_BEAT]), t0
+        killed = ""
+        while h[H_STATE] == STATE_RUNNING and self._alive():
+            now = time.monotonic()
+            if int(h[H_BEAT]) != beat:
+                beat, beat_at = int(h[H_BEAT]), now
+            if give_up is not None and give_up():
+                killed = "interrupted by a second signal"
+                break
+            if now - beat_at > STUCK_S:
+                killed = f"no progress for {STUCK_S:g} s (stopped or hung)"
+                break
+            if now > deadline:
+                killed = f"not finished after {CLOSE_TIMEOUT_S:g} s"
+                break
             time.sleep(0.01)
-        self._join(max(0.5, deadline - time.monotonic()))
+        if not killed:   # finished (or failed/died): it exits by itself
+            end = time.monotonic() + 5.0
+            while self._alive() and time.monotonic() < end and not (give_up is not None and give_up()):
+                time.sleep(0.01)
         state = int(h[H_STATE])
         if self._alive():
-            self._proc.terminate()
+            self._proc.kill()
             self._join(5.0)
+            killed = killed or "did not exit"
+        else:
+            self._join(0.1)
         consumer = {STATE_FINISHED: "ok", STATE_FAILED: "failed"}.get(state, "died" if state else "never started")
+        if killed and state != STATE_FINISHED:
+            consumer = f"killed: {killed}"
         rows_sent = int(h[H_RSEQ]) - int(h[H_DROPPED])
         self._stats = {
             "enabled": True,
@@ -376,6 +424,7 @@ class TelemetryHandle:
             "viewer_state": self.live_state() if self.mode else ("off" if not self.note else "no display"),
             "live_dropped_rows": int(h[H_LIVE_DROPPED]),
             "message": self._block.message() or self.note,
+            "lossless_abandoned_at_row": self.went_lossy_at,
             "recording_id": self.recording_id,
         }
         self._release()
@@ -393,7 +442,7 @@ class TelemetryHandle:
     def _abort(self) -> None:
         self._closed = True
         if self._alive():
-            self._proc.terminate()
+            self._proc.kill()
             self._join(5.0)
         self._release()
 

@@ -2,8 +2,11 @@
 and the default blueprint for the rotary flexible link.
 
 Entity paths are organised by meaning (hub, beam, control, motor, adapt,
-hysteresis, fault, timing), one scalar series per entity so each series has
-its own name and colour (SeriesLines, logged once as static data).
+hysteresis, fault, timing). Series that share a plot share an entity: one
+`Scalars` row per tick carries all of them (component i = the entity's i-th
+series, named and coloured by one static `SeriesLines`), so the two
+timelines (`t`, `tick`) are stored once per entity instead of once per
+signal — 11 entities for 31 signals, about a third of the bytes.
 """
 
 from __future__ import annotations
@@ -23,7 +26,7 @@ WINDOW_S = 5.0             # sliding time window of every plot
 @dataclass(frozen=True)
 class Series:
     column: str            # record column (rtctl.record.COLUMNS)
-    path: str              # entity path
+    path: str              # entity path (series of one plot share it, in SERIES order)
     name: str              # legend name
     color: tuple[int, int, int]
 
@@ -33,50 +36,55 @@ PURPLE, BROWN, PINK, GREY = (148, 103, 189), (140, 86, 75), (227, 119, 194), (12
 OLIVE, CYAN = (188, 189, 34), (23, 190, 207)
 
 SERIES: tuple[Series, ...] = (
-    Series("theta", "/hub/theta", "θ (estimated)", BLUE),
-    Series("theta_d", "/hub/theta_d", "θ_d (reference)", GREY),
-    Series("true_theta", "/hub/true_theta", "θ (sim truth)", CYAN),
-    Series("theta_dot", "/hub/theta_dot", "θ̇", ORANGE),
+    Series("theta", "/hub/angle", "θ (estimated)", BLUE),
+    Series("theta_d", "/hub/angle", "θ_d (reference)", GREY),
+    Series("true_theta", "/hub/angle", "θ (sim truth)", CYAN),
+    Series("theta_dot", "/hub/rate", "θ̇", ORANGE),
     Series("z_tip", "/beam/tip", "z(L) (estimated)", GREEN),
-    Series("true_z_tip", "/beam/true_tip", "z(L) (sim truth)", OLIVE),
+    Series("true_z_tip", "/beam/tip", "z(L) (sim truth)", OLIVE),
     Series("zpp0", "/beam/zpp0", "z''(0)", PURPLE),
-    Series("strain_v", "/sensors/strain_v", "strain gauge [V]", BROWN),
-    Series("u_a", "/control/u_a", "u_a", PINK),
-    Series("u_fd", "/control/u_fd", "u_fd (desired)", BLUE),
-    Series("v_cmd", "/control/v_cmd", "v (controller output)", PURPLE),
-    Series("u_f", "/control/u_f", "u_f (after hysteresis)", ORANGE),
-    Series("tau_cmd", "/control/tau_cmd", "τ (after faults)", RED),
-    Series("tau", "/control/tau", "τ (after safety)", GREEN),
-    Series("tau_applied", "/control/tau_applied", "τ (applied)", GREY),
+    Series("strain_v", "/aux", "strain gauge [V]", BROWN),
+    Series("u_a", "/control", "u_a", PINK),
+    Series("u_fd", "/control", "u_fd (desired)", BLUE),
+    Series("v_cmd", "/control", "v (controller output)", PURPLE),
+    Series("u_f", "/control", "u_f (after hysteresis)", ORANGE),
+    Series("tau_cmd", "/control", "τ (after faults)", RED),
+    Series("tau", "/control", "τ (after safety)", GREEN),
+    Series("tau_applied", "/control", "τ (applied)", GREY),
     Series("volts", "/motor/volts", "motor volts", BROWN),
-    Series("saturated", "/motor/saturated", "saturated", RED),
-    Series("rho_hat", "/adapt/rho_hat", "ρ̂", BLUE),
-    Series("h_hat", "/adapt/h_hat", "ĥ", ORANGE),
-    Series("mu1_hat", "/adapt/mu1_hat", "μ̂1", GREEN),
-    Series("mu2_hat", "/adapt/mu2_hat", "μ̂2", RED),
-    Series("p_norm", "/adapt/p_norm", "‖p̂‖", PURPLE),
-    Series("zeta", "/hysteresis/zeta", "ζ (injected)", BLUE),
-    Series("zeta_d", "/hysteresis/zeta_d", "ζ_d (inverse model)", ORANGE),
-    Series("sigma", "/fault/sigma", "σ(t)", RED),
-    Series("bias", "/fault/bias", "bias", BROWN),
-    Series("fault_active", "/fault/active", "fault active", GREY),
-    Series("wake_latency_us", "/timing/wake_latency_us", "wake latency [µs]", BLUE),
-    Series("compute_us", "/timing/compute_us", "compute [µs]", ORANGE),
-    Series("missed", "/timing/missed", "missed periods", RED),
-    Series("wall_s", "/timing/wall_s", "wall time [s]", GREY),
+    Series("saturated", "/aux", "saturated", RED),
+    Series("rho_hat", "/adapt", "ρ̂", BLUE),
+    Series("h_hat", "/adapt", "ĥ", ORANGE),
+    Series("mu1_hat", "/adapt", "μ̂1", GREEN),
+    Series("mu2_hat", "/adapt", "μ̂2", RED),
+    Series("p_norm", "/adapt", "‖p̂‖", PURPLE),
+    Series("zeta", "/hysteresis", "ζ (injected)", BLUE),
+    Series("zeta_d", "/hysteresis", "ζ_d (inverse model)", ORANGE),
+    Series("sigma", "/fault", "σ(t)", RED),
+    Series("bias", "/fault", "bias", BROWN),
+    Series("fault_active", "/fault", "fault active", GREY),
+    Series("wake_latency_us", "/timing/us", "wake latency [µs]", BLUE),
+    Series("compute_us", "/timing/us", "compute [µs]", ORANGE),
+    Series("missed", "/aux", "missed periods", RED),
+    Series("wall_s", "/aux", "wall time [s]", GREY),
 )
 _BY_COLUMN = {s.column: s for s in SERIES}
 
 
-def series_for(columns: tuple[str, ...]) -> list[tuple[int, Series]]:
-    """(column index, Series) for every plotted column of a record layout.
-    A column this table does not know is still logged, under /other/<name>."""
-    out = []
+def series_for(columns: tuple[str, ...]) -> list[tuple[str, list[tuple[int, Series]]]]:
+    """[(entity path, [(column index, Series), ...]), ...] for every plotted
+    column of a record layout, grouped by entity in SERIES order (the
+    component order of the entity's Scalars). A column this table does not
+    know is still logged, as its own entity /other/<name>."""
+    known = {c: j for j, c in enumerate(columns)}
+    groups: dict[str, list[tuple[int, Series]]] = {}
+    for s in SERIES:
+        if s.column in known:
+            groups.setdefault(s.path, []).append((known[s.column], s))
     for j, c in enumerate(columns):
-        if c in (TIME_COLUMN, TICK_COLUMN):
-            continue
-        out.append((j, _BY_COLUMN.get(c) or Series(c, f"/other/{c}", c, GREY)))
-    return out
+        if c not in (TIME_COLUMN, TICK_COLUMN) and c not in _BY_COLUMN:
+            groups[f"/other/{c}"] = [(j, Series(c, f"/other/{c}", c, GREY))]
+    return list(groups.items())
 
 
 def blueprint():
@@ -95,23 +103,23 @@ def blueprint():
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(
-                plot("Hub angle θ vs θ_d [rad]", "/hub/theta", "/hub/theta_d", "/hub/true_theta"),
-                plot("Hub rate θ̇ [rad/s]", "/hub/theta_dot"),
-                plot("Tip deflection z(L) [m]", "/beam/tip", "/beam/true_tip"),
+                plot("Hub angle θ vs θ_d [rad]", "/hub/angle"),
+                plot("Hub rate θ̇ [rad/s]", "/hub/rate"),
+                plot("Tip deflection z(L) [m]", "/beam/tip"),
                 plot("Root curvature z''(0) [1/m]", "/beam/zpp0"),
             ),
             rrb.Vertical(
-                plot("Control chain u_fd → v → u_f → τ [N m]", "/control/**"),
+                plot("Control chain u_fd → v → u_f → τ [N m]", "/control"),
                 plot("Motor volts [V]", "/motor/volts"),
-                plot("Adaptive estimates", "/adapt/**"),
-                plot("Fault σ(t), bias, active", "/fault/**"),
+                plot("Adaptive estimates", "/adapt"),
+                plot("Fault σ(t), bias, active", "/fault"),
             ),
             rrb.Vertical(
                 rrb.Spatial2DView(name="Beam profile z(y) [m]", origin=PROFILE_PATH,
                                   visual_bounds=rrb.VisualBounds2D(x_range=[-0.01, 0.44],
                                                                    y_range=[-0.1, 0.1])),
-                plot("Hysteresis ζ, ζ_d", "/hysteresis/**"),
-                plot("Timing [µs]", "/timing/wake_latency_us", "/timing/compute_us"),
+                plot("Hysteresis ζ, ζ_d", "/hysteresis"),
+                plot("Timing [µs]", "/timing/us"),
                 rrb.TextLogView(name="Events", origin=EVENTS_PATH),
             ),
             column_shares=[1.0, 1.0, 1.0],

@@ -1,7 +1,9 @@
 """Read a telemetry `.rrd` back into numpy (tests, completeness checks).
 
 Uses `rerun.chunk.RrdReader` (rerun-sdk 0.41); every temporal chunk of a
-scalar entity becomes rows of (t [ns], tick, value), sorted by t.
+scalar entity becomes rows of (t [ns], tick, values), sorted by t, and each
+component of an entity is returned under its record column's name
+(layout.SERIES: the entity's i-th series is component i).
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from . import layout
 
 @dataclass
 class Recording:
+    # record column → (t [ns], tick, value)
     scalars: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=dict)
     events: list[tuple[int, int, str, str]] = field(default_factory=list)   # (t_ns, tick, level, text)
     profiles: list[tuple[int, int, np.ndarray]] = field(default_factory=list)  # (t_ns, tick, (n, 2))
@@ -25,16 +28,24 @@ class Recording:
     has_footer: bool = True
 
 
-def _one_per_row(v) -> np.ndarray:
-    """A list<double> column holding one scalar per row → float64 array."""
+def _components(v) -> np.ndarray:
+    """A list<double> column holding k scalars per row → float64 (n, k)."""
     import pyarrow.compute as pc
 
     if len(v) == 0:
-        return np.zeros(0)
+        return np.zeros((0, 1))
     lengths = pc.list_value_length(v).to_numpy(zero_copy_only=False)
-    if not (lengths == 1).all():
-        raise ValueError("expected one scalar per row")
-    return v.flatten().to_numpy(zero_copy_only=False).astype(np.float64)
+    k = int(lengths[0])
+    if not (lengths == k).all():
+        raise ValueError("expected the same number of scalars in every row")
+    return v.flatten().to_numpy(zero_copy_only=False).astype(np.float64).reshape(-1, k)
+
+
+def _entity_columns() -> dict[str, list[str]]:
+    out: dict[str, list[str]] = {}
+    for s in layout.SERIES:
+        out.setdefault(s.path, []).append(s.column)
+    return out
 
 
 def _col(rb, name):
@@ -80,14 +91,16 @@ def read_recording(path: str | Path) -> Recording:
             v = _col(rb, "Scalars:scalars")
             if v is None:
                 continue
-            vals = _one_per_row(v)
-            parts.setdefault(ent, []).append((t_ns, tick, vals))
+            parts.setdefault(ent, []).append((t_ns, tick, _components(v)))
+    names = _entity_columns()
     for ent, ps in parts.items():
         t = np.concatenate([p[0] for p in ps])
         k = np.concatenate([p[1] for p in ps])
         v = np.concatenate([p[2] for p in ps])
         order = np.argsort(t, kind="stable")
-        out.scalars[ent] = (t[order], k[order], v[order])
+        cols = names.get(ent) or [ent.rsplit("/", 1)[-1]]      # /other/<column>
+        for i, c in enumerate(cols[:v.shape[1]]):
+            out.scalars[c] = (t[order], k[order], v[order, i])
     out.events.sort(key=lambda e: (e[0], e[1]))
     out.profiles.sort(key=lambda p: p[0])
     out.blueprint_views, out.blueprint_ranges = _blueprint(reader)

@@ -31,6 +31,7 @@ H_LIVE = 11          # live sink state, see LIVE_*
 H_LIVE_DROPPED = 12  # rows not delivered to the live viewer (the file has them)
 H_BATCHES = 13       # batches written to the file
 H_RRD_BYTES = 14     # size of the .rrd when finished
+H_BEAT = 15          # consumer heartbeat: +1 every drain (a stuck consumer stops counting)
 N_HEADER = 16
 
 STATE_STARTING, STATE_RUNNING, STATE_FINISHED, STATE_FAILED = 0, 1, 2, 3

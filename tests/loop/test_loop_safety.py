@@ -120,7 +120,7 @@ def test_nan_never_leaves_limit(bad):
 
 def test_estop_flag_trips_next_sample():
     s = _sup()
-    m = types.SimpleNamespace(seq=1, t=0.001)
+    m = types.SimpleNamespace(seq=1, t=0.001, theta=0.0)
     assert s.check_sample(m, 1, 0, None)
     s.request_stop("signal SIGINT")
     m.seq, m.t = 2, 0.002

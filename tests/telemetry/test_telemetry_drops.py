@@ -23,7 +23,7 @@ def test_overrun_drops_are_counted_exactly_and_logged(tmp_path, make_rows, fast_
     assert stats["dropped"] == lost and stats["rows_written"] == cap
     assert tel.dropped == lost
     rec = read_recording(tmp_path / "telemetry.rrd")
-    _t, ticks, theta = rec.scalars["/hub/theta"]
+    _t, ticks, theta = rec.scalars["theta"]
     assert np.array_equal(ticks, np.arange(lost, len(rows)))        # exactly the newest `cap` rows
     assert np.array_equal(theta, rows[lost:, COL["theta"]])
     warn = [e for e in rec.events if e[2] == "WARN" and "overwritten" in e[3]]
@@ -52,7 +52,7 @@ def test_lossless_mode_waits_instead_of_dropping(tmp_path, make_rows, fast_drain
         tel.push(row)
     stats = tel.close()
     assert stats["dropped"] == 0 and stats["rows_written"] == len(rows)
-    _t, ticks, v = read_recording(tmp_path / "telemetry.rrd").scalars["/control/tau"]
+    _t, ticks, v = read_recording(tmp_path / "telemetry.rrd").scalars["tau"]
     assert np.array_equal(ticks, np.arange(len(rows))) and np.array_equal(v, rows[:, COL["tau"]])
 
 
@@ -65,5 +65,5 @@ def test_rows_without_a_finite_time_are_counted_not_logged(tmp_path, make_rows):
     stats = tel.close()
     assert stats["dropped"] == 1 and stats["rows_written"] == 9
     rec = read_recording(tmp_path / "telemetry.rrd")
-    assert rec.scalars["/hub/theta"][1].tolist() == [0, 1, 2, 3, 4, 6, 7, 8, 9]
+    assert rec.scalars["theta"][1].tolist() == [0, 1, 2, 3, 4, 6, 7, 8, 9]
     assert any("non-finite t" in e[3] for e in rec.events)

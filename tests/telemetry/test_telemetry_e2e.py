@@ -33,17 +33,17 @@ def test_lockstep_run_rrd_matches_ticks_parquet(tmp_path, ns_of):
     full = 0
     for s in SERIES:
         v = cols[s.column]
-        if np.isnan(v).all():
-            assert s.path not in rec.scalars, s.path
+        if s.column not in rec.scalars:          # an entity entirely NaN all run is not sent
+            assert np.isnan(v).all(), s.column
             continue
-        got_t, got_tick, got_v = rec.scalars[s.path]
+        got_t, got_tick, got_v = rec.scalars[s.column]
         # a batch in which a signal is entirely NaN is not sent: missing ticks must be NaN
         idx = np.searchsorted(ticks, got_tick)
-        assert np.array_equal(ticks[idx], got_tick), s.path
-        assert np.array_equal(got_t, t_ns[idx]), s.path
-        assert np.array_equal(got_v, v[idx], equal_nan=True), s.path
+        assert np.array_equal(ticks[idx], got_tick), s.column
+        assert np.array_equal(got_t, t_ns[idx]), s.column
+        assert np.array_equal(got_v, v[idx], equal_nan=True), s.column
         missing = np.setdiff1d(ticks, got_tick)
-        assert np.isnan(v[missing]).all(), s.path
+        assert np.isnan(v[missing]).all(), s.column
         full += len(got_tick) == len(ticks)
     assert full >= 15          # θ, θ̇, θ_d, z(L), τ..., timing: every tick present
 

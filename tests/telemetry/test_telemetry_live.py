@@ -49,7 +49,7 @@ def push_paced(tel, rows, every: int = 50) -> float:
     return worst
 
 
-def same_rows(a: Path, b: Path, path: str = "/hub/theta") -> None:
+def same_rows(a: Path, b: Path, path: str = "theta") -> None:
     ra, rb = read_recording(a).scalars[path], read_recording(b).scalars[path]
     for x, y in zip(ra, rb):
         assert np.array_equal(x, y)
@@ -74,7 +74,7 @@ def test_serve_a_viewer_pulls_everything(tmp_path, make_rows):
         stop_process(saver)
     assert stats["viewer_state"] == "ok" and stats["live_dropped_rows"] == 0 and stats["dropped"] == 0
     same_rows(tmp_path / "run" / "telemetry.rrd", tmp_path / "pulled.rrd")
-    assert len(read_recording(tmp_path / "pulled.rrd").scalars["/hub/theta"][0]) == 1500
+    assert len(read_recording(tmp_path / "pulled.rrd").scalars["theta"][0]) == 1500
 
 
 def test_connect_to_a_running_viewer(tmp_path, make_rows):
@@ -129,7 +129,7 @@ def test_unreachable_viewer_never_blocks_and_the_file_is_complete(tmp_path, fast
     rec = read_recording(tmp_path / "telemetry.rrd")
     assert rec.has_footer
     for name in ("c0", "c199"):
-        _t, ticks, v = rec.scalars[f"/other/{name}"]
+        _t, ticks, v = rec.scalars[name]
         assert np.array_equal(ticks, np.arange(k)) and np.array_equal(v, np.arange(k) * 0.5)
 
 
@@ -144,7 +144,7 @@ def test_spawn_without_display_falls_back_to_file(tmp_path, monkeypatch):
     tel.push(row)
     stats = tel.close()
     assert stats["viewer_state"] == "no display" and "no display" in stats["message"]
-    assert read_recording(tmp_path / "telemetry.rrd").scalars["/hub/theta"][2].tolist() == [1.0]
+    assert read_recording(tmp_path / "telemetry.rrd").scalars["theta"][2].tolist() == [1.0]
 
 
 @pytest.mark.parametrize("bad", ["serve:0", "serve:99999", "spawn:x", "http://127.0.0.1:9876", "rerun", "view"])

@@ -10,7 +10,7 @@ import pytest
 
 from rtctl.record import COL, COLUMNS
 from rtctl.telemetry import open_telemetry
-from rtctl.telemetry.layout import SERIES, seconds_to_ns
+from rtctl.telemetry.layout import SERIES, seconds_to_ns, series_for
 from rtctl.telemetry.readback import read_recording
 
 N = 3000   # 3 s at 1 kHz
@@ -47,16 +47,17 @@ def test_every_signal_exact_values_and_ns_times(tmp_path, make_rows, ns_of):
     checked = 0
     for s in SERIES:
         col = rows[:, COL[s.column]]
-        if np.isnan(col).all():                           # absent all run: not sent
-            assert s.path not in rec.scalars
-            continue
-        got_t, got_tick, got_v = rec.scalars[s.path]
-        assert np.array_equal(got_t, expect_ns), s.path
-        assert np.array_equal(got_tick, np.arange(N)), s.path
-        assert np.array_equal(got_v, col, equal_nan=True), s.path   # NaN gaps kept as NaN
-        assert rec.static[s.path]["SeriesLines:names"] == [s.name]
+        got_t, got_tick, got_v = rec.scalars[s.column]   # a signal absent all run is sent as NaN
+        assert np.array_equal(got_t, expect_ns), s.column      # when its entity has other signals
+        assert np.array_equal(got_tick, np.arange(N)), s.column
+        assert np.array_equal(got_v, col, equal_nan=True), s.column   # NaN gaps kept as NaN
+        assert s.name in rec.static[s.path]["SeriesLines:names"]
         checked += 1
-    assert checked == len(SERIES) - 1                     # all but true_theta
+    assert checked == len(SERIES)
+    # one legend name per component, in the entity's component order
+    for path, members in series_for(COLUMNS):
+        assert rec.static[path]["SeriesLines:names"] == [m.name for _j, m in members]
+    assert len(series_for(COLUMNS)) == 11                  # timelines stored once per entity
     # every record column except t/tick has a series
     assert {s.column for s in SERIES} == set(COLUMNS) - {"t", "tick"}
 
@@ -143,6 +144,6 @@ def test_push_accepts_lists_and_strided_rows(tmp_path, make_rows):
     with pytest.raises(ValueError):
         tel.push(np.zeros(3))                            # wrong length is an error, not garbage
     tel.close()
-    _t, ticks, v = read_recording(tmp_path / "telemetry.rrd").scalars["/hub/theta"]
+    _t, ticks, v = read_recording(tmp_path / "telemetry.rrd").scalars["theta"]
     assert ticks.tolist() == [0, 1, 2, 3]
     assert v[:3].tolist() == rows[:3, COL["theta"]].tolist()
