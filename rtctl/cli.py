@@ -17,7 +17,7 @@ import sys
 from . import __version__
 from .errors import RtctlError
 
-CORE_COMMANDS = ("run", "compare", "check_gains", "view", "doctor", "bench_loop")
+CORE_COMMANDS = ("run", "compare", "check_gains", "view", "doctor", "bench_loop", "soak")
 
 
 class _Parser(argparse.ArgumentParser):

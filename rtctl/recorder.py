@@ -204,14 +204,18 @@ def versions() -> dict:
     out = {"python": sys.version.split()[0], "platform": platform.platform()}
     from . import __version__
     out["rtctl"] = __version__
-    for mod in ("numpy", "scipy", "pyarrow", "rerun"):
+    # From the package metadata, never by importing: importing rerun here would
+    # start its runtime threads and allocator inside the (memory-locked) loop process.
+    from importlib import metadata
+    for mod, dist in (("numpy", "numpy"), ("scipy", "scipy"), ("pyarrow", "pyarrow"), ("rerun", "rerun-sdk")):
         m = sys.modules.get(mod)
-        if m is None:
-            try:
-                m = __import__(mod)
-            except ImportError:
-                continue
-        out[mod] = getattr(m, "__version__", "?")
+        if m is not None:
+            out[mod] = getattr(m, "__version__", "?")
+            continue
+        try:
+            out[mod] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            continue
     from . import jit
     out["kernels"] = jit.describe()
     return out
@@ -332,6 +336,7 @@ class RecordWriter(threading.Thread):
 
     def __init__(self, run_dir: Path, buf: RowBuffer, progress=None, on_failure=None):
         super().__init__(name="rtctl-record-writer", daemon=True)
+        import pyarrow.parquet  # noqa: F401 - imported here, before the loop, not on its first flush
         self.run_dir = Path(run_dir)
         self.parts_dir = self.run_dir / PARTS_DIR
         self.buf = buf

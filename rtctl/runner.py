@@ -200,14 +200,18 @@ def build_controller(cfg: RunConfig):
     return create_controller(cfg.controller.name, dict(cfg.controller.params))
 
 
-def open_telemetry_for(cfg: RunConfig, run_dir: Path | None, rate_hz: float, mode: str):
+FOOTER_MAX_S = 3600.0   # longer runs: telemetry.rrd without footer (consumer memory flat)
+
+
+def open_telemetry_for(cfg: RunConfig, run_dir: Path | None, rate_hz: float, mode: str, cancel=None):
     if not cfg.telemetry.enabled or run_dir is None:
         return NullTelemetry()
     viewer = None if cfg.telemetry.viewer == "none" else cfg.telemetry.viewer
     # Lockstep has no deadline to keep: push() may wait for the consumer, so the
     # .rrd holds every row and profile. In real time rows are dropped instead.
     return open_telemetry(run_dir, COLUMNS, rate_hz, viewer=viewer, bind=cfg.telemetry.bind,
-                          lossless=mode == "lockstep")
+                          lossless=mode == "lockstep", footer=cfg.run.duration_s <= FOOTER_MAX_S,
+                          cancel=cancel)
 
 
 def run(cfg: RunConfig, *, record_dir=_DEFAULT, telemetry=_DEFAULT, status=None,
@@ -285,7 +289,8 @@ def run(cfg: RunConfig, *, record_dir=_DEFAULT, telemetry=_DEFAULT, status=None,
         plant.open(rc.rate_hz, mode)
         try:
             if telemetry is _DEFAULT:
-                tel = open_telemetry_for(cfg, run_dir, rc.rate_hz, mode)
+                tel = open_telemetry_for(cfg, run_dir, rc.rate_hz, mode,
+                                         cancel=lambda: safety.estop is not None)
             elif not telemetry:
                 tel = NullTelemetry()
             else:

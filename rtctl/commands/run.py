@@ -139,11 +139,16 @@ def summary_table(s: dict) -> str:
         f"  max |z(L)|     {_fmt(m.get('max_abs_tip_m'), ' mm', 1e3)};  |z(L)| < 1 mm after "
         f"{_fmt(m.get('tip_below_1mm_after_s'), ' s')}",
         f"  peak |tau|     {_fmt(m.get('peak_abs_torque_nm'), ' N m')};  final command "
-        f"{s['final_command_nm']:g} N m",
+        + (_fmt(s['final_command_nm'], ' N m') if _fmt(s['final_command_nm']) != "-" else
+           "unknown (the last write failed and the device could not say)"),
         format_timing(s["timing"]),
     ]
     if s.get("run_dir"):
-        lines.append(f"  record         {s['run_dir']}/ticks.parquet, summary.json")
+        rec = s.get("record") or {}
+        if rec.get("complete", True):
+            lines.append(f"  record         {s['run_dir']}/ticks.parquet, summary.json")
+        else:
+            lines.append(f"  record         INCOMPLETE: {rec.get('ticks_on_disk', 0)} ticks in {rec.get('ticks_path')}")
     return "\n".join(lines)
 
 
@@ -191,8 +196,9 @@ def main(a) -> int:
             status.end()
         if os.environ.get("RTCTL_DEBUG"):
             raise
+        record = "; ".join(getattr(e, "__notes__", [])) or "no record"
         print(f"rtctl: error: internal error in the loop: {type(e).__name__}: {e} (output zeroed; "
-              "the record was written; set RTCTL_DEBUG=1 for a traceback)", file=sys.stderr)
+              f"{record}; set RTCTL_DEBUG=1 for a traceback)", file=sys.stderr)
         return 1
     if status:
         status.end()
@@ -200,8 +206,20 @@ def main(a) -> int:
     if not a.quiet:
         print(summary_table(s))
     code = exit_code_for(s["stop_reason"])
+    tel = s.get("telemetry") or {}
+    if tel.get("viewer_state") in ("stalled", "undelivered", "failed"):
+        print(f"rtctl: warning: the live viewer {tel.get('viewer')} was {tel['viewer_state']}: "
+              f"{tel.get('live_dropped_rows', 0)} rows did not reach it (telemetry.rrd has them: "
+              f"rtctl view {s.get('run_dir')})", file=sys.stderr)
+    if str(tel.get("consumer", "ok")).startswith("killed") or tel.get("lossless_abandoned_at_row", -1) >= 0:
+        print(f"rtctl: warning: telemetry: consumer {tel.get('consumer')}, {tel.get('dropped', 0)} rows not in "
+              "telemetry.rrd (ticks.parquet has every row)", file=sys.stderr)
+    rec = s.get("record") or {}
+    if code == 0 and not rec.get("complete", True):
+        code = 1        # the control part completed, the record did not: not a success
     if code:
-        where = f"; record in {s['run_dir']}" if s.get("run_dir") else ""
+        from ..runner import record_sentence
+        where = f"; {record_sentence(s)}" if s.get("run_dir") else ""
         tm = s["timing"]
         host = ""
         if code == EXIT_TRIP and tm["missed_deadlines"] and s["plant"]["pacing"] == "software":

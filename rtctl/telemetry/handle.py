@@ -34,7 +34,7 @@ DRAIN_PERIOD_S = 0.05          # consumer drains every 50 ms (brief: 20–50 ms)
 START_TIMEOUT_S = 60.0         # spawn + `import rerun` on a loaded 2-core VM
 CLOSE_TIMEOUT_S = 60.0         # finishing the .rrd, at most, while the consumer shows progress
 STUCK_S = 5.0                  # no heartbeat for this long: the consumer is stuck (SIGSTOP, hung I/O)
-LOSSLESS_WAIT_S = 1.0          # lockstep/paced: wait this long for ring room, then go lossy
+LOSSLESS_WAIT_S = 3.0          # lockstep/paced: wait this long for ring room, then go lossy
 DEFAULT_PROFILE_POINTS = 128   # profile_points=0: room for this many; longer profiles are thinned
 URL_SCHEMES = ("rerun+http://", "rerun+https://", "rerun://")
 
@@ -80,6 +80,24 @@ def _check_port_free(bind: str, port: int, mode: str) -> None:
                               "with a free port") from None
 
 
+def viewer_unreachable(url: str, timeout_s: float = 1.0) -> str:
+    """"" if something accepts TCP connections at the viewer URL's host:port,
+    else why not (the run still goes on: the file gets everything)."""
+    import socket
+    from urllib.parse import urlsplit
+
+    try:
+        u = urlsplit(url.split("+", 1)[1] if url.startswith("rerun+") else url.replace("rerun://", "http://", 1))
+        host, port = u.hostname or "127.0.0.1", u.port or DEFAULT_PORT
+    except ValueError as e:
+        return str(e)
+    try:
+        with socket.create_connection((host, port), timeout=timeout_s):
+            return ""
+    except OSError as e:
+        return e.strerror or str(e) or type(e).__name__
+
+
 class NullTelemetry:
     """Telemetry switched off: the same methods, doing nothing."""
 
@@ -112,7 +130,7 @@ class TelemetryHandle:
 
     def __init__(self, run_dir: Path, columns: tuple[str, ...], rate_hz: float,
                  viewer: str | None = None, bind: str = "127.0.0.1", profile_points: int = 0,
-                 lossless: bool = False):
+                 lossless: bool = False, footer: bool = True, cancel=None):
         columns = tuple(columns)
         if layout.TIME_COLUMN not in columns:
             raise ConfigError(f"telemetry needs a {layout.TIME_COLUMN!r} column in the record")
@@ -131,6 +149,9 @@ class TelemetryHandle:
             self.mode, self.target = None, ""
         if self.mode == "serve":   # (spawn reuses a viewer already on its port)
             _check_port_free(bind, int(self.target), self.mode)
+        self.unreachable = ""
+        if self.mode == "connect":
+            self.unreachable = viewer_unreachable(self.target)
         self.viewer, self.bind, self.columns = viewer, bind, columns
         run_dir = Path(run_dir)
         try:
@@ -164,12 +185,14 @@ class TelemetryHandle:
         self._buf = b.shm.buf
         self.lossless = bool(lossless)
         self.went_lossy_at = -1          # row at which a stalled consumer ended the lossless mode
+        self.cancel = cancel             # () -> bool: a stop was requested (do not wait then)
         if self.lossless:   # lockstep: simulated time, so waiting for the consumer costs nothing real
             self.push = self._push_lossless
         cfg = {"block": b.name, "spec": spec.to_dict(), "columns": list(columns),
                "rrd": str(self.rrd_path), "recording_id": str(uuid.uuid4()),
                "live_mode": self.mode, "live_target": self.target, "bind": bind,
-               "period_s": DRAIN_PERIOD_S, "lossless": bool(lossless)}
+               "period_s": DRAIN_PERIOD_S, "lossless": bool(lossless), "footer": bool(footer),
+               "rate_hz": float(rate_hz)}
         self.recording_id = cfg["recording_id"]
         # A fresh interpreter (what the "spawn" start method does, minus the
         # re-import of the caller's __main__): same on Linux and Windows. Its
@@ -272,7 +295,7 @@ class TelemetryHandle:
         while s - int(self._hdr[rslot]) >= capacity:
             if self._hdr[H_STATE] != STATE_RUNNING or (n % 200 == 0 and not self._alive()):
                 return          # consumer gone: overwrite; close() counts the loss
-            if time.monotonic() > deadline:
+            if time.monotonic() > deadline or (n % 200 == 0 and self.cancel is not None and self.cancel()):
                 self._go_lossy()
                 return
             time.sleep(0.0005)
@@ -425,6 +448,7 @@ class TelemetryHandle:
             "live_dropped_rows": int(h[H_LIVE_DROPPED]),
             "message": self._block.message() or self.note,
             "lossless_abandoned_at_row": self.went_lossy_at,
+            "viewer_unreachable_at_start": self.unreachable or None,
             "recording_id": self.recording_id,
         }
         self._release()
@@ -459,17 +483,25 @@ def _ignore(*args, **kwargs) -> None:
 
 def open_telemetry(run_dir: Path, columns: tuple[str, ...], rate_hz: float, viewer: str | None = None,
                    bind: str = "127.0.0.1", profile_points: int = 0, lossless: bool = False,
-                   announce: bool = True) -> TelemetryHandle:
+                   announce: bool = True, footer: bool = True, cancel=None) -> TelemetryHandle:
     """Start telemetry for one run: `run_dir/telemetry.rrd` always, plus the
     live viewer `viewer` (None: file only; "serve[:PORT]": gRPC server on
     `bind`; "spawn[:PORT]": a local viewer window if a display exists; a
     `rerun+http://HOST:PORT/proxy` URL: a running viewer). `profile_points`:
     max points per beam profile (0: 128). `lossless=True` (lockstep runs
-    only): push() waits for the consumer instead of dropping rows.
+    only): push() waits for the consumer instead of dropping rows, at most
+    LOSSLESS_WAIT_S (or until `cancel()` is true), then drops and says so.
+    `footer=False`: no .rrd footer (long runs: its manifest would grow the
+    consumer's memory by ~0.7 kB per chunk).
     `announce`: print the viewer line (attach command, notes) on stderr when
     there is a live viewer or a note. Returns once the consumer process has
     the file open."""
-    tel = TelemetryHandle(Path(run_dir), tuple(columns), rate_hz, viewer, bind, profile_points, lossless)
+    tel = TelemetryHandle(Path(run_dir), tuple(columns), rate_hz, viewer, bind, profile_points, lossless,
+                          footer, cancel)
     if announce and (tel.mode or tel.note):
         print(f"rtctl: {tel.banner()}", file=sys.stderr, flush=True)
+    if tel.unreachable:      # said whether or not the banner is shown: the operator expects a picture
+        print(f"rtctl: warning: no viewer reachable at {tel.target} ({tel.unreachable}); the run goes on, "
+              f"recording to {tel.rrd_path} only - start a viewer there first (`rerun`), or use "
+              "--viewer serve and attach one later", file=sys.stderr, flush=True)
     return tel

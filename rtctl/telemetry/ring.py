@@ -112,6 +112,7 @@ class SharedBlock:
         offsets, size = _offsets(spec)
         self.offsets = {k: v[0] for k, v in offsets.items()}   # byte offset of each array
         if name is None:
+            _start_resource_tracker()
             self.shm = shared_memory.SharedMemory(create=True, size=size)
             self.owner = True
         else:
@@ -147,6 +148,27 @@ class SharedBlock:
                     self.shm.unlink()
                 except FileNotFoundError:
                     pass
+
+
+def _start_resource_tracker() -> None:
+    """multiprocessing's resource tracker (it unlinks the block if this process
+    is killed) is a child in our process group and ignores only SIGINT and
+    SIGTERM: a SIGHUP (terminal closed) would kill it, and its restarted copy
+    prints a traceback at exit. Start it with SIGHUP ignored (inherited across
+    exec); the owner's own handler is restored at once."""
+    import signal
+    import threading
+
+    hup = getattr(signal, "SIGHUP", None)
+    if os.name != "posix" or hup is None or threading.current_thread() is not threading.main_thread():
+        return
+    from multiprocessing import resource_tracker
+
+    old = signal.signal(hup, signal.SIG_IGN)
+    try:
+        resource_tracker.ensure_running()
+    finally:
+        signal.signal(hup, old)
 
 
 def _attach(name: str) -> shared_memory.SharedMemory:

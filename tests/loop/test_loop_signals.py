@@ -1,4 +1,6 @@
-"""SIGINT / SIGTERM to a running `rtctl run`: zero commanded, exit != 0, readable record."""
+"""SIGINT / SIGTERM / SIGHUP to a running `rtctl run`: zero commanded, exit != 0,
+readable record; a SIGSTOPped telemetry process never holds the loop or the
+exit; SIGKILL mid-run leaves a readable record up to the last ~1 s."""
 
 from __future__ import annotations
 
@@ -15,12 +17,14 @@ from rtctl.recorder import read_ticks
 
 
 @pytest.mark.skipif(sys.platform.startswith("win"), reason="POSIX signals to a child process")
-@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143),
+                                       (getattr(signal, "SIGHUP", None), 129)])
 def test_signal_mid_run(sig, code, tmp_path):
     cmd = [sys.executable, "-m", "rtctl", "run", "--controller", "pdc", "--duration", "60",
            "--record", str(tmp_path), "--plant-opt", "preset=paper"]
     if sig == signal.SIGTERM:
         cmd.append("--no-telemetry")          # one case without the telemetry process (faster)
+    # SIGHUP: the terminal closed / the SSH session dropped (sent to the process group)
     # Own session, so SIGINT can go to the whole process group the way a terminal's
     # Ctrl-C does (the telemetry consumer process gets it too).
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -29,7 +33,7 @@ def test_signal_mid_run(sig, code, tmp_path):
         banner = p.stderr.readline()          # printed just before the first tick
         assert banner.startswith("rtctl run:"), banner
         time.sleep(1.0)                       # ~1000 ticks (fewer if the host stalls)
-        if sig == signal.SIGINT:
+        if sig in (signal.SIGINT, signal.SIGHUP):
             os.killpg(p.pid, sig)
         else:
             p.send_signal(sig)               # what a service manager sends to the main process
