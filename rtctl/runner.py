@@ -389,7 +389,8 @@ def record_sentence(summary: dict) -> str:
     if rec.get("complete"):
         return f"the record was written: {rec['ticks_path']} ({n} ticks){tail}"
     why = rec.get("error") or "unknown"
-    return (f"the record is INCOMPLETE ({why}): {n} of {rec.get('ticks_run', n)} ticks are readable "
+    why = "" if why == summary.get("stop_detail") else f" ({why})"       # said once is enough
+    return (f"the record is INCOMPLETE{why}: {n} of {rec.get('ticks_run', n)} ticks are readable "
             f"in {rec.get('ticks_path')}{tail}")
 
 

@@ -116,7 +116,7 @@ class RigidHubPlant(Plant):
         if self.strain:
             sensors.append("strain_v")
         return PlantInfo(name="rigid", kind="test", sensors=tuple(sensors),
-                         torque_limit_nm=self.torque_limit, pacing=self.pacings,
+                         torque_limit_nm=self.torque_limit, pacing=self.pacings, hub_inertia=self.I,
                          strain=StrainCalibration(1.0, 0.0, 0.419 ** 2 / 3.0))
 
 
