@@ -1,5 +1,9 @@
 import sys
 
-from .cli import main
+from .cli import interrupt_on_stop_signals
+
+interrupt_on_stop_signals()     # as early as possible: a stop during the imports below is "interrupted"
+
+from .cli import main  # noqa: E402
 
 sys.exit(main())

@@ -12,7 +12,30 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+import signal
 import sys
+
+
+def interrupt_on_stop_signals() -> None:
+    """Until a run routes signals to its safe stop (rtctl.safety.SignalStop),
+    SIGTERM and SIGHUP interrupt like Ctrl-C does, so a stop during start-up
+    (imports, kernel compilation: the first seconds) prints `rtctl:
+    interrupted`, not a traceback and not a silent -15."""
+    def interrupt(signum, frame):
+        global _SIGNAL
+        _SIGNAL = signum
+        raise KeyboardInterrupt
+
+    for name in ("SIGINT", "SIGTERM", "SIGHUP", "SIGBREAK"):
+        s = getattr(signal, name, None)
+        if s is not None:
+            try:
+                signal.signal(s, interrupt)
+            except (OSError, ValueError):   # not the main thread
+                pass
+
+
+_SIGNAL = int(signal.SIGINT)
 
 from . import __version__
 from .errors import RtctlError
@@ -54,19 +77,21 @@ def _unavailable(name: str, err: Exception) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    if not getattr(args, "func", None):
-        parser.print_help()
-        return 2
+    if argv is None:            # the command line (not a test calling main([...]))
+        interrupt_on_stop_signals()
     try:
+        parser = build_parser()
+        args = parser.parse_args(argv)
+        if not getattr(args, "func", None):
+            parser.print_help()
+            return 2
         return int(args.func(args) or 0)
     except RtctlError as e:
         print(f"rtctl: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("rtctl: interrupted", file=sys.stderr)
-        return 130
+        return 128 + _SIGNAL
     except BrokenPipeError:  # `rtctl ... | head`: the reader left; not an error
         try:
             sys.stdout = open(os.devnull, "w")

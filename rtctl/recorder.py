@@ -274,9 +274,15 @@ def write_ticks(run_dir: Path, rows: np.ndarray) -> Path:
     return path
 
 
-def write_summary(run_dir: Path, summary: dict) -> Path:
+def write_summary(run_dir: Path, summary: dict, compact: bool = False) -> Path:
+    """summary.json, atomically. `compact`: one line, for the progress updates
+    the writer thread makes while the loop runs with the garbage collector off:
+    json's indenting encoder is pure Python with self-referencing closures (33
+    cyclic objects a call, never freed without the collector: measured 3.4 MiB
+    over 20 minutes); the compact one is the C encoder, no cycles."""
     path = Path(run_dir) / SUMMARY_NAME
-    _atomic_write_bytes(path, (json.dumps(_jsonable(summary), indent=2) + "\n").encode("utf-8"))
+    text = json.dumps(_jsonable(summary), indent=None if compact else 2)
+    _atomic_write_bytes(path, (text + "\n").encode("utf-8"))
     return path
 
 
@@ -393,7 +399,7 @@ class RecordWriter(threading.Thread):
                 self._segment()
         if self.progress is not None and not self.error:
             try:
-                write_summary(self.run_dir, self.progress())
+                write_summary(self.run_dir, self.progress(), compact=True)
             except Exception as e:  # noqa: BLE001
                 self._fail(SUMMARY_NAME, e)
 

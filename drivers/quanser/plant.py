@@ -567,6 +567,17 @@ class QuanserPlant(Plant):
                 self._watchdog_on = False
             self._applied.volts, self._applied.torque_nm, self._applied.enabled = 0.0, 0.0, False
 
+    def held_torque_nm(self) -> float:
+        """The torque the motor gets now, by the card's own state (the loop asks
+        when its last write failed): 0 once the amplifier is disabled or 0 V
+        was written by safe_stop(), or while the watchdog holds the outputs in
+        their expiration states (the enable line off, by the profile); NaN when
+        none of that can be confirmed."""
+        log = self.shutdown_log
+        if "amplifier disabled" in log or "0 V written" in log or self._watchdog_expired():
+            return 0.0
+        return math.nan
+
     def _close(self) -> None:
         with self._lock:
             card, self.card = self.card, None

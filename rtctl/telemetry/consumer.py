@@ -47,6 +47,7 @@ STALL_S = 1.0                # a live send taking longer than this = viewer stal
 # chunk in this process until the end (measured), so 13 chunks per 5 s grow
 # it by ~3 MiB per 20 minutes, where 50 ms chunks grew it by 28 MiB/min.
 FILE_CHUNK_S = 5.0
+TRIM_EVERY_S = 30.0          # give freed heap pages back to the OS this often (trim_heap)
 
 
 @dataclass
@@ -165,6 +166,9 @@ class LiveSink(threading.Thread):
         else:
             self.queue.append((n_rows, chunks))
             self.wake.set()
+
+    def accepting(self) -> bool:
+        return not self.failed and len(self.queue) < LIVE_QUEUE_BATCHES
 
     def unsent_rows(self) -> int:
         return self.dropped_rows + sum(n for n, _c in list(self.queue))
@@ -330,6 +334,50 @@ def _lower_priority() -> None:
         pass
 
 
+def _with_heartbeat(h, fn) -> None:
+    """fn() on a helper thread while this one keeps beating; its exception re-raised."""
+    err: list[BaseException] = []
+
+    def call():
+        try:
+            fn()
+        except BaseException as e:  # noqa: BLE001 - re-raised below
+            err.append(e)
+
+    t = threading.Thread(target=call, name="rtctl-telemetry-finish", daemon=True)
+    t.start()
+    while t.is_alive():
+        h[H_BEAT] += 1
+        t.join(0.1)
+    if err:
+        raise err[0]
+
+
+def _malloc_trim():
+    """glibc's malloc_trim, or None elsewhere (musl, macOS, Windows)."""
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        import ctypes
+
+        return ctypes.CDLL("libc.so.6").malloc_trim
+    except (OSError, AttributeError):
+        return None
+
+
+_TRIM = _malloc_trim()
+
+
+def trim_heap() -> None:
+    """Give freed heap pages back to the OS (every TRIM_EVERY_S): the chunks'
+    arrays come and go in several threads' malloc arenas, and without this
+    the resident size creeps up (measured: +5.1 MiB over a simulated 20-minute
+    run, +3.3 MiB trimming after every file chunk, most of it in the first
+    minutes)."""
+    if _TRIM is not None:
+        _TRIM(0)
+
+
 def _ignore_stop_signals() -> None:
     """Ctrl-C, a closed terminal or a service stop reach the whole process
     group; the owner decides when this process stops (H_STOP, or its death
@@ -400,6 +448,7 @@ def main(cfg: dict) -> None:
         batches = 0
         pending: list[Batch] = []          # drained, not yet in the file
         pending_rows = 0
+        next_trim = time.monotonic() + TRIM_EVERY_S
         file_rows = max(1, int(FILE_CHUNK_S * float(cfg.get("rate_hz", 1000.0))))
         next_drain = time.monotonic() + period
         next_file = time.monotonic() + FILE_CHUNK_S
@@ -418,12 +467,17 @@ def main(cfg: dict) -> None:
             stop = stop or parent_gone.is_set()
             if not b.empty:
                 pending.append(b)
-                if live is not None:         # the viewer gets every drain (50 ms), the file ~1 s
-                    live.submit(len(b.rows), sender.chunks(b))
+                if live is not None:         # the viewer gets every drain (50 ms), the file 5 s chunks
+                    if live.accepting():
+                        live.submit(len(b.rows), sender.chunks(b))
+                    else:                    # stalled or failed: do not build what would be dropped
+                        live.dropped_rows += len(b.rows)
             pending_rows += len(b.rows)
             if pending and (stop or time.monotonic() >= next_file or pending_rows >= file_rows):
                 rec.send_chunks(sender.chunks(merge_batches(pending)))
-                rec.flush()                  # the encoder keeps up: no backlog grows in memory
+                if time.monotonic() >= next_trim:    # (malloc_trim walks the heap: tens of ms)
+                    trim_heap()
+                    next_trim = time.monotonic() + TRIM_EVERY_S
                 pending, pending_rows = [], 0
                 next_file = time.monotonic() + FILE_CHUNK_S
                 batches += 1
@@ -432,8 +486,10 @@ def main(cfg: dict) -> None:
                 h[H_LIVE], h[H_LIVE_DROPPED] = live.state(), live.dropped_rows
             if stop:
                 break
-        rec.flush()
-        rec.disconnect()             # writes the footer: the .rrd is complete now
+        # Finishing may take seconds on a slow disk: keep the heartbeat going
+        # meanwhile (the owner kills a consumer whose heartbeat stops).
+        _with_heartbeat(h, rec.flush)
+        _with_heartbeat(h, rec.disconnect)   # writes the footer: the .rrd is complete now
         rec = None
         h[H_RRD_BYTES] = os.path.getsize(cfg["rrd"])
         if live is not None:

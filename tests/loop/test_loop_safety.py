@@ -125,3 +125,20 @@ def test_estop_flag_trips_next_sample():
     s.request_stop("signal SIGINT")
     m.seq, m.t = 2, 0.002
     assert not s.check_sample(m, 2, 0, None) and s.reason == "signal SIGINT"
+
+
+def test_a_refused_write_is_a_plant_fault_and_the_final_state_unknown(rigid_plant, pd_controller, lockstep_cfg,
+                                                                     tmp_path):
+    """The device refuses writes and cannot say what it holds: plant_fault on that
+    tick (its row recorded), final_command_nm unknown (null), never the last command."""
+    class Dead(rigid_plant):
+        def write(self, torque_nm):
+            if self.reads >= 300:
+                raise PlantError("test plant: link lost")
+            return super().write(torque_nm)
+
+    res = run(lockstep_cfg(), plant=Dead(), controller=pd_controller(), record_dir=tmp_path)
+    s = json.loads((res.run_dir / "summary.json").read_text())
+    assert s["stop_reason"] == "plant_fault" and "link lost" in s["stop_detail"]
+    assert s["final_command_nm"] is None and math.isnan(res.summary["final_command_nm"])
+    assert s["ticks"] == 300 and read_ticks(res.run_dir)["tick"][-1] == 299

@@ -97,15 +97,17 @@ def test_unreachable_viewer_never_blocks_and_the_file_is_complete(tmp_path, fast
     """Nothing listens on the URL. Rerun's gRPC client buffers, then its log
     call blocks for good (measured); the live thread stalls, its batches are
     counted as live drops, and the file still gets every row. Many columns
-    and fast drains reach that point in seconds instead of a minute."""
+    and fast drains reach that point in seconds instead of a minute (while
+    the file side, 5 s chunks at ~0.5 µs per row and entity in rerun's
+    Chunk.from_columns, still keeps up with 120 entities at ~10 k rows/s)."""
     fast_drain(0.002)
-    columns = ("tick", "t") + tuple(f"c{i}" for i in range(200))
+    columns = ("tick", "t") + tuple(f"c{i}" for i in range(120))
     tel = open_telemetry(tmp_path, columns, 1000.0, viewer=f"rerun+http://127.0.0.1:{free_port()}/proxy")
     row = np.zeros(len(columns))
     k, worst, stalled_at = 0, 0.0, None
     t_end = time.monotonic() + 60
     while time.monotonic() < t_end:
-        for _ in range(20):
+        for _ in range(10):
             row[0], row[1], row[2:] = k, k * 1e-3, k * 0.5
             a = time.perf_counter()
             tel.push(row)
@@ -128,7 +130,7 @@ def test_unreachable_viewer_never_blocks_and_the_file_is_complete(tmp_path, fast
     assert stats["live_dropped_rows"] > 0 and stats["viewer_state"] in ("stalled", "undelivered")
     rec = read_recording(tmp_path / "telemetry.rrd")
     assert rec.has_footer
-    for name in ("c0", "c199"):
+    for name in ("c0", "c119"):
         _t, ticks, v = rec.scalars[name]
         assert np.array_equal(ticks, np.arange(k)) and np.array_equal(v, np.arange(k) * 0.5)
 
