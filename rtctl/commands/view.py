@@ -1,7 +1,10 @@
 """`rtctl view RUN_DIR`: open a recorded run's telemetry in the Rerun viewer.
 
 Opens RUN_DIR/telemetry.rrd (or an .rrd path) with the `rerun` viewer that
-ships with rerun-sdk; the recording carries its default layout. Where there
+ships with rerun-sdk; the recording carries its default layout. The viewer
+is capped at `--memory-limit` (default 25 % of the machine's memory; beyond
+it Rerun drops the oldest data instead of exhausting memory: a 20-minute
+1 kHz recording is ~400 MB on disk). Where there
 is no display (Linux without $DISPLAY/$WAYLAND_DISPLAY) it prints the command
 to run instead, and the web-viewer alternative (`--web`).
 """
@@ -23,6 +26,8 @@ def register(sub) -> None:
     p.add_argument("--web", action="store_true",
                    help="serve the web viewer instead (open the printed http:// address in a browser)")
     p.add_argument("--web-port", type=int, default=9090, metavar="PORT", help="web viewer port (default 9090)")
+    p.add_argument("--memory-limit", default="25%", metavar="SIZE",
+                   help="cap the viewer's memory, e.g. 25%% (of this machine) or 4GB (default 25%%)")
     p.add_argument("--print", dest="print_only", action="store_true",
                    help="only print the command that opens the viewer")
     p.set_defaults(func=main)
@@ -53,8 +58,13 @@ def main(a) -> int:
     rrd = rrd_path(a.run_dir).resolve()
     if not 0 < a.web_port < 65536:
         raise ConfigError(f"--web-port {a.web_port} must be 1..65535")
-    native = rerun_command() + [str(rrd)]
-    web = rerun_command() + ["--serve-web", "--web-viewer-port", str(a.web_port), str(rrd)]
+    lim = str(a.memory_limit).strip()
+    if not lim or not (lim.rstrip("%").replace(".", "", 1).isdigit() or lim[-2:].upper() in ("KB", "MB", "GB")
+                       or lim[-1:].upper() == "B"):
+        raise ConfigError(f"--memory-limit {a.memory_limit!r}: give a size like 25% or 4GB")
+    native = rerun_command() + ["--memory-limit", lim, str(rrd)]
+    web = rerun_command() + ["--serve-web", "--web-viewer-port", str(a.web_port), "--server-memory-limit", lim,
+                             str(rrd)]
     if a.print_only:
         print(_quote(web if a.web else native))
         return 0

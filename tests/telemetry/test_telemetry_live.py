@@ -175,3 +175,19 @@ def test_busy_serve_port_is_a_config_error(tmp_path):
         port = s.getsockname()[1]
         with pytest.raises(ConfigError, match=f"port {port} on 127.0.0.1 is not available"):
             open_telemetry(tmp_path, COLUMNS, 1000.0, viewer=f"serve:{port}")
+
+
+def test_unreachable_viewer_url_is_said_on_the_console(tmp_path, capsys):
+    """`--viewer rerun+http://127.0.0.1:1/proxy`: nothing can listen on port 1. The
+    operator is told at once; the run goes on and the .rrd stays complete."""
+    url = "rerun+http://127.0.0.1:1/proxy"
+    tel = open_telemetry(tmp_path, COLUMNS, 1000.0, viewer=url)
+    err = capsys.readouterr().err
+    assert f"rtctl: warning: no viewer reachable at {url}" in err and "Connection refused" in err
+    row = np.zeros(len(COLUMNS))
+    for k in range(100):
+        row[COL["tick"]], row[COL["t"]], row[COL["theta"]] = k, k * 1e-3, k
+        tel.push(row)
+    stats = tel.close()
+    assert stats["viewer_unreachable_at_start"] and stats["dropped"] == 0 and stats["rows_written"] == 100
+    assert read_recording(tmp_path / "telemetry.rrd").scalars["theta"][2].tolist() == list(range(100))
