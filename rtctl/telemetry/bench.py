@@ -98,7 +98,7 @@ def bench_push(seconds: float, rate_hz: float, viewer: str | None, out_dir: Path
     close_s = time.monotonic() - t_close
     us = (cost[:m] - overhead) / 1000.0
     rec = read_recording(stats["rrd"])
-    rows_in_rrd = len(rec.scalars["/hub/theta"][0])
+    rows_in_rrd = len(rec.scalars["theta"][0])
     child = os.times()
     return {
         "seconds": seconds, "rate_hz": rate_hz, "viewer": viewer or "none",

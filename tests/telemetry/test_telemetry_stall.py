@@ -93,3 +93,34 @@ def test_paced_run_with_a_stopped_consumer_honours_sigint_and_exits(tmp_path, mo
     tel = s["telemetry"]
     assert tel["consumer"].startswith("killed") and tel["lossless_abandoned_at_row"] > 0
     assert s["record"]["complete"] and len(res.col("t")) == s["ticks"]
+
+
+def test_a_second_signal_cuts_the_wait_for_a_stuck_consumer_short(tmp_path):
+    tel = open_telemetry(tmp_path, COLUMNS, 1000.0)
+    pid = tel._proc.pid
+    try:
+        tel.push(np.zeros(len(COLUMNS)))
+        os.kill(pid, signal.SIGSTOP)
+        a = time.monotonic()
+        stats = tel.close(give_up=lambda: True)        # SignalStop.hurry() after a second Ctrl-C
+        took = time.monotonic() - a
+    finally:
+        _kill_quietly(pid)
+    assert took < 3.0 and stats["consumer"] == "killed: interrupted by a second signal"
+    assert tel._proc.poll() is not None
+
+
+def test_signal_stop_hurries_on_a_second_signal_or_one_during_shutdown():
+    from rtctl.config import SafetySection
+    from rtctl.safety import SafetySupervisor, SignalStop
+
+    sup = SafetySupervisor(SafetySection())
+    stop = SignalStop(sup, enabled=False)
+    stop._handler(signal.SIGHUP, None)
+    assert sup.estop == "signal SIGHUP" and not stop.hurry()
+    stop._handler(signal.SIGINT, None)
+    assert stop.hurry() and sup.estop == "signal SIGHUP"      # the first reason stays
+    late = SignalStop(SafetySupervisor(SafetySection()), enabled=False)
+    late.shutting_down()
+    late._handler(signal.SIGTERM, None)
+    assert late.hurry()
