@@ -8,10 +8,8 @@ import errno
 import json
 import os
 import re
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -59,14 +57,9 @@ def test_streamed_record_equals_the_in_memory_record_across_ring_wraps(rigid_pla
 def test_day_long_lockstep_run_starts_with_a_bounded_buffer(rigid_plant, pd_controller, lockstep_cfg, tmp_path):
     """run.duration_s = 86 400: the buffer is a few seconds of rows, not 86.4 M rows (23 GB)."""
     cfg = lockstep_cfg(**{"run.duration_s": 86400.0})
-    seen = {}
-
     def stop_after(n):                # the operator's Ctrl-C after 5000 ticks
         if n == 5000:
             raise KeyboardInterrupt
-
-    def on_start(run_dir, notes, pace):
-        seen["notes"] = notes
 
     import rtctl.loop as loop_mod
     made = []
@@ -79,8 +72,7 @@ def test_day_long_lockstep_run_starts_with_a_bounded_buffer(rigid_plant, pd_cont
     loop_mod.ControlLoop.__init__ = spy
     try:
         with pytest.raises(KeyboardInterrupt):
-            run(cfg, plant=rigid_plant(), controller=pd_controller(hook=stop_after), record_dir=tmp_path,
-                on_start=on_start)
+            run(cfg, plant=rigid_plant(), controller=pd_controller(hook=stop_after), record_dir=tmp_path)
     finally:
         loop_mod.ControlLoop.__init__ = real
     (buf,) = made
@@ -92,6 +84,9 @@ def test_day_long_lockstep_run_starts_with_a_bounded_buffer(rigid_plant, pd_cont
 
 @pytest.mark.parametrize("kind", ["missing-parent", "a-file", "read-only"])
 def test_bad_record_dir_refused_before_the_plant_opens(kind, rigid_plant, pd_controller, lockstep_cfg, tmp_path):
+    if sys.platform.startswith("win") and kind != "a-file":
+        pytest.skip("/proc and POSIX permissions")
+    root = getattr(os, "geteuid", lambda: 1)() == 0
     if kind == "missing-parent":
         target = "/proc/nope"                     # cannot be created (procfs)
     elif kind == "a-file":
@@ -100,7 +95,7 @@ def test_bad_record_dir_refused_before_the_plant_opens(kind, rigid_plant, pd_con
     else:
         target = tmp_path / "ro"
         target.mkdir()
-        if os.geteuid() == 0:                     # root ignores permissions: a read-only mount
+        if root:                                  # root ignores permissions: a read-only mount
             r = subprocess.run(["mount", "-t", "tmpfs", "-o", "ro,size=1m", "tmpfs", str(target)],
                                capture_output=True, text=True)
             if r.returncode:
@@ -112,13 +107,14 @@ def test_bad_record_dir_refused_before_the_plant_opens(kind, rigid_plant, pd_con
         with pytest.raises(ConfigError) as e:
             run(lockstep_cfg(), plant=spy.plant, controller=pd_controller(), record_dir=target)
     finally:
-        if kind == "read-only" and os.geteuid() == 0:
+        if kind == "read-only" and root:
             subprocess.run(["umount", str(target)], capture_output=True)
     msg = str(e.value)
     assert str(target) in msg and "--record DIR" in msg and "\n" not in msg
     assert not spy.opened and spy.plant.writes == []
 
 
+@pytest.mark.skipif(sys.platform.startswith("win"), reason="/proc")
 def test_cli_bad_record_dir_is_one_line(capsys):
     from rtctl.cli import main
 
