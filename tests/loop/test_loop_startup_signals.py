@@ -30,16 +30,17 @@ def test_signal_during_imports_is_interrupted_not_a_traceback(sig, tmp_path):
     p = subprocess.Popen([sys.executable, "-m", "rtctl", "run", "--duration", "5", "--record", str(tmp_path)],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.monotonic() + 10
+        deadline = time.monotonic() + 60
         while not _catches(p.pid, signal.SIGTERM) and time.monotonic() < deadline:   # our handler is in
             time.sleep(0.001)
+        assert _catches(p.pid, signal.SIGTERM), "rtctl never installed its handler"
         assert p.poll() is None, "rtctl run ended before the signal could be sent"
         p.send_signal(sig)
         out, err = p.communicate(timeout=60)
     finally:
         if p.poll() is None:
             p.kill()
-    assert "Traceback" not in err, err
+    assert "Traceback" not in err, (p.returncode, err)
     # 128 + the signal; a stop that lands inside an interrupted import can still
     # end as 130 (the interpreter's own exit path after a KeyboardInterrupt)
     assert p.returncode in (128 + sig, 130), err
