@@ -48,7 +48,7 @@ UNITS = {
     "zpp0": "1/m", "true_theta": "rad", "true_z_tip": "m", "strain_v": "V",
     "v_cmd": "controller output (HIFTC: v of (9); BC/PDC: N m)", "tau_cmd": "N m", "tau": "N m",
     "tau_applied": "N m", "volts": "V", "saturated": "1 (flag)",
-    "u_a": "HIFTC virtual control (see docs/controllers.md)", "u_fd": "N m", "zeta_d": "N m",
+    "u_a": "HIFTC error signal alpha*theta_dot + beta2*theta_e (not a torque)", "u_fd": "N m", "zeta_d": "N m",
     "rho_hat": "1", "h_hat": "adaptive estimate (23)", "mu1_hat": "adaptive estimate",
     "mu2_hat": "adaptive estimate", "p_norm": "adaptive estimate",
     "zeta": "N m", "u_f": "N m", "sigma": "1", "bias": "N m", "fault_active": "1 (flag)",

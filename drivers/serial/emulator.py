@@ -43,7 +43,9 @@ CMD_V_PER_UNIT = 0.001                              # 1 unit = 1 mV (a DAC devic
 # strain bridge: volts per 1/m of z''(0) (2 V: ±10 V spans ±5 1/m, which covers the
 # root bending of a full-torque hub acceleration); the plant's default calibration.
 GAUGE_V_PER_CURVATURE = 1.0 / EMULATOR_STRAIN.curvature_per_volt
-DEVICE_NAME = b"rtctl-emulator"
+# DEVICE_INFO.name: "emu@RIG" names the rig it emulates (PROTOCOL.md §3.2), so the host
+# refuses a run sized for another one; the rig of each motor (drivers.serial.plant.RIGS)
+RIG_OF_MOTOR = {"srv02": "rotflex", "qube-servo2": "qube-servo2", "qube-servo3": "qube-servo3"}
 SRV02_VISCOUS_FRICTION = 0.015   # B_eq [N m s/rad], SRV02 high gear (SRV02 User Manual, Table 3.1)
 TX_BACKLOG_LIMIT = 4096                             # bytes queued before frames are dropped
 
@@ -109,15 +111,19 @@ class EmulatedRig:
     Viscous hub friction acts in both.
     """
 
-    def __init__(self, tick_s: float, *, motor: MotorParams, link: str = "rotflex",
+    def __init__(self, tick_s: float, *, motor: MotorParams, rig: str = "rotflex", link: str = "rotflex",
                  counts_per_rev: int = 4096, tip0_m: float = 0.0, strain_noise_v: float = 0.002,
-                 hub_friction_nm_s: float = SRV02_VISCOUS_FRICTION, seed: int = 0) -> None:
+                 hub_friction_nm_s: float = SRV02_VISCOUS_FRICTION, seed: int = 0,
+                 link_overrides: dict | None = None,
+                 strain_gain_v_per_curvature: float = GAUGE_V_PER_CURVATURE) -> None:
         from sim_backend.integrators import ZOHPropagator
         from sim_backend.model import LinkModel
         from sim_backend.params import preset
 
         self.motor = motor
-        params = preset(link)
+        self.rig_name = rig
+        params = preset(link).with_overrides(**(link_overrides or {}))
+        self.gauge = float(strain_gain_v_per_curvature)
         self.g = motor.torque_per_amp / motor.R_m
         self.b = self.g * motor.emf_per_rad_s
         self.model = LinkModel(params, input_gain=self.g, hub_damping=self.b + hub_friction_nm_s)
@@ -145,7 +151,7 @@ class EmulatedRig:
         theta, omega, _z_tip, zpp0 = self.model.outputs(self.zoh.x)
         enc = math.floor(theta * self.cpr / (2.0 * math.pi))
         enc = (enc + 2 ** 31) % 2 ** 32 - 2 ** 31                      # int32 counter wrap
-        v = GAUGE_V_PER_CURVATURE * zpp0 + (self.rng.gauss(0.0, self.noise) if self.noise else 0.0)
+        v = self.gauge * zpp0 + (self.rng.gauss(0.0, self.noise) if self.noise else 0.0)
         lim = 2 ** (ADC_BITS - 1)
         strain = max(-lim, min(lim - 1, round(v / ADC_LSB_V)))
         amps = (self.volts - self.motor.emf_per_rad_s * omega) / self.motor.R_m if self.enabled else 0.0
@@ -221,7 +227,7 @@ class Device:
         return P.encode("DEVICE_INFO", P.MAGIC, P.PROTOCOL_MAJOR, P.PROTOCOL_MINOR, 1, 2, 0, P.ACT_DAC,
                         P.INFO_HAS_CURRENT | P.INFO_HAS_ENABLE, 0, self.rig.cpr, ADC_LSB_V, CURRENT_LSB_A,
                         CMD_V_PER_UNIT, -self.cmd_limit, self.cmd_limit, round(1e6 / self.base_tick_us),
-                        self.watchdog_ms, 1000, DEVICE_NAME)
+                        self.watchdog_ms, 1000, f"emu@{self.rig.rig_name}".encode()[:16])
 
     def _zero(self) -> None:
         self.enabled = False
@@ -338,8 +344,14 @@ class PtyLink:
         self.url = self.path
         self.link = None
         if link_path:
+            if os.path.islink(link_path) and os.path.exists(link_path):
+                # A pty slave exists only while its master is open: another emulator serves it.
+                target = os.readlink(link_path)
+                self.close()
+                raise PlantError(f"--link {link_path!r} is live (-> {target}, served by another "
+                                 "`rtctl emulate`); stop that one first or choose another --link path")
             try:
-                if os.path.islink(link_path):
+                if os.path.islink(link_path):          # dangling: left by an emulator that died
                     os.unlink(link_path)
                 os.symlink(self.path, link_path)
             except OSError as e:
@@ -380,7 +392,8 @@ class PtyLink:
                 pass
         if self.link:
             try:
-                os.unlink(self.link)
+                if os.readlink(self.link) == self.path:     # never delete another emulator's link
+                    os.unlink(self.link)
             except OSError:
                 pass
             self.link = None
@@ -584,6 +597,31 @@ class Emulator:
 
 
 # ------------------------------------------------------------------- CLI
+LINK_PARAM_KEYS = ("EI", "c", "I", "rho", "L", "T")
+
+
+def parse_link_params(spec: str) -> dict:
+    """`EI=0.15,c=0.05,I=0.0024` → {"EI": 0.15, ...} (the link preset's overrides)."""
+    out: dict = {}
+    for item in (spec or "").split(","):
+        item = item.strip()
+        if not item:
+            continue
+        key, sep, val = item.partition("=")
+        key = key.strip()
+        if key not in LINK_PARAM_KEYS:
+            raise ConfigError(f"--link-param {item!r}: unknown key; use {', '.join(LINK_PARAM_KEYS)}")
+        try:
+            v = float(val)
+            if not sep or not math.isfinite(v) or v < 0.0 or (v == 0.0 and key not in ("c", "T")):
+                raise ValueError
+        except ValueError:
+            raise ConfigError(f"--link-param {item!r}: the value must be a positive number "
+                              "(c and T may be 0)") from None
+        out[key] = v
+    return out
+
+
 def register(subparsers) -> None:
     p = subparsers.add_parser(
         "emulate", help="serial device emulator (pty or TCP) backed by the simulator",
@@ -608,6 +646,12 @@ def register(subparsers) -> None:
     p.add_argument("--strain-noise", type=float, default=0.002, help="strain-gauge noise sigma [V]")
     p.add_argument("--hub-friction", type=float, default=SRV02_VISCOUS_FRICTION,
                    help="viscous hub friction [N m s/rad] (SRV02 B_eq)")
+    p.add_argument("--link-param", default="", metavar="KEY=VALUE,...",
+                   help="override the link preset's parameters (EI, c, I, rho, L, T), e.g. "
+                        "EI=0.15,c=0.05,I=0.0024 — a rig whose truth the host does not know")
+    p.add_argument("--strain-gain", type=float, default=GAUGE_V_PER_CURVATURE, metavar="V_PER_CURVATURE",
+                   help=f"strain bridge volts per 1/m of z''(0) (default {GAUGE_V_PER_CURVATURE:g}, what "
+                        "the serial plant's default calibration assumes)")
     p.add_argument("--rt-priority", type=int, default=70,
                    help="SCHED_FIFO priority where permitted (0 = don't); a real device has its own CPU")
     p.set_defaults(func=main)
@@ -625,11 +669,15 @@ def main(args) -> int:
         raise ConfigError(f"--counts-per-rev {args.counts_per_rev} must be a positive integer")
     if not (abs(args.tip) < 0.2 and args.strain_noise >= 0.0 and 0.0 <= args.hub_friction <= 10.0):
         raise ConfigError("--tip must be within ±0.2 m, --strain-noise >= 0 and --hub-friction 0..10 N m s/rad")
+    if not (math.isfinite(args.strain_gain) and args.strain_gain > 0.0):
+        raise ConfigError(f"--strain-gain {args.strain_gain:g} must be a positive number of volts per 1/m")
     faults = Faults.parse(args.faults)
     motor = MOTORS[args.motor]
-    rig = EmulatedRig(tick_us * 1e-6, motor=motor, link=args.link_model, counts_per_rev=args.counts_per_rev,
+    rig = EmulatedRig(tick_us * 1e-6, motor=motor, rig=RIG_OF_MOTOR.get(args.motor, args.motor),
+                      link=args.link_model, counts_per_rev=args.counts_per_rev,
                       tip0_m=args.tip, strain_noise_v=args.strain_noise, hub_friction_nm_s=args.hub_friction,
-                      seed=faults.seed)
+                      seed=faults.seed, link_overrides=parse_link_params(args.link_param),
+                      strain_gain_v_per_curvature=args.strain_gain)
     device = Device(rig, base_tick_us=tick_us, watchdog_ms=args.watchdog_ms, volt_limit=motor.volt_limit)
     if args.tcp is not None:
         if not 0 <= args.tcp <= 65535:

@@ -6,7 +6,7 @@ hysteresis, fault, timing). Series that share a plot share an entity: one
 `Scalars` row per tick carries all of them (component i = the entity's i-th
 series, named and coloured by one static `SeriesLines`), so the two
 timelines (`t`, `tick`) are stored once per entity instead of once per
-signal — 11 entities for 31 signals, about a third of the bytes.
+signal — 12 entities for 31 signals, about a third of the bytes.
 """
 
 from __future__ import annotations
@@ -44,7 +44,9 @@ SERIES: tuple[Series, ...] = (
     Series("true_z_tip", "/beam/tip", "z(L) (sim truth)", OLIVE),
     Series("zpp0", "/beam/zpp0", "z''(0)", PURPLE),
     Series("strain_v", "/aux", "strain gauge [V]", BROWN),
-    Series("u_a", "/control", "u_a", PINK),
+    # u_a = alpha theta_dot + beta2 theta_e is the error signal that (20) multiplies, not a torque:
+    # it gets its own view, away from the [N m] control chain
+    Series("u_a", "/law/u_a", "u_a = α θ̇ + β2 θ_e", PINK),
     Series("u_fd", "/control", "u_fd (desired)", BLUE),
     Series("v_cmd", "/control", "v (controller output)", PURPLE),
     Series("u_f", "/control", "u_f (after hysteresis)", ORANGE),
@@ -110,6 +112,7 @@ def blueprint():
             ),
             rrb.Vertical(
                 plot("Control chain u_fd → v → u_f → τ [N m]", "/control"),
+                plot("HIFTC error signal u_a = α θ̇ + β2 (θ − θ_d)", "/law/u_a"),
                 plot("Motor volts [V]", "/motor/volts"),
                 plot("Adaptive estimates", "/adapt"),
                 plot("Fault σ(t), bias, active", "/fault"),

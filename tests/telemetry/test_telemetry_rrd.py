@@ -57,7 +57,7 @@ def test_every_signal_exact_values_and_ns_times(tmp_path, make_rows, ns_of):
     # one legend name per component, in the entity's component order
     for path, members in series_for(COLUMNS):
         assert rec.static[path]["SeriesLines:names"] == [m.name for _j, m in members]
-    assert len(series_for(COLUMNS)) == 11                  # timelines stored once per entity
+    assert len(series_for(COLUMNS)) == 12                  # timelines stored once per entity
     # every record column except t/tick has a series
     assert {s.column for s in SERIES} == set(COLUMNS) - {"t", "tick"}
 
