@@ -75,9 +75,9 @@ def test_bad_run_dir_is_one_line(bad, tmp_path, capsys):
 
 
 def test_only_torques_share_the_n_m_control_view():
-    """The "Control chain ... [N m]" view shows /control/**: only hub torques may
-    live there (issue 13: u_a, the law's error signal, was drawn on it)."""
+    """The "Control chain ... [N m]" view shows the /control entity: only hub
+    torques may live there (issue 13: u_a, the law's error signal, was drawn on it)."""
     from rtctl.telemetry.layout import SERIES
     torques = {"u_fd", "v_cmd", "u_f", "tau_cmd", "tau", "tau_applied"}
-    assert {s.column for s in SERIES if s.path.startswith("/control/")} == torques
+    assert {s.column for s in SERIES if s.path == "/control" or s.path.startswith("/control/")} == torques
     assert any(s.column == "u_a" and s.path == "/law/u_a" for s in SERIES)
