@@ -13,7 +13,7 @@ the loop's timing plus the serial link's own figures (JSON with --json):
 * sample latency (hardware pacing) — host receive time minus device sample
   time, minus its minimum: delivery + wake-up latency beyond the best case;
 * command echo — COMMAND written → first SAMPLE reporting it applied (the
-  device applies at its next tick and reports in the next streamed sample);
+  device applies it at its next sample tick and reports it in that sample);
 * POLL round trip (realtime pacing) — POLL written → its SAMPLE received.
 """
 

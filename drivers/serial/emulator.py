@@ -186,7 +186,7 @@ class Device:
         self.rx_error = False
         self.overrun = False
         self.applied = 0            # units on the output now
-        self.pending = None         # (seq, units, enable) to latch at the next tick
+        self.pending = None         # (seq, units, enable) to latch (see tick)
         self.cmd_seq = 0
         self.last_feed_us = 0
         self.t_us = 0
@@ -308,7 +308,14 @@ class Device:
         self.t_us = now_us
         if skipped:
             self.overrun = True
-        if self.pending is not None:
+        sample_due = self.streaming and \
+            (self.ticks - self._phase) // self.period_ticks > before // self.period_ticks
+        # While streaming, an enabling COMMAND takes effect at the next sample tick:
+        # exactly one period after the sample it answers, whatever the base clock and
+        # the host's jitter within the period (PROTOCOL.md §3.1) -- the delay the
+        # host's estimator models (estimator.kalman.sensor_delay_samples = 1).
+        # Disabling, or without a stream, at the next base tick.
+        if self.pending is not None and (sample_due or not self.streaming or not self.pending[2]):
             seq, units, enable = self.pending
             self.pending = None
             self.cmd_seq = seq
@@ -324,7 +331,7 @@ class Device:
             self.latched = True
             self.watchdog_trips += 1
             self._status_msg(P.E_WATCHDOG)
-        if self.streaming and (self.ticks - self._phase) // self.period_ticks > before // self.period_ticks:
+        if sample_due:
             self.tx.append(self.sample())               # one sample per period crossed, never a burst
 
 

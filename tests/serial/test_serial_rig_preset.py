@@ -3,7 +3,9 @@ before, the serial rig ran the paper simulation's gains (46 % of ticks at the
 torque limit on the emulator's SRV02 + ROTFLEX). The closed loop runs against
 the emulator's own device and physics in simulated device time
 (drivers/serial/loopback.py: device-timed SAMPLEs, the command applied at the
-next device tick, strain noise as `rtctl emulate`), so it is deterministic."""
+next sample tick, strain noise as `rtctl emulate`), so it is deterministic."""
+
+import dataclasses
 
 import pytest
 
@@ -24,8 +26,12 @@ def test_the_serial_plant_and_its_rigs_map_to_presets():
 def test_the_serial_preset_is_rotflex_with_the_serial_plant():
     s, r = load_run_config("serial-rotflex"), load_run_config("rotflex")
     assert s.plant.name == "serial" and s.plant.options["rig"] == "rotflex"
-    # a retune of rotflex carries over: gains, estimator and limits are its own
-    assert s.controller == r.controller and s.estimator == r.estimator and s.safety == r.safety
+    # a retune of rotflex carries over: gains, estimator and limits are its own ...
+    assert s.controller == r.controller and s.safety == r.safety
+    # ... but the filter is told the device's one-period command latency (PROTOCOL.md §3.1)
+    assert s.estimator.kalman.sensor_delay_samples == 1
+    told = dataclasses.replace(r.estimator, kalman=dataclasses.replace(r.estimator.kalman, sensor_delay_samples=1))
+    assert s.estimator == told
 
 
 def _loopback_factory(tip0_m: float):
