@@ -286,15 +286,23 @@ def run(cfg: RunConfig, *, record_dir=_DEFAULT, telemetry=_DEFAULT, status=None,
             writer = RecordWriter(run_dir, buf, progress=lambda: _progress(base, writer),
                                   on_failure=lambda msg: safety.request_stop("record_failed", msg))
             write_summary(run_dir, _progress(base, writer))
-        plant.open(rc.rate_hz, mode)
+        # Telemetry before the plant: its consumer process can take seconds to start on
+        # a loaded host, time a device would otherwise spend opened with its clock
+        # (and a real rig's state) running before the first tick.
+        if telemetry is _DEFAULT:
+            tel = open_telemetry_for(cfg, run_dir, rc.rate_hz, mode,
+                                     cancel=lambda: safety.estop is not None)
+        elif not telemetry:
+            tel = NullTelemetry()
+        else:
+            tel = telemetry
         try:
+            plant.open(rc.rate_hz, mode)
+        except BaseException:
             if telemetry is _DEFAULT:
-                tel = open_telemetry_for(cfg, run_dir, rc.rate_hz, mode,
-                                         cancel=lambda: safety.estop is not None)
-            elif not telemetry:
-                tel = NullTelemetry()
-            else:
-                tel = telemetry
+                tel.close(give_up=signals.hurry)
+            raise
+        try:
             live_tel = not isinstance(tel, NullTelemetry)
             loop = ControlLoop(plant=plant, estimator=est, controller=ctrl, path=path, safety=safety,
                                pacer=pacer, telemetry=tel, n_ticks=n_ticks, rate_hz=rc.rate_hz,
