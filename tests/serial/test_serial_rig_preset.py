@@ -26,10 +26,12 @@ def test_the_serial_plant_and_its_rigs_map_to_presets():
 def test_the_serial_preset_is_rotflex_with_the_serial_plant():
     s, r = load_run_config("serial-rotflex"), load_run_config("rotflex")
     assert s.plant.name == "serial" and s.plant.options["rig"] == "rotflex"
-    # a retune of rotflex carries over: gains, estimator and limits are its own ...
-    assert s.controller == r.controller and s.safety == r.safety
-    # ... but the filter is told the device's one-period command latency (PROTOCOL.md §3.1)
+    # a retune of rotflex's estimator and limits carries over ...
+    assert s.safety == r.safety and s.controller.name == r.controller.name
+    # ... the filter is told the device's one-period command latency (PROTOCOL.md §3.1),
+    # and the gains are tuned for it (the keys rotflex sets, every one)
     assert s.estimator.kalman.sensor_delay_samples == 1
+    assert set(s.controller.params) == set(r.controller.params)
     told = dataclasses.replace(r.estimator, kalman=dataclasses.replace(r.estimator.kalman, sensor_delay_samples=1))
     assert s.estimator == told
 
@@ -58,9 +60,10 @@ def test_the_serial_preset_meets_its_documented_numbers_on_the_emulated_rig(monk
     r = _run_on_the_emulated_rig(monkeypatch, preset_for_rig(None, "serial"), tip0_m)
     m, safety = r.summary["metrics"], r.summary["safety"]
     assert r.ok
-    # docs/serial.md "The emulated rig in closed loop": overshoot 1.4-2.0 %, settling 1.03-1.05 s
-    # at 500 Hz (0/20/88 mm); the bounds below are those documented in the preset
-    assert m["overshoot_pct"] <= 3.0 and m["settling_time_s"] <= 1.3
+    # docs/serial.md "The emulated rig in closed loop": overshoot 1.0 % / 4.1 %, settling
+    # 0.60 / 0.77 s at 500 Hz (0 / 88 mm); the bounds below are those documented in the
+    # preset (from the 88 mm release: the robust set's 5 %)
+    assert m["overshoot_pct"] <= (3.0 if tip0_m == 0.0 else 5.0) and m["settling_time_s"] <= 1.3
     assert safety["saturated_ticks"] == 0 and (r.col("saturated") > 0).sum() == 0
 
 
