@@ -155,3 +155,30 @@ def test_status_counters_count_since_hello():
     dev.receive(P.encode("START", 1500), 1000)           # any STATUS shows the counters again
     (spec, st), = _out(dev)
     assert (st.code, st.rx_crc_errors, st.rx_frame_errors) == (P.E_BAD_RATE, 0, 0)
+
+
+def test_a_streamed_command_takes_effect_at_the_next_sample_tick_a_disable_at_once():
+    """PROTOCOL.md §3.1: while streaming (1 kHz base tick, 2 ms period), a COMMAND
+    answering the sample at t_k acts from t_k+1 = t_k + 2 ms, not at the 1 ms tick
+    between: a fixed one-period delay (serial-rotflex's sensor_delay_samples = 1).
+    Disabling takes the next base tick."""
+    dev = make_device(watchdog_ms=100)
+    _ready(dev)
+    dev.receive(P.encode("START", 2000), 0)
+    t = 0
+    for _ in range(2):                                   # up to the first streamed sample
+        t += 1000
+        dev.tick(t)
+    (spec, s0), = _out(dev)
+    assert spec.name == "SAMPLE" and s0.applied == 0
+    dev.receive(P.encode("COMMAND", 1, 1500, 1, 0), t + 200)
+    dev.tick(t + 1000)                                   # the base tick between samples
+    assert not dev.enabled and dev.applied == 0 and not _out(dev)
+    volts_before = dev.rig.volts
+    dev.tick(t + 2000)                                   # the next sample tick: latched with it
+    (spec, s1), = _out(dev)
+    assert (s1.applied, s1.cmd_seq) == (1500, 1) and dev.enabled
+    assert volts_before == 0.0                           # nothing acted before this tick
+    dev.receive(P.encode("COMMAND", 2, 0, 0, 0), t + 2200)
+    dev.tick(t + 3000)                                   # disable: the next base tick
+    assert not dev.enabled and dev.applied == 0 and dev.cmd_seq == 2
