@@ -130,6 +130,7 @@ class ControlLoop:
         c = COL
         C_TICK, C_T, C_TH, C_THD, C_THR = c["tick"], c["t"], c["theta"], c["theta_dot"], c["theta_d"]
         C_Z, C_ZPP, C_TTH, C_TZ, C_SV = c["z_tip"], c["zpp0"], c["true_theta"], c["true_z_tip"], c["strain_v"]
+        C_THM = c["theta_meas"]
         C_V, C_TC, C_TAU, C_TAP, C_VOLT, C_SAT = (c["v_cmd"], c["tau_cmd"], c["tau"], c["tau_applied"],
                                                   c["volts"], c["saturated"])
         C_LAT, C_COMP, C_MISS, C_WALL = c["wake_latency_us"], c["compute_us"], c["missed"], c["wall_s"]
@@ -205,6 +206,7 @@ class ControlLoop:
                 row[C_TTH] = m.true_theta
                 row[C_TZ] = m.true_z_tip
                 row[C_SV] = m.strain_v
+                row[C_THM] = m.theta
                 row[C_V] = v
                 row[C_TC] = tau_cmd
                 row[C_TAU] = tau

@@ -22,6 +22,7 @@ SIGNAL_COLUMNS = (
     "true_theta",    # simulator truth (NaN on hardware)
     "true_z_tip",
     "strain_v",      # raw strain-gauge volts
+    "theta_meas",    # raw hub-angle sensor (encoder/potentiometer) [rad]; "theta" is the estimate
     "v_cmd",         # controller output (HIFTC: v of (9); BC/PDC: torque)
     "tau_cmd",       # after the actuator path (hysteresis + faults)
     "tau",           # after safety limiting: what was commanded to the plant
@@ -46,6 +47,7 @@ N_COLUMNS = len(COLUMNS)
 UNITS = {
     "tick": "1", "t": "s", "theta": "rad", "theta_dot": "rad/s", "theta_d": "rad", "z_tip": "m",
     "zpp0": "1/m", "true_theta": "rad", "true_z_tip": "m", "strain_v": "V",
+    "theta_meas": "rad",
     "v_cmd": "controller output (HIFTC: v of (9); BC/PDC: N m)", "tau_cmd": "N m", "tau": "N m",
     "tau_applied": "N m", "volts": "V", "saturated": "1 (flag)",
     "u_a": "HIFTC error signal alpha*theta_dot + beta2*theta_e (not a torque)", "u_fd": "N m", "zeta_d": "N m",

@@ -2,7 +2,8 @@
 
 `load_recording(run_dir)` reads `ticks.parquet` (+ `summary.json` when
 present) and keeps only what a rig measures — the hub angle θ (encoder or
-potentiometer, the `theta` column), the raw strain-gauge volts (`strain_v`)
+potentiometer, the `theta_meas` column; never `theta`, which is the
+estimator's estimate — the Kalman filter's is smoothed through BASE's model), the raw strain-gauge volts (`strain_v`)
 and the command the plant reported applying (`volts` for a voltage-driven
 motor, else `tau_applied`) — placed on the loop's period grid (a lost sample
 or a host stall leaves a gap in the grid; the command written last is held
@@ -27,6 +28,7 @@ from rtctl.errors import RtctlError
 
 MEASURED = ("t", "theta", "strain_v", "volts", "tau_applied")
 TRUTH = ("true_theta", "true_z_tip")
+RAW_THETA = "theta_meas"         # the raw hub-angle sensor (records before it: `theta`, see _raw_theta)
 ESTIMATE = ("z_tip",)           # the loop's estimate of z(L) (drawn by replay, never fitted)
 
 
@@ -109,7 +111,7 @@ def _read_columns(path: Path) -> dict:
         raise RecordError(f"{path} has no column(s) {', '.join(missing)}: not an rtctl record "
                           "(rtctl.record.COLUMNS); record it with `rtctl run`")
     out = {}
-    for name in MEASURED + TRUTH + ESTIMATE:
+    for name in MEASURED + (RAW_THETA,) + TRUTH + ESTIMATE:
         if name in table.column_names:
             out[name] = np.asarray(table.column(name).to_numpy(zero_copy_only=False), dtype=float)
     return out
@@ -149,6 +151,7 @@ def load_recording(run_dir: str | Path) -> Recording:
         i = int(np.flatnonzero(~fin_v)[0])
         raise RecordError(f"{ticks}: volts is NaN at sample {i} (t = {t[i]:.4f} s) but not everywhere: "
                           "a NaN sample in the applied command; re-record the run")
+    cols["theta"] = _raw_theta(cols, summary, ticks)
     strain = cols["strain_v"]
     fin_s = np.isfinite(strain)
     if not fin_s.any():
@@ -179,6 +182,21 @@ def load_recording(run_dir: str | Path) -> Recording:
     return Recording(path=p, rate_hz=rate, grid=grid, t=t, theta=cols["theta"], strain=strain,
                      command=command, input_kind=kind, summary=summary, truth=truth,
                      z_tip_estimate=zt if zt is not None and np.isfinite(zt).all() else None)
+
+
+def _raw_theta(cols: dict, summary: dict, ticks: Path) -> np.ndarray:
+    """The hub-angle sensor's own readings.  A record without `theta_meas`
+    (written before the loop recorded it) has only the estimate `theta`,
+    which is the sensor itself for the filter estimator but not for the
+    Kalman filter (its θ is smoothed through the base model: fitting it
+    would fit the filter's model back)."""
+    if RAW_THETA in cols:
+        return cols[RAW_THETA]
+    est = ((summary.get("config") or {}).get("estimator") or {}).get("state")
+    if est not in (None, "filters"):
+        raise RecordError(f"{ticks} has no {RAW_THETA} column and its estimator was {est!r}: its theta is "
+                          "the estimate, not the encoder; re-record the run with this rtctl")
+    return cols["theta"]
 
 
 def _rate(summary: dict, t: np.ndarray, where: Path) -> float:
