@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import random
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -245,7 +245,10 @@ def run(cfg: RunConfig, *, record_dir=_DEFAULT, telemetry=_DEFAULT, status=None,
                           f"({lo:g}..{hi:g} Hz)")
     ctrl = controller if controller is not None else build_controller(cfg)
     path = build_actuator(cfg)
-    est = build_estimator(cfg.estimator, info, rc.theta_d, rc.rate_hz)
+    est_cfg = cfg.estimator
+    if getattr(ctrl, "model_free_estimator", False) and est_cfg.state != "filters":
+        est_cfg = replace(est_cfg, state="filters")      # (rtctl.controllers.base)
+    est = build_estimator(est_cfg, info, rc.theta_d, rc.rate_hz)
     safety = SafetySupervisor(cfg.safety, info.torque_limit_nm, info.hub_inertia)
     wall_clock = pace != "lockstep"                # host deadlines: tune the host for them
     pacer = make_pacer(pace, rc.rate_hz, rc.spin_us)

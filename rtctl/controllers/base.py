@@ -22,6 +22,10 @@ class Controller(ABC):
     """
 
     name: str = "controller"
+    # True: the run uses the model-free estimator (`[estimator] state = "filters"`)
+    # whatever the config selects — an identification experiment must not see
+    # the link through a filter built on the model it is there to identify.
+    model_free_estimator: bool = False
     # Optional: a controller that defines this attribute gets it set by the loop
     # after every write — True if the torque it asked for was clipped (safety
     # saturation or slew limit, or the plant's own limit). Used for anti-windup.

@@ -28,7 +28,10 @@ saturation, itself capped at the motor's stall torque: 0.1 N m on the
 SRV02 + ROTFLEX with a 1 N m limit, 8 % of its 1.28 N m stall torque), kp =
 0.3 and kd = 0.03 per N m of that limit (a 1.1 Hz, ζ ≈ 0.6 hold of the
 ROTFLEX rigid body, J ≈ 5.9e-3 kg m²; one 1.53 mrad encoder count is
-0.5 mN m through kp). The safety supervisor keeps θ and tip limits as in
+0.5 mN m through kp). The hold runs on the model-free estimator (the
+differentiator and the strain calibration, `[estimator] state = "filters"`)
+even when the config selects the Kalman filter: that filter's model is
+what the run is recorded to identify. The safety supervisor keeps θ and tip limits as in
 every run. docs/identify.md has the recommended run.
 """
 
@@ -140,6 +143,10 @@ class Excitation:
 
 class Excite(Controller):
     name = "excite"
+    # With the Kalman filter on a link 30 % off its model (an unidentified rig)
+    # the hold fed the filter's runaway θ̇ (218 rad/s, z(L) 0.28 m vs a true
+    # 0.047 m) back to saturation; the differentiator sees what the encoder sees.
+    model_free_estimator = True
 
     def __init__(self, params: ExciteParams | None = None):
         self.params = params or ExciteParams()
