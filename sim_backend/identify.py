@@ -66,6 +66,7 @@ HUGE_ERROR = 0.25             # fitted relative standard error above this: warne
 FLAT_CORRELATION = 0.995      # |correlation| of two estimates above this: a flat direction
 WELCH_SEGMENT = 4096           # longest Welch segment (0.24 Hz at 1 kHz)
 COHERENT = 0.9                # coherence of command and strain for a bin to count
+STILL_SPAN = 3.0              # θ within this many encoder counts (or noise spans): the hub did not move
 FIRST_WINDOW_S = 2.0          # the first fit's window [s] (then doubled up to the whole record)
 
 
@@ -242,6 +243,18 @@ def noise_floor(rec: Recording, quantum: float) -> tuple[float, float]:
     return st, max(ss, 1e-9)
 
 
+def hub_still(rec: Recording, quantum: float) -> bool:
+    """The hub never left its sensor's noise: θ spans at most STILL_SPAN
+    encoder counts (a loop holding the hub toggles one count, whatever its
+    command does), or, unquantised, STILL_SPAN × the peak-to-peak of the
+    sensor's white noise (≈ 7 σ over a few thousand samples).  No hub motion
+    means no excitation for the hub's parameters — and the link's, which the
+    model reaches only through the hub's torque."""
+    span = float(np.ptp(rec.theta))
+    unit = quantum if quantum > 0 else 7.0 * float(np.std(np.diff(rec.theta))) / math.sqrt(2.0)
+    return span <= STILL_SPAN * unit
+
+
 # Which key of a flat direction to hold first: the least trusted to fit.
 HOLD_ORDER = ("motor_R_m", "motor_k_t", "T", "hub_friction_nm_s", "c", "I", "EI", GAIN_KEY)
 
@@ -407,10 +420,20 @@ def hold_unidentifiable(model, recs, keys, start, nuis0, base, warnings, progres
     """The noise-floor Jacobian at the start: keys the records cannot determine
     are held at BASE (warned); none left among the dynamic keys → no excitation."""
     q = model.encoder_quantum() or encoder_quantum(recs[0].theta)
+    dyn_fitted = [k for k in keys if k in DYNAMIC_KEYS]
+    if dyn_fitted and all(hub_still(r, q) for r in recs):
+        quiet = all(float(np.std(r.command)) < 1e-9 for r in recs)
+        span = max(float(np.ptp(r.theta)) for r in recs)
+        raise RecordError(
+            f"{', '.join(r.name for r in recs)}: no excitation — "
+            + ("the applied command is constant" if quiet else
+               f"the hub never moved beyond its sensor's resolution (θ peak to peak {span * 1e3:.3g} mrad"
+               + (f", {span / q:.0f} encoder count(s)" if q > 0 else "") + ")")
+            + f", so {', '.join(dyn_fitted)} cannot be identified from it; record a run with "
+            "`rtctl run --controller excite ...` (docs/identify.md)")
     probe = Problem(model, recs, keys, start, sigmas=[noise_floor(r, q) for r in recs], nuisance=nuis0,
                     progress=progress)
     held, flat = unidentifiable(probe, probe.jacobian(probe.x0()))
-    dyn_fitted = [k for k in keys if k in DYNAMIC_KEYS]
     if dyn_fitted and all(k in held for k in dyn_fitted):
         quiet = all(float(np.std(r.command)) < 1e-9 for r in recs)
         raise RecordError(

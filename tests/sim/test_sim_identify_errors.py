@@ -44,14 +44,22 @@ def test_run_dir_without_ticks(capsys, tmp_path):
     assert "does not exist" in _identify(capsys, tmp_path / "nope", tmp_path)
 
 
-def test_record_without_excitation_names_the_parameters(capsys, tmp_path):
-    # a PD hold at the start angle from rest: the command never leaves 0
+@pytest.mark.parametrize("estimator, why", [
+    # the differentiator sees a still encoder: the command never leaves 0
+    ("filters", "the applied command is constant"),
+    # the Kalman filter's command moves (the gauge's noise through the filter), the hub
+    # does not: the encoder toggles one count -- no excitation either
+    ("kalman", "the hub never moved beyond its sensor's resolution"),
+])
+def test_record_without_excitation_names_the_parameters(capsys, tmp_path, estimator, why):
+    # a PD hold at the start angle from rest
     o = excite_overrides(2.0)
-    o.update({"controller.name": "pdc", "run.theta_d": 0.0, "plant.initial_tip_m": 0.0})
+    o.update({"controller.name": "pdc", "run.theta_d": 0.0, "plant.initial_tip_m": 0.0,
+              "estimator.state": estimator})
     o = {k: v for k, v in o.items() if not k.startswith("controller.params")}
     r = run(load_run_config("rotflex", o), record_dir=tmp_path / "rec", telemetry=False)
     line = _identify(capsys, r.run_dir, tmp_path)
-    assert "no excitation" in line and "the applied command is constant" in line
+    assert "no excitation" in line and why in line, line
     for k in ("EI", "c", "I", "hub_friction_nm_s", "motor_k_t"):
         assert k in line
     assert "--controller excite" in line
