@@ -36,7 +36,8 @@ only what the rig measures: θ and the strain-gauge volts.  Steps:
    initial deflection re-fitted, nothing else).
 
 Writes FILE.toml (a run config that `extends` BASE with the fitted [plant]
-keys and the estimator's strain calibration) and, with --json, the numbers.
+keys, the estimator's strain calibration and the Kalman filter's link
+model [estimator.kalman]) and, with --json, the numbers.
 """
 
 from __future__ import annotations
@@ -320,6 +321,7 @@ class Identification:
     samples: int
     input_kind: str
     holdout_nuisance: list[Nuisance] = field(default_factory=list)
+    measured: dict = field(default_factory=dict)  # BASE's held link keys (rho, L: scale and ruler)
 
     def fitted(self) -> dict:
         return {k: self.values[k] for k in self.keys}
@@ -399,7 +401,8 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
         nrmse=nrmse, holdout_nrmse=holdout_nrmse, warnings=warnings, runs=[str(r.path) for r in recs],
         holdout_runs=[str(r.path) for r in held_out], nuisance=pb.nuisances(x), holdout_nuisance=hold_nus,
         seconds=time.perf_counter() - t_start, samples=sum(len(r.t) for r in recs),
-        input_kind=recs[0].input_kind)
+        input_kind=recs[0].input_kind,
+        measured={"rho": model.base.link_params().rho, "L": model.base.link_params().L})
 
 
 def first_estimate(model: RigModel, recs: list[Recording], keys: list[str], base: dict, stage):
@@ -569,7 +572,7 @@ def write_toml(ident: Identification, out: Path) -> None:
     stamp = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
     lines = [f"# Written by `rtctl identify` at {stamp} from {', '.join(ident.runs)}.",
              "# The simulator's [plant] keys fitted to the records (BASE's values in the comments),",
-             "# and the strain-gauge calibration the estimator uses on the rig.",
+             "# the strain-gauge calibration the estimator uses on the rig, and the Kalman filter's link.",
              f"# NRMSE fit {json.dumps(ident.nrmse)}, held-out {json.dumps(ident.holdout_nrmse)}",
              f"# modes [Hz]: hub free {ident.modes_hz['free']}, hub locked {ident.modes_hz['locked']}",
              f'extends = "{base}"', "", "[plant]", 'name = "sim"']
@@ -583,10 +586,34 @@ def write_toml(ident: Identification, out: Path) -> None:
                   f"curvature_per_volt = {_toml_number(1.0 / ident.values[GAIN_KEY])}    # 1/strain gain",
                   "# offset_v is left to `rtctl calibrate` (it drifts between sessions); this record's was "
                   f"{ident.values.get(OFFSET_KEY, 0.0):.5g} V"]
+    lines += kalman_lines(ident)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.name + ".part")
     tmp.write_text("\n".join(lines) + "\n", encoding="utf-8")
     os.replace(tmp, out)
+
+
+# The Kalman filter's model keys that are [plant] keys of the same meaning.
+KALMAN_LINK_KEYS = ("EI", "c", "I", "T", "hub_friction_nm_s")
+
+
+def kalman_lines(ident: Identification) -> list[str]:
+    """[estimator.kalman]: the model-based estimator's link is the identified
+    one (fitted keys, and BASE's measured rho and L), so `state = "kalman"`
+    runs on the model the records chose, not on BASE's guess."""
+    lines = ["", "[estimator.kalman]",
+             "# the Kalman filter's model of the link: the identified one (used when [estimator] "
+             'state = "kalman")']
+    for k in KALMAN_LINK_KEYS:
+        how = "fitted" if k in ident.keys else "BASE [plant]"
+        lines.append(f"{k} = {_toml_number(ident.values[k])}    # {how}")
+    for k, v in ident.measured.items():
+        lines.append(f"{k} = {_toml_number(v)}    # measured (BASE [plant])")
+    fitted_motor = [k for k in MOTOR_KEYS if k in ident.keys]
+    if fitted_motor:
+        lines.append("# the filter's motor is its catalogue model ([estimator.kalman] motor); fitted "
+                     + ", ".join(f"{k} = {ident.values[k]:.6g} (base {ident.base[k]:.6g})" for k in fitted_motor))
+    return lines
 
 
 def write_json(ident: Identification, out: Path) -> None:

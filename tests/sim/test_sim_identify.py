@@ -128,6 +128,10 @@ def test_cli_writes_a_run_config_and_the_json_the_issue_specifies(identified, ca
     assert cfg.plant.options["EI"] == pytest.approx(data["params"]["EI"], rel=1e-12)
     assert cfg.estimator.curvature_per_volt == pytest.approx(1.0 / data["params"]["strain_gain_v_per_curvature"])
     assert cfg.controller.name == load_run_config("rotflex").controller.name
+    # ... and the Kalman filter's model is the identified link (rotflex runs state = "kalman")
+    assert cfg.estimator.state == "kalman"
+    for k in ("EI", "c", "I", "hub_friction_nm_s"):
+        assert getattr(cfg.estimator.kalman, k) == pytest.approx(data["params"][k], rel=1e-12), k
     # ... and runs: its twin of the rig, lockstep, a short closed-loop run
     from rtctl.runner import run
     r = run(load_run_config(str(toml), {"run.pace": "lockstep", "run.duration_s": 0.5,
