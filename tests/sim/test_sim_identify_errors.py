@@ -3,6 +3,7 @@ naming the problem and the fix, exit code 2, never a traceback."""
 
 from __future__ import annotations
 
+import json
 import shutil
 
 import numpy as np
@@ -91,6 +92,22 @@ def test_nan_samples(capsys, tmp_path, good):
     d = _rewrite(good, tmp_path / "nan", nan_strain)
     line = _identify(capsys, d, tmp_path)
     assert "strain_v has 5 NaN" in line and "sample 700" in line and "re-record" in line
+
+
+def test_excite_runs_on_the_model_free_estimator(good):
+    # rotflex selects the Kalman filter; an excite run must not see the link through BASE's model
+    summary = json.loads((good / "summary.json").read_text())
+    assert summary["config"]["estimator"]["state"] == "kalman"
+    assert "differentiator" in summary["estimator"]["theta_dot"], summary["estimator"]
+
+
+def test_record_without_the_raw_angle_from_a_kalman_run(capsys, tmp_path, good):
+    # before `theta_meas` a record had only the estimate `theta`: the Kalman filter's is not the encoder
+    def drop_raw(cols):
+        del cols["theta_meas"]
+    d = _rewrite(good, tmp_path / "old", drop_raw)
+    line = _identify(capsys, d, tmp_path)
+    assert "no theta_meas column" in line and "'kalman'" in line and "re-record" in line
 
 
 def test_truncated_parquet(capsys, tmp_path, good):
