@@ -156,7 +156,7 @@ def load_recording(run_dir: str | Path) -> Recording:
     fin_s = np.isfinite(strain)
     if not fin_s.any():
         strain = None                              # this rig has no strain gauge
-    for name, x in (("t", t), ("theta", cols["theta"]), (kind if kind == "volts" else "tau_applied", command),
+    for name, x in (("t", t), (RAW_THETA if RAW_THETA in cols else "theta", cols["theta"]), (kind if kind == "volts" else "tau_applied", command),
                     ("strain_v", strain)):
         if x is not None and not np.isfinite(x).all():
             i = _first_bad(x)
