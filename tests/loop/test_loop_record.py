@@ -209,11 +209,11 @@ def test_disk_full_mid_run_stops_safely_and_says_so(tmp_path):
                 if re.match(r"t\s+([0-9.]+) s", line) and float(line.split()[1]) >= 1.5:
                     break
             # another process fills the disk (the run itself was sized to fit)
-            with open(disk / "filler", "wb") as f:
+            # unbuffered: closing must not flush a tail that can no longer fit (ENOSPC at close)
+            with open(disk / "filler", "wb", buffering=0) as f:
                 try:
                     while True:
                         f.write(b"\0" * (1 << 16))
-                        f.flush()
                 except OSError as e:
                     assert e.errno == errno.ENOSPC
             out, err = p.communicate(timeout=60)
