@@ -39,6 +39,7 @@ SERIES: tuple[Series, ...] = (
     Series("theta", "/hub/angle", "θ (estimated)", BLUE),
     Series("theta_d", "/hub/angle", "θ_d (reference)", GREY),
     Series("true_theta", "/hub/angle", "θ (sim truth)", CYAN),
+    Series("theta_meas", "/hub/angle", "θ (sensor reading)", BROWN),
     Series("theta_dot", "/hub/rate", "θ̇", ORANGE),
     Series("z_tip", "/beam/tip", "z(L) (estimated)", GREEN),
     Series("true_z_tip", "/beam/tip", "z(L) (sim truth)", OLIVE),
