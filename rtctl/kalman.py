@@ -75,40 +75,70 @@ def _floats(seq) -> list:
     return seq.tolist() if isinstance(seq, np.ndarray) else seq
 
 
-@jit.kernel("void(float64[:], float64[:], int64, int64, float64, float64, float64, float64)")
-def kalman_step(S, G, ns, ny, y0, y1, y2, u):
+@jit.kernel("UniTuple(float64, 6)(float64[:], float64[:], float64, float64, float64, float64)")
+def kalman_step(S, G, y0, y1, y2, u):
     """One predict-correct step on flat buffers: the measurements y0..y(ny-1),
-    the input u held over the step.
+    the input u held over the step; returns the first six outputs (θ, θ̇, z(L),
+    ż(L), z''(0), ż''(0)).  A is stored sparse, row by row (in the design's
+    modal basis it is 2×2 blocks plus the bias column and the delayed-sample
+    rows); its indices are floats in G so the call passes two buffers (each
+    argument costs the dispatcher ~0.1 µs).
 
-    S = [s (ns) | s⁻ (ns) | out (N_OUT)]                          state, scratch, outputs
-    G = [A (ns·ns) | B (ns) | K (ns·ny) | C (ny·ns) | O (N_OUT·ns)]   row-major
+    S = [s (ns) | s⁻ (ns) | out (N_OUT)]                           state, scratch, outputs
+    G = [ns, ny, nnz | row starts (ns + 1) | column per nonzero (nnz) |
+         A nonzeros (nnz) | B (ns) | K (ns × ny) | Cᵀ (ns × ny) | Oᵀ (ns × N_OUT)]   row-major
     """
-    iB = ns * ns
+    ns = int(G[0])
+    ny = int(G[1])
+    nnz = int(G[2])
+    iR = 3
+    iJ = iR + ns + 1
+    iA = iJ + nnz
+    iB = iA + nnz
     iK = iB + ns
     iC = iK + ns * ny
     iO = iC + ny * ns
     for i in range(ns):                    # s⁻ = A s + B u
         acc = G[iB + i] * u
-        r = i * ns
-        for j in range(ns):
-            acc += G[r + j] * S[j]
+        for q in range(int(G[iR + i]), int(G[iR + i + 1])):
+            acc += G[iA + q] * S[int(G[iJ + q])]
         S[ns + i] = acc
-    for i in range(ns):                    # s = s⁻
-        S[i] = S[ns + i]
-    for k in range(ny):                    # s += K[:, k] (y_k − C_k s⁻)
-        e = y0 if k == 0 else (y1 if k == 1 else y2)
-        r = iC + k * ns
-        for j in range(ns):
-            e -= G[r + j] * S[ns + j]
-        for i in range(ns):
-            S[i] += G[iK + i * ny + k] * e
+    e0, e1, e2 = y0, y1, y2                # innovations y − C s⁻, the sensors side by side
+    for j in range(ns):
+        sj = S[ns + j]
+        r = iC + j * ny
+        e0 -= G[r] * sj
+        if ny > 1:
+            e1 -= G[r + 1] * sj
+        if ny > 2:
+            e2 -= G[r + 2] * sj
+    for i in range(ns):                    # s = s⁻ + K e
+        r = iK + i * ny
+        v = S[ns + i] + G[r] * e0
+        if ny > 1:
+            v += G[r + 1] * e1
+        if ny > 2:
+            v += G[r + 2] * e2
+        S[i] = v
     io = 2 * ns
-    for o in range(N_OUT):                 # outputs = O s
-        acc = 0.0
-        r = iO + o * ns
-        for j in range(ns):
-            acc += G[r + j] * S[j]
-        S[io + o] = acc
+    for o in range(N_OUT):                 # outputs = O s (O stored by columns)
+        S[io + o] = 0.0
+    for j in range(ns):
+        sj = S[j]
+        r = iO + j * N_OUT
+        for o in range(N_OUT):
+            S[io + o] += G[r + o] * sj
+    return S[io], S[io + 1], S[io + 2], S[io + 3], S[io + 4], S[io + 5]
+
+
+def step_buffer(A, B, K, C, O) -> "np.ndarray | list":
+    """The G buffer of kalman_step for one step's matrices (A's exact zeros left out)."""
+    ns, ny = A.shape[0], C.shape[0]
+    keep = A != 0.0
+    starts = np.concatenate([[0], np.cumsum(keep.sum(axis=1))])
+    cols = np.nonzero(keep)[1]
+    return jit.buffer(np.concatenate([[ns, ny, cols.size], starts, cols, A[keep], B, K.ravel(),
+                                      C.T.ravel(), O.T.ravel()]))
 
 
 class KalmanDesign:
@@ -207,6 +237,13 @@ class KalmanDesign:
             raise ConfigError(f"{WHERE}.sensors: no sensor to fuse; plant {info.name!r} has none of "
                               f"{', '.join(SENSOR_NAMES)}")
         self.Cm = np.array(rows)                  # the sensors, on the model's states
+        # everything from here on in the damped modes of the model (modal_basis)
+        self.T, self.Ti, self.Ac = self._modal_basis(Ac, r, nd)
+        T, Ti = self.T, self.Ti
+        self.b_tau = b_tau = Ti @ b_tau
+        self.Bc = g * b_tau
+        self.Cm = self.Cm @ T
+        self.O = O = O @ T
         self.R = np.diag(var)
         self.ny = ny = len(rows)
         # A sensor path one sample late (`sensor_delay_samples = 1`): the sample read at
@@ -220,6 +257,7 @@ class KalmanDesign:
             self.C = self.Cm
         self.period = 1.0 / rate_hz
         self._filtered: dict[float, np.ndarray] = {}
+        self._gains: dict[float, tuple] = {}
         self._check_observable()
 
     # -- discretisation and gains -------------------------------------------------
@@ -258,7 +296,14 @@ class KalmanDesign:
         return Aa, self.input_gain * Ba, Qa
 
     def gains(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(A, B, K, P): the steady-state gain for steps of dt and its prior covariance P."""
+        """(A, B, K, P): the steady-state gain for steps of dt and its prior covariance P
+        (computed once per dt; the arrays are shared, not to be written)."""
+        got = self._gains.get(dt)
+        if got is None:
+            got = self._gains[dt] = self._solve_gains(dt)
+        return got
+
+    def _solve_gains(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         import scipy.linalg
         A, B, Q = self.discrete(dt)
         C, R = self.C, self.R
@@ -324,6 +369,51 @@ class KalmanDesign:
                                   f"{abs(lam) / (2 * math.pi):.3g} Hz is not observable from these "
                                   f"sensors; fewer {WHERE}.modes or another sensor")
 
+    @staticmethod
+    def _modal_basis(Ac: np.ndarray, r: int, nd: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(T, T⁻¹, T⁻¹ Ac T): the filter's coordinates, s_cb = T s, in the damped modes.
+
+        In the Craig–Bampton coordinates p = (θ, η) the hub couples every mode
+        and each step's A is dense (ns² multiplies a tick).  In the real
+        eigenbasis of the mechanical part — a column pair (Re v, Im v) per damped
+        mode, one column per real eigenvalue — Ac is 2×2 blocks plus the bias
+        column, and so is every exp(Ac Δ): the prediction costs ~5·ns.  The
+        entries outside that pattern are the eigenvectors' round-off and are
+        set to zero (the model changes by that round-off); a basis that is
+        ill-conditioned (a defective model: an undamped rigid mode) or leaves
+        more than round-off there keeps the Craig–Bampton coordinates."""
+        nx = Ac.shape[0]
+        n1 = 2 * r
+        lam, V = np.linalg.eig(Ac[:n1, :n1])
+        cols, blocks = [], np.zeros(n1, dtype=int)
+        for k in np.argsort(np.abs(lam), kind="stable"):
+            if lam[k].imag > 0.0:                 # one column pair per conjugate pair
+                blocks[len(cols):len(cols) + 2] = len(cols)
+                cols += [V[:, k].real, V[:, k].imag]
+            elif lam[k].imag == 0.0:
+                blocks[len(cols)] = len(cols)
+                cols.append(V[:, k].real)
+        eye = np.eye(nx)
+        if len(cols) != n1:
+            return eye, eye, Ac
+        Tm = np.array(cols).T
+        Tm /= np.linalg.norm(Tm, axis=0)
+        if not np.linalg.cond(Tm) < 1e8:
+            return eye, eye, Ac
+        T = eye.copy()
+        T[:n1, :n1] = Tm
+        Ti = np.linalg.inv(T)
+        Am = Ti @ Ac @ T
+        pattern = np.zeros((nx, nx), dtype=bool)
+        pattern[:n1, :n1] = blocks[:, None] == blocks[None, :]
+        if nd:
+            pattern[:n1, n1] = True
+        off = np.abs(Am[~pattern]).max(initial=0.0)
+        if off > 1e-9 * np.abs(Am).max():
+            return eye, eye, Ac
+        Am[~pattern] = 0.0
+        return T, Ti, Am
+
     def describe(self) -> str:
         f = ", ".join(f"{x:.3g}" for x in self.model.cantilever_hz)
         return (f"steady-state Kalman filter: rigid hub + {self.cfg.modes} hub-locked modes ({f} Hz)"
@@ -331,6 +421,23 @@ class KalmanDesign:
                 + (f", motor {self.cfg.motor}" if self.motor is not None else "")
                 + (", sensors one sample late" if self.delay else "")
                 + f"; fuses {', '.join(self.sensors)}")
+
+
+_DESIGNS: dict = {}
+MAX_CACHED_DESIGNS = 16
+
+
+def design_for(cfg, info: PlantInfo, cal: StrainCalibration, rate_hz: float) -> KalmanDesign:
+    """The design for these (frozen) inputs, built once per process: a study or a
+    tuning trial builds the same filter for every scenario, and its Riccati
+    solution (~10 ms on 41 states) is a function of the config alone."""
+    key = (cfg, info, cal, rate_hz)
+    d = _DESIGNS.get(key)
+    if d is None:
+        if len(_DESIGNS) >= MAX_CACHED_DESIGNS:
+            _DESIGNS.clear()
+        d = _DESIGNS[key] = KalmanDesign(cfg, info, cal, rate_hz)
+    return d
 
 
 class KalmanEstimator:
@@ -345,14 +452,14 @@ class KalmanEstimator:
             curvature_per_volt=cal.curvature_per_volt if cfg.curvature_per_volt is None else cfg.curvature_per_volt,
             offset_v=cal.offset_v if cfg.offset_v is None else cfg.offset_v,
             tip_per_curvature=cal.tip_per_curvature if cfg.tip_per_curvature is None else cfg.tip_per_curvature)
-        self.design = d = KalmanDesign(cfg.kalman, info, self.cal, rate_hz)
+        self.design = d = design_for(cfg.kalman, info, self.cal, float(rate_hz))
         self.period = 1.0 / float(rate_hz)
         self.ns, self.ny = d.ns, d.ny
         self.use_volts = d.motor is not None
         sensors = d.sensors
-        self._strain_k = sensors.index("strain_v") if "strain_v" in sensors else -1
-        self._tach_k = sensors.index("theta_dot") if "theta_dot" in sensors else -1
-        self._theta_k = sensors.index("theta") if "theta" in sensors else -1
+        order = [SENSOR_NAMES.index(x) for x in sensors]
+        self._pick = tuple(order + [len(SENSOR_NAMES)] * (3 - len(order)))   # 3: the 0.0 slot
+        self._theta_offset = d.theta_offset
         self.io = 2 * self.ns
         self._steps: dict[int, object] = {}
         self._G0 = self._matrices(STEP_RESOLUTION)           # the loop period, offline
@@ -377,8 +484,7 @@ class KalmanEstimator:
                 A, B, K, _ = self.design.gains(dt)
             else:
                 A, B, K = self.design.gap_gains(dt, self.period)
-            G = jit.buffer(np.concatenate([A.ravel(), B, K.ravel(), self.design.C.ravel(),
-                                           self.design.O.ravel()]))
+            G = step_buffer(A, B, K, self.design.C, self.design.O)
             self._steps[key] = G
         return G
 
@@ -396,16 +502,14 @@ class KalmanEstimator:
         """What the plant applied over the coming step (called after write)."""
         self.u = applied.volts if self.use_volts else applied.torque_nm
 
-    def _measurements(self, m: Measurement) -> list[float]:
-        """(θ, z''(0), θ̇) in the order of the design's sensors, as calibrated numbers."""
-        y = [0.0] * self.ny
-        if self._theta_k >= 0:
-            y[self._theta_k] = m.theta + self.design.theta_offset
-        if self._strain_k >= 0:
-            y[self._strain_k] = (m.strain_v - self.cal.offset_v) * self.cal.curvature_per_volt
-        if self._tach_k >= 0:
-            y[self._tach_k] = m.theta_dot
-        return y
+    def _measurements(self, m: Measurement) -> tuple[float, float, float]:
+        """(θ, z''(0), θ̇) in the order of the design's sensors, as calibrated numbers
+        (0 past the ny fused)."""
+        cal = self.cal
+        v = (m.theta + self._theta_offset, (m.strain_v - cal.offset_v) * cal.curvature_per_volt,
+             m.theta_dot, 0.0)
+        i0, i1, i2 = self._pick
+        return v[i0], v[i1], v[i2]
 
     def _prime(self, y: list[float]) -> None:
         """The first sample: the link at rest, deflected as by a static tip force.
@@ -425,6 +529,7 @@ class KalmanEstimator:
         w2 = np.diag(mm.K)[1:] / np.diag(mm.M)[1:]        # ω_i² of the link shapes
         for i in range(1, r):
             Pi[i, i] += 1e-6 * (w2[0] / w2[i - 1]) ** 2 / max(mm.tip_row[1] ** 2, 1e-30)
+        Pi = d.Ti @ Pi @ d.Ti.T                           # to the model's modal basis
         C = d.Cm
         s0 = Pi @ C.T @ np.linalg.solve(C @ Pi @ C.T + d.R, np.asarray(y))
         if d.delay:            # the first sample has nothing older: it is this one
@@ -439,17 +544,17 @@ class KalmanEstimator:
     def update(self, m: Measurement, t: float, dt: float) -> State:
         st = self.state
         st.t = t
-        y = self._measurements(m)
-        if _isfinite(y[0]) and (self.ny < 2 or _isfinite(y[1])) and (self.ny < 3 or _isfinite(y[2])):
-            if not self.primed:
-                self._prime(y)
-                self.primed = True
-            elif dt > 0.0:
+        y0, y1, y2 = self._measurements(m)
+        if _isfinite(y0) and _isfinite(y1) and _isfinite(y2):
+            if self.primed and dt > 0.0:
                 key = round(dt * self._per_period)
                 G = self._G0 if key == STEP_RESOLUTION else self._matrices(max(key, 1))
-                y.append(0.0)
-                y.append(0.0)
-                kalman_step(self.S, G, self.ns, self.ny, y[0], y[1], y[2], self.u)
+                (st.theta, st.theta_dot, st.z_tip, st.z_tip_dot, st.zpp0,
+                 st.zpp0_dot) = kalman_step(self.S, G, y0, y1, y2, self.u)
+                return st
+            if not self.primed:
+                self._prime([y0, y1, y2][:self.ny])
+                self.primed = True
             io = self.io
             (st.theta, st.theta_dot, st.z_tip, st.z_tip_dot, st.zpp0,
              st.zpp0_dot) = _floats(self.S[io:io + 6])

@@ -170,7 +170,8 @@ def test_a_long_step_predicts_exactly():
     assert np.abs(B7 - Bn).max() < 1e-9 * np.abs(Bn).max()
     # after a gap the measurement weighs more than in steady state (the prior grew)
     _, _, K1, _ = est.design.gains(H)
-    assert abs(K7[0, 0]) > abs(K1[0, 0])
+    O = est.design.O                       # the gain from the encoder's innovation to θ̂
+    assert abs((O @ K7)[0, 0]) > abs((O @ K1)[0, 0])
 
 
 def test_rotflex_preset_runs_on_the_kalman_filter():
@@ -214,23 +215,64 @@ def test_bad_kalman_configs_are_one_line_naming_the_key(over, plant_over, key):
     assert key in msg and "\n" not in msg, msg
 
 
-def test_kalman_compiled_and_python_give_the_same_bits():
-    """The per-tick kernel on one buffer, compiled and as Python (`.py_func`)."""
+@pytest.mark.parametrize("ny", [1, 2, 3])
+def test_kalman_compiled_and_python_give_the_same_bits(ny):
+    """The per-tick kernel on one buffer (a sparse A), compiled and as Python (`.py_func`)."""
     from rtctl import jit
-    from rtctl.kalman import kalman_step
+    from rtctl.kalman import kalman_step, step_buffer
     if not jit.ENABLED:
         pytest.skip(jit.REASON)
     rng = np.random.default_rng(1)
-    ns, ny = 9, 2
-    n = 2 * ns + len(OUT_NAMES)
-    G = 0.1 * rng.normal(size=ns * ns + ns + 2 * ns * ny + len(OUT_NAMES) * ns)   # |A| < 1: stays finite
-    S1 = rng.normal(size=n)
+    ns = 9
+    A = 0.1 * rng.normal(size=(ns, ns)) * (rng.random((ns, ns)) < 0.4)     # |A| < 1: stays finite
+    G = step_buffer(A, rng.normal(size=ns), 0.1 * rng.normal(size=(ns, ny)), rng.normal(size=(ny, ns)),
+                    rng.normal(size=(len(OUT_NAMES), ns)))
+    S1 = rng.normal(size=2 * ns + len(OUT_NAMES))
     S2 = [float(v) for v in S1]
     for k in range(50):
-        y = (math.sin(k), math.cos(3 * k), 0.0, 0.1 * k)
-        kalman_step(S1, G, ns, ny, *y)
-        kalman_step.py_func(S2, list(G), ns, ny, *y)
+        y = (math.sin(k), math.cos(3 * k), 0.3, 0.1 * k)
+        out1 = kalman_step(S1, G, *y)
+        out2 = kalman_step.py_func(S2, list(G), *y)
+        assert tuple(out1) == tuple(out2)
     assert S1.tolist() == S2
+
+
+def _rotflex_estimator():
+    cfg = load_run_config("rotflex")
+    plant = SimPlant(SimConfig(preset="rotflex", actuator="srv02", encoder_counts_per_rev=4096,
+                               tip_sensor=False))
+    return build_estimator(cfg.estimator, plant.describe(), 0.26, 1000.0)
+
+
+def test_the_modal_basis_makes_each_step_sparse_and_is_the_same_filter(monkeypatch):
+    """In the damped-mode basis each step's A is 2×2 blocks + the bias column
+    (≤ 3 nonzeros a row + one), at the loop period and over a stall; and the filter
+    run there gives the outputs of the same filter in Craig–Bampton coordinates,
+    to the basis' round-off (the entries it zeroes are ≤ 1e-9 of |A|)."""
+    from rtctl.kalman import KalmanDesign
+    est = _rotflex_estimator()
+    ns = est.ns
+    for key in (64, 7 * 64):
+        A, _, _ = est.design.gap_gains(key / 64 * 1e-3, 1e-3) if key != 64 else est.design.gains(1e-3)[:3]
+        assert np.count_nonzero(A) <= 3 * ns + ns
+    assert int(est._matrices(7 * 64)[2]) <= 4 * ns
+    monkeypatch.setattr(KalmanDesign, "_modal_basis", staticmethod(lambda Ac, r, nd: (np.eye(len(Ac)),) * 2 + (Ac,)))
+    ref = _rotflex_estimator()
+    assert int(ref._G0[2]) > ns * ns // 2            # dense there
+    rng = np.random.default_rng(0)
+    m, app = Measurement(), Applied()
+    out, out_ref = [], []
+    for k in range(3000):
+        m.theta = 0.26 * (1 - math.cos(k * 1e-3)) + 1e-3 * rng.normal()
+        m.strain_v = 0.01 * math.sin(20e-3 * k) + 0.002 * rng.normal()
+        dt = 0.0 if k == 0 else (7e-3 if k % 500 == 0 else 1e-3)
+        for e, o in ((est, out), (ref, out_ref)):
+            st = e.update(m, k * 1e-3, dt)
+            o.append((st.theta, st.theta_dot, st.z_tip, st.zpp0, e.bias))
+            app.volts = 0.5 * math.sin(3e-3 * k)
+            e.input(app)
+    out, out_ref = np.array(out), np.array(out_ref)
+    assert np.all(np.abs(out - out_ref) <= 1e-6 * np.abs(out_ref).max(axis=0))
 
 
 def test_a_one_sample_sensor_delay_is_modelled_exactly_over_a_period():
