@@ -103,6 +103,9 @@ class KalmanSection:
     tach_noise_rad_s: float = field(default=0.01, metadata=meta(0.0, 100.0))
     torque_noise_nm_sqrt_s: float = field(default=1e-3, metadata=meta(0.0, 100.0,
         doc="process noise: white hub torque, sqrt of its PSD [N m sqrt(s)]"))
+    mode_noise: float = field(default=0.0, metadata=meta(0.0, 100.0,
+        doc="process noise on each link mode i: a white modal force of PSD (mode_noise·ω_i²)², "
+            "the force a stiffness error of the model puts on mode i (robustness to EI); 0 = none"))
     sensor_delay_samples: int = field(default=0, metadata=meta(0, 1,
         doc="1: the sensors report the previous period's sample (the filter models it)"))
     disturbance: bool = field(default=True, metadata=meta(doc="estimate an input torque bias"))

@@ -15,7 +15,16 @@ damping and the viscous friction are in b.  d is a random walk (intensity
 `bias_drift`): the friction the model lacks, a torque fault on a real
 actuator, model mismatch; with it in the state a steady torque the model does
 not know shifts d̂, not θ̇.  w is white torque noise (ZOH over the period,
-PSD `torque_noise²`).
+PSD `torque_noise²`).  `mode_noise` adds a white force on each link mode η_i
+of PSD (mode_noise·ω_i²)²: what a stiffness error ε of the model does to mode
+i is a force ε ω_i² η_i, so the filter follows the modes from the gauge rather
+than extrapolating modes its model mis-places (the high ones, aliased at the
+loop rate, move most); it makes the filter complete with the link's EI ±20 %
+off (docs/loop.md).
+
+The filter runs in the damped modes of this model (`_modal_basis`): there
+every step's A is 2×2 blocks plus the bias column, and the per-tick prediction
+multiplies only those nonzeros.
 
 A sensor path one sample late (`sensor_delay_samples = 1`) is modelled: the
 sample read at t_k is C s(t_k − h), carried as extra states.
@@ -195,6 +204,9 @@ class KalmanDesign:
         if nd:
             Ac[:, 2 * r] = b_tau
         self.Ac, self.b_tau = Ac, b_tau
+        # a white force on each link mode η_i, scaled by its stiffness ω_i² (mode_noise)
+        b_modes = np.zeros((ns, r - 1))
+        b_modes[r:2 * r] = Minv[:, 1:] * np.diag(mm.K)[1:]
         self.Bc = g * b_tau
         # outputs; z''(0) for the controller from the first feedback_modes modes
         fb = cfg.feedback_modes or cfg.modes
@@ -241,6 +253,7 @@ class KalmanDesign:
         self.T, self.Ti, self.Ac = self._modal_basis(Ac, r, nd)
         T, Ti = self.T, self.Ti
         self.b_tau = b_tau = Ti @ b_tau
+        self.b_modes = Ti @ b_modes
         self.Bc = g * b_tau
         self.Cm = self.Cm @ T
         self.O = O = O @ T
@@ -261,31 +274,39 @@ class KalmanDesign:
         self._check_observable()
 
     # -- discretisation and gains -------------------------------------------------
-    def _zoh(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
-        """(A, b_τ) of the model over dt with a hub torque held (exact: expm)."""
+    def _zoh(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(A, b_τ, B_modes) of the model over dt with a hub torque (and the modal
+        forces of mode_noise) held (exact: expm)."""
         import scipy.linalg
         nx = self.nx
+        nm = self.b_modes.shape[1]
         if dt <= 0.0:
-            return np.eye(nx), np.zeros(nx)
-        aug = np.zeros((nx + 1, nx + 1))
+            return np.eye(nx), np.zeros(nx), np.zeros((nx, nm))
+        aug = np.zeros((nx + 1 + nm, nx + 1 + nm))
         aug[:nx, :nx] = self.Ac
         aug[:nx, nx] = self.b_tau
+        aug[:nx, nx + 1:] = self.b_modes
         E = scipy.linalg.expm(aug * dt)
-        return E[:nx, :nx], E[:nx, nx]
+        # A on its own: expm of the block-pattern Ac keeps the exact zeros that
+        # the augmented matrix's Padé solve would fill in
+        A = scipy.linalg.expm(self.Ac * dt) if nm else E[:nx, :nx]
+        return A, E[:nx, nx], E[:nx, nx + 1:]
 
     def discrete(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(A, B, Q) for a step of dt with the input held (exact ZOH)."""
         nx = self.nx
-        A, b_tau = self._zoh(dt)
+        A, b_tau, b_modes = self._zoh(dt)
         cfg = self.cfg
         Q = (cfg.torque_noise_nm_sqrt_s ** 2 / dt) * np.outer(b_tau, b_tau)
+        if cfg.mode_noise:
+            Q += (cfg.mode_noise ** 2 / dt) * (b_modes @ b_modes.T)
         if cfg.disturbance:
             Q[nx - 1, nx - 1] += cfg.bias_drift_nm_per_sqrt_s ** 2 * dt
         if not self.delay:
             return A, self.input_gain * b_tau, Q
         # m⁺ = C s(t + dt − h): exact for a one-period step (m⁺ = C s); over a longer
         # step the noise that falls before t + dt − h is left out of m's covariance
-        A0, b0 = self._zoh(dt - self.period)
+        A0, b0, _ = self._zoh(dt - self.period)
         ns = self.ns
         Aa = np.zeros((ns, ns))
         Aa[:nx, :nx] = A
@@ -502,15 +523,6 @@ class KalmanEstimator:
         """What the plant applied over the coming step (called after write)."""
         self.u = applied.volts if self.use_volts else applied.torque_nm
 
-    def _measurements(self, m: Measurement) -> tuple[float, float, float]:
-        """(θ, z''(0), θ̇) in the order of the design's sensors, as calibrated numbers
-        (0 past the ny fused)."""
-        cal = self.cal
-        v = (m.theta + self._theta_offset, (m.strain_v - cal.offset_v) * cal.curvature_per_volt,
-             m.theta_dot, 0.0)
-        i0, i1, i2 = self._pick
-        return v[i0], v[i1], v[i2]
-
     def _prime(self, y: list[float]) -> None:
         """The first sample: the link at rest, deflected as by a static tip force.
 
@@ -544,7 +556,11 @@ class KalmanEstimator:
     def update(self, m: Measurement, t: float, dt: float) -> State:
         st = self.state
         st.t = t
-        y0, y1, y2 = self._measurements(m)
+        cal = self.cal             # (θ, z''(0), θ̇) in the design's sensor order; 0 past ny
+        v = (m.theta + self._theta_offset, (m.strain_v - cal.offset_v) * cal.curvature_per_volt,
+             m.theta_dot, 0.0)
+        i0, i1, i2 = self._pick
+        y0, y1, y2 = v[i0], v[i1], v[i2]
         if _isfinite(y0) and _isfinite(y1) and _isfinite(y2):
             if self.primed and dt > 0.0:
                 key = round(dt * self._per_period)

@@ -15,6 +15,7 @@ user manuals), tabulated with their sources in docs/sources.md "Motors".
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 
 
@@ -37,12 +38,12 @@ class MotorParams:
             check_range(f"motor.{name}", getattr(self, name), 0.0, 1.0, lo_open=True)
         check_range("motor.current_limit", self.current_limit, 0.0)
 
-    @property
+    @cached_property             # the hot path's constants: computed once (same float)
     def torque_per_amp(self) -> float:
         """Hub torque per armature amp [N m/A]."""
         return self.eta_g * self.K_g * self.eta_m * self.k_t
 
-    @property
+    @cached_property
     def emf_per_rad_s(self) -> float:
         """Back-EMF per hub rad/s [V s/rad]."""
         return self.K_g * self.k_m
