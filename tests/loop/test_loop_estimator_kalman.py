@@ -256,6 +256,8 @@ def test_the_modal_basis_makes_each_step_sparse_and_is_the_same_filter(monkeypat
         A, _, _ = est.design.gap_gains(key / 64 * 1e-3, 1e-3) if key != 64 else est.design.gains(1e-3)[:3]
         assert np.count_nonzero(A) <= 3 * ns + ns
     assert int(est._matrices(7 * 64)[2]) <= 4 * ns
+    from rtctl import kalman
+    monkeypatch.setattr(kalman, "_DESIGNS", {})          # not the design built above
     monkeypatch.setattr(KalmanDesign, "_modal_basis", staticmethod(lambda Ac, r, nd: (np.eye(len(Ac)),) * 2 + (Ac,)))
     ref = _rotflex_estimator()
     assert int(ref._G0[2]) > ns * ns // 2            # dense there
