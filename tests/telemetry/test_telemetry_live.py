@@ -49,7 +49,7 @@ def push_paced(tel, rows, every: int = 50) -> float:
     return worst
 
 
-def same_rows(a: Path, b: Path, path: str = "/hub/theta") -> None:
+def same_rows(a: Path, b: Path, path: str = "theta") -> None:
     ra, rb = read_recording(a).scalars[path], read_recording(b).scalars[path]
     for x, y in zip(ra, rb):
         assert np.array_equal(x, y)
@@ -74,7 +74,7 @@ def test_serve_a_viewer_pulls_everything(tmp_path, make_rows):
         stop_process(saver)
     assert stats["viewer_state"] == "ok" and stats["live_dropped_rows"] == 0 and stats["dropped"] == 0
     same_rows(tmp_path / "run" / "telemetry.rrd", tmp_path / "pulled.rrd")
-    assert len(read_recording(tmp_path / "pulled.rrd").scalars["/hub/theta"][0]) == 1500
+    assert len(read_recording(tmp_path / "pulled.rrd").scalars["theta"][0]) == 1500
 
 
 def test_connect_to_a_running_viewer(tmp_path, make_rows):
@@ -97,15 +97,17 @@ def test_unreachable_viewer_never_blocks_and_the_file_is_complete(tmp_path, fast
     """Nothing listens on the URL. Rerun's gRPC client buffers, then its log
     call blocks for good (measured); the live thread stalls, its batches are
     counted as live drops, and the file still gets every row. Many columns
-    and fast drains reach that point in seconds instead of a minute."""
+    and fast drains reach that point in seconds instead of a minute (while
+    the file side, 5 s chunks at ~0.5 µs per row and entity in rerun's
+    Chunk.from_columns, still keeps up with 120 entities at ~10 k rows/s)."""
     fast_drain(0.002)
-    columns = ("tick", "t") + tuple(f"c{i}" for i in range(200))
+    columns = ("tick", "t") + tuple(f"c{i}" for i in range(120))
     tel = open_telemetry(tmp_path, columns, 1000.0, viewer=f"rerun+http://127.0.0.1:{free_port()}/proxy")
     row = np.zeros(len(columns))
     k, worst, stalled_at = 0, 0.0, None
     t_end = time.monotonic() + 60
     while time.monotonic() < t_end:
-        for _ in range(20):
+        for _ in range(10):
             row[0], row[1], row[2:] = k, k * 1e-3, k * 0.5
             a = time.perf_counter()
             tel.push(row)
@@ -128,8 +130,8 @@ def test_unreachable_viewer_never_blocks_and_the_file_is_complete(tmp_path, fast
     assert stats["live_dropped_rows"] > 0 and stats["viewer_state"] in ("stalled", "undelivered")
     rec = read_recording(tmp_path / "telemetry.rrd")
     assert rec.has_footer
-    for name in ("c0", "c199"):
-        _t, ticks, v = rec.scalars[f"/other/{name}"]
+    for name in ("c0", "c119"):
+        _t, ticks, v = rec.scalars[name]
         assert np.array_equal(ticks, np.arange(k)) and np.array_equal(v, np.arange(k) * 0.5)
 
 
@@ -144,7 +146,7 @@ def test_spawn_without_display_falls_back_to_file(tmp_path, monkeypatch):
     tel.push(row)
     stats = tel.close()
     assert stats["viewer_state"] == "no display" and "no display" in stats["message"]
-    assert read_recording(tmp_path / "telemetry.rrd").scalars["/hub/theta"][2].tolist() == [1.0]
+    assert read_recording(tmp_path / "telemetry.rrd").scalars["theta"][2].tolist() == [1.0]
 
 
 @pytest.mark.parametrize("bad", ["serve:0", "serve:99999", "spawn:x", "http://127.0.0.1:9876", "rerun", "view"])
@@ -173,3 +175,19 @@ def test_busy_serve_port_is_a_config_error(tmp_path):
         port = s.getsockname()[1]
         with pytest.raises(ConfigError, match=f"port {port} on 127.0.0.1 is not available"):
             open_telemetry(tmp_path, COLUMNS, 1000.0, viewer=f"serve:{port}")
+
+
+def test_unreachable_viewer_url_is_said_on_the_console(tmp_path, capsys):
+    """`--viewer rerun+http://127.0.0.1:1/proxy`: nothing can listen on port 1. The
+    operator is told at once; the run goes on and the .rrd stays complete."""
+    url = "rerun+http://127.0.0.1:1/proxy"
+    tel = open_telemetry(tmp_path, COLUMNS, 1000.0, viewer=url)
+    err = capsys.readouterr().err
+    assert f"rtctl: warning: no viewer reachable at {url}" in err and "Connection refused" in err
+    row = np.zeros(len(COLUMNS))
+    for k in range(100):
+        row[COL["tick"]], row[COL["t"]], row[COL["theta"]] = k, k * 1e-3, k
+        tel.push(row)
+    stats = tel.close()
+    assert stats["viewer_unreachable_at_start"] and stats["dropped"] == 0 and stats["rows_written"] == 100
+    assert read_recording(tmp_path / "telemetry.rrd").scalars["theta"][2].tolist() == list(range(100))
