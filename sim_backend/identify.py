@@ -36,7 +36,8 @@ only what the rig measures: θ and the strain-gauge volts.  Steps:
    initial deflection re-fitted, nothing else).
 
 Writes FILE.toml (a run config that `extends` BASE with the fitted [plant]
-keys and the estimator's strain calibration) and, with --json, the numbers.
+keys, the estimator's strain calibration and the Kalman filter's link
+model [estimator.kalman]) and, with --json, the numbers.
 """
 
 from __future__ import annotations
@@ -66,6 +67,7 @@ HUGE_ERROR = 0.25             # fitted relative standard error above this: warne
 FLAT_CORRELATION = 0.995      # |correlation| of two estimates above this: a flat direction
 WELCH_SEGMENT = 4096           # longest Welch segment (0.24 Hz at 1 kHz)
 COHERENT = 0.9                # coherence of command and strain for a bin to count
+STILL_SPAN = 3.0              # θ within this many encoder counts (or noise spans): the hub did not move
 FIRST_WINDOW_S = 2.0          # the first fit's window [s] (then doubled up to the whole record)
 
 
@@ -242,6 +244,18 @@ def noise_floor(rec: Recording, quantum: float) -> tuple[float, float]:
     return st, max(ss, 1e-9)
 
 
+def hub_still(rec: Recording, quantum: float) -> bool:
+    """The hub never left its sensor's noise: θ spans at most STILL_SPAN
+    encoder counts (a loop holding the hub toggles one count, whatever its
+    command does), or, unquantised, STILL_SPAN × the peak-to-peak of the
+    sensor's white noise (≈ 7 σ over a few thousand samples).  No hub motion
+    means no excitation for the hub's parameters — and the link's, which the
+    model reaches only through the hub's torque."""
+    span = float(np.ptp(rec.theta))
+    unit = quantum if quantum > 0 else 7.0 * float(np.std(np.diff(rec.theta))) / math.sqrt(2.0)
+    return span <= STILL_SPAN * unit
+
+
 # Which key of a flat direction to hold first: the least trusted to fit.
 HOLD_ORDER = ("motor_R_m", "motor_k_t", "T", "hub_friction_nm_s", "c", "I", "EI", GAIN_KEY)
 
@@ -307,6 +321,7 @@ class Identification:
     samples: int
     input_kind: str
     holdout_nuisance: list[Nuisance] = field(default_factory=list)
+    measured: dict = field(default_factory=dict)  # BASE's held link keys (rho, L: scale and ruler)
 
     def fitted(self) -> dict:
         return {k: self.values[k] for k in self.keys}
@@ -386,7 +401,8 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
         nrmse=nrmse, holdout_nrmse=holdout_nrmse, warnings=warnings, runs=[str(r.path) for r in recs],
         holdout_runs=[str(r.path) for r in held_out], nuisance=pb.nuisances(x), holdout_nuisance=hold_nus,
         seconds=time.perf_counter() - t_start, samples=sum(len(r.t) for r in recs),
-        input_kind=recs[0].input_kind)
+        input_kind=recs[0].input_kind,
+        measured={"rho": model.base.link_params().rho, "L": model.base.link_params().L})
 
 
 def first_estimate(model: RigModel, recs: list[Recording], keys: list[str], base: dict, stage):
@@ -407,10 +423,20 @@ def hold_unidentifiable(model, recs, keys, start, nuis0, base, warnings, progres
     """The noise-floor Jacobian at the start: keys the records cannot determine
     are held at BASE (warned); none left among the dynamic keys → no excitation."""
     q = model.encoder_quantum() or encoder_quantum(recs[0].theta)
+    dyn_fitted = [k for k in keys if k in DYNAMIC_KEYS]
+    if dyn_fitted and all(hub_still(r, q) for r in recs):
+        quiet = all(float(np.std(r.command)) < 1e-9 for r in recs)
+        span = max(float(np.ptp(r.theta)) for r in recs)
+        raise RecordError(
+            f"{', '.join(r.name for r in recs)}: no excitation — "
+            + ("the applied command is constant" if quiet else
+               f"the hub never moved beyond its sensor's resolution (θ peak to peak {span * 1e3:.3g} mrad"
+               + (f", {span / q:.0f} encoder count(s)" if q > 0 else "") + ")")
+            + f", so {', '.join(dyn_fitted)} cannot be identified from it; record a run with "
+            "`rtctl run --controller excite ...` (docs/identify.md)")
     probe = Problem(model, recs, keys, start, sigmas=[noise_floor(r, q) for r in recs], nuisance=nuis0,
                     progress=progress)
     held, flat = unidentifiable(probe, probe.jacobian(probe.x0()))
-    dyn_fitted = [k for k in keys if k in DYNAMIC_KEYS]
     if dyn_fitted and all(k in held for k in dyn_fitted):
         quiet = all(float(np.std(r.command)) < 1e-9 for r in recs)
         raise RecordError(
@@ -546,7 +572,7 @@ def write_toml(ident: Identification, out: Path) -> None:
     stamp = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
     lines = [f"# Written by `rtctl identify` at {stamp} from {', '.join(ident.runs)}.",
              "# The simulator's [plant] keys fitted to the records (BASE's values in the comments),",
-             "# and the strain-gauge calibration the estimator uses on the rig.",
+             "# the strain-gauge calibration the estimator uses on the rig, and the Kalman filter's link.",
              f"# NRMSE fit {json.dumps(ident.nrmse)}, held-out {json.dumps(ident.holdout_nrmse)}",
              f"# modes [Hz]: hub free {ident.modes_hz['free']}, hub locked {ident.modes_hz['locked']}",
              f'extends = "{base}"', "", "[plant]", 'name = "sim"']
@@ -560,10 +586,34 @@ def write_toml(ident: Identification, out: Path) -> None:
                   f"curvature_per_volt = {_toml_number(1.0 / ident.values[GAIN_KEY])}    # 1/strain gain",
                   "# offset_v is left to `rtctl calibrate` (it drifts between sessions); this record's was "
                   f"{ident.values.get(OFFSET_KEY, 0.0):.5g} V"]
+    lines += kalman_lines(ident)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.name + ".part")
     tmp.write_text("\n".join(lines) + "\n", encoding="utf-8")
     os.replace(tmp, out)
+
+
+# The Kalman filter's model keys that are [plant] keys of the same meaning.
+KALMAN_LINK_KEYS = ("EI", "c", "I", "T", "hub_friction_nm_s")
+
+
+def kalman_lines(ident: Identification) -> list[str]:
+    """[estimator.kalman]: the model-based estimator's link is the identified
+    one (fitted keys, and BASE's measured rho and L), so `state = "kalman"`
+    runs on the model the records chose, not on BASE's guess."""
+    lines = ["", "[estimator.kalman]",
+             "# the Kalman filter's model of the link: the identified one (used when [estimator] "
+             'state = "kalman")']
+    for k in KALMAN_LINK_KEYS:
+        how = "fitted" if k in ident.keys else "BASE [plant]"
+        lines.append(f"{k} = {_toml_number(ident.values[k])}    # {how}")
+    for k, v in ident.measured.items():
+        lines.append(f"{k} = {_toml_number(v)}    # measured (BASE [plant])")
+    fitted_motor = [k for k in MOTOR_KEYS if k in ident.keys]
+    if fitted_motor:
+        lines.append("# the filter's motor is its catalogue model ([estimator.kalman] motor); fitted "
+                     + ", ".join(f"{k} = {ident.values[k]:.6g} (base {ident.base[k]:.6g})" for k in fitted_motor))
+    return lines
 
 
 def write_json(ident: Identification, out: Path) -> None:

@@ -3,6 +3,7 @@ naming the problem and the fix, exit code 2, never a traceback."""
 
 from __future__ import annotations
 
+import json
 import shutil
 
 import numpy as np
@@ -44,14 +45,22 @@ def test_run_dir_without_ticks(capsys, tmp_path):
     assert "does not exist" in _identify(capsys, tmp_path / "nope", tmp_path)
 
 
-def test_record_without_excitation_names_the_parameters(capsys, tmp_path):
-    # a PD hold at the start angle from rest: the command never leaves 0
+@pytest.mark.parametrize("estimator, why", [
+    # the differentiator sees a still encoder: the command never leaves 0
+    ("filters", "the applied command is constant"),
+    # the Kalman filter's command moves (the gauge's noise through the filter), the hub
+    # does not: the encoder toggles one count -- no excitation either
+    ("kalman", "the hub never moved beyond its sensor's resolution"),
+])
+def test_record_without_excitation_names_the_parameters(capsys, tmp_path, estimator, why):
+    # a PD hold at the start angle from rest
     o = excite_overrides(2.0)
-    o.update({"controller.name": "pdc", "run.theta_d": 0.0, "plant.initial_tip_m": 0.0})
+    o.update({"controller.name": "pdc", "run.theta_d": 0.0, "plant.initial_tip_m": 0.0,
+              "estimator.state": estimator})
     o = {k: v for k, v in o.items() if not k.startswith("controller.params")}
     r = run(load_run_config("rotflex", o), record_dir=tmp_path / "rec", telemetry=False)
     line = _identify(capsys, r.run_dir, tmp_path)
-    assert "no excitation" in line and "the applied command is constant" in line
+    assert "no excitation" in line and why in line, line
     for k in ("EI", "c", "I", "hub_friction_nm_s", "motor_k_t"):
         assert k in line
     assert "--controller excite" in line
@@ -83,6 +92,22 @@ def test_nan_samples(capsys, tmp_path, good):
     d = _rewrite(good, tmp_path / "nan", nan_strain)
     line = _identify(capsys, d, tmp_path)
     assert "strain_v has 5 NaN" in line and "sample 700" in line and "re-record" in line
+
+
+def test_excite_runs_on_the_model_free_estimator(good):
+    # rotflex selects the Kalman filter; an excite run must not see the link through BASE's model
+    summary = json.loads((good / "summary.json").read_text())
+    assert summary["config"]["estimator"]["state"] == "kalman"
+    assert "differentiator" in summary["estimator"]["theta_dot"], summary["estimator"]
+
+
+def test_record_without_the_raw_angle_from_a_kalman_run(capsys, tmp_path, good):
+    # before `theta_meas` a record had only the estimate `theta`: the Kalman filter's is not the encoder
+    def drop_raw(cols):
+        del cols["theta_meas"]
+    d = _rewrite(good, tmp_path / "old", drop_raw)
+    line = _identify(capsys, d, tmp_path)
+    assert "no theta_meas column" in line and "'kalman'" in line and "re-record" in line
 
 
 def test_truncated_parquet(capsys, tmp_path, good):
