@@ -260,15 +260,13 @@ class Progress:
     """A one-line progress display on stderr (rewritten in place on a TTY)."""
 
     def __init__(self, stream=None, every_s: float = 0.25):
-        import sys
-        self.s = stream if stream is not None else sys.stderr
-        self.tty = hasattr(self.s, "isatty") and self.s.isatty()
+        from rtctl.console import LiveLine
+        self.line = LiveLine(stream)
         self.t0 = time.perf_counter()
-        self.every = every_s if self.tty else 5.0
+        self.every = every_s if self.line.tty else 5.0
         self.last = -1e9
         self.stage = ""
         self.evals = 0
-        self.printed = False
 
     def set_stage(self, text: str) -> None:
         self.stage = text
@@ -284,12 +282,7 @@ class Progress:
         if not force and now - self.last < self.every:
             return
         self.last = now
-        line = f"identify: {self.stage}  simulations {self.evals}  {now - self.t0:5.1f} s"
-        self.s.write(("\r" + line + "\x1b[K") if self.tty else line + "\n")
-        self.s.flush()
-        self.printed = True
+        self.line.show(f"identify: {self.stage}  simulations {self.evals}  {now - self.t0:5.1f} s")
 
     def end(self) -> None:
-        if self.printed and self.tty:
-            self.s.write("\n")
-            self.s.flush()
+        self.line.end()

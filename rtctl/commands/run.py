@@ -96,29 +96,21 @@ class StatusLine:
     rewritten in place on a TTY (ASCII only: Windows consoles may not be UTF-8)."""
 
     def __init__(self, stream=sys.stderr):
+        from ..console import LiveLine
         from ..record import COL
-        self.s = stream
-        self.tty = stream.isatty()
+        self.line = LiveLine(stream)
         self.c = COL
         self.misses = 0
-        self.printed = False
 
     def __call__(self, row, missed_total, tel) -> None:
         c = self.c
         line = (f"t {row[c['t']]:6.2f} s  theta {row[c['theta']]:+.4f} rad  z(L) {row[c['z_tip']] * 1e3:+7.2f} mm  "
                 f"tau {row[c['tau']]:+.3f} N m  missed {missed_total}  "
                 f"lat {row[c['wake_latency_us']]:5.0f} us  {tel.status()}  drop {getattr(tel, 'dropped', 0)}")
-        if self.tty:
-            self.s.write("\r" + line + "\x1b[K")
-        else:
-            self.s.write(line + "\n")
-        self.s.flush()
-        self.printed = True
+        self.line.show(line)
 
     def end(self) -> None:
-        if self.printed and self.tty:
-            self.s.write("\n")
-            self.s.flush()
+        self.line.end()
 
 
 def _fmt(v, unit="", scale=1.0, digits=4) -> str:

@@ -20,6 +20,7 @@ import json
 import sys
 from pathlib import Path
 
+from ..console import LiveLine
 from ..errors import ConfigError
 from ..executor import add_arguments as add_executor_arguments
 
@@ -76,10 +77,10 @@ def main(args) -> int:
     out = writable_dir(Path(args.out))
     storage = Path(args.storage) if args.storage else out / "study.journal"
     faults = out / "faults" if spec.same_host else None     # else: each worker's temp dir
-    tty = sys.stdout.isatty()
+    live = LiveLine(sys.stdout)
 
     def progress(line: str) -> None:
-        print(("\r\033[K" if tty else "") + "rtctl tune: " + line, end="" if tty else "\n", flush=True)
+        live.show("rtctl tune: " + line)
 
     with TaskPool(spec) as pool:
         label = pool.describe()
@@ -90,8 +91,7 @@ def main(args) -> int:
                         trials=args.trials, pool=pool, storage_path=storage, resume=args.resume,
                         sampler=args.sampler, seed=args.seed, batch=args.batch, faults_dir=faults,
                         progress=progress)
-        if tty:
-            print()
+        live.end()
         if not result.interrupted and result.best is not None:
             try:
                 own = dict(config.data["controller"]["params"])
