@@ -13,10 +13,7 @@ run is a smooth chirp rather than a PRBS (whose every switch would be one)."""
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
-import pytest
 
 from sim_backend.identify import identify
 from sim_backend.identify_check import BOUNDS, MODE_BOUND, NRMSE_BOUND, errors, record_fake_quanser
@@ -46,41 +43,6 @@ def test_quanser_driver_with_fake_hil(tmp_path):
     _check(ident, truth, delay=(0.0, 0.05))   # the card's write applies from the sample on
 
 
-class Emulator:
-    def __init__(self, *args: str):
-        self.proc = subprocess.Popen([sys.executable, "-m", "rtctl", "emulate", "--tcp", "0", *args],
-                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        line = self.proc.stdout.readline()
-        if not line.startswith("port: "):
-            self.proc.kill()
-            raise RuntimeError(f"emulator did not start: {line!r} {self.proc.stderr.read()}")
-        self.port = line.split(" ", 1)[1].strip()
-
-    def stop(self):
-        if self.proc.poll() is None:
-            self.proc.terminate()
-        try:
-            self.proc.wait(10)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait()
-        self.proc.stdout.close()
-        self.proc.stderr.close()
-
-
-@pytest.fixture
-def emulator():
-    started = []
-
-    def start(*args):
-        e = Emulator(*args)
-        started.append(e)
-        return e
-    yield start
-    for e in started:
-        e.stop()
-
-
 def _serial_run(port: str, root, duration: float, signal: str, seed: int):
     """`rtctl run --plant serial --port PORT --pace hardware --rate 500 --controller excite`
     (the runner in this process: the same loop, without a second interpreter's start-up)."""
@@ -97,12 +59,12 @@ def _serial_run(port: str, root, duration: float, signal: str, seed: int):
     return r.run_dir
 
 
-def test_serial_driver_with_emulator(emulator, tmp_path):
+def test_serial_driver_with_emulator(emulator_factory, tmp_path):
     truth = {"EI": 0.15, "c": 0.075, "I": 0.0026, "hub_friction_nm_s": 0.018,
              "strain_gain_v_per_curvature": 2.4}
     # --catch-up: the emulated physics never pauses when the emulator process stalls
     # (a real device's link does not either); its device clock stays the physics' clock
-    emu = emulator("--rate", str(RATE), "--catch-up", "--watchdog-ms", "500",
+    emu = emulator_factory("--tcp", "0", "--rate", str(RATE), "--catch-up", "--watchdog-ms", "500",
                    "--link-param", f"EI={truth['EI']},c={truth['c']},I={truth['I']}",
                    "--hub-friction", str(truth["hub_friction_nm_s"]),
                    "--strain-gain", str(truth["strain_gain_v_per_curvature"]))

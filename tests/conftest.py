@@ -1,5 +1,6 @@
-"""Serial tests: a real `rtctl emulate` subprocess on a pty or TCP port.
-(The in-process device double lives in drivers/serial/loopback.py.)"""
+"""Shared fixtures. `emulator_factory`: a real `rtctl emulate` subprocess on a
+pty or TCP port, for the serial tests and the identification through the
+serial driver. (The in-process device double lives in drivers/serial/loopback.py.)"""
 
 from __future__ import annotations
 
