@@ -7,9 +7,10 @@ discrete energy: generalised coordinates q = (θ, z_1 … z_N) on N segments
 half cell), stiffness K from ½ EI Σ v_j κ_j² + ½ T Σ h s_k² (curvatures κ_j
 with the clamped-root ghost z_{−1} = z_1, so κ_0 = z''(0) = 2 z_1/h²; v_0 =
 h/2), damping C = c Σ w_i q̇_i² (+ the hub's b θ̇² from back-EMF and
-friction), input B τ on θ.  `rtctl/` may not import the simulator, so the same
-matrices are assembled here from the physical parameters alone — on a rig
-from the identified EI, ρ, L, I, T, c — and tests/loop check that both agree.
+friction), input B τ on θ.  `rtctl/` may not import the simulator, so the
+matrices are assembled here (`fd_matrices`) from the physical parameters alone
+— on a rig from the identified EI, ρ, L, I, T, c — and the simulator's
+LinkModel calls the same function: one assembly for both.
 
 The reduction keeps the hub angle and the first `modes` hub-locked modes Ψ
 of the link (Craig–Bampton: z = Ψ η, Ψᵀ M_zz Ψ = 1):
@@ -41,30 +42,41 @@ class LinkGeometry:
     segments: int = 19
 
 
-def fd_matrices(p: LinkGeometry, hub_damping: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(M, C, K) of the energy-consistent FD model, coordinates (θ, z_1..z_N)."""
+def fd_matrices(p, hub_damping: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(M, C, K) of the energy-consistent FD model, coordinates (θ, z_1..z_N).
+
+    `p` has EI, rho, L, I, T, c, segments (a LinkGeometry, or the simulator's
+    LinkParams: sim_backend.model.LinkModel assembles its matrices here, so
+    the filter's model and the simulated link are one piece of arithmetic)."""
     N = int(p.segments)
     h = p.L / N
-    y = h * np.arange(1, N + 1)
+    y = np.arange(N + 1) * h
+    yz = y[1:]                                        # nodes y_1..y_N
     w = np.full(N, h)
-    w[-1] = h / 2.0                                   # the tip half cell
+    w[-1] = 0.5 * h                                   # the tip half cell
+    # kinetic energy ½ I θ̇² + ½ Σ w ρ (y θ̇ + ż)²
     M = np.zeros((N + 1, N + 1))
-    M[0, 0] = p.I + p.rho * float(w @ (y * y))
-    M[0, 1:] = M[1:, 0] = p.rho * w * y
+    M[0, 0] = p.I + p.rho * np.dot(w, yz * yz)
+    M[0, 1:] = M[1:, 0] = p.rho * w * yz
     M[1:, 1:] = np.diag(p.rho * w)
-    # c acts on the total velocity y θ̇ + ż (the hub's own I is not damped by c)
-    C = (p.c / p.rho) * M
-    C[0, 0] -= p.c / p.rho * p.I
+    # dissipation ½ c Σ w (y θ̇ + ż)²: c acts on the total velocity (the hub's own I
+    # is not damped by c), + ½ b θ̇² at the hub
+    C = (p.c / p.rho) * (M - np.diag([p.I] + [0.0] * N))
     C[0, 0] += hub_damping
-    # curvature κ_j, j = 0..N-1, from z_1..z_N: κ_0 = 2 z_1/h², then the 3-point stencil
-    D2 = (np.eye(N, k=-2) - 2.0 * np.eye(N, k=-1) + np.eye(N)) / (h * h)
-    D2[0, :] = 0.0
-    D2[0, 0] = 2.0 / (h * h)
+    # curvature κ_0..κ_{N-1} from z_1..z_N, the clamped-root ghost folded in (κ_0 = 2 z_1/h²)
+    D2 = np.zeros((N, N))
+    D2[0, 0] = 2.0
+    for j in range(1, N):                             # κ_j = (z_{j+1} − 2z_j + z_{j−1})/h²
+        D2[j, j] = 1.0                                # z_{j+1} (column k−1 holds z_k)
+        D2[j, j - 1] = -2.0                           # z_j
+        if j >= 2:
+            D2[j, j - 2] = 1.0                        # z_{j−1} (z_0 = 0)
+    D2 /= h * h
     v = np.full(N, h)
-    v[0] = h / 2.0
+    v[0] = 0.5 * h
     D1 = (np.eye(N) - np.eye(N, k=-1)) / h            # slopes s_1..s_N (z_0 = 0)
     K = np.zeros((N + 1, N + 1))
-    K[1:, 1:] = p.EI * (D2.T * v) @ D2 + p.T * h * (D1.T @ D1)
+    K[1:, 1:] = p.EI * D2.T @ (v[:, None] * D2) + p.T * h * (D1.T @ D1)
     return M, C, K
 
 

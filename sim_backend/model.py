@@ -44,6 +44,7 @@ import math
 import numpy as np
 import scipy.linalg
 
+from rtctl.modal import fd_matrices
 from rtctl.schema import check_range
 
 from .params import LinkParams
@@ -62,37 +63,13 @@ class LinkModel:
         n = self.n = N + 1
         h = self.h = p.h
         self.y = np.arange(N + 1) * h                   # nodes y_0..y_N
-        yz = self.y[1:]
         w = np.full(N, h)
         w[-1] = 0.5 * h                                  # tip half cell
         self.w = w
 
-        # Mass: kinetic energy ½ I θ̇² + ½ Σ w ρ (y θ̇ + ż)².
-        M = np.zeros((n, n))
-        M[0, 0] = p.I + p.rho * np.dot(w, yz * yz)
-        M[0, 1:] = M[1:, 0] = p.rho * w * yz
-        M[1:, 1:] = np.diag(p.rho * w)
-        # Dissipation ½ c Σ w (y θ̇ + ż)² (+ ½ b θ̇² at the hub).
-        C = (p.c / p.rho) * (M - np.diag([p.I] + [0.0] * N))
-        C[0, 0] += self.hub_damping
-        # Curvature operator D2 (κ_0..κ_{N-1} from z_1..z_N, ghosts folded in).
-        D2 = np.zeros((N, N))
-        D2[0, 0] = 2.0
-        for j in range(1, N):                            # κ_j = (z_{j+1} − 2z_j + z_{j−1})/h²
-            D2[j, j] = 1.0                               # z_{j+1} (column k−1 holds z_k)
-            D2[j, j - 1] = -2.0                          # z_j
-            if j >= 2:
-                D2[j, j - 2] = 1.0                       # z_{j−1} (z_0 = 0)
-        D2 /= h * h
-        v = np.full(N, h)
-        v[0] = 0.5 * h
-        # Slope operator D1 (s_1..s_N).
-        D1 = (np.eye(N) - np.eye(N, k=-1)) / h
-        Kz = p.EI * D2.T @ (v[:, None] * D2) + p.T * h * (D1.T @ D1)
-        K = np.zeros((n, n))
-        K[1:, 1:] = Kz
-        self.M, self.C, self.K = M, C, K
-        self.D2, self.curv_w, self.D1 = D2, v, D1
+        # Mass, dissipation (c on y θ̇ + ż, + b θ̇² at the hub) and stiffness from the
+        # discrete energy: one assembly for the simulator and the Kalman filter's model.
+        self.M, self.C, self.K = M, C, K = fd_matrices(p, self.hub_damping)
         self.Bq = np.zeros(n)
         self.Bq[0] = self.input_gain
 
