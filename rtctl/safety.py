@@ -33,6 +33,7 @@ import sys
 import threading
 
 _isfinite = math.isfinite
+_INF = math.inf
 
 # theta_jump: the measured second difference of θ may exceed the actuator's own
 # (torque_limit / hub_inertia) dt² by this factor (the beam's root moment, sensor
@@ -61,6 +62,7 @@ class SafetySupervisor:
         # largest hub acceleration the actuator can produce [rad/s²] (inf: unknown → no check)
         self.accel_max = (lim / hub_inertia if _isfinite(hub_inertia) and hub_inertia > 0.0 and _isfinite(lim)
                           else math.inf)
+        self._jump_gain = JUMP_MARGIN * self.accel_max      # the theta_jump bound's constant factor
         self.reset()
 
     def reset(self) -> None:
@@ -97,14 +99,8 @@ class SafetySupervisor:
 
     def check_sample(self, m, tick: int, missed: int, plant_stop: str | None) -> bool:
         """Per-tick checks of the raw sample and the pacing; True = still OK."""
-        if self.tripped:
-            return False
-        if self.estop is not None:
-            self.trip(self.estop, tick, self.estop_detail)
-            return False
-        if plant_stop is not None:
-            self.trip("plant_fault", tick, str(plant_stop))
-            return False
+        if self.tripped or self.estop is not None or plant_stop is not None:
+            return self._refuse(tick, plant_stop)
         if missed:
             self._missed_run += missed
             if self._missed_run >= self.max_missed:
@@ -113,6 +109,49 @@ class SafetySupervisor:
         else:
             self._missed_run = 0
         seq, t = m.seq, m.t
+        t0 = self._t
+        # every tick but the first: sequence and time advanced (t finite); the
+        # other cases (backwards, stale, a wrapped counter, t not finite) decide here
+        if not (t0 is not None and seq > self._seq and t0 < t < _INF):
+            done = self._irregular_sample(seq, t, tick)
+            if done is not None:
+                return done
+        self._stale = 0
+        self._seq = seq
+        self._t = t
+        dt = t - t0 if t0 is not None else 0.0
+        th = m.theta
+        if _isfinite(th):
+            th1 = self._th1
+            if th1 == th1 and dt > 0.0:
+                # predicted from the last step's rate; what is left must be the
+                # actuator's doing: |Δ²θ| <= margin · a_max · dt · max(dt, dt_prev) + floor
+                dt1 = self._dt1
+                th2 = self._th2
+                pred = th1 + ((th1 - th2) * dt / dt1 if th2 == th2 and dt1 > 0.0 else 0.0)
+                bound = self._jump_gain * dt * (dt1 if dt1 > dt else dt) + JUMP_FLOOR_RAD
+                if abs(th - pred) > bound:
+                    self.trip("theta_jump", tick, f"hub angle {th:.4f} rad, {th - pred:+.4f} rad from "
+                                                  f"where the last step led ({th1:.4f} rad); the actuator "
+                                                  f"can move it {bound:.4f} rad at most")
+                    return False
+            self._th2, self._th1, self._dt1 = th1, th, dt
+        return True
+
+    def _refuse(self, tick: int, plant_stop: str | None) -> bool:
+        """check_sample after a trip, an e-stop request or a plant's stop reason."""
+        if self.tripped:
+            return False
+        if self.estop is not None:
+            self.trip(self.estop, tick, self.estop_detail)
+        else:
+            self.trip("plant_fault", tick, str(plant_stop))
+        return False
+
+    def _irregular_sample(self, seq, t, tick: int) -> bool | None:
+        """check_sample for a sample that did not advance both sequence and time
+        (or the first one): False = tripped, True = OK and nothing more to check
+        (stale, or a time that is not finite), None = go on with the hub angle."""
         seq0, t0 = self._seq, self._t
         if t0 is not None and t < t0:
             self.trip("time_backwards", tick, f"sample time {t!r} s after {t0!r} s")
@@ -128,28 +167,11 @@ class SafetySupervisor:
                 return False
             self._seq = seq
             return True
-        self._stale = 0
-        self._seq = seq
-        th = m.theta
-        if _isfinite(t):
-            dt = t - t0 if t0 is not None else 0.0
-            self._t = t
-            if _isfinite(th):
-                th1 = self._th1
-                if th1 == th1 and dt > 0.0:
-                    # predicted from the last step's rate; what is left must be the
-                    # actuator's doing: |Δ²θ| <= margin · a_max · dt · max(dt, dt_prev) + floor
-                    dt1 = self._dt1
-                    th2 = self._th2
-                    pred = th1 + ((th1 - th2) * dt / dt1 if th2 == th2 and dt1 > 0.0 else 0.0)
-                    bound = JUMP_MARGIN * self.accel_max * dt * max(dt, dt1) + JUMP_FLOOR_RAD
-                    if abs(th - pred) > bound:
-                        self.trip("theta_jump", tick, f"hub angle {th:.4f} rad, {th - pred:+.4f} rad from "
-                                                      f"where the last step led ({th1:.4f} rad); the actuator "
-                                                      f"can move it {bound:.4f} rad at most")
-                        return False
-                self._th2, self._th1, self._dt1 = th1, th, dt
-        return True
+        if not _isfinite(t):
+            self._stale = 0
+            self._seq = seq
+            return True
+        return None
 
     def limit(self, u: float, x, tick: int, dt: float) -> float:
         """Torque allowed to reach the plant for command `u` in state `x`."""

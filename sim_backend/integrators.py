@@ -57,12 +57,16 @@ def _check_finite(model: LinkModel, x, t: float, u: float) -> None:
             "check the parameters, the time step and the commanded torque")
 
 
-@kernel("UniTuple(float64, 4)(float64[:, ::1], float64[::1], float64[::1], float64, int64, int64, int64, "
-        "float64)")
-def zoh_period(Phi_aug, a, tmp, u: float, nx: int, n: int, N: int, zpp_scale: float):
+@kernel("UniTuple(float64, 4)(float64[:, ::1], float64[::1], float64[::1], float64, float64)")
+def zoh_period(Phi_aug, a, tmp, u: float, zpp_scale: float):
     """One period in place on the augmented buffer a = [x; u]: x ← Φ x + Γ u
     (np.dot, the same BLAS product compiled or not); returns the outputs the
-    plant samples, (θ, θ̇, z(L), z''(0) = q_1 · zpp_scale) as `LinkModel.outputs`."""
+    plant samples, (θ, θ̇, z(L), z''(0) = q_1 · zpp_scale) as `LinkModel.outputs`
+    (x = [q; q̇], q = [θ, z_1..z_N]: the sizes follow from Φ's, as in
+    zoh_trajectory, and each argument costs the dispatcher ~0.04-0.1 µs)."""
+    nx = Phi_aug.shape[0]
+    n = nx // 2
+    N = n - 1
     a[nx] = u
     np.dot(Phi_aug, a, tmp[:nx])
     a[:nx] = tmp[:nx]
@@ -124,7 +128,7 @@ class ZOHPropagator:
         self.Gamma = self.Phi_aug[:, nx]
         self._a = np.zeros(nx + 1)            # [x; u], advanced in place
         self._tmp = np.zeros(nx + 1)
-        self._nx, self._n, self._N = nx, model.n, model.N
+        self._zpp_scale = model._zpp_scale
         self.k = 0
 
     # -- functional API -----------------------------------------------------
@@ -161,8 +165,7 @@ class ZOHPropagator:
     def advance(self, u: float):
         """One period with u held; returns (θ, θ̇, z(L), z''(0)) after it, as
         `LinkModel.outputs` gives them."""
-        out = zoh_period(self.Phi_aug, self._a, self._tmp, u, self._nx, self._n, self._N,
-                         self.model._zpp_scale)
+        out = zoh_period(self.Phi_aug, self._a, self._tmp, u, self._zpp_scale)
         self.k += 1
         # Φ is dense: a non-finite entry anywhere reaches θ and θ̇ at once.
         if not (math.isfinite(out[0]) and math.isfinite(out[1])):

@@ -47,6 +47,7 @@ from .params import LinkParams, preset
 ACTUATORS = ("torque",) + tuple(MOTORS)
 PACINGS = ("lockstep", "software")
 RATES_HZ = (1.0, 20_000.0)
+NOISE_BLOCK = 128        # strain-gauge noise drawn this many samples at a time (the same sequence)
 
 # Rig-realism defaults per preset (None in SimConfig means "use these").
 PRESET_DEFAULTS = {
@@ -156,6 +157,8 @@ class SimPlant(Plant):
         self._tach = cfg.resolved("tachometer")
         self._delay = cfg.sensor_delay
         self._rng = random.Random(cfg.seed)
+        self._noise_buf: list[float] = []
+        self._noise_i = 0
         self._m = Measurement()
         self._applied = Applied()
         self._z = np.zeros(p.segments + 1)
@@ -175,12 +178,14 @@ class SimPlant(Plant):
                              f"{RATES_HZ[0]:g}..{RATES_HZ[1]:g} Hz")
         self.rate_hz = float(rate_hz)
         self.pacing = pacing
+        self._lockstep = pacing == "lockstep"
         period = 1.0 / self.rate_hz
         self._period_ns = round(1e9 * period)
         self._zoh = self.config.integrator == "zoh"
         self.integ = self._integrator(self.model, period)
         self._integ_off = self._integrator(self._model_off, period) if self.motor is not None else None
         self.integ.reset(self.model.initial_state(self.config.initial_tip_m, self.config.initial_theta))
+        self._omega = self.model.outputs(self.integ.x)[1]
         self._u = 0.0
         self._first = True
         self._t0_ns = 0
@@ -224,7 +229,7 @@ class SimPlant(Plant):
         if self._first:
             self._first = False
             self._t0_ns = time.perf_counter_ns()
-        elif self.pacing == "lockstep":
+        elif self._lockstep:
             out = integ.advance(self._u)
         else:
             target = (time.perf_counter_ns() - self._t0_ns) // self._period_ns
@@ -234,6 +239,7 @@ class SimPlant(Plant):
         if out is None:                   # the first read, or the explicit integrator
             out = self.model.outputs(integ.x)
         th, thd, zl, zpp = out
+        self._omega = thd                 # the hub speed write() compensates back-EMF for
         m = self._m
         m.t = integ.t
         m.seq = integ.k
@@ -241,10 +247,16 @@ class SimPlant(Plant):
         m.true_z_tip = zl
         m.true_zpp0 = zpp
         # Sensor models.
-        th_s = math.floor(th / self._q) * self._q if self._q else th
+        q = self._q
+        th_s = math.floor(th / q) * q if q else th
         sv = self._gain * zpp + self._offset
         if self._noise:
-            sv += self._rng.gauss(0.0, self._noise)
+            i = self._noise_i
+            if i == len(self._noise_buf):
+                self._draw_noise()
+                i = 0
+            sv += self._noise_buf[i]
+            self._noise_i = i + 1
         cur = math.nan
         if self.motor is not None:
             mot = self.motor
@@ -268,6 +280,14 @@ class SimPlant(Plant):
         m.z_tip = zl_s
         return m
 
+    def _draw_noise(self) -> None:
+        """The gauge's next NOISE_BLOCK noise samples: the seeded sequence one
+        gauss() per sample would give, drawn in one go (a call per tick costs
+        ~0.5 µs more)."""
+        gauss, sd = self._rng.gauss, self._noise
+        self._noise_buf = [gauss(0.0, sd) for _ in range(NOISE_BLOCK)]
+        self._noise_i = 0
+
     def write(self, torque_nm: float) -> Applied:
         a = self._applied
         if not self._enabled:
@@ -287,8 +307,7 @@ class SimPlant(Plant):
             self._u = tau
             a.torque_nm = tau
         else:
-            integ = self.integ
-            omega = float((integ.buf if self._zoh else integ.x)[self.model.n])
+            omega = self._omega
             v = mot.volts_for_torque(tau, omega)            # back-EMF compensation
             vl = mot.volt_limit
             if mot.current_limit > 0.0:                     # the amplifier's current limit at this speed
