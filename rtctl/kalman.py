@@ -561,7 +561,8 @@ class KalmanEstimator:
              m.theta_dot, 0.0)
         i0, i1, i2 = self._pick
         y0, y1, y2 = v[i0], v[i1], v[i2]
-        if _isfinite(y0) and _isfinite(y1) and _isfinite(y2):
+        # one check for the common case (a sum of finite numbers is finite unless it overflows)
+        if _isfinite(y0 + y1 + y2) or (_isfinite(y0) and _isfinite(y1) and _isfinite(y2)):
             if self.primed and dt > 0.0:
                 key = round(dt * self._per_period)
                 G = self._G0 if key == STEP_RESOLUTION else self._matrices(max(key, 1))

@@ -42,12 +42,20 @@ import numpy as np
 from .actuator.base import PATH_STATE_NAMES, ActuatorPath
 from .controllers.base import INTERNAL_NAMES, Controller
 from .errors import PlantError
-from .record import COL, N_COLUMNS
+from .plant import Plant
+from .record import COLUMNS, N_COLUMNS
 from .recorder import RowBuffer
 from .telemetry import NullTelemetry
 
 _clock = time.perf_counter_ns
 NAN = math.nan
+
+# What the loop packs into each record row, in this order: the signals, the
+# controller's internals, the actuator path's state, the timing (rtctl.record).
+_PACKED = ("tick", "t", "theta", "theta_dot", "theta_d", "z_tip", "zpp0", "true_theta", "true_z_tip",
+           "strain_v", "theta_meas", "v_cmd", "tau_cmd", "tau", "tau_applied", "volts", "saturated",
+           *INTERNAL_NAMES, *PATH_STATE_NAMES, "wake_latency_us", "compute_us", "missed", "wall_s")
+assert _PACKED == COLUMNS, "the loop's row (loop._PACKED, the pack_into call) must follow rtctl.record.COLUMNS"
 
 
 class LoopOutcome:
@@ -101,8 +109,9 @@ class ControlLoop:
         cap = buf.capacity
         soft = cap // 2 if buf.bounded else 1 << 62      # next row index at which to see the writer
         wait_room = 0.0 if pacer.has_deadlines or pacer.mode == "hardware" else self.room_wait_s
-        # The row goes into the record by struct.pack_into on the buffer's bytes:
-        # ~2x cheaper than numpy converting a 33-element list (rows[i] = row).
+        # The row goes into the record by struct.pack_into on the buffer's bytes, the
+        # values as its arguments in COLUMNS order (_PACKED): ~2x cheaper than numpy
+        # converting a list (rows[i] = row), and 0.5 µs less than filling a list first.
         rows_bytes = memoryview(rows).cast("B")
         pack_row = struct.Struct(f"={N_COLUMNS}d").pack_into
         stride = N_COLUMNS * 8
@@ -117,23 +126,14 @@ class ControlLoop:
         # slots start as NaN): base-class internals, the identity path, no telemetry.
         fill_internals = type(ctrl).internals is not Controller.internals
         fill_path = type(path) is not ActuatorPath
+        beat = getattr(type(plant), "heartbeat", None) is not Plant.heartbeat    # the base's does nothing
         push = tel.push
         tell_sat = hasattr(ctrl, "actuator_saturated")   # optional anti-windup input
         # a model-based estimator predicts with what the plant applied (rtctl.kalman)
         est_input = est.input if getattr(est, "wants_input", False) else None
         live_tel = not isinstance(tel, NullTelemetry)
-        ibuf = [NAN] * len(INTERNAL_NAMES)
+        ibuf = [NAN] * len(INTERNAL_NAMES)      # stay NaN where nothing fills them
         pbuf = [NAN] * len(PATH_STATE_NAMES)
-        i0_int, i1_int = COL[INTERNAL_NAMES[0]], COL[INTERNAL_NAMES[-1]] + 1
-        i0_path, i1_path = COL[PATH_STATE_NAMES[0]], COL[PATH_STATE_NAMES[-1]] + 1
-        row = [NAN] * N_COLUMNS
-        c = COL
-        C_TICK, C_T, C_TH, C_THD, C_THR = c["tick"], c["t"], c["theta"], c["theta_dot"], c["theta_d"]
-        C_Z, C_ZPP, C_TTH, C_TZ, C_SV = c["z_tip"], c["zpp0"], c["true_theta"], c["true_z_tip"], c["strain_v"]
-        C_THM = c["theta_meas"]
-        C_V, C_TC, C_TAU, C_TAP, C_VOLT, C_SAT = (c["v_cmd"], c["tau_cmd"], c["tau"], c["tau_applied"],
-                                                  c["volts"], c["saturated"])
-        C_LAT, C_COMP, C_MISS, C_WALL = c["wake_latency_us"], c["compute_us"], c["missed"], c["wall_s"]
         status, status_every = self.status, self.status_every
         prof_every = self.profile_every if getattr(tel, "wants_profiles", True) else 0
         profile_due = getattr(tel, "profile_due", None)
@@ -193,37 +193,15 @@ class ControlLoop:
                     last_written = NAN
                 if tell_sat:
                     ctrl.actuator_saturated = tau != tau_cmd or applied.saturated
-                heartbeat()
+                if beat:
+                    heartbeat()
                 t_prev = t
                 # -- the record row ---------------------------------------------------
-                row[C_TICK] = k
-                row[C_T] = t
-                row[C_TH] = x.theta
-                row[C_THD] = x.theta_dot
-                row[C_THR] = theta_d
-                row[C_Z] = x.z_tip
-                row[C_ZPP] = x.zpp0
-                row[C_TTH] = m.true_theta
-                row[C_TZ] = m.true_z_tip
-                row[C_SV] = m.strain_v
-                row[C_THM] = m.theta
-                row[C_V] = v
-                row[C_TC] = tau_cmd
-                row[C_TAU] = tau
-                row[C_TAP] = applied.torque_nm
-                row[C_VOLT] = applied.volts
-                row[C_SAT] = 1.0 if applied.saturated else 0.0
                 if fill_internals:
                     internals(ibuf)
-                    row[i0_int:i1_int] = ibuf
                 if fill_path:
                     path_state(pbuf)
-                    row[i0_path:i1_path] = pbuf
                 lat = pacer.latency_ns
-                row[C_LAT] = lat * 1e-3 if lat >= 0 else NAN
-                row[C_COMP] = (t_comp - t_read) * 1e-3
-                row[C_MISS] = missed
-                row[C_WALL] = (t_read - t_start) * 1e-9
                 if i >= soft:              # the ring: wake the writer; full → wait (lockstep) or trip
                     soft, _end = buf.room(i, wait_room)
                     if soft < 0:
@@ -231,7 +209,12 @@ class ControlLoop:
                                     f"{cap} rows behind (disk too slow or stuck)")
                         break
                 j = i % cap
-                pack_row(rows_bytes, j * stride, *row)
+                pack_row(rows_bytes, j * stride,          # the columns of _PACKED, in order
+                         k, t, x.theta, x.theta_dot, theta_d, x.z_tip, x.zpp0, m.true_theta, m.true_z_tip,
+                         m.strain_v, m.theta, v, tau_cmd, tau, applied.torque_nm, applied.volts,
+                         1.0 if applied.saturated else 0.0, *ibuf, *pbuf,
+                         lat * 1e-3 if lat >= 0 else NAN, (t_comp - t_read) * 1e-3, missed,
+                         (t_read - t_start) * 1e-9)
                 i += 1
                 buf.n = i
                 if live_tel:
@@ -248,7 +231,7 @@ class ControlLoop:
                     if p is not None:
                         out.profiles.append((t, np.array(p[0], float), np.array(p[1], float)))
                 if status_every and k % status_every == 0:
-                    status(row, pacer.missed_total if pacer.has_deadlines else missed_total, tel)
+                    status(rows[j], pacer.missed_total if pacer.has_deadlines else missed_total, tel)
         except BaseException as e:  # KeyboardInterrupt included: record, then re-raise
             out.exception = e
         finally:

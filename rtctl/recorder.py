@@ -32,6 +32,7 @@ says the run did not finish. A write error (disk full, I/O error) calls
 from __future__ import annotations
 
 import datetime as _dt
+import functools
 import json
 import math
 import os
@@ -200,22 +201,28 @@ class RowBuffer:
 
 
 # -- files -----------------------------------------------------------------------------
+@functools.cache
+def _installed_version(dist: str) -> str | None:
+    """A distribution's version from the package metadata (None: not installed),
+    never by importing: importing rerun here would start its runtime threads and
+    allocator inside the (memory-locked) loop process. Once per process: the
+    lookup costs ~0.4 ms, and a study writes a summary per run."""
+    from importlib import metadata
+    try:
+        return metadata.version(dist)
+    except metadata.PackageNotFoundError:
+        return None
+
+
 def versions() -> dict:
     out = {"python": sys.version.split()[0], "platform": platform.platform()}
     from . import __version__
     out["rtctl"] = __version__
-    # From the package metadata, never by importing: importing rerun here would
-    # start its runtime threads and allocator inside the (memory-locked) loop process.
-    from importlib import metadata
     for mod, dist in (("numpy", "numpy"), ("scipy", "scipy"), ("pyarrow", "pyarrow"), ("rerun", "rerun-sdk")):
         m = sys.modules.get(mod)
-        if m is not None:
-            out[mod] = getattr(m, "__version__", "?")
-            continue
-        try:
-            out[mod] = metadata.version(dist)
-        except metadata.PackageNotFoundError:
-            continue
+        v = getattr(m, "__version__", "?") if m is not None else _installed_version(dist)
+        if v is not None:
+            out[mod] = v
     from . import jit
     out["kernels"] = jit.describe()
     return out

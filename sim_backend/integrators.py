@@ -41,6 +41,7 @@ from rtctl.schema import check_range
 from .model import LinkModel
 
 PAPER_DT = 3.75e-5   # the paper's explicit time step [s]
+_isfinite = math.isfinite
 
 
 def state_summary(model: LinkModel, x) -> str:
@@ -168,7 +169,7 @@ class ZOHPropagator:
         out = zoh_period(self.Phi_aug, self._a, self._tmp, u, self._zpp_scale)
         self.k += 1
         # Φ is dense: a non-finite entry anywhere reaches θ and θ̇ at once.
-        if not (math.isfinite(out[0]) and math.isfinite(out[1])):
+        if not (_isfinite(out[0]) and _isfinite(out[1])):
             _check_finite(self.model, self._a, self.k * self.dt, u)
         return out
 

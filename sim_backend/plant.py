@@ -28,6 +28,7 @@ Actuator:
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import random
 import time
@@ -126,9 +127,17 @@ def driven_model(params: LinkParams, motor: MotorParams | None, hub_friction: fl
     hub torque per volt at standstill, b = g K_g k_m the back-EMF damping),
     plus viscous hub friction."""
     if motor is None:
-        return LinkModel(params, hub_damping=hub_friction)
+        return shared_model(params, 1.0, hub_friction)
     g = motor.torque_per_amp / motor.R_m
-    return LinkModel(params, input_gain=g, hub_damping=g * motor.emf_per_rad_s + hub_friction)
+    return shared_model(params, g, g * motor.emf_per_rad_s + hub_friction)
+
+
+@functools.lru_cache(maxsize=16)
+def shared_model(params: LinkParams, input_gain: float, hub_damping: float) -> LinkModel:
+    """One LinkModel per parameter set and process, with its cached period maps:
+    a study opens a plant per run on the same link (assembly and two expm ≈ 1.3 ms
+    a run). Plants only read a model; each integrator has its own state."""
+    return LinkModel(params, input_gain=input_gain, hub_damping=hub_damping)
 
 
 class SimPlant(Plant):
@@ -144,7 +153,7 @@ class SimPlant(Plant):
         self.model = driven_model(p, self.motor, self.hub_friction)
         if self.motor is not None:
             # Amplifier disabled: open armature, no torque and no back-EMF braking.
-            self._model_off = LinkModel(p, hub_damping=self.hub_friction)
+            self._model_off = shared_model(p, 1.0, self.hub_friction)
         # The commanded-torque clip; a motor is otherwise limited by its volts only
         # (braking at speed can exceed the stall torque).
         self.torque_limit = cfg.torque_limit_nm if cfg.torque_limit_nm is not None else math.inf

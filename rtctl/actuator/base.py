@@ -22,6 +22,8 @@ PATH_STATE_NAMES = ("zeta", "u_f", "sigma", "bias", "fault_active")
 class ActuatorPath:
     """The identity path (no injection). Base class of every wrapper."""
 
+    _fast_values: bool | None = None     # every stage has write_values (found on first use)
+
     def apply(self, u: float, t: float, dt: float) -> float:
         return u
 
@@ -47,11 +49,11 @@ class ActuatorPath:
     def state_values(self, out: list) -> None:
         """Write PATH_STATE_NAMES values into `out` (NaN where absent). Called
         every tick: through `write_values` when every stage provides it."""
-        fast = self.__dict__.get("_fast_values")
+        fast = self._fast_values
         if fast is None:
             fast = self._fast_values = _has_fast_values(self)
         if fast:
-            out[:] = _NANS[:len(out)]
+            out[:] = _NANS if len(out) == _N_STATE else _NANS[:len(out)]
             self.write_values(out)
             return
         d: dict = {}
@@ -61,7 +63,8 @@ class ActuatorPath:
 
 
 _NAN = math.nan
-_NANS = [_NAN] * len(PATH_STATE_NAMES)
+_N_STATE = len(PATH_STATE_NAMES)
+_NANS = [_NAN] * _N_STATE
 
 
 def _defining_class(cls: type, name: str) -> type | None:
