@@ -168,11 +168,12 @@ class ControlLoop:
                 else:
                     t = m.t - t_first
                     dt = t - t_prev
-                if hardware and seq_prev is not None:
-                    gap = m.seq - seq_prev - 1     # the device clock's lost samples
-                    missed = gap if gap > 0 else 0
-                    missed_total += missed
-                seq_prev = m.seq
+                if hardware:
+                    if seq_prev is not None:
+                        gap = m.seq - seq_prev - 1     # the device clock's lost samples
+                        missed = gap if gap > 0 else 0
+                        missed_total += missed
+                    seq_prev = m.seq
                 ok = check_sample(m, k, missed, plant.stop_reason)
                 x = est_update(m, t, dt)
                 if ok:

@@ -211,6 +211,22 @@ def test_strain_noise_statistics_and_seed():
     assert abs(a.std() - 0.01) < 0.001 and abs(a.mean()) < 0.001
 
 
+def test_strain_noise_is_the_seeded_gauss_sequence():
+    """The gauge's noise, drawn in blocks, is sample for sample what one
+    random.Random(seed).gauss(0, sd) per read gives, across blocks and across a
+    close and re-open (the sequence continues)."""
+    import random
+    plant = create_plant({"preset": "rotflex", "strain_noise_v": 0.004, "seed": 3, "strain_offset_v": 0.1})
+    ref = random.Random(3)
+    for _ in range(2):
+        plant.open(1000.0, "lockstep")
+        for k in range(301):
+            m = plant.read()
+            assert m.strain_v == 10.0 * m.true_zpp0 + 0.1 + ref.gauss(0.0, 0.004), k
+            plant.write(0.01)
+        plant.close()
+
+
 def test_paper_preset_sensors_are_ideal():
     plant = create_plant({"initial_tip_m": 0.01})
     plant.open(1000.0, "lockstep")
