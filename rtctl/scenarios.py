@@ -14,6 +14,7 @@ controller does not know — and how the run goes:
     faults = "paper"               # "paper" (42) | "none" | [window tables] | {random = {...}}
     plant = { EI = 0.157, rho = 0.1, T = 0.1, c = 0.04, I = 0.0038 }   # true-plant overrides
     torque_limit_nm = 1.0          # actuator limit the criteria check against
+    criteria = "study"             # "completion": judged only on completing without a trip
 
 A `[defaults]` table gives keys every scenario of the file starts from, and a
 `[[matrix]]` table expands a product of lists into scenarios (the `robust`
@@ -51,6 +52,7 @@ SCENARIO_DIR = Path(__file__).resolve().parent / "presets" / "scenarios"
 _RUN_FIELDS = {f.name: f for f in fields(RunSection)}
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
 _FILE_KEYS = ("defaults", "scenario", "matrix")
+CRITERIA = ("study", "completion")
 
 
 @dataclass(frozen=True)
@@ -80,6 +82,10 @@ class Scenario:
     faults: Any = "paper"
     plant: TruePlant = field(default_factory=TruePlant)
     torque_limit_nm: float = field(default=1.0, metadata=meta(0.0, 100.0, lo_open=True))
+    # What a run is judged by: "study" = the study's criteria (rtctl.study), "completion" =
+    # only that it completes without a trip (a robustness case, e.g. a mismatched plant,
+    # that a tuning set holds to "must not trip" rather than to the step-response bounds).
+    criteria: str = field(default="study", metadata=meta(choices=CRITERIA, doc="study | completion"))
     description: str = ""
 
     def validate(self) -> None:
@@ -108,6 +114,7 @@ class Scenario:
             "bouc_wen": to_mapping(bw) if self.hysteresis else None,
             "faults": self.faults_label, "fault_spec": to_mapping(self.faults),
             "plant": self.plant.overrides(), "torque_limit_nm": self.torque_limit_nm,
+            "criteria": self.criteria,
         }
 
     def with_duration(self, duration_s: float | None) -> "Scenario":

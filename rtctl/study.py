@@ -14,6 +14,9 @@ them against the criteria of issue #3, which are written into table.json:
   overshoot ≤ 5 %, max |z(L)| after 1.5 s < 2 mm and after 2.5 s < 1 mm;
 * every run: peak |τ| (the torque the actuator path demanded, before safety
   limiting) ≤ the scenario's actuator limit, and the run completed.
+
+A scenario with `criteria = "completion"` is judged on completing alone (no
+trip): the robustness cases a tuning set holds to "must not trip".
 """
 
 from __future__ import annotations
@@ -71,7 +74,10 @@ def bounds_for(s: Scenario) -> tuple:
 
 
 def checks_for(s: Scenario) -> tuple:
-    """(metric, op, bound) of every criterion a run of `s` is judged by."""
+    """(metric, op, bound) of every criterion a run of `s` is judged by, besides
+    completing (a `criteria = "completion"` scenario: that alone)."""
+    if s.criteria == "completion":
+        return ()
     return bounds_for(s) + (("peak_abs_torque_nm", "<=", s.torque_limit_nm),)
 
 
@@ -140,6 +146,18 @@ def study_config(spec: str | None = None) -> StudyConfig:
 
 # -- one run --------------------------------------------------------------------
 
+# A parameter of a study (`--param`, a `rtctl tune` space key) is a controller
+# gain, or, spelled with one of these prefixes, a run-config key of the estimator
+# (its filter's noise intensities are tuned together with the gains).
+CONFIG_PARAM_PREFIXES = ("estimator.",)
+
+
+def param_path(key: str) -> str:
+    """The run-config path of a study parameter: `beta2` -> controller.params.beta2,
+    `estimator.kalman.mode_noise` -> itself."""
+    return key if key.startswith(CONFIG_PARAM_PREFIXES) else f"controller.params.{key}"
+
+
 def run_config(s: Scenario, controller: str, faults_dir: Path | None = None, params: dict | None = None,
                base: StudyConfig | None = None):
     """The RunConfig of one (scenario, controller) run: the study's config with the
@@ -162,8 +180,8 @@ def run_config(s: Scenario, controller: str, faults_dir: Path | None = None, par
         "controller.name": controller,
         "safety.torque_limit_nm": torque_limit, "telemetry.enabled": False,
     }
-    for k, v in (params or {}).items():     # dotted: merges into the config's params
-        ov[f"controller.params.{k}"] = v
+    for k, v in (params or {}).items():     # dotted: merges into the config
+        ov[param_path(k)] = v
     for k, v in s.plant.overrides().items():
         ov[f"plant.{k}"] = v
     return config_from_mapping(apply_overrides(base.data, ov), base.source)

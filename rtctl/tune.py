@@ -111,18 +111,19 @@ def check_space(space: dict[str, Dim], controller: str, config) -> None:
     one line naming the key now, not a failed study."""
     from .controllers.registry import create_controller
     from .scenarios import load_scenarios
-    from .study import run_config
+    from .study import CONFIG_PARAM_PREFIXES, run_config
     s = load_scenarios("paper")[0]
     for key, d in space.items():
         d.check(key)
+        owner = "the run config" if key.startswith(CONFIG_PARAM_PREFIXES) else f"controller {controller}"
         for end in (d.low, d.high):
-            cfg = run_config(s, controller, None, {key: end}, config)
             try:
+                cfg = run_config(s, controller, None, {key: end}, config)   # the config's schema
                 create_controller(controller, cfg.controller.params)
             except ConfigError as e:
                 if "unknown key" in str(e):
-                    raise ConfigError(f"space: unknown key {key!r} for controller {controller} ({e})") from None
-                raise ConfigError(f"space: {key} = {end:g} is not accepted by {controller}: {e}") from None
+                    raise ConfigError(f"space: unknown key {key!r} for {owner} ({e})") from None
+                raise ConfigError(f"space: {key} = {end:g} is not accepted by {owner}: {e}") from None
 
 
 # -- scoring --------------------------------------------------------------------
@@ -389,7 +390,9 @@ def evaluate_set(scenarios: list[Scenario], controller: str, params: dict, confi
 # -- outputs ----------------------------------------------------------------------
 
 def best_toml(result: TuneResult, config, controller: str, scen_label: str) -> str:
-    """A run config that extends the tuned one with the winning params."""
+    """A run config that extends the tuned one with the winning params (the
+    estimator's in their own table)."""
+    from .study import param_path
     b = result.best
     src = config.source
     base = src[len("preset:"):] if src.startswith("preset:") else str(Path(src).resolve())
@@ -397,9 +400,13 @@ def best_toml(result: TuneResult, config, controller: str, scen_label: str) -> s
              f"# worst normalised margin {b['margin']:+.4f} (binding: {b['attrs'].get('binding_criterion')} "
              f"on {b['attrs'].get('binding_scenario')}).",
              "# Use it at once: rtctl run --config best.toml; rtctl compare --config best.toml",
-             f"extends = {json.dumps(base)}", "", "[controller]", f"name = {json.dumps(controller)}", "",
-             "[controller.params]"]
-    lines += [f"{k} = {float(v)!r}" for k, v in sorted(b["params"].items())]
+             f"extends = {json.dumps(base)}", "", "[controller]", f"name = {json.dumps(controller)}"]
+    tables: dict[str, list[str]] = {}          # "controller.params" / "estimator.kalman" -> lines
+    for k, v in sorted(b["params"].items()):
+        table, _, name = param_path(k).rpartition(".")
+        tables.setdefault(table, []).append(f"{name} = {float(v)!r}")
+    for table, body in tables.items():
+        lines += ["", f"[{table}]", *body]
     return "\n".join(lines) + "\n"
 
 

@@ -156,6 +156,10 @@ def test_validate_is_reported(files, tmp_path):
     ("beta2 = {low = 50.0, high = 50.0}\n", [], "low = 50 must be below high = 50"),
     ("beta2 = {low = 10.0, high = 5.0}\n", [], "must be below"),
     ("beta2 = {low = 0.0, high = 5.0, log = true}\n", [], "log = true needs low > 0"),
+    ("\"estimator.kalman.mode_nois\" = {low = 1e-9, high = 1e-7, log = true}\n", [],
+     "unknown key 'estimator.kalman.mode_nois' for the run config"),
+    ("\"estimator.kalman.mode_noise\" = {low = -1.0, high = 1.0}\n", [],
+     "estimator.kalman.mode_noise = -1 is not accepted by the run config"),
     (SPACE, ["--trials", "0"], "--trials = 0"),
     (SPACE, ["--scenario", "no-such-set"], "unknown scenario 'no-such-set'"),
     (SPACE, ["--cluster", "tcp://127.0.0.1:1"], "cannot reach the Dask scheduler"),
@@ -188,6 +192,27 @@ def test_storage_of_another_study_is_refused(files, tmp_path, capsys):
     assert "pass --resume" in capsys.readouterr().err
 
 
+def test_completion_scenarios_are_judged_on_completing_alone():
+    from rtctl.study import evaluate
+    s = load_scenarios_text(SCEN.replace('name = "u2"', 'name = "u2"\ncriteria = "completion"'))[1]
+    awful = {"settling_time_s": None, "steady_state_error_rad": 1.0, "overshoot_pct": 80.0,
+             "max_abs_tip_after_1p5s_m": 0.05, "max_abs_tip_after_2p5s_m": 0.05, "peak_abs_torque_nm": 9.0}
+    assert s.criteria == "completion" and margins(awful, s) == {"completed": 1.0}
+    assert evaluate(awful, s) == (True, [])
+    assert margins(awful, s, "trip: tip_limit") == {"completed": WORST_MARGIN}
+    assert evaluate(awful, s, "trip: tip_limit")[0] is False
+    assert score([s], {"u2": RunOutcome("u2", "x", awful, "trip: tip_limit", 0.0)})["margin"] == WORST_MARGIN
+    from rtctl.errors import ConfigError
+    with pytest.raises(ConfigError, match="criteria = 'tip' is not allowed; use one of 'study', 'completion'"):
+        load_scenarios_text(SCEN.replace('name = "u2"', 'name = "u2"\ncriteria = "tip"'))
+
+
+def load_scenarios_text(text):
+    import tomllib
+    from rtctl.scenarios import parse_scenarios
+    return parse_scenarios(tomllib.loads(text), "s.toml")
+
+
 def test_rotflex_config_tunes_mechanically(tmp_path):
     (tmp_path / "s.toml").write_text(SCEN)
     out = tmp_path / "r"
@@ -203,3 +228,29 @@ def test_rotflex_config_tunes_mechanically(tmp_path):
     assert set(rep["best"]["params"]) == {"beta2", "alpha", "strain_gain", "strain_corner_rad_s",
                                           "integral_rate", "reference_time_s"}
     assert math.isfinite(rep["best"]["margin"])
+
+
+def test_estimator_keys_are_searched_with_the_gains_and_written_to_their_table(tmp_path):
+    """A space key spelled estimator.* is a run-config key: it reaches the runs and
+    best.toml writes it under [estimator.kalman], where the config loader finds it."""
+    (tmp_path / "s.toml").write_text(SCEN)
+    (tmp_path / "sp.toml").write_text('beta2 = {low = 60.0, high = 110.0, log = true}\n'
+                                      '"estimator.kalman.mode_noise" = {low = 1e-9, high = 1e-7, log = true}\n')
+    out = tmp_path / "e"
+    assert main(["tune", "--config", "rotflex", "--scenario", str(tmp_path / "s.toml"), "--space",
+                 str(tmp_path / "sp.toml"), "--trials", "2", "--batch", "2", "--jobs", "1", "--seed", "3",
+                 "--out", str(out)]) in (0, 1)
+    rep = json.loads((out / "report.json").read_text())
+    best = rep["best"]["params"]
+    assert set(best) == {"beta2", "estimator.kalman.mode_noise"}
+    from rtctl.config import load_run_config
+    cfg = load_run_config(str(out / "best.toml"))
+    assert cfg.estimator.kalman.mode_noise == best["estimator.kalman.mode_noise"]
+    assert cfg.controller.params["beta2"] == best["beta2"]
+    assert cfg.estimator.kalman.strain_noise_v == 0.002                # the preset's other keys kept
+    tr = pq.read_table(out / "trials.parquet").to_pydict()
+    assert len(set(tr["param.estimator.kalman.mode_noise"])) == 2
+    from rtctl.study import run_config, study_config            # what a trial's runs were given
+    run = run_config(load_scenarios_text(SCEN)[0], "hiftc-tuned", None,
+                     {"estimator.kalman.mode_noise": 2.5e-8, "beta2": 70.0}, study_config("rotflex"))
+    assert run.estimator.kalman.mode_noise == 2.5e-8 and run.controller.params["beta2"] == 70.0
