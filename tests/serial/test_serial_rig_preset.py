@@ -29,10 +29,13 @@ def test_the_serial_preset_is_rotflex_with_the_serial_plant():
     # a retune of rotflex's estimator and limits carries over ...
     assert s.safety == r.safety and s.controller.name == r.controller.name
     # ... the filter is told the device's one-period command latency (PROTOCOL.md §3.1),
-    # and the gains are tuned for it (the keys rotflex sets, every one)
+    # and the gains are tuned for it (the keys rotflex sets, every one), with the filter
+    # noise intensities they were tuned with (no mode_noise: rotflex's retune added it)
     assert s.estimator.kalman.sensor_delay_samples == 1
     assert set(s.controller.params) == set(r.controller.params)
-    told = dataclasses.replace(r.estimator, kalman=dataclasses.replace(r.estimator.kalman, sensor_delay_samples=1))
+    tuned_with = {"sensor_delay_samples": 1, "torque_noise_nm_sqrt_s": 0.00014481,
+                  "bias_drift_nm_per_sqrt_s": 0.26808, "mode_noise": 0.0}
+    told = dataclasses.replace(r.estimator, kalman=dataclasses.replace(r.estimator.kalman, **tuned_with))
     assert s.estimator == told
 
 
