@@ -1,0 +1,52 @@
+"""The files docs/rig/ names in its commands load as what they are: scenario sets,
+run configs and tune spaces (a broken one would only show when a lab runs it)."""
+
+from pathlib import Path
+
+import pytest
+
+from rtctl.config import load_run_config
+from rtctl.scenarios import load_scenarios
+from rtctl.study import param_path, study_config
+from rtctl.tune import check_space, load_space
+
+RIG = Path(__file__).resolve().parents[2] / "docs" / "rig"
+SCENARIO_FILES = ("mismatch.toml", "robust-500hz.toml", "rotflex-tune.toml")
+CONFIG_FILES = ("rotflex-delay.toml",)
+SPACE_FILES = ("rotflex-space.toml", "rotflex-space-refine.toml")
+
+
+def test_every_file_is_covered():
+    assert {p.name for p in RIG.glob("*.toml")} == {*SCENARIO_FILES, *CONFIG_FILES, *SPACE_FILES}
+
+
+@pytest.mark.parametrize("name", SCENARIO_FILES)
+def test_scenario_sets_load(name):
+    assert load_scenarios(str(RIG / name))
+
+
+@pytest.mark.parametrize("name", CONFIG_FILES)
+def test_configs_load(name):
+    assert load_run_config(str(RIG / name)).plant.name == "sim"
+
+
+def test_the_rotflex_tuning_set_is_robust_plus_must_complete_mismatch_runs():
+    scen = load_scenarios(str(RIG / "rotflex-tune.toml"))
+    judged = [s for s in scen if s.criteria == "study"]
+    assert [s.name for s in judged] == [s.name for s in load_scenarios("robust")]
+    assert all(s.plant.overrides() for s in scen if s.criteria == "completion")
+    assert sum(s.criteria == "completion" for s in scen) == 88
+
+
+@pytest.mark.parametrize("name", SPACE_FILES)
+def test_spaces_load_and_hold_the_shipped_rotflex_set(name):
+    space = load_space(str(RIG / name), "hiftc-tuned")
+    cfg = study_config("rotflex")
+    check_space(space, "hiftc-tuned", cfg)
+    if name == "rotflex-space-refine.toml":       # the study the preset's set came from
+        data = load_run_config("rotflex").to_dict()
+        for key, d in space.items():
+            node = data
+            for part in param_path(key).split("."):
+                node = node[part]
+            assert d.low <= node <= d.high, key
