@@ -63,7 +63,7 @@ import numpy as np
 
 from . import jit
 from .errors import ConfigError
-from .modal import LinkGeometry, ModalModel, modal_model
+from .modal import LinkGeometry, ModalModel, modal_model, zoh
 from .motor import MOTORS
 from .plant import Measurement, PlantInfo, StrainCalibration
 from .state import State
@@ -282,15 +282,11 @@ class KalmanDesign:
         nm = self.b_modes.shape[1]
         if dt <= 0.0:
             return np.eye(nx), np.zeros(nx), np.zeros((nx, nm))
-        aug = np.zeros((nx + 1 + nm, nx + 1 + nm))
-        aug[:nx, :nx] = self.Ac
-        aug[:nx, nx] = self.b_tau
-        aug[:nx, nx + 1:] = self.b_modes
-        E = scipy.linalg.expm(aug * dt)
+        E = zoh(self.Ac, np.column_stack([self.b_tau, self.b_modes]), dt)
         # A on its own: expm of the block-pattern Ac keeps the exact zeros that
         # the augmented matrix's Padé solve would fill in
-        A = scipy.linalg.expm(self.Ac * dt) if nm else E[:nx, :nx]
-        return A, E[:nx, nx], E[:nx, nx + 1:]
+        A = scipy.linalg.expm(self.Ac * dt) if nm else E[:, :nx]
+        return A, E[:, nx], E[:, nx + 1:]
 
     def discrete(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(A, B, Q) for a step of dt with the input held (exact ZOH)."""

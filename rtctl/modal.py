@@ -18,6 +18,9 @@ of the link (Craig–Bampton: z = Ψ η, Ψᵀ M_zz Ψ = 1):
     M_r p̈ + C_r ṗ + K_r p = e_θ τ,   p = (θ, η),  M_r = Tᵀ M T, … T = diag(1, Ψ)
 
 with z(L) = Ψ[N] η and z''(0) = (2/h²) Ψ[1] η.
+
+`zoh` is the one exact zero-order-hold discretisation both use: the
+simulator's propagator and the filter's prediction.
 """
 
 from __future__ import annotations
@@ -27,6 +30,17 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
+
+
+def zoh(A: np.ndarray, B: np.ndarray, dt: float) -> np.ndarray:
+    """[Φ Γ] (nx × (nx + m)) with x⁺ = Φ x + Γ u for inputs u held over dt, exact:
+    expm of the augmented matrix [[A, B], [0, 0]] dt (Van Loan)."""
+    nx = A.shape[0]
+    B = B.reshape(nx, -1)
+    aug = np.zeros((nx + B.shape[1], nx + B.shape[1]))
+    aug[:nx, :nx] = A
+    aug[:nx, nx:] = B
+    return scipy.linalg.expm(aug * dt)[:nx, :]
 
 
 @dataclass(frozen=True)

@@ -44,7 +44,7 @@ import math
 import numpy as np
 import scipy.linalg
 
-from rtctl.modal import fd_matrices
+from rtctl.modal import fd_matrices, zoh
 from rtctl.schema import check_range
 
 from .params import LinkParams
@@ -168,10 +168,6 @@ class LinkModel:
         key = float(dt)
         m = self._zoh_cache.get(key)
         if m is None:
-            nx = self.nx
-            aug = np.zeros((nx + 1, nx + 1))
-            aug[:nx, :nx] = self.A
-            aug[:nx, nx] = self.B
-            m = np.ascontiguousarray(scipy.linalg.expm(aug * key)[:nx, :])
+            m = np.ascontiguousarray(zoh(self.A, self.B, key))
             self._zoh_cache[key] = m
         return m
