@@ -126,7 +126,9 @@ class ControlLoop:
         # slots start as NaN): base-class internals, the identity path, no telemetry.
         fill_internals = type(ctrl).internals is not Controller.internals
         fill_path = type(path) is not ActuatorPath
-        beat = getattr(type(plant), "heartbeat", None) is not Plant.heartbeat    # the base's does nothing
+        # the base's heartbeat does nothing: skip it (judged on the method the loop calls,
+        # so a delegating wrapper's inner plant decides, not the wrapper's class)
+        beat = getattr(heartbeat, "__func__", None) is not Plant.heartbeat
         push = tel.push
         tell_sat = hasattr(ctrl, "actuator_saturated")   # optional anti-windup input
         # a model-based estimator predicts with what the plant applied (rtctl.kalman)

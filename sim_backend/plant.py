@@ -295,7 +295,6 @@ class SimPlant(Plant):
         ~0.5 µs more)."""
         gauss, sd = self._rng.gauss, self._noise
         self._noise_buf = [gauss(0.0, sd) for _ in range(NOISE_BLOCK)]
-        self._noise_i = 0
 
     def write(self, torque_nm: float) -> Applied:
         a = self._applied

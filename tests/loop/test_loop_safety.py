@@ -142,3 +142,18 @@ def test_a_refused_write_is_a_plant_fault_and_the_final_state_unknown(rigid_plan
     assert s["stop_reason"] == "plant_fault" and "link lost" in s["stop_detail"]
     assert s["final_command_nm"] is None and math.isnan(res.summary["final_command_nm"])
     assert s["ticks"] == 300 and read_ticks(res.run_dir)["tick"][-1] == 299
+
+
+@pytest.mark.parametrize("stalled", [False, True])
+def test_a_plants_own_heartbeat_runs_every_tick(stalled, rigid_plant, pd_controller, lockstep_cfg, tmp_path):
+    """The loop skips only the base class's no-op heartbeat: a plant that reloads a
+    watchdog in it gets one call per tick, also behind the runner's delegating
+    stall wrapper (which is not a Plant and forwards heartbeat to the plant)."""
+    from rtctl.runner import StallSpec
+    plant = rigid_plant()
+    beats = []
+    plant.heartbeat = types.MethodType(lambda self: beats.append(1), plant)
+    stalls = StallSpec(probability=0.01, min_periods=1, max_periods=2, seed=3) if stalled else None
+    res = run(lockstep_cfg(), plant=plant, controller=pd_controller(), record_dir=tmp_path, stalls=stalls)
+    assert res.summary["stop_reason"] == "completed"
+    assert len(beats) == res.summary["ticks"]
