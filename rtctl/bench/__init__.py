@@ -1,0 +1,1 @@
+"""Benchmarks and reproducibility checks: commands, never imported by the library."""
