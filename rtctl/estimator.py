@@ -47,9 +47,10 @@ from __future__ import annotations
 
 import math
 
+from .core.signals import Signal
 from .errors import ConfigError
 from .plant import Measurement, PlantInfo, StrainCalibration
-from .state import State
+from .state import STATE_SIGNALS, State
 
 _isfinite = math.isfinite
 # A h above this is a long step for FilteredDerivative (a stall, not a tick):
@@ -140,6 +141,11 @@ class LowPass2:
 
 class Estimator:
     """Fills one reused `State` per tick."""
+
+    # recorded from the State update() returns, and from the estimator itself
+    state_signals = STATE_SIGNALS
+    signals: tuple[Signal, ...] = ()
+    wants_input = False       # the loop calls input(applied) after each write when True
 
     def __init__(self, cfg, info: PlantInfo, theta_d: float):
         """`cfg` is an `rtctl.config.EstimatorSection`."""

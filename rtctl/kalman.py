@@ -62,11 +62,12 @@ import math
 import numpy as np
 
 from . import jit
+from .core.signals import Signal
 from .errors import ConfigError
 from .modal import LinkGeometry, ModalModel, modal_model, zoh
 from .motor import MOTORS
 from .plant import Measurement, PlantInfo, StrainCalibration
-from .state import State
+from .state import STATE_SIGNALS, State
 
 WHERE = "estimator.kalman"
 SENSOR_NAMES = ("theta", "strain_v", "theta_dot")
@@ -461,6 +462,9 @@ class KalmanEstimator:
     """The `Estimator` interface (reset, update, state, theta_d, sources) with the filter."""
 
     wants_input = True        # the loop calls input(applied) after each write
+    state_signals = STATE_SIGNALS
+    signals = (Signal("bias_hat", "N m", "the filter's estimate d̂ of the input torque bias (0 without it)",
+                      attr="bias", plot="/fault", label="d̂ (Kalman bias)"),)
 
     def __init__(self, cfg, info: PlantInfo, theta_d: float, rate_hz: float):
         """`cfg` is an `rtctl.config.EstimatorSection` with state = "kalman"."""

@@ -12,6 +12,10 @@
     plant.heartbeat()
     row → record buffer → telemetry.push(row)     (O(1), never blocks)
 
+The row's columns are what the blocks declare (rtctl.record.record_layout,
+rtctl.core.signals): one generated function, made when the loop is built,
+reads them and packs the row.
+
 ros2_control style read → update → write, with `t` the plant's sample time
 since the first sample and `dt` the *measured* step (0 on the first tick).
 The record buffer (`rtctl.recorder.RowBuffer`) is preallocated — the whole
@@ -19,8 +23,7 @@ run for a programmatic run without a record directory, else a ring of a few
 seconds that the record writer thread empties to disk — and each row is
 packed into it whole; scalar work is plain Python floats (the
 controller, the Bouc-Wen integrator and the simulator step are compiled
-kernels, rtctl/jit.py); the controller's internals and the actuator path's
-state are written into small reused lists.
+kernels, rtctl/jit.py).
 
 Every way out of `run()` — the duration reached, a safety trip, a signal, an
 exception — passes through the same `finally`: write(0), safe_stop(), and the
@@ -34,28 +37,19 @@ device holds (`plant.held_torque_nm()`, NaN if it cannot tell).
 from __future__ import annotations
 
 import math
-import struct
 import time
 
 import numpy as np
 
-from .actuator.base import PATH_STATE_NAMES, ActuatorPath
-from .controllers.base import INTERNAL_NAMES, Controller
+from .core.signals import RowLayout, row_writer
 from .errors import PlantError
 from .plant import Plant
-from .record import COLUMNS, N_COLUMNS
+from .record import WRITER_ARGS, record_layout
 from .recorder import RowBuffer
 from .telemetry import NullTelemetry
 
 _clock = time.perf_counter_ns
 NAN = math.nan
-
-# What the loop packs into each record row, in this order: the signals, the
-# controller's internals, the actuator path's state, the timing (rtctl.record).
-_PACKED = ("tick", "t", "theta", "theta_dot", "theta_d", "z_tip", "zpp0", "true_theta", "true_z_tip",
-           "strain_v", "theta_meas", "v_cmd", "tau_cmd", "tau", "tau_applied", "volts", "saturated",
-           *INTERNAL_NAMES, *PATH_STATE_NAMES, "wake_latency_us", "compute_us", "missed", "wall_s")
-assert _PACKED == COLUMNS, "the loop's row (loop._PACKED, the pack_into call) must follow rtctl.record.COLUMNS"
 
 
 class LoopOutcome:
@@ -81,7 +75,7 @@ class ControlLoop:
     def __init__(self, *, plant, estimator, controller, path, safety, pacer, telemetry,
                  n_ticks: int, rate_hz: float, status=None, status_hz: float = 0.0,
                  profile_hz: float = 0.0, record_profile_hz: float = 0.0, buffer: RowBuffer | None = None,
-                 room_wait_s: float = 10.0):
+                 room_wait_s: float = 10.0, layout: RowLayout | None = None):
         self.plant = plant
         self.estimator = estimator
         self.controller = controller
@@ -92,7 +86,12 @@ class ControlLoop:
         self.n_ticks = int(n_ticks)
         self.rate_hz = float(rate_hz)
         self.status = status
-        self.buffer = buffer if buffer is not None else RowBuffer(N_COLUMNS, max(1, self.n_ticks), bounded=False)
+        self.layout = layout if layout is not None else record_layout(
+            estimator=estimator, sensors=plant.describe().sensors, controller=controller, path=path)
+        self.write_row = row_writer(self.layout, WRITER_ARGS)
+        self.buffer = buffer if buffer is not None else RowBuffer(self.layout.n, max(1, self.n_ticks), bounded=False)
+        if self.buffer.rows.shape[1] != self.layout.n:
+            raise ValueError(f"row buffer of {self.buffer.rows.shape[1]} columns for a {self.layout.n}-column layout")
         self.rows = self.buffer.rows
         # lockstep (no deadlines): wait this long for the record writer when the ring is full
         self.room_wait_s = float(room_wait_s)
@@ -109,23 +108,17 @@ class ControlLoop:
         cap = buf.capacity
         soft = cap // 2 if buf.bounded else 1 << 62      # next row index at which to see the writer
         wait_room = 0.0 if pacer.has_deadlines or pacer.mode == "hardware" else self.room_wait_s
-        # The row goes into the record by struct.pack_into on the buffer's bytes, the
-        # values as its arguments in COLUMNS order (_PACKED): ~2x cheaper than numpy
-        # converting a list (rows[i] = row), and 0.5 µs less than filling a list first.
+        # The row goes into the record by one struct.pack_into on the buffer's bytes
+        # (write_row, generated from the layout): ~2x cheaper than numpy converting a list.
         rows_bytes = memoryview(rows).cast("B")
-        pack_row = struct.Struct(f"={N_COLUMNS}d").pack_into
-        stride = N_COLUMNS * 8
+        write_row = self.write_row
+        stride = self.layout.n * 8
         n_grid = self.n_ticks
         hardware = pacer.mode == "hardware"
         # Bound methods and column indices, looked up once.
         wait, read, write, heartbeat = pacer.wait, plant.read, plant.write, plant.heartbeat
         est_update, ctrl_step, path_apply = est.update, ctrl.step, path.apply
         check_sample, limit = safety.check_sample, safety.limit
-        internals, path_state = ctrl.internals, path.state_values
-        # Skip per-tick calls that can only produce NaN / do nothing (the row's
-        # slots start as NaN): base-class internals, the identity path, no telemetry.
-        fill_internals = type(ctrl).internals is not Controller.internals
-        fill_path = type(path) is not ActuatorPath
         # the base's heartbeat does nothing: skip it (judged on the method the loop calls,
         # so a delegating wrapper's inner plant decides, not the wrapper's class)
         beat = getattr(heartbeat, "__func__", None) is not Plant.heartbeat
@@ -134,15 +127,13 @@ class ControlLoop:
         # a model-based estimator predicts with what the plant applied (rtctl.kalman)
         est_input = est.input if getattr(est, "wants_input", False) else None
         live_tel = not isinstance(tel, NullTelemetry)
-        ibuf = [NAN] * len(INTERNAL_NAMES)      # stay NaN where nothing fills them
-        pbuf = [NAN] * len(PATH_STATE_NAMES)
         status, status_every = self.status, self.status_every
+        view = self.layout.view
         prof_every = self.profile_every if getattr(tel, "wants_profiles", True) else 0
         profile_due = getattr(tel, "profile_due", None)
         rec_prof_every = self.record_profile_every
         if (prof_every or rec_prof_every) and plant.beam_profile() is None:
             prof_every = rec_prof_every = 0
-        theta_d = est.theta_d
 
         i = 0
         t_first = NAN
@@ -200,10 +191,6 @@ class ControlLoop:
                     heartbeat()
                 t_prev = t
                 # -- the record row ---------------------------------------------------
-                if fill_internals:
-                    internals(ibuf)
-                if fill_path:
-                    path_state(pbuf)
                 lat = pacer.latency_ns
                 if i >= soft:              # the ring: wake the writer; full → wait (lockstep) or trip
                     soft, _end = buf.room(i, wait_room)
@@ -212,12 +199,9 @@ class ControlLoop:
                                     f"{cap} rows behind (disk too slow or stuck)")
                         break
                 j = i % cap
-                pack_row(rows_bytes, j * stride,          # the columns of _PACKED, in order
-                         k, t, x.theta, x.theta_dot, theta_d, x.z_tip, x.zpp0, m.true_theta, m.true_z_tip,
-                         m.strain_v, m.theta, v, tau_cmd, tau, applied.torque_nm, applied.volts,
-                         1.0 if applied.saturated else 0.0, *ibuf, *pbuf,
-                         lat * 1e-3 if lat >= 0 else NAN, (t_comp - t_read) * 1e-3, missed,
-                         (t_read - t_start) * 1e-9)
+                write_row(rows_bytes, j * stride, k, t, x, m, v, tau_cmd, tau, applied,   # WRITER_ARGS
+                          lat * 1e-3 if lat >= 0 else NAN, (t_comp - t_read) * 1e-3, missed,
+                          (t_read - t_start) * 1e-9)
                 i += 1
                 buf.n = i
                 if live_tel:
@@ -234,7 +218,7 @@ class ControlLoop:
                     if p is not None:
                         out.profiles.append((t, np.array(p[0], float), np.array(p[1], float)))
                 if status_every and k % status_every == 0:
-                    status(rows[j], pacer.missed_total if pacer.has_deadlines else missed_total, tel)
+                    status(view(rows[j]), pacer.missed_total if pacer.has_deadlines else missed_total, tel)
         except BaseException as e:  # KeyboardInterrupt included: record, then re-raise
             out.exception = e
         finally:

@@ -19,6 +19,8 @@ import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 
+from .core.signals import Signal
+
 NAN = math.nan
 
 # Pacing modes a plant may support (see rtctl.pacing):
@@ -56,6 +58,41 @@ class Applied:
     volts: float = NAN         # motor voltage written (NaN for an ideal torque source)
     saturated: bool = False    # the request was clipped (voltage/current/torque limit)
     enabled: bool = False      # amplifier/output enabled
+
+
+# What the record keeps of a Measurement. These four are in every record (NaN
+# where the plant has no such sensor); the optional ones when the plant lists the
+# field in `PlantInfo.sensors`. Raw readings are `_meas`/`_tach`, truth `true_`.
+MEASUREMENT_SIGNALS = (
+    Signal("true_theta", "rad", "hub angle, simulator truth (NaN on hardware)",
+           plot="/hub/angle", label="θ (sim truth)"),
+    Signal("true_z_tip", "m", "tip deflection z(L), simulator truth", plot="/beam/tip", label="z(L) (sim truth)"),
+    Signal("strain_v", "V", "raw strain-gauge volts", plot="/aux", label="strain gauge [V]"),
+    Signal("theta_meas", "rad", "raw hub-angle sensor (encoder/potentiometer); `theta` is the estimate",
+           attr="theta", plot="/hub/angle", label="θ (sensor reading)"),
+)
+OPTIONAL_MEASUREMENT_SIGNALS = (
+    Signal("theta_dot_tach", "rad/s", "tachometer hub rate", attr="theta_dot", plot="/hub/rate", label="θ̇ (tachometer)"),
+    Signal("current_a", "A", "measured motor current", plot="/motor/current", label="motor current [A]"),
+    Signal("theta_aux", "rad", "second hub-angle sensor", plot="/hub/angle", label="θ (aux sensor)"),
+    Signal("z_tip_meas", "m", "direct tip-deflection sensor z(L)", attr="z_tip", plot="/beam/tip",
+           label="z(L) (sensor)"),
+    Signal("true_zpp0", "1/m", "root curvature z''(0), simulator truth", plot="/beam/zpp0", label="z''(0) (sim truth)"),
+)
+# What the record keeps of an Applied (plant.write's report).
+APPLIED_SIGNALS = (
+    Signal("tau_applied", "N m", "what the plant reports it delivered", attr="torque_nm",
+           plot="/control", label="τ (applied)"),
+    Signal("volts", "V", "motor volts written (NaN for an ideal torque source)", plot="/motor/volts",
+           label="motor volts"),
+    Signal("saturated", "1 (flag)", "1.0 if the plant clipped", plot="/aux", label="saturated"),
+)
+
+
+def optional_measurement_signals(sensors) -> tuple[Signal, ...]:
+    """The optional Measurement fields a plant with these `PlantInfo.sensors` records."""
+    have = set(sensors)
+    return tuple(s for s in OPTIONAL_MEASUREMENT_SIGNALS if s.source_attr in have)
 
 
 @dataclass(frozen=True)

@@ -1,59 +1,88 @@
-"""The per-tick record: one float64 row per tick, columns named here.
+"""The per-tick record: one float64 row per tick, its columns declared by the blocks.
 
-The loop fills a preallocated row (a numpy float64 vector) each tick; the
-recorder writes rows to `ticks.parquet`, telemetry copies them into its ring.
-Everyone indexes columns through `COL[...]` so the schema lives in one place.
+A run's row is assembled when its loop is built (`record_layout`) from what
+each block declares (rtctl.core.signals): the loop's tick and time, the
+estimator's State, the plant's Measurement (the four raw/truth columns of every
+record, plus the plant's optional sensors), the command chain (controller
+output → actuator path → safety), what the plant applied, the controller's
+internals, each actuator stage (innermost first), the estimator's own
+signals, and the loop's timing. The recorder writes the rows to
+`ticks.parquet` with the layout's names and units; telemetry and the status
+line index the same layout.
+
+`COLUMNS` / `COL` / `UNITS` are the layout of the paper's chain (HIFTC,
+Bouc-Wen hysteresis, faults, the filters estimator, no optional sensors):
+the columns every default `rtctl run` record has, for tools that make rows
+without a loop. A run's own layout is `ControlLoop.layout` / `RunResult.names`.
 """
 
 from __future__ import annotations
 
-from .actuator.base import PATH_STATE_NAMES
-from .controllers.base import INTERNAL_NAMES
+from .actuator.base import ActuatorPath
+from .actuator.faults import FaultWrapper
+from .actuator.hysteresis import HysteresisWrapper
+from .controllers.hiftc import HIFTC
+from .core.signals import Block, RowLayout, Signal
+from .estimator import Estimator
+from .plant import APPLIED_SIGNALS, MEASUREMENT_SIGNALS, optional_measurement_signals
+from .safety import SafetySupervisor
 
-# Signal columns: deterministic in lockstep (compared bit-for-bit by tests).
-SIGNAL_COLUMNS = (
-    "tick",          # tick index k (float64 holds ints exactly up to 2^53)
-    "t",             # plant time [s]
-    "theta",         # estimated hub angle [rad]
-    "theta_dot",     # estimated hub rate [rad/s]
-    "theta_d",       # reference [rad]
-    "z_tip",         # estimated z(L) [m]
-    "zpp0",          # estimated z''(0) [1/m]
-    "true_theta",    # simulator truth (NaN on hardware)
-    "true_z_tip",
-    "strain_v",      # raw strain-gauge volts
-    "theta_meas",    # raw hub-angle sensor (encoder/potentiometer) [rad]; "theta" is the estimate
-    "v_cmd",         # controller output (HIFTC: v of (9); BC/PDC: torque)
-    "tau_cmd",       # after the actuator path (hysteresis + faults)
-    "tau",           # after safety limiting: what was commanded to the plant
-    "tau_applied",   # what the plant reports it delivered
-    "volts",         # motor volts written (NaN for an ideal torque source)
-    "saturated",     # 1.0 if the plant clipped
-) + INTERNAL_NAMES + PATH_STATE_NAMES
-
-# Timing columns: differ run to run.
-TIMING_COLUMNS = (
-    "wake_latency_us",   # actual wake time minus deadline
-    "compute_us",        # read→write compute (estimation + control + safety)
-    "missed",            # periods skipped before this tick (overrun)
-    "wall_s",            # monotonic wall time since start [s]
+# The loop's own values (arguments of the row writer, rtctl.core.signals.row_writer).
+HEAD_SIGNALS = (
+    Signal("tick", "1", "tick index k (float64 holds ints exactly up to 2^53)"),
+    Signal("t", "s", "plant time since the first sample"),
 )
+# Timing columns: differ run to run (not compared by the determinism tests).
+TIMING_SIGNALS = (
+    Signal("wake_latency_us", "us", "actual wake time minus deadline", plot="/timing/us",
+           label="wake latency [µs]"),
+    Signal("compute_us", "us", "read→write compute (estimation + control + actuator path + safety)",
+           plot="/timing/us", label="compute [µs]"),
+    Signal("missed", "periods", "periods skipped before this tick (overrun)", plot="/aux", label="missed periods"),
+    Signal("wall_s", "s", "monotonic wall time since start", plot="/aux", label="wall time [s]"),
+)
+# The row writer's arguments after (buffer, offset): the loop's values by column
+# name, and the data objects blocks are read from (x: State, m: Measurement, a: Applied).
+WRITER_ARGS = ("tick", "t", "x", "m", "v_cmd", "tau_cmd", "tau", "a",
+               "wake_latency_us", "compute_us", "missed", "wall_s")
 
-COLUMNS = SIGNAL_COLUMNS + TIMING_COLUMNS
-COL = {name: i for i, name in enumerate(COLUMNS)}
-N_COLUMNS = len(COLUMNS)
 
-# Units of every column, carried into ticks.parquet as field metadata (b"unit").
-UNITS = {
-    "tick": "1", "t": "s", "theta": "rad", "theta_dot": "rad/s", "theta_d": "rad", "z_tip": "m",
-    "zpp0": "1/m", "true_theta": "rad", "true_z_tip": "m", "strain_v": "V",
-    "theta_meas": "rad",
-    "v_cmd": "controller output (HIFTC: v of (9); BC/PDC: N m)", "tau_cmd": "N m", "tau": "N m",
-    "tau_applied": "N m", "volts": "V", "saturated": "1 (flag)",
-    "u_a": "HIFTC error signal alpha*theta_dot + beta2*theta_e (not a torque)", "u_fd": "N m", "zeta_d": "N m",
-    "rho_hat": "1", "h_hat": "adaptive estimate (23)", "mu1_hat": "adaptive estimate",
-    "mu2_hat": "adaptive estimate", "p_norm": "adaptive estimate",
-    "zeta": "N m", "u_f": "N m", "sigma": "1", "bias": "N m", "fault_active": "1 (flag)",
-    "wake_latency_us": "us", "compute_us": "us", "missed": "periods", "wall_s": "s",
-}
-assert set(UNITS) == set(COLUMNS), "every record column needs a unit"
+def record_layout(*, estimator, sensors, controller, path, controller_name: str = "") -> RowLayout:
+    """The row of a run with these blocks (instances, or classes for the names only).
+
+    Args:
+        estimator: the estimator (its `state_signals` from the State, `signals` from itself).
+        sensors: the plant's `PlantInfo.sensors` (which optional Measurement fields exist).
+        controller: the controller (its `output` and `signals`).
+        path: the actuator path (its `output`; each stage of `stages()` with its `signals`),
+            or a sequence of stages innermost first.
+
+    Returns:
+        The RowLayout; ValueError if two blocks declare one name.
+    """
+    stages = path.stages() if isinstance(path, ActuatorPath) else tuple(path)
+    name = controller_name or getattr(controller, "name", type(controller).__name__)
+    return RowLayout([
+        Block("the loop", HEAD_SIGNALS, args=True),
+        Block("the estimator's State", estimator.state_signals, source="x"),
+        Block("the plant's Measurement", MEASUREMENT_SIGNALS, source="m"),
+        Block("the command chain", (controller.output, ActuatorPath.output, SafetySupervisor.output), args=True),
+        Block("the plant's Applied", APPLIED_SIGNALS, source="a"),
+        Block(f"controller {name}", tuple(controller.signals), obj=controller),
+        *(Block(f"actuator stage {s.__name__ if isinstance(s, type) else type(s).__name__}",
+                tuple(s.signals), obj=s) for s in stages),
+        # declared later than the paper's record: after it, so its columns keep their positions
+        Block("the plant's optional sensors", optional_measurement_signals(sensors), source="m"),
+        Block(f"estimator {type(estimator).__name__}", tuple(estimator.signals), obj=estimator),
+        Block("the loop's timing", TIMING_SIGNALS, args=True),
+    ])
+
+
+_PAPER = record_layout(estimator=Estimator, sensors=(), controller=HIFTC,
+                       path=(HysteresisWrapper, FaultWrapper), controller_name="hiftc")
+COLUMNS = _PAPER.names
+COL = _PAPER.index
+N_COLUMNS = _PAPER.n
+UNITS = _PAPER.units
+TIMING_COLUMNS = tuple(s.name for s in TIMING_SIGNALS)
+SIGNAL_COLUMNS = tuple(c for c in COLUMNS if c not in TIMING_COLUMNS)

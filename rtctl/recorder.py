@@ -1,7 +1,7 @@
 """The run record: `runs/<timestamp>/ticks.parquet` + `summary.json`, streamed.
 
-`ticks.parquet` holds every column of `rtctl.record.COLUMNS` for every tick
-that ran (float64, one row per tick, the unit of each column in its field
+`ticks.parquet` holds every column of the run's row layout (what its blocks
+declare, rtctl.record.record_layout) for every tick that ran (float64, one row per tick, the unit of each column in its field
 metadata under b"unit"). `summary.json` carries what scripts read:
 stop_reason, finished, ticks, final_command_nm, timing, metrics, config,
 versions.
@@ -46,7 +46,8 @@ from pathlib import Path
 import numpy as np
 
 from .errors import ConfigError
-from .record import COL, COLUMNS, UNITS
+from .core.signals import RowLayout
+from .record import COLUMNS, UNITS
 
 FLUSH_S = 1.0                 # rows reach the disk at least this often
 PARTS_PER_SEGMENT = 64        # then merged, so a day-long run keeps a few thousand files at most
@@ -55,7 +56,6 @@ TICKS_NAME = "ticks.parquet"
 SUMMARY_NAME = "summary.json"
 # Measured at 1 kHz (docs/loop.md): ticks.parquet ~14 MB/min, telemetry.rrd ~21 MB/min.
 BYTES_PER_TICK = {"ticks": 240, "telemetry": 360}
-_T = COL["t"]
 MIN_FREE_S = 60.0             # refuse a run unless the disk holds this much record (or all of it)
 
 
@@ -256,27 +256,30 @@ def _atomic_write_bytes(path: Path, data: bytes) -> None:
         raise
 
 
-def ticks_schema():
+def ticks_schema(layout: RowLayout | None = None):
+    """The Parquet schema of a layout's rows (default: rtctl.record.COLUMNS):
+    float64 columns, each with its unit as field metadata b"unit"."""
     import pyarrow as pa
 
-    return pa.schema([pa.field(name, pa.float64(), metadata={"unit": UNITS[name]}) for name in COLUMNS])
+    names, units = (COLUMNS, UNITS) if layout is None else (layout.names, layout.units)
+    return pa.schema([pa.field(name, pa.float64(), metadata={"unit": units[name]}) for name in names])
 
 
 def _table(rows: np.ndarray, schema):
     import pyarrow as pa
 
     rows = np.asarray(rows, float)
-    return pa.Table.from_arrays([pa.array(np.ascontiguousarray(rows[:, j])) for j in range(len(COLUMNS))],
+    return pa.Table.from_arrays([pa.array(np.ascontiguousarray(rows[:, j])) for j in range(len(schema))],
                                 schema=schema)
 
 
-def write_ticks(run_dir: Path, rows: np.ndarray) -> Path:
+def write_ticks(run_dir: Path, rows: np.ndarray, layout: RowLayout | None = None) -> Path:
     """All rows at once (programmatic use; `rtctl run` streams, RecordWriter)."""
     import pyarrow.parquet as pq
 
     path = Path(run_dir) / TICKS_NAME
     tmp = path.with_name(path.name + ".part")
-    pq.write_table(_table(rows, ticks_schema()), tmp)
+    pq.write_table(_table(rows, ticks_schema(layout)), tmp)
     os.replace(tmp, path)
     return path
 
@@ -347,7 +350,8 @@ def read_ticks(path: str | os.PathLike, columns: list[str] | None = None) -> dic
 class RecordWriter(threading.Thread):
     """Streams a RowBuffer to `run_dir` (see the module doc)."""
 
-    def __init__(self, run_dir: Path, buf: RowBuffer, progress=None, on_failure=None):
+    def __init__(self, run_dir: Path, buf: RowBuffer, layout: RowLayout | None = None, progress=None,
+                 on_failure=None):
         super().__init__(name="rtctl-record-writer", daemon=True)
         import pyarrow.parquet  # noqa: F401 - imported here, before the loop, not on its first flush
         self.run_dir = Path(run_dir)
@@ -355,7 +359,9 @@ class RecordWriter(threading.Thread):
         self.buf = buf
         self.progress = progress            # () -> dict: the summary while running
         self.on_failure = on_failure        # (message) -> None, once
-        self.schema = ticks_schema()
+        self.layout = layout
+        self.schema = ticks_schema(layout)
+        self._t = layout.index["t"] if layout is not None else COLUMNS.index("t")
         self.error: str | None = None
         self.last_t = 0.0                    # plant time of the last row on disk [s]
         self._stopping = False
@@ -399,7 +405,7 @@ class RecordWriter(threading.Thread):
                 self._fail(f"{PARTS_DIR}/{path.name}", e)
                 return
             self._part += 1
-            self.last_t = float(rows[-1, _T])
+            self.last_t = float(rows[-1, self._t])
             buf.flushed = n
             buf.moved.set()
             if self._part % PARTS_PER_SEGMENT == 0:
@@ -440,7 +446,7 @@ class RecordWriter(threading.Thread):
                 if files:
                     _merge(files, self.run_dir / TICKS_NAME, self.schema)
                 else:
-                    write_ticks(self.run_dir, np.zeros((0, len(COLUMNS))))
+                    write_ticks(self.run_dir, np.zeros((0, len(self.schema))), self.layout)
             except Exception as e:  # noqa: BLE001
                 self._fail(TICKS_NAME, e)
             else:

@@ -34,7 +34,7 @@ from .estimator import build_estimator
 from .loop import ControlLoop
 from .metrics import metrics_from_ticks
 from .pacing import LockstepPacer, make_pacer
-from .record import COLUMNS, N_COLUMNS
+from .record import COLUMNS, record_layout
 from .recorder import RecordWriter, RowBuffer, prepare_run_dir, read_ticks, versions, write_summary
 from .rt import GcGuard, RealtimeSetup
 from .safety import SafetySupervisor, SignalStop
@@ -53,31 +53,33 @@ class RunResult:
     `run_dir` on first use of `ticks`), the recorded beam profiles."""
 
     def __init__(self, ticks: np.ndarray | None, summary: dict, profiles: list | None = None,
-                 run_dir: Path | None = None):
+                 run_dir: Path | None = None, names: tuple[str, ...] = COLUMNS):
         self._ticks = ticks
+        self.names = tuple(names)            # the run's record columns (its RowLayout)
         self.summary = summary
         self.profiles = profiles or []       # [(t, y[ny], z[ny]), ...] if asked
         self.run_dir = run_dir
 
     @property
     def ticks(self) -> np.ndarray:
-        """[n, len(COLUMNS)] float64."""
+        """[n, len(names)] float64."""
         if self._ticks is None:
+            names = self.names
             if self.run_dir is None:
-                self._ticks = np.empty((0, len(COLUMNS)))
+                self._ticks = np.empty((0, len(names)))
             else:
                 cols = read_ticks(self.run_dir)
-                self._ticks = np.column_stack([cols[c] for c in COLUMNS]) if len(cols["t"]) else \
-                    np.empty((0, len(COLUMNS)))
+                self._ticks = np.column_stack([cols[c] for c in names]) if len(cols["t"]) else \
+                    np.empty((0, len(names)))
         return self._ticks
 
     @property
     def columns(self) -> dict:
         """{column name: 1-D view} of the tick record."""
-        return {name: self.ticks[:, j] for j, name in enumerate(COLUMNS)}
+        return {name: self.ticks[:, j] for j, name in enumerate(self.names)}
 
     def col(self, name: str) -> np.ndarray:
-        return self.ticks[:, COLUMNS.index(name)]
+        return self.ticks[:, self.names.index(name)]
 
     @property
     def stop_reason(self) -> str:
@@ -203,13 +205,14 @@ def build_controller(cfg: RunConfig):
 FOOTER_MAX_S = 3600.0   # longer runs: telemetry.rrd without footer (consumer memory flat)
 
 
-def open_telemetry_for(cfg: RunConfig, run_dir: Path | None, rate_hz: float, mode: str, cancel=None):
+def open_telemetry_for(cfg: RunConfig, run_dir: Path | None, rate_hz: float, mode: str, cancel=None,
+                       columns: tuple = COLUMNS):
     if not cfg.telemetry.enabled or run_dir is None:
         return NullTelemetry()
     viewer = None if cfg.telemetry.viewer == "none" else cfg.telemetry.viewer
     # Lockstep has no deadline to keep: push() may wait for the consumer, so the
     # .rrd holds every row and profile. In real time rows are dropped instead.
-    return open_telemetry(run_dir, COLUMNS, rate_hz, viewer=viewer, bind=cfg.telemetry.bind,
+    return open_telemetry(run_dir, columns, rate_hz, viewer=viewer, bind=cfg.telemetry.bind,
                           lossless=mode == "lockstep", footer=cfg.run.duration_s <= FOOTER_MAX_S,
                           cancel=cancel)
 
@@ -262,6 +265,7 @@ def run(cfg: RunConfig, *, record_dir=_DEFAULT, telemetry=_DEFAULT, status=None,
         configure(rc.rate_hz, safety.torque_limit)
     ctrl.reset()
     path.reset()
+    layout = record_layout(estimator=est, sensors=info.sensors, controller=ctrl, path=path)
 
     run_dir = None
     if record_dir is _DEFAULT:
@@ -283,10 +287,10 @@ def run(cfg: RunConfig, *, record_dir=_DEFAULT, telemetry=_DEFAULT, status=None,
                                                  telemetry=wants_tel)
             if disk_note:
                 notes.append(disk_note)
-        buf = RowBuffer.for_run(N_COLUMNS, n_ticks, rc.rate_hz, streamed=run_dir is not None)
+        buf = RowBuffer.for_run(layout.n, n_ticks, rc.rate_hz, streamed=run_dir is not None)
         if run_dir is not None:
             base = _progress_base(cfg, info, mode, pace, ctrl, started, run_dir)
-            writer = RecordWriter(run_dir, buf, progress=lambda: _progress(base, writer),
+            writer = RecordWriter(run_dir, buf, layout, progress=lambda: _progress(base, writer),
                                   on_failure=lambda msg: safety.request_stop("record_failed", msg))
             write_summary(run_dir, _progress(base, writer))
         # Telemetry before the plant: its consumer process can take seconds to start on
@@ -294,7 +298,7 @@ def run(cfg: RunConfig, *, record_dir=_DEFAULT, telemetry=_DEFAULT, status=None,
         # (and a real rig's state) running before the first tick.
         if telemetry is _DEFAULT:
             tel = open_telemetry_for(cfg, run_dir, rc.rate_hz, mode,
-                                     cancel=lambda: safety.estop is not None)
+                                     cancel=lambda: safety.estop is not None, columns=layout.signals)
         elif not telemetry:
             tel = NullTelemetry()
         else:
@@ -311,7 +315,7 @@ def run(cfg: RunConfig, *, record_dir=_DEFAULT, telemetry=_DEFAULT, status=None,
                                pacer=pacer, telemetry=tel, n_ticks=n_ticks, rate_hz=rc.rate_hz,
                                status=status, status_hz=rc.status_hz,
                                profile_hz=TELEMETRY_PROFILE_HZ if live_tel else 0.0,
-                               record_profile_hz=record_profile_hz, buffer=buf)
+                               record_profile_hz=record_profile_hz, buffer=buf, layout=layout)
             if writer is not None:
                 writer.start()
             with RealtimeSetup(rc.rt_priority, rc.cpu, rc.lock_memory, enabled=tuning) as rt:
@@ -324,7 +328,7 @@ def run(cfg: RunConfig, *, record_dir=_DEFAULT, telemetry=_DEFAULT, status=None,
                     out = loop.run()
             if out.stop_reason != "completed":
                 last = buf.last()
-                t_stop = float(last[COLUMNS.index("t")]) if last is not None else 0.0
+                t_stop = float(last[layout.index["t"]]) if last is not None else 0.0
                 tel.event(max(out.stop_tick, 0), t_stop, "error",
                           f"stopped: {out.stop_reason} {out.stop_detail}".strip())
         finally:
@@ -344,7 +348,7 @@ def run(cfg: RunConfig, *, record_dir=_DEFAULT, telemetry=_DEFAULT, status=None,
             record = {"streamed": writer is not None}
             n_run = out.n if out is not None else 0
             if writer is None:
-                cols = {name: buf.rows[:n_run, j] for j, name in enumerate(COLUMNS)}
+                cols = {name: buf.rows[:n_run, j] for j, name in enumerate(layout.names)}
             else:
                 record.update(_finish_record(writer, n_run))
                 cols = _record_columns(run_dir, record)
@@ -358,7 +362,7 @@ def run(cfg: RunConfig, *, record_dir=_DEFAULT, telemetry=_DEFAULT, status=None,
                     record["summary_written"] = False
                     record["summary_error"] = f"writing summary.json: {e.strerror or e}"
     result = RunResult(ticks=None if writer is not None else buf.rows[:n_run], summary=summary,
-                       profiles=out.profiles if out else [], run_dir=run_dir)
+                       profiles=out.profiles if out else [], run_dir=run_dir, names=layout.names)
     if out is not None and out.exception is not None:
         e = out.exception
         if run_dir is not None:

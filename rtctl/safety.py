@@ -32,6 +32,8 @@ import signal
 import sys
 import threading
 
+from .core.signals import Signal
+
 _isfinite = math.isfinite
 _INF = math.inf
 
@@ -45,6 +47,10 @@ JUMP_FLOOR_RAD = 0.02
 
 class SafetySupervisor:
     """Saturation + slew shaping and latched trips."""
+
+    # the record column of what limit() returns: what is commanded to the plant
+    output = Signal("tau", "N m", "the command after safety limiting, written to the plant",
+                    plot="/control", label="τ (after safety)")
 
     def __init__(self, cfg, plant_torque_limit_nm: float = math.inf, hub_inertia: float = math.nan):
         """`cfg` is an `rtctl.config.SafetySection`; `hub_inertia` [kg m²] from the

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from .core.signals import Signal
+
 
 @dataclass(slots=True)
 class State:
@@ -17,3 +19,13 @@ class State:
     z_tip_dot: float = 0.0   # d z(L)/dt [m/s] (filtered differentiator)
     zpp0: float = 0.0        # z''(0,t) root curvature [1/m]
     zpp0_dot: float = 0.0    # d z''(0)/dt [1/(m s)]
+
+
+# What the record keeps of the State (read off the estimator's State each tick).
+STATE_SIGNALS = (
+    Signal("theta", "rad", "estimated hub angle", plot="/hub/angle", label="θ (estimated)"),
+    Signal("theta_dot", "rad/s", "estimated hub rate", plot="/hub/rate", label="θ̇"),
+    Signal("theta_d", "rad", "the reference the controller tracks", plot="/hub/angle", label="θ_d (reference)"),
+    Signal("z_tip", "m", "estimated tip deflection z(L)", plot="/beam/tip", label="z(L) (estimated)"),
+    Signal("zpp0", "1/m", "estimated root curvature z''(0)", plot="/beam/zpp0", label="z''(0)"),
+)

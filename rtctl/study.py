@@ -250,10 +250,11 @@ def run_one(job: tuple) -> RunOutcome:
         def pick(a, b):
             x = cols[a]
             return x if np.all(np.isfinite(x)) else cols[b]
+        # u_fd, u_f, fault_active are declared by HIFTC, the hysteresis, the faults: NaN without them
+        nan = np.full(len(cols["t"]), np.nan)
         out.traces = {"t": cols["t"][sl].copy(), "theta": pick("true_theta", "theta")[sl].copy(),
-                      "z_tip": pick("true_z_tip", "z_tip")[sl].copy(), "u_fd": cols["u_fd"][sl].copy(),
-                      "u_f": cols["u_f"][sl].copy(), "v_cmd": cols["v_cmd"][sl].copy(),
-                      "tau_cmd": cols["tau_cmd"][sl].copy(), "fault_active": cols["fault_active"][sl].copy()}
+                      "z_tip": pick("true_z_tip", "z_tip")[sl].copy(),
+                      **{c: cols.get(c, nan)[sl].copy() for c in ("u_fd", "u_f", "v_cmd", "tau_cmd", "fault_active")}}
         if res.profiles:
             out.profiles = res.profile_arrays()
     return out

@@ -26,6 +26,7 @@ import math
 import random
 from dataclasses import dataclass, field
 
+from ..core.signals import Signal
 from ..errors import ConfigError
 from ..schema import meta
 from .base import ActuatorPath, ActuatorWrapper
@@ -208,6 +209,12 @@ class RandomSchedule(FaultSchedule):
 class FaultWrapper(ActuatorWrapper):
     """tau = sigma(t) * inner(u) + bias(t)   (14)."""
 
+    signals = (
+        Signal("sigma", "1", "the fault's gain σ(t) of (14)", plot="/fault", label="σ(t)"),
+        Signal("bias", "N m", "the fault's additive torque bias of (14)", plot="/fault", label="bias"),
+        Signal("fault_active", "1 (flag)", "1.0 inside a fault window", plot="/fault", label="fault active"),
+    )
+
     def __init__(self, inner: ActuatorPath, schedule: FaultSchedule):
         super().__init__(inner)
         self.schedule = schedule
@@ -251,18 +258,6 @@ class FaultWrapper(ActuatorWrapper):
         if self._transition < 0:
             return f"fault window closed at t={t:.6g} s"
         return ""
-
-    def state(self, out: dict) -> None:
-        self.inner.state(out)
-        out["sigma"] = self.sigma
-        out["bias"] = self.bias
-        out["fault_active"] = 1.0 if self.fault_active else 0.0
-
-    def write_values(self, out: list) -> None:
-        self.inner.write_values(out)
-        out[2] = self.sigma       # PATH_STATE_NAMES order (a test checks)
-        out[3] = self.bias
-        out[4] = 1.0 if self.fault_active else 0.0
 
     def describe(self) -> str:
         return f"Faults[{self.schedule.describe()}]({self.inner.describe()})"

@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from ..core.signals import Signal
 from ..errors import ConfigError
 from ..jit import kernel
 from ..schema import meta
@@ -199,6 +200,12 @@ class BoucWenParams:
 class HysteresisWrapper(ActuatorWrapper):
     """u_f = H(inner(v)): Bouc–Wen (5)–(7) on whatever the inner path produces."""
 
+    signals = (
+        Signal("zeta", "N m", "the injected Bouc-Wen state ζ (6)-(7)", plot="/hysteresis", label="ζ (injected)"),
+        Signal("u_f", "N m", "u_f = μ1 v + μ2 ζ (5), after the hysteresis", plot="/control",
+               label="u_f (after hysteresis)"),
+    )
+
     def __init__(self, inner: ActuatorPath, params: BoucWenParams | None = None):
         super().__init__(inner)
         self.params = params or BoucWenParams()
@@ -221,16 +228,6 @@ class HysteresisWrapper(ActuatorWrapper):
         self.v_prev = v
         self.u_f = self._mu1 * v + self._mu2 * self.zeta     # (5)
         return self.u_f
-
-    def state(self, out: dict) -> None:
-        self.inner.state(out)
-        out["zeta"] = self.zeta
-        out["u_f"] = self.u_f
-
-    def write_values(self, out: list) -> None:
-        self.inner.write_values(out)
-        out[0] = self.zeta        # PATH_STATE_NAMES order (a test checks)
-        out[1] = self.u_f
 
     def describe(self) -> str:
         p = self.params

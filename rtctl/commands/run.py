@@ -93,20 +93,19 @@ def overrides_from_args(a) -> dict:
 
 class StatusLine:
     """theta, z(L), tau, missed deadlines so far, telemetry — one line on stderr,
-    rewritten in place on a TTY (ASCII only: Windows consoles may not be UTF-8)."""
+    rewritten in place on a TTY (ASCII only: Windows consoles may not be UTF-8).
+    `row` is the loop's row read by column name (rtctl.core.signals.RowView)."""
 
     def __init__(self, stream=sys.stderr):
         from ..console import LiveLine
-        from ..record import COL
         self.line = LiveLine(stream)
-        self.c = COL
         self.misses = 0
 
     def __call__(self, row, missed_total, tel) -> None:
-        c = self.c
-        line = (f"t {row[c['t']]:6.2f} s  theta {row[c['theta']]:+.4f} rad  z(L) {row[c['z_tip']] * 1e3:+7.2f} mm  "
-                f"tau {row[c['tau']]:+.3f} N m  missed {missed_total}  "
-                f"lat {row[c['wake_latency_us']]:5.0f} us  {tel.status()}  drop {getattr(tel, 'dropped', 0)}")
+        g = row.get
+        line = (f"t {g('t'):6.2f} s  theta {g('theta'):+.4f} rad  z(L) {g('z_tip') * 1e3:+7.2f} mm  "
+                f"tau {g('tau'):+.3f} N m  missed {missed_total}  "
+                f"lat {g('wake_latency_us'):5.0f} us  {tel.status()}  drop {getattr(tel, 'dropped', 0)}")
         self.line.show(line)
 
     def end(self) -> None:

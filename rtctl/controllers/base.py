@@ -4,24 +4,32 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 
+from ..core.signals import Signal
 from ..state import State
-
-# Names of controller internals the loop records every tick (NaN where a
-# controller has no such quantity). Order is the record's column order.
-INTERNAL_NAMES = ("u_a", "u_fd", "zeta_d", "rho_hat", "h_hat", "mu1_hat", "mu2_hat", "p_norm")
 
 
 class Controller(ABC):
-    """reset(); step(state, t, dt) -> actuator command [N m]; internals.
+    """reset(); step(state, t, dt) -> actuator command [N m]; declared signals.
 
     For HIFTC the command is v, the hysteresis-inverse output (9) that goes
     into the actuator path; u_fd (20) is an internal. BC and PDC command
     torque directly; it passes through the same actuator path.
     `dt` is the measured time since the previous step (feed it to every
     integrator and adaptive law), 0 on the first step.
+
+    What a controller records is its class-level `signals` (rtctl.core.signals):
+    each one read from the attribute of that name (or `Signal.attr`) after every
+    tick, or all of them from `signal_values()` when it defines one (values in
+    declared order; a compiled kernel's buffer). Nothing else to register: the
+    record's columns, units, viewer plots and status line follow.
     """
 
     name: str = "controller"
+    # the record column of what step() returns
+    output = Signal("v_cmd", "controller output (HIFTC: v of (9); BC/PDC: N m)",
+                    "the controller's command, into the actuator path", plot="/control",
+                    label="v (controller output)")
+    signals: tuple[Signal, ...] = ()
     # True: the run uses the model-free estimator (`[estimator] state = "filters"`)
     # whatever the config selects — an identification experiment must not see
     # the link through a filter built on the model it is there to identify.
@@ -42,9 +50,3 @@ class Controller(ABC):
         really has (safety saturation). The runner calls it after construction;
         controllers that need neither ignore it. HIFTC uses the rate for
         overrun recovery (dt well above 1/rate)."""
-
-    def internals(self, out: list) -> None:
-        """Write the values of INTERNAL_NAMES into `out` (len == len(INTERNAL_NAMES)),
-        NaN where not applicable. Called every tick: must not allocate much."""
-        for i in range(len(INTERNAL_NAMES)):
-            out[i] = float("nan")

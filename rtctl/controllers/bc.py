@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 
+from ..core.signals import Signal
 from ..state import State
 from .base import Controller
 from .gains import BCGains
@@ -19,6 +20,8 @@ from .gains import BCGains
 
 class BC(Controller):
     name = "bc"
+    signals = (Signal("u_a", "error signal alpha*theta_dot + beta2*theta_e (not a torque)",
+                      "u_a = α θ̇ + β2 θ_e of (44)", plot="/law/u_a", label="u_a = α θ̇ + β2 θ_e"),)
 
     def __init__(self, gains: BCGains | None = None):
         self.gains = g = gains or BCGains()
@@ -35,7 +38,3 @@ class BC(Controller):
         self.u_a = u_a = g.alpha * x.theta_dot + g.beta2 * th_e
         return -g.k * u_a - self._kz * x.z_tip - self._kv * x.theta_dot - g.k_theta * th_e   # (44)
 
-    def internals(self, out: list) -> None:
-        out[0] = self.u_a
-        for i in range(1, len(out)):
-            out[i] = math.nan

@@ -74,8 +74,7 @@ def main(argv: list[str] | None = None) -> int:
     vs = [c.step(traj[k], traj[k].t, dt if k else 0.0) for k in range(n)]
     path = build_actuator_path(BoucWenParams(), "paper")
     print(_row("actuator path apply (BW + paper)", _time(lambda k: path.apply(vs[k], k * dt, dt), n)))
-    buf = [0.0] * 8
-    print(_row("hiftc internals()", _time(lambda k: c.internals(buf), n)))
+    print(_row("hiftc signal_values()", _time(lambda k: c.signal_values(), n)))
     return 0
 
 

@@ -46,6 +46,7 @@ import numpy as np
 from ..errors import ConfigError
 from ..schema import from_mapping, meta
 from ..state import State
+from ..core.signals import Signal
 from .base import Controller
 
 SIGNALS = ("chirp", "multisine", "prbs", "steps")
@@ -147,6 +148,8 @@ class Excite(Controller):
     # the hold fed the filter's runaway θ̇ (218 rad/s, z(L) 0.28 m vs a true
     # 0.047 m) back to saturation; the differentiator sees what the encoder sees.
     model_free_estimator = True
+    signals = (Signal("excitation_nm", "N m", "the excitation torque e(t) added to the hold", attr="e",
+                      plot="/control", label="e(t) (excitation)"),)
 
     def __init__(self, params: ExciteParams | None = None):
         self.params = params or ExciteParams()
@@ -181,10 +184,6 @@ class Excite(Controller):
         self.e = e = self.excitation(t)
         return -self.kp * (x.theta - self.theta0) - self.kd * x.theta_dot + e
 
-    def internals(self, out: list) -> None:
-        out[0] = self.e                          # u_a column: the excitation torque e(t)
-        for i in range(1, len(out)):
-            out[i] = math.nan
 
 
 def create(params) -> Excite:

@@ -55,7 +55,8 @@ import math
 from .. import jit
 from ..state import State
 from . import hiftc_kernel as K
-from .base import INTERNAL_NAMES, Controller
+from ..core.signals import Signal
+from .base import Controller
 from .gains import HIFTCGains
 
 
@@ -102,6 +103,20 @@ class HIFTC(Controller):
     freeze_saturated = _Slot("_g", K.FREEZE_SATURATED, bool)   # anti-windup at the torque limit
     overrun_freeze_s = _Slot("_g", K.OVERRUN_FREEZE_S)         # (22)-(25) frozen after an overrun
 
+    # what the record keeps: the first eight entries of S (signal_values)
+    signals = (
+        Signal("u_a", "HIFTC error signal alpha*theta_dot + beta2*theta_e (not a torque)",
+               "u_a = α θ̇ + β2 θ_e, the error signal (20) multiplies", plot="/law/u_a", label="u_a = α θ̇ + β2 θ_e"),
+        Signal("u_fd", "N m", "desired torque u_fd (20)", plot="/control", label="u_fd (desired)"),
+        Signal("zeta_d", "N m", "the hysteresis inverse's ζ_d (10)-(11)", plot="/hysteresis",
+               label="ζ_d (inverse model)"),
+        Signal("rho_hat", "1", "adaptive estimate ρ̂ (22)", plot="/adapt", label="ρ̂"),
+        Signal("h_hat", "adaptive estimate (23)", "adaptive estimate ĥ (23)", plot="/adapt", label="ĥ"),
+        Signal("mu1_hat", "adaptive estimate", "adaptive estimate μ̂1 (24)", plot="/adapt", label="μ̂1"),
+        Signal("mu2_hat", "adaptive estimate", "adaptive estimate μ̂2 (24)", plot="/adapt", label="μ̂2"),
+        Signal("p_norm", "adaptive estimate", "‖p̂‖ of the RBF weights (25)", plot="/adapt", label="‖p̂‖"),
+    )
+
     def __init__(self, gains: HIFTCGains | None = None, name: str | None = None):
         self.gains = g = gains or HIFTCGains()
         if name:
@@ -136,7 +151,7 @@ class HIFTC(Controller):
         self._g = jit.buffer(G)
         self._s = jit.buffer([0.0] * K.state_size(n))
         self._np = not isinstance(self._s, list)
-        self._head = self._s[:8] if self._np else None   # a view: INTERNAL_NAMES
+        self._head = self._s[:8] if self._np else None   # a view: the declared signals
         # set by the loop after each write (the last torque was clipped); a plain
         # attribute, handed to the kernel with each step
         self.actuator_saturated = False
@@ -203,10 +218,9 @@ class HIFTC(Controller):
         S = self._s
         return [S[K.PC2] * hi - S[K.PK] * pi for hi, pi in zip(self.H, self.p2)]
 
-    def internals(self, out: list) -> None:
-        # INTERNAL_NAMES are the first eight entries of S, in order
-        out[:] = self._head.tolist() if self._np else self._s[:8]
+    def signal_values(self) -> list:
+        """The declared signals: the first eight entries of S, in order."""
+        return self._head.tolist() if self._np else self._s[:8]
 
 
-assert INTERNAL_NAMES == ("u_a", "u_fd", "zeta_d", "rho_hat", "h_hat", "mu1_hat", "mu2_hat", "p_norm")
 assert (K.U_A, K.U_FD, K.ZETA_D, K.RHO, K.H_HAT, K.MU1, K.MU2, K.P_NORM) == tuple(range(8))

@@ -30,7 +30,7 @@ from ..jit import kernel
 from .reference import R_SIZE, reference_at, reference_bridge, reference_start
 
 # -- state S ------------------------------------------------------------------
-# The first eight are INTERNAL_NAMES in order (the loop records them as one slice).
+# The first eight are HIFTC.signals in order (the loop records them as one slice).
 (U_A, U_FD, ZETA_D, RHO, H_HAT, MU1, MU2, P_NORM,
  Z1, V, U_FD_PREV,
  RHO_RATE, H_RATE, MU1_RATE, MU2_RATE, PC1, PC2, PK,   # rates for the next interval

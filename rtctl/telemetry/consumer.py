@@ -72,11 +72,11 @@ class Sender:
     One chunk per entity: a Scalars column of k components per row (the
     entity's series, layout.series_for) on both timelines."""
 
-    def __init__(self, columns: tuple[str, ...]):
+    def __init__(self, columns: tuple[str, ...], declared: dict | None = None):
         import rerun as rr
 
         self.groups = [(path, np.array([j for j, _s in members], dtype=np.intp), [s for _j, s in members])
-                       for path, members in layout.series_for(columns)]
+                       for path, members in layout.series_for(columns, declared)]
         self.jt = columns.index(layout.TIME_COLUMN)
         self.jk = columns.index(layout.TICK_COLUMN) if layout.TICK_COLUMN in columns else None
         # Scalars columns built directly (descriptor + offsets): the archetype
@@ -146,10 +146,10 @@ class LiveSink(threading.Thread):
     """The live viewer stream, isolated from the file by a bounded queue."""
 
     def __init__(self, block: SharedBlock, mode: str, target: str, bind: str, recording_id: str,
-                 columns: tuple[str, ...]):
+                 columns: tuple[str, ...], declared: dict | None = None):
         super().__init__(name="rtctl-telemetry-live", daemon=True)
         self.block, self.mode, self.target, self.bind = block, mode, target, bind
-        self.recording_id, self.columns = recording_id, columns
+        self.recording_id, self.columns, self.declared = recording_id, columns, declared
         self.queue: collections.deque = collections.deque()
         self.wake = threading.Event()
         self.busy_since: float | None = None
@@ -205,7 +205,7 @@ class LiveSink(threading.Thread):
                      recording=rec, executable_path=rerun_executable())
         else:
             raise ValueError(f"unknown live mode {self.mode!r}")
-        Sender(self.columns).send_static(rec, bp)
+        Sender(self.columns, self.declared).send_static(rec, bp)
         return rec
 
     def run(self) -> None:
@@ -432,12 +432,13 @@ def main(cfg: dict) -> None:
         # long runs: memory stays flat; `rerun rrd optimize` can add it later.
         rec.set_sinks(rr.FileSink(cfg["rrd"], write_footer=bool(cfg.get("footer", True))))
         bp = layout.blueprint()
-        sender = Sender(columns)
+        declared = cfg.get("declared") or {}
+        sender = Sender(columns, declared)
         sender.send_static(rec, bp)
         live = None
         if cfg.get("live_mode"):
             live = LiveSink(block, cfg["live_mode"], cfg["live_target"], cfg["bind"],
-                            cfg["recording_id"], columns)
+                            cfg["recording_id"], columns, declared)
             h[H_LIVE] = LIVE_CONNECTING
             live.start()
         drainer = Drainer(block, columns)

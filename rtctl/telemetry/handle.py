@@ -131,7 +131,9 @@ class TelemetryHandle:
     def __init__(self, run_dir: Path, columns: tuple[str, ...], rate_hz: float,
                  viewer: str | None = None, bind: str = "127.0.0.1", profile_points: int = 0,
                  lossless: bool = False, footer: bool = True, cancel=None):
-        columns = tuple(columns)
+        # columns: names, or the run's declared Signals (their plot / label reach the viewer)
+        declared = {c.name: [c.plot, c.label] for c in columns if not isinstance(c, str) and c.plot}
+        columns = tuple(c if isinstance(c, str) else c.name for c in columns)
         if layout.TIME_COLUMN not in columns:
             raise ConfigError(f"telemetry needs a {layout.TIME_COLUMN!r} column in the record")
         if not (rate_hz > 0 and np.isfinite(rate_hz)):
@@ -188,7 +190,7 @@ class TelemetryHandle:
         self.cancel = cancel             # () -> bool: a stop was requested (do not wait then)
         if self.lossless:   # lockstep: simulated time, so waiting for the consumer costs nothing real
             self.push = self._push_lossless
-        cfg = {"block": b.name, "spec": spec.to_dict(), "columns": list(columns),
+        cfg = {"block": b.name, "spec": spec.to_dict(), "columns": list(columns), "declared": declared,
                "rrd": str(self.rrd_path), "recording_id": str(uuid.uuid4()),
                "live_mode": self.mode, "live_target": self.target, "bind": bind,
                "period_s": DRAIN_PERIOD_S, "lossless": bool(lossless), "footer": bool(footer),
@@ -481,7 +483,7 @@ def _ignore(*args, **kwargs) -> None:
     return None
 
 
-def open_telemetry(run_dir: Path, columns: tuple[str, ...], rate_hz: float, viewer: str | None = None,
+def open_telemetry(run_dir: Path, columns: tuple, rate_hz: float, viewer: str | None = None,
                    bind: str = "127.0.0.1", profile_points: int = 0, lossless: bool = False,
                    announce: bool = True, footer: bool = True, cancel=None) -> TelemetryHandle:
     """Start telemetry for one run: `run_dir/telemetry.rrd` always, plus the

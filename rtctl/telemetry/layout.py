@@ -74,19 +74,27 @@ SERIES: tuple[Series, ...] = (
 _BY_COLUMN = {s.column: s for s in SERIES}
 
 
-def series_for(columns: tuple[str, ...]) -> list[tuple[str, list[tuple[int, Series]]]]:
+_PALETTE = (BLUE, ORANGE, GREEN, RED, PURPLE, BROWN, PINK, GREY, OLIVE, CYAN)
+
+
+def series_for(columns: tuple[str, ...], declared: dict | None = None) -> list[tuple[str, list[tuple[int, Series]]]]:
     """[(entity path, [(column index, Series), ...]), ...] for every plotted
     column of a record layout, grouped by entity in SERIES order (the
-    component order of the entity's Scalars). A column this table does not
-    know is still logged, as its own entity /other/<name>."""
+    component order of the entity's Scalars). A column SERIES does not list
+    goes where its declaration says (`declared`: {name: [entity path, legend
+    name]}, from the blocks' rtctl.core.signals.Signal), else to its own
+    entity /other/<name>."""
     known = {c: j for j, c in enumerate(columns)}
+    declared = declared or {}
     groups: dict[str, list[tuple[int, Series]]] = {}
     for s in SERIES:
         if s.column in known:
             groups.setdefault(s.path, []).append((known[s.column], s))
     for j, c in enumerate(columns):
         if c not in (TIME_COLUMN, TICK_COLUMN) and c not in _BY_COLUMN:
-            groups[f"/other/{c}"] = [(j, Series(c, f"/other/{c}", c, GREY))]
+            path, label = declared.get(c) or (f"/other/{c}", c)
+            members = groups.setdefault(path, [])
+            members.append((j, Series(c, path, label or c, _PALETTE[len(members) % len(_PALETTE)])))
     return list(groups.items())
 
 

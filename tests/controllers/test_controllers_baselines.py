@@ -25,9 +25,7 @@ def test_bc_44():
     want = -0.09 * u_a - (0.1 + 0.1) * 0.02 - 0.0038 * 0.05 * 0.5 - 5.0 * th_e
     assert c.step(x, 0.0, 0.0) == pytest.approx(want, rel=1e-15)
     assert want == pytest.approx(0.7606300, abs=1e-6)   # by hand: -0.044272 - 0.004 - 0.000095 + 0.808997
-    out = [0.0] * 8
-    c.internals(out)
-    assert out[0] == pytest.approx(u_a) and all(math.isnan(v) for v in out[1:])
+    assert [s.name for s in c.signals] == ["u_a"] and c.u_a == pytest.approx(u_a)   # its one recorded internal
 
 
 def test_params_override():

@@ -52,9 +52,8 @@ def test_window_list_edges_bias_decay_and_text():
     fw.reset()
     fw.apply(1.0, 0.3, 1e-3)
     assert "opened" in fw.transition_text(0.3)
-    d = {}
-    fw.state(d)
-    assert d == {"sigma": 0.8, "bias": pytest.approx(-0.2 * math.exp(-0.3)), "fault_active": 1.0}
+    d = {s.name: getattr(fw, s.source_attr) for s in fw.signals}      # what the record reads
+    assert d == {"sigma": 0.8, "bias": pytest.approx(-0.2 * math.exp(-0.3)), "fault_active": True}
 
 
 def test_random_schedule_seeded_within_ranges_and_query_independent():
@@ -80,9 +79,8 @@ def test_build_path_order_faults_of_hysteresis():
     hw = find_wrapper(path, HysteresisWrapper)
     tau = path.apply(0.4, 0.5, 1e-3)
     assert tau == pytest.approx(0.5 * hw.u_f + 0.1 * math.exp(-0.1))    # (14) on (5)
-    vals = [0.0] * 5
-    path.state_values(vals)
-    assert vals == [hw.zeta, hw.u_f, 0.5, pytest.approx(0.1 * math.exp(-0.1)), 1.0]
+    vals = [getattr(st, s.source_attr) for st in path.stages() for s in st.signals]   # innermost first
+    assert vals == [hw.zeta, hw.u_f, 0.5, pytest.approx(0.1 * math.exp(-0.1)), True]
     assert type(build_actuator_path(None, "none")) is ActuatorPath
 
 

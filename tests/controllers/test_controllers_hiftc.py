@@ -8,7 +8,6 @@ from hypothesis import given, settings, strategies as st
 
 from rtctl.actuator.base import ActuatorPath
 from rtctl.actuator.hysteresis import BoucWenParams, HysteresisWrapper
-from rtctl.controllers.base import INTERNAL_NAMES
 from rtctl.controllers.gains import HIFTCGains, hiftc_gains
 from rtctl.controllers.hiftc import HIFTC
 from rtctl.state import State
@@ -47,9 +46,9 @@ def test_first_step_20_21_and_inverse_9_12_hand_values():
     assert v == pytest.approx(u_fd / 0.32 - (0.32 / 0.32) * c.zeta_d, rel=1e-14)   # (9)
     assert v == pytest.approx(u_fd / 0.32 - zd, abs=1e-8)
     assert 0.32 * v + 0.32 * c.zeta_d == pytest.approx(c.u_fd, rel=1e-12)   # (12) u_fd = mu_hat^T N_d
-    out = [0.0] * len(INTERNAL_NAMES)
-    c.internals(out)
-    assert out == [c.u_a, c.u_fd, c.zeta_d, 1.0, 0.3, 0.32, 0.32, 0.0]
+    assert [s.name for s in c.signals] == ["u_a", "u_fd", "zeta_d", "rho_hat", "h_hat", "mu1_hat", "mu2_hat",
+                                           "p_norm"]
+    assert c.signal_values() == [c.u_a, c.u_fd, c.zeta_d, 1.0, 0.3, 0.32, 0.32, 0.0]
 
 
 def test_loading_branch_of_10_11():

@@ -43,9 +43,8 @@ def test_uf_is_5_and_loading_branch_matches_closed_form_n1():
         hw.apply(v, 0.0, 1e-3)
         zeta = ((1 + 0.5 * z1) * math.exp(0.5 * (v - v1)) - 1) / 0.5
         assert hw.zeta == pytest.approx(zeta, abs=1e-10)
-    d = {}
-    hw.state(d)
-    assert d["zeta"] == hw.zeta and d["u_f"] == pytest.approx(0.3 * v + 0.7 * hw.zeta)
+    assert [s.name for s in hw.signals] == ["zeta", "u_f"]       # recorded from these attributes
+    assert hw.u_f == pytest.approx(0.3 * v + 0.7 * hw.zeta)
 
 
 def test_rate_independent_and_substeps_converged():

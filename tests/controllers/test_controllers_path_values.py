@@ -1,53 +1,54 @@
-"""Actuator-path state: the per-tick fast path equals the dict path; long
-Bouc–Wen input steps cost a bounded number of sub-steps and stay accurate."""
+"""Actuator-path stages: their declared signals reach the record row, innermost
+first; long Bouc–Wen input steps cost a bounded number of sub-steps and stay accurate."""
 
 import math
+import struct
 
 import pytest
 
 import rtctl.actuator.hysteresis as hyst
-from rtctl.actuator.base import PATH_STATE_NAMES, ActuatorPath, ActuatorWrapper
+from rtctl.actuator.base import ActuatorPath, ActuatorWrapper
 from rtctl.actuator.build import build_actuator_path
 from rtctl.actuator.hysteresis import BoucWenParams, advance_input_domain
+from rtctl.core.signals import Block, RowLayout, Signal, row_writer
 
 
-def _dict_values(path):
-    d = {}
-    path.state(d)
-    return [float(d.get(k, math.nan)) for k in PATH_STATE_NAMES]
-
-
-def _same(a, b):
-    return all((x == y) or (math.isnan(x) and math.isnan(y)) for x, y in zip(a, b))
+def _row(path):
+    layout = RowLayout([Block(type(s).__name__, s.signals, obj=s) for s in path.stages()])
+    buf = bytearray(8 * layout.n)
+    row_writer(layout, ())(buf, 0)
+    return layout.names, list(struct.unpack(f"={layout.n}d", buf))
 
 
 @pytest.mark.parametrize("hyst_on, faults", [(True, "paper"), (True, None), (False, "paper"), (False, None)])
-def test_fast_state_values_equal_the_dict_path(hyst_on, faults):
+def test_the_row_holds_each_stages_attributes(hyst_on, faults):
     path = build_actuator_path(BoucWenParams() if hyst_on else None, faults)
-    out = [0.0] * len(PATH_STATE_NAMES)
+    want = (("zeta", "u_f") if hyst_on else ()) + (("sigma", "bias", "fault_active") if faults else ())
     for k in range(2500):                     # through fault windows opening and closing
         t = k * 1e-3
         path.apply(2.0 * math.sin(7.0 * t), t, 1e-3)
-        path.state_values(out)
-        assert _same(out, _dict_values(path))
-    assert path._fast_values is True
+        names, row = _row(path)
+        assert names == want
+        got = {s.name: float(getattr(st, s.source_attr)) for st in path.stages() for s in st.signals}
+        assert row == [got[n] for n in names]
 
 
-def test_a_wrapper_with_only_state_falls_back_to_the_dict():
+def test_a_new_stage_declares_its_signal_in_its_own_class():
     class Custom(ActuatorWrapper):
-        def state(self, out):
-            self.inner.state(out)
-            out["bias"] = 0.25
+        signals = (Signal("offset_nm", "N m", "a constant offset"),)
+
+        def __init__(self, inner):
+            super().__init__(inner)
+            self.offset_nm = 0.25
+
+        def apply(self, u, t, dt):
+            return self.inner.apply(u, t, dt) + self.offset_nm
 
     path = Custom(build_actuator_path(BoucWenParams(), None))
     path.apply(0.3, 0.0, 1e-3)
-    out = [0.0] * len(PATH_STATE_NAMES)
-    path.state_values(out)
-    assert out[3] == 0.25 and out[0] == path.inner.zeta and math.isnan(out[2])
-    assert path._fast_values is False
-    ident = ActuatorPath()
-    ident.state_values(out)
-    assert all(math.isnan(x) for x in out)
+    names, row = _row(path)
+    assert names == ("zeta", "u_f", "offset_nm") and row == [path.inner.zeta, path.inner.u_f, 0.25]
+    assert _row(ActuatorPath()) == ((), [])
 
 
 def _fine(z, dx, *p):

@@ -17,7 +17,6 @@ from rtctl.runner import StallSpec, run
 
 # Host-clock columns differ between any two runs; everything else is the signal path.
 WALL = {"wake_latency_us", "compute_us", "wall_s"}
-SIGNALS = [j for j, c in enumerate(COLUMNS) if c not in WALL]
 OVERRIDES = {"run.pace": "lockstep", "run.duration_s": 2.0, "telemetry.enabled": False}
 # (preset, controller, initial tip deflection): the rig-faithful rotflex sim has
 # an encoder, a noisy strain gauge and the SRV02 motor model, and its estimator is the
@@ -35,7 +34,9 @@ assert not jit.ENABLED, jit.REASON
 out = {}
 for preset, ctrl, tip in %(cases)r:
     cfg = load_run_config(preset, {**%(over)r, "controller.name": ctrl, "plant.initial_tip_m": tip})
-    out[preset + "/" + ctrl] = run(cfg, record_dir=None, telemetry=None, stalls=StallSpec(**%(stalls)r)).ticks
+    res = run(cfg, record_dir=None, telemetry=None, stalls=StallSpec(**%(stalls)r))
+    out[preset + "/" + ctrl] = res.ticks
+    out[preset + "/" + ctrl + "/names"] = np.array(res.names)
 np.savez(sys.argv[1], **out)
 """
 
@@ -44,7 +45,9 @@ def _compiled_runs() -> dict:
     out = {}
     for preset, ctrl, tip in CASES:
         cfg = load_run_config(preset, {**OVERRIDES, "controller.name": ctrl, "plant.initial_tip_m": tip})
-        out[f"{preset}/{ctrl}"] = run(cfg, record_dir=None, telemetry=None, stalls=StallSpec(**STALLS)).ticks
+        res = run(cfg, record_dir=None, telemetry=None, stalls=StallSpec(**STALLS))
+        out[f"{preset}/{ctrl}"] = res.ticks
+        out[f"{preset}/{ctrl}/names"] = np.array(res.names)
     return out
 
 
@@ -60,10 +63,15 @@ def test_compiled_and_python_kernels_give_the_same_record(tmp_path):
     compiled = _compiled_runs()
     assert set(py.files) == set(compiled)
     for name, ticks in compiled.items():
-        a, b = ticks[:, SIGNALS], py[name][:, SIGNALS]
+        if name.endswith("/names"):
+            continue
+        names = [str(c) for c in compiled[name + "/names"]]
+        assert names == [str(c) for c in py[name + "/names"]] and set(COLUMNS) <= set(names), name
+        signals = [j for j, c in enumerate(names) if c not in WALL]
+        a, b = ticks[:, signals], py[name][:, signals]
         assert a.shape == b.shape and a.shape[0] > 1500, name   # 2001 grid points less the stalls
-        assert not np.isnan(a[:, COLUMNS.index("tau")]).any(), name
-        diff = [COLUMNS[SIGNALS[j]] for j in range(a.shape[1])
+        assert not np.isnan(a[:, names.index("tau")]).any(), name
+        diff = [names[signals[j]] for j in range(a.shape[1])
                 if not np.array_equal(a[:, j], b[:, j], equal_nan=True)]
         assert not diff, f"{name}: columns differ between compiled and Python kernels: {diff}"
 

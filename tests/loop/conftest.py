@@ -11,7 +11,8 @@ import time
 
 import pytest
 
-from rtctl.controllers.base import INTERNAL_NAMES, Controller
+from rtctl.controllers.base import Controller
+from rtctl.core.signals import Signal
 from rtctl.plant import Applied, Measurement, Plant, PlantInfo, StrainCalibration
 
 
@@ -122,6 +123,7 @@ class RigidHubPlant(Plant):
 
 class PDTest(Controller):
     name = "pd-test"
+    signals = (Signal("steps", "1", "steps taken since reset", attr="n"),)
 
     def __init__(self, kp=0.5, kd=0.1, nan_at=None, sleep_s=0.0, hook=None, const=None):
         self.kp, self.kd, self.nan_at, self.sleep_s, self.hook, self.const = kp, kd, nan_at, sleep_s, hook, const
@@ -142,10 +144,6 @@ class PDTest(Controller):
             return self.const
         return -self.kp * (x.theta - x.theta_d) - self.kd * x.theta_dot
 
-    def internals(self, out):
-        for i in range(len(INTERNAL_NAMES)):
-            out[i] = math.nan
-        out[0] = float(self.n)
 
 
 @pytest.fixture

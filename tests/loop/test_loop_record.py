@@ -18,7 +18,10 @@ import pytest
 
 from rtctl import recorder
 from rtctl.errors import ConfigError
+from rtctl.plant import OPTIONAL_MEASUREMENT_SIGNALS
 from rtctl.record import COLUMNS, UNITS
+
+HEAD = COLUMNS[:17]     # tick .. saturated: what every record starts with
 from rtctl.recorder import read_ticks
 from rtctl.runner import run
 
@@ -46,11 +49,14 @@ def test_streamed_record_equals_the_in_memory_record_across_ring_wraps(rigid_pla
     assert disk.summary["record"]["complete"] and disk.summary["finished"]
     s = json.loads((disk.run_dir / "summary.json").read_text())
     assert s["ticks"] == 20001 and s["finished"] is True
-    signal_cols = [j for j, c in enumerate(COLUMNS) if c not in ("wake_latency_us", "compute_us", "wall_s")]
+    assert disk.names == mem.names and disk.names[:len(HEAD)] == HEAD and "steps" in disk.names
+    signal_cols = [j for j, c in enumerate(disk.names) if c not in ("wake_latency_us", "compute_us", "wall_s")]
     assert np.array_equal(disk.ticks[:, signal_cols], mem.ticks[:, signal_cols], equal_nan=True)
     assert not (disk.run_dir / recorder.PARTS_DIR).exists()     # merged into one file
     meta = pq.read_schema(disk.run_dir / "ticks.parquet")
-    assert {f.name: f.metadata[b"unit"].decode() for f in meta} == UNITS    # units travel with the data
+    # units travel with the data: each column's declared unit (the test controller's "steps": "1")
+    assert {f.name: f.metadata[b"unit"].decode() for f in meta} == {
+        c: {"steps": "1", **UNITS, **{o.name: o.unit for o in OPTIONAL_MEASUREMENT_SIGNALS}}[c] for c in disk.names}
     assert pq.ParquetFile(disk.run_dir / "ticks.parquet").num_row_groups >= 2
 
 

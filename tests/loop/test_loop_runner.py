@@ -38,7 +38,8 @@ def test_record_has_every_column_and_the_summary_keys(tmp_path):
         assert k in s["metrics"]
     assert s["stop_reason"] == "completed" and s["ticks"] == 1001 and s["final_command_nm"] == 0.0
     cols = read_ticks(res.run_dir)
-    assert tuple(cols) == COLUMNS
+    assert tuple(cols) == res.names and set(COLUMNS) - set(res.names) == {     # PDC has no internals
+        "u_a", "u_fd", "zeta_d", "rho_hat", "h_hat", "mu1_hat", "mu2_hat", "p_norm"}
     assert len(cols["t"]) == 1001 and cols["t"][-1] == pytest.approx(1.0)
     # every signal column is filled (NaN only where a quantity does not exist for PDC / this plant)
     for name in ("t", "theta", "theta_dot", "theta_d", "z_tip", "zpp0", "true_theta", "true_z_tip",
@@ -53,14 +54,18 @@ def test_nothing_written_when_asked(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     res = run(_sim(), record_dir=None, telemetry=None)
     assert res.run_dir is None and list(tmp_path.iterdir()) == []
-    assert res.ticks.shape == (1001, len(COLUMNS))
+    assert res.ticks.shape == (1001, len(res.names))
 
 
 @pytest.mark.parametrize("preset, controller", [("paper-sim", "hiftc-tuned"), ("rotflex", "pdc")])
 def test_lockstep_is_deterministic(preset, controller):
     a = run(_sim(preset, **{"controller.name": controller}), record_dir=None)
     b = run(_sim(preset, **{"controller.name": controller}), record_dir=None)
-    for name in SIGNAL_COLUMNS:
+    assert a.names == b.names and set(SIGNAL_COLUMNS) - {"u_a", "u_fd", "zeta_d", "rho_hat", "h_hat", "mu1_hat",
+                                                           "mu2_hat", "p_norm"} <= set(a.names)
+    for name in a.names:
+        if name in ("wake_latency_us", "compute_us", "wall_s"):
+            continue
         x, y = a.col(name), b.col(name)
         assert np.array_equal(x, y, equal_nan=True), name
     assert np.std(a.col("theta")) > 0          # something happened
