@@ -57,6 +57,12 @@ SUMMARY_NAME = "summary.json"
 # Measured at 1 kHz (docs/loop.md): ticks.parquet ~14 MB/min, telemetry.rrd ~21 MB/min.
 BYTES_PER_TICK = {"ticks": 240, "telemetry": 360}
 MIN_FREE_S = 60.0             # refuse a run unless the disk holds this much record (or all of it)
+# Parquet encodings. No dictionary: float signals rarely repeat, and building the
+# dictionary before falling back to plain was most of the writer's time (60 s of
+# rows: 0.33 s with it, 0.06 s without) and gave a larger file (16.3 vs 13.2 MB).
+# The parts are scratch files read once by the merge: uncompressed (3x faster to read).
+FINAL_PARQUET = {"use_dictionary": False, "compression": "snappy"}
+PART_PARQUET = {"use_dictionary": False, "compression": "none"}
 
 
 # -- before the plant opens ----------------------------------------------------------
@@ -279,7 +285,7 @@ def write_ticks(run_dir: Path, rows: np.ndarray, layout: RowLayout | None = None
 
     path = Path(run_dir) / TICKS_NAME
     tmp = path.with_name(path.name + ".part")
-    pq.write_table(_table(rows, ticks_schema(layout)), tmp)
+    pq.write_table(_table(rows, ticks_schema(layout)), tmp, **FINAL_PARQUET)
     os.replace(tmp, path)
     return path
 
@@ -305,14 +311,14 @@ def _parquet_files(parts_dir: Path) -> list[Path]:
     return segs + parts
 
 
-def _merge(files: list[Path], out: Path, schema) -> None:
+def _merge(files: list[Path], out: Path, schema, options: dict = FINAL_PARQUET) -> None:
     """Concatenate parquet files into `out` (atomically), one row group per
     input row group: memory is one row group, never the whole run."""
     import pyarrow.parquet as pq
 
     tmp = out.with_name(out.name + ".part")
     try:
-        with pq.ParquetWriter(tmp, schema) as w:
+        with pq.ParquetWriter(tmp, schema, **options) as w:
             for f in files:
                 pf = pq.ParquetFile(f)
                 for g in range(pf.num_row_groups):
@@ -398,7 +404,7 @@ class RecordWriter(threading.Thread):
             tmp = path.with_name(path.name + ".tmp")
             rows = buf.copy(f, n)
             try:
-                pq.write_table(_table(rows, self.schema), tmp)
+                pq.write_table(_table(rows, self.schema), tmp, **PART_PARQUET)
                 os.replace(tmp, path)
             except Exception as e:  # noqa: BLE001 - disk full, I/O error: a safety event
                 _remove_quietly(tmp)
@@ -420,7 +426,7 @@ class RecordWriter(threading.Thread):
         parts = sorted(self.parts_dir.glob("part-*.parquet"))
         seg = self.parts_dir / f"seg-{self._seg:05d}.parquet"
         try:
-            _merge(parts, seg, self.schema)
+            _merge(parts, seg, self.schema, PART_PARQUET)
         except Exception as e:  # noqa: BLE001
             self._fail(f"{PARTS_DIR}/{seg.name}", e)
             return
