@@ -8,7 +8,7 @@
     a   = safety.limit(tau, x)       saturation, slew, limits, e-stop; never NaN
     applied = plant.write(a)
     estimator.input(applied)         (a model-based estimator predicts with it)
-    controller.actuator_saturated = a != tau or applied.saturated   (if it has one)
+    feedback = applied, clipped (a != tau or applied.saturated)   → the next step's fb
     plant.heartbeat()
     row → record buffer → telemetry.push(row)     (O(1), never blocks)
 
@@ -41,6 +41,7 @@ import time
 
 import numpy as np
 
+from .core.interfaces import Feedback
 from .core.signals import RowLayout, row_writer
 from .errors import PlantError
 from .plant import Plant
@@ -123,9 +124,9 @@ class ControlLoop:
         # so a delegating wrapper's inner plant decides, not the wrapper's class)
         beat = getattr(heartbeat, "__func__", None) is not Plant.heartbeat
         push = tel.push
-        tell_sat = hasattr(ctrl, "actuator_saturated")   # optional anti-windup input
+        fb = Feedback()                                    # the last tick, into the next step
         # a model-based estimator predicts with what the plant applied (rtctl.kalman)
-        est_input = est.input if getattr(est, "wants_input", False) else None
+        est_input = est.input if est.wants_input else None
         live_tel = not isinstance(tel, NullTelemetry)
         status, status_every = self.status, self.status_every
         view = self.layout.view
@@ -170,7 +171,7 @@ class ControlLoop:
                 ok = check_sample(m, k, missed, plant.stop_reason)
                 x = est_update(m, t, dt)
                 if ok:
-                    v = ctrl_step(x, t, dt)
+                    v = ctrl_step(x, t, dt, fb)
                     tau_cmd = path_apply(v, t, dt)
                     tau = limit(tau_cmd, x, k, dt)
                 else:
@@ -185,8 +186,8 @@ class ControlLoop:
                     safety.trip("plant_fault", k, str(e))
                     applied = _FAILED_WRITE
                     last_written = NAN
-                if tell_sat:
-                    ctrl.actuator_saturated = tau != tau_cmd or applied.saturated
+                fb.saturated = tau != tau_cmd or applied.saturated
+                fb.applied_nm = applied.torque_nm
                 if beat:
                     heartbeat()
                 t_prev = t
@@ -233,9 +234,8 @@ class ControlLoop:
                 if out.exception is None:
                     out.exception = e
             if last_written != last_written:      # the last write failed: ask the driver
-                held = getattr(plant, "held_torque_nm", None)
                 try:
-                    last_written = float(held()) if held is not None else NAN
+                    last_written = float(plant.held_torque_nm())
                 except Exception:   # noqa: BLE001 - unknown is reported as unknown
                     last_written = NAN
             rows_bytes.release()

@@ -210,6 +210,11 @@ class Plant(ABC):
     def heartbeat(self) -> None:
         """Called once per tick after write (e.g. reload a watchdog)."""
 
+    def held_torque_nm(self) -> float:
+        """What the device holds after a write it refused (PlantError): the
+        driver's own report [N m], NaN if it cannot tell (the default)."""
+        return NAN
+
     @property
     def stop_reason(self) -> str | None:
         """A plant-detected fault that should stop the run (stale data, device

@@ -154,11 +154,32 @@ class _StallPacer(LockstepPacer):
 class _StallingPlant:
     """A lockstep plant whose read() first advances the periods the pacer skipped
     (each lockstep read advances one period with the held input: the public
-    Plant contract, nothing simulator-specific). Everything else is delegated."""
+    Plant contract, nothing simulator-specific). The rest of the Plant interface
+    is delegated explicitly, bound once (so the loop sees the inner plant's own
+    methods, e.g. the base's no-op heartbeat); anything else through
+    `get_wrapper_attr(name)` (gymnasium's wrapper style), never `__getattr__`."""
+
+    _DELEGATED = ("open", "close", "write", "safe_stop", "describe", "beam_profile", "stats", "heartbeat",
+                  "held_torque_nm")
 
     def __init__(self, plant, pacer: _StallPacer):
         self._plant = plant
         self._pacer = pacer
+        self.unwrapped = plant
+        for name in self._DELEGATED:
+            setattr(self, name, getattr(plant, name))
+
+    @property
+    def stop_reason(self):
+        return self._plant.stop_reason
+
+    @property
+    def is_open(self) -> bool:
+        return self._plant.is_open
+
+    def get_wrapper_attr(self, name: str):
+        """An attribute of the wrapped plant that the Plant interface does not name."""
+        return getattr(self._plant, name)
 
     def read(self):
         p = self._pacer
@@ -168,8 +189,6 @@ class _StallingPlant:
         p.pending = 0
         return read()
 
-    def __getattr__(self, name):
-        return getattr(self._plant, name)
 
 
 def resolve_pacing(pace: str, supported: tuple, plant_name: str) -> tuple[str, str]:
@@ -249,7 +268,7 @@ def run(cfg: RunConfig, *, record_dir=_DEFAULT, telemetry=_DEFAULT, status=None,
     ctrl = controller if controller is not None else build_controller(cfg)
     path = build_actuator(cfg)
     est_cfg = cfg.estimator
-    if getattr(ctrl, "model_free_estimator", False) and est_cfg.state != "filters":
+    if ctrl.model_free_estimator and est_cfg.state != "filters":
         est_cfg = replace(est_cfg, state="filters")      # (rtctl.controllers.base)
     est = build_estimator(est_cfg, info, rc.theta_d, rc.rate_hz)
     safety = SafetySupervisor(cfg.safety, info.torque_limit_nm, info.hub_inertia)
@@ -260,9 +279,7 @@ def run(cfg: RunConfig, *, record_dir=_DEFAULT, telemetry=_DEFAULT, status=None,
             raise ConfigError("stall injection (stalls=) needs run.pace = lockstep")
         pacer = _StallPacer(pacer.period_ns, stalls)
         plant = _StallingPlant(plant, pacer)
-    configure = getattr(ctrl, "configure_loop", None)     # optional (rtctl.controllers.base)
-    if configure is not None:
-        configure(rc.rate_hz, safety.torque_limit)
+    ctrl.configure_loop(rc.rate_hz, safety.torque_limit)   # a no-op unless the controller needs them
     ctrl.reset()
     path.reset()
     layout = record_layout(estimator=est, sensors=info.sensors, controller=ctrl, path=path)

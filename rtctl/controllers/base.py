@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 
+from ..core.interfaces import NO_FEEDBACK, Feedback
 from ..core.signals import Signal
 from ..state import State
 
@@ -15,7 +16,9 @@ class Controller(ABC):
     into the actuator path; u_fd (20) is an internal. BC and PDC command
     torque directly; it passes through the same actuator path.
     `dt` is the measured time since the previous step (feed it to every
-    integrator and adaptive law), 0 on the first step.
+    integrator and adaptive law), 0 on the first step. `fb` is what the last
+    tick applied (`fb.saturated`: the torque asked for was clipped by the
+    safety saturation or slew limit or the plant's own limit; for anti-windup).
 
     What a controller records is its class-level `signals` (rtctl.core.signals):
     each one read from the attribute of that name (or `Signal.attr`) after every
@@ -34,19 +37,15 @@ class Controller(ABC):
     # whatever the config selects — an identification experiment must not see
     # the link through a filter built on the model it is there to identify.
     model_free_estimator: bool = False
-    # Optional: a controller that defines this attribute gets it set by the loop
-    # after every write — True if the torque it asked for was clipped (safety
-    # saturation or slew limit, or the plant's own limit). Used for anti-windup.
-    # actuator_saturated: bool
 
     @abstractmethod
     def reset(self) -> None: ...
 
     @abstractmethod
-    def step(self, x: State, t: float, dt: float) -> float: ...
+    def step(self, x: State, t: float, dt: float, fb: Feedback = NO_FEEDBACK) -> float: ...
 
     def configure_loop(self, rate_hz: float, torque_limit_nm: float) -> None:
-        """Optional: the loop's nominal rate and the torque limit the actuator
-        really has (safety saturation). The runner calls it after construction;
+        """The loop's nominal rate and the torque limit the actuator really has
+        (safety saturation). The builder calls it after construction;
         controllers that need neither ignore it. HIFTC uses the rate for
         overrun recovery (dt well above 1/rate)."""

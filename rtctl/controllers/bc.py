@@ -14,6 +14,7 @@ import math
 
 from ..core.signals import Signal
 from ..state import State
+from ..core.interfaces import NO_FEEDBACK, Feedback
 from .base import Controller
 from .gains import BCGains
 
@@ -32,7 +33,7 @@ class BC(Controller):
     def reset(self) -> None:
         self.u_a = 0.0
 
-    def step(self, x: State, t: float, dt: float) -> float:
+    def step(self, x: State, t: float, dt: float, fb: Feedback = NO_FEEDBACK) -> float:
         g = self.gains
         th_e = x.theta - x.theta_d
         self.u_a = u_a = g.alpha * x.theta_dot + g.beta2 * th_e

@@ -47,6 +47,7 @@ from ..errors import ConfigError
 from ..schema import from_mapping, meta
 from ..state import State
 from ..core.signals import Signal
+from ..core.interfaces import NO_FEEDBACK, Feedback
 from .base import Controller
 
 SIGNALS = ("chirp", "multisine", "prbs", "steps")
@@ -178,7 +179,7 @@ class Excite(Controller):
         self.theta0 = math.nan
         self.e = 0.0
 
-    def step(self, x: State, t: float, dt: float) -> float:
+    def step(self, x: State, t: float, dt: float, fb: Feedback = NO_FEEDBACK) -> float:
         if self.theta0 != self.theta0:          # NaN: the first sample sets the hold angle
             self.theta0 = x.theta
         self.e = e = self.excitation(t)

@@ -33,8 +33,8 @@ not information about the plant, and ρ̂ would grow with its z1 u_a² (at
 500 Hz, ρ̂ ≈ 2 is past the tuned set's sampled-loop stability margin of 1.5×
 loop gain). With
 `freeze_saturated`, (22)-(25) are not integrated over an interval that
-followed a tick whose torque the loop had to clip (`actuator_saturated`,
-set by the loop after each write: safety saturation/slew or the plant's own
+followed a tick whose torque the loop had to clip (`fb.saturated`, the
+loop's feedback of the last write: safety saturation/slew or the plant's own
 limit): the plant never got the torque the rates were computed from, so the
 laws must not learn from it (ρ̂ grows with z1 u_a², largest exactly then),
 and u_fd is clipped at limit·μ̂1/μ1_min (the most torque the actuator could
@@ -55,6 +55,7 @@ import math
 from .. import jit
 from ..state import State
 from . import hiftc_kernel as K
+from ..core.interfaces import NO_FEEDBACK, Feedback
 from ..core.signals import Signal
 from .base import Controller
 from .gains import HIFTCGains
@@ -152,9 +153,6 @@ class HIFTC(Controller):
         self._s = jit.buffer([0.0] * K.state_size(n))
         self._np = not isinstance(self._s, list)
         self._head = self._s[:8] if self._np else None   # a view: the declared signals
-        # set by the loop after each write (the last torque was clipped); a plain
-        # attribute, handed to the kernel with each step
-        self.actuator_saturated = False
         self.reset()
 
     def _params(self, G: list) -> None:
@@ -203,9 +201,9 @@ class HIFTC(Controller):
         K.rbf(self._g, float(v), float(zd), tmp, 0)
         out[:self._n] = [float(h) for h in tmp]
 
-    def step(self, x: State, t: float, dt: float) -> float:
+    def step(self, x: State, t: float, dt: float, fb: Feedback = NO_FEEDBACK) -> float:
         return K.hiftc_step(self._s, self._g, x.theta, x.theta_dot, x.z_tip, x.zpp0, x.theta_d, t, dt,
-                            self.actuator_saturated)
+                            fb.saturated)
 
     # p_hat's rate (25) with the norm projection, expanded: c_j H_i - k p_ji
     @property

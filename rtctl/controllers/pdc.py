@@ -4,6 +4,7 @@ kd = 2, kp = 8. Commands torque through the same hysteresis and faults."""
 from __future__ import annotations
 
 from ..state import State
+from ..core.interfaces import NO_FEEDBACK, Feedback
 from .base import Controller
 from .gains import PDCGains
 
@@ -17,6 +18,6 @@ class PDC(Controller):
     def reset(self) -> None:
         pass
 
-    def step(self, x: State, t: float, dt: float) -> float:
+    def step(self, x: State, t: float, dt: float, fb: Feedback = NO_FEEDBACK) -> float:
         g = self.gains
         return -g.kd * x.theta_dot - g.kp * (x.theta - x.theta_d)   # (43)

@@ -54,7 +54,7 @@ class TwoInternals(PDC):
     def reset(self):
         self.p_term = self.d_term = 0.0
 
-    def step(self, x, t, dt):
+    def step(self, x, t, dt, fb):
         g = self.gains
         self.p_term = -g.kp * (x.theta - x.theta_d)
         self.d_term = -g.kd * x.theta_dot

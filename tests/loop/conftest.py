@@ -132,7 +132,7 @@ class PDTest(Controller):
     def reset(self):
         self.n = 0
 
-    def step(self, x, t, dt):
+    def step(self, x, t, dt, fb):
         self.n += 1
         if self.hook is not None:
             self.hook(self.n)

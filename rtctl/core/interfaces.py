@@ -1,0 +1,149 @@
+"""The blocks the loop wires, as declared interfaces (structural: `typing.Protocol`).
+
+One tick, ros2_control style (rtctl.loop):
+
+    read:    m = plant.read()
+    update:  x = estimator.update(m, t, dt)          (x.theta_d from the reference)
+             v = controller.step(x, t, dt, feedback)
+             τc = path.apply(v, t, dt);  τ = safety.limit(τc, x, k, dt)
+    write:   applied = plant.write(τ);  estimator.input(applied);  feedback.update(τ, τc, applied)
+    record:  the row the blocks' declared `signals` make (rtctl.core.signals) → sink.push(row)
+
+Optional behaviour is declared, never probed: a class attribute or a method the
+base class provides as a no-op (`Estimator.wants_input`, `Controller.configure_loop`,
+`Plant.held_torque_nm`). The concrete bases are `rtctl.plant.Plant`,
+`rtctl.controllers.base.Controller`, `rtctl.actuator.base.ActuatorPath`.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol, runtime_checkable
+
+from .signals import Signal
+
+
+class Feedback:
+    """What the last tick applied, handed to the controller's next step (data, not
+    attributes poked into the controller). Reused: the loop updates it in place."""
+
+    __slots__ = ("saturated", "applied_nm")
+
+    def __init__(self) -> None:
+        self.saturated = False       # the torque asked for was clipped (safety or the plant's limit)
+        self.applied_nm = 0.0        # what the plant reports it delivered [N m]
+
+
+NO_FEEDBACK = Feedback()             # a step outside a loop: nothing was clipped yet
+
+
+@runtime_checkable
+class Estimator(Protocol):
+    """Raw sample → the State the controller sees (θ, θ̇, z(L), z''(0) ...)."""
+
+    state_signals: tuple[Signal, ...]     # recorded from the State
+    signals: tuple[Signal, ...]           # recorded from the estimator itself
+    wants_input: bool                     # True: input(applied) after every write
+    sources: dict                         # what each estimate comes from (for the summary)
+
+    def reset(self) -> None:
+        """Forget everything: the next update is a first sample."""
+
+    def update(self, m, t: float, dt: float):
+        """Args: m the plant's Measurement; t its time since the first sample [s];
+        dt the measured step (0 on the first tick). Returns the reused State."""
+
+    def input(self, applied) -> None:
+        """Args: applied, the plant's Applied of this tick (only if wants_input)."""
+
+
+@runtime_checkable
+class Reference(Protocol):
+    """θ_d: the set-point the run was given, and what the controller tracks."""
+
+    signals: tuple[Signal, ...]
+
+    def theta_d(self, t: float) -> float:
+        """Args: t [s]. Returns the reference the controller tracks at t [rad]."""
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """State → command; its internals are its declared `signals`."""
+
+    name: str
+    output: Signal
+    signals: tuple[Signal, ...]
+    model_free_estimator: bool            # True: force the filters estimator (identification)
+
+    def reset(self) -> None:
+        """Initial state of every integrator and adaptive law."""
+
+    def configure_loop(self, rate_hz: float, torque_limit_nm: float) -> None:
+        """Args: the loop's nominal rate [Hz], the actuator's real torque limit [N m]."""
+
+    def step(self, x, t: float, dt: float, fb: Feedback) -> float:
+        """Args: x the State; t [s]; dt the measured step [s] (0 first);
+        fb what the last tick applied. Returns the command (HIFTC: v of (9), else N m)."""
+
+
+@runtime_checkable
+class ActuatorStage(Protocol):
+    """One stage of the actuator path (injected hysteresis, faults): wraps the inner one."""
+
+    signals: tuple[Signal, ...]           # read from the stage's attributes after every tick
+
+    def apply(self, u: float, t: float, dt: float) -> float:
+        """Args: u the command into the path; t, dt as the controller's. Returns the torque out."""
+
+    def reset(self) -> None:
+        """The stage's own initial state (and the inner path's)."""
+
+    def stages(self) -> tuple:
+        """Every stage of the chain, innermost first (the record's column order)."""
+
+
+@runtime_checkable
+class Safety(Protocol):
+    """Latched trips and the last word on the torque."""
+
+    output: Signal
+    tripped: bool
+
+    def check_sample(self, m, k: int, missed: int, plant_stop: str | None) -> bool:
+        """Args: the sample, its grid index, periods missed, the plant's stop reason.
+        Returns True if the controller may run on it."""
+
+    def limit(self, tau: float, x, k: int, dt: float) -> float:
+        """Args: the commanded torque, the State, the tick, dt. Returns the torque to write."""
+
+    def trip(self, reason: str, k: int, detail: str = "") -> None:
+        """Latch a stop (the first reason is kept)."""
+
+
+@runtime_checkable
+class Pacer(Protocol):
+    """When the next tick starts: host deadlines, the device clock, or lockstep."""
+
+    mode: str                             # "software" | "hardware" | "lockstep" | "paced"
+    has_deadlines: bool
+    k: int                                # grid index of the tick about to run
+
+    def start(self) -> None:
+        """Before the first wait."""
+
+    def wait(self) -> int:
+        """Block until the next tick. Returns the periods skipped (overrun)."""
+
+
+@runtime_checkable
+class Sink(Protocol):
+    """Where rows go besides the record (telemetry); never blocks a real-time loop."""
+
+    def push(self, row) -> None:
+        """Args: row, the tick's float64 row (copy what you keep)."""
+
+    def event(self, tick: int, t: float, level: str, text: str) -> None:
+        """A text event at a tick."""
+
+    def close(self, give_up=None) -> dict:
+        """Flush and stop. Returns counters for the summary."""
