@@ -146,6 +146,7 @@ class Estimator:
     state_signals = STATE_SIGNALS
     signals: tuple[Signal, ...] = ()
     wants_input = False       # the loop calls input(applied) after each write when True
+    required_sensors = ("theta",)   # PlantInfo.sensors it cannot run without (checked by the builder)
 
     def __init__(self, cfg, info: PlantInfo, theta_d: float):
         """`cfg` is an `rtctl.config.EstimatorSection`."""
@@ -194,6 +195,9 @@ class Estimator:
         st = self.state
         st.t = st.theta = st.theta_dot = st.z_tip = st.z_tip_dot = st.zpp0 = st.zpp0_dot = 0.0
         st.theta_d = self.theta_d
+
+    def input(self, applied) -> None:
+        """The filters need no input (wants_input is False: the loop never calls it)."""
 
     def update(self, m: Measurement, t: float, dt: float) -> State:
         st = self.state

@@ -462,6 +462,7 @@ class KalmanEstimator:
     """The `Estimator` interface (reset, update, state, theta_d, sources) with the filter."""
 
     wants_input = True        # the loop calls input(applied) after each write
+    required_sensors = ("theta",)   # PlantInfo.sensors it cannot run without (checked by the builder)
     state_signals = STATE_SIGNALS
     signals = (Signal("bias_hat", "N m", "the filter's estimate d̂ of the input torque bias (0 without it)",
                       attr="bias", plot="/fault", label="d̂ (Kalman bias)"),)

@@ -104,7 +104,7 @@ class HIFTC(Controller):
     freeze_saturated = _Slot("_g", K.FREEZE_SATURATED, bool)   # anti-windup at the torque limit
     overrun_freeze_s = _Slot("_g", K.OVERRUN_FREEZE_S)         # (22)-(25) frozen after an overrun
 
-    # what the record keeps: the first eight entries of S (signal_values)
+    # what the record keeps: the first entries of S (signal_values)
     signals = (
         Signal("u_a", "HIFTC error signal alpha*theta_dot + beta2*theta_e (not a torque)",
                "u_a = α θ̇ + β2 θ_e, the error signal (20) multiplies", plot="/law/u_a", label="u_a = α θ̇ + β2 θ_e"),
@@ -152,7 +152,8 @@ class HIFTC(Controller):
         self._g = jit.buffer(G)
         self._s = jit.buffer([0.0] * K.state_size(n))
         self._np = not isinstance(self._s, list)
-        self._head = self._s[:8] if self._np else None   # a view: the declared signals
+        self._n_rec = len(self.signals)
+        self._head = self._s[:self._n_rec] if self._np else None   # a view: the declared signals
         self.reset()
 
     def _params(self, G: list) -> None:
@@ -217,8 +218,8 @@ class HIFTC(Controller):
         return [S[K.PC2] * hi - S[K.PK] * pi for hi, pi in zip(self.H, self.p2)]
 
     def signal_values(self) -> list:
-        """The declared signals: the first eight entries of S, in order."""
-        return self._head.tolist() if self._np else self._s[:8]
+        """The declared signals: the first entries of S, in order."""
+        return self._head.tolist() if self._np else self._s[:self._n_rec]
 
 
-assert (K.U_A, K.U_FD, K.ZETA_D, K.RHO, K.H_HAT, K.MU1, K.MU2, K.P_NORM) == tuple(range(8))
+assert (K.U_A, K.U_FD, K.ZETA_D, K.RHO, K.H_HAT, K.MU1, K.MU2, K.P_NORM, K.TH_R) == tuple(range(9))

@@ -30,16 +30,17 @@ from ..jit import kernel
 from .reference import R_SIZE, reference_at, reference_bridge, reference_start
 
 # -- state S ------------------------------------------------------------------
-# The first eight are HIFTC.signals in order (the loop records them as one slice).
-(U_A, U_FD, ZETA_D, RHO, H_HAT, MU1, MU2, P_NORM,
+# The first eight are HIFTC.signals in order, the ninth the tuned controller's
+# θ_r (TunedHIFTC.signals): the loop records them as one slice.
+(U_A, U_FD, ZETA_D, RHO, H_HAT, MU1, MU2, P_NORM, TH_R,
  Z1, V, U_FD_PREV,
  RHO_RATE, H_RATE, MU1_RATE, MU2_RATE, PC1, PC2, PK,   # rates for the next interval
  SATURATED,            # the last torque was clipped (1.0 / 0.0), from hiftc_step's argument
  OVERRUNS, THAW_T, FROZEN_TICKS,
  # tuned extensions
  STARTED, IE, T_PREV, ACC_R, STRAIN_STATE, S_PREV, TAU_STRAIN, TAU_FF, REPLANS,
- DEGRADED_UNTIL) = range(32)
-REF = 32                       # the reference block (rtctl.controllers.reference)
+ DEGRADED_UNTIL) = range(33)
+REF = 33                       # the reference block (rtctl.controllers.reference)
 S_ARRAYS = REF + R_SIZE        # then H[n], p1[n], p2[n]
 
 # -- parameters G --------------------------------------------------------------
@@ -217,6 +218,7 @@ def _tuned_errors(S, G, theta: float, theta_dot: float, theta_d: float, t: float
         S[STARTED] = 1.0
         S[T_PREV] = t
     th_r, thd_r, acc_r = reference_at(S, REF, t)
+    S[TH_R] = th_r
     S[ACC_R] = acc_r
     e = theta - th_r
     li = G[L_I]

@@ -44,6 +44,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Mapping
 
+from ..core.signals import Signal
 from ..errors import ConfigError
 from ..schema import from_mapping, meta
 from . import hiftc_kernel as K
@@ -97,6 +98,11 @@ class TunedHIFTC(HIFTC):
     """HIFTC with a smooth reference, feedforward and filtered root-strain feedback."""
 
     name = "hiftc-tuned"
+    # θ_d is the set-point; what this controller tracks is its own plan θ_r (min-jerk
+    # from the first sample's θ to θ_d, bridged after a host stall): recorded as theta_ref
+    signals = HIFTC.signals + (
+        Signal("theta_ref", "rad", "the planned reference θ_r(t) the tuned controller tracks (min-jerk to θ_d)",
+               plot="/hub/angle", label="θ_r (planned reference)"),)
     strain_state = _Slot("_s", K.STRAIN_STATE)   # G/(s+a) filter output [1/m]
     tau_strain = _Slot("_s", K.TAU_STRAIN)
     tau_ff = _Slot("_s", K.TAU_FF)

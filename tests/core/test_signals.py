@@ -3,12 +3,15 @@
 import math
 import struct
 
+import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
 from rtctl.config import load_run_config
 from rtctl.controllers.pdc import PDC
 from rtctl.core.signals import Block, RowLayout, Signal, row_writer
+from rtctl.errors import ConfigError
+from rtctl.estimator import Estimator
 from rtctl.record import COLUMNS
 from rtctl.runner import run
 
@@ -69,3 +72,20 @@ def test_a_controllers_declared_internals_reach_the_record(tmp_path):
     assert (c["p_term"] + c["d_term"] == c["v_cmd"]).all()
     units = {f.name: f.metadata[b"unit"].decode() for f in pq.read_schema(res.run_dir / "ticks.parquet")}
     assert units["p_term"] == units["d_term"] == "N m"
+
+
+def test_theta_d_is_the_set_point_and_theta_ref_what_the_tuned_controller_tracks():
+    cfg = load_run_config("paper-sim", {"run.pace": "lockstep", "run.duration_s": 1.0, "telemetry.enabled": False,
+                                        "plant.initial_tip_m": 0.0})
+    c = run(cfg, record_dir=None).columns
+    assert (c["theta_d"] == cfg.run.theta_d).all()
+    ref = c["theta_ref"]                    # min-jerk from the first sample's θ to θ_d over 0.5 s
+    assert ref[0] == c["theta"][0] and ref[-1] == pytest.approx(cfg.run.theta_d, abs=1e-12)
+    assert 0.0 < ref[250] < cfg.run.theta_d and np.all(np.diff(ref) >= -1e-15)
+
+
+def test_the_builder_checks_the_sensors_the_estimator_needs(monkeypatch):
+    monkeypatch.setattr(Estimator, "required_sensors", ("theta", "theta_aux"))
+    cfg = load_run_config("paper-sim", {"run.pace": "lockstep", "run.duration_s": 0.1, "telemetry.enabled": False})
+    with pytest.raises(ConfigError, match="needs the sensor.s. theta_aux, which plant 'sim' does not have"):
+        run(cfg, record_dir=None)
