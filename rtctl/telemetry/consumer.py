@@ -89,6 +89,9 @@ class Sender:
         for path, _cols, series in self.groups:
             rec.log(path, rr.SeriesLines(names=[s.name for s in series], colors=[s.color for s in series],
                                          widths=[1.5] * len(series)), static=True)
+            # which record column each component is: a run's layout holds only the
+            # columns its blocks declare, so an entity's components vary by run
+            rec.log(path, rr.AnyValues(**{layout.COLUMNS_KEY: [s.column for s in series]}), static=True)
         rec.log(layout.PROFILE_PATH, rr.LineStrips2D.from_fields(colors=[layout.GREEN], radii=0.002),
                 static=True)
         rec.send_blueprint(bp, make_active=True, make_default=True)

@@ -18,6 +18,7 @@ TIME_COLUMN = "t"          # plant time [s] → the `t` duration timeline (ns)
 TICK_COLUMN = "tick"       # tick index → the `tick` sequence timeline
 
 EVENTS_PATH = "/events"
+COLUMNS_KEY = "rtctl_columns"   # static per entity: the record column of each Scalars component
 PROFILE_PATH = "/beam/profile"
 PROFILE_HZ = 30.0          # beam profile z(y) update rate in the viewer
 WINDOW_S = 5.0             # sliding time window of every plot
@@ -25,7 +26,7 @@ WINDOW_S = 5.0             # sliding time window of every plot
 
 @dataclass(frozen=True)
 class Series:
-    column: str            # record column (rtctl.record.COLUMNS)
+    column: str            # record column (a declared Signal's name)
     path: str              # entity path (series of one plot share it, in SERIES order)
     name: str              # legend name
     color: tuple[int, int, int]

@@ -70,7 +70,9 @@ def read_recording(path: str | Path) -> Recording:
             d = out.static.setdefault(ent, {})
             for name in rb.schema.names:
                 if not name.startswith("rerun."):
-                    d[name] = rb.column(name).to_pylist()[0]
+                    vals = [x for x in rb.column(name).to_pylist() if x is not None]   # rows of one chunk
+                    if vals:
+                        d[name] = vals[-1]
             continue
         t = _col(rb, layout.TIME_COLUMN)
         if t is None:
@@ -98,7 +100,9 @@ def read_recording(path: str | Path) -> Recording:
         k = np.concatenate([p[1] for p in ps])
         v = np.concatenate([p[2] for p in ps])
         order = np.argsort(t, kind="stable")
-        cols = names.get(ent) or [ent.rsplit("/", 1)[-1]]      # /other/<column>
+        # the columns the file names (since declared signals), else the table's (older runs)
+        cols = (out.static.get(ent, {}).get(layout.COLUMNS_KEY) or names.get(ent)
+                or [ent.rsplit("/", 1)[-1]])      # /other/<column>
         for i, c in enumerate(cols[:v.shape[1]]):
             out.scalars[c] = (t[order], k[order], v[order, i])
     out.events.sort(key=lambda e: (e[0], e[1]))

@@ -8,7 +8,9 @@ import time
 import numpy as np
 import pytest
 
+from rtctl.config import load_run_config
 from rtctl.record import COL, COLUMNS
+from rtctl.runner import run
 from rtctl.telemetry import open_telemetry
 from rtctl.telemetry.layout import SERIES, seconds_to_ns, series_for
 from rtctl.telemetry.readback import read_recording
@@ -147,3 +149,16 @@ def test_push_accepts_lists_and_strided_rows(tmp_path, make_rows):
     _t, ticks, v = read_recording(tmp_path / "telemetry.rrd").scalars["theta"]
     assert ticks.tolist() == [0, 1, 2, 3]
     assert v[:3].tolist() == rows[:3, COL["theta"]].tolist()
+
+
+def test_each_component_is_read_back_as_the_column_it_is(tmp_path):
+    """A run records only the columns its blocks declare (PDC: no u_fd in /control):
+    the file names each entity's columns, so a component is never read as its neighbour."""
+    cfg = load_run_config("paper-sim", {"run.pace": "lockstep", "run.duration_s": 0.5, "controller.name": "pdc",
+                                        "telemetry.viewer": "none"})
+    res = run(cfg, record_dir=tmp_path)
+    rec = read_recording(res.run_dir / "telemetry.rrd")
+    cols = res.columns
+    assert "u_fd" not in cols and {"v_cmd", "u_f", "tau_cmd", "tau"} <= set(rec.scalars)
+    for name, (_t, _k, v) in rec.scalars.items():
+        assert np.array_equal(v, cols[name][:len(v)], equal_nan=True), name
