@@ -189,7 +189,10 @@ class RowBuffer:
         end = self.flushed + cap
         if i >= end:
             return -1, -1
-        return min(i + cap // 8, end), end
+        # Lockstep (it may wait): see the writer every half ring, fewer and larger parts
+        # (a part and a summary.json fsync per flush: ~13 % of a 60 s lockstep run's cost
+        # at an eighth). Against deadlines: every eighth, so it never has to wait.
+        return min(i + (cap // 2 if wait_s > 0.0 else cap // 8), end), end
 
     def copy(self, a: int, b: int) -> np.ndarray:
         """Rows [a, b) in order (a copy)."""
