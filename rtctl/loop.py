@@ -3,11 +3,11 @@
     pacer.wait()                     software deadline / hardware clock / lockstep
     m   = plant.read()               raw sample + its timestamp
     x   = estimator.update(m)        θ, θ̇ (filtered), z(L), z''(0) in SI
-    v   = controller.step(x, t, dt)  command (HIFTC: v of (9); BC/PDC: torque)
+    v   = controller.step(x, t, dt, fb)  command (HIFTC: v of (9); BC/PDC: torque)
     tau = path.apply(v, t, dt)       injected hysteresis (5)–(6) + faults (14)
     a   = safety.limit(tau, x)       saturation, slew, limits, e-stop; never NaN
     applied = plant.write(a)
-    estimator.input(applied)         (a model-based estimator predicts with it)
+    estimator.input(applied)         (if estimator.wants_input: the Kalman filter predicts with it)
     feedback = applied, clipped (a != tau or applied.saturated)   → the next step's fb
     plant.heartbeat()
     row → record buffer → telemetry.push(row)     (O(1), never blocks)
@@ -152,6 +152,7 @@ class ControlLoop:
                 if k >= n_grid:
                     break
                 tick_k = k
+                # -- read ---------------------------------------------------------------
                 m = read()
                 t_read = _clock()
                 if i == 0:
@@ -168,6 +169,7 @@ class ControlLoop:
                         missed = gap if gap > 0 else 0
                         missed_total += missed
                     seq_prev = m.seq
+                # -- update: estimate, control, actuator path, safety ----------------------
                 ok = check_sample(m, k, missed, plant.stop_reason)
                 x = est_update(m, t, dt)
                 if ok:
@@ -177,6 +179,7 @@ class ControlLoop:
                 else:
                     v = tau_cmd = tau = 0.0
                 t_comp = _clock()
+                # -- write, and the feedback the next step gets ---------------------------
                 try:
                     applied = write(tau)
                     last_written = tau
