@@ -1,8 +1,8 @@
 """Builds a run's loop from a `RunConfig` and checks its wiring once.
 
 `build(cfg)` makes every block — plant (by name, `rtctl.registry`), controller
-(`rtctl.controllers.registry`), actuator path (`rtctl.actuator.build`),
-estimator, safety supervisor, pacer — wires them, and checks before anything
+(`rtctl.controllers.registry`), the reference (θ_d), actuator path
+(`rtctl.actuator.build`), estimator, safety supervisor, pacer — wires them, and checks before anything
 opens: the pace against what the plant declares (`PlantInfo.pacing`), the rate
 against its range, the sensors the estimator needs against the plant's
 (`Estimator.required_sensors` vs `PlantInfo.sensors`), and the record row
@@ -20,6 +20,7 @@ from dataclasses import dataclass, replace
 from .actuator.build import build_actuator_path
 from .actuator.hysteresis import BoucWenParams
 from .config import RunConfig
+from .controllers.reference import SetPoint
 from .controllers.registry import create_controller
 from .core.signals import RowLayout
 from .errors import ConfigError
@@ -45,6 +46,7 @@ class BuiltLoop:
     mode: str                 # the plant's pacing
     pace: str                 # the pace the loop keeps (`auto` resolved)
     controller: object
+    reference: SetPoint
     path: object
     estimator: object
     safety: SafetySupervisor
@@ -79,7 +81,9 @@ def build(cfg: RunConfig, *, plant=None, controller=None, stalls: "StallSpec | N
     est_cfg = cfg.estimator
     if ctrl.model_free_estimator and est_cfg.state != "filters":
         est_cfg = replace(est_cfg, state="filters")      # (rtctl.controllers.base)
-    est = build_estimator(est_cfg, info, rc.theta_d, rc.rate_hz)
+    est = build_estimator(est_cfg, info, rc.rate_hz)
+    reference = SetPoint(rc.theta_d)
+    reference.write(est.state)                           # the State every controller reads
     missing = [s for s in est.required_sensors if s not in info.sensors]
     if missing:
         raise ConfigError(f"estimator {type(est).__name__} needs the sensor(s) {', '.join(missing)}, which plant "
@@ -95,7 +99,8 @@ def build(cfg: RunConfig, *, plant=None, controller=None, stalls: "StallSpec | N
     ctrl.reset()
     path.reset()
     layout = record_layout(estimator=est, sensors=info.sensors, controller=ctrl, path=path)
-    return BuiltLoop(plant=plant, info=info, mode=mode, pace=pace, controller=ctrl, path=path, estimator=est,
+    return BuiltLoop(plant=plant, info=info, mode=mode, pace=pace, controller=ctrl, reference=reference,
+                     path=path, estimator=est,
                      safety=safety, pacer=pacer, layout=layout, n_ticks=n_ticks, wall_clock=pace != "lockstep")
 
 

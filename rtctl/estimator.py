@@ -148,7 +148,7 @@ class Estimator:
     wants_input = False       # the loop calls input(applied) after each write when True
     required_sensors = ("theta",)   # PlantInfo.sensors it cannot run without (checked by the builder)
 
-    def __init__(self, cfg, info: PlantInfo, theta_d: float):
+    def __init__(self, cfg, info: PlantInfo):
         """`cfg` is an `rtctl.config.EstimatorSection`."""
         sensors = set(info.sensors)
         if cfg.velocity == "tachometer" and "theta_dot" not in sensors:
@@ -168,14 +168,13 @@ class Estimator:
             offset_v=cal.offset_v if cfg.offset_v is None else cfg.offset_v,
             tip_per_curvature=cal.tip_per_curvature if cfg.tip_per_curvature is None else cfg.tip_per_curvature)
         self.has_deflection = bool(sensors & {"z_tip", "strain_v"})
-        self.theta_d = float(theta_d)
         self.d_theta = FilteredDerivative(cfg.velocity_cutoff_rad_s)
         self.d_tip = FilteredDerivative(cfg.deflection_cutoff_rad_s)
         self.d_zpp0 = FilteredDerivative(cfg.deflection_cutoff_rad_s)
         fc = cfg.strain_lowpass_hz
         self.lp_strain = LowPass2(fc) if fc > 0.0 and "strain_v" in sensors else None
         self.lp_all = cfg.strain_lowpass_scope == "all"
-        self.state = State(theta_d=self.theta_d)
+        self.state = State()          # theta_d: written by the reference (rtctl.controllers.reference)
         self.sources = {
             "theta_dot": "tachometer" if self.use_tach else
             f"filtered differentiator A={cfg.velocity_cutoff_rad_s:g} rad/s (Tustin)",
@@ -194,7 +193,6 @@ class Estimator:
             self.lp_strain.reset()
         st = self.state
         st.t = st.theta = st.theta_dot = st.z_tip = st.z_tip_dot = st.zpp0 = st.zpp0_dot = 0.0
-        st.theta_d = self.theta_d
 
     def input(self, applied) -> None:
         """The filters need no input (wants_input is False: the loop never calls it)."""
@@ -235,10 +233,10 @@ class Estimator:
         return st
 
 
-def build_estimator(cfg, info: PlantInfo, theta_d: float, rate_hz: float):
+def build_estimator(cfg, info: PlantInfo, rate_hz: float):
     """The estimator `[estimator] state` selects: these filters, or the model-based
     Kalman filter (rtctl.kalman), which needs the loop rate for its offline gains."""
     if cfg.state == "kalman":
         from .kalman import KalmanEstimator
-        return KalmanEstimator(cfg, info, theta_d, rate_hz)
-    return Estimator(cfg, info, theta_d)
+        return KalmanEstimator(cfg, info, rate_hz)
+    return Estimator(cfg, info)

@@ -49,7 +49,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{a.steps} samples of {info.name} ({info.notes}); {jit.describe()}")
     for state in ("filters", "kalman"):
         ecfg = dataclasses.replace(cfg.estimator, state=state)
-        est = build_estimator(ecfg, info, cfg.run.theta_d, cfg.run.rate_hz)
+        est = build_estimator(ecfg, info, cfg.run.rate_hz)
         est.reset()
         update = est.update
         feed = est.input if getattr(est, "wants_input", False) else None

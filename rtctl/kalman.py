@@ -459,7 +459,7 @@ def design_for(cfg, info: PlantInfo, cal: StrainCalibration, rate_hz: float) -> 
 
 
 class KalmanEstimator:
-    """The `Estimator` interface (reset, update, state, theta_d, sources) with the filter."""
+    """The `Estimator` interface (reset, update, input, state, sources) with the filter."""
 
     wants_input = True        # the loop calls input(applied) after each write
     required_sensors = ("theta",)   # PlantInfo.sensors it cannot run without (checked by the builder)
@@ -467,7 +467,7 @@ class KalmanEstimator:
     signals = (Signal("bias_hat", "N m", "the filter's estimate d̂ of the input torque bias (0 without it)",
                       attr="bias", plot="/fault", label="d̂ (Kalman bias)"),)
 
-    def __init__(self, cfg, info: PlantInfo, theta_d: float, rate_hz: float):
+    def __init__(self, cfg, info: PlantInfo, rate_hz: float):
         """`cfg` is an `rtctl.config.EstimatorSection` with state = "kalman"."""
         cal = info.strain
         self.cal = StrainCalibration(
@@ -487,8 +487,7 @@ class KalmanEstimator:
         self._G0 = self._matrices(STEP_RESOLUTION)           # the loop period, offline
         self.S = jit.buffer([0.0] * (self.io + N_OUT))
         self._per_period = STEP_RESOLUTION / self.period
-        self.theta_d = float(theta_d)
-        self.state = State(theta_d=self.theta_d)
+        self.state = State()          # theta_d: written by the reference (rtctl.controllers.reference)
         self.u = 0.0
         self.primed = False
         self.sources = {"state": d.describe(),
@@ -518,7 +517,6 @@ class KalmanEstimator:
         self.primed = False
         st = self.state
         st.t = st.theta = st.theta_dot = st.z_tip = st.z_tip_dot = st.zpp0 = st.zpp0_dot = 0.0
-        st.theta_d = self.theta_d
 
     def input(self, applied) -> None:
         """What the plant applied over the coming step (called after write)."""

@@ -147,3 +147,22 @@ class SmoothReference:
         """max |θ̈_r| = 10/√3 |θ_d − θ0| / T² (at s = (3 ∓ √3)/6)."""
         R = self._R
         return 10.0 / math.sqrt(3.0) * abs(self.span) * float(R[R_IT2]) if self.T > 0.0 else math.inf
+
+
+class SetPoint:
+    """The run's reference block (`[run] theta_d`): a constant set-point θ_d.
+
+    Owns θ_d (the estimator estimates; it does not know the goal): the builder
+    writes it once into the State every controller reads (`x.theta_d`, recorded
+    as the `theta_d` column with the State's signals). A controller may plan its
+    own path to it (hiftc-tuned's θ_r, recorded as `theta_ref`).
+    """
+
+    signals: tuple = ()          # theta_d is recorded from the State it writes
+
+    def __init__(self, theta_d: float):
+        self.theta_d = float(theta_d)
+
+    def write(self, x) -> None:
+        """Args: x, the reused State the estimator fills (its theta_d is this block's)."""
+        x.theta_d = self.theta_d

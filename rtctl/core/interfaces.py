@@ -3,7 +3,7 @@
 One tick, ros2_control style (rtctl.loop):
 
     read:    m = plant.read()
-    update:  x = estimator.update(m, t, dt)          (x.theta_d from the reference)
+    update:  x = estimator.update(m, t, dt)          (x.theta_d written by the reference block)
              v = controller.step(x, t, dt, feedback)
              τc = path.apply(v, t, dt);  τ = safety.limit(τc, x, k, dt)
     write:   applied = plant.write(τ);  estimator.input(applied);  feedback.update(τ, τc, applied)
@@ -40,6 +40,7 @@ NO_FEEDBACK = Feedback()             # a step outside a loop: nothing was clippe
 class Estimator(Protocol):
     """Raw sample → the State the controller sees (θ, θ̇, z(L), z''(0) ...)."""
 
+    state: object                         # the reused State update() returns
     state_signals: tuple[Signal, ...]     # recorded from the State
     signals: tuple[Signal, ...]           # recorded from the estimator itself
     wants_input: bool                     # True: input(applied) after every write
@@ -58,12 +59,13 @@ class Estimator(Protocol):
 
 @runtime_checkable
 class Reference(Protocol):
-    """θ_d: the set-point the run was given, and what the controller tracks."""
+    """θ_d: the set-point the run was given (rtctl.controllers.reference.SetPoint)."""
 
     signals: tuple[Signal, ...]
+    theta_d: float
 
-    def theta_d(self, t: float) -> float:
-        """Args: t [s]. Returns the reference the controller tracks at t [rad]."""
+    def write(self, x) -> None:
+        """Args: x, the reused State the estimator fills; sets x.theta_d (once, before the run)."""
 
 
 @runtime_checkable

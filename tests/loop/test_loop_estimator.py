@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from rtctl.config import EstimatorSection, load_run_config
+from rtctl.controllers.reference import SetPoint
 from rtctl.errors import ConfigError
 from rtctl.estimator import Estimator, FilteredDerivative, LowPass2
 from rtctl.plant import Measurement, PlantInfo, StrainCalibration
@@ -98,42 +99,44 @@ def _info(*sensors, cal=StrainCalibration(2.0, 0.1, 0.05)):
 
 
 def test_sources_and_strain_calibration():
-    e = Estimator(EstimatorSection(), _info("theta", "theta_dot", "strain_v"), 0.26)
+    e = Estimator(EstimatorSection(), _info("theta", "theta_dot", "strain_v"))
     assert e.use_tach
+    SetPoint(0.26).write(e.state)            # θ_d is the reference block's, not the estimator's
+    e.reset()
     m = Measurement(t=0.0, theta=0.1, theta_dot=0.7, strain_v=0.6)
     x = e.update(m, 0.0, 0.0)
-    assert x.theta_dot == 0.7 and x.theta_d == 0.26
+    assert x.theta_dot == 0.7 and x.theta_d == 0.26 and x is e.state
     assert x.zpp0 == pytest.approx((0.6 - 0.1) * 2.0)
     assert x.z_tip == pytest.approx((0.6 - 0.1) * 2.0 * 0.05)
     # config overrides win over the plant's calibration
     e2 = Estimator(EstimatorSection(offset_v=0.0, velocity="differentiator"),
-                   _info("theta", "theta_dot", "strain_v"), 0.0)
+                   _info("theta", "theta_dot", "strain_v"))
     assert not e2.use_tach
     assert e2.update(m, 0.0, 0.0).zpp0 == pytest.approx(1.2)
 
 
 def test_tip_sensor_preferred_then_strain_fallback():
-    e = Estimator(EstimatorSection(), _info("theta", "z_tip", "strain_v"), 0.0)
+    e = Estimator(EstimatorSection(), _info("theta", "z_tip", "strain_v"))
     x = e.update(Measurement(theta=0.0, z_tip=0.004, strain_v=0.6), 0.0, 0.0)
     assert x.z_tip == 0.004 and x.zpp0 == pytest.approx(1.0)
     x = e.update(Measurement(theta=0.0, z_tip=math.nan, strain_v=0.6), 0.001, 0.001)
     assert x.z_tip == pytest.approx(0.05)          # fell back to the gauge
-    e3 = Estimator(EstimatorSection(), _info("theta", "z_tip"), 0.0)
+    e3 = Estimator(EstimatorSection(), _info("theta", "z_tip"))
     x = e3.update(Measurement(theta=0.0, z_tip=0.01), 0.0, 0.0)
     assert x.zpp0 == pytest.approx(0.01 / 0.05)    # z''(0) from z(L) via the mode-shape ratio
 
 
 def test_missing_sensor_is_nan_not_hidden():
-    e = Estimator(EstimatorSection(), _info("theta", "strain_v"), 0.0)
+    e = Estimator(EstimatorSection(), _info("theta", "strain_v"))
     x = e.update(Measurement(theta=0.0, strain_v=math.nan), 0.0, 0.0)
     assert math.isnan(x.z_tip)                     # the safety supervisor trips on it
 
 
 def test_impossible_source_is_a_config_error():
     with pytest.raises(ConfigError, match="tachometer"):
-        Estimator(EstimatorSection(velocity="tachometer"), _info("theta"), 0.0)
+        Estimator(EstimatorSection(velocity="tachometer"), _info("theta"))
     with pytest.raises(ConfigError, match="strain"):
-        Estimator(EstimatorSection(deflection="strain"), _info("theta", "z_tip"), 0.0)
+        Estimator(EstimatorSection(deflection="strain"), _info("theta", "z_tip"))
 
 
 # -- the strain low-pass (2nd-order Butterworth, Tustin) ----------------------
@@ -203,7 +206,7 @@ def test_lowpass_starts_at_rest_on_its_first_sample_and_holds_on_repeats():
 
 def _gauge_estimator(scope):
     cfg = EstimatorSection(strain_lowpass_hz=12.0, strain_lowpass_scope=scope)
-    return Estimator(cfg, _info("theta", "strain_v", cal=StrainCalibration(1.0, 0.0, 0.0585)), 0.0)
+    return Estimator(cfg, _info("theta", "strain_v", cal=StrainCalibration(1.0, 0.0, 0.0585)))
 
 
 @pytest.mark.parametrize("scope", ["tip", "all"])

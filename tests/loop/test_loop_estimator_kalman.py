@@ -71,7 +71,7 @@ def _monte_carlo(kc: KalmanSection, plant_cfg: SimConfig, n: int, *, noise_scale
     (θ, θ̇, z(L), z''(0), bias) and the filter."""
     plant = SimPlant(plant_cfg)
     info = plant.describe()
-    est = KalmanEstimator(EstimatorSection(state="kalman", kalman=kc), info, 0.0, 1.0 / H)
+    est = KalmanEstimator(EstimatorSection(state="kalman", kalman=kc), info, 1.0 / H)
     plant.open(1.0 / H, "lockstep")
     rng = np.random.default_rng(seed)
     meas, app = Measurement(), Applied()
@@ -161,7 +161,7 @@ def test_a_long_step_predicts_exactly():
     plant = SimPlant(SimConfig(preset="rotflex"))
     est = KalmanEstimator(EstimatorSection(state="kalman", kalman=_kalman(p, modes=3, motor="srv02",
                                                                           encoder_counts_per_rev=4096)),
-                          plant.describe(), 0.0, 1000.0)
+                          plant.describe(), 1000.0)
     A1, B1, _ = est.design.discrete(H)
     A7, B7, K7 = est.design.gap_gains(7 * H, H)
     An = np.linalg.matrix_power(A1, 7)
@@ -190,7 +190,7 @@ def test_rotflex_preset_runs_on_the_kalman_filter():
 def _build(over: dict, plant_over: dict | None = None):
     plant = SimPlant(SimConfig(**{"preset": "rotflex", **(plant_over or {})}))
     cfg = load_run_config("rotflex", {f"estimator.kalman.{k}": v for k, v in over.items()})
-    return build_estimator(cfg.estimator, plant.describe(), 0.0, 1000.0)
+    return build_estimator(cfg.estimator, plant.describe(), 1000.0)
 
 
 @pytest.mark.parametrize("over, plant_over, key", [
@@ -241,7 +241,7 @@ def _rotflex_estimator():
     cfg = load_run_config("rotflex")
     plant = SimPlant(SimConfig(preset="rotflex", actuator="srv02", encoder_counts_per_rev=4096,
                                tip_sensor=False))
-    return build_estimator(cfg.estimator, plant.describe(), 0.26, 1000.0)
+    return build_estimator(cfg.estimator, plant.describe(), 1000.0)
 
 
 def test_the_modal_basis_makes_each_step_sparse_and_is_the_same_filter(monkeypatch):
