@@ -92,7 +92,7 @@ class KalmanSection:
     c: float = field(default=0.04, metadata=meta(0.0, doc="damping [N s/m^2]"))
     segments: int = field(default=19, metadata=meta(4, 200))
     motor: str = field(default="none", metadata=meta(doc="none (the command is hub torque) or an "
-                                                         "rtctl.motor name: the command is volts"))
+                                                         "rtctl.rig.motor name: the command is volts"))
     hub_friction_nm_s: float = field(default=0.0, metadata=meta(0.0, 10.0))
     encoder_counts_per_rev: int = field(default=0, metadata=meta(0, 10_000_000,
                                         doc="quantisation noise (2 pi/counts)^2/12; 0 = none"))

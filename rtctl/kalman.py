@@ -10,7 +10,7 @@ simulator's FD link (Craig–Bampton coordinates p = (θ, η)) — with the moto
 
 u is what the loop wrote to the plant: hub torque for a torque source, or
 volts for a DC motor (`motor = "srv02"`), whose hub torque is g V − b_emf θ̇
-(g = η_g K_g η_m k_t / R_m, b_emf = g K_g k_m; rtctl.motor) — the back-EMF
+(g = η_g K_g η_m k_t / R_m, b_emf = g K_g k_m; rtctl.rig.motor) — the back-EMF
 damping and the viscous friction are in b.  d is a random walk (intensity
 `bias_drift`): the friction the model lacks, a torque fault on a real
 actuator, model mismatch; with it in the state a steady torque the model does
@@ -64,7 +64,7 @@ import numpy as np
 from . import jit
 from .errors import ConfigError
 from .modal import LinkGeometry, ModalModel, modal_model, zoh
-from .motor import MOTORS
+from .rig.motor import MOTORS
 from .plant import Measurement, PlantInfo, StrainCalibration
 from .state import State
 

@@ -6,7 +6,7 @@ returns what was actually applied.
 
 Units at this boundary are SI and the paper's: the controller side speaks hub
 torque [N m]; each plant converts torque into its native actuator signal
-(volts for a DC motor through `rtctl.motor`) and reports back what it applied.
+(volts for a DC motor through `rtctl.rig.motor`) and reports back what it applied.
 
 Hot-path rule: `read()` and `write()` fill and return objects the plant owns
 and reuses (no per-tick allocation). The caller must copy what it keeps; the

@@ -15,7 +15,7 @@ Pacing (see rtctl/plant.py):
 Actuator:
   * "torque" — the paper's ideal torque source: write(tau) holds tau (clipped
     at `torque_limit_nm` when set).
-  * a motor name from `rtctl.motor.MOTORS` — voltage-driven DC motor + gearbox.
+  * a motor name from `rtctl.rig.motor.MOTORS` — voltage-driven DC motor + gearbox.
     write(tau) does what a real driver does: V = R τ/(η_g K_g η_m k_t) +
     K_g k_m ω with ω the hub speed at the last sample (back-EMF compensation),
     clipped at ±volt_limit (and at the current limit at that speed, if one is
@@ -37,29 +37,32 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rtctl.errors import ConfigError, PlantError
-from rtctl.motor import MOTORS, MotorParams
+from rtctl.rig import (DEFAULT_RIG, MOTOR_MODELS, MOTORS, TORQUE_SOURCE, MotorDrive, MotorParams, Rig,
+                       load_rig, rig_names)
 from rtctl.plant import Applied, Measurement, Plant, PlantInfo, StrainCalibration
 from rtctl.schema import from_mapping, meta
 
 from .integrators import PAPER_DT, ExplicitIntegrator, ZOHPropagator
 from .model import LinkModel
-from .params import LinkParams, preset
+from .params import LinkParams
 
-ACTUATORS = ("torque",) + tuple(MOTORS)
+ACTUATORS = MOTOR_MODELS            # "torque" (an ideal source) or a motor of rtctl.rig.motor.MOTORS
 PACINGS = ("lockstep", "software")
 RATES_HZ = (1.0, 20_000.0)
 NOISE_BLOCK = 128        # strain-gauge noise drawn this many samples at a time (the same sequence)
 
-# Rig-realism defaults per preset (None in SimConfig means "use these").
-PRESET_DEFAULTS = {
-    # The paper: ideal torque source, ideal sensors, z(L) and θ̇ measured.
-    "paper": dict(actuator="torque", encoder_counts_per_rev=0, strain_gain_v_per_curvature=1.0,
-                  strain_noise_v=0.0, tip_sensor=True, tachometer=True, hub_friction_nm_s=0.0),
-    # The rig: SRV02 motor, 4096-count encoder, noisy strain gauge, no tip sensor,
-    # SRV02 high-gear viscous friction B_eq = 0.015 N m s/rad (SRV02 User Manual, Table 3.1).
-    "rotflex": dict(actuator="srv02", encoder_counts_per_rev=4096, strain_gain_v_per_curvature=10.0,
-                    strain_noise_v=0.002, tip_sensor=False, tachometer=False, hub_friction_nm_s=0.015),
-}
+
+def rig_defaults(rig: Rig) -> dict:
+    """The [plant] keys of the simulator that a rig supplies (what None means in SimConfig)."""
+    s, g = rig.sensors, rig.sensors.gauge
+    return dict(actuator=rig.actuator, encoder_counts_per_rev=s.encoder_counts_per_rev,
+                strain_gain_v_per_curvature=g.v_per_curvature, strain_offset_v=g.offset_v,
+                strain_noise_v=g.noise_v, tip_sensor=s.tip_sensor, tachometer=s.tachometer,
+                hub_friction_nm_s=rig.friction.hub_viscous_nm_s)
+
+
+# Rig-realism defaults of the shipped rigs (rtctl/rig/rigs/*.toml), by name.
+PRESET_DEFAULTS = {name: rig_defaults(load_rig(name)) for name in ("paper", "rotflex")}
 
 
 def _pos(doc: str) -> dict:
@@ -68,9 +71,13 @@ def _pos(doc: str) -> dict:
 
 @dataclass(frozen=True)
 class SimConfig:
-    """`[plant]` keys of the simulator (name = "sim"). None = preset default."""
+    """`[plant]` keys of the simulator (name = "sim"): which rig it simulates
+    (a run config's top-level `rig`) and per-key overrides of that rig's truth.
+    None = the rig's value."""
 
-    preset: str = field(default="paper", metadata=meta(choices=("paper", "rotflex")))
+    rig: str | None = field(default=None, metadata=meta(
+        doc="the rig simulated: a rig name (rtctl/rig/rigs) or a rig file; default paper"))
+    preset: str | None = field(default=None, metadata=meta(doc="old name of `rig`"))
     segments: int | None = field(default=None, metadata=meta(4, 2000))
     EI: float | None = field(default=None, metadata=_pos("bending stiffness [N m^2]"))
     rho: float | None = field(default=None, metadata=_pos("linear density [kg/m]"))
@@ -79,7 +86,7 @@ class SimConfig:
     T: float | None = field(default=None, metadata=meta(0.0, doc="tension [N]"))
     c: float | None = field(default=None, metadata=meta(0.0, doc="damping [N s/m^2]"))
     hub_friction_nm_s: float | None = field(default=None, metadata=meta(0.0, 10.0))
-    # The motor's data-sheet constants, overridable (what `rtctl identify` fits; None = the preset's).
+    # The motor's data-sheet constants, overridable (None = the rig's).
     motor_k_t: float | None = field(default=None, metadata=_pos("motor torque constant [N m/A]"))
     motor_R_m: float | None = field(default=None, metadata=_pos("armature resistance [ohm]"))
     initial_tip_m: float = field(default=0.0, metadata=meta(-0.2, 0.2))
@@ -88,7 +95,7 @@ class SimConfig:
     torque_limit_nm: float | None = field(default=None, metadata=meta(0.0, lo_open=True))
     encoder_counts_per_rev: int | None = field(default=None, metadata=meta(0, 10_000_000))
     strain_gain_v_per_curvature: float | None = field(default=None, metadata=meta(0.0, lo_open=True))
-    strain_offset_v: float = field(default=0.0, metadata=meta(-100.0, 100.0))
+    strain_offset_v: float | None = field(default=None, metadata=meta(-100.0, 100.0))
     strain_noise_v: float | None = field(default=None, metadata=meta(0.0, 100.0))
     seed: int = field(default=0, metadata=meta(0))
     tip_sensor: bool | None = None
@@ -97,24 +104,45 @@ class SimConfig:
     integrator: str = field(default="zoh", metadata=meta(choices=("zoh", "explicit")))
     explicit_dt: float = field(default=PAPER_DT, metadata=meta(0.0, 1e-2, lo_open=True))
 
+    def validate(self) -> None:
+        if self.preset is not None and self.preset not in rig_names():
+            raise ConfigError(f"plant.preset = {self.preset!r} is not a rig; use one of "
+                              f"{', '.join(rig_names())} (or plant.rig = a rig file)")
+        if self.rig is not None and self.preset is not None and self.rig != self.preset:
+            raise ConfigError(f"plant.rig = {self.rig!r} and plant.preset = {self.preset!r} disagree; "
+                              "give only plant.rig")
+        self.rig_model()                  # a bad rig file is this config's one-line error
+
+    def rig_spec(self) -> str:
+        """The rig's name or path (plant.rig, the older plant.preset, else the paper's)."""
+        return self.rig or self.preset or DEFAULT_RIG
+
+    def rig_model(self) -> Rig:
+        try:
+            return load_rig(self.rig_spec())
+        except ConfigError as e:
+            raise ConfigError(f"plant.rig: {e}") from None
+
     def resolved(self, key: str):
         v = getattr(self, key)
-        return PRESET_DEFAULTS[self.preset][key] if v is None else v
+        return rig_defaults(self.rig_model())[key] if v is None else v
 
     def motor_params(self) -> MotorParams | None:
         """The motor (None for an ideal torque source), with the overridden constants."""
         act = self.resolved("actuator")
-        if act == "torque":
+        if act == TORQUE_SOURCE:
             if self.motor_k_t is not None or self.motor_R_m is not None:
                 raise ConfigError("plant.motor_k_t / plant.motor_R_m need a motor actuator "
                                   f"({', '.join(MOTORS)}), not actuator = 'torque'")
             return None
+        rig = self.rig_model()
+        base = rig.motor_params if act == rig.actuator else MOTORS[act]
         over = {k: v for k, v in (("k_t", self.motor_k_t), ("R_m", self.motor_R_m)) if v is not None}
-        return dataclasses.replace(MOTORS[act], **over) if over else MOTORS[act]
+        return dataclasses.replace(base, **over) if over else base
 
     def link_params(self) -> LinkParams:
         try:
-            return preset(self.preset).with_overrides(
+            return self.rig_model().link.with_overrides(
                 EI=self.EI, rho=self.rho, L=self.L, I=self.I, T=self.T, c=self.c,
                 segments=self.segments)
         except ConfigError as e:
@@ -122,14 +150,11 @@ class SimConfig:
 
 
 def driven_model(params: LinkParams, motor: MotorParams | None, hub_friction: float) -> LinkModel:
-    """The link as its actuator drives it: input torque [N m] for an ideal
-    source, else motor volts with τ = g V − b θ̇ (g = η_g K_g η_m k_t / R_m the
-    hub torque per volt at standstill, b = g K_g k_m the back-EMF damping),
-    plus viscous hub friction."""
-    if motor is None:
-        return shared_model(params, 1.0, hub_friction)
-    g = motor.torque_per_amp / motor.R_m
-    return shared_model(params, g, g * motor.emf_per_rad_s + hub_friction)
+    """The link as its actuator drives it (rtctl.rig.motor.MotorDrive): input
+    torque [N m] for an ideal source, else motor volts with τ = g V − b θ̇, plus
+    viscous hub friction."""
+    drive = MotorDrive(motor)
+    return shared_model(params, drive.input_gain, drive.hub_damping(hub_friction))
 
 
 @functools.lru_cache(maxsize=16)
@@ -160,7 +185,7 @@ class SimPlant(Plant):
         self._cpr = cfg.resolved("encoder_counts_per_rev")
         self._q = 2.0 * math.pi / self._cpr if self._cpr else 0.0
         self._gain = cfg.resolved("strain_gain_v_per_curvature")
-        self._offset = cfg.strain_offset_v
+        self._offset = cfg.resolved("strain_offset_v")
         self._noise = cfg.resolved("strain_noise_v")
         self._tip = cfg.resolved("tip_sensor")
         self._tach = cfg.resolved("tachometer")
@@ -345,7 +370,7 @@ class SimPlant(Plant):
             sensors.append("theta_dot")
         if self.motor is not None:
             sensors.append("current_a")
-        notes = (f"FD-PDE link, preset {self.config.preset}, {p.segments} segments, "
+        notes = (f"FD-PDE link, rig {self.config.rig_spec()}, {p.segments} segments, "
                  f"integrator {self.config.integrator}, actuator {self.actuator}"
                  + (f", encoder {self._cpr} counts/rev" if self._cpr else "")
                  + (", one-sample sensor delay" if self._delay else ""))

@@ -70,7 +70,7 @@ class RigModel:
         out = {"EI": p.EI, "c": p.c, "I": p.I, "T": p.T,
                "hub_friction_nm_s": float(b.resolved("hub_friction_nm_s")),
                "strain_gain_v_per_curvature": float(b.resolved("strain_gain_v_per_curvature")),
-               "strain_offset_v": float(b.strain_offset_v)}
+               "strain_offset_v": float(b.resolved("strain_offset_v"))}
         if self.motor is not None:
             out["motor_k_t"] = self.motor.k_t
             out["motor_R_m"] = self.motor.R_m

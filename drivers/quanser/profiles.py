@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Literal
 
 from rtctl.errors import ConfigError
-from rtctl.motor import MOTORS, MotorParams
+from rtctl.rig.motor import MOTORS, MotorParams, motor_with
 from rtctl.schema import from_mapping, meta
 
 PROFILE_DIR = Path(__file__).with_name("profiles")
@@ -135,9 +135,8 @@ class MotorConfig:
     eta_m: float | None = None
 
     def params(self) -> MotorParams:
-        over = {k: getattr(self, k) for k in ("R_m", "k_t", "k_m", "K_g", "eta_g", "eta_m")
-                if getattr(self, k) is not None}
-        return replace(MOTORS[self.preset], volt_limit=self.volt_limit, **over)
+        return motor_with(self.preset, volt_limit=self.volt_limit, R_m=self.R_m, k_t=self.k_t,
+                          k_m=self.k_m, K_g=self.K_g, eta_g=self.eta_g, eta_m=self.eta_m)
 
 
 @dataclass(frozen=True)

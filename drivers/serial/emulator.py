@@ -30,7 +30,7 @@ import time
 from dataclasses import dataclass
 
 from rtctl.errors import ConfigError, PlantError
-from rtctl.motor import MOTORS, MotorParams
+from rtctl.rig.motor import MOTORS, MotorParams
 
 from . import protocol as P
 from .plant import EMULATOR_STRAIN
@@ -105,7 +105,7 @@ class EmulatedRig:
     """Link + motor + sensors, advanced one device tick at a time (volts held).
 
     Amplifier enabled: τ = g V − b θ̇ (g = η_g K_g η_m k_t / R_m, b = g K_g k_m,
-    rtctl.motor with armature inductance neglected) — linear, so the back-EMF
+    rtctl.rig.motor with armature inductance neglected) — linear, so the back-EMF
     folds into the model and the ZOH stays exact. Disabled: the bridge is open,
     no torque and no back-EMF braking (a second propagator, same state).
     Viscous hub friction acts in both.

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import serial
 
-from rtctl.motor import MOTORS
+from rtctl.rig.motor import MOTORS
 
 from . import emulator as E
 from . import plant as SP

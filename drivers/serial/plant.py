@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 import serial
 
 from rtctl.errors import ConfigError, PlantError
-from rtctl.motor import MOTORS, MotorParams
+from rtctl.rig.motor import MOTORS, MotorParams
 from rtctl.plant import Applied, Measurement, Plant, PlantInfo, StrainCalibration
 from rtctl.schema import from_mapping, meta
 

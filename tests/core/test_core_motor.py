@@ -1,9 +1,9 @@
-"""rtctl.motor against hand-computed SRV02 values (SRV02 User Manual constants, docs/sources.md)."""
+"""rtctl.rig.motor against hand-computed SRV02 values (SRV02 User Manual constants, docs/sources.md)."""
 
 import pytest
 
 from rtctl.errors import ConfigError
-from rtctl.motor import MOTORS, MotorParams
+from rtctl.rig.motor import MOTORS, MotorParams
 
 
 def test_srv02_hand_values():

@@ -12,7 +12,7 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 from drivers.serial import plant as SP
 from drivers.serial import protocol as P
 from rtctl.errors import ConfigError, PlantError
-from rtctl.motor import MOTORS
+from rtctl.rig.motor import MOTORS
 
 from drivers.serial.loopback import make_device, open_plant
 
@@ -123,7 +123,7 @@ def test_torque_to_volts_with_back_emf_compensation():
     assert w > 0.5
     a = plant.write(0.08)
     motor = MOTORS["srv02"]
-    v_expected = motor.R_m * 0.08 / motor.torque_per_amp + motor.emf_per_rad_s * w   # rtctl.motor docstring
+    v_expected = motor.R_m * 0.08 / motor.torque_per_amp + motor.emf_per_rad_s * w   # rtctl.rig.motor docstring
     assert abs(a.volts - v_expected) <= 0.0005 + 1e-9   # 1 mV DAC quantisation
     assert abs(a.torque_nm - 0.08) < 1e-3
     # ... and without compensation the same torque needs less volts
@@ -274,7 +274,7 @@ def test_encoder_is_floor_quantised():
 def test_motor_driven_link_reaches_the_back_emf_speed():
     """Constant volts, hub free: θ̇ settles where delivered torque g V − b θ̇
     balances hub friction f θ̇ and the link damping c∫(yθ̇)² dy →
-    ω = g V / (b + f + c L³/3) (rtctl.motor constants, ROTFLEX c, SRV02 B_eq)."""
+    ω = g V / (b + f + c L³/3) (rtctl.rig.motor constants, ROTFLEX c, SRV02 B_eq)."""
     from drivers.serial.emulator import SRV02_VISCOUS_FRICTION
     from sim_backend.params import ROTFLEX
     dev = make_device()

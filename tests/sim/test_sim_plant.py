@@ -155,7 +155,7 @@ def test_disabled_amplifier_lets_the_link_coast(friction):
 
 
 def test_motor_current_limit_clips_volts_at_speed():
-    from rtctl.motor import MotorParams
+    from rtctl.rig.motor import MotorParams
     from sim_backend import plant as plant_mod
     mot = MotorParams(current_limit=1.0)
     plant = SimPlant(plant_mod.SimConfig(preset="rotflex", actuator="srv02"))

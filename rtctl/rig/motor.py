@@ -8,16 +8,23 @@ the output shaft (hub), with speed ω = θ̇:
     V   = R_m τ / (η_g K_g η_m k_t) + K_g k_m ω         (torque → volts with
                                                          back-EMF compensation)
 
+`MotorDrive` is the one torque <-> volts model every plant and the Kalman
+filter use: the hub torque a voltage delivers is τ = g V − b θ̇ with
+g = η_g K_g η_m k_t / R_m (hub torque per volt at standstill) and
+b = g K_g k_m (back-EMF damping), which is linear in θ̇ and so part of the
+link model's damping.
+
 Constants per motor are Quanser's data-sheet values (SRV02 and QUBE-Servo 2/3
 user manuals), tabulated with their sources in docs/sources.md "Motors".
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from functools import cached_property
 
-
+from rtctl.schema import check_range
 
 @dataclass(frozen=True)
 class MotorParams:
@@ -31,7 +38,6 @@ class MotorParams:
     current_limit: float = 0.0                         # 0 = no current limit [A]
 
     def __post_init__(self) -> None:
-        from .schema import check_range
         for name in ("R_m", "k_t", "k_m", "K_g", "volt_limit"):
             check_range(f"motor.{name}", getattr(self, name), 0.0, lo_open=True)
         for name in ("eta_g", "eta_m"):
@@ -71,3 +77,63 @@ MOTORS = {
     "qube-servo3": MotorParams(R_m=7.5, k_t=0.0422, k_m=0.0422, K_g=1.0, eta_g=1.0, eta_m=1.0,
                                volt_limit=10.0),
 }
+
+
+def motor_with(model: str, **overrides) -> MotorParams:
+    """A data-sheet motor with some constants replaced (None values are ignored).
+
+    Args:
+        model: a key of MOTORS.
+        **overrides: MotorParams fields (R_m, k_t, ...).
+    Returns:
+        The motor (MOTORS[model] itself when nothing is overridden: the same object).
+    """
+    over = {k: v for k, v in overrides.items() if v is not None}
+    return dataclasses.replace(MOTORS[model], **over) if over else MOTORS[model]
+
+
+@dataclass(frozen=True)
+class MotorDrive:
+    """What drives the hub: an ideal torque source (`motor` None) or a DC motor
+    commanded in volts.  The link model's input gain and hub damping come from here."""
+
+    motor: MotorParams | None = None
+
+    @property
+    def is_torque_source(self) -> bool:
+        return self.motor is None
+
+    @cached_property
+    def input_gain(self) -> float:
+        """g: hub torque per unit of the command (1 for torque, [N m/V] for volts)."""
+        m = self.motor
+        return 1.0 if m is None else m.torque_per_amp / m.R_m
+
+    @cached_property
+    def emf_damping(self) -> float:
+        """b = g K_g k_m: the back-EMF's viscous torque per hub rad/s [N m s/rad]."""
+        m = self.motor
+        return 0.0 if m is None else self.input_gain * m.emf_per_rad_s
+
+    def hub_damping(self, friction_nm_s: float) -> float:
+        """The hub's total viscous damping: back-EMF plus viscous friction.
+
+        Args:
+            friction_nm_s: viscous hub friction [N m s/rad].
+        Returns:
+            b + friction (the friction alone for a torque source).
+        """
+        return friction_nm_s if self.motor is None else self.emf_damping + friction_nm_s
+
+    def volts_for_torque(self, torque_nm: float, omega: float) -> float:
+        """Unclipped volts that deliver `torque_nm` at hub speed `omega` (back-EMF compensated)."""
+        return self.motor.volts_for_torque(torque_nm, omega)
+
+    def torque_for_volts(self, volts: float, omega: float) -> float:
+        """Hub torque `volts` deliver at hub speed `omega` (current-limited)."""
+        return self.motor.torque_for_volts(volts, omega)
+
+    def current_a(self, volts: float, omega: float) -> float:
+        """Armature current (V − K_g k_m ω) / R_m [A]."""
+        m = self.motor
+        return (volts - m.emf_per_rad_s * omega) / m.R_m

@@ -1,0 +1,109 @@
+"""`Rig`: one physical rig as one typed, frozen, validated object.
+
+A rig is the link (rtctl.rig.link.Link), what drives its hub (a DC motor from
+rtctl.rig.motor.MOTORS with per-rig overrides, or an ideal torque source), its
+sensors (encoder, root strain gauge, tachometer, tip sensor) and the hub's
+viscous friction.  The simulator, the fake HIL card, the serial emulator, the
+Kalman filter and the controller's nominal model are all built from one Rig;
+its numbers live once, in a rig file (rtctl/rig/rigs/NAME.toml, rtctl.rig.files).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from functools import cached_property
+
+from rtctl.errors import ConfigError
+from rtctl.schema import meta
+
+from .link import Link
+from .motor import MOTORS, MotorDrive, MotorParams, motor_with
+
+TORQUE_SOURCE = "torque"
+MOTOR_MODELS = (TORQUE_SOURCE,) + tuple(MOTORS)
+
+
+@dataclass(frozen=True)
+class Gauge:
+    """The strain gauge at the link's root: v = v_per_curvature z''(0) + offset_v + noise."""
+
+    v_per_curvature: float = field(default=1.0, metadata=meta(0.0, lo_open=True,
+                                   doc="gain [V per 1/m of root curvature z''(0)]"))
+    offset_v: float = field(default=0.0, metadata=meta(-100.0, 100.0, doc="offset [V]"))
+    noise_v: float = field(default=0.0, metadata=meta(0.0, 100.0, doc="white noise, std [V]"))
+    position_m: float = field(default=0.0, metadata=meta(0.0, 0.0,
+                              doc="distance from the root [m]; only 0 (the root) is modelled"))
+
+
+@dataclass(frozen=True)
+class Sensors:
+    encoder_counts_per_rev: int = field(default=0, metadata=meta(0, 10_000_000,
+                                        doc="hub encoder; 0 = an exact hub angle"))
+    tachometer: bool = field(default=True, metadata=meta(doc="the hub speed is measured"))
+    tip_sensor: bool = field(default=False, metadata=meta(doc="z(L) is measured (a camera, the paper)"))
+    gauge: Gauge = field(default_factory=Gauge)
+
+
+@dataclass(frozen=True)
+class Friction:
+    hub_viscous_nm_s: float = field(default=0.0, metadata=meta(0.0, 10.0,
+                                    doc="viscous friction at the hub [N m s/rad]"))
+
+
+@dataclass(frozen=True)
+class MotorSpec:
+    """A rig file's [motor]: a data-sheet model and the constants this rig overrides."""
+
+    model: str = field(default=TORQUE_SOURCE, metadata=meta(
+        choices=MOTOR_MODELS, doc="torque = an ideal torque source; else rtctl.rig.motor.MOTORS"))
+    R_m: float | None = None
+    k_t: float | None = None
+    k_m: float | None = None
+    K_g: float | None = None
+    eta_g: float | None = None
+    eta_m: float | None = None
+    volt_limit: float | None = None
+    current_limit: float | None = None
+
+    def overrides(self) -> dict:
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
+                if f.name != "model" and getattr(self, f.name) is not None}
+
+    def params(self) -> MotorParams | None:
+        """The motor's constants (None for a torque source)."""
+        if self.model == TORQUE_SOURCE:
+            return None
+        return motor_with(self.model, **self.overrides())
+
+
+@dataclass(frozen=True)
+class Rig:
+    """One physical rig.  `name` is the rig file's name (or path); `description` says what it is."""
+
+    link: Link
+    motor: MotorSpec = field(default_factory=MotorSpec)
+    sensors: Sensors = field(default_factory=Sensors)
+    friction: Friction = field(default_factory=Friction)
+    description: str = ""
+    name: str = field(default="", compare=False)
+
+    def validate(self) -> None:
+        if self.motor.model == TORQUE_SOURCE and self.motor.overrides():
+            raise ConfigError(f"motor.{next(iter(self.motor.overrides()))} needs a motor model "
+                              f"({', '.join(MOTORS)}), not model = 'torque'")
+
+    @cached_property
+    def motor_params(self) -> MotorParams | None:
+        """The DC motor (None: an ideal torque source)."""
+        return self.motor.params()
+
+    @cached_property
+    def drive(self) -> MotorDrive:
+        """torque <-> volts, input gain and back-EMF damping of this rig's hub drive."""
+        return MotorDrive(self.motor_params)
+
+    @property
+    def actuator(self) -> str:
+        """"torque" or the motor model's name."""
+        return self.motor.model
