@@ -11,9 +11,9 @@ __version__ = "0.1.0"
 
 # One BLAS thread: the per-tick products are tiny (a 40x41 matvec), and OpenBLAS's
 # worker threads only spin on the second core that telemetry needs (measured:
-# `python -m rtctl.study` 81 ms wall but 160 ms CPU per 10 s run with them,
+# `python -m rtctl.bench.lockstep` 81 ms wall but 160 ms CPU per 10 s run with them,
 # 78 ms / 78 ms without). Set here, before any rtctl module imports numpy, so
-# every entry point (the CLI, `python -m rtctl.study`, a script) gets it; a
+# every entry point (the CLI, `python -m rtctl.bench.lockstep`, a script) gets it; a
 # value the user set wins, and a numpy already imported keeps its threads.
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     _os.environ.setdefault(_var, "1")

@@ -29,7 +29,6 @@ from concurrent.futures.process import BrokenProcessPool
 import os
 import signal
 import sys
-import time
 from dataclasses import dataclass
 from typing import Any, Callable, Iterator
 
@@ -85,15 +84,6 @@ def parse_spec(jobs: int | None, cluster: str | None) -> ExecutorSpec:
         return ExecutorSpec(cluster=text)
     raise ConfigError(f"--cluster {cluster!r}: write local:N (a Dask LocalCluster of N processes) or "
                       "tcp://HOST:PORT (a running `dask scheduler`)")
-
-
-def add_arguments(p) -> None:
-    """The executor options of a study command."""
-    p.add_argument("--jobs", type=int, default=None, metavar="N",
-                   help="local worker processes (default: 2, or fewer CPUs); 1 = in this process")
-    p.add_argument("--cluster", default=None, metavar="local:N|tcp://HOST:PORT",
-                   help="run the simulations on Dask distributed: a LocalCluster of N processes, or a "
-                        f"running scheduler (docs/tune.md; needs {INSTALL_HINT})")
 
 
 # -- the pool -----------------------------------------------------------------
@@ -288,45 +278,3 @@ class TaskPool:
 
     def __exit__(self, et, e, tb) -> None:
         self.close(cancel=et is not None)
-
-
-# -- benchmark: python -m rtctl.executor [--cluster local:1] [--tasks 20] ---------------------
-
-def bench(argv: list[str] | None = None) -> int:
-    """Per-task overhead of an executor: M 10 s lockstep runs (the paper scenario,
-    hiftc-tuned) through it, one worker, against the same runs in this process."""
-    import argparse
-    from .scenarios import load_scenarios
-    from .study import run_one, study_config
-
-    ap = argparse.ArgumentParser(prog="python -m rtctl.executor", description=bench.__doc__)
-    ap.add_argument("--cluster", default="local:1")
-    ap.add_argument("--tasks", type=int, default=20)
-    a = ap.parse_args(argv)
-    (s,) = load_scenarios("paper")
-    job = (s, "hiftc-tuned", False, None, None, study_config(None))
-    run_one(job)                                          # warm-up (kernels)
-    t0 = time.perf_counter()
-    for _ in range(a.tasks):
-        run_one(job)
-    t_inproc = time.perf_counter() - t0
-    with TaskPool(parse_spec(None, a.cluster)) as pool:
-        n = pool.workers
-        list(pool.map_unordered(run_one, [job] * n))      # warm-up each worker
-        t0 = time.perf_counter()
-        via = [o.wall_s for _, o in pool.map_unordered(run_one, [job] * a.tasks)]
-        t_via = time.perf_counter() - t0
-        label = pool.describe()
-    per_run = t_inproc / a.tasks
-    in_task = sum(via) / a.tasks
-    over = t_via * n / a.tasks - in_task                 # wall per task beyond the run itself
-    print(f"{a.tasks} x 10 s lockstep runs: in this process {per_run * 1e3:.1f} ms per run; through "
-          f"{label}: {t_via / a.tasks * 1e3:.1f} ms per task wall ({n} worker(s)), run inside the task "
-          f"{sum(via) / a.tasks * 1e3:.1f} ms")
-    print(f"overhead per task: {over * 1e3:.2f} ms = {over / in_task * 100:.1f} % of the run inside the task, "
-          f"{over / per_run * 100:.1f} % of the run in this process")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(bench())

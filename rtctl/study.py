@@ -24,7 +24,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -475,40 +474,3 @@ def scenario_line(k: int, n: int, s: Scenario, rows: dict, elapsed: float) -> st
         why = "  [" + "; ".join(tuned["failed"]) + "]"
     return (f"[{k:>{len(str(n))}}/{n}] {s.name:<28} " + " | ".join(parts)
             + f"   ({elapsed:.1f} s, eta {eta:.0f} s){why}")
-
-
-# -- benchmark: python -m rtctl.study [--repeat N] [--controller NAME] [--scenario NAME] ---------
-
-def bench(argv: list[str] | None = None) -> int:
-    """Time 10 s lockstep runs through rtctl.runner (the loop `rtctl run` uses):
-    wall and CPU seconds per run, after one warm-up run."""
-    import argparse
-    import statistics
-    from .runner import run
-    from .scenarios import load_scenarios
-
-    ap = argparse.ArgumentParser(prog="python -m rtctl.study", description=bench.__doc__)
-    ap.add_argument("--repeat", type=int, default=7)
-    ap.add_argument("--controller", default=TUNED)
-    ap.add_argument("--scenario", default="paper")
-    a = ap.parse_args(argv)
-    (s,) = load_scenarios(a.scenario)[:1]
-    cfg = run_config(s, a.controller)
-    run(cfg, record_dir=None, telemetry=None, realtime_tuning=False)          # warm-up
-    wall, cpu = [], []
-    for _ in range(max(1, a.repeat)):
-        w0, c0 = time.perf_counter(), time.process_time()
-        res = run(cfg, record_dir=None, telemetry=None, realtime_tuning=False)
-        wall.append(time.perf_counter() - w0)
-        cpu.append(time.process_time() - c0)
-    n = len(res.ticks)
-    print(f"{a.controller} on {s.name}: {s.duration_s:g} s at {s.rate_hz:g} Hz lockstep, {n} ticks, "
-          f"{len(wall)} runs")
-    print(f"  wall per run: min {min(wall) * 1e3:.0f} ms, median {statistics.median(wall) * 1e3:.0f} ms")
-    print(f"  CPU  per run: min {min(cpu) * 1e3:.0f} ms, median {statistics.median(cpu) * 1e3:.0f} ms "
-          f"({min(cpu) / n * 1e6:.1f} us/tick, {s.duration_s / statistics.median(wall):.0f}x real time)")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(bench())

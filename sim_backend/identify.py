@@ -42,7 +42,6 @@ model [estimator.kalman]) and, with --json, the numbers.
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import os
@@ -627,28 +626,10 @@ def write_json(ident: Identification, out: Path) -> None:
     out.write_text(json.dumps(clean(ident.to_json()), indent=2) + "\n", encoding="utf-8")
 
 
-# -- CLI ---------------------------------------------------------------------------------
-def register(subparsers) -> None:
-    p = subparsers.add_parser(
-        "identify", help="fit the simulator's link model (EI, c, I, friction, strain gain, motor) to runs",
-        description="Output-error fit of the simulator's FD link model to recorded runs (only what the "
-                    "rig measures: theta, strain volts, the applied command). Writes a run config that "
-                    "extends BASE with the fitted [plant] keys. docs/identify.md")
-    p.add_argument("runs", nargs="+", metavar="RUN_DIR", help="run directories to fit (runs/<stamp>)")
-    p.add_argument("--config", "-c", required=True, metavar="BASE",
-                   help="the run config describing the rig (preset or TOML), e.g. rotflex")
-    p.add_argument("--out", "-o", required=True, metavar="FILE.toml", help="the fitted run config to write")
-    p.add_argument("--holdout", action="append", default=[], metavar="RUN_DIR",
-                   help="a run NOT fitted, only predicted (repeatable)")
-    p.add_argument("--json", metavar="FILE", help="also write the numbers as JSON")
-    p.add_argument("--fit", metavar="KEY,KEY,...",
-                   help=f"which [plant] keys to fit (default EI,c,I,hub_friction_nm_s,[motor_k_t,]"
-                        f"{GAIN_KEY},{OFFSET_KEY}); allowed: {', '.join(FIT_KEYS)}")
-    p.add_argument("--quiet", "-q", action="store_true", help="no progress display")
-    p.set_defaults(func=main)
+# -- the `rtctl identify` command (its parser: sim_backend/cli.py) -------------------------
 
 
-def main(args: argparse.Namespace) -> int:
+def main(args) -> int:
     out = Path(args.out)
     if out.suffix != ".toml":
         raise ConfigError(f"--out {args.out!r} must be a .toml file (a run config)")

@@ -14,7 +14,6 @@ scored against them.
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 from dataclasses import dataclass
@@ -173,23 +172,7 @@ def write_rrd(rp: Replay, path: Path) -> Path:
     return path
 
 
-def register(subparsers) -> None:
-    p = subparsers.add_parser(
-        "replay", help="drive the model with a recorded command: model vs measurement (PNG, .rrd, NRMSE)",
-        description="Replay a recorded run's applied command through the model of --config and overlay "
-                    "model and measurement (theta, strain, z(L), spectra). docs/identify.md")
-    p.add_argument("run", metavar="RUN_DIR", help="a recorded run (runs/<stamp>)")
-    p.add_argument("--config", "-c", required=True, metavar="FILE",
-                   help="the run config whose [plant] is the model (e.g. what `rtctl identify` wrote)")
-    p.add_argument("--out", "-o", metavar="DIR", help="where to write replay.png/.rrd/.json "
-                                                       "(default RUN_DIR/replay-<config name>)")
-    p.add_argument("--delay", type=float, metavar="PERIODS",
-                   help="the command reaches the plant this many periods late (what `rtctl identify` "
-                        "reported; default 1 if the config has plant.sensor_delay, else 0)")
-    p.set_defaults(func=main)
-
-
-def main(args: argparse.Namespace) -> int:
+def main(args) -> int:
     if args.delay is not None and not 0.0 <= args.delay <= 10.0:
         raise ConfigError(f"--delay {args.delay:g} must be 0..10 periods")
     rp = replay(args.run, args.config, args.delay)

@@ -10,7 +10,6 @@ fake's API bookkeeping) and with the sim_backend link inside (what `rtctl run
 
 from __future__ import annotations
 
-import argparse
 import time
 
 import numpy as np
@@ -59,18 +58,16 @@ def time_ticks(rig: str, ticks: int, physics: str, rate_hz: float = 1000.0) -> n
     return out
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--rig", default="fake-qube3")
-    ap.add_argument("--ticks", type=int, default=20000)
-    a = ap.parse_args(argv)
+def report(rig: str, ticks: int) -> int:
+    """Print the per-tick cost with each physics (stub, sim_backend)."""
     for physics in ("none", "sim_backend"):
-        us = time_ticks(a.rig, a.ticks, physics)
+        us = time_ticks(rig, ticks, physics)
         p50, p99, p999 = np.percentile(us, [50, 99, 99.9])
-        print(f"{a.rig} physics={physics:<11} {a.ticks} ticks: read+write+heartbeat "
+        print(f"{rig} physics={physics:<11} {ticks} ticks: read+write+heartbeat "
               f"p50 {p50:.1f} us  p99 {p99:.1f} us  p99.9 {p999:.1f} us  max {us.max():.0f} us")
     return 0
 
 
-if __name__ == "__main__":
-    raise SystemExit(main())
+if __name__ == "__main__":   # its options are in cli.py, the package's only argparse
+    from .cli import bench_main
+    raise SystemExit(bench_main())

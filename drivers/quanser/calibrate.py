@@ -36,27 +36,6 @@ from rtctl.errors import ConfigError, PlantError
 from .profiles import Calibration, default_calibration_path, write_calibration
 
 
-def register(subparsers) -> None:
-    p = subparsers.add_parser(
-        "calibrate", help="Quanser rig: zero the encoder, measure the strain offset, check the strain gain",
-        description=__doc__.splitlines()[0])
-    p.add_argument("--rig", required=True, help="rig profile name or .toml path (see docs/quanser.md)")
-    p.add_argument("--out", default="", help="calibration file to write (default: the rig's file in "
-                                            "the calibration directory, which runs then read)")
-    p.add_argument("--port", default=None, help="Quanser Interactive Labs TCP port (18920-18923)")
-    p.add_argument("--samples", type=int, default=400, help="samples per step (default 400)")
-    p.add_argument("--rate", type=float, default=200.0, help="sample rate [Hz] (default 200)")
-    p.add_argument("--tip-mm", type=float, default=None,
-                   help="known tip deflection for the gain check [mm]; positive = the direction of "
-                        "positive hub rotation (asked for when omitted)")
-    p.add_argument("--skip-gain", action="store_true", help="only zero/offset; keep the profile's gain")
-    p.add_argument("--motor-check", type=float, default=0.0, metavar="VOLTS",
-                   help="after calibrating, enable the amplifier and apply +VOLTS (<= 2) for 0.3 s to "
-                        "check that positive volts turn the hub the positive encoder way (first power-on)")
-    p.add_argument("--yes", action="store_true", help="do not wait for Enter (non-interactive)")
-    p.set_defaults(func=run_calibrate)
-
-
 class _Operator:
     """Talks to the person at the rig, or plays them on a fake card."""
 

@@ -19,7 +19,6 @@ the loop's timing plus the serial link's own figures (JSON with --json):
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import subprocess
@@ -126,21 +125,8 @@ def _fmt(d: dict) -> str:
     return f"p50 {d['p50']:.0f}  p99 {d['p99']:.0f}  p99.9 {d['p999']:.0f}  max {d['max']:.0f} us (n={d['n']})"
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m drivers.serial.bench", description=__doc__.splitlines()[0])
-    ap.add_argument("--rate", type=float, default=500.0)
-    ap.add_argument("--seconds", type=float, default=10.0)
-    ap.add_argument("--pace", choices=("hardware", "realtime"), default="hardware")
-    ap.add_argument("--controller", default="pdc")
-    ap.add_argument("--device-rate", type=float, default=1000.0, help="emulator base clock [Hz]")
-    ap.add_argument("--emulator-arg", action="append", default=[], help="extra `rtctl emulate` argument")
-    ap.add_argument("--stale-ms", type=float, default=50.0,
-                    help="plant.stale_ms (50 = the default; this shared VM needs ~250 to finish a run)")
-    ap.add_argument("--watchdog-ms", type=int, default=100, help="plant.watchdog_ms (100 = the default)")
-    ap.add_argument("--json", action="store_true")
-    ap.add_argument("--baseline-only", action="store_true",
-                    help="only time a bare 1 kHz sleep loop (what this machine allows at all)")
-    a = ap.parse_args(argv)
+def report(a) -> int:
+    """Run the benchmark `a` asks for (the options of cli.bench_main) and print it."""
     base = vm_baseline()
     if a.baseline_only:
         print(json.dumps(base, indent=2) if a.json else f"bare 1 kHz sleep loop: lateness {_fmt(base)}, "
@@ -171,5 +157,6 @@ def main(argv: list[str] | None = None) -> int:
     return 0 if r["stop_reason"] == "completed" else 1
 
 
-if __name__ == "__main__":
-    sys.exit(main())
+if __name__ == "__main__":   # its options are in cli.py, the package's only argparse
+    from .cli import bench_main
+    sys.exit(bench_main())

@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 
 from ..errors import ConfigError
-from ..executor import add_arguments as add_executor_arguments
+from .executor_options import add_arguments as add_executor_arguments
 
 FIGURES_AUTO_MAX = 4      # figures by default only for small scenario sets
 

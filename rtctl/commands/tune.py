@@ -22,7 +22,7 @@ from pathlib import Path
 
 from ..console import LiveLine
 from ..errors import ConfigError
-from ..executor import add_arguments as add_executor_arguments
+from .executor_options import add_arguments as add_executor_arguments
 
 
 def register(sub) -> None:

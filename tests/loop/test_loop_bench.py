@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from rtctl.commands.bench_loop import parse_cyclictest
+from rtctl.bench.loop import parse_cyclictest
 
 
 def test_parse_cyclictest_histogram():

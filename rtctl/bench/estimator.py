@@ -1,6 +1,6 @@
 """Per-tick cost of the estimators (`[estimator] state = "filters" | "kalman"`).
 
-    python -m rtctl.estimator_bench [--config rotflex] [--steps N]
+    python -m rtctl.bench.estimator [--config rotflex] [--steps N]
 
 Records N samples of the config's plant (the rig-faithful simulator for
 `rotflex`: encoder, strain gauge, SRV02 motor) driven by a smooth torque, then
@@ -15,11 +15,12 @@ import argparse
 import dataclasses
 import math
 
-from .config import load_run_config
-from .controllers.bench import _row, _time
-from .estimator import build_estimator
-from .plant import Applied, Measurement
-from .registry import create_plant
+from .. import jit
+from ..config import load_run_config
+from ..estimator import build_estimator
+from ..plant import Applied, Measurement
+from ..registry import create_plant
+from .timer import row, time_calls
 
 
 def _samples(cfg, n: int) -> tuple[list[Measurement], list[Applied], object]:
@@ -38,14 +39,13 @@ def _samples(cfg, n: int) -> tuple[list[Measurement], list[Applied], object]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m rtctl.estimator_bench", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m rtctl.bench.estimator", description=__doc__.splitlines()[0])
     ap.add_argument("--config", default="rotflex", help="run config or preset (default rotflex)")
     ap.add_argument("--steps", type=int, default=20_000)
     a = ap.parse_args(argv)
     cfg = load_run_config(a.config)
     ms, aps, info = _samples(cfg, a.steps)
     h = 1.0 / cfg.run.rate_hz
-    from . import jit
     print(f"{a.steps} samples of {info.name} ({info.notes}); {jit.describe()}")
     for state in ("filters", "kalman"):
         ecfg = dataclasses.replace(cfg.estimator, state=state)
@@ -58,7 +58,7 @@ def main(argv: list[str] | None = None) -> int:
             update(ms[k], k * h, h if k else 0.0)
             if feed is not None:
                 feed(aps[k])
-        print(_row(f"estimator {state}", _time(step, a.steps)))
+        print(row(f"estimator {state}", time_calls(step, a.steps)))
         if state == "kalman":
             print(f"  ({est.sources['state']}; {est.ns} states)")
     return 0

@@ -1,6 +1,6 @@
 """Per-step cost of the controllers and actuator-path wrappers.
 
-    python -m rtctl.controllers.bench [--steps N]
+    python -m rtctl.bench.controllers [--steps N]
 
 Drives each one with a synthetic closed-loop-like trajectory (theta rising to
 pi/12 with a decaying 3 Hz ripple, tip deflection decaying, 1 kHz time base)
@@ -12,14 +12,13 @@ quote the median.
 from __future__ import annotations
 
 import argparse
-import gc
 import math
-import time
 
 from ..actuator.build import build_actuator_path
 from ..actuator.hysteresis import BoucWenParams
+from ..controllers.registry import create_controller
 from ..state import State
-from .registry import create_controller
+from .timer import row, time_calls
 
 
 def _trajectory(n: int, dt: float) -> list[State]:
@@ -33,29 +32,8 @@ def _trajectory(n: int, dt: float) -> list[State]:
     return out
 
 
-def _time(fn, n: int) -> list[float]:
-    ts = [0.0] * n
-    clock = time.perf_counter_ns
-    gc.collect()
-    gc.disable()
-    try:
-        for k in range(n):
-            t0 = clock()
-            fn(k)
-            ts[k] = (clock() - t0) * 1e-3
-    finally:
-        gc.enable()
-    return sorted(ts)
-
-
-def _row(name: str, ts: list[float]) -> str:
-    n = len(ts)
-    return (f"{name:<34} median {ts[n // 2]:7.2f} us   p99 {ts[int(0.99 * (n - 1))]:7.2f} us   "
-            f"max {ts[-1]:8.1f} us")
-
-
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m rtctl.controllers.bench", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m rtctl.bench.controllers", description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=50_000)
     a = ap.parse_args(argv)
     n, dt = max(1000, a.steps), 1e-3
@@ -67,15 +45,15 @@ def main(argv: list[str] | None = None) -> int:
         for k in range(1000):   # warm-up
             c.step(traj[k], traj[k].t, dt if k else 0.0)
         c.reset()
-        ts = _time(lambda k, c=c: c.step(traj[k], traj[k].t, dt if k else 0.0), n)
+        ts = time_calls(lambda k, c=c: c.step(traj[k], traj[k].t, dt if k else 0.0), n)
         label = name + (" (" + ", ".join(f"{k}={v}" for k, v in params.items()) + ")" if params else "")
-        print(_row(f"{label} step", ts))
+        print(row(f"{label} step", ts))
     c = create_controller("hiftc-paper")
     vs = [c.step(traj[k], traj[k].t, dt if k else 0.0) for k in range(n)]
     path = build_actuator_path(BoucWenParams(), "paper")
-    print(_row("actuator path apply (BW + paper)", _time(lambda k: path.apply(vs[k], k * dt, dt), n)))
+    print(row("actuator path apply (BW + paper)", time_calls(lambda k: path.apply(vs[k], k * dt, dt), n)))
     buf = [0.0] * 8
-    print(_row("hiftc internals()", _time(lambda k: c.internals(buf), n)))
+    print(row("hiftc internals()", time_calls(lambda k: c.internals(buf), n)))
     return 0
 
 

@@ -1,6 +1,6 @@
 """Telemetry benchmarks (numbers go into docs/telemetry.md).
 
-    python -m rtctl.telemetry.bench push [--seconds 30] [--rate 1000] [--viewer URL]
+    python -m rtctl.bench.telemetry push [--seconds 30] [--rate 1000] [--viewer URL]
         A 1 kHz absolute-deadline loop in this process (SCHED_FIFO 80 where
         permitted, gc frozen, like `rtctl run`) pushes one record row
         per tick (plus an event per second and a beam profile at 30 Hz) and
@@ -8,7 +8,7 @@
         (median/p99/p99.9/max, timer overhead subtracted), drops, rows in the
         .rrd, and the consumer process's CPU time.
 
-    python -m rtctl.telemetry.bench loop [--seconds 300] [--rate 1000]
+    python -m rtctl.bench.telemetry loop [--seconds 300] [--rate 1000]
         Two real-time `rtctl run`s on the simulated rig, one with telemetry
         off and one streaming to a viewer URL where nothing listens; compares
         their cycle deficit and checks that the second run's .rrd holds every
@@ -18,7 +18,9 @@
 from __future__ import annotations
 
 import argparse
+import gc
 import json
+import math
 import os
 import subprocess
 import sys
@@ -27,6 +29,14 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pyarrow.parquet as pq
+
+from ..record import COL, COLUMNS
+from ..rt import RealtimeSetup
+from ..telemetry import open_telemetry
+from ..telemetry.layout import SERIES, seconds_to_ns
+from ..telemetry.readback import read_recording
+from ..telemetry.viewer import free_port
 
 
 def _pct(a: np.ndarray, q: float) -> float:
@@ -43,10 +53,6 @@ def _timer_overhead_ns(n: int = 20000) -> float:
 
 
 def bench_push(seconds: float, rate_hz: float, viewer: str | None, out_dir: Path, rt_priority: int = 80) -> dict:
-    from ..record import COL, COLUMNS
-    from . import open_telemetry
-    from .readback import read_recording
-
     tel = open_telemetry(out_dir, COLUMNS, rate_hz, viewer=viewer)
     n = int(seconds * rate_hz)
     period_ns = int(round(1e9 / rate_hz))
@@ -57,10 +63,7 @@ def bench_push(seconds: float, rate_hz: float, viewer: str | None, out_dir: Path
     overhead = _timer_overhead_ns()
     pc, sleep = time.perf_counter_ns, time.sleep
     missed = m = 0
-    import gc
-    import math
 
-    from ..rt import RealtimeSetup
     rt = RealtimeSetup(priority=rt_priority, enabled=rt_priority > 0)   # as `rtctl run` does
     rt.__enter__()
     gc.collect()
@@ -138,12 +141,6 @@ def _rtctl_run(tmp: Path, name: str, seconds: float, rate: float, extra: list[st
 
 
 def bench_loop(seconds: float, rate_hz: float, keep: Path | None) -> dict:
-    import pyarrow.parquet as pq
-
-    from .layout import SERIES, seconds_to_ns
-    from .readback import read_recording
-    from .viewer import free_port
-
     tmp = Path(keep or tempfile.mkdtemp(prefix="rtctl-telbench-"))
     tmp.mkdir(parents=True, exist_ok=True)
     url = f"rerun+http://127.0.0.1:{free_port()}/proxy"     # nothing listens there
@@ -187,7 +184,7 @@ def bench_loop(seconds: float, rate_hz: float, keep: Path | None) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m rtctl.telemetry.bench", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="python -m rtctl.bench.telemetry", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="what", required=True)
     a = sub.add_parser("push", help="control-thread cost of telemetry at 1 kHz")
     a.add_argument("--seconds", type=float, default=30.0)
