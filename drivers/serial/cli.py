@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import argparse
 
-from rtctl.motor import MOTORS
+from rtctl.rig.motor import MOTORS
 
 from . import bench
 from .emulator import GAUGE_V_PER_CURVATURE, SRV02_VISCOUS_FRICTION, main as emulate
