@@ -13,14 +13,18 @@ merged mapping *before* validation, so they are checked exactly like the file.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 import os
+import sys
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
+from .controllers.gains import nominal_params
 from .errors import ConfigError
+from .rig import DEFAULT_RIG, LINK_KEYS, TORQUE_SOURCE, Rig, is_rig_path, load_rig
 from .schema import from_mapping, meta, to_mapping
 
 DEFAULT_PRESET = "paper-sim"
@@ -74,32 +78,46 @@ class ActuatorSection:
     faults: str = "none"             # fault spec, see rtctl.actuator.build.parse_fault_spec
 
 
+# The gauge noise the filter assumes for a rig whose gauge is ideal (noise_v = 0): a
+# filter needs a nonzero measurement noise on every channel it fuses.
+IDEAL_GAUGE_NOISE_V = 0.002
+
+
 @dataclass(frozen=True)
 class KalmanSection:
     """`[estimator.kalman]`: the model-based estimator (rtctl.kalman) -- the link's
-    reduced modal model, the motor, the sensors' noise and the process noise."""
+    reduced modal model, the motor, the sensors' noise and the process noise.
+
+    The link, motor, friction, encoder and gauge noise are the run's rig's
+    (top-level `rig`); a key given here is an explicit override of the filter's
+    model only (None = the rig's, filled in by `for_rig`)."""
 
     modes: int = field(default=2, metadata=meta(1, 200, doc="flexible modes in the model"))
     feedback_modes: int = field(default=0, metadata=meta(0, 200,
                                 doc="modes the z''(0) given to the controller is built from; 0 = all"))
     sensors: tuple[str, ...] = field(default=(), metadata=meta(
         doc="fused Measurement fields (theta, strain_v, theta_dot); empty = all the plant has"))
-    EI: float = field(default=0.157, metadata=meta(0.0, lo_open=True, doc="[N m^2]"))
-    rho: float = field(default=0.1, metadata=meta(0.0, lo_open=True, doc="[kg/m]"))
-    L: float = field(default=0.419, metadata=meta(0.0, lo_open=True, doc="[m]"))
-    I: float = field(default=0.0038, metadata=meta(0.0, lo_open=True, doc="hub inertia [kg m^2]"))
-    T: float = field(default=0.1, metadata=meta(0.0, doc="tension [N]"))
-    c: float = field(default=0.04, metadata=meta(0.0, doc="damping [N s/m^2]"))
-    segments: int = field(default=19, metadata=meta(4, 200))
-    motor: str = field(default="none", metadata=meta(doc="none (the command is hub torque) or an "
-                                                         "rtctl.rig.motor name: the command is volts"))
-    hub_friction_nm_s: float = field(default=0.0, metadata=meta(0.0, 10.0))
-    encoder_counts_per_rev: int = field(default=0, metadata=meta(0, 10_000_000,
-                                        doc="quantisation noise (2 pi/counts)^2/12; 0 = none"))
+    EI: float | None = field(default=None, metadata=meta(0.0, lo_open=True, doc="[N m^2]; None = the rig's"))
+    rho: float | None = field(default=None, metadata=meta(0.0, lo_open=True, doc="[kg/m]"))
+    L: float | None = field(default=None, metadata=meta(0.0, lo_open=True, doc="[m]"))
+    I: float | None = field(default=None, metadata=meta(0.0, lo_open=True, doc="hub inertia [kg m^2]"))
+    T: float | None = field(default=None, metadata=meta(0.0, doc="tension [N]"))
+    c: float | None = field(default=None, metadata=meta(0.0, doc="damping [N s/m^2]"))
+    segments: int | None = field(default=None, metadata=meta(4, 200))
+    motor: str | None = field(default=None, metadata=meta(doc="none (the command is hub torque) or an "
+                                                                "rtctl.rig.motor name: the command is volts; "
+                                                                "None = the rig's"))
+    # The motor's constants that differ from its data sheet (what `rtctl identify` fits); None = the rig's.
+    motor_k_t: float | None = field(default=None, metadata=meta(0.0, lo_open=True, doc="[N m/A]"))
+    motor_R_m: float | None = field(default=None, metadata=meta(0.0, lo_open=True, doc="[ohm]"))
+    hub_friction_nm_s: float | None = field(default=None, metadata=meta(0.0, 10.0))
+    encoder_counts_per_rev: int | None = field(default=None, metadata=meta(0, 10_000_000,
+                                               doc="quantisation noise (2 pi/counts)^2/12; 0 = none"))
     encoder_midpoint: bool = field(default=True, metadata=meta(
         doc="add half a count: a floor-quantised encoder reads Δ/2 low on average"))
     theta_noise_rad: float = field(default=0.0, metadata=meta(0.0, 1.0))
-    strain_noise_v: float = field(default=0.002, metadata=meta(0.0, 100.0))
+    strain_noise_v: float | None = field(default=None, metadata=meta(0.0, 100.0,
+        doc=f"None = the rig's gauge noise ({IDEAL_GAUGE_NOISE_V:g} V for an ideal gauge)"))
     tach_noise_rad_s: float = field(default=0.01, metadata=meta(0.0, 100.0))
     torque_noise_nm_sqrt_s: float = field(default=1e-3, metadata=meta(0.0, 100.0,
         doc="process noise: white hub torque, sqrt of its PSD [N m sqrt(s)]"))
@@ -111,6 +129,25 @@ class KalmanSection:
     disturbance: bool = field(default=True, metadata=meta(doc="estimate an input torque bias"))
     bias_drift_nm_per_sqrt_s: float = field(default=0.1, metadata=meta(0.0, 100.0,
         doc="the bias is a random walk of this intensity [N m/sqrt(s)]"))
+
+    def for_rig(self, rig: Rig) -> "KalmanSection":
+        """This section with every None taken from the rig.
+
+        Args:
+            rig: the run's rig.
+        Returns:
+            A section whose link, motor, friction, encoder and gauge noise are all set.
+        """
+        link, gauge = rig.link, rig.sensors.gauge
+        fill = {k: getattr(link, k) for k in LINK_KEYS}
+        fill.update(motor="none" if rig.actuator == TORQUE_SOURCE else rig.actuator,
+                    hub_friction_nm_s=rig.friction.hub_viscous_nm_s,
+                    encoder_counts_per_rev=rig.sensors.encoder_counts_per_rev,
+                    strain_noise_v=gauge.noise_v if gauge.noise_v > 0.0 else IDEAL_GAUGE_NOISE_V)
+        motor = self.motor if self.motor is not None else fill["motor"]
+        if motor == rig.actuator:                 # the rig's motor: its constants too
+            fill.update(motor_k_t=rig.motor_params.k_t, motor_R_m=rig.motor_params.R_m)
+        return dataclasses.replace(self, **{k: v for k, v in fill.items() if getattr(self, k) is None})
 
 
 @dataclass(frozen=True)
@@ -170,6 +207,9 @@ class TelemetrySection:
 
 @dataclass(frozen=True)
 class RunConfig:
+    # The rig (rtctl/rig/rigs/NAME.toml, or a rig file's path): the link, motor, sensors
+    # and friction the simulator simulates and the estimator and controller model.
+    rig: str = field(default=DEFAULT_RIG, metadata=meta(doc="a rig name or a rig file (docs/rig.md)"))
     run: RunSection = field(default_factory=RunSection)
     plant: PlantSection = field(default_factory=PlantSection)
     controller: ControllerSection = field(default_factory=ControllerSection)
@@ -178,6 +218,12 @@ class RunConfig:
     safety: SafetySection = field(default_factory=SafetySection)
     telemetry: TelemetrySection = field(default_factory=TelemetrySection)
     source: str = ""                 # where it came from (preset name or path), for the record
+    # One line per deprecated key the files used, saying where it moved (also on stderr).
+    deprecations: tuple[str, ...] = field(default=(), init=False, compare=False)
+
+    def rig_model(self) -> Rig:
+        """The run's rig, loaded (rig files are cached)."""
+        return load_rig(self.rig)
 
     def validate(self) -> None:
         lo, hi, ref = self.safety.theta_min, self.safety.theta_max, self.run.theta_d
@@ -199,6 +245,7 @@ class RunConfig:
     def to_dict(self) -> dict:
         d = to_mapping(self)
         d["plant"] = self.plant.factory_config()
+        d.pop("deprecations", None)
         return d
 
 
@@ -246,6 +293,10 @@ def _load_mapping(path_or_preset: str, _seen: tuple = ()) -> tuple[dict, str]:
                               "(or give a path to a .toml file)")
         source = f"preset:{path_or_preset}"
         data = _read_toml_text((PRESET_DIR / f"{path_or_preset}.toml").read_text("utf-8"), source)
+    _upgrade_layer(data, source)
+    rig = data.get("rig")
+    if isinstance(rig, str) and is_rig_path(rig) and not os.path.isabs(rig) and looks_like_path(path_or_preset):
+        data["rig"] = os.path.normpath(os.path.join(os.path.dirname(os.path.abspath(path_or_preset)), rig))
     base = data.pop("extends", None)
     if base is not None:
         if not isinstance(base, str):
@@ -261,6 +312,33 @@ def _load_mapping(path_or_preset: str, _seen: tuple = ()) -> tuple[dict, str]:
         parent, _ = _load_mapping(base, _seen + (here,))
         data = _merge(parent, data)
     return data, source
+
+
+def _upgrade_layer(data: dict, source: str) -> None:
+    """Move one file's deprecated keys to where they live now, with a note.
+
+    `[plant] preset = "rotflex"` (the simulator's link preset) is the run's
+    top-level `rig = "rotflex"`: the rig the simulator, the estimator and the
+    controller all read."""
+    plant = data.get("plant")
+    if isinstance(plant, dict) and "preset" in plant and plant.get("name", PlantSection.name) == "sim":
+        preset = plant.pop("preset")
+        if "rig" not in data:
+            data["rig"] = preset
+        data.setdefault("__deprecations__", []).append(
+            f"{source}: [plant] preset is deprecated: the rig moved to the top-level rig = {preset!r} "
+            "(docs/rig.md)")
+
+
+_NOTED: set = set()
+
+
+def _note_deprecations(lines: tuple[str, ...]) -> None:
+    """Each deprecation once per process, one line on stderr."""
+    for line in lines:
+        if line not in _NOTED:
+            _NOTED.add(line)
+            print(f"rtctl: note: {line}", file=sys.stderr)
 
 
 def _same_plant(base: Mapping, top: Mapping) -> bool:
@@ -283,6 +361,8 @@ def _merge(base: Mapping, top: Mapping) -> dict:
     for k, v in top.items():
         if isinstance(v, Mapping) and isinstance(out.get(k), Mapping):
             out[k] = _merge(out[k], v)
+        elif k == "__deprecations__":
+            out[k] = list(out.get(k, ())) + list(v)
         else:
             out[k] = copy.deepcopy(v)
     return out
@@ -327,6 +407,7 @@ def config_from_mapping(data: Mapping, source: str = "") -> RunConfig:
     if not isinstance(data, Mapping):
         raise ConfigError("a run config must be a table")
     data = dict(data)
+    notes = tuple(data.pop("__deprecations__", ()))
     plant = data.get("plant")
     if plant is not None:
         if not isinstance(plant, Mapping):
@@ -338,11 +419,41 @@ def config_from_mapping(data: Mapping, source: str = "") -> RunConfig:
         data["plant"] = {"name": name, "options": plant}
     if "source" in data:
         raise ConfigError("unknown key source; allowed keys: " + ", ".join(
-            ("actuator", "controller", "estimator", "extends", "plant", "run", "safety", "telemetry")))
-    cfg = from_mapping(RunConfig, data)
+            ("actuator", "controller", "estimator", "extends", "plant", "rig", "run", "safety", "telemetry")))
+    cfg = with_rig(from_mapping(RunConfig, data))
     if source:
         object.__setattr__(cfg, "source", source)
+    if notes:
+        object.__setattr__(cfg, "deprecations", notes)
+        _note_deprecations(notes)
     return cfg
+
+
+def with_rig(cfg: RunConfig) -> RunConfig:
+    """The config with its rig's values where the sections leave them to the rig.
+
+    The simulator gets `plant.rig` (the rig it simulates, unless [plant] names
+    one); [estimator.kalman] gets the rig's link, motor, friction, encoder and
+    gauge noise for each key it does not set; [controller.params] gets the
+    rig's link as the controller's nominal model (EI_nom, rho_nom, L_nom,
+    I_nom, T_nom, for the keys the controller has) unless it sets them.
+
+    Args:
+        cfg: a validated RunConfig.
+    Returns:
+        The same config with those values filled in (a bad rig is one ConfigError line).
+    """
+    try:
+        rig = load_rig(cfg.rig)
+    except ConfigError as e:
+        raise ConfigError(f"rig: {e}") from None
+    plant = cfg.plant
+    if plant.name == "sim" and "rig" not in plant.options and "preset" not in plant.options:
+        plant = dataclasses.replace(plant, options={"rig": cfg.rig, **plant.options})
+    est = dataclasses.replace(cfg.estimator, kalman=cfg.estimator.kalman.for_rig(rig))
+    ctrl = cfg.controller
+    ctrl = dataclasses.replace(ctrl, params={**nominal_params(ctrl.name, rig.link), **ctrl.params})
+    return dataclasses.replace(cfg, plant=plant, estimator=est, controller=ctrl)
 
 
 def preset_for_rig(rig: str | None, plant: str | None = None) -> str | None:

@@ -10,7 +10,7 @@ simulator's FD link (Craig–Bampton coordinates p = (θ, η)) — with the moto
 
 u is what the loop wrote to the plant: hub torque for a torque source, or
 volts for a DC motor (`motor = "srv02"`), whose hub torque is g V − b_emf θ̇
-(g = η_g K_g η_m k_t / R_m, b_emf = g K_g k_m; rtctl.rig.motor) — the back-EMF
+(g = η_g K_g η_m k_t / R_m, b_emf = g K_g k_m; rtctl.rig.motor.MotorDrive) — the back-EMF
 damping and the viscous friction are in b.  d is a random walk (intensity
 `bias_drift`): the friction the model lacks, a torque fault on a real
 actuator, model mismatch; with it in the state a steady torque the model does
@@ -63,8 +63,8 @@ import numpy as np
 
 from . import jit
 from .errors import ConfigError
-from .modal import LinkGeometry, ModalModel, modal_model, zoh
-from .rig.motor import MOTORS
+from .modal import ModalModel, modal_model, zoh
+from .rig import MOTORS, Link, MotorDrive, load_rig, motor_with
 from .plant import Measurement, PlantInfo, StrainCalibration
 from .state import State
 
@@ -154,7 +154,10 @@ class KalmanDesign:
     """The continuous model, its noise, and the discrete filter for a step."""
 
     def __init__(self, cfg, info: PlantInfo, cal: StrainCalibration, rate_hz: float):
-        """`cfg` is an `rtctl.config.KalmanSection`; `rate_hz` the loop rate."""
+        """`cfg` is an `rtctl.config.KalmanSection` (what it leaves to the rig filled
+        in by its `for_rig`; a section not yet filled takes the paper's rig); `rate_hz` the loop rate."""
+        if cfg.EI is None or cfg.motor is None or cfg.strain_noise_v is None:
+            cfg = cfg.for_rig(load_rig())
         self.cfg = cfg
         have = set(info.sensors)
         chosen = tuple(cfg.sensors) or tuple(s for s in SENSOR_NAMES if s in have)
@@ -170,7 +173,6 @@ class KalmanDesign:
         self.sensors = chosen
         if cfg.motor == "none":
             self.motor = None
-            g, b_emf = 1.0, 0.0
         else:
             if cfg.motor not in MOTORS:
                 raise ConfigError(f"{WHERE}.motor = {cfg.motor!r} is not known; use 'none' or one of "
@@ -178,18 +180,16 @@ class KalmanDesign:
             if not _isfinite(info.volt_limit_v):
                 raise ConfigError(f"{WHERE}.motor = {cfg.motor!r} but plant {info.name!r} is a torque "
                                   "source (it reports no volts); use motor = 'none'")
-            self.motor = mot = MOTORS[cfg.motor]
-            g = mot.torque_per_amp / mot.R_m
-            b_emf = g * mot.emf_per_rad_s
-        self.input_gain = g
+            self.motor = motor_with(cfg.motor, k_t=cfg.motor_k_t, R_m=cfg.motor_R_m)
+        drive = MotorDrive(self.motor)
+        self.input_gain = g = drive.input_gain
         if cfg.feedback_modes > cfg.modes:
             raise ConfigError(f"{WHERE}.feedback_modes = {cfg.feedback_modes} is more than the "
                               f"model's {WHERE}.modes = {cfg.modes}")
         if cfg.modes > cfg.segments:
             raise ConfigError(f"{WHERE}.modes = {cfg.modes} is more than {WHERE}.segments = {cfg.segments}")
-        geo = LinkGeometry(EI=cfg.EI, rho=cfg.rho, L=cfg.L, I=cfg.I, T=cfg.T, c=cfg.c,
-                           segments=cfg.segments)
-        self.model: ModalModel = modal_model(geo, cfg.modes, hub_damping=b_emf + cfg.hub_friction_nm_s)
+        link = Link(EI=cfg.EI, rho=cfg.rho, L=cfg.L, I=cfg.I, T=cfg.T, c=cfg.c, segments=cfg.segments)
+        self.model: ModalModel = modal_model(link, cfg.modes, hub_damping=drive.hub_damping(cfg.hub_friction_nm_s))
         mm = self.model
         r = mm.r
         nd = 1 if cfg.disturbance else 0

@@ -31,6 +31,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
+from .rig import Link
+
 
 def zoh(A: np.ndarray, B: np.ndarray, dt: float) -> np.ndarray:
     """[Φ Γ] (nx × (nx + m)) with x⁺ = Φ x + Γ u for inputs u held over dt, exact:
@@ -43,25 +45,16 @@ def zoh(A: np.ndarray, B: np.ndarray, dt: float) -> np.ndarray:
     return scipy.linalg.expm(aug * dt)[:nx, :]
 
 
-@dataclass(frozen=True)
-class LinkGeometry:
-    """Physical parameters of the link the model is built from (SI)."""
-
-    EI: float
-    rho: float
-    L: float
-    I: float
-    T: float = 0.0
-    c: float = 0.0
-    segments: int = 19
-
-
-def fd_matrices(p, hub_damping: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def fd_matrices(p: Link, hub_damping: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(M, C, K) of the energy-consistent FD model, coordinates (θ, z_1..z_N).
 
-    `p` has EI, rho, L, I, T, c, segments (a LinkGeometry, or the simulator's
-    LinkParams: sim_backend.model.LinkModel assembles its matrices here, so
-    the filter's model and the simulated link are one piece of arithmetic)."""
+    Args:
+        p: the rig's link (sim_backend.model.LinkModel assembles its matrices
+            here too, so the filter's model and the simulated link are one piece
+            of arithmetic).
+        hub_damping: the hub's viscous damping b (back-EMF + friction) [N m s/rad].
+    Returns:
+        The mass, damping and stiffness matrices, (N + 1) × (N + 1)."""
     N = int(p.segments)
     h = p.L / N
     y = np.arange(N + 1) * h
@@ -117,7 +110,7 @@ class ModalModel:
         return np.sqrt(np.clip(np.sort(w2)[1:count], 0.0, None)) / (2.0 * math.pi)
 
 
-def modal_model(p: LinkGeometry, modes: int, hub_damping: float = 0.0) -> ModalModel:
+def modal_model(p: Link, modes: int, hub_damping: float = 0.0) -> ModalModel:
     """Craig–Bampton reduction with the hub angle as the interface: the rigid
     rotation (z = 0) plus the first `modes` hub-locked (clamped-free) modes of
     the FD link, q = T p with T = diag(1, Ψ).  The hub's damping (back-EMF,

@@ -84,7 +84,7 @@ class PlantInfo:
     rates_hz: tuple[float, float] = (1.0, 10_000.0)  # supported loop rate range
     pacing: tuple[str, ...] = ("software",)          # subset of PACING_MODES
     strain: StrainCalibration = field(default_factory=StrainCalibration)
-    link_length_m: float = 0.419
+    link_length_m: float = NAN             # [m], the plant's link (its rig's Link.L)
     hub_inertia: float = NAN               # [kg m²], for controllers/metrics that need it
     notes: str = ""
 

@@ -43,6 +43,7 @@ model [estimator.kalman]) and, with --json, the numbers.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -53,11 +54,14 @@ from pathlib import Path
 
 import numpy as np
 
+from rtctl.controllers.gains import NOMINAL_PARAMS
 from rtctl.errors import ConfigError
+from rtctl.rig import Friction, MotorSpec, Rig, is_rig_path, rig_toml
 
 from .output_error import (GAIN_KEY, OFFSET_KEY, Nuisance, Problem, Progress,
                            fit_nuisance)
 from .recording import RecordError, Recording, load_recording
+from .plant import SimConfig
 from .rig_model import DYNAMIC_KEYS, FIT_KEYS, HELD_KEYS, MOTOR_KEYS, RigModel, base_config
 
 UNITS = {"EI": "N m^2", "c": "N s/m^2", "I": "kg m^2", "T": "N", "hub_friction_nm_s": "N m s/rad",
@@ -560,60 +564,148 @@ def _toml_number(v: float) -> str:
     return repr(float(v))
 
 
-def write_toml(ident: Identification, out: Path) -> None:
+def rig_path_for(out: Path) -> Path:
+    """The rig file written next to the run config FILE.toml: FILE.rig.toml."""
+    return out.with_name(out.stem + ".rig.toml")
+
+
+def _relative(path: str, start: Path) -> str:
+    """`path` relative to directory `start` with '/' separators (absolute across Windows drives)."""
+    try:
+        rel = os.path.relpath(os.path.abspath(path), os.path.abspath(start) or ".")
+    except ValueError:           # Windows: another drive
+        rel = os.path.abspath(path)
+    return rel.replace(os.sep, "/")
+
+
+def fitted_rig(ident: Identification, base: SimConfig) -> Rig:
+    """BASE's simulated rig with the fit in: the link's EI, c, I, T, the motor's
+    fitted constants, the gauge's gain and offset, the hub friction (rho and L
+    are BASE's, measured).
+
+    Args:
+        ident: the identification.
+        base: BASE's simulator [plant] (what the records were fitted against).
+    Returns:
+        The identified Rig."""
+    v = ident.values
+    rig = base.rig_model()
+    link = base.link_params().with_overrides(**{k: v[k] for k in ("EI", "c", "I", "T")})
+    act = base.resolved("actuator")
+    motor = rig.motor if act == rig.actuator else MotorSpec(model=act)
+    motor = dataclasses.replace(motor, **{k[len("motor_"):]: v[k] for k in MOTOR_KEYS if k in ident.keys})
+    gauge = dataclasses.replace(rig.sensors.gauge, v_per_curvature=v[GAIN_KEY],
+                                offset_v=v.get(OFFSET_KEY, base.resolved("strain_offset_v")),
+                                noise_v=base.resolved("strain_noise_v"))
+    sensors = dataclasses.replace(rig.sensors, gauge=gauge,
+                                  encoder_counts_per_rev=base.resolved("encoder_counts_per_rev"),
+                                  tachometer=base.resolved("tachometer"), tip_sensor=base.resolved("tip_sensor"))
+    return Rig(link=link, motor=motor, sensors=sensors, friction=Friction(v["hub_friction_nm_s"]),
+               description=f"identified from {', '.join(ident.runs)} (BASE {ident.base_name})")
+
+
+# The simulator's [plant] keys that are the rig's: identify writes them into the rig file.
+RIG_PLANT_KEYS = ("EI", "rho", "L", "I", "T", "c", "segments", "hub_friction_nm_s", "motor_k_t", "motor_R_m",
+                  "actuator", "encoder_counts_per_rev", GAIN_KEY, OFFSET_KEY, "strain_noise_v",
+                  "tip_sensor", "tachometer")
+
+
+def write_toml(ident: Identification, out: Path) -> Path:
+    """Write the identified rig file (FILE.rig.toml) and the run config FILE.toml
+    that says `rig = "FILE.rig.toml"`: the simulator, the Kalman filter and the
+    controller's nominal model all read the fit from the rig file.
+
+    Args:
+        ident: the identification.
+        out: the run config's path.
+    Returns:
+        The rig file's path."""
+    from rtctl.config import load_run_config, looks_like_path
+    cfg = load_run_config(ident.base_name)
+    base_plant = base_config(cfg.plant.factory_config())
+    rig = fitted_rig(ident, base_plant)
+    rig_out = rig_path_for(out)
     base = ident.base_name
-    from rtctl.config import looks_like_path
     if looks_like_path(base):
-        try:       # relative to FILE.toml (how `extends` resolves a path)
-            base = os.path.relpath(os.path.abspath(base), os.path.abspath(out.parent) or ".")
-        except ValueError:       # Windows: another drive
-            base = os.path.abspath(base)
-        base = base.replace(os.sep, "/")
+        base = _relative(base, out.parent)        # relative to FILE.toml (how `extends` resolves a path)
+    base_rig = base_plant.rig_spec()
     stamp = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
-    lines = [f"# Written by `rtctl identify` at {stamp} from {', '.join(ident.runs)}.",
-             "# The simulator's [plant] keys fitted to the records (BASE's values in the comments),",
-             "# the strain-gauge calibration the estimator uses on the rig, and the Kalman filter's link.",
-             f"# NRMSE fit {json.dumps(ident.nrmse)}, held-out {json.dumps(ident.holdout_nrmse)}",
-             f"# modes [Hz]: hub free {ident.modes_hz['free']}, hub locked {ident.modes_hz['locked']}",
-             f'extends = "{base}"', "", "[plant]", 'name = "sim"']
+    comments = {}
     for k in ident.keys:
         se = ident.stderr.get(k, math.nan)
-        lines.append(f"{k} = {_toml_number(ident.values[k])}    # ± {se:.3g} (base {ident.base[k]:.6g})")
+        where = {GAIN_KEY: "sensors.gauge.v_per_curvature", OFFSET_KEY: "sensors.gauge.offset_v",
+                 "hub_friction_nm_s": "friction.hub_viscous_nm_s"}.get(k) \
+            or (f"motor.{k[len('motor_'):]}" if k in MOTOR_KEYS else f"link.{k}")
+        comments[where] = f"fitted ± {se:.3g} (base {ident.base[k]:.6g})"
+    for k in ident.measured:
+        comments[f"link.{k}"] = "measured (BASE's)"
+    header = (f"Written by `rtctl identify` at {stamp} from {', '.join(ident.runs)}.\n"
+              f"The rig of BASE {ident.base_name} ({base_rig}) with the fitted values (docs/identify.md).\n"
+              f"NRMSE fit {json.dumps(ident.nrmse)}, held-out {json.dumps(ident.holdout_nrmse)}\n"
+              f"modes [Hz]: hub free {ident.modes_hz['free']}, hub locked {ident.modes_hz['locked']}")
+    text = rig_toml(rig, header=header, extends=None if is_rig_path(base_rig) else base_rig,
+                    comments=comments)
+    rig_rel = _relative(str(rig_out), out.parent)
+    lines = [f"# Written by `rtctl identify` at {stamp} from {', '.join(ident.runs)}.",
+             f"# BASE with the identified rig {rig_rel}: the simulator simulates it, the Kalman filter",
+             "# and the controller's nominal model read it (docs/identify.md).",
+             f'extends = "{base}"', f'rig = "{rig_rel}"', "", "[plant]", 'name = "sim"']
+    # BASE's own [plant] overrides of rig keys would hide the fit: restate them with its value.
+    fitted_plant = {"EI": rig.link.EI, "rho": rig.link.rho, "L": rig.link.L, "I": rig.link.I,
+                    "T": rig.link.T, "c": rig.link.c, "segments": rig.link.segments,
+                    "hub_friction_nm_s": rig.friction.hub_viscous_nm_s, "actuator": rig.actuator,
+                    "encoder_counts_per_rev": rig.sensors.encoder_counts_per_rev,
+                    GAIN_KEY: rig.sensors.gauge.v_per_curvature, OFFSET_KEY: rig.sensors.gauge.offset_v,
+                    "strain_noise_v": rig.sensors.gauge.noise_v, "tip_sensor": rig.sensors.tip_sensor,
+                    "tachometer": rig.sensors.tachometer}
+    if rig.motor_params is not None:
+        fitted_plant.update(motor_k_t=rig.motor_params.k_t, motor_R_m=rig.motor_params.R_m)
+    opts = cfg.plant.options
+    own, own_params = _stated_keys(ident.base_name)   # not what the loader fills in from the rig
+    if "rig" in own:
+        lines.append(f'rig = "{rig_rel}"    # BASE\'s [plant] names its rig')
+    for k in RIG_PLANT_KEYS:
+        if k in own and opts.get(k) is not None:
+            val = fitted_plant[k]
+            lines.append(f"{k} = {_toml_value(val)}    # BASE's [plant] sets it; the identified rig's value")
     if round(ident.delay) >= 1:
         lines.append(f"sensor_delay = true    # the rig's command takes effect {ident.delay:.3f} periods late")
+    # Likewise BASE's explicit controller model (e.g. rotflex's EI_nom): the identified link's.
+    nominal = {p: getattr(rig.link, k) for k, p in NOMINAL_PARAMS.items() if p in own_params}
+    if nominal:
+        lines += ["", "[controller.params]"] + [
+            f"{p} = {_toml_number(v)}    # BASE's [controller.params] sets it; the identified rig's value"
+            for p, v in nominal.items()]
     if GAIN_KEY in ident.keys:
         lines += ["", "[estimator]",
                   f"curvature_per_volt = {_toml_number(1.0 / ident.values[GAIN_KEY])}    # 1/strain gain",
                   "# offset_v is left to `rtctl calibrate` (it drifts between sessions); this record's was "
                   f"{ident.values.get(OFFSET_KEY, 0.0):.5g} V"]
-    lines += kalman_lines(ident)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.name + ".part")
-    tmp.write_text("\n".join(lines) + "\n", encoding="utf-8")
-    os.replace(tmp, out)
-
-
-# The Kalman filter's model keys that are [plant] keys of the same meaning.
-KALMAN_LINK_KEYS = ("EI", "c", "I", "T", "hub_friction_nm_s")
-
-
-def kalman_lines(ident: Identification) -> list[str]:
-    """[estimator.kalman]: the model-based estimator's link is the identified
-    one (fitted keys, and BASE's measured rho and L), so `state = "kalman"`
-    runs on the model the records chose, not on BASE's guess."""
-    lines = ["", "[estimator.kalman]",
-             "# the Kalman filter's model of the link: the identified one (used when [estimator] "
-             'state = "kalman")']
-    for k in KALMAN_LINK_KEYS:
-        how = "fitted" if k in ident.keys else "BASE [plant]"
-        lines.append(f"{k} = {_toml_number(ident.values[k])}    # {how}")
-    for k, v in ident.measured.items():
-        lines.append(f"{k} = {_toml_number(v)}    # measured (BASE [plant])")
     fitted_motor = [k for k in MOTOR_KEYS if k in ident.keys]
     if fitted_motor:
-        lines.append("# the filter's motor is its catalogue model ([estimator.kalman] motor); fitted "
-                     + ", ".join(f"{k} = {ident.values[k]:.6g} (base {ident.base[k]:.6g})" for k in fitted_motor))
-    return lines
+        lines.append("# the Kalman filter's motor is the rig file's, with the fitted "
+                     + ", ".join(k[len("motor_"):] for k in fitted_motor))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    for path, body in ((rig_out, text), (out, "\n".join(lines) + "\n")):
+        tmp = path.with_name(path.name + ".part")
+        tmp.write_text(body, encoding="utf-8")
+        os.replace(tmp, path)
+    return rig_out
+
+
+def _stated_keys(spec: str) -> tuple[set, set]:
+    """The [plant] keys and [controller.params] keys BASE's files state themselves
+    (not the ones the loader fills in from the rig)."""
+    from rtctl.config import _load_mapping
+    data, _ = _load_mapping(spec)
+    plant = data.get("plant")
+    params = (data.get("controller") or {}).get("params")
+    return (set(plant) if isinstance(plant, dict) else set()), (set(params) if isinstance(params, dict) else set())
+
+
+def _toml_value(v) -> str:
+    return ("true" if v else "false") if isinstance(v, bool) else f'"{v}"' if isinstance(v, str) \
+        else _toml_number(v) if isinstance(v, float) else str(v)
 
 
 def write_json(ident: Identification, out: Path) -> None:
@@ -632,12 +724,13 @@ def register(subparsers) -> None:
     p = subparsers.add_parser(
         "identify", help="fit the simulator's link model (EI, c, I, friction, strain gain, motor) to runs",
         description="Output-error fit of the simulator's FD link model to recorded runs (only what the "
-                    "rig measures: theta, strain volts, the applied command). Writes a run config that "
-                    "extends BASE with the fitted [plant] keys. docs/identify.md")
+                    "rig measures: theta, strain volts, the applied command). Writes the identified rig file "
+                    "FILE.rig.toml and a run config FILE.toml that extends BASE with rig = that file, "
+                    "so the simulator, the Kalman filter and the controller read the fit. docs/identify.md")
     p.add_argument("runs", nargs="+", metavar="RUN_DIR", help="run directories to fit (runs/<stamp>)")
     p.add_argument("--config", "-c", required=True, metavar="BASE",
                    help="the run config describing the rig (preset or TOML), e.g. rotflex")
-    p.add_argument("--out", "-o", required=True, metavar="FILE.toml", help="the fitted run config to write")
+    p.add_argument("--out", "-o", required=True, metavar="FILE.toml", help="the run config to write (the rig file goes next to it: FILE.rig.toml)")
     p.add_argument("--holdout", action="append", default=[], metavar="RUN_DIR",
                    help="a run NOT fitted, only predicted (repeatable)")
     p.add_argument("--json", metavar="FILE", help="also write the numbers as JSON")
@@ -658,11 +751,12 @@ def main(args: argparse.Namespace) -> int:
     ident = identify(args.runs, args.config, fit=args.fit, holdout=args.holdout,
                      progress=None if args.quiet else Progress())
     print(format_report(ident))
-    write_toml(ident, out)
+    rig_out = write_toml(ident, out)
     written = [str(out)]
     if args.json:
         write_json(ident, Path(args.json))
         written.append(args.json)
+    written.insert(1, str(rig_out))
     print(f"  wrote {', '.join(written)}")
     sys.stdout.flush()
     return 0

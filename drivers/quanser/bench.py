@@ -17,13 +17,13 @@ import numpy as np
 
 from . import fake_hil
 from .plant import QuanserPlant
-from .profiles import load_profile
+from .profiles import ROTFLEX, load_profile
 
 
 class _Still:
     """Physics stub: the hub never moves (measures everything but the model)."""
 
-    L = 0.419
+    L = ROTFLEX.L
 
     def __init__(self, motor):
         self.motor, self.dt = motor, 1e-3

@@ -49,6 +49,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rtctl.rig import MotorDrive, load_rig
+
+# The fake gauge's z(L)/z''(0) default: the ROTFLEX link's static tip-load shape L²/3.
+ROTFLEX_TIP_PER_CURVATURE = load_rig("rotflex").link.tip_per_curvature
+
 # -- error codes (Quanser's QERR_* numbers; the API raises HILError(-code)) --
 QERR_NOT_SUPPORTED = 6
 QERR_INVALID_CARD_HANDLE = 88
@@ -224,21 +229,23 @@ class LinkPhysics:
     g = eta_g K_g eta_m k_t / R_m and b = g K_g k_m (back-EMF); disabled, the
     armature is open and the motor delivers no torque (a second model with
     no input and no back-EMF damping).  `[fake.sim]` holds the hidden link
-    truth: a link preset, LinkParams overrides (EI, c, I, ...), the viscous
+    truth: the rig whose link it is (`rig`, or its older name `preset`; a rig
+    name or file, default rotflex), Link overrides (EI, c, I, ...), the viscous
     hub friction `hub_friction_nm_s` (in both, default 0) and `tip0_m`."""
 
     def __init__(self, motor, sim: dict, dt: float):
         from sim_backend.integrators import ZOHPropagator
         from sim_backend.model import LinkModel
-        from sim_backend.params import preset
 
         sim = dict(sim)
         tip0 = float(sim.pop("tip0_m", 0.0))
         friction = float(sim.pop("hub_friction_nm_s", 0.0))
-        params = preset(str(sim.pop("preset", "rotflex"))).with_overrides(**sim)
-        g = motor.torque_per_amp / motor.R_m
+        rig = sim.pop("rig", None) or sim.pop("preset", "rotflex")
+        sim.pop("preset", None)
+        params = load_rig(str(rig)).link.with_overrides(**sim)
+        drive = MotorDrive(motor)
         self.motor = motor
-        self._on = LinkModel(params, input_gain=g, hub_damping=g * motor.emf_per_rad_s + friction)
+        self._on = LinkModel(params, input_gain=drive.input_gain, hub_damping=drive.hub_damping(friction))
         self._off = LinkModel(params, input_gain=1.0, hub_damping=friction)
         self._zoh = ZOHPropagator
         self.L = params.L
@@ -286,7 +293,7 @@ class RigWiring:
     # hidden truth
     strain_offset_v: float = 0.0
     strain_tip_m_per_volt: float = 0.01
-    tip_per_curvature: float = 0.419 ** 2 / 3.0
+    tip_per_curvature: float = ROTFLEX_TIP_PER_CURVATURE
     strain_noise_v: float = 0.0
     pot_offset_v: float = 0.0
     seed: int = 0

@@ -24,8 +24,12 @@ from pathlib import Path
 from typing import Literal
 
 from rtctl.errors import ConfigError
+from rtctl.rig import load_rig
 from rtctl.rig.motor import MOTORS, MotorParams, motor_with
 from rtctl.schema import from_mapping, meta
+
+# A profile's link defaults: the ROTFLEX link (rtctl/rig/rigs/rotflex.toml).
+ROTFLEX = load_rig("rotflex").link
 
 PROFILE_DIR = Path(__file__).with_name("profiles")
 
@@ -112,7 +116,7 @@ class StrainConfig:
     channel: int = field(default=NONE, metadata=meta(-1, 63))
     offset_v: float = 0.0
     tip_m_per_volt: float = 0.0          # 0 = uncalibrated (run refuses strain feedback)
-    tip_per_curvature: float = field(default=0.419 ** 2 / 3.0, metadata=meta(0.0, 10.0, lo_open=True))
+    tip_per_curvature: float = field(default=ROTFLEX.tip_per_curvature, metadata=meta(0.0, 10.0, lo_open=True))
     max_offset_std_v: float = field(default=0.01, metadata=meta(0.0, 1.0, lo_open=True))
 
 
@@ -206,7 +210,7 @@ class FakeConfig:
 class Profile:
     name: str
     description: str = ""
-    link_length_m: float = field(default=0.419, metadata=meta(0.0, 5.0, lo_open=True))
+    link_length_m: float = field(default=ROTFLEX.L, metadata=meta(0.0, 5.0, lo_open=True))
     card: CardConfig = field(default_factory=CardConfig)
     hub: HubConfig = field(default_factory=HubConfig)
     speed: SpeedConfig = field(default_factory=SpeedConfig)

@@ -30,7 +30,7 @@ import time
 from dataclasses import dataclass
 
 from rtctl.errors import ConfigError, PlantError
-from rtctl.rig.motor import MOTORS, MotorParams
+from rtctl.rig import MOTORS, MotorDrive, MotorParams, load_rig
 
 from . import protocol as P
 from .plant import EMULATOR_STRAIN
@@ -46,7 +46,8 @@ GAUGE_V_PER_CURVATURE = 1.0 / EMULATOR_STRAIN.curvature_per_volt
 # DEVICE_INFO.name: "emu@RIG" names the rig it emulates (PROTOCOL.md §3.2), so the host
 # refuses a run sized for another one; the rig of each motor (drivers.serial.plant.RIGS)
 RIG_OF_MOTOR = {"srv02": "rotflex", "qube-servo2": "qube-servo2", "qube-servo3": "qube-servo3"}
-SRV02_VISCOUS_FRICTION = 0.015   # B_eq [N m s/rad], SRV02 high gear (SRV02 User Manual, Table 3.1)
+# B_eq [N m s/rad], SRV02 high gear: the rotflex rig's (rtctl/rig/rigs/rotflex.toml)
+SRV02_VISCOUS_FRICTION = load_rig("rotflex").friction.hub_viscous_nm_s
 TX_BACKLOG_LIMIT = 4096                             # bytes queued before frames are dropped
 
 
@@ -118,15 +119,15 @@ class EmulatedRig:
                  strain_gain_v_per_curvature: float = GAUGE_V_PER_CURVATURE) -> None:
         from sim_backend.integrators import ZOHPropagator
         from sim_backend.model import LinkModel
-        from sim_backend.params import preset
 
         self.motor = motor
         self.rig_name = rig
-        params = preset(link).with_overrides(**(link_overrides or {}))
+        params = load_rig(link).link.with_overrides(**(link_overrides or {}))
         self.gauge = float(strain_gain_v_per_curvature)
-        self.g = motor.torque_per_amp / motor.R_m
-        self.b = self.g * motor.emf_per_rad_s
-        self.model = LinkModel(params, input_gain=self.g, hub_damping=self.b + hub_friction_nm_s)
+        drive = MotorDrive(motor)
+        self.g = drive.input_gain
+        self.b = drive.emf_damping
+        self.model = LinkModel(params, input_gain=self.g, hub_damping=drive.hub_damping(hub_friction_nm_s))
         self._on = ZOHPropagator(self.model, tick_s)
         self._off = ZOHPropagator(LinkModel(params, hub_damping=hub_friction_nm_s), tick_s)
         self.zoh = self._on
@@ -647,7 +648,8 @@ def register(subparsers) -> None:
                         "held command (default: device time pauses; the next sample has ST_OVERRUN)")
     p.add_argument("--watchdog-ms", type=int, default=250, help="longest watchdog the device allows")
     p.add_argument("--motor", default="srv02", choices=sorted(MOTORS))
-    p.add_argument("--link-model", default="rotflex", help="sim_backend link preset (rotflex, paper)")
+    p.add_argument("--link-model", default="rotflex",
+                   help="the rig whose link is emulated (a rig name: rotflex, paper, ...; or a rig file)")
     p.add_argument("--counts-per-rev", type=int, default=4096)
     p.add_argument("--tip", type=float, default=0.0, help="initial tip deflection [m] (released at t=0)")
     p.add_argument("--strain-noise", type=float, default=0.002, help="strain-gauge noise sigma [V]")

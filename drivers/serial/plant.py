@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 import serial
 
 from rtctl.errors import ConfigError, PlantError
-from rtctl.rig.motor import MOTORS, MotorParams
+from rtctl.rig import MOTORS, MotorParams, load_rig
 from rtctl.plant import Applied, Measurement, Plant, PlantInfo, StrainCalibration
 from rtctl.schema import from_mapping, meta
 
@@ -32,17 +32,15 @@ from . import protocol as P
 TWO_PI = 2.0 * math.pi
 UART_BITS_PER_BYTE = 10                 # 8N1
 
-# Per-rig defaults: motor preset, link length, hub inertia [kg m²].
-RIGS = {
-    "rotflex": ("srv02", 0.419, 2.1e-3),        # SRV02 (high gear) + ROTFLEX link
-    "qube-servo2": ("qube-servo2", 0.419, 2.1e-3),
-    "qube-servo3": ("qube-servo3", 0.419, 2.1e-3),
-}
+# The rigs a serial device can be (rtctl/rig/rigs/NAME.toml): motor model, link
+# length [m], hub inertia [kg m²] of each.
+RIGS = {name: (r.actuator, r.link.L, r.link.I)
+        for name, r in ((n, load_rig(n)) for n in ("rotflex", "qube-servo2", "qube-servo3"))}
 
 # The gauge of `rtctl emulate` (2 V per 1/m of root curvature, no offset) and
-# the static tip-load mode shape z(L) = z''(0) L²/3. A real rig must calibrate.
+# the static tip-load mode shape z(L) = z''(0) L²/3 of the ROTFLEX link. A real rig must calibrate.
 EMULATOR_STRAIN = StrainCalibration(curvature_per_volt=0.5, offset_v=0.0,
-                                    tip_per_curvature=0.419 ** 2 / 3.0)
+                                    tip_per_curvature=load_rig("rotflex").link.tip_per_curvature)
 
 
 @dataclass(frozen=True)

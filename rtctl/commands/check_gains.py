@@ -3,9 +3,10 @@
 CONFIG is a run config (TOML file) or a preset (rotflex, qube-servo3, ...):
 its [controller] (name, params) picks the gain set; the plant parameters EI,
 rho, T, c, L, I come from [plant] (flat keys or a [plant.link] table), else
-from the configured plant's link model (the simulator's preset), else from
-the controller's nominal model (EI_nom, ... of a rig preset), else the
-paper's; the report says which. [actuator] gives the true mu (bouc_wen) and
+from the configured plant's link model (the simulator's rig), else from
+the controller's nominal model (EI_nom, ...: the rig's link unless the
+config overrides it), else the run's rig (rtctl/rig), else the paper's; the
+report says which. [actuator] gives the true mu (bouc_wen) and
 the smallest sigma of the fault schedule. Without CONFIG the paper's plant
 and faults are used. Exit 0 only if every condition holds.
 """
@@ -17,6 +18,7 @@ import tomllib
 from typing import Any, Mapping
 
 from ..errors import ConfigError
+from ..rig import load_rig
 from ..schema import from_mapping
 
 PLANT_KEYS = ("EI", "rho", "T", "c", "L", "I")
@@ -65,7 +67,8 @@ def _plant_object_params(plant: Mapping[str, Any]) -> dict:
     return {k: float(getattr(link, k)) for k in PLANT_KEYS if isinstance(getattr(link, k, None), (int, float))}
 
 
-def _plant_params(plant: Mapping[str, Any], controller_params: Mapping[str, Any] | None = None):
+def _plant_params(plant: Mapping[str, Any], controller_params: Mapping[str, Any] | None = None,
+                  rig: str | None = None):
     """The plant the conditions are checked on, key by key: [plant] (flat or
     [plant.link]) > the configured plant's own link model (simulator presets:
     paper, rotflex, ...) > the controller's nominal model (EI_nom, ... of a rig
@@ -77,12 +80,18 @@ def _plant_params(plant: Mapping[str, Any], controller_params: Mapping[str, Any]
     origin = {k: "[plant]" for k in src}
     for k, v in _plant_object_params(plant).items():
         if k not in src:
+            spec = plant.get("rig", plant.get("preset"))
             src[k], origin[k] = v, f"plant {plant.get('name', 'sim')!r}" + (
-                f" preset {plant['preset']!r}" if isinstance(plant.get("preset"), str) else "")
+                f" rig {spec!r}" if isinstance(spec, str) else "")
     nominal = controller_params or {}
     for k, nk in NOMINAL_KEYS.items():
         if k not in src and isinstance(nominal.get(nk), (int, float)):
             src[k], origin[k] = float(nominal[nk]), f"controller {nk}"
+    if rig is not None:
+        link = load_rig(rig).link
+        for k in PLANT_KEYS:
+            if k not in src:
+                src[k], origin[k] = float(getattr(link, k)), f"rig {rig!r}"
     for k in PLANT_KEYS:
         origin.setdefault(k, "the paper's value")
     return from_mapping(PlantParams, {k: src[k] for k in PLANT_KEYS if k in src}, where="plant"), origin
@@ -132,7 +141,8 @@ def run(args) -> int:
     if not isinstance(gains, HIFTCGains):
         raise ConfigError(f"check-gains applies to HIFTC gain sets; controller {name!r} has none "
                           "(its conditions (58)-(62) are HIFTC's)")
-    plant, origin = _plant_params(cfg.get("plant", {}) or {}, params) if cfg else (PlantParams(), {})
+    plant, origin = _plant_params(cfg.get("plant", {}) or {}, params, cfg.get("rig")) if cfg \
+        else (PlantParams(), {})
     act = cfg.get("actuator", {}) or {}
     bw = act.get("bouc_wen", {}) or {}
     mu_true = (float(bw.get("mu1", 0.3)), float(bw.get("mu2", 0.3)))

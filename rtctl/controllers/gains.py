@@ -16,12 +16,35 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from ..errors import ConfigError
+from ..rig import Link, load_rig
 from ..schema import from_mapping, meta
 
 GAINS_DIR = Path(__file__).resolve().parent.parent / "presets" / "gains"
 
 POS = meta(0.0, lo_open=True)        # > 0
 NONNEG = meta(0.0)                    # >= 0
+
+# The link a controller assumes when nothing says otherwise: the paper's (Sec. IV),
+# from rtctl/rig/rigs/paper.toml.  A run passes its rig's link instead (nominal_params).
+PAPER_LINK = load_rig("paper").link
+
+# The controller parameters that hold its nominal model of the link, by Link field.
+NOMINAL_PARAMS = {"EI": "EI_nom", "rho": "rho_nom", "L": "L_nom", "I": "I_nom", "T": "T_nom"}
+# Which of them each controller has (hiftc-tuned: the extensions' EI, rho, L too).
+_NOMINAL_OF = {"hiftc-tuned": ("EI", "rho", "L", "I", "T"), "hiftc": ("EI", "rho", "L", "I", "T"),
+               "hiftc-paper": ("I", "T"), "bc": ("I", "T")}
+
+
+def nominal_params(controller: str, link: Link) -> dict:
+    """The controller's nominal-model parameters taken from a rig's link.
+
+    Args:
+        controller: a registered controller name.
+        link: the rig's link.
+    Returns:
+        {"EI_nom": link.EI, ...} for the keys this controller has ({} for one without a model).
+    """
+    return {NOMINAL_PARAMS[k]: getattr(link, k) for k in _NOMINAL_OF.get(controller, ())}
 
 
 def _default_centres() -> tuple:
@@ -59,8 +82,8 @@ class HIFTCGains:
     eps: float = field(default=1.2, metadata=meta(1.0, 20.0, doc="(11) epsilon >= 1"))
     rbf_centres: tuple[tuple[float, float], ...] = field(default_factory=_default_centres)  # (17) c_i
     rbf_widths: tuple[float, ...] = (1.5,)               # (17) b_i (one value = all nodes)
-    T_nom: float = field(default=0.1, metadata=NONNEG)   # tension T the controller assumes [N]
-    I_nom: float = field(default=0.0038, metadata=POS)   # hub inertia I the controller assumes [kg m^2]
+    T_nom: float = field(default=PAPER_LINK.T, metadata=NONNEG)  # tension T the controller assumes [N]
+    I_nom: float = field(default=PAPER_LINK.I, metadata=POS)     # hub inertia I the controller assumes [kg m^2]
     # -- switchable, documented variants ---------------------------------
     sign: str = field(default="stabilising", metadata=meta(choices=("stabilising", "literal"),
                       doc="u_fd = -rho z1 u_a (proof (48)) or the text's u_fd = -rho beta1 = +rho z1 u_a"))
@@ -126,8 +149,8 @@ class BCGains:
     beta2: float = field(default=0.05, metadata=NONNEG)
     k_theta: float = field(default=5.0, metadata=NONNEG)
     alpha: float = field(default=1.0, metadata=NONNEG)   # u_a's alpha: not given for BC, HIFTC's 1
-    T_nom: float = field(default=0.1, metadata=NONNEG)
-    I_nom: float = field(default=0.0038, metadata=POS)
+    T_nom: float = field(default=PAPER_LINK.T, metadata=NONNEG)
+    I_nom: float = field(default=PAPER_LINK.I, metadata=POS)
 
 
 @dataclass(frozen=True)

@@ -47,7 +47,7 @@ from typing import Any, Mapping
 from ..errors import ConfigError
 from ..schema import from_mapping, meta
 from . import hiftc_kernel as K
-from .gains import GAINS_DIR, HIFTCGains, load_gains_file
+from .gains import GAINS_DIR, PAPER_LINK, HIFTCGains, load_gains_file
 from .hiftc import HIFTC, _Slot
 from .reference import KINDS, R_SIZE, reference_block
 
@@ -84,9 +84,10 @@ class TunedExtensions:
     overrun_hold_s: float = field(default=1.0, metadata=meta(0.0, 1e6))
     saturation_freeze: bool = field(default=True, metadata=meta(
         doc="anti-windup: (22)-(25) and the integral frozen while u_fd exceeds the torque limit"))
-    EI_nom: float = field(default=0.157, metadata=meta(0.0, lo_open=True, doc="[N m^2]"))
-    rho_nom: float = field(default=0.1, metadata=meta(0.0, lo_open=True, doc="[kg/m]"))
-    L_nom: float = field(default=0.419, metadata=meta(0.0, lo_open=True, doc="[m]"))
+    # The link the controller assumes (default the paper's; a run gives its rig's, rtctl.config).
+    EI_nom: float = field(default=PAPER_LINK.EI, metadata=meta(0.0, lo_open=True, doc="[N m^2]"))
+    rho_nom: float = field(default=PAPER_LINK.rho, metadata=meta(0.0, lo_open=True, doc="[kg/m]"))
+    L_nom: float = field(default=PAPER_LINK.L, metadata=meta(0.0, lo_open=True, doc="[m]"))
 
 
 _EXT_KEYS = {f.name for f in fields(TunedExtensions)}

@@ -31,19 +31,19 @@ import math
 from dataclasses import dataclass, field
 
 from ..schema import meta
-from .gains import HIFTCGains
+from .gains import PAPER_LINK, HIFTCGains
 
 
 @dataclass(frozen=True)
 class PlantParams:
-    """The plant parameters the conditions need; defaults are the paper's (Sec. IV)."""
+    """The plant parameters the conditions need; defaults are the paper's (Sec. IV, rtctl/rig/rigs/paper.toml)."""
 
-    EI: float = field(default=0.157, metadata=meta(0.0, lo_open=True))
-    rho: float = field(default=0.1, metadata=meta(0.0, lo_open=True))
-    T: float = field(default=0.1, metadata=meta(0.0))
-    c: float = field(default=0.04, metadata=meta(0.0))
-    L: float = field(default=0.419, metadata=meta(0.0, lo_open=True))
-    I: float = field(default=0.0038, metadata=meta(0.0, lo_open=True))
+    EI: float = field(default=PAPER_LINK.EI, metadata=meta(0.0, lo_open=True))
+    rho: float = field(default=PAPER_LINK.rho, metadata=meta(0.0, lo_open=True))
+    T: float = field(default=PAPER_LINK.T, metadata=meta(0.0))
+    c: float = field(default=PAPER_LINK.c, metadata=meta(0.0))
+    L: float = field(default=PAPER_LINK.L, metadata=meta(0.0, lo_open=True))
+    I: float = field(default=PAPER_LINK.I, metadata=meta(0.0, lo_open=True))
 
 
 @dataclass

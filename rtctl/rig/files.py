@@ -100,6 +100,10 @@ def rig_mapping(spec: str, relative_to: Path | None = None, _seen: tuple = ()) -
         return data
     if not isinstance(base, str):
         raise ConfigError(f"rig file {where!r}: extends = {base!r} must be a rig name or path (a string)")
+    try:
+        _locate(base, path.parent)
+    except ConfigError as e:
+        raise ConfigError(f"rig file {where!r}: extends: {e}") from None
     return _merge(rig_mapping(base, path.parent, _seen + (path,)), data)
 
 

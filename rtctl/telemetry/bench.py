@@ -28,6 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
+from rtctl.rig import load_rig
+
 
 def _pct(a: np.ndarray, q: float) -> float:
     return float(np.percentile(a, q)) if len(a) else float("nan")
@@ -52,7 +54,8 @@ def bench_push(seconds: float, rate_hz: float, viewer: str | None, out_dir: Path
     period_ns = int(round(1e9 / rate_hz))
     cost = np.empty(n)
     row = np.zeros(len(COLUMNS))
-    y = np.linspace(0.0, 0.419, 20)
+    length = load_rig("rotflex").link.L        # a demo beam: the ROTFLEX link's length
+    y = np.linspace(0.0, length, 20)
     z = np.zeros(20)
     overhead = _timer_overhead_ns()
     pc, sleep = time.perf_counter_ns, time.sleep
@@ -85,7 +88,7 @@ def bench_push(seconds: float, rate_hz: float, viewer: str | None, out_dir: Path
         if k % int(rate_hz) == 0:
             tel.event(k, t, "INFO", f"bench second {k // int(rate_hz)}")
         if tel.profile_due(t):
-            z[:] = 0.01 * math.sin(t) * (y / 0.419) ** 2
+            z[:] = 0.01 * math.sin(t) * (y / length) ** 2
             tel.profile(t, y, z)
         k_next = max(k + 1, (pc() - t0) // period_ns)   # never run a deadline already past
         missed += k_next - (k + 1)

@@ -29,7 +29,7 @@ def test_rotflex_preset_is_checked_on_the_rotflex_link(capsys):
     assert code == 1                                   # the rig gains do not meet (58)-(61): said, not refused
     EI, rho, c = _rotflex_link()
     assert f"EI={EI:g} rho={rho:g} T=0 c={c:g} L=0.419 I=0.0021" in out
-    assert "plant 'sim' preset 'rotflex'" in out
+    assert "plant 'sim' rig 'rotflex'" in out
     assert "controller hiftc-tuned" in out
 
 
@@ -39,7 +39,8 @@ def test_qube_preset_uses_the_controllers_nominal_link(capsys):
     assert code in (0, 1)
     assert f"EI={params['EI_nom']:g} rho={params['rho_nom']:g} T={params['T_nom']:g}" in out
     assert f"I={params['I_nom']:g}" in out and "controller EI_nom" in out
-    assert "c, L: the paper's value" in out
+    # L is the controller's too (the rig's link, L_nom); c, which it has no key for, the run's rig's
+    assert f"L={params['L_nom']:g}" in out and "c: rig 'qube-servo3'" in out
 
 
 def test_explicit_plant_keys_win_over_the_preset(tmp_path, capsys):

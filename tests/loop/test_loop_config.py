@@ -59,7 +59,9 @@ def test_presets_load():
     assert c.run.theta_d == pytest.approx(math.pi / 12)
     assert c.plant.name == "sim" and c.controller.name == "hiftc-tuned" and c.actuator.faults == "paper"
     r = load_run_config("rotflex")
-    assert r.plant.options["actuator"] == "srv02" and r.plant.options["encoder_counts_per_rev"] == 4096
+    # the rig's realism comes from the rig file; the simulator is told which rig it simulates
+    assert r.rig == "rotflex" and r.plant.options["rig"] == "rotflex"
+    assert r.rig_model().actuator == "srv02" and r.rig_model().sensors.encoder_counts_per_rev == 4096
     q = load_run_config("qube-servo3")
     assert q.plant.factory_config() == {"name": "quanser", "rig": "qube-servo3"}   # sim keys dropped
 
@@ -131,7 +133,7 @@ def test_extends_a_file_relative_to_the_extending_file(tmp_path):
     (tmp_path / "site.toml").write_text('extends = "sub/base.toml"\n[safety]\ntip_limit_m = 0.05\n')
     c = load_run_config(str(tmp_path / "site.toml"))
     assert c.run.duration_s == 3.0 and c.safety.tip_limit_m == 0.05
-    assert c.plant.options["preset"] == "rotflex"
+    assert c.rig == "rotflex" and c.plant.options["rig"] == "rotflex"
     (tmp_path / "loop.toml").write_text('extends = "loop.toml"\n')
     with pytest.raises(ConfigError, match="cycle"):
         load_run_config(str(tmp_path / "loop.toml"))

@@ -13,7 +13,8 @@ from rtctl.config import EstimatorSection, KalmanSection, load_run_config
 from rtctl.errors import ConfigError
 from rtctl.estimator import build_estimator
 from rtctl.kalman import OUT_NAMES, KalmanEstimator
-from rtctl.modal import LinkGeometry, fd_matrices, modal_model
+from rtctl.modal import fd_matrices, modal_model
+from rtctl.rig import Link
 from rtctl.plant import Applied, Measurement
 from sim_backend.model import LinkModel
 from sim_backend.params import PAPER, ROTFLEX
@@ -22,8 +23,8 @@ from sim_backend.plant import SimConfig, SimPlant
 H = 1e-3
 
 
-def _geometry(p, segments=None) -> LinkGeometry:
-    return LinkGeometry(EI=p.EI, rho=p.rho, L=p.L, I=p.I, T=p.T, c=p.c, segments=segments or p.segments)
+def _geometry(p, segments=None) -> Link:
+    return Link(EI=p.EI, rho=p.rho, L=p.L, I=p.I, T=p.T, c=p.c, segments=segments or p.segments)
 
 
 def _kalman(p, **kw) -> KalmanSection:

@@ -248,7 +248,7 @@ def test_bad_arguments_are_one_line(capsys):
     from rtctl.cli import main
     for args, words in [(["--faults", "drop=2"], "bad fault"), (["--faults", "zap=1"], "unknown fault"),
                         (["--rate", "3"], "--rate 3 is out of range"), (["--tcp", "70000"], "--tcp 70000"),
-                        (["--link-model", "lego"], "unknown link preset")]:
+                        (["--link-model", "lego"], "unknown rig 'lego'")]:
         assert main(["emulate", *args]) == 2
         err = capsys.readouterr().err
         assert words in err and "Traceback" not in err and len(err.strip().splitlines()) == 1, err

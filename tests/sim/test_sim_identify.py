@@ -18,6 +18,7 @@ import pytest
 
 from rtctl.cli import main as cli
 from rtctl.config import load_run_config
+from rtctl.rig import load_rig
 from sim_backend.identify import identify, match_peaks, strain_peaks
 from sim_backend.identify_check import BOUNDS, MODE_BOUND, NRMSE_BOUND, hidden_draw, preset_values, record_sim
 from sim_backend.output_error import Problem, fit_nuisance, nrmse
@@ -122,10 +123,24 @@ def test_cli_writes_a_run_config_and_the_json_the_issue_specifies(identified, ca
     assert data["base"]["EI"] == pytest.approx(preset_values()["EI"], rel=1e-12)
     assert set(data["modes_hz"]) == {"free", "locked"} and len(data["modes_hz"]["free"]) == 2
     assert set(data["nrmse"]) == set(data["holdout_nrmse"]) == {"theta", "strain_v"}
-    # FILE.toml is a run config extending BASE: the fitted values reach the simulator and the estimator
+    # FILE.toml is a run config extending BASE with rig = the one rig file FILE.rig.toml: the
+    # fitted values reach the simulator, the estimator and the controller from that file
+    rig_file = toml.with_name(toml.stem + ".rig.toml")
+    assert f'rig = "{rig_file.name}"' in toml.read_text()
     cfg = load_run_config(str(toml))
-    assert cfg.plant.name == "sim" and cfg.plant.options["preset"] == "rotflex"
-    assert cfg.plant.options["EI"] == pytest.approx(data["params"]["EI"], rel=1e-12)
+    assert cfg.plant.name == "sim" and cfg.rig == str(rig_file.resolve())
+    rig = load_rig(str(rig_file))
+    assert "EI" not in cfg.plant.options                      # the fit is stated once, in the rig file
+    for k in ("EI", "c", "I"):
+        assert getattr(rig.link, k) == data["params"][k]      # written exactly (repr floats)
+    assert rig.friction.hub_viscous_nm_s == data["params"]["hub_friction_nm_s"]
+    assert rig.motor_params.k_t == data["params"]["motor_k_t"]
+    assert rig.sensors.gauge.v_per_curvature == data["params"]["strain_gain_v_per_curvature"]
+    from sim_backend.plant import create_plant
+    sim = create_plant(cfg.plant.factory_config())
+    assert sim.params == rig.link and sim.motor == rig.motor_params
+    # the controller's model: the fitted link (rotflex's own EI_nom, rho_nom restated with it)
+    assert (cfg.controller.params["I_nom"], cfg.controller.params["EI_nom"]) == (rig.link.I, rig.link.EI)
     assert cfg.estimator.curvature_per_volt == pytest.approx(1.0 / data["params"]["strain_gain_v_per_curvature"])
     assert cfg.controller.name == load_run_config("rotflex").controller.name
     # ... and the Kalman filter's model is the identified link (rotflex runs state = "kalman")
@@ -162,4 +177,6 @@ def test_base_given_as_a_file_the_documented_way(draws, tmp_path):
     assert cli(["identify", str(fit_dir), "--config", str(site), "--out", str(out), "--quiet"]) == 0
     assert 'extends = "../site/my-rig.toml"' in out.read_text()
     cfg = load_run_config(str(out))
-    assert cfg.plant.options["rho"] == 0.15513126491646778 and "EI" in cfg.plant.options
+    # the base's own [plant] keys are restated (they would hide the rig's), the fit is in the rig file
+    assert cfg.plant.options["rho"] == 0.15513126491646778 and "EI" not in cfg.plant.options
+    assert load_rig(cfg.rig).link.rho == 0.15513126491646778 and load_rig(cfg.rig).link.EI != load_rig("rotflex").link.EI

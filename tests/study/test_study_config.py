@@ -5,6 +5,9 @@ import math
 
 import pytest
 
+from rtctl.controllers.gains import nominal_params
+from rtctl.rig import load_rig
+
 from rtctl.cli import main
 from rtctl.config import load_run_config
 from rtctl.errors import ConfigError
@@ -39,8 +42,7 @@ def test_config_keeps_its_plant_estimator_safety_and_gains_under_the_scenario(sc
     rot = load_run_config("rotflex")
     opts = cfg.plant.options
     # the config's rig realism ...
-    for k in ("preset", "actuator", "encoder_counts_per_rev", "tip_sensor", "tachometer"):
-        assert opts[k] == rot.plant.options[k]
+    assert cfg.rig == rot.rig == "rotflex" and opts["rig"] == rot.plant.options["rig"]
     assert cfg.estimator == rot.estimator
     assert (cfg.safety.theta_min, cfg.safety.tip_limit_m) == (rot.safety.theta_min, rot.safety.tip_limit_m)
     # ... with the scenario's keys on top
@@ -84,7 +86,7 @@ def test_cli_records_the_resolved_config(scen, tmp_path, capsys):
     rec = data["config"]
     assert rec["source"] == "preset:rotflex" and rec["given"] is True
     assert rec["resolved"] == {k: v for k, v in load_run_config("rotflex").to_dict().items() if k != "source"}
-    assert rec["resolved"]["plant"]["encoder_counts_per_rev"] == 4096
+    assert rec["resolved"]["rig"] == "rotflex" and rec["resolved"]["plant"]["rig"] == "rotflex"
     assert "config preset:rotflex" in capsys.readouterr().out
 
 
@@ -101,5 +103,7 @@ def test_default_study_is_the_paper_sim_config():
     assert b.source == "preset:paper-sim" and not b.given
     (s,) = load_scenarios("paper")
     cfg = run_config(s, "hiftc-tuned")
-    assert cfg.plant.options["preset"] == "paper" and cfg.controller.params == {}
+    # no gains of its own: only the rig's link as the controller's nominal model
+    assert cfg.plant.options["rig"] == "paper"
+    assert cfg.controller.params == nominal_params("hiftc-tuned", load_rig("paper").link)
     assert cfg.run.theta_d == pytest.approx(math.pi / 12)

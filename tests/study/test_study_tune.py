@@ -222,7 +222,7 @@ def test_rotflex_config_tunes_mechanically(tmp_path):
     assert 'extends = "rotflex"' in best
     from rtctl.config import load_run_config
     cfg = load_run_config(str(out / "best.toml"))
-    assert cfg.plant.options["encoder_counts_per_rev"] == 4096       # the rig plant, kept
+    assert cfg.rig == "rotflex" and cfg.plant.options["rig"] == "rotflex"   # the rig plant, kept
     assert cfg.controller.params["EI_nom"] == 0.16628                 # the preset's params under the tuned ones
     rep = json.loads((out / "report.json").read_text())
     assert set(rep["best"]["params"]) == {"beta2", "alpha", "strain_gain", "strain_corner_rad_s",
