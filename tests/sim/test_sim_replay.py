@@ -75,3 +75,28 @@ def test_replay_writes_png_rrd_json_with_nrmse(rig, tmp_path, capsys):
     # the preset (the wrong EI, I, ... for this rig) replays visibly worse
     pre = replay(str(rec_dir), "rotflex").nrmse
     assert pre["strain_v"] > 10 * n["strain_v"]
+
+
+def test_a_rig_file_config_replays_like_the_plant_keys(rig, tmp_path):
+    """The truth written as one rig file (what `rtctl identify` writes) and a run
+    config that names it: replay's model is the same, to the bit."""
+    truth, twin, rec_dir = rig
+    where = {"EI": "link", "c": "link", "I": "link", "hub_friction_nm_s": "friction",
+             "strain_gain_v_per_curvature": "sensors.gauge", "strain_offset_v": "sensors.gauge"}
+    name = {"hub_friction_nm_s": "hub_viscous_nm_s", "strain_gain_v_per_curvature": "v_per_curvature",
+            "strain_offset_v": "offset_v"}
+    tables: dict = {}
+    for k, v in truth.items():
+        tables.setdefault(where[k], []).append(f"{name.get(k, k)} = {v!r}")
+    (tmp_path / "lab.rig.toml").write_text('extends = "rotflex"\n' + "".join(
+        f"[{t}]\n" + "\n".join(lines) + "\n" for t, lines in tables.items()))
+    (tmp_path / "lab.toml").write_text('extends = "rotflex"\nrig = "lab.rig.toml"\n')
+    rec = load_recording(rec_dir)
+    a = RigModel(base_config(load_run_config(str(twin)).plant.factory_config()))
+    b = RigModel(base_config(load_run_config(str(tmp_path / "lab.toml")).plant.factory_config()))
+    assert a.base_values() == b.base_values()
+    th_a, zpp_a = a.simulate(a.base_values(), rec)[:2]
+    th_b, zpp_b = b.simulate(b.base_values(), rec)[:2]
+    assert np.array_equal(th_a, th_b) and np.array_equal(zpp_a, zpp_b)
+    r = replay(str(rec_dir), str(tmp_path / "lab.toml"))
+    assert r is not None
