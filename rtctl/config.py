@@ -420,13 +420,36 @@ def config_from_mapping(data: Mapping, source: str = "") -> RunConfig:
     if "source" in data:
         raise ConfigError("unknown key source; allowed keys: " + ", ".join(
             ("actuator", "controller", "estimator", "extends", "plant", "rig", "run", "safety", "telemetry")))
-    cfg = with_rig(from_mapping(RunConfig, data))
+    cfg = from_mapping(RunConfig, data)
+    notes += _repeats_of_the_rig(cfg, source)
+    cfg = with_rig(cfg)
     if source:
         object.__setattr__(cfg, "source", source)
     if notes:
         object.__setattr__(cfg, "deprecations", notes)
         _note_deprecations(notes)
     return cfg
+
+
+def _repeats_of_the_rig(cfg: RunConfig, source: str) -> tuple[str, ...]:
+    """One note per section whose explicit keys only repeat the rig's values
+    (what older files did before the rig supplied them): they can go."""
+    try:
+        rig = load_rig(cfg.rig)
+    except ConfigError:
+        return ()                         # with_rig reports it
+    k = cfg.estimator.kalman
+    filled = KalmanSection().for_rig(rig)
+    kalman = [f for f in (*LINK_KEYS, "motor", "hub_friction_nm_s", "encoder_counts_per_rev")
+              if getattr(k, f) is not None and getattr(k, f) == getattr(filled, f)]
+    nominal = nominal_params(cfg.controller.name, rig.link)
+    ctrl = [p for p, v in nominal.items() if p in cfg.controller.params and cfg.controller.params[p] == v]
+    where = f"{source}: " if source else ""
+    return tuple(f"{where}[{table}] {', '.join(keys)} repeat{'s' if len(keys) == 1 else ''} the rig's "
+                 f"value{'s' if len(keys) > 1 else ''} (rig = {cfg.rig!r} supplies "
+                 f"{'it' if len(keys) == 1 else 'them'} now): delete {'it' if len(keys) == 1 else 'them'} "
+                 "(docs/rig.md)"
+                 for table, keys in (("estimator.kalman", kalman), ("controller.params", ctrl)) if keys)
 
 
 def with_rig(cfg: RunConfig) -> RunConfig:

@@ -138,3 +138,23 @@ def test_bad_rig_in_a_run_config_is_one_line():
     assert r.returncode != 0
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("rtctl: error:") and "unknown rig 'lab'" in lines[0]
+
+
+def test_old_style_link_repeats_load_with_a_note_each_section(tmp_path, capsys):
+    """A file written before rig files (the old rotflex preset's way: the link in
+    [estimator.kalman], I_nom in [controller.params]) loads to the same values,
+    with one line per section saying the rig supplies them now."""
+    rig = load_rig("rotflex")
+    link = "".join(f"{k} = {getattr(rig.link, k)!r}\n" for k in ("EI", "rho", "L", "I", "T", "c", "segments"))
+    p = tmp_path / "old.toml"
+    p.write_text('extends = "paper-sim"\n[plant]\nname = "sim"\npreset = "rotflex"\n'
+                 '[controller.params]\nI_nom = 0.0021\nEI_nom = 0.16628\n'
+                 '[estimator]\nstate = "kalman"\n[estimator.kalman]\n' + link + 'motor = "srv02"\n', "utf-8")
+    cfg = load_run_config(str(p))
+    assert all(getattr(cfg.estimator.kalman, k) == getattr(rig.link, k) for k in ("EI", "rho", "L", "I", "T", "c"))
+    assert cfg.controller.params["I_nom"] == rig.link.I and cfg.controller.params["EI_nom"] == 0.16628
+    notes = cfg.deprecations
+    assert len(notes) == 3 and "[plant] preset" in notes[0]
+    assert "[estimator.kalman] EI, rho, L, I, T, c, segments, motor repeat the rig's values" in notes[1]
+    assert "[controller.params] I_nom repeats the rig's value" in notes[2]   # EI_nom differs: an override
+    assert capsys.readouterr().err.count("rtctl: note: ") == 3
