@@ -92,6 +92,7 @@ class Rig:
         if self.motor.model == TORQUE_SOURCE and self.motor.overrides():
             raise ConfigError(f"motor.{next(iter(self.motor.overrides()))} needs a motor model "
                               f"({', '.join(MOTORS)}), not model = 'torque'")
+        self.motor.params()               # the motor's own checks (R_m > 0, ...), at load time
 
     @cached_property
     def motor_params(self) -> MotorParams | None:

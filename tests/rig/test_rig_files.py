@@ -46,6 +46,7 @@ def test_motor_drive_is_the_one_torque_volts_model():
     ('extends = "nope"\n', r"unknown rig 'nope'"),
     ('extends = "rotflex"\n[sensors.gauge]\nposition_m = 0.1\n', r"position_m"),
     ('extends = "rotflex"\n[motor]\nmodel = "torque"\nR_m = 3.0\n', r"needs a motor model"),
+    ('extends = "rotflex"\n[motor]\nR_m = -3.0\n', r"motor\.R_m = -3"),
     ("[link\n", r"not valid TOML"),
 ])
 def test_rig_file_errors_are_one_line(tmp_path, text, match):
