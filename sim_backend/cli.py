@@ -56,12 +56,13 @@ def register_identify(subparsers) -> None:
     p = subparsers.add_parser(
         "identify", help="fit the simulator's link model (EI, c, I, friction, strain gain, motor) to runs",
         description="Output-error fit of the simulator's FD link model to recorded runs (only what the "
-                    "rig measures: theta, strain volts, the applied command). Writes a run config that "
-                    "extends BASE with the fitted [plant] keys. docs/identify.md")
+                    "rig measures: theta, strain volts, the applied command). Writes the identified rig file "
+                    "FILE.rig.toml and a run config FILE.toml that extends BASE with rig = that file, "
+                    "so the simulator, the Kalman filter and the controller read the fit. docs/identify.md")
     p.add_argument("runs", nargs="+", metavar="RUN_DIR", help="run directories to fit (runs/<stamp>)")
     p.add_argument("--config", "-c", required=True, metavar="BASE",
                    help="the run config describing the rig (preset or TOML), e.g. rotflex")
-    p.add_argument("--out", "-o", required=True, metavar="FILE.toml", help="the fitted run config to write")
+    p.add_argument("--out", "-o", required=True, metavar="FILE.toml", help="the run config to write (the rig file goes next to it: FILE.rig.toml)")
     p.add_argument("--holdout", action="append", default=[], metavar="RUN_DIR",
                    help="a run NOT fitted, only predicted (repeatable)")
     p.add_argument("--json", metavar="FILE", help="also write the numbers as JSON")
