@@ -30,7 +30,8 @@ def register(subparsers) -> None:
                         "held command (default: device time pauses; the next sample has ST_OVERRUN)")
     p.add_argument("--watchdog-ms", type=int, default=250, help="longest watchdog the device allows")
     p.add_argument("--motor", default="srv02", choices=sorted(MOTORS))
-    p.add_argument("--link-model", default="rotflex", help="sim_backend link preset (rotflex, paper)")
+    p.add_argument("--link-model", default="rotflex",
+                   help="the rig whose link is emulated (a rig name: rotflex, paper, ...; or a rig file)")
     p.add_argument("--counts-per-rev", type=int, default=4096)
     p.add_argument("--tip", type=float, default=0.0, help="initial tip deflection [m] (released at t=0)")
     p.add_argument("--strain-noise", type=float, default=0.002, help="strain-gauge noise sigma [V]")

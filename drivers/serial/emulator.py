@@ -630,45 +630,6 @@ def parse_link_params(spec: str) -> dict:
     return out
 
 
-<<<<<<< HEAD
-=======
-def register(subparsers) -> None:
-    p = subparsers.add_parser(
-        "emulate", help="serial device emulator (pty or TCP) backed by the simulator",
-        description="Emulate a serial-attached rotary flexible link (PROTOCOL.md) in real time. "
-                    "Prints `port: PATH` first; connect with `rtctl run --plant serial --port PATH`.")
-    p.add_argument("--rate", type=float, default=1000.0,
-                   help="device base clock [Hz]: physics tick, max stream rate (default 1000)")
-    p.add_argument("--link", default=None, help="also symlink the pty to this path (POSIX)")
-    p.add_argument("--tcp", type=int, default=None, metavar="PORT",
-                   help="serve TCP on 127.0.0.1:PORT instead of a pty (0 = any free port; Windows)")
-    p.add_argument("--faults", default="none",
-                   help="drop=P,corrupt=P,garbage=P,stall=AT:SECONDS,disconnect=AT,seed=N "
-                        "(times in s from the host's first HELLO)")
-    p.add_argument("--catch-up", action="store_true",
-                   help="when this process stalls, advance the physics over the missed ticks with the "
-                        "held command (default: device time pauses; the next sample has ST_OVERRUN)")
-    p.add_argument("--watchdog-ms", type=int, default=250, help="longest watchdog the device allows")
-    p.add_argument("--motor", default="srv02", choices=sorted(MOTORS))
-    p.add_argument("--link-model", default="rotflex",
-                   help="the rig whose link is emulated (a rig name: rotflex, paper, ...; or a rig file)")
-    p.add_argument("--counts-per-rev", type=int, default=4096)
-    p.add_argument("--tip", type=float, default=0.0, help="initial tip deflection [m] (released at t=0)")
-    p.add_argument("--strain-noise", type=float, default=0.002, help="strain-gauge noise sigma [V]")
-    p.add_argument("--hub-friction", type=float, default=SRV02_VISCOUS_FRICTION,
-                   help="viscous hub friction [N m s/rad] (SRV02 B_eq)")
-    p.add_argument("--link-param", default="", metavar="KEY=VALUE,...",
-                   help="override the link preset's parameters (EI, c, I, rho, L, T), e.g. "
-                        "EI=0.15,c=0.05,I=0.0024 — a rig whose truth the host does not know")
-    p.add_argument("--strain-gain", type=float, default=GAUGE_V_PER_CURVATURE, metavar="V_PER_CURVATURE",
-                   help=f"strain bridge volts per 1/m of z''(0) (default {GAUGE_V_PER_CURVATURE:g}, what "
-                        "the serial plant's default calibration assumes)")
-    p.add_argument("--rt-priority", type=int, default=70,
-                   help="SCHED_FIFO priority where permitted (0 = don't); a real device has its own CPU")
-    p.set_defaults(func=main)
-
-
->>>>>>> rig
 def main(args) -> int:
     if not 10.0 <= args.rate <= 20_000.0:
         raise ConfigError(f"--rate {args.rate:g} is out of range; allowed: 10 to 20000 Hz")
