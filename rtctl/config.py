@@ -402,8 +402,12 @@ def apply_overrides(data: dict, overrides: Mapping[str, Any] | None) -> dict:
     return data
 
 
-def config_from_mapping(data: Mapping, source: str = "") -> RunConfig:
-    """Validate a raw mapping (already merged with overrides) into a RunConfig."""
+def config_from_mapping(data: Mapping, source: str = "", *, written: bool = False) -> RunConfig:
+    """Validate a raw mapping (already merged with overrides) into a RunConfig.
+
+    `written`: the mapping is what config files say (load_run_config), so keys
+    that only repeat the rig's values get a deprecation note; a resolved config
+    (RunConfig.to_dict, e.g. a study's jobs) holds the rig's values by design."""
     if not isinstance(data, Mapping):
         raise ConfigError("a run config must be a table")
     data = dict(data)
@@ -421,7 +425,8 @@ def config_from_mapping(data: Mapping, source: str = "") -> RunConfig:
         raise ConfigError("unknown key source; allowed keys: " + ", ".join(
             ("actuator", "controller", "estimator", "extends", "plant", "rig", "run", "safety", "telemetry")))
     cfg = from_mapping(RunConfig, data)
-    notes += _repeats_of_the_rig(cfg, source)
+    if written:
+        notes += _repeats_of_the_rig(cfg, source)
     cfg = with_rig(cfg)
     if source:
         object.__setattr__(cfg, "source", source)
@@ -499,4 +504,4 @@ def load_run_config(path_or_preset: str | None = None,
                     overrides: Mapping[str, Any] | None = None) -> RunConfig:
     """A preset name or a TOML path (None = the default preset), then overrides."""
     data, source = _load_mapping(path_or_preset or DEFAULT_PRESET)
-    return config_from_mapping(apply_overrides(data, overrides), source)
+    return config_from_mapping(apply_overrides(data, overrides), source, written=True)
