@@ -1,9 +1,8 @@
 """`run(cfg) -> RunResult`: one complete run, used by `rtctl run` and the study.
 
-Builds everything from a `RunConfig` — plant (by name, `rtctl.registry`),
-controller (`rtctl.controllers.registry`), actuator path
-(`rtctl.actuator.build`), estimator, safety supervisor, pacer — runs the
-`ControlLoop`, and writes the record.
+Three steps: build (`rtctl.builder.build`: every block from the `RunConfig`,
+the wiring checked once), run (the `ControlLoop`, the record streamed), and
+summarise (`_summary`: timing, metrics, safety, the record's state).
 
 Called programmatically (hundreds of lockstep runs for `rtctl compare`) it is
 side-effect free when asked: `record_dir=None, telemetry=None` touches no
@@ -21,30 +20,23 @@ second signal cuts them short), then the record is finished.
 
 from __future__ import annotations
 
-import random
 import time
-from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
+from .builder import PACE_TO_PLANT, StallSpec, build, resolve_pacing  # noqa: F401 - re-exported
 from .config import RunConfig
-from .errors import ConfigError
-from .estimator import build_estimator
 from .loop import ControlLoop
 from .metrics import metrics_from_ticks
-from .pacing import LockstepPacer, make_pacer
-from .record import COLUMNS, N_COLUMNS
+from .record import COLUMNS
 from .recorder import RecordWriter, RowBuffer, prepare_run_dir, read_ticks, versions, write_summary
 from .rt import GcGuard, RealtimeSetup
-from .safety import SafetySupervisor, SignalStop
+from .safety import SignalStop
 from .telemetry import NullTelemetry, open_telemetry
 from .timing import timing_stats
 
 _DEFAULT = object()
-# run.pace → the plant's pacing. "paced" is a lockstep plant on host deadlines
-# (rtctl.pacing.PacedPacer): simulated time that looks real time.
-PACE_TO_PLANT = {"realtime": "software", "paced": "lockstep", "lockstep": "lockstep", "hardware": "hardware"}
 TELEMETRY_PROFILE_HZ = 30.0
 
 
@@ -53,31 +45,33 @@ class RunResult:
     `run_dir` on first use of `ticks`), the recorded beam profiles."""
 
     def __init__(self, ticks: np.ndarray | None, summary: dict, profiles: list | None = None,
-                 run_dir: Path | None = None):
+                 run_dir: Path | None = None, names: tuple[str, ...] = COLUMNS):
         self._ticks = ticks
+        self.names = tuple(names)            # the run's record columns (its RowLayout)
         self.summary = summary
         self.profiles = profiles or []       # [(t, y[ny], z[ny]), ...] if asked
         self.run_dir = run_dir
 
     @property
     def ticks(self) -> np.ndarray:
-        """[n, len(COLUMNS)] float64."""
+        """[n, len(names)] float64."""
         if self._ticks is None:
+            names = self.names
             if self.run_dir is None:
-                self._ticks = np.empty((0, len(COLUMNS)))
+                self._ticks = np.empty((0, len(names)))
             else:
                 cols = read_ticks(self.run_dir)
-                self._ticks = np.column_stack([cols[c] for c in COLUMNS]) if len(cols["t"]) else \
-                    np.empty((0, len(COLUMNS)))
+                self._ticks = np.column_stack([cols[c] for c in names]) if len(cols["t"]) else \
+                    np.empty((0, len(names)))
         return self._ticks
 
     @property
     def columns(self) -> dict:
         """{column name: 1-D view} of the tick record."""
-        return {name: self.ticks[:, j] for j, name in enumerate(COLUMNS)}
+        return {name: self.ticks[:, j] for j, name in enumerate(self.names)}
 
     def col(self, name: str) -> np.ndarray:
-        return self.ticks[:, COLUMNS.index(name)]
+        return self.ticks[:, self.names.index(name)]
 
     @property
     def stop_reason(self) -> str:
@@ -95,121 +89,17 @@ class RunResult:
         return t, self.profiles[0][1], np.vstack([p[2] for p in self.profiles])
 
 
-@dataclass(frozen=True)
-class StallSpec:
-    """Deterministic host-stall injection for lockstep runs (`run(..., stalls=)`).
-
-    After each tick, with `probability`, the next `min_periods..max_periods`
-    periods (uniform integer) are skipped, as a real-time run does after a host
-    stall: the torque last written is held while the plant advances, the next
-    tick sees the jump in state and a large measured dt, and the pacer reports
-    the skipped periods as `missed` (the overrun counter sees them). Seeded:
-    the same spec gives the same stalls on every run. No stall starts after
-    `until_s` (to check that a controller re-settles).
-    """
-
-    probability: float = 0.02
-    min_periods: int = 5
-    max_periods: int = 60
-    seed: int = 0
-    until_s: float = float("inf")     # no stall starts after this run time [s]
-
-    def __post_init__(self) -> None:
-        if not (0.0 <= self.probability <= 1.0 and 1 <= self.min_periods <= self.max_periods):
-            raise ConfigError(f"stall spec {self}: need 0 <= probability <= 1 and "
-                              "1 <= min_periods <= max_periods")
-
-
-class _StallPacer(LockstepPacer):
-    """Lockstep pacer that skips grid points after a drawn stall."""
-
-    def __init__(self, period_ns: int, spec: StallSpec):
-        super().__init__(period_ns)
-        self.spec = spec
-        self.rng = random.Random(spec.seed)
-        self.pending = 0            # periods the plant must advance before the next sample
-        self.missed_total = 0
-        self.stalls = 0
-
-    def start(self) -> None:
-        super().start()
-        self.rng = random.Random(self.spec.seed)
-        self.pending = self.missed_total = self.stalls = 0
-
-    def wait(self) -> int:
-        s = self.spec
-        skip = 0
-        if (self.k >= 0 and self.rng.random() < s.probability
-                and self.k * self.period_ns < s.until_s * 1e9):
-            skip = self.rng.randint(s.min_periods, s.max_periods)
-            self.stalls += 1
-            self.missed_total += skip
-        self.pending = skip
-        self.k += 1 + skip
-        return skip
-
-
-class _StallingPlant:
-    """A lockstep plant whose read() first advances the periods the pacer skipped
-    (each lockstep read advances one period with the held input: the public
-    Plant contract, nothing simulator-specific). Everything else is delegated."""
-
-    def __init__(self, plant, pacer: _StallPacer):
-        self._plant = plant
-        self._pacer = pacer
-
-    def read(self):
-        p = self._pacer
-        read = self._plant.read
-        for _ in range(p.pending):
-            read()
-        p.pending = 0
-        return read()
-
-    def __getattr__(self, name):
-        return getattr(self._plant, name)
-
-
-def resolve_pacing(pace: str, supported: tuple, plant_name: str) -> tuple[str, str]:
-    """Run-config pace → (the plant's pacing mode, the pace the loop keeps),
-    checked against the plant. `auto`: the device clock if the plant has one,
-    else paced if it can run lockstep (a simulator), else the host clock."""
-    if pace == "auto":
-        pace = ("hardware" if "hardware" in supported else
-                "paced" if "lockstep" in supported else "realtime")
-    mode = PACE_TO_PLANT[pace]
-    if mode not in supported:
-        allowed = [k for k, v in PACE_TO_PLANT.items() if v in supported]
-        raise ConfigError(f"run.pace = {pace!r}: plant {plant_name!r} does not support {mode} pacing; "
-                          f"use one of {', '.join(allowed + ['auto'])}")
-    return mode, ("software" if pace == "realtime" else pace)
-
-
-def build_actuator(cfg: RunConfig):
-    from .actuator.build import build_actuator_path
-    from .actuator.hysteresis import BoucWenParams
-    from .schema import from_mapping
-
-    # The Bouc-Wen table is validated even with hysteresis off (a typo is still a typo).
-    bw = from_mapping(BoucWenParams, cfg.actuator.bouc_wen, where="actuator.bouc_wen")
-    return build_actuator_path(bw if cfg.actuator.hysteresis else None, cfg.actuator.faults)
-
-
-def build_controller(cfg: RunConfig):
-    from .controllers.registry import create_controller
-    return create_controller(cfg.controller.name, dict(cfg.controller.params))
-
-
 FOOTER_MAX_S = 3600.0   # longer runs: telemetry.rrd without footer (consumer memory flat)
 
 
-def open_telemetry_for(cfg: RunConfig, run_dir: Path | None, rate_hz: float, mode: str, cancel=None):
+def open_telemetry_for(cfg: RunConfig, run_dir: Path | None, rate_hz: float, mode: str, cancel=None,
+                       columns: tuple = COLUMNS):
     if not cfg.telemetry.enabled or run_dir is None:
         return NullTelemetry()
     viewer = None if cfg.telemetry.viewer == "none" else cfg.telemetry.viewer
     # Lockstep has no deadline to keep: push() may wait for the consumer, so the
     # .rrd holds every row and profile. In real time rows are dropped instead.
-    return open_telemetry(run_dir, COLUMNS, rate_hz, viewer=viewer, bind=cfg.telemetry.bind,
+    return open_telemetry(run_dir, columns, rate_hz, viewer=viewer, bind=cfg.telemetry.bind,
                           lossless=mode == "lockstep", footer=cfg.run.duration_s <= FOOTER_MAX_S,
                           cancel=cancel)
 
@@ -233,35 +123,10 @@ def run(cfg: RunConfig, *, record_dir=_DEFAULT, telemetry=_DEFAULT, status=None,
         with the torque held, as a stalled real-time run sees them.
     """
     rc = cfg.run
-    n_ticks = int(round(rc.duration_s * rc.rate_hz)) + 1
-    if plant is None:
-        from .registry import create_plant
-        plant = create_plant(cfg.plant.name, cfg.plant.factory_config())
-    info = plant.describe()
-    mode, pace = resolve_pacing(rc.pace, tuple(info.pacing), cfg.plant.name)
-    lo, hi = info.rates_hz
-    if not lo <= rc.rate_hz <= hi:
-        raise ConfigError(f"run.rate_hz = {rc.rate_hz:g} is outside what plant {info.name!r} supports "
-                          f"({lo:g}..{hi:g} Hz)")
-    ctrl = controller if controller is not None else build_controller(cfg)
-    path = build_actuator(cfg)
-    est_cfg = cfg.estimator
-    if getattr(ctrl, "model_free_estimator", False) and est_cfg.state != "filters":
-        est_cfg = replace(est_cfg, state="filters")      # (rtctl.controllers.base)
-    est = build_estimator(est_cfg, info, rc.theta_d, rc.rate_hz)
-    safety = SafetySupervisor(cfg.safety, info.torque_limit_nm, info.hub_inertia)
-    wall_clock = pace != "lockstep"                # host deadlines: tune the host for them
-    pacer = make_pacer(pace, rc.rate_hz, rc.spin_us)
-    if stalls is not None:
-        if pace != "lockstep":
-            raise ConfigError("stall injection (stalls=) needs run.pace = lockstep")
-        pacer = _StallPacer(pacer.period_ns, stalls)
-        plant = _StallingPlant(plant, pacer)
-    configure = getattr(ctrl, "configure_loop", None)     # optional (rtctl.controllers.base)
-    if configure is not None:
-        configure(rc.rate_hz, safety.torque_limit)
-    ctrl.reset()
-    path.reset()
+    b = build(cfg, plant=plant, controller=controller, stalls=stalls)
+    plant, info, mode, pace, ctrl, path, est, safety, pacer, layout, n_ticks, wall_clock = (
+        b.plant, b.info, b.mode, b.pace, b.controller, b.path, b.estimator, b.safety, b.pacer, b.layout,
+        b.n_ticks, b.wall_clock)
 
     run_dir = None
     if record_dir is _DEFAULT:
@@ -283,10 +148,10 @@ def run(cfg: RunConfig, *, record_dir=_DEFAULT, telemetry=_DEFAULT, status=None,
                                                  telemetry=wants_tel)
             if disk_note:
                 notes.append(disk_note)
-        buf = RowBuffer.for_run(N_COLUMNS, n_ticks, rc.rate_hz, streamed=run_dir is not None)
+        buf = RowBuffer.for_run(layout.n, n_ticks, rc.rate_hz, streamed=run_dir is not None)
         if run_dir is not None:
             base = _progress_base(cfg, info, mode, pace, ctrl, started, run_dir)
-            writer = RecordWriter(run_dir, buf, progress=lambda: _progress(base, writer),
+            writer = RecordWriter(run_dir, buf, layout, progress=lambda: _progress(base, writer),
                                   on_failure=lambda msg: safety.request_stop("record_failed", msg))
             write_summary(run_dir, _progress(base, writer))
         # Telemetry before the plant: its consumer process can take seconds to start on
@@ -294,7 +159,7 @@ def run(cfg: RunConfig, *, record_dir=_DEFAULT, telemetry=_DEFAULT, status=None,
         # (and a real rig's state) running before the first tick.
         if telemetry is _DEFAULT:
             tel = open_telemetry_for(cfg, run_dir, rc.rate_hz, mode,
-                                     cancel=lambda: safety.estop is not None)
+                                     cancel=lambda: safety.estop is not None, columns=layout.signals)
         elif not telemetry:
             tel = NullTelemetry()
         else:
@@ -311,7 +176,7 @@ def run(cfg: RunConfig, *, record_dir=_DEFAULT, telemetry=_DEFAULT, status=None,
                                pacer=pacer, telemetry=tel, n_ticks=n_ticks, rate_hz=rc.rate_hz,
                                status=status, status_hz=rc.status_hz,
                                profile_hz=TELEMETRY_PROFILE_HZ if live_tel else 0.0,
-                               record_profile_hz=record_profile_hz, buffer=buf)
+                               record_profile_hz=record_profile_hz, buffer=buf, layout=layout)
             if writer is not None:
                 writer.start()
             with RealtimeSetup(rc.rt_priority, rc.cpu, rc.lock_memory, enabled=tuning) as rt:
@@ -324,7 +189,7 @@ def run(cfg: RunConfig, *, record_dir=_DEFAULT, telemetry=_DEFAULT, status=None,
                     out = loop.run()
             if out.stop_reason != "completed":
                 last = buf.last()
-                t_stop = float(last[COLUMNS.index("t")]) if last is not None else 0.0
+                t_stop = float(last[layout.index["t"]]) if last is not None else 0.0
                 tel.event(max(out.stop_tick, 0), t_stop, "error",
                           f"stopped: {out.stop_reason} {out.stop_detail}".strip())
         finally:
@@ -344,7 +209,7 @@ def run(cfg: RunConfig, *, record_dir=_DEFAULT, telemetry=_DEFAULT, status=None,
             record = {"streamed": writer is not None}
             n_run = out.n if out is not None else 0
             if writer is None:
-                cols = {name: buf.rows[:n_run, j] for j, name in enumerate(COLUMNS)}
+                cols = {name: buf.rows[:n_run, j] for j, name in enumerate(layout.names)}
             else:
                 record.update(_finish_record(writer, n_run))
                 cols = _record_columns(run_dir, record)
@@ -358,7 +223,7 @@ def run(cfg: RunConfig, *, record_dir=_DEFAULT, telemetry=_DEFAULT, status=None,
                     record["summary_written"] = False
                     record["summary_error"] = f"writing summary.json: {e.strerror or e}"
     result = RunResult(ticks=None if writer is not None else buf.rows[:n_run], summary=summary,
-                       profiles=out.profiles if out else [], run_dir=run_dir)
+                       profiles=out.profiles if out else [], run_dir=run_dir, names=layout.names)
     if out is not None and out.exception is not None:
         e = out.exception
         if run_dir is not None:

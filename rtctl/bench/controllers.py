@@ -52,8 +52,7 @@ def main(argv: list[str] | None = None) -> int:
     vs = [c.step(traj[k], traj[k].t, dt if k else 0.0) for k in range(n)]
     path = build_actuator_path(BoucWenParams(), "paper")
     print(row("actuator path apply (BW + paper)", time_calls(lambda k: path.apply(vs[k], k * dt, dt), n)))
-    buf = [0.0] * 8
-    print(row("hiftc internals()", time_calls(lambda k: c.internals(buf), n)))
+    print(row("hiftc signal_values()", time_calls(lambda k: c.signal_values(), n)))
     return 0
 
 
