@@ -2,7 +2,7 @@
 
 `rtctl` holds the loop, the Plant interface, controllers, actuator-path
 wrappers, estimation, safety, telemetry, config and the CLI.  It never imports
-`drivers` or `sim_backend`: plants are found by name (see `rtctl.registry`).
+`drivers` or `sim_backend`: plants are found by name (see `rtctl.core.registry`).
 """
 
 import os as _os

@@ -49,7 +49,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from .registry import command_entry_points
+    from .core.registry import command_entry_points
 
     parser = _Parser(prog="rtctl", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"rtctl {__version__}")

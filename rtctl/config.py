@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
+from .core.registry import ESTIMATORS
 from .errors import ConfigError
 from .schema import from_mapping, meta, to_mapping
 
@@ -51,7 +52,7 @@ class RunSection:
 
 @dataclass(frozen=True)
 class PlantSection:
-    """`name` picks the plant (entry point `rtctl.plants`); every other key of
+    """`name` picks the plant (rtctl.core.registry.PLANTS); every other key of
     [plant] goes to the plant's factory, which validates it."""
 
     name: str = "sim"
@@ -115,7 +116,7 @@ class KalmanSection:
 
 @dataclass(frozen=True)
 class EstimatorSection:
-    state: str = field(default="filters", metadata=meta(choices=("filters", "kalman"), doc=(
+    state: str = field(default="filters", metadata=meta(choices=tuple(ESTIMATORS.names()), doc=(
         "filters = differentiator + strain calibration; kalman = steady-state Kalman filter on "
         "the link's modal model ([estimator.kalman])")))
     kalman: KalmanSection = field(default_factory=KalmanSection)

@@ -47,6 +47,7 @@ from __future__ import annotations
 
 import math
 
+from .core.registry import ESTIMATORS
 from .errors import ConfigError
 from .plant import Measurement, PlantInfo, StrainCalibration
 from .state import State
@@ -225,10 +226,13 @@ class Estimator:
         return st
 
 
-def build_estimator(cfg, info: PlantInfo, theta_d: float, rate_hz: float):
-    """The estimator `[estimator] state` selects: these filters, or the model-based
-    Kalman filter (rtctl.kalman), which needs the loop rate for its offline gains."""
-    if cfg.state == "kalman":
-        from .kalman import KalmanEstimator
-        return KalmanEstimator(cfg, info, theta_d, rate_hz)
+def filters(cfg, info: PlantInfo, theta_d: float, rate_hz: float) -> Estimator:
+    """The estimator `filters` of rtctl.core.registry: this module's filters (no loop rate needed)."""
     return Estimator(cfg, info, theta_d)
+
+
+def build_estimator(cfg, info: PlantInfo, theta_d: float, rate_hz: float):
+    """The estimator `[estimator] state` selects (rtctl.core.registry.ESTIMATORS): these
+    filters, or the model-based Kalman filter (rtctl.kalman), which needs the loop rate
+    for its offline gains."""
+    return ESTIMATORS.load(cfg.state)(cfg, info, theta_d, rate_hz)

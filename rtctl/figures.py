@@ -17,10 +17,11 @@ from pathlib import Path
 
 import numpy as np
 
+from .core.registry import CONTROLLERS
 from .scenarios import Scenario
 
 SURFACE_SECONDS = 3.0     # Fig. 2 shows the first seconds, where the vibration is
-COLORS = {"hiftc-tuned": "tab:blue", "hiftc-paper": "tab:orange", "bc": "tab:green", "pdc": "tab:red"}
+COLORS = CONTROLLERS.colors()       # {name: colour} of rtctl.core.registry
 
 
 def _plt():

@@ -1,6 +1,6 @@
 """`run(cfg) -> RunResult`: one complete run, used by `rtctl run` and the study.
 
-Builds everything from a `RunConfig` — plant (by name, `rtctl.registry`),
+Builds everything from a `RunConfig` — plant (by name, `rtctl.core.registry`),
 controller (`rtctl.controllers.registry`), actuator path
 (`rtctl.actuator.build`), estimator, safety supervisor, pacer — runs the
 `ControlLoop`, and writes the record.
@@ -235,7 +235,7 @@ def run(cfg: RunConfig, *, record_dir=_DEFAULT, telemetry=_DEFAULT, status=None,
     rc = cfg.run
     n_ticks = int(round(rc.duration_s * rc.rate_hz)) + 1
     if plant is None:
-        from .registry import create_plant
+        from .core.registry import create_plant
         plant = create_plant(cfg.plant.name, cfg.plant.factory_config())
     info = plant.describe()
     mode, pace = resolve_pacing(rc.pace, tuple(info.pacing), cfg.plant.name)

@@ -31,6 +31,7 @@ from typing import TYPE_CHECKING, Callable, Iterable
 
 import numpy as np
 
+from .core import registry
 from .errors import ConfigError, RtctlError
 from .metrics import METRIC_KEYS, metrics_from_ticks
 from .scenarios import Scenario
@@ -38,7 +39,7 @@ from .scenarios import Scenario
 if TYPE_CHECKING:
     from .executor import ExecutorSpec, TaskPool
 
-CONTROLLERS = ("hiftc-paper", "hiftc-tuned", "bc", "pdc")
+CONTROLLERS = registry.CONTROLLERS.compare_defaults()   # hiftc-paper, hiftc-tuned, bc, pdc
 TUNED = "hiftc-tuned"
 LARGE_TIP_M = 0.05          # initial |z(L)| from here on uses the 88 mm bounds
 PLOT_POINTS = 2500          # traces kept per run for the figures
@@ -296,13 +297,12 @@ def run_study(scenarios: list[Scenario], controllers: Iterable[str] = CONTROLLER
     TaskPool to share, or None = the local pool of `jobs` processes); call
     `on_scenario(k, n, s, rows_by_controller, elapsed)` as each scenario completes
     (all its controllers). Ctrl-C returns what finished (`complete = False`)."""
-    from .controllers.registry import controller_names
     from .executor import ExecutorSpec, TaskPool, parse_spec
     controllers = tuple(controllers)
     if not scenarios:
         raise ConfigError("no scenarios to run")
     for c in controllers:
-        if c not in controller_names():
+        if c not in registry.CONTROLLERS:
             raise ConfigError(f"--controllers: unknown controller {c!r}; use any of {', '.join(CONTROLLERS)}")
     if executor is None:
         executor = parse_spec(jobs, None)

@@ -22,11 +22,12 @@ import os
 import tomllib
 from typing import Any, Mapping
 
+from ..core.registry import FAULTS
 from ..errors import ConfigError
 from ..schema import from_mapping
 from .base import ActuatorPath
 from .faults import (FaultSchedule, FaultWindow, FaultWrapper, RandomFaultSpec, RandomSchedule,
-                     WindowSchedule, paper_schedule)
+                     WindowSchedule)
 from .hysteresis import BoucWenParams, HysteresisWrapper
 
 _RANGE_KEYS = {"duration": ("duration_min", "duration_max"), "sigma": ("sigma_min", "sigma_max"),
@@ -85,8 +86,8 @@ def parse_fault_spec(spec: str, where: str = "actuator.faults") -> FaultSchedule
     s = spec.strip()
     if s.lower() in ("", "none", "off"):
         return None
-    if s.lower() == "paper":
-        return paper_schedule()
+    if s.lower() in FAULTS:                      # a named schedule: "paper" (42)
+        return FAULTS.load(s.lower())()
     if s.lower() == "random" or s.lower().startswith("random:"):
         return RandomSchedule(_parse_random(s, where))
     if s.lower().endswith(".toml") or os.path.sep in s or "/" in s:

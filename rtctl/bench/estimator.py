@@ -19,7 +19,7 @@ from .. import jit
 from ..config import load_run_config
 from ..estimator import build_estimator
 from ..plant import Applied, Measurement
-from ..registry import create_plant
+from ..core.registry import create_plant
 from .timer import row, time_calls
 
 

@@ -54,7 +54,7 @@ def _plant_object_params(plant: Mapping[str, Any]) -> dict:
     """EI, rho, T, c, L, I of the configured plant, if it carries a link model
     (the simulator's `params`, whatever preset it names); {} for a rig."""
     from ..errors import PlantError
-    from ..registry import create_plant
+    from ..core.registry import create_plant
     cfg = dict(plant)
     name = cfg.pop("name", "sim")
     try:

@@ -12,6 +12,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from ..core.registry import CONTROLLERS
 from ..errors import ConfigError
 from .executor_options import add_arguments as add_executor_arguments
 
@@ -33,7 +34,8 @@ def register(sub) -> None:
     p.add_argument("--out", default="compare-out", metavar="DIR",
                    help="output directory for table.md, table.json and figures (default: compare-out)")
     p.add_argument("--controllers", default=None, metavar="LIST",
-                   help="comma-separated subset of hiftc-paper,hiftc-tuned,bc,pdc (default: all four)")
+                   help=f"comma-separated controllers (default: {','.join(CONTROLLERS.compare_defaults())}; "
+                        f"any of {CONTROLLERS.help_text()})")
     add_executor_arguments(p)
     p.add_argument("--figures", choices=("auto", "on", "off"), default="auto",
                    help=f"PNG figures per scenario (auto: when at most {FIGURES_AUTO_MAX} scenarios)")

@@ -16,6 +16,7 @@ import signal
 import sys
 import tomllib
 
+from ..core.registry import CONTROLLERS, PLANTS
 from ..errors import ConfigError, RtctlError
 
 EXIT_TRIP = 3
@@ -41,12 +42,12 @@ def register(sub) -> None:
     p.add_argument("--config", "-c", metavar="FILE|PRESET",
                    help="a TOML run config or a shipped preset (paper-sim, rotflex, qube-servo3); "
                         "default paper-sim")
-    p.add_argument("--plant", metavar="NAME", help="plant by name (sim, quanser, serial)")
+    p.add_argument("--plant", metavar="NAME", help=f"plant by name ({PLANTS.help_text()})")
     p.add_argument("--rig", metavar="PROFILE", help="rig profile (plant key `rig`)")
     p.add_argument("--port", metavar="PORT", help="device/serial port (plant key `port`)")
     p.add_argument("--plant-opt", metavar="KEY=VALUE", action="append", default=[],
                    help="any [plant] key, repeatable (e.g. initial_tip_m=0.01)")
-    p.add_argument("--controller", metavar="NAME", help="hiftc (= hiftc-tuned), hiftc-paper, bc, pdc, excite")
+    p.add_argument("--controller", metavar="NAME", help=CONTROLLERS.help_text())
     p.add_argument("--param", metavar="KEY=VALUE", action="append", default=[],
                    help="a controller parameter, repeatable")
     p.add_argument("--duration", type=float, metavar="S", help="run length [s]")
@@ -178,7 +179,7 @@ def exit_code_for(stop_reason: str) -> int:
 def _rig_the_device_reports(a) -> str | None:
     """Ask the plant what rig it is, if it can tell before a run (a serial device's
     DEVICE_INFO names it), so the preset fits the motor it will drive."""
-    from ..registry import create_plant
+    from ..core.registry import create_plant
     options = {**({"port": a.port} if a.port else {}), **dict(_kv(t) for t in a.plant_opt)}
     identify = getattr(create_plant(a.plant, options), "identify", None)
     return identify() if callable(identify) else None

@@ -1,4 +1,5 @@
-"""Controllers by name (`rtctl run --controller NAME`, `compare`).
+"""Controllers by name (`rtctl run --controller NAME`, `compare`), and the
+factories of the built-in ones (registered in rtctl.core.registry).
 
     create_controller("hiftc-paper")               # the paper's gains (preset `paper`)
     create_controller("hiftc-paper", {"k": 2.0})  # keys of HIFTCGains override, validated
@@ -10,12 +11,14 @@
 from __future__ import annotations
 
 import importlib
-from typing import Any, Callable, Mapping
+from typing import Any, Mapping
 
+from ..core.registry import CONTROLLERS
 from ..errors import ConfigError
 from ..schema import from_mapping
 from .base import Controller
 from .bc import BC
+from .excite import create as create_excite
 from .gains import BCGains, PDCGains, hiftc_gains
 from .hiftc import HIFTC
 from .pdc import PDC
@@ -23,11 +26,14 @@ from .pdc import PDC
 WHERE = "controller.params"
 
 
-def _hiftc_paper(params: Mapping[str, Any] | None) -> Controller:
+# Factories: factory(params, rig=None) -> Controller. `rig`, the rig model a
+# controller may take its nominal values from, is accepted and not used yet.
+
+def hiftc_paper(params: Mapping[str, Any] | None, rig=None) -> Controller:
     return HIFTC(hiftc_gains(params, base="paper", where=WHERE), name="hiftc-paper")
 
 
-def _hiftc_tuned(params: Mapping[str, Any] | None) -> Controller:
+def hiftc_tuned(params: Mapping[str, Any] | None, rig=None) -> Controller:
     try:
         mod = importlib.import_module("rtctl.controllers.hiftc_tuned")
     except ModuleNotFoundError as e:
@@ -38,41 +44,38 @@ def _hiftc_tuned(params: Mapping[str, Any] | None) -> Controller:
     return mod.create(dict(params) if params else None)
 
 
-def _bc(params: Mapping[str, Any] | None) -> Controller:
+def bc(params: Mapping[str, Any] | None, rig=None) -> Controller:
     return BC(from_mapping(BCGains, params, where=WHERE))
 
 
-def _pdc(params: Mapping[str, Any] | None) -> Controller:
+def pdc(params: Mapping[str, Any] | None, rig=None) -> Controller:
     return PDC(from_mapping(PDCGains, params, where=WHERE))
 
 
-def _excite(params: Mapping[str, Any] | None) -> Controller:
-    from .excite import create
-    return create(params)
-
-
-_FACTORIES: dict[str, Callable[[Mapping[str, Any] | None], Controller]] = {
-    "hiftc-paper": _hiftc_paper,
-    "hiftc-tuned": _hiftc_tuned,
-    "hiftc": _hiftc_tuned,        # "hiftc" means the tuned one
-    "bc": _bc,
-    "pdc": _pdc,
-    "excite": _excite,
-}
+def excite(params: Mapping[str, Any] | None, rig=None) -> Controller:
+    return create_excite(params)
 
 
 def controller_names() -> list[str]:
-    return list(_FACTORIES)
+    return CONTROLLERS.names()
 
 
-def create_controller(name: str, params: Mapping[str, Any] | None = None) -> Controller:
-    try:
-        factory = _FACTORIES[name]
-    except (KeyError, TypeError):
-        raise ConfigError(f"unknown controller {name!r}; use one of {', '.join(_FACTORIES)}") from None
+def create_controller(name: str, params: Mapping[str, Any] | None = None, rig=None) -> Controller:
+    """A new controller `name` (a name of rtctl.core.registry.CONTROLLERS).
+
+    Args:
+        name: the controller's name (`hiftc` = `hiftc-tuned`).
+        params: `[controller.params]`, validated by the controller's factory.
+        rig: the rig model, forwarded to the factory.
+    Returns:
+        the controller.
+    """
+    if not isinstance(name, str) or name not in CONTROLLERS:
+        raise CONTROLLERS.unknown(name)
     if params is not None and not isinstance(params, Mapping):
         raise ConfigError(f"{WHERE} must be a table of gain keys, got {type(params).__name__}")
-    ctrl = factory(params)
-    if name in ("hiftc-tuned", "hiftc") and getattr(ctrl, "name", "") in ("", "controller", "hiftc"):
-        ctrl.name = "hiftc-tuned"
+    ctrl = CONTROLLERS.load(name)(params, rig=rig)
+    canonical = CONTROLLERS.entries[name].alias_of or name
+    if canonical == "hiftc-tuned" and getattr(ctrl, "name", "") in ("", "controller", "hiftc"):
+        ctrl.name = canonical
     return ctrl

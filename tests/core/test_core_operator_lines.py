@@ -31,7 +31,7 @@ def test_reference_inside_widened_limits_is_accepted():
 
 
 def test_theta_d_3_refused_before_the_plant_opens(capsys, monkeypatch):
-    import rtctl.registry as reg
+    import rtctl.core.registry as reg
 
     def no_plant(*a, **k):                    # must never be reached
         raise AssertionError("the plant was created")

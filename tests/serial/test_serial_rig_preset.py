@@ -9,7 +9,7 @@ import dataclasses
 
 import pytest
 
-import rtctl.registry as registry
+import rtctl.core.registry as registry
 from rtctl.commands.run import summary_table
 from rtctl.config import load_run_config, preset_for_rig
 from rtctl.runner import run
@@ -51,7 +51,7 @@ def _loopback_factory(tip0_m: float):
 
 
 def _run_on_the_emulated_rig(monkeypatch, preset, tip0_m=0.0, seconds=6.0):
-    monkeypatch.setitem(registry._PLANTS, "serial", _loopback_factory(tip0_m))
+    monkeypatch.setitem(registry.PLANTS.entries, "serial", registry.Entry("serial", _loopback_factory(tip0_m)))
     cfg = load_run_config(preset, {"plant.name": "serial", "plant.port": "loopback://", "run.rate_hz": 500.0,
                                    "run.pace": "hardware", "run.duration_s": seconds,
                                    "telemetry.enabled": False})
@@ -106,7 +106,7 @@ def test_rtctl_run_plant_serial_starts_from_the_preset_of_the_rig_the_device_nam
     def factory(config):
         device = make_device(motor="qube-servo3")
         return SP.SerialPlant(SP.load_config(config), port_factory=lambda *a, **k: DevicePort(device))
-    monkeypatch.setitem(registry._PLANTS, "serial", factory)
+    monkeypatch.setitem(registry.PLANTS.entries, "serial", registry.Entry("serial", factory))
     code = main(["run", "--plant", "serial", "--port", "loopback://", "--pace", "hardware", "--duration", "0.2",
                  "--no-telemetry", "-q", "--record", str(tmp_path)])
     summary = json.loads(next(tmp_path.glob("*/summary.json")).read_text())

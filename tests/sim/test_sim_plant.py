@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from rtctl.errors import ConfigError, PlantError
-from rtctl.registry import create_plant as registry_create
+from rtctl.core.registry import create_plant as registry_create
 from sim_backend.plant import SimPlant, create_plant
 
 # SRV02 by hand (SRV02 User Manual values, docs/sources.md): η_g K_g η_m k_t = 0.9·70·0.69·0.00768, K_g k_m = 70·0.00768

@@ -1,0 +1,1 @@
+"""The bottom layer: types and interfaces every other package may use."""
