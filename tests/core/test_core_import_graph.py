@@ -111,8 +111,9 @@ def _command_line_module(mod: str) -> bool:
     """rtctl's CLI (cli.py, commands/), its benchmarks (python -m rtctl.bench.X) and
     a plant package's cli.py are the only modules that parse a command line."""
     parts = mod.split(".")
-    return (mod == "rtctl.cli" or mod.startswith(("rtctl.commands", "rtctl.bench"))
-            or (parts[0] in ("sim_backend", "drivers") and parts[-1] == "cli"))
+    if parts[0] == "rtctl":
+        return len(parts) > 1 and parts[1] in ("cli", "commands", "bench")
+    return parts[-1] == "cli"
 
 
 # Left for their owners (not a benchmark of the list in issue #19): a screenshot tool
@@ -128,6 +129,6 @@ def test_argparse_only_in_command_line_modules():
 
 def test_no_benchmark_main_in_a_library_module():
     """A benchmark is a module of rtctl.bench (or a plant's bench.py)."""
-    bad = [m for m in _modules() if m.rpartition(".")[2].endswith("bench") and not (
-        m.startswith("rtctl.bench") or m.startswith("rtctl.commands") or m.split(".")[0] != "rtctl")]
+    bad = [m for m in _modules() if m.split(".")[0] == "rtctl" and m.rpartition(".")[2].endswith("bench")
+           and not _command_line_module(m)]
     assert bad == []
