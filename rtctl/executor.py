@@ -25,6 +25,8 @@ Dask is an optional extra: `pip install 'rtctl[cluster]'`.
 from __future__ import annotations
 
 import concurrent.futures as cf
+import logging
+import multiprocessing as mp
 from concurrent.futures.process import BrokenProcessPool
 import os
 import signal
@@ -109,7 +111,6 @@ def _ignore_sigint() -> None:
 
 
 def _mp_context():
-    import multiprocessing as mp
     # fork is cheapest where it exists and is safe (Linux); elsewhere spawn.
     return mp.get_context("fork" if sys.platform.startswith("linux") else "spawn")
 
@@ -158,7 +159,6 @@ class TaskPool:
             return cf.ProcessPoolExecutor(s.jobs, mp_context=_mp_context(), initializer=_ignore_sigint)
         distributed = _dask()
         if s.cluster.startswith("local:"):
-            import logging
             self._cluster = distributed.LocalCluster(n_workers=s.jobs, threads_per_worker=1, processes=True,
                                                      dashboard_address=None, silence_logs=logging.ERROR)
             self._client = distributed.Client(self._cluster)

@@ -25,6 +25,8 @@ COLORS = CONTROLLERS.colors()       # {name: colour} of rtctl.core.registry
 
 
 def _plt():
+    # matplotlib (~0.3 s to import) only when a figure is drawn, with the Agg backend
+    # chosen before pyplot loads (no display needed)
     import matplotlib
     matplotlib.use("Agg", force=True)
     import matplotlib.pyplot as plt

@@ -22,22 +22,27 @@ trip): the robustness cases a tuning set holds to "must not trip".
 from __future__ import annotations
 
 import json
+import hashlib
 import math
 import os
+import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Callable, Iterable
+from typing import Callable, Iterable
 
 import numpy as np
 
+from .config import apply_overrides, config_from_mapping, load_run_config
+from .controllers.gains import HIFTCGains
+from .controllers.hiftc_tuned import effective_gains
+from .controllers.registry import create_controller
 from .core import registry
 from .errors import ConfigError, RtctlError
+from .executor import ExecutorSpec, TaskPool, parse_spec
 from .metrics import METRIC_KEYS, metrics_from_ticks
+from .runner import run
 from .scenarios import Scenario
-
-if TYPE_CHECKING:
-    from .executor import ExecutorSpec, TaskPool
 
 CONTROLLERS = registry.CONTROLLERS.compare_defaults()   # hiftc-paper, hiftc-tuned, bc, pdc
 TUNED = "hiftc-tuned"
@@ -133,7 +138,6 @@ class StudyConfig:
 def study_config(spec: str | None = None) -> StudyConfig:
     """A preset name or TOML path (None = paper-sim), validated; its plant must be
     the simulator: the study's metrics are on the simulator's true θ and z(L)."""
-    from .config import load_run_config
     cfg = load_run_config(spec or DEFAULT_CONFIG)
     if cfg.plant.name != "sim":
         raise ConfigError(f"--config {spec}: its plant is {cfg.plant.name!r}, but a study runs on the "
@@ -163,7 +167,6 @@ def run_config(s: Scenario, controller: str, faults_dir: Path | None = None, par
     """The RunConfig of one (scenario, controller) run: the study's config with the
     scenario's keys on top. The config's [controller.params] apply when it names
     this controller; `params` (--param) override them key by key."""
-    from .config import apply_overrides, config_from_mapping
     base = base or study_config(None)
     faults = s.faults
     if not isinstance(faults, str):
@@ -201,8 +204,6 @@ def _faults_spec(s: Scenario, faults_dir: Path | None) -> str:
     if faults_dir is not None:
         d, name = Path(faults_dir), f"{s.name}.faults.toml"
     else:          # named by its contents: any worker, on any machine, writes the same file once
-        import hashlib
-        import tempfile
         d = Path(tempfile.gettempdir())
         name = f"rtctl-faults-{hashlib.sha256(text.encode()).hexdigest()[:16]}.toml"
     d.mkdir(parents=True, exist_ok=True)
@@ -233,7 +234,6 @@ class RunOutcome:
 def run_one(job: tuple) -> RunOutcome:
     """Worker: (scenario, controller, want_figures, faults_dir, params, base config) → RunOutcome."""
     s, controller, figures, faults_dir, params, base = job
-    from .runner import run
     t0 = time.perf_counter()
     try:
         cfg = run_config(s, controller, faults_dir, params, base)
@@ -297,7 +297,6 @@ def run_study(scenarios: list[Scenario], controllers: Iterable[str] = CONTROLLER
     TaskPool to share, or None = the local pool of `jobs` processes); call
     `on_scenario(k, n, s, rows_by_controller, elapsed)` as each scenario completes
     (all its controllers). Ctrl-C returns what finished (`complete = False`)."""
-    from .executor import ExecutorSpec, TaskPool, parse_spec
     controllers = tuple(controllers)
     if not scenarios:
         raise ConfigError("no scenarios to run")
@@ -348,7 +347,6 @@ def run_study(scenarios: list[Scenario], controllers: Iterable[str] = CONTROLLER
 
 
 def _check_gains(cfg) -> None:
-    from .controllers.registry import create_controller
     create_controller(cfg.controller.name, cfg.controller.params)
 
 
@@ -374,9 +372,6 @@ def gains_note(study: StudyResult) -> list[str]:
     """Effective linear gains of the HIFTC sets the study ran — with the config's
     params and --param overrides, as the runs had them (why the paper's set does
     not track)."""
-    from .controllers.gains import HIFTCGains
-    from .controllers.hiftc_tuned import effective_gains
-    from .controllers.registry import create_controller
     lines = []
     for c in study.controllers:
         cfg = run_config(study.scenarios[0], c, None, study.params.get(c), study.config)

@@ -16,8 +16,11 @@ import math
 import tomllib
 from typing import Any, Mapping
 
-from ..errors import ConfigError
+from ..errors import ConfigError, PlantError
 from ..schema import from_mapping
+
+# The library is imported inside the functions below: `rtctl` imports every command module
+# to build its parser, and `rtctl --help` must not load the kernels (numba: seconds when cold).
 
 PLANT_KEYS = ("EI", "rho", "T", "c", "L", "I")
 
@@ -53,7 +56,6 @@ NOMINAL_KEYS = {"EI": "EI_nom", "rho": "rho_nom", "T": "T_nom", "L": "L_nom", "I
 def _plant_object_params(plant: Mapping[str, Any]) -> dict:
     """EI, rho, T, c, L, I of the configured plant, if it carries a link model
     (the simulator's `params`, whatever preset it names); {} for a rig."""
-    from ..errors import PlantError
     from ..core.registry import create_plant
     cfg = dict(plant)
     name = cfg.pop("name", "sim")

@@ -16,6 +16,9 @@ from ..core.registry import CONTROLLERS
 from ..errors import ConfigError
 from .executor_options import add_arguments as add_executor_arguments
 
+# The library is imported inside the functions below: `rtctl` imports every command module
+# to build its parser, and `rtctl --help` must not load the kernels (numba: seconds when cold).
+
 FIGURES_AUTO_MAX = 4      # figures by default only for small scenario sets
 
 

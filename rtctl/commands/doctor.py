@@ -21,6 +21,9 @@ import time
 from importlib import metadata
 from pathlib import Path
 
+# The library is imported inside the functions below: `rtctl` imports every command module
+# to build its parser, and `rtctl --help` must not load the kernels (numba: seconds when cold).
+
 OK, WARN, FAIL, INFO = "ok", "warn", "FAIL", "info"
 PACKAGES = ("rtctl", "numpy", "scipy", "rerun-sdk", "pyarrow", "pyserial", "matplotlib")
 CARD_TYPES = ("qube_servo2_usb", "qube_servo3_usb", "q2_usb", "q8_usb")

@@ -19,6 +19,9 @@ import tomllib
 from ..core.registry import CONTROLLERS, PLANTS
 from ..errors import ConfigError, RtctlError
 
+# The library is imported inside the functions below: `rtctl` imports every command module
+# to build its parser, and `rtctl --help` must not load the kernels (numba: seconds when cold).
+
 EXIT_TRIP = 3
 
 

@@ -24,6 +24,9 @@ from ..console import LiveLine
 from ..errors import ConfigError
 from .executor_options import add_arguments as add_executor_arguments
 
+# The library is imported inside the functions below: `rtctl` imports every command module
+# to build its parser, and `rtctl --help` must not load the kernels (numba: seconds when cold).
+
 
 def register(sub) -> None:
     from ..tune import DEFAULT_BATCH, SAMPLERS

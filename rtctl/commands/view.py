@@ -18,6 +18,9 @@ from pathlib import Path
 
 from ..errors import ConfigError
 
+# The library is imported inside the functions below: `rtctl` imports every command module
+# to build its parser, and `rtctl --help` must not load the kernels (numba: seconds when cold).
+
 
 def register(sub) -> None:
     p = sub.add_parser("view", help="open a recorded run in the Rerun viewer",
