@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from .controllers.gains import nominal_params
+from .core.registry import ESTIMATORS
 from .errors import ConfigError
 from .rig import DEFAULT_RIG, LINK_KEYS, TORQUE_SOURCE, Rig, is_rig_path, load_rig
 from .schema import from_mapping, meta, to_mapping
@@ -55,7 +56,7 @@ class RunSection:
 
 @dataclass(frozen=True)
 class PlantSection:
-    """`name` picks the plant (entry point `rtctl.plants`); every other key of
+    """`name` picks the plant (rtctl.core.registry.PLANTS); every other key of
     [plant] goes to the plant's factory, which validates it."""
 
     name: str = "sim"
@@ -152,7 +153,7 @@ class KalmanSection:
 
 @dataclass(frozen=True)
 class EstimatorSection:
-    state: str = field(default="filters", metadata=meta(choices=("filters", "kalman"), doc=(
+    state: str = field(default="filters", metadata=meta(choices=tuple(ESTIMATORS.names()), doc=(
         "filters = differentiator + strain calibration; kalman = steady-state Kalman filter on "
         "the link's modal model ([estimator.kalman])")))
     kalman: KalmanSection = field(default_factory=KalmanSection)
