@@ -1,6 +1,6 @@
 """Builds a run's loop from a `RunConfig` and checks its wiring once.
 
-`build(cfg)` makes every block — plant (by name, `rtctl.registry`), controller
+`build(cfg)` makes every block — plant (by name, `rtctl.core.registry`), controller
 (`rtctl.controllers.registry`), the reference (θ_d), actuator path
 (`rtctl.actuator.build`), estimator, safety supervisor, pacer — wires them, and checks before anything
 opens: the pace against what the plant declares (`PlantInfo.pacing`), the rate
@@ -28,7 +28,7 @@ from .estimator import build_estimator
 from .pacing import LockstepPacer, make_pacer
 from .plant import PlantInfo
 from .record import record_layout
-from .registry import create_plant
+from .core.registry import create_plant
 from .safety import SafetySupervisor
 from .schema import from_mapping
 

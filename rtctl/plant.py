@@ -6,7 +6,7 @@ returns what was actually applied.
 
 Units at this boundary are SI and the paper's: the controller side speaks hub
 torque [N m]; each plant converts torque into its native actuator signal
-(volts for a DC motor through `rtctl.motor`) and reports back what it applied.
+(volts for a DC motor through `rtctl.rig.motor`) and reports back what it applied.
 
 Hot-path rule: `read()` and `write()` fill and return objects the plant owns
 and reuses (no per-tick allocation). The caller must copy what it keeps; the
@@ -121,7 +121,7 @@ class PlantInfo:
     rates_hz: tuple[float, float] = (1.0, 10_000.0)  # supported loop rate range
     pacing: tuple[str, ...] = ("software",)          # subset of PACING_MODES
     strain: StrainCalibration = field(default_factory=StrainCalibration)
-    link_length_m: float = 0.419
+    link_length_m: float = NAN             # [m], the plant's link (its rig's Link.L)
     hub_inertia: float = NAN               # [kg m²], for controllers/metrics that need it
     notes: str = ""
 

@@ -30,7 +30,7 @@ import time
 from dataclasses import dataclass
 
 from rtctl.errors import ConfigError, PlantError
-from rtctl.motor import MOTORS, MotorParams
+from rtctl.rig import MOTORS, MotorDrive, MotorParams, load_rig
 
 from . import protocol as P
 from .plant import EMULATOR_STRAIN
@@ -46,7 +46,8 @@ GAUGE_V_PER_CURVATURE = 1.0 / EMULATOR_STRAIN.curvature_per_volt
 # DEVICE_INFO.name: "emu@RIG" names the rig it emulates (PROTOCOL.md §3.2), so the host
 # refuses a run sized for another one; the rig of each motor (drivers.serial.plant.RIGS)
 RIG_OF_MOTOR = {"srv02": "rotflex", "qube-servo2": "qube-servo2", "qube-servo3": "qube-servo3"}
-SRV02_VISCOUS_FRICTION = 0.015   # B_eq [N m s/rad], SRV02 high gear (SRV02 User Manual, Table 3.1)
+# B_eq [N m s/rad], SRV02 high gear: the rotflex rig's (rtctl/rig/rigs/rotflex.toml)
+SRV02_VISCOUS_FRICTION = load_rig("rotflex").friction.hub_viscous_nm_s
 TX_BACKLOG_LIMIT = 4096                             # bytes queued before frames are dropped
 
 
@@ -105,7 +106,7 @@ class EmulatedRig:
     """Link + motor + sensors, advanced one device tick at a time (volts held).
 
     Amplifier enabled: τ = g V − b θ̇ (g = η_g K_g η_m k_t / R_m, b = g K_g k_m,
-    rtctl.motor with armature inductance neglected) — linear, so the back-EMF
+    rtctl.rig.motor with armature inductance neglected) — linear, so the back-EMF
     folds into the model and the ZOH stays exact. Disabled: the bridge is open,
     no torque and no back-EMF braking (a second propagator, same state).
     Viscous hub friction acts in both.
@@ -118,15 +119,15 @@ class EmulatedRig:
                  strain_gain_v_per_curvature: float = GAUGE_V_PER_CURVATURE) -> None:
         from sim_backend.integrators import ZOHPropagator
         from sim_backend.model import LinkModel
-        from sim_backend.params import preset
 
         self.motor = motor
         self.rig_name = rig
-        params = preset(link).with_overrides(**(link_overrides or {}))
+        params = load_rig(link).link.with_overrides(**(link_overrides or {}))
         self.gauge = float(strain_gain_v_per_curvature)
-        self.g = motor.torque_per_amp / motor.R_m
-        self.b = self.g * motor.emf_per_rad_s
-        self.model = LinkModel(params, input_gain=self.g, hub_damping=self.b + hub_friction_nm_s)
+        drive = MotorDrive(motor)
+        self.g = drive.input_gain
+        self.b = drive.emf_damping
+        self.model = LinkModel(params, input_gain=self.g, hub_damping=drive.hub_damping(hub_friction_nm_s))
         self._on = ZOHPropagator(self.model, tick_s)
         self._off = ZOHPropagator(LinkModel(params, hub_damping=hub_friction_nm_s), tick_s)
         self.zoh = self._on
@@ -627,41 +628,6 @@ def parse_link_params(spec: str) -> dict:
                               "(c and T may be 0)") from None
         out[key] = v
     return out
-
-
-def register(subparsers) -> None:
-    p = subparsers.add_parser(
-        "emulate", help="serial device emulator (pty or TCP) backed by the simulator",
-        description="Emulate a serial-attached rotary flexible link (PROTOCOL.md) in real time. "
-                    "Prints `port: PATH` first; connect with `rtctl run --plant serial --port PATH`.")
-    p.add_argument("--rate", type=float, default=1000.0,
-                   help="device base clock [Hz]: physics tick, max stream rate (default 1000)")
-    p.add_argument("--link", default=None, help="also symlink the pty to this path (POSIX)")
-    p.add_argument("--tcp", type=int, default=None, metavar="PORT",
-                   help="serve TCP on 127.0.0.1:PORT instead of a pty (0 = any free port; Windows)")
-    p.add_argument("--faults", default="none",
-                   help="drop=P,corrupt=P,garbage=P,stall=AT:SECONDS,disconnect=AT,seed=N "
-                        "(times in s from the host's first HELLO)")
-    p.add_argument("--catch-up", action="store_true",
-                   help="when this process stalls, advance the physics over the missed ticks with the "
-                        "held command (default: device time pauses; the next sample has ST_OVERRUN)")
-    p.add_argument("--watchdog-ms", type=int, default=250, help="longest watchdog the device allows")
-    p.add_argument("--motor", default="srv02", choices=sorted(MOTORS))
-    p.add_argument("--link-model", default="rotflex", help="sim_backend link preset (rotflex, paper)")
-    p.add_argument("--counts-per-rev", type=int, default=4096)
-    p.add_argument("--tip", type=float, default=0.0, help="initial tip deflection [m] (released at t=0)")
-    p.add_argument("--strain-noise", type=float, default=0.002, help="strain-gauge noise sigma [V]")
-    p.add_argument("--hub-friction", type=float, default=SRV02_VISCOUS_FRICTION,
-                   help="viscous hub friction [N m s/rad] (SRV02 B_eq)")
-    p.add_argument("--link-param", default="", metavar="KEY=VALUE,...",
-                   help="override the link preset's parameters (EI, c, I, rho, L, T), e.g. "
-                        "EI=0.15,c=0.05,I=0.0024 — a rig whose truth the host does not know")
-    p.add_argument("--strain-gain", type=float, default=GAUGE_V_PER_CURVATURE, metavar="V_PER_CURVATURE",
-                   help=f"strain bridge volts per 1/m of z''(0) (default {GAUGE_V_PER_CURVATURE:g}, what "
-                        "the serial plant's default calibration assumes)")
-    p.add_argument("--rt-priority", type=int, default=70,
-                   help="SCHED_FIFO priority where permitted (0 = don't); a real device has its own CPU")
-    p.set_defaults(func=main)
 
 
 def main(args) -> int:

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from rtctl.errors import ConfigError, PlantError
-from rtctl.registry import create_plant as registry_create
+from rtctl.core.registry import create_plant as registry_create
 from sim_backend.plant import SimPlant, create_plant
 
 # SRV02 by hand (SRV02 User Manual values, docs/sources.md): η_g K_g η_m k_t = 0.9·70·0.69·0.00768, K_g k_m = 70·0.00768
@@ -155,7 +155,7 @@ def test_disabled_amplifier_lets_the_link_coast(friction):
 
 
 def test_motor_current_limit_clips_volts_at_speed():
-    from rtctl.motor import MotorParams
+    from rtctl.rig.motor import MotorParams
     from sim_backend import plant as plant_mod
     mot = MotorParams(current_limit=1.0)
     plant = SimPlant(plant_mod.SimConfig(preset="rotflex", actuator="srv02"))
