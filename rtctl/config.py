@@ -125,8 +125,9 @@ class KalmanSection:
     mode_noise: float = field(default=0.0, metadata=meta(0.0, 100.0,
         doc="process noise on each link mode i: a white modal force of PSD (mode_noise·ω_i²)², "
             "the force a stiffness error of the model puts on mode i (robustness to EI); 0 = none"))
-    sensor_delay_samples: int = field(default=0, metadata=meta(0, 1,
-        doc="1: the sensors report the previous period's sample (the filter models it)"))
+    sensor_delay_samples: int | None = field(default=None, metadata=meta(0, 1,
+        doc="1: the sensors report the previous period's sample (the filter models it); "
+            "None = the rig's sensors.delay_samples"))
     disturbance: bool = field(default=True, metadata=meta(doc="estimate an input torque bias"))
     bias_drift_nm_per_sqrt_s: float = field(default=0.1, metadata=meta(0.0, 100.0,
         doc="the bias is a random walk of this intensity [N m/sqrt(s)]"))
@@ -144,6 +145,7 @@ class KalmanSection:
         fill.update(motor="none" if rig.actuator == TORQUE_SOURCE else rig.actuator,
                     hub_friction_nm_s=rig.friction.hub_viscous_nm_s,
                     encoder_counts_per_rev=rig.sensors.encoder_counts_per_rev,
+                    sensor_delay_samples=rig.sensors.delay_samples,
                     strain_noise_v=gauge.noise_v if gauge.noise_v > 0.0 else IDEAL_GAUGE_NOISE_V)
         motor = self.motor if self.motor is not None else fill["motor"]
         if motor == rig.actuator:                 # the rig's motor: its constants too
@@ -173,6 +175,12 @@ class EstimatorSection:
     tip_per_curvature: float | None = None
 
 
+# [safety] cross-check defaults (their reasoning: rtctl.safety, deploy/RUNBOOK.md)
+INNOVATION_BOUND = 4.5
+GAUGE_TIP_LOWPASS_HZ = 10.0
+CHATTER_LIMIT_FRACTION = 0.9
+
+
 @dataclass(frozen=True)
 class SafetySection:
     torque_limit_nm: float = field(default=1.0, metadata=meta(0.0, 100.0, lo_open=True))
@@ -184,6 +192,23 @@ class SafetySection:
                              doc="trip after this many reads without a new sample"))
     max_consecutive_missed: int = field(default=100, metadata=meta(1, 10_000_000,
                                         doc="trip after this many deadlines missed in a row"))
+    # Cross-checks that do not trust the estimator's model (rtctl.safety, deploy/RUNBOOK.md).
+    innovation_window_s: float = field(default=0.1, metadata=meta(0.0, 100.0, lo_open=True,
+        doc="estimator_diverged: time constant of the moving mean of the filter's normalised innovation"))
+    innovation_bound: float = field(default=INNOVATION_BOUND, metadata=meta(0.0, 1e12,
+        doc="estimator_diverged: trip when that mean (1 when the model is right) exceeds this; 0 = off"))
+    gauge_tip_factor: float = field(default=1.0, metadata=meta(0.0, 100.0,
+        doc="tip_limit on the gauge: the gauge's tip through its calibration times this (the "
+            "calibration's uncertainty: how far low it may read); 0 = the estimate only"))
+    gauge_tip_lowpass_hz: float = field(default=GAUGE_TIP_LOWPASS_HZ, metadata=meta(0.0, 1e5, lo_open=True,
+        doc="first-order low-pass on the gauge's tip (the static mapping holds for the first mode)"))
+    chatter_window_s: float = field(default=1.0, metadata=meta(0.0, 100.0, lo_open=True,
+        doc="chatter: time constant of the moving fractions of ticks below"))
+    chatter_reversal_fraction: float = field(default=0.05, metadata=meta(0.0, 1.0,
+        doc="chatter: trip when this fraction of ticks reverse the command from one limit toward the other "
+            "(limit to opposite sign); 0 = off"))
+    chatter_limit_fraction: float = field(default=CHATTER_LIMIT_FRACTION, metadata=meta(0.0, 1.0,
+        doc="chatter: trip when this fraction of ticks are at the torque limit; 0 = off"))
 
     def validate(self) -> None:
         if not self.theta_min < self.theta_max:

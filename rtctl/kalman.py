@@ -85,18 +85,21 @@ def _floats(seq) -> list:
     return seq.tolist() if isinstance(seq, np.ndarray) else seq
 
 
-@jit.kernel("UniTuple(float64, 6)(float64[:], float64[:], float64, float64, float64, float64)")
+@jit.kernel("UniTuple(float64, 7)(float64[:], float64[:], float64, float64, float64, float64)")
 def kalman_step(S, G, y0, y1, y2, u):
     """One predict-correct step on flat buffers: the measurements y0..y(ny-1),
     the input u held over the step; returns the first six outputs (θ, θ̇, z(L),
     ż(L), z''(0), ż''(0)).  A is stored sparse, row by row (in the design's
     modal basis it is 2×2 blocks plus the bias column and the delayed-sample
     rows); its indices are floats in G so the call passes two buffers (each
-    argument costs the dispatcher ~0.1 µs).
+    argument costs the dispatcher ~0.1 µs).  The seventh value is the normalised
+    innovation squared per sensor eᵀ Σ⁻¹ e / ny of this step (Σ = C P⁻ Cᵀ + R, the
+    filter's own innovation covariance; mean 1 when the model is right): what the
+    safety supervisor watches (rtctl.safety, estimator_diverged).
 
     S = [s (ns) | s⁻ (ns) | out (N_OUT)]                           state, scratch, outputs
     G = [ns, ny, nnz | row starts (ns + 1) | column per nonzero (nnz) |
-         A nonzeros (nnz) | B (ns) | K (ns × ny) | Cᵀ (ns × ny) | Oᵀ (ns × N_OUT)]   row-major
+         A nonzeros (nnz) | B (ns) | K (ns × ny) | Cᵀ (ns × ny) | Oᵀ (ns × N_OUT) | Σ⁻¹ (ny × ny)]
     """
     ns = int(G[0])
     ny = int(G[1])
@@ -108,6 +111,7 @@ def kalman_step(S, G, y0, y1, y2, u):
     iK = iB + ns
     iC = iK + ns * ny
     iO = iC + ny * ns
+    iW = iO + ns * N_OUT
     for i in range(ns):                    # s⁻ = A s + B u
         acc = G[iB + i] * u
         for q in range(int(G[iR + i]), int(G[iR + i + 1])):
@@ -138,17 +142,25 @@ def kalman_step(S, G, y0, y1, y2, u):
         r = iO + j * N_OUT
         for o in range(N_OUT):
             S[io + o] += G[r + o] * sj
-    return S[io], S[io + 1], S[io + 2], S[io + 3], S[io + 4], S[io + 5]
+    nis = G[iW] * e0 * e0                  # eᵀ Σ⁻¹ e / ny (Σ⁻¹ symmetric, stored / ny)
+    if ny > 1:
+        nis += G[iW + 4] * e1 * e1 + 2.0 * G[iW + 1] * e0 * e1
+    if ny > 2:
+        nis += (G[iW + 8] * e2 * e2 + 2.0 * G[iW + 2] * e0 * e2 + 2.0 * G[iW + 5] * e1 * e2)
+    return S[io], S[io + 1], S[io + 2], S[io + 3], S[io + 4], S[io + 5], nis
 
 
-def step_buffer(A, B, K, C, O) -> "np.ndarray | list":
-    """The G buffer of kalman_step for one step's matrices (A's exact zeros left out)."""
+def step_buffer(A, B, K, C, O, Sinv) -> "np.ndarray | list":
+    """The G buffer of kalman_step for one step's matrices (A's exact zeros left out);
+    `Sinv` the inverse of the step's innovation covariance C P⁻ Cᵀ + R."""
     ns, ny = A.shape[0], C.shape[0]
+    W = np.zeros((3, 3))                   # Σ⁻¹/ny padded to 3×3: the kernel's fixed indices
+    W[:ny, :ny] = Sinv / ny
     keep = A != 0.0
     starts = np.concatenate([[0], np.cumsum(keep.sum(axis=1))])
     cols = np.nonzero(keep)[1]
     return jit.buffer(np.concatenate([[ns, ny, cols.size], starts, cols, A[keep], B, K.ravel(),
-                                      C.T.ravel(), O.T.ravel()]))
+                                      C.T.ravel(), O.T.ravel(), W.ravel()]))
 
 
 class KalmanDesign:
@@ -157,7 +169,7 @@ class KalmanDesign:
     def __init__(self, cfg, info: PlantInfo, cal: StrainCalibration, rate_hz: float):
         """`cfg` is an `rtctl.config.KalmanSection` (what it leaves to the rig filled
         in by its `for_rig`; a section not yet filled takes the paper's rig); `rate_hz` the loop rate."""
-        if cfg.EI is None or cfg.motor is None or cfg.strain_noise_v is None:
+        if cfg.EI is None or cfg.motor is None or cfg.strain_noise_v is None or cfg.sensor_delay_samples is None:
             cfg = cfg.for_rig(load_rig())
         self.cfg = cfg
         have = set(info.sensors)
@@ -358,6 +370,19 @@ class KalmanDesign:
         K = Pm @ C.T @ np.linalg.inv(C @ Pm @ C.T + self.R)
         return A, B, K
 
+    def innovation_covariance(self, dt: float, period: float) -> np.ndarray:
+        """Σ = C P⁻ Cᵀ + R of the innovation y − C s⁻ at a step of dt (P⁻ the
+        steady-state prior for dt = period, else one gap step's, as gap_gains)."""
+        if dt == period:
+            P = self.gains(dt)[3]
+        else:
+            A, _, Q = self.discrete(dt)
+            Pf = self._filtered.get(period)
+            if Pf is None:
+                Pf = self._filtered[period] = self.filtered_covariance(period)
+            P = A @ Pf @ A.T + Q
+        return self.C @ P @ self.C.T + self.R
+
     def filtered_covariance(self, dt: float) -> np.ndarray:
         """Steady-state covariance of s − ŝ after the correction (what the loop uses)."""
         _, _, K, P = self.gains(dt)
@@ -506,7 +531,8 @@ class KalmanEstimator:
                 A, B, K, _ = self.design.gains(dt)
             else:
                 A, B, K = self.design.gap_gains(dt, self.period)
-            G = step_buffer(A, B, K, self.design.C, self.design.O)
+            Sinv = np.linalg.inv(self.design.innovation_covariance(dt, self.period))
+            G = step_buffer(A, B, K, self.design.C, self.design.O, Sinv)
             self._steps[key] = G
         return G
 
@@ -519,6 +545,7 @@ class KalmanEstimator:
         st = self.state
         st.t = st.theta = st.theta_dot = st.z_tip = st.z_tip_dot = st.zpp0 = st.zpp0_dot = 0.0
         st.theta_d = self.theta_d
+        st.nis = math.nan
 
     def input(self, applied) -> None:
         """What the plant applied over the coming step (called after write)."""
@@ -568,15 +595,17 @@ class KalmanEstimator:
                 key = round(dt * self._per_period)
                 G = self._G0 if key == STEP_RESOLUTION else self._matrices(max(key, 1))
                 (st.theta, st.theta_dot, st.z_tip, st.z_tip_dot, st.zpp0,
-                 st.zpp0_dot) = kalman_step(self.S, G, y0, y1, y2, self.u)
+                 st.zpp0_dot, st.nis) = kalman_step(self.S, G, y0, y1, y2, self.u)
                 return st
             if not self.primed:
                 self._prime([y0, y1, y2][:self.ny])
                 self.primed = True
+            st.nis = math.nan
             io = self.io
             (st.theta, st.theta_dot, st.z_tip, st.z_tip_dot, st.zpp0,
              st.zpp0_dot) = _floats(self.S[io:io + 6])
         else:       # a sensor that should be there returned NaN: let the safety supervisor see it
+            st.nis = math.nan
             st.theta = m.theta
             st.theta_dot = st.z_tip = st.z_tip_dot = st.zpp0 = st.zpp0_dot = math.nan
         return st

@@ -21,6 +21,11 @@ Trip reasons (summary.json `stop_reason`; see docs/loop.md for what to do):
                      refused a write
     overrun          max_consecutive_missed deadlines missed in a row
     record_failed    the record could not be written (disk full, I/O error, writer stuck)
+    estimator_diverged  the model-based estimator's sensors disagree with its own
+                     prediction for longer than its noise explains (below)
+    gauge_tip_limit  the tip bound on the strain gauge itself (its calibration, no model)
+    chatter          the command reverses between the torque limits, or sits at
+                     the limit, on too many ticks of a sliding window
     signal SIGINT    operator e-stop (Ctrl-C), likewise SIGTERM / SIGHUP (terminal
                      closed, SSH dropped) / SIGBREAK and the console-close event on Windows
 """
@@ -33,6 +38,7 @@ import sys
 import threading
 
 from .core.signals import Signal
+from .plant import StrainCalibration
 
 _isfinite = math.isfinite
 _INF = math.inf
@@ -44,6 +50,36 @@ _INF = math.inf
 JUMP_MARGIN = 20.0
 JUMP_FLOOR_RAD = 0.02
 
+# Cross-checks that do not trust the estimator's model ([safety] keys, deploy/RUNBOOK.md).
+#
+# estimator_diverged.  A Kalman filter whose model is right has innovations
+# e = y − C s⁻ that are white with covariance Σ = C P⁻ Cᵀ + R (its own design):
+# ν_k = eᵀ Σ⁻¹ e / n_y (State.nis) is χ²(n_y)/n_y, mean 1.  The supervisor keeps
+# the exponentially weighted mean w_k = w + α (ν_k − w), α = 1/(innovation_window_s ·
+# rate), whose distribution is close to χ²(n)/n with n = n_y (2 − α)/α (the mean
+# and variance of the weighted sum of independent χ²(n_y) terms), and trips when w
+# exceeds innovation_bound.  With the default window (0.1 s) and bound (25), n ≈ 200
+# at 1 kHz with two sensors: the bound is 25 means of a variable whose standard
+# deviation is 0.1 — a false alarm on a filter whose model is right is below 1e-300
+# per tick (scipy.stats.chi2.sf(25 n, n)); the bound is set so high because the
+# shipped filters are a reduced model of the rig (2 modes, injected hysteresis and
+# faults taken by the bias state): on the shipped presets' fault-free and fault runs
+# w stays below ~5, while a link 30 % off the model or a gauge read 0.3× gives
+# w in the hundreds within tenths of a second.  A large ν_k must persist: one tick
+# of ν adds α ν to w (a single spike needs ν > bound/α to trip).
+#
+# gauge_tip_limit.  The tip bound on the gauge alone: z(L) ≈ (v − offset) ·
+# curvature_per_volt · tip_per_curvature (the static tip-load shape, right for the
+# first mode), first-order low-passed at gauge_tip_lowpass_hz (the higher modes
+# bend the root far more per mm of tip), times gauge_tip_factor (how far low the
+# calibration may read), against tip_limit_m.
+#
+# chatter.  Two moving fractions of ticks (exponential window, chatter_window_s):
+# ticks whose command is clipped at the torque limit, and of those the ones whose
+# previous command had the other sign (a reversal: bang-bang between the limits).
+# Updated only on ticks at the limit (the decay since the last one in one power),
+# so a run that never saturates pays one compare.
+
 
 class SafetySupervisor:
     """Saturation + slew shaping and latched trips."""
@@ -52,9 +88,15 @@ class SafetySupervisor:
     output = Signal("tau", "N m", "the command after safety limiting, written to the plant",
                     plot="/control", label="τ (after safety)")
 
-    def __init__(self, cfg, plant_torque_limit_nm: float = math.inf, hub_inertia: float = math.nan):
-        """`cfg` is an `rtctl.config.SafetySection`; `hub_inertia` [kg m²] from the
-        plant (PlantInfo.hub_inertia; NaN: no theta_jump check)."""
+    def __init__(self, cfg, plant_torque_limit_nm: float = math.inf, hub_inertia: float = math.nan,
+                 rate_hz: float = math.nan, gauge: StrainCalibration | None = None):
+        """Args:
+            cfg: an `rtctl.config.SafetySection`.
+            plant_torque_limit_nm: the plant's own torque limit (PlantInfo.torque_limit_nm).
+            hub_inertia: [kg m²] from the plant (PlantInfo.hub_inertia; NaN: no theta_jump check).
+            rate_hz: the loop rate (NaN: no estimator_diverged or chatter check).
+            gauge: the strain gauge's calibration the estimator uses (None: the plant
+                has no gauge, no gauge_tip_limit check)."""
         lim = float(cfg.torque_limit_nm)
         if _isfinite(plant_torque_limit_nm) and plant_torque_limit_nm > 0.0:
             lim = min(lim, float(plant_torque_limit_nm))
@@ -69,6 +111,24 @@ class SafetySupervisor:
         self.accel_max = (lim / hub_inertia if _isfinite(hub_inertia) and hub_inertia > 0.0 and _isfinite(lim)
                           else math.inf)
         self._jump_gain = JUMP_MARGIN * self.accel_max      # the theta_jump bound's constant factor
+        rated = _isfinite(rate_hz) and rate_hz > 0.0
+        self.innovation_bound = float(cfg.innovation_bound) if rated and cfg.innovation_bound > 0.0 else _INF
+        self._nis_a = min(1.0, 1.0 / (cfg.innovation_window_s * rate_hz)) if rated else 0.0
+        self.innovation_window_s = float(cfg.innovation_window_s)
+        # gauge_tip_limit: tip per gauge volt (0: no check), its low-pass factor
+        g = gauge
+        self._gauge_off = g.offset_v if g is not None else 0.0
+        self._gauge_tip = (g.curvature_per_volt * g.tip_per_curvature * float(cfg.gauge_tip_factor)
+                           if g is not None and rated and _isfinite(g.curvature_per_volt * g.tip_per_curvature)
+                           else 0.0)
+        self._gauge_a = (1.0 - math.exp(-2.0 * math.pi * cfg.gauge_tip_lowpass_hz / rate_hz)) if rated else 0.0
+        # chatter: per-tick weight of the moving fractions and their bounds (inf: off)
+        self._chat_a = min(1.0, 1.0 / (cfg.chatter_window_s * rate_hz)) if rated else 0.0
+        self._chat_q = 1.0 - self._chat_a
+        self.chatter_window_s = float(cfg.chatter_window_s)
+        self.reversal_bound = (float(cfg.chatter_reversal_fraction)
+                               if rated and cfg.chatter_reversal_fraction > 0.0 else _INF)
+        self.limit_bound = float(cfg.chatter_limit_fraction) if rated and cfg.chatter_limit_fraction > 0.0 else _INF
         self.reset()
 
     def reset(self) -> None:
@@ -87,6 +147,16 @@ class SafetySupervisor:
         self._missed_run = 0
         self.estop: str | None = None   # set asynchronously (signal handler, record writer)
         self.estop_detail = "operator stop"
+        self.nis_mean = 0.0             # estimator_diverged's moving mean (w)
+        self.nis_peak = 0.0             # its largest value this run
+        self.gauge_tip = 0.0            # gauge_tip_limit's low-passed tip [m]
+        self.gauge_tip_peak = 0.0
+        self.limit_frac = 0.0           # chatter's moving fractions, as of tick _chat_k
+        self.reversal_frac = 0.0
+        self._chat_k = 0
+        self.reversal_ticks = 0
+        self.limit_frac_peak = 0.0
+        self.reversal_frac_peak = 0.0
 
     def trip(self, reason: str, tick: int, detail: str = "") -> float:
         if not self.tripped:
@@ -126,6 +196,18 @@ class SafetySupervisor:
         self._seq = seq
         self._t = t
         dt = t - t0 if t0 is not None else 0.0
+        gk = self._gauge_tip
+        if gk:
+            y = self.gauge_tip
+            y += self._gauge_a * ((m.strain_v - self._gauge_off) * gk - y)
+            self.gauge_tip = y
+            if abs(y) > self.gauge_tip_peak:
+                self.gauge_tip_peak = abs(y)
+                if self.gauge_tip_peak > self.tip_limit:
+                    self.trip("gauge_tip_limit", tick, f"the strain gauge reads a tip of {abs(y) * 1e3:.1f} mm "
+                                                       f"(through its calibration) > tip_limit_m "
+                                                       f"{self.tip_limit * 1e3:g} mm, whatever the estimate says")
+                    return False
         th = m.theta
         if _isfinite(th):
             th1 = self._th1
@@ -197,13 +279,26 @@ class SafetySupervisor:
                                                   f"[{self.theta_min:g}, {self.theta_max:g}]")
         if abs(z) > self.tip_limit:
             return self.trip("tip_limit", tick, f"|z(L)|={abs(z):.4f} m > {self.tip_limit:g} m")
+        nis = x.nis
+        if nis >= 0.0:                  # a model-based estimate (NaN: none)
+            w = self.nis_mean
+            w += self._nis_a * (nis - w)
+            self.nis_mean = w
+            if w > self.nis_peak:       # (the bound is only compared on a new peak)
+                self.nis_peak = w
+                if w > self.innovation_bound:
+                    return self._diverged(x, tick)
         lim = self.torque_limit
         if u > lim:
             u = lim
             self.saturated_ticks += 1
+            if self._at_limit(u, tick):
+                return 0.0
         elif u < -lim:
             u = -lim
             self.saturated_ticks += 1
+            if self._at_limit(u, tick):
+                return 0.0
         if dt > 0.0:
             step = self.slew * dt
             last = self.last
@@ -216,10 +311,52 @@ class SafetySupervisor:
         self.last = u
         return u
 
+    def _diverged(self, x, tick: int) -> float:
+        """Trip estimator_diverged (the moving mean of the normalised innovation is above its bound)."""
+        return self.trip("estimator_diverged", tick,
+                         f"the estimator's sensors disagree with its model: normalised innovation "
+                         f"{self.nis_mean:.3g} x its own covariance over {self.innovation_window_s:g} s "
+                         f"(bound {self.innovation_bound:g}); estimate theta {x.theta:+.4f} rad vs encoder "
+                         f"{self._th1:+.4f} rad, z''(0) {x.zpp0:+.4g} 1/m; check the rig file, the gauge "
+                         "calibration, the delay")
+
+    def _at_limit(self, u: float, tick: int) -> bool:
+        """A tick clipped at the torque limit: the chatter fractions; True = tripped."""
+        k = self._chat_k
+        decay = self._chat_q ** (tick - k) if tick > k else 1.0
+        a = self._chat_a
+        self._chat_k = tick
+        f = self.limit_frac * decay + a
+        self.limit_frac = f
+        r = self.reversal_frac * decay
+        if u * self.last < 0.0:          # from the other sign: a reversal toward the other limit
+            r += a
+            self.reversal_ticks += 1
+        self.reversal_frac = r
+        if f > self.limit_frac_peak:
+            self.limit_frac_peak = f
+        if r > self.reversal_frac_peak:
+            self.reversal_frac_peak = r
+        if r > self.reversal_bound:
+            self.trip("chatter", tick, f"the command reversed between the {self.torque_limit:g} N m limits on "
+                                       f"{100.0 * r:.1f} % of ticks over {self.chatter_window_s:g} s (bound "
+                                       f"{100.0 * self.reversal_bound:g} %): bang-bang; gains too stiff for "
+                                       "the rig or a diverged estimate")
+            return True
+        if f > self.limit_bound:
+            self.trip("chatter", tick, f"the command sat at the {self.torque_limit:g} N m limit on "
+                                       f"{100.0 * f:.1f} % of ticks over {self.chatter_window_s:g} s (bound "
+                                       f"{100.0 * self.limit_bound:g} %)")
+            return True
+        return False
+
     def summary(self) -> dict:
         return {"tripped": self.tripped, "reason": self.reason, "detail": self.detail,
                 "tick": self.trip_tick, "torque_limit_nm": self.torque_limit,
-                "saturated_ticks": self.saturated_ticks, "slew_limited_ticks": self.slew_limited_ticks}
+                "saturated_ticks": self.saturated_ticks, "slew_limited_ticks": self.slew_limited_ticks,
+                "reversal_ticks": self.reversal_ticks,
+                "limit_fraction_peak": self.limit_frac_peak, "reversal_fraction_peak": self.reversal_frac_peak,
+                "innovation_mean_peak": self.nis_peak, "gauge_tip_peak_m": self.gauge_tip_peak}
 
 
 STOP_SIGNALS = tuple(s for s in (getattr(signal, n, None) for n in ("SIGINT", "SIGTERM", "SIGHUP", "SIGBREAK"))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from .core.signals import Signal
@@ -19,6 +20,9 @@ class State:
     z_tip_dot: float = 0.0   # d z(L)/dt [m/s] (filtered differentiator)
     zpp0: float = 0.0        # z''(0,t) root curvature [1/m]
     zpp0_dot: float = 0.0    # d z''(0)/dt [1/(m s)]
+    # a model-based estimator's normalised innovation squared per sensor eᵀ Σ⁻¹ e / ny this tick (its
+    # sensors against its own prediction; NaN: no model): the safety supervisor's check
+    nis: float = math.nan
 
 
 # What the record keeps of the State (read off the estimator's State each tick).

@@ -393,7 +393,7 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
     twin_delay = int(round(delay))
     if twin_delay >= 2 or abs(delay - twin_delay) > 0.25:
         warnings.append(f"the rig's command takes effect {delay:.2f} periods late; the simulator's twin "
-                        f"can only be 0 or 1 period late (plant.sensor_delay), FILE.toml has "
+                        f"can only be 0 or 1 period late (the rig's sensors.delay_samples), FILE.rig.toml has "
                         f"{min(twin_delay, 1)}; pass `rtctl replay --delay {delay:.2f}` to replay with it")
     if progress is not None:
         progress.end()
@@ -579,8 +579,8 @@ def _relative(path: str, start: Path) -> str:
 
 def fitted_rig(ident: Identification, base: SimConfig) -> Rig:
     """BASE's simulated rig with the fit in: the link's EI, c, I, T, the motor's
-    fitted constants, the gauge's gain and offset, the hub friction (rho and L
-    are BASE's, measured).
+    fitted constants, the gauge's gain and offset, the hub friction, the sensors'
+    delay (0 or 1 period; rho and L are BASE's, measured).
 
     Args:
         ident: the identification.
@@ -598,7 +598,8 @@ def fitted_rig(ident: Identification, base: SimConfig) -> Rig:
                                 noise_v=base.resolved("strain_noise_v"))
     sensors = dataclasses.replace(rig.sensors, gauge=gauge,
                                   encoder_counts_per_rev=base.resolved("encoder_counts_per_rev"),
-                                  tachometer=base.resolved("tachometer"), tip_sensor=base.resolved("tip_sensor"))
+                                  tachometer=base.resolved("tachometer"), tip_sensor=base.resolved("tip_sensor"),
+                                  delay_samples=min(int(round(ident.delay)), 1))
     return Rig(link=link, motor=motor, sensors=sensors, friction=Friction(v["hub_friction_nm_s"]),
                description=f"identified from {', '.join(ident.runs)} (BASE {ident.base_name})")
 
@@ -638,6 +639,8 @@ def write_toml(ident: Identification, out: Path) -> Path:
         comments[where] = f"fitted ± {se:.3g} (base {ident.base[k]:.6g})"
     for k in ident.measured:
         comments[f"link.{k}"] = "measured (BASE's)"
+    comments["sensors.delay_samples"] = (f"fitted: the command takes effect {ident.delay:.3f} periods late "
+                                         "(the Kalman filter's sensor_delay_samples, every plant)")
     header = (f"Written by `rtctl identify` at {stamp} from {', '.join(ident.runs)}.\n"
               f"The rig of BASE {ident.base_name} ({base_rig}) with the fitted values (docs/identify.md).\n"
               f"NRMSE fit {json.dumps(ident.nrmse)}, held-out {json.dumps(ident.holdout_nrmse)}\n"
@@ -667,8 +670,6 @@ def write_toml(ident: Identification, out: Path) -> Path:
         if k in own and opts.get(k) is not None:
             val = fitted_plant[k]
             lines.append(f"{k} = {_toml_value(val)}    # BASE's [plant] sets it; the identified rig's value")
-    if round(ident.delay) >= 1:
-        lines.append(f"sensor_delay = true    # the rig's command takes effect {ident.delay:.3f} periods late")
     # Likewise BASE's explicit controller model (e.g. rotflex's EI_nom): the identified link's.
     nominal = {p: getattr(rig.link, k) for k, p in NOMINAL_PARAMS.items() if p in own_params}
     if nominal:

@@ -58,6 +58,7 @@ def rig_defaults(rig: Rig) -> dict:
     return dict(actuator=rig.actuator, encoder_counts_per_rev=s.encoder_counts_per_rev,
                 strain_gain_v_per_curvature=g.v_per_curvature, strain_offset_v=g.offset_v,
                 strain_noise_v=g.noise_v, tip_sensor=s.tip_sensor, tachometer=s.tachometer,
+                sensor_delay=s.delay_samples >= 1,
                 hub_friction_nm_s=rig.friction.hub_viscous_nm_s)
 
 
@@ -100,7 +101,7 @@ class SimConfig:
     seed: int = field(default=0, metadata=meta(0))
     tip_sensor: bool | None = None
     tachometer: bool | None = None
-    sensor_delay: bool = False
+    sensor_delay: bool | None = None      # None = the rig's sensors.delay_samples
     integrator: str = field(default="zoh", metadata=meta(choices=("zoh", "explicit")))
     explicit_dt: float = field(default=PAPER_DT, metadata=meta(0.0, 1e-2, lo_open=True))
 
@@ -189,7 +190,7 @@ class SimPlant(Plant):
         self._noise = cfg.resolved("strain_noise_v")
         self._tip = cfg.resolved("tip_sensor")
         self._tach = cfg.resolved("tachometer")
-        self._delay = cfg.sensor_delay
+        self._delay = cfg.resolved("sensor_delay")
         self._rng = random.Random(cfg.seed)
         self._noise_buf: list[float] = []
         self._noise_i = 0

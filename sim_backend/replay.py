@@ -71,7 +71,7 @@ def replay(run_dir: str, config: str, delay: float | None = None) -> Replay:
     check_same_rig(rec, model, config)
     values = model.base_values()
     if delay is None:
-        delay = 1.0 if base.sensor_delay else 0.0
+        delay = 1.0 if base.resolved("sensor_delay") else 0.0
     nu, pt, ps = fit_nuisance(model, values, rec, delay)
     th, _k, zl = model.simulate(values, rec, delay, nu.tip0, with_tip=True)
     traces = {"theta": {"measured": rec.theta, "model": pt}}

@@ -10,7 +10,7 @@ one `ConfigError` line naming the file and the key.
     extends = "rotflex"            # optional
     [link]     EI, rho, L, I, T, c, segments          (rtctl.rig.link.Link)
     [motor]    model = "srv02" | "torque", R_m, k_t, ... overrides
-    [sensors]  encoder_counts_per_rev, tachometer, tip_sensor
+    [sensors]  encoder_counts_per_rev, tachometer, tip_sensor, delay_samples
     [sensors.gauge]  v_per_curvature, offset_v, noise_v, position_m
     [friction] hub_viscous_nm_s
 """

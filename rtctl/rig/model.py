@@ -42,6 +42,10 @@ class Sensors:
                                         doc="hub encoder; 0 = an exact hub angle"))
     tachometer: bool = field(default=True, metadata=meta(doc="the hub speed is measured"))
     tip_sensor: bool = field(default=False, metadata=meta(doc="z(L) is measured (a camera, the paper)"))
+    # What `rtctl identify` fits as the rig's delay: every plant's estimator reads it here
+    # (the Kalman filter's sensor_delay_samples default), the simulator simulates it.
+    delay_samples: int = field(default=0, metadata=meta(0, 1,
+                               doc="the sensors report the sample of this many periods before (0 or 1)"))
     gauge: Gauge = field(default_factory=Gauge)
 
 

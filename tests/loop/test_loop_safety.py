@@ -91,8 +91,8 @@ def _sup(**kw):
     return SafetySupervisor(SafetySection(**kw), plant_torque_limit_nm=plant_limit)
 
 
-def _x(theta=0.0, theta_dot=0.0, z=0.0, zpp0=0.0):
-    return types.SimpleNamespace(theta=theta, theta_dot=theta_dot, z_tip=z, zpp0=zpp0)
+def _x(theta=0.0, theta_dot=0.0, z=0.0, zpp0=0.0, nis=float("nan")):
+    return types.SimpleNamespace(theta=theta, theta_dot=theta_dot, z_tip=z, zpp0=zpp0, nis=nis)
 
 
 def test_saturation_uses_the_smaller_limit():
