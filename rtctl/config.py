@@ -176,7 +176,7 @@ class EstimatorSection:
 
 
 # [safety] cross-check defaults (their reasoning: rtctl.safety, deploy/RUNBOOK.md)
-INNOVATION_BOUND = 4.5
+INNOVATION_BOUND = 5.0
 GAUGE_TIP_LOWPASS_HZ = 10.0
 CHATTER_LIMIT_FRACTION = 0.9
 
@@ -193,7 +193,7 @@ class SafetySection:
     max_consecutive_missed: int = field(default=100, metadata=meta(1, 10_000_000,
                                         doc="trip after this many deadlines missed in a row"))
     # Cross-checks that do not trust the estimator's model (rtctl.safety, deploy/RUNBOOK.md).
-    innovation_window_s: float = field(default=0.1, metadata=meta(0.0, 100.0, lo_open=True,
+    innovation_window_s: float = field(default=0.05, metadata=meta(0.0, 100.0, lo_open=True,
         doc="estimator_diverged: time constant of the moving mean of the filter's normalised innovation"))
     innovation_bound: float = field(default=INNOVATION_BOUND, metadata=meta(0.0, 1e12,
         doc="estimator_diverged: trip when that mean (1 when the model is right) exceeds this; 0 = off"))

@@ -94,3 +94,29 @@ def metrics_from_ticks(cols: dict) -> dict:
         return np.asarray(cols[est_name], float)
     return compute_metrics(cols["t"], pick("true_theta", "theta"), cols["theta_d"],
                            pick("true_z_tip", "z_tip"), cols["tau_cmd"])
+
+
+def motor_current(cols: dict, drive) -> dict:
+    """The command's RMS motor current: measured (`current_a`) where the plant
+    reads it, else the rig's motor model i = (V − K_g k_m θ̇)/R_m from the volts
+    applied and the estimated hub rate (`rtctl.rig.motor.MotorDrive.current_a`).
+
+    Args:
+        cols: the record's columns by name.
+        drive: the rig's MotorDrive (a torque source: no current).
+    Returns:
+        {"rms_current_a", "peak_current_a", "source"} or {} (no motor, no volts).
+    """
+    measured = cols.get("current_a")
+    if measured is not None and np.isfinite(measured).any():
+        i, source = measured[np.isfinite(measured)], "measured"
+    elif drive.is_torque_source or "volts" not in cols:
+        return {}
+    else:
+        v, w = cols["volts"], cols["theta_dot"]
+        ok = np.isfinite(v) & np.isfinite(w)
+        if not ok.any():
+            return {}
+        i, source = drive.current_a(v[ok], w[ok]), "model"
+    return {"rms_current_a": float(np.sqrt(np.mean(i * i))), "peak_current_a": float(np.max(np.abs(i))),
+            "source": source}

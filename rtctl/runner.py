@@ -27,8 +27,9 @@ import numpy as np
 
 from .builder import PACE_TO_PLANT, StallSpec, build, resolve_pacing  # noqa: F401 - re-exported
 from .config import RunConfig
+from .rig import load_rig
 from .loop import ControlLoop
-from .metrics import metrics_from_ticks
+from .metrics import metrics_from_ticks, motor_current
 from .record import COLUMNS
 from .recorder import RecordWriter, RowBuffer, prepare_run_dir, read_ticks, versions, write_summary
 from .rt import GcGuard, RealtimeSetup
@@ -212,7 +213,7 @@ def run(cfg: RunConfig, *, record_dir=_DEFAULT, telemetry=_DEFAULT, status=None,
                 cols = {name: buf.rows[:n_run, j] for j, name in enumerate(layout.names)}
             else:
                 record.update(_finish_record(writer, n_run))
-                cols = _record_columns(run_dir, record)
+                cols = _record_columns(run_dir, record, layout.names)
             summary = _summary(cfg, info, mode, pace, path, est, safety, out, cols, notes, gc_guard.runs,
                                tel_stats, started, run_dir, ctrl, _plant_stats(plant), record)
             if run_dir is not None:
@@ -234,7 +235,7 @@ def run(cfg: RunConfig, *, record_dir=_DEFAULT, telemetry=_DEFAULT, status=None,
 
 # The summary's columns: what metrics and timing read (the rest stays on disk).
 _SUMMARY_COLUMNS = ["tick", "t", "theta", "theta_d", "true_theta", "z_tip", "true_z_tip", "tau_cmd",
-                    "missed", "wake_latency_us", "compute_us"]
+                    "missed", "wake_latency_us", "compute_us", "volts", "theta_dot", "current_a"]
 
 
 def _finish_record(writer: RecordWriter, n_run: int) -> dict:
@@ -245,11 +246,13 @@ def _finish_record(writer: RecordWriter, n_run: int) -> dict:
     return d
 
 
-def _record_columns(run_dir: Path, record: dict) -> dict:
+def _record_columns(run_dir: Path, record: dict, names) -> dict:
+    """The summary's columns of the run's record on disk (those its layout `names` has)."""
+    wanted = [c for c in _SUMMARY_COLUMNS if c in names]
     try:
-        return read_ticks(record["ticks_path"] if not record["complete"] else run_dir, columns=_SUMMARY_COLUMNS)
+        return read_ticks(record["ticks_path"] if not record["complete"] else run_dir, columns=wanted)
     except Exception:   # noqa: BLE001 - nothing readable on disk: an empty summary, said so
-        return {c: np.empty(0) for c in _SUMMARY_COLUMNS}
+        return {c: np.empty(0) for c in wanted}
 
 
 def record_sentence(summary: dict) -> str:
@@ -336,6 +339,7 @@ def _summary(cfg, info, mode, pace, path, est, safety, out, cols, notes, gc_runs
                           missed=cols["missed"], wake_latency_us=cols["wake_latency_us"],
                           compute_us=cols["compute_us"], gc_runs=gc_runs, notes=notes)
     metrics = metrics_from_ticks(cols) if n >= 2 else {}
+    motor = motor_current(cols, load_rig(cfg.rig).drive) if n else {}
     if out is None:
         stop = {"stop_reason": "error: not started", "stop_detail": "", "stop_tick": -1}
     else:
@@ -352,9 +356,10 @@ def _summary(cfg, info, mode, pace, path, est, safety, out, cols, notes, gc_runs
         "timing": timing,
         "metrics": metrics,
         "safety": safety.summary(),
+        "motor": motor,
         "telemetry": tel_stats,
         "plant": {"name": info.name, "kind": info.kind, "pacing": mode, "sensors": list(info.sensors),
-                  "torque_limit_nm": info.torque_limit_nm, "notes": info.notes,
+                  "torque_limit_nm": info.torque_limit_nm, "volt_limit_v": info.volt_limit_v, "notes": info.notes,
                   "stats": plant_stats or {}},
         "controller": getattr(ctrl, "name", cfg.controller.name),
         "actuator_path": path.describe(),

@@ -101,6 +101,7 @@ def parse_fit_keys(text: str | None, model: RigModel) -> list[str]:
 
 
 # -- checks ------------------------------------------------------------------------
+MOTOR_SIGNATURE_FACTOR = 4.0     # a recorded stall torque this far from BASE's: another motor
 def check_same_rig(rec: Recording, model: RigModel, base_name: str) -> None:
     """One line if `rec` cannot come from the rig `model` describes."""
     why = []
@@ -108,11 +109,18 @@ def check_same_rig(rec: Recording, model: RigModel, base_name: str) -> None:
     if rec.input_kind != kind:
         why.append(f"its plant applied {'motor volts' if rec.input_kind == 'volts' else 'torque (no motor)'}, "
                    f"BASE has {'a motor' if model.has_motor else 'an ideal torque source'}")
-    lim_rec = (rec.summary.get("plant") or {}).get("torque_limit_nm")
-    lim = model.torque_limit_nm()
-    if isinstance(lim_rec, (int, float)) and math.isfinite(lim) and math.isfinite(lim_rec) and \
-            abs(lim_rec - lim) > 0.05 * lim:
+    # Only what identify does not fit: a motor's stall torque moves with the fitted k_t and
+    # R_m (by tens of %, even halved, on a rig with friction the model lacks: identify's own
+    # output must replay), so for a motor it only tells another motor (a factor of 4: a QUBE's
+    # 0.056 N m against an SRV02's 1.3 N m); its amplifier's volt limit is not fitted and must match.
+    plant = rec.summary.get("plant") or {}
+    lim_rec, lim = plant.get("torque_limit_nm"), model.torque_limit_nm()
+    if _finite_pair(lim_rec, lim) and (abs(math.log(lim_rec / lim)) > math.log(MOTOR_SIGNATURE_FACTOR) if model.has_motor
+                                       else abs(lim_rec - lim) > 0.05 * lim):
         why.append(f"its actuator delivers at most {lim_rec:.4g} N m, BASE's {lim:.4g} N m")
+    v_rec, v_lim = plant.get("volt_limit_v"), model.volt_limit_v()
+    if model.has_motor and _finite_pair(v_rec, v_lim) and abs(v_rec - v_lim) > 0.05 * v_lim:
+        why.append(f"its amplifier gives at most {v_rec:.4g} V, BASE's {v_lim:.4g} V")
     q = model.encoder_quantum()
     qr = encoder_quantum(rec.theta)
     if q > 0.0 and qr > 0.0 and abs(qr - q) > 0.01 * q:
@@ -122,6 +130,12 @@ def check_same_rig(rec: Recording, model: RigModel, base_name: str) -> None:
         raise RecordError(f"{rec.path} was recorded on a different rig than BASE {base_name!r}: "
                           + "; ".join(why) + ". Identify it against the base config of its own rig "
                           "(e.g. --config qube-servo3 for a QUBE)")
+
+
+def _finite_pair(recorded, expected: float) -> bool:
+    """A recorded limit (a number in summary.json) and BASE's, both finite and > 0."""
+    return (isinstance(recorded, (int, float)) and math.isfinite(recorded) and recorded > 0.0
+            and math.isfinite(expected) and expected > 0.0)
 
 
 def encoder_quantum(theta: np.ndarray) -> float:

@@ -150,6 +150,10 @@ class RigModel:
         lim = self.base.torque_limit_nm if self.base.torque_limit_nm is not None else math.inf
         return lim if self.motor is None else min(lim, self.motor.stall_torque())
 
+    def volt_limit_v(self) -> float:
+        """The motor's volt limit (inf for a torque source): what identify does not fit."""
+        return math.inf if self.motor is None else self.motor.volt_limit
+
     def encoder_quantum(self) -> float:
         cpr = self.base.resolved("encoder_counts_per_rev")
         return 2.0 * math.pi / cpr if cpr else 0.0

@@ -132,8 +132,10 @@ def saturation_line(s: dict, plant_clipped: int = 0) -> str:
         return ""
     parts = []
     if limited:
+        rev = int(safety.get("reversal_ticks", 0))
         parts.append(f"{limited} of {s['ticks']} ticks ({100.0 * limited / n:.1f} %) at the "
-                     f"{safety.get('torque_limit_nm', float('nan')):g} N m safety torque limit")
+                     f"{safety.get('torque_limit_nm', float('nan')):g} N m safety torque limit"
+                     + (f", {rev} reversing from the other sign" if rev else ""))
     if plant_clipped:
         parts.append(f"{plant_clipped} ({100.0 * plant_clipped / n:.1f} %) clipped by the plant")
     return "  saturated      " + ";  ".join(parts)
@@ -158,6 +160,10 @@ def summary_table(s: dict, plant_clipped: int = 0) -> str:
     sat = saturation_line(s, plant_clipped)
     if sat:
         lines.insert(6, sat)
+    motor = s.get("motor") or {}
+    if motor:
+        lines.insert(6, f"  motor current  {motor['rms_current_a']:.3g} A rms, {motor['peak_current_a']:.3g} A peak"
+                        f" ({'measured' if motor['source'] == 'measured' else 'the rig motor model, from the volts'})")
     if s.get("run_dir"):
         rec = s.get("record") or {}
         if rec.get("complete", True):

@@ -78,5 +78,10 @@ def test_rotflex_completes_with_the_links_stiffness_20_percent_off_its_model(ei_
     assert res.summary["stop_reason"] == "completed"
     t, z = res.col("t"), res.col("true_z_tip")
     assert np.max(np.abs(z[t >= 1.5])) < 0.004
-    old = _run("rotflex", **{"plant.EI": ei, "run.duration_s": 4.0, "estimator.kalman.mode_noise": 0.0})
+    old = _run("rotflex", **{"plant.EI": ei, "run.duration_s": 4.0, "estimator.kalman.mode_noise": 0.0,
+                             "safety.innovation_bound": 0.0})
     assert old.summary["stop_reason"] == "tip_limit"
+    # the supervisor's innovation check (issue 22) stops that filter earlier, before the tip runs away
+    now = _run("rotflex", **{"plant.EI": ei, "run.duration_s": 4.0, "estimator.kalman.mode_noise": 0.0})
+    assert now.summary["stop_reason"] == "estimator_diverged"
+    assert now.summary["stop_tick"] < old.summary["stop_tick"]

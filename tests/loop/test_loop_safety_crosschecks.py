@@ -1,0 +1,160 @@
+"""The safety supervisor's cross-checks that do not trust the estimator's model
+(issue 22): estimator_diverged (the Kalman filter's innovation against its own
+covariance), gauge_tip_limit (the tip bound on the gauge itself) and chatter;
+each trips within 0.5 s with a one-line reason, and good configs trip nothing."""
+
+from __future__ import annotations
+
+import math
+import types
+
+import numpy as np
+import pytest
+
+from rtctl.config import SafetySection, load_run_config
+from rtctl.plant import StrainCalibration
+from rtctl.rig import load_rig
+from rtctl.runner import run
+from rtctl.safety import SafetySupervisor
+
+RATE = 1000.0
+
+
+def _x(nis=math.nan):
+    return types.SimpleNamespace(theta=0.0, theta_dot=0.0, z_tip=0.0, zpp0=0.0, nis=nis)
+
+
+def _m(k, strain_v=0.0):
+    return types.SimpleNamespace(seq=k, t=k / RATE, theta=0.0, strain_v=strain_v)
+
+
+def test_a_consistent_innovation_never_trips_and_a_sustained_one_does():
+    rng = np.random.default_rng(0)
+    sup = SafetySupervisor(SafetySection(), rate_hz=RATE)
+    for k in range(20_000):                  # ν ~ χ²(2)/2: what a right model gives
+        assert sup.limit(0.1, _x(float(rng.chisquare(2) / 2)), k, 1e-3) == 0.1
+    assert not sup.tripped
+    for k in range(20_000, 21_000):          # 10x its covariance: the model is wrong
+        sup.limit(0.1, _x(10.0 * float(rng.chisquare(2) / 2)), k, 1e-3)
+        if sup.tripped:
+            break
+    assert sup.reason == "estimator_diverged" and sup.trip_tick - 20_000 < 0.5 * RATE
+    assert "\n" not in sup.detail and "normalised innovation" in sup.detail
+
+
+def test_one_spike_of_innovation_does_not_trip():
+    sup = SafetySupervisor(SafetySection(), rate_hz=RATE)
+    sup.limit(0.0, _x(100.0), 0, 1e-3)       # α ν = 100/50 = 2 < 5.5 (window 0.05 s at 1 kHz)
+    for k in range(1, 200):
+        sup.limit(0.0, _x(1.0), k, 1e-3)
+    assert not sup.tripped
+
+
+def test_no_model_no_innovation_check():
+    sup = SafetySupervisor(SafetySection(), rate_hz=RATE)
+    for k in range(100):
+        sup.limit(0.0, _x(), k, 1e-3)        # the filters estimator: NaN
+    assert not sup.tripped and sup.summary()["innovation_mean_peak"] == 0.0
+
+
+def test_bang_bang_between_the_limits_trips_chatter_within_0_5_s():
+    sup = SafetySupervisor(SafetySection(), rate_hz=500.0)
+    for k in range(500):
+        sup.limit(5.0 if k % 2 else -5.0, _x(), k, 2e-3)
+        if sup.tripped:
+            break
+    assert sup.reason == "chatter" and sup.trip_tick < 0.5 * 500
+    assert "reversed between the 1 N m limits" in sup.detail and "\n" not in sup.detail
+
+
+def test_a_saturated_step_is_not_chatter():
+    """A step that rides the limit for 0.3 s in one direction: no reversal, below the at-limit bound."""
+    sup = SafetySupervisor(SafetySection(), rate_hz=RATE)
+    for k in range(3000):
+        sup.limit(5.0 if k < 300 else 0.2, _x(), k, 1e-3)
+    assert not sup.tripped and sup.saturated_ticks == 300 and sup.reversal_ticks == 0
+
+
+def test_riding_the_limit_trips_chatter_on_the_limit_fraction():
+    sup = SafetySupervisor(SafetySection(chatter_limit_fraction=0.5), rate_hz=RATE)
+    for k in range(3000):
+        sup.limit(5.0, _x(), k, 1e-3)
+        if sup.tripped:
+            break
+    assert sup.reason == "chatter" and "sat at the 1 N m limit" in sup.detail
+    assert sup.trip_tick < 1000
+
+
+def test_the_gauge_trips_the_tip_bound_whatever_the_estimate():
+    cal = StrainCalibration(curvature_per_volt=0.1, offset_v=0.0, tip_per_curvature=0.0585)
+    sup = SafetySupervisor(SafetySection(tip_limit_m=0.12), rate_hz=RATE, gauge=cal)
+    volts = 0.13 / (0.1 * 0.0585)            # a 130 mm tip on the gauge; the estimate says 0
+    for k in range(1000):
+        if not sup.check_sample(_m(k, volts if k >= 100 else 0.0), k, 0, None):
+            break
+        sup.limit(0.0, _x(), k, 1e-3)
+    assert sup.reason == "gauge_tip_limit" and (sup.trip_tick - 100) < 0.5 * RATE
+    assert "strain gauge reads a tip of" in sup.detail
+    off = SafetySupervisor(SafetySection(tip_limit_m=0.12, gauge_tip_factor=0.0), rate_hz=RATE, gauge=cal)
+    for k in range(1000):
+        assert off.check_sample(_m(k, volts), k, 0, None)
+
+
+def _run(preset, **o):
+    cfg = load_run_config(preset, {"run.pace": "lockstep", "telemetry.enabled": False, **o})
+    return run(cfg, record_dir=None, telemetry=False)
+
+
+# the link 30 % off the filter's model: the simulator's [plant] EI (or I) against the rig's
+RIG = load_rig("rotflex").link
+
+
+FAULT_FREE = {"actuator.faults": "none", "actuator.hysteresis": False}
+
+
+@pytest.mark.parametrize("plant", [{"plant.EI": 0.7 * RIG.EI}, {"plant.EI": 1.3 * RIG.EI},
+                                   {"plant.EI": 1.3 * RIG.EI, "plant.I": 0.7 * RIG.I},
+                                   {"plant.EI": 0.7 * RIG.EI, **FAULT_FREE}, {"plant.EI": 1.3 * RIG.EI, **FAULT_FREE}])
+def test_a_link_30_percent_off_the_filters_model_trips_estimator_diverged(plant):
+    """Today these runs complete with z(L) estimates 10-13 mm off a 20 mm truth; the
+    innovation check trips them within 0.5 s of the first tick whose estimate is off
+    by more than 3 mm (the link released from 20 mm moves from the first tick); with
+    the preset's faults and hysteresis on too."""
+    r = _run("rotflex", **plant, **{"run.duration_s": 2.0})
+    s = r.summary
+    assert s["stop_reason"] == "estimator_diverged", s["stop_reason"]
+    assert "\n" not in s["stop_detail"]
+    # how far off the estimate was when it tripped, and since when
+    ref = _run("rotflex", **plant, **{"run.duration_s": 2.0, "safety.innovation_bound": 0.0})
+    assert ref.summary["stop_reason"] == "completed"
+    n = ref.names
+    err = np.abs(ref.ticks[:, n.index("z_tip")] - ref.ticks[:, n.index("true_z_tip")])
+    off = int(np.flatnonzero(err > 0.003)[0])
+    assert err.max() > 0.008                   # the estimate really is wrong by then
+    assert (s["stop_tick"] - off) / 1000.0 < 0.5, (s["stop_tick"], off)
+
+
+@pytest.mark.parametrize("plant", [{"plant.EI": 1.2 * RIG.EI}, {"plant.EI": 0.8 * RIG.EI, **FAULT_FREE},
+                                   {"plant.EI": 1.2 * RIG.EI, **FAULT_FREE}, {"plant.I": 1.2 * RIG.I}])
+def test_the_20_percent_the_preset_is_robust_to_trips_nothing(plant):
+    """(EI 20 % soft with the paper's faults is not here: its estimate does diverge,
+    the innovation's moving mean reaches ~500 after 5 s, and it trips then.)"""
+    s = _run("rotflex", **plant, **{"run.duration_s": 5.0}).summary
+    assert s["stop_reason"] == "completed", (s["stop_reason"], s["stop_detail"])
+
+
+@pytest.mark.parametrize("preset", ["paper-sim", "rotflex"])
+@pytest.mark.parametrize("faults", [{"actuator.faults": "none", "actuator.hysteresis": False}, {}])
+def test_good_configs_trip_nothing(preset, faults):
+    r = _run(preset, **faults, **{"run.duration_s": 10.0})
+    s = r.summary
+    assert s["stop_reason"] == "completed", (s["stop_reason"], s["stop_detail"])
+    sf = s["safety"]
+    assert sf["innovation_mean_peak"] < 0.5 * SafetySection().innovation_bound
+    assert sf["reversal_ticks"] == 0
+
+
+def test_the_summary_has_the_rms_motor_current():
+    s = _run("rotflex", **{"run.duration_s": 1.0}).summary
+    mc = s["motor"]
+    assert mc["source"] == "measured" and 0.0 < mc["rms_current_a"] <= mc["peak_current_a"]

@@ -1,0 +1,110 @@
+"""The supervisor's cross-checks through `rtctl emulate` (issue 22): a gauge whose
+calibration the host mis-assumes (x 0.3) trips estimator_diverged, a config
+that bang-bangs at the limit trips chatter, each within 0.5 s with one line; the
+serial preset on a good emulated rig trips nothing; identify's fitted delay
+reaches the Kalman filter of a `--plant serial` run and replay accepts identify's
+output."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+from drivers.serial.emulator import GAUGE_V_PER_CURVATURE
+from rtctl.config import load_run_config
+from rtctl.builder import build
+from rtctl.cli import main as cli
+from sim_backend.identify_check import excite_overrides, record_sim
+from sim_backend.recording import load_recording
+from sim_backend.replay import replay
+from sim_backend.rig_model import RigModel, base_config
+
+SLOW_VM = ("--watchdog-ms", "500")
+ROBUST = ("--plant-opt", "watchdog_ms=400", "--plant-opt", "stale_ms=150")
+RATE = 500
+
+
+def _run(port, tmp_path, *extra, config='extends = "serial-rotflex"\n'):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(config + "[safety]\nstale_ticks = 100\n")     # this shared VM stalls
+    cmd = [sys.executable, "-m", "rtctl", "run", "--config", str(cfg), "--plant", "serial", "--port", port,
+           "--pace", "hardware", "--rate", str(RATE), "--record", str(tmp_path), *ROBUST, *extra]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=90)
+    (run_dir,) = [p for p in tmp_path.iterdir() if p.is_dir()]
+    return r, json.loads((run_dir / "summary.json").read_text())
+
+
+def test_the_serial_preset_on_a_good_rig_trips_nothing(emulator_factory, tmp_path):
+    emu = emulator_factory(*SLOW_VM)
+    r, s = _run(emu.port, tmp_path, "--duration", "3", "--quiet")
+    assert s["stop_reason"] == "completed", (s["stop_reason"], s["stop_detail"])
+    assert s["safety"]["innovation_mean_peak"] < 0.6 * 5.0 and s["safety"]["reversal_ticks"] == 0
+
+
+def test_a_gauge_read_0_3x_trips_estimator_diverged_within_0_5_s(emulator_factory, tmp_path):
+    emu = emulator_factory(*SLOW_VM, "--strain-gain", str(0.3 * GAUGE_V_PER_CURVATURE))
+    r, s = _run(emu.port, tmp_path, "--duration", "3", "--quiet")
+    assert s["stop_reason"] == "estimator_diverged", (s["stop_reason"], s["stop_detail"])
+    assert s["stop_tick"] / RATE < 0.5
+    (line,) = [x for x in r.stderr.splitlines() if "estimator_diverged" in x]
+    assert line.startswith("rtctl: stopped: estimator_diverged") and "Traceback" not in r.stderr
+    assert s["final_command_nm"] == 0.0
+
+
+def test_a_config_that_chatters_at_the_limit_trips_chatter(emulator_factory, tmp_path):
+    """PD with a derivative gain too stiff for the device's one-period delay: bang-bang
+    between the 1 N m limits from the first ticks (> 5 % of the ticks of a 1 s window)."""
+    emu = emulator_factory(*SLOW_VM)
+    r, s = _run(emu.port, tmp_path, "--duration", "3", "--controller", "pdc", "--param", "kd=6",
+                "--param", "kp=8", "--faults", "none", "--hysteresis", "off")
+    assert s["stop_reason"] == "chatter", (s["stop_reason"], s["stop_detail"])
+    assert s["stop_tick"] / RATE < 0.5
+    assert "reversed between the 1 N m limits" in s["stop_detail"]
+    # the console summary shows the ticks at the limit (and the RMS current of the motor model)
+    assert "at the 1 N m safety torque limit" in r.stdout and "reversing from the other sign" in r.stdout
+    assert "motor current" in r.stdout and s["motor"]["source"] == "model"
+    assert s["motor"]["rms_current_a"] > 0.0
+
+
+def _serial_excite(port, root, duration, seed):
+    from rtctl.runner import run
+    o = excite_overrides(duration, "multisine", seed)
+    o.update({"plant.name": "serial", "plant.port": port, "plant.watchdog_ms": 400, "plant.stale_ms": 150,
+              "run.pace": "hardware", "run.rate_hz": RATE, "safety.stale_ticks": 100})
+    r = run(load_run_config("rotflex", o), record_dir=root, telemetry=False)
+    assert r.ok, r.summary["stop_reason"]
+    return r.run_dir
+
+
+def test_identify_then_plant_serial_carries_the_fitted_delay_into_the_filter(emulator_factory, tmp_path):
+    # one peer rig's link as identify fitted it (issue 22), behind the device's one-period delay
+    emu = emulator_factory("--tcp", "0", "--rate", str(RATE), "--catch-up", "--watchdog-ms", "500",
+                           "--link-param", "EI=0.152883,c=0.140716,I=0.00164596,rho=0.1551",
+                           "--hub-friction", "0.0375224", "--strain-gain", "0.539255")
+    fit = _serial_excite(emu.port, tmp_path / "fit", 4.0, 5)
+    out = tmp_path / "F.toml"
+    assert cli(["identify", str(fit), "--config", "rotflex", "--out", str(out), "--quiet"]) == 0
+    assert "delay_samples = 1" in (tmp_path / "F.rig.toml").read_text()
+    assert "sensor_delay" not in out.read_text()          # not a simulator-only [plant] key any more
+    cfg = load_run_config(str(out), {"plant.name": "serial", "plant.port": emu.port})
+    assert cfg.estimator.kalman.sensor_delay_samples == 1
+    assert build(cfg).estimator.design.delay == 1           # the filter built for --plant serial
+    sim = load_run_config(str(out))                          # and the simulator's twin simulates it
+    assert base_config(sim.plant.factory_config()).resolved("sensor_delay") is True
+    replay(str(fit), str(out))                               # and replay takes identify's output
+
+
+def test_replay_accepts_identify_output_on_a_rig_with_friction_the_model_lacks(tmp_path):
+    """High hub friction the fit is not allowed to take as friction: the motor constant
+    absorbs it and the fitted stall torque moves far more than 5 % from the record's;
+    identify's own output replays (the signature compares what identify does not fit)."""
+    fit = record_sim({"hub_friction_nm_s": 0.06}, tmp_path / "fit", 4.0, "multisine", 3)
+    out = tmp_path / "F.toml"
+    assert cli(["identify", str(fit), "--config", "rotflex", "--out", str(out), "--quiet",
+                "--fit", "EI,c,I,motor_k_t,strain_gain_v_per_curvature,strain_offset_v"]) == 0
+    model = RigModel(base_config(load_run_config(str(out)).plant.factory_config()))
+    recorded = load_recording(fit).summary["plant"]["torque_limit_nm"]
+    assert abs(model.torque_limit_nm() / recorded - 1.0) > 0.06     # what used to be refused
+    rp = replay(str(fit), str(out))
+    assert rp.nrmse["theta"] < 1.0
