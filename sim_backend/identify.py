@@ -101,6 +101,7 @@ def parse_fit_keys(text: str | None, model: RigModel) -> list[str]:
 
 
 # -- checks ------------------------------------------------------------------------
+MOTOR_SIGNATURE_FACTOR = 4.0     # a recorded stall torque this far from BASE's: another motor
 def check_same_rig(rec: Recording, model: RigModel, base_name: str) -> None:
     """One line if `rec` cannot come from the rig `model` describes."""
     why = []
@@ -108,11 +109,18 @@ def check_same_rig(rec: Recording, model: RigModel, base_name: str) -> None:
     if rec.input_kind != kind:
         why.append(f"its plant applied {'motor volts' if rec.input_kind == 'volts' else 'torque (no motor)'}, "
                    f"BASE has {'a motor' if model.has_motor else 'an ideal torque source'}")
-    lim_rec = (rec.summary.get("plant") or {}).get("torque_limit_nm")
-    lim = model.torque_limit_nm()
-    if isinstance(lim_rec, (int, float)) and math.isfinite(lim) and math.isfinite(lim_rec) and \
-            abs(lim_rec - lim) > 0.05 * lim:
+    # Only what identify does not fit: a motor's stall torque moves with the fitted k_t and
+    # R_m (by tens of %, even halved, on a rig with friction the model lacks: identify's own
+    # output must replay), so for a motor it only tells another motor (a factor of 4: a QUBE's
+    # 0.056 N m against an SRV02's 1.3 N m); its amplifier's volt limit is not fitted and must match.
+    plant = rec.summary.get("plant") or {}
+    lim_rec, lim = plant.get("torque_limit_nm"), model.torque_limit_nm()
+    if _finite_pair(lim_rec, lim) and (abs(math.log(lim_rec / lim)) > math.log(MOTOR_SIGNATURE_FACTOR) if model.has_motor
+                                       else abs(lim_rec - lim) > 0.05 * lim):
         why.append(f"its actuator delivers at most {lim_rec:.4g} N m, BASE's {lim:.4g} N m")
+    v_rec, v_lim = plant.get("volt_limit_v"), model.volt_limit_v()
+    if model.has_motor and _finite_pair(v_rec, v_lim) and abs(v_rec - v_lim) > 0.05 * v_lim:
+        why.append(f"its amplifier gives at most {v_rec:.4g} V, BASE's {v_lim:.4g} V")
     q = model.encoder_quantum()
     qr = encoder_quantum(rec.theta)
     if q > 0.0 and qr > 0.0 and abs(qr - q) > 0.01 * q:
@@ -122,6 +130,12 @@ def check_same_rig(rec: Recording, model: RigModel, base_name: str) -> None:
         raise RecordError(f"{rec.path} was recorded on a different rig than BASE {base_name!r}: "
                           + "; ".join(why) + ". Identify it against the base config of its own rig "
                           "(e.g. --config qube-servo3 for a QUBE)")
+
+
+def _finite_pair(recorded, expected: float) -> bool:
+    """A recorded limit (a number in summary.json) and BASE's, both finite and > 0."""
+    return (isinstance(recorded, (int, float)) and math.isfinite(recorded) and recorded > 0.0
+            and math.isfinite(expected) and expected > 0.0)
 
 
 def encoder_quantum(theta: np.ndarray) -> float:
@@ -393,7 +407,7 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
     twin_delay = int(round(delay))
     if twin_delay >= 2 or abs(delay - twin_delay) > 0.25:
         warnings.append(f"the rig's command takes effect {delay:.2f} periods late; the simulator's twin "
-                        f"can only be 0 or 1 period late (plant.sensor_delay), FILE.toml has "
+                        f"can only be 0 or 1 period late (the rig's sensors.delay_samples), FILE.rig.toml has "
                         f"{min(twin_delay, 1)}; pass `rtctl replay --delay {delay:.2f}` to replay with it")
     if progress is not None:
         progress.end()
@@ -579,8 +593,8 @@ def _relative(path: str, start: Path) -> str:
 
 def fitted_rig(ident: Identification, base: SimConfig) -> Rig:
     """BASE's simulated rig with the fit in: the link's EI, c, I, T, the motor's
-    fitted constants, the gauge's gain and offset, the hub friction (rho and L
-    are BASE's, measured).
+    fitted constants, the gauge's gain and offset, the hub friction, the sensors'
+    delay (0 or 1 period; rho and L are BASE's, measured).
 
     Args:
         ident: the identification.
@@ -598,7 +612,8 @@ def fitted_rig(ident: Identification, base: SimConfig) -> Rig:
                                 noise_v=base.resolved("strain_noise_v"))
     sensors = dataclasses.replace(rig.sensors, gauge=gauge,
                                   encoder_counts_per_rev=base.resolved("encoder_counts_per_rev"),
-                                  tachometer=base.resolved("tachometer"), tip_sensor=base.resolved("tip_sensor"))
+                                  tachometer=base.resolved("tachometer"), tip_sensor=base.resolved("tip_sensor"),
+                                  delay_samples=min(int(round(ident.delay)), 1))
     return Rig(link=link, motor=motor, sensors=sensors, friction=Friction(v["hub_friction_nm_s"]),
                description=f"identified from {', '.join(ident.runs)} (BASE {ident.base_name})")
 
@@ -638,6 +653,8 @@ def write_toml(ident: Identification, out: Path) -> Path:
         comments[where] = f"fitted ± {se:.3g} (base {ident.base[k]:.6g})"
     for k in ident.measured:
         comments[f"link.{k}"] = "measured (BASE's)"
+    comments["sensors.delay_samples"] = (f"fitted: the command takes effect {ident.delay:.3f} periods late "
+                                         "(the Kalman filter's sensor_delay_samples, every plant)")
     header = (f"Written by `rtctl identify` at {stamp} from {', '.join(ident.runs)}.\n"
               f"The rig of BASE {ident.base_name} ({base_rig}) with the fitted values (docs/identify.md).\n"
               f"NRMSE fit {json.dumps(ident.nrmse)}, held-out {json.dumps(ident.holdout_nrmse)}\n"
@@ -667,8 +684,6 @@ def write_toml(ident: Identification, out: Path) -> Path:
         if k in own and opts.get(k) is not None:
             val = fitted_plant[k]
             lines.append(f"{k} = {_toml_value(val)}    # BASE's [plant] sets it; the identified rig's value")
-    if round(ident.delay) >= 1:
-        lines.append(f"sensor_delay = true    # the rig's command takes effect {ident.delay:.3f} periods late")
     # Likewise BASE's explicit controller model (e.g. rotflex's EI_nom): the identified link's.
     nominal = {p: getattr(rig.link, k) for k, p in NOMINAL_PARAMS.items() if p in own_params}
     if nominal:
