@@ -70,6 +70,14 @@ def fd_matrices(p: Link, hub_damping: float = 0.0) -> tuple[np.ndarray, np.ndarr
     # is not damped by c), + ½ b θ̇² at the hub
     C = (p.c / p.rho) * (M - np.diag([p.I] + [0.0] * N))
     C[0, 0] += hub_damping
+    if p.tip_mass > 0.0:
+        # a payload m at y = L: ½ m (L θ̇ + ż_N)² more kinetic energy, so (2) becomes
+        # m (L θ̈ + z̈(L)) = EI z'''(L) − T z'(L); c does not damp it (C is set above)
+        m, L = p.tip_mass, p.L
+        M[0, 0] += m * L * L
+        M[0, N] += m * L
+        M[N, 0] += m * L
+        M[N, N] += m
     # curvature κ_0..κ_{N-1} from z_1..z_N, the clamped-root ghost folded in (κ_0 = 2 z_1/h²)
     D2 = np.zeros((N, N))
     D2[0, 0] = 2.0

@@ -21,6 +21,8 @@ CANTILEVER_BETA_L = (1.875104068711961, 4.694091132974175, 7.854757438237613,
                      10.995540734875467, 14.137168391046471)
 
 LINK_KEYS = ("EI", "rho", "L", "I", "T", "c", "segments")
+# Fields beyond the paper's model (off = 0); with_overrides accepts them too.
+LINK_EFFECT_KEYS = ("tip_mass",)
 
 
 @dataclass(frozen=True)
@@ -34,11 +36,12 @@ class Link:
     T: float = 0.0     # axial tension [N]
     c: float = 0.0     # viscous damping on the total velocity q_dot [N s/m²]
     segments: int = 19  # finite-difference segments (h = L / segments)
+    tip_mass: float = 0.0  # payload at y = L [kg]; 0 = the paper's free tip, BC (2)
 
     def __post_init__(self) -> None:
         for name in ("EI", "rho", "L", "I"):
             check_range(f"link.{name}", float(getattr(self, name)), 0.0, lo_open=True)
-        for name in ("T", "c"):
+        for name in ("T", "c", "tip_mass"):
             check_range(f"link.{name}", float(getattr(self, name)), 0.0)
         if isinstance(self.segments, bool) or not isinstance(self.segments, int):
             raise ConfigError(f"link.segments = {self.segments!r} must be an integer >= 4")
@@ -67,9 +70,10 @@ class Link:
         Returns:
             The new Link (validated); an unknown name is a one-line ConfigError.
         """
-        bad = [k for k in kw if k not in LINK_KEYS]
+        allowed = LINK_KEYS + LINK_EFFECT_KEYS
+        bad = [k for k in kw if k not in allowed]
         if bad:
-            raise ConfigError(f"unknown link parameter {bad[0]!r}; allowed: {', '.join(sorted(LINK_KEYS))}")
+            raise ConfigError(f"unknown link parameter {bad[0]!r}; allowed: {', '.join(sorted(allowed))}")
         return dataclasses.replace(self, **{k: v for k, v in kw.items() if v is not None})
 
     def cantilever_hz(self, n: int = 1) -> float:
