@@ -151,3 +151,34 @@ def modal_model(p: Link, modes: int, hub_damping: float = 0.0) -> ModalModel:
     return ModalModel(M=T.T @ M @ T, C=T.T @ C @ T, K=T.T @ K @ T, theta_row=theta_row,
                       tip_row=tip_row, zpp0_row=zpp0_row, tip_load_shape=static,
                       cantilever_hz=np.sqrt(np.clip(w2[:modes], 0.0, None)) / (2.0 * math.pi))
+
+
+def curvature_row(p: Link, y: float) -> np.ndarray:
+    """Row r over q = (θ, z_1..z_N) with z''(y) ≈ r · q, for 0 <= y < L.
+
+    Linear interpolation between the FD curvature points of `fd_matrices`:
+    κ_0 = 2 z_1/h² at y = 0 (the clamped-root ghost), κ_j = (z_{j+1} − 2 z_j +
+    z_{j−1})/h² at y_j, and κ_N = 0 at the free tip (z''(L) = 0, (2)).  At y = 0
+    the row is exactly the root curvature's: only q_1, with 2/h².
+
+    Args:
+        p: the link.
+        y: the distance from the root [m].
+    Returns:
+        The row (length N + 1).
+    """
+    N = int(p.segments)
+    h = p.L / N
+    rows = np.zeros((N + 1, N + 1))                   # rows[j] = κ_j over q; rows[N] = 0
+    rows[0, 1] = 2.0
+    for j in range(1, N):
+        rows[j, j + 1] = 1.0
+        rows[j, j] = -2.0
+        rows[j, j - 1] = 1.0 if j >= 2 else 0.0       # z_0 = 0 is not a coordinate (q_0 is θ)
+    rows /= h * h
+    s = float(y) / h
+    j = min(int(math.floor(s)), N - 1)
+    f = s - j
+    if f == 0.0:
+        return rows[j].copy()
+    return (1.0 - f) * rows[j] + f * rows[j + 1]

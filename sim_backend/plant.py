@@ -37,11 +37,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rtctl.errors import ConfigError, PlantError
-from rtctl.rig import (DEFAULT_RIG, MOTOR_MODELS, MOTORS, TORQUE_SOURCE, MotorDrive, MotorParams, Rig,
-                       load_rig, rig_names)
+from rtctl.rig import (DEFAULT_RIG, MOTOR_MODELS, MOTORS, TORQUE_SOURCE, Friction, Gauge, MotorDrive,
+                       MotorParams, Rig, load_rig, rig_names)
 from rtctl.plant import Applied, Measurement, Plant, PlantInfo, StrainCalibration
 from rtctl.schema import from_mapping, meta
 
+from .effects import PlantEffects, effects_on
 from .integrators import PAPER_DT, ExplicitIntegrator, ZOHPropagator
 from .model import LinkModel
 from .params import LinkParams
@@ -58,7 +59,9 @@ def rig_defaults(rig: Rig) -> dict:
     return dict(actuator=rig.actuator, encoder_counts_per_rev=s.encoder_counts_per_rev,
                 strain_gain_v_per_curvature=g.v_per_curvature, strain_offset_v=g.offset_v,
                 strain_noise_v=g.noise_v, tip_sensor=s.tip_sensor, tachometer=s.tachometer,
-                hub_friction_nm_s=rig.friction.hub_viscous_nm_s)
+                hub_friction_nm_s=rig.friction.hub_viscous_nm_s,
+                tip_mass_kg=rig.link.tip_mass, coulomb_friction_nm=rig.friction.coulomb_nm,
+                gauge_position_m=g.position_m, gauge_lowpass_hz=g.lowpass_hz, adc_range_v=g.adc_range_v)
 
 
 # Rig-realism defaults of the shipped rigs (rtctl/rig/rigs/*.toml), by name.
@@ -86,6 +89,16 @@ class SimConfig:
     T: float | None = field(default=None, metadata=meta(0.0, doc="tension [N]"))
     c: float | None = field(default=None, metadata=meta(0.0, doc="damping [N s/m^2]"))
     hub_friction_nm_s: float | None = field(default=None, metadata=meta(0.0, 10.0))
+    # Effects beyond the paper's model (docs/simulator.md "Rig effects"); None = the rig's.
+    tip_mass_kg: float | None = field(default=None, metadata=meta(0.0, 100.0, doc="payload at y = L [kg]"))
+    coulomb_friction_nm: float | None = field(default=None, metadata=meta(0.0, 10.0,
+                                              doc="hub Coulomb friction [N m] (the rig's stiction band)"))
+    gauge_position_m: float | None = field(default=None, metadata=meta(0.0, 100.0,
+                                           doc="the gauge's distance from the root [m]"))
+    gauge_lowpass_hz: float | None = field(default=None, metadata=meta(0.0, 1e6,
+                                           doc="the gauge amplifier's low-pass [Hz]; 0 = none"))
+    adc_range_v: float | None = field(default=None, metadata=meta(0.0, 1000.0,
+                                      doc="the gauge ADC's range +-[V]; 0 = no clipping"))
     # The motor's data-sheet constants, overridable (None = the rig's).
     motor_k_t: float | None = field(default=None, metadata=_pos("motor torque constant [N m/A]"))
     motor_R_m: float | None = field(default=None, metadata=_pos("armature resistance [ohm]"))
@@ -144,9 +157,30 @@ class SimConfig:
         try:
             return self.rig_model().link.with_overrides(
                 EI=self.EI, rho=self.rho, L=self.L, I=self.I, T=self.T, c=self.c,
-                segments=self.segments)
+                segments=self.segments, tip_mass=self.tip_mass_kg)
         except ConfigError as e:
             raise ConfigError(f"plant: {e}") from None
+
+    def friction(self) -> Friction:
+        """The rig's hub friction with plant.coulomb_friction_nm applied."""
+        f = self.rig_model().friction
+        c = self.coulomb_friction_nm
+        if c is None or c == f.coulomb_nm:
+            return f
+        f = dataclasses.replace(f, coulomb_nm=c, stiction_nm=max(f.stiction_nm, c) if f.stiction_nm else 0.0)
+        return f
+
+    def gauge(self) -> Gauge:
+        """The rig's strain gauge with the plant's gauge overrides applied."""
+        g = self.rig_model().sensors.gauge
+        over = {k: v for k, v in (("position_m", self.gauge_position_m), ("lowpass_hz", self.gauge_lowpass_hz),
+                                  ("adc_range_v", self.adc_range_v)) if v is not None}
+        g = dataclasses.replace(g, **over) if over else g
+        L = self.link_params().L
+        if g.position_m >= L:
+            raise ConfigError(f"plant: the gauge's position {g.position_m!r} m must be below the link's "
+                              f"length L = {L!r} m")
+        return g
 
 
 def driven_model(params: LinkParams, motor: MotorParams | None, hub_friction: float) -> LinkModel:
@@ -190,6 +224,12 @@ class SimPlant(Plant):
         self._tip = cfg.resolved("tip_sensor")
         self._tach = cfg.resolved("tachometer")
         self._delay = cfg.sensor_delay
+        friction, gauge = cfg.friction(), cfg.gauge()
+        # Coulomb friction, gauge position / low-pass / ADC: built at open (they need the
+        # period); None, the paper's path, when all are off
+        self._fx_spec = (friction, gauge) if effects_on(friction, gauge) else None
+        self._fx: PlantEffects | None = None
+        self._gauge_pos = gauge.position_m
         self._rng = random.Random(cfg.seed)
         self._noise_buf: list[float] = []
         self._noise_i = 0
@@ -220,6 +260,10 @@ class SimPlant(Plant):
         self._integ_off = self._integrator(self._model_off, period) if self.motor is not None else None
         self.integ.reset(self.model.initial_state(self.config.initial_tip_m, self.config.initial_theta))
         self._omega = self.model.outputs(self.integ.x)[1]
+        if self._fx_spec is not None:
+            models = (self.model,) + ((self._model_off,) if self.motor is not None else ())
+            self._fx = PlantEffects(*self._fx_spec, models, period)
+            self._fx.reset(self.integ.x)
         self._u = 0.0
         self._first = True
         self._t0_ns = 0
@@ -260,16 +304,17 @@ class SimPlant(Plant):
         if integ is None:
             raise PlantError("sim plant read() before open(rate_hz, pacing)")
         out = None
+        fx = self._fx
         if self._first:
             self._first = False
             self._t0_ns = time.perf_counter_ns()
         elif self._lockstep:
-            out = integ.advance(self._u)
+            out = integ.advance(self._u) if fx is None else fx.advance(integ, self._u)
         else:
             target = (time.perf_counter_ns() - self._t0_ns) // self._period_ns
             u = self._u
             while integ.k < target:
-                out = integ.advance(u)
+                out = integ.advance(u) if fx is None else fx.advance(integ, u)
         if out is None:                   # the first read, or the explicit integrator
             out = self.model.outputs(integ.x)
         th, thd, zl, zpp = out
@@ -283,7 +328,7 @@ class SimPlant(Plant):
         # Sensor models.
         q = self._q
         th_s = math.floor(th / q) * q if q else th
-        sv = self._gain * zpp + self._offset
+        sv = self._gain * (zpp if fx is None else fx.curvature(integ.x, zpp)) + self._offset
         if self._noise:
             i = self._noise_i
             if i == len(self._noise_buf):
@@ -291,6 +336,8 @@ class SimPlant(Plant):
                 i = 0
             sv += self._noise_buf[i]
             self._noise_i = i + 1
+        if fx is not None:
+            sv = fx.adc(sv)
         cur = math.nan
         if self.motor is not None:
             mot = self.motor
@@ -384,9 +431,18 @@ class SimPlant(Plant):
             # Inverts the gauge model strain_v = gain z''(0) + offset; z(L) = z''(0) L²/3
             # is the static tip-load shape ratio (a mode-shape assumption, exact only
             # for that shape).
-            strain=StrainCalibration(curvature_per_volt=1.0 / self._gain, offset_v=self._offset,
+            # A gauge at y_g reads (1 − y_g/L) of z''(0) on that shape.
+            strain=StrainCalibration(curvature_per_volt=1.0 / (self._gain * (1.0 - self._gauge_pos / p.L)
+                                                               if self._gauge_pos else self._gain),
+                                     offset_v=self._offset,
                                      tip_per_curvature=p.L ** 2 / 3.0),
             link_length_m=p.L, hub_inertia=p.I, notes=notes)
+
+    def stats(self) -> dict:
+        fx = self._fx
+        if fx is None or fx.adc_range <= 0.0:
+            return {}
+        return {"gauge_clipped_samples": fx.clipped}
 
     def beam_profile(self):
         if self.integ is None:

@@ -32,8 +32,12 @@ class Gauge:
                                    doc="gain [V per 1/m of root curvature z''(0)]"))
     offset_v: float = field(default=0.0, metadata=meta(-100.0, 100.0, doc="offset [V]"))
     noise_v: float = field(default=0.0, metadata=meta(0.0, 100.0, doc="white noise, std [V]"))
-    position_m: float = field(default=0.0, metadata=meta(0.0, 0.0,
-                              doc="distance from the root [m]; only 0 (the root) is modelled"))
+    position_m: float = field(default=0.0, metadata=meta(0.0, 100.0,
+                              doc="distance from the root [m] (< the link's L); 0 = z''(0), the paper's"))
+    lowpass_hz: float = field(default=0.0, metadata=meta(0.0, 1e6,
+                              doc="the amplifier's first-order low-pass cutoff [Hz]; 0 = none"))
+    adc_range_v: float = field(default=0.0, metadata=meta(0.0, 1000.0,
+                               doc="the ADC clips the volts at +-this [V] (Q2-USB: 10); 0 = no clipping"))
 
 
 @dataclass(frozen=True)
@@ -49,6 +53,24 @@ class Sensors:
 class Friction:
     hub_viscous_nm_s: float = field(default=0.0, metadata=meta(0.0, 10.0,
                                     doc="viscous friction at the hub [N m s/rad]"))
+    coulomb_nm: float = field(default=0.0, metadata=meta(0.0, 10.0,
+                              doc="Coulomb (dry) friction at the hub [N m]; 0 = none, the paper's"))
+    stiction_nm: float = field(default=0.0, metadata=meta(0.0, 10.0,
+                               doc="breakaway friction at rest [N m] (>= coulomb_nm); 0 = coulomb_nm"))
+    stiction_speed_rad_s: float = field(default=0.05, metadata=meta(0.0, 100.0, lo_open=True,
+                                        doc="width of the stiction band (Stribeck speed) [rad/s]"))
+    smoothing_rad_s: float = field(default=0.01, metadata=meta(0.0, 100.0, lo_open=True,
+                                   doc="the sign's smoothing: tanh(omega / this) [rad/s]"))
+
+    def validate(self) -> None:
+        if self.stiction_nm and self.stiction_nm < self.coulomb_nm:
+            raise ConfigError(f"friction.stiction_nm = {self.stiction_nm!r} is below coulomb_nm = "
+                              f"{self.coulomb_nm!r}; give a breakaway >= the Coulomb level (or 0)")
+
+    @property
+    def breakaway_nm(self) -> float:
+        """The friction at rest: stiction_nm, or coulomb_nm when none is given."""
+        return self.stiction_nm or self.coulomb_nm
 
 
 @dataclass(frozen=True)
@@ -93,6 +115,10 @@ class Rig:
             raise ConfigError(f"motor.{next(iter(self.motor.overrides()))} needs a motor model "
                               f"({', '.join(MOTORS)}), not model = 'torque'")
         self.motor.params()               # the motor's own checks (R_m > 0, ...), at load time
+        g = self.sensors.gauge
+        if g.position_m >= self.link.L:
+            raise ConfigError(f"sensors.gauge.position_m = {g.position_m!r} must be below the link's "
+                              f"length L = {self.link.L!r} m")
 
     @cached_property
     def motor_params(self) -> MotorParams | None:

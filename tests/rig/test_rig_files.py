@@ -44,7 +44,7 @@ def test_motor_drive_is_the_one_torque_volts_model():
     ("[link]\nEI = 0.1\nrho = 0.1\nL = 0.4\nI = 1.0\nmass = 3\n", r"unknown key rig\.link\.mass"),
     ('extends = "rotflex"\n[motor]\nmodel = "maxon"\n', r"rig\.motor\.model"),
     ('extends = "nope"\n', r"unknown rig 'nope'"),
-    ('extends = "rotflex"\n[sensors.gauge]\nposition_m = 0.1\n', r"position_m"),
+    ('extends = "rotflex"\n[sensors.gauge]\nposition_m = 0.5\n', r"position_m"),
     ('extends = "rotflex"\n[motor]\nmodel = "torque"\nR_m = 3.0\n', r"needs a motor model"),
     ('extends = "rotflex"\n[motor]\nR_m = -3.0\n', r"motor\.R_m = -3"),
     ("[link\n", r"not valid TOML"),
