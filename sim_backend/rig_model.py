@@ -32,7 +32,11 @@ from .plant import SimConfig, driven_model
 from .recording import Recording
 
 # Parameters inside the ZOH matrix (changing one means a new expm).
-DYNAMIC_KEYS = ("EI", "c", "I", "hub_friction_nm_s", "motor_k_t", "motor_R_m", "T")
+DYNAMIC_KEYS = ("EI", "c", "I", "hub_friction_nm_s", "motor_k_t", "motor_R_m", "T", "tip_mass_kg")
+# Rig effects the fit may use (docs/simulator.md "Rig effects"): the tip mass is linear (a
+# DYNAMIC_KEY); Coulomb friction and the gauge's position / low-pass act outside the linear
+# trajectory simulate() runs, so a fit that frees them needs the plant's PlantEffects path.
+EFFECT_KEYS = ("tip_mass_kg", "coulomb_friction_nm", "gauge_position_m", "gauge_lowpass_hz")
 # Parameters of the strain-gauge model strain_v = gain z''(0) + offset.
 SENSOR_KEYS = ("strain_gain_v_per_curvature", "strain_offset_v")
 FIT_KEYS = DYNAMIC_KEYS + SENSOR_KEYS
@@ -67,7 +71,7 @@ class RigModel:
     def base_values(self) -> dict:
         """Every fittable key's value in the base config (presets resolved)."""
         b, p = self.base, self.base.link_params()
-        out = {"EI": p.EI, "c": p.c, "I": p.I, "T": p.T,
+        out = {"EI": p.EI, "c": p.c, "I": p.I, "T": p.T, "tip_mass_kg": p.tip_mass,
                "hub_friction_nm_s": float(b.resolved("hub_friction_nm_s")),
                "strain_gain_v_per_curvature": float(b.resolved("strain_gain_v_per_curvature")),
                "strain_offset_v": float(b.resolved("strain_offset_v"))}

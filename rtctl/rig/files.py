@@ -8,11 +8,11 @@ one `ConfigError` line naming the file and the key.
 
     description = "..."
     extends = "rotflex"            # optional
-    [link]     EI, rho, L, I, T, c, segments          (rtctl.rig.link.Link)
+    [link]     EI, rho, L, I, T, c, segments, tip_mass (rtctl.rig.link.Link)
     [motor]    model = "srv02" | "torque", R_m, k_t, ... overrides
     [sensors]  encoder_counts_per_rev, tachometer, tip_sensor
-    [sensors.gauge]  v_per_curvature, offset_v, noise_v, position_m
-    [friction] hub_viscous_nm_s
+    [sensors.gauge]  v_per_curvature, offset_v, noise_v, position_m, lowpass_hz, adc_range_v
+    [friction] hub_viscous_nm_s, coulomb_nm, stiction_nm, stiction_speed_rad_s, smoothing_rad_s
 """
 
 from __future__ import annotations
