@@ -294,6 +294,7 @@ def _load_mapping(path_or_preset: str, _seen: tuple = ()) -> tuple[dict, str]:
                               "(or give a path to a .toml file)")
         source = f"preset:{path_or_preset}"
         data = _read_toml_text((PRESET_DIR / f"{path_or_preset}.toml").read_text("utf-8"), source)
+    refuse_marked(data, source)
     _upgrade_layer(data, source)
     rig = data.get("rig")
     if isinstance(rig, str) and is_rig_path(rig) and not os.path.isabs(rig) and looks_like_path(path_or_preset):
@@ -313,6 +314,19 @@ def _load_mapping(path_or_preset: str, _seen: tuple = ()) -> tuple[dict, str]:
         parent, _ = _load_mapping(base, _seen + (here,))
         data = _merge(parent, data)
     return data, source
+
+
+# A top-level key `rtctl identify` writes into a fit that broke its quality gate.
+REFUSED_KEY = "refused_by_identify"
+
+
+def refuse_marked(data: dict, source: str) -> None:
+    """A file `rtctl identify` marked as not to be used is refused (one line);
+    deleting its `refused_by_identify` line is the explicit override."""
+    why = data.get(REFUSED_KEY)
+    if why is not None:
+        raise ConfigError(f"{source}: rtctl identify refused this fit ({why}); re-identify, or delete its "
+                          f"{REFUSED_KEY} line to use it anyway")
 
 
 def _upgrade_layer(data: dict, source: str) -> None:

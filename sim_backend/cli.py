@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import argparse
 
-from . import identify, replay
+from . import identify, importer, replay
 from .bench import cmd_bench
 from .commands import cmd_check, cmd_modes, cmd_response
 from .output_error import GAIN_KEY, OFFSET_KEY
@@ -65,6 +65,10 @@ def register_identify(subparsers) -> None:
     p.add_argument("--out", "-o", required=True, metavar="FILE.toml", help="the run config to write (the rig file goes next to it: FILE.rig.toml)")
     p.add_argument("--holdout", action="append", default=[], metavar="RUN_DIR",
                    help="a run NOT fitted, only predicted (repeatable)")
+    p.add_argument("--span", metavar="0:END", help="fit only the first END seconds of each run")
+    p.add_argument("--holdout-span", metavar="START:END",
+                   help="compare held-out runs only on this span [s], the model driven from the run's start; "
+                        "without --holdout the fitted runs themselves are held out there")
     p.add_argument("--json", metavar="FILE", help="also write the numbers as JSON")
     p.add_argument("--fit", metavar="KEY,KEY,...",
                    help=f"which [plant] keys to fit (default EI,c,I,hub_friction_nm_s,[motor_k_t,]"
@@ -87,3 +91,21 @@ def register_replay(subparsers) -> None:
                    help="the command reaches the plant this many periods late (what `rtctl identify` "
                         "reported; default 1 if the config has plant.sensor_delay, else 0)")
     p.set_defaults(func=replay.main)
+
+
+def register_import(subparsers) -> None:
+    p = subparsers.add_parser(
+        "import", help="a log from another tool (CSV, MATLAB .mat) -> an rtctl run directory",
+        description="Convert a CSV or MATLAB .mat log (QUARC To File / To Workspace) into a run directory "
+                    "(ticks.parquet + summary.json) that identify, replay and view read. docs/identify.md")
+    p.add_argument("--signal", "-s", action="append", default=[], metavar="COLUMN=FILE[:VAR][:COL][:UNIT][:SCALE]",
+                   help=f"one record column ({', '.join(importer.COLUMNS)}) from one file; a CSV has no VAR; "
+                        "COL counts the signals from 0 (time excluded) or names a CSV header; UNIT e.g. deg, "
+                        "rad, V (a gauge in deg/rad: a link deflection angle); SCALE a factor (-1: a sign)")
+    p.add_argument("--map", metavar="MAP.toml", help='the same in a file: [signals] COLUMN = "FILE:...", '
+                                                      "optional rate_hz and time")
+    p.add_argument("--time", metavar="FILE[:VAR][:COL]", help="where the time [s] is (default: the first "
+                                                              "signal's row/column 0)")
+    p.add_argument("--rate", type=float, metavar="HZ", help="the sample rate (signals without a time)")
+    p.add_argument("--out", "-o", required=True, metavar="RUN_DIR", help="the run directory to write")
+    p.set_defaults(func=importer.main)

@@ -72,6 +72,12 @@ WELCH_SEGMENT = 4096           # longest Welch segment (0.24 Hz at 1 kHz)
 COHERENT = 0.9                # coherence of command and strain for a bin to count
 STILL_SPAN = 3.0              # θ within this many encoder counts (or noise spans): the hub did not move
 FIRST_WINDOW_S = 2.0          # the first fit's window [s] (then doubled up to the whole record)
+# Starts of the multi-start fit besides BASE and the spectrum peaks: (EI, I) factors on BASE's.
+START_FACTORS = ((0.6, 1.0), (1.6, 1.0), (1.0, 0.6), (1.0, 1.6))
+PROFILE_DELAYS = (0, 1, 2, 3)   # integer input delays [periods] profiled (the rest refitted at each)
+# The quality gate (docs/identify.md "What good numbers look like"): past these the fit is refused.
+GATE_NRMSE = {"theta": 0.10, "strain_v": 0.20}
+GATE_STDERR = HUGE_ERROR      # relative standard error of any fitted key
 
 
 def default_keys(model: RigModel) -> list[str]:
@@ -325,6 +331,9 @@ class Identification:
     input_kind: str
     holdout_nuisance: list[Nuisance] = field(default_factory=list)
     measured: dict = field(default_factory=dict)  # BASE's held link keys (rho, L: scale and ruler)
+    refused: list[str] = field(default_factory=list)   # the quality gate's reasons (empty: accepted)
+    starts: list[tuple[str, float]] = field(default_factory=list)   # (start, cost) of the multi-start
+    strain_unit: str = "V"        # the record's gauge channel: volts, or rad (a deflection angle)
 
     def fitted(self) -> dict:
         return {k: self.values[k] for k in self.keys}
@@ -333,7 +342,8 @@ class Identification:
         return {"params": self.fitted(), "stderr": {k: self.stderr[k] for k in self.keys},
                 "base": {k: self.base[k] for k in self.keys},
                 "modes_hz": self.modes_hz, "nrmse": self.nrmse, "holdout_nrmse": self.holdout_nrmse,
-                "warnings": self.warnings}
+                "warnings": self.warnings, "refused": self.refused, "delay_periods": self.delay,
+                "strain_unit": self.strain_unit}
 
 
 def _pooled_nrmse(recs: list[Recording], preds: list) -> dict:
@@ -350,19 +360,63 @@ def _pooled_nrmse(recs: list[Recording], preds: list) -> dict:
     return {c: math.sqrt(num[c] / den[c]) for c in num if den[c] > 0}
 
 
+def parse_span(text: str | None, what: str) -> tuple[float, float] | None:
+    """`START:END` [s] (either side may be empty: the record's start / end)."""
+    if not text:
+        return None
+    try:
+        a, b = text.split(":")
+        span = (float(a) if a.strip() else 0.0, float(b) if b.strip() else math.inf)
+    except ValueError:
+        raise ConfigError(f"{what} {text!r}: expected START:END in seconds, e.g. 0:3") from None
+    if not (span[0] >= 0 and span[1] > span[0]):
+        raise ConfigError(f"{what} {text!r}: needs 0 <= START < END")
+    return span
+
+
+def gauge_still(rec: Recording) -> bool:
+    """The strain channel never moved (a gauge unplugged, or a link never bent)."""
+    return rec.strain is not None and float(np.ptp(rec.strain)) <= 1e-12 * max(1.0, float(np.abs(rec.strain).max()))
+
+
 def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout: list[str] = (),
-             progress: Progress | None = None) -> Identification:
+             progress: Progress | None = None, span: tuple[float, float] | None = None,
+             holdout_span: tuple[float, float] | None = None) -> Identification:
+    """Fit BASE's model to `runs` (see the module doc).
+
+    Args:
+        runs: run directories to fit.
+        base_spec: the base run config (preset or path).
+        fit: comma-separated keys to fit (None: the defaults).
+        holdout: run directories only predicted; with `holdout_span` and no
+            holdout, the fitted runs themselves over that span.
+        progress: a progress display, or None.
+        span: (start, end) [s] of each fitted record to fit; start must be 0
+            (the model starts at rest where the record starts).
+        holdout_span: (start, end) [s] of each held-out record compared; the model
+            is driven from the record's start.
+    Returns:
+        The Identification (its `refused` says whether the quality gate passed)."""
     from rtctl.config import load_run_config
 
     t_start = time.perf_counter()
     cfg = load_run_config(base_spec)
     model = RigModel(base_config(cfg.plant.factory_config()))
     keys = parse_fit_keys(fit, model)
-    recs = [load_recording(r) for r in runs]
-    held_out = [load_recording(r) for r in holdout]
+    if span is not None and span[0] > 0:
+        raise ConfigError(f"--span {span[0]:g}:{span[1]:g}: a fitted span starts at the record's start (the "
+                          "model starts at rest there); hold the rest out with --holdout-span")
+    full = [load_recording(r) for r in runs]
+    recs = [r.slice(span[1]) if span is not None else r for r in full]
+    held_out = [load_recording(r) for r in holdout] if holdout else (list(full) if holdout_span else [])
     for r in recs + held_out:
         check_same_rig(r, model, base_spec)
     warnings: list[str] = []
+    for r in recs:
+        if gauge_still(r) and GAIN_KEY in keys:
+            raise RecordError(f"{r.name}: no gauge excitation — strain_v is constant ({float(r.strain[0]):.6g}) "
+                              f"over the record, so {GAIN_KEY} (and the link's bending) cannot be identified "
+                              "from it; check the gauge's wiring and record an excite run (docs/identify.md)")
     if all(r.strain is None for r in recs):
         dropped = [k for k in keys if k in (GAIN_KEY, OFFSET_KEY)]
         keys = [k for k in keys if k not in (GAIN_KEY, OFFSET_KEY)]
@@ -375,18 +429,27 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
     stage("identifiability check")
     keys, held = hold_unidentifiable(model, recs, keys, start, nuis0, base, warnings, progress)
     start.update({k: base[k] for k in held})
-    pb, x = fit_records(model, recs, keys, start, nuis0, progress, stage)
+    pb, x, starts = fit_records(model, recs, keys, candidate_starts(base, start, keys), progress, stage)
     stage("standard errors")
     values, stderr, delay_se = statistics(pb, x, keys, warnings)
     delay = pb.delay_at(x)
 
     nrmse = _pooled_nrmse(recs, pb.predictions(x))
-    hold_preds, hold_nus = [], []
+    hold_preds, hold_nus, hold_cmp = [], [], []
     for hr in held_out:
-        nu, pt, ps = fit_nuisance(model, values, hr, delay)
-        hold_preds.append((pt, ps))
+        mask = None
+        if holdout_span is not None:
+            mask = (hr.t - hr.t[0] >= holdout_span[0]) & (hr.t - hr.t[0] <= holdout_span[1])
+            if mask.sum() < 10:
+                raise ConfigError(f"--holdout-span {holdout_span[0]:g}:{holdout_span[1]:g}: {hr.name} has "
+                                  f"{int(mask.sum())} samples in it ({hr.duration_s:.3f} s long)")
+        nu, pt, ps = fit_nuisance(model, values, hr, delay, mask=mask)
         hold_nus.append(nu)
-    holdout_nrmse = _pooled_nrmse(held_out, hold_preds) if held_out else {}
+        if mask is not None:
+            hr, pt, ps = hr.masked(mask), pt[mask], None if ps is None else ps[mask]
+        hold_cmp.append(hr)
+        hold_preds.append((pt, ps))
+    holdout_nrmse = _pooled_nrmse(hold_cmp, hold_preds) if held_out else {}
     if not held_out:
         warnings.append("no held-out run: pass --holdout RUN_DIR (a second excite run) to check that the "
                         "fit predicts a record it has not seen")
@@ -397,6 +460,8 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
                         f"{min(twin_delay, 1)}; pass `rtctl replay --delay {delay:.2f}` to replay with it")
     if progress is not None:
         progress.end()
+    strain_unit = "rad" if any((r.summary.get("import") or {}).get("strain_is_angle") for r in recs) else "V"
+    refused = quality_gate(nrmse, holdout_nrmse, stderr, values, keys, warnings)
     return Identification(
         base_name=base_spec, keys=keys, values=values, base=base, stderr=stderr, held=held, delay=delay,
         delay_stderr=delay_se, rate_hz=recs[0].rate_hz, modes_hz=model.modes_hz(values, 2),
@@ -405,7 +470,35 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
         holdout_runs=[str(r.path) for r in held_out], nuisance=pb.nuisances(x), holdout_nuisance=hold_nus,
         seconds=time.perf_counter() - t_start, samples=sum(len(r.t) for r in recs),
         input_kind=recs[0].input_kind,
-        measured={"rho": model.base.link_params().rho, "L": model.base.link_params().L})
+        measured={"rho": model.base.link_params().rho, "L": model.base.link_params().L},
+        refused=refused, starts=starts, strain_unit=strain_unit)
+
+
+def quality_gate(nrmse: dict, holdout_nrmse: dict, stderr: dict, values: dict, keys: list[str],
+                 warnings: list[str]) -> list[str]:
+    """Why the fit must not be used (empty: it may): an NRMSE (held out, else
+    fitted; a fitted one above it with the held-out within is warned) above GATE_NRMSE, a fitted key's standard error above GATE_STDERR
+    of its value, a key at the edge of its search box."""
+    out = []
+    label, table = ("held-out", holdout_nrmse) if holdout_nrmse else ("fit (no held-out run)", nrmse)
+    for c, v in table.items():
+        if not v <= GATE_NRMSE[c]:
+            out.append(f"{label} NRMSE {c} {_pct(v)} > {_pct(GATE_NRMSE[c])}")
+    if holdout_nrmse:
+        for c, v in nrmse.items():
+            if not v <= GATE_NRMSE[c]:
+                warnings.append(f"fit NRMSE {c} {_pct(v)} > {_pct(GATE_NRMSE[c])} while the held-out run's is "
+                                "within: the model misses part of the fitted record (at rest, stiction or "
+                                "Coulomb friction holds the hub; the held-out θ zero absorbs the drift)")
+    for k in keys:
+        if k == OFFSET_KEY:
+            continue
+        se = stderr.get(k, math.inf)
+        if not se <= GATE_STDERR * abs(values[k]):
+            out.append(f"{k} standard error {_pct(se / abs(values[k]) if values[k] else math.inf)} > "
+                       f"{_pct(GATE_STDERR)}")
+    out += [w.split(" (")[0] for w in warnings if "edge of its search box" in w]
+    return out
 
 
 def first_estimate(model: RigModel, recs: list[Recording], keys: list[str], base: dict, stage):
@@ -456,29 +549,71 @@ def hold_unidentifiable(model, recs, keys, start, nuis0, base, warnings, progres
     return [k for k in keys if k not in held], held
 
 
-def fit_records(model, recs, keys, start, nuis0, progress, stage) -> tuple[Problem, np.ndarray]:
+def candidate_starts(base: dict, first: dict, keys: list[str]) -> list[tuple[str, dict]]:
+    """The multi-start's starts: BASE itself, the first estimate (spectrum
+    peaks: wrong on a closed-loop or band-limited record, so never the only
+    start), and BASE with EI and I moved by START_FACTORS."""
+    starts = [("BASE", dict(base))]
+    if any(first[k] != base[k] for k in ("EI", "I") if k in keys):
+        starts.append(("spectrum peaks", dict(first)))
+    for fe, fi in START_FACTORS:
+        v = dict(base)
+        if "EI" in keys:
+            v["EI"] *= fe
+        if "I" in keys:
+            v["I"] *= fi
+        if v != base:
+            starts.append((f"BASE x EI {fe:g}, I {fi:g}", v))
+    return starts
+
+
+def _grown_fit(model, recs, keys, values, nus, progress, stage, label) -> tuple[Problem, object]:
     """Least squares on growing windows — the first FIRST_WINDOW_S of each
-    record, then twice that, ... : a lightly damped mode rings for many cycles
+    record, then twice that, ... (a lightly damped mode rings for many cycles
     in a long record, and the basin of the fit around its frequency narrows
-    with the number of cycles (a start a few % off converges on 2 s, not on
-    30 s) — with channels scaled by their spread and the delay held at 0; then
-    the whole records with the delay free; then channels scaled by their
-    residuals (maximum likelihood for white sensor noise) with a robust loss."""
-    values, nus = start, nuis0
+    with the cycles fitted), then the whole records; channels scaled by their
+    spread, the delay at 0."""
     longest = max(r.duration_s for r in recs)
     w = FIRST_WINDOW_S
     while w < longest:
-        stage(f"fit, first {w:g} s of {longest:.1f} s")
+        stage(f"start {label}: first {w:g} s of {longest:.1f} s")
         pb = Problem(model, [r.slice(w) for r in recs], keys, values, nuisance=nus, progress=progress)
         sol = pb.solve(max_nfev=40, tol=1e-6)
         values, nus = pb.values(sol.x), pb.nuisances(sol.x)
         w *= 2.0
-    stage(f"fit, {len(recs)} record(s), {sum(r.duration_s for r in recs):.1f} s")
+    stage(f"start {label}: {len(recs)} record(s), {sum(r.duration_s for r in recs):.1f} s")
     pb = Problem(model, recs, keys, values, nuisance=nus, progress=progress)
-    sol = pb.solve(max_nfev=60, tol=1e-6)
+    return pb, pb.solve(max_nfev=60, tol=1e-6)
+
+
+def fit_records(model, recs, keys, starts, progress, stage) -> tuple[Problem, np.ndarray, list]:
+    """Multi-start output error.  From each start (sensor constants solved
+    linearly first) the growing-window fit; the lowest cost wins.  Then the
+    input delay by a profile — the fit repeated at each integer delay of
+    PROFILE_DELAYS with the other parameters refitted — and freed (a real
+    number) from the best; then channels scaled by their residuals (maximum
+    likelihood for white sensor noise) with a robust loss.
+    Returns the last problem, its solution and [(start, cost)]."""
+    best, costs = None, []
+    for label, values in starts:
+        values, nus, _ = linear_start(model, values, recs, keys)
+        pb, sol = _grown_fit(model, recs, keys, values, nus, progress, stage, label)
+        costs.append((label, float(sol.cost)))
+        if best is None or sol.cost < best[1].cost:
+            best = (pb, sol)
+    pb, sol = best
+    values, nus = pb.values(sol.x), pb.nuisances(sol.x)
+    prof = None
+    for d in PROFILE_DELAYS:
+        stage(f"delay profile: {d} period(s)")
+        pd = Problem(model, recs, keys, values, delay=float(d), nuisance=nus, progress=progress)
+        sd = pd.solve(max_nfev=30, tol=1e-6)
+        if prof is None or sd.cost < prof[2].cost:
+            prof = (d, pd, sd)
+    d, pd, sd = prof
     stage("fit with the input delay")
-    pb = Problem(model, recs, keys, pb.values(sol.x), nuisance=pb.nuisances(sol.x), progress=progress,
-                 fit_delay=True)
+    pb = Problem(model, recs, keys, pd.values(sd.x), delay=float(d), nuisance=pd.nuisances(sd.x),
+                 progress=progress, fit_delay=True)
     sol = pb.solve(max_nfev=40, tol=1e-6)
     sig = []
     for r, (pt, ps), s0 in zip(recs, pb.predictions(sol.x), pb.sigmas):
@@ -488,7 +623,7 @@ def fit_records(model, recs, keys, start, nuis0, progress, stage) -> tuple[Probl
     stage("fit, residual-weighted, robust loss")
     pb2 = Problem(model, recs, keys, pb.values(sol.x), delay=pb.delay_at(sol.x), sigmas=sig,
                   nuisance=pb.nuisances(sol.x), progress=progress, fit_delay=True)
-    return pb2, pb2.solve(loss="soft_l1", max_nfev=40).x
+    return pb2, pb2.solve(loss="soft_l1", max_nfev=40).x, costs
 
 
 def statistics(pb: Problem, x: np.ndarray, keys: list[str], warnings: list[str]):
@@ -551,6 +686,12 @@ def format_report(ident: Identification) -> str:
                  f"hub locked {' '.join(f'{f:.3f}' for f in m['locked'])}")
     lines.append(f"  strain spectrum peaks {' '.join(f'{f:.3f}' for f in ident.peaks_hz) or '-'} Hz;  the "
                  f"fitted model's poles with the hub damping {' '.join(f'{f:.3f}' for f in ident.poles_hz)} Hz")
+    if ident.starts:
+        lines.append("  starts (cost)  " + ";  ".join(f"{s} {c:.4g}" for s, c in ident.starts))
+    rho, length = ident.measured.get("rho", math.nan), ident.measured.get("L", math.nan)
+    lines.append(f"  held: rho {rho:.6g} kg/m, L {length:.6g} m (BASE's, measured) — the fit cannot check them: "
+                 "a link 10 % heavier than stated scales EI, c, I, friction and motor_k_t by 10 % at the "
+                 "same NRMSE (the modes do not move)")
     fit = ", ".join(f"{c} {100 * v:.2f} %" for c, v in ident.nrmse.items())
     hold = ", ".join(f"{c} {100 * v:.2f} %" for c, v in ident.holdout_nrmse.items()) or "-"
     lines.append(f"  NRMSE  fit: {fit};  held-out: {hold}")
@@ -642,10 +783,19 @@ def write_toml(ident: Identification, out: Path) -> Path:
               f"The rig of BASE {ident.base_name} ({base_rig}) with the fitted values (docs/identify.md).\n"
               f"NRMSE fit {json.dumps(ident.nrmse)}, held-out {json.dumps(ident.holdout_nrmse)}\n"
               f"modes [Hz]: hub free {ident.modes_hz['free']}, hub locked {ident.modes_hz['locked']}")
+    if ident.strain_unit == "rad":
+        header += ("\nThe records' gauge channel is a link deflection angle [rad] (rtctl import): "
+                   "sensors.gauge.v_per_curvature is in rad per 1/m of root curvature, not volts")
     text = rig_toml(rig, header=header, extends=None if is_rig_path(base_rig) else base_rig,
                     comments=comments)
+    refused = []
+    if ident.refused:
+        why = "; ".join(ident.refused).replace("\\", "/").replace('"', "'")
+        refused = [f'refused_by_identify = "{why}"    # the quality gate failed: delete this line only '
+                   "if you know why", ""]
+    text = "\n".join(refused) + text
     rig_rel = _relative(str(rig_out), out.parent)
-    lines = [f"# Written by `rtctl identify` at {stamp} from {', '.join(ident.runs)}.",
+    lines = refused + [f"# Written by `rtctl identify` at {stamp} from {', '.join(ident.runs)}.",
              f"# BASE with the identified rig {rig_rel}: the simulator simulates it, the Kalman filter",
              "# and the controller's nominal model read it (docs/identify.md).",
              f'extends = "{base}"', f'rig = "{rig_rel}"', "", "[plant]", 'name = "sim"']
@@ -729,7 +879,8 @@ def main(args) -> int:
     if overlap:
         raise ConfigError(f"{sorted(overlap)[0]} is both fitted and held out; a held-out run must be another run")
     ident = identify(args.runs, args.config, fit=args.fit, holdout=args.holdout,
-                     progress=None if args.quiet else Progress())
+                     progress=None if args.quiet else Progress(), span=parse_span(args.span, "--span"),
+                     holdout_span=parse_span(args.holdout_span, "--holdout-span"))
     print(format_report(ident))
     rig_out = write_toml(ident, out)
     written = [str(out)]
@@ -738,5 +889,17 @@ def main(args) -> int:
         written.append(args.json)
     written.insert(1, str(rig_out))
     print(f"  wrote {', '.join(written)}")
+    print(verdict(ident, out))
     sys.stdout.flush()
-    return 0
+    return 1 if ident.refused else 0
+
+
+def verdict(ident: Identification, out: Path) -> str:
+    """The report's last line: the quality gate's answer."""
+    if ident.refused:
+        return (f"rtctl identify: REFUSED — {'; '.join(ident.refused)}: {out} is marked "
+                f"refused_by_identify (the loader refuses it); do not use this fit")
+    hold = ident.holdout_nrmse or ident.nrmse
+    return ("rtctl identify: accepted — " + ("held-out" if ident.holdout_nrmse else "fit (no held-out run)")
+            + " NRMSE " + ", ".join(f"{c} {100 * v:.2f} % <= {100 * GATE_NRMSE[c]:.0f} %" for c, v in hold.items())
+            + f", standard errors <= {100 * GATE_STDERR:.0f} %")

@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import math
 import random
+import shutil
 import sys
 import tempfile
 import time
@@ -167,6 +168,32 @@ def bench(seconds: float, seed: int) -> int:
           + ("within the bounds" if not bad else "MISSED: " + "; ".join(bad)))
     return 0 if t_id <= 60.0 and not bad else 1
 
+
+
+def rewrite_ticks(src: Path, dst: Path, edit) -> Path:
+    """A copy of run directory `src` at `dst` with its ticks' columns edited
+    in place by `edit({name: array})` (records identify must refuse, in tests)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    shutil.copytree(src, dst)
+    t = pq.read_table(dst / "ticks.parquet")
+    cols = {n: t.column(n).to_numpy().copy() for n in t.column_names}
+    edit(cols)
+    pq.write_table(pa.table(cols), dst / "ticks.parquet")
+    return dst
+
+
+def cli_error_line(capsys, argv: list[str]) -> str:
+    """Run `rtctl argv` (in tests, with pytest's capsys): it must end with exit
+    code 2 and exactly one `rtctl: error: ...` line, no traceback; returns it."""
+    from rtctl.cli import main as cli
+
+    assert cli(argv) == 2
+    err = capsys.readouterr().err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("rtctl: error: ") and "Traceback" not in err, err
+    return lines[0]
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m sim_backend.identify_check", description=__doc__.splitlines()[0])

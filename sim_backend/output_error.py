@@ -233,10 +233,13 @@ def nrmse(meas: np.ndarray, pred: np.ndarray) -> float:
 
 
 def fit_nuisance(model: RigModel, values: dict, rec: Recording, delay: float,
-                 sigma: tuple[float, float] | None = None) -> tuple[Nuisance, np.ndarray, np.ndarray | None]:
+                 sigma: tuple[float, float] | None = None,
+                 mask: np.ndarray | None = None) -> tuple[Nuisance, np.ndarray, np.ndarray | None]:
     """With the dynamics and the gain fixed, the per-record nuisances (θ zero,
     strain offset, initial tip) solve a small linear least-squares problem:
-    used for a held-out run and `rtctl replay`. Returns them and the predictions."""
+    used for a held-out run and `rtctl replay`; `mask` selects the samples
+    they are fitted on (a held-out span of a record driven from its start).
+    Returns them and the predictions at every sample."""
     th, k = model.simulate(values, rec, delay)
     fth, fk = model.free_release(values, rec)
     g = values.get(GAIN_KEY, 1.0)
@@ -249,7 +252,8 @@ def fit_nuisance(model: RigModel, values: dict, rec: Recording, delay: float,
     A[:n, 0], A[:n, 1], b[:n] = 1.0 / st, fth / st, (rec.theta - th) / st
     if hs:
         A[n:, 1], A[n:, 2], b[n:] = g * fk / ss, 1.0 / ss, (rec.strain - g * k) / ss
-    sol = np.linalg.lstsq(A, b, rcond=None)[0]
+    rows = np.ones(A.shape[0], bool) if mask is None else np.tile(mask, 2 if hs else 1)
+    sol = np.linalg.lstsq(A[rows], b[rows], rcond=None)[0]
     nu = Nuisance(theta_offset=float(sol[0]), tip0=float(sol[1]), strain_offset=float(sol[2]) if hs else 0.0)
     pt = th + nu.tip0 * fth + nu.theta_offset
     ps = g * (k + nu.tip0 * fk) + nu.strain_offset if hs else None

@@ -85,6 +85,15 @@ class Recording:
                          None if self.z_tip_estimate is None else self.z_tip_estimate[:n])
 
 
+    def masked(self, keep: np.ndarray) -> "Recording":
+        """Only the samples `keep` selects (for comparing a held-out span; not
+        to simulate: the command before the span is gone)."""
+        return Recording(self.path, self.rate_hz, self.grid[keep], self.t[keep], self.theta[keep],
+                         None if self.strain is None else self.strain[keep], self.command[keep],
+                         self.input_kind, self.summary, {k: v[keep] for k, v in self.truth.items()},
+                         None if self.z_tip_estimate is None else self.z_tip_estimate[keep])
+
+
 def _read_summary(run_dir: Path) -> dict:
     p = run_dir / "summary.json"
     if not p.exists():

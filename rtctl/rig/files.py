@@ -52,9 +52,13 @@ def _read(path: Path, where: str) -> dict:
     except UnicodeDecodeError:
         raise ConfigError(f"rig file {where!r} is not UTF-8 text") from None
     try:
-        return tomllib.loads(text)
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"rig file {where!r}: not valid TOML: {e}") from None
+    if "refused_by_identify" in data:         # a fit that broke identify's quality gate
+        raise ConfigError(f"rig file {where!r}: rtctl identify refused this fit ({data['refused_by_identify']}); "
+                          "re-identify, or delete its refused_by_identify line to use it anyway")
+    return data
 
 
 def _locate(spec: str, relative_to: Path | None) -> tuple[Path, str]:

@@ -7,14 +7,12 @@ import json
 import shutil
 
 import numpy as np
-import pyarrow as pa
-import pyarrow.parquet as pq
 import pytest
 
-from rtctl.cli import main as cli
 from rtctl.config import load_run_config
 from rtctl.runner import run
-from sim_backend.identify_check import excite_overrides, hidden_draw, record_sim
+from sim_backend.identify_check import (cli_error_line, excite_overrides, hidden_draw, record_sim,
+                                        rewrite_ticks)
 
 
 @pytest.fixture(scope="module")
@@ -23,12 +21,7 @@ def good(tmp_path_factory):
     return record_sim(hidden_draw(7), tmp_path_factory.mktemp("good"), 2.0, "multisine", 7)
 
 
-def _error_line(capsys, argv) -> str:
-    assert cli(argv) == 2
-    err = capsys.readouterr().err
-    lines = err.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("rtctl: error: ") and "Traceback" not in err, err
-    return lines[0]
+_error_line = cli_error_line
 
 
 def _identify(capsys, run_dir, tmp_path, *extra) -> str:
@@ -77,13 +70,7 @@ def test_record_from_another_rig(capsys, tmp_path):
     assert "0.05627 N m" in line and "3.068 mrad" in line and "--config" in line
 
 
-def _rewrite(src, dst, edit):
-    shutil.copytree(src, dst)
-    t = pq.read_table(dst / "ticks.parquet")
-    cols = {n: t.column(n).to_numpy().copy() for n in t.column_names}
-    edit(cols)
-    pq.write_table(pa.table(cols), dst / "ticks.parquet")
-    return dst
+_rewrite = rewrite_ticks
 
 
 def test_nan_samples(capsys, tmp_path, good):
