@@ -10,30 +10,35 @@ only what the rig measures: θ and the strain-gauge volts.  Steps:
 
 1. Load and check the records (`sim_backend.recording`) and that they come
    from the rig BASE describes (actuator kind, torque limit, encoder quantum).
-2. First estimate, cheap: the peaks of the measured command → strain
-   spectrum (Welch cross-spectrum / input spectrum on the coherent bins,
-   parabolic peak interpolation) are matched by the model's first two
-   oscillatory poles, moving EI and I (the poles include the hub damping the
-   motor's back-EMF adds, so they are not the hub-free or hub-locked modes);
-   then the sensor constants (strain gain, offsets) by linear least squares.
-3. Can the records identify each parameter?  The Jacobian at that start
-   with the sensors' noise floor gives each one's attainable relative
-   error; above 100 % the parameter is held at BASE (warned, naming the
-   keys it trades off with), and if that is every dynamic parameter the
-   records carry no excitation (an error).
-4. The input delay of the rig — a command that takes effect late, by any
-   real number of periods (a serial device latches it at its next tick) —
-   is fitted with the rest (`integrators.delayed_zoh_matrix`, exact).
-5. `scipy.optimize.least_squares` (`sim_backend.output_error`) on growing
-   windows of the records (2 s, 4 s, ... the whole: the basin around a
-   sharp resonance narrows with the cycles fitted), each channel scaled by
-   its spread; the whole records with the delay free; then each channel
-   scaled by its residual (maximum likelihood for white sensor noise) with
-   a robust soft-L1 loss.
+2. Starts: BASE, the peaks of the measured command → strain spectrum
+   matched by the model's first two oscillatory poles (moving EI and I;
+   on a closed-loop or band-limited record those peaks are the loop's, so
+   this is one start, never the only one), and BASE with EI and I moved
+   (START_FACTORS); the sensor constants of each by linear least squares.
+3. Can the records identify each parameter?  The Jacobian at the first
+   estimate with the sensors' noise floor gives each one's attainable
+   relative error; above 100 % the parameter is held at BASE (warned,
+   naming the keys it trades off with); no dynamic one left, a constant
+   gauge, a still hub: an error naming the reason.
+4. From every start `scipy.optimize.least_squares` (`sim_backend.output_error`)
+   on growing windows of the records (2 s, 4 s, ... the whole: the basin
+   around a sharp resonance narrows with the cycles fitted), each channel
+   scaled by its spread; the lowest cost wins.
+5. The input delay of the rig (a command that takes effect late; a serial
+   device latches it at its next tick) by a profile over PROFILE_DELAYS
+   (the rest refitted at each integer), then freed as a real number
+   (`integrators.delayed_zoh_matrix`, exact); then each channel scaled by
+   its residual (maximum likelihood for white sensor noise) with a robust
+   soft-L1 loss.
 6. Standard errors from the Jacobian, warnings for huge errors and flat
    directions, the fitted modes next to the measured peaks, NRMSE on the
    fitting records and on held-out ones (their θ zero, strain offset and
    initial deflection re-fitted, nothing else).
+
+7. The quality gate (`quality_gate`): held-out NRMSE above GATE_NRMSE, a
+   standard error above GATE_STDERR, a key at its box's edge → the report's
+   last line says REFUSED, both files carry `refused_by_identify` (the
+   loaders refuse them) and `main` returns 1.
 
 Writes FILE.toml (a run config that `extends` BASE with the fitted [plant]
 keys, the estimator's strain calibration and the Kalman filter's link
