@@ -34,7 +34,6 @@ only what the rig measures: θ and the strain-gauge volts.  Steps:
    directions, the fitted modes next to the measured peaks, NRMSE on the
    fitting records and on held-out ones (their θ zero, strain offset and
    initial deflection re-fitted, nothing else).
-
 7. The quality gate (`quality_gate`): held-out NRMSE above GATE_NRMSE, a
    standard error above GATE_STDERR, a key at its box's edge → the report's
    last line says REFUSED, both files carry `refused_by_identify` (the
