@@ -11,6 +11,7 @@ import argparse
 from . import identify, replay
 from .bench import cmd_bench
 from .commands import cmd_check, cmd_modes, cmd_response
+from .export import FORMATS, cmd_export
 from .output_error import GAIN_KEY, OFFSET_KEY
 from .params import presets
 from .rig_model import FIT_KEYS
@@ -30,6 +31,8 @@ def register_model(subparsers) -> None:
     m.add_argument("--hub", default="free", help="free (rigid mode excluded) or locked")
     m.add_argument("--tension", default=None, help="axial tension T [N] (default: the preset's)")
     m.add_argument("--count", default="5", help="how many frequencies (default 5)")
+    m.add_argument("--config", metavar="FILE|PRESET",
+                   help="the link of a run config's [plant] instead of --preset (e.g. what `rtctl identify` wrote)")
     m.set_defaults(func=cmd_modes)
     r = sub.add_parser("response", help="theta and z(L) for a torque held from rest")
     _model_args(r)
@@ -42,6 +45,18 @@ def register_model(subparsers) -> None:
     c.add_argument("--energy-duration", default="10", help="seconds for the energy check (default 10)")
     c.add_argument("--agree-duration", default="2", help="seconds for the agreement check (default 2)")
     c.set_defaults(func=cmd_check)
+    e = sub.add_parser("export", help="write the rig's linear model (A, B, C, D, names, units) for "
+                                      "MATLAB / numpy / python-control",
+                       description="The linear model the simulator steps and the Kalman filter predicts "
+                                   "with, for a run config's rig: continuous, or the exact ZOH at a rate "
+                                   "(default: the config's run.rate_hz). docs/tools.md")
+    e.add_argument("config", metavar="CONFIG", help="a run config (preset or TOML), e.g. rotflex")
+    e.add_argument("--format", required=True, metavar="FMT", help=f"one of {', '.join(FORMATS)}")
+    e.add_argument("--out", "-o", required=True, metavar="FILE", help="the file to write")
+    when = e.add_mutually_exclusive_group()
+    when.add_argument("--rate", metavar="HZ", help="ZOH-discretise at this rate (default run.rate_hz)")
+    when.add_argument("--continuous", action="store_true", help="the continuous model (dt = 0)")
+    e.set_defaults(func=cmd_export)
 
 
 def register_bench(subparsers) -> None:

@@ -61,7 +61,19 @@ def _params(args, **over) -> LinkParams:
     segments = number("--segments", args.segments, int, 4)
     if segments is not None:
         check_model_size(segments)
+    config = getattr(args, "config", None)
+    if config is not None:            # the link of a run config's [plant] (e.g. what identify wrote)
+        from rtctl.config import load_run_config
+
+        from .rig_model import base_config
+        link = base_config(load_run_config(config).plant.factory_config()).link_params()
+        return link.with_overrides(segments=segments, **over)
     return preset(args.preset).with_overrides(segments=segments, **over)
+
+
+def _link_name(args) -> str:
+    config = getattr(args, "config", None)
+    return f"config {config}" if config is not None else f"{args.preset} link"
 
 
 # -- rtctl model modes ---------------------------------------------------------------
@@ -96,7 +108,7 @@ def cmd_modes(args) -> int:
     model = LinkModel(p)
     f = model.natural_frequencies_hz(args.hub, count)
     out = {"frequencies_hz": [float(v) for v in f], "hub": args.hub, "segments": p.segments,
-           "preset": args.preset, "tension_n": p.T, "EI": p.EI, "rho": p.rho, "L": p.L, "I": p.I}
+           "preset": args.preset, "config": getattr(args, "config", None), "tension_n": p.T, "EI": p.EI, "rho": p.rho, "L": p.L, "I": p.I}
     if p.T == 0.0:   # closed forms exist only without tension
         if args.hub == "locked":
             lam = list(CANTILEVER_BETA_L[:count])
@@ -109,7 +121,7 @@ def cmd_modes(args) -> int:
         print(json.dumps(out))
         return 0
     rigid = " (rigid 0 Hz mode excluded)" if args.hub == "free" else ""
-    print(f"# {args.preset} link, {p.segments} segments, hub {args.hub}, T = {p.T:g} N{rigid}")
+    print(f"# {_link_name(args)}, {p.segments} segments, hub {args.hub}, T = {p.T:g} N{rigid}")
     ref = out.get("closed_form_hz")
     print("mode  f_model [Hz]" + ("   f_closed [Hz]   rel.err" if ref else ""))
     for i, v in enumerate(out["frequencies_hz"]):
