@@ -26,6 +26,8 @@ from rtctl.errors import ConfigError
 from .identify import check_same_rig
 from .output_error import fit_nuisance, nrmse
 from .recording import Recording, load_recording
+from .frequency import analytic, empirical, modes_hz
+from .plant import SimConfig
 from .rig_model import RigModel, base_config
 
 APPLICATION_ID = "rtctl-replay"
@@ -43,6 +45,7 @@ class Replay:
     nrmse: dict           # "theta", "strain_v" (+ "true_theta", "true_z_tip" on a simulator record)
     delay: float
     config: str
+    base: SimConfig | None = None      # the model's [plant]: its frequency response (bode.png)
 
     def spectra(self) -> dict:
         """channel -> (f, {source: PSD}) (Welch, the mean removed)."""
@@ -89,10 +92,12 @@ def replay(run_dir: str, config: str, delay: float | None = None) -> Replay:
     if "true_z_tip" in rec.truth:
         traces["z_tip"]["true"] = rec.truth["true_z_tip"]
         scores["true_z_tip"] = nrmse(rec.truth["true_z_tip"], zl)
-    return Replay(rec=rec, t=rec.t - rec.t[0], traces=traces, nrmse=scores, delay=delay, config=config)
+    return Replay(rec=rec, t=rec.t - rec.t[0], traces=traces, nrmse=scores, delay=delay, config=config,
+                  base=base)
 
 
-LABELS = {"theta": ("hub angle θ", "rad"), "strain_v": ("strain gauge", "V"), "z_tip": ("tip deflection z(L)", "m")}
+LABELS = {"theta": ("hub angle θ", "rad"), "strain_v": ("strain gauge", "V"), "z_tip": ("tip deflection z(L)", "mm")}
+SCALE = {"z_tip": 1e3}          # traces are SI; figures show z(L) in mm
 
 
 def write_png(rp: Replay, path: Path) -> Path:
@@ -102,13 +107,15 @@ def write_png(rp: Replay, path: Path) -> Path:
 
     chans = list(rp.traces)
     spectra = rp.spectra()
-    fig, axes = plt.subplots(len(chans), 2, figsize=(13, 3.0 * len(chans)), squeeze=False,
+    fitted = [ch for ch in chans if "measured" in rp.traces[ch] and "model" in rp.traces[ch]]
+    fig, axes = plt.subplots(len(chans) + 1, 2, figsize=(13, 3.0 * (len(chans) + 1)), squeeze=False,
                              gridspec_kw={"width_ratios": [2.2, 1]})
     for row, ch in enumerate(chans):
         name, unit = LABELS[ch]
         ax, sx = axes[row]
+        scale = SCALE.get(ch, 1.0)
         for src, y in rp.traces[ch].items():
-            ax.plot(rp.t, y, color=COLOURS[src], lw=0.8 if src == "measured" else 1.0,
+            ax.plot(rp.t, scale * y, color=COLOURS[src], lw=0.8 if src == "measured" else 1.0,
                     ls="--" if src == "true" else "-", label=src)
         score = rp.nrmse.get(ch)
         ax.set_title(f"{name}" + (f" — NRMSE {100 * score:.2f} %" if score is not None else ""), fontsize=10)
@@ -116,16 +123,103 @@ def write_png(rp: Replay, path: Path) -> Path:
         ax.legend(loc="upper right", fontsize=8)
         f, spec = spectra[ch]
         for src, p in spec.items():
-            sx.semilogy(f[1:], p[1:], color=COLOURS[src], lw=0.9, ls="--" if src == "true" else "-", label=src)
+            sx.semilogy(f[1:], scale ** 2 * p[1:], color=COLOURS[src], lw=0.9, ls="--" if src == "true" else "-",
+                        label=src)
         sx.set_xlim(0, min(60.0, f[-1]))
-        top = max(float(np.max(p[1:])) for p in spec.values())
+        top = max(float(np.max(scale ** 2 * p[1:])) for p in spec.values())
         if top > 0:
             sx.set_ylim(top * 1e-8, top * 3.0)      # eight decades: noise floors stay readable
         sx.set_title(f"{name}: spectrum", fontsize=10)
         sx.set_ylabel(f"{unit}²/Hz")
+    _residual_panel(rp, fitted, axes[-1][0], axes[-1][1])
     axes[-1][0].set_xlabel("t [s]")
     axes[-1][1].set_xlabel("f [Hz]")
     fig.suptitle(f"rtctl replay {rp.rec.path.name} with {rp.config} (command {rp.delay:.3g} period(s) late)", fontsize=11)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def _residual_panel(rp: Replay, chans: list, ax, sx) -> None:
+    """measured − model per fitted channel, each relative to its measured RMS (one axis for all),
+    and the residuals' spectra: what the model leaves unexplained, and at which frequencies."""
+    from scipy import signal
+
+    ax.axhline(0.0, color="0.6", lw=0.6)
+    for ch, colour in zip(chans, ("tab:purple", "tab:red")):
+        tr = rp.traces[ch]
+        r = tr["measured"] - tr["model"]
+        rms = float(np.sqrt(np.mean((tr["measured"] - np.mean(tr["measured"])) ** 2))) or 1.0
+        ax.plot(rp.t, 100.0 * r / rms, color=colour, lw=0.7, label=f"{LABELS[ch][0]} ({LABELS[ch][1]})")
+        seg = min(WELCH_SEGMENT, 2 ** int(math.floor(math.log2(max(len(r) // 4, 16)))))
+        f, p = signal.welch(r - np.mean(r), fs=rp.rec.rate_hz, nperseg=seg)
+        sx.semilogy(f[1:], p[1:] / rms ** 2, color=colour, lw=0.9, label=LABELS[ch][0])
+    ax.set_title("residual: measured − model (each relative to its measured RMS)", fontsize=10)
+    ax.set_ylabel("% of RMS")
+    ax.legend(loc="upper right", fontsize=8)
+    sx.set_xlim(0, min(60.0, 0.5 * rp.rec.rate_hz))
+    sx.set_title("residual: spectrum", fontsize=10)
+    sx.set_ylabel("1/Hz (relative)")
+
+
+def write_bode(rp: Replay, path: Path) -> Path:
+    """The model's frequency response (line) over the record's estimate (dots, ±1 random-error
+    band), magnitude [dB], phase [deg] and coherence, for command → θ and command → strain,
+    with the hub-free (poles) and hub-locked (zeros of → θ) modes marked (sim_backend.frequency)."""
+    import matplotlib
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    emp = empirical(rp.rec)
+    keep = (emp.f > 0) & (emp.f <= min(60.0, 0.45 * rp.rec.rate_hz))
+    f = emp.f[keep]
+    model = analytic(rp.base, rp.rec.rate_hz, rp.delay, f)
+    modes = modes_hz(rp.base, 4)
+    cmd = "V" if rp.rec.input_kind == "volts" else "N m"
+    chans = [ch for ch in ("theta", "strain_v") if ch in emp.H]
+    fig, axes = plt.subplots(3, len(chans), figsize=(6.5 * len(chans), 8.5), squeeze=False, sharex=True,
+                             gridspec_kw={"height_ratios": [2.2, 1.6, 1]})
+    for col, ch in enumerate(chans):
+        name, unit = LABELS[ch]
+        mag, ph, coh = axes[0][col], axes[1][col], axes[2][col]
+        H, Hm, g2 = emp.H[ch][keep], model[ch], emp.coherence[ch][keep]
+        eps = np.minimum(emp.relative_error(ch)[keep], 0.99)
+        good = g2 > 0.5
+        db = 20 * np.log10(np.abs(H))
+        mag.fill_between(f, db + 20 * np.log10(1 - eps), db + 20 * np.log10(1 + eps), color=COLOURS["measured"],
+                         alpha=0.25, lw=0, label="record ±1 random error")
+        mag.plot(f[good], db[good], ".", ms=3, color=COLOURS["measured"], label="record (H1, γ² > 0.5)")
+        mag.plot(f[~good], db[~good], ".", ms=2, color="0.8", label="record (γ² ≤ 0.5)")
+        mag.plot(f, 20 * np.log10(np.abs(Hm)), color=COLOURS["model"], lw=1.2, label=f"model ({rp.config})")
+        unwrap = np.unwrap(np.angle(Hm))
+        # the record's phase on the model's branch: both read as the same multiple of 360°
+        pe = np.angle(H) + 2 * np.pi * np.round((unwrap - np.angle(H)) / (2 * np.pi))
+        ph.plot(f[good], np.degrees(pe[good]), ".", ms=3, color=COLOURS["measured"])
+        ph.plot(f[~good], np.degrees(pe[~good]), ".", ms=2, color="0.8")
+        ph.plot(f, np.degrees(unwrap), color=COLOURS["model"], lw=1.2)
+        coh.plot(f, g2, color=COLOURS["measured"], lw=0.9)
+        for ax in (mag, ph, coh):
+            for i, v in enumerate(modes["free"]):
+                ax.axvline(v, color="tab:red", lw=0.7, ls="--", alpha=0.7,
+                           label="hub-free modes, undamped (poles)" if ax is mag and i == 0 else None)
+            if ch == "theta":
+                for i, v in enumerate(modes["locked"]):
+                    ax.axvline(v, color="tab:green", lw=0.7, ls=":", alpha=0.9,
+                               label="hub-locked modes, undamped (zeros)" if ax is mag and i == 0 else None)
+            ax.grid(True, which="both", alpha=0.3)
+        mag.set_xscale("log")
+        mag.set_title(f"command → {name}", fontsize=10)
+        mag.set_ylabel(f"|H| [dB re 1 {unit}/{cmd}]")
+        ph.set_ylabel("phase [deg]")
+        coh.set_ylabel("coherence γ²")
+        coh.set_ylim(0, 1.05)
+        coh.set_xlabel("f [Hz]")
+        mag.legend(loc="lower left", fontsize=7)
+    coh.set_xlim(f[0], f[-1])
+    fig.suptitle(f"rtctl replay {rp.rec.path.name}: frequency response of {rp.config} over the record's "
+                 f"(Welch, {emp.averages} averages, command {rp.delay:.3g} period(s) late)", fontsize=10)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=90)
@@ -148,7 +242,7 @@ def write_rrd(rp: Replay, path: Path) -> Path:
         for src, y in srcs.items():
             ent = f"replay/{ch}/{src}"
             rec.log(ent, rr.SeriesLines(names=src, colors=[RR_COLOURS[src]], widths=1.2), static=True)
-            rec.send_columns(ent, indexes=time_idx, columns=rr.Scalars.columns(scalars=np.ascontiguousarray(y)))
+            rec.send_columns(ent, indexes=time_idx, columns=rr.Scalars.columns(scalars=np.ascontiguousarray(SCALE.get(ch, 1.0) * y)))
         f, spec = spectra[ch]
         keep = (f > 0) & (f <= 60.0)
         # spectra on their own timeline: frequency in mHz (a sequence index)
@@ -158,7 +252,7 @@ def write_rrd(rp: Replay, path: Path) -> Path:
             rec.log(ent, rr.SeriesLines(names=f"{src} log10 PSD", colors=[RR_COLOURS[src]], widths=1.2),
                     static=True)
             rec.send_columns(ent, indexes=f_idx,
-                             columns=rr.Scalars.columns(scalars=np.log10(np.maximum(p[keep], 1e-300))))
+                             columns=rr.Scalars.columns(scalars=np.log10(np.maximum(SCALE.get(ch, 1.0) ** 2 * p[keep], 1e-300))))
         score = rp.nrmse.get(ch)
         title = f"{name} [{unit}]" + (f", NRMSE {100 * score:.2f} %" if score is not None else "")
         views.append(rrb.Horizontal(
@@ -181,11 +275,12 @@ def main(args) -> int:
         raise ConfigError(f"--out {str(out)!r} exists and is not a directory")
     png = write_png(rp, out / "replay.png")
     rrd = write_rrd(rp, out / "replay.rrd")
+    bode = write_bode(rp, out / "bode.png")
     (out / "replay.json").write_text(json.dumps({"run": str(rp.rec.path), "config": args.config,
                                                  "delay_periods": rp.delay, "nrmse": rp.nrmse}, indent=2) + "\n",
                                      encoding="utf-8")
     print(f"rtctl replay: {rp.rec.path} through {args.config} ({len(rp.t)} samples, command {rp.delay:.3g} period(s) late)")
     for ch, v in rp.nrmse.items():
         print(f"  NRMSE {ch:12s} {100 * v:8.3f} %")
-    print(f"  wrote {png}, {rrd} (open with `rerun {rrd}`), {out / 'replay.json'}")
+    print(f"  wrote {png}, {bode}, {rrd} (open with `rerun {rrd}`), {out / 'replay.json'}")
     return 0
