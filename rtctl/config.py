@@ -283,8 +283,9 @@ def read_toml_file(path: str, what: str = "config", alternatives: str = "") -> d
     return _read_toml_text(text, path)
 
 
-def _load_mapping(path_or_preset: str, _seen: tuple = ()) -> tuple[dict, str]:
-    """Raw mapping of a file or preset, with `extends` resolved."""
+def _load_mapping(path_or_preset: str, _seen: tuple = (), trace: list | None = None) -> tuple[dict, str]:
+    """Raw mapping of a file or preset, with `extends` resolved; `trace` (if given)
+    receives (source, the layer's own mapping) per layer, the base first."""
     if looks_like_path(path_or_preset):
         data = read_toml_file(path_or_preset, "config", f"a preset ({', '.join(preset_names())})")
         source = path_or_preset
@@ -310,9 +311,21 @@ def _load_mapping(path_or_preset: str, _seen: tuple = ()) -> tuple[dict, str]:
             else path_or_preset
         if base in _seen or base == here:
             raise ConfigError(f"{source}: extends = {base!r} makes a cycle")
-        parent, _ = _load_mapping(base, _seen + (here,))
+        parent, _ = _load_mapping(base, _seen + (here,), trace)
+        if trace is not None:
+            trace.append((source, copy.deepcopy(data)))
         data = _merge(parent, data)
+    elif trace is not None:
+        trace.append((source, copy.deepcopy(data)))
     return data, source
+
+
+def config_layers(path_or_preset: str) -> list[tuple[str, dict]]:
+    """(source, mapping) of each file or preset a config is made of, the base first
+    (`extends` resolved): which layer set which key (`rtctl config show`)."""
+    trace: list = []
+    _load_mapping(path_or_preset, trace=trace)
+    return trace
 
 
 def _upgrade_layer(data: dict, source: str) -> None:
