@@ -58,6 +58,11 @@ LARGE_TIP_BOUNDS = (("settling_time_s", "<=", 1.2), ("steady_state_error_rad", "
                     ("max_abs_tip_after_2p5s_m", "<", 1e-3))
 
 
+def tuned_name(controllers: Iterable[str]) -> str | None:
+    """The one of `controllers` that is hiftc-tuned, by its name or an alias (`hiftc`); else None."""
+    return next((c for c in controllers if registry.CONTROLLERS.canonical(c) == TUNED), None)
+
+
 def criteria() -> dict:
     """The criteria as written into table.json."""
     def table(bounds):
@@ -283,10 +288,15 @@ class StudyResult:
         return [self.row(s, c) for s in self.scenarios for c in self.controllers
                 if (s.name, c) in self.outcomes]
 
+    @property
+    def tuned(self) -> str | None:
+        """The controller run as hiftc-tuned (its name or an alias such as `hiftc`), else None."""
+        return tuned_name(self.controllers)
+
     def tuned_all_pass(self) -> bool:
-        if TUNED not in self.controllers or not self.complete:
+        if self.tuned is None or not self.complete:
             return False
-        return all(self.row(s, TUNED)["pass"] for s in self.scenarios)
+        return all(self.row(s, self.tuned)["pass"] for s in self.scenarios)
 
 
 def run_study(scenarios: list[Scenario], controllers: Iterable[str] = CONTROLLERS, *, jobs: int = 2,
@@ -418,7 +428,7 @@ def table_markdown(study: StudyResult) -> str:
     note = gains_note(study)
     if note:
         out += ["", "## Effective gains of the HIFTC sets (at u_a = 0, t = 0)", ""] + note
-    fails = [r for r in rows if not r["pass"] and r["controller"] == TUNED]
+    fails = [r for r in rows if not r["pass"] and r["controller"] == study.tuned]
     if fails:
         out += ["", "## hiftc-tuned misses", ""]
         out += [f"- {r['scenario']}: " + "; ".join(r["failed"]) for r in fails]
@@ -464,7 +474,7 @@ def scenario_line(k: int, n: int, s: Scenario, rows: dict, elapsed: float) -> st
     for c, r in rows.items():
         parts.append(f"{c} {'PASS' if r['pass'] else 'fail'}")
     eta = elapsed / k * (n - k) if k else 0.0
-    tuned = rows.get(TUNED)
+    tuned = rows.get(tuned_name(rows))
     why = ""
     if tuned is not None and not tuned["pass"]:
         why = "  [" + "; ".join(tuned["failed"]) + "]"

@@ -162,7 +162,7 @@ def main(args) -> int:
         print(f"  {c:<12} passes {n}/{len(scenarios)}")
     print(f"wrote {md}, {js}" + (f" and {len(pngs)} figure(s)" if pngs else "")
           + f" in {study.wall_s:.1f} s")
-    if TUNED not in controllers:
+    if study.tuned is None:
         print(f"rtctl compare: {TUNED} was not run; exit code 1 (the exit code reports {TUNED})",
               file=sys.stderr)
         return 1

@@ -113,6 +113,14 @@ class Registry:
         return ", ".join(f"{n} (= {self.entries[n].alias_of})" if n in self.entries and self.entries[n].alias_of
                          else n for n in self.names())
 
+    def canonical(self, name: str) -> str:
+        """The name `name` stands for: an alias's target (`hiftc` -> `hiftc-tuned`), else itself."""
+        entry = self.entries.get(name)
+        while entry is not None and entry.alias_of is not None:
+            name = entry.alias_of
+            entry = self.entries.get(name)
+        return name
+
     def compare_defaults(self) -> tuple[str, ...]:
         """The names registered with compare=True, in registration order."""
         return tuple(e.name for e in self if e.compare)
