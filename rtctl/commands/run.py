@@ -23,6 +23,10 @@ from ..errors import ConfigError, RtctlError
 # to build its parser, and `rtctl --help` must not load the kernels (numba: seconds when cold).
 
 EXIT_TRIP = 3
+# Controllers that hold the hub where it started and ignore run.theta_d (an identification
+# experiment): no fault or hysteresis injection unless the command line asks, and no
+# overshoot/settling/steady error in the summary (there is no step to measure them against).
+REFERENCE_FREE = ("excite",)
 
 
 def _kv(text: str) -> tuple[str, object]:
@@ -142,12 +146,14 @@ def saturation_line(s: dict, plant_clipped: int = 0) -> str:
 def summary_table(s: dict, plant_clipped: int = 0) -> str:
     from ..timing import format_timing
     m = s.get("metrics") or {}
+    step = [] if CONTROLLERS.canonical(s["controller"]) in REFERENCE_FREE else [
+        f"  overshoot      {_fmt(m.get('overshoot_pct'), ' %')}",
+        f"  settling       {_fmt(m.get('settling_time_s'), ' s')}",
+        f"  steady error   {_fmt(m.get('steady_state_error_rad'), ' rad')}"]
     lines = [
         f"rtctl run: {s['controller']} on {s['plant']['name']} ({s['timing']['pace']}), "
         f"{s['ticks']} ticks, {s['duration_s']:.3f} s, stop: {s['stop_reason']}",
-        f"  overshoot      {_fmt(m.get('overshoot_pct'), ' %')}",
-        f"  settling       {_fmt(m.get('settling_time_s'), ' s')}",
-        f"  steady error   {_fmt(m.get('steady_state_error_rad'), ' rad')}",
+        *step,
         f"  max |z(L)|     {_fmt(m.get('max_abs_tip_m'), ' mm', 1e3)};  |z(L)| < 1 mm after "
         f"{_fmt(m.get('tip_below_1mm_after_s'), ' s')}",
         f"  peak |tau|     {_fmt(m.get('peak_abs_torque_nm'), ' N m')};  final command "
@@ -157,7 +163,7 @@ def summary_table(s: dict, plant_clipped: int = 0) -> str:
     ]
     sat = saturation_line(s, plant_clipped)
     if sat:
-        lines.insert(6, sat)
+        lines.insert(len(step) + 3, sat)
     if s.get("run_dir"):
         rec = s.get("record") or {}
         if rec.get("complete", True):
@@ -206,6 +212,15 @@ def main(a) -> int:
     if said:
         overrides["plant.rig"] = rig              # size the plant's motor model for it too
     cfg = load_run_config(config, overrides)
+    injection_note = ""
+    if CONTROLLERS.canonical(cfg.controller.name) in REFERENCE_FREE:
+        quiet = {**({"actuator.faults": "none"} if a.faults is None else {}),
+                 **({"actuator.hysteresis": False} if a.hysteresis is None else {})}
+        if quiet:
+            cfg = load_run_config(config, {**overrides, **quiet})
+        injection_note = (f"; injecting faults {cfg.actuator.faults}, hysteresis "
+                          f"{'on' if cfg.actuator.hysteresis else 'off'}"
+                          + (" (--faults/--hysteresis to inject)" if quiet else ""))
     show_status = not a.quiet and (a.status or sys.stderr.isatty()) and cfg.run.status_hz > 0
     status = StatusLine() if show_status else None
 
@@ -214,7 +229,7 @@ def main(a) -> int:
             shown = f"auto: {pace}" if cfg.run.pace == "auto" else pace
             print(f"rtctl run: {cfg.controller.name} on {cfg.plant.name}, {cfg.run.duration_s:g} s at "
                   f"{cfg.run.rate_hz:g} Hz ({shown}); host: {', '.join(notes) or '-'}"
-                  + preset_note + (f"; recording to {run_dir}" if run_dir else ""),
+                  + preset_note + injection_note + (f"; recording to {run_dir}" if run_dir else ""),
                   file=sys.stderr, flush=True)
 
     try:

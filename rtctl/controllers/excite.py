@@ -164,6 +164,11 @@ class Excite(Controller):
         self.amplitude = p.amplitude if p.amplitude is not None else AMPLITUDE_OF_LIMIT * lim
         self.kp = p.kp if p.kp is not None else KP_OF_LIMIT * lim
         self.kd = p.kd if p.kd is not None else KD_OF_LIMIT * lim
+        nyquist = 0.5 * self.rate_hz
+        if check and p.f_max_hz >= nyquist:
+            raise ConfigError(f"controller.params.f_max_hz = {p.f_max_hz:g} Hz is not below the Nyquist "
+                              f"frequency of the {self.rate_hz:g} Hz loop ({nyquist:g} Hz); use "
+                              f"f_max_hz < {nyquist:g} (or a faster --rate)")
         if check and math.isfinite(lim) and self.amplitude > 0.5 * lim:
             raise ConfigError(f"controller.params.amplitude = {self.amplitude:g} N m is more than half the "
                               f"torque limit {lim:g} N m: the hold would saturate; use <= {0.5 * lim:g}")
