@@ -107,21 +107,21 @@ def check_same_rig(rec: Recording, model: RigModel, base_name: str) -> None:
     kind = "volts" if model.has_motor else "torque"
     if rec.input_kind != kind:
         why.append(f"its plant applied {'motor volts' if rec.input_kind == 'volts' else 'torque (no motor)'}, "
-                   f"BASE has {'a motor' if model.has_motor else 'an ideal torque source'}")
+                   f"the config has {'a motor' if model.has_motor else 'an ideal torque source'}")
     lim_rec = (rec.summary.get("plant") or {}).get("torque_limit_nm")
     lim = model.torque_limit_nm()
     if isinstance(lim_rec, (int, float)) and math.isfinite(lim) and math.isfinite(lim_rec) and \
             abs(lim_rec - lim) > 0.05 * lim:
-        why.append(f"its actuator delivers at most {lim_rec:.4g} N m, BASE's {lim:.4g} N m")
+        why.append(f"its actuator delivers at most {lim_rec:.4g} N m, the config's {lim:.4g} N m")
     q = model.encoder_quantum()
     qr = encoder_quantum(rec.theta)
     if q > 0.0 and qr > 0.0 and abs(qr - q) > 0.01 * q:
-        why.append(f"its hub angle comes in steps of {qr * 1e3:.4g} mrad, BASE's encoder in "
+        why.append(f"its hub angle comes in steps of {qr * 1e3:.4g} mrad, the config's encoder in "
                    f"{q * 1e3:.4g} mrad ({round(2 * math.pi / q)} counts/rev)")
     if why:
-        raise RecordError(f"{rec.path} was recorded on a different rig than BASE {base_name!r}: "
-                          + "; ".join(why) + ". Identify it against the base config of its own rig "
-                          "(e.g. --config qube-servo3 for a QUBE)")
+        raise RecordError(f"{rec.path} was recorded on a different rig than the config {base_name!r} "
+                          "describes: " + "; ".join(why) + ". Give --config the simulator config of the rig it "
+                          "was recorded on (a QUBE-Servo has none: docs/quanser.md \"QUBE-Servo 2/3\")")
 
 
 def encoder_quantum(theta: np.ndarray) -> float:

@@ -46,7 +46,8 @@ def base_config(plant_section: dict) -> SimConfig:
     if data.get("name", "sim") != "sim":
         raise ConfigError(f"the base config's [plant] is {data.get('name')!r}: identification fits the "
                           "simulator's model of the rig, so the base config must describe the rig as the "
-                          "simulator ([plant] name = \"sim\", e.g. --config rotflex)")
+                          "simulator ([plant] name = \"sim\", e.g. --config rotflex for the SRV02 + "
+                          "flexible link; a QUBE-Servo has no such config: docs/quanser.md \"QUBE-Servo 2/3\")")
     data.pop("name", None)
     return from_mapping(SimConfig, data, where="plant")
 

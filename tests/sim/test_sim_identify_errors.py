@@ -73,7 +73,8 @@ def test_record_from_another_rig(capsys, tmp_path):
               "plant.initial_tip_m": 0.0})
     r = run(load_run_config("rotflex", o), record_dir=tmp_path / "rec", telemetry=False)
     line = _identify(capsys, r.run_dir, tmp_path)
-    assert "different rig than BASE 'rotflex'" in line
+    assert "different rig than the config 'rotflex'" in line
+    assert "BASE" not in line and "Identify it" not in line and "qube-servo3 for a QUBE" not in line
     assert "0.05627 N m" in line and "3.068 mrad" in line and "--config" in line
 
 
