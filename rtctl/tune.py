@@ -27,6 +27,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import os
 import sys
 import time
 from dataclasses import dataclass, field
@@ -95,7 +96,7 @@ def load_space(path: str | None, controller: str) -> dict[str, Dim]:
     data = read_toml_file(path, "space file")
     if not data:
         raise ConfigError(f"space file {path!r} has no keys; write lines like beta2 = {{low = 40, high = 400, "
-                          "log = true}}")
+                          "log = true}")
     space = {}
     for key, spec in data.items():
         if not isinstance(spec, dict):
@@ -157,13 +158,27 @@ def score(scenarios: list[Scenario], outcomes: dict) -> dict:
 
 # -- the study in its storage -----------------------------------------------------
 
-def fingerprint(config, controller: str, scenarios: list[Scenario], space: dict[str, Dim], sampler: str,
-                seed: int, batch: int) -> str:
-    what = {"config": config.data, "controller": controller,
+def fingerprint_parts(config, controller: str, scenarios: list[Scenario], space: dict[str, Dim],
+                      sampler: str, seed: int, batch: int) -> dict:
+    """What a study depends on, part by part ({"config": ..., "scenarios": ..., ...})."""
+    return {"config": config.data, "controller": controller,
             "scenarios": [{"name": s.name, **s.params()} for s in scenarios],
             "space": {k: [d.low, d.high, d.log] for k, d in sorted(space.items())},
             "sampler": sampler, "seed": seed, "batch": batch}
+
+
+def _digest(what) -> str:
     return hashlib.sha256(json.dumps(what, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def fingerprint(config, controller: str, scenarios: list[Scenario], space: dict[str, Dim], sampler: str,
+                seed: int, batch: int) -> str:
+    return _digest(fingerprint_parts(config, controller, scenarios, space, sampler, seed, batch))
+
+
+def part_digests(parts: dict) -> dict:
+    """{part: its own digest}: stored with a study, so a mismatch can say which part changed."""
+    return {k: _digest(v) for k, v in parts.items()}
 
 
 def open_storage(path: Path):
@@ -178,7 +193,24 @@ def open_storage(path: Path):
                           "give a new file name") from None
 
 
-def open_study(storage_path: Path, name: str, resume: bool, sampler: str, seed: int):
+def _changed_parts(optuna, storage, names: list[str], digests: dict | None) -> str:
+    """`config, seed` when the study in the file was started with another config and seed
+    (read from its stored part digests); "" when the file's study predates them."""
+    if not digests:
+        return ""
+    for n in names:
+        try:
+            theirs = optuna.load_study(study_name=n, storage=storage).user_attrs.get("part_digests") or {}
+        except Exception:
+            continue
+        changed = [k for k in digests if k in theirs and theirs[k] != digests[k]]
+        if changed:
+            return ", ".join(changed)
+    return ""
+
+
+def open_study(storage_path: Path, name: str, resume: bool, sampler: str, seed: int,
+               digests: dict | None = None):
     """The study `name` in the storage file: new (the file must hold no other
     study), or resumed (it must be there). A resumed study's sampler draws a new
     stream (seed + trials so far), so the first run's random start-up
@@ -195,14 +227,18 @@ def open_study(storage_path: Path, name: str, resume: bool, sampler: str, seed: 
         raise ConfigError(f"--storage {str(storage_path)!r} is not an Optuna journal file ({type(e).__name__}); "
                           "give a new file name") from None
     if names and name not in names:
-        raise ConfigError(f"--storage {str(storage_path)!r} holds another study ({', '.join(names)}): other "
-                          "config, scenarios, space, sampler, seed or batch; give a new --storage file, or the "
-                          "options that study was started with")
+        changed = _changed_parts(optuna, storage, names, digests)
+        what = (f"its {changed} differ from these options" if changed else
+                "other config, scenarios, space, sampler, seed or batch")
+        raise ConfigError(f"--storage {str(storage_path)!r} holds another study ({', '.join(names)}): {what}; "
+                          "give a new --storage file, or the options that study was started with")
     if name in names and not resume:
         raise ConfigError(f"--storage {str(storage_path)!r} already holds this study; pass --resume to "
                           "continue it, or give a new --storage file")
     study = optuna.create_study(study_name=name, storage=storage, direction="maximize", load_if_exists=True,
                                 sampler=optuna.samplers.RandomSampler(seed=seed))
+    if digests and "part_digests" not in study.user_attrs:
+        study.set_user_attr("part_digests", digests)
     study.sampler = make_sampler(sampler, seed + len(study.trials))
     return study
 
@@ -249,8 +285,9 @@ def tune(*, config, controller: str, scenarios: list[Scenario], space: dict[str,
         raise ConfigError(f"--trials = {trials!r}: give at least 1 trial")
     if not (isinstance(batch, int) and batch >= 1):
         raise ConfigError(f"--batch = {batch!r}: give an integer >= 1")
-    name = STUDY_PREFIX + fingerprint(config, controller, scenarios, space, sampler, seed, batch)
-    study = open_study(storage_path, name, resume, sampler, seed)
+    parts = fingerprint_parts(config, controller, scenarios, space, sampler, seed, batch)
+    name = STUDY_PREFIX + _digest(parts)
+    study = open_study(storage_path, name, resume, sampler, seed, part_digests(parts))
     study.set_user_attr("rtctl", {"controller": controller, "config": config.source,
                                   "scenarios": [s.name for s in scenarios], "seed": seed, "sampler": sampler,
                                   "batch": batch, "space": {k: vars(d) for k, d in space.items()}})
@@ -389,13 +426,27 @@ def evaluate_set(scenarios: list[Scenario], controller: str, params: dict, confi
 
 # -- outputs ----------------------------------------------------------------------
 
-def best_toml(result: TuneResult, config, controller: str, scen_label: str) -> str:
+def extends_path(source: str, out_dir: Path | None) -> str:
+    """What best.toml's `extends` says: a preset's name, or the tuned config file's path
+    relative to `out_dir` (where best.toml is written: the pair moves to the rig PC
+    together); absolute only where no relative path exists (another Windows drive)."""
+    if source.startswith("preset:"):
+        return source[len("preset:"):]
+    target = Path(source).resolve()
+    if out_dir is None:
+        return str(target)
+    try:
+        return Path(os.path.relpath(target, Path(out_dir).resolve())).as_posix()
+    except ValueError:
+        return str(target)
+
+
+def best_toml(result: TuneResult, config, controller: str, scen_label: str, out_dir: Path | None = None) -> str:
     """A run config that extends the tuned one with the winning params (the
-    estimator's in their own table)."""
+    estimator's in their own table); `out_dir`: where it is written (see extends_path)."""
     from .study import param_path
     b = result.best
-    src = config.source
-    base = src[len("preset:"):] if src.startswith("preset:") else str(Path(src).resolve())
+    base = extends_path(config.source, out_dir)
     lines = [f"# rtctl tune: trial {b['number']}, the best of {_n_complete(result)} trials on {scen_label}:",
              f"# worst normalised margin {b['margin']:+.4f} (binding: {b['attrs'].get('binding_criterion')} "
              f"on {b['attrs'].get('binding_scenario')}).",
@@ -440,7 +491,52 @@ def trials_table(result: TuneResult):
     return pa.table({c: [r.get(c) for r in rows] for c in cols})
 
 
+# Units of the default space's keys for the plots' axes (other keys: from their name's suffix).
+PARAM_UNITS = {"beta2": "kp/(rho0 z1), N m/rad", "alpha": "kd/(rho0 z1), N m s/rad", "strain_gain": "1/s",
+               "strain_corner_rad_s": "rad/s", "integral_rate": "1/s", "reference_time_s": "s"}
+UNIT_SUFFIXES = (("_rad_s", "rad/s"), ("_nm_s", "N m s"), ("_nm", "N m"), ("_hz", "Hz"), ("_s", "s"),
+                 ("_m", "m"), ("_v", "V"))
+MARGIN_LINEAR_BAND = 1.0     # the margin axis is linear in [-1, 1] (where sets differ), log below
+
+
+def param_label(key: str) -> str:
+    """`strain_corner_rad_s` -> `strain_corner_rad_s [rad/s]`: an axis label with the key's unit."""
+    unit = PARAM_UNITS.get(key) or next((u for suf, u in UNIT_SUFFIXES if key.endswith(suf)), None)
+    return f"{key} [{unit}]" if unit else key
+
+
+def _margin_axis(ax, y: list[float]) -> None:
+    """Every trial on the axis: linear in [-1, 1], logarithmic below (a failed run is
+    study.WORST_MARGIN = -10), with the 0 line (every criterion met above it)."""
+    import matplotlib.ticker
+    from .study import WORST_MARGIN
+    ax.set_yscale("symlog", linthresh=MARGIN_LINEAR_BAND, linscale=2.0)
+    lo = min(y + [-0.1])
+    ax.set_ylim(lo * 1.6 if lo < -MARGIN_LINEAR_BAND else lo - 0.1, 1.05)
+    ticks = [v for v in (1.0, 0.5, 0.0, -0.5, -1.0, WORST_MARGIN, 10 * WORST_MARGIN) if v >= lo * 1.6]
+    ax.yaxis.set_major_locator(matplotlib.ticker.FixedLocator(ticks))
+    ax.yaxis.set_minor_locator(matplotlib.ticker.NullLocator())
+    ax.yaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(
+        lambda v, _: f"{v:g} (failed)" if v == WORST_MARGIN else f"{v:g}"))
+    ax.axhline(0.0, color="k", lw=0.6)
+
+
+def _param_axis(ax, d: Dim, key: str) -> None:
+    """The parameter's range, labelled with its unit; a log axis gets 1-2-5 ticks so a
+    range of less than a decade still has several labels."""
+    import matplotlib.ticker
+    ax.set_xscale("log" if d.log else "linear")
+    if d.log:
+        ax.xaxis.set_major_locator(matplotlib.ticker.LogLocator(subs=(1.0, 2.0, 5.0)))
+        ax.xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda v, _: f"{v:g}"))
+        ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+    ax.set_xlim(d.low, d.high)
+    ax.set_xlabel(param_label(key))
+
+
 def write_plots(result: TuneResult, out: Path) -> list[Path]:
+    """history.png (margin per trial, best so far) and slice.png (margin against each
+    parameter); every finished trial is drawn, failed ones at study.WORST_MARGIN."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -454,41 +550,37 @@ def write_plots(result: TuneResult, out: Path) -> list[Path]:
         acc = max(acc, v)
         best.append(acc)
     paths = []
-    fig, ax = plt.subplots(figsize=(7, 4), layout="constrained")
-    ax.plot(x, y, ".", color="0.5", label="trial")
+    fig, ax = plt.subplots(figsize=(8, 4.2), layout="constrained")
+    ax.plot(x, y, "o", ms=4, color="0.4", label="trial")
     ax.step(x, best, where="post", color="C0", label="best so far")
     if result.reference is not None:
         ax.axhline(result.reference["margin"], color="C1", ls="--", label="the config's own set")
-    ax.axhline(0.0, color="k", lw=0.6)
-    lo = max(min(y + [0.0]) - 0.05, -1.0) if y else -1.0
-    ax.set_ylim(lo, 1.0)
+    _margin_axis(ax, y + ([result.reference["margin"]] if result.reference is not None else []))
+    ax.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(integer=True))
+    ax.set_xlim(-0.5, max(x + [0]) + 0.5)
     ax.set_xlabel("trial")
-    ax.set_ylabel("worst normalised margin  min(1 - value/bound)")
-    ax.set_title("rtctl tune: margin per trial (failed runs clipped at the axis)")
-    ax.legend(loc="lower right")
+    ax.set_ylabel("worst normalised margin\nmin(1 - value/bound)")
+    ax.set_title("rtctl tune: margin per trial (> 0: every criterion met; log scale below -1)")
+    fig.legend(loc="outside lower center", ncols=3)
     paths.append(out / "history.png")
     fig.savefig(paths[-1], dpi=110)
     plt.close(fig)
     keys = list(result.space)
     cols = min(3, len(keys))
     rows = math.ceil(len(keys) / cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 3 * rows), layout="constrained", squeeze=False)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.2 * rows), layout="constrained", squeeze=False)
     for ax, k in zip(axes.flat, keys):
-        d = result.space[k]
         px = [t.params[k] for t in done]
-        sc = ax.scatter(px, y, c=x, s=10, cmap="viridis")
+        sc = ax.scatter(px, y, c=x, s=14, cmap="viridis")
         if result.best is not None:
             ax.plot([result.best["params"][k]], [result.best["margin"]], "r*", ms=12)
-        ax.set_xscale("log" if d.log else "linear")
-        ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())   # no overlapping 2x10^1 labels
-        ax.set_xlim(d.low, d.high)
-        ax.set_ylim(lo, 1.0)
-        ax.set_xlabel(k)
+        _param_axis(ax, result.space[k], k)
+        _margin_axis(ax, y)
         ax.set_ylabel("worst margin")
     for ax in list(axes.flat)[len(keys):]:
         ax.set_visible(False)
     fig.colorbar(sc, ax=axes, label="trial")
-    fig.suptitle("slice plot: worst margin vs each parameter (red star: best)")
+    fig.suptitle("slice plot: worst margin vs each parameter (red star: best; log scale below -1)")
     paths.append(out / "slice.png")
     fig.savefig(paths[-1], dpi=100)
     plt.close(fig)

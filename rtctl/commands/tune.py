@@ -130,7 +130,7 @@ def _write(result, args, config, controller, label, storage, out) -> int:
     rep = T.report(result, config=config, controller=controller, scen_label=args.scenario,
                    command=rerun_command("tune", args), executor=label, sampler=args.sampler, seed=args.seed,
                    batch=args.batch, trials=args.trials, storage=storage)
-    (out / "best.toml").write_text(T.best_toml(result, config, controller, args.scenario), "utf-8")
+    (out / "best.toml").write_text(T.best_toml(result, config, controller, args.scenario, out), "utf-8")
     (out / "report.json").write_text(json.dumps(rep, indent=1, default=str) + "\n", "utf-8")
     (out / "report.md").write_text(T.report_markdown(rep), "utf-8")
     pq.write_table(T.trials_table(result), out / "trials.parquet")

@@ -34,3 +34,85 @@ def test_an_alias_of_hiftc_tuned_is_judged_as_hiftc_tuned(scen, tmp_path, capsys
     data = json.loads((out / "table.json").read_text())
     row = data["results"][0]
     assert data["tuned_all_pass"] is row["pass"]
+
+
+# -- tune ----------------------------------------------------------------------------
+
+SPACE = '''
+beta2 = {low = 40.0, high = 160.0, log = true}
+alpha = {low = 1.0, high = 3.0}
+'''
+
+
+def _tune(tmp_path, out, *extra):
+    s = tmp_path / "s.toml"
+    s.write_text(SCEN)
+    sp = tmp_path / "space.toml"
+    sp.write_text(SPACE)
+    return main(["tune", "--scenario", str(s), "--space", str(sp), "--jobs", "1", "--out", str(out), *extra])
+
+
+def test_tune_plots_draw_every_trial_with_units_and_whole_trial_ticks(tmp_path):
+    optuna = pytest.importorskip("optuna")
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from rtctl.tune import Dim, TuneResult, _margin_axis, _param_axis, param_label, write_plots
+
+    values = [-10.0, -3.2, 0.3, -0.7, -10.0, 0.1, -1.5, -10.0]    # an 8-trial tune, mostly failing
+    study = optuna.create_study(direction="maximize")
+    space = {"beta2": Dim(40.0, 160.0, log=True), "reference_time_s": Dim(0.3, 1.2)}
+    dists = {"beta2": optuna.distributions.FloatDistribution(40.0, 160.0, log=True),
+             "reference_time_s": optuna.distributions.FloatDistribution(0.3, 1.2)}
+    for i, v in enumerate(values):
+        study.add_trial(optuna.trial.create_trial(params={"beta2": 40.0 + 10 * i, "reference_time_s": 0.4 + 0.1 * i},
+                                                  distributions=dists, value=v))
+    best = {"number": 2, "params": study.trials[2].params, "margin": 0.3}
+    paths = write_plots(TuneResult(study, space, best, 1.0, 8), tmp_path)
+    assert [p.name for p in paths] == ["history.png", "slice.png"] and all(p.stat().st_size for p in paths)
+
+    fig, ax = plt.subplots()
+    _margin_axis(ax, values)
+    lo, hi = ax.get_ylim()
+    assert lo < min(values) and hi >= 1.0                     # every trial inside the axis (was [-1, 1])
+    _param_axis(ax, space["beta2"], "beta2")
+    fig.canvas.draw()
+    labels = [t.get_text() for t in ax.get_xticklabels() if t.get_text()]
+    assert len(labels) >= 2, labels                           # a log axis under a decade keeps labels
+    assert param_label("reference_time_s") == "reference_time_s [s]"
+    assert "[" in param_label("beta2") and param_label("strain_corner_rad_s").endswith("[rad/s]")
+    plt.close(fig)
+
+
+def test_best_toml_extends_the_tuned_file_by_a_relative_path(tmp_path):
+    pytest.importorskip("optuna")
+    site = tmp_path / "site" / "site.toml"
+    site.parent.mkdir()
+    site.write_text('extends = "paper-sim"\n')
+    out = tmp_path / "tuned"
+    assert _tune(tmp_path, out, "--trials", "1", "--config", str(site)) in (0, 1)
+    best = (out / "best.toml").read_text()
+    assert 'extends = "../site/site.toml"' in best.splitlines()
+    from rtctl.config import load_run_config
+    load_run_config(str(out / "best.toml"))                  # it loads from its own directory
+
+
+def test_resume_mismatch_names_what_changed(tmp_path, capsys):
+    pytest.importorskip("optuna")
+    out = tmp_path / "a"
+    assert _tune(tmp_path, out, "--trials", "1") in (0, 1)
+    capsys.readouterr()
+    rc = _tune(tmp_path, tmp_path / "b", "--trials", "1", "--seed", "6", "--resume",
+               "--storage", str(out / "study.journal"))
+    err = capsys.readouterr().err
+    assert rc == 2 and "its seed differ" in err and err.count("\n") == 1
+
+
+def test_empty_space_file_message_has_balanced_braces(tmp_path, capsys):
+    from rtctl.errors import ConfigError
+    from rtctl.tune import load_space
+    sp = tmp_path / "empty.toml"
+    sp.write_text("")
+    with pytest.raises(ConfigError) as e:
+        load_space(str(sp), "hiftc-tuned")
+    assert str(e.value).endswith("log = true}")
