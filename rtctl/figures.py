@@ -19,6 +19,7 @@ import numpy as np
 
 from .core.registry import CONTROLLERS
 from .scenarios import Scenario
+from .study import tip_criteria
 
 SURFACE_SECONDS = 3.0     # Fig. 2 shows the first seconds, where the vibration is
 COLORS = CONTROLLERS.colors()       # {name: colour} of rtctl.core.registry
@@ -114,7 +115,7 @@ def write_figures(s: Scenario, outcomes: dict, out_dir: Path) -> list[Path]:
         ax.set_xlabel("t [s] (grey: fault windows)")
         fig.suptitle(f"{what}\n{title}", fontsize=9)
         handles, labels = axes[0, 0].get_legend_handles_labels()
-        fig.legend(handles, labels, loc="outside right upper", fontsize=8)
+        fig.legend(handles, labels, loc="outside right center", fontsize=8)   # clear of the title
         p = out_dir / f"{s.name}-{tag}.png"
         fig.savefig(p, dpi=100)
         plt.close(fig)
@@ -129,10 +130,15 @@ def write_figures(s: Scenario, outcomes: dict, out_dir: Path) -> list[Path]:
         for edge in (s.theta_d - band, s.theta_d + band):
             ax.axhline(edge, color="tab:purple", ls=":", lw=0.8)
 
+    tip_bounds = tip_criteria(s)               # the scenario's own (T, bound): 88 mm has two
+    t_end = float(first["t"][-1]) if first is not None else s.duration_s
+
     def tip_marks(ax, panel):
-        for lvl in (-1.0, 1.0):
-            ax.axhline(lvl, color="k", ls=":", lw=0.7)
-        ax.axvline(1.5, color="k", ls="--", lw=0.7)
+        for k, (t0, b) in enumerate(tip_bounds):
+            style = dict(color="k", lw=1.2, ls=("--", "-.", ":")[k % 3], zorder=4)   # above the traces
+            ax.hlines([-b * 1e3, b * 1e3], t0, t_end, **style,
+                      label=f"|z(L)| < {b * 1e3:g} mm after {t0:g} s" if panel == 0 else None)
+            ax.axvline(t0, color="k", lw=0.6, ls=style["ls"], zorder=4)
 
     zoom_rad = 5 * band if band > 0 else 0.05
     line_figure("theta", 1.0, "theta [rad]", "fig3-theta", "Fig. 3 - hub angle theta(t) against theta_d",
@@ -140,7 +146,8 @@ def write_figures(s: Scenario, outcomes: dict, out_dir: Path) -> list[Path]:
                                    f"zoom: theta_d +-{zoom_rad * 1e3:.3g} mrad; shaded: the 2 % settling band "
                                    f"(+-{band * 1e3:.3g} mrad)"))
     line_figure("z_tip", 1e3, "z(L,t) [mm]", "fig4-tip",
-                "Fig. 4 - tip deflection z(L,t) (dotted: +-1 mm, dashed: t = 1.5 s)", tip_marks,
+                "Fig. 4 - tip deflection z(L,t) with the scenario's tip criteria"
+                + ("" if tip_bounds else " (none: judged on completing)"), tip_marks,
                 zoom=(-3.0, 3.0, "zoom: z(L) within +-3 mm"))
 
     # Fig. 5: u_fd vs u_f for the HIFTC variants

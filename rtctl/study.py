@@ -83,6 +83,15 @@ def bounds_for(s: Scenario) -> tuple:
     return LARGE_TIP_BOUNDS if abs(s.initial_tip_m) >= LARGE_TIP_M else SMALL_TIP_BOUNDS
 
 
+# The tip criteria "max |z(L)| after T s": their metric -> T [s] (rtctl.metrics)
+TIP_AFTER_S = {"max_abs_tip_after_1p5s_m": 1.5, "max_abs_tip_after_2p5s_m": 2.5}
+
+
+def tip_criteria(s: Scenario) -> list[tuple[float, float]]:
+    """[(T [s], bound [m])] of the tip criteria `s` is judged by: |z(L)| below the bound after T."""
+    return [(TIP_AFTER_S[m], b) for m, _op, b in checks_for(s) if m in TIP_AFTER_S]
+
+
 def checks_for(s: Scenario) -> tuple:
     """(metric, op, bound) of every criterion a run of `s` is judged by, besides
     completing (a `criteria = "completion"` scenario: that alone)."""

@@ -235,7 +235,8 @@ CONTROLLERS.register("hiftc-tuned", "rtctl.controllers.registry:hiftc_tuned", co
 CONTROLLERS.register("hiftc", None, alias_of="hiftc-tuned", help="the tuned HIFTC")
 CONTROLLERS.register("bc", "rtctl.controllers.registry:bc", compare=True, color="tab:green",
                      help="boundary control (44)")
-CONTROLLERS.register("pdc", "rtctl.controllers.registry:pdc", compare=True, color="tab:red",
+# pdc dark grey: tab:red beside hiftc-paper's tab:orange was hard to tell apart (#23)
+CONTROLLERS.register("pdc", "rtctl.controllers.registry:pdc", compare=True, color="0.25",
                      help="PD control (43)")
 CONTROLLERS.register("excite", "rtctl.controllers.registry:excite",
                      help="an identification experiment (chirp, multisine, PRBS; rtctl.controllers.excite)")

@@ -25,7 +25,7 @@ def test_compare_defaults_and_colours_come_from_the_registrations():
     from rtctl.study import CONTROLLERS as STUDY_DEFAULTS
     # the order is the study's run order and its table's: what 122927c had
     assert STUDY_DEFAULTS == ("hiftc-paper", "hiftc-tuned", "bc", "pdc")
-    assert COLORS == {"hiftc-tuned": "tab:blue", "hiftc-paper": "tab:orange", "bc": "tab:green", "pdc": "tab:red"}
+    assert COLORS == {"hiftc-tuned": "tab:blue", "hiftc-paper": "tab:orange", "bc": "tab:green", "pdc": "0.25"}
 
 
 def test_alias_is_marked_and_shares_the_target():

@@ -116,3 +116,31 @@ def test_empty_space_file_message_has_balanced_braces(tmp_path, capsys):
     with pytest.raises(ConfigError) as e:
         load_space(str(sp), "hiftc-tuned")
     assert str(e.value).endswith("log = true}")
+
+
+# -- compare figures -------------------------------------------------------------------
+
+def test_fig4_draws_the_scenarios_own_tip_criteria(tmp_path, monkeypatch):
+    import matplotlib
+    matplotlib.use("Agg")
+    from matplotlib.axes import Axes
+    from rtctl.scenarios import load_scenarios
+    from rtctl.study import tip_criteria
+    big = next(s for s in load_scenarios("paper") if s.initial_tip_m >= 0.05)
+    assert tip_criteria(big) == [(1.5, 2e-3), (2.5, 1e-3)]         # the 88 mm case: two, neither +-1 mm at 1.5 s
+    drawn = []
+    real = Axes.hlines
+    monkeypatch.setattr(Axes, "hlines", lambda self, y, a, b, **k: drawn.append((tuple(y), a)) or real(self, y, a, b, **k))
+    f = tmp_path / "big.toml"
+    f.write_text('[[scenario]]\nname = "big"\nduration_s = 3.0\nrate_hz = 500.0\ninitial_tip_m = 0.088\n')
+    main(["compare", "--scenario", str(f), "--controllers", "hiftc-tuned,pdc", "--jobs", "1",
+          "--out", str(tmp_path / "o"), "--figures", "on"])
+    assert ((-2.0, 2.0), 1.5) in drawn and ((-1.0, 1.0), 2.5) in drawn
+    assert (tmp_path / "o" / "big-fig4-tip.png").stat().st_size > 0
+
+
+def test_compare_colours_of_hiftc_paper_and_pdc_are_far_apart():
+    from matplotlib.colors import to_rgb
+    colors = CONTROLLERS.colors()
+    a, b = to_rgb(colors["hiftc-paper"]), to_rgb(colors["pdc"])
+    assert sum((x - y) ** 2 for x, y in zip(a, b)) ** 0.5 > 0.5     # tab:orange vs tab:red: 0.39
