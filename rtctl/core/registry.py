@@ -113,6 +113,14 @@ class Registry:
         return ", ".join(f"{n} (= {self.entries[n].alias_of})" if n in self.entries and self.entries[n].alias_of
                          else n for n in self.names())
 
+    def canonical(self, name: str) -> str:
+        """The name `name` stands for: an alias's target (`hiftc` -> `hiftc-tuned`), else itself."""
+        entry = self.entries.get(name)
+        while entry is not None and entry.alias_of is not None:
+            name = entry.alias_of
+            entry = self.entries.get(name)
+        return name
+
     def compare_defaults(self) -> tuple[str, ...]:
         """The names registered with compare=True, in registration order."""
         return tuple(e.name for e in self if e.compare)
@@ -227,7 +235,8 @@ CONTROLLERS.register("hiftc-tuned", "rtctl.controllers.registry:hiftc_tuned", co
 CONTROLLERS.register("hiftc", None, alias_of="hiftc-tuned", help="the tuned HIFTC")
 CONTROLLERS.register("bc", "rtctl.controllers.registry:bc", compare=True, color="tab:green",
                      help="boundary control (44)")
-CONTROLLERS.register("pdc", "rtctl.controllers.registry:pdc", compare=True, color="tab:red",
+# pdc dark grey: tab:red beside hiftc-paper's tab:orange was hard to tell apart (#23)
+CONTROLLERS.register("pdc", "rtctl.controllers.registry:pdc", compare=True, color="0.25",
                      help="PD control (43)")
 CONTROLLERS.register("excite", "rtctl.controllers.registry:excite",
                      help="an identification experiment (chirp, multisine, PRBS; rtctl.controllers.excite)")
