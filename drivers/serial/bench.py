@@ -86,7 +86,7 @@ def measure(rate: float, seconds: float, pace: str, controller: str, device_rate
         "cmd_echo_us": st["cmd_echo_us"],
         "poll_rtt_us": st["poll_rtt_us"],
         "link": {k: st[k] for k in ("samples", "lost_samples", "seq_gaps", "late_samples", "stale_reads",
-                                    "timeouts", "short_reads", "crc_errors", "framing_errors",
+                                    "device_skipped", "short_reads", "crc_errors", "framing_errors",
                                     "write_errors", "device_overruns")},
         "plant_opts": plant_opts,
         "host": s["timing"]["host"],

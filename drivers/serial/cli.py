@@ -24,7 +24,8 @@ def register(subparsers) -> None:
                    help="serve TCP on 127.0.0.1:PORT instead of a pty (0 = any free port; Windows)")
     p.add_argument("--faults", default="none",
                    help="drop=P,corrupt=P,garbage=P,stall=AT:SECONDS,disconnect=AT,seed=N "
-                        "(times in s from the host's first HELLO)")
+                        "(times in s from the host's first HELLO; stall: the device hangs, its sample "
+                        "periods pass unsampled)")
     p.add_argument("--catch-up", action="store_true",
                    help="when this process stalls, advance the physics over the missed ticks with the "
                         "held command (default: device time pauses; the next sample has ST_OVERRUN)")
@@ -43,6 +44,12 @@ def register(subparsers) -> None:
     p.add_argument("--strain-gain", type=float, default=GAUGE_V_PER_CURVATURE, metavar="V_PER_CURVATURE",
                    help=f"strain bridge volts per 1/m of z''(0) (default {GAUGE_V_PER_CURVATURE:g}, what "
                         "the serial plant's default calibration assumes)")
+    p.add_argument("--protocol", choices=("1.0", "1.1"), default="1.1",
+                   help="protocol version of the emulated firmware (1.0: no GAUGE_INFO, seq counts only "
+                        "samples sent, a test of an older device)")
+    p.add_argument("--reported-strain-gain", type=float, default=None, metavar="V_PER_CURVATURE",
+                   help="the gain GAUGE_INFO reports (default: the true --strain-gain; 0 = report none): "
+                        "a device whose firmware constant is wrong")
     p.add_argument("--rt-priority", type=int, default=70,
                    help="SCHED_FIFO priority where permitted (0 = don't); a real device has its own CPU")
     p.set_defaults(func=emulate)

@@ -10,8 +10,9 @@ a quadrature encoder (floor quantisation), a strain-gauge bridge on a 16-bit
 It serves a POSIX pseudo-terminal (prints the slave path; `--link` symlinks
 it) or, anywhere including Windows, a TCP port on 127.0.0.1 (`--tcp PORT`,
 connect with `socket://127.0.0.1:PORT`). Faults on request (`--faults`):
-dropped and corrupted frames, garbage bytes, a link stall, a disconnect after
-N s or on SIGUSR1. Its own watchdog zeroes and disables the output when the
+dropped and corrupted frames, garbage bytes, a stall (the device hangs: it hears
+nothing and lets its sample periods pass), a disconnect after N s or on SIGUSR1.
+It speaks protocol 1.1, or 1.0 (`--protocol 1.0`) to test an older device. Its own watchdog zeroes and disables the output when the
 host goes quiet. SIGTERM/SIGINT end it cleanly (exit code 0).
 """
 
@@ -170,8 +171,16 @@ class Device:
     """
 
     def __init__(self, rig: EmulatedRig, *, base_tick_us: int, watchdog_ms: int = 50,
-                 volt_limit: float = 10.0) -> None:
+                 volt_limit: float = 10.0, protocol_minor: int = P.PROTOCOL_MINOR,
+                 reported_gain: float | None = None) -> None:
         self.rig = rig
+        self.minor = protocol_minor         # what DEVICE_INFO says; 0 = behave as a 1.0 device
+        self.session_minor = 0              # min(host's HELLO minor, ours), set at HELLO
+        # GAUGE_INFO (1.1): the gauge's calibration as the firmware knows it; a wrong
+        # value here emulates a device with a mis-set constant
+        self.gauge_report = (rig.gauge if reported_gain is None else reported_gain, 0.0, 0.0, 0.0)
+        self.stalled = False                # a hung device: its sample periods pass unsampled
+        self.skipped_periods = 0            # sample periods the device let pass without a SAMPLE
         self.base_tick_us = base_tick_us
         self.max_watchdog_ms = watchdog_ms
         self.watchdog_ms = watchdog_ms
@@ -225,7 +234,7 @@ class Device:
                                 min(self.watchdog_trips, 0xFFFF)))
 
     def _info(self) -> bytes:
-        return P.encode("DEVICE_INFO", P.MAGIC, P.PROTOCOL_MAJOR, P.PROTOCOL_MINOR, 1, 2, 0, P.ACT_DAC,
+        return P.encode("DEVICE_INFO", P.MAGIC, P.PROTOCOL_MAJOR, self.minor, 1, 2, 0, P.ACT_DAC,
                         P.INFO_HAS_CURRENT | P.INFO_HAS_ENABLE, 0, self.rig.cpr, ADC_LSB_V, CURRENT_LSB_A,
                         CMD_V_PER_UNIT, -self.cmd_limit, self.cmd_limit, round(1e6 / self.base_tick_us),
                         self.watchdog_ms, 1000, f"emu@{self.rig.rig_name}".encode()[:16])
@@ -266,6 +275,9 @@ class Device:
             self.streaming = False
             self.latched = False
             self.ready = True
+            self.session_minor = P.session_minor(msg.minor, self.minor)
+            if self.minor >= 1:                         # 1.1: seq restarts at every HELLO
+                self.seq = 0
             if self.first_hello_us is None:
                 self.first_hello_us = now_us
             self.decoder.clear_counts()                 # STATUS counters count "since HELLO"
@@ -274,6 +286,8 @@ class Device:
                 else self.max_watchdog_ms
             self.last_feed_us = now_us
             self.tx.append(self._info())
+            if self.session_minor >= 1:
+                self.tx.append(P.encode("GAUGE_INFO", *self.gauge_report))
         elif name == "COMMAND":
             self.commands_rx += 1
             self.last_feed_us = now_us
@@ -309,8 +323,9 @@ class Device:
         self.t_us = now_us
         if skipped:
             self.overrun = True
-        sample_due = self.streaming and \
-            (self.ticks - self._phase) // self.period_ticks > before // self.period_ticks
+        periods = ((self.ticks - self._phase) // self.period_ticks - before // self.period_ticks
+                   if self.streaming else 0)         # sample periods that ended in this tick
+        sample_due = periods > 0
         # While streaming, an enabling COMMAND takes effect at the next sample tick:
         # exactly one period after the sample it answers, whatever the base clock and
         # the host's jitter within the period (PROTOCOL.md §3.1) -- the delay the
@@ -333,7 +348,16 @@ class Device:
             self.watchdog_trips += 1
             self._status_msg(P.E_WATCHDOG)
         if sample_due:
-            self.tx.append(self.sample())               # one sample per period crossed, never a burst
+            # one sample for the periods crossed, never a burst; the periods without
+            # one (a stalled device, ticks skipped) advance seq in 1.1 (PROTOCOL.md §3.2)
+            skipped = periods if self.stalled else periods - 1
+            if skipped:
+                self.overrun = True
+                self.skipped_periods += skipped
+                if self.session_minor >= 1:
+                    self.seq = (self.seq + skipped) & 0xFFFFFFFF
+            if not self.stalled:
+                self.tx.append(self.sample())
 
 
 # ------------------------------------------------------------------- transports
@@ -558,6 +582,7 @@ class Emulator:
                 # what arrived while this process was not running counts as received
                 # before the tick (a real device takes it in an interrupt)
                 self._receive()
+            dev.stalled = stalled
             k += 1 + late
             dev.tick(k * dev.base_tick_us, skipped=late)
             self._drain()
@@ -600,11 +625,13 @@ class Emulator:
                 f"{d.decoder.frames_ok} frames received, {d.decoder.bad_frames} bad, "
                 f"{d.watchdog_trips} watchdog trips; injected {self.dropped} dropped, "
                 f"{self.corrupted} corrupted, {self.garbage} garbage; {self.tx_overflow} tx overflows; "
-                f"{self.overruns} overruns ({self.skipped_ticks} ticks skipped), latest tick "
+                f"{self.overruns} overruns ({self.skipped_ticks} ticks, {d.skipped_periods} sample periods "
+                f"skipped), protocol 1.{d.minor}, latest tick "
                 f"{self.max_late_us / 1000:.1f} ms late")
 
 
 # ------------------------------------------------------------------- CLI
+PROTOCOL_MINORS = {"1.0": 0, "1.1": 1}        # --protocol: the version the emulated firmware speaks
 LINK_PARAM_KEYS = ("EI", "c", "I", "rho", "L", "T")
 
 
@@ -651,7 +678,12 @@ def main(args) -> int:
                       tip0_m=args.tip, strain_noise_v=args.strain_noise, hub_friction_nm_s=args.hub_friction,
                       seed=faults.seed, link_overrides=parse_link_params(args.link_param),
                       strain_gain_v_per_curvature=args.strain_gain)
-    device = Device(rig, base_tick_us=tick_us, watchdog_ms=args.watchdog_ms, volt_limit=motor.volt_limit)
+    if args.reported_strain_gain is not None and not (math.isfinite(args.reported_strain_gain)
+                                                     and args.reported_strain_gain >= 0.0):
+        raise ConfigError(f"--reported-strain-gain {args.reported_strain_gain:g} must be >= 0 volts per 1/m "
+                          "(0 = the device reports no gain)")
+    device = Device(rig, base_tick_us=tick_us, watchdog_ms=args.watchdog_ms, volt_limit=motor.volt_limit,
+                    protocol_minor=PROTOCOL_MINORS[args.protocol], reported_gain=args.reported_strain_gain)
     if args.tcp is not None:
         if not 0 <= args.tcp <= 65535:
             raise ConfigError(f"--tcp {args.tcp} is not a TCP port (0..65535)")

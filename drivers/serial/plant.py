@@ -7,7 +7,7 @@ The device speaks the rtctl serial protocol (PROTOCOL.md). Two pacings:
 * "software" — the host paces; `read()` sends POLL and waits for the answer.
 
 Every tick `write()` sends one COMMAND, which is also the device watchdog's
-heartbeat. Link trouble (sequence gaps, CRC/framing errors, timeouts, short
+heartbeat. Link trouble (sequence gaps, CRC/framing errors, stale reads, short
 reads, a lost port) is counted in `stats()`; what makes the data stale or the
 output unsafe becomes `stop_reason`, which the loop's safety supervisor polls
 every tick. On every exit path the device gets COMMAND 0 / disable / STOP and
@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import serial
 
@@ -26,6 +27,8 @@ from rtctl.errors import ConfigError, PlantError
 from rtctl.rig import MOTORS, MotorParams, load_rig
 from rtctl.plant import Applied, Measurement, Plant, PlantInfo, StrainCalibration
 from rtctl.schema import from_mapping, meta
+
+from drivers.quanser.profiles import Calibration, calibration_dir, load_calibration
 
 from . import protocol as P
 
@@ -38,9 +41,21 @@ RIGS = {name: (r.actuator, r.link.L, r.link.I)
         for name, r in ((n, load_rig(n)) for n in ("rotflex", "qube-servo2", "qube-servo3"))}
 
 # The gauge of `rtctl emulate` (2 V per 1/m of root curvature, no offset) and
-# the static tip-load mode shape z(L) = z''(0) L²/3 of the ROTFLEX link. A real rig must calibrate.
+# the static tip-load mode shape z(L) = z''(0) L²/3 of the ROTFLEX link; what a
+# 1.1 emulator reports in GAUGE_INFO. A real rig must calibrate.
 EMULATOR_STRAIN = StrainCalibration(curvature_per_volt=0.5, offset_v=0.0,
                                     tip_per_curvature=load_rig("rotflex").link.tip_per_curvature)
+
+
+@dataclass(frozen=True)
+class StrainOverride:
+    """[plant.strain]: the gauge's calibration from the config; each key unset (None)
+    comes from the next source (PlantInfo.strain: config > calibration file >
+    the device's GAUGE_INFO > the rig file's sensors.gauge)."""
+
+    curvature_per_volt: float | None = field(default=None, metadata=meta(doc="[1/m of z''(0) per V]"))
+    offset_v: float | None = field(default=None, metadata=meta(-100.0, 100.0, doc="[V] at rest"))
+    tip_per_curvature: float | None = field(default=None, metadata=meta(doc="z(L)/z''(0) [m²]"))
 
 
 @dataclass(frozen=True)
@@ -62,7 +77,10 @@ class SerialConfig:
     zero_encoder_at_open: bool = field(default=True, metadata=meta(
         doc="theta = 0 where the hub is at open (as the Quanser driver's set_encoder_counts); "
             "false = the device's own count"))
-    strain: StrainCalibration = field(default_factory=lambda: EMULATOR_STRAIN)
+    strain: StrainOverride = field(default_factory=StrainOverride)
+    calibration: str = field(default="auto", metadata=meta(
+        doc="`rtctl calibrate --plant serial` file: auto = serial-RIG.toml in the calibration "
+            "directory if it exists, none, or a path"))
     watchdog_ms: int = field(default=100, metadata=meta(5, 5000, doc="device watchdog to request"))
     open_timeout_s: float = field(default=2.0, metadata=meta(0.05, 60.0))
     read_timeout_periods: float = field(default=0.5, metadata=meta(0.1, 20.0,
@@ -83,6 +101,53 @@ class SerialConfig:
     def motor_params(self) -> MotorParams:
         return MOTORS[self.motor or RIGS[self.rig][0]]
 
+    def calibration_file(self) -> Calibration | None:
+        """The calibration `rtctl calibrate --plant serial` wrote, or None."""
+        if self.calibration == "none":
+            return None
+        path = default_calibration_path(self.rig) if self.calibration == "auto" else Path(self.calibration)
+        if self.calibration == "auto" and not path.is_file():
+            return None
+        return load_calibration(path)
+
+
+def default_calibration_path(rig: str) -> Path:
+    """Where `rtctl calibrate --plant serial` writes and the serial plant looks."""
+    return calibration_dir() / f"serial-{rig}.toml"
+
+
+def resolve_strain(cfg: SerialConfig, cal: Calibration | None, gauge) -> tuple[StrainCalibration, str]:
+    """The gauge calibration the host uses, key by key: the config's [plant.strain]
+    > the calibration file > the device's GAUGE_INFO (protocol 1.1) > the rig file.
+
+    Args:
+        cfg: the plant config; cal: the calibration file or None; gauge: a GAUGE_INFO
+            message or None (a 1.0 device, or not connected).
+    Returns:
+        (the calibration, where its gain came from: config/calibration/device/rig).
+    """
+    rig = load_rig(cfg.rig)
+    tip_per_curvature = rig.link.tip_per_curvature
+    gain, offset, source = 1.0 / rig.sensors.gauge.v_per_curvature, rig.sensors.gauge.offset_v, "rig"
+    if gauge is not None and gauge.v_per_curvature != 0.0 and math.isfinite(gauge.v_per_curvature):
+        # GAUGE_INFO's gain is volts per 1/m at the gauge; under the static tip-load
+        # shape z''(x) = z''(0) (L - x)/L, so per 1/m of root curvature it is less by (L - x)/L
+        L, x = rig.link.L, min(max(gauge.position_m, 0.0), 0.9 * rig.link.L)
+        gain, source = L / ((L - x) * gauge.v_per_curvature), "device"
+        offset = gauge.offset_v if math.isfinite(gauge.offset_v) else 0.0
+    if cal is not None:
+        if cal.strain_tip_m_per_volt is not None:
+            gain, source = cal.strain_tip_m_per_volt / tip_per_curvature, "calibration"
+        if cal.strain_offset_v is not None:
+            offset = cal.strain_offset_v
+    o = cfg.strain
+    if o.curvature_per_volt is not None:
+        gain, source = o.curvature_per_volt, "config"
+    return StrainCalibration(curvature_per_volt=gain,
+                             offset_v=offset if o.offset_v is None else o.offset_v,
+                             tip_per_curvature=tip_per_curvature if o.tip_per_curvature is None
+                             else o.tip_per_curvature), source
+
 
 def load_config(config: dict) -> SerialConfig:
     cfg = dict(config or {})
@@ -96,7 +161,7 @@ def create_plant(config: dict) -> "SerialPlant":
 
 
 class SerialPlant(Plant):
-    """Plant over a serial (or socket://) link speaking PROTOCOL.md v1."""
+    """Plant over a serial (or socket://) link speaking PROTOCOL.md 1.1 (or 1.0)."""
 
     name = "serial"
 
@@ -111,6 +176,10 @@ class SerialPlant(Plant):
         self._m = Measurement()
         self._applied = Applied()
         self.info = None                 # DEVICE_INFO namedtuple after open
+        self.gauge = None                # GAUGE_INFO (protocol 1.1) or None
+        self.session_minor = 0           # the protocol minor this session runs at
+        self._probed = False             # describe() asked the device once before open
+        self.calibration = cfg.calibration_file()
         self._reset_run_state()
 
     # ------------------------------------------------------------------ state
@@ -142,7 +211,7 @@ class SerialPlant(Plant):
         self.samples = 0
         self.lost_samples = 0
         self.seq_gaps = 0
-        self.timeouts = 0
+        self.device_skipped = 0          # periods the device reported skipping (1.1: seq gap + ST_OVERRUN)
         self.short_reads = 0
         self.late_samples = 0            # host was late: older queued samples skipped
         self.write_errors = 0
@@ -159,13 +228,16 @@ class SerialPlant(Plant):
     # --------------------------------------------------------------- describe
     def describe(self) -> PlantInfo:
         rig_motor, link_len, inertia = RIGS[self.cfg.rig]
+        if self.info is None and not self._probed and self.cfg.strain.curvature_per_volt is None:
+            self._probe()                       # the gauge the device reports sizes the estimator
+        strain, _ = resolve_strain(self.cfg, self.calibration, self.gauge)
         vlim = self._volt_limit()
         max_rate = float(self.info.max_rate_hz) if self.info else 10_000.0
         return PlantInfo(
             name=f"serial:{self.cfg.port}", kind="serial",
             sensors=("theta", "strain_v") + (("current_a",) if self._has_current() else ()),
             torque_limit_nm=self.motor.torque_for_volts(vlim, 0.0), volt_limit_v=vlim,
-            rates_hz=(1.0, max_rate), pacing=("hardware", "software"), strain=self.cfg.strain,
+            rates_hz=(1.0, max_rate), pacing=("hardware", "software"), strain=strain,
             link_length_m=link_len, hub_inertia=inertia,
             notes=self._device_note())
 
@@ -173,7 +245,20 @@ class SerialPlant(Plant):
         if self.info is None:
             return "not connected"
         name = self.info.name.rstrip(b"\0").decode(errors="replace")
-        return f"device {name!r}, protocol {self.info.major}.{self.info.minor}"
+        _, source = resolve_strain(self.cfg, self.calibration, self.gauge)
+        lp = f", gauge low-pass {self.gauge.lowpass_hz:g} Hz" if self.gauge and self.gauge.lowpass_hz > 0 else ""
+        return (f"device {name!r}, protocol {self.info.major}.{self.info.minor} (session 1."
+                f"{self.session_minor}), strain gain from the {source}{lp}")
+
+    def _probe(self) -> None:
+        """One handshake before open (as identify()): DEVICE_INFO and GAUGE_INFO,
+        so describe() can give the estimator the device's gauge. A port that does not
+        answer leaves the rig's default; open() then reports the error."""
+        self._probed = True
+        try:
+            self.identify()
+        except (PlantError, ConfigError):
+            self.info = self.gauge = None
 
     def _has_current(self) -> bool:
         return bool(self.info and self.info.flags & P.INFO_HAS_CURRENT)
@@ -211,8 +296,12 @@ class SerialPlant(Plant):
                              "dialout group) and that no other program holds it") from None
         _no_nagle(self._port)
         try:
-            self.info = self._handshake()
+            probed = self.gauge
+            self.info, self.gauge = self._handshake()
             self._check_device(rate_hz)
+            if self._probed and probed != self.gauge:
+                raise PlantError(f"the device on {port!r} reports another gauge calibration than when "
+                                 "the run was set up (was the device changed?); start the run again")
             # Output 0, still disabled: the device enables (and arms its watchdog) on the
             # first write(), so the loop's set-up time between open and tick 0 is safe.
             self._send(self._cmd.frame(self._next_cmd_seq(), 0, False))
@@ -236,7 +325,8 @@ class SerialPlant(Plant):
                              "in and powered and the port name") from None
         try:
             self._decoder = P.FrameDecoder(P.TO_HOST)
-            return device_rig(self._handshake())[0] or None
+            self.info, self.gauge = self._handshake()
+            return device_rig(self.info)[0] or None
         finally:
             self._close()
 
@@ -258,6 +348,7 @@ class SerialPlant(Plant):
         hello = P.encode("HELLO", P.MAGIC, P.PROTOCOL_MAJOR, P.PROTOCOL_MINOR, self.cfg.watchdog_ms)
         deadline = time.monotonic() + self.cfg.open_timeout_s
         next_hello = 0.0
+        info = None
         while True:
             now = time.monotonic()
             if now >= deadline:
@@ -274,7 +365,11 @@ class SerialPlant(Plant):
                 next_hello = now + 0.2
             for spec, msg in self._read_frames(min(0.05, deadline - now)):
                 if spec.name == "DEVICE_INFO":
-                    return msg
+                    info = msg
+                    if P.session_minor(P.PROTOCOL_MINOR, msg.minor) < 1:
+                        return info, None                    # a 1.0 device: no GAUGE_INFO
+                elif spec.name == "GAUGE_INFO" and info is not None:
+                    return info, msg                         # sent right after DEVICE_INFO (1.1)
                 if spec.name == "STATUS" and msg.code == P.E_BAD_VERSION:
                     raise PlantError(f"device on {self.cfg.port!r} refuses protocol "
                                      f"{P.PROTOCOL_MAJOR}.{P.PROTOCOL_MINOR}; update its firmware or rtctl")
@@ -284,6 +379,7 @@ class SerialPlant(Plant):
         if i.magic != P.MAGIC or i.major != P.PROTOCOL_MAJOR:
             raise PlantError(f"device on {port!r} speaks protocol {i.major}.{i.minor} (magic {i.magic!r}); "
                              f"rtctl speaks {P.PROTOCOL_MAJOR}.x: update the firmware or rtctl")
+        self.session_minor = P.session_minor(P.PROTOCOL_MINOR, i.minor)
         dev_rig, name = device_rig(i)
         if dev_rig and dev_rig != self.cfg.rig:              # gains and motor model for another rig
             raise PlantError(f"device on {port!r} reports rig {dev_rig!r} (name {name!r}) but this run is "
@@ -390,8 +486,7 @@ class SerialPlant(Plant):
             self._latch_stop(f"serial link lost on {self.cfg.port!r} ({_one_line(e)}): device unplugged "
                        "or powered off?")
             return []
-        if not data:
-            self.timeouts += 1
+        if not data:            # the port's timeout: normal while waiting for the next period
             return []
         frames = self._decoder.feed(data)
         if not frames:
@@ -460,6 +555,8 @@ class SerialPlant(Plant):
                     return
                 self.seq_gaps += 1
                 self.lost_samples += gap
+                if s.status & P.ST_OVERRUN and self.session_minor >= 1:
+                    self.device_skipped += gap         # (1.1) the device let these periods pass
         self._last_seq = s.seq
         self.samples += 1
         # time: unwrap the u32 µs clock
@@ -471,7 +568,9 @@ class SerialPlant(Plant):
             self._t0_us = t_abs_us
         t = (t_abs_us - self._t0_us) * 1e-6
         if self._enc0 is None:                         # the first sample after open
-            self._enc0 = s.encoder if self.cfg.zero_encoder_at_open else 0
+            cal = self.calibration
+            self._enc0 = s.encoder if self.cfg.zero_encoder_at_open else \
+                (cal.encoder_zero_counts if cal is not None else 0)
         theta = ((s.encoder - self._enc0 + 2 ** 31) % 2 ** 32 - 2 ** 31) * self._rad_per_count
         # speed for back-EMF compensation: Tustin of A s/(s+A) on device time
         dt = t - self._t_prev
@@ -506,9 +605,10 @@ class SerialPlant(Plant):
         elif self._enabled and self._enable_seq is not None and not st & P.ST_ENABLED \
                 and _seq_ge(s.cmd_seq, self._enable_seq):
             self._latch_stop("device disabled its output while the host had it enabled; see its STATUS")
+        link_lost = self.lost_samples - self.device_skipped        # lost on the wire, not skipped
         if self.samples > 100 and self.cfg.max_lost_fraction < 1.0 and \
-                self.lost_samples > self.cfg.max_lost_fraction * (self.samples + self.lost_samples):
-            self._latch_stop(f"{self.lost_samples} of {self.samples + self.lost_samples} samples lost on "
+                link_lost > self.cfg.max_lost_fraction * (self.samples + self.lost_samples):
+            self._latch_stop(f"{link_lost} of {self.samples + self.lost_samples} samples lost on "
                        f"{self.cfg.port!r}: link too noisy; check cable, baud and USB hub")
 
     def _on_status(self, st) -> None:
@@ -573,7 +673,8 @@ class SerialPlant(Plant):
     def stats(self) -> dict:
         d = self._decoder.counters()
         d.update(samples=self.samples, lost_samples=self.lost_samples, seq_gaps=self.seq_gaps,
-                 timeouts=self.timeouts, short_reads=self.short_reads, stale_reads=self.stale_reads,
+                 device_skipped=self.device_skipped, short_reads=self.short_reads,
+                 stale_reads=self.stale_reads, protocol=f"1.{self.session_minor}",
                  late_samples=self.late_samples, write_errors=self.write_errors,
                  status_msgs=self.status_msgs, device_overruns=self.device_overruns,
                  commands_sent=self._cmd_seq,

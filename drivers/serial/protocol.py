@@ -1,4 +1,4 @@
-"""rtctl serial protocol v1: pure encode/decode (no I/O). Spec: PROTOCOL.md.
+"""rtctl serial protocol 1.1 (speaks 1.0 too): pure encode/decode (no I/O). Spec: PROTOCOL.md.
 
 A frame on the wire is ``COBS(type | body | crc16_le) 0x00``:
 
@@ -20,7 +20,7 @@ from collections import namedtuple
 from dataclasses import dataclass
 
 PROTOCOL_MAJOR = 1
-PROTOCOL_MINOR = 0
+PROTOCOL_MINOR = 1        # the newest minor this side speaks; a session runs at min(host, device)
 MAGIC = b"RTCL"
 DELIMITER = 0x00
 CRC_INIT = 0xFFFF
@@ -65,6 +65,7 @@ ACT_PWM = 1        # command units are signed PWM duty
 INFO_HAS_CURRENT = 1 << 0   # DEVICE_INFO.flags
 INFO_HAS_ENABLE = 1 << 1
 INFO_HAS_FAULT_IN = 1 << 2
+INFO_BRAKES_WHEN_DISABLED = 1 << 3   # 1.1: disabled output shorts the motor (brake), else it coasts
 
 NO_STRAIN_CHANNEL = 0xFF
 
@@ -114,6 +115,9 @@ MESSAGES: dict[str, MessageSpec] = {m.name: m for m in (
     MessageSpec("STATUS", 0x83,
                 ("code", "detail", "status", "rx_crc_errors", "rx_frame_errors", "watchdog_trips"),
                 "BBHHHH"),
+    # 1.1: sent right after DEVICE_INFO when the HELLO asked for minor >= 1
+    MessageSpec("GAUGE_INFO", 0x84,
+                ("v_per_curvature", "offset_v", "position_m", "lowpass_hz"), "ffff"),
 )}
 BY_CODE: dict[int, MessageSpec] = {m.code: m for m in MESSAGES.values()}
 TO_DEVICE = frozenset(m.code for m in MESSAGES.values() if m.to_device)
@@ -126,6 +130,12 @@ COMMAND = MESSAGES["COMMAND"]
 Sample = SAMPLE.tuple
 DeviceInfo = MESSAGES["DEVICE_INFO"].tuple
 Status = MESSAGES["STATUS"].tuple
+GaugeInfo = MESSAGES["GAUGE_INFO"].tuple
+
+
+def session_minor(host_minor: int, device_minor: int) -> int:
+    """The minor version a session runs at (PROTOCOL.md §8): the lower of the two."""
+    return min(host_minor, device_minor)
 
 
 class ProtocolError(ValueError):
