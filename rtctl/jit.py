@@ -54,9 +54,9 @@ def kernel(fn_or_signature):
     if callable(fn_or_signature):
         if not ENABLED:
             return fn_or_signature
-        disp = _numba.njit(**opts)(fn_or_signature)
-        _announce_if_cold(disp)
-        return disp
+        # compiled on first call (or inlined into the declared kernel that calls it, whose
+        # compilation is what gets announced): nothing to announce at import
+        return _numba.njit(**opts)(fn_or_signature)
     sig = fn_or_signature
 
     def decorate(fn):
