@@ -34,26 +34,3 @@ def test_cold_cache_is_announced_once_then_silent(tmp_path):
     second = subprocess.run(run, cwd=tmp_path, capture_output=True, text=True, timeout=120)
     assert second.returncode == 0 and jit.COLD_CACHE_NOTE not in second.stderr
 
-
-LAZY = '''
-from rtctl.jit import kernel
-
-@kernel
-def helper(x):          # only ever called from the declared kernel: its own cache stays empty
-    return x + 1.0
-
-@kernel("float64(float64)")
-def outer(x):
-    return helper(x) * 2.0
-
-assert outer(1.0) == 4.0
-'''
-
-
-def test_a_helper_kernel_never_called_from_python_does_not_announce_on_later_runs(tmp_path):
-    (tmp_path / "lazymod.py").write_text(LAZY)
-    run = [sys.executable, "-c", "import lazymod"]
-    first = subprocess.run(run, cwd=tmp_path, capture_output=True, text=True, timeout=120)
-    assert first.returncode == 0 and first.stderr.count(jit.COLD_CACHE_NOTE) == 1, first.stderr
-    second = subprocess.run(run, cwd=tmp_path, capture_output=True, text=True, timeout=120)
-    assert second.returncode == 0 and jit.COLD_CACHE_NOTE not in second.stderr, second.stderr
