@@ -62,7 +62,7 @@ from rtctl.errors import ConfigError
 from rtctl.rig import Friction, MotorSpec, Rig, is_rig_path, rig_toml
 
 from .output_error import (GAIN_KEY, OFFSET_KEY, Nuisance, Problem, Progress,
-                           fit_nuisance)
+                           fit_nuisance, nrmse)
 from .recording import RecordError, Recording, load_recording
 from .plant import SimConfig
 from .rig_model import DYNAMIC_KEYS, FIT_KEYS, HELD_KEYS, MOTOR_KEYS, RigModel, base_config
@@ -76,8 +76,9 @@ WELCH_SEGMENT = 4096           # longest Welch segment (0.24 Hz at 1 kHz)
 COHERENT = 0.9                # coherence of command and strain for a bin to count
 STILL_SPAN = 3.0              # θ within this many encoder counts (or noise spans): the hub did not move
 FIRST_WINDOW_S = 2.0          # the first fit's window [s] (then doubled up to the whole record)
-# Starts of the multi-start fit besides BASE and the spectrum peaks: (EI, I) factors on BASE's.
-START_FACTORS = ((0.6, 1.0), (1.6, 1.0), (1.0, 0.6), (1.0, 1.6))
+# The multi-start's time-domain screen: (EI, I) factors on BASE's, each scored by one simulation.
+SCREEN_FACTORS = tuple(float(f) for f in np.exp(np.linspace(math.log(0.4), math.log(2.5), 17)))
+SCREEN_STARTS = 3             # the best screened points that become starts (besides BASE, the peaks)
 PROFILE_DELAYS = (0, 1, 2, 3)   # integer input delays [periods] profiled (the rest refitted at each)
 # The quality gate (docs/identify.md "What good numbers look like"): past these the fit is refused.
 GATE_NRMSE = {"theta": 0.10, "strain_v": 0.20}
@@ -338,6 +339,7 @@ class Identification:
     refused: list[str] = field(default_factory=list)   # the quality gate's reasons (empty: accepted)
     starts: list[tuple[str, float]] = field(default_factory=list)   # (start, cost) of the multi-start
     strain_unit: str = "V"        # the record's gauge channel: volts, or rad (a deflection angle)
+    unjudged: list[str] = field(default_factory=list)   # held-out channels without motion (not gated)
 
     def fitted(self) -> dict:
         return {k: self.values[k] for k in self.keys}
@@ -433,7 +435,7 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
     stage("identifiability check")
     keys, held = hold_unidentifiable(model, recs, keys, start, nuis0, base, warnings, progress)
     start.update({k: base[k] for k in held})
-    pb, x, starts = fit_records(model, recs, keys, candidate_starts(base, start, keys), progress, stage)
+    pb, x, starts = fit_records(model, recs, keys, candidate_starts(model, recs, base, start, keys), progress, stage)
     stage("standard errors")
     values, stderr, delay_se = statistics(pb, x, keys, warnings)
     delay = pb.delay_at(x)
@@ -454,6 +456,13 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
         hold_cmp.append(hr)
         hold_preds.append((pt, ps))
     holdout_nrmse = _pooled_nrmse(hold_cmp, hold_preds) if held_out else {}
+    q = model.encoder_quantum() or encoder_quantum(recs[0].theta)
+    # a held-out channel that never left its sensor's resolution has no NRMSE to judge (noise over noise)
+    still = ({"theta"} if hold_cmp and all(hub_still(h, q) for h in hold_cmp) else set()) | \
+        ({"strain_v"} if hold_cmp and all(gauge_still(h) for h in hold_cmp) else set())
+    for c in sorted(still & set(holdout_nrmse)):
+        warnings.append(f"held-out {c} never left its sensor's resolution (NRMSE {_pct(holdout_nrmse[c])} is "
+                        "noise over noise): not judged; hold out a span with motion")
     if not held_out:
         warnings.append("no held-out run: pass --holdout RUN_DIR (a second excite run) to check that the "
                         "fit predicts a record it has not seen")
@@ -465,7 +474,8 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
     if progress is not None:
         progress.end()
     strain_unit = "rad" if any((r.summary.get("import") or {}).get("strain_is_angle") for r in recs) else "V"
-    refused = quality_gate(nrmse, holdout_nrmse, stderr, values, keys, warnings)
+    refused = quality_gate(nrmse, {c: v for c, v in holdout_nrmse.items() if c not in still}, stderr, values,
+                           keys, warnings)
     return Identification(
         base_name=base_spec, keys=keys, values=values, base=base, stderr=stderr, held=held, delay=delay,
         delay_stderr=delay_se, rate_hz=recs[0].rate_hz, modes_hz=model.modes_hz(values, 2),
@@ -475,7 +485,7 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
         seconds=time.perf_counter() - t_start, samples=sum(len(r.t) for r in recs),
         input_kind=recs[0].input_kind,
         measured={"rho": model.base.link_params().rho, "L": model.base.link_params().L},
-        refused=refused, starts=starts, strain_unit=strain_unit)
+        refused=refused, starts=starts, strain_unit=strain_unit, unjudged=sorted(still & set(holdout_nrmse)))
 
 
 def quality_gate(nrmse: dict, holdout_nrmse: dict, stderr: dict, values: dict, keys: list[str],
@@ -490,7 +500,7 @@ def quality_gate(nrmse: dict, holdout_nrmse: dict, stderr: dict, values: dict, k
             out.append(f"{label} NRMSE {c} {_pct(v)} > {_pct(GATE_NRMSE[c])}")
     if holdout_nrmse:
         for c, v in nrmse.items():
-            if not v <= GATE_NRMSE[c]:
+            if not v <= GATE_NRMSE[c] and holdout_nrmse.get(c, math.inf) <= GATE_NRMSE[c]:
                 warnings.append(f"fit NRMSE {c} {_pct(v)} > {_pct(GATE_NRMSE[c])} while the held-out run's is "
                                 "within: the model misses part of the fitted record (at rest, stiction or "
                                 "Coulomb friction holds the hub; the held-out θ zero absorbs the drift)")
@@ -553,21 +563,44 @@ def hold_unidentifiable(model, recs, keys, start, nuis0, base, warnings, progres
     return [k for k in keys if k not in held], held
 
 
-def candidate_starts(base: dict, first: dict, keys: list[str]) -> list[tuple[str, dict]]:
+def screen_cost(model: RigModel, values: dict, recs: list[Recording], keys: list[str]) -> float:
+    """Σ NRMSE² over records and channels at `values`, the sensor constants and
+    per-record zeros (θ zero, strain offset, initial tip) solved linearly: one
+    simulation, no iteration."""
+    v, _, _ = linear_start(model, values, recs, keys)
+    cost = 0.0
+    for r in recs:
+        _, pt, ps = fit_nuisance(model, v, r, 0.0)
+        cost += nrmse(r.theta, pt) ** 2 + (nrmse(r.strain, ps) ** 2 if ps is not None else 0.0)
+    return cost if math.isfinite(cost) else math.inf
+
+
+def candidate_starts(model: RigModel, recs: list[Recording], base: dict, first: dict,
+                     keys: list[str]) -> list[tuple[str, dict]]:
     """The multi-start's starts: BASE itself, the first estimate (spectrum
     peaks: wrong on a closed-loop or band-limited record, so never the only
-    start), and BASE with EI and I moved by START_FACTORS."""
+    start), and the SCREEN_STARTS best points of a time-domain screen of EI
+    and I (SCREEN_FACTORS on BASE's, each scored on the first FIRST_WINDOW_S of
+    the records by `screen_cost`)."""
     starts = [("BASE", dict(base))]
     if any(first[k] != base[k] for k in ("EI", "I") if k in keys):
         starts.append(("spectrum peaks", dict(first)))
-    for fe, fi in START_FACTORS:
+    moved = [k for k in ("EI", "I") if k in keys]
+    if not moved:
+        return starts
+    short = [r.slice(FIRST_WINDOW_S) for r in recs]
+    grid = [(fe, fi) for fe in SCREEN_FACTORS for fi in (SCREEN_FACTORS if "I" in moved else (1.0,))]
+    if "EI" not in moved:
+        grid = [(1.0, fi) for fi in SCREEN_FACTORS]
+    scored = []
+    for fe, fi in grid:
         v = dict(base)
-        if "EI" in keys:
-            v["EI"] *= fe
-        if "I" in keys:
-            v["I"] *= fi
+        v["EI"], v["I"] = base["EI"] * fe, base["I"] * fi
+        scored.append((screen_cost(model, v, short, keys), fe, fi, v))
+    scored.sort(key=lambda c: c[0])
+    for _, fe, fi, v in scored[:SCREEN_STARTS]:
         if v != base:
-            starts.append((f"BASE x EI {fe:g}, I {fi:g}", v))
+            starts.append((f"screen EI x{fe:.2f} I x{fi:.2f}", v))
     return starts
 
 
@@ -905,5 +938,6 @@ def verdict(ident: Identification, out: Path) -> str:
                 f"refused_by_identify (the loader refuses it); do not use this fit")
     hold = ident.holdout_nrmse or ident.nrmse
     return ("rtctl identify: accepted — " + ("held-out" if ident.holdout_nrmse else "fit (no held-out run)")
-            + " NRMSE " + ", ".join(f"{c} {100 * v:.2f} % <= {100 * GATE_NRMSE[c]:.0f} %" for c, v in hold.items())
+            + " NRMSE " + ", ".join(f"{c} {100 * v:.2f} % <= {100 * GATE_NRMSE[c]:.0f} %" if c not in ident.unjudged
+                                    else f"{c} not judged (no motion held out)" for c, v in hold.items())
             + f", standard errors <= {100 * GATE_STDERR:.0f} %")

@@ -11,7 +11,9 @@ from rtctl.cli import main as cli
 from rtctl.config import load_run_config
 from rtctl.errors import ConfigError
 from rtctl.rig import load_rig
-from sim_backend.identify import GATE_NRMSE, candidate_starts
+from sim_backend.identify import GATE_NRMSE, SCREEN_STARTS, candidate_starts
+from sim_backend.recording import load_recording
+from sim_backend.rig_model import RigModel, base_config
 from sim_backend.identify_check import hidden_draw, record_sim, rewrite_ticks as _rewrite
 
 
@@ -68,11 +70,15 @@ def test_a_good_record_is_accepted_on_the_last_line(capsys, tmp_path, good):
     load_run_config(str(out))
 
 
-def test_the_base_config_is_among_the_starts():
-    base = {"EI": 1.0, "I": 2.0, "c": 3.0}
-    starts = candidate_starts(base, {"EI": 1.5, "I": 2.0, "c": 3.0}, ["EI", "I", "c"])
+def test_the_base_config_is_among_the_starts(good):
+    model = RigModel(base_config(load_run_config("rotflex").plant.factory_config()))
+    base = model.base_values()
+    first = dict(base, EI=1.5 * base["EI"])
+    keys = ["EI", "I", "c", "strain_gain_v_per_curvature"]
+    starts = candidate_starts(model, [load_recording(good)], base, first, keys)
     assert starts[0] == ("BASE", base)
-    assert starts[1][0] == "spectrum peaks"
+    assert starts[1] == ("spectrum peaks", first)
+    assert all(label.startswith("screen") for label, _ in starts[2:]) and len(starts) == 2 + SCREEN_STARTS
     assert len({tuple(sorted(v.items())) for _, v in starts}) == len(starts)
 
 
