@@ -40,7 +40,7 @@ _SIGNAL = int(signal.SIGINT)
 from . import __version__
 from .errors import RtctlError
 
-CORE_COMMANDS = ("run", "compare", "tune", "check_gains", "view", "doctor", "bench_loop", "soak", "config_show")
+CORE_COMMANDS = ("run", "compare", "tune", "check_gains", "view", "doctor", "bench_loop", "soak", "config_show", "margins")
 
 
 class _Parser(argparse.ArgumentParser):

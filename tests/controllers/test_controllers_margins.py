@@ -1,0 +1,86 @@
+"""Gain, phase and delay margins of the linearised loop (rtctl/margins.py, `rtctl margins`)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from rtctl.cli import main as cli
+from rtctl.commands.margins import loop_of_config
+from rtctl.margins import LinearLaw, margins, open_loop
+from rtctl.rig import Link, MotorDrive
+
+# a hub with a link of negligible mass and very stiff: a rigid inertia J (its modes ~1e7 rad/s,
+# damped by c so the closed loop's poles are inside the circle)
+J = 0.01
+RIGID = Link(EI=1e3, rho=1e-6, L=0.1, I=J, T=0.0, c=1e-3, segments=4)
+
+
+@pytest.mark.parametrize("kp, kd, rate", [(2.0, 0.2, 2000.0), (50.0, 0.5, 1000.0), (1.0, 0.05, 5000.0)])
+def test_pd_around_a_rigid_hub_matches_the_closed_form(kp, kd, rate):
+    """L(s) = (kp + kd s)/(J s²): |L| = 1 at ω_c² = (kd² + √(kd⁴ + 4 J² kp²)) / (2 J²), PM = atan(kd ω_c/kp).
+    Sampled with a ZOH at T the loop lags a further ω T/2 (the hold's half period) to first order."""
+    T = 1.0 / rate
+    m = margins(open_loop(RIGID, MotorDrive(None), 0.0, LinearLaw(kp=kp, kd=kd), rate))
+    wc = math.sqrt((kd ** 2 + math.sqrt(kd ** 4 + 4 * J ** 2 * kp ** 2)) / (2 * J ** 2))
+    pm = math.atan(kd * wc / kp)
+    assert m.closed_loop_stable
+    assert m.gain_crossover_hz == pytest.approx(wc / (2 * math.pi), rel=2e-3 * wc * T / 0.02)
+    assert math.radians(m.phase_margin_deg) == pytest.approx(pm - wc * T / 2, abs=(wc * T) ** 2)
+    assert m.delay_margin_s == pytest.approx(pm / wc - T / 2, rel=0.01)
+    # the continuous PD has no gain margin; the sampled one only at Nyquist, far out
+    assert m.gain_margin_db > 20.0 and not math.isfinite(m.gain_margin_low_db)
+
+
+def test_a_loop_gain_scaled_past_its_margin_goes_unstable():
+    """The rigid PD at 2 kHz: a pure delay of the delay margin puts a closed-loop pole on the circle."""
+    rate = 2000.0
+    ol = open_loop(RIGID, MotorDrive(None), 0.0, LinearLaw(kp=2.0, kd=0.2), rate)
+    m = margins(ol)
+    w = 2 * math.pi * m.gain_crossover_hz
+    L = ol.L(np.array([w]))[0] * np.exp(-1j * w * m.delay_margin_s)
+    assert L == pytest.approx(-1.0, abs=1e-6)
+
+
+@pytest.fixture(scope="module")
+def rotflex():
+    ol, lines = loop_of_config("rotflex")
+    return ol, lines, margins(ol)
+
+
+def test_the_shipped_rotflex_set_has_finite_margins(rotflex):
+    ol, lines, m = rotflex
+    assert m.closed_loop_stable
+    assert 3.0 < m.gain_margin_db < 30.0 and 20.0 < m.phase_margin_deg < 90.0
+    assert 0.0 < m.delay_margin_s < 0.05 and math.isfinite(m.gain_margin_low_db)
+    assert "Kalman" in lines[1] and "strain feedback" in lines[0]
+
+
+@pytest.mark.parametrize("which", ["gain_margin_db", "gain_margin_low_db"])
+def test_the_rotflex_gain_margins_are_where_the_closed_loop_turns_unstable(rotflex, which):
+    ol, _lines, m = rotflex
+    db = getattr(m, which)
+
+    def stable(scale_db):
+        k = 10 ** (scale_db / 20)
+        return np.abs(dataclasses.replace(ol, C=k * ol.C).closed_loop_poles()).max() < 1.0
+
+    inside = db - 0.3 if db > 0 else db + 0.3
+    outside = db + 0.3 if db > 0 else db - 0.3
+    assert stable(inside) and not stable(outside)
+
+
+def test_margins_cli_prints_them_after_the_lyapunov_conditions(capsys):
+    assert cli(["margins", "rotflex"]) == 0
+    out = capsys.readouterr().out
+    assert out.index("Lemma 4") < out.index("phase margin")
+    assert "gain margin" in out and "delay margin" in out and "closed loop   stable" in out
+
+
+def test_margins_of_a_controller_without_hiftc_gains_is_one_line(capsys):
+    assert cli(["margins", "rotflex", "--controller", "pdc"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("rtctl: error:") and "Traceback" not in err
