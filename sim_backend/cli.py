@@ -92,7 +92,8 @@ def register_replay(subparsers) -> None:
     p = subparsers.add_parser(
         "replay", help="drive the model with a recorded command: model vs measurement (PNG, .rrd, NRMSE)",
         description="Replay a recorded run's applied command through the model of --config and overlay "
-                    "model and measurement (theta, strain, z(L), spectra). docs/identify.md")
+                    "model and measurement (theta, strain, z(L), spectra, residuals) and the model's frequency "
+                    "response over the record's estimate (bode.png). docs/identify.md")
     p.add_argument("run", metavar="RUN_DIR", help="a recorded run (runs/<stamp>)")
     p.add_argument("--config", "-c", required=True, metavar="FILE",
                    help="the run config whose [plant] is the model (e.g. what `rtctl identify` wrote)")

@@ -5,7 +5,9 @@ identify` wrote) with the command the record says the plant applied, and
 overlays model and measurement — θ, the strain-gauge volts, z(L), and their
 spectra (Welch) — in `replay.png` and in `replay.rrd` for the Rerun viewer
 (`rerun replay.rrd`), with the NRMSE per
-channel (`replay.json`).  Only the session's own zeros are fitted to the
+channel (`replay.json`), a residual row (measured − model), and in
+`bode.png` the model's frequency response over the record's Welch estimate
+(sim_backend.frequency).  Only the session's own zeros are fitted to the
 record — the θ zero, the strain offset and an initial tip deflection, by
 linear least squares; the dynamics are FILE's.  On a simulator record the
 true θ and z(L) (the `true_*` columns) are drawn too, and the model is
