@@ -12,9 +12,11 @@ import os
 
 import numpy as np
 
+from rtctl.config import load_run_config
 from rtctl.errors import ConfigError
 
 from .params import CANTILEVER_BETA_L, LinkParams, preset
+from .rig_model import base_config
 
 
 
@@ -63,9 +65,6 @@ def _params(args, **over) -> LinkParams:
         check_model_size(segments)
     config = getattr(args, "config", None)
     if config is not None:            # the link of a run config's [plant] (e.g. what identify wrote)
-        from rtctl.config import load_run_config
-
-        from .rig_model import base_config
         link = base_config(load_run_config(config).plant.factory_config()).link_params()
         return link.with_overrides(segments=segments, **over)
     return preset(args.preset).with_overrides(segments=segments, **over)

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy import signal
 
 from rtctl.errors import ConfigError
 
@@ -51,8 +52,6 @@ class Replay:
 
     def spectra(self) -> dict:
         """channel -> (f, {source: PSD}) (Welch, the mean removed)."""
-        from scipy import signal
-
         n = len(self.t)
         seg = min(WELCH_SEGMENT, 2 ** int(math.floor(math.log2(max(n // 4, 16)))))
         out = {}
@@ -147,8 +146,6 @@ def write_png(rp: Replay, path: Path) -> Path:
 def _residual_panel(rp: Replay, chans: list, ax, sx) -> None:
     """measured − model per fitted channel, each relative to its measured RMS (one axis for all),
     and the residuals' spectra: what the model leaves unexplained, and at which frequencies."""
-    from scipy import signal
-
     ax.axhline(0.0, color="0.6", lw=0.6)
     for ch, colour in zip(chans, ("tab:purple", "tab:red")):
         tr = rp.traces[ch]

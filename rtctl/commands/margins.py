@@ -53,12 +53,13 @@ def loop_of_config(config: str, controller: str | None = None):
         law = LinearLaw(kp=eff["kp"], kd=eff["kd"], integral_rate=ext.integral_rate,
                         strain_gain=ext.strain_gain if ext.strain_feedback else 0.0,
                         strain_corner=ext.strain_corner_rad_s, EI=ext.EI_nom)
-    plant = create_plant(cfg.plant.name, cfg.plant.factory_config())
+    # the simulator's plant of the config's rig: its link, motor, sensors and gauge calibration
+    # (a rig's own driver would open the device)
+    spec = cfg.plant.factory_config() if cfg.plant.name == "sim" else {"name": "sim", "rig": cfg.rig}
+    plant = create_plant("sim", {k: v for k, v in spec.items() if k != "name"})
     info = plant.describe()
     rig = cfg.rig_model()
-    link = getattr(plant, "params", None) or rig.link            # the simulator's link, else the rig's
-    motor = plant.motor if hasattr(plant, "motor") and hasattr(plant, "params") else rig.motor_params
-    friction = float(getattr(plant, "hub_friction", rig.friction.hub_viscous_nm_s))
+    link, motor, friction = plant.params, plant.motor, float(plant.hub_friction)
     kalman = None
     if cfg.estimator.state == "kalman" and not ctrl.model_free_estimator:
         kalman = build_estimator(cfg.estimator, info, cfg.run.theta_d, cfg.run.rate_hz).design
@@ -72,8 +73,10 @@ def loop_of_config(config: str, controller: str | None = None):
                 f"a = {law.strain_corner:.4g} rad/s" if law.strain_gain else ""),
              f"plant: rig {cfg.rig!r} link (EI = {link.EI:.4g}, {link.segments} segments), "
              + (f"motor {rig.actuator} (back-EMF compensated)" if motor is not None else "torque source")
-             + f", hub friction {friction:g} N m s/rad; estimator: {est}; sampled at {cfg.run.rate_hz:g} Hz, "
-               "broken at the plant input"]
+             + f", hub friction {friction:g} N m s/rad"
+             + ("" if cfg.plant.name == "sim" else f" (the simulator's model of the rig; plant {cfg.plant.name!r}'s "
+                "own latency is not in it)")
+             + f"; estimator: {est}; sampled at {cfg.run.rate_hz:g} Hz, broken at the plant input"]
     return open_loop(link, MotorDrive(motor), friction, law, cfg.run.rate_hz, kalman), lines
 
 
