@@ -5,7 +5,9 @@ identify` wrote) with the command the record says the plant applied, and
 overlays model and measurement — θ, the strain-gauge volts, z(L), and their
 spectra (Welch) — in `replay.png` and in `replay.rrd` for the Rerun viewer
 (`rerun replay.rrd`), with the NRMSE per
-channel (`replay.json`).  Only the session's own zeros are fitted to the
+channel (`replay.json`), a residual row (measured − model), and in
+`bode.png` the model's frequency response over the record's Welch estimate
+(sim_backend.frequency).  Only the session's own zeros are fitted to the
 record — the θ zero, the strain offset and an initial tip deflection, by
 linear least squares; the dynamics are FILE's.  On a simulator record the
 true θ and z(L) (the `true_*` columns) are drawn too, and the model is
@@ -20,6 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy import signal
 
 from rtctl.errors import ConfigError
 
@@ -49,8 +52,6 @@ class Replay:
 
     def spectra(self) -> dict:
         """channel -> (f, {source: PSD}) (Welch, the mean removed)."""
-        from scipy import signal
-
         n = len(self.t)
         seg = min(WELCH_SEGMENT, 2 ** int(math.floor(math.log2(max(n // 4, 16)))))
         out = {}
@@ -145,8 +146,6 @@ def write_png(rp: Replay, path: Path) -> Path:
 def _residual_panel(rp: Replay, chans: list, ax, sx) -> None:
     """measured − model per fitted channel, each relative to its measured RMS (one axis for all),
     and the residuals' spectra: what the model leaves unexplained, and at which frequencies."""
-    from scipy import signal
-
     ax.axhline(0.0, color="0.6", lw=0.6)
     for ch, colour in zip(chans, ("tab:purple", "tab:red")):
         tr = rp.traces[ch]
