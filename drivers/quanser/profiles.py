@@ -325,7 +325,7 @@ def _toml_value(v) -> str:
 
 
 def write_calibration(path: Path, cal: Calibration) -> None:
-    lines = ["# Written by `rtctl calibrate`; read by the Quanser driver for this rig.",
+    lines = ["# Written by `rtctl calibrate`; read by the driver of this rig (Quanser or serial).",
              "[calibration]"]
     for k, v in cal.__dict__.items():
         if v is not None:

@@ -24,7 +24,7 @@ def register(subparsers) -> None:
                    help="serve TCP on 127.0.0.1:PORT instead of a pty (0 = any free port; Windows)")
     p.add_argument("--faults", default="none",
                    help="drop=P,corrupt=P,garbage=P,stall=AT:SECONDS,disconnect=AT,seed=N "
-                        "(times in s from the host's first HELLO; stall: the device hangs, its sample "
+                        "(times in s from the host's latest HELLO, i.e. its open; stall: the device hangs, its sample "
                         "periods pass unsampled)")
     p.add_argument("--catch-up", action="store_true",
                    help="when this process stalls, advance the physics over the missed ticks with the "
@@ -50,6 +50,9 @@ def register(subparsers) -> None:
     p.add_argument("--reported-strain-gain", type=float, default=None, metavar="V_PER_CURVATURE",
                    help="the gain GAUGE_INFO reports (default: the true --strain-gain; 0 = report none): "
                         "a device whose firmware constant is wrong")
+    p.add_argument("--operator-tip", type=float, default=20.0, metavar="MM",
+                   help="SIGUSR2 toggles an emulated operator holding the tip still at MM mm "
+                        "(for `rtctl calibrate --plant serial` without a person)")
     p.add_argument("--rt-priority", type=int, default=70,
                    help="SCHED_FIFO priority where permitted (0 = don't); a real device has its own CPU")
     p.set_defaults(func=emulate)

@@ -138,8 +138,19 @@ class EmulatedRig:
         self.rng = random.Random(seed)
         self.volts = 0.0
         self.enabled = False
+        self.held_tip: float | None = None
+
+    def hold_tip(self, tip_m: float | None) -> None:
+        """An operator's hand: hold the tip still at tip_m [m] in the static tip-load
+        shape, hub at rest where it is (None = let go); `rtctl calibrate` needs it."""
+        self.held_tip = tip_m
+        if tip_m is not None:
+            self.zoh.reset(self.model.initial_state(tip=tip_m, theta=float(self.zoh.x[0])))
 
     def advance(self, volts: float, enabled: bool = True) -> None:
+        if self.held_tip is not None:              # held: nothing moves until let go
+            self.volts, self.enabled = (volts if enabled else 0.0), enabled
+            return
         if enabled != (self.zoh is self._on):
             other = self._on if enabled else self._off
             other.reset(self.zoh.x)
@@ -206,7 +217,9 @@ class Device:
         self.samples_sent = 0
         self.commands_rx = 0
         self._phase = 0
-        self.first_hello_us = None      # device time of the first HELLO (fault clock origin)
+        # device time of the latest HELLO: the fault clock's origin, so faults count from
+        # the run's open, not from a probe (`rtctl run` asks the device its rig first)
+        self.hello_us = None
         self._bad_seen = 0
         self._last_bad_report_us = -10 ** 9
 
@@ -278,8 +291,7 @@ class Device:
             self.session_minor = P.session_minor(msg.minor, self.minor)
             if self.minor >= 1:                         # 1.1: seq restarts at every HELLO
                 self.seq = 0
-            if self.first_hello_us is None:
-                self.first_hello_us = now_us
+            self.hello_us = now_us
             self.decoder.clear_counts()                 # STATUS counters count "since HELLO"
             self._bad_seen = 0
             self.watchdog_ms = min(msg.watchdog_ms, self.max_watchdog_ms) if msg.watchdog_ms \
@@ -496,6 +508,8 @@ class Emulator:
         self.link = link
         self.catch_up = catch_up
         self.unplug = False             # set by SIGUSR1: disconnect after the next tick
+        self.operator_toggle = False    # set by SIGUSR2: hold the tip at operator_tip_m / let go
+        self.operator_tip_m = 0.02
         self._t0 = 0
         self.device = device
         self.faults = faults
@@ -541,7 +555,7 @@ class Emulator:
         next sample carries ST_OVERRUN and the host merely sees a late sample.
         `catch_up` instead advances the physics over the missed ticks with the
         held command (the world does not wait) and skips their samples.
-        Fault times count from the host's first HELLO, in device time.
+        Fault times count from the host's latest HELLO, in device time.
         """
         dev = self.device
         tick_ns = dev.base_tick_us * 1000
@@ -552,7 +566,7 @@ class Emulator:
             t0 = self._t0
             deadline = t0 + (k + 1) * tick_ns
             now = time.monotonic_ns()
-            el = (now - t0) / 1e9 - (dev.first_hello_us / 1e6 if dev.first_hello_us is not None else math.inf)
+            el = (now - t0) / 1e9 - (dev.hello_us / 1e6 if dev.hello_us is not None else math.inf)
             stalled = f.stall_at >= 0 and f.stall_at <= el < f.stall_at + f.stall_for
             if now < deadline:
                 wait = (deadline - now) / 1e9
@@ -583,6 +597,10 @@ class Emulator:
                 # before the tick (a real device takes it in an interrupt)
                 self._receive()
             dev.stalled = stalled
+            if self.operator_toggle:
+                self.operator_toggle = False
+                rig = dev.rig
+                rig.hold_tip(None if rig.held_tip is not None else self.operator_tip_m)
             k += 1 + late
             dev.tick(k * dev.base_tick_us, skipped=late)
             self._drain()
@@ -691,6 +709,9 @@ def main(args) -> int:
     else:
         link = PtyLink(args.link)
     emu = Emulator(link, device, faults, catch_up=args.catch_up)
+    if not (math.isfinite(args.operator_tip) and 0.0 < abs(args.operator_tip) <= 100.0):
+        raise ConfigError(f"--operator-tip {args.operator_tip:g} must be 0 < |MM| <= 100")
+    emu.operator_tip_m = args.operator_tip * 1e-3
     previous = {}
 
     def on_signal(signum, _frame):
@@ -701,6 +722,9 @@ def main(args) -> int:
             previous[name] = signal.signal(getattr(signal, name), on_signal)
     if hasattr(signal, "SIGUSR1"):                       # "pull the plug" on demand
         previous["SIGUSR1"] = signal.signal(signal.SIGUSR1, lambda s, f: setattr(emu, "unplug", True))
+    if hasattr(signal, "SIGUSR2"):                       # the operator holds / lets go of the tip
+        previous["SIGUSR2"] = signal.signal(signal.SIGUSR2, lambda s, f: setattr(
+            emu, "operator_toggle", True))
     from rtctl.rt import RealtimeSetup
     rt = RealtimeSetup(priority=max(0, min(99, args.rt_priority)), lock_memory=True,
                        enabled=args.rt_priority > 0)

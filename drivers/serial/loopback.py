@@ -16,12 +16,15 @@ from . import plant as SP
 
 
 def make_device(rate_hz: float = 1000.0, watchdog_ms: int = 100, tip0_m: float = 0.0,
-                strain_noise_v: float = 0.0, motor: str = "srv02") -> E.Device:
-    """The emulator's device (SRV02 + ROTFLEX physics by default), noise-free by default."""
+                strain_noise_v: float = 0.0, motor: str = "srv02", protocol_minor: int = E.P.PROTOCOL_MINOR,
+                strain_gain: float = E.GAUGE_V_PER_CURVATURE, reported_gain: float | None = None) -> E.Device:
+    """The emulator's device (SRV02 + ROTFLEX physics by default), noise-free by default;
+    protocol_minor 0 = a 1.0 device; reported_gain = what its GAUGE_INFO says (None = the truth)."""
     tick_us = round(1e6 / rate_hz)
     rig = E.EmulatedRig(tick_us * 1e-6, motor=MOTORS[motor], rig=E.RIG_OF_MOTOR[motor], tip0_m=tip0_m,
-                        strain_noise_v=strain_noise_v)
-    return E.Device(rig, base_tick_us=tick_us, watchdog_ms=watchdog_ms)
+                        strain_noise_v=strain_noise_v, strain_gain_v_per_curvature=strain_gain)
+    return E.Device(rig, base_tick_us=tick_us, watchdog_ms=watchdog_ms, protocol_minor=protocol_minor,
+                    reported_gain=reported_gain)
 
 
 class DevicePort:

@@ -196,6 +196,7 @@ class SerialPlant(Plant):
         self._last_seq: int | None = None
         self._t0_us: int | None = None
         self._enc0: int | None = None        # encoder count taken as theta = 0
+        self.encoder_count = 0               # the device's last raw count
         self._t_us_prev = 0
         self._t_wraps = 0
         self._theta_prev = 0.0
@@ -559,6 +560,7 @@ class SerialPlant(Plant):
                     self.device_skipped += gap         # (1.1) the device let these periods pass
         self._last_seq = s.seq
         self.samples += 1
+        self.encoder_count = s.encoder                 # raw, for `rtctl calibrate`
         # time: unwrap the u32 µs clock
         if s.t_us < self._t_us_prev:
             self._t_wraps += 1
@@ -663,6 +665,11 @@ class SerialPlant(Plant):
             self._hb_seq = (self._hb_seq + 1) & 0xFFFFFFFF
             self._send_raw(P.encode("HEARTBEAT", self._hb_seq))
         self._sent_this_tick = False
+
+    def host_resumed(self) -> None:
+        """The host did not read for a while on purpose (an operator's prompt, the
+        output disabled): count the stale limit from now, not from the last sample."""
+        self._last_fresh_s = time.perf_counter()
 
     # ----------------------------------------------------------------- stats
     @property
