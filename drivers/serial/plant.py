@@ -327,6 +327,7 @@ class SerialPlant(Plant):
         try:
             self._decoder = P.FrameDecoder(P.TO_HOST)
             self.info, self.gauge = self._handshake()
+            self.session_minor = P.session_minor(P.PROTOCOL_MINOR, self.info.minor)
             return device_rig(self.info)[0] or None
         finally:
             self._close()
