@@ -26,7 +26,7 @@ from .core.signals import RowLayout
 from .errors import ConfigError
 from .estimator import build_estimator
 from .pacing import LockstepPacer, make_pacer
-from .plant import PlantInfo
+from .plant import PlantInfo, pacing_mode
 from .record import record_layout
 from .core.registry import create_plant
 from .safety import SafetySupervisor
@@ -34,7 +34,7 @@ from .schema import from_mapping
 
 # run.pace → the plant's pacing. "paced" is a lockstep plant on host deadlines
 # (rtctl.pacing.PacedPacer): simulated time that looks real time.
-PACE_TO_PLANT = {"realtime": "software", "paced": "lockstep", "lockstep": "lockstep", "hardware": "hardware"}
+PACE_TO_PLANT = {"realtime": "realtime", "paced": "lockstep", "lockstep": "lockstep", "hardware": "hardware"}
 
 
 @dataclass
@@ -71,7 +71,7 @@ def build(cfg: RunConfig, *, plant=None, controller=None, stalls: "StallSpec | N
     if plant is None:
         plant = create_plant(cfg.plant.name, cfg.plant.factory_config())
     info = plant.describe()
-    mode, pace = resolve_pacing(rc.pace, tuple(info.pacing), cfg.plant.name)
+    mode, pace = resolve_pacing(rc.pace, tuple(pacing_mode(p) for p in info.pacing), cfg.plant.name)
     lo, hi = info.rates_hz
     if not lo <= rc.rate_hz <= hi:
         raise ConfigError(f"run.rate_hz = {rc.rate_hz:g} is outside what plant {info.name!r} supports "
@@ -211,7 +211,7 @@ def resolve_pacing(pace: str, supported: tuple, plant_name: str) -> tuple[str, s
         allowed = [k for k, v in PACE_TO_PLANT.items() if v in supported]
         raise ConfigError(f"run.pace = {pace!r}: plant {plant_name!r} does not support {mode} pacing; "
                           f"use one of {', '.join(allowed + ['auto'])}")
-    return mode, ("software" if pace == "realtime" else pace)
+    return mode, pace
 
 
 def build_actuator(cfg: RunConfig):

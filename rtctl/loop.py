@@ -1,6 +1,6 @@
 """The fixed-rate control loop: one tick, identical in every pacing mode.
 
-    pacer.wait()                     software deadline / hardware clock / lockstep
+    pacer.wait()                     host-clock deadline / hardware clock / lockstep
     m   = plant.read()               raw sample + its timestamp
     x   = estimator.update(m)        θ, θ̇ (filtered), z(L), z''(0) in SI
     v   = controller.step(x, t, dt, fb)  command (HIFTC: v of (9); BC/PDC: torque)

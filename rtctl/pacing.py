@@ -2,7 +2,7 @@
 
 The loop body is the same in every mode; only `pacer.wait()` differs:
 
-* `SoftwarePacer` — the host clock. Absolute integer-nanosecond deadlines
+* `RealtimePacer` — the host clock. Absolute integer-nanosecond deadlines
   t0 + k*T (no drift: a loop that sleeps `period - elapsed` loses 7–10 % of its
   cycles). It sleeps until `spin` ns — plus the sleep overshoot it has
   learned, together at most 80 % of the period — before the deadline, then
@@ -17,7 +17,7 @@ The loop body is the same in every mode; only `pacer.wait()` differs:
 * `PacedPacer` — simulated time paced to the host clock (`run.pace =
   "paced"`, the simulator's default): the plant is in lockstep (each read
   advances exactly one period), and the host sleeps to each deadline like
-  `SoftwarePacer`, so a run looks real time in the viewer and gives the
+  `RealtimePacer`, so a run looks real time in the viewer and gives the
   lockstep run's result to the bit. After a host stall nothing is skipped:
   the simulation was paused with the host, the grid is re-anchored one period
   after the late tick, and the pause is counted (`pauses`, `paused_ns`).
@@ -70,10 +70,10 @@ class HardwarePacer(LockstepPacer):
         self.latency_ns = -1
 
 
-class SoftwarePacer:
+class RealtimePacer:
     """Absolute-deadline host pacing with a short spin before each deadline."""
 
-    mode = "software"
+    mode = "realtime"
     has_deadlines = True
 
     def __init__(self, period_ns: int, spin_ns: int = 150_000):
@@ -145,7 +145,7 @@ class SoftwarePacer:
         return missed
 
 
-class PacedPacer(SoftwarePacer):
+class PacedPacer(RealtimePacer):
     """Host-clock deadlines over a lockstep plant; a late tick pauses, never skips."""
 
     mode = "paced"
@@ -189,11 +189,11 @@ class PacedPacer(SoftwarePacer):
 
 
 def make_pacer(mode: str, rate_hz: float, spin_us: float = 150.0):
-    """`mode`: "software", "hardware", "lockstep" (the plant's pacing) or "paced"
+    """`mode`: "realtime", "hardware", "lockstep" (the plant's pacing) or "paced"
     (a lockstep plant on host deadlines)."""
     period_ns = round(1e9 / rate_hz)
-    if mode == "software":
-        return SoftwarePacer(period_ns, round(spin_us * 1000))
+    if mode == "realtime":
+        return RealtimePacer(period_ns, round(spin_us * 1000))
     if mode == "hardware":
         return HardwarePacer(period_ns)
     if mode == "lockstep":

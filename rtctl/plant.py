@@ -25,9 +25,18 @@ NAN = math.nan
 
 # Pacing modes a plant may support (see rtctl.pacing):
 #   "lockstep" — simulated time; each read() advances exactly one period
-#   "software" — the host clock paces (absolute ns deadlines); read() samples now
+#   "realtime" — the host clock paces (absolute ns deadlines); read() samples now
 #   "hardware" — read() blocks on the device's own sample clock
-PACING_MODES = ("lockstep", "software", "hardware")
+# One vocabulary for the run config's `pace`, the plant's pacing and the pacer's
+# mode ("paced" is the loop's own: a lockstep plant ticked on host deadlines).
+PACING_MODES = ("lockstep", "realtime", "hardware")
+# The plant-side name of "realtime" before the vocabulary was one: still accepted.
+OLD_PACING = {"software": "realtime"}
+
+
+def pacing_mode(name: str) -> str:
+    """A plant pacing mode in today's words ("software" -> "realtime")."""
+    return OLD_PACING.get(name, name)
 
 
 @dataclass(slots=True)
@@ -119,7 +128,7 @@ class PlantInfo:
     torque_limit_nm: float                 # what the actuator can deliver
     volt_limit_v: float = NAN              # NaN for an ideal torque source
     rates_hz: tuple[float, float] = (1.0, 10_000.0)  # supported loop rate range
-    pacing: tuple[str, ...] = ("software",)          # subset of PACING_MODES
+    pacing: tuple[str, ...] = ("realtime",)          # subset of PACING_MODES
     strain: StrainCalibration = field(default_factory=StrainCalibration)
     link_length_m: float = NAN             # [m], the plant's link (its rig's Link.L)
     hub_inertia: float = NAN               # [kg m²], for controllers/metrics that need it
@@ -145,11 +154,11 @@ class Plant(ABC):
     def is_open(self) -> bool:
         return self._is_open
 
-    def open(self, rate_hz: float, pacing: str = "software") -> None:
+    def open(self, rate_hz: float, pacing: str = "realtime") -> None:
         """Connect and prepare to run at `rate_hz` with `pacing` (one of
         `describe().pacing`).  Output starts at zero; the actuator is enabled
         only after a successful open."""
-        self._open(rate_hz, pacing)
+        self._open(rate_hz, pacing_mode(pacing))
         self._is_open = True
 
     def close(self) -> None:

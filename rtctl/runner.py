@@ -183,7 +183,7 @@ def run(cfg: RunConfig, *, record_dir=_DEFAULT, telemetry=_DEFAULT, status=None,
             with RealtimeSetup(rc.rt_priority, rc.cpu, rc.lock_memory, enabled=tuning) as rt:
                 notes += list(rt.notes)
                 if on_start is not None:
-                    on_start(run_dir, notes, "realtime" if pace == "software" else pace)
+                    on_start(run_dir, notes, pace)
                 tel.event(0, 0.0, "info", f"run started: {cfg.controller.name} on {info.name}, "
                                           f"{rc.rate_hz:g} Hz {pace}")
                 with gc_guard, _short_switch_interval(writer is not None):
@@ -202,7 +202,7 @@ def run(cfg: RunConfig, *, record_dir=_DEFAULT, telemetry=_DEFAULT, status=None,
                     tel_stats = tel.close(give_up=signals.hurry)
                 except Exception as e:  # telemetry must never cost the record
                     tel_stats = {"error": f"{type(e).__name__}: {e}"}
-            if pace in ("software", "paced"):
+            if pace in ("realtime", "paced"):
                 notes.append(f"spin {rc.spin_us:g} us + learned sleep overshoot "
                              f"{pacer.oversleep_ns / 1000:.0f} us")
             if pace == "paced":

@@ -1,6 +1,6 @@
 """cyclictest-like timing statistics of a run.
 
-Wake latency = actual wake-up time minus the deadline (software pacing);
+Wake latency = actual wake-up time minus the deadline (host-clock pacing: realtime, paced);
 compute = estimation + control + actuator path + safety (from the end of
 plant.read() to the start of plant.write()).  Missed deadlines are periods the
 pacer skipped (or device samples lost); the cycle deficit compares executed
@@ -32,10 +32,10 @@ def timing_stats(*, rate_hz: float, pace: str, grid_index: np.ndarray, missed: n
     """The `timing` block of summary.json."""
     n = int(len(grid_index))
     # Every period is either a tick or a missed deadline (a skipped grid point with
-    # software pacing, a lost device sample with hardware pacing).
+    # realtime pacing, a lost device sample with hardware pacing).
     ideal = n + int(np.sum(missed)) if n else 0
     deficit = 100.0 * (ideal - n) / ideal if ideal else 0.0
-    lat = wake_latency_us if pace in ("software", "paced") else np.empty(0)
+    lat = wake_latency_us if pace in ("realtime", "paced", "software") else np.empty(0)
     return {
         "rate_hz": float(rate_hz),
         "pace": pace,

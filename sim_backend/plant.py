@@ -5,7 +5,7 @@ Pacing (see rtctl/plant.py):
   * "lockstep" — simulated time. The first read() returns the state at t = 0;
     every later read() advances exactly one period with the last written input
     held (zero-order hold) and samples.
-  * "software" — real time. The clock starts at the first read() (t = 0);
+  * "realtime" — real time. The clock starts at the first read() (t = 0);
     each read() advances the model, in whole periods with the held input, to
     the latest period boundary not after the current `time.perf_counter_ns()`
     (monotonic and high-resolution on Linux and Windows). Reading faster than
@@ -48,7 +48,7 @@ from .model import LinkModel
 from .params import LinkParams
 
 ACTUATORS = MOTOR_MODELS            # "torque" (an ideal source) or a motor of rtctl.rig.motor.MOTORS
-PACINGS = ("lockstep", "software")
+PACINGS = ("lockstep", "realtime")
 RATES_HZ = (1.0, 20_000.0)
 NOISE_BLOCK = 128        # strain-gauge noise drawn this many samples at a time (the same sequence)
 

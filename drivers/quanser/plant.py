@@ -6,7 +6,7 @@ not PyPI, so it is imported lazily inside `open()`; a fake of the same API
 when a `hil_module` is injected.
 
 Per tick: `read()` blocks in `task_read` on the card's hardware clock
-("hardware" pacing, the default on a rig) or samples immediately ("software"
+("hardware" pacing, the default on a rig) or samples immediately ("realtime"
 pacing); `write(tau)` turns hub torque into motor volts through the motor
 model with back-EMF compensation from the measured speed, clips at the
 profile's limit and writes them; `heartbeat()` reloads the card's watchdog.
@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from rtctl.errors import ConfigError, PlantError
-from rtctl.plant import Applied, Measurement, Plant, PlantInfo, StrainCalibration
+from rtctl.plant import Applied, Measurement, Plant, PlantInfo, StrainCalibration, pacing_mode
 
 from .profiles import (Calibration, Profile, apply_calibration, default_calibration_path,
                        load_calibration, load_profile)
@@ -132,7 +132,8 @@ class QuanserPlant(Plant):
             sensors.append("current_a")
         if p.hub.pot_channel >= 0 and p.hub.encoder_channel >= 0:
             sensors.append("theta_aux")
-        pacing = [p.pacing.default] + [m for m in ("hardware", "software") if m != p.pacing.default]
+        default = pacing_mode(p.pacing.default)
+        pacing = [default] + [m for m in ("hardware", "realtime") if m != default]
         if p.card.provider == "fake":
             pacing.append("lockstep")          # the fake's virtual clock (tests only)
         curv = p.strain.tip_m_per_volt / p.strain.tip_per_curvature

@@ -173,10 +173,10 @@ class WatchdogConfig:
 
 @dataclass(frozen=True)
 class PacingConfig:
-    default: Literal["hardware", "software"] = "hardware"
+    default: Literal["hardware", "realtime", "software"] = "hardware"   # "software": the old word for realtime
     clock: str = field(default="HARDWARE_CLOCK_0", metadata=meta(choices=CLOCKS))
     # "overwrite": a late loop gets the newest sample and lost samples are
-    # counted (skip ahead, like the software pacer); "error": the card's
+    # counted (skip ahead, like the realtime pacer); "error": the card's
     # default, a late loop is a fatal QERR_BUFFER_OVERFLOW.
     overflow_mode: Literal["overwrite", "error"] = "overwrite"
     samples_in_buffer: int = field(default=0, metadata=meta(0, 1 << 20, doc="0 = automatic"))

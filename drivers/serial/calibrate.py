@@ -133,7 +133,7 @@ def calibrate(plant: SerialPlant, op: Operator, *, samples: int, rate_hz: float,
         _check_tip_mm(tip_mm)
     if not skip_gain and tip_mm is None and not op.interactive:
         raise ConfigError("the gain step needs --tip-mm (a known tip deflection) or --skip-gain")
-    plant.open(rate_hz, "software")
+    plant.open(rate_hz, "realtime")
     op.plant = plant
     tick = Ticker(rate_hz, wall_clock)
     with plant:

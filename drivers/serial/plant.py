@@ -4,7 +4,7 @@ The device speaks the rtctl serial protocol (PROTOCOL.md). Two pacings:
 
 * "hardware" — the device streams SAMPLEs on its own clock (START) and
   `read()` blocks on the next one, like Quanser's hardware-clocked task_read;
-* "software" — the host paces; `read()` sends POLL and waits for the answer.
+* "realtime" — the host paces; `read()` sends POLL and waits for the answer.
 
 Every tick `write()` sends one COMMAND, which is also the device watchdog's
 heartbeat. Link trouble (sequence gaps, CRC/framing errors, stale reads, short
@@ -84,7 +84,7 @@ class SerialConfig:
     watchdog_ms: int = field(default=100, metadata=meta(5, 5000, doc="device watchdog to request"))
     open_timeout_s: float = field(default=2.0, metadata=meta(0.05, 60.0))
     read_timeout_periods: float = field(default=0.5, metadata=meta(0.1, 20.0,
-                                        doc="software pacing: longest wait for the POLL answer, in periods "
+                                        doc="realtime pacing: longest wait for the POLL answer, in periods "
                                             "(then the previous sample; longer waits cost deadlines)"))
     stale_ms: float = field(default=50.0, metadata=meta(0.5, 5000.0,
                             doc="stop when no fresh sample arrived for this long (below the watchdog)"))
@@ -185,7 +185,7 @@ class SerialPlant(Plant):
     # ------------------------------------------------------------------ state
     def _reset_run_state(self) -> None:
         self._rate_hz = 0.0
-        self._pacing = "software"
+        self._pacing = "realtime"
         self._period_s = 0.0
         self._read_timeout_s = 0.0
         self._enabled = False
@@ -222,7 +222,7 @@ class SerialPlant(Plant):
         self.last_status = None
         # latency records (µs), see stats()
         self.cmd_echo_us: list[float] = []   # COMMAND sent → first SAMPLE reporting it applied
-        self.poll_rtt_us: list[float] = []   # POLL sent → its SAMPLE received (software pacing)
+        self.poll_rtt_us: list[float] = []   # POLL sent → its SAMPLE received (realtime pacing)
         self._rx_minus_dev_us: list[float] = []   # host receive time − device sample time
         self._poll_ns = 0
 
@@ -238,7 +238,7 @@ class SerialPlant(Plant):
             name=f"serial:{self.cfg.port}", kind="serial",
             sensors=("theta", "strain_v") + (("current_a",) if self._has_current() else ()),
             torque_limit_nm=self.motor.torque_for_volts(vlim, 0.0), volt_limit_v=vlim,
-            rates_hz=(1.0, max_rate), pacing=("hardware", "software"), strain=strain,
+            rates_hz=(1.0, max_rate), pacing=("hardware", "realtime"), strain=strain,
             link_length_m=link_len, hub_inertia=inertia,
             notes=self._device_note())
 
@@ -275,9 +275,9 @@ class SerialPlant(Plant):
 
     # -------------------------------------------------------------- lifecycle
     def _open(self, rate_hz: float, pacing: str) -> None:
-        if pacing not in ("hardware", "software"):
+        if pacing not in ("hardware", "realtime"):
             raise ConfigError(f"pacing {pacing!r} is not supported by the serial plant; "
-                              "use hardware (device-timed) or software (host-timed)")
+                              "use hardware (device-timed) or realtime (host-timed)")
         if not (rate_hz > 0.0 and math.isfinite(rate_hz)):
             raise ConfigError(f"rate {rate_hz!r} Hz must be a positive number")
         self._check_baud(rate_hz)
@@ -501,7 +501,7 @@ class SerialPlant(Plant):
             self._latch_stop("serial plant read while closed")
             return self._m
         self._sent_this_tick = False
-        if self._pacing == "software":
+        if self._pacing == "realtime":
             self._poll_ns = time.perf_counter_ns()
             self._send_raw(_POLL)
         elif not self._streaming:
@@ -532,7 +532,7 @@ class SerialPlant(Plant):
             if self._fresh:
                 self._missed_run = 0
                 self._last_fresh_s = time.perf_counter()
-                if self._pacing == "software" and len(self.poll_rtt_us) < _LAT_CAP:
+                if self._pacing == "realtime" and len(self.poll_rtt_us) < _LAT_CAP:
                     self.poll_rtt_us.append((rx_ns - self._poll_ns) * 1e-3)
                 return self._m
             if time.perf_counter() >= deadline:

@@ -10,7 +10,7 @@
 3. Both distributions side by side, the p99 ratio, and the issue's targets
    (deficit <= 0.5 %, p99 <= 1.5x cyclictest's, compute p99 <= 200 us).
 
-`--pacer-only` times the bare software pacer (no plant, no controller).
+`--pacer-only` times the bare host-clock pacer (no plant, no controller).
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ import numpy as np
 
 from ..config import load_run_config
 from ..errors import ConfigError
-from ..pacing import SoftwarePacer
+from ..pacing import RealtimePacer
 from ..recorder import _jsonable
 from ..rt import GcGuard, RealtimeSetup
 from ..runner import run
@@ -141,7 +141,7 @@ def run_pacer_only(seconds: float, rate_hz: float, priority: int, spin_us: float
     lat = np.empty(n)
     missed = np.empty(n)
     ks = np.empty(n)
-    pacer = SoftwarePacer(round(1e9 / rate_hz), round(spin_us * 1000))
+    pacer = RealtimePacer(round(1e9 / rate_hz), round(spin_us * 1000))
     with RealtimeSetup(priority, -1, True) as rt, GcGuard() as g:
         pacer.start()
         for i in range(n):
@@ -151,7 +151,7 @@ def run_pacer_only(seconds: float, rate_hz: float, priority: int, spin_us: float
             if pacer.k >= n - 1:
                 break
         used = i + 1
-    return timing_stats(rate_hz=rate_hz, pace="software", grid_index=ks[:used], missed=missed[:used],
+    return timing_stats(rate_hz=rate_hz, pace="realtime", grid_index=ks[:used], missed=missed[:used],
                         wake_latency_us=lat[:used], compute_us=np.zeros(used), gc_runs=g.runs,
                         notes=rt.notes)
 

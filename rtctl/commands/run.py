@@ -18,6 +18,7 @@ import tomllib
 
 from ..core.registry import CONTROLLERS, PLANTS
 from ..errors import ConfigError, RtctlError
+from ..plant import pacing_mode
 
 # The library is imported inside the functions below: `rtctl` imports every command module
 # to build its parser, and `rtctl --help` must not load the kernels (numba: seconds when cold).
@@ -276,7 +277,7 @@ def main(a) -> int:
         where = f"; {record_sentence(s)}" if s.get("run_dir") else ""
         tm = s["timing"]
         host = ""
-        if code == EXIT_TRIP and tm["missed_deadlines"] and s["plant"]["pacing"] == "software":
+        if code == EXIT_TRIP and tm["missed_deadlines"] and pacing_mode(s["plant"]["pacing"]) == "realtime":
             host = (f"; the host missed {tm['missed_deadlines']} deadlines ({tm['cycle_deficit_pct']:.1f} %) "
                     "before it - on a loaded or virtual machine try --pace paced (or lockstep)")
         print(f"rtctl: stopped: {s['stop_reason']} at tick {s['stop_tick']}"

@@ -126,7 +126,7 @@ class Safety(Protocol):
 class Pacer(Protocol):
     """When the next tick starts: host deadlines, the device clock, or lockstep."""
 
-    mode: str                             # "software" | "hardware" | "lockstep" | "paced"
+    mode: str                             # "realtime" | "hardware" | "lockstep" | "paced"
     has_deadlines: bool
     k: int                                # grid index of the tick about to run
 

@@ -21,7 +21,7 @@ class RigidHubPlant(Plant):
 
     def __init__(self, I=0.004, b=0.01, tach=True, tip=True, strain=False, torque_limit=2.0,
                  z0=0.01, nan_at=None, stale_from=None, fault_at=None, raise_at=None, theta0=0.0,
-                 pacing=("lockstep", "software"), lose_at=()):
+                 pacing=("lockstep", "realtime"), lose_at=()):
         super().__init__()
         self.I, self.b, self.tach, self.tip, self.strain = I, b, tach, tip, strain
         self.torque_limit, self.z0, self.theta0 = torque_limit, z0, theta0

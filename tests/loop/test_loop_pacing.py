@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import rtctl.pacing as pacing
-from rtctl.pacing import LockstepPacer, PacedPacer, SoftwarePacer, make_pacer
+from rtctl.pacing import LockstepPacer, PacedPacer, RealtimePacer, make_pacer
 from rtctl.timing import distribution, timing_stats
 
 MS = 1_000_000
@@ -36,7 +36,7 @@ def fake(monkeypatch):
 
 
 def test_absolute_deadlines_do_not_drift(fake):
-    p = SoftwarePacer(MS, spin_ns=150_000)
+    p = RealtimePacer(MS, spin_ns=150_000)
     p.start()
     t0 = p.t0_ns
     assert p.wait() == 0 and p.k == 0 and not fake.sleeps   # tick 0 is due at start
@@ -49,7 +49,7 @@ def test_absolute_deadlines_do_not_drift(fake):
 
 
 def test_overrun_skips_to_next_grid_point_and_counts(fake):
-    p = SoftwarePacer(MS, spin_ns=150_000)
+    p = RealtimePacer(MS, spin_ns=150_000)
     p.start()
     t0 = p.t0_ns
     p.wait()
@@ -64,7 +64,7 @@ def test_overrun_skips_to_next_grid_point_and_counts(fake):
 
 
 def test_late_wake_is_latency_not_a_miss(fake):
-    p = SoftwarePacer(MS, spin_ns=0)         # no spin: the 20 µs OS lateness shows
+    p = RealtimePacer(MS, spin_ns=0)         # no spin: the 20 µs OS lateness shows
     p.start()
     p.wait()
     assert p.wait() == 0
@@ -72,7 +72,7 @@ def test_late_wake_is_latency_not_a_miss(fake):
 
 
 def test_anchor_moves_grid_origin(fake):
-    p = SoftwarePacer(MS)
+    p = RealtimePacer(MS)
     p.start()
     p.wait()
     p.anchor(fake.now + 5_000)
@@ -85,7 +85,7 @@ def test_lockstep_and_factory():
     assert isinstance(p, LockstepPacer)
     p.start()
     assert [p.wait() for _ in range(3)] == [0, 0, 0] and p.k == 2
-    assert make_pacer("software", 500.0).period_ns == 2 * MS
+    assert make_pacer("realtime", 500.0).period_ns == 2 * MS
     assert make_pacer("hardware", 1000.0).mode == "hardware"
     with pytest.raises(ValueError):
         make_pacer("psychic", 1000.0)
@@ -95,7 +95,7 @@ def test_timing_stats_deficit_and_percentiles():
     ks = np.array([0, 1, 2, 5, 6, 7, 8, 9], float)     # 2 skipped of 10
     missed = np.array([0, 0, 0, 2, 0, 0, 0, 0], float)
     lat = np.arange(8, dtype=float)
-    s = timing_stats(rate_hz=1000, pace="software", grid_index=ks, missed=missed, wake_latency_us=lat,
+    s = timing_stats(rate_hz=1000, pace="realtime", grid_index=ks, missed=missed, wake_latency_us=lat,
                      compute_us=lat * 2, gc_runs=1)
     assert s["cycle_deficit_pct"] == pytest.approx(20.0)
     assert s["missed_deadlines"] == 2 and s["ideal_ticks"] == 10 and s["gc_runs"] == 1
@@ -115,7 +115,7 @@ def test_learns_sleep_overshoot_but_not_stalls(monkeypatch):
         f.now += int(s * 1e9) + late["ns"]
     monkeypatch.setattr(pacing, "_clock", f.clock)
     monkeypatch.setattr(pacing, "_sleep", sleep)
-    p = SoftwarePacer(MS, spin_ns=150_000)
+    p = RealtimePacer(MS, spin_ns=150_000)
     p.start()
     p.wait()
     lat = []

@@ -164,8 +164,20 @@ def test_paced_needs_a_plant_with_lockstep(rigid_plant, pd_controller, lockstep_
 
 def test_auto_pace_is_the_device_clock_else_paced_else_the_host_clock():
     from rtctl.runner import resolve_pacing
-    assert resolve_pacing("auto", ("hardware", "software", "lockstep"), "q") == ("hardware", "hardware")
-    assert resolve_pacing("auto", ("lockstep", "software"), "sim") == ("lockstep", "paced")
-    assert resolve_pacing("auto", ("software",), "x") == ("software", "software")
-    assert resolve_pacing("realtime", ("lockstep", "software"), "sim") == ("software", "software")
-    assert resolve_pacing("lockstep", ("lockstep", "software"), "sim") == ("lockstep", "lockstep")
+    assert resolve_pacing("auto", ("hardware", "realtime", "lockstep"), "q") == ("hardware", "hardware")
+    assert resolve_pacing("auto", ("lockstep", "realtime"), "sim") == ("lockstep", "paced")
+    assert resolve_pacing("auto", ("realtime",), "x") == ("realtime", "realtime")
+    assert resolve_pacing("realtime", ("lockstep", "realtime"), "sim") == ("realtime", "realtime")
+    assert resolve_pacing("lockstep", ("lockstep", "realtime"), "sim") == ("lockstep", "lockstep")
+
+
+def test_one_pacing_vocabulary_the_old_plant_word_software_still_means_realtime():
+    """run.pace, the plant's pacing and the pacer's mode share one vocabulary; a plant
+    written for the old word ("software") still runs, in today's word."""
+    from rtctl.builder import resolve_pacing
+    from rtctl.pacing import make_pacer
+    from rtctl.plant import PACING_MODES, pacing_mode
+    assert PACING_MODES == ("lockstep", "realtime", "hardware")
+    assert pacing_mode("software") == "realtime" and pacing_mode("lockstep") == "lockstep"
+    assert make_pacer("realtime", 1000.0).mode == "realtime"
+    assert resolve_pacing("realtime", ("lockstep", "realtime"), "sim") == ("realtime", "realtime")

@@ -177,7 +177,7 @@ class _Spy:
 
 
 @pytest.mark.parametrize("rig, pacing", [("fake-qube3", "lockstep"), ("fake-srv02", "lockstep"),
-                                         ("fake-qube3", "software")])
+                                         ("fake-qube3", "realtime")])
 def test_driver_passes_exact_dtypes_and_reuses_its_buffers(qh, rig, pacing):
     profile = load_profile(rig)
     module = fh.module_for_profile(profile, virtual_clock=(pacing == "lockstep"))

@@ -94,7 +94,7 @@ def test_software_pacing_over_tcp_then_a_second_host(emulator_factory):
     emu = emulator_factory("--tcp", "0", *SLOW_VM)
     assert emu.port.startswith("socket://127.0.0.1:")
     plant = create_plant({"port": emu.port, **ROBUST})
-    plant.open(200.0, "software")
+    plant.open(200.0, "realtime")
     try:
         for _ in range(100):
             m = plant.read()

@@ -91,7 +91,7 @@ def test_rate_above_device_max_is_refused():
 
 
 # ------------------------------------------------------------------ running
-@pytest.mark.parametrize("pacing", ["hardware", "software"])
+@pytest.mark.parametrize("pacing", ["hardware", "realtime"])
 def test_closed_loop_in_process(pacing):
     plant, port = open_plant(pacing=pacing)
     info = plant.describe()
@@ -105,7 +105,7 @@ def test_closed_loop_in_process(pacing):
     assert plant.stop_reason is None
     assert all(b == a + 1 for a, b in zip(seqs, seqs[1:]))
     assert m.theta > 0.001 and math.isfinite(m.strain_v) and math.isfinite(m.current_a)
-    assert abs(m.t - 400 * 0.002) < 1e-9 or pacing == "software"   # open() took sample 0
+    assert abs(m.t - 400 * 0.002) < 1e-9 or pacing == "realtime"   # open() took sample 0
     st = plant.stats()
     assert st["lost_samples"] == 0 and st["crc_errors"] == 0 and st["cmd_echo_us"]["n"] > 300
     plant.close()
@@ -231,7 +231,7 @@ _FUZZ_DEVICE = make_device()                           # reused: each open() re-
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(st.lists(st.binary(max_size=80), min_size=1, max_size=12), st.sampled_from(["hardware", "software"]))
+@given(st.lists(st.binary(max_size=80), min_size=1, max_size=12), st.sampled_from(["hardware", "realtime"]))
 def test_garbage_into_the_receive_path_never_crashes_or_commands(junk, pacing):
     plant, port = open_plant(_FUZZ_DEVICE, pacing=pacing, max_lost_fraction=1.0)
     for chunk in junk:

@@ -187,7 +187,7 @@ def test_the_host_counts_skipped_periods_as_seq_gaps_in_1_1():
 
 # ------------------------------------------------------------------ the host: 1.0 device, gauge precedence
 def test_a_1_0_device_runs_with_the_rig_files_gauge():
-    plant, _ = open_plant(make_device(protocol_minor=0), pacing="software")
+    plant, _ = open_plant(make_device(protocol_minor=0), pacing="realtime")
     for _ in range(50):
         plant.read()
         plant.write(0.01)

@@ -53,7 +53,7 @@ def test_lockstep_semantics_and_held_torque():
 
 def test_software_pacing_follows_the_wall_clock():
     plant = create_plant({})
-    plant.open(1000.0, "software")
+    plant.open(1000.0, "realtime")
     before0 = time.perf_counter()
     m = plant.read()
     after0 = time.perf_counter()
@@ -239,7 +239,7 @@ def test_paper_preset_sensors_are_ideal():
     assert "z_tip" in info.sensors and "theta_dot" in info.sensors
     assert info.torque_limit_nm == math.inf and math.isnan(info.volt_limit_v)
     assert info.hub_inertia == 0.0038 and info.link_length_m == 0.419
-    assert info.pacing == ("lockstep", "software")
+    assert info.pacing == ("lockstep", "realtime")
 
 
 def test_one_sample_sensor_delay():
