@@ -96,6 +96,16 @@ def _read_summary(run_dir: Path) -> dict:
     return data if isinstance(data, dict) else {}
 
 
+def _first_words(text: str, limit: int = 160) -> str:
+    """The first line of `text`, cut after a whole sentence or word (never mid-word)."""
+    line = text.splitlines()[0]
+    if len(line) <= limit:
+        return line
+    head = line[:limit]
+    cut = head.rfind(". ")
+    return head[:cut + 1] if cut > 0 else head[:head.rfind(" ")] + " ..."
+
+
 def _read_columns(path: Path) -> dict:
     import pyarrow as pa
     import pyarrow.parquet as pq
@@ -103,7 +113,7 @@ def _read_columns(path: Path) -> dict:
     try:
         table = pq.read_table(path)
     except (pa.ArrowException, OSError, ValueError) as e:
-        first = str(e).splitlines()[0][:160] if str(e) else type(e).__name__
+        first = _first_words(str(e)) if str(e) else type(e).__name__
         raise RecordError(f"{path} is truncated or not a parquet file ({first}); the run was cut off "
                           "while writing: re-record it") from None
     missing = [c for c in MEASURED if c not in table.column_names]

@@ -11,7 +11,6 @@ to run instead, and the web-viewer alternative (`--web`).
 
 from __future__ import annotations
 
-import shlex
 import subprocess
 import sys
 from pathlib import Path
@@ -42,17 +41,26 @@ def rrd_path(arg: str) -> Path:
     p = Path(arg)
     if p.is_dir():
         f = p / RRD_NAME
-        if not f.is_file():
-            raise ConfigError(f"{p} has no {RRD_NAME} (was the run recorded with telemetry off?); "
-                              "give a run directory from `rtctl run`")
-        return f
+        if f.is_file():
+            return f
+        others = sorted(p.glob("*.rrd"))
+        if len(others) == 1:                      # e.g. a replay directory's replay.rrd
+            return others[0]
+        if others:
+            raise ConfigError(f"{p} has {len(others)} .rrd files ({', '.join(o.name for o in others)}); "
+                              "give the one to open")
+        if (p / "replay.json").is_file():
+            raise ConfigError(f"{p} is a replay directory without its replay.rrd; run `rtctl replay` again")
+        raise ConfigError(f"{p} has no {RRD_NAME} (was the run recorded with telemetry off?); "
+                          "give a run directory from `rtctl run`")
     if p.is_file() and p.suffix == ".rrd":
         return p
     raise ConfigError(f"{arg!r} is not a run directory or an .rrd file; give a path like runs/<timestamp>")
 
 
 def _quote(cmd: list[str]) -> str:
-    return subprocess.list2cmdline(cmd) if sys.platform == "win32" else shlex.join(cmd)
+    from ..telemetry.viewer import command_line
+    return command_line(cmd)
 
 
 def main(a) -> int:

@@ -21,7 +21,7 @@ import numpy as np
 
 from ..errors import ConfigError, RtctlError
 from . import layout
-from .viewer import has_display
+from .viewer import has_display, rerun_command_line
 from .ring import (H_BATCHES, H_DROPPED, H_EV_DROPPED, H_EV_RSEQ, H_EV_WSEQ, H_LIVE, H_LIVE_DROPPED,
                    H_BEAT, H_PR_DROPPED, H_PR_RSEQ, H_PR_WSEQ, H_RRD_BYTES, H_RSEQ, H_STATE, H_STOP, LEVEL_CODE,
                    LIVE_CONNECTING,
@@ -57,12 +57,14 @@ def parse_viewer(viewer: str | None) -> tuple[str | None, str]:
 
 
 def attach_command(bind: str, port: str) -> str:
+    """The command that attaches a viewer: on another machine (a wildcard bind) its
+    `rerun`; on this one this venv's rerun by its full path (no activated venv needed)."""
     host = bind
     if bind in ("0.0.0.0", "::"):
-        host = "<this-host-address>"
-    elif ":" in bind:
+        return f"rerun rerun+http://<this-host-address>:{port}/proxy"
+    if ":" in bind:
         host = f"[{bind}]"
-    return f"rerun rerun+http://{host}:{port}/proxy"
+    return rerun_command_line(f"rerun+http://{host}:{port}/proxy")
 
 
 def _check_port_free(bind: str, port: int, mode: str) -> None:

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import os
+import shlex
 import shutil
+import subprocess
 import sys
 from pathlib import Path
 
@@ -40,6 +42,17 @@ def rerun_command() -> list[str]:
     """argv prefix that starts the rerun CLI (falls back to `python -m rerun`)."""
     exe = rerun_executable()
     return [exe] if exe else [sys.executable, "-m", "rerun"]
+
+
+def command_line(argv: list[str]) -> str:
+    """`argv` as one line to paste into this platform's shell."""
+    return subprocess.list2cmdline(argv) if sys.platform == "win32" else shlex.join(argv)
+
+
+def rerun_command_line(*args: str) -> str:
+    """The `rerun ARGS` command as this machine runs it: the venv's own rerun by its full
+    path, or `python -m rerun` (a bare `rerun` needs an activated venv)."""
+    return command_line(rerun_command() + list(args))
 
 
 def free_port(host: str = "127.0.0.1") -> int:

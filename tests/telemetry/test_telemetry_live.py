@@ -59,7 +59,9 @@ def test_serve_a_viewer_pulls_everything(tmp_path, make_rows):
     port = free_port()
     tel = open_telemetry(tmp_path / "run", COLUMNS, 1000.0, viewer=f"serve:{port}")
     assert tel.live_state() == "ok"
-    assert f"rerun rerun+http://127.0.0.1:{port}/proxy" in tel.banner()
+    assert f"rerun+http://127.0.0.1:{port}/proxy" in tel.banner()
+    from rtctl.telemetry.viewer import rerun_command
+    assert rerun_command()[0] in tel.banner()              # the venv's rerun by its path, or python -m rerun
     saver = rerun_saver(tmp_path / "pulled.rrd", f"rerun+http://127.0.0.1:{port}/proxy")
     try:
         rows = make_rows(1500)
