@@ -54,6 +54,9 @@ def excite_overrides(duration_s: float, signal: str = "multisine", seed: int = 0
     excite = max(1.0, 0.8 * duration_s - quiet)
     return {"controller.name": "excite", "controller.params.signal": signal, "controller.params.seed": seed,
             "controller.params.quiet_s": quiet, "controller.params.excite_s": excite,
+            # chirp and prbs default to less than 10 % of the torque limit now (the strain channel's
+            # ±10 V); the checks' rotflex records keep the 0.1 N m they were calibrated with
+            **({"controller.params.amplitude": 0.1} if signal in ("chirp", "prbs") else {}),
             "actuator.faults": "none", "actuator.hysteresis": False, "run.duration_s": duration_s,
             "run.pace": "lockstep", "telemetry.enabled": False}
 

@@ -23,7 +23,7 @@ power lies in [f_min_hz, f_max_hz]:
 
 Defaults (`rtctl run --controller excite`): multisine 0.5–35 Hz (the rotflex
 link's first two hub-free modes are ≈ 5.4 and 21 Hz, hub-locked 3.3 and
-20 Hz), amplitude 10 % of the actuator's torque limit (the safety
+20 Hz), amplitude 10 % (chirp 8 %, prbs 6 %: the gauge's ±10 V) of the actuator's torque limit (the safety
 saturation, itself capped at the motor's stall torque: 0.1 N m on the
 SRV02 + ROTFLEX with a 1 N m limit, 8 % of its 1.28 N m stall torque), kp =
 0.3 and kd = 0.03 per N m of that limit (a 1.1 Hz, ζ ≈ 0.6 hold of the
@@ -51,7 +51,11 @@ from ..core.interfaces import NO_FEEDBACK, Feedback
 from .base import Controller
 
 SIGNALS = ("chirp", "multisine", "prbs", "steps")
-AMPLITUDE_OF_LIMIT = 0.1     # default excitation peak, fraction of the torque limit
+# Default excitation peak, fraction of the torque limit, per signal: each keeps the ROTFLEX
+# strain channel inside the ±10 V of a Q2-USB input with room (rig-faithful simulator,
+# 16 s, `--config rotflex`: multisine ±3.4 V, steps ±7.7 V; at 0.1 chirp reached −9.0 V and
+# prbs −13.0 V, hence 0.08 and 0.06 for them: ≈ ±7.2 V and ±7.8 V).
+AMPLITUDE_OF_LIMIT = {"chirp": 0.08, "multisine": 0.1, "prbs": 0.06, "steps": 0.1}
 KP_OF_LIMIT = 0.3            # default kp [N m/rad] per N m of torque limit
 KD_OF_LIMIT = 0.03           # default kd [N m s/rad] per N m of torque limit
 PRBS_CLOCK_OF_FMAX = 2.5     # PRBS power is flat (−3 dB at 0.44 f_clock) to ≈ f_max
@@ -63,7 +67,7 @@ class ExciteParams:
 
     signal: str = field(default="multisine", metadata=meta(choices=SIGNALS))
     amplitude: float | None = field(default=None, metadata=meta(0.0, lo_open=True,
-                                    doc="peak excitation torque [N m]; default 10 % of the torque limit"))
+                                    doc="peak excitation torque [N m]; default 10 % of the torque limit (chirp 8 %, prbs 6 %)"))
     f_min_hz: float = field(default=0.5, metadata=meta(0.01, 1000.0))
     f_max_hz: float = field(default=35.0, metadata=meta(0.1, 5000.0))
     quiet_s: float = field(default=0.5, metadata=meta(0.0, 3600.0, doc="rest before the excitation [s]"))
@@ -161,7 +165,7 @@ class Excite(Controller):
 
     def _configure(self, check: bool = True) -> None:
         p, lim = self.params, self.torque_limit
-        self.amplitude = p.amplitude if p.amplitude is not None else AMPLITUDE_OF_LIMIT * lim
+        self.amplitude = p.amplitude if p.amplitude is not None else AMPLITUDE_OF_LIMIT[p.signal] * lim
         self.kp = p.kp if p.kp is not None else KP_OF_LIMIT * lim
         self.kd = p.kd if p.kd is not None else KD_OF_LIMIT * lim
         nyquist = 0.5 * self.rate_hz
