@@ -38,6 +38,7 @@ def interrupt_on_stop_signals() -> None:
 _SIGNAL = int(signal.SIGINT)
 
 from . import __version__
+from .commands.options import order_by_workflow
 from .errors import RtctlError
 
 CORE_COMMANDS = ("run", "compare", "tune", "check_gains", "view", "doctor", "bench_loop", "soak")
@@ -68,6 +69,7 @@ def build_parser() -> argparse.ArgumentParser:
         except ImportError as e:
             sub.add_parser(name, help=f"(unavailable: {e})").set_defaults(
                 func=lambda a, _e=e, _n=name: _unavailable(_n, _e))
+    order_by_workflow(sub)
     return parser
 
 

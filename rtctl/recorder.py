@@ -95,7 +95,7 @@ def prepare_run_dir(root: str | os.PathLike, *, n_ticks: int, rate_hz: float,
     the disk cannot hold the whole run. Raises ConfigError naming the
     directory and the fix."""
     root = Path(root)
-    fix = "choose a writable directory with --record DIR (or [run] record_dir)"
+    fix = "choose a writable directory with --out DIR (or [run] record_dir)"
     try:
         d = new_run_dir(root)
     except (NotADirectoryError, FileExistsError):

@@ -149,10 +149,11 @@ class StudyConfig:
         return {"source": self.source, "given": self.given, "resolved": self.data}
 
 
-def study_config(spec: str | None = None) -> StudyConfig:
-    """A preset name or TOML path (None = paper-sim), validated; its plant must be
-    the simulator: the study's metrics are on the simulator's true θ and z(L)."""
-    cfg = load_run_config(spec or DEFAULT_CONFIG)
+def study_config(spec: str | None = None, overrides: dict | None = None) -> StudyConfig:
+    """A preset name or TOML path (None = paper-sim) with `overrides` ({"plant.KEY": value},
+    --plant-opt), validated; its plant must be the simulator: the study's metrics are on
+    the simulator's true θ and z(L)."""
+    cfg = load_run_config(spec or DEFAULT_CONFIG, overrides or None)
     if cfg.plant.name != "sim":
         raise ConfigError(f"--config {spec}: its plant is {cfg.plant.name!r}, but a study runs on the "
                           "simulator (metrics on its true theta and z(L)); use a config with [plant] "
@@ -322,7 +323,7 @@ def run_study(scenarios: list[Scenario], controllers: Iterable[str] = CONTROLLER
         raise ConfigError("no scenarios to run")
     for c in controllers:
         if c not in registry.CONTROLLERS:
-            raise ConfigError(f"--controllers: unknown controller {c!r}; use any of {', '.join(CONTROLLERS)}")
+            raise ConfigError(f"--controller: unknown controller {c!r}; use any of {', '.join(CONTROLLERS)}")
     if executor is None:
         executor = parse_spec(jobs, None)
     params = params or {}

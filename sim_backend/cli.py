@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import argparse
 
+from rtctl.commands import options
+
 from . import identify, replay
 from .bench import cmd_bench
 from .commands import cmd_check, cmd_modes, cmd_response
@@ -57,19 +59,19 @@ def register_identify(subparsers) -> None:
         "identify", help="fit the simulator's link model (EI, c, I, friction, strain gain, motor) to runs",
         description="Output-error fit of the simulator's FD link model to recorded runs (only what the "
                     "rig measures: theta, strain volts, the applied command). Writes the identified rig file "
-                    "FILE.rig.toml and a run config FILE.toml that extends BASE with rig = that file, "
+                    "FILE.rig.toml and a run config FILE.toml that extends --config with rig = that file, "
                     "so the simulator, the Kalman filter and the controller read the fit. docs/identify.md")
     p.add_argument("runs", nargs="+", metavar="RUN_DIR", help="run directories to fit (runs/<stamp>)")
-    p.add_argument("--config", "-c", required=True, metavar="BASE",
-                   help="the run config describing the rig (preset or TOML), e.g. rotflex")
-    p.add_argument("--out", "-o", required=True, metavar="FILE.toml", help="the run config to write (the rig file goes next to it: FILE.rig.toml)")
+    options.add_config(p, required=True, help="the run config describing the rig (preset or TOML), e.g. rotflex")
+    options.add_out(p, required=True, metavar="FILE.toml",
+                    help="the run config to write (the rig file goes next to it: FILE.rig.toml)")
     p.add_argument("--holdout", action="append", default=[], metavar="RUN_DIR",
                    help="a run NOT fitted, only predicted (repeatable)")
     p.add_argument("--json", metavar="FILE", help="also write the numbers as JSON")
     p.add_argument("--fit", metavar="KEY,KEY,...",
                    help=f"which [plant] keys to fit (default EI,c,I,hub_friction_nm_s,[motor_k_t,]"
                         f"{GAIN_KEY},{OFFSET_KEY}); allowed: {', '.join(FIT_KEYS)}")
-    p.add_argument("--quiet", "-q", action="store_true", help="no progress display")
+    options.add_quiet(p)
     p.set_defaults(func=identify.main)
 
 
@@ -79,10 +81,9 @@ def register_replay(subparsers) -> None:
         description="Replay a recorded run's applied command through the model of --config and overlay "
                     "model and measurement (theta, strain, z(L), spectra). docs/identify.md")
     p.add_argument("run", metavar="RUN_DIR", help="a recorded run (runs/<stamp>)")
-    p.add_argument("--config", "-c", required=True, metavar="FILE",
-                   help="the run config whose [plant] is the model (e.g. what `rtctl identify` wrote)")
-    p.add_argument("--out", "-o", metavar="DIR", help="where to write replay.png/.rrd/.json "
-                                                       "(default RUN_DIR/replay-<config name>)")
+    options.add_config(p, required=True,
+                       help="the run config whose [plant] is the model (e.g. what `rtctl identify` wrote)")
+    options.add_out(p, help="where to write replay.png/.rrd/.json (default RUN_DIR/replay-<config name>)")
     p.add_argument("--delay", type=float, metavar="PERIODS",
                    help="the command reaches the plant this many periods late (what `rtctl identify` "
                         "reported; default 1 if the config has plant.sensor_delay, else 0)")

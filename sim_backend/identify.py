@@ -393,7 +393,7 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
     twin_delay = int(round(delay))
     if twin_delay >= 2 or abs(delay - twin_delay) > 0.25:
         warnings.append(f"the rig's command takes effect {delay:.2f} periods late; the simulator's twin "
-                        f"can only be 0 or 1 period late (plant.sensor_delay), FILE.toml has "
+                        f"can only be 0 or 1 period late: the config written has plant.sensor_delay = "
                         f"{min(twin_delay, 1)}; pass `rtctl replay --delay {delay:.2f}` to replay with it")
     if progress is not None:
         progress.end()

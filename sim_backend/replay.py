@@ -202,5 +202,5 @@ def main(args) -> int:
     print(f"rtctl replay: {rp.rec.path} through {args.config} ({len(rp.t)} samples, command {rp.delay:.3g} period(s) late)")
     for ch, v in rp.nrmse.items():
         print(f"  NRMSE {ch:12s} {100 * v:8.3f} %")
-    print(f"  wrote {png}, {rrd} (open with `rerun {rrd}`), {out / 'replay.json'}")
+    print(f"  wrote {png}, {rrd} (open with `rtctl view {out}`), {out / 'replay.json'}")
     return 0

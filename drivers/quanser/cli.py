@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import argparse
 
+from rtctl.commands import options
+
 from . import bench
 from .calibrate import __doc__ as CALIBRATE_DOC, run_calibrate
 
@@ -15,8 +17,8 @@ def register(subparsers) -> None:
         "calibrate", help="Quanser rig: zero the encoder, measure the strain offset, check the strain gain",
         description=CALIBRATE_DOC.splitlines()[0])
     p.add_argument("--rig", required=True, help="rig profile name or .toml path (see docs/quanser.md)")
-    p.add_argument("--out", default="", help="calibration file to write (default: the rig's file in "
-                                            "the calibration directory, which runs then read)")
+    options.add_out(p, default="", metavar="FILE", help="calibration file to write (default: the rig's file in "
+                                                        "the calibration directory, which runs then read)")
     p.add_argument("--port", default=None, help="Quanser Interactive Labs TCP port (18920-18923)")
     p.add_argument("--samples", type=int, default=400, help="samples per step (default 400)")
     p.add_argument("--rate", type=float, default=200.0, help="sample rate [Hz] (default 200)")

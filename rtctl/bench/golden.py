@@ -48,7 +48,7 @@ def _rtctl(*args: str) -> None:
 def _ticks(case: str, work: Path) -> dict[str, np.ndarray]:
     out = work / case
     _rtctl("run", *CASES[case], "--pace", "lockstep", "--no-telemetry", "--duration", "10", "--quiet",
-           "--record", str(out))
+           "--out", str(out))
     (run_dir,) = [p for p in out.iterdir() if p.is_dir()]
     table = pq.read_table(run_dir / "ticks.parquet")
     return {c: table.column(c).to_numpy() for c in table.column_names if c not in HOST_COLUMNS}

@@ -134,7 +134,7 @@ def _rtctl_run(tmp: Path, name: str, seconds: float, rate: float, extra: list[st
                    f'[telemetry]\nenabled = {enabled}\n')
     args = [a for a in extra if a != "--no-telemetry"]
     rec = tmp / name
-    r = subprocess.run([sys.executable, "-m", "rtctl", "run", "--config", str(cfg), "--record", str(rec),
+    r = subprocess.run([sys.executable, "-m", "rtctl", "run", "--config", str(cfg), "--out", str(rec),
                         "--quiet", *args], capture_output=True, text=True)
     run_dirs = [p for p in rec.iterdir() if p.is_dir()] if rec.is_dir() else []
     if r.returncode != 0 and not run_dirs:

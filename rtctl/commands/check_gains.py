@@ -1,4 +1,4 @@
-"""`rtctl check-gains [CONFIG] [--controller NAME]`: Lemma 4 and (58)–(62) offline.
+"""`rtctl check-gains [--config CONFIG] [--controller NAME]`: Lemma 4 and (58)–(62) offline.
 
 CONFIG is a run config (TOML file) or a preset (rotflex, qube-servo3, ...):
 its [controller] (name, params) picks the gain set; the plant parameters EI,
@@ -13,6 +13,7 @@ and faults are used. Exit 0 only if every condition holds.
 
 from __future__ import annotations
 
+import argparse
 import math
 import tomllib
 from typing import Any, Mapping
@@ -20,6 +21,7 @@ from typing import Any, Mapping
 from ..errors import ConfigError, PlantError
 from ..rig import load_rig
 from ..schema import from_mapping
+from . import options
 
 # The library is imported inside the functions below: `rtctl` imports every command module
 # to build its parser, and `rtctl --help` must not load the kernels (numba: seconds when cold).
@@ -30,9 +32,9 @@ PLANT_KEYS = ("EI", "rho", "T", "c", "L", "I")
 def register(subparsers) -> None:
     p = subparsers.add_parser("check-gains", help="check a HIFTC gain set against Lemma 4 and (58)-(62)",
                               description=__doc__.splitlines()[0])
-    p.add_argument("config", nargs="?", metavar="CONFIG|PRESET",
-                   help="run config TOML or preset (controller, plant, actuator sections)")
-    p.add_argument("--controller", help="controller name (default: the config's, else hiftc-paper)")
+    options.add_config(p, help="run config TOML or preset (controller, plant, actuator sections)")
+    p.add_argument("old_config", nargs="?", metavar="CONFIG", help=argparse.SUPPRESS)   # the old spelling
+    options.add_controller(p, help="controller name (default: the config's, else hiftc-paper)")
     p.set_defaults(func=run)
 
 
@@ -133,6 +135,11 @@ def run(args) -> int:
     from ..controllers.lyapunov import PlantParams, check_gains, format_report
     from ..controllers.registry import create_controller
 
+    if args.old_config is not None:
+        if args.config is not None:
+            raise ConfigError(f"give the config once: --config {args.config} or {args.old_config}")
+        options.note_old_spelling(f"`check-gains {args.old_config}`", f"`check-gains --config {args.old_config}`")
+        args.config = args.old_config
     cfg: dict = _load(args.config) if args.config else {}
     ctl = cfg.get("controller", {}) or {}
     name = args.controller or ctl.get("name") or "hiftc-paper"

@@ -14,6 +14,7 @@ from pathlib import Path
 
 from ..core.registry import CONTROLLERS
 from ..errors import ConfigError
+from . import options
 from .executor_options import add_arguments as add_executor_arguments
 
 # The library is imported inside the functions below: `rtctl` imports every command module
@@ -26,43 +27,27 @@ def register(sub) -> None:
     p = sub.add_parser("compare", help="run the paper's comparison study (HIFTC paper/tuned, BC, PDC)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--scenario", default="paper", metavar="NAME|FILE",
-                   help="a shipped set (paper, robust), one scenario name from them, or a TOML file "
-                        "of [[scenario]] tables (default: paper)")
-    p.add_argument("--config", default=None, metavar="FILE|PRESET",
-                   help="run the study on this run config (a preset such as rotflex, or a TOML file): "
-                        "its simulated plant with its rig realism, estimator, safety and controller "
-                        "params, with each scenario's keys on top (default: paper-sim, the paper's study)")
+                   help=f"a shipped set ({options.scenario_sets()}), one scenario name from them, or a TOML "
+                        "file of [[scenario]] tables (default: paper)")
+    options.add_config(p, help="run the study on this run config (a preset such as rotflex, or a TOML file): "
+                               "its simulated plant with its rig realism, estimator, safety and controller "
+                               "params, with each scenario's keys on top (default: paper-sim, the paper's study)")
+    options.add_plant_opt(p)
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="override every scenario's duration [s]")
-    p.add_argument("--out", default="compare-out", metavar="DIR",
-                   help="output directory for table.md, table.json and figures (default: compare-out)")
-    p.add_argument("--controllers", default=None, metavar="LIST",
-                   help=f"comma-separated controllers (default: {','.join(CONTROLLERS.compare_defaults())}; "
-                        f"any of {CONTROLLERS.help_text()})")
+    options.add_out(p, default="compare-out",
+                    help="output directory for table.md, table.json and figures (default: compare-out)")
+    options.add_controller(p, metavar="NAME[,NAME...]", old=("--controllers",),
+                           help=f"comma-separated controllers (default: "
+                                f"{','.join(CONTROLLERS.compare_defaults())}; any of {CONTROLLERS.help_text()})")
     add_executor_arguments(p)
     p.add_argument("--figures", choices=("auto", "on", "off"), default="auto",
                    help=f"PNG figures per scenario (auto: when at most {FIGURES_AUTO_MAX} scenarios)")
-    p.add_argument("--param", action="append", default=[], metavar="CONTROLLER.KEY=VALUE",
-                   help="override one gain/extension key of a controller for this study, e.g. "
-                        "hiftc-tuned.strain_feedback=false (TOML value syntax; repeatable)")
+    options.add_param(p, help="override one gain/extension key of a controller for this study, e.g. "
+                              "hiftc-tuned.strain_feedback=false (KEY=VALUE alone with one --controller; "
+                              "TOML value syntax; repeatable)")
+    options.add_quiet(p, help="no line per scenario (the pass counts and the files are still printed)")
     p.set_defaults(func=main)
-
-
-def _params(items: list) -> dict:
-    """--param CONTROLLER.KEY=VALUE → {controller: {key: value}}, values parsed as TOML."""
-    import tomllib
-    out: dict = {}
-    for item in items:
-        head, eq, text = item.partition("=")
-        ctrl, dot, key = head.strip().partition(".")
-        if not (eq and dot and ctrl and key):
-            raise ConfigError(f"--param {item!r}: write CONTROLLER.KEY=VALUE, e.g. hiftc-tuned.beta2=80")
-        try:
-            value = tomllib.loads(f"v = {text.strip()}")["v"]
-        except tomllib.TOMLDecodeError:
-            value = text.strip()            # a bare word: a string (e.g. reference=step)
-        out.setdefault(ctrl, {})[key.strip()] = value
-    return out
 
 
 def _controllers(text: str | None) -> tuple:
@@ -71,7 +56,7 @@ def _controllers(text: str | None) -> tuple:
         return CONTROLLERS
     names = tuple(x.strip() for x in text.split(",") if x.strip())
     if not names:
-        raise ConfigError("--controllers is empty; give a comma-separated list like hiftc-tuned,pdc")
+        raise ConfigError("--controller is empty; give a comma-separated list like hiftc-tuned,pdc")
     return names
 
 
@@ -120,20 +105,18 @@ def main(args) -> int:
     from ..scenarios import load_scenarios
     from ..study import TUNED, run_study, scenario_line, study_config, write_tables
 
-    config = study_config(args.config)
+    config = study_config(args.config, options.plant_overrides(args.plant_opt))
     scenarios = [s.with_duration(args.duration) for s in load_scenarios(args.scenario)]
-    controllers = _controllers(args.controllers)
-    params = _params(args.param)
-    for c in params:
-        if c not in controllers:
-            raise ConfigError(f"--param for {c!r}, which is not among the controllers ({', '.join(controllers)})")
+    controllers = _controllers(args.controller)
+    params = options.controller_params(args.param, controllers, CONTROLLERS)
     spec = parse_spec(args.jobs, args.cluster)
     figures = args.figures == "on" or (args.figures == "auto" and len(scenarios) <= FIGURES_AUTO_MAX)
     out = writable_dir(Path(args.out))
     prov = provenance(args)
 
     def progress(k, n, s, rows, elapsed):
-        print(scenario_line(k, n, s, rows, elapsed), flush=True)
+        if not args.quiet:
+            print(scenario_line(k, n, s, rows, elapsed), flush=True)
 
     if spec.cluster is None:
         spec = type(spec)(jobs=min(spec.jobs, len(scenarios) * len(controllers)))

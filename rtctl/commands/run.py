@@ -14,10 +14,10 @@ import math
 import os
 import signal
 import sys
-import tomllib
 
 from ..core.registry import CONTROLLERS, PLANTS
 from ..errors import ConfigError, RtctlError
+from . import options
 
 # The library is imported inside the functions below: `rtctl` imports every command module
 # to build its parser, and `rtctl --help` must not load the kernels (numba: seconds when cold).
@@ -29,34 +29,17 @@ EXIT_TRIP = 3
 REFERENCE_FREE = ("excite",)
 
 
-def _kv(text: str) -> tuple[str, object]:
-    """key=value with value read as a TOML value (number, bool, string...)."""
-    if "=" not in text:
-        raise ConfigError(f"{text!r} is not key=value")
-    key, raw = (s.strip() for s in text.split("=", 1))
-    if not key:
-        raise ConfigError(f"{text!r} has an empty key")
-    try:
-        value = tomllib.loads(f"v = {raw}")["v"]
-    except tomllib.TOMLDecodeError:
-        value = raw          # bare words are strings: --plant-opt preset=rotflex
-    return key, value
-
-
 def register(sub) -> None:
     p = sub.add_parser("run", help="run a controller against a plant (default: HIFTC on the simulated rig)",
                        description=__doc__.splitlines()[0])
-    p.add_argument("--config", "-c", metavar="FILE|PRESET",
-                   help="a TOML run config or a shipped preset (paper-sim, rotflex, qube-servo3); "
-                        "default paper-sim")
+    options.add_config(p, help="a TOML run config or a shipped preset (paper-sim, rotflex, qube-servo3); "
+                               "default paper-sim")
     p.add_argument("--plant", metavar="NAME", help=f"plant by name ({PLANTS.help_text()})")
     p.add_argument("--rig", metavar="PROFILE", help="rig profile (plant key `rig`)")
     p.add_argument("--port", metavar="PORT", help="device/serial port (plant key `port`)")
-    p.add_argument("--plant-opt", metavar="KEY=VALUE", action="append", default=[],
-                   help="any [plant] key, repeatable (e.g. initial_tip_m=0.01)")
-    p.add_argument("--controller", metavar="NAME", help=CONTROLLERS.help_text())
-    p.add_argument("--param", metavar="KEY=VALUE", action="append", default=[],
-                   help="a controller parameter, repeatable")
+    options.add_plant_opt(p)
+    options.add_controller(p, help=CONTROLLERS.help_text())
+    options.add_param(p)
     p.add_argument("--duration", type=float, metavar="S", help="run length [s]")
     p.add_argument("--rate", type=float, metavar="HZ", help="loop rate [Hz]")
     p.add_argument("--pace", choices=("realtime", "paced", "lockstep", "hardware", "auto"),
@@ -67,12 +50,12 @@ def register(sub) -> None:
     p.add_argument("--theta-d", type=float, metavar="RAD", help="hub angle reference [rad]")
     p.add_argument("--faults", metavar="SPEC", help="none | paper | FILE.toml | random:seed=N,...")
     p.add_argument("--hysteresis", choices=("on", "off"), help="inject Bouc-Wen hysteresis")
-    p.add_argument("--record", metavar="DIR", help="record under DIR/<timestamp>/ (default runs)")
+    options.add_out(p, help="record under DIR/<timestamp>/ (default runs)", old=("--record",))
     p.add_argument("--viewer", metavar="none|serve|spawn|URL", help="live telemetry viewer")
     p.add_argument("--bind", metavar="ADDR", help="telemetry server address (with --viewer serve)")
     p.add_argument("--no-telemetry", action="store_true", help="no telemetry process, no telemetry.rrd")
     p.add_argument("--status", action="store_true", help="print the live status line even if stderr is not a TTY")
-    p.add_argument("--quiet", "-q", action="store_true", help="no status line, no summary table")
+    options.add_quiet(p, help="no status line, no summary table")
     p.set_defaults(func=main)
 
 
@@ -81,7 +64,7 @@ def overrides_from_args(a) -> dict:
     simple = {"plant": "plant.name", "rig": "plant.rig", "port": "plant.port",
               "controller": "controller.name", "duration": "run.duration_s", "rate": "run.rate_hz",
               "pace": "run.pace", "theta_d": "run.theta_d", "faults": "actuator.faults",
-              "record": "run.record_dir", "viewer": "telemetry.viewer", "bind": "telemetry.bind"}
+              "out": "run.record_dir", "viewer": "telemetry.viewer", "bind": "telemetry.bind"}
     for attr, key in simple.items():
         v = getattr(a, attr, None)
         if v is not None:
@@ -90,11 +73,13 @@ def overrides_from_args(a) -> dict:
         o["telemetry.enabled"] = False
     if a.hysteresis is not None:
         o["actuator.hysteresis"] = a.hysteresis == "on"
-    for text in a.plant_opt:
-        k, v = _kv(text)
-        o[f"plant.{k}"] = v
+    o.update(options.plant_overrides(a.plant_opt))
     for text in a.param:
-        k, v = _kv(text)
+        k, v = options.key_value(text)
+        ctrl, dot, key = k.partition(".")
+        if dot and ctrl in CONTROLLERS:           # CONTROLLER.KEY=VALUE, as compare spells it
+            a.param_controllers = {*getattr(a, "param_controllers", ()), ctrl}
+            k = key
         o[f"controller.params.{k}"] = v
     return o
 
@@ -113,7 +98,7 @@ class StatusLine:
         g = row.get
         line = (f"t {g('t'):6.2f} s  theta {g('theta'):+.4f} rad  z(L) {g('z_tip') * 1e3:+7.2f} mm  "
                 f"tau {g('tau'):+.3f} N m  missed {missed_total}  "
-                f"lat {g('wake_latency_us'):5.0f} us  {tel.status()}  drop {getattr(tel, 'dropped', 0)}")
+                f"lat {g('wake_latency_us'):5.0f} us  {tel.status()}")     # status() has the drops
         self.line.show(line)
 
     def end(self) -> None:
@@ -188,8 +173,9 @@ def _rig_the_device_reports(a) -> str | None:
     """Ask the plant what rig it is, if it can tell before a run (a serial device's
     DEVICE_INFO names it), so the preset fits the motor it will drive."""
     from ..core.registry import create_plant
-    options = {**({"port": a.port} if a.port else {}), **dict(_kv(t) for t in a.plant_opt)}
-    identify = getattr(create_plant(a.plant, options), "identify", None)
+    plant = {**({"port": a.port} if a.port else {}),
+             **dict(options.key_value(t, "--plant-opt") for t in a.plant_opt)}
+    identify = getattr(create_plant(a.plant, plant), "identify", None)
     return identify() if callable(identify) else None
 
 
@@ -212,6 +198,9 @@ def main(a) -> int:
     if said:
         overrides["plant.rig"] = rig              # size the plant's motor model for it too
     cfg = load_run_config(config, overrides)
+    for ctrl in getattr(a, "param_controllers", ()):
+        if CONTROLLERS.canonical(ctrl) != CONTROLLERS.canonical(cfg.controller.name):
+            raise ConfigError(f"--param for {ctrl!r}, but the run's controller is {cfg.controller.name!r}")
     injection_note = ""
     if CONTROLLERS.canonical(cfg.controller.name) in REFERENCE_FREE:
         quiet = {**({"actuator.faults": "none"} if a.faults is None else {}),

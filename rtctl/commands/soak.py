@@ -22,6 +22,7 @@ import time
 from pathlib import Path
 
 from ..errors import ConfigError
+from . import options
 
 RSS_GROWTH_LIMIT_MIB = 5.0
 RRD_LIMIT_MB_PER_MIN = 30.0
@@ -31,7 +32,7 @@ def register(sub) -> None:
     p = sub.add_parser("soak", help="a long real-time run reporting memory and record size every minute",
                        description=__doc__.splitlines()[0])
     p.add_argument("--minutes", type=float, default=20.0, metavar="M", help="run length (default 20)")
-    p.add_argument("--record", metavar="DIR", default="runs", help="record under DIR/<timestamp>/ (default runs)")
+    options.add_out(p, default="runs", help="record under DIR/<timestamp>/ (default runs)", old=("--record",))
     p.add_argument("--every", type=float, default=60.0, metavar="S", help="report period [s] (default 60)")
     p.add_argument("run_args", nargs="*", metavar="-- RUN-ARGS",
                    help="more `rtctl run` options after `--` (e.g. -- --pace realtime --rate 500)")
@@ -82,10 +83,10 @@ def main(a) -> int:
         raise ConfigError("rtctl soak reads process memory from /proc: run it on Linux")
     if not a.minutes > 0 or not a.every > 0:
         raise ConfigError("--minutes and --every must be positive")
-    root = Path(a.record)
+    root = Path(a.out)
     before = {d.name for d in root.iterdir()} if root.is_dir() else set()
     args = list(a.run_args)
-    cmd = [sys.executable, "-m", "rtctl", "run", "--duration", f"{a.minutes * 60:g}", "--record", str(root),
+    cmd = [sys.executable, "-m", "rtctl", "run", "--duration", f"{a.minutes * 60:g}", "--out", str(root),
            "--quiet"] + ([] if "--pace" in args else ["--pace", "paced"]) + args
     print(f"rtctl soak: {' '.join(cmd[1:])}", flush=True)
     proc = subprocess.Popen(cmd)

@@ -22,6 +22,8 @@ from pathlib import Path
 
 from ..console import LiveLine
 from ..errors import ConfigError
+from ..core.registry import CONTROLLERS
+from . import options
 from .executor_options import add_arguments as add_executor_arguments
 
 # The library is imported inside the functions below: `rtctl` imports every command module
@@ -32,9 +34,12 @@ def register(sub) -> None:
     from ..tune import DEFAULT_BATCH, SAMPLERS
     p = sub.add_parser("tune", help="robust gain search with Optuna (local pool or Dask cluster)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--config", default="paper-sim", metavar="FILE|PRESET",
-                   help="the run config to tune (its plant, estimator, safety; its controller's params are "
-                        "the starting point the search overrides) (default: paper-sim)")
+    options.add_config(p, default="paper-sim",
+                       help="the run config to tune (its plant, estimator, safety; its controller's params are "
+                            "the starting point the search overrides)")
+    options.add_controller(p, help="the controller to tune (default: the config's; another one starts from "
+                                   "its own defaults, not the config's params)")
+    options.add_plant_opt(p)
     p.add_argument("--scenario", default="robust", metavar="SET|FILE",
                    help="the scenario set the objective is taken over (default: robust)")
     p.add_argument("--validate", default=None, metavar="SET|FILE",
@@ -55,8 +60,9 @@ def register(sub) -> None:
                    help="Optuna journal file of the study (default: DIR/study.journal)")
     p.add_argument("--resume", action="store_true",
                    help="continue the study in the storage file (same options); finished trials are kept")
-    p.add_argument("--out", default="tune-out", metavar="DIR", help="output directory (default: tune-out)")
+    options.add_out(p, default="tune-out", help="output directory (default: tune-out)")
     add_executor_arguments(p)
+    options.add_quiet(p, help="no live progress line")
     p.set_defaults(func=main)
 
 
@@ -70,7 +76,15 @@ def main(args) -> int:
     T._optuna()                                   # installed? one line if not
     if args.trials < 1:
         raise ConfigError(f"--trials = {args.trials}: give at least 1 trial")
-    config = study_config(args.config)
+    overrides = options.plant_overrides(args.plant_opt)
+    if args.controller:
+        if args.controller not in CONTROLLERS:
+            raise CONTROLLERS.unknown(args.controller)
+        own = study_config(args.config).data["controller"]["name"]
+        overrides["controller.name"] = args.controller
+        if CONTROLLERS.canonical(own) != CONTROLLERS.canonical(args.controller):
+            overrides["controller.params"] = {}           # the config's params are another controller's
+    config = study_config(args.config, overrides)
     controller = config.data["controller"]["name"]
     scenarios = [s.with_duration(args.duration) for s in load_scenarios(args.scenario)]
     held_out = [s.with_duration(args.duration) for s in load_scenarios(args.validate)] if args.validate else None
@@ -83,7 +97,8 @@ def main(args) -> int:
     live = LiveLine(sys.stdout)
 
     def progress(line: str) -> None:
-        live.show("rtctl tune: " + line)
+        if not args.quiet:
+            live.show("rtctl tune: " + line)
 
     with TaskPool(spec) as pool:
         label = pool.describe()

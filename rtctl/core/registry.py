@@ -10,7 +10,7 @@ registered), or by the factory itself:
 
 The built-in blocks are registered at the end of this module; this is the one
 place that names them. The `--help` texts (`run --controller`, `run --plant`,
-`compare --controllers`), the controllers `rtctl compare` runs by default and
+`compare --controller`), the controllers `rtctl compare` runs by default and
 the figure colours are read from here. rtctl never imports drivers/ or
 sim_backend/ at module level: their plants are strings here, imported (through
 importlib) only when a run creates one.
@@ -49,7 +49,7 @@ class Entry:
         target: `"module:attribute"` (imported on first use) or the factory itself.
         help: one line for `--help` and the docs.
         alias_of: the name this one stands for (`hiftc` = `hiftc-tuned`), else None.
-        compare: a controller `rtctl compare` runs when no --controllers is given.
+        compare: a controller `rtctl compare` runs when no --controller is given.
         color: the controller's colour in the compare figures (a matplotlib colour).
     """
     name: str

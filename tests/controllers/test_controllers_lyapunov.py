@@ -51,7 +51,7 @@ def test_cli_config_with_bad_set_fails(tmp_path, capsys):
     f = tmp_path / "run.toml"
     f.write_text('[controller]\nname = "hiftc-paper"\nparams = { beta2 = 1.0 }\n'
                  '[plant]\nname = "sim"\nEI = 0.157\nrho = 0.1\nT = 0.1\nc = 0.04\nL = 0.419\nI = 0.0038\n')
-    assert main(["check-gains", str(f)]) == 1
+    assert main(["check-gains", "--config", str(f)]) == 1
     assert "FAIL" in capsys.readouterr().out
 
 
@@ -64,6 +64,6 @@ def test_cli_non_hiftc_is_one_line_error(capsys):
 def test_cli_unknown_plant_preset_is_one_line(tmp_path, capsys):
     f = tmp_path / "run.toml"
     f.write_text('[controller]\nname = "hiftc-paper"\n[plant]\nname = "sim"\npreset = "nosuch"\n')
-    assert main(["check-gains", str(f)]) == 2
+    assert main(["check-gains", "--config", str(f)]) == 2
     err = capsys.readouterr().err
     assert err.startswith("rtctl: error:") and "nosuch" in err and err.count("\n") == 1

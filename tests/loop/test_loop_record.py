@@ -116,7 +116,7 @@ def test_bad_record_dir_refused_before_the_plant_opens(kind, rigid_plant, pd_con
         if kind == "read-only" and root:
             subprocess.run(["umount", str(target)], capture_output=True)
     msg = str(e.value)
-    assert str(target) in msg and "--record DIR" in msg and "\n" not in msg
+    assert str(target) in msg and "--out DIR" in msg and "\n" not in msg
     assert not spy.opened and spy.plant.writes == []
 
 
@@ -124,7 +124,7 @@ def test_bad_record_dir_refused_before_the_plant_opens(kind, rigid_plant, pd_con
 def test_cli_bad_record_dir_is_one_line(capsys):
     from rtctl.cli import main
 
-    code = main(["run", "--record", "/proc/nope", "--pace", "lockstep", "--duration", "0.1", "--no-telemetry"])
+    code = main(["run", "--out", "/proc/nope", "--pace", "lockstep", "--duration", "0.1", "--no-telemetry"])
     err = capsys.readouterr().err
     assert code == 2
     assert err.startswith("rtctl: error: record directory /proc/nope cannot be created") and err.count("\n") == 1
@@ -166,7 +166,7 @@ def _rtctl(*args):
 
 @pytest.mark.skipif(sys.platform.startswith("win"), reason="SIGKILL")
 def test_sigkill_mid_run_leaves_the_rows_up_to_the_last_second(tmp_path):
-    p = subprocess.Popen(_rtctl("--duration", "60", "--pace", "paced", "--record", str(tmp_path),
+    p = subprocess.Popen(_rtctl("--duration", "60", "--pace", "paced", "--out", str(tmp_path),
                                 "--no-telemetry", "--status"),
                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     t_seen = 0.0
@@ -207,7 +207,7 @@ def test_disk_full_mid_run_stops_safely_and_says_so(tmp_path):
     disk = tmp_path / "small"
     _mount_tmpfs(disk, "8m")          # room for the 20 s run (4.8 MB estimated): it starts
     try:
-        p = subprocess.Popen(_rtctl("--duration", "20", "--pace", "paced", "--record", str(disk), "--status",
+        p = subprocess.Popen(_rtctl("--duration", "20", "--pace", "paced", "--out", str(disk), "--status",
                                     "--no-telemetry"),
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         try:

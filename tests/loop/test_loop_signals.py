@@ -21,7 +21,7 @@ from rtctl.recorder import read_ticks
                                        (getattr(signal, "SIGHUP", None), 129)])
 def test_signal_mid_run(sig, code, tmp_path):
     cmd = [sys.executable, "-m", "rtctl", "run", "--controller", "pdc", "--duration", "60",
-           "--record", str(tmp_path), "--plant-opt", "preset=paper"]
+           "--out", str(tmp_path), "--plant-opt", "preset=paper"]
     if sig == signal.SIGTERM:
         cmd.append("--no-telemetry")          # one case without the telemetry process (faster)
     # SIGHUP: the terminal closed / the SSH session dropped (sent to the process group)

@@ -27,7 +27,7 @@ def _catches(pid: int, sig: int) -> bool:
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc/<pid>/status")
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_signal_during_imports_is_interrupted_not_a_traceback(sig, tmp_path):
-    p = subprocess.Popen([sys.executable, "-m", "rtctl", "run", "--duration", "5", "--record", str(tmp_path)],
+    p = subprocess.Popen([sys.executable, "-m", "rtctl", "run", "--duration", "5", "--out", str(tmp_path)],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 60

@@ -106,6 +106,6 @@ def test_example_site_config_is_valid_and_runs_on_the_fake(tmp_path):
     assert not cfg.actuator.hysteresis and cfg.actuator.faults == "none"
     from rtctl.cli import main
     rc = main(["run", "--config", str(DEPLOY / "site-config.example.toml"), "--rig", "fake-srv02",
-               "--pace", "lockstep", "--duration", "3", "--record", str(tmp_path), "--quiet",
+               "--pace", "lockstep", "--duration", "3", "--out", str(tmp_path), "--quiet",
                "--plant-opt", 'calibration="none"'])
     assert rc == 0

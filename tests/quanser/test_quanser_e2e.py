@@ -36,7 +36,7 @@ def _run(args, tmp_path, state):
 def sim_reference(tmp_path_factory):
     """The simulator's summary table rows and summary.json keys (a short lock-step sim run)."""
     tmp = tmp_path_factory.mktemp("simref")
-    ref = _run(["run", "--duration", "0.2", "--pace", "lockstep", "--record", str(tmp / "ref")],
+    ref = _run(["run", "--duration", "0.2", "--pace", "lockstep", "--out", str(tmp / "ref")],
                tmp, tmp / "unused.json")
     assert ref.returncode == 0, ref.stderr
     return _summary_lines(ref.stdout), set(json.loads(next((tmp / "ref").glob("*/summary.json")).read_text()))
@@ -46,7 +46,7 @@ def test_run_fake_qube3_5s_lockstep_completes_with_the_simulator_summary_format(
     """Deterministic (the fake's virtual clock): must complete."""
     state = tmp_path / "state.json"
     p = _run(["run", "--plant", "quanser", "--rig", "fake-qube3", "--duration", "5", "--pace", "lockstep",
-              "--record", str(tmp_path / "runs")], tmp_path, state)
+              "--out", str(tmp_path / "runs")], tmp_path, state)
     assert p.returncode == 0, p.stderr
     assert "stop: completed" in p.stdout and "quanser:fake-qube3 (lockstep), 5001 ticks, 5.000 s" in p.stdout
     rows, keys = sim_reference
@@ -65,7 +65,7 @@ def test_run_fake_qube3_5s_realtime_the_literal_command(tmp_path, sim_reference)
     Either way the card ends at 0 V, disabled and closed, with the simulator's summary format."""
     state = tmp_path / "state.json"
     p = _run(["run", "--plant", "quanser", "--rig", "fake-qube3", "--duration", "5",
-              "--record", str(tmp_path / "runs")], tmp_path, state)
+              "--out", str(tmp_path / "runs")], tmp_path, state)
     summary = json.loads(next((tmp_path / "runs").glob("*/summary.json")).read_text())
     if p.returncode != 0:
         assert p.returncode == 3, p.stderr
@@ -85,7 +85,7 @@ def test_run_fake_qube3_5s_realtime_the_literal_command(tmp_path, sim_reference)
 def test_sigint_leaves_the_fake_motor_output_at_zero(tmp_path):
     state = tmp_path / "state.json"
     cmd = RTCTL + ["run", "--plant", "quanser", "--rig", "fake-qube3", "--duration", "30",
-                   "--pace", "hardware", "--record", str(tmp_path / "runs"), "--status"]
+                   "--pace", "hardware", "--out", str(tmp_path / "runs"), "--status"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env=_env(tmp_path, state))
     try:
@@ -117,7 +117,7 @@ def test_missing_sdk_through_the_cli_is_one_line(tmp_path):
     if importlib.util.find_spec("quanser") is not None:
         pytest.skip("the Quanser SDK is installed here")
     p = subprocess.run(RTCTL + ["run", "--plant", "quanser", "--rig", "qube-servo3", "--duration", "1",
-                                "--record", str(tmp_path)], capture_output=True, text=True, timeout=120,
+                                "--out", str(tmp_path)], capture_output=True, text=True, timeout=120,
                        env=_env(tmp_path, tmp_path / "s.json"))
     assert p.returncode == 2
     lines = [line for line in p.stderr.splitlines() if line.strip()]

@@ -108,7 +108,7 @@ def test_rtctl_run_plant_serial_starts_from_the_preset_of_the_rig_the_device_nam
         return SP.SerialPlant(SP.load_config(config), port_factory=lambda *a, **k: DevicePort(device))
     monkeypatch.setitem(registry.PLANTS.entries, "serial", registry.Entry("serial", factory))
     code = main(["run", "--plant", "serial", "--port", "loopback://", "--pace", "hardware", "--duration", "0.2",
-                 "--no-telemetry", "-q", "--record", str(tmp_path)])
+                 "--no-telemetry", "-q", "--out", str(tmp_path)])
     summary = json.loads(next(tmp_path.glob("*/summary.json")).read_text())
     assert code == 0 and summary["config_source"] == "preset:qube-servo3"
     assert summary["safety"]["torque_limit_nm"] <= 0.056

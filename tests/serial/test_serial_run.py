@@ -21,7 +21,7 @@ def _run(port, tmp_path, *extra, timeout=60):
     cfg.write_text("[safety]\nstale_ticks = 100\n")
     cmd = [sys.executable, "-m", "rtctl", "run", "--config", str(cfg), "--plant", "serial", "--port", port,
            "--pace", "hardware",
-           "--rate", "500", "--controller", "pdc", "--record", str(tmp_path), "--quiet", *ROBUST, *extra]
+           "--rate", "500", "--controller", "pdc", "--out", str(tmp_path), "--quiet", *ROBUST, *extra]
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
     runs = sorted(p for p in tmp_path.iterdir() if p.is_dir())
     assert runs, r.stderr

@@ -86,7 +86,7 @@ def test_compare_through_the_cluster_equals_the_local_run(cluster, tmp_path, cap
     addr, _ = cluster
     f = tmp_path / "s.toml"
     f.write_text(SCEN)
-    common = ["compare", "--scenario", str(f), "--controllers", "hiftc-tuned", "--figures", "off"]
+    common = ["compare", "--scenario", str(f), "--controller", "hiftc-tuned", "--figures", "off"]
     rc_via = main([*common, "--cluster", addr, "--out", str(tmp_path / "dask")])
     assert f"Dask {addr}" in capsys.readouterr().out
     rc_local = main([*common, "--jobs", "1", "--out", str(tmp_path / "local")])

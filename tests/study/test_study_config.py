@@ -79,7 +79,7 @@ def test_cli_records_the_resolved_config(scen, tmp_path, capsys):
     f = tmp_path / "s.toml"
     f.write_text(SCEN)
     out = tmp_path / "out"
-    rc = main(["compare", "--config", "rotflex", "--scenario", str(f), "--controllers", "hiftc-tuned",
+    rc = main(["compare", "--config", "rotflex", "--scenario", str(f), "--controller", "hiftc-tuned",
                "--out", str(out), "--param", "hiftc-tuned.alpha=0.5", "--jobs", "1", "--figures", "off"])
     assert rc in (0, 1)
     data = json.loads((out / "table.json").read_text())

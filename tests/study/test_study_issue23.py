@@ -28,7 +28,7 @@ def test_an_alias_of_hiftc_tuned_is_judged_as_hiftc_tuned(scen, tmp_path, capsys
     assert CONTROLLERS.canonical("hiftc") == TUNED and CONTROLLERS.canonical("pdc") == "pdc"
     assert tuned_name(("pdc", "hiftc")) == "hiftc" and tuned_name(("pdc",)) is None
     out = tmp_path / "out"
-    main(["compare", "--scenario", str(scen), "--controllers", "hiftc", "--jobs", "1",
+    main(["compare", "--scenario", str(scen), "--controller", "hiftc", "--jobs", "1",
           "--out", str(out), "--figures", "off"])
     assert "was not run" not in capsys.readouterr().err
     data = json.loads((out / "table.json").read_text())
@@ -133,7 +133,7 @@ def test_fig4_draws_the_scenarios_own_tip_criteria(tmp_path, monkeypatch):
     monkeypatch.setattr(Axes, "hlines", lambda self, y, a, b, **k: drawn.append((tuple(y), a)) or real(self, y, a, b, **k))
     f = tmp_path / "big.toml"
     f.write_text('[[scenario]]\nname = "big"\nduration_s = 3.0\nrate_hz = 500.0\ninitial_tip_m = 0.088\n')
-    main(["compare", "--scenario", str(f), "--controllers", "hiftc-tuned,pdc", "--jobs", "1",
+    main(["compare", "--scenario", str(f), "--controller", "hiftc-tuned,pdc", "--jobs", "1",
           "--out", str(tmp_path / "o"), "--figures", "on"])
     assert ((-2.0, 2.0), 1.5) in drawn and ((-1.0, 1.0), 2.5) in drawn
     assert (tmp_path / "o" / "big-fig4-tip.png").stat().st_size > 0

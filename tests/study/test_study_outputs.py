@@ -73,7 +73,7 @@ def test_ctrl_c_writes_what_finished(scen, tmp_path, monkeypatch, capsys):
 
     monkeypatch.setattr(rtctl.study, "run_one", interrupted_third)
     out = tmp_path / "out"
-    rc = main(["compare", "--scenario", str(scen), "--controllers", "hiftc-tuned,pdc", "--jobs", "1",
+    rc = main(["compare", "--scenario", str(scen), "--controller", "hiftc-tuned,pdc", "--jobs", "1",
                "--out", str(out), "--figures", "off"])
     assert rc == 130
     data = json.loads((out / "table.json").read_text())
@@ -86,7 +86,7 @@ def test_ctrl_c_writes_what_finished(scen, tmp_path, monkeypatch, capsys):
 
 def test_overrides_gains_source_and_versions_are_recorded(scen, tmp_path):
     out = tmp_path / "out"
-    rc = main(["compare", "--scenario", str(scen), "--controllers", "hiftc-tuned,pdc", "--jobs", "1",
+    rc = main(["compare", "--scenario", str(scen), "--controller", "hiftc-tuned,pdc", "--jobs", "1",
                "--param", "hiftc-tuned.beta2=60", "--out", str(out), "--figures", "off"])
     assert rc in (0, 1)
     md = (out / "table.md").read_text()

@@ -17,7 +17,7 @@ from rtctl.telemetry.readback import read_recording
 
 def test_lockstep_run_rrd_matches_ticks_parquet(tmp_path, ns_of):
     r = subprocess.run([sys.executable, "-m", "rtctl", "run", "--pace", "lockstep", "--duration", "10",
-                        "--record", str(tmp_path), "--quiet"], capture_output=True, text=True, timeout=300)
+                        "--out", str(tmp_path), "--quiet"], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     run_dir, = [p for p in tmp_path.iterdir() if p.is_dir()]
     summary = json.loads((run_dir / "summary.json").read_text())
