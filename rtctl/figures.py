@@ -58,7 +58,8 @@ def write_figures(s: Scenario, outcomes: dict, out_dir: Path) -> list[Path]:
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = []
     # draw the tuned controller last, so it is on top
-    runs = {c: o for c, o in sorted(outcomes.items(), key=lambda co: co[0] == "hiftc-tuned") if o.traces}
+    runs = {c: o for c, o in sorted(outcomes.items(), key=lambda co: CONTROLLERS.canonical(co[0]) == "hiftc-tuned")
+            if o.traces}
     title = (f"{s.name}: theta_d = {s.theta_d:.4g} rad, {s.rate_hz:g} Hz, tip(0) = {s.initial_tip_m * 1e3:g} mm, "
              f"faults {s.faults_label}, mu = {s.bouc_wen.mu1:g}/{s.bouc_wen.mu2:g}"
              if s.hysteresis else f"{s.name}: no hysteresis, faults {s.faults_label}")
@@ -102,8 +103,9 @@ def write_figures(s: Scenario, outcomes: dict, out_dir: Path) -> list[Path]:
                                  layout="constrained")
         for j, ax in enumerate(axes[:, 0]):
             for c, o in runs.items():
-                ax.plot(o.traces["t"], o.traces[key] * scale, label=c, color=COLORS.get(c),
-                        lw=1.6 if c == "hiftc-tuned" else 1.0)
+                canonical = CONTROLLERS.canonical(c)          # an alias (hiftc) in its target's colour
+                ax.plot(o.traces["t"], o.traces[key] * scale, label=c, color=COLORS.get(canonical),
+                        lw=1.6 if canonical == "hiftc-tuned" else 1.0)
             decorate(ax, j)
             if first is not None:
                 _shade_faults(ax, first)
