@@ -14,7 +14,7 @@ import math
 from typing import Any, Mapping
 
 from ..errors import ConfigError
-from .run import _kv
+from .options import key_value
 
 # Keys rtctl.config.with_rig fills from the rig when no layer sets them.
 RIG_FILLED = ("plant.rig", "estimator.kalman.", "controller.params.")
@@ -105,7 +105,7 @@ def show_toml(resolved: Mapping, layers: list, overrides: Mapping[str, Any], rig
 def main(a) -> int:
     from ..config import config_layers, load_run_config
 
-    overrides = dict(_kv(item) for item in a.set)
+    overrides = dict(key_value(item, "--set") for item in a.set)
     cfg = load_run_config(a.config, overrides)
     resolved = cfg.to_dict()
     resolved.pop("source", None)
