@@ -57,6 +57,7 @@ from pathlib import Path
 
 import numpy as np
 
+from rtctl.commands import options
 from rtctl.controllers.gains import NOMINAL_PARAMS
 from rtctl.errors import ConfigError
 from rtctl.rig import Friction, MotorSpec, Rig, is_rig_path, rig_toml
@@ -72,6 +73,7 @@ UNITS = {"EI": "N m^2", "c": "N s/m^2", "I": "kg m^2", "T": "N", "hub_friction_n
 UNIDENTIFIABLE = 1.0          # attainable relative error above this: held at BASE
 HUGE_ERROR = 0.25             # fitted relative standard error above this: warned
 FLAT_CORRELATION = 0.995      # |correlation| of two estimates above this: a flat direction
+SHOWN_CORRELATION = 0.9       # |correlation| of two estimates above this: printed in the report
 WELCH_SEGMENT = 4096           # longest Welch segment (0.24 Hz at 1 kHz)
 COHERENT = 0.9                # coherence of command and strain for a bin to count
 STILL_SPAN = 3.0              # θ within this many encoder counts (or noise spans): the hub did not move
@@ -354,6 +356,7 @@ class Identification:
     starts: list[tuple[str, float]] = field(default_factory=list)   # (start, cost) of the multi-start
     strain_unit: str = "V"        # the record's gauge channel: volts, or rad (a deflection angle)
     unjudged: list[str] = field(default_factory=list)   # held-out channels without motion (not gated)
+    correlation: dict = field(default_factory=dict)    # {"names": [...], "matrix": [[...]]} of the estimates
 
     def fitted(self) -> dict:
         return {k: self.values[k] for k in self.keys}
@@ -363,7 +366,7 @@ class Identification:
                 "base": {k: self.base[k] for k in self.keys},
                 "modes_hz": self.modes_hz, "nrmse": self.nrmse, "holdout_nrmse": self.holdout_nrmse,
                 "warnings": self.warnings, "refused": self.refused, "delay_periods": self.delay,
-                "strain_unit": self.strain_unit}
+                "strain_unit": self.strain_unit, "correlation": self.correlation}
 
 
 def _pooled_nrmse(recs: list[Recording], preds: list) -> dict:
@@ -451,7 +454,7 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
     start.update({k: base[k] for k in held})
     pb, x, starts = fit_records(model, recs, keys, candidate_starts(model, recs, base, start, keys), progress, stage)
     stage("standard errors")
-    values, stderr, delay_se = statistics(pb, x, keys, warnings)
+    values, stderr, delay_se, correlation = statistics(pb, x, keys, warnings)
     delay = pb.delay_at(x)
 
     nrmse = _pooled_nrmse(recs, pb.predictions(x))
@@ -499,7 +502,8 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
         seconds=time.perf_counter() - t_start, samples=sum(len(r.t) for r in recs),
         input_kind=recs[0].input_kind,
         measured={"rho": model.base.link_params().rho, "L": model.base.link_params().L},
-        refused=refused, starts=starts, strain_unit=strain_unit, unjudged=sorted(still & set(holdout_nrmse)))
+        refused=refused, starts=starts, strain_unit=strain_unit, unjudged=sorted(still & set(holdout_nrmse)),
+        correlation=correlation)
 
 
 def quality_gate(nrmse: dict, holdout_nrmse: dict, stderr: dict, values: dict, keys: list[str],
@@ -678,8 +682,14 @@ def fit_records(model, recs, keys, starts, progress, stage) -> tuple[Problem, np
 
 
 def statistics(pb: Problem, x: np.ndarray, keys: list[str], warnings: list[str]):
-    """Fitted values, their standard errors ((JᵀJ)⁻¹ s², s² the residual variance)
-    and the delay's; warnings for huge errors, flat directions, box edges."""
+    """Fitted values, their standard errors (cov = s² (JᵀJ)⁻¹, s² the residual
+    variance), the delay's, and the correlation of the estimates; warnings for
+    huge errors, flat directions, box edges.
+
+    Returns:
+        (values, stderr, delay standard error, correlation): the correlation is
+        {"names": the fitted dynamic keys [+ "delay_periods"], "matrix": rows of
+        cov[i, j] / sqrt(cov[i, i] cov[j, j]), NaN where a variance is unbounded}."""
     values = pb.values(x)
     J = pb.jacobian(x)
     r = pb.residuals(x)
@@ -711,7 +721,28 @@ def statistics(pb: Problem, x: np.ndarray, keys: list[str], warnings: list[str])
             warnings.append(f"{k} ended at the edge of its search box ({values[k]:.4g}): the model "
                             "may not describe this rig; check BASE's fixed values")
     delay_se = math.sqrt(cov[n_log, n_log]) if pb.fit_delay and np.isfinite(cov[n_log, n_log]) else math.nan
-    return values, stderr, delay_se
+    names = list(pb.log_keys) + (["delay_periods"] if pb.fit_delay else [])
+    return values, stderr, delay_se, {"names": names, "matrix": correlation_matrix(cov[:len(names), :len(names)])}
+
+
+def correlation_matrix(cov: np.ndarray) -> list[list[float]]:
+    """cov[i, j] / sqrt(cov[i, i] cov[j, j]) as rows; NaN where a variance is
+    unbounded or zero (JSON: null)."""
+    d = np.sqrt(np.diag(cov))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = cov / np.outer(d, d)
+    ok = np.isfinite(d) & (d > 0)
+    corr[~np.outer(ok, ok)] = np.nan
+    np.fill_diagonal(corr, np.where(ok, 1.0, np.nan))
+    return [[float(v) for v in row] for row in corr]
+
+
+def strong_correlations(correlation: dict, above: float = SHOWN_CORRELATION) -> list[tuple[str, str, float]]:
+    """The pairs of estimates whose |correlation| exceeds `above`, strongest first."""
+    names, m = correlation.get("names", []), correlation.get("matrix", [])
+    pairs = [(names[i], names[j], m[i][j]) for i in range(len(names)) for j in range(i + 1, len(names))
+             if math.isfinite(m[i][j]) and abs(m[i][j]) > above]
+    return sorted(pairs, key=lambda p: -abs(p[2]))
 
 
 def _pct(x: float) -> str:
@@ -743,6 +774,10 @@ def format_report(ident: Identification) -> str:
     lines.append(f"  held: rho {rho:.6g} kg/m, L {length:.6g} m (BASE's, measured) — the fit cannot check them: "
                  "a link 10 % heavier than stated scales EI, c, I, friction and motor_k_t by 10 % at the "
                  "same NRMSE (the modes do not move)")
+    pairs = strong_correlations(ident.correlation)
+    lines.append(f"  correlated (|r| > {SHOWN_CORRELATION:g}): "
+                 + (";  ".join(f"{a}/{b} {r:+.3f}" for a, b, r in pairs) or "none")
+                 + " (the full matrix: --json)")
     fit = ", ".join(f"{c} {100 * v:.2f} %" for c, v in ident.nrmse.items())
     hold = ", ".join(f"{c} {100 * v:.2f} %" for c, v in ident.holdout_nrmse.items()) or "-"
     lines.append(f"  NRMSE  fit: {fit};  held-out: {hold}")
@@ -924,9 +959,11 @@ def write_json(ident: Identification, out: Path) -> None:
 
 
 def main(args) -> int:
-    out = Path(args.out)
-    if out.suffix != ".toml":
-        raise ConfigError(f"--out {args.out!r} must be a .toml file (a run config)")
+    # every output is checked before the fit: an identify never runs only to lose its result
+    out = options.writable_file(Path(args.out), "--out", ".toml")
+    options.writable_file(rig_path_for(out), "--out (its rig file)", ".toml")
+    if args.json:
+        options.writable_file(Path(args.json), "--json", ".json")
     overlap = set(map(os.path.abspath, args.runs)) & set(map(os.path.abspath, args.holdout))
     if overlap:
         raise ConfigError(f"{sorted(overlap)[0]} is both fitted and held out; a held-out run must be another run")

@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 from scipy import signal
 
+from rtctl.commands import options
 from rtctl.errors import ConfigError
 
 from .identify import check_same_rig
@@ -265,27 +266,13 @@ def write_rrd(rp: Replay, path: Path) -> Path:
     return path
 
 
-def _check_writable(out: Path) -> None:
-    """Create `out` and prove a file can be written there, or one line saying why not."""
-    if out.exists() and not out.is_dir():
-        raise ConfigError(f"--out {str(out)!r} exists and is not a directory")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        probe = out / ".rtctl-write-check"
-        probe.write_bytes(b"")
-        probe.unlink()
-    except OSError as e:
-        raise ConfigError(f"--out {str(out)!r}: cannot write there ({e.strerror or e}); "
-                          "give a writable directory") from None
-
-
 def main(args) -> int:
     if args.delay is not None and not 0.0 <= args.delay <= 10.0:
         raise ConfigError(f"--delay {args.delay:g} must be 0..10 periods")
     run_dir = Path(args.run).parent if Path(args.run).suffix == ".parquet" else Path(args.run)
     out = Path(args.out) if args.out else run_dir / f"replay-{Path(args.config).stem}"
     if args.out or run_dir.is_dir():         # (a missing run directory: replay() says so)
-        _check_writable(out)                 # before the fit: a replay never runs only to lose its figures
+        options.writable_dir(out)            # before the fit: a replay never runs only to lose its figures
     rp = replay(args.run, args.config, args.delay)
     png = write_png(rp, out / "replay.png")
     rrd = write_rrd(rp, out / "replay.rrd")

@@ -60,20 +60,6 @@ def _controllers(text: str | None) -> tuple:
     return names
 
 
-def writable_dir(path: Path, option: str = "--out") -> Path:
-    """Create `path` and prove a file can be written there — before any simulation,
-    so a study never runs only to lose its results."""
-    import tempfile
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryFile(dir=path):
-            pass
-    except OSError as e:
-        raise ConfigError(f"{option} {str(path)!r}: cannot write there ({e.strerror or e}); give a writable "
-                          "directory") from None
-    return path
-
-
 def rerun_command(name: str, args) -> list[str]:
     """The command line that reruns this study: every option, defaults included."""
     cmd = ["rtctl", name]
@@ -111,7 +97,7 @@ def main(args) -> int:
     params = options.controller_params(args.param, controllers, CONTROLLERS)
     spec = parse_spec(args.jobs, args.cluster)
     figures = args.figures == "on" or (args.figures == "auto" and len(scenarios) <= FIGURES_AUTO_MAX)
-    out = writable_dir(Path(args.out))
+    out = options.writable_dir(Path(args.out))
     prov = provenance(args)
 
     def progress(k, n, s, rows, elapsed):

@@ -71,7 +71,6 @@ def main(args) -> int:
     from ..executor import TaskPool, parse_spec
     from ..scenarios import load_scenarios
     from ..study import study_config
-    from .compare import writable_dir
 
     T._optuna()                                   # installed? one line if not
     if args.trials < 1:
@@ -91,7 +90,7 @@ def main(args) -> int:
     space = T.load_space(args.space, controller)
     T.check_space(space, controller, config)
     spec = parse_spec(args.jobs, args.cluster)
-    out = writable_dir(Path(args.out))
+    out = options.writable_dir(Path(args.out))
     storage = Path(args.storage) if args.storage else out / "study.journal"
     faults = out / "faults" if spec.same_host else None     # else: each worker's temp dir
     live = LiveLine(sys.stdout)

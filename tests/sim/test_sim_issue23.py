@@ -28,3 +28,50 @@ def test_a_non_simulator_config_does_not_point_back_to_the_qube(rec, capsys):
     rc = cli(["replay", str(rec), "--config", "qube-servo3"])
     err = capsys.readouterr().err
     assert rc == 2 and "QUBE-Servo has no such config" in err and "docs/quanser.md" in err
+
+
+@pytest.mark.parametrize("extra, named", [
+    (["--out", "/proc/x.toml"], "--out '/proc/x.toml'"),
+    (["--out", "OUT/x.toml", "--json", "/proc/j.json"], "--json '/proc/j.json'"),
+    (["--out", "OUT/x.toml", "--json", "OUT/j.txt"], "must be a .json file"),
+    (["--out", "OUT/d.toml"], "is a directory"),
+])
+def test_identify_checks_every_output_before_the_fit(rec, capsys, monkeypatch, tmp_path, extra, named):
+    import sim_backend.identify as ident
+
+    def boom(*a, **k):
+        raise AssertionError("fitted before the outputs were checked")
+    monkeypatch.setattr(ident, "identify", boom)
+    (tmp_path / "d.toml").mkdir()
+    argv = [a.replace("OUT", str(tmp_path)) for a in extra]
+    rc = cli(["identify", str(rec), "--config", "rotflex", "--quiet", *argv])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.startswith("rtctl: error: ") and len(err.strip().splitlines()) == 1, err
+    assert named.replace("OUT", str(tmp_path)) in err and "give" in err, err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["d.toml"]      # nothing written
+
+
+def test_identify_json_has_the_correlation_matrix_and_the_report_the_strong_pairs(rec, capsys, tmp_path):
+    import json
+
+    import numpy as np
+
+    rc = cli(["identify", str(rec), "--config", "rotflex", "--out", str(tmp_path / "f.toml"),
+              "--json", str(tmp_path / "f.json"), "--quiet"])
+    out = capsys.readouterr().out
+    assert rc in (0, 1)
+    js = json.loads((tmp_path / "f.json").read_text())
+    corr = js["correlation"]
+    names = corr["names"]
+    assert set(js["params"]) - {"strain_offset_v"} <= set(names) and "delay_periods" in names
+    m = np.array([[np.nan if v is None else v for v in row] for row in corr["matrix"]])
+    assert m.shape == (len(names), len(names))
+    ok = np.isfinite(np.diag(m))
+    assert np.allclose(np.diag(m)[ok], 1.0) and np.allclose(m[np.ix_(ok, ok)], m[np.ix_(ok, ok)].T)
+    assert (np.abs(m[np.ix_(ok, ok)]) <= 1 + 1e-9).all()
+    line = next(ln for ln in out.splitlines() if ln.strip().startswith("correlated (|r| > 0.9)"))
+    for i in range(len(names)):
+        for j in range(i + 1, len(names)):
+            if np.isfinite(m[i, j]) and abs(m[i, j]) > 0.9:
+                assert f"{names[i]}/{names[j]}" in line, line
+    assert "held: rho" in out and "scales EI, c, I, friction and motor_k_t by 10 %" in out
