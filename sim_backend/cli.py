@@ -15,12 +15,14 @@ from .bench import cmd_bench
 from .commands import cmd_check, cmd_modes, cmd_response
 from .export import FORMATS, cmd_export
 from .output_error import GAIN_KEY, OFFSET_KEY
-from .params import presets
 from .rig_model import FIT_KEYS
 
 
 def _model_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--preset", default="paper", help=f"link preset ({', '.join(presets)}; default paper)")
+    options.add_config(p, help="the link of this run config's rig (e.g. what `rtctl identify` wrote); "
+                               "default: the paper's link (paper-sim)")
+    # the old spelling: a link preset (paper, rotflex), the link of --config paper-sim / rotflex (a note says so)
+    p.add_argument("--preset", default=None, help=argparse.SUPPRESS)
     p.add_argument("--segments", default=None, help="finite-difference segments (>= 4; default 19)")
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
 
@@ -33,8 +35,6 @@ def register_model(subparsers) -> None:
     m.add_argument("--hub", default="free", help="free (rigid mode excluded) or locked")
     m.add_argument("--tension", default=None, help="axial tension T [N] (default: the preset's)")
     m.add_argument("--count", default="5", help="how many frequencies (default 5)")
-    m.add_argument("--config", metavar="FILE|PRESET",
-                   help="the link of a run config's [plant] instead of --preset (e.g. what `rtctl identify` wrote)")
     m.set_defaults(func=cmd_modes)
     r = sub.add_parser("response", help="theta and z(L) for a torque held from rest")
     _model_args(r)
@@ -52,7 +52,8 @@ def register_model(subparsers) -> None:
                        description="The linear model the simulator steps and the Kalman filter predicts "
                                    "with, for a run config's rig: continuous, or the exact ZOH at a rate "
                                    "(default: the config's run.rate_hz). docs/tools.md")
-    e.add_argument("config", metavar="CONFIG", help="a run config (preset or TOML), e.g. rotflex")
+    options.add_config(e, help="the run config whose rig is exported (preset or TOML), e.g. rotflex")
+    e.add_argument("old_config", nargs="?", metavar="CONFIG", help=argparse.SUPPRESS)   # the old spelling
     e.add_argument("--format", required=True, metavar="FMT", help=f"one of {', '.join(FORMATS)}")
     e.add_argument("--out", "-o", required=True, metavar="FILE", help="the file to write")
     when = e.add_mutually_exclusive_group()

@@ -12,6 +12,7 @@ import os
 
 import numpy as np
 
+from rtctl.commands import options
 from rtctl.config import load_run_config
 from rtctl.errors import ConfigError
 
@@ -63,16 +64,30 @@ def _params(args, **over) -> LinkParams:
     segments = number("--segments", args.segments, int, 4)
     if segments is not None:
         check_model_size(segments)
-    config = getattr(args, "config", None)
-    if config is not None:            # the link of a run config's [plant] (e.g. what identify wrote)
-        link = base_config(load_run_config(config).plant.factory_config()).link_params()
+    if args.config is not None:       # the link of a run config's [plant] (e.g. what identify wrote)
+        link = base_config(load_run_config(args.config).plant.factory_config()).link_params()
         return link.with_overrides(segments=segments, **over)
-    return preset(args.preset).with_overrides(segments=segments, **over)
+    name = _preset_name(args)
+    if args.preset is not None:
+        link = preset(name)           # (an unknown name: one line naming the presets)
+        options.note_old_spelling(f"--preset {name}", f"--config {PRESET_RUN_CONFIG.get(name, name)}")
+        return link.with_overrides(segments=segments, **over)
+    return preset(name).with_overrides(segments=segments, **over)
+
+
+# The run config whose rig is each link preset's link (`--preset NAME` is now `--config` of it).
+PRESET_RUN_CONFIG = {"paper": "paper-sim", "rotflex": "rotflex"}
+
+
+def _preset_name(args) -> str | None:
+    """The link preset (the old --preset; paper without --config), None with --config."""
+    if args.preset is not None and args.config is not None:
+        raise ConfigError(f"give the link once: --config {args.config} (--preset {args.preset} is its old spelling)")
+    return args.preset if args.preset is not None else ("paper" if args.config is None else None)
 
 
 def _link_name(args) -> str:
-    config = getattr(args, "config", None)
-    return f"config {config}" if config is not None else f"{args.preset} link"
+    return f"config {args.config}" if args.config is not None else f"{_preset_name(args)} link"
 
 
 # -- rtctl model modes ---------------------------------------------------------------
@@ -107,7 +122,7 @@ def cmd_modes(args) -> int:
     model = LinkModel(p)
     f = model.natural_frequencies_hz(args.hub, count)
     out = {"frequencies_hz": [float(v) for v in f], "hub": args.hub, "segments": p.segments,
-           "preset": args.preset, "config": getattr(args, "config", None), "tension_n": p.T, "EI": p.EI, "rho": p.rho, "L": p.L, "I": p.I}
+           "preset": _preset_name(args), "config": args.config, "tension_n": p.T, "EI": p.EI, "rho": p.rho, "L": p.L, "I": p.I}
     if p.T == 0.0:   # closed forms exist only without tension
         if args.hub == "locked":
             lam = list(CANTILEVER_BETA_L[:count])
@@ -156,11 +171,11 @@ def cmd_response(args) -> int:
         th.append(float(x[0]))
         zl.append(float(x[model.N]))
     out = {"t_s": times, "theta_rad": th, "zL_m": zl, "torque_nm": tau, "segments": p.segments,
-           "preset": args.preset}
+           "preset": _preset_name(args), "config": args.config}
     if args.json:
         print(json.dumps(out))
         return 0
-    print(f"# {args.preset} link, {p.segments} segments, torque {tau:g} N m held from rest")
+    print(f"# {_link_name(args)}, {p.segments} segments, torque {tau:g} N m held from rest")
     print("     t [s]     theta [rad]        z(L) [m]")
     for t, a, b in zip(times, th, zl):
         print(f"{t:10.4f}  {a:14.6e}  {b:14.6e}")
@@ -180,7 +195,7 @@ def cmd_check(args) -> int:
     energy_s = number("--energy-duration", args.energy_duration, float, 0.0, lo_open=True)
     agree_s = number("--agree-duration", args.agree_duration, float, 0.0, lo_open=True)
     p = _params(args)
-    out = {"preset": args.preset, "segments": p.segments, "period_s": 1e-3}
+    out = {"preset": _preset_name(args), "config": args.config, "segments": p.segments, "period_s": 1e-3}
     # c = 0, tau = 0 from the static tip shape (1 cm): energy must stay constant.
     m0 = LinkModel(p.with_overrides(c=0.0))
     x0 = m0.initial_state(0.01)
@@ -211,7 +226,7 @@ def cmd_check(args) -> int:
     if args.json:
         print(json.dumps(out))
         return 0
-    print(f"# {args.preset} link, {p.segments} segments, 1 kHz control period")
+    print(f"# {_link_name(args)}, {p.segments} segments, 1 kHz control period")
     print(f"energy drift, c = 0, tau = 0, {energy_s:g} s: exact ZOH {out['energy_drift_zoh']:.2e}, "
           f"explicit (dt = {ex.dt:.4g} s) {out['energy_drift_explicit']:.2e}  (relative, max over the run)")
     print(f"ZOH vs explicit over {agree_s:g} s of steps + sweep: max |dtheta| = {d_th:.2e} rad "

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import scipy.io
 
+from rtctl.commands import options
 from rtctl.config import load_run_config
 from rtctl.errors import ConfigError
 
@@ -79,6 +80,13 @@ def write(ss: StateSpace, fmt: str, out: Path) -> Path:
 
 
 def cmd_export(args) -> int:
+    if args.old_config is not None:
+        if args.config is not None:
+            raise ConfigError(f"give the config once: --config {args.config} or {args.old_config}")
+        options.note_old_spelling(f"`model export {args.old_config}`", f"`model export --config {args.old_config}`")
+        args.config = args.old_config
+    if args.config is None:
+        raise ConfigError("model export needs the run config: --config FILE|PRESET, e.g. --config rotflex")
     if args.format not in FORMATS:
         raise ConfigError(f"--format {args.format!r} is not allowed; use {', '.join(FORMATS)}")
     rate = None if args.continuous else number("--rate", args.rate, float, 0.0, lo_open=True)

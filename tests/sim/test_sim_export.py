@@ -66,7 +66,7 @@ def test_export_python_control(capsys, tmp_path, undamped):
     control = pytest.importorskip("control")
     f = modes(capsys, undamped, 3)
     out = tmp_path / "m.py"
-    assert cli(["model", "export", "rotflex", "--format", "python-control", "--rate", "500",
+    assert cli(["model", "export", "--config", "rotflex", "--format", "python-control", "--rate", "500",
                 "--out", str(out)]) == 0
     sys_ = runpy.run_path(str(out))["sys"]
     assert isinstance(sys_, control.StateSpace) and sys_.dt == 0.002
@@ -86,6 +86,6 @@ def test_export_python_control(capsys, tmp_path, undamped):
 ])
 def test_export_operator_errors(capsys, tmp_path, argv, message):
     argv = [a.replace("{tmp}", str(tmp_path)) for a in argv]
-    assert cli(["model", "export", "rotflex", *argv]) == 2
+    assert cli(["model", "export", "--config", "rotflex", *argv]) == 2
     err = capsys.readouterr().err
     assert err.startswith("rtctl: error:") and message in err and "Traceback" not in err

@@ -75,3 +75,26 @@ def test_identify_json_has_the_correlation_matrix_and_the_report_the_strong_pair
             if np.isfinite(m[i, j]) and abs(m[i, j]) > 0.9:
                 assert f"{names[i]}/{names[j]}" in line, line
     assert "held: rho" in out and "scales EI, c, I, friction and motor_k_t by 10 %" in out
+
+
+@pytest.mark.parametrize("argv", [
+    ["model", "modes", "--count", "2"],
+    ["model", "response", "--torque", "0.01", "--duration", "0.02", "--times", "0.01"],
+    ["model", "check", "--energy-duration", "0.01", "--agree-duration", "0.01"],
+])
+def test_every_model_command_takes_config_and_preset_is_its_old_spelling(capsys, argv):
+    assert cli([*argv, "--config", "rotflex", "--segments", "6"]) == 0
+    new = capsys.readouterr()
+    assert "config rotflex" in new.out and new.err == ""
+    assert cli([*argv, "--preset", "rotflex", "--segments", "6"]) == 0
+    old = capsys.readouterr()
+    assert old.err.strip() == "rtctl: note: --preset rotflex is now --config rotflex " \
+                              "(the old spelling works for this release)"
+    assert old.out.splitlines()[1:] == new.out.splitlines()[1:]        # the same link, the same numbers
+
+
+def test_model_export_takes_config(capsys, tmp_path):
+    assert cli(["model", "export", "--config", "rotflex", "--format", "npz", "-o", str(tmp_path / "a.npz")]) == 0
+    assert capsys.readouterr().err == ""
+    assert cli(["model", "export", "rotflex", "--format", "npz", "-o", str(tmp_path / "b.npz")]) == 0
+    assert "is now `model export --config rotflex`" in capsys.readouterr().err
