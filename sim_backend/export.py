@@ -80,11 +80,7 @@ def write(ss: StateSpace, fmt: str, out: Path) -> Path:
 
 
 def cmd_export(args) -> int:
-    if args.old_config is not None:
-        if args.config is not None:
-            raise ConfigError(f"give the config once: --config {args.config} or {args.old_config}")
-        options.note_old_spelling(f"`model export {args.old_config}`", f"`model export --config {args.old_config}`")
-        args.config = args.old_config
+    options.take_old_config(args, "model export")
     if args.config is None:
         raise ConfigError("model export needs the run config: --config FILE|PRESET, e.g. --config rotflex")
     if args.format not in FORMATS:

@@ -73,6 +73,8 @@ UNITS = {"EI": "N m^2", "c": "N s/m^2", "I": "kg m^2", "T": "N", "hub_friction_n
 UNIDENTIFIABLE = 1.0          # attainable relative error above this: held at BASE
 HUGE_ERROR = 0.25             # fitted relative standard error above this: warned
 FLAT_CORRELATION = 0.995      # |correlation| of two estimates above this: a flat direction
+DAQ_RANGE_V = 10.0            # a DAQ's analog range +-[V] (a Q2-USB's) where the rig states no adc_range_v
+AT_RANGE = 0.999              # |sample| at or above this fraction of the range: clipped
 SHOWN_CORRELATION = 0.9       # |correlation| of two estimates above this: printed in the report
 WELCH_SEGMENT = 4096           # longest Welch segment (0.24 Hz at 1 kHz)
 COHERENT = 0.9                # coherence of command and strain for a bin to count
@@ -371,16 +373,46 @@ class Identification:
 
 def _pooled_nrmse(recs: list[Recording], preds: list) -> dict:
     """Per channel: rms of the residual over all records / rms of the signal
-    about each record's mean."""
+    about each record's mean (the samples a record excludes left out)."""
     num = {"theta": 0.0, "strain_v": 0.0}
     den = {"theta": 0.0, "strain_v": 0.0}
     for r, (pt, ps) in zip(recs, preds):
-        num["theta"] += float(np.sum((r.theta - pt) ** 2))
-        den["theta"] += float(np.sum((r.theta - r.theta.mean()) ** 2))
-        if ps is not None:
-            num["strain_v"] += float(np.sum((r.strain - ps) ** 2))
-            den["strain_v"] += float(np.sum((r.strain - r.strain.mean()) ** 2))
+        for c, meas, pred, excluded in (("theta", r.theta, pt, r.theta_excluded),
+                                        ("strain_v", r.strain, ps, r.strain_excluded)):
+            if pred is None:
+                continue
+            if excluded is not None:
+                meas, pred = meas[~excluded], pred[~excluded]
+            num[c] += float(np.sum((meas - pred) ** 2))
+            den[c] += float(np.sum((meas - meas.mean()) ** 2))
     return {c: math.sqrt(num[c] / den[c]) for c in num if den[c] > 0}
+
+
+def exclude_clipped(rec: Recording, strain_range: float, command_range: float | None,
+                    warnings: list[str]) -> Recording:
+    """Mark the samples at the ADC range: a clipped strain sample is kept out of
+    the strain residuals, a clipped command's sample out of both (the model saw
+    another input than the rig); a warning counts them and says the fix.
+
+    Args:
+        rec: a fitted record.
+        strain_range: the gauge ADC's range +-[V] (0: none, a gauge in rad).
+        command_range: the command DAC's range +-[V], None for a torque command.
+        warnings: appended to.
+    Returns:
+        `rec`, or a copy with theta_excluded / strain_excluded set."""
+    n = len(rec.t)
+    cmd = np.abs(rec.command) >= AT_RANGE * command_range if command_range else np.zeros(n, bool)
+    gauge = np.abs(rec.strain) >= AT_RANGE * strain_range if rec.strain is not None and strain_range > 0 \
+        else np.zeros(n, bool)
+    if not (cmd.any() or gauge.any()):
+        return rec
+    said = [f"{int(gauge.sum())} strain sample(s) at the gauge ADC's +-{strain_range:g} V"] if gauge.any() else []
+    said += [f"{int(cmd.sum())} command sample(s) at +-{command_range:g} V"] if cmd.any() else []
+    warnings.append(f"{rec.name}: {' and '.join(said)} (clipped, of {n}): kept out of the fit; lower the "
+                    "excitation amplitude (e.g. --param amplitude=...) and record again")
+    return dataclasses.replace(rec, theta_excluded=cmd if cmd.any() else None,
+                               strain_excluded=(gauge | cmd) if rec.strain is not None else None)
 
 
 def parse_span(text: str | None, what: str) -> tuple[float, float] | None:
@@ -395,6 +427,11 @@ def parse_span(text: str | None, what: str) -> tuple[float, float] | None:
     if not (span[0] >= 0 and span[1] > span[0]):
         raise ConfigError(f"{what} {text!r}: needs 0 <= START < END")
     return span
+
+
+def _strain_is_angle(recs: list[Recording]) -> bool:
+    """The records' gauge channel is a deflection angle [rad] (rtctl import), not volts."""
+    return any((r.summary.get("import") or {}).get("strain_is_angle") for r in recs)
 
 
 def gauge_still(rec: Recording) -> bool:
@@ -435,6 +472,10 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
     for r in recs + held_out:
         check_same_rig(r, model, base_spec)
     warnings: list[str] = []
+    adc = model.base.resolved("adc_range_v") or 0.0
+    strain_range = adc if adc > 0 else (DAQ_RANGE_V if not _strain_is_angle(recs) else 0.0)
+    recs = [exclude_clipped(r, strain_range, DAQ_RANGE_V if r.input_kind == "volts" else None, warnings)
+            for r in recs]
     for r in recs:
         if gauge_still(r) and GAIN_KEY in keys:
             raise RecordError(f"{r.name}: no gauge excitation — strain_v is constant ({float(r.strain[0]):.6g}) "
@@ -490,7 +531,7 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
                         f"{min(twin_delay, 1)}; pass `rtctl replay --delay {delay:.2f}` to replay with it")
     if progress is not None:
         progress.end()
-    strain_unit = "rad" if any((r.summary.get("import") or {}).get("strain_is_angle") for r in recs) else "V"
+    strain_unit = "rad" if _strain_is_angle(recs) else "V"
     refused = quality_gate(nrmse, {c: v for c, v in holdout_nrmse.items() if c not in still}, stderr, values,
                            keys, warnings)
     return Identification(
@@ -693,7 +734,7 @@ def statistics(pb: Problem, x: np.ndarray, keys: list[str], warnings: list[str])
     values = pb.values(x)
     J = pb.jacobian(x)
     r = pb.residuals(x)
-    cov = _covariance(J) * (float(r @ r) / max(1, len(r) - pb.n))
+    cov = _covariance(J) * (float(r @ r) / max(1, pb.rows_used - pb.n))
     nus = pb.nuisances(x)
     n_log = len(pb.log_keys)
     stderr = {k: values[k] * math.sqrt(cov[i, i]) if np.isfinite(cov[i, i]) else math.inf

@@ -63,6 +63,7 @@ class Problem:
         self.has_strain = [r.strain is not None for r in recs]
         self.ref = {k: (self.start[k] if self.start[k] > 0 else ZERO_REF.get(k, 1.0)) for k in self.log_keys}
         self.sigmas = sigmas or [channel_scales(r) for r in recs]
+        self.row_weight = row_weights(recs)             # 0 on excluded samples (clipped), None: all count
         self.per_rec = 3 if self.fit_offset else 2     # θ offset, tip0, (strain offset)
         self.n_global = len(self.log_keys) + (1 if self.fit_delay else 0)   # (+ the input delay)
         self.n = self.n_global + self.per_rec * len(recs)
@@ -161,7 +162,14 @@ class Problem:
             parts.append((r.theta - pt) / st)
             if ps is not None:
                 parts.append((r.strain - ps) / ss)
-        return np.concatenate(parts)
+        res = np.concatenate(parts)
+        return res if self.row_weight is None else res * self.row_weight
+
+    @property
+    def rows_used(self) -> int:
+        """Residual rows that count (the excluded samples' are zero)."""
+        return int(np.count_nonzero(self.row_weight)) if self.row_weight is not None else \
+            sum(len(r.theta) * (2 if hs else 1) for r, hs in zip(self.recs, self.has_strain))
 
     def jacobian(self, x: np.ndarray) -> np.ndarray:
         values, nus = self.values(x), self.nuisances(x)
@@ -203,7 +211,7 @@ class Problem:
                     J[row:row + n, j + 2] = -1.0 / ss
                 row += n
             j += self.per_rec
-        return J
+        return J if self.row_weight is None else J * self.row_weight[:, None]
 
     # -- solving ------------------------------------------------------------------
     def solve(self, x0: np.ndarray | None = None, loss: str = "linear", max_nfev: int = 60,
@@ -216,6 +224,22 @@ class Problem:
         return least_squares(self.residuals, x0, jac=self.jacobian, bounds=(lo, hi), x_scale=self.x_scale(),
                              loss=loss, f_scale=f_scale, method="trf", max_nfev=max_nfev,
                              xtol=tol, ftol=tol, gtol=tol)
+
+
+def row_weights(recs: list[Recording]) -> np.ndarray | None:
+    """Per residual row (each record's θ rows, then its strain rows): 0 where the
+    record excludes the sample (clipped at the ADC range), else 1; None when no
+    record excludes any."""
+    if all(r.theta_excluded is None and r.strain_excluded is None for r in recs):
+        return None
+    parts = []
+    for r in recs:
+        n = len(r.theta)
+        for channel, excluded in (("theta", r.theta_excluded), ("strain", r.strain_excluded)):
+            if channel == "strain" and r.strain is None:
+                continue
+            parts.append(np.ones(n) if excluded is None else (~excluded).astype(float))
+    return np.concatenate(parts)
 
 
 def channel_scales(rec: Recording) -> tuple[float, float]:

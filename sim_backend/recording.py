@@ -49,6 +49,9 @@ class Recording:
     summary: dict = field(default_factory=dict)
     truth: dict = field(default_factory=dict)      # true_theta, true_z_tip (simulator only)
     z_tip_estimate: np.ndarray | None = None       # the estimator's z(L) during the run
+    # samples kept out of the fit's residuals (True: excluded; None: none), e.g. clipped at the ADC range
+    theta_excluded: np.ndarray | None = None
+    strain_excluded: np.ndarray | None = None
 
     @property
     def name(self) -> str:
@@ -78,20 +81,21 @@ class Recording:
     def slice(self, t_end: float) -> "Recording":
         """The first `t_end` seconds (a shorter problem for the first estimate)."""
         n = max(2, int(np.searchsorted(self.t, self.t[0] + t_end, side="right")))
-        return Recording(self.path, self.rate_hz, self.grid[:n], self.t[:n], self.theta[:n],
-                         None if self.strain is None else self.strain[:n], self.command[:n],
-                         self.input_kind, self.summary,
-                         {k: v[:n] for k, v in self.truth.items()},
-                         None if self.z_tip_estimate is None else self.z_tip_estimate[:n])
-
+        return self._take(slice(0, n))
 
     def masked(self, keep: np.ndarray) -> "Recording":
         """Only the samples `keep` selects (for comparing a held-out span; not
         to simulate: the command before the span is gone)."""
-        return Recording(self.path, self.rate_hz, self.grid[keep], self.t[keep], self.theta[keep],
-                         None if self.strain is None else self.strain[keep], self.command[keep],
-                         self.input_kind, self.summary, {k: v[keep] for k, v in self.truth.items()},
-                         None if self.z_tip_estimate is None else self.z_tip_estimate[keep])
+        return self._take(keep)
+
+    def _take(self, idx) -> "Recording":
+        """The samples `idx` (a slice or a boolean mask) of every per-sample array."""
+        def part(x):
+            return None if x is None else x[idx]
+        return Recording(self.path, self.rate_hz, self.grid[idx], self.t[idx], self.theta[idx],
+                         part(self.strain), self.command[idx], self.input_kind, self.summary,
+                         {k: v[idx] for k, v in self.truth.items()}, part(self.z_tip_estimate),
+                         part(self.theta_excluded), part(self.strain_excluded))
 
 
 def _read_summary(run_dir: Path) -> dict:

@@ -135,11 +135,7 @@ def run(args) -> int:
     from ..controllers.lyapunov import PlantParams, check_gains, format_report
     from ..controllers.registry import create_controller
 
-    if args.old_config is not None:
-        if args.config is not None:
-            raise ConfigError(f"give the config once: --config {args.config} or {args.old_config}")
-        options.note_old_spelling(f"`check-gains {args.old_config}`", f"`check-gains --config {args.old_config}`")
-        args.config = args.old_config
+    options.take_old_config(args, "check-gains")
     cfg: dict = _load(args.config) if args.config else {}
     ctl = cfg.get("controller", {}) or {}
     name = args.controller or ctl.get("name") or "hiftc-paper"

@@ -81,6 +81,17 @@ def add_out(p, *, default: str | None = None, required: bool = False, metavar: s
         add_old_spelling(p, o, "--out", "out")
 
 
+def take_old_config(args, command: str) -> None:
+    """`rtctl COMMAND CONFIG` (the old positional spelling, dest old_config) into
+    args.config, with the note; both given: one line asking for one."""
+    if args.old_config is None:
+        return
+    if args.config is not None:
+        raise ConfigError(f"give the config once: --config {args.config} or {args.old_config}")
+    note_old_spelling(f"`{command} {args.old_config}`", f"`{command} --config {args.old_config}`")
+    args.config = args.old_config
+
+
 def writable_dir(path: Path, option: str = "--out") -> Path:
     """Create `path` and prove a file can be written there — before the work, so a
     command never runs only to lose its results.  Returns `path`."""

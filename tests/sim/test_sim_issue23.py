@@ -98,3 +98,39 @@ def test_model_export_takes_config(capsys, tmp_path):
     assert capsys.readouterr().err == ""
     assert cli(["model", "export", "rotflex", "--format", "npz", "-o", str(tmp_path / "b.npz")]) == 0
     assert "is now `model export --config rotflex`" in capsys.readouterr().err
+
+
+def test_identify_counts_clipped_samples_and_keeps_them_out_of_the_fit(tmp_path, capsys):
+    import json
+
+    import numpy as np
+
+    from sim_backend.identify import identify
+    from sim_backend.output_error import Problem
+    from sim_backend.recording import load_recording
+
+    clipped = record_sim(hidden_draw(3), tmp_path / "rec", 1.0, "prbs", 3, extra={"plant.adc_range_v": 5.0})
+    n_at = int((np.abs(load_recording(clipped).strain) >= 5.0 * 0.999).sum())
+    assert n_at > 10
+    cfg = tmp_path / "adc5.toml"
+    cfg.write_text('extends = "rotflex"\n\n[plant]\nadc_range_v = 5.0\n')
+    rc = cli(["identify", str(clipped), "--config", str(cfg), "--out", str(tmp_path / "f.toml"),
+              "--json", str(tmp_path / "f.json"), "--quiet"])
+    out = capsys.readouterr().out
+    assert rc in (0, 1)
+    said = [w for w in json.loads((tmp_path / "f.json").read_text())["warnings"] if "clipped" in w]
+    assert len(said) == 1 and f"{n_at} strain sample(s) at the gauge ADC's +-5 V" in said[0], said
+    assert "lower the excitation amplitude" in said[0] and said[0] in out
+    # the fit's residuals are zero on those samples (the record marked, the Problem weighting them out)
+    from sim_backend.identify import exclude_clipped
+    rec = exclude_clipped(load_recording(clipped), 5.0, 10.0, [])
+    assert int(rec.strain_excluded.sum()) == n_at and rec.theta_excluded is None
+    from rtctl.config import load_run_config
+    from sim_backend.rig_model import RigModel, base_config
+    model = RigModel(base_config(load_run_config(str(cfg)).plant.factory_config()))
+    pb = Problem(model, [rec], ["EI", "c"], model.base_values())
+    x = pb.x0()
+    res, J = pb.residuals(x), pb.jacobian(x)
+    strain_rows = slice(len(rec.t), 2 * len(rec.t))
+    assert (res[strain_rows][rec.strain_excluded] == 0).all() and (J[strain_rows][rec.strain_excluded] == 0).all()
+    assert (res[strain_rows][~rec.strain_excluded] != 0).any() and pb.rows_used == 2 * len(rec.t) - n_at
