@@ -1,6 +1,6 @@
 """Screenshot of the Rerun web viewer showing a recorded run (for the README).
 
-    python -m rtctl.telemetry.screenshot RUN_DIR docs/img/viewer.png [--wait 20]
+    python -m rtctl.bench.screenshot RUN_DIR docs/img/viewer.png [--wait 20]   (the command line)
 
 Serves RUN_DIR/telemetry.rrd with `rerun --serve-web` (free ports), opens it
 in headless Chromium (Debian's `chromium`; WebGL through SwiftShader), waits
@@ -11,7 +11,6 @@ the DevTools protocol. Both processes are stopped by their own pid.
 
 from __future__ import annotations
 
-import argparse
 import base64
 import json
 import os
@@ -19,7 +18,6 @@ import shutil
 import socket
 import struct
 import subprocess
-import sys
 import tempfile
 import time
 import urllib.parse
@@ -139,20 +137,3 @@ def screenshot(rrd: Path, out: Path, wait_s: float = 20.0, size: tuple[int, int]
         stop_process(server)
         shutil.rmtree(profile, ignore_errors=True)
     return " ".join(serve) + "\n" + " ".join(browser_cmd[:-1]) + f" {url}"
-
-
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m rtctl.telemetry.screenshot", description=__doc__.splitlines()[0])
-    p.add_argument("run_dir", type=Path)
-    p.add_argument("out", type=Path)
-    p.add_argument("--wait", type=float, default=20.0,
-                   help="seconds to let the loaded viewer stream and draw before the capture")
-    a = p.parse_args(argv)
-    rrd = a.run_dir / "telemetry.rrd" if a.run_dir.is_dir() else a.run_dir
-    cmds = screenshot(rrd, a.out, a.wait)
-    print(f"wrote {a.out}\n{cmds}")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

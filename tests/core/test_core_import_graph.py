@@ -116,9 +116,8 @@ def _command_line_module(mod: str) -> bool:
     return parts[-1] == "cli"
 
 
-# Left for their owners (not a benchmark of the list in issue #19): a screenshot tool
-# for the docs and the identification check.
-NOT_YET = {"rtctl.telemetry.screenshot", "sim_backend.identify_check"}
+# Left for its owner (not a benchmark of the list in issue #19): the identification check.
+NOT_YET = {"sim_backend.identify_check"}
 
 
 def test_argparse_only_in_command_line_modules():
