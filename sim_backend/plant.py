@@ -420,7 +420,9 @@ class SimPlant(Plant):
         notes = (f"FD-PDE link, rig {self.config.rig_spec()}, {p.segments} segments, "
                  f"integrator {self.config.integrator}, actuator {self.actuator}"
                  + (f", encoder {self._cpr} counts/rev" if self._cpr else "")
-                 + (", one-sample sensor delay" if self._delay else ""))
+                 + (", one-sample sensor delay" if self._delay else "")
+                 + (f", tip mass {p.tip_mass:g} kg" if p.tip_mass else "")
+                 + (", effects: " + self._fx_spec_text() if self._fx_spec is not None else ""))
         return PlantInfo(
             name="sim", kind="simulator", sensors=tuple(sensors),
             # What the actuator can deliver: the clip, and for a motor its stall torque.
@@ -437,6 +439,15 @@ class SimPlant(Plant):
                                      offset_v=self._offset,
                                      tip_per_curvature=p.L ** 2 / 3.0),
             link_length_m=p.L, hub_inertia=p.I, notes=notes)
+
+    def _fx_spec_text(self) -> str:
+        f, g = self._fx_spec
+        parts = [f"Coulomb friction {f.coulomb_nm:g} N m (breakaway {f.breakaway_nm:g})"
+                 if f.breakaway_nm else "",
+                 f"gauge at {g.position_m:g} m" if g.position_m else "",
+                 f"gauge low-pass {g.lowpass_hz:g} Hz" if g.lowpass_hz else "",
+                 f"ADC +-{g.adc_range_v:g} V" if g.adc_range_v else ""]
+        return ", ".join(x for x in parts if x)
 
     def stats(self) -> dict:
         fx = self._fx

@@ -45,6 +45,8 @@ def test_motor_drive_is_the_one_torque_volts_model():
     ('extends = "rotflex"\n[motor]\nmodel = "maxon"\n', r"rig\.motor\.model"),
     ('extends = "nope"\n', r"unknown rig 'nope'"),
     ('extends = "rotflex"\n[sensors.gauge]\nposition_m = 0.5\n', r"position_m"),
+    ('extends = "rotflex"\n[friction]\ncoulomb_nm = 0.01\nstiction_nm = 0.005\n', r"stiction_nm"),
+    ('extends = "rotflex"\n[link]\ntip_mass = -0.01\n', r"link\.tip_mass"),
     ('extends = "rotflex"\n[motor]\nmodel = "torque"\nR_m = 3.0\n', r"needs a motor model"),
     ('extends = "rotflex"\n[motor]\nR_m = -3.0\n', r"motor\.R_m = -3"),
     ("[link\n", r"not valid TOML"),
@@ -159,3 +161,21 @@ def test_old_style_link_repeats_load_with_a_note_each_section(tmp_path, capsys):
     assert "[estimator.kalman] EI, rho, L, I, T, c, segments, motor repeat the rig's values" in notes[1]
     assert "[controller.params] I_nom repeats the rig's value" in notes[2]   # EI_nom differs: an override
     assert capsys.readouterr().err.count("rtctl: note: ") == 3
+
+
+def test_rig_effects_are_off_in_every_shipped_rig_and_load_from_a_file(tmp_path):
+    for name in rig_names():
+        r = load_rig(name)
+        g = r.sensors.gauge
+        assert r.link.tip_mass == 0.0 and r.friction.coulomb_nm == 0.0 and r.friction.stiction_nm == 0.0
+        assert (g.position_m, g.lowpass_hz, g.adc_range_v) == (0.0, 0.0, 0.0)
+    f = tmp_path / "lab.toml"
+    f.write_text('extends = "rotflex"\n[link]\ntip_mass = 0.008\n[friction]\ncoulomb_nm = 0.008\n'
+                 'stiction_nm = 0.012\n[sensors.gauge]\nposition_m = 0.01\nlowpass_hz = 200.0\n'
+                 'adc_range_v = 10.0\n')
+    r = load_rig(str(f))
+    assert r.link.tip_mass == 0.008 and r.friction.breakaway_nm == 0.012
+    assert r.sensors.gauge.position_m == 0.01 and r.sensors.gauge.adc_range_v == 10.0
+    out = tmp_path / "back.toml"
+    out.write_text(rig_toml(r))
+    assert load_rig(str(out)) == r

@@ -128,3 +128,24 @@ def test_plant_with_coulomb_friction_and_off_by_default():
             plant.write(0.05)
             plant.read()
     assert on.read().true_theta < off.read().true_theta
+
+
+def test_motor_plant_friction_acts_through_the_volts_and_after_safe_stop():
+    # With a motor the friction torque enters as τ_f / g volts; after safe_stop (open
+    # armature, gain 1) as a torque: the coasting hub's angular momentum falls by
+    # F_c per second (no viscous friction, c = 0), as without the motor.
+    cfg = SimConfig(rig="rotflex", coulomb_friction_nm=FC, hub_friction_nm_s=0.0, c=0.0, strain_noise_v=0.0)
+    plant = SimPlant(cfg)
+    plant.open(1000.0, "lockstep")
+    plant.read()
+    for _ in range(500):
+        plant.write(0.1)
+        plant.read()
+    plant.safe_stop()
+    m = plant.integ.model
+    h0 = float(m.M[0] @ plant.state[m.n:])
+    for _ in range(100):
+        plant.read()
+    h1 = float(m.M[0] @ plant.state[m.n:])
+    assert float(plant.state[m.n]) > 0.5                  # still moving: the sign held
+    assert h0 - h1 == pytest.approx(FC * 0.1, rel=1e-6)
