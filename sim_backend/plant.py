@@ -59,6 +59,7 @@ def rig_defaults(rig: Rig) -> dict:
     return dict(actuator=rig.actuator, encoder_counts_per_rev=s.encoder_counts_per_rev,
                 strain_gain_v_per_curvature=g.v_per_curvature, strain_offset_v=g.offset_v,
                 strain_noise_v=g.noise_v, tip_sensor=s.tip_sensor, tachometer=s.tachometer,
+                sensor_delay=s.delay_samples >= 1,
                 hub_friction_nm_s=rig.friction.hub_viscous_nm_s,
                 tip_mass_kg=rig.link.tip_mass, coulomb_friction_nm=rig.friction.coulomb_nm,
                 gauge_position_m=g.position_m, gauge_lowpass_hz=g.lowpass_hz, adc_range_v=g.adc_range_v)
@@ -113,7 +114,7 @@ class SimConfig:
     seed: int = field(default=0, metadata=meta(0))
     tip_sensor: bool | None = None
     tachometer: bool | None = None
-    sensor_delay: bool = False
+    sensor_delay: bool | None = None      # None = the rig's sensors.delay_samples
     integrator: str = field(default="zoh", metadata=meta(choices=("zoh", "explicit")))
     explicit_dt: float = field(default=PAPER_DT, metadata=meta(0.0, 1e-2, lo_open=True))
 
@@ -223,7 +224,7 @@ class SimPlant(Plant):
         self._noise = cfg.resolved("strain_noise_v")
         self._tip = cfg.resolved("tip_sensor")
         self._tach = cfg.resolved("tachometer")
-        self._delay = cfg.sensor_delay
+        self._delay = cfg.resolved("sensor_delay")
         friction, gauge = cfg.friction(), cfg.gauge()
         # Coulomb friction, gauge position / low-pass / ADC: built at open (they need the
         # period); None, the paper's path, when all are off

@@ -50,7 +50,8 @@ def base_config(plant_section: dict) -> SimConfig:
     if data.get("name", "sim") != "sim":
         raise ConfigError(f"the base config's [plant] is {data.get('name')!r}: identification fits the "
                           "simulator's model of the rig, so the base config must describe the rig as the "
-                          "simulator ([plant] name = \"sim\", e.g. --config rotflex)")
+                          "simulator ([plant] name = \"sim\", e.g. --config rotflex for the SRV02 + "
+                          "flexible link; a QUBE-Servo has no such config: docs/quanser.md \"QUBE-Servo 2/3\")")
     data.pop("name", None)
     return from_mapping(SimConfig, data, where="plant")
 
@@ -153,6 +154,10 @@ class RigModel:
     def torque_limit_nm(self) -> float:
         lim = self.base.torque_limit_nm if self.base.torque_limit_nm is not None else math.inf
         return lim if self.motor is None else min(lim, self.motor.stall_torque())
+
+    def volt_limit_v(self) -> float:
+        """The motor's volt limit (inf for a torque source): what identify does not fit."""
+        return math.inf if self.motor is None else self.motor.volt_limit
 
     def encoder_quantum(self) -> float:
         cpr = self.base.resolved("encoder_counts_per_rev")

@@ -10,7 +10,7 @@ one `ConfigError` line naming the file and the key.
     extends = "rotflex"            # optional
     [link]     EI, rho, L, I, T, c, segments, tip_mass (rtctl.rig.link.Link)
     [motor]    model = "srv02" | "torque", R_m, k_t, ... overrides
-    [sensors]  encoder_counts_per_rev, tachometer, tip_sensor
+    [sensors]  encoder_counts_per_rev, tachometer, tip_sensor, delay_samples
     [sensors.gauge]  v_per_curvature, offset_v, noise_v, position_m, lowpass_hz, adc_range_v
     [friction] hub_viscous_nm_s, coulomb_nm, stiction_nm, stiction_speed_rad_s, smoothing_rad_s
 """
@@ -52,9 +52,13 @@ def _read(path: Path, where: str) -> dict:
     except UnicodeDecodeError:
         raise ConfigError(f"rig file {where!r} is not UTF-8 text") from None
     try:
-        return tomllib.loads(text)
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"rig file {where!r}: not valid TOML: {e}") from None
+    if "refused_by_identify" in data:         # a fit that broke identify's quality gate
+        raise ConfigError(f"rig file {where!r}: rtctl identify refused this fit ({data['refused_by_identify']}); "
+                          "re-identify, or delete its refused_by_identify line to use it anyway")
+    return data
 
 
 def _locate(spec: str, relative_to: Path | None) -> tuple[Path, str]:

@@ -33,3 +33,4 @@ def test_cold_cache_is_announced_once_then_silent(tmp_path):
     assert first.stderr.count(jit.COLD_CACHE_NOTE) == 1          # two kernels, one line
     second = subprocess.run(run, cwd=tmp_path, capture_output=True, text=True, timeout=120)
     assert second.returncode == 0 and jit.COLD_CACHE_NOTE not in second.stderr
+
