@@ -92,3 +92,16 @@ def test_tip_mass_is_validated():
     from rtctl.errors import ConfigError
     with pytest.raises(ConfigError, match="tip_mass"):
         PAPER.with_overrides(tip_mass=-0.01)
+
+
+def test_the_fake_hil_link_carries_the_rigs_tip_mass(tmp_path):
+    # the fake HIL card builds its link from the rig file: the payload comes for free
+    from drivers.quanser.fake_hil import LinkPhysics
+    from rtctl.rig import MOTORS
+    lab = tmp_path / "lab.toml"
+    lab.write_text('extends = "rotflex"\n[link]\ntip_mass = 0.01\n')
+    phys = LinkPhysics(MOTORS["srv02"], {"rig": str(lab)}, 1e-3)
+    assert phys._on.params.tip_mass == 0.01
+    f1 = phys._on.natural_frequencies_hz("locked", 1)[0]
+    assert f1 == pytest.approx(LinkModel(ROTFLEX.with_overrides(tip_mass=0.01)).natural_frequencies_hz("locked", 1)[0])
+    assert f1 < 0.8 * ROTFLEX.cantilever_hz(1)
