@@ -10,8 +10,8 @@ estimates at their initial values) is linear and sampled at the loop rate:
   the sampled hub speed), held over the period;
 * the estimator: the steady-state Kalman filter of rtctl.kalman in its
   current-estimate form (s⁻ = A s + B u_prev, s = s⁻ + K (y − C s⁻)) fed with
-  the sampled θ, z''(0) (the gauge through its calibration) and θ̇ if fused,
-  and with the volts written; or, with `estimator=None`, the plant's θ, θ̇,
+  the sampled θ, z''(0) (the gauge through its calibration) and θ̇ if fused
+  (a period late if the filter models its sensors so), and with the volts written; or, with `estimator=None`, the plant's θ, θ̇,
   z''(0) sampled exactly (an ideal estimator);
 * the controller: HIFTC's law linearised at the goal (rtctl.controllers.lyapunov.
   effective_gains: kp = ρ̂₀ z1 β2, kd = ρ̂₀ z1 α; z1 is even in θ_e and u_a, so
@@ -150,10 +150,14 @@ def open_loop(link: Link, drive: MotorDrive, friction_nm_s: float, law: LinearLa
         o_th, o_thd, o_zpp = O[0], O[1], O[4]
     else:
         ns = 0
-    # state X = [x (nx) | s_prev (ns) | V_prev (1 if kalman) | I | F | zeta]
+    # the sensor path one sample late (the filter's sensor_delay_samples = 1): the plant's
+    # sample read at t_k is C x_{k−1}, held in ny states
+    nm = len(Cy) if kalman is not None and kalman.delay else 0
+    # state X = [x (nx) | s_prev (ns) | V_prev (1 if kalman) | y_late (nm) | I | F | zeta]
     nv = 1 if kalman is not None else 0
     iS, iV = nx, nx + ns
-    iI = iV + nv
+    iM = iV + nv
+    iI = iM + nm
     iF, iZ = iI + 1, iI + 2
     nX = iZ + 1
     A = np.zeros((nX, nX))
@@ -164,7 +168,10 @@ def open_loop(link: Link, drive: MotorDrive, friction_nm_s: float, law: LinearLa
         s_row = np.zeros((ns, nX))                   # s_k = (I − KC)(A s + B V) + K C_y x
         s_row[:, iS:iS + ns] = IKC @ A_k
         s_row[:, iV] = IKC @ B_k
-        s_row[:, :nx] = K_k @ Cy
+        if nm:
+            s_row[:, iM:iM + nm] = K_k
+        else:
+            s_row[:, :nx] = K_k @ Cy
         th, thd, zpp = o_th @ s_row, o_thd @ s_row, o_zpp @ s_row
     else:
         th, thd, zpp = (np.concatenate([r, np.zeros(nX - nx)]) for r in rows)
@@ -185,6 +192,8 @@ def open_loop(link: Link, drive: MotorDrive, friction_nm_s: float, law: LinearLa
         A[iS:iS + ns] = s_row
         A[iV, :nx] = volts_row                       # V_k = (w + b θ̇)/g
         B[iV] = volts_per_w
+        if nm:
+            A[iM:iM + nm, :nx] = Cy
     A[iI] = I_row
     A[iF] = F_row
     A[iZ] = zpp

@@ -75,7 +75,7 @@ def loop_of_config(config: str, controller: str | None = None):
              + (f"motor {rig.actuator} (back-EMF compensated)" if motor is not None else "torque source")
              + f", hub friction {friction:g} N m s/rad"
              + ("" if cfg.plant.name == "sim" else f" (the simulator's model of the rig; plant {cfg.plant.name!r}'s "
-                "own latency is not in it)")
+                "latency only as the filter models it)")
              + f"; estimator: {est}; sampled at {cfg.run.rate_hz:g} Hz, broken at the plant input"]
     return open_loop(link, MotorDrive(motor), friction, law, cfg.run.rate_hz, kalman), lines
 
@@ -97,7 +97,10 @@ def format_margins(m) -> list[str]:
 def main(a) -> int:
     from ..margins import margins
 
-    check_gains.run(argparse.Namespace(config=a.config, controller=a.controller))
+    try:
+        check_gains.run(argparse.Namespace(config=a.config, controller=a.controller))
+    except ConfigError as e:      # check-gains builds the config's own plant: a driver may need its device
+        print(f"check-gains: the Lyapunov conditions were not checked: {e}")
     print()
     ol, lines = loop_of_config(a.config, a.controller)
     m = margins(ol)
