@@ -62,7 +62,7 @@ def loop_of_config(config: str, controller: str | None = None):
     link, motor, friction = plant.params, plant.motor, float(plant.hub_friction)
     kalman = None
     if cfg.estimator.state == "kalman" and not ctrl.model_free_estimator:
-        kalman = build_estimator(cfg.estimator, info, cfg.run.theta_d, cfg.run.rate_hz).design
+        kalman = build_estimator(cfg.estimator, info, cfg.run.rate_hz).design
     est = (f"the steady-state Kalman filter ({kalman.describe()})" if kalman is not None else
            f"an ideal estimator (theta, theta_dot, z''(0) sampled exactly: [estimator] state = "
            f"{cfg.estimator.state!r} is not linearised)")
@@ -98,7 +98,7 @@ def main(a) -> int:
     from ..margins import margins
 
     try:
-        check_gains.run(argparse.Namespace(config=a.config, controller=a.controller))
+        check_gains.run(argparse.Namespace(config=a.config, old_config=None, controller=a.controller))
     except ConfigError as e:      # check-gains builds the config's own plant: a driver may need its device
         print(f"check-gains: the Lyapunov conditions were not checked: {e}")
     print()

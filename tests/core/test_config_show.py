@@ -58,4 +58,4 @@ def test_show_operator_errors_are_one_line(capsys):
     err = capsys.readouterr().err
     assert err.startswith("rtctl: error:") and "unknown preset" in err and "Traceback" not in err
     assert cli(["config", "show", "rotflex", "--set", "run.rate_hz"]) == 2
-    assert "is not key=value" in capsys.readouterr().err
+    assert "is not KEY=VALUE" in capsys.readouterr().err
