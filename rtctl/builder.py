@@ -84,8 +84,10 @@ def build(cfg: RunConfig, *, plant=None, controller=None, stalls: "StallSpec | N
     if missing:
         raise ConfigError(f"estimator {type(est).__name__} needs the sensor(s) {', '.join(missing)}, which plant "
                           f"{info.name!r} does not have (it has {', '.join(info.sensors) or 'none'})")
+    if est.model_based:
+        est.allow_model_error(cfg.safety.innovation_model_error, cfg.safety.innovation_theta_allowance_rad)
     safety = SafetySupervisor(cfg.safety, info.torque_limit_nm, info.hub_inertia, rate_hz=rc.rate_hz,
-                              gauge=est.cal if "strain_v" in info.sensors else None)
+                              gauge=est.cal if est.model_based and "strain_v" in info.sensors else None)
     pacer = make_pacer(pace, rc.rate_hz, rc.spin_us)
     if stalls is not None:
         if pace != "lockstep":

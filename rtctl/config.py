@@ -176,7 +176,9 @@ class EstimatorSection:
 
 
 # [safety] cross-check defaults (their reasoning: rtctl.safety, deploy/RUNBOOK.md)
-INNOVATION_BOUND = 5.0
+INNOVATION_BOUND = 4.5
+INNOVATION_MODEL_ERROR = 0.1
+INNOVATION_THETA_ALLOWANCE_RAD = 0.01
 GAUGE_TIP_LOWPASS_HZ = 10.0
 CHATTER_LIMIT_FRACTION = 0.9
 
@@ -197,6 +199,14 @@ class SafetySection:
         doc="estimator_diverged: time constant of the moving mean of the filter's normalised innovation"))
     innovation_bound: float = field(default=INNOVATION_BOUND, metadata=meta(0.0, 1e12,
         doc="estimator_diverged: trip when that mean (1 when the model is right) exceeds this; 0 = off"))
+    innovation_grace_s: float = field(default=0.2, metadata=meta(0.0, 100.0,
+        doc="estimator_diverged: not judged this long after the start (the filter's start-up)"))
+    innovation_model_error: float = field(default=INNOVATION_MODEL_ERROR, metadata=meta(0.0, 10.0,
+        doc="estimator_diverged: the relative model error allowed on each sensor but the encoder "
+            "(adds (this x the prediction)^2 to its innovation variance)"))
+    innovation_theta_allowance_rad: float = field(default=INNOVATION_THETA_ALLOWANCE_RAD, metadata=meta(0.0, 10.0,
+        doc="estimator_diverged: the hub angle's model error allowed [rad] (added in quadrature to the "
+            "encoder's innovation)"))
     gauge_tip_factor: float = field(default=1.0, metadata=meta(0.0, 100.0,
         doc="tip_limit on the gauge: the gauge's tip through its calibration times this (the "
             "calibration's uncertainty: how far low it may read); 0 = the estimate only"))

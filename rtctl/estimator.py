@@ -147,6 +147,7 @@ class Estimator:
     state_signals = STATE_SIGNALS
     signals: tuple[Signal, ...] = ()
     wants_input = False       # the loop calls input(applied) after each write when True
+    model_based = False       # the state is the sensors', filtered and calibrated (no rig model)
     required_sensors = ("theta",)   # PlantInfo.sensors it cannot run without (checked by the builder)
 
     def __init__(self, cfg, info: PlantInfo, theta_d: float):

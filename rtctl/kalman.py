@@ -93,13 +93,15 @@ def kalman_step(S, G, y0, y1, y2, u):
     modal basis it is 2×2 blocks plus the bias column and the delayed-sample
     rows); its indices are floats in G so the call passes two buffers (each
     argument costs the dispatcher ~0.1 µs).  The seventh value is the normalised
-    innovation squared per sensor eᵀ Σ⁻¹ e / ny of this step (Σ = C P⁻ Cᵀ + R, the
-    filter's own innovation covariance; mean 1 when the model is right): what the
-    safety supervisor watches (rtctl.safety, estimator_diverged).
+    innovation squared per sensor of this step, Σ_j e_j² / (Σ_jj + ε_j² ŷ_j²) / ny
+    (Σ = C P⁻ Cᵀ + R, the filter's own innovation covariance; ŷ = C s⁻ the
+    prediction; ε_j the relative model error allowed, 0 on the encoder; mean ≤ 1
+    when the model is right): what the safety supervisor watches (rtctl.safety,
+    estimator_diverged).
 
     S = [s (ns) | s⁻ (ns) | out (N_OUT)]                           state, scratch, outputs
     G = [ns, ny, nnz | row starts (ns + 1) | column per nonzero (nnz) |
-         A nonzeros (nnz) | B (ns) | K (ns × ny) | Cᵀ (ns × ny) | Oᵀ (ns × N_OUT) | Σ⁻¹ (ny × ny)]
+         A nonzeros (nnz) | B (ns) | K (ns × ny) | Cᵀ (ns × ny) | Oᵀ (ns × N_OUT) | ny Σ_jj (3) | ny ε_j² (3) | 0 (3)]
     """
     ns = int(G[0])
     ny = int(G[1])
@@ -142,25 +144,30 @@ def kalman_step(S, G, y0, y1, y2, u):
         r = iO + j * N_OUT
         for o in range(N_OUT):
             S[io + o] += G[r + o] * sj
-    nis = G[iW] * e0 * e0                  # eᵀ Σ⁻¹ e / ny (Σ⁻¹ symmetric, stored / ny)
+    # e_j² / (Σ_jj + ε_j² ŷ_j²) per sensor, ŷ = y − e the prediction (stored × ny)
+    nis = e0 * e0 / (G[iW] + G[iW + 3] * (y0 - e0) * (y0 - e0))
     if ny > 1:
-        nis += G[iW + 4] * e1 * e1 + 2.0 * G[iW + 1] * e0 * e1
+        nis += e1 * e1 / (G[iW + 1] + G[iW + 4] * (y1 - e1) * (y1 - e1))
     if ny > 2:
-        nis += (G[iW + 8] * e2 * e2 + 2.0 * G[iW + 2] * e0 * e2 + 2.0 * G[iW + 5] * e1 * e2)
+        nis += e2 * e2 / (G[iW + 2] + G[iW + 5] * (y2 - e2) * (y2 - e2))
     return S[io], S[io + 1], S[io + 2], S[io + 3], S[io + 4], S[io + 5], nis
 
 
-def step_buffer(A, B, K, C, O, Sinv) -> "np.ndarray | list":
+def step_buffer(A, B, K, C, O, Sig, rel2=None) -> "np.ndarray | list":
     """The G buffer of kalman_step for one step's matrices (A's exact zeros left out);
-    `Sinv` the inverse of the step's innovation covariance C P⁻ Cᵀ + R."""
+    `Sig` the step's innovation covariance C P⁻ Cᵀ + R, `rel2` the squared relative
+    model error allowed per sensor (None: 0)."""
     ns, ny = A.shape[0], C.shape[0]
-    W = np.zeros((3, 3))                   # Σ⁻¹/ny padded to 3×3: the kernel's fixed indices
-    W[:ny, :ny] = Sinv / ny
+    W = np.zeros(9)                        # the kernel's fixed slots, 3 sensors at most
+    W[:3] = 1.0
+    W[:ny] = np.diag(Sig) * ny
+    if rel2 is not None:
+        W[3:3 + ny] = np.asarray(rel2) * ny
     keep = A != 0.0
     starts = np.concatenate([[0], np.cumsum(keep.sum(axis=1))])
     cols = np.nonzero(keep)[1]
     return jit.buffer(np.concatenate([[ns, ny, cols.size], starts, cols, A[keep], B, K.ravel(),
-                                      C.T.ravel(), O.T.ravel(), W.ravel()]))
+                                      C.T.ravel(), O.T.ravel(), W]))
 
 
 class KalmanDesign:
@@ -487,6 +494,7 @@ class KalmanEstimator:
     """The `Estimator` interface (reset, update, state, theta_d, sources) with the filter."""
 
     wants_input = True        # the loop calls input(applied) after each write
+    model_based = True        # the state is the model's: the supervisor checks it against the sensors
     required_sensors = ("theta",)   # PlantInfo.sensors it cannot run without (checked by the builder)
     state_signals = STATE_SIGNALS
     signals = (Signal("bias_hat", "N m", "the filter's estimate d̂ of the input torque bias (0 without it)",
@@ -509,6 +517,8 @@ class KalmanEstimator:
         self._theta_offset = d.theta_offset
         self.io = 2 * self.ns
         self._steps: dict[int, object] = {}
+        self._rel2 = [0.0] * self.ny                        # allow_model_error
+        self._abs2 = [0.0] * self.ny
         self._G0 = self._matrices(STEP_RESOLUTION)           # the loop period, offline
         self.S = jit.buffer([0.0] * (self.io + N_OUT))
         self._per_period = STEP_RESOLUTION / self.period
@@ -531,10 +541,27 @@ class KalmanEstimator:
                 A, B, K, _ = self.design.gains(dt)
             else:
                 A, B, K = self.design.gap_gains(dt, self.period)
-            Sinv = np.linalg.inv(self.design.innovation_covariance(dt, self.period))
-            G = step_buffer(A, B, K, self.design.C, self.design.O, Sinv)
+            Sig = self.design.innovation_covariance(dt, self.period) + np.diag(self._abs2)
+            G = step_buffer(A, B, K, self.design.C, self.design.O, Sig, self._rel2)
             self._steps[key] = G
         return G
+
+    def allow_model_error(self, relative: float, theta_rad: float = 0.0) -> None:
+        """The innovation statistic (State.nis) allows the model an error: each sensor
+        but the encoder gets (relative · ŷ)² added to its innovation variance (a model
+        a few % off moves a large swing's innovation by a few % of the swing, not by
+        the sensor's noise), the encoder theta_rad² (its value is the absolute angle;
+        a link released from far moves the hub by more than a model of the rig
+        predicts to the encoder's count). The safety supervisor's
+        `innovation_model_error` and `innovation_theta_allowance_rad`.
+
+        Args:
+            relative: the relative error, e.g. 0.1 for 10 %.
+            theta_rad: the hub angle's absolute allowance [rad]."""
+        self._rel2 = [0.0 if s == "theta" else float(relative) ** 2 for s in self.design.sensors]
+        self._abs2 = [float(theta_rad) ** 2 if s == "theta" else 0.0 for s in self.design.sensors]
+        self._steps = {}
+        self._G0 = self._matrices(STEP_RESOLUTION)
 
     def reset(self) -> None:
         S = self.S

@@ -53,20 +53,31 @@ JUMP_FLOOR_RAD = 0.02
 # Cross-checks that do not trust the estimator's model ([safety] keys, deploy/RUNBOOK.md).
 #
 # estimator_diverged.  A Kalman filter whose model is right has innovations
-# e = y − C s⁻ that are white with covariance Σ = C P⁻ Cᵀ + R (its own design):
-# ν_k = eᵀ Σ⁻¹ e / n_y (State.nis) is χ²(n_y)/n_y, mean 1.  The supervisor keeps
-# the exponentially weighted mean w_k = w + α (ν_k − w), α = 1/(innovation_window_s ·
-# rate), whose distribution is close to χ²(n)/n with n = n_y (2 − α)/α (the mean
-# and variance of the weighted sum of independent χ²(n_y) terms), and trips when w
-# exceeds innovation_bound.  With the default window (0.1 s) and bound (25), n ≈ 200
-# at 1 kHz with two sensors: the bound is 25 means of a variable whose standard
-# deviation is 0.1 — a false alarm on a filter whose model is right is below 1e-300
-# per tick (scipy.stats.chi2.sf(25 n, n)); the bound is set so high because the
-# shipped filters are a reduced model of the rig (2 modes, injected hysteresis and
-# faults taken by the bias state): on the shipped presets' fault-free and fault runs
-# w stays below ~5, while a link 30 % off the model or a gauge read 0.3× gives
-# w in the hundreds within tenths of a second.  A large ν_k must persist: one tick
-# of ν adds α ν to w (a single spike needs ν > bound/α to trip).
+# e = y − C s⁻ that are white with covariance Σ = C P⁻ Cᵀ + R (its own design).
+# The kernel returns ν_k = Σ_j e_j² / (Σ_jj + a_j²) / n_y (State.nis), with a_j the
+# model error the supervisor allows: innovation_model_error × the prediction ŷ_j on
+# each sensor but the encoder, innovation_theta_allowance_rad on the encoder (a
+# reduced model of a real link: its error grows with the motion, not with the
+# sensor's noise).  With a_j = 0 and a right model ν is χ²(n_y)/n_y, mean 1 (the
+# allowances only lower it).  The supervisor keeps the exponentially weighted mean
+# w_k = w + α (ν_k − w), α = 1/(innovation_window_s · rate), close to χ²(n)/n with
+# n = n_y (2 − α)/α (the mean and variance of a weighted sum of independent
+# χ²(n_y) terms), and trips when w exceeds innovation_bound.  Defaults (window
+# 0.05 s, bound 4.5, 10 %, 0.01 rad), two sensors: n ≈ 200 at 1 kHz, ≈ 100 at 500 Hz,
+# so a right model would false-alarm per tick with probability below
+# scipy.stats.chi2.sf(4.5 n, n) ≈ 1e-45 at 500 Hz.  What decides the bound is the
+# shipped filters' model error, measured (rotflex, 10 s lockstep, 1 kHz): the preset
+# on its own rig peaks at w = 0.04; EI 20 % off 2.8-3.3 (no trip: the preset is
+# robust to it); EI 30 % off 5.5-7.0 fault-free (trips 0.25-0.39 s into the run) and
+# 5.0-24 with the paper's faults (0.25-0.69 s); through the serial preset's emulated
+# rig released from 88 mm, 4.0 after the grace (the closest a good run comes); a
+# gauge read 0.3x through `rtctl emulate` trips 1.3-1.6 s into the run (0.24 s with
+# innovation_theta_allowance_rad = 0.005, which that 88 mm release does not pass).  EI 20 % soft with the paper's faults is a
+# real divergence (w ~70 after 5 s) and trips then.  The first innovation_grace_s
+# (0.2 s) are not judged (w is kept): the steady-state Σ holds once the filter has
+# forgotten its start, and the emulated rig released from 88 mm, whose start is not
+# the filter's prior, reaches 6.7 at 70 ms.  A large ν_k must persist: one
+# tick of ν adds α ν to w (a single spike needs ν > bound/α to trip).
 #
 # gauge_tip_limit.  The tip bound on the gauge alone: z(L) ≈ (v − offset) ·
 # curvature_per_volt · tip_per_curvature (the static tip-load shape, right for the
@@ -95,8 +106,9 @@ class SafetySupervisor:
             plant_torque_limit_nm: the plant's own torque limit (PlantInfo.torque_limit_nm).
             hub_inertia: [kg m²] from the plant (PlantInfo.hub_inertia; NaN: no theta_jump check).
             rate_hz: the loop rate (NaN: no estimator_diverged or chatter check).
-            gauge: the strain gauge's calibration the estimator uses (None: the plant
-                has no gauge, no gauge_tip_limit check)."""
+            gauge: the strain gauge's calibration the estimator uses (None: no
+                gauge_tip_limit check: the plant has no gauge, or the estimate is the
+                sensors' own, not a model's)."""
         lim = float(cfg.torque_limit_nm)
         if _isfinite(plant_torque_limit_nm) and plant_torque_limit_nm > 0.0:
             lim = min(lim, float(plant_torque_limit_nm))
@@ -115,13 +127,17 @@ class SafetySupervisor:
         self.innovation_bound = float(cfg.innovation_bound) if rated and cfg.innovation_bound > 0.0 else _INF
         self._nis_a = min(1.0, 1.0 / (cfg.innovation_window_s * rate_hz)) if rated else 0.0
         self.innovation_window_s = float(cfg.innovation_window_s)
-        # gauge_tip_limit: tip per gauge volt (0: no check), its low-pass factor
+        # the steady-state Σ holds once the filter has forgotten its start (the prime's prior)
+        self._nis_from = int(math.ceil(cfg.innovation_grace_s * rate_hz)) if rated else 0
+        # gauge_tip_limit: the tip per gauge volt k and the low-pass factor a, folded into
+        # y ← q y + b v − c (q = 1 − a, b = a k, c = a k offset); off without a gauge
         g = gauge
-        self._gauge_off = g.offset_v if g is not None else 0.0
-        self._gauge_tip = (g.curvature_per_volt * g.tip_per_curvature * float(cfg.gauge_tip_factor)
-                           if g is not None and rated and _isfinite(g.curvature_per_volt * g.tip_per_curvature)
-                           else 0.0)
-        self._gauge_a = (1.0 - math.exp(-2.0 * math.pi * cfg.gauge_tip_lowpass_hz / rate_hz)) if rated else 0.0
+        k = (g.curvature_per_volt * g.tip_per_curvature * float(cfg.gauge_tip_factor)
+             if g is not None and rated else 0.0)
+        self._gauge_on = bool(k) and _isfinite(k)
+        a = (1.0 - math.exp(-2.0 * math.pi * cfg.gauge_tip_lowpass_hz / rate_hz)) if self._gauge_on else 0.0
+        self._gauge_q, self._gauge_b = 1.0 - a, a * k if self._gauge_on else 0.0
+        self._gauge_c = a * k * g.offset_v if self._gauge_on else 0.0
         # chatter: per-tick weight of the moving fractions and their bounds (inf: off)
         self._chat_a = min(1.0, 1.0 / (cfg.chatter_window_s * rate_hz)) if rated else 0.0
         self._chat_q = 1.0 - self._chat_a
@@ -150,7 +166,6 @@ class SafetySupervisor:
         self.nis_mean = 0.0             # estimator_diverged's moving mean (w)
         self.nis_peak = 0.0             # its largest value this run
         self.gauge_tip = 0.0            # gauge_tip_limit's low-passed tip [m]
-        self.gauge_tip_peak = 0.0
         self.limit_frac = 0.0           # chatter's moving fractions, as of tick _chat_k
         self.reversal_frac = 0.0
         self._chat_k = 0
@@ -196,18 +211,14 @@ class SafetySupervisor:
         self._seq = seq
         self._t = t
         dt = t - t0 if t0 is not None else 0.0
-        gk = self._gauge_tip
-        if gk:
-            y = self.gauge_tip
-            y += self._gauge_a * ((m.strain_v - self._gauge_off) * gk - y)
+        if self._gauge_on:            # y ← (1 − a) y + a · tip(v): the low-passed tip on the gauge
+            y = self._gauge_q * self.gauge_tip + self._gauge_b * m.strain_v - self._gauge_c
             self.gauge_tip = y
-            if abs(y) > self.gauge_tip_peak:
-                self.gauge_tip_peak = abs(y)
-                if self.gauge_tip_peak > self.tip_limit:
-                    self.trip("gauge_tip_limit", tick, f"the strain gauge reads a tip of {abs(y) * 1e3:.1f} mm "
-                                                       f"(through its calibration) > tip_limit_m "
-                                                       f"{self.tip_limit * 1e3:g} mm, whatever the estimate says")
-                    return False
+            if y > self.tip_limit or y < -self.tip_limit:
+                self.trip("gauge_tip_limit", tick, f"the strain gauge reads a tip of {abs(y) * 1e3:.1f} mm "
+                                                   f"(through its calibration) > tip_limit_m "
+                                                   f"{self.tip_limit * 1e3:g} mm, whatever the estimate says")
+                return False
         th = m.theta
         if _isfinite(th):
             th1 = self._th1
@@ -284,7 +295,7 @@ class SafetySupervisor:
             w = self.nis_mean
             w += self._nis_a * (nis - w)
             self.nis_mean = w
-            if w > self.nis_peak:       # (the bound is only compared on a new peak)
+            if w > self.nis_peak and tick >= self._nis_from:   # (the bound: only on a new peak)
                 self.nis_peak = w
                 if w > self.innovation_bound:
                     return self._diverged(x, tick)
@@ -356,7 +367,7 @@ class SafetySupervisor:
                 "saturated_ticks": self.saturated_ticks, "slew_limited_ticks": self.slew_limited_ticks,
                 "reversal_ticks": self.reversal_ticks,
                 "limit_fraction_peak": self.limit_frac_peak, "reversal_fraction_peak": self.reversal_frac_peak,
-                "innovation_mean_peak": self.nis_peak, "gauge_tip_peak_m": self.gauge_tip_peak}
+                "innovation_mean_peak": self.nis_peak, "gauge_tip_last_m": self.gauge_tip}
 
 
 STOP_SIGNALS = tuple(s for s in (getattr(signal, n, None) for n in ("SIGINT", "SIGTERM", "SIGHUP", "SIGBREAK"))

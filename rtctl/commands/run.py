@@ -161,9 +161,9 @@ def summary_table(s: dict, plant_clipped: int = 0) -> str:
     if sat:
         lines.insert(6, sat)
     motor = s.get("motor") or {}
-    if motor:
-        lines.insert(6, f"  motor current  {motor['rms_current_a']:.3g} A rms, {motor['peak_current_a']:.3g} A peak"
-                        f" ({'measured' if motor['source'] == 'measured' else 'the rig motor model, from the volts'})")
+    lines.insert(6, f"  motor current  {motor['rms_current_a']:.3g} A rms, {motor['peak_current_a']:.3g} A peak"
+                    f" ({'measured' if motor['source'] == 'measured' else 'the rig motor model, from the volts'})"
+                 if motor else "  motor current  - (no motor model: an ideal torque source)")
     if s.get("run_dir"):
         rec = s.get("record") or {}
         if rec.get("complete", True):

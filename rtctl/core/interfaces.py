@@ -43,6 +43,8 @@ class Estimator(Protocol):
     state_signals: tuple[Signal, ...]     # recorded from the State
     signals: tuple[Signal, ...]           # recorded from the estimator itself
     wants_input: bool                     # True: input(applied) after every write
+    model_based: bool                     # True: the state comes through a model of the rig (the
+                                          # safety supervisor cross-checks it against the sensors)
     sources: dict                         # what each estimate comes from (for the summary)
 
     def reset(self) -> None:

@@ -228,7 +228,7 @@ def test_kalman_compiled_and_python_give_the_same_bits(ny):
     A = 0.1 * rng.normal(size=(ns, ns)) * (rng.random((ns, ns)) < 0.4)     # |A| < 1: stays finite
     W = rng.normal(size=(ny, ny))
     G = step_buffer(A, rng.normal(size=ns), 0.1 * rng.normal(size=(ns, ny)), rng.normal(size=(ny, ns)),
-                    rng.normal(size=(len(OUT_NAMES), ns)), W @ W.T)
+                    rng.normal(size=(len(OUT_NAMES), ns)), W @ W.T + np.eye(ny), rng.random(ny))
     S1 = rng.normal(size=2 * ns + len(OUT_NAMES))
     S2 = [float(v) for v in S1]
     for k in range(50):
