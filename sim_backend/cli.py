@@ -85,5 +85,5 @@ def register_replay(subparsers) -> None:
                                                        "(default RUN_DIR/replay-<config name>)")
     p.add_argument("--delay", type=float, metavar="PERIODS",
                    help="the command reaches the plant this many periods late (what `rtctl identify` "
-                        "reported; default 1 if the config has plant.sensor_delay, else 0)")
+                        "reported; default 1 if the config has plant.sensor_delay or its rig sensors.delay_samples = 1, else 0)")
     p.set_defaults(func=replay.main)
