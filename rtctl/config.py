@@ -318,8 +318,9 @@ def read_toml_file(path: str, what: str = "config", alternatives: str = "") -> d
     return _read_toml_text(text, path)
 
 
-def _load_mapping(path_or_preset: str, _seen: tuple = ()) -> tuple[dict, str]:
-    """Raw mapping of a file or preset, with `extends` resolved."""
+def _load_mapping(path_or_preset: str, _seen: tuple = (), trace: list | None = None) -> tuple[dict, str]:
+    """Raw mapping of a file or preset, with `extends` resolved; `trace` (if given)
+    receives (source, the layer's own mapping) per layer, the base first."""
     if looks_like_path(path_or_preset):
         data = read_toml_file(path_or_preset, "config", f"a preset ({', '.join(preset_names())})")
         source = path_or_preset
@@ -329,6 +330,7 @@ def _load_mapping(path_or_preset: str, _seen: tuple = ()) -> tuple[dict, str]:
                               "(or give a path to a .toml file)")
         source = f"preset:{path_or_preset}"
         data = _read_toml_text((PRESET_DIR / f"{path_or_preset}.toml").read_text("utf-8"), source)
+    refuse_marked(data, source)
     _upgrade_layer(data, source)
     rig = data.get("rig")
     if isinstance(rig, str) and is_rig_path(rig) and not os.path.isabs(rig) and looks_like_path(path_or_preset):
@@ -345,9 +347,34 @@ def _load_mapping(path_or_preset: str, _seen: tuple = ()) -> tuple[dict, str]:
             else path_or_preset
         if base in _seen or base == here:
             raise ConfigError(f"{source}: extends = {base!r} makes a cycle")
-        parent, _ = _load_mapping(base, _seen + (here,))
+        parent, _ = _load_mapping(base, _seen + (here,), trace)
+        if trace is not None:
+            trace.append((source, copy.deepcopy(data)))
         data = _merge(parent, data)
+    elif trace is not None:
+        trace.append((source, copy.deepcopy(data)))
     return data, source
+
+
+# A top-level key `rtctl identify` writes into a fit that broke its quality gate.
+REFUSED_KEY = "refused_by_identify"
+
+
+def refuse_marked(data: dict, source: str) -> None:
+    """A file `rtctl identify` marked as not to be used is refused (one line);
+    deleting its `refused_by_identify` line is the explicit override."""
+    why = data.get(REFUSED_KEY)
+    if why is not None:
+        raise ConfigError(f"{source}: rtctl identify refused this fit ({why}); re-identify, or delete its "
+                          f"{REFUSED_KEY} line to use it anyway")
+
+
+def config_layers(path_or_preset: str) -> list[tuple[str, dict]]:
+    """(source, mapping) of each file or preset a config is made of, the base first
+    (`extends` resolved): which layer set which key (`rtctl config show`)."""
+    trace: list = []
+    _load_mapping(path_or_preset, trace=trace)
+    return trace
 
 
 def _upgrade_layer(data: dict, source: str) -> None:

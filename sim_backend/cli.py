@@ -8,9 +8,10 @@ from __future__ import annotations
 
 import argparse
 
-from . import identify, replay
+from . import identify, importer, replay
 from .bench import cmd_bench
 from .commands import cmd_check, cmd_modes, cmd_response
+from .export import FORMATS, cmd_export
 from .output_error import GAIN_KEY, OFFSET_KEY
 from .params import presets
 from .rig_model import FIT_KEYS
@@ -30,6 +31,8 @@ def register_model(subparsers) -> None:
     m.add_argument("--hub", default="free", help="free (rigid mode excluded) or locked")
     m.add_argument("--tension", default=None, help="axial tension T [N] (default: the preset's)")
     m.add_argument("--count", default="5", help="how many frequencies (default 5)")
+    m.add_argument("--config", metavar="FILE|PRESET",
+                   help="the link of a run config's [plant] instead of --preset (e.g. what `rtctl identify` wrote)")
     m.set_defaults(func=cmd_modes)
     r = sub.add_parser("response", help="theta and z(L) for a torque held from rest")
     _model_args(r)
@@ -42,6 +45,18 @@ def register_model(subparsers) -> None:
     c.add_argument("--energy-duration", default="10", help="seconds for the energy check (default 10)")
     c.add_argument("--agree-duration", default="2", help="seconds for the agreement check (default 2)")
     c.set_defaults(func=cmd_check)
+    e = sub.add_parser("export", help="write the rig's linear model (A, B, C, D, names, units) for "
+                                      "MATLAB / numpy / python-control",
+                       description="The linear model the simulator steps and the Kalman filter predicts "
+                                   "with, for a run config's rig: continuous, or the exact ZOH at a rate "
+                                   "(default: the config's run.rate_hz). docs/tools.md")
+    e.add_argument("config", metavar="CONFIG", help="a run config (preset or TOML), e.g. rotflex")
+    e.add_argument("--format", required=True, metavar="FMT", help=f"one of {', '.join(FORMATS)}")
+    e.add_argument("--out", "-o", required=True, metavar="FILE", help="the file to write")
+    when = e.add_mutually_exclusive_group()
+    when.add_argument("--rate", metavar="HZ", help="ZOH-discretise at this rate (default run.rate_hz)")
+    when.add_argument("--continuous", action="store_true", help="the continuous model (dt = 0)")
+    e.set_defaults(func=cmd_export)
 
 
 def register_bench(subparsers) -> None:
@@ -65,6 +80,10 @@ def register_identify(subparsers) -> None:
     p.add_argument("--out", "-o", required=True, metavar="FILE.toml", help="the run config to write (the rig file goes next to it: FILE.rig.toml)")
     p.add_argument("--holdout", action="append", default=[], metavar="RUN_DIR",
                    help="a run NOT fitted, only predicted (repeatable)")
+    p.add_argument("--span", metavar="0:END", help="fit only the first END seconds of each run")
+    p.add_argument("--holdout-span", metavar="START:END",
+                   help="compare held-out runs only on this span [s], the model driven from the run's start; "
+                        "without --holdout the fitted runs themselves are held out there")
     p.add_argument("--json", metavar="FILE", help="also write the numbers as JSON")
     p.add_argument("--fit", metavar="KEY,KEY,...",
                    help=f"which [plant] keys to fit (default EI,c,I,hub_friction_nm_s,[motor_k_t,]"
@@ -77,7 +96,8 @@ def register_replay(subparsers) -> None:
     p = subparsers.add_parser(
         "replay", help="drive the model with a recorded command: model vs measurement (PNG, .rrd, NRMSE)",
         description="Replay a recorded run's applied command through the model of --config and overlay "
-                    "model and measurement (theta, strain, z(L), spectra). docs/identify.md")
+                    "model and measurement (theta, strain, z(L), spectra, residuals) and the model's frequency "
+                    "response over the record's estimate (bode.png). docs/identify.md")
     p.add_argument("run", metavar="RUN_DIR", help="a recorded run (runs/<stamp>)")
     p.add_argument("--config", "-c", required=True, metavar="FILE",
                    help="the run config whose [plant] is the model (e.g. what `rtctl identify` wrote)")
@@ -87,3 +107,21 @@ def register_replay(subparsers) -> None:
                    help="the command reaches the plant this many periods late (what `rtctl identify` "
                         "reported; default 1 if the config has plant.sensor_delay or its rig sensors.delay_samples = 1, else 0)")
     p.set_defaults(func=replay.main)
+
+
+def register_import(subparsers) -> None:
+    p = subparsers.add_parser(
+        "import", help="a log from another tool (CSV, MATLAB .mat) -> an rtctl run directory",
+        description="Convert a CSV or MATLAB .mat log (QUARC To File / To Workspace) into a run directory "
+                    "(ticks.parquet + summary.json) that identify, replay and view read. docs/identify.md")
+    p.add_argument("--signal", "-s", action="append", default=[], metavar="COLUMN=FILE[:VAR][:COL][:UNIT][:SCALE]",
+                   help=f"one record column ({', '.join(importer.COLUMNS)}) from one file; a CSV has no VAR; "
+                        "COL counts the signals from 0 (time excluded) or names a CSV header; UNIT e.g. deg, "
+                        "rad, V (a gauge in deg/rad: a link deflection angle); SCALE a factor (-1: a sign)")
+    p.add_argument("--map", metavar="MAP.toml", help='the same in a file: [signals] COLUMN = "FILE:...", '
+                                                      "optional rate_hz and time")
+    p.add_argument("--time", metavar="FILE[:VAR][:COL]", help="where the time [s] is (default: the first "
+                                                              "signal's row/column 0)")
+    p.add_argument("--rate", type=float, metavar="HZ", help="the sample rate (signals without a time)")
+    p.add_argument("--out", "-o", required=True, metavar="RUN_DIR", help="the run directory to write")
+    p.set_defaults(func=importer.main)
