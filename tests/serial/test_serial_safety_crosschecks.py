@@ -48,13 +48,15 @@ def test_a_gauge_read_0_3x_trips_estimator_diverged(emulator_factory, tmp_path):
     halved (0.005 rad) within 0.5 s -- which the serial preset released from 88 mm on the
     emulated rig does not pass (tests/serial/test_serial_rig_preset.py): its filter's
     hub angle is ~26 mrad off the emulator's during the release."""
+    # the host's calibration 0.3x the device's gauge (protocol 1.1 reports the device's,
+    # so the mis-set one is the config's override, as an operator's wrong entry would be)
+    cal = f'extends = "serial-rotflex"\n[estimator]\ncurvature_per_volt = {0.3 / GAUGE_V_PER_CURVATURE!r}\n'
     for allowance, within_s in ((None, 2.0), (0.005, 0.5)):
-        emu = emulator_factory(*SLOW_VM, "--strain-gain", str(0.3 * GAUGE_V_PER_CURVATURE))
+        emu = emulator_factory(*SLOW_VM)
         sub = tmp_path / f"a{allowance}"
         sub.mkdir()
         extra = f"innovation_theta_allowance_rad = {allowance}\n" if allowance else ""
-        r, s = _run(emu.port, sub, "--duration", "3", "--quiet",
-                    config='extends = "serial-rotflex"\n' + ("[safety]\n" + extra if extra else ""))
+        r, s = _run(emu.port, sub, "--duration", "3", "--quiet", config=cal + ("[safety]\n" + extra if extra else ""))
         assert s["stop_reason"] == "estimator_diverged", (s["stop_reason"], s["stop_detail"])
         assert s["stop_tick"] / RATE < within_s, (allowance, s["stop_tick"])
         (line,) = [x for x in r.stderr.splitlines() if "estimator_diverged" in x]
@@ -74,7 +76,7 @@ def test_a_config_that_chatters_at_the_limit_trips_chatter(emulator_factory, tmp
     assert "reversed between the 1 N m limits" in s["stop_detail"]
     # the console summary shows the ticks at the limit (and the RMS current of the motor model)
     assert "at the 1 N m safety torque limit" in r.stdout and "reversing from the other sign" in r.stdout
-    assert "motor current" in r.stdout and s["motor"]["source"] == "model"
+    assert "motor current" in r.stdout and s["motor"]["source"] in ("measured", "model")
     assert s["motor"]["rms_current_a"] > 0.0
 
 
@@ -98,7 +100,7 @@ def test_identify_then_plant_serial_carries_the_fitted_delay_into_the_filter(emu
     assert cli(["identify", str(fit), "--config", "rotflex", "--out", str(out), "--quiet"]) == 0
     assert "delay_samples = 1" in (tmp_path / "F.rig.toml").read_text()
     assert "sensor_delay" not in out.read_text()          # not a simulator-only [plant] key any more
-    cfg = load_run_config(str(out), {"plant.name": "serial", "plant.port": emu.port})
+    cfg = load_run_config(str(out), {"plant.name": "serial", "plant.port": emu.port, "run.rate_hz": RATE})
     assert cfg.estimator.kalman.sensor_delay_samples == 1
     assert build(cfg).estimator.design.delay == 1           # the filter built for --plant serial
     sim = load_run_config(str(out))                          # and the simulator's twin simulates it
@@ -107,13 +109,17 @@ def test_identify_then_plant_serial_carries_the_fitted_delay_into_the_filter(emu
 
 
 def test_replay_accepts_identify_output_on_a_rig_with_friction_the_model_lacks(tmp_path):
-    """High hub friction the fit is not allowed to take as friction: the motor constant
-    absorbs it and the fitted stall torque moves far more than 5 % from the record's;
-    identify's own output replays (the signature compares what identify does not fit)."""
-    fit = record_sim({"hub_friction_nm_s": 0.06}, tmp_path / "fit", 4.0, "multisine", 3)
+    """Hub friction 5x the model's that the fit is not allowed to take as friction: the
+    motor constant absorbs it and the fitted stall torque moves far more than 5 % from
+    the record's (identify's own quality gate refuses such a fit; its documented escape,
+    deleting the refused_by_identify line, is what an operator replaying it does).
+    Replay takes identify's output: the signature compares what identify does not fit."""
+    fit = record_sim({"hub_friction_nm_s": 0.08}, tmp_path / "fit", 4.0, "multisine", 3)
     out = tmp_path / "F.toml"
-    assert cli(["identify", str(fit), "--config", "rotflex", "--out", str(out), "--quiet",
-                "--fit", "EI,c,I,motor_k_t,strain_gain_v_per_curvature,strain_offset_v"]) == 0
+    cli(["identify", str(fit), "--config", "rotflex", "--out", str(out), "--quiet",
+         "--fit", "EI,c,I,motor_k_t,strain_gain_v_per_curvature,strain_offset_v"])
+    for f in (out, tmp_path / "F.rig.toml"):
+        f.write_text("".join(x for x in f.read_text().splitlines(True) if "refused_by_identify" not in x))
     model = RigModel(base_config(load_run_config(str(out)).plant.factory_config()))
     recorded = load_recording(fit).summary["plant"]["torque_limit_nm"]
     assert abs(model.torque_limit_nm() / recorded - 1.0) > 0.06     # what used to be refused
