@@ -7,6 +7,7 @@ from __future__ import annotations
 import argparse
 
 from drivers.serial.calibrate import run_calibrate as run_serial_calibrate
+from rtctl.commands import options
 
 from . import bench
 from .calibrate import __doc__ as CALIBRATE_DOC, run_calibrate
@@ -23,8 +24,8 @@ def register(subparsers) -> None:
     p.add_argument("--rig", default=None, help="quanser: rig profile name or .toml path (see docs/quanser.md), "
                                               "required; serial: rotflex, qube-servo2, ... (default: what "
                                               "the device names, else rotflex)")
-    p.add_argument("--out", default="", help="calibration file to write (default: the rig's file in "
-                                            "the calibration directory, which runs then read)")
+    options.add_out(p, default="", metavar="FILE", help="calibration file to write (default: the rig's file in "
+                                                        "the calibration directory, which runs then read)")
     p.add_argument("--port", default=None, help="quanser: Quanser Interactive Labs TCP port (18920-18923); "
                                                "serial: the device (/dev/ttyACM0, COM3, socket://...)")
     p.add_argument("--samples", type=int, default=400, help="samples per step (default 400)")
