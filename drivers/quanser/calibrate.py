@@ -33,7 +33,7 @@ import numpy as np
 
 from rtctl.errors import ConfigError, PlantError
 
-from .profiles import Calibration, default_calibration_path, write_calibration
+from ..calibration import Calibration, default_calibration_path, write_calibration
 
 
 class _Operator:

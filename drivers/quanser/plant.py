@@ -34,8 +34,8 @@ import numpy as np
 from rtctl.errors import ConfigError, PlantError
 from rtctl.plant import Applied, Measurement, Plant, PlantInfo, StrainCalibration, pacing_mode
 
-from .profiles import (Calibration, Profile, apply_calibration, default_calibration_path,
-                       load_calibration, load_profile)
+from ..calibration import Calibration, default_calibration_path, load_calibration
+from .profiles import Profile, apply_calibration, load_profile
 
 SDK_MODULE = "quanser.hardware"
 SDK_HINT = ("the Quanser HIL SDK is not on PyPI; install its Python wheel in this environment — "

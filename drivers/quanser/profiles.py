@@ -16,9 +16,6 @@ from __future__ import annotations
 
 import difflib
 import math
-import os
-import sys
-import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Literal
@@ -27,6 +24,8 @@ from rtctl.errors import ConfigError
 from rtctl.rig import load_rig
 from rtctl.rig.motor import MOTORS, MotorParams, motor_with
 from rtctl.schema import from_mapping, meta
+
+from ..calibration import Calibration, read_toml
 
 # A profile's link defaults: the ROTFLEX link (rtctl/rig/rigs/rotflex.toml).
 ROTFLEX = load_rig("rotflex").link
@@ -230,32 +229,8 @@ class Profile:
             raise ConfigError("[fake] settings need card.provider = 'fake'")
 
 
-@dataclass(frozen=True)
-class Calibration:
-    """What `rtctl calibrate` measured; overrides the profile's nominal values."""
-
-    rig: str = ""
-    created: str = ""
-    encoder_zero_counts: int = 0
-    pot_offset_v: float | None = None
-    strain_offset_v: float | None = None
-    strain_offset_std_v: float | None = None
-    strain_tip_m_per_volt: float | None = None
-    samples: int = 0
-
-
 def profile_names() -> list[str]:
     return sorted(p.stem for p in PROFILE_DIR.glob("*.toml"))
-
-
-def _read_toml(path: Path, what: str) -> dict:
-    try:
-        with open(path, "rb") as f:
-            return tomllib.load(f)
-    except FileNotFoundError:
-        raise ConfigError(f"{what} file {path} not found") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{what} file {path} is not valid TOML: {e}") from None
 
 
 def _merge(base: dict, over: dict) -> dict:
@@ -277,30 +252,11 @@ def load_profile(rig: str, overrides: dict | None = None) -> Profile:
             hint = f" (did you mean {' or '.join(near)}?)" if near else ""
             raise ConfigError(f"unknown Quanser rig profile {rig!r}{hint}; available: "
                               f"{', '.join(profile_names())} (or give a path to a .toml profile)")
-    data = _read_toml(path, "rig profile")
+    data = read_toml(path, "rig profile")
     data.setdefault("name", path.stem)
     if overrides:
         data = _merge(data, overrides)
     return from_mapping(Profile, data, where="profile")
-
-
-def calibration_dir() -> Path:
-    """Where `rtctl calibrate` writes by default and the driver looks."""
-    env = os.environ.get("RTCTL_CALIBRATION_DIR")
-    if env:
-        return Path(env)
-    if sys.platform == "win32":
-        return Path(os.environ.get("APPDATA", Path.home())) / "rtctl" / "calibration"
-    return Path(os.environ.get("XDG_CONFIG_HOME", Path.home() / ".config")) / "rtctl" / "calibration"
-
-
-def default_calibration_path(rig: str) -> Path:
-    return calibration_dir() / f"{Path(rig).stem}.toml"
-
-
-def load_calibration(path: Path) -> Calibration:
-    data = _read_toml(path, "calibration")
-    return from_mapping(Calibration, data.get("calibration", data), where="calibration")
 
 
 def apply_calibration(profile: Profile, cal: Calibration) -> Profile:
@@ -312,25 +268,3 @@ def apply_calibration(profile: Profile, cal: Calibration) -> Profile:
     if cal.strain_tip_m_per_volt is not None:
         strain = replace(strain, tip_m_per_volt=cal.strain_tip_m_per_volt)
     return replace(profile, hub=hub, strain=strain)
-
-
-def _toml_value(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
-        return repr(v)
-    return '"' + str(v).replace("\\", "\\\\").replace('"', '\\"') + '"'
-
-
-def write_calibration(path: Path, cal: Calibration) -> None:
-    lines = ["# Written by `rtctl calibrate`; read by the driver of this rig (Quanser or serial).",
-             "[calibration]"]
-    for k, v in cal.__dict__.items():
-        if v is not None:
-            lines.append(f"{k} = {_toml_value(v)}")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text("\n".join(lines) + "\n", encoding="utf-8")
-    os.replace(tmp, path)   # atomic: a crash never leaves half a calibration

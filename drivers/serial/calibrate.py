@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from drivers.quanser.profiles import Calibration, write_calibration
+from drivers.calibration import Calibration, write_calibration
 from rtctl.errors import ConfigError, PlantError
 
 from .plant import SerialPlant, default_calibration_path, load_config

@@ -28,7 +28,7 @@ from rtctl.rig import MOTORS, MotorParams, load_rig
 from rtctl.plant import Applied, Measurement, Plant, PlantInfo, StrainCalibration
 from rtctl.schema import from_mapping, meta
 
-from drivers.quanser.profiles import Calibration, calibration_dir, load_calibration
+from drivers.calibration import Calibration, calibration_dir, load_calibration
 
 from . import protocol as P
 

@@ -8,7 +8,7 @@ import math
 import pytest
 
 from drivers.quanser.calibrate import calibrate
-from drivers.quanser.profiles import default_calibration_path, load_calibration
+from drivers.calibration import default_calibration_path, load_calibration
 from rtctl.cli import main
 from rtctl.errors import ConfigError, PlantError
 

@@ -13,7 +13,8 @@ import pytest
 
 from drivers.quanser import fake_hil as fh
 from drivers.quanser.plant import QuanserPlant, create_plant
-from drivers.quanser.profiles import (Calibration, load_calibration, load_profile, write_calibration)
+from drivers.calibration import Calibration, load_calibration, write_calibration
+from drivers.quanser.profiles import load_profile
 from rtctl.errors import ConfigError, PlantError
 
 
@@ -427,7 +428,7 @@ def test_calibration_round_trip_and_override(tmp_path):
     assert s.offset_v == -0.0213
     assert s.curvature_per_volt == pytest.approx(0.01081 / (0.419 ** 2 / 3))
     # the rig's default calibration file is picked up automatically
-    from drivers.quanser.profiles import default_calibration_path
+    from drivers.calibration import default_calibration_path
     write_calibration(default_calibration_path("fake-srv02"), cal)
     assert create_plant({"rig": "fake-srv02"}).calibration == cal
     assert create_plant({"rig": "fake-srv02", "calibration": "none"}).calibration is None

@@ -15,7 +15,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from drivers.quanser.profiles import load_calibration, write_calibration
+from drivers.calibration import load_calibration, write_calibration
 from drivers.serial import protocol as P
 from drivers.serial.calibrate import Operator, calibrate
 from drivers.serial.loopback import DevicePort, make_device, open_plant
@@ -215,7 +215,7 @@ def test_the_gauge_precedence_config_then_calibration_then_device_then_rig(tmp_p
 
 
 def load_calibration_from(d):
-    from drivers.quanser.profiles import Calibration
+    from drivers.calibration import Calibration
     return Calibration(rig="serial-rotflex", **d)
 
 
