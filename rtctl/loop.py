@@ -18,7 +18,7 @@ reads them and packs the row.
 
 ros2_control style read → update → write, with `t` the plant's sample time
 since the first sample and `dt` the *measured* step (0 on the first tick).
-The record buffer (`rtctl.recorder.RowBuffer`) is preallocated — the whole
+The record buffer (`rtctl.row_buffer.RowBuffer`) is preallocated — the whole
 run for a programmatic run without a record directory, else a ring of a few
 seconds that the record writer thread empties to disk — and each row is
 packed into it whole; scalar work is plain Python floats (the
@@ -45,11 +45,14 @@ from .core.interfaces import Feedback
 from .core.signals import RowLayout, row_writer
 from .errors import PlantError
 from .plant import Plant
-from .record import WRITER_ARGS, record_layout
-from .recorder import RowBuffer
+from .row_buffer import RowBuffer
 from .telemetry import NullTelemetry
 
 _clock = time.perf_counter_ns
+# The row writer's (rtctl.core.signals.row_writer) arguments after (buffer, offset): the loop's values by column
+# name, and the data objects blocks are read from (x: State, m: Measurement, a: Applied).
+WRITER_ARGS = ("tick", "t", "x", "m", "v_cmd", "tau_cmd", "tau", "a",
+               "wake_latency_us", "compute_us", "missed", "wall_s")
 NAN = math.nan
 
 
@@ -76,7 +79,7 @@ class ControlLoop:
     def __init__(self, *, plant, estimator, controller, path, safety, pacer, telemetry,
                  n_ticks: int, rate_hz: float, status=None, status_hz: float = 0.0,
                  profile_hz: float = 0.0, record_profile_hz: float = 0.0, buffer: RowBuffer | None = None,
-                 room_wait_s: float = 10.0, layout: RowLayout | None = None):
+                 room_wait_s: float = 10.0, layout: RowLayout):
         self.plant = plant
         self.estimator = estimator
         self.controller = controller
@@ -87,8 +90,7 @@ class ControlLoop:
         self.n_ticks = int(n_ticks)
         self.rate_hz = float(rate_hz)
         self.status = status
-        self.layout = layout if layout is not None else record_layout(
-            estimator=estimator, sensors=plant.describe().sensors, controller=controller, path=path)
+        self.layout = layout        # the run's declared row (rtctl.record.record_layout, by the builder)
         self.write_row = row_writer(self.layout, WRITER_ARGS)
         self.buffer = buffer if buffer is not None else RowBuffer(self.layout.n, max(1, self.n_ticks), bounded=False)
         if self.buffer.rows.shape[1] != self.layout.n:

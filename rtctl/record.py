@@ -41,10 +41,6 @@ TIMING_SIGNALS = (
     Signal("missed", "periods", "periods skipped before this tick (overrun)", plot="/aux", label="missed periods"),
     Signal("wall_s", "s", "monotonic wall time since start", plot="/aux", label="wall time [s]"),
 )
-# The row writer's arguments after (buffer, offset): the loop's values by column
-# name, and the data objects blocks are read from (x: State, m: Measurement, a: Applied).
-WRITER_ARGS = ("tick", "t", "x", "m", "v_cmd", "tau_cmd", "tau", "a",
-               "wake_latency_us", "compute_us", "missed", "wall_s")
 
 
 def record_layout(*, estimator, sensors, controller, path, controller_name: str = "") -> RowLayout:

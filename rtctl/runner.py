@@ -31,7 +31,8 @@ from .rig import load_rig
 from .loop import ControlLoop
 from .metrics import metrics_from_ticks, motor_current
 from .record import COLUMNS
-from .recorder import RecordWriter, RowBuffer, prepare_run_dir, read_ticks, versions, write_summary
+from .recorder import RecordWriter, prepare_run_dir, read_ticks, versions, write_summary
+from .row_buffer import RowBuffer
 from .rt import GcGuard, RealtimeSetup
 from .safety import SignalStop
 from .telemetry import NullTelemetry, open_telemetry

@@ -738,7 +738,7 @@ def _above_segment_minimum(xs: list[float]) -> list[float]:
 
 
 def _percentiles(xs: list[float]) -> dict:
-    from rtctl.timing import distribution        # the loop's own p50/p99/p99.9/max, off the hot path
+    from rtctl.core.distribution import distribution   # the loop's own p50/p99/p99.9/max, off the hot path
     return distribution(xs)
 
 

@@ -7,7 +7,8 @@ import pytest
 
 import rtctl.pacing as pacing
 from rtctl.pacing import LockstepPacer, PacedPacer, RealtimePacer, make_pacer
-from rtctl.timing import distribution, timing_stats
+from rtctl.core.distribution import distribution
+from rtctl.timing import timing_stats
 
 MS = 1_000_000
 
