@@ -28,7 +28,7 @@ from rtctl.rig import MOTORS, MotorParams, load_rig
 from rtctl.plant import Applied, Measurement, Plant, PlantInfo, StrainCalibration
 from rtctl.schema import from_mapping, meta
 
-from drivers.quanser.profiles import Calibration, calibration_dir, load_calibration
+from drivers.calibration import Calibration, calibration_dir, load_calibration
 
 from . import protocol as P
 
@@ -738,7 +738,7 @@ def _above_segment_minimum(xs: list[float]) -> list[float]:
 
 
 def _percentiles(xs: list[float]) -> dict:
-    from rtctl.timing import distribution        # the loop's own p50/p99/p99.9/max, off the hot path
+    from rtctl.core.distribution import distribution   # the loop's own p50/p99/p99.9/max, off the hot path
     return distribution(xs)
 
 
