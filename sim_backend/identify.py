@@ -57,7 +57,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rtctl.commands import options
+from rtctl.core import paths
 from rtctl.controllers.gains import NOMINAL_PARAMS
 from rtctl.errors import ConfigError
 from rtctl.rig import Friction, MotorSpec, Rig, is_rig_path, rig_toml
@@ -1001,10 +1001,10 @@ def write_json(ident: Identification, out: Path) -> None:
 
 def main(args) -> int:
     # every output is checked before the fit: an identify never runs only to lose its result
-    out = options.writable_file(Path(args.out), "--out", ".toml")
-    options.writable_file(rig_path_for(out), "--out (its rig file)", ".toml")
+    out = paths.writable_file(Path(args.out), "--out", ".toml")
+    paths.writable_file(rig_path_for(out), "--out (its rig file)", ".toml")
     if args.json:
-        options.writable_file(Path(args.json), "--json", ".json")
+        paths.writable_file(Path(args.json), "--json", ".json")
     overlap = set(map(os.path.abspath, args.runs)) & set(map(os.path.abspath, args.holdout))
     if overlap:
         raise ConfigError(f"{sorted(overlap)[0]} is both fitted and held out; a held-out run must be another run")

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 from scipy import signal
 
-from rtctl.commands import options
+from rtctl.core import paths
 from rtctl.errors import ConfigError
 
 from .identify import check_same_rig
@@ -272,7 +272,7 @@ def main(args) -> int:
     run_dir = Path(args.run).parent if Path(args.run).suffix == ".parquet" else Path(args.run)
     out = Path(args.out) if args.out else run_dir / f"replay-{Path(args.config).stem}"
     if args.out or run_dir.is_dir():         # (a missing run directory: replay() says so)
-        options.writable_dir(out)            # before the fit: a replay never runs only to lose its figures
+        paths.writable_dir(out)            # before the fit: a replay never runs only to lose its figures
     rp = replay(args.run, args.config, args.delay)
     png = write_png(rp, out / "replay.png")
     rrd = write_rrd(rp, out / "replay.rrd")

@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 
 from ..core.registry import CONTROLLERS
+from ..core.paths import writable_dir
 from ..errors import ConfigError
 from . import options
 from .executor_options import add_arguments as add_executor_arguments
@@ -97,7 +98,7 @@ def main(args) -> int:
     params = options.controller_params(args.param, controllers, CONTROLLERS)
     spec = parse_spec(args.jobs, args.cluster)
     figures = args.figures == "on" or (args.figures == "auto" and len(scenarios) <= FIGURES_AUTO_MAX)
-    out = options.writable_dir(Path(args.out))
+    out = writable_dir(Path(args.out))
     prov = provenance(args)
 
     def progress(k, n, s, rows, elapsed):

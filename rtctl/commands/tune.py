@@ -21,6 +21,7 @@ import sys
 from pathlib import Path
 
 from ..console import LiveLine
+from ..core.paths import writable_dir
 from ..errors import ConfigError
 from ..core.registry import CONTROLLERS
 from . import options
@@ -90,7 +91,7 @@ def main(args) -> int:
     space = T.load_space(args.space, controller)
     T.check_space(space, controller, config)
     spec = parse_spec(args.jobs, args.cluster)
-    out = options.writable_dir(Path(args.out))
+    out = writable_dir(Path(args.out))
     storage = Path(args.storage) if args.storage else out / "study.journal"
     faults = out / "faults" if spec.same_host else None     # else: each worker's temp dir
     live = LiveLine(sys.stdout)
