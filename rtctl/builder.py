@@ -28,6 +28,7 @@ from .estimator import build_estimator
 from .pacing import LockstepPacer, make_pacer
 from .plant import PlantInfo
 from .record import record_layout
+from .rig import load_rig
 from .core.registry import create_plant
 from .safety import SafetySupervisor
 from .schema import from_mapping
@@ -99,7 +100,10 @@ def build(cfg: RunConfig, *, plant=None, controller=None, stalls: "StallSpec | N
     ctrl.configure_loop(rc.rate_hz, safety.torque_limit)   # a no-op unless the controller needs them
     ctrl.reset()
     path.reset()
-    layout = record_layout(estimator=est, sensors=info.sensors, controller=ctrl, path=path)
+    try:
+        layout = record_layout(estimator=est, sensors=info.sensors, controller=ctrl, path=path)
+    except ValueError as e:              # two blocks declare one column name: the operator's line
+        raise ConfigError(str(e)) from None
     return BuiltLoop(plant=plant, info=info, mode=mode, pace=pace, controller=ctrl, reference=reference,
                      path=path, estimator=est,
                      safety=safety, pacer=pacer, layout=layout, n_ticks=n_ticks, wall_clock=pace != "lockstep")
@@ -222,5 +226,5 @@ def build_actuator(cfg: RunConfig):
 
 
 def build_controller(cfg: RunConfig):
-    """The controller `cfg` names, with its params."""
-    return create_controller(cfg.controller.name, dict(cfg.controller.params))
+    """The controller `cfg` names, with its params and the run's rig (its nominal model)."""
+    return create_controller(cfg.controller.name, dict(cfg.controller.params), rig=load_rig(cfg.rig))

@@ -130,8 +130,8 @@ class Plant(ABC):
     """A rotary flexible link the loop can drive.
 
     Lifecycle: `open(rate_hz, pacing)` → per tick `read()` then `write(tau)` →
-    `safe_stop()` → `close()`.  `with plant.session(rate, pacing):` or
-    `with plant:` (after `configure`) guarantees safe_stop + close on every exit.
+    `safe_stop()` → `close()`.  After `open`, `with plant:` guarantees
+    safe_stop + close on every exit (docs/writing-a-plant.md).
     """
 
     name: str = "plant"

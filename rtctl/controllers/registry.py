@@ -26,8 +26,10 @@ from .pdc import PDC
 WHERE = "controller.params"
 
 
-# Factories: factory(params, rig=None) -> Controller. `rig`, the rig model a
-# controller may take its nominal values from, is accepted and not used yet.
+# Factories: factory(params, rig=None) -> Controller. `rig` is the run's rig model
+# (rtctl.rig.Rig; the builder passes it, None outside a run), where a controller may
+# take its nominal values from; the built-in ones get theirs as [controller.params],
+# filled from the rig by rtctl.config.with_rig.
 
 def hiftc_paper(params: Mapping[str, Any] | None, rig=None) -> Controller:
     return HIFTC(hiftc_gains(params, base="paper", where=WHERE), name="hiftc-paper")
@@ -75,7 +77,7 @@ def create_controller(name: str, params: Mapping[str, Any] | None = None, rig=No
     if params is not None and not isinstance(params, Mapping):
         raise ConfigError(f"{WHERE} must be a table of gain keys, got {type(params).__name__}")
     ctrl = CONTROLLERS.load(name)(params, rig=rig)
-    canonical = CONTROLLERS.entries[name].alias_of or name
+    canonical = CONTROLLERS.canonical(name)       # (a third-party name has no entry)
     if canonical == "hiftc-tuned" and getattr(ctrl, "name", "") in ("", "controller", "hiftc"):
         ctrl.name = canonical
     return ctrl

@@ -15,9 +15,9 @@ the figure colours are read from here. rtctl never imports drivers/ or
 sim_backend/ at module level: their plants are strings here, imported (through
 importlib) only when a run creates one.
 
-Plants of third-party packages register under the entry-point group
-`rtctl.plants` (`name = "package.module:create_plant"` in their pyproject);
-those are read too. CLI sub-commands of other packages come from the group
+Plants and controllers of third-party packages register under the entry-point
+groups `rtctl.plants` and `rtctl.controllers` (`name = "package.module:factory"`
+in their pyproject); those are read too. CLI sub-commands of other packages come from the group
 `rtctl.commands`.
 
 Factory signatures, per kind:
@@ -186,7 +186,7 @@ def command_entry_points() -> dict:
     return dict(installed_entry_points("rtctl.commands"))
 
 
-CONTROLLERS = Registry("controller")
+CONTROLLERS = Registry("controller", entry_point_group="rtctl.controllers")
 ESTIMATORS = Registry("estimator")
 STAGES = Registry("actuator stage")
 FAULTS = Registry("fault schedule")

@@ -5,6 +5,8 @@ signals reach the record (with units), the viewer's layout and the status row.""
 
 from __future__ import annotations
 
+from importlib.metadata import EntryPoint
+
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
@@ -12,10 +14,14 @@ import pytest
 from rtctl.builder import build
 from rtctl.config import load_run_config
 from rtctl.controllers.registry import create_controller
+import rtctl.core.registry as registry
 from rtctl.core.registry import CONTROLLERS
+from rtctl.core.signals import Signal
 from rtctl.errors import ConfigError
+from rtctl.rig import load_rig
 from rtctl.runner import run
 from rtctl.telemetry.layout import series_for
+from tests.guides.example_controller import PIDAntiWindup
 
 NAME = "pid-aw"
 
@@ -88,3 +94,26 @@ def test_unregistered_it_is_an_unknown_controller(monkeypatch):
     monkeypatch.setattr(CONTROLLERS, "entries", {k: v for k, v in CONTROLLERS.entries.items() if k != NAME})
     with pytest.raises(ConfigError, match="unknown controller 'pid-aw'"):
         create_controller(NAME)
+
+
+def test_a_third_party_package_registers_it_by_entry_point(monkeypatch):
+    # what `[project.entry-points."rtctl.controllers"] pid-aw = "..."` in its pyproject gives
+    monkeypatch.setattr(CONTROLLERS, "entries", {k: v for k, v in CONTROLLERS.entries.items() if k != NAME})
+    ep = EntryPoint(NAME, "tests.guides.example_controller:create", "rtctl.controllers")
+    monkeypatch.setattr(registry, "installed_entry_points",
+                        lambda group: {NAME: ep} if group == "rtctl.controllers" else {})
+    assert NAME in CONTROLLERS.names()
+    assert create_controller(NAME, {"ki": 1.0}).gains.ki == 1.0
+
+
+def test_the_factory_gets_the_runs_rig(monkeypatch):
+    seen = []
+    CONTROLLERS.register("rig-probe", lambda params, rig=None: seen.append(rig) or create_controller(NAME))
+    build(load_run_config("rotflex", {"controller.name": "rig-probe", "telemetry.enabled": False}))
+    assert seen[0] == load_rig("rotflex")
+
+
+def test_a_signal_name_another_block_declares_is_a_one_line_config_error(monkeypatch):
+    monkeypatch.setattr(PIDAntiWindup, "signals", (Signal("theta", "rad", "a clash"),))
+    with pytest.raises(ConfigError, match="record column 'theta' is declared by both .* and controller pid-aw"):
+        build(config())
