@@ -5,7 +5,7 @@ driven by the rig's DC motor, with a quantising encoder.
                               g V − b_emf θ̇ the motor (rtctl.rig MotorDrive), b = b_emf + friction
 
 integrated exactly over each period with the volts held (zero-order hold).
-Lockstep (each read advances one period) and software pacing (each read
+Lockstep (each read advances one period) and realtime pacing (each read
 advances to the host clock's latest period boundary).
 """
 
@@ -20,7 +20,7 @@ from rtctl.plant import Applied, Measurement, Plant, PlantInfo
 from rtctl.rig import load_rig
 from rtctl.schema import from_mapping, meta
 
-PACINGS = ("lockstep", "software")
+PACINGS = ("lockstep", "realtime")
 RATES_HZ = (1.0, 10_000.0)
 
 

@@ -117,7 +117,7 @@ def test_realtime_pacing():
             plant=spy.plant, realtime_tuning=False)
     assert r.ok, r.summary["stop_detail"]
     spy.assert_stopped()
-    assert r.summary["plant"]["pacing"] == "software"
+    assert r.summary["plant"]["pacing"] == "realtime"
 
 
 def test_bad_plant_keys_and_pacing_are_one_line_errors():
