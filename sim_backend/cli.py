@@ -10,7 +10,7 @@ import argparse
 
 from rtctl.commands import options
 
-from . import identify, importer, replay
+from . import identify, identify_check, importer, replay
 from .bench import cmd_bench
 from .commands import cmd_check, cmd_modes, cmd_response
 from .export import FORMATS, cmd_export
@@ -127,3 +127,17 @@ def register_import(subparsers) -> None:
     p.add_argument("--rate", type=float, metavar="HZ", help="the sample rate (signals without a time)")
     p.add_argument("--out", "-o", required=True, metavar="RUN_DIR", help="the run directory to write")
     p.set_defaults(func=importer.main)
+
+
+def identify_check_main(argv: list[str] | None = None) -> int:
+    """`python -m sim_backend.identify_check`: identify on hidden simulated rigs (sim_backend.identify_check)."""
+    p = argparse.ArgumentParser(prog="python -m sim_backend.identify_check", description=identify_check.__doc__.splitlines()[0])
+    p.add_argument("--draws", type=int, default=10, help="hidden draws to check (default 10)")
+    p.add_argument("--seconds", type=float, default=16.0, help="length of each excite record [s]")
+    p.add_argument("--holdout-seconds", type=float, default=10.0, help="length of the held-out record [s]")
+    p.add_argument("--seed", type=int, default=1, help="first draw's seed")
+    p.add_argument("--bench", action="store_true", help="time identify on one record of --seconds instead")
+    a = p.parse_args(argv)
+    if a.bench:
+        return identify_check.bench(a.seconds, a.seed)
+    return identify_check.check(a.draws, a.seconds, a.holdout_seconds, a.seed)

@@ -16,7 +16,6 @@ records; this command runs the longer, heavier version.
 
 from __future__ import annotations
 
-import argparse
 import math
 import random
 import shutil
@@ -198,18 +197,7 @@ def cli_error_line(capsys, argv: list[str]) -> str:
     assert len(lines) == 1 and lines[0].startswith("rtctl: error: ") and "Traceback" not in err, err
     return lines[0]
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m sim_backend.identify_check", description=__doc__.splitlines()[0])
-    p.add_argument("--draws", type=int, default=10, help="hidden draws to check (default 10)")
-    p.add_argument("--seconds", type=float, default=16.0, help="length of each excite record [s]")
-    p.add_argument("--holdout-seconds", type=float, default=10.0, help="length of the held-out record [s]")
-    p.add_argument("--seed", type=int, default=1, help="first draw's seed")
-    p.add_argument("--bench", action="store_true", help="time identify on one record of --seconds instead")
-    a = p.parse_args(argv)
-    if a.bench:
-        return bench(a.seconds, a.seed)
-    return check(a.draws, a.seconds, a.holdout_seconds, a.seed)
 
-
-if __name__ == "__main__":
-    sys.exit(main())
+if __name__ == "__main__":       # the command line lives in sim_backend/cli.py
+    from .cli import identify_check_main
+    sys.exit(identify_check_main())

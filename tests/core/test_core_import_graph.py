@@ -116,8 +116,7 @@ def _command_line_module(mod: str) -> bool:
     return parts[-1] == "cli"
 
 
-# Left for its owner (not a benchmark of the list in issue #19): the identification check.
-NOT_YET = {"sim_backend.identify_check"}
+NOT_YET: set = set()
 
 
 def test_argparse_only_in_command_line_modules():
