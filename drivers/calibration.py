@@ -9,8 +9,8 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
-from rtctl.errors import ConfigError
-from rtctl.schema import from_mapping
+from rtctl.core.errors import ConfigError
+from rtctl.core.schema import from_mapping
 
 
 @dataclass(frozen=True)

@@ -18,7 +18,7 @@ __version__ = "0.1.0"
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     _os.environ.setdefault(_var, "1")
 # pyarrow's default allocator (jemalloc) reserves a 1 GiB arena that a
-# memory-locked real-time run (mlockall, rtctl.rt) would fault in whole
+# memory-locked real-time run (mlockall, rtctl.loop.rt) would fault in whole
 # (measured: 1.6 GiB RSS instead of ~0.5); the system allocator is enough for
 # the record writer's one row group per second. A value the user set wins.
 _os.environ.setdefault("ARROW_DEFAULT_MEMORY_POOL", "system")

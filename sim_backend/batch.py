@@ -22,8 +22,8 @@ from typing import Sequence
 
 import numpy as np
 
-from rtctl.errors import ConfigError, SimulationDiverged
-from rtctl.schema import check_range
+from rtctl.core.errors import ConfigError, SimulationDiverged
+from rtctl.core.schema import check_range
 
 from .integrators import state_summary
 from .model import LinkModel

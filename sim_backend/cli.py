@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import argparse
 
-from rtctl.commands import options
+from rtctl.cli.commands import options
 
 from . import identify, identify_check, importer, replay
 from .bench import cmd_bench

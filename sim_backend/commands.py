@@ -12,9 +12,9 @@ import os
 
 import numpy as np
 
-from rtctl.commands import options
-from rtctl.config import load_run_config
-from rtctl.errors import ConfigError
+from rtctl.cli.commands import options
+from rtctl.run.config import load_run_config
+from rtctl.core.errors import ConfigError
 
 from .params import CANTILEVER_BETA_L, LinkParams, preset
 from .rig_model import base_config

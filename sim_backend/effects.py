@@ -3,7 +3,7 @@
 Built only when the rig (or a [plant] override) turns one on: hub Coulomb
 friction (sim_backend.friction), the gauge's position along the link, its
 amplifier's low-pass and the ADC's range (sim_backend.gauge).  The tip mass
-is linear and lives in the link's matrices (rtctl.modal.fd_matrices), so it
+is linear and lives in the link's matrices (rtctl.rig.modal.fd_matrices), so it
 needs nothing here.  With every effect off `SimPlant` never builds this and
 runs the paper's model on its usual path.
 """
@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rtctl.modal import curvature_row
+from rtctl.rig.modal import curvature_row
 from rtctl.rig import Friction, Gauge
 
 from .friction import CoulombFriction

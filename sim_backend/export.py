@@ -19,9 +19,9 @@ from pathlib import Path
 import numpy as np
 import scipy.io
 
-from rtctl.commands import options
-from rtctl.config import load_run_config
-from rtctl.errors import ConfigError
+from rtctl.cli.commands import options
+from rtctl.run.config import load_run_config
+from rtctl.core.errors import ConfigError
 
 from .commands import number
 

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 
-from rtctl.errors import ConfigError
+from rtctl.core.errors import ConfigError
 from rtctl.rig import Friction
 
 

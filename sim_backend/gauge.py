@@ -1,7 +1,7 @@
 """The strain gauge's channel beyond the paper's ideal root gauge (each part off by default).
 
 * Position y_g: the gauge reads z''(y_g), interpolated between the FD
-  curvature points (rtctl.modal.curvature_row); y_g = 0 is the root
+  curvature points (rtctl.rig.modal.curvature_row); y_g = 0 is the root
   curvature z''(0) of today's plant, on the plant's own path (bit-identical).
 * The amplifier's first-order low-pass, ṡ = ω_c (z''(y_g) − s), ω_c = 2π f_c:
   linear, so it is one more state of the exact ZOH.  Its input is a row of
@@ -19,7 +19,7 @@ import math
 
 import numpy as np
 
-from rtctl.modal import zoh
+from rtctl.rig.modal import zoh
 
 
 class GaugeLowpass:

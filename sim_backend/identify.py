@@ -58,8 +58,8 @@ from pathlib import Path
 import numpy as np
 
 from rtctl.core import paths
-from rtctl.controllers.gains import NOMINAL_PARAMS
-from rtctl.errors import ConfigError
+from rtctl.control.gains import NOMINAL_PARAMS
+from rtctl.core.errors import ConfigError
 from rtctl.rig import Friction, MotorSpec, Rig, is_rig_path, rig_toml
 
 from .output_error import (GAIN_KEY, OFFSET_KEY, Nuisance, Problem, Progress,
@@ -457,7 +457,7 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
             is driven from the record's start.
     Returns:
         The Identification (its `refused` says whether the quality gate passed)."""
-    from rtctl.config import load_run_config
+    from rtctl.run.config import load_run_config
 
     t_start = time.perf_counter()
     cfg = load_run_config(base_spec)
@@ -888,7 +888,7 @@ def write_toml(ident: Identification, out: Path) -> Path:
         out: the run config's path.
     Returns:
         The rig file's path."""
-    from rtctl.config import load_run_config, looks_like_path
+    from rtctl.run.config import load_run_config, looks_like_path
     cfg = load_run_config(ident.base_name)
     base_plant = base_config(cfg.plant.factory_config())
     rig = fitted_rig(ident, base_plant)
@@ -973,7 +973,7 @@ def write_toml(ident: Identification, out: Path) -> Path:
 def _stated_keys(spec: str) -> tuple[set, set]:
     """The [plant] keys and [controller.params] keys BASE's files state themselves
     (not the ones the loader fills in from the rig)."""
-    from rtctl.config import _load_mapping
+    from rtctl.run.config import _load_mapping
     data, _ = _load_mapping(spec)
     plant = data.get("plant")
     params = (data.get("controller") or {}).get("params")

@@ -8,7 +8,7 @@ gain each uniform within ±30 % of the `rotflex` preset (seeded), simulated
 with the preset's rig realism (SRV02 motor with back-EMF, 4096-count
 encoder, a noisy strain gauge, no tip sensor, no tachometer).  Each draw
 records one `excite` run (multisine) to fit and one PRBS run to hold out,
-through `rtctl.runner.run` exactly as `rtctl run` records them, then runs
+through `rtctl.run.runner.run` exactly as `rtctl run` records them, then runs
 `identify` against the plain `rotflex` preset and compares with the truth.
 The tests (tests/sim/test_sim_identify.py) use the same functions on short
 records; this command runs the longer, heavier version.
@@ -64,8 +64,8 @@ def excite_overrides(duration_s: float, signal: str = "multisine", seed: int = 0
 def record_sim(truth: dict, root: Path, duration_s: float, signal: str = "multisine", seed: int = 0,
                extra: dict | None = None) -> Path:
     """One lockstep `rotflex` run of the simulator with hidden `truth` ([plant] keys)."""
-    from rtctl.config import load_run_config
-    from rtctl.runner import run
+    from rtctl.run.config import load_run_config
+    from rtctl.run.runner import run
 
     o = excite_overrides(duration_s, signal, seed)
     o.update({"plant.initial_tip_m": 0.0, "plant.seed": seed})
@@ -82,8 +82,8 @@ def record_fake_quanser(truth: dict, root: Path, duration_s: float, signal: str 
     """One lockstep run through the Quanser driver against its fake HIL
     (`--rig fake-srv02`), the fake's link and strain gauge given `truth`
     ([fake.sim] EI, c, I, hub friction; [fake] strain volts per metre of tip)."""
-    from rtctl.config import load_run_config
-    from rtctl.runner import run
+    from rtctl.run.config import load_run_config
+    from rtctl.run.runner import run
 
     sim = {k: truth[k] for k in ("EI", "c", "I", "hub_friction_nm_s")}
     fake = {"sim": sim, "seed": seed,
@@ -100,7 +100,7 @@ def record_fake_quanser(truth: dict, root: Path, duration_s: float, signal: str 
 def errors(ident, truth: dict) -> dict:
     """Relative error of each hidden key and of the first two hub-free modes."""
     from .rig_model import RigModel, base_config
-    from rtctl.config import load_run_config
+    from rtctl.run.config import load_run_config
 
     out = {k: ident.values[k] / truth[k] - 1.0 for k in HIDDEN_KEYS}
     model = RigModel(base_config(load_run_config("rotflex").plant.factory_config()))
@@ -189,7 +189,7 @@ def rewrite_ticks(src: Path, dst: Path, edit) -> Path:
 def cli_error_line(capsys, argv: list[str]) -> str:
     """Run `rtctl argv` (in tests, with pytest's capsys): it must end with exit
     code 2 and exactly one `rtctl: error: ...` line, no traceback; returns it."""
-    from rtctl.cli import main as cli
+    from rtctl.cli.main import main as cli
 
     assert cli(argv) == 2
     err = capsys.readouterr().err

@@ -13,7 +13,7 @@ record column (`theta_meas`, `strain_v`, `volts`, `tau_applied`,
 gain).  The time comes from row/column 0 of the first signal's matrix (or
 `--time`), checked uniform; or `--rate` for signals without one.
 
-Writes `ticks.parquet` through the recorder (`rtctl.recorder.write_ticks`:
+Writes `ticks.parquet` through the recorder (`rtctl.run.recorder.write_ticks`:
 the record's own columns, units as field metadata, the unmapped ones NaN)
 and `summary.json` with the rate and an `import` section saying where each
 column came from and in which unit; a gauge given as an angle (`strain_v` in
@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rtctl.errors import RtctlError
+from rtctl.core.errors import RtctlError
 
 COLUMNS = ("theta_meas", "strain_v", "volts", "tau_applied", "theta_d")
 # unit -> (factor to SI, SI unit)
@@ -259,8 +259,8 @@ def import_log(specs: list[SignalSpec], out: Path, *, time_spec: tuple[Path, str
         rate_hz: the sample rate when the signals carry no time (or to override it).
     Returns:
         The summary written."""
-    from rtctl.record import COLUMNS as RECORD_COLUMNS
-    from rtctl.recorder import write_summary, write_ticks
+    from rtctl.run.record import COLUMNS as RECORD_COLUMNS
+    from rtctl.run.recorder import write_summary, write_ticks
 
     seen = [s.column for s in specs]
     for c in set(seen):

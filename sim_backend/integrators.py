@@ -34,9 +34,9 @@ import math
 
 import numpy as np
 
-from rtctl.errors import ConfigError, SimulationDiverged
-from rtctl.jit import kernel
-from rtctl.schema import check_range
+from rtctl.core.errors import ConfigError, SimulationDiverged
+from rtctl.core.jit import kernel
+from rtctl.core.schema import check_range
 
 from .model import LinkModel
 

@@ -10,7 +10,7 @@ viscous hub friction.  Written as
 with the outputs the rig measures or the study scores: θ [rad], z(L) [m],
 z''(0) [1/m] and the strain gauge's volts without their offset
 (gain · z''(0)).  `discretised(rate)` is the exact ZOH at a loop rate through
-rtctl.modal.zoh — the propagator the simulator steps and the Kalman filter
+rtctl.rig.modal.zoh — the propagator the simulator steps and the Kalman filter
 predicts with.
 """
 
@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rtctl.modal import zoh
+from rtctl.rig.modal import zoh
 
 from .model import LinkModel
 from .plant import SimConfig, driven_model

@@ -44,8 +44,8 @@ import math
 import numpy as np
 import scipy.linalg
 
-from rtctl.modal import fd_matrices, zoh
-from rtctl.schema import check_range
+from rtctl.rig.modal import fd_matrices, zoh
+from rtctl.core.schema import check_range
 
 from .params import LinkParams
 
@@ -152,7 +152,7 @@ class LinkModel:
             w2 = scipy.linalg.eigh(self.K[1:, 1:], self.M[1:, 1:], eigvals_only=True)
             w2 = np.sort(w2)
         else:
-            from rtctl.errors import ConfigError
+            from rtctl.core.errors import ConfigError
             raise ConfigError(f"hub = {hub!r} is not allowed; use 'free' or 'locked'")
         return np.sqrt(np.clip(w2[:count], 0.0, None)) / (2.0 * math.pi)
 

@@ -288,7 +288,7 @@ class Progress:
     """A one-line progress display on stderr (rewritten in place on a TTY)."""
 
     def __init__(self, stream=None, every_s: float = 0.25):
-        from rtctl.console import LiveLine
+        from rtctl.core.console import LiveLine
         self.line = LiveLine(stream)
         self.t0 = time.perf_counter()
         self.every = every_s if self.line.tty else 5.0

@@ -8,7 +8,7 @@ mode at 3.3 Hz).
 
 from __future__ import annotations
 
-from rtctl.errors import ConfigError
+from rtctl.core.errors import ConfigError
 from rtctl.rig import CANTILEVER_BETA_L, Link, load_rig
 
 __all__ = ["CANTILEVER_BETA_L", "LinkParams", "PAPER", "ROTFLEX", "preset", "presets"]

@@ -1,7 +1,7 @@
-"""`SimPlant`: the finite-difference link model behind the `rtctl.plant.Plant`
+"""`SimPlant`: the finite-difference link model behind the `rtctl.core.plant.Plant`
 interface, with optional rig realism (motor, encoder, strain gauge, delay).
 
-Pacing (see rtctl/plant.py):
+Pacing (see rtctl/core/plant.py):
   * "lockstep" — simulated time. The first read() returns the state at t = 0;
     every later read() advances exactly one period with the last written input
     held (zero-order hold) and samples.
@@ -36,11 +36,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from rtctl.errors import ConfigError, PlantError
+from rtctl.core.errors import ConfigError, PlantError
 from rtctl.rig import (DEFAULT_RIG, MOTOR_MODELS, MOTORS, TORQUE_SOURCE, Friction, Gauge, MotorDrive,
                        MotorParams, Rig, load_rig, rig_names)
-from rtctl.plant import Applied, Measurement, Plant, PlantInfo, StrainCalibration
-from rtctl.schema import from_mapping, meta
+from rtctl.core.plant import Applied, Measurement, Plant, PlantInfo, StrainCalibration
+from rtctl.core.schema import from_mapping, meta
 
 from .effects import PlantEffects, effects_on
 from .integrators import PAPER_DT, ExplicitIntegrator, ZOHPropagator

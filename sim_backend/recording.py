@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rtctl.errors import RtctlError
+from rtctl.core.errors import RtctlError
 
 MEASURED = ("t", "theta", "strain_v", "volts", "tau_applied")
 TRUTH = ("true_theta", "true_z_tip")
@@ -132,7 +132,7 @@ def _read_columns(path: Path) -> dict:
     missing = [c for c in MEASURED if c not in table.column_names]
     if missing:
         raise RecordError(f"{path} has no column(s) {', '.join(missing)}: not an rtctl record "
-                          "(rtctl.record.COLUMNS); record it with `rtctl run`")
+                          "(rtctl.run.record.COLUMNS); record it with `rtctl run`")
     out = {}
     for name in MEASURED + (RAW_THETA,) + TRUTH + ESTIMATE:
         if name in table.column_names:

@@ -25,7 +25,7 @@ import numpy as np
 from scipy import signal
 
 from rtctl.core import paths
-from rtctl.errors import ConfigError
+from rtctl.core.errors import ConfigError
 
 from .identify import check_same_rig
 from .output_error import fit_nuisance, nrmse
@@ -67,7 +67,7 @@ class Replay:
 
 
 def replay(run_dir: str, config: str, delay: float | None = None) -> Replay:
-    from rtctl.config import load_run_config
+    from rtctl.run.config import load_run_config
 
     cfg = load_run_config(config)
     base = base_config(cfg.plant.factory_config())

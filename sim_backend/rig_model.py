@@ -23,8 +23,8 @@ import math
 
 import numpy as np
 
-from rtctl.errors import ConfigError
-from rtctl.schema import from_mapping
+from rtctl.core.errors import ConfigError
+from rtctl.core.schema import from_mapping
 
 from .integrators import delayed_zoh_matrix, zoh_trajectory
 from .model import LinkModel

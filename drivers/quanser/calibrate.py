@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rtctl.errors import ConfigError, PlantError
+from rtctl.core.errors import ConfigError, PlantError
 
 from ..calibration import Calibration, default_calibration_path, write_calibration
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 import argparse
 
 from drivers.serial.calibrate import run_calibrate as run_serial_calibrate
-from rtctl.commands import options
+from rtctl.cli.commands import options
 
 from . import bench
 from .calibrate import __doc__ as CALIBRATE_DOC, run_calibrate

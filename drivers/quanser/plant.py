@@ -31,8 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
-from rtctl.errors import ConfigError, PlantError
-from rtctl.plant import Applied, Measurement, Plant, PlantInfo, StrainCalibration, pacing_mode
+from rtctl.core.errors import ConfigError, PlantError
+from rtctl.core.plant import Applied, Measurement, Plant, PlantInfo, StrainCalibration, pacing_mode
 
 from ..calibration import Calibration, default_calibration_path, load_calibration
 from .profiles import Profile, apply_calibration, load_profile

@@ -1,7 +1,7 @@
 """Rig profiles: everything site- or rig-specific about a Quanser setup.
 
 A profile is a TOML file (`drivers/quanser/profiles/<name>.toml`, or any path)
-validated into the frozen dataclasses below with `rtctl.schema`, so a typo or
+validated into the frozen dataclasses below with `rtctl.core.schema`, so a typo or
 an out-of-range value is one `ConfigError` line naming the dotted key.  The
 driver hard-codes no channel, gain or constant: it reads them all from here.
 A calibration file (written by `rtctl calibrate`) then overrides the
@@ -20,10 +20,10 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Literal
 
-from rtctl.errors import ConfigError
+from rtctl.core.errors import ConfigError
 from rtctl.rig import load_rig
 from rtctl.rig.motor import MOTORS, MotorParams, motor_with
-from rtctl.schema import from_mapping, meta
+from rtctl.core.schema import from_mapping, meta
 
 from ..calibration import Calibration, read_toml
 

@@ -2,7 +2,7 @@
 
     python -m drivers.serial.bench [--rate 500] [--seconds 10] [--pace hardware|realtime]
 
-Starts the emulator as a separate process, runs the real loop (`rtctl.runner`,
+Starts the emulator as a separate process, runs the real loop (`rtctl.run.runner`,
 the same code as `rtctl run`, PDC by default) through `SerialPlant`, and prints
 the loop's timing plus the serial link's own figures (JSON with --json):
 
@@ -39,9 +39,9 @@ def _start_emulator(device_rate: float, extra: list[str]) -> tuple[subprocess.Po
 
 def measure(rate: float, seconds: float, pace: str, controller: str, device_rate: float,
             emulator_args: list[str], plant_opts: dict, safety_opts: dict) -> dict:
-    from rtctl.config import load_run_config
-    from rtctl.record import COLUMNS
-    from rtctl.runner import run
+    from rtctl.run.config import load_run_config
+    from rtctl.run.record import COLUMNS
+    from rtctl.run.runner import run
 
     from .plant import create_plant
 
@@ -101,7 +101,7 @@ def vm_baseline(seconds: float = 3.0, period_us: int = 1000) -> dict:
     import select
     import time
 
-    from rtctl.rt import RealtimeSetup
+    from rtctl.loop.rt import RealtimeSetup
 
     with RealtimeSetup(priority=70, lock_memory=True) as rt:
         period = period_us * 1000

@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from drivers.calibration import Calibration, write_calibration
-from rtctl.errors import ConfigError, PlantError
+from rtctl.core.errors import ConfigError, PlantError
 
 from .plant import SerialPlant, default_calibration_path, load_config
 

@@ -30,7 +30,7 @@ import sys
 import time
 from dataclasses import dataclass
 
-from rtctl.errors import ConfigError, PlantError
+from rtctl.core.errors import ConfigError, PlantError
 from rtctl.rig import MOTORS, MotorDrive, MotorParams, load_rig
 
 from . import protocol as P
@@ -725,7 +725,7 @@ def main(args) -> int:
     if hasattr(signal, "SIGUSR2"):                       # the operator holds / lets go of the tip
         previous["SIGUSR2"] = signal.signal(signal.SIGUSR2, lambda s, f: setattr(
             emu, "operator_toggle", True))
-    from rtctl.rt import RealtimeSetup
+    from rtctl.loop.rt import RealtimeSetup
     rt = RealtimeSetup(priority=max(0, min(99, args.rt_priority)), lock_memory=True,
                        enabled=args.rt_priority > 0)
     try:

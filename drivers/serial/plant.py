@@ -23,10 +23,10 @@ from pathlib import Path
 
 import serial
 
-from rtctl.errors import ConfigError, PlantError
+from rtctl.core.errors import ConfigError, PlantError
 from rtctl.rig import MOTORS, MotorParams, load_rig
-from rtctl.plant import Applied, Measurement, Plant, PlantInfo, StrainCalibration
-from rtctl.schema import from_mapping, meta
+from rtctl.core.plant import Applied, Measurement, Plant, PlantInfo, StrainCalibration
+from rtctl.core.schema import from_mapping, meta
 
 from drivers.calibration import Calibration, calibration_dir, load_calibration
 
@@ -60,7 +60,7 @@ class StrainOverride:
 
 @dataclass(frozen=True)
 class SerialConfig:
-    """[plant] keys of `name = "serial"` (validated by rtctl.schema)."""
+    """[plant] keys of `name = "serial"` (validated by rtctl.core.schema)."""
 
     port: str = field(default="", metadata=meta(doc="/dev/ttyACM0, COM3, socket://127.0.0.1:5555, /dev/pts/N"))
     baud: int = field(default=921_600, metadata=meta(1200, 20_000_000, doc="ignored by USB CDC and ptys"))

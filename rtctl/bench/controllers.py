@@ -14,10 +14,10 @@ from __future__ import annotations
 import argparse
 import math
 
-from ..actuator.build import build_actuator_path
-from ..actuator.hysteresis import BoucWenParams
-from ..controllers.registry import create_controller
-from ..state import State
+from ..actuation.build import build_actuator_path
+from ..actuation.hysteresis import BoucWenParams
+from ..control.factories import create_controller
+from ..core.state import State
 from .timer import row, time_calls
 
 

@@ -15,10 +15,10 @@ import argparse
 import dataclasses
 import math
 
-from .. import jit
-from ..config import load_run_config
-from ..estimator import build_estimator
-from ..plant import Applied, Measurement
+from ..core import jit
+from ..run.config import load_run_config
+from ..estimation.estimator import build_estimator
+from ..core.plant import Applied, Measurement
 from ..core.registry import create_plant
 from .timer import row, time_calls
 

@@ -10,9 +10,9 @@ import argparse
 import sys
 import time
 
-from ..executor import TaskPool, parse_spec
-from ..scenarios import load_scenarios
-from ..study import TUNED, run_one, study_config
+from ..study.executor import TaskPool, parse_spec
+from ..study.scenarios import load_scenarios
+from ..study.study import TUNED, run_one, study_config
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,4 +1,4 @@
-"""Time 10 s lockstep runs through rtctl.runner (the loop `rtctl run` uses):
+"""Time 10 s lockstep runs through rtctl.run.runner (the loop `rtctl run` uses):
 wall and CPU seconds per run, after one warm-up run.
 
     python -m rtctl.bench.lockstep [--repeat N] [--controller NAME] [--scenario NAME]
@@ -11,9 +11,9 @@ import statistics
 import sys
 import time
 
-from ..runner import run
-from ..scenarios import load_scenarios
-from ..study import TUNED, run_config
+from ..run.runner import run
+from ..study.scenarios import load_scenarios
+from ..study.study import TUNED, run_config
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -25,13 +25,13 @@ import time
 
 import numpy as np
 
-from ..config import load_run_config
-from ..errors import ConfigError
-from ..pacing import RealtimePacer
-from ..recorder import _jsonable
-from ..rt import GcGuard, RealtimeSetup
-from ..runner import run
-from ..timing import timing_stats
+from ..run.config import load_run_config
+from ..core.errors import ConfigError
+from ..loop.pacing import RealtimePacer
+from ..run.recorder import _jsonable
+from ..loop.rt import GcGuard, RealtimeSetup
+from ..run.runner import run
+from ..run.timing import timing_stats
 
 HIST_MAX_US = 100_000
 TARGET_DEFICIT_PCT = 0.5
@@ -179,7 +179,7 @@ def _row(name: str, d: dict | None) -> str:
 
 def bench_lockstep(config: str | None, seconds: float, rate_hz: float, runs: int,
                    controller: str | None = None) -> dict:
-    """Wall time of `runs` lockstep runs through `rtctl.runner.run` (no files,
+    """Wall time of `runs` lockstep runs through `rtctl.run.runner.run` (no files,
     no telemetry), split into set-up and loop, with the per-tick compute."""
     over = {"run.duration_s": seconds, "run.rate_hz": rate_hz, "run.pace": "lockstep",
             "telemetry.enabled": False}

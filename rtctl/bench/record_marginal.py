@@ -9,7 +9,7 @@ in "x real time": what one more simulated second costs once the process has star
 the kernels are loaded and the record directory exists. Through the CLI, so the
 same script measures any version of rtctl (run it with that version's interpreter);
 the process start-up (~0.8 s) varies by ±0.1 s on a shared host, so `--in-process`
-times `rtctl.runner.run(cfg, record_dir=DIR)` instead (the same loop, recorder and
+times `rtctl.run.runner.run(cfg, record_dir=DIR)` instead (the same loop, recorder and
 files, without the interpreter's start-up: steadier).
 """
 
@@ -21,8 +21,8 @@ import sys
 import tempfile
 import time
 
-from rtctl.config import load_run_config
-from rtctl.runner import run
+from rtctl.run.config import load_run_config
+from rtctl.run.runner import run
 
 
 def _wall(duration_s: float, config: str, work: str) -> float:

@@ -31,8 +31,8 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 
-from ..record import COL, COLUMNS
-from ..rt import RealtimeSetup
+from ..run.record import COL, COLUMNS
+from ..loop.rt import RealtimeSetup
 from ..telemetry import open_telemetry
 from ..telemetry.layout import SERIES, seconds_to_ns
 from ..telemetry.readback import read_recording

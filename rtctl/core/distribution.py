@@ -1,5 +1,5 @@
 """p50/p99/p99.9/max/mean of a sample of durations: the one definition the run's
-timing statistics (rtctl.timing) and a driver's link statistics share."""
+timing statistics (rtctl.run.timing) and a driver's link statistics share."""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """The blocks the loop wires, as declared interfaces (structural: `typing.Protocol`).
 
-One tick, ros2_control style (rtctl.loop):
+One tick, ros2_control style (rtctl.loop.control_loop):
 
     read:    m = plant.read()
     update:  x = estimator.update(m, t, dt)          (x.theta_d written by the reference block)
@@ -11,8 +11,8 @@ One tick, ros2_control style (rtctl.loop):
 
 Optional behaviour is declared, never probed: a class attribute or a method the
 base class provides as a no-op (`Estimator.wants_input`, `Controller.configure_loop`,
-`Plant.held_torque_nm`). The concrete bases are `rtctl.plant.Plant`,
-`rtctl.controllers.base.Controller`, `rtctl.actuator.base.ActuatorPath`.
+`Plant.held_torque_nm`). The concrete bases are `rtctl.core.plant.Plant`,
+`rtctl.control.base.Controller`, `rtctl.actuation.base.ActuatorPath`.
 """
 
 from __future__ import annotations
@@ -61,7 +61,7 @@ class Estimator(Protocol):
 
 @runtime_checkable
 class Reference(Protocol):
-    """θ_d: the set-point the run was given (rtctl.controllers.reference.SetPoint)."""
+    """θ_d: the set-point the run was given (rtctl.control.reference.SetPoint)."""
 
     signals: tuple[Signal, ...]
     theta_d: float

@@ -7,7 +7,7 @@ from __future__ import annotations
 import tempfile
 from pathlib import Path
 
-from ..errors import ConfigError
+from .errors import ConfigError
 
 
 def writable_dir(path: Path, option: str = "--out") -> Path:

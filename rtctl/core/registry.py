@@ -37,7 +37,7 @@ from dataclasses import dataclass
 from importlib import metadata
 from typing import Any, Callable, Iterator
 
-from ..errors import ConfigError, PlantError
+from .errors import ConfigError, PlantError
 
 
 @dataclass(frozen=True)
@@ -228,30 +228,30 @@ def create_plant(name: str, config: dict | None = None):
 # -- the built-in blocks --------------------------------------------------------------------
 # Order matters: it is the order of the --help lists and of `rtctl compare`'s runs (its table).
 
-CONTROLLERS.register("hiftc-paper", "rtctl.controllers.registry:hiftc_paper", compare=True, color="tab:orange",
+CONTROLLERS.register("hiftc-paper", "rtctl.control.factories:hiftc_paper", compare=True, color="tab:orange",
                      help="HIFTC (20) with the paper's gains (preset `paper`)")
-CONTROLLERS.register("hiftc-tuned", "rtctl.controllers.registry:hiftc_tuned", compare=True, color="tab:blue",
-                     help="HIFTC with the tuned gains and mechanisms (rtctl.controllers.hiftc_tuned)")
+CONTROLLERS.register("hiftc-tuned", "rtctl.control.factories:hiftc_tuned", compare=True, color="tab:blue",
+                     help="HIFTC with the tuned gains and mechanisms (rtctl.control.hiftc_tuned)")
 CONTROLLERS.register("hiftc", None, alias_of="hiftc-tuned", help="the tuned HIFTC")
-CONTROLLERS.register("bc", "rtctl.controllers.registry:bc", compare=True, color="tab:green",
+CONTROLLERS.register("bc", "rtctl.control.factories:bc", compare=True, color="tab:green",
                      help="boundary control (44)")
 # pdc dark grey: tab:red beside hiftc-paper's tab:orange was hard to tell apart (#23)
-CONTROLLERS.register("pdc", "rtctl.controllers.registry:pdc", compare=True, color="0.25",
+CONTROLLERS.register("pdc", "rtctl.control.factories:pdc", compare=True, color="0.25",
                      help="PD control (43)")
-CONTROLLERS.register("excite", "rtctl.controllers.registry:excite",
-                     help="an identification experiment (chirp, multisine, PRBS; rtctl.controllers.excite)")
+CONTROLLERS.register("excite", "rtctl.control.factories:excite",
+                     help="an identification experiment (chirp, multisine, PRBS; rtctl.control.excite)")
 
-ESTIMATORS.register("filters", "rtctl.estimator:filters",
+ESTIMATORS.register("filters", "rtctl.estimation.estimator:filters",
                     help="encoder differentiation and strain-gauge filters (docs/loop.md)")
-ESTIMATORS.register("kalman", "rtctl.kalman:KalmanEstimator",
-                    help="steady-state Kalman filter on the modal model of the link (rtctl.kalman)")
+ESTIMATORS.register("kalman", "rtctl.estimation.kalman:KalmanEstimator",
+                    help="steady-state Kalman filter on the modal model of the link (rtctl.estimation.kalman)")
 
-STAGES.register("hysteresis", "rtctl.actuator.hysteresis:HysteresisWrapper",
+STAGES.register("hysteresis", "rtctl.actuation.hysteresis:HysteresisWrapper",
                 help="Bouc-Wen hysteresis H(v) (5)")
-STAGES.register("faults", "rtctl.actuator.faults:FaultWrapper",
+STAGES.register("faults", "rtctl.actuation.faults:FaultWrapper",
                 help="actuator faults sigma(t) H(v) + bias(t) (14)")
 
-FAULTS.register("paper", "rtctl.actuator.faults:paper_schedule", help="the paper's fault schedule (42)")
+FAULTS.register("paper", "rtctl.actuation.faults:paper_schedule", help="the paper's fault schedule (42)")
 
 PLANTS.register("sim", "sim_backend.plant:create_plant", help="the FD-PDE simulator (sim_backend)")
 PLANTS.register("quanser", "drivers.quanser.plant:create_plant", help="a Quanser rig through the HIL SDK")

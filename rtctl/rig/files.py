@@ -24,8 +24,8 @@ import tomllib
 from pathlib import Path
 from typing import Any, Mapping
 
-from rtctl.errors import ConfigError
-from rtctl.schema import from_mapping, to_mapping
+from rtctl.core.errors import ConfigError
+from rtctl.core.schema import from_mapping, to_mapping
 
 from .model import Rig
 

@@ -1,7 +1,7 @@
 """The flexible link of model (1)–(4): its physical parameters, validated.
 
 One `Link` is what the simulator integrates (sim_backend), what the Kalman
-filter's modal model is reduced from (rtctl.modal, rtctl.kalman) and what the
+filter's modal model is reduced from (rtctl.rig.modal, rtctl.estimation.kalman) and what the
 controller's nominal model is (EI_nom, rho_nom, L_nom, I_nom, T_nom).  Its
 values live in the rig files (rtctl/rig/rigs/*.toml), each with its source.
 """
@@ -12,8 +12,8 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
-from rtctl.errors import ConfigError
-from rtctl.schema import check_range
+from rtctl.core.errors import ConfigError
+from rtctl.core.schema import check_range
 
 # Cantilever (clamped-free) eigenvalues beta_n L, n = 1..5 (Euler-Bernoulli beam
 # theory; docs/sources.md "The paper", closed forms).

@@ -14,8 +14,8 @@ import dataclasses
 from dataclasses import dataclass, field
 from functools import cached_property
 
-from rtctl.errors import ConfigError
-from rtctl.schema import meta
+from rtctl.core.errors import ConfigError
+from rtctl.core.schema import meta
 
 from .link import Link
 from .motor import MOTORS, MotorDrive, MotorParams, motor_with

@@ -24,7 +24,7 @@ import dataclasses
 from dataclasses import dataclass
 from functools import cached_property
 
-from rtctl.schema import check_range
+from rtctl.core.schema import check_range
 
 @dataclass(frozen=True)
 class MotorParams:

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import ConfigError, RtctlError
+from ..core.errors import ConfigError, RtctlError
 from . import layout
 from .viewer import has_display, rerun_command_line
 from .ring import (H_BATCHES, H_DROPPED, H_EV_DROPPED, H_EV_RSEQ, H_EV_WSEQ, H_LIVE, H_LIVE_DROPPED,

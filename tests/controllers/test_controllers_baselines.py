@@ -4,8 +4,8 @@ import math
 
 import pytest
 
-from rtctl.controllers.registry import create_controller
-from rtctl.state import State
+from rtctl.control.factories import create_controller
+from rtctl.core.state import State
 
 
 def test_pdc_43():

@@ -6,8 +6,8 @@ import math
 
 import pytest
 
-from rtctl.cli import main
-from rtctl.config import load_run_config
+from rtctl.cli.main import main
+from rtctl.run.config import load_run_config
 
 
 def _report(capsys, *argv):

@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from rtctl.controllers.excite import ExciteParams, Excite, Excitation
-from rtctl.controllers.registry import create_controller
-from rtctl.errors import ConfigError
-from rtctl.state import State
+from rtctl.control.excite import ExciteParams, Excite, Excitation
+from rtctl.control.factories import create_controller
+from rtctl.core.errors import ConfigError
+from rtctl.core.state import State
 
 RATE = 1000.0
 

@@ -3,7 +3,7 @@ no step metrics, no excitation above Nyquist."""
 
 import pytest
 
-from rtctl.cli import main
+from rtctl.cli.main import main
 
 BASE = ["run", "--config", "rotflex", "--controller", "excite", "--pace", "lockstep", "--no-telemetry"]
 
@@ -31,7 +31,7 @@ def test_excite_injects_what_the_command_line_asks(tmp_path, capsys):
 @pytest.mark.parametrize("signal", ["prbs", "chirp"])
 def test_excite_defaults_keep_the_strain_channel_inside_the_adc_range(tmp_path, signal):
     # docs/identify.md's held-out run (prbs, seed 1, 12 s) drove the gauge to -11.3 V .. -13 V
-    from rtctl.recorder import read_ticks
+    from rtctl.run.recorder import read_ticks
     rc = main(BASE + ["--duration", "12", "--param", f"signal={signal}", "--param", "seed=1", "--plant-opt",
                       "initial_tip_m=0", "--quiet", "--out", str(tmp_path)])
     assert rc == 0

@@ -4,11 +4,11 @@ import math
 
 import pytest
 
-from rtctl.actuator.base import ActuatorPath
-from rtctl.actuator.build import build_actuator_path, find_wrapper, parse_fault_spec
-from rtctl.actuator.faults import FaultWindow, FaultWrapper, RandomFaultSpec, RandomSchedule, WindowSchedule
-from rtctl.actuator.hysteresis import BoucWenParams, HysteresisWrapper
-from rtctl.errors import ConfigError
+from rtctl.actuation.base import ActuatorPath
+from rtctl.actuation.build import build_actuator_path, find_wrapper, parse_fault_spec
+from rtctl.actuation.faults import FaultWindow, FaultWrapper, RandomFaultSpec, RandomSchedule, WindowSchedule
+from rtctl.actuation.hysteresis import BoucWenParams, HysteresisWrapper
+from rtctl.core.errors import ConfigError
 
 
 def _ticks(rate_hz, seconds):

@@ -6,11 +6,11 @@ import random
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from rtctl.actuator.base import ActuatorPath
-from rtctl.actuator.hysteresis import BoucWenParams, HysteresisWrapper
-from rtctl.controllers.gains import HIFTCGains, hiftc_gains
-from rtctl.controllers.hiftc import HIFTC
-from rtctl.state import State
+from rtctl.actuation.base import ActuatorPath
+from rtctl.actuation.hysteresis import BoucWenParams, HysteresisWrapper
+from rtctl.control.gains import HIFTCGains, hiftc_gains
+from rtctl.control.hiftc import HIFTC
+from rtctl.core.state import State
 
 PI12 = math.pi / 12
 

@@ -5,10 +5,10 @@ import math
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from rtctl.actuator.base import ActuatorPath
-from rtctl.actuator.hysteresis import (BoucWenParams, HysteresisWrapper, advance_input_domain, shape,
-                                       zeta_bound)
-from rtctl.errors import ConfigError
+from rtctl.actuation.base import ActuatorPath
+from rtctl.actuation.hysteresis import (BoucWenParams, HysteresisWrapper, advance_input_domain, shape,
+                                        zeta_bound)
+from rtctl.core.errors import ConfigError
 
 
 def test_shape_7_corrected_hand_values():

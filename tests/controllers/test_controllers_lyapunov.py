@@ -4,9 +4,9 @@ import math
 
 import pytest
 
-from rtctl.cli import main
-from rtctl.controllers.gains import HIFTCGains
-from rtctl.controllers.lyapunov import PlantParams, check_gains, lambda1, varpi
+from rtctl.cli.main import main
+from rtctl.control.gains import HIFTCGains
+from rtctl.control.lyapunov import PlantParams, check_gains, lambda1, varpi
 
 
 def test_conditions_hand_values_paper():

@@ -1,4 +1,4 @@
-"""Gain, phase and delay margins of the linearised loop (rtctl/margins.py, `rtctl margins`)."""
+"""Gain, phase and delay margins of the linearised loop (rtctl/control/margins.py, `rtctl margins`)."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ import math
 import numpy as np
 import pytest
 
-from rtctl.cli import main as cli
-from rtctl.commands.margins import loop_of_config
-from rtctl.margins import LinearLaw, margins, open_loop
+from rtctl.cli.main import main as cli
+from rtctl.cli.commands.margins import loop_of_config
+from rtctl.control.margins import LinearLaw, margins, open_loop
 from rtctl.rig import Link, MotorDrive
 
 # a hub with a link of negligible mass and very stiff: a rigid inertia J (its modes ~1e7 rad/s,

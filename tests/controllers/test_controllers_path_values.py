@@ -6,10 +6,10 @@ import struct
 
 import pytest
 
-import rtctl.actuator.hysteresis as hyst
-from rtctl.actuator.base import ActuatorPath, ActuatorWrapper
-from rtctl.actuator.build import build_actuator_path
-from rtctl.actuator.hysteresis import BoucWenParams, advance_input_domain
+import rtctl.actuation.hysteresis as hyst
+from rtctl.actuation.base import ActuatorPath, ActuatorWrapper
+from rtctl.actuation.build import build_actuator_path
+from rtctl.actuation.hysteresis import BoucWenParams, advance_input_domain
 from rtctl.core.signals import Block, RowLayout, Signal, row_writer
 
 

@@ -5,9 +5,9 @@ import sys
 
 import pytest
 
-from rtctl.controllers.hiftc import HIFTC
-from rtctl.controllers.registry import controller_names, create_controller
-from rtctl.errors import ConfigError
+from rtctl.control.hiftc import HIFTC
+from rtctl.control.factories import controller_names, create_controller
+from rtctl.core.errors import ConfigError
 
 
 def test_names():
@@ -24,13 +24,13 @@ def test_unknown_name_lists_names():
 
 
 def test_tuned_missing_is_one_line(monkeypatch):
-    monkeypatch.setitem(sys.modules, "rtctl.controllers.hiftc_tuned", None)   # import fails as if absent
+    monkeypatch.setitem(sys.modules, "rtctl.control.hiftc_tuned", None)   # import fails as if absent
     with pytest.raises(ConfigError, match="not available") as e:
         create_controller("hiftc")
     assert "\n" not in str(e.value)
 
 
-@pytest.mark.skipif(importlib.util.find_spec("rtctl.controllers.hiftc_tuned") is None,
+@pytest.mark.skipif(importlib.util.find_spec("rtctl.control.hiftc_tuned") is None,
                     reason="the tuned controller is not written yet")
 def test_tuned_alias():
     a, b = create_controller("hiftc"), create_controller("hiftc-tuned")

@@ -5,8 +5,8 @@ from __future__ import annotations
 import re
 import tomllib
 
-from rtctl.cli import main as cli
-from rtctl.config import load_run_config
+from rtctl.cli.main import main as cli
+from rtctl.run.config import load_run_config
 
 
 def show(capsys, *argv) -> str:

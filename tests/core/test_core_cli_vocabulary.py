@@ -5,8 +5,8 @@ import argparse
 
 import pytest
 
-from rtctl.cli import build_parser, main
-from rtctl.commands.options import WORKFLOW_ORDER
+from rtctl.cli.main import build_parser, main
+from rtctl.cli.commands.options import WORKFLOW_ORDER
 
 
 def _subparsers():
@@ -64,8 +64,8 @@ def test_old_spellings_still_work_with_a_note(capsys):
 
 
 def test_param_takes_the_same_spellings_in_run_and_compare():
-    from rtctl.commands.options import controller_params
-    from rtctl.commands.run import overrides_from_args
+    from rtctl.cli.commands.options import controller_params
+    from rtctl.cli.commands.run import overrides_from_args
     from rtctl.core.registry import CONTROLLERS
     a = build_parser().parse_args(["run", "--param", "hiftc-tuned.beta2=80", "--param", "alpha=2"])
     o = overrides_from_args(a)
@@ -73,7 +73,7 @@ def test_param_takes_the_same_spellings_in_run_and_compare():
     assert controller_params(["beta2=80"], ("pdc",), CONTROLLERS) == {"pdc": {"beta2": 80}}
     assert controller_params(["hiftc-tuned.beta2=80"], ("hiftc-tuned", "pdc"), CONTROLLERS) == \
         {"hiftc-tuned": {"beta2": 80}}
-    from rtctl.errors import ConfigError
+    from rtctl.core.errors import ConfigError
     with pytest.raises(ConfigError, match="CONTROLLER.KEY=VALUE"):
         controller_params(["beta2=80"], ("hiftc-tuned", "pdc"), CONTROLLERS)
 

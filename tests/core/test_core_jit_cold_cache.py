@@ -6,12 +6,12 @@ import sys
 
 import pytest
 
-from rtctl import jit
+from rtctl.core import jit
 
 pytestmark = pytest.mark.skipif(not jit.ENABLED, reason="numba not available / RTCTL_JIT=0")
 
 MODULE = '''
-from rtctl.jit import kernel
+from rtctl.core.jit import kernel
 
 @kernel("float64(float64)")
 def twice(x):

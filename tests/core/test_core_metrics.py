@@ -1,11 +1,11 @@
-"""rtctl.metrics on hand-made trajectories with known answers."""
+"""rtctl.run.metrics on hand-made trajectories with known answers."""
 
 import math
 
 import numpy as np
 import pytest
 
-from rtctl.metrics import compute_metrics
+from rtctl.run.metrics import compute_metrics
 
 
 def test_first_order_step_known_values():

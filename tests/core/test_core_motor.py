@@ -2,7 +2,7 @@
 
 import pytest
 
-from rtctl.errors import ConfigError
+from rtctl.core.errors import ConfigError
 from rtctl.rig.motor import MOTORS, MotorParams
 
 

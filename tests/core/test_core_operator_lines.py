@@ -6,9 +6,9 @@ suggestion; a message without file or scenario / "unknown key scenario s: ...").
 
 import pytest
 
-from rtctl.cli import main
-from rtctl.config import load_run_config
-from rtctl.errors import ConfigError
+from rtctl.cli.main import main
+from rtctl.run.config import load_run_config
+from rtctl.core.errors import ConfigError
 
 
 def _err(capsys, argv) -> tuple[int, list[str]]:
@@ -73,7 +73,7 @@ def _scenario_file(tmp_path, faults: str):
     ("[{start = 0.0, stop = 1.0, sigma = 0.5}]", "unknown key faults[0].stop; allowed keys: bias"),
 ])
 def test_fault_window_errors_name_file_and_scenario(tmp_path, faults, what):
-    from rtctl.scenarios import load_scenarios
+    from rtctl.study.scenarios import load_scenarios
     path = _scenario_file(tmp_path, faults)
     with pytest.raises(ConfigError) as e:
         load_scenarios(path)

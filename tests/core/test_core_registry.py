@@ -10,7 +10,7 @@ import pytest
 
 from rtctl.core import registry
 from rtctl.core.registry import CONTROLLERS, ESTIMATORS, FAULTS, PLANTS, Entry, Registry
-from rtctl.errors import ConfigError, PlantError
+from rtctl.core.errors import ConfigError, PlantError
 
 
 def test_built_in_names_in_order():
@@ -21,8 +21,8 @@ def test_built_in_names_in_order():
 
 
 def test_compare_defaults_and_colours_come_from_the_registrations():
-    from rtctl.figures import COLORS
-    from rtctl.study import CONTROLLERS as STUDY_DEFAULTS
+    from rtctl.study.figures import COLORS
+    from rtctl.study.study import CONTROLLERS as STUDY_DEFAULTS
     # the order is the study's run order and its table's: what 122927c had
     assert STUDY_DEFAULTS == ("hiftc-paper", "hiftc-tuned", "bc", "pdc")
     assert COLORS == {"hiftc-tuned": "tab:blue", "hiftc-paper": "tab:orange", "bc": "tab:green", "pdc": "0.25"}
@@ -35,7 +35,7 @@ def test_alias_is_marked_and_shares_the_target():
 
 
 def test_help_texts_are_derived(capsys):
-    from rtctl.cli import build_parser
+    from rtctl.cli.main import build_parser
     parser = build_parser()
     with pytest.raises(SystemExit):
         parser.parse_args(["run", "--help"])
@@ -61,7 +61,7 @@ def test_a_target_must_name_module_and_attribute():
 
 
 def test_create_controller_forwards_rig(monkeypatch):
-    from rtctl.controllers.registry import create_controller
+    from rtctl.control.factories import create_controller
     seen = {}
 
     def factory(params, rig=None):
@@ -75,7 +75,7 @@ def test_create_controller_forwards_rig(monkeypatch):
 
 
 def test_rtctl_imports_no_plant_package_until_a_plant_is_created():
-    code = ("import sys, rtctl.runner, rtctl.study, rtctl.core.registry as r\n"
+    code = ("import sys, rtctl.run.runner, rtctl.study.study, rtctl.core.registry as r\n"
             "assert not {'sim_backend', 'drivers'} & {m.split('.')[0] for m in sys.modules}, 'early'\n"
             "r.create_plant('sim', {})\n"
             "assert 'sim_backend.plant' in sys.modules\n")

@@ -1,12 +1,12 @@
-"""rtctl.schema: one-line errors naming the key and the allowed range."""
+"""rtctl.core.schema: one-line errors naming the key and the allowed range."""
 
 from dataclasses import dataclass, field
 from typing import Literal
 
 import pytest
 
-from rtctl.errors import ConfigError
-from rtctl.schema import from_mapping, meta, to_mapping
+from rtctl.core.errors import ConfigError
+from rtctl.core.schema import from_mapping, meta, to_mapping
 
 
 @dataclass(frozen=True)

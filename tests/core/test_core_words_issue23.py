@@ -5,11 +5,11 @@ import types
 
 import pytest
 
-from rtctl.errors import ConfigError
+from rtctl.core.errors import ConfigError
 
 
 def test_view_opens_a_replay_directory(tmp_path):
-    from rtctl.commands.view import rrd_path
+    from rtctl.cli.commands.view import rrd_path
     (tmp_path / "replay.rrd").write_bytes(b"")
     (tmp_path / "replay.json").write_text("{}")
     assert rrd_path(str(tmp_path)) == tmp_path / "replay.rrd"          # was: "telemetry off?"
@@ -19,7 +19,7 @@ def test_view_opens_a_replay_directory(tmp_path):
 
 
 def test_status_line_shows_the_drops_once():
-    from rtctl.commands.run import StatusLine
+    from rtctl.cli.commands.run import StatusLine
     buf = io.StringIO()
     line = StatusLine(buf)
     tel = types.SimpleNamespace(status=lambda: "tel ok drops=3", dropped=3)

@@ -1,4 +1,4 @@
-"""The compiled kernels (rtctl.jit): the same run as the Python path, and no
+"""The compiled kernels (rtctl.core.jit): the same run as the Python path, and no
 compilation inside the control loop."""
 
 from __future__ import annotations
@@ -10,26 +10,26 @@ import sys
 import numpy as np
 import pytest
 
-from rtctl import jit
-from rtctl.config import load_run_config
-from rtctl.record import COLUMNS
-from rtctl.runner import StallSpec, run
+from rtctl.core import jit
+from rtctl.run.config import load_run_config
+from rtctl.run.record import COLUMNS
+from rtctl.run.runner import StallSpec, run
 
 # Host-clock columns differ between any two runs; everything else is the signal path.
 WALL = {"wake_latency_us", "compute_us", "wall_s"}
 OVERRIDES = {"run.pace": "lockstep", "run.duration_s": 2.0, "telemetry.enabled": False}
 # (preset, controller, initial tip deflection): the rig-faithful rotflex sim has
 # an encoder, a noisy strain gauge and the SRV02 motor model, and its estimator is the
-# Kalman filter (rtctl.kalman: its per-tick kernel runs compiled and as Python here)
+# Kalman filter (rtctl.estimation.kalman: its per-tick kernel runs compiled and as Python here)
 CASES = [("paper-sim", "hiftc-tuned", 0.088), ("paper-sim", "hiftc-paper", 0.02),
          ("rotflex", "hiftc-tuned", 0.02)]
 STALLS = dict(probability=0.01, seed=7, min_periods=3, max_periods=20)
 
 _CHILD = """
 import sys, numpy as np
-from rtctl import jit
-from rtctl.config import load_run_config
-from rtctl.runner import StallSpec, run
+from rtctl.core import jit
+from rtctl.run.config import load_run_config
+from rtctl.run.runner import StallSpec, run
 assert not jit.ENABLED, jit.REASON
 out = {}
 for preset, ctrl, tip in %(cases)r:
@@ -81,12 +81,12 @@ def test_the_loop_never_compiles():
     """The loop's kernels are compiled (or loaded from the cache) at import, for
     one declared signature, so the first tick of a real-time run does not stall
     for a compile — and no input type makes a later tick do it."""
-    from rtctl.actuator.hysteresis import advance_input_domain
-    from rtctl.controllers.hiftc_kernel import hiftc_step
+    from rtctl.actuation.hysteresis import advance_input_domain
+    from rtctl.control.hiftc_kernel import hiftc_step
     from sim_backend.integrators import zoh_period
 
     kernels = (hiftc_step, advance_input_domain, zoh_period)
-    import rtctl.loop as loop_mod
+    import rtctl.loop.control_loop as loop_mod
 
     seen = {}
     real_run = loop_mod.ControlLoop.run
@@ -115,7 +115,7 @@ def test_buffer_type_follows_the_mode():
 
 
 def test_rtctl_jit_0_turns_compilation_off():
-    code = "from rtctl import jit; print(jit.ENABLED, jit.REASON)"
+    code = "from rtctl.core import jit; print(jit.ENABLED, jit.REASON)"
     out = subprocess.run([sys.executable, "-c", code], env={**os.environ, "RTCTL_JIT": "0"},
                          capture_output=True, text=True, check=True).stdout
     assert out.startswith("False disabled by RTCTL_JIT=0")
@@ -125,9 +125,9 @@ def test_rtctl_jit_0_turns_compilation_off():
 def test_odd_input_types_are_converted_not_compiled():
     """An int or numpy scalar from a driver is converted to the declared float64;
     a type that cannot be converted is a TypeError (the loop stops safely on it)."""
-    from rtctl.controllers.hiftc import HIFTC
-    from rtctl.controllers.hiftc_kernel import hiftc_step
-    from rtctl.state import State
+    from rtctl.control.hiftc import HIFTC
+    from rtctl.control.hiftc_kernel import hiftc_step
+    from rtctl.core.state import State
 
     c = HIFTC()
     v = c.step(State(theta=0.1, theta_dot=0.0, theta_d=0.26, z_tip=0.0), 0.5, 0.001)

@@ -1,4 +1,4 @@
-"""Declared signals → the record row (rtctl.core.signals, rtctl.record.record_layout)."""
+"""Declared signals → the record row (rtctl.core.signals, rtctl.run.record.record_layout)."""
 
 import math
 import struct
@@ -7,13 +7,13 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from rtctl.config import load_run_config
-from rtctl.controllers.pdc import PDC
+from rtctl.run.config import load_run_config
+from rtctl.control.pdc import PDC
 from rtctl.core.signals import Block, RowLayout, Signal, row_writer
-from rtctl.errors import ConfigError
-from rtctl.estimator import Estimator
-from rtctl.record import COLUMNS
-from rtctl.runner import run
+from rtctl.core.errors import ConfigError
+from rtctl.estimation.estimator import Estimator
+from rtctl.run.record import COLUMNS
+from rtctl.run.runner import run
 
 
 class _Obj:

@@ -13,16 +13,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from rtctl.controllers.base import Controller
+from rtctl.control.base import Controller
 from rtctl.core.interfaces import NO_FEEDBACK, Feedback
 from rtctl.core.signals import Signal
-from rtctl.schema import from_mapping, meta
-from rtctl.state import State
+from rtctl.core.schema import from_mapping, meta
+from rtctl.core.state import State
 
 
 @dataclass(frozen=True)
 class PIDGains:
-    """`[controller.params]` of `pid-aw` (one-line errors from rtctl.schema)."""
+    """`[controller.params]` of `pid-aw` (one-line errors from rtctl.core.schema)."""
 
     kp: float = field(default=8.0, metadata=meta(0.0, doc="proportional gain [N m/rad]"))
     kd: float = field(default=2.0, metadata=meta(0.0, doc="rate gain [N m s/rad]"))

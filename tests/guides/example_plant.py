@@ -15,10 +15,10 @@ import math
 import time
 from dataclasses import dataclass, field
 
-from rtctl.errors import PlantError
-from rtctl.plant import Applied, Measurement, Plant, PlantInfo
+from rtctl.core.errors import PlantError
+from rtctl.core.plant import Applied, Measurement, Plant, PlantInfo
 from rtctl.rig import load_rig
-from rtctl.schema import from_mapping, meta
+from rtctl.core.schema import from_mapping, meta
 
 PACINGS = ("lockstep", "realtime")
 RATES_HZ = (1.0, 10_000.0)
@@ -26,7 +26,7 @@ RATES_HZ = (1.0, 10_000.0)
 
 @dataclass(frozen=True)
 class RigidHubConfig:
-    """`[plant]` keys of `rigid-hub` (one-line errors from rtctl.schema)."""
+    """`[plant]` keys of `rigid-hub` (one-line errors from rtctl.core.schema)."""
 
     rig: str = field(default="rotflex", metadata=meta(doc="the rig whose hub, link and motor are used"))
     initial_theta: float = field(default=0.0, metadata=meta(-10.0, 10.0, doc="hub angle at open [rad]"))

@@ -1,6 +1,6 @@
 """docs/writing-a-controller.md, followed once: the controller of
 example_controller.py, added with its one module and the one registration line
-below, runs through the standard `rtctl.runner.run` and its two declared
+below, runs through the standard `rtctl.run.runner.run` and its two declared
 signals reach the record (with units), the viewer's layout and the status row."""
 
 from __future__ import annotations
@@ -11,15 +11,15 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from rtctl.builder import build
-from rtctl.config import load_run_config
-from rtctl.controllers.registry import create_controller
+from rtctl.run.builder import build
+from rtctl.run.config import load_run_config
+from rtctl.control.factories import create_controller
 import rtctl.core.registry as registry
 from rtctl.core.registry import CONTROLLERS
 from rtctl.core.signals import Signal
-from rtctl.errors import ConfigError
+from rtctl.core.errors import ConfigError
 from rtctl.rig import load_rig
-from rtctl.runner import run
+from rtctl.run.runner import run
 from rtctl.telemetry.layout import series_for
 from tests.guides.example_controller import PIDAntiWindup
 

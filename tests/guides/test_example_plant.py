@@ -1,6 +1,6 @@
 """docs/writing-a-plant.md, followed once: the plant of example_plant.py, added
 with its one module and the one registration line below, driven by the standard
-loop (`rtctl.runner.run`, the pdc controller): the safety contract on every way
+loop (`rtctl.run.runner.run`, the pdc controller): the safety contract on every way
 out, its declared sensors, and its record."""
 
 from __future__ import annotations
@@ -12,11 +12,11 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from rtctl.config import load_run_config
-from rtctl.controllers.registry import create_controller
+from rtctl.run.config import load_run_config
+from rtctl.control.factories import create_controller
 from rtctl.core.registry import PLANTS, create_plant
-from rtctl.errors import ConfigError
-from rtctl.runner import run
+from rtctl.core.errors import ConfigError
+from rtctl.run.runner import run
 
 NAME = "rigid-hub"
 RATE = 1000.0

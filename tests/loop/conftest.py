@@ -11,9 +11,9 @@ import time
 
 import pytest
 
-from rtctl.controllers.base import Controller
+from rtctl.control.base import Controller
 from rtctl.core.signals import Signal
-from rtctl.plant import Applied, Measurement, Plant, PlantInfo, StrainCalibration
+from rtctl.core.plant import Applied, Measurement, Plant, PlantInfo, StrainCalibration
 
 
 class RigidHubPlant(Plant):
@@ -58,7 +58,7 @@ class RigidHubPlant(Plant):
 
     def read(self):
         if self.raise_at is not None and self.reads == self.raise_at:
-            from rtctl.errors import PlantError
+            from rtctl.core.errors import PlantError
             raise PlantError("test plant: device unplugged")
         if self.first:
             self.first = False
@@ -159,7 +159,7 @@ def pd_controller():
 @pytest.fixture
 def lockstep_cfg():
     """A short lockstep config with the identity actuator path."""
-    from rtctl.config import load_run_config
+    from rtctl.run.config import load_run_config
 
     def make(**over):
         base = {"run.pace": "lockstep", "run.duration_s": 1.0, "run.rate_hz": 1000.0,

@@ -8,9 +8,9 @@ import sys
 
 import pytest
 
-from rtctl.cli import main
-from rtctl.config import load_run_config, preset_names
-from rtctl.errors import ConfigError
+from rtctl.cli.main import main
+from rtctl.run.config import load_run_config, preset_names
+from rtctl.core.errors import ConfigError
 
 # (TOML text, a fragment the one-line error must contain)
 MALFORMED = [

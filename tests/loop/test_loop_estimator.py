@@ -9,11 +9,11 @@ import random
 import numpy as np
 import pytest
 
-from rtctl.config import EstimatorSection, load_run_config
-from rtctl.controllers.reference import SetPoint
-from rtctl.errors import ConfigError
-from rtctl.estimator import Estimator, FilteredDerivative, LowPass2
-from rtctl.plant import Measurement, PlantInfo, StrainCalibration
+from rtctl.run.config import EstimatorSection, load_run_config
+from rtctl.control.reference import SetPoint
+from rtctl.core.errors import ConfigError
+from rtctl.estimation.estimator import Estimator, FilteredDerivative, LowPass2
+from rtctl.core.plant import Measurement, PlantInfo, StrainCalibration
 
 
 def designed_response(A: float, w: float, h: float) -> complex:

@@ -1,4 +1,4 @@
-"""The model-based estimator (rtctl.kalman, rtctl.modal) against truth it did not write:
+"""The model-based estimator (rtctl.estimation.kalman, rtctl.rig.modal) against truth it did not write:
 the simulator's FD matrices and natural frequencies, and Monte-Carlo errors on the
 simulator against the filter's own designed steady-state covariance."""
 
@@ -9,13 +9,13 @@ import math
 import numpy as np
 import pytest
 
-from rtctl.config import EstimatorSection, KalmanSection, load_run_config
-from rtctl.errors import ConfigError
-from rtctl.estimator import build_estimator
-from rtctl.kalman import OUT_NAMES, KalmanEstimator
-from rtctl.modal import fd_matrices, modal_model
+from rtctl.run.config import EstimatorSection, KalmanSection, load_run_config
+from rtctl.core.errors import ConfigError
+from rtctl.estimation.estimator import build_estimator
+from rtctl.estimation.kalman import OUT_NAMES, KalmanEstimator
+from rtctl.rig.modal import fd_matrices, modal_model
 from rtctl.rig import Link
-from rtctl.plant import Applied, Measurement
+from rtctl.core.plant import Applied, Measurement
 from sim_backend.model import LinkModel
 from sim_backend.params import PAPER, ROTFLEX
 from sim_backend.plant import SimConfig, SimPlant
@@ -177,7 +177,7 @@ def test_a_long_step_predicts_exactly():
 
 def test_rotflex_preset_runs_on_the_kalman_filter():
     cfg = load_run_config("rotflex", {"run.pace": "lockstep", "run.duration_s": 1.0, "telemetry.enabled": False})
-    from rtctl.runner import run
+    from rtctl.run.runner import run
     res = run(cfg, record_dir=None, telemetry=None, realtime_tuning=False)
     assert res.stop_reason == "completed"
     assert "Kalman" in res.summary["estimator"]["state"]
@@ -219,8 +219,8 @@ def test_bad_kalman_configs_are_one_line_naming_the_key(over, plant_over, key):
 @pytest.mark.parametrize("ny", [1, 2, 3])
 def test_kalman_compiled_and_python_give_the_same_bits(ny):
     """The per-tick kernel on one buffer (a sparse A), compiled and as Python (`.py_func`)."""
-    from rtctl import jit
-    from rtctl.kalman import kalman_step, step_buffer
+    from rtctl.core import jit
+    from rtctl.estimation.kalman import kalman_step, step_buffer
     if not jit.ENABLED:
         pytest.skip(jit.REASON)
     rng = np.random.default_rng(1)
@@ -251,14 +251,14 @@ def test_the_modal_basis_makes_each_step_sparse_and_is_the_same_filter(monkeypat
     (≤ 3 nonzeros a row + one), at the loop period and over a stall; and the filter
     run there gives the outputs of the same filter in Craig–Bampton coordinates,
     to the basis' round-off (the entries it zeroes are ≤ 1e-9 of |A|)."""
-    from rtctl.kalman import KalmanDesign
+    from rtctl.estimation.kalman import KalmanDesign
     est = _rotflex_estimator()
     ns = est.ns
     for key in (64, 7 * 64):
         A, _, _ = est.design.gap_gains(key / 64 * 1e-3, 1e-3) if key != 64 else est.design.gains(1e-3)[:3]
         assert np.count_nonzero(A) <= 3 * ns + ns
     assert int(est._matrices(7 * 64)[2]) <= 4 * ns
-    from rtctl import kalman
+    from rtctl.estimation import kalman
     monkeypatch.setattr(kalman, "_DESIGNS", {})          # not the design built above
     monkeypatch.setattr(KalmanDesign, "_modal_basis", staticmethod(lambda Ac, r, nd: (np.eye(len(Ac)),) * 2 + (Ac,)))
     ref = _rotflex_estimator()

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 import rtctl
-from rtctl.cli import CORE_COMMANDS
+from rtctl.cli.main import CORE_COMMANDS
 
 ROOT = Path(rtctl.__file__).resolve().parent
 FORBIDDEN = ("drivers", "sim_backend")
@@ -42,7 +42,7 @@ def test_rtctl_never_imports_drivers_or_sim_backend():
 @pytest.mark.parametrize("name", CORE_COMMANDS)
 def test_core_command_imports_and_registers(name):
     import argparse
-    mod = importlib.import_module(f"rtctl.commands.{name}")
+    mod = importlib.import_module(f"rtctl.cli.commands.{name}")
     sub = argparse.ArgumentParser().add_subparsers()
     mod.register(sub)
     assert sub.choices, name

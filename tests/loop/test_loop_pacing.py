@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import rtctl.pacing as pacing
-from rtctl.pacing import LockstepPacer, PacedPacer, RealtimePacer, make_pacer
+import rtctl.loop.pacing as pacing
+from rtctl.loop.pacing import LockstepPacer, PacedPacer, RealtimePacer, make_pacer
 from rtctl.core.distribution import distribution
-from rtctl.timing import timing_stats
+from rtctl.run.timing import timing_stats
 
 MS = 1_000_000
 

@@ -10,10 +10,10 @@ import types
 
 import pytest
 
-from rtctl.commands.run import EXIT_TRIP, exit_code_for
-from rtctl.config import SafetySection
-from rtctl.runner import run
-from rtctl.safety import JUMP_FLOOR_RAD, JUMP_MARGIN, SafetySupervisor
+from rtctl.cli.commands.run import EXIT_TRIP, exit_code_for
+from rtctl.run.config import SafetySection
+from rtctl.run.runner import run
+from rtctl.safety.supervisor import JUMP_FLOOR_RAD, JUMP_MARGIN, SafetySupervisor
 
 I_HUB, TAU_MAX, H = 0.004, 1.0, 1e-3        # the rigid test hub: a_max = 250 rad/s²
 

@@ -16,14 +16,14 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from rtctl import recorder
-from rtctl.errors import ConfigError
-from rtctl.plant import OPTIONAL_MEASUREMENT_SIGNALS
-from rtctl.record import COLUMNS, UNITS
+from rtctl.run import recorder
+from rtctl.core.errors import ConfigError
+from rtctl.core.plant import OPTIONAL_MEASUREMENT_SIGNALS
+from rtctl.run.record import COLUMNS, UNITS
 
 HEAD = COLUMNS[:17]     # tick .. saturated: what every record starts with
-from rtctl.recorder import read_ticks
-from rtctl.runner import run
+from rtctl.run.recorder import read_ticks
+from rtctl.run.runner import run
 
 
 class _OpenSpy:
@@ -67,7 +67,7 @@ def test_day_long_lockstep_run_starts_with_a_bounded_buffer(rigid_plant, pd_cont
         if n == 5000:
             raise KeyboardInterrupt
 
-    import rtctl.loop as loop_mod
+    import rtctl.loop.control_loop as loop_mod
     made = []
     real = loop_mod.ControlLoop.__init__
 
@@ -122,7 +122,7 @@ def test_bad_record_dir_refused_before_the_plant_opens(kind, rigid_plant, pd_con
 
 @pytest.mark.skipif(sys.platform.startswith("win"), reason="/proc")
 def test_cli_bad_record_dir_is_one_line(capsys):
-    from rtctl.cli import main
+    from rtctl.cli.main import main
 
     code = main(["run", "--out", "/proc/nope", "--pace", "lockstep", "--duration", "0.1", "--no-telemetry"])
     err = capsys.readouterr().err
@@ -156,7 +156,7 @@ def test_write_error_mid_run_is_a_safe_stop(rigid_plant, pd_controller, lockstep
     on_disk = read_ticks(res.run_dir)
     assert len(on_disk["t"]) == rec["ticks_on_disk"] == s["ticks"] > 0
     assert np.array_equal(on_disk["tick"], np.arange(len(on_disk["t"])))
-    from rtctl.runner import record_sentence
+    from rtctl.run.runner import record_sentence
     assert "INCOMPLETE" in record_sentence(s) and f"{s['ticks']} of " in record_sentence(s)
 
 

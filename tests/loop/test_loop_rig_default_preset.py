@@ -1,6 +1,6 @@
 """`rtctl run --rig R` without --config starts from the preset made for R."""
 
-from rtctl.config import load_run_config, preset_for_rig
+from rtctl.run.config import load_run_config, preset_for_rig
 
 
 def test_each_quanser_profile_maps_to_a_preset_sized_for_its_motor():

@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rtctl.config import load_run_config
-from rtctl.runner import run
+from rtctl.run.config import load_run_config
+from rtctl.run.runner import run
 
 
 

@@ -7,10 +7,10 @@ import json
 import numpy as np
 import pytest
 
-from rtctl.config import load_run_config
-from rtctl.record import COLUMNS, SIGNAL_COLUMNS
-from rtctl.recorder import read_ticks
-from rtctl.runner import run
+from rtctl.run.config import load_run_config
+from rtctl.run.record import COLUMNS, SIGNAL_COLUMNS
+from rtctl.run.recorder import read_ticks
+from rtctl.run.runner import run
 
 SUMMARY_KEYS = ("stop_reason", "ticks", "final_command_nm", "timing", "metrics", "config", "versions")
 TIMING_KEYS = ("rate_hz", "cycle_deficit_pct", "missed_deadlines", "wake_latency_us", "compute_us", "gc_runs")
@@ -115,15 +115,15 @@ def test_hardware_pacing_counts_lost_samples(rigid_plant, pd_controller, lockste
 
 
 def test_pace_not_supported_is_one_line(rigid_plant, pd_controller, lockstep_cfg):
-    from rtctl.errors import ConfigError
+    from rtctl.core.errors import ConfigError
     with pytest.raises(ConfigError, match="does not support hardware pacing"):
         run(lockstep_cfg(**{"run.pace": "hardware"}), plant=rigid_plant(), controller=pd_controller(),
             record_dir=None)
 
 
 def test_cli_flags_map_to_config_keys():
-    from rtctl.cli import build_parser
-    from rtctl.commands.run import overrides_from_args
+    from rtctl.cli.main import build_parser
+    from rtctl.cli.commands.run import overrides_from_args
     a = build_parser().parse_args(["run", "--plant", "serial", "--rig", "rotflex", "--port", "/dev/pts/3",
                                    "--plant-opt", "baud=115200", "--plant-opt", "preset=rotflex",
                                    "--param", "k=2.5", "--hysteresis", "off", "--faults", "none",
@@ -141,7 +141,7 @@ def test_cli_flags_map_to_config_keys():
 def test_paced_run_equals_the_lockstep_run(rigid_plant, pd_controller, lockstep_cfg):
     """Paced: the simulator's time, ticked on host deadlines — the lockstep result
     to the bit (signal columns), with the wall clock's timing columns."""
-    from rtctl.config import load_run_config
+    from rtctl.run.config import load_run_config
     over = {"run.duration_s": 0.3, "telemetry.enabled": False, "plant.initial_tip_m": 0.02}
     lock = run(load_run_config("paper-sim", {**over, "run.pace": "lockstep"}), record_dir=None)
     paced = run(load_run_config("paper-sim", {**over, "run.pace": "paced"}), record_dir=None,
@@ -156,14 +156,14 @@ def test_paced_run_equals_the_lockstep_run(rigid_plant, pd_controller, lockstep_
 
 
 def test_paced_needs_a_plant_with_lockstep(rigid_plant, pd_controller, lockstep_cfg):
-    from rtctl.errors import ConfigError
+    from rtctl.core.errors import ConfigError
     with pytest.raises(ConfigError, match="does not support lockstep pacing"):
         run(lockstep_cfg(**{"run.pace": "paced"}), plant=rigid_plant(pacing=("hardware",)),
             controller=pd_controller(), record_dir=None)
 
 
 def test_auto_pace_is_the_device_clock_else_paced_else_the_host_clock():
-    from rtctl.runner import resolve_pacing
+    from rtctl.run.runner import resolve_pacing
     assert resolve_pacing("auto", ("hardware", "realtime", "lockstep"), "q") == ("hardware", "hardware")
     assert resolve_pacing("auto", ("lockstep", "realtime"), "sim") == ("lockstep", "paced")
     assert resolve_pacing("auto", ("realtime",), "x") == ("realtime", "realtime")
@@ -174,9 +174,9 @@ def test_auto_pace_is_the_device_clock_else_paced_else_the_host_clock():
 def test_one_pacing_vocabulary_the_old_plant_word_software_still_means_realtime():
     """run.pace, the plant's pacing and the pacer's mode share one vocabulary; a plant
     written for the old word ("software") still runs, in today's word."""
-    from rtctl.builder import resolve_pacing
-    from rtctl.pacing import make_pacer
-    from rtctl.plant import PACING_MODES, pacing_mode
+    from rtctl.run.builder import resolve_pacing
+    from rtctl.loop.pacing import make_pacer
+    from rtctl.core.plant import PACING_MODES, pacing_mode
     assert PACING_MODES == ("lockstep", "realtime", "hardware")
     assert pacing_mode("software") == "realtime" and pacing_mode("lockstep") == "lockstep"
     assert make_pacer("realtime", 1000.0).mode == "realtime"

@@ -11,10 +11,10 @@ import types
 import numpy as np
 import pytest
 
-from rtctl.errors import PlantError
-from rtctl.recorder import read_ticks
-from rtctl.runner import run
-from rtctl.safety import SafetySupervisor
+from rtctl.core.errors import PlantError
+from rtctl.run.recorder import read_ticks
+from rtctl.run.runner import run
+from rtctl.safety.supervisor import SafetySupervisor
 
 
 def _check_stopped(res, plant, reason, tmp_path):
@@ -86,7 +86,7 @@ def test_plant_error_mid_run_still_records(rigid_plant, pd_controller, lockstep_
 
 
 def _sup(**kw):
-    from rtctl.config import SafetySection
+    from rtctl.run.config import SafetySection
     plant_limit = kw.pop("plant", math.inf)
     return SafetySupervisor(SafetySection(**kw), plant_torque_limit_nm=plant_limit)
 
@@ -96,7 +96,7 @@ def _x(theta=0.0, theta_dot=0.0, z=0.0, zpp0=0.0, nis=float("nan")):
 
 
 def test_saturation_uses_the_smaller_limit():
-    from rtctl.config import SafetySection
+    from rtctl.run.config import SafetySection
     s = SafetySupervisor(SafetySection(torque_limit_nm=1.0, slew_limit_nm_per_s=1e9), 0.4)
     assert s.limit(5.0, _x(), 0, 0.001) == 0.4
     assert s.limit(-5.0, _x(), 1, 0.001) == -0.4
@@ -149,7 +149,7 @@ def test_a_plants_own_heartbeat_runs_every_tick(stalled, rigid_plant, pd_control
     """The loop skips only the base class's no-op heartbeat: a plant that reloads a
     watchdog in it gets one call per tick, also behind the runner's delegating
     stall wrapper (which is not a Plant and forwards heartbeat to the plant)."""
-    from rtctl.runner import StallSpec
+    from rtctl.run.runner import StallSpec
     plant = rigid_plant()
     beats = []
     plant.heartbeat = types.MethodType(lambda self: beats.append(1), plant)

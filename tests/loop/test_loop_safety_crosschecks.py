@@ -11,11 +11,11 @@ import types
 import numpy as np
 import pytest
 
-from rtctl.config import SafetySection, load_run_config
-from rtctl.plant import StrainCalibration
+from rtctl.run.config import SafetySection, load_run_config
+from rtctl.core.plant import StrainCalibration
 from rtctl.rig import load_rig
-from rtctl.runner import run
-from rtctl.safety import SafetySupervisor
+from rtctl.run.runner import run
+from rtctl.safety.supervisor import SafetySupervisor
 
 RATE = 1000.0
 

@@ -13,7 +13,7 @@ import time
 
 import pytest
 
-from rtctl.recorder import read_ticks
+from rtctl.run.recorder import read_ticks
 
 
 @pytest.mark.skipif(sys.platform.startswith("win"), reason="POSIX signals to a child process")

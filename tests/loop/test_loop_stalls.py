@@ -10,10 +10,10 @@ import dataclasses
 import numpy as np
 import pytest
 
-from rtctl.errors import ConfigError
-from rtctl.runner import StallSpec, run
-from rtctl.scenarios import load_scenarios
-from rtctl.study import run_config
+from rtctl.core.errors import ConfigError
+from rtctl.run.runner import StallSpec, run
+from rtctl.study.scenarios import load_scenarios
+from rtctl.study.study import run_config
 
 PAPER = load_scenarios("paper")[0]      # 88 mm initial tip, paper faults, hysteresis, 1 kHz
 

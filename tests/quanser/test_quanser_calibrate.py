@@ -9,8 +9,8 @@ import pytest
 
 from drivers.quanser.calibrate import calibrate
 from drivers.calibration import default_calibration_path, load_calibration
-from rtctl.cli import main
-from rtctl.errors import ConfigError, PlantError
+from rtctl.cli.main import main
+from rtctl.core.errors import ConfigError, PlantError
 
 
 def test_cli_recovers_the_fakes_hidden_constants(tmp_path, capsys):

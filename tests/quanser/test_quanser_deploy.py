@@ -98,13 +98,13 @@ def test_udev_rule_syntax():
 
 
 def test_example_site_config_is_valid_and_runs_on_the_fake(tmp_path):
-    from rtctl.config import load_run_config
+    from rtctl.run.config import load_run_config
     from drivers.quanser.profiles import profile_names
     cfg = load_run_config(str(DEPLOY / "site-config.example.toml"))
     assert cfg.plant.name == "quanser" and cfg.plant.options["rig"] in profile_names()
     assert cfg.controller.name == "pdc" and cfg.safety.torque_limit_nm <= 0.2
     assert not cfg.actuator.hysteresis and cfg.actuator.faults == "none"
-    from rtctl.cli import main
+    from rtctl.cli.main import main
     rc = main(["run", "--config", str(DEPLOY / "site-config.example.toml"), "--rig", "fake-srv02",
                "--pace", "lockstep", "--duration", "3", "--out", str(tmp_path), "--quiet",
                "--plant-opt", 'calibration="none"'])

@@ -9,8 +9,8 @@ from pathlib import Path
 
 from drivers.quanser import fake_hil
 from drivers.quanser.profiles import load_profile
-from rtctl.cli import main
-from rtctl.commands import doctor
+from rtctl.cli.main import main
+from rtctl.cli.commands import doctor
 
 
 def test_runs_and_prints_one_line_per_check(capsys):

@@ -15,7 +15,7 @@ from drivers.quanser import fake_hil as fh
 from drivers.quanser.plant import QuanserPlant, create_plant
 from drivers.calibration import Calibration, load_calibration, write_calibration
 from drivers.quanser.profiles import load_profile
-from rtctl.errors import ConfigError, PlantError
+from rtctl.core.errors import ConfigError, PlantError
 
 
 def _safe_final_state(plant, board, *, led=True):

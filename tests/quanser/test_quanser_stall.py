@@ -8,10 +8,10 @@ from __future__ import annotations
 
 import json
 
-from rtctl.commands.run import EXIT_TRIP, exit_code_for
-from rtctl.config import load_run_config, preset_for_rig
-from rtctl.recorder import read_ticks
-from rtctl.runner import run
+from rtctl.cli.commands.run import EXIT_TRIP, exit_code_for
+from rtctl.run.config import load_run_config, preset_for_rig
+from rtctl.run.recorder import read_ticks
+from rtctl.run.runner import run
 
 
 def test_two_second_stall_final_state_as_the_card_holds_it(qh, tmp_path):

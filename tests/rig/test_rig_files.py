@@ -7,9 +7,9 @@ import sys
 
 import pytest
 
-from rtctl.config import load_run_config
-from rtctl.controllers.gains import nominal_params
-from rtctl.errors import ConfigError
+from rtctl.run.config import load_run_config
+from rtctl.control.gains import nominal_params
+from rtctl.core.errors import ConfigError
 from rtctl.rig import Link, MotorDrive, load_rig, rig_names, rig_toml
 from rtctl.rig.motor import MOTORS
 

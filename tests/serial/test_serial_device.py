@@ -9,7 +9,7 @@ from drivers.serial.emulator import Faults
 from drivers.serial.loopback import make_device
 
 import pytest
-from rtctl.errors import ConfigError
+from rtctl.core.errors import ConfigError
 
 
 def _out(dev):

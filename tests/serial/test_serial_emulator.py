@@ -245,7 +245,7 @@ def test_emulator_watchdog_zeroes_output_when_the_host_goes_quiet(emulator_facto
 
 
 def test_bad_arguments_are_one_line(capsys):
-    from rtctl.cli import main
+    from rtctl.cli.main import main
     for args, words in [(["--faults", "drop=2"], "bad fault"), (["--faults", "zap=1"], "unknown fault"),
                         (["--rate", "3"], "--rate 3 is out of range"), (["--tcp", "70000"], "--tcp 70000"),
                         (["--link-model", "lego"], "unknown rig 'lego'")]:

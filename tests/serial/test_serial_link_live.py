@@ -6,7 +6,7 @@ import os
 
 import pytest
 
-from rtctl.errors import PlantError
+from rtctl.core.errors import PlantError
 
 pytestmark = pytest.mark.skipif(not hasattr(os, "openpty"), reason="ptys are POSIX-only")
 

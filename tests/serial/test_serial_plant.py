@@ -11,7 +11,7 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 
 from drivers.serial import plant as SP
 from drivers.serial import protocol as P
-from rtctl.errors import ConfigError, PlantError
+from rtctl.core.errors import ConfigError, PlantError
 from rtctl.rig.motor import MOTORS
 
 from drivers.serial.loopback import make_device, open_plant

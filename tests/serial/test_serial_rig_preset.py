@@ -10,9 +10,9 @@ import dataclasses
 import pytest
 
 import rtctl.core.registry as registry
-from rtctl.commands.run import summary_table
-from rtctl.config import load_run_config, preset_for_rig
-from rtctl.runner import run
+from rtctl.cli.commands.run import summary_table
+from rtctl.run.config import load_run_config, preset_for_rig
+from rtctl.run.runner import run
 
 
 def test_the_serial_plant_and_its_rigs_map_to_presets():
@@ -83,7 +83,7 @@ def test_a_device_naming_another_rig_is_refused_before_the_loop_runs():
     """DEVICE_INFO.name "emu@qube-servo3": a run sized for the SRV02 (rotflex) must
     not drive the QUBE's motor; the plant refuses at open, output never enabled."""
     from drivers.serial.loopback import make_device, open_plant
-    from rtctl.errors import PlantError
+    from rtctl.core.errors import PlantError
     with pytest.raises(PlantError, match=r"reports rig 'qube-servo3'.*--plant serial --rig qube-servo3"):
         open_plant(make_device(motor="qube-servo3"), rig="rotflex")
     plant, port = open_plant(make_device(motor="qube-servo3"), rig="qube-servo3")
@@ -101,7 +101,7 @@ def test_rtctl_run_plant_serial_starts_from_the_preset_of_the_rig_the_device_nam
 
     from drivers.serial import plant as SP
     from drivers.serial.loopback import DevicePort, make_device
-    from rtctl.cli import main
+    from rtctl.cli.main import main
 
     def factory(config):
         device = make_device(motor="qube-servo3")

@@ -12,9 +12,9 @@ import subprocess
 import sys
 
 from drivers.serial.emulator import GAUGE_V_PER_CURVATURE
-from rtctl.config import load_run_config
-from rtctl.builder import build
-from rtctl.cli import main as cli
+from rtctl.run.config import load_run_config
+from rtctl.run.builder import build
+from rtctl.cli.main import main as cli
 from sim_backend.identify_check import excite_overrides, record_sim
 from sim_backend.recording import load_recording
 from sim_backend.replay import replay
@@ -81,7 +81,7 @@ def test_a_config_that_chatters_at_the_limit_trips_chatter(emulator_factory, tmp
 
 
 def _serial_excite(port, root, duration, seed):
-    from rtctl.runner import run
+    from rtctl.run.runner import run
     o = excite_overrides(duration, "multisine", seed)
     o.update({"plant.name": "serial", "plant.port": port, "plant.watchdog_ms": 400, "plant.stale_ms": 150,
               "run.pace": "hardware", "run.rate_hz": RATE, "safety.stale_ticks": 100})

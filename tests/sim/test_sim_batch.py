@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from rtctl.errors import ConfigError, SimulationDiverged
+from rtctl.core.errors import ConfigError, SimulationDiverged
 from sim_backend.batch import BatchSim
 from sim_backend.integrators import ZOHPropagator
 from sim_backend.model import LinkModel

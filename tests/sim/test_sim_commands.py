@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from rtctl.cli import main
+from rtctl.cli.main import main
 from sim_backend.plant import create_plant
 
 BETA_L = (1.8751040687, 4.6940911330, 7.8547574382)

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import scipy.io
 
-from rtctl.cli import main as cli
+from rtctl.cli.main import main as cli
 
 
 @pytest.fixture(scope="module")

@@ -7,8 +7,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from rtctl.cli import main as cli
-from rtctl.config import load_run_config
+from rtctl.cli.main import main as cli
+from rtctl.run.config import load_run_config
 from sim_backend import frequency as fr
 from sim_backend.identify_check import hidden_draw, record_sim
 from sim_backend.recording import load_recording

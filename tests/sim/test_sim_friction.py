@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from rtctl.errors import ConfigError
+from rtctl.core.errors import ConfigError
 from rtctl.rig import Friction, Gauge
 from sim_backend.friction import CoulombFriction
 from sim_backend.plant import SimConfig, SimPlant

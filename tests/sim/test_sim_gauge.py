@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from rtctl.errors import ConfigError
-from rtctl.modal import curvature_row
+from rtctl.core.errors import ConfigError
+from rtctl.rig.modal import curvature_row
 from sim_backend.gauge import GaugeLowpass
 from sim_backend.model import LinkModel
 from sim_backend.params import PAPER, ROTFLEX
@@ -85,7 +85,7 @@ def test_lowpass_frequency_response_is_the_first_order_closed_form(f_in):
     fc, dt = 200.0, 1e-4
     w = 2 * math.pi * f_in
     A = np.array([[0.0, 1.0], [-w * w, 0.0]])
-    from rtctl.modal import zoh
+    from rtctl.rig.modal import zoh
     Phi = zoh(A, np.zeros(2), dt)[:, :2]
     lp = GaugeLowpass(A, np.zeros(2), np.array([1.0, 0.0]), fc, dt)
     x, s = np.array([1.0, 0.0]), 0.0

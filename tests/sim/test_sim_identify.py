@@ -16,8 +16,8 @@ import json
 import numpy as np
 import pytest
 
-from rtctl.cli import main as cli
-from rtctl.config import load_run_config
+from rtctl.cli.main import main as cli
+from rtctl.run.config import load_run_config
 from rtctl.rig import load_rig
 from sim_backend.identify import identify, match_peaks, strain_peaks
 from sim_backend.identify_check import BOUNDS, MODE_BOUND, NRMSE_BOUND, hidden_draw, preset_values, record_sim
@@ -150,7 +150,7 @@ def test_cli_writes_a_run_config_and_the_json_the_issue_specifies(identified, ca
     for k in ("EI", "c", "I", "hub_friction_nm_s"):
         assert getattr(cfg.estimator.kalman, k) == pytest.approx(data["params"][k], rel=1e-12), k
     # ... and runs: its twin of the rig, lockstep, a short closed-loop run
-    from rtctl.runner import run
+    from rtctl.run.runner import run
     r = run(load_run_config(str(toml), {"run.pace": "lockstep", "run.duration_s": 0.5,
                                         "telemetry.enabled": False}), record_dir=None, telemetry=False)
     assert r.ok

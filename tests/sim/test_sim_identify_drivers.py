@@ -46,8 +46,8 @@ def test_quanser_driver_with_fake_hil(tmp_path):
 def _serial_run(port: str, root, duration: float, signal: str, seed: int):
     """`rtctl run --plant serial --port PORT --pace hardware --rate 500 --controller excite`
     (the runner in this process: the same loop, without a second interpreter's start-up)."""
-    from rtctl.config import load_run_config
-    from rtctl.runner import run
+    from rtctl.run.config import load_run_config
+    from rtctl.run.runner import run
     from sim_backend.identify_check import excite_overrides
 
     o = excite_overrides(duration, signal, seed)

@@ -9,8 +9,8 @@ import shutil
 import numpy as np
 import pytest
 
-from rtctl.config import load_run_config
-from rtctl.runner import run
+from rtctl.run.config import load_run_config
+from rtctl.run.runner import run
 from sim_backend.identify_check import (cli_error_line, excite_overrides, hidden_draw, record_sim,
                                         rewrite_ticks)
 

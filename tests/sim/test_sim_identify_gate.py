@@ -7,9 +7,9 @@ from __future__ import annotations
 
 import pytest
 
-from rtctl.cli import main as cli
-from rtctl.config import load_run_config
-from rtctl.errors import ConfigError
+from rtctl.cli.main import main as cli
+from rtctl.run.config import load_run_config
+from rtctl.core.errors import ConfigError
 from rtctl.rig import load_rig
 from sim_backend.identify import GATE_NRMSE, SCREEN_STARTS, candidate_starts
 from sim_backend.recording import load_recording

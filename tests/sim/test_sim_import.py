@@ -11,7 +11,7 @@ import pyarrow.parquet as pq
 import pytest
 from scipy.io import savemat
 
-from rtctl.cli import main as cli
+from rtctl.cli.main import main as cli
 from sim_backend.identify import identify
 from sim_backend.identify_check import cli_error_line as _error_line, hidden_draw, record_sim
 from sim_backend.recording import load_recording

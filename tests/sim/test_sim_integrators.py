@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from rtctl.errors import ConfigError, SimulationDiverged
+from rtctl.core.errors import ConfigError, SimulationDiverged
 from sim_backend.integrators import PAPER_DT, ExplicitIntegrator, ZOHPropagator
 from sim_backend.model import LinkModel
 from sim_backend.params import PAPER, ROTFLEX, LinkParams

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from rtctl.cli import main as cli
+from rtctl.cli.main import main as cli
 from sim_backend.identify_check import hidden_draw, record_sim
 
 
@@ -125,7 +125,7 @@ def test_identify_counts_clipped_samples_and_keeps_them_out_of_the_fit(tmp_path,
     from sim_backend.identify import exclude_clipped
     rec = exclude_clipped(load_recording(clipped), 5.0, 10.0, [])
     assert int(rec.strain_excluded.sum()) == n_at and rec.theta_excluded is None
-    from rtctl.config import load_run_config
+    from rtctl.run.config import load_run_config
     from sim_backend.rig_model import RigModel, base_config
     model = RigModel(base_config(load_run_config(str(cfg)).plant.factory_config()))
     pb = Problem(model, [rec], ["EI", "c"], model.base_values())

@@ -8,7 +8,7 @@ import tracemalloc
 import numpy as np
 import pytest
 
-from rtctl.errors import ConfigError, PlantError
+from rtctl.core.errors import ConfigError, PlantError
 from rtctl.core.registry import create_plant as registry_create
 from sim_backend.plant import SimPlant, create_plant
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from rtctl.modal import fd_matrices
+from rtctl.rig.modal import fd_matrices
 from sim_backend.integrators import ZOHPropagator
 from sim_backend.model import LinkModel
 from sim_backend.params import PAPER, ROTFLEX
@@ -89,7 +89,7 @@ def test_tip_mass_angular_momentum_follows_the_torque():
 
 
 def test_tip_mass_is_validated():
-    from rtctl.errors import ConfigError
+    from rtctl.core.errors import ConfigError
     with pytest.raises(ConfigError, match="tip_mass"):
         PAPER.with_overrides(tip_mass=-0.01)
 

@@ -11,7 +11,7 @@ import time
 
 import pytest
 
-from rtctl.cli import main
+from rtctl.cli.main import main
 
 pytest.importorskip("distributed")
 pytest.importorskip("optuna")
@@ -96,12 +96,12 @@ def test_compare_through_the_cluster_equals_the_local_run(cluster, tmp_path, cap
 
 
 def test_tune_survives_a_killed_worker_and_matches_the_local_tune(cluster, tmp_path, monkeypatch, capsys):
-    import rtctl.tune
+    import rtctl.study.tune
     addr, workers = cluster
     f = tmp_path / "t.toml"
     f.write_text(TUNE_SCEN)
     common = ["tune", "--scenario", str(f), "--trials", "6", "--batch", "2", "--seed", "3"]
-    line = rtctl.tune._progress_line
+    line = rtctl.study.tune._progress_line
 
     def kill_after_the_first_trial(done, *a):
         if done == 1:                   # the batch's other trial is still running
@@ -109,11 +109,11 @@ def test_tune_survives_a_killed_worker_and_matches_the_local_tune(cluster, tmp_p
             workers[0].wait(timeout=30)
         return line(done, *a)
 
-    monkeypatch.setattr(rtctl.tune, "_progress_line", kill_after_the_first_trial)
+    monkeypatch.setattr(rtctl.study.tune, "_progress_line", kill_after_the_first_trial)
     rc = main([*common, "--cluster", addr, "--out", str(tmp_path / "dask")])
     out = capsys.readouterr().out
     assert workers[0].poll() is not None and "trials 6/6" in out      # the study went on without it
-    monkeypatch.setattr(rtctl.tune, "_progress_line", line)
+    monkeypatch.setattr(rtctl.study.tune, "_progress_line", line)
     assert main([*common, "--jobs", "1", "--out", str(tmp_path / "local")]) == rc
     ta, tb = (pq.read_table(tmp_path / d / "trials.parquet").to_pydict() for d in ("dask", "local"))
     assert ta["state"] == ["COMPLETE"] * 6

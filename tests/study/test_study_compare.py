@@ -5,9 +5,9 @@ import math
 
 import pytest
 
-from rtctl.scenarios import load_scenarios
-from rtctl.study import run_study, write_tables
-from rtctl.figures import write_figures
+from rtctl.study.scenarios import load_scenarios
+from rtctl.study.study import run_study, write_tables
+from rtctl.study.figures import write_figures
 
 SCEN = '''
 [[scenario]]

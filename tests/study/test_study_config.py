@@ -5,15 +5,15 @@ import math
 
 import pytest
 
-from rtctl.controllers.gains import nominal_params
+from rtctl.control.gains import nominal_params
 from rtctl.rig import load_rig
 
-from rtctl.cli import main
-from rtctl.config import load_run_config
-from rtctl.errors import ConfigError
-from rtctl.metrics import metrics_from_ticks
-from rtctl.scenarios import load_scenarios
-from rtctl.study import run_config, run_study, study_config
+from rtctl.cli.main import main
+from rtctl.run.config import load_run_config
+from rtctl.core.errors import ConfigError
+from rtctl.run.metrics import metrics_from_ticks
+from rtctl.study.scenarios import load_scenarios
+from rtctl.study.study import run_config, run_study, study_config
 
 SCEN = '''
 [[scenario]]
@@ -57,7 +57,7 @@ def test_config_keeps_its_plant_estimator_safety_and_gains_under_the_scenario(sc
 def test_compare_config_runs_what_an_independent_run_config_runs(scen, tmp_path):
     """The study's number for (scenario, rotflex) equals a run of the same config
     written by hand through load_run_config, on the true theta (not the encoder's)."""
-    from rtctl.runner import run
+    from rtctl.run.runner import run
     (s,) = scen
     st = run_study(scen, ("hiftc-tuned",), jobs=1, config=study_config("rotflex"))
     got = st.outcomes[("rig", "hiftc-tuned")]

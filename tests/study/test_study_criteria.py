@@ -1,13 +1,13 @@
-"""Criteria evaluation on hand-made trajectories (rtctl.metrics + rtctl.study)."""
+"""Criteria evaluation on hand-made trajectories (rtctl.run.metrics + rtctl.study.study)."""
 
 import math
 
 import numpy as np
 import pytest
 
-from rtctl.metrics import compute_metrics
-from rtctl.scenarios import Scenario
-from rtctl.study import criteria, evaluate
+from rtctl.run.metrics import compute_metrics
+from rtctl.study.scenarios import Scenario
+from rtctl.study.study import criteria, evaluate
 
 TD = math.pi / 12
 

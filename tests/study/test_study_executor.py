@@ -6,8 +6,8 @@ import time
 
 import pytest
 
-from rtctl.errors import ConfigError
-from rtctl.executor import ExecutorSpec, TaskPool, parse_spec
+from rtctl.core.errors import ConfigError
+from rtctl.study.executor import ExecutorSpec, TaskPool, parse_spec
 
 
 def test_spec_parsing():
@@ -54,7 +54,7 @@ def test_missing_dask_says_how_to_get_it(monkeypatch):
 
 
 def test_missing_optuna_says_how_to_get_it(monkeypatch, tmp_path, capsys):
-    from rtctl.cli import main
+    from rtctl.cli.main import main
     monkeypatch.setitem(sys.modules, "optuna", None)
     assert main(["tune", "--out", str(tmp_path)]) == 2
     assert "pip install 'rtctl[tune]'" in capsys.readouterr().err

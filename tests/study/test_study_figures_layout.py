@@ -7,9 +7,9 @@ import math
 import matplotlib.figure
 import pytest
 
-from rtctl.figures import write_figures
-from rtctl.scenarios import load_scenarios
-from rtctl.study import run_study
+from rtctl.study.figures import write_figures
+from rtctl.study.scenarios import load_scenarios
+from rtctl.study.study import run_study
 
 SCEN = '''
 [[scenario]]

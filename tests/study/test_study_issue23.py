@@ -4,9 +4,9 @@ import json
 
 import pytest
 
-from rtctl.cli import main
+from rtctl.cli.main import main
 from rtctl.core.registry import CONTROLLERS
-from rtctl.study import TUNED, tuned_name
+from rtctl.study.study import TUNED, tuned_name
 
 SCEN = '''
 [[scenario]]
@@ -57,7 +57,7 @@ def test_tune_plots_draw_every_trial_with_units_and_whole_trial_ticks(tmp_path):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from rtctl.tune import Dim, TuneResult, _margin_axis, _param_axis, param_label, write_plots
+    from rtctl.study.tune import Dim, TuneResult, _margin_axis, _param_axis, param_label, write_plots
 
     values = [-10.0, -3.2, 0.3, -0.7, -10.0, 0.1, -1.5, -10.0]    # an 8-trial tune, mostly failing
     study = optuna.create_study(direction="maximize")
@@ -93,7 +93,7 @@ def test_best_toml_extends_the_tuned_file_by_a_relative_path(tmp_path):
     assert _tune(tmp_path, out, "--trials", "1", "--config", str(site)) in (0, 1)
     best = (out / "best.toml").read_text()
     assert 'extends = "../site/site.toml"' in best.splitlines()
-    from rtctl.config import load_run_config
+    from rtctl.run.config import load_run_config
     load_run_config(str(out / "best.toml"))                  # it loads from its own directory
 
 
@@ -109,8 +109,8 @@ def test_resume_mismatch_names_what_changed(tmp_path, capsys):
 
 
 def test_empty_space_file_message_has_balanced_braces(tmp_path, capsys):
-    from rtctl.errors import ConfigError
-    from rtctl.tune import load_space
+    from rtctl.core.errors import ConfigError
+    from rtctl.study.tune import load_space
     sp = tmp_path / "empty.toml"
     sp.write_text("")
     with pytest.raises(ConfigError) as e:
@@ -124,8 +124,8 @@ def test_fig4_draws_the_scenarios_own_tip_criteria(tmp_path, monkeypatch):
     import matplotlib
     matplotlib.use("Agg")
     from matplotlib.axes import Axes
-    from rtctl.scenarios import load_scenarios
-    from rtctl.study import tip_criteria
+    from rtctl.study.scenarios import load_scenarios
+    from rtctl.study.study import tip_criteria
     big = next(s for s in load_scenarios("paper") if s.initial_tip_m >= 0.05)
     assert tip_criteria(big) == [(1.5, 2e-3), (2.5, 1e-3)]         # the 88 mm case: two, neither +-1 mm at 1.5 s
     drawn = []

@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from rtctl.cli import main
+from rtctl.cli.main import main
 
 SCEN = '''
 [[scenario]]
@@ -32,10 +32,10 @@ def scen(tmp_path):
 
 
 def _no_study(monkeypatch):
-    import rtctl.study
+    import rtctl.study.study
     def boom(*a, **k):
         raise AssertionError("a simulation ran before --out was checked")
-    monkeypatch.setattr(rtctl.study, "run_study", boom)
+    monkeypatch.setattr(rtctl.study.study, "run_study", boom)
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="/proc is Linux's")
@@ -61,8 +61,8 @@ def test_read_only_out_dir(scen, tmp_path, monkeypatch, capsys):
 
 
 def test_ctrl_c_writes_what_finished(scen, tmp_path, monkeypatch, capsys):
-    import rtctl.study
-    real = rtctl.study.run_one
+    import rtctl.study.study
+    real = rtctl.study.study.run_one
     calls = []
 
     def interrupted_third(job):
@@ -71,7 +71,7 @@ def test_ctrl_c_writes_what_finished(scen, tmp_path, monkeypatch, capsys):
             raise KeyboardInterrupt
         return real(job)
 
-    monkeypatch.setattr(rtctl.study, "run_one", interrupted_third)
+    monkeypatch.setattr(rtctl.study.study, "run_one", interrupted_third)
     out = tmp_path / "out"
     rc = main(["compare", "--scenario", str(scen), "--controller", "hiftc-tuned,pdc", "--jobs", "1",
                "--out", str(out), "--figures", "off"])

@@ -5,10 +5,10 @@ from pathlib import Path
 
 import pytest
 
-from rtctl.config import load_run_config
-from rtctl.scenarios import load_scenarios
-from rtctl.study import param_path, study_config
-from rtctl.tune import check_space, load_space
+from rtctl.run.config import load_run_config
+from rtctl.study.scenarios import load_scenarios
+from rtctl.study.study import param_path, study_config
+from rtctl.study.tune import check_space, load_space
 
 RIG = Path(__file__).resolve().parents[2] / "docs" / "rig"
 SCENARIO_FILES = ("mismatch.toml", "robust-500hz.toml", "rotflex-tune.toml")

@@ -6,8 +6,8 @@ import sys
 
 import pytest
 
-from rtctl.errors import ConfigError
-from rtctl.scenarios import load_scenarios
+from rtctl.core.errors import ConfigError
+from rtctl.study.scenarios import load_scenarios
 
 
 def test_robust_set_is_the_documented_36():

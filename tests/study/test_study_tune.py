@@ -9,10 +9,10 @@ import pytest
 optuna = pytest.importorskip("optuna")
 pq = pytest.importorskip("pyarrow.parquet")
 
-from rtctl.cli import main  # noqa: E402
-from rtctl.scenarios import Scenario, load_scenarios  # noqa: E402
-from rtctl.study import WORST_MARGIN, RunOutcome, margins  # noqa: E402
-from rtctl.tune import score  # noqa: E402
+from rtctl.cli.main import main  # noqa: E402
+from rtctl.study.scenarios import Scenario, load_scenarios  # noqa: E402
+from rtctl.study.study import WORST_MARGIN, RunOutcome, margins  # noqa: E402
+from rtctl.study.tune import score  # noqa: E402
 
 SCEN = '''
 [defaults]
@@ -76,14 +76,14 @@ def _tune(files, out, *extra):
 
 
 def test_resume_evaluates_only_the_new_trials_and_outputs_are_usable(files, tmp_path, capsys):
-    from rtctl.config import load_run_config
-    from rtctl.study import run_study, study_config
+    from rtctl.run.config import load_run_config
+    from rtctl.study.study import run_study, study_config
     out = tmp_path / "out"
     assert _tune(files, out, "--trials", "3") in (0, 1)
     first = pq.read_table(out / "trials.parquet").to_pydict()
     assert first["state"] == ["COMPLETE"] * 3
     # a crash in the middle of a trial: it stays RUNNING in the journal
-    from rtctl.tune import open_storage
+    from rtctl.study.tune import open_storage
     st = optuna.load_study(study_name=json.loads((out / "report.json").read_text())["study_name"],
                            storage=open_storage(out / "study.journal"))
     crashed = st.ask({"beta2": optuna.distributions.FloatDistribution(40.0, 160.0, log=True),
@@ -116,8 +116,8 @@ def test_resume_evaluates_only_the_new_trials_and_outputs_are_usable(files, tmp_
 
 
 def test_ctrl_c_keeps_finished_trials_and_resume_evaluates_each_set_once(files, tmp_path, monkeypatch, capsys):
-    import rtctl.study
-    real = rtctl.study.run_one
+    import rtctl.study.study
+    real = rtctl.study.study.run_one
     evaluated = []                       # (params) of every trial run that really ran
 
     def counting(job, stop_at=[7]):
@@ -128,7 +128,7 @@ def test_ctrl_c_keeps_finished_trials_and_resume_evaluates_each_set_once(files, 
             evaluated.append(tuple(sorted(job[4].items())))
         return real(job)
 
-    monkeypatch.setattr(rtctl.study, "run_one", counting)
+    monkeypatch.setattr(rtctl.study.study, "run_one", counting)
     out = tmp_path / "c"
     assert _tune(files, out, "--trials", "5") == 130
     rep = json.loads((out / "report.json").read_text())
@@ -166,8 +166,8 @@ def test_validate_is_reported(files, tmp_path):
     (SPACE, ["--cluster", "local:0"], "local:N with N >= 1"),
 ])
 def test_bad_input_is_one_line(files, tmp_path, capsys, monkeypatch, space, extra, needle):
-    import rtctl.executor
-    monkeypatch.setattr(rtctl.executor, "CONNECT_TIMEOUT_S", 1.0)
+    import rtctl.study.executor
+    monkeypatch.setattr(rtctl.study.executor, "CONNECT_TIMEOUT_S", 1.0)
     sp = tmp_path / "bad_space.toml"
     sp.write_text(space)
     args = ["tune", "--scenario", str(files[0]), "--space", str(sp), "--out", str(tmp_path / "o"), *extra]
@@ -193,7 +193,7 @@ def test_storage_of_another_study_is_refused(files, tmp_path, capsys):
 
 
 def test_completion_scenarios_are_judged_on_completing_alone():
-    from rtctl.study import evaluate
+    from rtctl.study.study import evaluate
     s = load_scenarios_text(SCEN.replace('name = "u2"', 'name = "u2"\ncriteria = "completion"'))[1]
     awful = {"settling_time_s": None, "steady_state_error_rad": 1.0, "overshoot_pct": 80.0,
              "max_abs_tip_after_1p5s_m": 0.05, "max_abs_tip_after_2p5s_m": 0.05, "peak_abs_torque_nm": 9.0}
@@ -202,14 +202,14 @@ def test_completion_scenarios_are_judged_on_completing_alone():
     assert margins(awful, s, "trip: tip_limit") == {"completed": WORST_MARGIN}
     assert evaluate(awful, s, "trip: tip_limit")[0] is False
     assert score([s], {"u2": RunOutcome("u2", "x", awful, "trip: tip_limit", 0.0)})["margin"] == WORST_MARGIN
-    from rtctl.errors import ConfigError
+    from rtctl.core.errors import ConfigError
     with pytest.raises(ConfigError, match="criteria = 'tip' is not allowed; use one of 'study', 'completion'"):
         load_scenarios_text(SCEN.replace('name = "u2"', 'name = "u2"\ncriteria = "tip"'))
 
 
 def load_scenarios_text(text):
     import tomllib
-    from rtctl.scenarios import parse_scenarios
+    from rtctl.study.scenarios import parse_scenarios
     return parse_scenarios(tomllib.loads(text), "s.toml")
 
 
@@ -220,7 +220,7 @@ def test_rotflex_config_tunes_mechanically(tmp_path):
                  "--jobs", "1", "--out", str(out)]) in (0, 1)
     best = (out / "best.toml").read_text()
     assert 'extends = "rotflex"' in best
-    from rtctl.config import load_run_config
+    from rtctl.run.config import load_run_config
     cfg = load_run_config(str(out / "best.toml"))
     assert cfg.rig == "rotflex" and cfg.plant.options["rig"] == "rotflex"   # the rig plant, kept
     assert cfg.controller.params["EI_nom"] == 0.16628                 # the preset's params under the tuned ones
@@ -243,14 +243,14 @@ def test_estimator_keys_are_searched_with_the_gains_and_written_to_their_table(t
     rep = json.loads((out / "report.json").read_text())
     best = rep["best"]["params"]
     assert set(best) == {"beta2", "estimator.kalman.mode_noise"}
-    from rtctl.config import load_run_config
+    from rtctl.run.config import load_run_config
     cfg = load_run_config(str(out / "best.toml"))
     assert cfg.estimator.kalman.mode_noise == best["estimator.kalman.mode_noise"]
     assert cfg.controller.params["beta2"] == best["beta2"]
     assert cfg.estimator.kalman.strain_noise_v == 0.002                # the preset's other keys kept
     tr = pq.read_table(out / "trials.parquet").to_pydict()
     assert len(set(tr["param.estimator.kalman.mode_noise"])) == 2
-    from rtctl.study import run_config, study_config            # what a trial's runs were given
+    from rtctl.study.study import run_config, study_config            # what a trial's runs were given
     run = run_config(load_scenarios_text(SCEN)[0], "hiftc-tuned", None,
                      {"estimator.kalman.mode_noise": 2.5e-8, "beta2": 70.0}, study_config("rotflex"))
     assert run.estimator.kalman.mode_noise == 2.5e-8 and run.controller.params["beta2"] == 70.0

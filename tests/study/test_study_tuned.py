@@ -4,12 +4,12 @@ import math
 
 import pytest
 
-from rtctl.controllers.gains import hiftc_gains
-from rtctl.controllers.hiftc_tuned import TunedExtensions, create, effective_gains, tuned_config
-from rtctl.controllers.reference import SmoothReference
-from rtctl.controllers.registry import create_controller
-from rtctl.errors import ConfigError
-from rtctl.state import State
+from rtctl.control.gains import hiftc_gains
+from rtctl.control.hiftc_tuned import TunedExtensions, create, effective_gains, tuned_config
+from rtctl.control.reference import SmoothReference
+from rtctl.control.factories import create_controller
+from rtctl.core.errors import ConfigError
+from rtctl.core.state import State
 
 
 def test_minjerk_endpoints_derivatives_and_peak():
@@ -78,7 +78,7 @@ def test_extensions_off_is_the_paper_law():
     """With every extension off the tuned class computes the same command as HIFTC."""
     off = {"reference": "step", "feedforward": False, "strain_feedback": False, "integral_rate": 0.0}
     g, _ = tuned_config()
-    from rtctl.controllers.hiftc import HIFTC
+    from rtctl.control.hiftc import HIFTC
     a = create(off)
     b = HIFTC(g)
     a.reset()

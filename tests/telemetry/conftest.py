@@ -5,7 +5,7 @@ from decimal import ROUND_HALF_EVEN, Decimal
 import numpy as np
 import pytest
 
-from rtctl.record import COL, COLUMNS
+from rtctl.run.record import COL, COLUMNS
 
 
 def synthetic_rows(n: int, rate_hz: float = 1000.0, seed: int = 0) -> np.ndarray:

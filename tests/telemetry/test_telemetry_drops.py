@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rtctl.record import COL, COLUMNS
+from rtctl.run.record import COL, COLUMNS
 from rtctl.telemetry import open_telemetry
 from rtctl.telemetry.readback import read_recording
 

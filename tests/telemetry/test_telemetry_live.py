@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rtctl.errors import ConfigError
-from rtctl.record import COL, COLUMNS
+from rtctl.core.errors import ConfigError
+from rtctl.run.record import COL, COLUMNS
 from rtctl.telemetry import open_telemetry, parse_viewer, rerun_command
 from rtctl.telemetry.readback import read_recording
 from rtctl.telemetry.viewer import free_port, stop_process

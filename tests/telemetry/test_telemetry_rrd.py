@@ -8,9 +8,9 @@ import time
 import numpy as np
 import pytest
 
-from rtctl.config import load_run_config
-from rtctl.record import COL, COLUMNS
-from rtctl.runner import run
+from rtctl.run.config import load_run_config
+from rtctl.run.record import COL, COLUMNS
+from rtctl.run.runner import run
 from rtctl.telemetry import open_telemetry
 from rtctl.telemetry.layout import SERIES, seconds_to_ns, series_for
 from rtctl.telemetry.readback import read_recording

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import rtctl.telemetry.handle as handle
-from rtctl.record import COLUMNS
+from rtctl.run.record import COLUMNS
 from rtctl.telemetry import open_telemetry
 from rtctl.telemetry.ring import RingSpec
 
@@ -58,8 +58,8 @@ def test_lossless_push_waits_a_bounded_time_then_goes_lossy(tmp_path, monkeypatc
 
 def test_paced_run_with_a_stopped_consumer_honours_sigint_and_exits(tmp_path, monkeypatch):
     """The issue's case: `kill -STOP` the consumer of a paced run, then Ctrl-C."""
-    from rtctl.config import load_run_config
-    from rtctl.runner import run
+    from rtctl.run.config import load_run_config
+    from rtctl.run.runner import run
 
     monkeypatch.setattr(handle, "LOSSLESS_WAIT_S", 0.3)
     monkeypatch.setattr(handle, "STUCK_S", 1.0)
@@ -111,8 +111,8 @@ def test_a_second_signal_cuts_the_wait_for_a_stuck_consumer_short(tmp_path):
 
 
 def test_signal_stop_hurries_on_a_second_signal_or_one_during_shutdown():
-    from rtctl.config import SafetySection
-    from rtctl.safety import SafetySupervisor, SignalStop
+    from rtctl.run.config import SafetySection
+    from rtctl.safety.supervisor import SafetySupervisor, SignalStop
 
     sup = SafetySupervisor(SafetySection())
     stop = SignalStop(sup, enabled=False)

@@ -8,8 +8,8 @@ import sys
 import numpy as np
 import pytest
 
-from rtctl.cli import main
-from rtctl.record import COLUMNS
+from rtctl.cli.main import main
+from rtctl.run.record import COLUMNS
 from rtctl.telemetry import open_telemetry
 
 

@@ -1,0 +1,167 @@
+"""`rtctl tune`: search a controller's parameters for the largest worst-case
+margin on a scenario set (Optuna, seeded TPE or CMA-ES), on the local process
+pool or a Dask cluster (rtctl.study.tune, rtctl.study.executor; docs/tune.md).
+
+    rtctl tune --config paper-sim --scenario robust --trials 150 --seed 1 --validate stress
+    rtctl tune --config rotflex --scenario robust --trials 150 --cluster local:2
+    rtctl tune ... --resume            # continue after Ctrl-C or a crash (same options)
+
+Writes DIR/best.toml (a run config extending --config with the winning
+[controller.params]), report.md, report.json, trials.parquet, history.png,
+slice.png, and the Optuna journal (DIR/study.journal unless --storage).
+Exit code: 0 when the best set meets every criterion of every run (margin > 0),
+1 when it does not, 2 for a usage/config error, 130 after Ctrl-C.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from ...core.console import LiveLine
+from ...core.paths import writable_dir
+from ...core.errors import ConfigError
+from ...core.registry import CONTROLLERS
+from . import options
+from .executor_options import add_arguments as add_executor_arguments
+
+# The library is imported inside the functions below: `rtctl` imports every command module
+# to build its parser, and `rtctl --help` must not load the kernels (numba: seconds when cold).
+
+
+def register(sub) -> None:
+    from ...study.tune import DEFAULT_BATCH, SAMPLERS
+    p = sub.add_parser("tune", help="robust gain search with Optuna (local pool or Dask cluster)",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    options.add_config(p, default="paper-sim",
+                       help="the run config to tune (its plant, estimator, safety; its controller's params are "
+                            "the starting point the search overrides)")
+    options.add_controller(p, help="the controller to tune (default: the config's; another one starts from "
+                                   "its own defaults, not the config's params)")
+    options.add_plant_opt(p)
+    p.add_argument("--scenario", default="robust", metavar="SET|FILE",
+                   help="the scenario set the objective is taken over (default: robust)")
+    p.add_argument("--validate", default=None, metavar="SET|FILE",
+                   help="a held-out scenario set: the best set's result on it goes into the report")
+    p.add_argument("--trials", type=int, default=100, metavar="N",
+                   help="complete trials wanted, counting those already in a resumed study (default: 100)")
+    p.add_argument("--space", default=None, metavar="FILE",
+                   help="TOML of key = {low = .., high = .., log = true|false} (default: the tuned HIFTC's "
+                        "gains and extension keys, docs/tune.md)")
+    p.add_argument("--sampler", choices=SAMPLERS, default="tpe", help="Optuna sampler (default: tpe)")
+    p.add_argument("--seed", type=int, default=0, help="the sampler's seed (default: 0)")
+    p.add_argument("--batch", type=int, default=DEFAULT_BATCH, metavar="K",
+                   help="trials proposed at once and run in parallel; the study depends on it, not on the "
+                        f"executor (default: {DEFAULT_BATCH})")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="override every scenario's duration [s]")
+    p.add_argument("--storage", default=None, metavar="FILE",
+                   help="Optuna journal file of the study (default: DIR/study.journal)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the study in the storage file (same options); finished trials are kept")
+    options.add_out(p, default="tune-out", help="output directory (default: tune-out)")
+    add_executor_arguments(p)
+    options.add_quiet(p, help="no live progress line")
+    p.set_defaults(func=main)
+
+
+def main(args) -> int:
+    from ...study import tune as T
+    from ...study.executor import TaskPool, parse_spec
+    from ...study.scenarios import load_scenarios
+    from ...study.study import study_config
+
+    T._optuna()                                   # installed? one line if not
+    if args.trials < 1:
+        raise ConfigError(f"--trials = {args.trials}: give at least 1 trial")
+    overrides = options.plant_overrides(args.plant_opt)
+    if args.controller:
+        if args.controller not in CONTROLLERS:
+            raise CONTROLLERS.unknown(args.controller)
+        own = study_config(args.config).data["controller"]["name"]
+        overrides["controller.name"] = args.controller
+        if CONTROLLERS.canonical(own) != CONTROLLERS.canonical(args.controller):
+            overrides["controller.params"] = {}           # the config's params are another controller's
+    config = study_config(args.config, overrides)
+    controller = config.data["controller"]["name"]
+    scenarios = [s.with_duration(args.duration) for s in load_scenarios(args.scenario)]
+    held_out = [s.with_duration(args.duration) for s in load_scenarios(args.validate)] if args.validate else None
+    space = T.load_space(args.space, controller)
+    T.check_space(space, controller, config)
+    spec = parse_spec(args.jobs, args.cluster)
+    out = writable_dir(Path(args.out))
+    storage = Path(args.storage) if args.storage else out / "study.journal"
+    faults = out / "faults" if spec.same_host else None     # else: each worker's temp dir
+    live = LiveLine(sys.stdout)
+
+    def progress(line: str) -> None:
+        if not args.quiet:
+            live.show("rtctl tune: " + line)
+
+    with TaskPool(spec) as pool:
+        label = pool.describe()
+        print(f"rtctl tune: {controller} on config {config.source}, {len(scenarios)} scenario(s) "
+              f"({args.scenario}), {len(space)} keys, {args.trials} trials, {args.sampler} seed {args.seed}, "
+              f"{label} -> {out}", flush=True)
+        result = T.tune(config=config, controller=controller, scenarios=scenarios, space=space,
+                        trials=args.trials, pool=pool, storage_path=storage, resume=args.resume,
+                        sampler=args.sampler, seed=args.seed, batch=args.batch, faults_dir=faults,
+                        progress=progress)
+        live.end()
+        if not result.interrupted and result.best is not None:
+            try:
+                own = dict(config.data["controller"]["params"])
+                result.reference = _cached(result.study, "reference", lambda: T.evaluate_set(
+                    scenarios, controller, {}, config, pool, faults))
+                if held_out is not None:
+                    result.validate = {"set": args.validate,
+                                       "best": T.evaluate_set(held_out, controller, result.best["params"], config,
+                                                              pool, faults),
+                                       "reference": T.evaluate_set(held_out, controller, {}, config, pool, faults),
+                                       "reference_params": own}
+            except KeyboardInterrupt:
+                result.interrupted = True
+    return _write(result, args, config, controller, label, storage, out)
+
+
+def _cached(study, key: str, compute):
+    """A study-level result kept in the storage (the reference set is not re-run on --resume)."""
+    if key in study.user_attrs:
+        return study.user_attrs[key]
+    value = compute()
+    study.set_user_attr(key, value)
+    return value
+
+
+def _write(result, args, config, controller, label, storage, out) -> int:
+    from ...study import tune as T
+    from .compare import rerun_command
+    import pyarrow.parquet as pq
+    if result.best is None:
+        print("rtctl tune: no trial completed; nothing written", file=sys.stderr)
+        return 130 if result.interrupted else 1
+    rep = T.report(result, config=config, controller=controller, scen_label=args.scenario,
+                   command=rerun_command("tune", args), executor=label, sampler=args.sampler, seed=args.seed,
+                   batch=args.batch, trials=args.trials, storage=storage)
+    (out / "best.toml").write_text(T.best_toml(result, config, controller, args.scenario, out), "utf-8")
+    (out / "report.json").write_text(json.dumps(rep, indent=1, default=str) + "\n", "utf-8")
+    (out / "report.md").write_text(T.report_markdown(rep), "utf-8")
+    pq.write_table(T.trials_table(result), out / "trials.parquet")
+    T.write_plots(result, out)
+    b = result.best
+    print(f"rtctl tune: best trial {b['number']}: worst margin {b['margin']:+.4f} "
+          f"({b['attrs'].get('binding_criterion')} on {b['attrs'].get('binding_scenario')}), "
+          f"{b['attrs'].get('passes')}/{len(b['attrs'].get('scenario_margins') or {})} pass"
+          + (f"; the config's own set: {result.reference['margin']:+.4f}" if result.reference else ""))
+    if result.validate:
+        v = result.validate["best"]
+        print(f"rtctl tune: on {args.validate} (held out): worst margin {v['margin']:+.4f}, "
+              f"{v['passes']}/{v['runs']} pass")
+    print(f"wrote {out / 'best.toml'}, report.md, report.json, trials.parquet, history.png, slice.png")
+    if result.interrupted:
+        print(f"rtctl tune: interrupted; `--resume` with the same options continues the study in {storage}",
+              file=sys.stderr)
+        return 130
+    return 0 if b["margin"] > 0 else 1

@@ -1,0 +1,641 @@
+"""Model-based state estimation: a steady-state Kalman filter on the link's modal model.
+
+`[estimator] state = "kalman"` replaces the filtered differentiator and the
+strain calibration (rtctl.estimation.estimator) with one filter on the reduced model of
+rtctl.rig.modal — the hub angle plus the first `modes` hub-locked modes of the
+simulator's FD link (Craig–Bampton coordinates p = (θ, η)) — with the motor:
+
+    state  s = [p (r), ṗ (r), d]          r = 1 + modes;  d = input torque bias
+    M_r p̈ + (C_r + b e_θ e_θᵀ) ṗ + K_r p = e_θ (g u + d + w)
+
+u is what the loop wrote to the plant: hub torque for a torque source, or
+volts for a DC motor (`motor = "srv02"`), whose hub torque is g V − b_emf θ̇
+(g = η_g K_g η_m k_t / R_m, b_emf = g K_g k_m; rtctl.rig.motor.MotorDrive) — the back-EMF
+damping and the viscous friction are in b.  d is a random walk (intensity
+`bias_drift`): the friction the model lacks, a torque fault on a real
+actuator, model mismatch; with it in the state a steady torque the model does
+not know shifts d̂, not θ̇.  w is white torque noise (ZOH over the period,
+PSD `torque_noise²`).  `mode_noise` adds a white force on each link mode η_i
+of PSD (mode_noise·ω_i²)²: what a stiffness error ε of the model does to mode
+i is a force ε ω_i² η_i, so the filter follows the modes from the gauge rather
+than extrapolating modes its model mis-places (the high ones, aliased at the
+loop rate, move most); it makes the filter complete with the link's EI ±20 %
+off (docs/loop.md).
+
+The filter runs in the damped modes of this model (`_modal_basis`): there
+every step's A is 2×2 blocks plus the bias column, and the per-tick prediction
+multiplies only those nonzeros.
+
+A sensor path one sample late (`sensor_delay_samples = 1`) is modelled: the
+sample read at t_k is C s(t_k − h), carried as extra states.
+
+Measurements (`sensors`): the encoder θ with quantisation noise Δ²/12
+(Δ = 2π/counts; half a count added back, a floor quantiser reads Δ/2 low on
+average), the strain gauge's root curvature z''(0) = (v − offset)·curvature_per_volt
+with the gauge's noise × curvature_per_volt, the tachometer θ̇.
+
+Discretisation: exact ZOH of the continuous model over the measured step
+(expm of the augmented matrix), process noise Q = S_w/Δ B_τ B_τᵀ + q_d² Δ e_d e_dᵀ.
+Gains: the steady-state prior covariance P from the discrete algebraic
+Riccati equation (scipy.linalg.solve_discrete_are), K = P Cᵀ (C P Cᵀ + R)⁻¹,
+applied in the current-estimate form
+
+    s⁻ = A s + B u_prev                 (predict over the measured step)
+    s  = s⁻ + K (y − C s⁻)              (correct with this tick's sample)
+
+so θ, θ̇ for this tick's control use this tick's sample.  The loop period's
+matrices are computed at construction (offline, from the config); a measured
+step that differs (a host stall, lost samples: a whole number of periods; or
+a device whose step jitters, to 1/64 of a period) gets its own exact
+prediction and the gain of that one step from the steady-state covariance
+(`KalmanDesign.gap_gains`), computed once and cached.  The steady-state
+filtered covariance (`KalmanDesign.filtered_covariance`, `output_covariance`)
+is what tests/loop check against Monte-Carlo errors on the simulator.
+
+The per-tick update is one compiled kernel (rtctl.core.jit) on flat buffers.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..core import jit
+from ..core.signals import Signal
+from ..core.errors import ConfigError
+from ..rig.modal import ModalModel, modal_model, zoh
+from ..rig import MOTORS, Link, MotorDrive, load_rig, motor_with
+from ..core.plant import Measurement, PlantInfo, StrainCalibration
+from ..core.state import STATE_SIGNALS, State
+
+WHERE = "estimator.kalman"
+SENSOR_NAMES = ("theta", "strain_v", "theta_dot")
+# outputs, in the order of the kernel's output block
+OUT_NAMES = ("theta", "theta_dot", "z_tip", "z_tip_dot", "zpp0", "zpp0_dot", "bias")
+N_OUT = len(OUT_NAMES)
+STEP_RESOLUTION = 64          # measured steps are matched to 1/64 of the loop period
+MAX_CACHED_STEPS = 64
+
+_isfinite = math.isfinite
+
+
+def _floats(seq) -> list:
+    """Plain Python floats from a buffer slice (an array when compiled, a list when not)."""
+    return seq.tolist() if isinstance(seq, np.ndarray) else seq
+
+
+@jit.kernel("UniTuple(float64, 7)(float64[:], float64[:], float64, float64, float64, float64)")
+def kalman_step(S, G, y0, y1, y2, u):
+    """One predict-correct step on flat buffers: the measurements y0..y(ny-1),
+    the input u held over the step; returns the first six outputs (θ, θ̇, z(L),
+    ż(L), z''(0), ż''(0)).  A is stored sparse, row by row (in the design's
+    modal basis it is 2×2 blocks plus the bias column and the delayed-sample
+    rows); its indices are floats in G so the call passes two buffers (each
+    argument costs the dispatcher ~0.1 µs).  The seventh value is the normalised
+    innovation squared per sensor of this step, Σ_j e_j² / (Σ_jj + ε_j² ŷ_j²) / ny
+    (Σ = C P⁻ Cᵀ + R, the filter's own innovation covariance; ŷ = C s⁻ the
+    prediction; ε_j the relative model error allowed, 0 on the encoder; mean ≤ 1
+    when the model is right): what the safety supervisor watches (rtctl.safety.supervisor,
+    estimator_diverged).
+
+    S = [s (ns) | s⁻ (ns) | out (N_OUT)]                           state, scratch, outputs
+    G = [ns, ny, nnz | row starts (ns + 1) | column per nonzero (nnz) |
+         A nonzeros (nnz) | B (ns) | K (ns × ny) | Cᵀ (ns × ny) | Oᵀ (ns × N_OUT) | ny Σ_jj (3) | ny ε_j² (3) | 0 (3)]
+    """
+    ns = int(G[0])
+    ny = int(G[1])
+    nnz = int(G[2])
+    iR = 3
+    iJ = iR + ns + 1
+    iA = iJ + nnz
+    iB = iA + nnz
+    iK = iB + ns
+    iC = iK + ns * ny
+    iO = iC + ny * ns
+    iW = iO + ns * N_OUT
+    for i in range(ns):                    # s⁻ = A s + B u
+        acc = G[iB + i] * u
+        for q in range(int(G[iR + i]), int(G[iR + i + 1])):
+            acc += G[iA + q] * S[int(G[iJ + q])]
+        S[ns + i] = acc
+    e0, e1, e2 = y0, y1, y2                # innovations y − C s⁻, the sensors side by side
+    for j in range(ns):
+        sj = S[ns + j]
+        r = iC + j * ny
+        e0 -= G[r] * sj
+        if ny > 1:
+            e1 -= G[r + 1] * sj
+        if ny > 2:
+            e2 -= G[r + 2] * sj
+    for i in range(ns):                    # s = s⁻ + K e
+        r = iK + i * ny
+        v = S[ns + i] + G[r] * e0
+        if ny > 1:
+            v += G[r + 1] * e1
+        if ny > 2:
+            v += G[r + 2] * e2
+        S[i] = v
+    io = 2 * ns
+    for o in range(N_OUT):                 # outputs = O s (O stored by columns)
+        S[io + o] = 0.0
+    for j in range(ns):
+        sj = S[j]
+        r = iO + j * N_OUT
+        for o in range(N_OUT):
+            S[io + o] += G[r + o] * sj
+    # e_j² / (Σ_jj + ε_j² ŷ_j²) per sensor, ŷ = y − e the prediction (stored × ny)
+    nis = e0 * e0 / (G[iW] + G[iW + 3] * (y0 - e0) * (y0 - e0))
+    if ny > 1:
+        nis += e1 * e1 / (G[iW + 1] + G[iW + 4] * (y1 - e1) * (y1 - e1))
+    if ny > 2:
+        nis += e2 * e2 / (G[iW + 2] + G[iW + 5] * (y2 - e2) * (y2 - e2))
+    return S[io], S[io + 1], S[io + 2], S[io + 3], S[io + 4], S[io + 5], nis
+
+
+def step_buffer(A, B, K, C, O, Sig, rel2=None) -> "np.ndarray | list":
+    """The G buffer of kalman_step for one step's matrices (A's exact zeros left out);
+    `Sig` the step's innovation covariance C P⁻ Cᵀ + R, `rel2` the squared relative
+    model error allowed per sensor (None: 0)."""
+    ns, ny = A.shape[0], C.shape[0]
+    W = np.zeros(9)                        # the kernel's fixed slots, 3 sensors at most
+    W[:3] = 1.0
+    W[:ny] = np.diag(Sig) * ny
+    if rel2 is not None:
+        W[3:3 + ny] = np.asarray(rel2) * ny
+    keep = A != 0.0
+    starts = np.concatenate([[0], np.cumsum(keep.sum(axis=1))])
+    cols = np.nonzero(keep)[1]
+    return jit.buffer(np.concatenate([[ns, ny, cols.size], starts, cols, A[keep], B, K.ravel(),
+                                      C.T.ravel(), O.T.ravel(), W]))
+
+
+class KalmanDesign:
+    """The continuous model, its noise, and the discrete filter for a step."""
+
+    def __init__(self, cfg, info: PlantInfo, cal: StrainCalibration, rate_hz: float):
+        """`cfg` is an `rtctl.run.config.KalmanSection` (what it leaves to the rig filled
+        in by its `for_rig`; a section not yet filled takes the paper's rig); `rate_hz` the loop rate."""
+        if cfg.EI is None or cfg.motor is None or cfg.strain_noise_v is None or cfg.sensor_delay_samples is None:
+            cfg = cfg.for_rig(load_rig())
+        self.cfg = cfg
+        have = set(info.sensors)
+        chosen = tuple(cfg.sensors) or tuple(s for s in SENSOR_NAMES if s in have)
+        for s in chosen:
+            if s not in SENSOR_NAMES:
+                raise ConfigError(f"{WHERE}.sensors: {s!r} is not a sensor the filter fuses; use "
+                                  f"some of {', '.join(SENSOR_NAMES)}")
+            if s not in have:
+                raise ConfigError(f"{WHERE}.sensors lists {s!r} but plant {info.name!r} has no such "
+                                  f"sensor (it has {', '.join(sorted(have))}); drop it")
+        if len(set(chosen)) != len(chosen):
+            raise ConfigError(f"{WHERE}.sensors lists a sensor twice: {list(chosen)}")
+        self.sensors = chosen
+        if cfg.motor == "none":
+            self.motor = None
+        else:
+            if cfg.motor not in MOTORS:
+                raise ConfigError(f"{WHERE}.motor = {cfg.motor!r} is not known; use 'none' or one of "
+                                  f"{', '.join(MOTORS)}")
+            if not _isfinite(info.volt_limit_v):
+                raise ConfigError(f"{WHERE}.motor = {cfg.motor!r} but plant {info.name!r} is a torque "
+                                  "source (it reports no volts); use motor = 'none'")
+            self.motor = motor_with(cfg.motor, k_t=cfg.motor_k_t, R_m=cfg.motor_R_m)
+        drive = MotorDrive(self.motor)
+        self.input_gain = g = drive.input_gain
+        if cfg.feedback_modes > cfg.modes:
+            raise ConfigError(f"{WHERE}.feedback_modes = {cfg.feedback_modes} is more than the "
+                              f"model's {WHERE}.modes = {cfg.modes}")
+        if cfg.modes > cfg.segments:
+            raise ConfigError(f"{WHERE}.modes = {cfg.modes} is more than {WHERE}.segments = {cfg.segments}")
+        link = Link(EI=cfg.EI, rho=cfg.rho, L=cfg.L, I=cfg.I, T=cfg.T, c=cfg.c, segments=cfg.segments)
+        self.model: ModalModel = modal_model(link, cfg.modes, hub_damping=drive.hub_damping(cfg.hub_friction_nm_s))
+        mm = self.model
+        r = mm.r
+        nd = 1 if cfg.disturbance else 0
+        self.nx = ns = 2 * r + nd                 # the model's states
+        Minv = np.linalg.inv(mm.M)
+        Ac = np.zeros((ns, ns))
+        Ac[:r, r:2 * r] = np.eye(r)
+        Ac[r:2 * r, :r] = -Minv @ mm.K
+        Ac[r:2 * r, r:2 * r] = -Minv @ mm.C
+        b_tau = np.zeros(ns)                      # a hub torque's column
+        b_tau[r:2 * r] = Minv[:, 0]
+        if nd:
+            Ac[:, 2 * r] = b_tau
+        self.Ac, self.b_tau = Ac, b_tau
+        # a white force on each link mode η_i, scaled by its stiffness ω_i² (mode_noise)
+        b_modes = np.zeros((ns, r - 1))
+        b_modes[r:2 * r] = Minv[:, 1:] * np.diag(mm.K)[1:]
+        self.Bc = g * b_tau
+        # outputs; z''(0) for the controller from the first feedback_modes modes
+        fb = cfg.feedback_modes or cfg.modes
+        keep = np.zeros(r)
+        keep[1:1 + fb] = 1.0         # p = (θ, η_1..η_m)
+        O = np.zeros((N_OUT, ns))
+        O[0, :r] = mm.theta_row
+        O[1, r:2 * r] = mm.theta_row
+        O[2, :r] = mm.tip_row
+        O[3, r:2 * r] = mm.tip_row
+        O[4, :r] = mm.zpp0_row * keep
+        O[5, r:2 * r] = mm.zpp0_row * keep
+        if nd:
+            O[6, 2 * r] = 1.0
+        self.O = O
+        # measurements
+        rows, var = [], []
+        delta = 2.0 * math.pi / cfg.encoder_counts_per_rev if cfg.encoder_counts_per_rev else 0.0
+        self.theta_offset = 0.5 * delta if cfg.encoder_midpoint else 0.0
+        for s in chosen:
+            row = np.zeros(ns)
+            if s == "theta":
+                row[:r] = mm.theta_row
+                v = delta * delta / 12.0 + cfg.theta_noise_rad ** 2
+                key = "encoder_counts_per_rev / theta_noise_rad"
+            elif s == "strain_v":
+                row[:r] = mm.zpp0_row
+                v = (cfg.strain_noise_v * cal.curvature_per_volt) ** 2
+                key = "strain_noise_v"
+            else:
+                row[r:2 * r] = mm.theta_row
+                v = cfg.tach_noise_rad_s ** 2
+                key = "tach_noise_rad_s"
+            if not v > 0.0:
+                raise ConfigError(f"{WHERE}.{key}: the {s} measurement has zero noise; a Kalman filter "
+                                  "needs every fused sensor's noise > 0")
+            rows.append(row)
+            var.append(v)
+        if not rows:
+            raise ConfigError(f"{WHERE}.sensors: no sensor to fuse; plant {info.name!r} has none of "
+                              f"{', '.join(SENSOR_NAMES)}")
+        self.Cm = np.array(rows)                  # the sensors, on the model's states
+        # everything from here on in the damped modes of the model (modal_basis)
+        self.T, self.Ti, self.Ac = self._modal_basis(Ac, r, nd)
+        T, Ti = self.T, self.Ti
+        self.b_tau = b_tau = Ti @ b_tau
+        self.b_modes = Ti @ b_modes
+        self.Bc = g * b_tau
+        self.Cm = self.Cm @ T
+        self.O = O = O @ T
+        self.R = np.diag(var)
+        self.ny = ny = len(rows)
+        # A sensor path one sample late (`sensor_delay_samples = 1`): the sample read at
+        # t_k is C s(t_k − h); the model carries it as ny more states m_k (y = m + v)
+        self.delay = cfg.sensor_delay_samples
+        self.ns = ns + (ny if self.delay else 0)
+        if self.delay:
+            self.C = np.hstack([np.zeros((ny, ns)), np.eye(ny)])
+            self.O = np.hstack([O, np.zeros((N_OUT, ny))])
+        else:
+            self.C = self.Cm
+        self.period = 1.0 / rate_hz
+        self._filtered: dict[float, np.ndarray] = {}
+        self._gains: dict[float, tuple] = {}
+        self._check_observable()
+
+    # -- discretisation and gains -------------------------------------------------
+    def _zoh(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(A, b_τ, B_modes) of the model over dt with a hub torque (and the modal
+        forces of mode_noise) held (exact: expm)."""
+        import scipy.linalg
+        nx = self.nx
+        nm = self.b_modes.shape[1]
+        if dt <= 0.0:
+            return np.eye(nx), np.zeros(nx), np.zeros((nx, nm))
+        E = zoh(self.Ac, np.column_stack([self.b_tau, self.b_modes]), dt)
+        # A on its own: expm of the block-pattern Ac keeps the exact zeros that
+        # the augmented matrix's Padé solve would fill in
+        A = scipy.linalg.expm(self.Ac * dt) if nm else E[:, :nx]
+        return A, E[:, nx], E[:, nx + 1:]
+
+    def discrete(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(A, B, Q) for a step of dt with the input held (exact ZOH)."""
+        nx = self.nx
+        A, b_tau, b_modes = self._zoh(dt)
+        cfg = self.cfg
+        Q = (cfg.torque_noise_nm_sqrt_s ** 2 / dt) * np.outer(b_tau, b_tau)
+        if cfg.mode_noise:
+            Q += (cfg.mode_noise ** 2 / dt) * (b_modes @ b_modes.T)
+        if cfg.disturbance:
+            Q[nx - 1, nx - 1] += cfg.bias_drift_nm_per_sqrt_s ** 2 * dt
+        if not self.delay:
+            return A, self.input_gain * b_tau, Q
+        # m⁺ = C s(t + dt − h): exact for a one-period step (m⁺ = C s); over a longer
+        # step the noise that falls before t + dt − h is left out of m's covariance
+        A0, b0, _ = self._zoh(dt - self.period)
+        ns = self.ns
+        Aa = np.zeros((ns, ns))
+        Aa[:nx, :nx] = A
+        Aa[nx:, :nx] = self.Cm @ A0
+        Ba = np.concatenate([b_tau, self.Cm @ b0])
+        Qa = np.zeros((ns, ns))
+        Qa[:nx, :nx] = Q
+        return Aa, self.input_gain * Ba, Qa
+
+    def gains(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(A, B, K, P): the steady-state gain for steps of dt and its prior covariance P
+        (computed once per dt; the arrays are shared, not to be written)."""
+        got = self._gains.get(dt)
+        if got is None:
+            got = self._gains[dt] = self._solve_gains(dt)
+        return got
+
+    def _solve_gains(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        import scipy.linalg
+        A, B, Q = self.discrete(dt)
+        C, R = self.C, self.R
+        try:
+            with np.errstate(all="ignore"):
+                P = scipy.linalg.solve_discrete_are(A.T, C.T, Q, R)
+        except (np.linalg.LinAlgError, ValueError) as e:
+            raise ConfigError(f"{WHERE}: the Riccati equation has no stabilising solution at a "
+                              f"{dt * 1e3:.3g} ms step ({str(e).splitlines()[0][:80]}); raise "
+                              f"{WHERE}.torque_noise_nm_sqrt_s or bias_drift_nm_per_sqrt_s") from None
+        if not np.all(np.isfinite(P)):
+            raise ConfigError(f"{WHERE}: the Riccati solution is not finite at a {dt * 1e3:.3g} ms step; "
+                              f"raise {WHERE}.torque_noise_nm_sqrt_s or the sensors' noise")
+        P = 0.5 * (P + P.T)
+        K = P @ C.T @ np.linalg.inv(C @ P @ C.T + R)
+        if max(abs(np.linalg.eigvals((np.eye(self.ns) - K @ C) @ A))) >= 1.0:
+            raise ConfigError(f"{WHERE}: the filter is not stable at a {dt * 1e3:.3g} ms step; "
+                              f"raise {WHERE}.torque_noise_nm_sqrt_s")
+        return A, B, K, P
+
+    def gap_gains(self, dt: float, period: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(A, B, K) for one step of dt between steady-state steps of `period`
+        (a host stall, lost samples): the exact prediction over dt, and the
+        Kalman gain of that one step from the steady-state filtered covariance,
+        P⁻ = A P_f Aᵀ + Q(dt), K = P⁻Cᵀ(C P⁻ Cᵀ + R)⁻¹ — what the time-varying
+        filter does at an irregular step (a DARE at dt would be the gain for a
+        loop running at dt, and fails where dt aliases the model's modes)."""
+        A, B, Q = self.discrete(dt)
+        Pf = self._filtered.get(period)
+        if Pf is None:
+            Pf = self._filtered[period] = self.filtered_covariance(period)
+        Pm = A @ Pf @ A.T + Q
+        C = self.C
+        K = Pm @ C.T @ np.linalg.inv(C @ Pm @ C.T + self.R)
+        return A, B, K
+
+    def innovation_covariance(self, dt: float, period: float) -> np.ndarray:
+        """Σ = C P⁻ Cᵀ + R of the innovation y − C s⁻ at a step of dt (P⁻ the
+        steady-state prior for dt = period, else one gap step's, as gap_gains)."""
+        if dt == period:
+            P = self.gains(dt)[3]
+        else:
+            A, _, Q = self.discrete(dt)
+            Pf = self._filtered.get(period)
+            if Pf is None:
+                Pf = self._filtered[period] = self.filtered_covariance(period)
+            P = A @ Pf @ A.T + Q
+        return self.C @ P @ self.C.T + self.R
+
+    def filtered_covariance(self, dt: float) -> np.ndarray:
+        """Steady-state covariance of s − ŝ after the correction (what the loop uses)."""
+        _, _, K, P = self.gains(dt)
+        IKC = np.eye(self.ns) - K @ self.C
+        return IKC @ P @ IKC.T + K @ self.R @ K.T         # Joseph form: symmetric, PSD
+
+    def output_covariance(self, dt: float) -> np.ndarray:
+        """Steady-state error covariance of the outputs OUT_NAMES."""
+        return self.O @ self.filtered_covariance(dt) @ self.O.T
+
+    def _check_observable(self) -> None:
+        """Each mode must show in some sensor (the PBH test, mode by mode: the modal
+        blocks are decoupled apart from damping, which does not change the rank).
+        The rigid angle shows only in the encoder: θ̇ and z''(0) see it not at all."""
+        if "theta" not in self.sensors:
+            raise ConfigError(f"{WHERE}.sensors = {list(self.sensors)}: the hub angle is not observable "
+                              "from these sensors; add theta (the encoder)")
+        # the hub angle couples every link mode through M_r; the PBH test on the
+        # eigenvectors of the (small) continuous model confirms it for the modes kept
+        ev, V = np.linalg.eig(self.Ac)
+        Cn = self.Cm / np.linalg.norm(self.Cm, axis=1, keepdims=True)
+        for lam, v in zip(ev, V.T):
+            if abs(lam) < 1e-9:
+                continue              # the rigid angle and the bias: seen by the encoder
+            if np.linalg.norm(Cn @ v) <= 1e-9 * np.linalg.norm(v):
+                raise ConfigError(f"{WHERE}.sensors = {list(self.sensors)}: the mode at "
+                                  f"{abs(lam) / (2 * math.pi):.3g} Hz is not observable from these "
+                                  f"sensors; fewer {WHERE}.modes or another sensor")
+
+    @staticmethod
+    def _modal_basis(Ac: np.ndarray, r: int, nd: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(T, T⁻¹, T⁻¹ Ac T): the filter's coordinates, s_cb = T s, in the damped modes.
+
+        In the Craig–Bampton coordinates p = (θ, η) the hub couples every mode
+        and each step's A is dense (ns² multiplies a tick).  In the real
+        eigenbasis of the mechanical part — a column pair (Re v, Im v) per damped
+        mode, one column per real eigenvalue — Ac is 2×2 blocks plus the bias
+        column, and so is every exp(Ac Δ): the prediction costs ~5·ns.  The
+        entries outside that pattern are the eigenvectors' round-off and are
+        set to zero (the model changes by that round-off); a basis that is
+        ill-conditioned (a defective model: an undamped rigid mode) or leaves
+        more than round-off there keeps the Craig–Bampton coordinates."""
+        nx = Ac.shape[0]
+        n1 = 2 * r
+        lam, V = np.linalg.eig(Ac[:n1, :n1])
+        cols, blocks = [], np.zeros(n1, dtype=int)
+        for k in np.argsort(np.abs(lam), kind="stable"):
+            if lam[k].imag > 0.0:                 # one column pair per conjugate pair
+                blocks[len(cols):len(cols) + 2] = len(cols)
+                cols += [V[:, k].real, V[:, k].imag]
+            elif lam[k].imag == 0.0:
+                blocks[len(cols)] = len(cols)
+                cols.append(V[:, k].real)
+        eye = np.eye(nx)
+        if len(cols) != n1:
+            return eye, eye, Ac
+        Tm = np.array(cols).T
+        Tm /= np.linalg.norm(Tm, axis=0)
+        if not np.linalg.cond(Tm) < 1e8:
+            return eye, eye, Ac
+        T = eye.copy()
+        T[:n1, :n1] = Tm
+        Ti = np.linalg.inv(T)
+        Am = Ti @ Ac @ T
+        pattern = np.zeros((nx, nx), dtype=bool)
+        pattern[:n1, :n1] = blocks[:, None] == blocks[None, :]
+        if nd:
+            pattern[:n1, n1] = True
+        off = np.abs(Am[~pattern]).max(initial=0.0)
+        if off > 1e-9 * np.abs(Am).max():
+            return eye, eye, Ac
+        Am[~pattern] = 0.0
+        return T, Ti, Am
+
+    def describe(self) -> str:
+        f = ", ".join(f"{x:.3g}" for x in self.model.cantilever_hz)
+        return (f"steady-state Kalman filter: rigid hub + {self.cfg.modes} hub-locked modes ({f} Hz)"
+                + (", input bias" if self.cfg.disturbance else "")
+                + (f", motor {self.cfg.motor}" if self.motor is not None else "")
+                + (", sensors one sample late" if self.delay else "")
+                + f"; fuses {', '.join(self.sensors)}")
+
+
+_DESIGNS: dict = {}
+MAX_CACHED_DESIGNS = 16
+
+
+def design_for(cfg, info: PlantInfo, cal: StrainCalibration, rate_hz: float) -> KalmanDesign:
+    """The design for these (frozen) inputs, built once per process: a study or a
+    tuning trial builds the same filter for every scenario, and its Riccati
+    solution (~10 ms on 41 states) is a function of the config alone."""
+    key = (cfg, info, cal, rate_hz)
+    d = _DESIGNS.get(key)
+    if d is None:
+        if len(_DESIGNS) >= MAX_CACHED_DESIGNS:
+            _DESIGNS.clear()
+        d = _DESIGNS[key] = KalmanDesign(cfg, info, cal, rate_hz)
+    return d
+
+
+class KalmanEstimator:
+    """The `Estimator` interface (reset, update, input, state, sources) with the filter."""
+
+    wants_input = True        # the loop calls input(applied) after each write
+    model_based = True        # the state is the model's: the supervisor checks it against the sensors
+    required_sensors = ("theta",)   # PlantInfo.sensors it cannot run without (checked by the builder)
+    state_signals = STATE_SIGNALS
+    signals = (Signal("bias_hat", "N m", "the filter's estimate d̂ of the input torque bias (0 without it)",
+                      attr="bias", plot="/fault", label="d̂ (Kalman bias)"),)
+
+    def __init__(self, cfg, info: PlantInfo, rate_hz: float):
+        """`cfg` is an `rtctl.run.config.EstimatorSection` with state = "kalman"."""
+        cal = info.strain
+        self.cal = StrainCalibration(
+            curvature_per_volt=cal.curvature_per_volt if cfg.curvature_per_volt is None else cfg.curvature_per_volt,
+            offset_v=cal.offset_v if cfg.offset_v is None else cfg.offset_v,
+            tip_per_curvature=cal.tip_per_curvature if cfg.tip_per_curvature is None else cfg.tip_per_curvature)
+        self.design = d = design_for(cfg.kalman, info, self.cal, float(rate_hz))
+        self.period = 1.0 / float(rate_hz)
+        self.ns, self.ny = d.ns, d.ny
+        self.use_volts = d.motor is not None
+        sensors = d.sensors
+        order = [SENSOR_NAMES.index(x) for x in sensors]
+        self._pick = tuple(order + [len(SENSOR_NAMES)] * (3 - len(order)))   # 3: the 0.0 slot
+        self._theta_offset = d.theta_offset
+        self.io = 2 * self.ns
+        self._steps: dict[int, object] = {}
+        self._rel2 = [0.0] * self.ny                        # allow_model_error
+        self._abs2 = [0.0] * self.ny
+        self._G0 = self._matrices(STEP_RESOLUTION)           # the loop period, offline
+        self.S = jit.buffer([0.0] * (self.io + N_OUT))
+        self._per_period = STEP_RESOLUTION / self.period
+        self.state = State()          # theta_d: written by the reference (rtctl.control.reference)
+        self.u = 0.0
+        self.primed = False
+        self.sources = {"state": d.describe(),
+                        "input": "volts written (motor model " + d.cfg.motor + ")" if self.use_volts
+                        else "hub torque written"}
+
+    def _matrices(self, key: int):
+        """The flat G buffer for a step of key/STEP_RESOLUTION periods (cached)."""
+        G = self._steps.get(key)
+        if G is None:
+            if len(self._steps) >= MAX_CACHED_STEPS:
+                self._steps = {STEP_RESOLUTION: self._G0}
+            dt = key * self.period / STEP_RESOLUTION
+            if key == STEP_RESOLUTION:
+                A, B, K, _ = self.design.gains(dt)
+            else:
+                A, B, K = self.design.gap_gains(dt, self.period)
+            Sig = self.design.innovation_covariance(dt, self.period) + np.diag(self._abs2)
+            G = step_buffer(A, B, K, self.design.C, self.design.O, Sig, self._rel2)
+            self._steps[key] = G
+        return G
+
+    def allow_model_error(self, relative: float, theta_rad: float = 0.0) -> None:
+        """The innovation statistic (State.nis) allows the model an error: each sensor
+        but the encoder gets (relative · ŷ)² added to its innovation variance (a model
+        a few % off moves a large swing's innovation by a few % of the swing, not by
+        the sensor's noise), the encoder theta_rad² (its value is the absolute angle;
+        a link released from far moves the hub by more than a model of the rig
+        predicts to the encoder's count). The safety supervisor's
+        `innovation_model_error` and `innovation_theta_allowance_rad`.
+
+        Args:
+            relative: the relative error, e.g. 0.1 for 10 %.
+            theta_rad: the hub angle's absolute allowance [rad]."""
+        self._rel2 = [0.0 if s == "theta" else float(relative) ** 2 for s in self.design.sensors]
+        self._abs2 = [float(theta_rad) ** 2 if s == "theta" else 0.0 for s in self.design.sensors]
+        self._steps = {}
+        self._G0 = self._matrices(STEP_RESOLUTION)
+
+    def reset(self) -> None:
+        S = self.S
+        for i in range(len(S)):
+            S[i] = 0.0
+        self.u = 0.0
+        self.primed = False
+        st = self.state
+        st.t = st.theta = st.theta_dot = st.z_tip = st.z_tip_dot = st.zpp0 = st.zpp0_dot = 0.0
+        st.nis = math.nan
+
+    def input(self, applied) -> None:
+        """What the plant applied over the coming step (called after write)."""
+        self.u = applied.volts if self.use_volts else applied.torque_nm
+
+    def _prime(self, y: list[float]) -> None:
+        """The first sample: the link at rest, deflected as by a static tip force.
+
+        A Gaussian prior with zero mean: the hub angle free, the link's shape the
+        static tip-load deflection times a free amplitude (how a link is held
+        before it is let go; the study's initial condition is that shape) plus a
+        little of every mode, velocities and bias zero; the estimate is that
+        prior's conditional mean given this sample (θ, z''(0), θ̇)."""
+        d = self.design
+        mm = d.model
+        r = mm.r
+        Pi = np.zeros((d.nx, d.nx))
+        Pi[0, 0] = 1e4                                    # [rad²]
+        a = mm.tip_load_shape
+        Pi[:r, :r] += 1.0 * np.outer(a, a)                # tip amplitude ~ 1 m
+        w2 = np.diag(mm.K)[1:] / np.diag(mm.M)[1:]        # ω_i² of the link shapes
+        for i in range(1, r):
+            Pi[i, i] += 1e-6 * (w2[0] / w2[i - 1]) ** 2 / max(mm.tip_row[1] ** 2, 1e-30)
+        Pi = d.Ti @ Pi @ d.Ti.T                           # to the model's modal basis
+        C = d.Cm
+        s0 = Pi @ C.T @ np.linalg.solve(C @ Pi @ C.T + d.R, np.asarray(y))
+        if d.delay:            # the first sample has nothing older: it is this one
+            s0 = np.concatenate([s0, np.asarray(y)])
+        S = self.S
+        for i in range(d.ns):
+            S[i] = float(s0[i])
+        out = d.O @ s0
+        for o in range(N_OUT):
+            S[self.io + o] = float(out[o])
+
+    def update(self, m: Measurement, t: float, dt: float) -> State:
+        st = self.state
+        st.t = t
+        cal = self.cal             # (θ, z''(0), θ̇) in the design's sensor order; 0 past ny
+        v = (m.theta + self._theta_offset, (m.strain_v - cal.offset_v) * cal.curvature_per_volt,
+             m.theta_dot, 0.0)
+        i0, i1, i2 = self._pick
+        y0, y1, y2 = v[i0], v[i1], v[i2]
+        # one check for the common case (a sum of finite numbers is finite unless it overflows)
+        if _isfinite(y0 + y1 + y2) or (_isfinite(y0) and _isfinite(y1) and _isfinite(y2)):
+            if self.primed and dt > 0.0:
+                key = round(dt * self._per_period)
+                G = self._G0 if key == STEP_RESOLUTION else self._matrices(max(key, 1))
+                (st.theta, st.theta_dot, st.z_tip, st.z_tip_dot, st.zpp0,
+                 st.zpp0_dot, st.nis) = kalman_step(self.S, G, y0, y1, y2, self.u)
+                return st
+            if not self.primed:
+                self._prime([y0, y1, y2][:self.ny])
+                self.primed = True
+            st.nis = math.nan
+            io = self.io
+            (st.theta, st.theta_dot, st.z_tip, st.z_tip_dot, st.zpp0,
+             st.zpp0_dot) = _floats(self.S[io:io + 6])
+        else:       # a sensor that should be there returned NaN: let the safety supervisor see it
+            st.nis = math.nan
+            st.theta = m.theta
+            st.theta_dot = st.z_tip = st.z_tip_dot = st.zpp0 = st.zpp0_dot = math.nan
+        return st
+
+    @property
+    def bias(self) -> float:
+        """The estimated input torque bias d̂ [N m] (0 without the disturbance state)."""
+        return float(self.S[self.io + 6])

@@ -1,0 +1,278 @@
+"""The fixed-rate control loop: one tick, identical in every pacing mode.
+
+    pacer.wait()                     host-clock deadline / hardware clock / lockstep
+    m   = plant.read()               raw sample + its timestamp
+    x   = estimator.update(m)        θ, θ̇ (filtered), z(L), z''(0) in SI
+    v   = controller.step(x, t, dt, fb)  command (HIFTC: v of (9); BC/PDC: torque)
+    tau = path.apply(v, t, dt)       injected hysteresis (5)–(6) + faults (14)
+    a   = safety.limit(tau, x)       saturation, slew, limits, e-stop; never NaN
+    applied = plant.write(a)
+    estimator.input(applied)         (if estimator.wants_input: the Kalman filter predicts with it)
+    feedback = applied, clipped (a != tau or applied.saturated)   → the next step's fb
+    plant.heartbeat()
+    row → record buffer → telemetry.push(row)     (O(1), never blocks)
+
+The row's columns are what the blocks declare (rtctl.run.record.record_layout,
+rtctl.core.signals): one generated function, made when the loop is built,
+reads them and packs the row.
+
+ros2_control style read → update → write, with `t` the plant's sample time
+since the first sample and `dt` the *measured* step (0 on the first tick).
+The record buffer (`rtctl.loop.row_buffer.RowBuffer`) is preallocated — the whole
+run for a programmatic run without a record directory, else a ring of a few
+seconds that the record writer thread empties to disk — and each row is
+packed into it whole; scalar work is plain Python floats (the
+controller, the Bouc-Wen integrator and the simulator step are compiled
+kernels, rtctl/core/jit.py).
+
+Every way out of `run()` — the duration reached, a safety trip, a signal, an
+exception — passes through the same `finally`: write(0), safe_stop(), and the
+rows so far stay in the buffer for the recorder. A plant that raises
+`PlantError` in write() (a device that already zeroed itself, e.g. a Quanser
+card whose watchdog expired) trips `plant_fault` on that tick, and its row is
+recorded; `final_command_nm` is then the driver's own report of what the
+device holds (`plant.held_torque_nm()`, NaN if it cannot tell).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from ..core.interfaces import Feedback
+from ..core.signals import RowLayout, row_writer
+from ..core.errors import PlantError
+from ..core.plant import Plant
+from .row_buffer import RowBuffer
+from ..telemetry import NullTelemetry
+
+_clock = time.perf_counter_ns
+# The row writer's (rtctl.core.signals.row_writer) arguments after (buffer, offset): the loop's values by column
+# name, and the data objects blocks are read from (x: State, m: Measurement, a: Applied).
+WRITER_ARGS = ("tick", "t", "x", "m", "v_cmd", "tau_cmd", "tau", "a",
+               "wake_latency_us", "compute_us", "missed", "wall_s")
+NAN = math.nan
+
+
+class LoopOutcome:
+    """What `ControlLoop.run` leaves behind (the rows live in `loop.rows`)."""
+
+    __slots__ = ("n", "stop_reason", "stop_detail", "stop_tick", "final_command_nm",
+                 "exception", "wall_s", "profiles")
+
+    def __init__(self):
+        self.n = 0
+        self.stop_reason = "completed"
+        self.stop_detail = ""
+        self.stop_tick = -1
+        self.final_command_nm = 0.0
+        self.exception: BaseException | None = None
+        self.wall_s = 0.0
+        self.profiles: list = []
+
+
+class ControlLoop:
+    """Wires plant, estimator, controller, actuator path, safety and pacer."""
+
+    def __init__(self, *, plant, estimator, controller, path, safety, pacer, telemetry,
+                 n_ticks: int, rate_hz: float, status=None, status_hz: float = 0.0,
+                 profile_hz: float = 0.0, record_profile_hz: float = 0.0, buffer: RowBuffer | None = None,
+                 room_wait_s: float = 10.0, layout: RowLayout):
+        self.plant = plant
+        self.estimator = estimator
+        self.controller = controller
+        self.path = path
+        self.safety = safety
+        self.pacer = pacer
+        self.telemetry = telemetry
+        self.n_ticks = int(n_ticks)
+        self.rate_hz = float(rate_hz)
+        self.status = status
+        self.layout = layout        # the run's declared row (rtctl.run.record.record_layout, by the builder)
+        self.write_row = row_writer(self.layout, WRITER_ARGS)
+        self.buffer = buffer if buffer is not None else RowBuffer(self.layout.n, max(1, self.n_ticks), bounded=False)
+        if self.buffer.rows.shape[1] != self.layout.n:
+            raise ValueError(f"row buffer of {self.buffer.rows.shape[1]} columns for a {self.layout.n}-column layout")
+        self.rows = self.buffer.rows
+        # lockstep (no deadlines): wait this long for the record writer when the ring is full
+        self.room_wait_s = float(room_wait_s)
+        self.status_every = _every(rate_hz, status_hz) if status is not None else 0
+        self.profile_every = _every(rate_hz, profile_hz)
+        self.record_profile_every = _every(rate_hz, record_profile_hz)
+
+    def run(self) -> LoopOutcome:
+        out = LoopOutcome()
+        plant, est, ctrl, path, safety, pacer, tel = (self.plant, self.estimator, self.controller,
+                                                      self.path, self.safety, self.pacer, self.telemetry)
+        rows = self.rows
+        buf = self.buffer
+        cap = buf.capacity
+        soft = cap // 2 if buf.bounded else 1 << 62      # next row index at which to see the writer
+        wait_room = 0.0 if pacer.has_deadlines or pacer.mode == "hardware" else self.room_wait_s
+        # The row goes into the record by one struct.pack_into on the buffer's bytes
+        # (write_row, generated from the layout): ~2x cheaper than numpy converting a list.
+        rows_bytes = memoryview(rows).cast("B")
+        write_row = self.write_row
+        stride = self.layout.n * 8
+        n_grid = self.n_ticks
+        hardware = pacer.mode == "hardware"
+        # Bound methods and column indices, looked up once.
+        wait, read, write, heartbeat = pacer.wait, plant.read, plant.write, plant.heartbeat
+        est_update, ctrl_step, path_apply = est.update, ctrl.step, path.apply
+        check_sample, limit = safety.check_sample, safety.limit
+        # the base's heartbeat does nothing: skip it (judged on the method the loop calls,
+        # so a delegating wrapper's inner plant decides, not the wrapper's class)
+        beat = getattr(heartbeat, "__func__", None) is not Plant.heartbeat
+        push = tel.push
+        fb = Feedback()                                    # the last tick, into the next step
+        # a model-based estimator predicts with what the plant applied (rtctl.estimation.kalman)
+        est_input = est.input if est.wants_input else None
+        live_tel = not isinstance(tel, NullTelemetry)
+        status, status_every = self.status, self.status_every
+        view = self.layout.view
+        prof_every = self.profile_every if getattr(tel, "wants_profiles", True) else 0
+        profile_due = getattr(tel, "profile_due", None)
+        rec_prof_every = self.record_profile_every
+        if (prof_every or rec_prof_every) and plant.beam_profile() is None:
+            prof_every = rec_prof_every = 0
+
+        i = 0
+        t_first = NAN
+        t_prev = 0.0
+        seq_prev = None
+        missed_total = 0
+        last_written = 0.0
+        tick_k = -1
+        t_start = _clock()
+        pacer.start()
+        try:
+            while True:
+                missed = wait()
+                k = pacer.k
+                if k >= n_grid:
+                    break
+                tick_k = k
+                # -- read ---------------------------------------------------------------
+                m = read()
+                t_read = _clock()
+                if i == 0:
+                    pacer.anchor(t_read)
+                    t_first = m.t
+                    t = 0.0
+                    dt = 0.0
+                else:
+                    t = m.t - t_first
+                    dt = t - t_prev
+                if hardware:
+                    if seq_prev is not None:
+                        gap = m.seq - seq_prev - 1     # the device clock's lost samples
+                        missed = gap if gap > 0 else 0
+                        missed_total += missed
+                    seq_prev = m.seq
+                # -- update: estimate, control, actuator path, safety ----------------------
+                ok = check_sample(m, k, missed, plant.stop_reason)
+                x = est_update(m, t, dt)
+                if ok:
+                    v = ctrl_step(x, t, dt, fb)
+                    tau_cmd = path_apply(v, t, dt)
+                    tau = limit(tau_cmd, x, k, dt)
+                else:
+                    v = tau_cmd = tau = 0.0
+                t_comp = _clock()
+                # -- write, and the feedback the next step gets ---------------------------
+                try:
+                    applied = write(tau)
+                    last_written = tau
+                    if est_input is not None:
+                        est_input(applied)
+                except PlantError as e:    # the device refused (it may have zeroed itself)
+                    safety.trip("plant_fault", k, str(e))
+                    applied = _FAILED_WRITE
+                    last_written = NAN
+                fb.saturated = tau != tau_cmd or applied.saturated
+                fb.applied_nm = applied.torque_nm
+                if beat:
+                    heartbeat()
+                t_prev = t
+                # -- the record row ---------------------------------------------------
+                lat = pacer.latency_ns
+                if i >= soft:              # the ring: wake the writer; full → wait (lockstep) or trip
+                    soft, _end = buf.room(i, wait_room)
+                    if soft < 0:
+                        safety.trip("record_failed", k, "the record writer fell "
+                                    f"{cap} rows behind (disk too slow or stuck)")
+                        break
+                j = i % cap
+                write_row(rows_bytes, j * stride, k, t, x, m, v, tau_cmd, tau, applied,   # WRITER_ARGS
+                          lat * 1e-3 if lat >= 0 else NAN, (t_comp - t_read) * 1e-3, missed,
+                          (t_read - t_start) * 1e-9)
+                i += 1
+                buf.n = i
+                if live_tel:
+                    push(rows[j])
+                if safety.tripped:
+                    break
+                # -- off the critical path: profiles and status, at a few Hz -------------
+                if prof_every and (profile_due(t) if profile_due is not None else k % prof_every == 0):
+                    p = plant.beam_profile()
+                    if p is not None:
+                        tel.profile(t, p[0], p[1])
+                if rec_prof_every and k % rec_prof_every == 0:
+                    p = plant.beam_profile()
+                    if p is not None:
+                        out.profiles.append((t, np.array(p[0], float), np.array(p[1], float)))
+                if status_every and k % status_every == 0:
+                    status(view(rows[j]), pacer.missed_total if pacer.has_deadlines else missed_total, tel)
+        except BaseException as e:  # KeyboardInterrupt included: record, then re-raise
+            out.exception = e
+        finally:
+            try:
+                plant.write(0.0)
+                last_written = 0.0
+            except Exception:   # a dead device: safe_stop() below still disables it
+                last_written = NAN
+            try:
+                plant.safe_stop()
+            except Exception as e:  # the contract says it never raises; keep the record anyway
+                if out.exception is None:
+                    out.exception = e
+            if last_written != last_written:      # the last write failed: ask the driver
+                try:
+                    last_written = float(plant.held_torque_nm())
+                except Exception:   # noqa: BLE001 - unknown is reported as unknown
+                    last_written = NAN
+            rows_bytes.release()
+            out.wall_s = (_clock() - t_start) * 1e-9
+            out.n = i
+            out.final_command_nm = last_written
+            if safety.tripped:
+                out.stop_reason = safety.reason
+                out.stop_detail = safety.detail
+                out.stop_tick = safety.trip_tick
+            elif out.exception is not None:
+                e = out.exception
+                out.stop_reason = ("signal SIGINT" if isinstance(e, KeyboardInterrupt)
+                                   else f"error: {type(e).__name__}")
+                out.stop_detail = str(e)
+                out.stop_tick = tick_k
+        return out
+
+
+class _FailedWrite:
+    """`Applied` of a write the device refused: nothing known was applied."""
+    torque_nm = NAN
+    volts = NAN
+    saturated = False
+    enabled = False
+
+
+_FAILED_WRITE = _FailedWrite()
+
+
+def _every(rate_hz: float, hz: float) -> int:
+    """Ticks between events at `hz` (0 = never)."""
+    if not hz or hz <= 0.0:
+        return 0
+    return max(1, round(rate_hz / hz))

@@ -1,0 +1,492 @@
+"""The comparison study behind `rtctl compare`: scenarios × controllers.
+
+Every run goes through `rtctl.run.runner.run` — the same loop, estimator, safety
+supervisor and actuator path as `rtctl run` — in lockstep on the simulator
+(plant "sim", preset "paper"), at the scenario's loop rate with the torque
+held between ticks. Runs are spread over worker processes.
+
+Metrics are `rtctl.run.metrics` (the keys of summary.json); `evaluate` checks
+them against the criteria of issue #3, which are written into table.json:
+
+* initial tip deflection below 50 mm (the 0 and 20 mm cases): settling (2 %
+  band) ≤ 0.7 s, SSE ≤ 3e-3 rad, overshoot ≤ 2 %, max |z(L)| after 1.5 s < 1 mm;
+* 50 mm and more (the 88 mm case): settling ≤ 1.2 s, SSE ≤ 3e-3 rad,
+  overshoot ≤ 5 %, max |z(L)| after 1.5 s < 2 mm and after 2.5 s < 1 mm;
+* every run: peak |τ| (the torque the actuator path demanded, before safety
+  limiting) ≤ the scenario's actuator limit, and the run completed.
+
+A scenario with `criteria = "completion"` is judged on completing alone (no
+trip): the robustness cases a tuning set holds to "must not trip".
+"""
+
+from __future__ import annotations
+
+import json
+import hashlib
+import math
+import os
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Iterable
+
+import numpy as np
+
+from ..run.config import apply_overrides, config_from_mapping, load_run_config
+from ..control.gains import HIFTCGains
+from ..control.hiftc_tuned import effective_gains
+from ..control.factories import create_controller
+from ..core import registry
+from ..core.errors import ConfigError, RtctlError
+from .executor import ExecutorSpec, TaskPool, parse_spec
+from ..run.metrics import METRIC_KEYS, metrics_from_ticks
+from ..run.runner import run
+from .scenarios import Scenario
+
+CONTROLLERS = registry.CONTROLLERS.compare_defaults()   # hiftc-paper, hiftc-tuned, bc, pdc
+TUNED = "hiftc-tuned"
+LARGE_TIP_M = 0.05          # initial |z(L)| from here on uses the 88 mm bounds
+PLOT_POINTS = 2500          # traces kept per run for the figures
+PROFILE_HZ = 200.0         # beam profiles z(y) recorded for the surface figure (above mode 2)
+
+# (metric, comparison, bound); "<=" or "<".
+SMALL_TIP_BOUNDS = (("settling_time_s", "<=", 0.7), ("steady_state_error_rad", "<=", 3e-3),
+                    ("overshoot_pct", "<=", 2.0), ("max_abs_tip_after_1p5s_m", "<", 1e-3))
+LARGE_TIP_BOUNDS = (("settling_time_s", "<=", 1.2), ("steady_state_error_rad", "<=", 3e-3),
+                    ("overshoot_pct", "<=", 5.0), ("max_abs_tip_after_1p5s_m", "<", 2e-3),
+                    ("max_abs_tip_after_2p5s_m", "<", 1e-3))
+
+
+def tuned_name(controllers: Iterable[str]) -> str | None:
+    """The one of `controllers` that is hiftc-tuned, by its name or an alias (`hiftc`); else None."""
+    return next((c for c in controllers if registry.CONTROLLERS.canonical(c) == TUNED), None)
+
+
+def criteria() -> dict:
+    """The criteria as written into table.json."""
+    def table(bounds):
+        return {m: {"op": op, "bound": b} for m, op, b in bounds}
+    return {
+        "applies_to": TUNED,
+        "initial_tip_below_0.05m": table(SMALL_TIP_BOUNDS),
+        "initial_tip_0.05m_and_above": table(LARGE_TIP_BOUNDS),
+        "all": {"peak_abs_torque_nm": {"op": "<=", "bound": "scenario torque_limit_nm (default 1.0)"},
+                "stop_reason": {"op": "==", "bound": "completed"}},
+        "notes": ("metrics against theta_d from t = 0 (rtctl.run.metrics); settling = 2 % band of the step, "
+                  "held to the end; SSE = mean |theta - theta_d| over the last second; peak torque is "
+                  "the actuator path's output before safety limiting"),
+    }
+
+
+def bounds_for(s: Scenario) -> tuple:
+    return LARGE_TIP_BOUNDS if abs(s.initial_tip_m) >= LARGE_TIP_M else SMALL_TIP_BOUNDS
+
+
+# The tip criteria "max |z(L)| after T s": their metric -> T [s] (rtctl.run.metrics)
+TIP_AFTER_S = {"max_abs_tip_after_1p5s_m": 1.5, "max_abs_tip_after_2p5s_m": 2.5}
+
+
+def tip_criteria(s: Scenario) -> list[tuple[float, float]]:
+    """[(T [s], bound [m])] of the tip criteria `s` is judged by: |z(L)| below the bound after T."""
+    return [(TIP_AFTER_S[m], b) for m, _op, b in checks_for(s) if m in TIP_AFTER_S]
+
+
+def checks_for(s: Scenario) -> tuple:
+    """(metric, op, bound) of every criterion a run of `s` is judged by, besides
+    completing (a `criteria = "completion"` scenario: that alone)."""
+    if s.criteria == "completion":
+        return ()
+    return bounds_for(s) + (("peak_abs_torque_nm", "<=", s.torque_limit_nm),)
+
+
+WORST_MARGIN = -10.0        # a failed run, a metric that never happened; margins are clipped here
+
+
+def margins(metrics: dict, s: Scenario, stop_reason: str = "completed") -> dict:
+    """Normalised margin 1 - value/bound of each criterion (> 0: met with room;
+    `rtctl tune` maximises their minimum), clipped to [WORST_MARGIN, 1]; a metric
+    that never happened, or a run that did not complete, is WORST_MARGIN."""
+    out = {}
+    for key, _, bound in checks_for(s):
+        v = metrics.get(key)
+        m = 1.0 - v / bound if v is not None and math.isfinite(v) else WORST_MARGIN
+        out[key] = min(1.0, max(WORST_MARGIN, m))
+    out["completed"] = 1.0 if stop_reason == "completed" else WORST_MARGIN
+    return out
+
+
+def evaluate(metrics: dict, s: Scenario, stop_reason: str = "completed") -> tuple[bool, list[str]]:
+    """(pass, list of failed checks as 'metric value op bound')."""
+    failed = []
+    for key, op, bound in checks_for(s):
+        v = metrics.get(key)
+        ok = v is not None and math.isfinite(v) and (v <= bound if op == "<=" else v < bound)
+        if not ok:
+            shown = "never" if v is None else f"{v:.4g}"
+            failed.append(f"{key} {shown} (need {op} {bound:g})")
+    if stop_reason != "completed":
+        failed.append(f"stopped: {stop_reason}")
+    return not failed, failed
+
+
+# -- the run config a study starts from ---------------------------------------
+
+DEFAULT_CONFIG = "paper-sim"
+
+
+@dataclass(frozen=True)
+class StudyConfig:
+    """The run config every run of a study starts from (`rtctl compare --config`),
+    resolved to plain data (RunConfig.to_dict) so a job carries it to any worker
+    process or machine and table.json can record exactly what ran."""
+
+    source: str
+    data: dict
+    given: bool = False          # False: the paper-sim study as it always was
+
+    def record(self) -> dict:
+        return {"source": self.source, "given": self.given, "resolved": self.data}
+
+
+def study_config(spec: str | None = None, overrides: dict | None = None) -> StudyConfig:
+    """A preset name or TOML path (None = paper-sim) with `overrides` ({"plant.KEY": value},
+    --plant-opt), validated; its plant must be the simulator: the study's metrics are on
+    the simulator's true θ and z(L)."""
+    cfg = load_run_config(spec or DEFAULT_CONFIG, overrides or None)
+    if cfg.plant.name != "sim":
+        raise ConfigError(f"--config {spec}: its plant is {cfg.plant.name!r}, but a study runs on the "
+                          "simulator (metrics on its true theta and z(L)); use a config with [plant] "
+                          "name = \"sim\" (e.g. rotflex, paper-sim)")
+    data = cfg.to_dict()
+    data.pop("source", None)
+    return StudyConfig(cfg.source, data, given=spec is not None)
+
+
+# -- one run --------------------------------------------------------------------
+
+# A parameter of a study (`--param`, a `rtctl tune` space key) is a controller
+# gain, or, spelled with one of these prefixes, a run-config key of the estimator
+# (its filter's noise intensities are tuned together with the gains).
+CONFIG_PARAM_PREFIXES = ("estimator.",)
+
+
+def param_path(key: str) -> str:
+    """The run-config path of a study parameter: `beta2` -> controller.params.beta2,
+    `estimator.kalman.mode_noise` -> itself."""
+    return key if key.startswith(CONFIG_PARAM_PREFIXES) else f"controller.params.{key}"
+
+
+def run_config(s: Scenario, controller: str, faults_dir: Path | None = None, params: dict | None = None,
+               base: StudyConfig | None = None):
+    """The RunConfig of one (scenario, controller) run: the study's config with the
+    scenario's keys on top. The config's [controller.params] apply when it names
+    this controller; `params` (--param) override them key by key."""
+    base = base or study_config(None)
+    faults = s.faults
+    if not isinstance(faults, str):
+        faults = _faults_spec(s, faults_dir)
+    torque_limit = s.torque_limit_nm
+    if base.given:                # a scenario never raises the config's own safety limit
+        torque_limit = min(torque_limit, base.data["safety"]["torque_limit_nm"])
+    ov = {
+        "run.duration_s": s.duration_s, "run.rate_hz": s.rate_hz, "run.pace": "lockstep",
+        "run.theta_d": s.theta_d, "run.rt_priority": 0, "run.lock_memory": False, "run.cpu": -1,
+        "plant.initial_tip_m": s.initial_tip_m,
+        "actuator.hysteresis": s.hysteresis, "actuator.faults": faults,
+        "actuator.bouc_wen": {k: getattr(s.bouc_wen, k) for k in ("mu1", "mu2", "beta", "n", "chi")},
+        "controller.name": controller,
+        "safety.torque_limit_nm": torque_limit, "telemetry.enabled": False,
+    }
+    for k, v in (params or {}).items():     # dotted: merges into the config
+        ov[param_path(k)] = v
+    for k, v in s.plant.overrides().items():
+        ov[f"plant.{k}"] = v
+    return config_from_mapping(apply_overrides(base.data, ov), base.source)
+
+
+def _faults_spec(s: Scenario, faults_dir: Path | None) -> str:
+    """A window list / random table as the spec string the run config takes."""
+    f = s.faults
+    if isinstance(f, dict) and set(f) == {"random"}:
+        return "random:" + ",".join(f"{k}={v}" for k, v in f["random"].items())
+    windows = f["window"] if isinstance(f, dict) else f
+    lines = []
+    for w in windows:
+        lines.append("[[window]]")
+        lines += [f"{k} = {float(v)!r}" for k, v in w.items()]
+    text = "\n".join(lines) + "\n"
+    if faults_dir is not None:
+        d, name = Path(faults_dir), f"{s.name}.faults.toml"
+    else:          # named by its contents: any worker, on any machine, writes the same file once
+        d = Path(tempfile.gettempdir())
+        name = f"rtctl-faults-{hashlib.sha256(text.encode()).hexdigest()[:16]}.toml"
+    d.mkdir(parents=True, exist_ok=True)
+    path = d / name
+    # Runs of one scenario may write it at once (one per controller): replace, never truncate.
+    tmp = d / f".{name}.{os.getpid()}.tmp"
+    tmp.write_text(text, "utf-8")
+    os.replace(tmp, path)
+    return str(path)
+
+
+def _decimate(n: int) -> slice:
+    return slice(None, None, max(1, n // PLOT_POINTS))
+
+
+@dataclass
+class RunOutcome:
+    scenario: str
+    controller: str
+    metrics: dict
+    stop_reason: str
+    wall_s: float
+    traces: dict = field(default_factory=dict)      # decimated t, theta, ... for figures
+    profiles: tuple | None = None                   # (t[nt], y[ny], Z[nt, ny])
+    error: str = ""
+
+
+def run_one(job: tuple) -> RunOutcome:
+    """Worker: (scenario, controller, want_figures, faults_dir, params, base config) → RunOutcome."""
+    s, controller, figures, faults_dir, params, base = job
+    t0 = time.perf_counter()
+    try:
+        cfg = run_config(s, controller, faults_dir, params, base)
+        res = run(cfg, record_dir=None, telemetry=None, realtime_tuning=False,
+                  record_profile_hz=PROFILE_HZ if figures else 0.0)
+    except RtctlError as e:       # a trip raised from inside the loop, a bad config...
+        return RunOutcome(s.name, controller, {k: None for k in METRIC_KEYS}, f"error: {e}",
+                          time.perf_counter() - t0, error=str(e))
+    cols = res.columns
+    metrics = metrics_from_ticks(cols)
+    out = RunOutcome(s.name, controller, metrics, res.stop_reason, time.perf_counter() - t0)
+    if figures:
+        sl = _decimate(len(cols["t"]))
+        def pick(a, b):
+            x = cols[a]
+            return x if np.all(np.isfinite(x)) else cols[b]
+        # u_fd, u_f, fault_active are declared by HIFTC, the hysteresis, the faults: NaN without them
+        nan = np.full(len(cols["t"]), np.nan)
+        out.traces = {"t": cols["t"][sl].copy(), "theta": pick("true_theta", "theta")[sl].copy(),
+                      "z_tip": pick("true_z_tip", "z_tip")[sl].copy(),
+                      **{c: cols.get(c, nan)[sl].copy() for c in ("u_fd", "u_f", "v_cmd", "tau_cmd", "fault_active")}}
+        if res.profiles:
+            out.profiles = res.profile_arrays()
+    return out
+
+
+# -- the study ----------------------------------------------------------------
+
+@dataclass
+class StudyResult:
+    scenarios: list
+    controllers: tuple
+    outcomes: dict            # (scenario name, controller) → RunOutcome
+    wall_s: float
+    config: StudyConfig | None = None
+    complete: bool = True     # False: interrupted (Ctrl-C); outcomes holds what finished
+    params: dict = field(default_factory=dict)    # --param overrides {controller: {key: value}}
+
+    def row(self, s: Scenario, c: str) -> dict:
+        o = self.outcomes[(s.name, c)]
+        ok, failed = evaluate(o.metrics, s, o.stop_reason)
+        return {"scenario": s.name, "params": s.params(), "controller": c, "metrics": o.metrics,
+                "pass": ok, "failed": failed, "stop_reason": o.stop_reason, "wall_s": round(o.wall_s, 4)}
+
+    def rows(self) -> list[dict]:
+        """One row per finished (scenario, controller), in study order."""
+        return [self.row(s, c) for s in self.scenarios for c in self.controllers
+                if (s.name, c) in self.outcomes]
+
+    @property
+    def tuned(self) -> str | None:
+        """The controller run as hiftc-tuned (its name or an alias such as `hiftc`), else None."""
+        return tuned_name(self.controllers)
+
+    def tuned_all_pass(self) -> bool:
+        if self.tuned is None or not self.complete:
+            return False
+        return all(self.row(s, self.tuned)["pass"] for s in self.scenarios)
+
+
+def run_study(scenarios: list[Scenario], controllers: Iterable[str] = CONTROLLERS, *, jobs: int = 2,
+              figures: bool = False, faults_dir: Path | None = None,
+              on_scenario: Callable[[int, int, Scenario, dict, float], None] | None = None,
+              params: dict | None = None, config: StudyConfig | None = None,
+              executor: "ExecutorSpec | TaskPool | None" = None) -> StudyResult:
+    """Run every (scenario, controller) on `executor` (an ExecutorSpec, an open
+    TaskPool to share, or None = the local pool of `jobs` processes); call
+    `on_scenario(k, n, s, rows_by_controller, elapsed)` as each scenario completes
+    (all its controllers). Ctrl-C returns what finished (`complete = False`)."""
+    controllers = tuple(controllers)
+    if not scenarios:
+        raise ConfigError("no scenarios to run")
+    for c in controllers:
+        if c not in registry.CONTROLLERS:
+            raise ConfigError(f"--controller: unknown controller {c!r}; use any of {', '.join(CONTROLLERS)}")
+    if executor is None:
+        executor = parse_spec(jobs, None)
+    params = params or {}
+    config = config or study_config(None)
+    for c in controllers:            # bad gains: one line now, not a failed run per scenario
+        _check_gains(run_config(scenarios[0], c, faults_dir, params.get(c), config))
+    job_list = [(s, c, figures, faults_dir, params.get(c), config) for s in scenarios for c in controllers]
+    t0 = time.perf_counter()
+    outcomes: dict = {}
+    pending = {s.name: len(controllers) for s in scenarios}
+    by_name = {s.name: s for s in scenarios}
+    done = 0
+
+    def collect(o: RunOutcome) -> None:
+        nonlocal done
+        outcomes[(o.scenario, o.controller)] = o
+        pending[o.scenario] -= 1
+        if pending[o.scenario] == 0:
+            done += 1
+            s = by_name[o.scenario]
+            if on_scenario is not None:
+                res = StudyResult(scenarios, controllers, outcomes, 0.0)
+                on_scenario(done, len(scenarios), s, {c: res.row(s, c) for c in controllers},
+                            time.perf_counter() - t0)
+
+    own = not isinstance(executor, TaskPool)
+    if own and isinstance(executor, ExecutorSpec) and executor.cluster is None:
+        executor = ExecutorSpec(jobs=min(executor.jobs, len(job_list)))
+    pool = TaskPool(executor) if own else executor
+    complete = True
+    try:
+        for _, o in pool.map_unordered(run_one, job_list):
+            collect(o)
+    except KeyboardInterrupt:        # keep what finished; the caller writes it, marked incomplete
+        complete = False
+        pool.close(cancel=True)
+    finally:
+        if own and complete:
+            pool.close()
+    return StudyResult(list(scenarios), controllers, outcomes, time.perf_counter() - t0, config, complete,
+                       params)
+
+
+def _check_gains(cfg) -> None:
+    create_controller(cfg.controller.name, cfg.controller.params)
+
+
+# -- tables -----------------------------------------------------------------------
+
+_MD_COLS = (("overshoot_pct", "OS %", "{:.2f}"), ("settling_time_s", "t_s [s]", "{:.3f}"),
+            ("steady_state_error_rad", "SSE [rad]", "{:.2e}"), ("max_abs_tip_m", "max abs z(L) [mm]", "mm"),
+            ("tip_below_1mm_after_s", "abs z(L) < 1 mm after [s]", "{:.3f}"),
+            ("max_abs_tip_after_1p5s_m", "max abs z(L) after 1.5 s [mm]", "mm"),
+            ("max_abs_tip_after_2p5s_m", "after 2.5 s [mm]", "mm"),
+            ("peak_abs_torque_nm", "peak abs tau [N m]", "{:.3f}"), ("torque_energy", "int tau^2 dt", "{:.4f}"))
+
+
+def _cell(v, fmt: str) -> str:
+    if v is None:
+        return "never"
+    if not math.isfinite(v):
+        return str(v)
+    return f"{v * 1000:.3f}" if fmt == "mm" else fmt.format(v)
+
+
+def gains_note(study: StudyResult) -> list[str]:
+    """Effective linear gains of the HIFTC sets the study ran — with the config's
+    params and --param overrides, as the runs had them (why the paper's set does
+    not track)."""
+    lines = []
+    for c in study.controllers:
+        cfg = run_config(study.scenarios[0], c, None, study.params.get(c), study.config)
+        ctrl = create_controller(c, cfg.controller.params)
+        g = getattr(ctrl, "gains", None)
+        if not isinstance(g, HIFTCGains):    # BC, PDC: no z1, rho_hat
+            continue
+        e = effective_gains(g)
+        over = study.params.get(c)
+        note = f"; overrides {', '.join(f'{k} = {v}' for k, v in over.items())}" if over else ""
+        lines.append(f"- `{c}`: z1(0) = {e['z1']:.4f}, effective kp = rho_hat z1 beta2 = "
+                     f"{e['kp_nm_per_rad']:.4g} N m/rad, kd = rho_hat z1 alpha = {e['kd_nm_s_per_rad']:.4g} "
+                     f"N m s/rad (rho_hat(0) = {g.rho0:g}, alpha = {g.alpha:g}, beta2 = {g.beta2:g}{note})")
+    return lines
+
+
+def table_markdown(study: StudyResult) -> str:
+    rows = study.rows()
+    cfg = study.config or study_config(None)
+    out = ["# rtctl compare", "",
+           f"{len(study.scenarios)} scenario(s) x {len(study.controllers)} controller(s), lockstep through "
+           f"rtctl.run.runner on config {cfg.source}, {study.wall_s:.1f} s wall. Metrics against theta_d from "
+           "t = 0, on the simulator's true theta and z(L).", ""]
+    if not study.complete:
+        out += [f"**INCOMPLETE (interrupted): {len(rows)} of {len(study.scenarios) * len(study.controllers)} "
+                "runs finished; only those are below.**", ""]
+    header = ["scenario", "controller"] + [h for _, h, _ in _MD_COLS] + ["pass"]
+    out.append("| " + " | ".join(header) + " |")
+    out.append("|" + "---|" * len(header))
+    for r in rows:
+        m = r["metrics"]
+        cells = [r["scenario"], r["controller"]] + [_cell(m.get(k), f) for k, _, f in _MD_COLS]
+        cells.append("PASS" if r["pass"] else "fail")
+        out.append("| " + " | ".join(cells) + " |")
+    out += ["", "## Pass count", ""]
+    for c in study.controllers:
+        n = sum(1 for r in rows if r["controller"] == c and r["pass"])
+        out.append(f"- `{c}`: {n}/{len(study.scenarios)}")
+    out += ["", "## Criteria (for hiftc-tuned; the others are judged by the same bounds)", ""]
+    out.append("- initial tip < 50 mm: " + ", ".join(f"{k} {op} {b:g}" for k, op, b in SMALL_TIP_BOUNDS))
+    out.append("- initial tip >= 50 mm: " + ", ".join(f"{k} {op} {b:g}" for k, op, b in LARGE_TIP_BOUNDS))
+    out.append("- all: peak_abs_torque_nm <= the scenario's torque_limit_nm (1.0 N m by default), run completed")
+    note = gains_note(study)
+    if note:
+        out += ["", "## Effective gains of the HIFTC sets (at u_a = 0, t = 0)", ""] + note
+    fails = [r for r in rows if not r["pass"] and r["controller"] == study.tuned]
+    if fails:
+        out += ["", "## hiftc-tuned misses", ""]
+        out += [f"- {r['scenario']}: " + "; ".join(r["failed"]) for r in fails]
+    return "\n".join(out) + "\n"
+
+
+def table_json(study: StudyResult, provenance: dict | None = None) -> dict:
+    """Everything to rerun the study: the resolved config, the --param overrides,
+    each scenario's settings (and, in `provenance`, the command, the scenario
+    file's contents and hash, the versions)."""
+    rows = study.rows()
+    return {"criteria": criteria(), "controllers": list(study.controllers),
+            "complete": study.complete, "runs_finished": len(rows),
+            "runs_total": len(study.scenarios) * len(study.controllers),
+            "config": (study.config or study_config(None)).record(),
+            "overrides": study.params,
+            **(provenance or {}),
+            "tuned_all_pass": study.tuned_all_pass(), "wall_s": round(study.wall_s, 3),
+            "results": rows}
+
+
+def write_tables(study: StudyResult, out_dir: Path, provenance: dict | None = None) -> tuple[Path, Path]:
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    md = out_dir / "table.md"
+    js = out_dir / "table.json"
+    md.write_text(table_markdown(study), "utf-8")
+    js.write_text(json.dumps(table_json(study, provenance), indent=1, default=_json_default) + "\n", "utf-8")
+    return md, js
+
+
+def _json_default(o):
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, tuple):
+        return list(o)
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def scenario_line(k: int, n: int, s: Scenario, rows: dict, elapsed: float) -> str:
+    """One pass/fail line per scenario (with progress)."""
+    parts = []
+    for c, r in rows.items():
+        parts.append(f"{c} {'PASS' if r['pass'] else 'fail'}")
+    eta = elapsed / k * (n - k) if k else 0.0
+    tuned = rows.get(tuned_name(rows))
+    why = ""
+    if tuned is not None and not tuned["pass"]:
+        why = "  [" + "; ".join(tuned["failed"]) + "]"
+    return (f"[{k:>{len(str(n))}}/{n}] {s.name:<28} " + " | ".join(parts)
+            + f"   ({elapsed:.1f} s, eta {eta:.0f} s){why}")
