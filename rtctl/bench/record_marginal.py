@@ -27,7 +27,7 @@ from rtctl.run.runner import run
 
 def _wall(duration_s: float, config: str, work: str) -> float:
     cmd = [sys.executable, "-m", "rtctl", "run", "--config", config, "--pace", "lockstep", "--no-telemetry",
-           "--duration", f"{duration_s:g}", "--record", work, "-q"]
+           "--duration", f"{duration_s:g}", "--out", work, "-q"]
     t0 = time.perf_counter()
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
     return time.perf_counter() - t0
