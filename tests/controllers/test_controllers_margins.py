@@ -74,14 +74,14 @@ def test_the_rotflex_gain_margins_are_where_the_closed_loop_turns_unstable(rotfl
 
 
 def test_margins_cli_prints_them_after_the_lyapunov_conditions(capsys):
-    assert cli(["margins", "rotflex"]) == 0
+    assert cli(["margins", "--config", "rotflex"]) == 0
     out = capsys.readouterr().out
     assert out.index("Lemma 4") < out.index("phase margin")
     assert "gain margin" in out and "delay margin" in out and "closed loop   stable" in out
 
 
 def test_margins_of_a_controller_without_hiftc_gains_is_one_line(capsys):
-    assert cli(["margins", "rotflex", "--controller", "pdc"]) == 2
+    assert cli(["margins", "--config", "rotflex", "--controller", "pdc"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("rtctl: error:") and "Traceback" not in err
 
@@ -94,3 +94,11 @@ def test_late_sensors_the_filter_models_are_late_in_the_plant_too():
     m = margins(ol)
     assert "sensors one sample late" in lines[1] and m.closed_loop_stable
     assert 0.0 < m.phase_margin_deg < 90.0 and 0.0 < m.delay_margin_periods < 2.0
+
+
+def test_margins_takes_the_shared_config_option_and_the_old_positional_with_a_note(capsys):
+    assert cli(["margins", "rotflex"]) == 0
+    err = capsys.readouterr().err
+    assert "--config rotflex" in err and err.count("\n") == 1
+    assert cli(["margins"]) == 2
+    assert "margins needs a run config" in capsys.readouterr().err

@@ -1,4 +1,4 @@
-"""`rtctl margins CONFIG [--controller NAME]`: gain, phase and delay margins of a gain set.
+"""`rtctl margins --config CONFIG [--controller NAME]`: gain, phase and delay margins of a gain set.
 
 The loop of CONFIG linearised at its operating point (rtctl/control/margins.py): the
 rig's linear plant, the steady-state Kalman filter of [estimator] (or an
@@ -16,7 +16,7 @@ import argparse
 import math
 
 from ...core.errors import ConfigError
-from . import check_gains
+from . import check_gains, options
 
 # The library is imported inside main (as in check_gains): `rtctl --help` must stay light.
 
@@ -25,8 +25,9 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("margins", help="gain / phase / delay margins of the linearised loop, "
                                               "next to check-gains' Lyapunov conditions",
                               description=__doc__.splitlines()[0])
-    p.add_argument("config", metavar="CONFIG|PRESET", help="run config TOML or preset (e.g. rotflex)")
-    p.add_argument("--controller", help="controller name (default: the config's)")
+    options.add_config(p, help="run config TOML or preset (e.g. rotflex)")
+    p.add_argument("old_config", nargs="?", metavar="CONFIG", help=argparse.SUPPRESS)   # `margins CONFIG`
+    options.add_controller(p, help="controller name (default: the config's)")
     p.set_defaults(func=main)
 
 
@@ -96,6 +97,10 @@ def format_margins(m) -> list[str]:
 
 def main(a) -> int:
     from ...control.margins import margins
+
+    options.take_old_config(a, "margins")
+    if a.config is None:
+        raise ConfigError("margins needs a run config: --config FILE|PRESET (e.g. --config rotflex)")
 
     try:
         check_gains.run(argparse.Namespace(config=a.config, old_config=None, controller=a.controller))
