@@ -5,12 +5,11 @@ from __future__ import annotations
 
 import os
 import sys
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
-from rtctl.core.errors import ConfigError
 from rtctl.core.schema import from_mapping
+from rtctl.core.tomlfile import read_toml_file
 
 
 @dataclass(frozen=True)
@@ -25,16 +24,6 @@ class Calibration:
     strain_offset_std_v: float | None = None
     strain_tip_m_per_volt: float | None = None
     samples: int = 0
-
-
-def read_toml(path: Path, what: str) -> dict:
-    try:
-        with open(path, "rb") as f:
-            return tomllib.load(f)
-    except FileNotFoundError:
-        raise ConfigError(f"{what} file {path} not found") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{what} file {path} is not valid TOML: {e}") from None
 
 
 def calibration_dir() -> Path:
@@ -52,7 +41,7 @@ def default_calibration_path(rig: str) -> Path:
 
 
 def load_calibration(path: Path) -> Calibration:
-    data = read_toml(path, "calibration")
+    data = read_toml_file(path, "calibration file")
     return from_mapping(Calibration, data.get("calibration", data), where="calibration")
 
 

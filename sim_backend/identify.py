@@ -60,7 +60,8 @@ import numpy as np
 from rtctl.core import paths
 from rtctl.control.gains import NOMINAL_PARAMS
 from rtctl.core.errors import ConfigError
-from rtctl.rig import Friction, MotorSpec, Rig, is_rig_path, rig_toml
+from rtctl.core.tomlfile import looks_like_path
+from rtctl.rig import Friction, MotorSpec, Rig, rig_toml
 
 from .output_error import (GAIN_KEY, OFFSET_KEY, Nuisance, Problem, Progress,
                            fit_nuisance, nrmse)
@@ -888,7 +889,7 @@ def write_toml(ident: Identification, out: Path) -> Path:
         out: the run config's path.
     Returns:
         The rig file's path."""
-    from rtctl.run.config import load_run_config, looks_like_path
+    from rtctl.run.config import load_run_config
     cfg = load_run_config(ident.base_name)
     base_plant = base_config(cfg.plant.factory_config())
     rig = fitted_rig(ident, base_plant)
@@ -916,7 +917,7 @@ def write_toml(ident: Identification, out: Path) -> Path:
     if ident.strain_unit == "rad":
         header += ("\nThe records' gauge channel is a link deflection angle [rad] (rtctl import): "
                    "sensors.gauge.v_per_curvature is in rad per 1/m of root curvature, not volts")
-    text = rig_toml(rig, header=header, extends=None if is_rig_path(base_rig) else base_rig,
+    text = rig_toml(rig, header=header, extends=None if looks_like_path(base_rig) else base_rig,
                     comments=comments)
     refused = []
     if ident.refused:

@@ -24,8 +24,9 @@ from rtctl.core.errors import ConfigError
 from rtctl.rig import load_rig
 from rtctl.rig.motor import MOTORS, MotorParams, motor_with
 from rtctl.core.schema import from_mapping, meta
+from rtctl.core.tomlfile import read_toml_file
 
-from ..calibration import Calibration, read_toml
+from ..calibration import Calibration
 
 # A profile's link defaults: the ROTFLEX link (rtctl/rig/rigs/rotflex.toml).
 ROTFLEX = load_rig("rotflex").link
@@ -252,7 +253,7 @@ def load_profile(rig: str, overrides: dict | None = None) -> Profile:
             hint = f" (did you mean {' or '.join(near)}?)" if near else ""
             raise ConfigError(f"unknown Quanser rig profile {rig!r}{hint}; available: "
                               f"{', '.join(profile_names())} (or give a path to a .toml profile)")
-    data = read_toml(path, "rig profile")
+    data = read_toml_file(path, "rig profile")
     data.setdefault("name", path.stem)
     if overrides:
         data = _merge(data, overrides)

@@ -7,11 +7,11 @@
 See docs/rig.md.
 """
 
-from .files import DEFAULT_RIG, RIG_DIR, is_rig_path, load_rig, rig_mapping, rig_names, rig_toml
+from .files import DEFAULT_RIG, RIG_DIR, load_rig, rig_mapping, rig_names, rig_toml
 from .link import CANTILEVER_BETA_L, LINK_EFFECT_KEYS, LINK_KEYS, Link
 from .model import MOTOR_MODELS, TORQUE_SOURCE, Friction, Gauge, MotorSpec, Rig, Sensors
 from .motor import MOTORS, MotorDrive, MotorParams, motor_with
 
 __all__ = ["CANTILEVER_BETA_L", "DEFAULT_RIG", "Friction", "Gauge", "LINK_EFFECT_KEYS", "LINK_KEYS", "Link", "MOTORS",
            "MOTOR_MODELS", "MotorDrive", "MotorParams", "MotorSpec", "RIG_DIR", "Rig", "Sensors",
-           "TORQUE_SOURCE", "is_rig_path", "load_rig", "motor_with", "rig_mapping", "rig_names", "rig_toml"]
+           "TORQUE_SOURCE", "load_rig", "motor_with", "rig_mapping", "rig_names", "rig_toml"]

@@ -19,13 +19,12 @@ from __future__ import annotations
 
 import copy
 import functools
-import os
-import tomllib
 from pathlib import Path
 from typing import Any, Mapping
 
 from rtctl.core.errors import ConfigError
 from rtctl.core.schema import from_mapping, to_mapping
+from rtctl.core.tomlfile import looks_like_path, read_toml_file
 
 from .model import Rig
 
@@ -38,23 +37,8 @@ def rig_names() -> list[str]:
     return sorted(p.stem for p in RIG_DIR.glob("*.toml"))
 
 
-def is_rig_path(spec: str) -> bool:
-    """A rig spec names a file (not a shipped rig) when it looks like a path."""
-    return spec.endswith(".toml") or "/" in spec or "\\" in spec or os.sep in spec
-
-
 def _read(path: Path, where: str) -> dict:
-    try:
-        text = path.read_bytes().decode("utf-8")
-    except OSError as e:
-        raise ConfigError(f"cannot read rig file {where!r}: {e.strerror}; give a rig name "
-                          f"({', '.join(rig_names())}) or a TOML file") from None
-    except UnicodeDecodeError:
-        raise ConfigError(f"rig file {where!r} is not UTF-8 text") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"rig file {where!r}: not valid TOML: {e}") from None
+    data = read_toml_file(path, "rig file", f"a rig name ({', '.join(rig_names())})")
     if "refused_by_identify" in data:         # a fit that broke identify's quality gate
         raise ConfigError(f"rig file {where!r}: rtctl identify refused this fit ({data['refused_by_identify']}); "
                           "re-identify, or delete its refused_by_identify line to use it anyway")
@@ -62,7 +46,7 @@ def _read(path: Path, where: str) -> dict:
 
 
 def _locate(spec: str, relative_to: Path | None) -> tuple[Path, str]:
-    if is_rig_path(spec):
+    if looks_like_path(spec):
         p = Path(spec)
         if not p.is_absolute() and relative_to is not None:
             p = relative_to / p
@@ -125,7 +109,7 @@ def load_rig(spec: str | None = None, relative_to: str | Path | None = None) -> 
         raise ConfigError(f"rig = {spec!r} must be a rig name ({', '.join(rig_names())}) or a path")
     rel = None if relative_to is None else Path(relative_to)
     path, _ = _locate(spec, rel)
-    return _load(str(path) if is_rig_path(spec) else spec, str(rel) if rel else None)
+    return _load(str(path) if looks_like_path(spec) else spec, str(rel) if rel else None)
 
 
 @functools.lru_cache(maxsize=64)

@@ -17,7 +17,6 @@ import dataclasses
 import math
 import os
 import sys
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
@@ -25,7 +24,8 @@ from typing import Any, Mapping
 from ..control.gains import nominal_params
 from ..core.registry import ESTIMATORS
 from ..core.errors import ConfigError
-from ..rig import DEFAULT_RIG, LINK_KEYS, TORQUE_SOURCE, Rig, is_rig_path, load_rig
+from ..core.tomlfile import looks_like_path, parse_toml, read_toml_file
+from ..rig import DEFAULT_RIG, LINK_KEYS, TORQUE_SOURCE, Rig, load_rig
 from ..core.schema import from_mapping, meta, to_mapping
 
 DEFAULT_PRESET = "paper-sim"
@@ -294,30 +294,6 @@ def preset_names() -> list[str]:
     return sorted(p.stem for p in PRESET_DIR.glob("*.toml"))
 
 
-def _read_toml_text(text: str, where: str) -> dict:
-    try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{where}: not valid TOML: {e}") from None
-
-
-def looks_like_path(spec: str) -> bool:
-    return spec.endswith(".toml") or "/" in spec or "\\" in spec or os.sep in spec
-
-
-def read_toml_file(path: str, what: str = "config", alternatives: str = "") -> dict:
-    """A TOML file as a mapping; unreadable / not UTF-8 / bad TOML → one ConfigError line."""
-    hint = f"; give a TOML file{' or ' + alternatives if alternatives else ''}"
-    try:
-        with open(path, "rb") as f:
-            text = f.read().decode("utf-8")
-    except OSError as e:
-        raise ConfigError(f"cannot read {what} {path!r}: {e.strerror}{hint}") from None
-    except UnicodeDecodeError:
-        raise ConfigError(f"{what} {path!r} is not UTF-8 text") from None
-    return _read_toml_text(text, path)
-
-
 def _load_mapping(path_or_preset: str, _seen: tuple = (), trace: list | None = None) -> tuple[dict, str]:
     """Raw mapping of a file or preset, with `extends` resolved; `trace` (if given)
     receives (source, the layer's own mapping) per layer, the base first."""
@@ -329,11 +305,11 @@ def _load_mapping(path_or_preset: str, _seen: tuple = (), trace: list | None = N
             raise ConfigError(f"unknown preset {path_or_preset!r}; presets: {', '.join(preset_names())} "
                               "(or give a path to a .toml file)")
         source = f"preset:{path_or_preset}"
-        data = _read_toml_text((PRESET_DIR / f"{path_or_preset}.toml").read_text("utf-8"), source)
+        data = parse_toml((PRESET_DIR / f"{path_or_preset}.toml").read_text("utf-8"), source)
     refuse_marked(data, source)
     _upgrade_layer(data, source)
     rig = data.get("rig")
-    if isinstance(rig, str) and is_rig_path(rig) and not os.path.isabs(rig) and looks_like_path(path_or_preset):
+    if isinstance(rig, str) and looks_like_path(rig) and not os.path.isabs(rig) and looks_like_path(path_or_preset):
         data["rig"] = os.path.normpath(os.path.join(os.path.dirname(os.path.abspath(path_or_preset)), rig))
     base = data.pop("extends", None)
     if base is not None:

@@ -43,6 +43,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from ..actuation.build import fault_schedule_from
+from ..core.tomlfile import looks_like_path, read_toml_file
 from ..actuation.hysteresis import BoucWenParams
 from ..run.config import RunSection
 from ..core.errors import ConfigError
@@ -219,20 +220,8 @@ def load_scenarios(name_or_file: str) -> list[Scenario]:
     """A shipped set (`paper`, `robust`), a file path, or `SET:NAME` / a
     scenario name from a shipped set (e.g. `fault-mu0.3-tip88-1000hz`)."""
     spec = str(name_or_file).strip()
-    is_file = spec.endswith(".toml") or "/" in spec or "\\" in spec
-    if is_file:
-        path = Path(spec)
-        try:
-            text = path.read_bytes().decode("utf-8")
-        except OSError as e:
-            raise ConfigError(f"cannot read scenario file {spec!r}: {e.strerror}; give a TOML file or a set "
-                              f"({', '.join(set_names())})") from None
-        except UnicodeDecodeError:
-            raise ConfigError(f"scenario file {spec!r} is not UTF-8 text") from None
-        try:
-            data = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as e:
-            raise ConfigError(f"{spec}: not valid TOML: {e}") from None
+    if looks_like_path(spec):
+        data = read_toml_file(spec, "scenario file", f"a set ({', '.join(set_names())})")
         return parse_scenarios(data, spec)
     set_name, _, one = spec.partition(":")
     if set_name in set_names():

@@ -92,7 +92,7 @@ def load_space(path: str | None, controller: str) -> dict[str, Dim]:
             raise ConfigError(f"the default space is for {DEFAULT_SPACE_FOR}; the config's controller is "
                               f"{controller!r}: give --space FILE with its keys")
         return dict(DEFAULT_SPACE)
-    from ..run.config import read_toml_file
+    from ..core.tomlfile import read_toml_file
     data = read_toml_file(path, "space file")
     if not data:
         raise ConfigError(f"space file {path!r} has no keys; write lines like beta2 = {{low = 40, high = 400, "
