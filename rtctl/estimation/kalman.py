@@ -85,10 +85,10 @@ def _floats(seq) -> list:
     return seq.tolist() if isinstance(seq, np.ndarray) else seq
 
 
-@jit.kernel("UniTuple(float64, 7)(float64[:], float64[:], float64, float64, float64, float64)")
+@jit.kernel("UniTuple(float64, 8)(float64[:], float64[:], float64, float64, float64, float64)")
 def kalman_step(S, G, y0, y1, y2, u):
     """One predict-correct step on flat buffers: the measurements y0..y(ny-1),
-    the input u held over the step; returns the first six outputs (θ, θ̇, z(L),
+    the input u held over the step; returns the six outputs (θ, θ̇, z(L),
     ż(L), z''(0), ż''(0)).  A is stored sparse, row by row (in the design's
     modal basis it is 2×2 blocks plus the bias column and the delayed-sample
     rows); its indices are floats in G so the call passes two buffers (each
@@ -97,7 +97,8 @@ def kalman_step(S, G, y0, y1, y2, u):
     (Σ = C P⁻ Cᵀ + R, the filter's own innovation covariance; ŷ = C s⁻ the
     prediction; ε_j the relative model error allowed, 0 on the encoder; mean ≤ 1
     when the model is right): what the safety supervisor watches (rtctl.safety.supervisor,
-    estimator_diverged).
+    estimator_diverged). The eighth is the bias d̂ (the seventh output), returned so the
+    record reads a float, not a buffer element, each tick.
 
     S = [s (ns) | s⁻ (ns) | out (N_OUT)]                           state, scratch, outputs
     G = [ns, ny, nnz | row starts (ns + 1) | column per nonzero (nnz) |
@@ -150,7 +151,7 @@ def kalman_step(S, G, y0, y1, y2, u):
         nis += e1 * e1 / (G[iW + 1] + G[iW + 4] * (y1 - e1) * (y1 - e1))
     if ny > 2:
         nis += e2 * e2 / (G[iW + 2] + G[iW + 5] * (y2 - e2) * (y2 - e2))
-    return S[io], S[io + 1], S[io + 2], S[io + 3], S[io + 4], S[io + 5], nis
+    return S[io], S[io + 1], S[io + 2], S[io + 3], S[io + 4], S[io + 5], nis, S[io + 6]
 
 
 def step_buffer(A, B, K, C, O, Sig, rel2=None) -> "np.ndarray | list":
@@ -524,6 +525,7 @@ class KalmanEstimator:
         self._per_period = STEP_RESOLUTION / self.period
         self.state = State()          # theta_d: written by the reference (rtctl.control.reference)
         self.u = 0.0
+        self.bias = 0.0               # the estimated input torque bias d̂ [N m] (the record's bias_hat)
         self.primed = False
         self.sources = {"state": d.describe(),
                         "input": "volts written (motor model " + d.cfg.motor + ")" if self.use_volts
@@ -567,6 +569,7 @@ class KalmanEstimator:
         for i in range(len(S)):
             S[i] = 0.0
         self.u = 0.0
+        self.bias = 0.0
         self.primed = False
         st = self.state
         st.t = st.theta = st.theta_dot = st.z_tip = st.z_tip_dot = st.zpp0 = st.zpp0_dot = 0.0
@@ -620,7 +623,7 @@ class KalmanEstimator:
                 key = round(dt * self._per_period)
                 G = self._G0 if key == STEP_RESOLUTION else self._matrices(max(key, 1))
                 (st.theta, st.theta_dot, st.z_tip, st.z_tip_dot, st.zpp0,
-                 st.zpp0_dot, st.nis) = kalman_step(self.S, G, y0, y1, y2, self.u)
+                 st.zpp0_dot, st.nis, self.bias) = kalman_step(self.S, G, y0, y1, y2, self.u)
                 return st
             if not self.primed:
                 self._prime([y0, y1, y2][:self.ny])
@@ -628,14 +631,10 @@ class KalmanEstimator:
             st.nis = math.nan
             io = self.io
             (st.theta, st.theta_dot, st.z_tip, st.z_tip_dot, st.zpp0,
-             st.zpp0_dot) = _floats(self.S[io:io + 6])
+             st.zpp0_dot, self.bias) = _floats(self.S[io:io + 7])
         else:       # a sensor that should be there returned NaN: let the safety supervisor see it
             st.nis = math.nan
             st.theta = m.theta
             st.theta_dot = st.z_tip = st.z_tip_dot = st.zpp0 = st.zpp0_dot = math.nan
         return st
 
-    @property
-    def bias(self) -> float:
-        """The estimated input torque bias d̂ [N m] (0 without the disturbance state)."""
-        return float(self.S[self.io + 6])
