@@ -26,8 +26,8 @@ from ...core.errors import ConfigError
 
 # `rtctl --help` lists the commands in the order of the workflow (docs/identify.md, docs/tune.md),
 # then the tools; a command not named here comes after these, in registration order.
-WORKFLOW_ORDER = ("run", "identify", "replay", "tune", "compare", "check-gains", "model", "view",
-                  "calibrate", "emulate", "doctor", "soak", "bench-loop", "bench-sim")
+WORKFLOW_ORDER = ("run", "identify", "replay", "tune", "compare", "import", "check-gains", "margins", "model",
+                  "config", "view", "calibrate", "emulate", "doctor", "soak", "bench-loop", "bench-sim")
 
 # The shipped scenario sets (rtctl/presets/scenarios/*.toml), read here rather than from
 # rtctl.study.scenarios, which loads the actuator models (0.4 s) that `--help` does not need.
