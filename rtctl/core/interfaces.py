@@ -149,5 +149,13 @@ class Sink(Protocol):
     def event(self, tick: int, t: float, level: str, text: str) -> None:
         """A text event at a tick."""
 
+    wants_profiles: bool            # the sink draws beam profiles (off: the loop never samples them)
+
+    def profile_due(self, t: float) -> bool:
+        """Returns: True when the sink wants a beam profile at plant time `t` (its own rate)."""
+
+    def profile(self, t: float, y, z) -> None:
+        """A beam profile z(y) at plant time `t` (copy what you keep)."""
+
     def close(self, give_up=None) -> dict:
         """Flush and stop. Returns counters for the summary."""

@@ -132,8 +132,8 @@ class ControlLoop:
         live_tel = not isinstance(tel, NullTelemetry)
         status, status_every = self.status, self.status_every
         view = self.layout.view
-        prof_every = self.profile_every if getattr(tel, "wants_profiles", True) else 0
-        profile_due = getattr(tel, "profile_due", None)
+        prof_every = self.profile_every if tel.wants_profiles else 0
+        profile_due = tel.profile_due
         rec_prof_every = self.record_profile_every
         if (prof_every or rec_prof_every) and plant.beam_profile() is None:
             prof_every = rec_prof_every = 0
@@ -215,7 +215,7 @@ class ControlLoop:
                 if safety.tripped:
                     break
                 # -- off the critical path: profiles and status, at a few Hz -------------
-                if prof_every and (profile_due(t) if profile_due is not None else k % prof_every == 0):
+                if prof_every and profile_due(t):
                     p = plant.beam_profile()
                     if p is not None:
                         tel.profile(t, p[0], p[1])
