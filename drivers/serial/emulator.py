@@ -138,12 +138,17 @@ class EmulatedRig:
         self.rng = random.Random(seed)
         self.volts = 0.0
         self.enabled = False
-        self.held_tip: float | None = None
+        # an initial tip is held still (as an operator holds it) until the host's first
+        # START, then let go: the host's filter primes on its first sample as if the
+        # link were released there, so the link must not ring down before it
+        self.held_tip: float | None = tip0_m if tip0_m else None
+        self.release_at_start = self.held_tip is not None
 
     def hold_tip(self, tip_m: float | None) -> None:
         """An operator's hand: hold the tip still at tip_m [m] in the static tip-load
         shape, hub at rest where it is (None = let go); `rtctl calibrate` needs it."""
         self.held_tip = tip_m
+        self.release_at_start = False
         if tip_m is not None:
             self.zoh.reset(self.model.initial_state(tip=tip_m, theta=float(self.zoh.x[0])))
 
@@ -317,6 +322,8 @@ class Device:
             else:
                 self.period_ticks = msg.period_us // self.base_tick_us
                 self.streaming = True
+                if self.rig.release_at_start:       # the initial tip, held until now
+                    self.rig.hold_tip(None)
                 self._phase = self.ticks
         elif name == "STOP":
             self.streaming = False

@@ -50,6 +50,11 @@ _INF = math.inf
 JUMP_MARGIN = 20.0
 JUMP_FLOOR_RAD = 0.02
 
+# estimator_diverged: each tick's normalised innovation counts at most this much in
+# the moving mean (below); a right model exceeds it with probability e^(-NIS_CAP n_y/2)
+# per tick (χ²(n_y)/n_y; 4e-18 for two sensors)
+NIS_CAP = 20.0
+
 # Cross-checks that do not trust the estimator's model ([safety] keys, deploy/RUNBOOK.md).
 #
 # estimator_diverged.  A Kalman filter whose model is right has innovations
@@ -292,6 +297,8 @@ class SafetySupervisor:
             return self.trip("tip_limit", tick, f"|z(L)|={abs(z):.4f} m > {self.tip_limit:g} m")
         nis = x.nis
         if nis >= 0.0:                  # a model-based estimate (NaN: none)
+            if nis > NIS_CAP:           # one outlier tick weighs as much as NIS_CAP (below)
+                nis = NIS_CAP
             w = self.nis_mean
             w += self._nis_a * (nis - w)
             self.nis_mean = w
