@@ -177,7 +177,7 @@ class EstimatorSection:
 
 # [safety] cross-check defaults (their reasoning: rtctl.safety.supervisor, deploy/RUNBOOK.md)
 INNOVATION_BOUND = 4.5
-INNOVATION_MODEL_ERROR = 0.1
+INNOVATION_MODEL_ERROR = 0.05
 INNOVATION_THETA_ALLOWANCE_RAD = 0.01
 GAUGE_TIP_LOWPASS_HZ = 10.0
 CHATTER_LIMIT_FRACTION = 0.9

@@ -52,7 +52,7 @@ JUMP_FLOOR_RAD = 0.02
 
 # estimator_diverged: each tick's normalised innovation counts at most this much in
 # the moving mean (below); a right model exceeds it with probability e^(-NIS_CAP n_y/2)
-# per tick (χ²(n_y)/n_y; 4e-18 for two sensors)
+# per tick (χ²(n_y)/n_y; 2e-9 for two sensors), and it only caps, never trips
 NIS_CAP = 20.0
 
 # Cross-checks that do not trust the estimator's model ([safety] keys, deploy/RUNBOOK.md).
@@ -68,21 +68,25 @@ NIS_CAP = 20.0
 # w_k = w + α (ν_k − w), α = 1/(innovation_window_s · rate), close to χ²(n)/n with
 # n = n_y (2 − α)/α (the mean and variance of a weighted sum of independent
 # χ²(n_y) terms), and trips when w exceeds innovation_bound.  Defaults (window
-# 0.05 s, bound 4.5, 10 %, 0.01 rad), two sensors: n ≈ 200 at 1 kHz, ≈ 100 at 500 Hz,
+# 0.05 s, bound 4.5, 5 %, 0.01 rad), two sensors: n ≈ 200 at 1 kHz, ≈ 100 at 500 Hz,
 # so a right model would false-alarm per tick with probability below
-# scipy.stats.chi2.sf(4.5 n, n) ≈ 1e-45 at 500 Hz.  What decides the bound is the
-# shipped filters' model error, measured (rotflex, 10 s lockstep, 1 kHz): the preset
-# on its own rig peaks at w = 0.04; EI 20 % off 2.8-3.3 (no trip: the preset is
-# robust to it); EI 30 % off 5.5-7.0 fault-free (trips 0.25-0.39 s into the run) and
-# 5.0-24 with the paper's faults (0.25-0.69 s); through the serial preset's emulated
-# rig released from 88 mm, 4.0 after the grace (the closest a good run comes); a
-# gauge read 0.3x through `rtctl emulate` trips 1.3-1.6 s into the run (0.24 s with
-# innovation_theta_allowance_rad = 0.005, which that 88 mm release does not pass).  EI 20 % soft with the paper's faults is a
-# real divergence (w ~70 after 5 s) and trips then.  The first innovation_grace_s
-# (0.2 s) are not judged (w is kept): the steady-state Σ holds once the filter has
-# forgotten its start, and the emulated rig released from 88 mm, whose start is not
-# the filter's prior, reaches 6.7 at 70 ms.  A large ν_k must persist: one
-# tick of ν adds α ν to w (a single spike needs ν > bound/α to trip).
+# scipy.stats.chi2.sf(4.5 n, n) ≈ 1e-45 at 500 Hz.  What decides the allowances is
+# the shipped filters' model error, measured (docs/loop.md "Trip latencies"): the
+# rotflex preset on its own simulated rig peaks at w = 0.02-0.06 (rest or 88 mm,
+# 500 Hz or 1 kHz, faults on or off); EI or I 20 % off from 20 mm completes; EI 30 %
+# off trips 0.25-0.40 s into the run, with the paper's faults or without (with a 10 %
+# allowance EI 30 % stiff with faults took 0.69 s: the faults halve the torque, the
+# link swings gently and the innovation stays within 10 % of the swing).  The
+# emulated rig is further from the filter's model (the serial preset released from
+# 88 mm: 4.28 at 10 %, a trip at 5 %), so serial-rotflex allows 20 % (2.75); a gauge
+# read 0.3x trips it at 0.24-0.28 s on the hub angle.  EI 20 % off released from
+# 88 mm, and EI 20 % soft with the paper's faults after ~5 s, do trip: each of those
+# runs fails the study's criteria with the check off too (docs/loop.md).  The first
+# innovation_grace_s (0.2 s) are not judged (w is kept): the steady-state Σ holds once
+# the filter has forgotten its start.  A large ν_k must persist: each tick's ν counts
+# at most NIS_CAP (a prediction that crosses zero has no model-error allowance, and
+# one such tick on the emulated rig gives ν ≈ 250), so one tick adds at most α NIS_CAP
+# (0.8 at 500 Hz) to w.
 #
 # gauge_tip_limit.  The tip bound on the gauge alone: z(L) ≈ (v − offset) ·
 # curvature_per_volt · tip_per_curvature (the static tip-load shape, right for the

@@ -116,11 +116,12 @@ FAULT_FREE = {"actuator.faults": "none", "actuator.hysteresis": False}
                                    {"plant.EI": 1.3 * RIG.EI, "plant.I": 0.7 * RIG.I},
                                    {"plant.EI": 0.7 * RIG.EI, **FAULT_FREE}, {"plant.EI": 1.3 * RIG.EI, **FAULT_FREE}])
 def test_a_link_30_percent_off_the_filters_model_trips_estimator_diverged(plant):
-    """Today these runs complete with z(L) estimates 10-13 mm off a 20 mm truth; the
-    innovation check trips them within 0.5 s of the first tick whose estimate is off
-    by more than 3 mm (the link released from 20 mm moves from the first tick); with
-    the preset's faults and hysteresis on too, except EI 30 % stiff with them (the
-    faults' own innovation masks part of it: 0.62 s after)."""
+    """Without the check these runs complete with z(L) estimates 10-13 mm off a 20 mm
+    truth; the innovation check trips them within 0.5 s of the start (0.25-0.40 s,
+    docs/loop.md "Trip latencies"), with the preset's faults and hysteresis on and
+    off. (With faults, EI 30 % stiff took 0.69 s when the gauge's allowed model error
+    was 10 % of its prediction: the faults halve the torque, the link swings gently,
+    and the innovation stays within 10 % of the swing; the default is 5 %.)"""
     r = _run("rotflex", **plant, **{"run.duration_s": 2.0})
     s = r.summary
     assert s["stop_reason"] == "estimator_diverged", s["stop_reason"]
@@ -132,8 +133,7 @@ def test_a_link_30_percent_off_the_filters_model_trips_estimator_diverged(plant)
     err = np.abs(ref.ticks[:, n.index("z_tip")] - ref.ticks[:, n.index("true_z_tip")])
     off = int(np.flatnonzero(err > 0.003)[0])
     assert err.max() > 0.008                   # the estimate really is wrong by then
-    late = 0.7 if "actuator.faults" not in plant and plant["plant.EI"] > RIG.EI else 0.5
-    assert (s["stop_tick"] - off) / 1000.0 < late, (s["stop_tick"], off)
+    assert s["stop_tick"] / 1000.0 <= 0.5 and s["stop_tick"] > off, (s["stop_tick"], off)
 
 
 @pytest.mark.parametrize("plant", [{"plant.EI": 1.2 * RIG.EI}, {"plant.EI": 0.8 * RIG.EI, **FAULT_FREE},
@@ -145,10 +145,19 @@ def test_the_20_percent_the_preset_is_robust_to_trips_nothing(plant):
     assert s["stop_reason"] == "completed", (s["stop_reason"], s["stop_detail"])
 
 
+# from rest and from the study's 88 mm, at 1 kHz and 500 Hz, faults + hysteresis on and off;
+# not the preset without its hysteresis at 500 Hz from 88 mm: HIFTC's hysteresis inverse
+# then over-drives (about 3x) and the command bang-bangs between the limits on 2300 of
+# 2500 ticks for the whole run, which chatter rightly trips (docs/loop.md "Trip latencies")
+GOOD = [({"plant.initial_tip_m": tip, "run.rate_hz": rate}, faults)
+        for tip in (0.0, 0.088) for rate in (1000.0, 500.0) for faults in (FAULT_FREE, {})
+        if not (tip and rate == 500.0 and faults)]
+
+
 @pytest.mark.parametrize("preset", ["paper-sim", "rotflex"])
-@pytest.mark.parametrize("faults", [{"actuator.faults": "none", "actuator.hysteresis": False}, {}])
-def test_good_configs_trip_nothing(preset, faults):
-    r = _run(preset, **faults, **{"run.duration_s": 10.0})
+@pytest.mark.parametrize("start, faults", GOOD)
+def test_good_configs_trip_nothing(preset, start, faults):
+    r = _run(preset, **start, **faults, **{"run.duration_s": 10.0})
     s = r.summary
     assert s["stop_reason"] == "completed", (s["stop_reason"], s["stop_detail"])
     sf = s["safety"]

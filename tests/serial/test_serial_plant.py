@@ -263,6 +263,29 @@ def test_strain_gauge_reads_the_static_tip_deflection():
     assert z_tip == pytest.approx(0.01, rel=0.02)
 
 
+def test_an_initial_tip_is_held_until_the_hosts_start_then_released():
+    """`rtctl emulate --tip M`: the link waits in the static tip-load shape, however
+    long the device runs before the host connects, and rings from the first START
+    (the host's filter primes on its first sample as if released there)."""
+    dev = make_device(tip0_m=0.05)
+    x0 = dev.rig.zoh.x.copy()
+    for k in range(1, 2001):                 # 2 s of device ticks with no host
+        dev.tick(k * 1000)
+    assert (dev.rig.zoh.x == x0).all()
+    plant, _ = open_plant(dev)
+    try:
+        plant.read()                          # the stream's START: let go
+        assert dev.rig.held_tip is None
+        _, _, z_tip, _ = dev.rig.model.outputs(dev.rig.zoh.x)
+        assert 0.04 < z_tip < 0.05            # a few ms into the release: still near 50 mm
+        _run(plant, 100)
+        _, _, z_tip, _ = dev.rig.model.outputs(dev.rig.zoh.x)
+        assert z_tip < 0.04                   # ringing down (first mode ~ 10 Hz)
+    finally:
+        plant.safe_stop()
+        plant.close()
+
+
 def test_encoder_is_floor_quantised():
     plant, port = open_plant()
     _run(plant, 200, tau=0.05)

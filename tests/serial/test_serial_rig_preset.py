@@ -11,7 +11,7 @@ import pytest
 
 import rtctl.core.registry as registry
 from rtctl.cli.commands.run import summary_table
-from rtctl.run.config import load_run_config, preset_for_rig
+from rtctl.run.config import SafetySection, load_run_config, preset_for_rig
 from rtctl.run.runner import run
 
 
@@ -26,8 +26,11 @@ def test_the_serial_plant_and_its_rigs_map_to_presets():
 def test_the_serial_preset_is_rotflex_with_the_serial_plant():
     s, r = load_run_config("serial-rotflex"), load_run_config("rotflex")
     assert s.plant.name == "serial" and s.plant.options["rig"] == "rotflex"
-    # a retune of rotflex's estimator and limits carries over ...
-    assert s.safety == r.safety and s.controller.name == r.controller.name
+    # a retune of rotflex's estimator and limits carries over (but the gauge's model
+    # error estimator_diverged allows: the emulated rig is further from the filter's model) ...
+    assert s.safety == dataclasses.replace(r.safety, innovation_model_error=s.safety.innovation_model_error)
+    assert s.safety.innovation_model_error > r.safety.innovation_model_error
+    assert s.controller.name == r.controller.name
     # ... the filter is told the device's one-period command latency (PROTOCOL.md §3.1),
     # and the gains are tuned for it (the keys rotflex sets, every one), with the filter
     # noise intensities they were tuned with (no mode_noise: rotflex's retune added it)
@@ -68,6 +71,9 @@ def test_the_serial_preset_meets_its_documented_numbers_on_the_emulated_rig(monk
     # preset (from the 88 mm release: the robust set's 5 %)
     assert m["overshoot_pct"] <= (3.0 if tip0_m == 0.0 else 5.0) and m["settling_time_s"] <= 1.3
     assert safety["saturated_ticks"] == 0 and (r.col("saturated") > 0).sum() == 0
+    # and no cross-check comes near tripping (issue 22; the innovation's moving mean
+    # peaks at 0.57 / 2.75 of the 4.5 bound)
+    assert safety["innovation_mean_peak"] < 0.7 * SafetySection().innovation_bound and safety["reversal_ticks"] == 0
 
 
 def test_the_console_summary_says_when_ticks_saturated(monkeypatch):

@@ -11,8 +11,10 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 from drivers.serial.emulator import GAUGE_V_PER_CURVATURE
-from rtctl.run.config import load_run_config
+from rtctl.run.config import SafetySection, load_run_config
 from rtctl.run.builder import build
 from rtctl.cli.main import main as cli
 from sim_backend.identify_check import excite_overrides, record_sim
@@ -36,40 +38,39 @@ def _run(port, tmp_path, *extra, config='extends = "serial-rotflex"\n'):
     return r, json.loads((run_dir / "summary.json").read_text())
 
 
-def test_the_serial_preset_on_a_good_rig_trips_nothing(emulator_factory, tmp_path):
-    emu = emulator_factory(*SLOW_VM)
-    r, s = _run(emu.port, tmp_path, "--duration", "3", "--quiet")
+@pytest.mark.parametrize("tip", [(), ("--tip", "0.088")])
+def test_the_serial_preset_on_a_good_rig_trips_nothing(emulator_factory, tmp_path, tip):
+    """From rest and released from 88 mm (the emulator holds the tip until START): the
+    innovation's moving mean peaks at 0.53 / 2.96 of the 4.5 bound (500 Hz, 24 Dec)."""
+    emu = emulator_factory(*SLOW_VM, *tip)
+    r, s = _run(emu.port, tmp_path, "--duration", "2", "--quiet")
     assert s["stop_reason"] == "completed", (s["stop_reason"], s["stop_detail"])
-    assert s["safety"]["innovation_mean_peak"] < 0.6 * 5.0 and s["safety"]["reversal_ticks"] == 0
+    assert s["safety"]["innovation_mean_peak"] < 0.8 * SafetySection().innovation_bound
+    assert s["safety"]["reversal_ticks"] == 0
+    if tip:                                   # released at START: the run saw the 88 mm
+        assert s["metrics"]["max_abs_tip_m"] > 0.08
 
 
 def test_a_gauge_read_0_3x_trips_estimator_diverged(emulator_factory, tmp_path):
-    """With the defaults it trips 1.3-1.6 s into the run; with the hub angle's allowance
-    halved (0.005 rad) within 0.5 s -- which the serial preset released from 88 mm on the
-    emulated rig does not pass (tests/serial/test_serial_rig_preset.py): its filter's
-    hub angle is ~26 mrad off the emulator's during the release."""
+    """Within 0.5 s of the start (0.24 s at 500 Hz, 0.28 s at 1 kHz, docs/loop.md "Trip
+    latencies"): the filter's hub angle walks off the encoder (36 mrad at the trip)."""
     # the host's calibration 0.3x the device's gauge (protocol 1.1 reports the device's,
     # so the mis-set one is the config's override, as an operator's wrong entry would be)
     cal = f'extends = "serial-rotflex"\n[estimator]\ncurvature_per_volt = {0.3 / GAUGE_V_PER_CURVATURE!r}\n'
-    for allowance, within_s in ((None, 2.0), (0.005, 0.5)):
-        emu = emulator_factory(*SLOW_VM)
-        sub = tmp_path / f"a{allowance}"
-        sub.mkdir()
-        extra = f"innovation_theta_allowance_rad = {allowance}\n" if allowance else ""
-        r, s = _run(emu.port, sub, "--duration", "3", "--quiet", config=cal + ("[safety]\n" + extra if extra else ""))
-        assert s["stop_reason"] == "estimator_diverged", (s["stop_reason"], s["stop_detail"])
-        assert s["stop_tick"] / RATE < within_s, (allowance, s["stop_tick"])
-        (line,) = [x for x in r.stderr.splitlines() if "estimator_diverged" in x]
-        assert line.startswith("rtctl: stopped: estimator_diverged") and "Traceback" not in r.stderr
-        assert s["final_command_nm"] == 0.0
-        emu.stop()
+    emu = emulator_factory(*SLOW_VM)
+    r, s = _run(emu.port, tmp_path, "--duration", "1", "--quiet", config=cal)
+    assert s["stop_reason"] == "estimator_diverged", (s["stop_reason"], s["stop_detail"])
+    assert s["stop_tick"] / RATE <= 0.5, s["stop_tick"]
+    (line,) = [x for x in r.stderr.splitlines() if "estimator_diverged" in x]
+    assert line.startswith("rtctl: stopped: estimator_diverged") and "Traceback" not in r.stderr
+    assert s["final_command_nm"] == 0.0
 
 
 def test_a_config_that_chatters_at_the_limit_trips_chatter(emulator_factory, tmp_path):
     """PD with a derivative gain too stiff for the device's one-period delay: bang-bang
     between the 1 N m limits from the first ticks (> 5 % of the ticks of a 1 s window)."""
     emu = emulator_factory(*SLOW_VM)
-    r, s = _run(emu.port, tmp_path, "--duration", "3", "--controller", "pdc", "--param", "kd=6",
+    r, s = _run(emu.port, tmp_path, "--duration", "1", "--controller", "pdc", "--param", "kd=6",
                 "--param", "kp=8", "--faults", "none", "--hysteresis", "off")
     assert s["stop_reason"] == "chatter", (s["stop_reason"], s["stop_detail"])
     assert s["stop_tick"] / RATE < 0.5
