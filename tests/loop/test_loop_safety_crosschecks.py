@@ -15,7 +15,7 @@ from rtctl.run.config import SafetySection, load_run_config
 from rtctl.core.plant import StrainCalibration
 from rtctl.rig import load_rig
 from rtctl.run.runner import run
-from rtctl.safety.supervisor import SafetySupervisor
+from rtctl.safety.supervisor import NIS_CAP, SafetySupervisor
 
 RATE = 1000.0
 
@@ -48,6 +48,17 @@ def test_one_spike_of_innovation_does_not_trip():
     for k in range(1, 200):
         sup.limit(0.0, _x(1.0), k, 1e-3)
     assert not sup.tripped
+
+
+def test_one_huge_innovation_counts_at_most_the_cap():
+    """A prediction crossing zero has no model-error allowance: one tick of the serial
+    preset's 88 mm release on the emulated rig gave nis ~250, which at 500 Hz (a 0.05 s
+    window is 25 ticks) alone lifted the moving mean over the bound."""
+    sup = SafetySupervisor(SafetySection(innovation_grace_s=0.0), rate_hz=500.0)
+    for k in range(100):
+        sup.limit(0.0, _x(1e6 if k == 50 else 1.0), k, 2e-3)
+    assert not sup.tripped
+    assert 1.0 < sup.nis_peak <= 1.0 + NIS_CAP / 25.0        # (uncapped: 4e4)
 
 
 def test_no_model_no_innovation_check():
