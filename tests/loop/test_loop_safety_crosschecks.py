@@ -125,11 +125,13 @@ FAULT_FREE = {"actuator.faults": "none", "actuator.hysteresis": False}
 
 @pytest.mark.parametrize("plant", [{"plant.EI": 0.7 * RIG.EI}, {"plant.EI": 1.3 * RIG.EI},
                                    {"plant.EI": 1.3 * RIG.EI, "plant.I": 0.7 * RIG.I},
-                                   {"plant.EI": 0.7 * RIG.EI, **FAULT_FREE}, {"plant.EI": 1.3 * RIG.EI, **FAULT_FREE}])
+                                   {"plant.EI": 0.7 * RIG.EI, **FAULT_FREE}, {"plant.EI": 1.3 * RIG.EI, **FAULT_FREE},
+                                   {"plant.EI": 1.3 * RIG.EI, "run.rate_hz": 500.0},
+                                   {"plant.EI": 0.7 * RIG.EI, "run.rate_hz": 500.0}])
 def test_a_link_30_percent_off_the_filters_model_trips_estimator_diverged(plant):
     """Without the check these runs complete with z(L) estimates 10-13 mm off a 20 mm
-    truth; the innovation check trips them within 0.5 s of the start (0.25-0.40 s,
-    docs/loop.md "Trip latencies"), with the preset's faults and hysteresis on and
+    truth; the innovation check trips them within 0.5 s of the start (0.25-0.40 s at
+    1 kHz, 0.21-0.23 s at 500 Hz, docs/loop.md "Trip latencies"), with the preset's faults and hysteresis on and
     off. (With faults, EI 30 % stiff took 0.69 s when the gauge's allowed model error
     was 10 % of its prediction: the faults halve the torque, the link swings gently,
     and the innovation stays within 10 % of the swing; the default is 5 %.)"""
@@ -144,7 +146,8 @@ def test_a_link_30_percent_off_the_filters_model_trips_estimator_diverged(plant)
     err = np.abs(ref.ticks[:, n.index("z_tip")] - ref.ticks[:, n.index("true_z_tip")])
     off = int(np.flatnonzero(err > 0.003)[0])
     assert err.max() > 0.008                   # the estimate really is wrong by then
-    assert s["stop_tick"] / 1000.0 <= 0.5 and s["stop_tick"] > off, (s["stop_tick"], off)
+    rate = plant.get("run.rate_hz", 1000.0)
+    assert s["stop_tick"] / rate <= 0.5 and s["stop_tick"] > off, (s["stop_tick"], off)
 
 
 @pytest.mark.parametrize("plant", [{"plant.EI": 1.2 * RIG.EI}, {"plant.EI": 0.8 * RIG.EI, **FAULT_FREE},
