@@ -91,14 +91,24 @@ def _link_name(args) -> str:
 
 
 # -- rtctl model modes ---------------------------------------------------------------
-def _freq_equation_free(r: float, count: int) -> list[float]:
-    """Roots λ = βL of r λ³ (1 + cos λ cosh λ) + sin λ cosh λ − cos λ sinh λ = 0
-    (hub free, T = 0; docs/sources.md "The paper"), scaled by cosh to keep it O(1)."""
+def frequency_equation_roots(r: float, count: int, mu: float = 0.0) -> list[float]:
+    """Roots λ = βL of the link's frequency equation (T = 0; docs/sources.md "The
+    paper"), each side scaled by cosh λ to keep it O(1):
+
+        hub free:    r λ³ D(λ) + sin λ cosh λ − cos λ sinh λ + 2 μ λ sin λ sinh λ = 0
+        hub locked:  D(λ) = 1 + cos λ cosh λ + μ λ (cos λ sinh λ − sin λ cosh λ) = 0
+
+    with r = I/(ρL³) (math.inf: the hub locked) and μ = m_t/(ρL) the tip mass."""
     from scipy.optimize import brentq
 
+    locked = math.isinf(r)
+
     def g(lam):
-        return (r * lam ** 3 * (1.0 / math.cosh(lam) + math.cos(lam)) + math.sin(lam)
-                - math.cos(lam) * math.tanh(lam))
+        c, s, th = math.cos(lam), math.sin(lam), math.tanh(lam)
+        clamped = 1.0 / math.cosh(lam) + c + mu * lam * (c * th - s)
+        if locked:
+            return clamped
+        return r * lam ** 3 * clamped + s - c * th + 2.0 * mu * lam * s * th
 
     roots, lo = [], 1e-3
     grid = np.linspace(lo, 4.0 * (count + 1), 400 * (count + 1))
@@ -122,12 +132,14 @@ def cmd_modes(args) -> int:
     model = LinkModel(p)
     f = model.natural_frequencies_hz(args.hub, count)
     out = {"frequencies_hz": [float(v) for v in f], "hub": args.hub, "segments": p.segments,
-           "preset": _preset_name(args), "config": args.config, "tension_n": p.T, "EI": p.EI, "rho": p.rho, "L": p.L, "I": p.I}
+           "preset": _preset_name(args), "config": args.config, "tension_n": p.T, "EI": p.EI, "rho": p.rho, "L": p.L, "I": p.I,
+           "tip_mass_kg": p.tip_mass}
     if p.T == 0.0:   # closed forms exist only without tension
+        mu = p.tip_mass / (p.rho * p.L)             # a payload at y = L (0: the paper's free tip)
         if args.hub == "locked":
-            lam = list(CANTILEVER_BETA_L[:count])
+            lam = list(CANTILEVER_BETA_L[:count]) if not mu else frequency_equation_roots(math.inf, count, mu)
         else:
-            lam = _freq_equation_free(p.I / (p.rho * p.L ** 3), count)
+            lam = frequency_equation_roots(p.I / (p.rho * p.L ** 3), count, mu)
         ref = [(l / p.L) ** 2 * math.sqrt(p.EI / p.rho) / (2.0 * math.pi) for l in lam]
         out["closed_form_hz"] = ref
         out["rel_error"] = [(a - b) / b for a, b in zip(out["frequencies_hz"], ref)]

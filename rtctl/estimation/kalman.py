@@ -209,7 +209,9 @@ class KalmanDesign:
                               f"model's {WHERE}.modes = {cfg.modes}")
         if cfg.modes > cfg.segments:
             raise ConfigError(f"{WHERE}.modes = {cfg.modes} is more than {WHERE}.segments = {cfg.segments}")
-        link = Link(EI=cfg.EI, rho=cfg.rho, L=cfg.L, I=cfg.I, T=cfg.T, c=cfg.c, segments=cfg.segments)
+        # the rig's payload too: (2) with the tip's inertia, the simulator's modes (rtctl.rig.modal)
+        link = Link(EI=cfg.EI, rho=cfg.rho, L=cfg.L, I=cfg.I, T=cfg.T, c=cfg.c, segments=cfg.segments,
+                    tip_mass=cfg.tip_mass or 0.0)
         self.model: ModalModel = modal_model(link, cfg.modes, hub_damping=drive.hub_damping(cfg.hub_friction_nm_s))
         mm = self.model
         r = mm.r

@@ -25,7 +25,7 @@ from ..control.gains import nominal_params
 from ..core.registry import ESTIMATORS
 from ..core.errors import ConfigError
 from ..core.tomlfile import looks_like_path, parse_toml, read_toml_file
-from ..rig import DEFAULT_RIG, LINK_KEYS, TORQUE_SOURCE, Rig, load_rig
+from ..rig import DEFAULT_RIG, LINK_EFFECT_KEYS, LINK_KEYS, TORQUE_SOURCE, Rig, load_rig
 from ..core.schema import from_mapping, meta, to_mapping
 
 DEFAULT_PRESET = "paper-sim"
@@ -105,6 +105,8 @@ class KalmanSection:
     T: float | None = field(default=None, metadata=meta(0.0, doc="tension [N]"))
     c: float | None = field(default=None, metadata=meta(0.0, doc="damping [N s/m^2]"))
     segments: int | None = field(default=None, metadata=meta(4, 200))
+    tip_mass: float | None = field(default=None, metadata=meta(0.0, 100.0,
+                                   doc="payload at y = L [kg] in the filter's link ((2) with its inertia)"))
     motor: str | None = field(default=None, metadata=meta(doc="none (the command is hub torque) or an "
                                                                 "rtctl.rig.motor name: the command is volts; "
                                                                 "None = the rig's"))
@@ -141,7 +143,7 @@ class KalmanSection:
             A section whose link, motor, friction, encoder and gauge noise are all set.
         """
         link, gauge = rig.link, rig.sensors.gauge
-        fill = {k: getattr(link, k) for k in LINK_KEYS}
+        fill = {k: getattr(link, k) for k in LINK_KEYS + LINK_EFFECT_KEYS}
         fill.update(motor="none" if rig.actuator == TORQUE_SOURCE else rig.actuator,
                     hub_friction_nm_s=rig.friction.hub_viscous_nm_s,
                     encoder_counts_per_rev=rig.sensors.encoder_counts_per_rev,

@@ -6,9 +6,9 @@ import math
 
 import numpy as np
 import pytest
-from scipy.optimize import brentq
 
 from rtctl.rig.modal import fd_matrices
+from sim_backend.commands import frequency_equation_roots
 from sim_backend.integrators import ZOHPropagator
 from sim_backend.model import LinkModel
 from sim_backend.params import PAPER, ROTFLEX
@@ -18,11 +18,7 @@ P0 = PAPER.with_overrides(T=0.0, c=0.0)
 
 def tip_mass_lambdas(mu, count=3):
     """Roots of 1 + cos λ cosh λ + μ λ (cos λ sinh λ − sin λ cosh λ) = 0, μ = m_t/(ρ L)."""
-    def f(l):
-        return 1 + math.cos(l) * math.cosh(l) + mu * l * (math.cos(l) * math.sinh(l) - math.sin(l) * math.cosh(l))
-    xs = np.linspace(1e-3, 12.0, 4000)
-    vs = [f(x) for x in xs]
-    return [brentq(f, xs[i], xs[i + 1], xtol=1e-14) for i in range(len(xs) - 1) if vs[i] * vs[i + 1] < 0][:count]
+    return frequency_equation_roots(math.inf, count, mu)
 
 
 @pytest.mark.parametrize("tip_mass", [0.005, 0.02, 0.1])
