@@ -88,6 +88,9 @@ PROFILE_DELAYS = (0, 1, 2, 3)   # integer input delays [periods] profiled (the r
 # The quality gate (docs/identify.md "What good numbers look like"): past these the fit is refused.
 GATE_NRMSE = {"theta": 0.10, "strain_v": 0.20}
 GATE_STDERR = HUGE_ERROR      # relative standard error of any fitted key
+# A held-out channel without motion has no NRMSE worth the name (noise over noise): it is judged
+# on the sensor's own scale instead, its RMS residual against this many × its noise floor.
+GATE_STILL_RMS = 3.0
 
 
 def default_keys(model: RigModel) -> list[str]:
@@ -358,7 +361,8 @@ class Identification:
     refused: list[str] = field(default_factory=list)   # the quality gate's reasons (empty: accepted)
     starts: list[tuple[str, float]] = field(default_factory=list)   # (start, cost) of the multi-start
     strain_unit: str = "V"        # the record's gauge channel: volts, or rad (a deflection angle)
-    unjudged: list[str] = field(default_factory=list)   # held-out channels without motion (not gated)
+    unjudged: list[str] = field(default_factory=list)   # held-out channels without motion (judged by `still`)
+    still: dict = field(default_factory=dict)   # such a channel: (RMS residual, its limit) on the sensor's scale
     correlation: dict = field(default_factory=dict)    # {"names": [...], "matrix": [[...]]} of the estimates
 
     def fitted(self) -> dict:
@@ -375,8 +379,21 @@ class Identification:
 def _pooled_nrmse(recs: list[Recording], preds: list) -> dict:
     """Per channel: rms of the residual over all records / rms of the signal
     about each record's mean (the samples a record excludes left out)."""
+    num, den, _ = _residual_sums(recs, preds)
+    return {c: math.sqrt(num[c] / den[c]) for c in num if den[c] > 0}
+
+
+def _pooled_rms(recs: list[Recording], preds: list) -> dict:
+    """Per channel: rms of the residual over all records (the excluded samples left out)."""
+    num, _, count = _residual_sums(recs, preds)
+    return {c: math.sqrt(num[c] / count[c]) for c in num if count[c] > 0}
+
+
+def _residual_sums(recs: list[Recording], preds: list) -> tuple[dict, dict, dict]:
+    """Per channel: Σ residual², Σ (signal − its record's mean)², the samples counted."""
     num = {"theta": 0.0, "strain_v": 0.0}
     den = {"theta": 0.0, "strain_v": 0.0}
+    count = {"theta": 0, "strain_v": 0}
     for r, (pt, ps) in zip(recs, preds):
         for c, meas, pred, excluded in (("theta", r.theta, pt, r.theta_excluded),
                                         ("strain_v", r.strain, ps, r.strain_excluded)):
@@ -386,7 +403,8 @@ def _pooled_nrmse(recs: list[Recording], preds: list) -> dict:
                 meas, pred = meas[~excluded], pred[~excluded]
             num[c] += float(np.sum((meas - pred) ** 2))
             den[c] += float(np.sum((meas - meas.mean()) ** 2))
-    return {c: math.sqrt(num[c] / den[c]) for c in num if den[c] > 0}
+            count[c] += len(meas)
+    return num, den, count
 
 
 def exclude_clipped(rec: Recording, strain_range: float, command_range: float | None,
@@ -438,6 +456,17 @@ def _strain_is_angle(recs: list[Recording]) -> bool:
 def gauge_still(rec: Recording) -> bool:
     """The strain channel never moved (a gauge unplugged, or a link never bent)."""
     return rec.strain is not None and float(np.ptp(rec.strain)) <= 1e-12 * max(1.0, float(np.abs(rec.strain).max()))
+
+
+def held_still(rec: Recording, channel: str, quantum: float) -> bool:
+    """A held-out record's channel never left its sensor's resolution: θ as
+    `hub_still`; the gauge constant, or spanning at most STILL_SPAN × the
+    peak-to-peak of its white noise (7 σ), as an unquantised θ."""
+    if channel == "theta":
+        return hub_still(rec, quantum)
+    if rec.strain is None:
+        return False
+    return gauge_still(rec) or float(np.ptp(rec.strain)) <= STILL_SPAN * 7.0 * noise_floor(rec, quantum)[1]
 
 
 def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout: list[str] = (),
@@ -516,12 +545,17 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
         hold_preds.append((pt, ps))
     holdout_nrmse = _pooled_nrmse(hold_cmp, hold_preds) if held_out else {}
     q = model.encoder_quantum() or encoder_quantum(recs[0].theta)
-    # a held-out channel that never left its sensor's resolution has no NRMSE to judge (noise over noise)
-    still = ({"theta"} if hold_cmp and all(hub_still(h, q) for h in hold_cmp) else set()) | \
-        ({"strain_v"} if hold_cmp and all(gauge_still(h) for h in hold_cmp) else set())
-    for c in sorted(still & set(holdout_nrmse)):
-        warnings.append(f"held-out {c} never left its sensor's resolution (NRMSE {_pct(holdout_nrmse[c])} is "
-                        "noise over noise): not judged; hold out a span with motion")
+    # a held-out channel that never left its sensor's resolution has no NRMSE to judge (noise over noise):
+    # its RMS residual is judged against GATE_STILL_RMS × the sensor's noise floor instead
+    rms = _pooled_rms(hold_cmp, hold_preds) if hold_cmp else {}   # every channel held out (a constant one too)
+    still = {c for c in rms if all(held_still(h, c, q) for h in hold_cmp)}
+    floor = {c: max(noise_floor(h, q)[0 if c == "theta" else 1] for h in hold_cmp) for c in still}
+    still_rms = {c: (rms[c], GATE_STILL_RMS * floor[c]) for c in sorted(still)}
+    for c, (v, lim) in still_rms.items():
+        warnings.append(f"held-out {c} never left its sensor's resolution (NRMSE {_pct(holdout_nrmse.get(c, math.inf))} is "
+                        f"noise over noise): judged on the sensor's scale instead, RMS residual {v:.3g} against "
+                        f"{lim:.3g} ({GATE_STILL_RMS:g} × its noise floor); hold out a span with motion to check "
+                        "the dynamics")
     if not held_out:
         warnings.append("no held-out run: pass --holdout RUN_DIR (a second excite run) to check that the "
                         "fit predicts a record it has not seen")
@@ -534,7 +568,7 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
         progress.end()
     strain_unit = "rad" if _strain_is_angle(recs) else "V"
     refused = quality_gate(nrmse, {c: v for c, v in holdout_nrmse.items() if c not in still}, stderr, values,
-                           keys, warnings)
+                           keys, warnings, still_rms)
     return Identification(
         base_name=base_spec, keys=keys, values=values, base=base, stderr=stderr, held=held, delay=delay,
         delay_stderr=delay_se, rate_hz=recs[0].rate_hz, modes_hz=model.modes_hz(values, 2),
@@ -544,20 +578,28 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
         seconds=time.perf_counter() - t_start, samples=sum(len(r.t) for r in recs),
         input_kind=recs[0].input_kind,
         measured={"rho": model.base.link_params().rho, "L": model.base.link_params().L},
-        refused=refused, starts=starts, strain_unit=strain_unit, unjudged=sorted(still & set(holdout_nrmse)),
+        refused=refused, starts=starts, strain_unit=strain_unit, unjudged=sorted(still), still=still_rms,
         correlation=correlation)
 
 
 def quality_gate(nrmse: dict, holdout_nrmse: dict, stderr: dict, values: dict, keys: list[str],
-                 warnings: list[str]) -> list[str]:
+                 warnings: list[str], still: dict | None = None) -> list[str]:
     """Why the fit must not be used (empty: it may): an NRMSE (held out, else
     fitted; a fitted one above it with the held-out within is warned) above GATE_NRMSE, a fitted key's standard error above GATE_STDERR
-    of its value, a key at the edge of its search box."""
+    of its value, a key at the edge of its search box; a held-out channel
+    without motion (`still`: channel → (RMS residual, limit)) whose RMS
+    residual is above its limit on the sensor's scale."""
     out = []
-    label, table = ("held-out", holdout_nrmse) if holdout_nrmse else ("fit (no held-out run)", nrmse)
+    still = still or {}
+    label, table = (("held-out", holdout_nrmse) if holdout_nrmse else
+                    ("fit (held-out run without motion)" if still else "fit (no held-out run)", nrmse))
     for c, v in table.items():
         if not v <= GATE_NRMSE[c]:
             out.append(f"{label} NRMSE {c} {_pct(v)} > {_pct(GATE_NRMSE[c])}")
+    for c, (v, lim) in still.items():
+        if not v <= lim:
+            out.append(f"held-out {c} without motion: RMS residual {v:.3g} > {lim:.3g} ({GATE_STILL_RMS:g} × "
+                       "the sensor's noise floor; the model predicts motion the rig did not make)")
     if holdout_nrmse:
         for c, v in nrmse.items():
             if not v <= GATE_NRMSE[c] and holdout_nrmse.get(c, math.inf) <= GATE_NRMSE[c]:
@@ -1030,8 +1072,11 @@ def verdict(ident: Identification, out: Path) -> str:
     if ident.refused:
         return (f"rtctl identify: REFUSED — {'; '.join(ident.refused)}: {out} is marked "
                 f"refused_by_identify (the loader refuses it); do not use this fit")
-    hold = ident.holdout_nrmse or ident.nrmse
-    return ("rtctl identify: accepted — " + ("held-out" if ident.holdout_nrmse else "fit (no held-out run)")
-            + " NRMSE " + ", ".join(f"{c} {100 * v:.2f} % <= {100 * GATE_NRMSE[c]:.0f} %" if c not in ident.unjudged
-                                    else f"{c} not judged (no motion held out)" for c, v in hold.items())
+    held_out = bool(ident.holdout_nrmse or ident.still)
+    hold = {**ident.holdout_nrmse, **ident.still} if held_out else ident.nrmse
+    return ("rtctl identify: accepted — " + ("held-out" if held_out else "fit (no held-out run)")
+            + " NRMSE " + ", ".join(f"{c} {100 * v:.2f} % <= {100 * GATE_NRMSE[c]:.0f} %" if c not in ident.still
+                                    else f"{c} without motion: RMS residual {ident.still[c][0]:.3g} <= "
+                                         f"{ident.still[c][1]:.3g} (the sensor's scale)"
+                                    for c, v in sorted(hold.items(), key=lambda kv: kv[0] != "theta"))
             + f", standard errors <= {100 * GATE_STDERR:.0f} %")

@@ -86,3 +86,33 @@ def test_a_fitted_span_must_start_at_the_record_start(capsys, tmp_path, good):
     assert cli(["identify", str(good), "--config", "rotflex", "--out", str(tmp_path / "o.toml"), "-q",
                 "--span", "0.5:2"]) == 2
     assert "starts at the record's start" in capsys.readouterr().err
+
+
+def test_a_held_out_span_without_motion_is_judged_on_the_sensors_scale(capsys, tmp_path, good):
+    # the record's first 0.4 s are rest (excite's quiet_s): θ never leaves its count and the
+    # gauge its noise, so NRMSE is noise over noise; the RMS residual is judged instead, and the
+    # model that predicts rest there passes
+    out = tmp_path / "fit.toml"
+    assert cli(["identify", str(good), "--config", "rotflex", "--out", str(out), "-q",
+                "--holdout-span", "0:0.4"]) == 0
+    text = capsys.readouterr().out
+    last = text.strip().splitlines()[-1]
+    assert last.startswith("rtctl identify: accepted"), last
+    assert "theta without motion: RMS residual" in last and "strain_v without motion: RMS residual" in last
+    assert "judged on the sensor's scale instead" in text
+
+
+def test_a_held_out_hub_without_motion_the_model_moves_is_refused(capsys, tmp_path, good):
+    # the held-out record's hub held by a hand (θ constant) while the command drives it:
+    # θ's NRMSE is unbounded noise over no signal; on the encoder's scale the residual is
+    # far above 3 × q/√12, so the fit is refused with that reason and exit 1
+    def held(cols):
+        col = "theta_meas" if "theta_meas" in cols else "theta"
+        cols[col][:] = cols[col][0]
+    d = _rewrite(good, tmp_path / "held", held)
+    out = tmp_path / "fit.toml"
+    assert cli(["identify", str(good), "--config", "rotflex", "--out", str(out), "-q",
+                "--holdout", str(d)]) == 1
+    last = capsys.readouterr().out.strip().splitlines()[-1]
+    assert last.startswith("rtctl identify: REFUSED") and "held-out theta without motion: RMS residual" in last
+    assert out.read_text().startswith("refused_by_identify = ")
