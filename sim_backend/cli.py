@@ -91,6 +91,10 @@ def register_identify(subparsers) -> None:
     p.add_argument("--fit", metavar="KEY,KEY,...",
                    help=f"which [plant] keys to fit (default EI,c,I,hub_friction_nm_s,[motor_k_t,]"
                         f"{GAIN_KEY},{OFFSET_KEY}); allowed: {', '.join(FIT_KEYS)}")
+    p.add_argument("--fit-effects", metavar="EFFECT,...|auto",
+                   help="also fit these rig effects: " + ", ".join(identify.EFFECTS) + " (gauge = its position "
+                        "and low-pass), or auto: those the records show (a score test after the plain fit); "
+                        "default none, with a warning naming any effect the records show")
     options.add_quiet(p)
     p.set_defaults(func=identify.main)
 
@@ -137,7 +141,11 @@ def identify_check_main(argv: list[str] | None = None) -> int:
     p.add_argument("--holdout-seconds", type=float, default=10.0, help="length of the held-out record [s]")
     p.add_argument("--seed", type=int, default=1, help="first draw's seed")
     p.add_argument("--bench", action="store_true", help="time identify on one record of --seconds instead")
+    p.add_argument("--effects", action="store_true",
+                   help="the rig effects instead: each effect on, 500 Hz / 1 kHz excite and closed-loop records")
     a = p.parse_args(argv)
+    if a.effects:
+        return identify_check.check_effects(a.draws, a.seconds, a.seed)
     if a.bench:
         return identify_check.bench(a.seconds, a.seed)
     return identify_check.check(a.draws, a.seconds, a.holdout_seconds, a.seed)

@@ -61,16 +61,18 @@ from rtctl.core import paths
 from rtctl.control.gains import NOMINAL_PARAMS
 from rtctl.core.errors import ConfigError
 from rtctl.core.tomlfile import looks_like_path
-from rtctl.rig import Friction, MotorSpec, Rig, rig_toml
+from rtctl.rig import MotorSpec, Rig, rig_toml
 
 from .output_error import (GAIN_KEY, OFFSET_KEY, Nuisance, Problem, Progress,
                            fit_nuisance, nrmse)
 from .recording import RecordError, Recording, load_recording
 from .plant import SimConfig
-from .rig_model import DYNAMIC_KEYS, FIT_KEYS, HELD_KEYS, MOTOR_KEYS, RigModel, base_config
+from .rig_model import (DYNAMIC_KEYS, EFFECT_KEYS, EFFECTS, FIT_KEYS, HELD_KEYS, MOTOR_KEYS, RigModel,
+                        base_config)
 
 UNITS = {"EI": "N m^2", "c": "N s/m^2", "I": "kg m^2", "T": "N", "hub_friction_nm_s": "N m s/rad",
-         "motor_k_t": "N m/A", "motor_R_m": "ohm", GAIN_KEY: "V per 1/m", OFFSET_KEY: "V"}
+         "motor_k_t": "N m/A", "motor_R_m": "ohm", GAIN_KEY: "V per 1/m", OFFSET_KEY: "V",
+         "tip_mass_kg": "kg", "coulomb_friction_nm": "N m", "gauge_position_m": "m", "gauge_lowpass_hz": "Hz"}
 UNIDENTIFIABLE = 1.0          # attainable relative error above this: held at BASE
 HUGE_ERROR = 0.25             # fitted relative standard error above this: warned
 FLAT_CORRELATION = 0.995      # |correlation| of two estimates above this: a flat direction
@@ -88,6 +90,14 @@ PROFILE_DELAYS = (0, 1, 2, 3)   # integer input delays [periods] profiled (the r
 # The quality gate (docs/identify.md "What good numbers look like"): past these the fit is refused.
 GATE_NRMSE = {"theta": 0.10, "strain_v": 0.20}
 GATE_STDERR = HUGE_ERROR      # relative standard error of any fitted key
+# An effect left out of the fit that would explain this fraction of the residual (first order, a score
+# test) is named in a warning; from MISSED_REFUSE on the fit is refused (its small errors would lie).
+MISSED_WARN = 0.05
+MISSED_REFUSE = 0.25
+MISSED_LM = 25.0              # ... and only where its score statistic (chi^2, 1 dof) is beyond noise
+# Each effect's probe for the score test: a small amount of it (the low-pass: far above the rate).
+EFFECT_PROBE = {"coulomb_friction_nm": 2e-4, "tip_mass_kg": 2e-4, "gauge_position_m": 1e-3,
+                "gauge_lowpass_hz": None}
 
 
 def default_keys(model: RigModel) -> list[str]:
@@ -114,6 +124,24 @@ def parse_fit_keys(text: str | None, model: RigModel) -> list[str]:
     if not keys:
         raise ConfigError("--fit needs at least one key")
     return keys
+
+
+def parse_effects(text: str | None, keys: list[str]) -> tuple[list[str], bool]:
+    """`--fit-effects`: the effect keys to free (besides `keys`) and whether it is `auto`."""
+    if not text or text.strip() == "none":
+        return [], False
+    if text.strip() == "auto":
+        return [], True
+    out = []
+    for name in (n.strip() for n in text.split(",") if n.strip()):
+        if name not in EFFECTS:
+            raise ConfigError(f"--fit-effects {name}: not an effect; use some of {', '.join(EFFECTS)}, or auto")
+        out += [k for k in EFFECTS[name] if k not in keys and k not in out]
+    return out, False
+
+
+def effect_name(key: str) -> str:
+    return next(n for n, ks in EFFECTS.items() if key in ks)
 
 
 # -- checks ------------------------------------------------------------------------
@@ -290,7 +318,7 @@ def hub_still(rec: Recording, quantum: float) -> bool:
 
 
 # Which key of a flat direction to hold first: the least trusted to fit.
-HOLD_ORDER = ("motor_R_m", "motor_k_t", "T", "hub_friction_nm_s", "c", "I", "EI", GAIN_KEY)
+HOLD_ORDER = ("gauge_lowpass_hz", "gauge_position_m", "tip_mass_kg", "coulomb_friction_nm", "motor_R_m", "motor_k_t", "T", "hub_friction_nm_s", "c", "I", "EI", GAIN_KEY)
 
 
 def unidentifiable(pb: Problem, J: np.ndarray) -> tuple[list[str], list[list[str]]]:
@@ -442,7 +470,7 @@ def gauge_still(rec: Recording) -> bool:
 
 def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout: list[str] = (),
              progress: Progress | None = None, span: tuple[float, float] | None = None,
-             holdout_span: tuple[float, float] | None = None) -> Identification:
+             holdout_span: tuple[float, float] | None = None, fit_effects: str | None = None) -> Identification:
     """Fit BASE's model to `runs` (see the module doc).
 
     Args:
@@ -456,6 +484,8 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
             (the model starts at rest where the record starts).
         holdout_span: (start, end) [s] of each held-out record compared; the model
             is driven from the record's start.
+        fit_effects: rig effects to fit besides (EFFECTS' names, comma-separated), "auto"
+            (those the score test finds in the records after the plain fit) or None.
     Returns:
         The Identification (its `refused` says whether the quality gate passed)."""
     from rtctl.run.config import load_run_config
@@ -464,6 +494,9 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
     cfg = load_run_config(base_spec)
     model = RigModel(base_config(cfg.plant.factory_config()))
     keys = parse_fit_keys(fit, model)
+    effect_keys, auto = parse_effects(fit_effects, keys)
+    asked = list(effect_keys)
+    keys = [k for k in keys if k not in EFFECT_KEYS] + [k for k in keys if k in EFFECT_KEYS and k not in asked]
     if span is not None and span[0] > 0:
         raise ConfigError(f"--span {span[0]:g}:{span[1]:g}: a fitted span starts at the record's start (the "
                           "model starts at rest there); hold the rest out with --holdout-span")
@@ -495,6 +528,27 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
     keys, held = hold_unidentifiable(model, recs, keys, start, nuis0, base, warnings, progress)
     start.update({k: base[k] for k in held})
     pb, x, starts = fit_records(model, recs, keys, candidate_starts(model, recs, base, start, keys), progress, stage)
+    if auto:
+        stage("effects the records show (score test)")
+        found = [(k, f, lm) for k, f, lm in missed_effects(pb, x, [k for k in EFFECT_KEYS if k not in keys])
+                 if f >= MISSED_WARN and lm >= MISSED_LM]
+        effect_keys = [k for k, _, _ in found]
+        warnings.append("--fit-effects auto: " + (", ".join(f"{k} (explains {_pct(f)} of the plain fit's residual)"
+                                                          for k, f, _ in found) or "no effect in the records"))
+    refused_effects: list[str] = []
+    if effect_keys:
+        plain = pb.values(x)
+        stage("identifiability check (effects)")
+        lin_nus = pb.nuisances(x)
+        with_fx, held_fx = hold_unidentifiable(model, recs, keys + effect_keys,
+                                               Problem(model, recs, keys + effect_keys, plain).start, lin_nus,
+                                               base, warnings, progress)
+        held += held_fx
+        refused_effects = [f"{k} cannot be identified from these records (held)" for k in held_fx if k in asked]
+        pb, x, more = fit_records(model, recs, with_fx, [("plain fit + effects", plain), ("BASE + effects", base)],
+                                  progress, stage)
+        starts += more
+        keys = with_fx
     stage("standard errors")
     values, stderr, delay_se, correlation = statistics(pb, x, keys, warnings)
     delay = pb.delay_at(x)
@@ -530,11 +584,19 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
         warnings.append(f"the rig's command takes effect {delay:.2f} periods late; the simulator's twin "
                         f"can only be 0 or 1 period late: the rig file written has sensors.delay_samples = "
                         f"{min(twin_delay, 1)}; pass `rtctl replay --delay {delay:.2f}` to replay with it")
-    if progress is not None:
-        progress.end()
     strain_unit = "rad" if _strain_is_angle(recs) else "V"
     refused = quality_gate(nrmse, {c: v for c, v in holdout_nrmse.items() if c not in still}, stderr, values,
-                           keys, warnings)
+                           keys, warnings) + refused_effects
+    stage("effects left out (score test)")
+    for k, f, lm in missed_effects(pb, x, [k for k in EFFECT_KEYS if k not in keys]):
+        if f >= MISSED_WARN and lm >= MISSED_LM:
+            said = (f"the records show {effect_name(k)} ({k}) the fit leaves out: fitting it would explain "
+                    f"{_pct(f)} of the residual (score test)")
+            warnings.append(said + f"; fit it (--fit-effects {effect_name(k)} or auto)")
+            if f >= MISSED_REFUSE:
+                refused.append(said)
+    if progress is not None:
+        progress.end()
     return Identification(
         base_name=base_spec, keys=keys, values=values, base=base, stderr=stderr, held=held, delay=delay,
         delay_stderr=delay_se, rate_hz=recs[0].rate_hz, modes_hz=model.modes_hz(values, 2),
@@ -572,6 +634,43 @@ def quality_gate(nrmse: dict, holdout_nrmse: dict, stderr: dict, values: dict, k
             out.append(f"{k} standard error {_pct(se / abs(values[k]) if values[k] else math.inf)} > "
                        f"{_pct(GATE_STDERR)}")
     out += [w.split(" (")[0] for w in warnings if "edge of its search box" in w]
+    return out
+
+
+def missed_effects(pb: Problem, x: np.ndarray, candidates: list[str]) -> list[tuple[str, float, float]]:
+    """For each rig effect left out of the fit (BASE has none of it): the score
+    (Lagrange multiplier) test at the fit.  d = how the predictions move with a
+    little of the effect (EFFECT_PROBE), the fitted parameters' directions
+    projected out; fitting it would lower the residual's sum of squares by
+    (dᵀr)²/dᵀd to first order.  Returns (key, that over rᵀr, that over the
+    residual variance: χ² with one degree of freedom when the effect is absent)."""
+    cand = [k for k in candidates if not pb.values(x).get(k, 0.0) > 0]
+    if not cand:
+        return []
+    r = pb.residuals(x)
+    Q, _ = np.linalg.qr(pb.jacobian(x))
+    rr = float(r @ r)
+    s2 = rr / max(1, pb.rows_used - pb.n)
+    values, nus, delay = pb.values(x), pb.nuisances(x), pb.delay_at(x)
+    g = values.get(GAIN_KEY, 1.0)
+    base = pb.predictions(x)
+    out = []
+    for k in cand:
+        v = dict(values)
+        v[k] = EFFECT_PROBE[k] or 20.0 * pb.recs[0].rate_hz
+        parts = []
+        for rec, nu, (pt, ps), (st, ss) in zip(pb.recs, nus, base, pb.sigmas):
+            th, kk = pb.model.simulate(v, rec, delay, nu.tip0)
+            parts.append((th + nu.theta_offset - pt) / st)
+            if ps is not None:
+                parts.append((g * kk + nu.strain_offset - ps) / ss)
+        d = np.concatenate(parts)
+        if pb.row_weight is not None:
+            d = d * pb.row_weight
+        d -= Q @ (Q.T @ d)
+        dd, dr = float(d @ d), float(d @ r)
+        gain = dr * dr / dd if dd > 0 and dr > 0 else 0.0      # dr > 0: more of the effect, not less
+        out.append((k, gain / rr if rr > 0 else 0.0, gain / s2 if s2 > 0 else 0.0))
     return out
 
 
@@ -858,25 +957,32 @@ def fitted_rig(ident: Identification, base: SimConfig) -> Rig:
         The identified Rig."""
     v = ident.values
     rig = base.rig_model()
-    link = base.link_params().with_overrides(**{k: v[k] for k in ("EI", "c", "I", "T")})
+    link = base.link_params().with_overrides(**{k: v[k] for k in ("EI", "c", "I", "T")},
+                                             tip_mass=v.get("tip_mass_kg", base.link_params().tip_mass))
     act = base.resolved("actuator")
     motor = rig.motor if act == rig.actuator else MotorSpec(model=act)
     motor = dataclasses.replace(motor, **{k[len("motor_"):]: v[k] for k in MOTOR_KEYS if k in ident.keys})
-    gauge = dataclasses.replace(rig.sensors.gauge, v_per_curvature=v[GAIN_KEY],
+    gauge = dataclasses.replace(base.gauge(), v_per_curvature=v[GAIN_KEY],
                                 offset_v=v.get(OFFSET_KEY, base.resolved("strain_offset_v")),
-                                noise_v=base.resolved("strain_noise_v"))
+                                noise_v=base.resolved("strain_noise_v"),
+                                position_m=v.get("gauge_position_m", base.gauge().position_m),
+                                lowpass_hz=v.get("gauge_lowpass_hz", base.gauge().lowpass_hz))
+    friction = dataclasses.replace(
+        dataclasses.replace(base, coulomb_friction_nm=v.get("coulomb_friction_nm", base.friction().coulomb_nm)).friction(),
+        hub_viscous_nm_s=v["hub_friction_nm_s"])
     sensors = dataclasses.replace(rig.sensors, gauge=gauge,
                                   encoder_counts_per_rev=base.resolved("encoder_counts_per_rev"),
                                   tachometer=base.resolved("tachometer"), tip_sensor=base.resolved("tip_sensor"),
                                   delay_samples=min(int(round(ident.delay)), 1))
-    return Rig(link=link, motor=motor, sensors=sensors, friction=Friction(v["hub_friction_nm_s"]),
+    return Rig(link=link, motor=motor, sensors=sensors, friction=friction,
                description=f"identified from {', '.join(ident.runs)} (BASE {ident.base_name})")
 
 
 # The simulator's [plant] keys that are the rig's: identify writes them into the rig file.
 RIG_PLANT_KEYS = ("EI", "rho", "L", "I", "T", "c", "segments", "hub_friction_nm_s", "motor_k_t", "motor_R_m",
                   "actuator", "encoder_counts_per_rev", GAIN_KEY, OFFSET_KEY, "strain_noise_v",
-                  "tip_sensor", "tachometer")
+                  "tip_sensor", "tachometer", "tip_mass_kg", "coulomb_friction_nm", "gauge_position_m",
+                  "gauge_lowpass_hz")
 
 
 def write_toml(ident: Identification, out: Path) -> Path:
@@ -903,7 +1009,9 @@ def write_toml(ident: Identification, out: Path) -> Path:
     for k in ident.keys:
         se = ident.stderr.get(k, math.nan)
         where = {GAIN_KEY: "sensors.gauge.v_per_curvature", OFFSET_KEY: "sensors.gauge.offset_v",
-                 "hub_friction_nm_s": "friction.hub_viscous_nm_s"}.get(k) \
+                 "hub_friction_nm_s": "friction.hub_viscous_nm_s", "tip_mass_kg": "link.tip_mass",
+                 "coulomb_friction_nm": "friction.coulomb_nm", "gauge_position_m": "sensors.gauge.position_m",
+                 "gauge_lowpass_hz": "sensors.gauge.lowpass_hz"}.get(k) \
             or (f"motor.{k[len('motor_'):]}" if k in MOTOR_KEYS else f"link.{k}")
         comments[where] = f"fitted ± {se:.3g} (base {ident.base[k]:.6g})"
     for k in ident.measured:
@@ -937,7 +1045,9 @@ def write_toml(ident: Identification, out: Path) -> Path:
                     "encoder_counts_per_rev": rig.sensors.encoder_counts_per_rev,
                     GAIN_KEY: rig.sensors.gauge.v_per_curvature, OFFSET_KEY: rig.sensors.gauge.offset_v,
                     "strain_noise_v": rig.sensors.gauge.noise_v, "tip_sensor": rig.sensors.tip_sensor,
-                    "tachometer": rig.sensors.tachometer}
+                    "tachometer": rig.sensors.tachometer, "tip_mass_kg": rig.link.tip_mass,
+                    "coulomb_friction_nm": rig.friction.coulomb_nm,
+                    "gauge_position_m": rig.sensors.gauge.position_m, "gauge_lowpass_hz": rig.sensors.gauge.lowpass_hz}
     if rig.motor_params is not None:
         fitted_plant.update(motor_k_t=rig.motor_params.k_t, motor_R_m=rig.motor_params.R_m)
     opts = cfg.plant.options
@@ -1009,7 +1119,7 @@ def main(args) -> int:
     overlap = set(map(os.path.abspath, args.runs)) & set(map(os.path.abspath, args.holdout))
     if overlap:
         raise ConfigError(f"{sorted(overlap)[0]} is both fitted and held out; a held-out run must be another run")
-    ident = identify(args.runs, args.config, fit=args.fit, holdout=args.holdout,
+    ident = identify(args.runs, args.config, fit=args.fit, holdout=args.holdout, fit_effects=args.fit_effects,
                      progress=None if args.quiet else Progress(), span=parse_span(args.span, "--span"),
                      holdout_span=parse_span(args.holdout_span, "--holdout-span"))
     print(format_report(ident))

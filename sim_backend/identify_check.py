@@ -2,6 +2,7 @@
 
     python -m sim_backend.identify_check --draws 10            # accuracy on 10 hidden draws
     python -m sim_backend.identify_check --bench --seconds 30  # time `identify` on one 30 s record
+    python -m sim_backend.identify_check --effects --draws 3   # the rig effects (issue 21), every record kind
 
 A draw is a rig the fit is not told: EI, c, I, hub friction and the strain
 gain each uniform within ±30 % of the `rotflex` preset (seeded), simulated
@@ -122,6 +123,115 @@ def failures(ident, truth: dict) -> list[str]:
         if not v < NRMSE_BOUND:
             bad.append(f"held-out NRMSE {ch} {100 * v:.2f} % (bound {100 * NRMSE_BOUND:g} %)")
     return bad
+
+
+# -- the rig effects (issue 21) ------------------------------------------------------------
+# Each effect's hidden range (the issue's independently written rig: tip mass 4-10 g, Coulomb friction
+# 6-10 mN m, a gauge 1 cm from the root behind a 200 Hz low-pass).  Coulomb up to 7 mN m: beyond, a
+# friction torque held over a 2 ms period on the lightest drawn hub (0.7 x 2.1e-3 kg m^2) overshoots the
+# rig's 0.01 rad/s sign smoothing (sim_backend.friction.check_step refuses it).
+EFFECT_RANGES = {"coulomb": {"coulomb_friction_nm": (0.003, 0.007)}, "tip_mass": {"tip_mass_kg": (0.004, 0.010)},
+                 "gauge": {"gauge_position_m": (0.005, 0.015), "gauge_lowpass_hz": (150.0, 300.0)}}
+# docs/identify.md "Rig effects": the done-when bounds (relative errors) and how they were derived.
+EFFECT_BOUNDS = {"coulomb_friction_nm": 0.05, "tip_mass_kg": 0.05, "gauge_position_m": 0.10,
+                 "gauge_lowpass_hz": 0.30}
+EFFECT_MODE_BOUND = 0.02       # the first two hub-locked and hub-free modes
+DELAY_BOUND = 0.2              # periods
+RECORD_KINDS = ("excite-500", "excite-1000", "closed-loop")
+
+
+def effect_draw(seed: int, effect: str) -> dict:
+    """Seeded truth of a rig with `effect` on: the link's hidden draw and the effect's keys."""
+    rng = random.Random(7_000_003 * seed + 101)
+    truth = hidden_draw(seed)
+    truth.update({k: rng.uniform(lo, hi) for k, (lo, hi) in EFFECT_RANGES[effect].items()})
+    return truth
+
+
+def record_kind(truth: dict, root: Path, kind: str, seconds: float, seed: int, signal: str = "multisine") -> Path:
+    """One record of a hidden rig: an excite run at 500 Hz or 1 kHz, or a closed-loop `rtctl run`
+    of the rotflex preset (HIFTC from its 2 cm tip deflection, its faults and hysteresis)."""
+    if kind == "closed-loop":
+        from rtctl.run.config import load_run_config
+        from rtctl.run.runner import run
+
+        o = {"run.duration_s": seconds, "run.pace": "lockstep", "telemetry.enabled": False, "plant.seed": seed}
+        o.update({f"plant.{k}": v for k, v in truth.items()})
+        r = run(load_run_config("rotflex", o), record_dir=root, telemetry=False)
+        if not r.ok:
+            raise RuntimeError(f"closed-loop run stopped: {r.stop_reason} {r.summary.get('stop_detail')}")
+        return r.run_dir
+    rate = float(kind.split("-")[1])
+    return record_sim(truth, root, seconds, signal, seed, extra={"run.rate_hz": rate})
+
+
+def effect_errors(ident, truth: dict, effect: str) -> dict:
+    """Relative errors of the first two hub-locked and hub-free modes and the effect's keys,
+    and the delay's error in periods (the simulator's is 0)."""
+    from .rig_model import RigModel, base_config
+    from rtctl.run.config import load_run_config
+
+    model = RigModel(base_config(load_run_config("rotflex").plant.factory_config()))
+    true_modes = model.modes_hz({**model.base_values(), **truth}, 2)
+    out = {}
+    for hub in ("locked", "free"):
+        for i, (f, ft) in enumerate(zip(ident.modes_hz[hub], true_modes[hub])):
+            out[f"mode{i + 1}_{hub}"] = f / ft - 1.0
+    out.update({k: ident.values[k] / truth[k] - 1.0 for k in EFFECT_RANGES[effect]})
+    out["delay_periods"] = ident.delay
+    return out
+
+
+def effect_failures(ident, truth: dict, effect: str) -> list[str]:
+    bad = []
+    for k, e in effect_errors(ident, truth, effect).items():
+        lim = DELAY_BOUND if k == "delay_periods" else EFFECT_BOUNDS.get(k, EFFECT_MODE_BOUND)
+        if not abs(e) <= lim:
+            bad.append(f"{k} {e:+.3g} (bound {lim:g})")
+    if ident.refused:
+        bad.append("refused: " + "; ".join(ident.refused))
+    return bad
+
+
+def check_effects(draws: int, seconds: float, first_seed: int, effects=tuple(EFFECT_RANGES),
+                  kinds=RECORD_KINDS) -> int:
+    """Each effect on, each record kind, `draws` hidden draws: identify with --fit-effects
+    naming the effect, a held-out PRBS record (the closed-loop record: its last third)."""
+    from .identify import identify
+
+    failed = total = 0
+    worst: dict = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for effect in effects:
+            for kind in kinds:
+                for seed in range(first_seed, first_seed + draws):
+                    truth = effect_draw(seed, effect)
+                    root = Path(tmp) / f"{effect}-{kind}-{seed}"
+                    fit_dir = record_kind(truth, root / "fit", kind, seconds, seed)
+                    t0 = time.perf_counter()
+                    if kind == "closed-loop":
+                        cut = round(seconds * 2.0 / 3.0, 3)
+                        ident = identify([str(fit_dir)], "rotflex", fit_effects=effect, span=(0.0, cut),
+                                         holdout_span=(cut, seconds))
+                    else:
+                        hold_dir = record_kind(truth, root / "hold", kind, seconds / 2, seed + 1000, "prbs")
+                        ident = identify([str(fit_dir)], "rotflex", fit_effects=effect, holdout=[str(hold_dir)])
+                    dt = time.perf_counter() - t0
+                    err = effect_errors(ident, truth, effect)
+                    bad = effect_failures(ident, truth, effect)
+                    failed += bool(bad)
+                    total += 1
+                    for k, e in err.items():
+                        worst[k] = max(worst.get(k, 0.0), abs(e))
+                    print(f"{effect:8s} {kind:11s} draw {seed}: {dt:5.1f} s  "
+                          + "  ".join(f"{k} {e:+.4f}" if k == "delay_periods" else f"{k} {100 * e:+.2f}%"
+                                      for k, e in err.items())
+                          + "  held-out NRMSE " + ", ".join(f"{c} {100 * v:.2f}%" for c, v in ident.holdout_nrmse.items())
+                          + (f"  FAIL: {'; '.join(bad)}" if bad else ""), flush=True)
+    print("worst |error|: " + ", ".join(f"{k} {v:.4f}" if k == "delay_periods" else f"{k} {100 * v:.3f} %"
+                                        for k, v in worst.items()))
+    print(f"{total - failed} of {total} identifications within the bounds")
+    return 1 if failed else 0
 
 
 def check(draws: int, seconds: float, holdout_s: float, first_seed: int) -> int:

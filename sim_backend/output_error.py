@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .recording import Recording
-from .rig_model import DYNAMIC_KEYS, RigModel
+from .rig_model import DYNAMIC_KEYS, SIMULATED_KEYS, RigModel
 
 GAIN_KEY = "strain_gain_v_per_curvature"
 OFFSET_KEY = "strain_offset_v"
@@ -34,9 +34,18 @@ MAX_DELAY = 3.0                # longest input delay fitted [periods]
 # Search box around the start, in log units (a factor 5 / 1000 either way).
 LOG_BOUND = {"EI": math.log(5.0), "I": math.log(5.0), GAIN_KEY: math.log(5.0),
              "motor_k_t": math.log(5.0), "motor_R_m": math.log(5.0), "T": math.log(1e3),
-             "c": math.log(1e3), "hub_friction_nm_s": math.log(1e3)}
+             "c": math.log(1e3), "hub_friction_nm_s": math.log(1e3),
+             # the rig effects: from none (the bottom of the box) to far more than a link carries
+             "tip_mass_kg": math.log(1e3), "coulomb_friction_nm": math.log(1e3),
+             "gauge_position_m": math.log(1e3), "gauge_lowpass_hz": math.log(1e2)}
 # Reference value for a key whose base value is 0 (log space needs a scale).
 ZERO_REF = {"c": 1e-3, "hub_friction_nm_s": 1e-3, "T": 1e-2}
+# Where a freed rig effect starts when BASE has none (the low-pass: at the record's rate, i.e. nearly
+# transparent below the Nyquist frequency).
+EFFECT_START = {"tip_mass_kg": 2e-3, "coulomb_friction_nm": 2e-3, "gauge_position_m": 5e-3,
+                "gauge_lowpass_hz": None}
+GN_STEPS = 3                   # Gauss-Newton steps of a held-out record's tip0 (Coulomb friction on)
+TIP0_FD_STEP = 1e-4            # forward-difference step in the initial tip [m] (Coulomb friction on)
 
 
 @dataclass
@@ -57,8 +66,13 @@ class Problem:
         self.fit_delay = bool(fit_delay)
         self.keys = list(keys)
         self.start = dict(start)                        # every key's value (fitted or held)
-        self.log_keys = [k for k in self.keys if k in DYNAMIC_KEYS or k == GAIN_KEY]
+        for k in self.keys:                             # a freed effect starts on, not at its "none"
+            if k in EFFECT_START and not self.start[k] > 0:
+                self.start[k] = effect_start(k, recs[0].rate_hz)
+        self.log_keys = [k for k in self.keys if k in SIMULATED_KEYS or k == GAIN_KEY]
         self.dyn = [k for k in self.keys if k in DYNAMIC_KEYS]
+        # the gauge must stay on the link: its position's box ends at 0.9 L
+        self.cap = {"gauge_position_m": 0.9 * model.base.link_params().L}
         self.fit_offset = OFFSET_KEY in self.keys
         self.has_strain = [r.strain is not None for r in recs]
         self.ref = {k: (self.start[k] if self.start[k] > 0 else ZERO_REF.get(k, 1.0)) for k in self.log_keys}
@@ -96,6 +110,8 @@ class Problem:
         x0 = self.x0()
         for i, k in enumerate(self.log_keys):
             lo[i], hi[i] = x0[i] - LOG_BOUND[k], x0[i] + LOG_BOUND[k]
+            if k in self.cap:
+                hi[i] = min(hi[i], math.log(self.cap[k] / self.ref[k]))
         if self.fit_delay:
             lo[len(self.log_keys)], hi[len(self.log_keys)] = 0.0, MAX_DELAY
         j = self.n_global
@@ -194,12 +210,19 @@ class Problem:
                 if hs:
                     J[row:row + n, i] = -g * (k1 - k0) / step / ss
                     row += n
-        # linear in the outputs: analytic
+        # linear in the outputs: analytic (the initial tip too, unless Coulomb friction is on)
         row, j = 0, self.n_global
         gi = self.log_keys.index(GAIN_KEY) if GAIN_KEY in self.log_keys else -1
+        nonlinear = self.model.nonlinear(values)
+        delay = self.delay_at(x)
         for r, (th0, k0), (st, ss), hs, nu in zip(self.recs, base, self.sigmas, self.has_strain, nus):
             n = len(th0)
-            fth, fk = self.model.free_release(values, r)
+            if nonlinear:
+                self.evaluations += 1
+                th1, k1 = self.model.simulate(values, r, delay, nu.tip0 + TIP0_FD_STEP)
+                fth, fk = (th1 - th0) / TIP0_FD_STEP, (k1 - k0) / TIP0_FD_STEP
+            else:
+                fth, fk = self.model.free_release(values, r)
             J[row:row + n, j] = -1.0 / st                           # θ offset
             J[row:row + n, j + 1] = -fth / st                       # initial tip
             row += n
@@ -224,6 +247,12 @@ class Problem:
         return least_squares(self.residuals, x0, jac=self.jacobian, bounds=(lo, hi), x_scale=self.x_scale(),
                              loss=loss, f_scale=f_scale, method="trf", max_nfev=max_nfev,
                              xtol=tol, ftol=tol, gtol=tol)
+
+
+def effect_start(key: str, rate_hz: float) -> float:
+    """The start of a freed effect whose BASE value is 0 (none)."""
+    v = EFFECT_START[key]
+    return float(rate_hz) if v is None else v
 
 
 def row_weights(recs: list[Recording]) -> np.ndarray | None:
@@ -264,23 +293,35 @@ def fit_nuisance(model: RigModel, values: dict, rec: Recording, delay: float,
     used for a held-out run and `rtctl replay`; `mask` selects the samples
     they are fitted on (a held-out span of a record driven from its start).
     Returns them and the predictions at every sample."""
-    th, k = model.simulate(values, rec, delay)
-    fth, fk = model.free_release(values, rec)
     g = values.get(GAIN_KEY, 1.0)
     st, ss = sigma or channel_scales(rec)
-    n = len(th)
     hs = rec.strain is not None
-    # unknowns: θ offset, tip0, strain offset
-    A = np.zeros((n * (2 if hs else 1), 3 if hs else 2))
-    b = np.zeros(A.shape[0])
-    A[:n, 0], A[:n, 1], b[:n] = 1.0 / st, fth / st, (rec.theta - th) / st
-    if hs:
-        A[n:, 1], A[n:, 2], b[n:] = g * fk / ss, 1.0 / ss, (rec.strain - g * k) / ss
-    rows = np.ones(A.shape[0], bool) if mask is None else np.tile(mask, 2 if hs else 1)
-    sol = np.linalg.lstsq(A[rows], b[rows], rcond=None)[0]
-    nu = Nuisance(theta_offset=float(sol[0]), tip0=float(sol[1]), strain_offset=float(sol[2]) if hs else 0.0)
-    pt = th + nu.tip0 * fth + nu.theta_offset
-    ps = g * (k + nu.tip0 * fk) + nu.strain_offset if hs else None
+    # with Coulomb friction the response is not linear in tip0: Gauss-Newton from 0 (a few steps)
+    tip, steps = 0.0, (GN_STEPS if model.nonlinear(values) else 1)
+    for _ in range(steps):
+        th, k = model.simulate(values, rec, delay, tip)
+        if steps == 1:
+            fth, fk = model.free_release(values, rec)
+        else:
+            th1, k1 = model.simulate(values, rec, delay, tip + TIP0_FD_STEP)
+            fth, fk = (th1 - th) / TIP0_FD_STEP, (k1 - k) / TIP0_FD_STEP
+        n = len(th)
+        # unknowns: θ offset, tip0 (its step from `tip`), strain offset
+        A = np.zeros((n * (2 if hs else 1), 3 if hs else 2))
+        b = np.zeros(A.shape[0])
+        A[:n, 0], A[:n, 1], b[:n] = 1.0 / st, fth / st, (rec.theta - th) / st
+        if hs:
+            A[n:, 1], A[n:, 2], b[n:] = g * fk / ss, 1.0 / ss, (rec.strain - g * k) / ss
+        rows = np.ones(A.shape[0], bool) if mask is None else np.tile(mask, 2 if hs else 1)
+        sol = np.linalg.lstsq(A[rows], b[rows], rcond=None)[0]
+        tip += float(sol[1])
+    nu = Nuisance(theta_offset=float(sol[0]), tip0=tip, strain_offset=float(sol[2]) if hs else 0.0)
+    pt = th + float(sol[1]) * fth + nu.theta_offset
+    ps = g * (k + float(sol[1]) * fk) + nu.strain_offset if hs else None
+    if steps > 1:                            # the predictions at the final tip0, not its linearisation
+        th, k = model.simulate(values, rec, delay, tip)
+        pt = th + nu.theta_offset
+        ps = g * k + nu.strain_offset if hs else None
     return nu, pt, ps
 
 

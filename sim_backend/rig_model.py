@@ -14,6 +14,15 @@ loop over the record (`integrators.zoh_trajectory`): a 30 s record at
 Keys that can be fitted (`FIT_KEYS`) are the simulator's own `[plant]` keys,
 so a fit writes straight back into a run config; masses and lengths (rho, L)
 are what the user measured and stay held.
+
+The rig effects (docs/simulator.md "Rig effects") are the plant's own code:
+the tip mass is in the link's matrices; hub Coulomb friction is
+`sim_backend.friction.CoulombFriction`, evaluated at each period's start and
+held with the command as `PlantEffects.advance` does; the gauge's position is
+`rtctl.rig.modal.curvature_row` and its low-pass `sim_backend.gauge.GaugeLowpass`
+(its exact per-period update, read off through its own `step`).  With
+friction on the trajectory is a loop over the periods (nonlinear); without,
+the compiled linear one.
 """
 
 from __future__ import annotations
@@ -26,6 +35,11 @@ import numpy as np
 from rtctl.core.errors import ConfigError
 from rtctl.core.schema import from_mapping
 
+from rtctl.core.jit import kernel
+from rtctl.rig.modal import curvature_row
+
+from .friction import CoulombFriction
+from .gauge import GaugeLowpass
 from .integrators import delayed_zoh_matrix, zoh_trajectory
 from .model import LinkModel
 from .plant import SimConfig, driven_model
@@ -34,12 +48,18 @@ from .recording import Recording
 # Parameters inside the ZOH matrix (changing one means a new expm).
 DYNAMIC_KEYS = ("EI", "c", "I", "hub_friction_nm_s", "motor_k_t", "motor_R_m", "T", "tip_mass_kg")
 # Rig effects the fit may use (docs/simulator.md "Rig effects"): the tip mass is linear (a
-# DYNAMIC_KEY); Coulomb friction and the gauge's position / low-pass act outside the linear
-# trajectory simulate() runs, so a fit that frees them needs the plant's PlantEffects path.
+# DYNAMIC_KEY); Coulomb friction acts on the trajectory, the gauge's position and low-pass
+# on what the gauge reads of it.
 EFFECT_KEYS = ("tip_mass_kg", "coulomb_friction_nm", "gauge_position_m", "gauge_lowpass_hz")
-# Parameters of the strain-gauge model strain_v = gain z''(0) + offset.
+# The effects by the names `rtctl identify --fit-effects` takes, and the keys each frees.
+EFFECTS = {"coulomb": ("coulomb_friction_nm",), "tip_mass": ("tip_mass_kg",),
+           "gauge": ("gauge_position_m", "gauge_lowpass_hz")}
+GAUGE_KEYS = ("gauge_position_m", "gauge_lowpass_hz")     # the output only: no new trajectory
+# Keys whose change needs a new simulation (the rest are linear in the outputs).
+SIMULATED_KEYS = DYNAMIC_KEYS + ("coulomb_friction_nm",) + GAUGE_KEYS
+# Parameters of the strain-gauge model strain_v = gain z''(y_g) + offset.
 SENSOR_KEYS = ("strain_gain_v_per_curvature", "strain_offset_v")
-FIT_KEYS = DYNAMIC_KEYS + SENSOR_KEYS
+FIT_KEYS = DYNAMIC_KEYS + ("coulomb_friction_nm",) + GAUGE_KEYS + SENSOR_KEYS
 HELD_KEYS = ("rho", "L", "segments")      # measured with a scale and a ruler: never fitted
 MOTOR_KEYS = ("motor_k_t", "motor_R_m")
 
@@ -63,6 +83,7 @@ class RigModel:
         self.base = base
         self.motor = base.motor_params()
         self._cache: dict = {}
+        self._traj = None            # the last recorded trajectory (key, record, states, inputs)
 
     # -- parameter values -------------------------------------------------------
     @property
@@ -75,7 +96,10 @@ class RigModel:
         out = {"EI": p.EI, "c": p.c, "I": p.I, "T": p.T, "tip_mass_kg": p.tip_mass,
                "hub_friction_nm_s": float(b.resolved("hub_friction_nm_s")),
                "strain_gain_v_per_curvature": float(b.resolved("strain_gain_v_per_curvature")),
-               "strain_offset_v": float(b.resolved("strain_offset_v"))}
+               "strain_offset_v": float(b.resolved("strain_offset_v")),
+               "coulomb_friction_nm": float(b.friction().coulomb_nm),
+               "gauge_position_m": float(b.resolved("gauge_position_m")),
+               "gauge_lowpass_hz": float(b.resolved("gauge_lowpass_hz"))}
         if self.motor is not None:
             out["motor_k_t"] = self.motor.k_t
             out["motor_R_m"] = self.motor.R_m
@@ -104,7 +128,7 @@ class RigModel:
             dt = 1.0 / rate_hz
             phi = model.zoh_matrix(dt) if frac == 0.0 else delayed_zoh_matrix(model, dt, frac)
             hit = (model, np.ascontiguousarray(phi))
-            if len(self._cache) > 64:
+            if len(self._cache) > 128:
                 self._cache.clear()
             self._cache[key] = hit
         return hit
@@ -115,13 +139,45 @@ class RigModel:
         return {"free": [float(f) for f in m.natural_frequencies_hz("free", count)],
                 "locked": [float(f) for f in m.natural_frequencies_hz("locked", count)]}
 
+    # -- the effects ---------------------------------------------------------------
+    def friction(self, values: dict) -> CoulombFriction | None:
+        """The hub's Coulomb friction at `values` (None: off, the linear model)."""
+        f = self.config({k: values[k] for k in ("coulomb_friction_nm",) if k in values}).friction()
+        return CoulombFriction(f) if f.breakaway_nm > 0.0 else None
+
+    def nonlinear(self, values: dict) -> bool:
+        """Coulomb friction is on: the response is no longer linear in the initial deflection."""
+        return self.friction(values) is not None
+
+    def gauge_map(self, values: dict, model: LinkModel, rate_hz: float):
+        """What the gauge reads of the state: None (z''(0), the paper's), or (row over x
+        with z''(y_g) = row · x, the low-pass's (φ, a, γ) of s⁺ = φ·x + a s + γ u or None)."""
+        g = self.config({k: values[k] for k in GAUGE_KEYS if k in values}).gauge()
+        if not (g.position_m > 0.0 or g.lowpass_hz > 0.0):
+            return None
+        key = ("gauge", id(model), float(g.position_m), float(g.lowpass_hz), float(rate_hz))
+        hit = self._cache.get(key)
+        if hit is None or hit[0] is not model:
+            row = np.concatenate([curvature_row(model.params, g.position_m), np.zeros(model.n)])
+            lp = None
+            if g.lowpass_hz > 0.0:
+                f = GaugeLowpass(model.A, model.B, row, g.lowpass_hz, 1.0 / rate_hz)
+                # its exact update's coefficients, read off through its own step
+                zero = np.zeros(model.nx)
+                phi = np.array([f.step(np.eye(1, model.nx, i)[0], 0.0, 0.0) for i in range(model.nx)])
+                lp = (phi, f.step(zero, 1.0, 0.0), f.step(zero, 0.0, 1.0))
+            hit = (model, row, lp)
+            self._cache[key] = hit
+        return hit[1], hit[2]
+
     # -- simulation -------------------------------------------------------------
     def simulate(self, values: dict, rec: Recording, delay: float = 0.0, tip0: float = 0.0,
                  u: np.ndarray | None = None, with_tip: bool = False) -> tuple[np.ndarray, ...]:
-        """(θ, z''(0)) the model predicts at each recorded sample, driven by the
-        recorded command (or `u` on the grid) reaching the plant `delay` periods
-        late (any real number >= 0), from rest with z(L) = tip0; `with_tip`
-        adds z(L) (what a tip sensor would read)."""
+        """(θ, z''(y_g) as the gauge's amplifier puts it out) the model predicts at
+        each recorded sample, driven by the recorded command (or `u` on the grid)
+        reaching the plant `delay` periods late (any real number >= 0), from rest
+        with z(L) = tip0; `with_tip` adds z(L) (what a tip sensor would read).
+        With the paper's gauge (at the root, no low-pass) the second is z''(0)."""
         d = int(math.floor(delay + 1e-12))
         frac = max(0.0, float(delay) - d)
         if frac < 1e-9:
@@ -139,15 +195,67 @@ class RigModel:
             U = rec.input_on_grid(d)[:, None]
         else:                                  # [the command before, the one after the switch]
             U = np.stack([rec.input_on_grid(d + 1), rec.input_on_grid(d)], axis=1)
-        out = np.empty((len(U), 3))
-        zoh_trajectory(phi, np.ascontiguousarray(U, dtype=float), a, np.zeros(nx + m), out)
         idx = rec.grid
-        res = (out[idx, 0].copy(), out[idx, 1] * model._zpp_scale)
-        return res + (out[idx, 2].copy(),) if with_tip else res
+        friction = self.friction(values)
+        gauge = self.gauge_map(values, model, rec.rate_hz)
+        if friction is None and gauge is None:
+            out = np.empty((len(U), 3))
+            zoh_trajectory(phi, np.ascontiguousarray(U, dtype=float), a, np.zeros(nx + m), out)
+            res = (out[idx, 0].copy(), out[idx, 1] * model._zpp_scale)
+            return res + (out[idx, 2].copy(),) if with_tip else res
+        X, applied = self._states(values, rec, delay, tip0, u, phi, U, a, friction, model)
+        if gauge is None:
+            k = X[:, 1] * model._zpp_scale
+        else:
+            row, lp = gauge
+            k = X @ row
+            if lp is not None:             # s_0 settled on the initial curvature (PlantEffects.reset)
+                from scipy.signal import lfilter
+                w = X @ lp[0] + lp[2] * applied
+                s = np.empty(len(k))
+                s[0] = k[0]
+                s[1:] = lfilter([1.0], [1.0, -lp[1]], w[:-1], zi=[lp[1] * k[0]])[0]
+                k = s
+        res = (X[idx, 0].copy(), k[idx])
+        return res + (X[idx, model.N].copy(),) if with_tip else res
+
+    def _states(self, values, rec, delay, tip0, u, phi, U, a, friction, model) -> tuple[np.ndarray, np.ndarray]:
+        """The state at every period's start and the input applied over each period
+        (with the friction torque, in input units), cached by the dynamics (a change of
+        the gauge alone reuses the trajectory)."""
+        key = (tuple(sorted((k, float(v)) for k, v in values.items() if k in SIMULATED_KEYS and k not in GAUGE_KEYS)),
+               float(delay), float(tip0), u is None)
+        hit = self._traj
+        if u is None and hit is not None and hit[0] == key and hit[1] is rec:
+            return hit[2], hit[3]
+        nx, m = model.nx, U.shape[1]
+        X = np.empty((len(U), nx))
+        if friction is None:
+            state_trajectory(phi, np.ascontiguousarray(U, dtype=float), a, np.zeros(nx + m), X)
+            applied = U[:, m - 1].copy()
+        else:
+            # PlantEffects.advance: the friction torque at the period's start, held with the command
+            applied = np.empty(len(U))
+            torque, gain, n, tmp = friction.torque, model.input_gain, model.n, np.empty(nx)
+            cmd = [float(v) for v in U[:, m - 1]]
+            early = [float(v) for v in U[:, 0]] if m == 2 else None
+            for i in range(len(U)):
+                X[i] = a[:nx]
+                w = torque(float(a[n])) / gain
+                a[nx + m - 1] = cmd[i] + w
+                if early is not None:
+                    a[nx] = early[i] + w
+                np.dot(phi, a, out=tmp)
+                a[:nx] = tmp
+                applied[i] = cmd[i] + w
+        if u is None:
+            self._traj = (key, rec, X, applied)
+        return X, applied
 
     def free_release(self, values: dict, rec: Recording) -> tuple[np.ndarray, np.ndarray]:
         """(θ, z''(0)) of the link released from z(L) = 1 m with no input: the
-        response is linear in the initial deflection, so this is its derivative."""
+        response is linear in the initial deflection (without Coulomb friction),
+        so this is its derivative."""
         return self.simulate(values, rec, tip0=1.0, u=np.zeros(rec.periods))   # (no input: delay moot)
 
     # -- the rig's signature (is a record from this rig?) ---------------------------
@@ -162,3 +270,17 @@ class RigModel:
     def encoder_quantum(self) -> float:
         cpr = self.base.resolved("encoder_counts_per_rev")
         return 2.0 * math.pi / cpr if cpr else 0.0
+
+
+@kernel
+def state_trajectory(Phi_aug, U, a, tmp, X):
+    """As `integrators.zoh_trajectory`, keeping the whole state: X[k] = x at the
+    start of period k (what a gauge anywhere along the link reads)."""
+    nx = Phi_aug.shape[0]
+    m = U.shape[1]
+    for k in range(U.shape[0]):
+        X[k, :] = a[:nx]
+        for j in range(m):
+            a[nx + j] = U[k, j]
+        np.dot(Phi_aug, a, tmp[:nx])
+        a[:nx] = tmp[:nx]
