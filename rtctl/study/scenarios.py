@@ -12,7 +12,8 @@ controller does not know — and how the run goes:
     hysteresis = true              # Bouc–Wen on the actuator path (false = off)
     bouc_wen = { mu1 = 0.3, mu2 = 0.3, beta = 1.0, n = 1.2, chi = 0.8 }
     faults = "paper"               # "paper" (42) | "none" | [window tables] | {random = {...}}
-    plant = { EI = 0.157, rho = 0.1, T = 0.1, c = 0.04, I = 0.0038 }   # true-plant overrides
+    plant = { EI = { scale = 0.9 }, hub_friction_nm_s = 0.003 }   # the true plant: any simulator
+                                   # [plant] key, absolute or relative (rtctl.study.true_plant)
     torque_limit_nm = 1.0          # actuator limit the criteria check against
     criteria = "study"             # "completion": judged only on completing without a trip
 
@@ -48,26 +49,13 @@ from ..actuation.hysteresis import BoucWenParams
 from ..run.config import RunSection
 from ..core.errors import ConfigError
 from ..core.schema import from_mapping, meta, to_mapping
+from . import true_plant
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "presets" / "scenarios"
 _RUN_FIELDS = {f.name: f for f in fields(RunSection)}
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
 _FILE_KEYS = ("defaults", "scenario", "matrix")
 CRITERIA = ("study", "completion")
-
-
-@dataclass(frozen=True)
-class TruePlant:
-    """True-plant overrides of the simulator's paper preset (None = keep)."""
-
-    EI: float | None = field(default=None, metadata=meta(0.0, 100.0, lo_open=True, doc="[N m^2]"))
-    rho: float | None = field(default=None, metadata=meta(0.0, 100.0, lo_open=True, doc="[kg/m]"))
-    T: float | None = field(default=None, metadata=meta(0.0, 100.0, doc="[N]"))
-    c: float | None = field(default=None, metadata=meta(0.0, 100.0, doc="[N s/m^2]"))
-    I: float | None = field(default=None, metadata=meta(0.0, 10.0, lo_open=True, doc="[kg m^2]"))
-
-    def overrides(self) -> dict:
-        return {k: v for k, v in to_mapping(self).items() if v is not None}
 
 
 @dataclass(frozen=True)
@@ -81,7 +69,9 @@ class Scenario:
     hysteresis: bool = True
     bouc_wen: BoucWenParams = field(default_factory=BoucWenParams)
     faults: Any = "paper"
-    plant: TruePlant = field(default_factory=TruePlant)
+    # The true plant's [plant] keys on top of the study's (rtctl.study.true_plant): absolute or
+    # relative ({scale = F}, {add = D}) to the config / --true-plant.
+    plant: dict = field(default_factory=dict)
     torque_limit_nm: float = field(default=1.0, metadata=meta(0.0, 100.0, lo_open=True))
     # What a run is judged by: "study" = the study's criteria (rtctl.study.study), "completion" =
     # only that it completes without a trip (a robustness case, e.g. a mismatched plant,
@@ -94,6 +84,7 @@ class Scenario:
             raise ConfigError(f"scenario name {self.name!r} is not allowed; use letters, digits, '.', '_' "
                               "and '-' (it names files)")
         fault_schedule_from(self.faults, where="faults")
+        true_plant.check_table(self.plant, "plant")
 
     # -- what the study and the tables need --------------------------------
     @property
@@ -114,7 +105,7 @@ class Scenario:
             "mu1": bw.mu1 if self.hysteresis else None, "mu2": bw.mu2 if self.hysteresis else None,
             "bouc_wen": to_mapping(bw) if self.hysteresis else None,
             "faults": self.faults_label, "fault_spec": to_mapping(self.faults),
-            "plant": self.plant.overrides(), "torque_limit_nm": self.torque_limit_nm,
+            "plant": dict(self.plant), "torque_limit_nm": self.torque_limit_nm,
             "criteria": self.criteria,
         }
 

@@ -43,6 +43,7 @@ from .executor import ExecutorSpec, TaskPool, parse_spec
 from ..run.metrics import METRIC_KEYS, metrics_from_ticks
 from ..run.runner import run
 from .scenarios import Scenario
+from . import true_plant
 
 CONTROLLERS = registry.CONTROLLERS.compare_defaults()   # hiftc-paper, hiftc-tuned, bc, pdc
 TUNED = "hiftc-tuned"
@@ -144,15 +145,22 @@ class StudyConfig:
     source: str
     data: dict
     given: bool = False          # False: the paper-sim study as it always was
+    true_plant: dict = field(default_factory=dict)   # --true-plant as given (in data["plant"], resolved)
 
     def record(self) -> dict:
-        return {"source": self.source, "given": self.given, "resolved": self.data}
+        out = {"source": self.source, "given": self.given, "resolved": self.data}
+        if self.true_plant:
+            out["true_plant"] = self.true_plant
+        return out
 
 
-def study_config(spec: str | None = None, overrides: dict | None = None) -> StudyConfig:
+def study_config(spec: str | None = None, overrides: dict | None = None,
+                 truth: dict | None = None) -> StudyConfig:
     """A preset name or TOML path (None = paper-sim) with `overrides` ({"plant.KEY": value},
     --plant-opt), validated; its plant must be the simulator: the study's metrics are on
-    the simulator's true θ and z(L)."""
+    the simulator's true θ and z(L). `truth` (--true-plant, rtctl.study.true_plant): the
+    simulator's [plant] keys, absolute or relative to the config's, that make the true
+    plant; the controller and the estimator keep the config's view."""
     cfg = load_run_config(spec or DEFAULT_CONFIG, overrides or None)
     if cfg.plant.name != "sim":
         raise ConfigError(f"--config {spec}: its plant is {cfg.plant.name!r}, but a study runs on the "
@@ -160,7 +168,10 @@ def study_config(spec: str | None = None, overrides: dict | None = None) -> Stud
                           "name = \"sim\" (e.g. rotflex, paper-sim)")
     data = cfg.to_dict()
     data.pop("source", None)
-    return StudyConfig(cfg.source, data, given=spec is not None)
+    if truth:
+        data["plant"] = {**data["plant"], **true_plant.resolve(truth, data["plant"], "--true-plant")}
+        true_plant.check(data["plant"], "--true-plant")
+    return StudyConfig(cfg.source, data, given=spec is not None, true_plant=dict(truth or {}))
 
 
 # -- one run --------------------------------------------------------------------
@@ -200,7 +211,7 @@ def run_config(s: Scenario, controller: str, faults_dir: Path | None = None, par
     }
     for k, v in (params or {}).items():     # dotted: merges into the config
         ov[param_path(k)] = v
-    for k, v in s.plant.overrides().items():
+    for k, v in true_plant.resolve(s.plant, base.data["plant"], f"scenario {s.name}: plant").items():
         ov[f"plant.{k}"] = v
     return config_from_mapping(apply_overrides(base.data, ov), base.source)
 
@@ -330,6 +341,7 @@ def run_study(scenarios: list[Scenario], controllers: Iterable[str] = CONTROLLER
     config = config or study_config(None)
     for c in controllers:            # bad gains: one line now, not a failed run per scenario
         _check_gains(run_config(scenarios[0], c, faults_dir, params.get(c), config))
+    check_plants(scenarios, config)
     job_list = [(s, c, figures, faults_dir, params.get(c), config) for s in scenarios for c in controllers]
     t0 = time.perf_counter()
     outcomes: dict = {}
@@ -369,6 +381,22 @@ def run_study(scenarios: list[Scenario], controllers: Iterable[str] = CONTROLLER
 
 def _check_gains(cfg) -> None:
     create_controller(cfg.controller.name, cfg.controller.params)
+
+
+def check_plants(scenarios: list[Scenario], config: StudyConfig) -> None:
+    """Each distinct true plant of the scenarios through the simulator's own checks: an
+    unknown key or a bad value is one line naming the scenario, not a failed run each."""
+    seen = set()
+    for s in scenarios:
+        if not s.plant:
+            continue
+        base = config.data["plant"]
+        plant = {**base, "initial_tip_m": s.initial_tip_m,
+                 **true_plant.resolve(s.plant, base, f"scenario {s.name}: plant")}
+        key = json.dumps(plant, sort_keys=True, default=str)
+        if key not in seen:
+            seen.add(key)
+            true_plant.check(plant, f"scenario {s.name}: plant")
 
 
 # -- tables -----------------------------------------------------------------------

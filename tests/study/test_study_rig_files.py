@@ -34,7 +34,7 @@ def test_the_rotflex_tuning_set_is_robust_plus_must_complete_mismatch_runs():
     scen = load_scenarios(str(RIG / "rotflex-tune.toml"))
     judged = [s for s in scen if s.criteria == "study"]
     assert [s.name for s in judged] == [s.name for s in load_scenarios("robust")]
-    assert all(s.plant.overrides() for s in scen if s.criteria == "completion")
+    assert all(s.plant for s in scen if s.criteria == "completion")
     assert sum(s.criteria == "completion" for s in scen) == 88
 
 

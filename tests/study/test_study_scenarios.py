@@ -54,7 +54,7 @@ def test_window_faults_and_plant_overrides(tmp_path):
     f.write_text(GOOD)
     (s,) = load_scenarios(str(f))
     assert s.faults_label == "windows"
-    assert s.plant.overrides() == {"EI": 0.2, "c": 0.05}
+    assert s.plant == {"EI": 0.2, "c": 0.05}
 
 
 BAD = [

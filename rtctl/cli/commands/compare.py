@@ -34,6 +34,7 @@ def register(sub) -> None:
                                "its simulated plant with its rig realism, estimator, safety and controller "
                                "params, with each scenario's keys on top (default: paper-sim, the paper's study)")
     options.add_plant_opt(p)
+    options.add_true_plant(p)
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="override every scenario's duration [s]")
     options.add_out(p, default="compare-out",
@@ -92,7 +93,7 @@ def main(args) -> int:
     from ...study.scenarios import load_scenarios
     from ...study.study import TUNED, run_study, scenario_line, study_config, write_tables
 
-    config = study_config(args.config, options.plant_overrides(args.plant_opt))
+    config = study_config(args.config, options.plant_overrides(args.plant_opt), options.true_plant(args.true_plant))
     scenarios = [s.with_duration(args.duration) for s in load_scenarios(args.scenario)]
     controllers = _controllers(args.controller)
     params = options.controller_params(args.param, controllers, CONTROLLERS)

@@ -5,6 +5,7 @@
     --controller NAME[,NAME...]      the controller(s) (compare: --controllers before)
     --param [CONTROLLER.]KEY=VALUE   a controller parameter (TOML value syntax)
     --plant-opt KEY=VALUE            any [plant] key of the config
+    --true-plant FILE|KEY=V,...      a study's true plant apart from the config (compare, tune)
     --quiet, -q                      no progress/status display
 
 An old spelling keeps working for a release (`--record`, `--controllers`, the
@@ -112,6 +113,14 @@ def add_plant_opt(p) -> None:
                    help="any [plant] key of the config, repeatable (e.g. initial_tip_m=0.01)")
 
 
+def add_true_plant(p, help: str = "") -> None:
+    """--true-plant FILE|KEY=V,... (rtctl.study.true_plant)."""
+    p.add_argument("--true-plant", default=None, metavar="FILE|KEY=V,...",
+                   help=help or "the plant the simulator runs, apart from the config (the controller's and "
+                                "estimator's view): any simulator [plant] key, absolute (EI=0.15) or relative "
+                                "(EI*=0.9, EI={scale=0.9}), comma-separated, or a TOML file of them")
+
+
 def add_quiet(p, help: str = "no progress display") -> None:
     """--quiet/-q."""
     p.add_argument("--quiet", "-q", action="store_true", help=help)
@@ -130,6 +139,43 @@ def key_value(text: str, option: str = "--param") -> tuple[str, object]:
     except tomllib.TOMLDecodeError:
         value = raw
     return key, value
+
+
+def true_plant(spec: str | None) -> dict | None:
+    """--true-plant: a TOML file (its [plant] table, or top-level keys) or `KEY=V,KEY=V`
+    (TOML values: `EI={scale=0.9}`, or the shorthand `EI*=0.9` for a scale), checked
+    (rtctl.study.true_plant); None when not given."""
+    if spec is None:
+        return None
+    from ...core.tomlfile import looks_like_path, read_toml_file
+    from ...study.true_plant import check_table
+    text = str(spec).strip()
+    if looks_like_path(text):
+        data = read_toml_file(text, "true-plant file", "KEY=VALUE,... (e.g. EI*=0.9)")
+        return check_table(data.get("plant", data), f"--true-plant {text}")
+    out: dict = {}
+    for item in _split_top_level(text):
+        key, value = key_value(item, "--true-plant")
+        if key.endswith("*"):
+            key, value = key[:-1].strip(), {"scale": value}
+        out[key] = value
+    if not out:
+        raise ConfigError("--true-plant is empty; give a TOML file or KEY=VALUE,... (e.g. EI*=0.9,c=0.05)")
+    return check_table(out, "--true-plant")
+
+
+def _split_top_level(text: str) -> list[str]:
+    """Split at the commas outside braces and brackets (`EI={scale=0.9},c=0.05`)."""
+    parts, depth, cur = [], 0, ""
+    for ch in text:
+        depth += (ch in "{[") - (ch in "}]")
+        if ch == "," and depth == 0:
+            parts.append(cur)
+            cur = ""
+        else:
+            cur += ch
+    parts.append(cur)
+    return [p.strip() for p in parts if p.strip()]
 
 
 def controller_params(items: list[str], controllers: tuple[str, ...], known: "object") -> dict:

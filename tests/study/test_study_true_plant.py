@@ -1,0 +1,64 @@
+"""The true plant of a study apart from the config (#20): --true-plant, relative plant keys."""
+
+from pathlib import Path
+
+import pytest
+
+from rtctl.core.errors import ConfigError
+from rtctl.rig import load_rig
+from rtctl.cli.commands.options import true_plant as parse
+from rtctl.study.scenarios import Scenario, load_scenarios
+from rtctl.study.study import run_config, run_study, study_config
+
+RIG = Path(__file__).resolve().parents[2] / "docs" / "rig"
+
+
+def test_parse_key_values_and_the_scale_shorthand():
+    assert parse("EI*=0.9, c={scale=1.1},hub_friction_nm_s=0.002") == {
+        "EI": {"scale": 0.9}, "c": {"scale": 1.1}, "hub_friction_nm_s": 0.002}
+
+
+def test_parse_a_file_with_a_plant_table(tmp_path):
+    f = tmp_path / "truth.toml"
+    f.write_text("[plant]\nEI = { scale = 0.85 }\ncoulomb_friction_nm = 0.004\n")
+    assert parse(str(f)) == {"EI": {"scale": 0.85}, "coulomb_friction_nm": 0.004}
+
+
+@pytest.mark.parametrize("spec,needle", [("EI", "KEY=VALUE"), ("FOO=1", "FOO"), ("EI=-1", "EI"),
+                                         ("EI={mul=2}", "scale"), ("initial_theta*=2", "relative")])
+def test_bad_true_plant_is_one_line(spec, needle):
+    with pytest.raises(ConfigError) as ei:
+        parse(spec)
+    assert needle in str(ei.value) and "\n" not in str(ei.value)
+
+
+def test_relative_keys_scale_the_config_and_the_true_plant_is_the_simulators_only():
+    rig = load_rig("rotflex")
+    cfg = study_config("rotflex", truth={"EI": {"scale": 0.9}, "hub_friction_nm_s": {"scale": 1.3},
+                                         "strain_gain_v_per_curvature": {"scale": 1.05}})
+    p = cfg.data["plant"]
+    assert p["EI"] == rig.link.EI * 0.9
+    assert p["hub_friction_nm_s"] == rig.friction.hub_viscous_nm_s * 1.3
+    assert p["strain_gain_v_per_curvature"] == rig.sensors.gauge.v_per_curvature * 1.05
+    own = study_config("rotflex")
+    assert cfg.data["controller"] == own.data["controller"] and cfg.data["estimator"] == own.data["estimator"]
+    # a scenario's relative key is relative to the true plant under it
+    s = Scenario(name="s", plant={"EI": {"scale": 1.1}, "c": 0.05})
+    rc = run_config(s, "hiftc-tuned", base=cfg)
+    assert rc.plant.options["EI"] == rig.link.EI * 0.9 * 1.1 and rc.plant.options["c"] == 0.05
+
+
+def test_stress_and_mismatch_are_relative():
+    stress = {s.name: s for s in load_scenarios("stress")}
+    assert stress["stress-EI-0.85"].plant == {"EI": {"scale": 0.85}}
+    rig = load_rig("rotflex")
+    mis = load_scenarios(str(RIG / "mismatch.toml"))
+    rc = run_config(mis[0], "hiftc-tuned", base=study_config("rotflex"))
+    assert rc.plant.options["EI"] == 0.1995366990385048 == rig.link.EI * 1.2   # the float it had
+
+
+def test_a_scenario_plant_the_simulator_refuses_is_one_line_before_any_run():
+    s = Scenario(name="s", plant={"EI": {"scale": -1.0}}, duration_s=0.01)
+    with pytest.raises(ConfigError) as ei:
+        run_study([s], ("hiftc-tuned",), config=study_config("rotflex"), jobs=1)
+    assert "scenario s" in str(ei.value) and "EI" in str(ei.value)
