@@ -53,11 +53,12 @@ def test_each_trip(reason, plant_kw, ctrl_kw, cfg_kw, rigid_plant, pd_controller
 
 
 def test_overrun_trip_in_real_time(rigid_plant, pd_controller, lockstep_cfg, tmp_path):
-    # A controller that takes 3.5 periods per tick misses 3 deadlines each tick.
+    # A controller that takes 3.5 periods per tick misses 3 deadlines each tick. It commands zero:
+    # a loaded host's stall between wait() and read() must not let the hub run into theta_limit first.
     plant = rigid_plant()
     cfg = lockstep_cfg(**{"run.pace": "realtime", "run.rate_hz": 500.0, "safety.max_consecutive_missed": 9,
                           "run.rt_priority": 0, "run.lock_memory": False})
-    res = run(cfg, plant=plant, controller=pd_controller(sleep_s=0.007), record_dir=tmp_path)
+    res = run(cfg, plant=plant, controller=pd_controller(sleep_s=0.007, const=0.0), record_dir=tmp_path)
     _check_stopped(res, plant, "overrun", tmp_path)
     assert res.summary["timing"]["missed_deadlines"] >= 9
 
