@@ -37,11 +37,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rtctl.core.errors import ConfigError, PlantError
-from rtctl.rig import (DEFAULT_RIG, MOTOR_MODELS, MOTORS, TORQUE_SOURCE, Friction, Gauge, MotorDrive,
+from rtctl.rig import (DEFAULT_RIG, MOTOR_MODELS, MOTORS, TORQUE_SOURCE, Friction, Gauge, Gear, MotorDrive,
                        MotorParams, Rig, load_rig, rig_names)
 from rtctl.core.plant import Applied, Measurement, Plant, PlantInfo, StrainCalibration
 from rtctl.core.schema import from_mapping, meta
 
+from .backlash import BacklashIntegrator
 from .effects import PlantEffects, effects_on
 from .integrators import PAPER_DT, ExplicitIntegrator, ZOHPropagator
 from .model import LinkModel
@@ -62,7 +63,8 @@ def rig_defaults(rig: Rig) -> dict:
                 sensor_delay=s.delay_samples >= 1,
                 hub_friction_nm_s=rig.friction.hub_viscous_nm_s,
                 tip_mass_kg=rig.link.tip_mass, coulomb_friction_nm=rig.friction.coulomb_nm,
-                gauge_position_m=g.position_m, gauge_lowpass_hz=g.lowpass_hz, adc_range_v=g.adc_range_v)
+                gauge_position_m=g.position_m, gauge_lowpass_hz=g.lowpass_hz, adc_range_v=g.adc_range_v,
+                backlash_rad=rig.gear.backlash_rad)
 
 
 # Rig-realism defaults of the shipped rigs (rtctl/rig/rigs/*.toml), by name.
@@ -100,6 +102,8 @@ class SimConfig:
                                            doc="the gauge amplifier's low-pass [Hz]; 0 = none"))
     adc_range_v: float | None = field(default=None, metadata=meta(0.0, 1000.0,
                                       doc="the gauge ADC's range +-[V]; 0 = no clipping"))
+    backlash_rad: float | None = field(default=None, metadata=meta(0.0, 1.0,
+                                       doc="the gear's play, half-width b [rad] (the rig's [gear] for the rest); 0 = none"))
     # The motor's data-sheet constants, overridable (None = the rig's).
     motor_k_t: float | None = field(default=None, metadata=_pos("motor torque constant [N m/A]"))
     motor_R_m: float | None = field(default=None, metadata=_pos("armature resistance [ohm]"))
@@ -171,6 +175,12 @@ class SimConfig:
         f = dataclasses.replace(f, coulomb_nm=c, stiction_nm=max(f.stiction_nm, c) if f.stiction_nm else 0.0)
         return f
 
+    def gear(self) -> Gear:
+        """The rig's gear with plant.backlash_rad applied."""
+        g = self.rig_model().gear
+        b = self.backlash_rad
+        return g if b is None or b == g.backlash_rad else dataclasses.replace(g, backlash_rad=b)
+
     def gauge(self) -> Gauge:
         """The rig's strain gauge with the plant's gauge overrides applied."""
         g = self.rig_model().sensors.gauge
@@ -225,10 +235,12 @@ class SimPlant(Plant):
         self._tip = cfg.resolved("tip_sensor")
         self._tach = cfg.resolved("tachometer")
         self._delay = cfg.resolved("sensor_delay")
-        friction, gauge = cfg.friction(), cfg.gauge()
-        # Coulomb friction, gauge position / low-pass / ADC: built at open (they need the
-        # period); None, the paper's path, when all are off
-        self._fx_spec = (friction, gauge) if effects_on(friction, gauge) else None
+        friction, gauge, gear = cfg.friction(), cfg.gauge(), cfg.gear()
+        # Coulomb friction, gauge position / low-pass / ADC, backlash: built at open (they need
+        # the period); None, the paper's path, when all are off
+        self._fx_spec = (friction, gauge, gear) if effects_on(friction, gauge, gear) else None
+        if gear.backlash_rad > 0.0 and cfg.integrator != "zoh":
+            raise ConfigError("plant: backlash needs integrator = \"zoh\" (its regions are exact ZOH steps)")
         self._fx: PlantEffects | None = None
         self._gauge_pos = gauge.position_m
         self._rng = random.Random(cfg.seed)
@@ -263,8 +275,13 @@ class SimPlant(Plant):
         self._omega = self.model.outputs(self.integ.x)[1]
         if self._fx_spec is not None:
             models = (self.model,) + ((self._model_off,) if self.motor is not None else ())
-            self._fx = PlantEffects(*self._fx_spec, models, period)
+            friction, gauge, gear = self._fx_spec
+            self._fx = PlantEffects(friction, gauge, models, period, gear)
             self._fx.reset(self.integ.x)
+            swap = self._fx.integrators(self.model, self._model_off if self.motor is not None else None,
+                                        self.integ.x)
+            if swap is not None:          # backlash: the link behind the gear's play
+                self.integ, self._integ_off = swap
         self._u = 0.0
         self._first = True
         self._t0_ns = 0
@@ -287,7 +304,10 @@ class SimPlant(Plant):
         self._u = 0.0
         self._enabled = False
         off = self._integ_off
-        if off is not None and self.integ is not off:
+        if isinstance(off, BacklashIntegrator) and self.integ is not off:
+            off.take_over(self.integ)     # the motor side and the gauge's filter too
+            self.integ = off
+        elif off is not None and self.integ is not off:
             # Motor: continue on the disabled-amplifier model from the same state/time.
             k = self.integ.k
             off.reset(self.integ.x.copy())
@@ -329,7 +349,7 @@ class SimPlant(Plant):
         # Sensor models.
         q = self._q
         th_s = math.floor(th / q) * q if q else th
-        sv = self._gain * (zpp if fx is None else fx.curvature(integ.x, zpp)) + self._offset
+        sv = self._gain * (zpp if fx is None else fx.curvature(integ, zpp)) + self._offset
         if self._noise:
             i = self._noise_i
             if i == len(self._noise_buf):
@@ -342,7 +362,8 @@ class SimPlant(Plant):
         cur = math.nan
         if self.motor is not None:
             mot = self.motor
-            cur = (self._u - mot.emf_per_rad_s * thd) / mot.R_m if self._enabled else 0.0
+            w = thd if fx is None or fx.backlash is None else integ.motor_speed   # the rotor's speed
+            cur = (self._u - mot.emf_per_rad_s * w) / mot.R_m if self._enabled else 0.0
         thd_s = thd if self._tach else math.nan
         zl_s = zl if self._tip else math.nan
         if self._delay:                   # report the previous sample, keep this one
@@ -442,19 +463,23 @@ class SimPlant(Plant):
             link_length_m=p.L, hub_inertia=p.I, notes=notes)
 
     def _fx_spec_text(self) -> str:
-        f, g = self._fx_spec
+        f, g, gr = self._fx_spec
         parts = [f"Coulomb friction {f.coulomb_nm:g} N m (breakaway {f.breakaway_nm:g})"
                  if f.breakaway_nm else "",
                  f"gauge at {g.position_m:g} m" if g.position_m else "",
                  f"gauge low-pass {g.lowpass_hz:g} Hz" if g.lowpass_hz else "",
-                 f"ADC +-{g.adc_range_v:g} V" if g.adc_range_v else ""]
+                 f"ADC +-{g.adc_range_v:g} V" if g.adc_range_v else "",
+                 f"backlash +-{gr.backlash_rad:g} rad" if gr.backlash_rad else ""]
         return ", ".join(x for x in parts if x)
 
     def stats(self) -> dict:
         fx = self._fx
-        if fx is None or fx.adc_range <= 0.0:
-            return {}
-        return {"gauge_clipped_samples": fx.clipped}
+        out = {}
+        if fx is not None and fx.adc_range > 0.0:
+            out["gauge_clipped_samples"] = fx.clipped
+        if fx is not None and fx.backlash is not None:
+            out["backlash_contacts"] = self.integ.contacts    # the play closed this many times
+        return out
 
     def beam_profile(self):
         if self.integ is None:
@@ -467,6 +492,8 @@ class SimPlant(Plant):
         return self.integ.x
 
     def energy(self) -> float:
+        if isinstance(self.integ, BacklashIntegrator):
+            return self.integ.energy()    # both sides of the play and the flanks' spring
         return self.model.energy(self.integ.x)
 
 

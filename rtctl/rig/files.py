@@ -13,6 +13,7 @@ one `ConfigError` line naming the file and the key.
     [sensors]  encoder_counts_per_rev, tachometer, tip_sensor, delay_samples
     [sensors.gauge]  v_per_curvature, offset_v, noise_v, position_m, lowpass_hz, adc_range_v
     [friction] hub_viscous_nm_s, coulomb_nm, stiction_nm, stiction_speed_rad_s, smoothing_rad_s
+    [gear]     backlash_rad, motor_side_fraction, contact_stiffness_nm_rad, contact_damping_ratio
 """
 
 from __future__ import annotations
@@ -167,6 +168,6 @@ def rig_toml(rig: Rig, header: str = "", extends: str | None = None,
             if isinstance(v, Mapping):
                 table(f"{name}.{k}", v)
 
-    for section in ("link", "motor", "sensors", "friction"):
+    for section in ("link", "motor", "sensors", "friction", "gear"):
         table(section, d[section])
     return "\n".join(lines) + "\n"

@@ -2,8 +2,8 @@
 
 A rig is the link (rtctl.rig.link.Link), what drives its hub (a DC motor from
 rtctl.rig.motor.MOTORS with per-rig overrides, or an ideal torque source), its
-sensors (encoder, root strain gauge, tachometer, tip sensor) and the hub's
-viscous friction.  The simulator, the fake HIL card, the serial emulator, the
+sensors (encoder, root strain gauge, tachometer, tip sensor), the hub's
+friction and the gear's play (backlash, off by default).  The simulator, the fake HIL card, the serial emulator, the
 Kalman filter and the controller's nominal model are all built from one Rig;
 its numbers live once, in a rig file (rtctl/rig/rigs/NAME.toml, rtctl.rig.files).
 """
@@ -78,6 +78,27 @@ class Friction:
 
 
 @dataclass(frozen=True)
+class Gear:
+    """Play (backlash) between the motor's gear train and the hub the link is clamped to.
+
+    Off (backlash_rad = 0) by default.  With it the hub inertia `link.I` splits in two
+    at the play: the motor side (rotor, gears: `motor_side_fraction` of I) and the hub
+    side (the rest, with the link), coupled only when the play is taken up, |φ − θ| >= b,
+    through a contact of stiffness k and damping (the dead-zone model, docs/simulator.md
+    "Rig effects", sim_backend/backlash.py)."""
+
+    backlash_rad: float = field(default=0.0, metadata=meta(0.0, 1.0,
+                                doc="half the play b [rad]: the gear turns 2 b between the flanks; 0 = none"))
+    motor_side_fraction: float = field(default=0.9, metadata=meta(0.0, 1.0, lo_open=True, hi_open=True,
+                                       doc="the share of link.I on the motor's side of the play (SRV02 "
+                                           "high gear: the rotor's 2.03e-3 of 2.1e-3 kg m^2, 0.97)"))
+    contact_stiffness_nm_rad: float = field(default=100.0, metadata=meta(0.0, 1e7, lo_open=True,
+                                            doc="the flanks' contact stiffness k [N m/rad]"))
+    contact_damping_ratio: float = field(default=0.1, metadata=meta(0.0, 0.99,
+                                         doc="the contact's damping ratio on the two rigid sides"))
+
+
+@dataclass(frozen=True)
 class MotorSpec:
     """A rig file's [motor]: a data-sheet model and the constants this rig overrides."""
 
@@ -111,6 +132,7 @@ class Rig:
     motor: MotorSpec = field(default_factory=MotorSpec)
     sensors: Sensors = field(default_factory=Sensors)
     friction: Friction = field(default_factory=Friction)
+    gear: Gear = field(default_factory=Gear)
     description: str = ""
     name: str = field(default="", compare=False)
 
