@@ -41,6 +41,9 @@ def register(subparsers) -> None:
     p.add_argument("--link-param", default="", metavar="KEY=VALUE,...",
                    help="override the link preset's parameters (EI, c, I, rho, L, T), e.g. "
                         "EI=0.15,c=0.05,I=0.0024 — a rig whose truth the host does not know")
+    p.add_argument("--backlash", type=float, default=None, metavar="RAD",
+                   help="gear backlash, half the play b [rad] (default: the --link-model rig's [gear] "
+                        "backlash_rad, 0 = none; docs/simulator.md \"Rig effects\")")
     p.add_argument("--strain-gain", type=float, default=GAUGE_V_PER_CURVATURE, metavar="V_PER_CURVATURE",
                    help=f"strain bridge volts per 1/m of z''(0) (default {GAUGE_V_PER_CURVATURE:g}, what "
                         "the serial plant's default calibration assumes)")

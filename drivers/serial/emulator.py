@@ -18,6 +18,7 @@ host goes quiet. SIGTERM/SIGINT end it cleanly (exit code 0).
 
 from __future__ import annotations
 
+import dataclasses
 import errno
 import gc
 import math
@@ -117,7 +118,9 @@ class EmulatedRig:
                  counts_per_rev: int = 4096, tip0_m: float = 0.0, strain_noise_v: float = 0.002,
                  hub_friction_nm_s: float = SRV02_VISCOUS_FRICTION, seed: int = 0,
                  link_overrides: dict | None = None,
-                 strain_gain_v_per_curvature: float = GAUGE_V_PER_CURVATURE) -> None:
+                 strain_gain_v_per_curvature: float = GAUGE_V_PER_CURVATURE,
+                 backlash_rad: float | None = None) -> None:
+        from sim_backend.backlash import BacklashIntegrator
         from sim_backend.integrators import ZOHPropagator
         from sim_backend.model import LinkModel
 
@@ -129,8 +132,17 @@ class EmulatedRig:
         self.g = drive.input_gain
         self.b = drive.emf_damping
         self.model = LinkModel(params, input_gain=self.g, hub_damping=drive.hub_damping(hub_friction_nm_s))
-        self._on = ZOHPropagator(self.model, tick_s)
-        self._off = ZOHPropagator(LinkModel(params, hub_damping=hub_friction_nm_s), tick_s)
+        off = LinkModel(params, hub_damping=hub_friction_nm_s)
+        # gear backlash (sim_backend.backlash): the link rig's [gear], or backlash_rad
+        gear = load_rig(link).gear
+        gear = gear if backlash_rad is None else dataclasses.replace(gear, backlash_rad=backlash_rad)
+        self.backlash = gear.backlash_rad > 0.0
+        if self.backlash:
+            self._on = BacklashIntegrator(self.model, gear, tick_s)
+            self._off = BacklashIntegrator(off, gear, tick_s)
+        else:
+            self._on = ZOHPropagator(self.model, tick_s)
+            self._off = ZOHPropagator(off, tick_s)
         self.zoh = self._on
         self.zoh.reset(self.model.initial_state(tip=tip0_m))
         self.cpr = counts_per_rev
@@ -158,7 +170,10 @@ class EmulatedRig:
             return
         if enabled != (self.zoh is self._on):
             other = self._on if enabled else self._off
-            other.reset(self.zoh.x)
+            if self.backlash:
+                other.take_over(self.zoh)          # the rotor's side of the play too
+            else:
+                other.reset(self.zoh.x)
             self.zoh = other
         self.volts = volts if enabled else 0.0
         self.enabled = enabled
@@ -172,6 +187,8 @@ class EmulatedRig:
         v = self.gauge * zpp0 + (self.rng.gauss(0.0, self.noise) if self.noise else 0.0)
         lim = 2 ** (ADC_BITS - 1)
         strain = max(-lim, min(lim - 1, round(v / ADC_LSB_V)))
+        if self.backlash:
+            omega = self.zoh.motor_speed                                   # the rotor's, behind the play
         amps = (self.volts - self.motor.emf_per_rad_s * omega) / self.motor.R_m if self.enabled else 0.0
         current = max(-32768, min(32767, round(amps / CURRENT_LSB_A)))
         return enc, strain, current
@@ -692,6 +709,8 @@ def main(args) -> int:
         raise ConfigError(f"--watchdog-ms {args.watchdog_ms} is out of range; allowed: 5 to 60000")
     if not 1 <= args.counts_per_rev <= 2 ** 31 - 1:
         raise ConfigError(f"--counts-per-rev {args.counts_per_rev} must be a positive integer")
+    if args.backlash is not None and not 0.0 <= args.backlash <= 1.0:
+        raise ConfigError(f"--backlash {args.backlash:g} is out of range; allowed: 0 (none) to 1 rad")
     if not (abs(args.tip) < 0.2 and args.strain_noise >= 0.0 and 0.0 <= args.hub_friction <= 10.0):
         raise ConfigError("--tip must be within ±0.2 m, --strain-noise >= 0 and --hub-friction 0..10 N m s/rad")
     if not (math.isfinite(args.strain_gain) and args.strain_gain > 0.0):
@@ -702,7 +721,7 @@ def main(args) -> int:
                       link=args.link_model, counts_per_rev=args.counts_per_rev,
                       tip0_m=args.tip, strain_noise_v=args.strain_noise, hub_friction_nm_s=args.hub_friction,
                       seed=faults.seed, link_overrides=parse_link_params(args.link_param),
-                      strain_gain_v_per_curvature=args.strain_gain)
+                      strain_gain_v_per_curvature=args.strain_gain, backlash_rad=args.backlash)
     if args.reported_strain_gain is not None and not (math.isfinite(args.reported_strain_gain)
                                                      and args.reported_strain_gain >= 0.0):
         raise ConfigError(f"--reported-strain-gain {args.reported_strain_gain:g} must be >= 0 volts per 1/m "

@@ -202,3 +202,34 @@ def test_backlash_with_the_gauge_low_pass_filters_the_curvature():
 def test_backlash_needs_the_exact_zoh():
     with pytest.raises(ConfigError, match="backlash needs integrator"):
         SimPlant(SimConfig(rig="rotflex", backlash_rad=0.002, integrator="explicit"))
+
+
+# -- the serial emulator (`rtctl emulate --backlash RAD`, or its link rig's [gear]) ---------
+def test_the_emulator_runs_the_same_backlash(tmp_path):
+    from drivers.serial.emulator import EmulatedRig
+    from rtctl.rig import MOTORS
+    rig = tmp_path / "play.toml"
+    rig.write_text('extends = "rotflex"\n[gear]\nbacklash_rad = 0.002\n')
+    by_file = EmulatedRig(1e-3, motor=MOTORS["srv02"], link=str(rig), strain_noise_v=0.0)
+    by_option = EmulatedRig(1e-3, motor=MOTORS["srv02"], backlash_rad=0.002, strain_noise_v=0.0)
+    plain = EmulatedRig(1e-3, motor=MOTORS["srv02"], strain_noise_v=0.0)
+    assert isinstance(by_file.zoh, BacklashIntegrator) and not plain.backlash
+    ref = BacklashIntegrator(by_file.model, Gear(backlash_rad=0.002, motor_side_fraction=0.967), 1e-3)
+    ref.reset(by_file.model.initial_state())
+    for k in range(400):
+        v = 2.0 * math.sin(2 * math.pi * 2.0 * k / 1000.0)
+        enabled = k < 300                        # then the amplifier off: the play's state carries over
+        for r in (by_file, by_option, plain):
+            r.advance(v, enabled)
+        if enabled:
+            ref.advance(v)
+            assert np.array_equal(by_file.zoh.x, ref.x)        # the simulator's integrator, to the bit
+        assert by_file.sensors() == by_option.sensors()
+    assert by_file.zoh is by_file._off and by_file.zoh.k == 400
+    assert by_file.sensors() != plain.sensors()
+
+
+def test_the_emulators_backlash_option_is_checked(capsys):
+    from sim_backend.identify_check import cli_error_line
+    line = cli_error_line(capsys, ["emulate", "--backlash", "2"])
+    assert "--backlash 2 is out of range" in line
