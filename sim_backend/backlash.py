@@ -178,12 +178,15 @@ class BacklashIntegrator:
         d = self._a[self.i_phi] - self._a[0]
         return PLUS if d > self.b else MINUS if d < -self.b else GAP
 
-    def advance(self, u: float):
-        """One period with u held; returns (θ, θ̇, z(L), z''(0)) after it."""
+    def _period(self, u: float, before: float = 0.0, first: int = 0) -> None:
+        """One period in place: `before` held over the first `first` substeps, then u;
+        each substep the exact map of the region it starts in."""
         a, tmp, ns, maps = self._a, self._tmp, self.ns, self._maps
-        a[ns] = u
         b, ip = self.b, self.i_phi
-        for _ in range(self.substeps):
+        a[ns] = before if first else u
+        for j in range(self.substeps):
+            if j == first:
+                a[ns] = u
             d = a[ip] - a[0]
             r = PLUS if d > b else MINUS if d < -b else GAP
             if r != GAP and self._region == GAP:
@@ -192,11 +195,47 @@ class BacklashIntegrator:
             np.dot(maps[r], a, tmp)
             a[:ns] = tmp
         self.k += 1
-        n = self.n
+
+    def advance(self, u: float):
+        """One period with u held; returns (θ, θ̇, z(L), z''(0)) after it."""
+        self._period(u)
+        a, n, ip = self._a, self.n, self.i_phi
         out = float(a[0]), float(a[n]), float(a[n - 1]), float(a[1]) * self._zpp_scale
         if not (math.isfinite(out[0]) and math.isfinite(out[1]) and math.isfinite(a[ip + 1])):
-            _check_finite(self.model, a[:ns], self.k * self.dt, u)
+            _check_finite(self.model, a[:self.ns], self.k * self.dt, u)
         return out
+
+    def trajectory(self, U, *, frac: float = 0.0, friction=None) -> tuple[np.ndarray, np.ndarray]:
+        """A whole command sequence from the current state (identification, replay).
+
+        Args:
+            U: (K,) the command held over each period; or (K, 2) [the command before,
+                the one after] a switch `frac` of the period in (a command that reaches
+                the rig late, as `integrators.delayed_zoh_matrix`), here at the nearest
+                substep (the switch up to half a substep off).
+            frac: where the command switches inside a period (with a (K, 2) U).
+            friction: a `friction.CoulombFriction` (or None): its torque at the motor
+                side's speed at each period's start, held (as the plant's PlantEffects).
+        Returns:
+            (X, applied): X[k] the whole state [x, φ, φ̇, (s)] at the start of period k
+            (what a sample there reads), applied[k] the input held after the switch
+            (the command + the friction torque in input units).
+        """
+        U = np.asarray(U, dtype=float)
+        two = U.ndim == 2
+        after = U[:, -1] if two else U
+        first = min(self.substeps, max(0, round(frac * self.substeps))) if two else 0
+        a, ns, ip, gain = self._a, self.ns, self.i_phi, self.model.input_gain
+        X = np.empty((len(U), ns))
+        applied = np.empty(len(U))
+        for i in range(len(U)):
+            X[i] = a[:ns]
+            w = friction.torque(float(a[ip + 1])) / gain if friction is not None else 0.0
+            applied[i] = u = float(after[i]) + w
+            self._period(u, float(U[i, 0]) + w if first else 0.0, first)
+        if not np.all(np.isfinite(a[:ns])):
+            _check_finite(self.model, a[:ns], self.k * self.dt, float(after[-1]))
+        return X, applied
 
     # -- energy and momentum (the checks) --------------------------------------
     def energy(self) -> float:

@@ -233,3 +233,28 @@ def test_the_emulators_backlash_option_is_checked(capsys):
     from sim_backend.identify_check import cli_error_line
     line = cli_error_line(capsys, ["emulate", "--backlash", "2"])
     assert "--backlash 2 is out of range" in line
+
+
+def test_the_trajectory_is_the_plants_steps_to_the_bit():
+    # identification's path (a whole command sequence) against the plant's tick by tick,
+    # with Coulomb friction held at the rotor's speed as the plant's PlantEffects holds it
+    cfg = SimConfig(rig="rotflex", backlash_rad=0.002, coulomb_friction_nm=0.004, strain_noise_v=0.0,
+                    encoder_counts_per_rev=0)
+    plant = SimPlant(cfg)
+    plant.open(1000.0, "lockstep")
+    u = [1.5 * math.sin(2 * math.pi * 2.0 * k / 1000.0) for k in range(400)]
+    theta = []
+    for v in u:
+        theta.append(plant.read().theta)
+        plant._u = v                      # the volts themselves (write() would compensate back-EMF)
+    from sim_backend.friction import CoulombFriction
+    fresh = BacklashIntegrator(plant.model, cfg.gear(), 1e-3)
+    fresh.reset(plant.model.initial_state())
+    X, applied = fresh.trajectory(u, friction=CoulombFriction(cfg.friction()))
+    assert np.array_equal(X[:, 0], np.array(theta))
+    # a switch inside the period at a whole substep: the same as two half-held inputs
+    half = BacklashIntegrator(plant.model, cfg.gear(), 1e-3, substeps=12)
+    half.reset(plant.model.initial_state())
+    U2 = np.column_stack([[0.0] + u[:-1], u])          # the command half a period late
+    X2, _ = half.trajectory(U2, frac=0.5)
+    assert not np.array_equal(X2[:, 0], X[:, 0]) and np.abs(X2[:, 0] - X[:, 0]).max() < 0.05
