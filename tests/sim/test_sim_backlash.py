@@ -100,6 +100,25 @@ def test_momentum_is_exact_and_an_elastic_contact_keeps_the_energy(substeps):
     assert float(np.abs(it.x[1:m.n]).max()) > 1e-5          # the impact set the link ringing
 
 
+@pytest.mark.parametrize("substeps", [6, 24, 96])
+def test_the_energy_lost_is_the_contacts_dissipation(substeps):
+    # ζ = 0.2 on the paper's link (c = 0, no input): E0 − E = ∫ c δ̇² dt over the contacts,
+    # summed by the trapezoid rule one substep a step; within (ω_c h)² of E0 (the late switch)
+    h = 1e-3 / substeps
+    m = LinkModel(P0)
+    it = BacklashIntegrator(m, Gear(backlash_rad=B, contact_damping_ratio=0.2), h, substeps=1)
+    it.reset(m.initial_state(), phi_dot=1.0)
+    e0, lost = it.energy(), 0.0
+    for _ in range(40 * substeps):
+        region, v0 = it.region(), it.motor_speed - float(it.x[m.n])
+        it.advance(0.0)
+        if region != GAP:
+            v1 = it.motor_speed - float(it.x[m.n])
+            lost += it.c_c * 0.5 * (v0 * v0 + v1 * v1) * h
+    assert it.contacts >= 1 and lost > 0.05 * e0
+    assert abs(e0 - it.energy() - lost) <= (it.w_c * h) ** 2 * e0
+
+
 def test_momentum_follows_the_torque_through_many_impacts():
     # H = τ t exactly (c = 0, a torque source), whatever the play does
     m, it = _integ(P0, Gear(backlash_rad=B, contact_damping_ratio=0.2))
