@@ -2,6 +2,7 @@
 
     rtctl identify RUN_DIR [RUN_DIR ...] --config BASE --out FILE.toml
                    [--holdout RUN_DIR ...] [--json FILE] [--fit KEY,KEY,...]
+                   [--fit-effects coulomb,tip_mass,gauge|auto]
 
 Output error on the project's own model (`sim_backend.rig_model`: the FD
 link, the motor, the hub friction, the exact ZOH at the record's rate),
@@ -34,6 +35,12 @@ only what the rig measures: θ and the strain-gauge volts.  Steps:
    directions, the fitted modes next to the measured peaks, NRMSE on the
    fitting records and on held-out ones (their θ zero, strain offset and
    initial deflection re-fitted, nothing else).
+6b. The rig effects (`--fit-effects`: hub Coulomb friction, the tip mass, the
+   gauge's position and low-pass; `auto`: those the score test finds after the
+   plain fit): fitted from the plain fit, BASE and a screen of the effects'
+   levels (`screen_effects`), the starts competing on the first window; then a
+   score test (`missed_effects`) of every effect left out — one the records
+   show is warned, a large one refuses the fit.
 7. The quality gate (`quality_gate`): held-out NRMSE above GATE_NRMSE, a
    standard error above GATE_STDERR, a key at its box's edge → the report's
    last line says REFUSED, both files carry `refused_by_identify` (the
@@ -545,8 +552,14 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
                                                base, warnings, progress)
         held += held_fx
         refused_effects = [f"{k} cannot be identified from these records (held)" for k in held_fx if k in asked]
-        pb, x, more = fit_records(model, recs, with_fx, [("plain fit + effects", plain), ("BASE + effects", base)],
-                                  progress, stage)
+        fx_starts = [("plain fit + effects", plain), ("BASE + effects", base)]
+        screened = screen_effects(model, recs, with_fx, plain, base)
+        if screened is not None:
+            fx_starts.append(screened)
+        # the delay profile around the plain fit's (the effects move it by a fraction of a period)
+        d0 = pb.delay_at(x)
+        near = tuple(sorted({int(math.floor(d0)), min(int(math.ceil(d0)), int(PROFILE_DELAYS[-1]))}))
+        pb, x, more = fit_records(model, recs, with_fx, fx_starts, progress, stage, delays=near, prune=True)
         starts += more
         keys = with_fx
     stage("standard errors")
@@ -744,10 +757,16 @@ def candidate_starts(model: RigModel, recs: list[Recording], base: dict, first: 
     starts = [("BASE", dict(base))]
     if any(first[k] != base[k] for k in ("EI", "I") if k in keys):
         starts.append(("spectrum peaks", dict(first)))
+    return starts + [(label, v) for label, v in screened_starts(model, [r.slice(FIRST_WINDOW_S) for r in recs],
+                                                               base, keys) if v != base]
+
+
+def screened_starts(model: RigModel, short: list[Recording], base: dict, keys: list[str]) -> list[tuple[str, dict]]:
+    """The SCREEN_STARTS best points of the EI x I screen around `base` (SCREEN_FACTORS),
+    each scored by `screen_cost` on the records `short`."""
     moved = [k for k in ("EI", "I") if k in keys]
     if not moved:
-        return starts
-    short = [r.slice(FIRST_WINDOW_S) for r in recs]
+        return []
     grid = [(fe, fi) for fe in SCREEN_FACTORS for fi in (SCREEN_FACTORS if "I" in moved else (1.0,))]
     if "EI" not in moved:
         grid = [(1.0, fi) for fi in SCREEN_FACTORS]
@@ -757,20 +776,59 @@ def candidate_starts(model: RigModel, recs: list[Recording], base: dict, first: 
         v["EI"], v["I"] = base["EI"] * fe, base["I"] * fi
         scored.append((screen_cost(model, v, short, keys), fe, fi, v))
     scored.sort(key=lambda c: c[0])
-    for _, fe, fi, v in scored[:SCREEN_STARTS]:
-        if v != base:
-            starts.append((f"screen EI x{fe:.2f} I x{fi:.2f}", v))
-    return starts
+    return [(f"screen EI x{fe:.2f} I x{fi:.2f}", v) for _, fe, fi, v in scored[:SCREEN_STARTS]]
 
 
-def _grown_fit(model, recs, keys, values, nus, progress, stage, label) -> tuple[Problem, object]:
-    """Least squares on growing windows — the first FIRST_WINDOW_S of each
+# The levels of each freed effect the effects' screen tries (the low-pass: times the record's rate).
+EFFECT_LEVELS = {"tip_mass_kg": tuple(0.0005 * 2.0 ** i for i in range(7)), "coulomb_friction_nm": (0.001, 0.003, 0.01, 0.03),
+                 "gauge_position_m": (0.003, 0.01, 0.03), "gauge_lowpass_hz": (0.1, 0.3, 1.0)}
+
+
+def screen_effects(model: RigModel, recs: list[Recording], keys: list[str], plain: dict, base: dict):
+    """A start for the effects' fit: each freed effect in turn at EFFECT_LEVELS, the
+    plain fit's first two poles kept by moving EI and I (`match_peaks`: a tip mass
+    lowers the modes the plain fit found, which a stiffer link gave back) and the EI x I
+    screen around the plain fit and around BASE (the plain fit may have failed), scored by
+    `screen_cost` on the first FIRST_WINDOW_S; the best level of each.  None when
+    no level beats the plain fit's own."""
+    from .output_error import effect_start
+
+    short = [r.slice(FIRST_WINDOW_S) for r in recs]
+    rate = recs[0].rate_hz
+    poles = model_poles_hz(model, plain, rate, 2 if "I" in keys else 1)
+    v = dict(plain)
+    for k in (k for k in keys if k in EFFECT_LEVELS):
+        best = (screen_cost(model, v, short, keys), v.get(k, 0.0), v)
+        for level in EFFECT_LEVELS[k]:
+            c = dict(v)
+            c[k] = level * rate if k == "gauge_lowpass_hz" else level
+            if k == "gauge_position_m":
+                c[k] = min(c[k], 0.5 * model.base.link_params().L)
+            tries = [c]
+            if k in DYNAMIC_KEYS and {"EI", "I"} & set(keys):
+                # the plain fit's modes kept, and (the plain fit may have failed) the EI x I screen
+                around_base = {**base, **{e: v[e] for e in EFFECT_KEYS}, k: c[k]}
+                tries = [match_peaks(model, c, poles, rate)] + [t for _, t in screened_starts(model, short, c, keys)] \
+                    + [t for _, t in screened_starts(model, short, around_base, keys)]
+            for t in tries:
+                cost = screen_cost(model, t, short, keys)
+                if cost < best[0]:
+                    best = (cost, t[k], t)
+        v = best[2]
+        if not v.get(k, 0.0) > 0:
+            v[k] = effect_start(k, rate)
+    return None if v == plain else ("screened effects", v)
+
+
+def _grown_fit(model, recs, keys, values, nus, progress, stage, label,
+               window: float = FIRST_WINDOW_S) -> tuple[Problem, object]:
+    """Least squares on growing windows — the first FIRST_WINDOW_S (`window`) of each
     record, then twice that, ... (a lightly damped mode rings for many cycles
     in a long record, and the basin of the fit around its frequency narrows
     with the cycles fitted), then the whole records; channels scaled by their
     spread, the delay at 0."""
     longest = max(r.duration_s for r in recs)
-    w = FIRST_WINDOW_S
+    w = window
     while w < longest:
         stage(f"start {label}: first {w:g} s of {longest:.1f} s")
         pb = Problem(model, [r.slice(w) for r in recs], keys, values, nuisance=nus, progress=progress)
@@ -782,25 +840,39 @@ def _grown_fit(model, recs, keys, values, nus, progress, stage, label) -> tuple[
     return pb, pb.solve(max_nfev=60, tol=1e-6)
 
 
-def fit_records(model, recs, keys, starts, progress, stage) -> tuple[Problem, np.ndarray, list]:
+def fit_records(model, recs, keys, starts, progress, stage, delays=PROFILE_DELAYS,
+                prune: bool = False) -> tuple[Problem, np.ndarray, list]:
     """Multi-start output error.  From each start (sensor constants solved
-    linearly first) the growing-window fit; the lowest cost wins.  Then the
+    linearly first) the growing-window fit; the lowest cost wins (`prune`: the
+    starts compete on the first window only, the best grows on: the effects'
+    fit, whose simulations with Coulomb friction are a loop in Python).  Then the
     input delay by a profile — the fit repeated at each integer delay of
-    PROFILE_DELAYS with the other parameters refitted — and freed (a real
+    `delays` with the other parameters refitted — and freed (a real
     number) from the best; then channels scaled by their residuals (maximum
     likelihood for white sensor noise) with a robust loss.
     Returns the last problem, its solution and [(start, cost)]."""
     best, costs = None, []
+    longest = max(r.duration_s for r in recs)
     for label, values in starts:
         values, nus, _ = linear_start(model, values, recs, keys)
-        pb, sol = _grown_fit(model, recs, keys, values, nus, progress, stage, label)
-        costs.append((label, float(sol.cost)))
+        if prune and FIRST_WINDOW_S < longest:
+            stage(f"start {label}: first {FIRST_WINDOW_S:g} s of {longest:.1f} s")
+            pb = Problem(model, [r.slice(FIRST_WINDOW_S) for r in recs], keys, values, nuisance=nus,
+                         progress=progress)
+            sol = pb.solve(max_nfev=40, tol=1e-6)
+        else:
+            pb, sol = _grown_fit(model, recs, keys, values, nus, progress, stage, label)
+        costs.append((label + (f" (first {FIRST_WINDOW_S:g} s)" if pb.recs[0] is not recs[0] else ""),
+                      float(sol.cost)))
         if best is None or sol.cost < best[1].cost:
             best = (pb, sol)
     pb, sol = best
+    if pb.recs[0] is not recs[0]:              # pruned: the winner grows to the whole records
+        pb, sol = _grown_fit(model, recs, keys, pb.values(sol.x), pb.nuisances(sol.x), progress, stage, "best",
+                             window=2.0 * FIRST_WINDOW_S)
     values, nus = pb.values(sol.x), pb.nuisances(sol.x)
     prof = None
-    for d in PROFILE_DELAYS:
+    for d in delays:
         stage(f"delay profile: {d} period(s)")
         pd = Problem(model, recs, keys, values, delay=float(d), nuisance=nus, progress=progress)
         sd = pd.solve(max_nfev=30, tol=1e-6)
