@@ -13,6 +13,7 @@ supervisor still limits what reaches the motor).
 
 from __future__ import annotations
 
+from ..core.interfaces import IDENTITY, StepKernel
 from ..core.signals import Signal
 
 
@@ -34,6 +35,11 @@ class ActuatorPath:
 
     def reset(self) -> None:
         pass
+
+    def kernel(self) -> StepKernel | None:
+        """This stage's own step as a compiled kernel (rtctl.core.interfaces.StepKernel),
+        IDENTITY (nothing to compute: the direct path), or None (run per block)."""
+        return IDENTITY
 
     @property
     def unwrapped(self) -> "ActuatorPath":
@@ -62,6 +68,9 @@ class ActuatorWrapper(ActuatorPath):
 
     def reset_own(self) -> None:
         """Reset this stage's own state (the inner path is reset by reset())."""
+
+    def kernel(self) -> StepKernel | None:
+        return None              # a stage declares its kernel; a Python stage runs per block
 
     @property
     def unwrapped(self) -> ActuatorPath:

@@ -20,12 +20,14 @@ tick round(start/dt) exactly, never one tick late.
 
 from __future__ import annotations
 
-import bisect
 from abc import ABC, abstractmethod
 import math
 import random
 from dataclasses import dataclass, field
 
+from ..core import jit
+from ..core.interfaces import StepKernel
+from ..core.jit import Slot, kernel
 from ..core.signals import Signal
 from ..core.errors import ConfigError
 from ..core.schema import meta
@@ -59,14 +61,73 @@ class FaultWindow:
             raise ConfigError(f"fault window bias_decay = {self.bias_decay:g} is out of range; allowed: >= 0")
 
     def bias_at(self, t: float) -> float:
-        return self.bias * math.exp(-self.bias_decay * t) if self.bias_decay else self.bias
+        return decayed_bias(self.bias, self.bias_decay, t)
+
+
+# -- the schedule as a table (one copy of the window logic, compiled or not) ----
+# T[0] the kind; PERIODIC: T[1:7] = offset, period, on, sigma, bias, bias_decay (one
+# window, index 0, every period); WINDOWS: T[1] = n, then starts[n], ends[n],
+# sigmas[n], biases[n], decays[n] (sorted, disjoint; index i = the i-th window).
+PERIODIC, WINDOWS = 0.0, 1.0
+
+
+@kernel
+def decayed_bias(bias: float, decay: float, t: float) -> float:
+    """u_{f,h}(t) = bias e^(-bias_decay t) (14), t absolute as in (42)."""
+    return bias * math.exp(-decay * t) if decay else bias
+
+
+@kernel
+def window_index(T, cur, c: int, t: float) -> int:
+    """The index of the window active at t (edges with EDGE_TOL), -1 for none.
+    cur[c]: the index found last (the loop asks in increasing t: O(1) amortised)."""
+    if T[0] == PERIODIC:
+        x = t - T[1] + EDGE_TOL
+        if x < 0.0:
+            return -1
+        j = math.floor(x / T[2])
+        return 0 if x - j * T[2] < T[3] else -1
+    n = int(T[1])
+    if n == 0:
+        return -1
+    x = t + EDGE_TOL
+    i = int(cur[c])
+    if not (i < n and T[2 + i] <= x and (i + 1 == n or T[2 + i + 1] > x)):
+        lo, hi = 0, n            # bisect_right(starts, x) - 1
+        while lo < hi:
+            mid = (lo + hi) // 2
+            if x < T[2 + mid]:
+                hi = mid
+            else:
+                lo = mid + 1
+        i = lo - 1
+        if i < 0:
+            return -1
+        cur[c] = i
+    return i if T[2 + i] <= x < T[2 + n + i] else -1
 
 
 class FaultSchedule(ABC):
-    """Maps a time to the active window (or None)."""
+    """Maps a time to the active window (or None), through its table (`window_index`)."""
+
+    def window_at(self, t: float) -> FaultWindow | None:
+        i = window_index(self.table, self._cur, 0, t)
+        return self.window(i) if i >= 0 else None
+
+    @property
+    @abstractmethod
+    def table(self):
+        """The schedule as `window_index`'s table T (a kernel buffer)."""
 
     @abstractmethod
-    def window_at(self, t: float) -> FaultWindow | None: ...
+    def window(self, i: int) -> FaultWindow:
+        """The window of index i (what `window_index` returned)."""
+
+    grows = False                # True: the table grows as time goes on (`grow`)
+
+    def grow(self, t: float) -> bool:
+        """Extend the table to cover time t; True if it changed (a new buffer)."""
+        return False
 
     @abstractmethod
     def windows_until(self, t_end: float) -> list[FaultWindow]:
@@ -86,13 +147,15 @@ class PeriodicSchedule(FaultSchedule):
                               f"(got period={period:g}, on={on:g}, offset={offset:g})")
         self.period, self.on, self.offset = period, on, offset
         self._proto = FaultWindow(offset, offset + on, sigma, bias, bias_decay)
+        self._table = jit.buffer([PERIODIC, offset, period, on, sigma, bias, bias_decay])
+        self._cur = jit.buffer([0.0])
 
-    def window_at(self, t: float) -> FaultWindow | None:
-        x = t - self.offset + EDGE_TOL
-        if x < 0.0:
-            return None
-        j = math.floor(x / self.period)
-        return self._proto if x - j * self.period < self.on else None
+    @property
+    def table(self):
+        return self._table
+
+    def window(self, i: int) -> FaultWindow:
+        return self._proto          # the same window every period
 
     def windows_until(self, t_end: float) -> list[FaultWindow]:
         p = self._proto
@@ -124,22 +187,20 @@ class WindowSchedule(FaultSchedule):
                 raise ConfigError(f"fault windows [{a.start:g}, {a.end:g}) and [{b.start:g}, {b.end:g}) "
                                   "overlap; make them disjoint")
         self.windows = ws
-        self._starts = [w.start for w in ws]
-        self._cursor = 0
+        self._cur = jit.buffer([0.0])
+        self._load()
 
-    def window_at(self, t: float) -> FaultWindow | None:
+    def _load(self) -> None:
         ws = self.windows
-        if not ws:
-            return None
-        x = t + EDGE_TOL
-        i = self._cursor          # the loop asks in increasing t: O(1) amortised
-        if not (i < len(ws) and ws[i].start <= x and (i + 1 == len(ws) or ws[i + 1].start > x)):
-            i = bisect.bisect_right(self._starts, x) - 1
-            if i < 0:
-                return None
-            self._cursor = i
-        w = ws[i]
-        return w if w.start <= x < w.end else None
+        self._table = jit.buffer([WINDOWS, float(len(ws))] + [w.start for w in ws] + [w.end for w in ws]
+                                 + [w.sigma for w in ws] + [w.bias for w in ws] + [w.bias_decay for w in ws])
+
+    @property
+    def table(self):
+        return self._table
+
+    def window(self, i: int) -> FaultWindow:
+        return self.windows[i]
 
     def windows_until(self, t_end: float) -> list[FaultWindow]:
         return [w for w in self.windows if w.start < t_end]
@@ -182,19 +243,35 @@ class RandomSchedule(FaultSchedule):
 
     def _extend(self, t: float) -> None:
         s, rng, ws = self.spec, self._rng, self._inner.windows
+        n = len(ws)
         while self._next_start <= t + EDGE_TOL:
             start = self._next_start
             end = start + rng.uniform(s.duration_min, s.duration_max)
             ws.append(FaultWindow(start, end, rng.uniform(s.sigma_min, s.sigma_max),
                                   rng.uniform(s.bias_min, s.bias_max), s.bias_decay))
-            self._inner._starts.append(start)
             # the next arrival counts from this window's end: windows never overlap
             self._next_start = end + rng.expovariate(s.rate)
+        if len(ws) != n:
+            self._inner._load()
 
-    def window_at(self, t: float) -> FaultWindow | None:
+    grows = True
+
+    def grow(self, t: float) -> bool:
         if t + EDGE_TOL >= self._next_start:
             self._extend(t)
+            return True
+        return False
+
+    def window_at(self, t: float) -> FaultWindow | None:
+        self.grow(t)
         return self._inner.window_at(t)
+
+    @property
+    def table(self):
+        return self._inner.table
+
+    def window(self, i: int) -> FaultWindow:
+        return self._inner.window(i)
 
     def windows_until(self, t_end: float) -> list[FaultWindow]:
         self._extend(t_end)
@@ -206,6 +283,40 @@ class RandomSchedule(FaultSchedule):
                 f"sigma {s.sigma_min:g}..{s.sigma_max:g}, bias {s.bias_min:g}..{s.bias_max:g})")
 
 
+# The stage's state S (fault_stage): the recorded signals first.
+SIGMA, BIAS, ACTIVE, WINDOW, TRANSITION, CURSOR = range(6)
+STATE_SIZE = 6
+
+
+@kernel("float64(float64[::1], float64[::1], float64, float64, float64)")
+def fault_stage(S, T, u_f: float, t: float, dt: float) -> float:
+    """tau = sigma(t) u_f + bias(t) (14) with the window of table T active at t."""
+    w = window_index(T, S, CURSOR, t)
+    if w == S[WINDOW]:
+        S[TRANSITION] = 0.0
+        if w < 0:
+            return u_f                       # (14) with sigma = 1, bias = 0
+    else:
+        # +1 a window opened, -1 it closed (back-to-back windows: +1)
+        S[TRANSITION] = 1.0 if w >= 0 else -1.0
+        S[WINDOW] = w
+        if w < 0:
+            S[SIGMA] = 1.0
+            S[BIAS] = 0.0
+            S[ACTIVE] = 0.0
+            return u_f
+        S[SIGMA] = T[4] if T[0] == PERIODIC else T[2 + 2 * int(T[1]) + w]
+        S[ACTIVE] = 1.0
+    if T[0] == PERIODIC:
+        b, decay = T[5], T[6]
+    else:
+        n = int(T[1])
+        b, decay = T[2 + 3 * n + w], T[2 + 4 * n + w]
+    bias = decayed_bias(b, decay, t)
+    S[BIAS] = bias
+    return S[SIGMA] * u_f + bias             # (14)
+
+
 class FaultWrapper(ActuatorWrapper):
     """tau = sigma(t) * inner(u) + bias(t)   (14)."""
 
@@ -215,47 +326,67 @@ class FaultWrapper(ActuatorWrapper):
         Signal("fault_active", "1 (flag)", "1.0 inside a fault window", plot="/fault", label="fault active"),
     )
 
+    sigma = Slot("_s", SIGMA)
+    bias = Slot("_s", BIAS)
+
     def __init__(self, inner: ActuatorPath, schedule: FaultSchedule):
         super().__init__(inner)
         self.schedule = schedule
+        self._s = jit.buffer([0.0] * STATE_SIZE)
+        self._np = not isinstance(self._s, list)
+        self._head = self._s[:len(self.signals)] if self._np else None
         self.reset_own()
 
     def reset_own(self) -> None:
-        self.sigma = 1.0
-        self.bias = 0.0
-        self.fault_active = False
-        self.window: FaultWindow | None = None
-        self._transition = 0
+        # sigma 1, bias 0, no fault, no window (-1), no transition, cursor 0 (in place: views stay)
+        self._s[:] = [1.0, 0.0, 0.0, -1.0, 0.0, 0.0]
 
     def apply(self, u: float, t: float, dt: float) -> float:
         u_f = self.inner.apply(u, t, dt)
-        w = self.schedule.window_at(t)
-        if w is self.window:
-            self._transition = 0
-            if w is None:
-                return u_f                       # (14) with sigma = 1, bias = 0
-        else:
-            # +1 a window opened, -1 it closed (back-to-back windows: +1)
-            self._transition = 1 if w is not None else -1
-            self.window = w
-            if w is None:
-                self.sigma, self.bias, self.fault_active = 1.0, 0.0, False
-                return u_f
-            self.sigma, self.fault_active = w.sigma, True
-        bias = self.bias = w.bias_at(t)
-        return self.sigma * u_f + bias           # (14)
+        sch = self.schedule
+        if sch.grows:
+            sch.grow(t)
+        return fault_stage(self._s, sch.table, u_f, t, dt)
+
+    @property
+    def fault_active(self) -> bool:
+        return bool(self._s[ACTIVE] != 0.0)
+
+    @property
+    def window(self) -> FaultWindow | None:
+        """The window active at the last apply (None: none)."""
+        i = int(self._s[WINDOW])
+        return self.schedule.window(i) if i >= 0 else None
+
+    def signal_values(self) -> list:
+        """sigma, bias, fault_active: the first entries of S."""
+        return self._head.tolist() if self._np else self._s[:3]
+
+    def kernel(self) -> StepKernel | None:
+        """fault_stage on S and the schedule's table (not for a table that grows as the run goes)."""
+        if not self._np or self.schedule.grows:
+            return None
+        return StepKernel(fault_stage, self._s, self.schedule.table, self._rehome)
+
+    def _rehome(self, S, G) -> None:
+        S[:] = self._s
+        self._s = S
+        self._head = S[:len(self.signals)]
+        # G: the schedule's table stays the schedule's (read only; the fused call has a copy)
+        G[:] = self.schedule.table
 
     def transition(self) -> int:
         """+1 if a fault window opened at the last apply(), -1 if one closed, else 0."""
-        return self._transition
+        return int(self._s[TRANSITION])
 
     def transition_text(self, t: float) -> str:
         """A one-line event for telemetry text logs ('' if nothing changed)."""
-        if self._transition > 0 and self.window is not None:
+        tr = self.transition()
+        if tr > 0 and self.window is not None:
             w = self.window
             return (f"fault window opened at t={t:.6g} s: [{w.start:g}, {w.end:g}) sigma={w.sigma:g} "
                     f"bias={w.bias:g}*exp(-{w.bias_decay:g} t)")
-        if self._transition < 0:
+        if tr < 0:
             return f"fault window closed at t={t:.6g} s"
         return ""
 

@@ -23,7 +23,9 @@ from dataclasses import dataclass, field
 
 from ..core.signals import Signal
 from ..core.errors import ConfigError
-from ..core.jit import kernel
+from ..core import jit
+from ..core.interfaces import StepKernel
+from ..core.jit import Slot, kernel
 from ..core.schema import meta
 from .base import ActuatorPath, ActuatorWrapper
 
@@ -197,6 +199,27 @@ class BoucWenParams:
         return zeta_bound(self.beta, self.chi, self.n)
 
 
+# The stage's state S and parameters G (bouc_wen_stage): the recorded signals first.
+ZETA, U_F, V_PREV = range(3)
+MU1, MU2, BETA, CHI, N_EXP = range(5)
+
+
+@kernel("float64(float64[::1], float64[::1], float64, float64, float64)")
+def bouc_wen_stage(S, G, v: float, t: float, dt: float) -> float:
+    """The injected hysteresis stage: u_f = μ1 v + μ2 ζ (5), ζ advanced over the
+    input's change by (6)-(7). A non-finite v passes as NaN with ζ kept (safety
+    stops on it)."""
+    if not math.isfinite(v):
+        S[U_F] = math.nan
+        return math.nan
+    zeta = advance_input_domain(S[ZETA], v - S[V_PREV], G[BETA], G[CHI], G[N_EXP], 1.0, 0.0)
+    S[ZETA] = zeta
+    S[V_PREV] = v
+    u_f = G[MU1] * v + G[MU2] * zeta     # (5)
+    S[U_F] = u_f
+    return u_f
+
+
 class HysteresisWrapper(ActuatorWrapper):
     """u_f = H(inner(v)): Bouc–Wen (5)–(7) on whatever the inner path produces."""
 
@@ -205,29 +228,37 @@ class HysteresisWrapper(ActuatorWrapper):
         Signal("u_f", "N m", "u_f = μ1 v + μ2 ζ (5), after the hysteresis", plot="/control",
                label="u_f (after hysteresis)"),
     )
+    zeta = Slot("_s", ZETA)
+    u_f = Slot("_s", U_F)
+    v_prev = Slot("_s", V_PREV)        # the input of the last apply
 
     def __init__(self, inner: ActuatorPath, params: BoucWenParams | None = None):
         super().__init__(inner)
-        self.params = params or BoucWenParams()
-        p = self.params
-        self._mu1, self._mu2, self._beta, self._chi, self._n = p.mu1, p.mu2, p.beta, p.chi, p.n
+        self.params = p = params or BoucWenParams()
+        self._g = jit.buffer([p.mu1, p.mu2, p.beta, p.chi, p.n])
+        self._s = jit.buffer([0.0, 0.0, 0.0])
+        self._np = not isinstance(self._s, list)
+        self._head = self._s[:len(self.signals)] if self._np else None
         self.reset_own()
 
     def reset_own(self) -> None:
-        self.zeta = 0.0     # zeta(0) = 0
-        self.v_prev = 0.0   # the input starts at rest
-        self.u_f = 0.0
+        self._s[:] = [0.0, 0.0, 0.0]     # zeta(0) = 0, the input at rest, u_f = 0 (in place: views stay)
 
     def apply(self, u: float, t: float, dt: float) -> float:
-        v = self.inner.apply(u, t, dt)
-        if not _isfinite(v):      # keep zeta sane; safety stops on the NaN
-            self.u_f = math.nan
-            return math.nan
-        self.zeta = advance_input_domain(self.zeta, v - self.v_prev, self._beta, self._chi, self._n,
-                                         1.0, 0.0)
-        self.v_prev = v
-        self.u_f = self._mu1 * v + self._mu2 * self.zeta     # (5)
-        return self.u_f
+        return bouc_wen_stage(self._s, self._g, self.inner.apply(u, t, dt), t, dt)
+
+    def signal_values(self) -> list:
+        """zeta, u_f: the first entries of S."""
+        return self._head.tolist() if self._np else self._s[:2]
+
+    def kernel(self) -> StepKernel | None:
+        return StepKernel(bouc_wen_stage, self._s, self._g, self._rehome) if self._np else None
+
+    def _rehome(self, S, G) -> None:
+        S[:] = self._s
+        G[:] = self._g
+        self._s, self._g = S, G
+        self._head = S[:len(self.signals)]
 
     def describe(self) -> str:
         p = self.params

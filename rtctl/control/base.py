@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 
-from ..core.interfaces import NO_FEEDBACK, Feedback
+from ..core.interfaces import NO_FEEDBACK, Feedback, StepKernel
 from ..core.signals import Signal
 from ..core.state import State
 
@@ -43,6 +43,11 @@ class Controller(ABC):
 
     @abstractmethod
     def step(self, x: State, t: float, dt: float, fb: Feedback = NO_FEEDBACK) -> float: ...
+
+    def kernel(self) -> StepKernel | None:
+        """The step as a compiled kernel the builder may fuse (rtctl.core.interfaces.StepKernel);
+        None: a Python controller, run per block."""
+        return None
 
     def configure_loop(self, rate_hz: float, torque_limit_nm: float) -> None:
         """The loop's nominal rate and the torque limit the actuator really has

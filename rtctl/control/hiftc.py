@@ -53,29 +53,13 @@ from __future__ import annotations
 import math
 
 from ..core import jit
+from ..core.jit import Slot as _Slot
 from ..core.state import State
 from . import hiftc_kernel as K
-from ..core.interfaces import NO_FEEDBACK, Feedback
+from ..core.interfaces import NO_FEEDBACK, Feedback, StepKernel
 from ..core.signals import Signal
 from .base import Controller
 from .gains import HIFTCGains
-
-
-class _Slot:
-    """An attribute that lives in one of the kernel's buffers (`_s` or `_g`)."""
-
-    __slots__ = ("buf", "index", "cast")
-
-    def __init__(self, buf: str, index: int, cast=float):
-        self.buf, self.index, self.cast = buf, index, cast
-
-    def __get__(self, obj, cls=None):
-        if obj is None:
-            return self
-        return self.cast(getattr(obj, self.buf)[self.index])
-
-    def __set__(self, obj, value) -> None:
-        getattr(obj, self.buf)[self.index] = float(value)
 
 
 class HIFTC(Controller):
@@ -201,6 +185,16 @@ class HIFTC(Controller):
         tmp = jit.buffer([0.0] * self._n)
         K.rbf(self._g, float(v), float(zd), tmp, 0)
         out[:self._n] = [float(h) for h in tmp]
+
+    def kernel(self) -> StepKernel | None:
+        """`hiftc_step` on S and G (compiled kernels only: the Python path has lists)."""
+        return StepKernel(K.hiftc_step, self._s, self._g, self._rehome) if self._np else None
+
+    def _rehome(self, S, G) -> None:
+        S[:] = self._s
+        G[:] = self._g
+        self._s, self._g = S, G
+        self._head = S[:self._n_rec]
 
     def step(self, x: State, t: float, dt: float, fb: Feedback = NO_FEEDBACK) -> float:
         return K.hiftc_step(self._s, self._g, x.theta, x.theta_dot, x.z_tip, x.zpp0, x.theta_d, t, dt,

@@ -11,7 +11,8 @@ One tick, ros2_control style (rtctl.loop.control_loop):
 
 Optional behaviour is declared, never probed: a class attribute or a method the
 base class provides as a no-op (`Estimator.wants_input`, `Controller.configure_loop`,
-`Plant.held_torque_nm`). The concrete bases are `rtctl.core.plant.Plant`,
+`Plant.held_torque_nm`, `Controller.kernel` / `ActuatorStage.kernel`: a `StepKernel`
+or None). The concrete bases are `rtctl.core.plant.Plant`,
 `rtctl.control.base.Controller`, `rtctl.actuation.base.ActuatorPath`.
 """
 
@@ -34,6 +35,31 @@ class Feedback:
 
 
 NO_FEEDBACK = Feedback()             # a step outside a loop: nothing was clipped yet
+
+
+class StepKernel:
+    """A block's step as one compiled kernel over its own buffers, which the builder
+    may fuse with its neighbours' into one compiled call (rtctl.loop.fused).
+
+    `fn(S, G, *inputs) -> output` is the very function the block's own method calls
+    (one copy of the logic; its inputs are the role's: a controller's
+    (theta, theta_dot, z_tip, zpp0, theta_d, t, dt, saturated) -> command, an
+    actuator stage's (u, t, dt) -> u), compiled with a declared signature
+    (`rtctl.core.jit.kernel`) and importable as `fn.__module__`.`fn.__name__`.
+    S is the block's state (float64, changed in place by fn), G its parameters
+    (float64, read only). `rehome(S, G)` copies both into the given buffers (views
+    of the fused call's two slabs) and makes the block use them from then on, so
+    the per-block methods, the record and the fused call see one state."""
+
+    __slots__ = ("fn", "S", "G", "rehome")
+
+    def __init__(self, fn, S, G, rehome):
+        self.fn, self.S, self.G, self.rehome = fn, S, G, rehome
+
+    @property
+    def name(self) -> str:
+        f = getattr(self.fn, "py_func", self.fn)
+        return f"{f.__module__}.{f.__name__}"
 
 
 @runtime_checkable
@@ -89,6 +115,10 @@ class Controller(Protocol):
         """Args: x the State; t [s]; dt the measured step [s] (0 first);
         fb what the last tick applied. Returns the command (HIFTC: v of (9), else N m)."""
 
+    def kernel(self) -> StepKernel | None:
+        """The step as a compiled kernel (fn(S, G, theta, theta_dot, z_tip, zpp0, theta_d,
+        t, dt, saturated) -> command), or None (a Python controller: the per-block path)."""
+
 
 @runtime_checkable
 class ActuatorStage(Protocol):
@@ -104,6 +134,14 @@ class ActuatorStage(Protocol):
 
     def stages(self) -> tuple:
         """Every stage of the chain, innermost first (the record's column order)."""
+
+    def kernel(self) -> StepKernel | None:
+        """This stage's own step (not the inner path's) as a compiled kernel
+        (fn(S, G, u, t, dt) -> u), `IDENTITY` for a stage that passes u through,
+        or None (no kernel: the per-block path)."""
+
+
+IDENTITY = StepKernel(None, None, None, None)   # a stage with nothing to compute (the direct path)
 
 
 @runtime_checkable

@@ -104,6 +104,23 @@ def buffer(values) -> "np.ndarray | list":
     return [float(v) for v in values]
 
 
+class Slot:
+    """An attribute that lives in one of a kernel's buffers (the owner's `buf`, e.g. `_s`)."""
+
+    __slots__ = ("buf", "index", "cast")
+
+    def __init__(self, buf: str, index: int, cast=float):
+        self.buf, self.index, self.cast = buf, index, cast
+
+    def __get__(self, obj, cls=None):
+        if obj is None:
+            return self
+        return self.cast(getattr(obj, self.buf)[self.index])
+
+    def __set__(self, obj, value) -> None:
+        getattr(obj, self.buf)[self.index] = float(value)
+
+
 def describe() -> str:
     """One line for summaries and `rtctl doctor`."""
     if not ENABLED:

@@ -3,8 +3,9 @@
     pacer.wait()                     host-clock deadline / hardware clock / lockstep
     m   = plant.read()               raw sample + its timestamp
     x   = estimator.update(m)        θ, θ̇ (filtered), z(L), z''(0) in SI
-    v   = controller.step(x, t, dt, fb)  command (HIFTC: v of (9); BC/PDC: torque)
-    tau = path.apply(v, t, dt)       injected hysteresis (5)–(6) + faults (14)
+    v, tau = command(x, t, dt, fb)   controller.step (HIFTC: v of (9); BC/PDC: torque), then
+                                     path.apply: injected hysteresis (5)–(6) + faults (14) —
+                                     one compiled call when every block has a kernel (rtctl.loop.fused)
     a   = safety.limit(tau, x)       saturation, slew, limits, e-stop; never NaN
     applied = plant.write(a)
     estimator.input(applied)         (if estimator.wants_input: the Kalman filter predicts with it)
@@ -45,6 +46,7 @@ from ..core.interfaces import Feedback
 from ..core.signals import RowLayout, row_writer
 from ..core.errors import PlantError
 from ..core.plant import Plant
+from .fused import command_chain
 from .row_buffer import RowBuffer
 from ..telemetry import NullTelemetry
 
@@ -79,7 +81,7 @@ class ControlLoop:
     def __init__(self, *, plant, estimator, controller, path, safety, pacer, telemetry,
                  n_ticks: int, rate_hz: float, status=None, status_hz: float = 0.0,
                  profile_hz: float = 0.0, record_profile_hz: float = 0.0, buffer: RowBuffer | None = None,
-                 room_wait_s: float = 10.0, layout: RowLayout):
+                 room_wait_s: float = 10.0, layout: RowLayout, command=None):
         self.plant = plant
         self.estimator = estimator
         self.controller = controller
@@ -90,6 +92,9 @@ class ControlLoop:
         self.n_ticks = int(n_ticks)
         self.rate_hz = float(rate_hz)
         self.status = status
+        # controller + actuator path: command(x, t, dt, fb) -> (v, tau_cmd), fused or per block
+        # (the builder's, rtctl.run.builder.BuiltLoop.command; else made here)
+        self.command = command if command is not None else command_chain(controller, path)[0]
         self.layout = layout        # the run's declared row (rtctl.run.record.record_layout, by the builder)
         self.write_row = row_writer(self.layout, WRITER_ARGS)
         self.buffer = buffer if buffer is not None else RowBuffer(self.layout.n, max(1, self.n_ticks), bounded=False)
@@ -120,7 +125,7 @@ class ControlLoop:
         hardware = pacer.mode == "hardware"
         # Bound methods and column indices, looked up once.
         wait, read, write, heartbeat = pacer.wait, plant.read, plant.write, plant.heartbeat
-        est_update, ctrl_step, path_apply = est.update, ctrl.step, path.apply
+        est_update, command = est.update, self.command
         check_sample, limit = safety.check_sample, safety.limit
         # the base's heartbeat does nothing: skip it (judged on the method the loop calls,
         # so a delegating wrapper's inner plant decides, not the wrapper's class)
@@ -175,8 +180,7 @@ class ControlLoop:
                 ok = check_sample(m, k, missed, plant.stop_reason)
                 x = est_update(m, t, dt)
                 if ok:
-                    v = ctrl_step(x, t, dt, fb)
-                    tau_cmd = path_apply(v, t, dt)
+                    v, tau_cmd = command(x, t, dt, fb)
                     tau = limit(tau_cmd, x, k, dt)
                 else:
                     v = tau_cmd = tau = 0.0

@@ -178,7 +178,8 @@ def run(cfg: RunConfig, *, record_dir=_DEFAULT, telemetry=_DEFAULT, status=None,
                                pacer=pacer, telemetry=tel, n_ticks=n_ticks, rate_hz=rc.rate_hz,
                                status=status, status_hz=rc.status_hz,
                                profile_hz=TELEMETRY_PROFILE_HZ if live_tel else 0.0,
-                               record_profile_hz=record_profile_hz, buffer=buf, layout=layout)
+                               record_profile_hz=record_profile_hz, buffer=buf, layout=layout,
+                               command=b.command)
             if writer is not None:
                 writer.start()
             with RealtimeSetup(rc.rt_priority, rc.cpu, rc.lock_memory, enabled=tuning) as rt:
@@ -216,7 +217,7 @@ def run(cfg: RunConfig, *, record_dir=_DEFAULT, telemetry=_DEFAULT, status=None,
                 record.update(_finish_record(writer, n_run))
                 cols = _record_columns(run_dir, record, layout.names)
             summary = _summary(cfg, info, mode, pace, path, est, safety, out, cols, notes, gc_guard.runs,
-                               tel_stats, started, run_dir, ctrl, _plant_stats(plant), record)
+                               tel_stats, started, run_dir, ctrl, _plant_stats(plant), record, b.command_chain)
             if run_dir is not None:
                 try:
                     write_summary(run_dir, summary)
@@ -334,7 +335,7 @@ def _plant_stats(plant) -> dict:
 
 
 def _summary(cfg, info, mode, pace, path, est, safety, out, cols, notes, gc_runs, tel_stats, started,
-             run_dir, ctrl, plant_stats=None, record=None) -> dict:
+             run_dir, ctrl, plant_stats=None, record=None, chain: str = "") -> dict:
     n = len(cols["t"])
     timing = timing_stats(rate_hz=cfg.run.rate_hz, pace=pace, grid_index=cols["tick"],
                           missed=cols["missed"], wake_latency_us=cols["wake_latency_us"],
@@ -364,6 +365,7 @@ def _summary(cfg, info, mode, pace, path, est, safety, out, cols, notes, gc_runs
                   "stats": plant_stats or {}},
         "controller": ctrl.name,
         "actuator_path": path.describe(),
+        "command_chain": chain,
         "estimator": est.sources,
         "config": cfg.to_dict(),
         "config_source": cfg.source,

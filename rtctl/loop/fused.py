@@ -1,0 +1,158 @@
+"""The tick's command chain — controller, then the actuator stages innermost first —
+as one callable, `command(x, t, dt, fb) -> (v, tau_cmd)`, fused into one compiled
+call when every block of it declares a kernel (`rtctl.core.interfaces.StepKernel`).
+
+Fused: the blocks' own kernels, called in the per-block order from one generated
+kernel over two slabs (every block's state S and parameters G, side by side; each
+block is re-homed onto its views, so its methods, the record and the fused call
+share one state). The same kernels on the same buffers in the same order, without
+fast-math: the fused run is the per-block run to the bit
+(tests/loop/test_loop_fused.py). What it saves is the Python between them: the
+controller's and each stage's method, their attribute look-ups and one dispatch
+per kernel (a compiled call costs ~0.3 µs to enter from Python, ~0.14 µs more per
+array argument: hence two slabs, with the offsets in G's head, not 2 arrays a block).
+
+Per block: any block without a kernel (a Python controller, a stage whose table
+grows during the run, RTCTL_JIT=0) — each block's method, as before.
+
+The generated source depends only on which kernels are chained (the offsets are
+data), so it is compiled once per machine and combination and cached on disk
+like every other kernel (a file in `cache_dir()`: numba caches only functions
+that have a source file).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from ..core import jit
+from ..core.interfaces import IDENTITY
+
+# the generated kernel's signature: the two slabs, then the controller's inputs
+SIGNATURE = ("UniTuple(float64, 2)(float64[::1], float64[::1], float64, float64, float64, float64, "
+             "float64, float64, float64, boolean)")
+HEAD = 4             # G's head, per block: S from, S to, G from, G to (as floats)
+_compiled: dict = {}     # generated source → its compiled kernel (per process)
+
+
+def command_chain(controller, path, fuse: bool = True):
+    """Args: fuse=False: per block even where every block has a kernel (the reference
+    the fused call is checked against).
+
+    Returns:
+        (command, description): command(x, t, dt, fb) -> (v, tau_cmd), and what
+        runs ("fused: <kernels>" or "per block (<why>)") for the summary."""
+    kernels, why = _kernels(controller, path) if fuse else (None, "asked for")
+    if kernels is None:
+        step, apply = controller.step, path.apply
+
+        def command(x, t, dt, fb):
+            v = step(x, t, dt, fb)
+            return v, apply(v, t, dt)
+        return command, f"per block ({why})"
+    fn, S, G = fused_call(kernels)
+
+    def command(x, t, dt, fb, _fn=fn, _S=S, _G=G):
+        return _fn(_S, _G, x.theta, x.theta_dot, x.z_tip, x.zpp0, x.theta_d, t, dt, fb.saturated)
+    return command, "fused: " + " -> ".join(k.name.rpartition(".")[2] for k in kernels)
+
+
+def _kernels(controller, path):
+    """The chain's kernels in call order, or (None, why not)."""
+    if not jit.ENABLED:
+        return None, "Python kernels"
+    k = controller.kernel()
+    if k is None:
+        return None, f"controller {controller.name} has no kernel"
+    out = [k]
+    for st in path.stages():
+        k = st.kernel()
+        if k is None:
+            return None, f"actuator stage {type(st).__name__} has no kernel"
+        if k is not IDENTITY:
+            out.append(k)
+    return out, ""
+
+
+def fused_call(kernels):
+    """One compiled call of `kernels` in order over two new slabs; each block re-homed
+    onto its views. Returns (fn, S, G)."""
+    n = len(kernels)
+    s_sizes = [len(k.S) for k in kernels]
+    g_sizes = [len(k.G) for k in kernels]
+    S = np.zeros(sum(s_sizes))
+    G = np.zeros(HEAD * n + sum(g_sizes))
+    s0, g0 = 0, HEAD * n
+    for i, k in enumerate(kernels):
+        G[HEAD * i:HEAD * i + HEAD] = (s0, s0 + s_sizes[i], g0, g0 + g_sizes[i])
+        k.rehome(S[s0:s0 + s_sizes[i]], G[g0:g0 + g_sizes[i]])
+        s0 += s_sizes[i]
+        g0 += g_sizes[i]
+    return _compile(kernels), S, G
+
+
+def source(kernels) -> str:
+    """The generated kernel: each block's kernel on its views, in order."""
+    lines = ["from rtctl.core.jit import kernel"]
+    for i, k in enumerate(kernels):
+        mod, _, name = k.name.rpartition(".")
+        lines.append(f"from {mod} import {name} as _k{i}")
+    lines += ["", "", f"@kernel({SIGNATURE!r})",
+              "def command(S, G, theta, theta_dot, z_tip, zpp0, theta_d, t, dt, saturated):"]
+
+    def views(i):
+        o = HEAD * i
+        return (f"S[int(G[{o}]):int(G[{o + 1}])], G[int(G[{o + 2}]):int(G[{o + 3}])]")
+    lines.append(f"    v = _k0({views(0)}, theta, theta_dot, z_tip, zpp0, theta_d, t, dt, saturated)")
+    lines.append("    u = v")
+    for i in range(1, len(kernels)):
+        lines.append(f"    u = _k{i}({views(i)}, u, t, dt)")
+    lines.append("    return v, u")
+    return "\n".join(lines) + "\n"
+
+
+def _compile(kernels):
+    src = source(kernels)
+    fn = _compiled.get(src)
+    if fn is None:
+        digest = hashlib.sha256(src.encode()).hexdigest()[:16]
+        name = f"rtctl_fused_{digest}"
+        path = cache_dir() / f"{name}.py"
+        if not (path.exists() and path.read_text("utf-8") == src):
+            tmp = path.with_suffix(f".{os.getpid()}.tmp")
+            tmp.write_text(src, "utf-8")
+            os.replace(tmp, path)           # a concurrent worker writes the same bytes
+        spec = importlib.util.spec_from_file_location(name, path)
+        mod = importlib.util.module_from_spec(spec)
+        sys.modules[name] = mod
+        spec.loader.exec_module(mod)
+        fn = _compiled[src] = mod.command
+    return fn
+
+
+def cache_dir() -> Path:
+    """Where the generated kernels live (their numba cache beside them):
+    RTCTL_CACHE_DIR, else the user's cache directory, else the temp directory."""
+    env = os.environ.get("RTCTL_CACHE_DIR")
+    if env:
+        candidates = [Path(env)]
+    else:
+        base = os.environ.get("LOCALAPPDATA") if sys.platform == "win32" else os.environ.get("XDG_CACHE_HOME")
+        candidates = [Path(base) if base else Path.home() / ".cache"]
+        candidates = [c / "rtctl" / "fused" for c in candidates]
+    candidates.append(Path(tempfile.gettempdir()) / "rtctl-fused")
+    for d in candidates:
+        try:
+            d.mkdir(parents=True, exist_ok=True)
+            if os.access(d, os.W_OK):
+                return d
+        except OSError:
+            continue
+    raise OSError("no writable directory for the fused kernels (set RTCTL_CACHE_DIR)")

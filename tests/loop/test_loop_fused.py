@@ -1,0 +1,106 @@
+"""The fused command chain (rtctl.loop.fused): one compiled call for controller +
+actuator stages, bit-identical to the per-block path for every block combination
+the presets and the study use; a block without a kernel keeps the per-block path."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rtctl.core import jit
+from rtctl.loop import fused
+from rtctl.run import builder
+from rtctl.run.config import load_run_config
+from rtctl.run.runner import run
+
+HOST = ("wake_latency_us", "compute_us", "wall_s")
+# back-to-back windows, a decaying bias, one that closes before the run ends
+WINDOWS = ("[[window]]\nstart = 0.3\nend = 0.7\nsigma = 0.4\nbias = -0.05\nbias_decay = 0.5\n"
+           "[[window]]\nstart = 0.7\nend = 1.1\nsigma = 0.8\nbias = 0.02\n"
+           "[[window]]\nstart = 1.5\nend = 1.6\nsigma = 0.6\nbias = 0.1\n")
+
+
+@pytest.fixture
+def windows(tmp_path):
+    def write(text=WINDOWS):
+        p = tmp_path / f"w{len(text)}.toml"
+        p.write_text(text, "utf-8")
+        return str(p)
+    return write
+
+
+def _per_block(monkeypatch):
+    real = fused.command_chain
+    monkeypatch.setattr(builder, "command_chain", lambda c, p: real(c, p, fuse=False))
+
+
+def _both(monkeypatch, preset, over):
+    cfg = load_run_config(preset, {"run.pace": "lockstep", "run.duration_s": 2.0, "telemetry.enabled": False,
+                                   **over})
+    a = run(cfg, record_dir=None, telemetry=None)
+    with monkeypatch.context() as m:
+        _per_block(m)
+        b = run(cfg, record_dir=None, telemetry=None)
+    return a, b
+
+
+def _bits(res) -> dict:
+    return {n: res.columns[n].view(np.int64) for n in res.names if n not in HOST}
+
+
+needs_jit = pytest.mark.skipif(not jit.ENABLED, reason="fusion needs compiled kernels")
+
+
+@needs_jit
+@pytest.mark.parametrize("preset, over, chain", [
+    ("paper-sim", {}, "hiftc_step -> bouc_wen_stage -> fault_stage"),          # periodic faults (42)
+    ("rotflex", {}, "hiftc_step -> bouc_wen_stage -> fault_stage"),            # Kalman, motor, gauge noise
+    ("rotflex", {"actuator.faults": "none"}, "hiftc_step -> bouc_wen_stage"),
+    ("paper-sim", {"actuator.hysteresis": False, "actuator.faults": "WINDOWS"}, "hiftc_step -> fault_stage"),
+    ("paper-sim", {"actuator.faults": "none", "controller.name": "hiftc"}, "hiftc_step -> bouc_wen_stage"),
+    ("paper-sim", {"actuator.hysteresis": False, "actuator.faults": "none"}, "hiftc_step"),
+])
+def test_the_fused_chain_is_the_per_block_chain_to_the_bit(monkeypatch, windows, preset, over, chain):
+    over = {k: windows() if v == "WINDOWS" else v for k, v in over.items()}
+    a, b = _both(monkeypatch, preset, over)
+    assert a.summary["command_chain"] == "fused: " + chain
+    assert b.summary["command_chain"].startswith("per block")
+    assert a.stop_reason == b.stop_reason == "completed"
+    ba, bb = _bits(a), _bits(b)
+    assert list(ba) == list(bb)
+    for n in ba:
+        assert np.array_equal(ba[n], bb[n]), n
+    if "fault_stage" in chain:
+        assert np.any(a.columns["fault_active"] == 1.0)
+
+
+@needs_jit
+def test_a_trip_in_the_fused_chain_stops_and_zeroes_as_per_block(monkeypatch):
+    a, b = _both(monkeypatch, "paper-sim", {"safety.tip_limit_m": 0.05, "plant.initial_tip_m": 0.088})
+    assert a.summary["command_chain"].startswith("fused")
+    assert a.stop_reason == b.stop_reason == "tip_limit"
+    assert a.summary["stop_tick"] == b.summary["stop_tick"] and a.summary["final_command_nm"] == 0.0
+    for n, x in _bits(a).items():
+        assert np.array_equal(x, _bits(b)[n]), n
+
+
+@pytest.mark.parametrize("over, why", [
+    ({"controller.name": "pdc"}, "controller pdc has no kernel"),
+    ({"actuator.faults": "random:seed=3,rate=2"}, "actuator stage FaultWrapper has no kernel"),
+])
+def test_a_block_without_a_kernel_keeps_the_per_block_path(over, why):
+    cfg = load_run_config("paper-sim", {"run.pace": "lockstep", "run.duration_s": 0.2, **over})
+    b = builder.build(cfg)
+    assert b.command_chain == f"per block ({why})" if jit.ENABLED else b.command_chain.startswith("per block")
+
+
+@needs_jit
+def test_the_generated_kernel_depends_on_the_chain_not_on_its_sizes(windows):
+    srcs, sizes = set(), set()
+    for faults in (windows(), windows(WINDOWS.split("[[window]]\n", 2)[1].join(["[[window]]\n", ""]))):
+        b = builder.build(load_run_config("paper-sim", {"run.pace": "lockstep", "actuator.hysteresis": False,
+                                                        "actuator.faults": faults}))
+        ks, _ = fused._kernels(b.controller, b.path)
+        srcs.add(fused.source(ks))
+        sizes.add(len(ks[-1].G))
+    assert len(srcs) == 1 and len(sizes) == 2
