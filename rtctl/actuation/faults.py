@@ -366,7 +366,7 @@ class FaultWrapper(ActuatorWrapper):
         """fault_stage on S and the schedule's table (not for a table that grows as the run goes)."""
         if not self._np or self.schedule.grows:
             return None
-        return StepKernel(fault_stage, self._s, self.schedule.table, self._rehome)
+        return StepKernel(fault_stage, self._s, self.schedule.table, self._rehome, len(self.signals))
 
     def _rehome(self, S, G) -> None:
         S[:] = self._s

@@ -252,7 +252,7 @@ class HysteresisWrapper(ActuatorWrapper):
         return self._head.tolist() if self._np else self._s[:2]
 
     def kernel(self) -> StepKernel | None:
-        return StepKernel(bouc_wen_stage, self._s, self._g, self._rehome) if self._np else None
+        return StepKernel(bouc_wen_stage, self._s, self._g, self._rehome, len(self.signals)) if self._np else None
 
     def _rehome(self, S, G) -> None:
         S[:] = self._s

@@ -195,6 +195,7 @@ def bench_lockstep(config: str | None, seconds: float, rate_hz: float, runs: int
         comp.append(res.summary["timing"]["compute_us"]["p50"])
     total, loop, comp = total[1:], loop[1:], comp[1:]
     return {"runs": runs, "ticks": res.summary["ticks"], "controller": res.summary["controller"],
+            "command_chain": res.summary.get("command_chain", ""),
             "total_ms": {"min": 1e3 * min(total), "median": 1e3 * float(np.median(total))},
             "loop_ms": {"min": 1e3 * min(loop), "median": 1e3 * float(np.median(loop))},
             "us_per_tick_min": 1e6 * min(loop) / res.summary["ticks"],
@@ -211,7 +212,8 @@ def main(a) -> int:
               f"  run() total   min {b['total_ms']['min']:.1f} ms, median {b['total_ms']['median']:.1f} ms\n"
               f"  loop only     min {b['loop_ms']['min']:.1f} ms, median {b['loop_ms']['median']:.1f} ms "
               f"({b['us_per_tick_min']:.2f} us/tick)\n"
-              f"  compute p50   {b['compute_us_p50']:.2f} us/tick (estimation + control + actuator path + safety)")
+              f"  compute p50   {b['compute_us_p50']:.2f} us/tick (estimation + control + actuator path + safety)\n"
+              f"  command chain {b['command_chain']}")
         if a.json:
             with open(a.json, "w", encoding="utf-8") as f:
                 json.dump(_jsonable(b), f, indent=2)

@@ -188,7 +188,7 @@ class HIFTC(Controller):
 
     def kernel(self) -> StepKernel | None:
         """`hiftc_step` on S and G (compiled kernels only: the Python path has lists)."""
-        return StepKernel(K.hiftc_step, self._s, self._g, self._rehome) if self._np else None
+        return StepKernel(K.hiftc_step, self._s, self._g, self._rehome, self._n_rec) if self._np else None
 
     def _rehome(self, S, G) -> None:
         S[:] = self._s

@@ -49,12 +49,13 @@ class StepKernel:
     S is the block's state (float64, changed in place by fn), G its parameters
     (float64, read only). `rehome(S, G)` copies both into the given buffers (views
     of the fused call's two slabs) and makes the block use them from then on, so
-    the per-block methods, the record and the fused call see one state."""
+    the per-block methods, the record and the fused call see one state. The block's
+    recorded signals (its `signal_values()`) are the first `signals` entries of S."""
 
-    __slots__ = ("fn", "S", "G", "rehome")
+    __slots__ = ("fn", "S", "G", "rehome", "signals")
 
-    def __init__(self, fn, S, G, rehome):
-        self.fn, self.S, self.G, self.rehome = fn, S, G, rehome
+    def __init__(self, fn, S, G, rehome, signals: int = 0):
+        self.fn, self.S, self.G, self.rehome, self.signals = fn, S, G, rehome, signals
 
     @property
     def name(self) -> str:

@@ -94,7 +94,7 @@ class ControlLoop:
         self.status = status
         # controller + actuator path: command(x, t, dt, fb) -> (v, tau_cmd), fused or per block
         # (the builder's, rtctl.run.builder.BuiltLoop.command; else made here)
-        self.command = command if command is not None else command_chain(controller, path)[0]
+        self.command = command if command is not None else command_chain(controller, path, fuse=False)[0]
         self.layout = layout        # the run's declared row (rtctl.run.record.record_layout, by the builder)
         self.write_row = row_writer(self.layout, WRITER_ARGS)
         self.buffer = buffer if buffer is not None else RowBuffer(self.layout.n, max(1, self.n_ticks), bounded=False)

@@ -34,12 +34,26 @@ import numpy as np
 
 from ..core import jit
 from ..core.interfaces import IDENTITY
+from ..core.signals import Block, RowLayout
 
 # the generated kernel's signature: the two slabs, then the controller's inputs
 SIGNATURE = ("UniTuple(float64, 2)(float64[::1], float64[::1], float64, float64, float64, float64, "
              "float64, float64, float64, boolean)")
-HEAD = 4             # G's head, per block: S from, S to, G from, G to (as floats)
+HEAD = 6             # G's head, per block: S from, S to, G from, G to, its signals' copy from, how many
 _compiled: dict = {}     # generated source → its compiled kernel (per process)
+
+
+class ChainSignals:
+    """The fused blocks' recorded signals side by side (the fused call copies each
+    block's leading S entries here after the chain): one `signal_values()` for the
+    row instead of one per block (rtctl.run.builder merges their record blocks)."""
+
+    def __init__(self, blocks, R):
+        self.blocks = tuple(blocks)       # the controller and stages whose signals these are
+        self.R = R
+
+    def signal_values(self) -> list:
+        return self.R.tolist()
 
 
 def command_chain(controller, path, fuse: bool = True):
@@ -47,55 +61,90 @@ def command_chain(controller, path, fuse: bool = True):
     the fused call is checked against).
 
     Returns:
-        (command, description): command(x, t, dt, fb) -> (v, tau_cmd), and what
-        runs ("fused: <kernels>" or "per block (<why>)") for the summary."""
-    kernels, why = _kernels(controller, path) if fuse else (None, "asked for")
+        (command, description, signals): command(x, t, dt, fb) -> (v, tau_cmd); what
+        runs ("fused: <kernels>" or "per block (<why>)") for the summary; the fused
+        blocks' ChainSignals (None per block)."""
+    blocks, why = _kernels(controller, path) if fuse else (None, "asked for")
+    kernels = None if blocks is None else [k for _, k in blocks]
+    if kernels is not None:
+        try:
+            fn = _compile(kernels)
+        except OSError as e:          # no writable cache directory for the generated source
+            kernels, why = None, f"cannot write the fused kernel: {e}"
+        else:
+            if not hasattr(fn, "py_func"):     # numba could not compile it (rtctl.core.jit.FALLBACKS)
+                kernels, why = None, "the fused kernel did not compile"
     if kernels is None:
         step, apply = controller.step, path.apply
 
         def command(x, t, dt, fb):
             v = step(x, t, dt, fb)
             return v, apply(v, t, dt)
-        return command, f"per block ({why})"
-    fn, S, G = fused_call(kernels)
+        return command, f"per block ({why})", None
+    S, G, R = slabs(kernels)
 
     def command(x, t, dt, fb, _fn=fn, _S=S, _G=G):
         return _fn(_S, _G, x.theta, x.theta_dot, x.z_tip, x.zpp0, x.theta_d, t, dt, fb.saturated)
-    return command, "fused: " + " -> ".join(k.name.rpartition(".")[2] for k in kernels)
+    return (command, "fused: " + " -> ".join(k.name.rpartition(".")[2] for k in kernels),
+            ChainSignals([b for b, _ in blocks], R))
 
 
 def _kernels(controller, path):
-    """The chain's kernels in call order, or (None, why not)."""
+    """The chain's (block, kernel) in call order, or (None, why not)."""
     if not jit.ENABLED:
         return None, "Python kernels"
     k = controller.kernel()
     if k is None:
         return None, f"controller {controller.name} has no kernel"
-    out = [k]
+    out = [(controller, k)]
     for st in path.stages():
         k = st.kernel()
         if k is None:
             return None, f"actuator stage {type(st).__name__} has no kernel"
         if k is not IDENTITY:
-            out.append(k)
+            out.append((st, k))
     return out, ""
 
 
-def fused_call(kernels):
-    """One compiled call of `kernels` in order over two new slabs; each block re-homed
-    onto its views. Returns (fn, S, G)."""
+def merged_layout(layout: RowLayout, chain: ChainSignals) -> RowLayout:
+    """`layout` with the fused blocks' record blocks (consecutive: the controller, then
+    the stages innermost first, as `rtctl.run.record.record_layout` orders them) as one
+    block read from `chain`: the same columns in the same order."""
+    ids = [id(b) for b in chain.blocks]
+    blocks = list(layout.blocks)
+    at = [i for i, b in enumerate(blocks) if b.obj is not None and id(b.obj) in ids]
+    if not at:
+        return layout
+    lo, hi = at[0], at[-1] + 1
+    inside = [id(b.obj) for b in blocks[lo:hi]]
+    if at != list(range(lo, hi)) or inside != [i for i in ids if i in inside]:
+        raise ValueError("the fused blocks' record columns are not side by side in call order")
+    merged = Block(" + ".join(b.owner for b in blocks[lo:hi]),
+                   tuple(s for b in blocks[lo:hi] for s in b.signals), obj=chain)
+    if len(merged.signals) != len(chain.R):
+        raise ValueError(f"the fused blocks declare {len(merged.signals)} signals but keep {len(chain.R)}")
+    return RowLayout(blocks[:lo] + [merged] + blocks[hi:])
+
+
+def slabs(kernels):
+    """The two slabs of the fused call, each block re-homed onto its views (G's head:
+    the offsets), and after the blocks' states in S the copy of their recorded
+    signals (R, as of now). Returns (S, G, R)."""
     n = len(kernels)
     s_sizes = [len(k.S) for k in kernels]
     g_sizes = [len(k.G) for k in kernels]
-    S = np.zeros(sum(s_sizes))
+    r_sizes = [k.signals for k in kernels]
+    S = np.zeros(sum(s_sizes) + sum(r_sizes))
     G = np.zeros(HEAD * n + sum(g_sizes))
-    s0, g0 = 0, HEAD * n
+    s0, g0, r0 = 0, HEAD * n, sum(s_sizes)
     for i, k in enumerate(kernels):
-        G[HEAD * i:HEAD * i + HEAD] = (s0, s0 + s_sizes[i], g0, g0 + g_sizes[i])
+        G[HEAD * i:HEAD * i + HEAD] = (s0, s0 + s_sizes[i], g0, g0 + g_sizes[i], r0, r_sizes[i])
         k.rehome(S[s0:s0 + s_sizes[i]], G[g0:g0 + g_sizes[i]])
+        S[r0:r0 + r_sizes[i]] = S[s0:s0 + r_sizes[i]]
         s0 += s_sizes[i]
         g0 += g_sizes[i]
-    return _compile(kernels), S, G
+        r0 += r_sizes[i]
+    return S, G, S[sum(s_sizes):]
 
 
 def source(kernels) -> str:
@@ -114,7 +163,13 @@ def source(kernels) -> str:
     lines.append("    u = v")
     for i in range(1, len(kernels)):
         lines.append(f"    u = _k{i}({views(i)}, u, t, dt)")
-    lines.append("    return v, u")
+    lines += [f"    for i in range({len(kernels)}):      # the recorded signals, side by side",
+              f"        o = {HEAD} * i",
+              "        s0 = int(G[o])",
+              "        r0 = int(G[o + 4])",
+              "        for j in range(int(G[o + 5])):",
+              "            S[r0 + j] = S[s0 + j]",
+              "    return v, u"]
     return "\n".join(lines) + "\n"
 
 

@@ -25,7 +25,7 @@ from ..control.factories import create_controller
 from ..core.signals import RowLayout
 from ..core.errors import ConfigError
 from ..estimation.estimator import build_estimator
-from ..loop.fused import command_chain
+from ..loop.fused import command_chain, merged_layout
 from ..loop.pacing import LockstepPacer, make_pacer
 from ..core.plant import PlantInfo, pacing_mode
 from .record import record_layout
@@ -106,11 +106,13 @@ def build(cfg: RunConfig, *, plant=None, controller=None, stalls: "StallSpec | N
     ctrl.reset()
     path.reset()
     # one compiled call for controller + actuator stages when each declares a kernel
-    command, chain = command_chain(ctrl, path)
+    command, chain, chain_signals = command_chain(ctrl, path)
     try:
         layout = record_layout(estimator=est, sensors=info.sensors, controller=ctrl, path=path)
     except ValueError as e:              # two blocks declare one column name: the operator's line
         raise ConfigError(str(e)) from None
+    if chain_signals is not None:        # the fused blocks' columns read in one call (same names, order)
+        layout = merged_layout(layout, chain_signals)
     return BuiltLoop(plant=plant, info=info, mode=mode, pace=pace, controller=ctrl, reference=reference,
                      path=path, estimator=est,
                      safety=safety, pacer=pacer, layout=layout, n_ticks=n_ticks, wall_clock=pace != "lockstep",

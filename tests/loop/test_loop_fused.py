@@ -65,6 +65,7 @@ def test_the_fused_chain_is_the_per_block_chain_to_the_bit(monkeypatch, windows,
     a, b = _both(monkeypatch, preset, over)
     assert a.summary["command_chain"] == "fused: " + chain
     assert b.summary["command_chain"].startswith("per block")
+    assert a.names == b.names
     assert a.stop_reason == b.stop_reason == "completed"
     ba, bb = _bits(a), _bits(b)
     assert list(ba) == list(bb)
@@ -100,7 +101,20 @@ def test_the_generated_kernel_depends_on_the_chain_not_on_its_sizes(windows):
     for faults in (windows(), windows(WINDOWS.split("[[window]]\n", 2)[1].join(["[[window]]\n", ""]))):
         b = builder.build(load_run_config("paper-sim", {"run.pace": "lockstep", "actuator.hysteresis": False,
                                                         "actuator.faults": faults}))
-        ks, _ = fused._kernels(b.controller, b.path)
+        ks = [k for _, k in fused._kernels(b.controller, b.path)[0]]
         srcs.add(fused.source(ks))
         sizes.add(len(ks[-1].G))
     assert len(srcs) == 1 and len(sizes) == 2
+
+
+@needs_jit
+def test_the_fused_blocks_are_read_for_the_row_in_one_call_with_the_same_columns():
+    b = builder.build(load_run_config("paper-sim", {"run.pace": "lockstep"}))
+    merged = [blk for blk in b.layout.blocks if isinstance(blk.obj, fused.ChainSignals)]
+    assert len(merged) == 1 and merged[0].owner.startswith("controller hiftc-tuned + actuator stage")
+    names = [s.name for s in merged[0].signals]
+    assert names == ["u_a", "u_fd", "zeta_d", "rho_hat", "h_hat", "mu1_hat", "mu2_hat", "p_norm", "theta_ref",
+                     "zeta", "u_f", "sigma", "bias", "fault_active"]
+    # before the first tick: the blocks' reset state (rho0, h0, mu0; sigma 1)
+    assert merged[0].obj.signal_values() == (b.controller.signal_values() + b.path.inner.signal_values()
+                                             + b.path.signal_values())
