@@ -16,6 +16,7 @@ controller does not know — and how the run goes:
                                    # [plant] key, absolute or relative (rtctl.study.true_plant)
     torque_limit_nm = 1.0          # actuator limit the criteria check against
     criteria = "study"             # "completion": judged only on completing without a trip
+    seeds = 3                      # judged over sensor-noise seeds 0, 1, 2: on the worst (default 1)
 
 A `[defaults]` table gives keys every scenario of the file starts from, and a
 `[[matrix]]` table expands a product of lists into scenarios (the `robust`
@@ -30,7 +31,9 @@ set is one matrix of 2 × 3 × 3 × 2 = 36):
 
 Name templates see every axis (numbers formatted with :g) plus `tip_mm`
 (initial_tip_m in mm) and `fault_tag` ("nofault" for faults = "none", "fault"
-otherwise). Any problem is one `ConfigError` line naming the key.
+otherwise). An `[[envelope]]` table draws N scenarios from ranges with a
+quasi-random sequence (rtctl.study.envelope; the shipped `envelope-10` and
+`envelope-20`). Any problem is one `ConfigError` line naming the key.
 """
 
 from __future__ import annotations
@@ -49,12 +52,12 @@ from ..actuation.hysteresis import BoucWenParams
 from ..run.config import RunSection
 from ..core.errors import ConfigError
 from ..core.schema import from_mapping, meta, to_mapping
-from . import true_plant
+from . import envelope, true_plant
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "presets" / "scenarios"
 _RUN_FIELDS = {f.name: f for f in fields(RunSection)}
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
-_FILE_KEYS = ("defaults", "scenario", "matrix")
+_FILE_KEYS = ("defaults", "scenario", "matrix", "envelope")
 CRITERIA = ("study", "completion")
 
 
@@ -77,6 +80,9 @@ class Scenario:
     # only that it completes without a trip (a robustness case, e.g. a mismatched plant,
     # that a tuning set holds to "must not trip" rather than to the step-response bounds).
     criteria: str = field(default="study", metadata=meta(choices=CRITERIA, doc="study | completion"))
+    # Sensor-noise seeds a run of the scenario is judged over (the simulator's plant.seed = the
+    # config's + 0 .. seeds - 1): the criteria on the worst, the spread reported (--seeds K).
+    seeds: int = field(default=1, metadata=meta(1, 1000, doc="noise seeds judged over"))
     description: str = ""
 
     def validate(self) -> None:
@@ -107,7 +113,15 @@ class Scenario:
             "faults": self.faults_label, "fault_spec": to_mapping(self.faults),
             "plant": dict(self.plant), "torque_limit_nm": self.torque_limit_nm,
             "criteria": self.criteria,
+            **({"seeds": self.seeds} if self.seeds != 1 else {}),
         }
+
+    def with_seeds(self, seeds: int | None) -> "Scenario":
+        if seeds is None:
+            return self
+        if isinstance(seeds, bool) or not isinstance(seeds, int) or not 1 <= seeds <= 1000:
+            raise ConfigError(f"--seeds = {seeds!r} is out of range; allowed: an integer in [1, 1000]")
+        return replace(self, seeds=seeds)
 
     def with_duration(self, duration_s: float | None) -> "Scenario":
         if duration_s is None:
@@ -173,10 +187,11 @@ def _expand_matrix(m: Mapping, defaults: Mapping, where: str) -> list[Scenario]:
 
 
 def parse_scenarios(data: Mapping, source: str) -> list[Scenario]:
-    """Scenarios of one parsed TOML document, in file order (scenarios, then matrices)."""
+    """Scenarios of one parsed TOML document, in file order (scenarios, matrices, envelopes)."""
     unknown = [k for k in data if k not in _FILE_KEYS]
     if unknown:
-        raise ConfigError(f"{source}: unknown key {unknown[0]}; allowed: [defaults], [[scenario]], [[matrix]]")
+        raise ConfigError(f"{source}: unknown key {unknown[0]}; allowed: [defaults], [[scenario]], [[matrix]], "
+                          "[[envelope]]")
     defaults = data.get("defaults", {})
     if not isinstance(defaults, Mapping):
         raise ConfigError(f"{source}: defaults must be a table")
@@ -193,8 +208,14 @@ def parse_scenarios(data: Mapping, source: str) -> list[Scenario]:
         raise ConfigError(f"{source}: write matrices as [[matrix]] tables")
     for i, m in enumerate(mats):
         out.extend(_expand_matrix(m, defaults, f"{source}: matrix[{i}]"))
+    envs = data.get("envelope", [])
+    if not isinstance(envs, list):
+        raise ConfigError(f"{source}: write envelopes as [[envelope]] tables")
+    for i, e in enumerate(envs):
+        where = f"{source}: envelope[{i}]"
+        out.extend(_scenario(d, where) for d in envelope.expand(e, defaults, where))
     if not out:
-        raise ConfigError(f"{source}: no scenarios; add [[scenario]] or [[matrix]] tables")
+        raise ConfigError(f"{source}: no scenarios; add [[scenario]], [[matrix]] or [[envelope]] tables")
     seen = set()
     for s in out:
         if s.name in seen:

@@ -189,10 +189,11 @@ def param_path(key: str) -> str:
 
 
 def run_config(s: Scenario, controller: str, faults_dir: Path | None = None, params: dict | None = None,
-               base: StudyConfig | None = None):
+               base: StudyConfig | None = None, noise_seed: int = 0):
     """The RunConfig of one (scenario, controller) run: the study's config with the
     scenario's keys on top. The config's [controller.params] apply when it names
-    this controller; `params` (--param) override them key by key."""
+    this controller; `params` (--param) override them key by key. `noise_seed` k:
+    the simulator's sensor-noise seed is the config's + k (0: the config's own)."""
     base = base or study_config(None)
     faults = s.faults
     if not isinstance(faults, str):
@@ -213,6 +214,8 @@ def run_config(s: Scenario, controller: str, faults_dir: Path | None = None, par
         ov[param_path(k)] = v
     for k, v in true_plant.resolve(s.plant, base.data["plant"], f"scenario {s.name}: plant").items():
         ov[f"plant.{k}"] = v
+    if noise_seed:
+        ov["plant.seed"] = int(base.data["plant"].get("seed", 0)) + noise_seed
     return config_from_mapping(apply_overrides(base.data, ov), base.source)
 
 
@@ -255,22 +258,28 @@ class RunOutcome:
     traces: dict = field(default_factory=dict)      # decimated t, theta, ... for figures
     profiles: tuple | None = None                   # (t[nt], y[ny], Z[nt, ny])
     error: str = ""
+    seed: int = 0                                   # the noise seed of this run (config's + seed)
+    # Judged over several noise seeds: [{"seed", "margin", "pass"}] of every seed; this
+    # outcome is the worst seed's (worst_of_seeds).
+    seed_runs: list = field(default_factory=list)
 
 
 def run_one(job: tuple) -> RunOutcome:
-    """Worker: (scenario, controller, want_figures, faults_dir, params, base config) → RunOutcome."""
-    s, controller, figures, faults_dir, params, base = job
+    """Worker: (scenario, controller, want_figures, faults_dir, params, base config[, noise
+    seed]) → RunOutcome."""
+    s, controller, figures, faults_dir, params, base = job[:6]
+    noise_seed = job[6] if len(job) > 6 else 0
     t0 = time.perf_counter()
     try:
-        cfg = run_config(s, controller, faults_dir, params, base)
+        cfg = run_config(s, controller, faults_dir, params, base, noise_seed)
         res = run(cfg, record_dir=None, telemetry=None, realtime_tuning=False,
                   record_profile_hz=PROFILE_HZ if figures else 0.0)
     except RtctlError as e:       # a trip raised from inside the loop, a bad config...
         return RunOutcome(s.name, controller, {k: None for k in METRIC_KEYS}, f"error: {e}",
-                          time.perf_counter() - t0, error=str(e))
+                          time.perf_counter() - t0, error=str(e), seed=noise_seed)
     cols = res.columns
     metrics = metrics_from_ticks(cols)
-    out = RunOutcome(s.name, controller, metrics, res.stop_reason, time.perf_counter() - t0)
+    out = RunOutcome(s.name, controller, metrics, res.stop_reason, time.perf_counter() - t0, seed=noise_seed)
     if figures:
         sl = _decimate(len(cols["t"]))
         def pick(a, b):
@@ -284,6 +293,35 @@ def run_one(job: tuple) -> RunOutcome:
         if res.profiles:
             out.profiles = res.profile_arrays()
     return out
+
+
+def seed_jobs(s: Scenario, controller: str, figures: bool, faults_dir: Path | None, params: dict | None,
+              config: "StudyConfig") -> list[tuple]:
+    """The run_one jobs of one (scenario, controller): one per noise seed (figures: of seed 0)."""
+    return [(s, controller, figures and k == 0, faults_dir, params, config, *((k,) if k else ()))
+            for k in range(s.seeds)]
+
+
+def run_margin(o: RunOutcome, s: Scenario) -> float:
+    """A run's worst normalised margin over the criteria it is judged by."""
+    return min(margins(o.metrics, s, o.stop_reason).values())
+
+
+def worst_of_seeds(s: Scenario, runs: list[RunOutcome]) -> RunOutcome:
+    """The outcome a scenario is judged by: its worst seed (lowest margin; a tie: the
+    lowest seed), with every seed's margin and pass in `seed_runs`. One seed: itself."""
+    if len(runs) == 1:
+        return runs[0]
+    runs = sorted(runs, key=lambda o: o.seed)
+    rows = [{"seed": o.seed, "margin": run_margin(o, s), "pass": evaluate(o.metrics, s, o.stop_reason)[0]}
+            for o in runs]
+    worst = min(range(len(runs)), key=lambda i: (rows[i]["margin"], i))
+    best_traces = next((o for o in runs if o.traces), None)      # the figures are seed 0's
+    out = runs[worst]
+    return RunOutcome(out.scenario, out.controller, out.metrics, out.stop_reason, sum(o.wall_s for o in runs),
+                      traces=best_traces.traces if best_traces else {},
+                      profiles=best_traces.profiles if best_traces else None, error=out.error, seed=out.seed,
+                      seed_runs=rows)
 
 
 # -- the study ----------------------------------------------------------------
@@ -301,8 +339,13 @@ class StudyResult:
     def row(self, s: Scenario, c: str) -> dict:
         o = self.outcomes[(s.name, c)]
         ok, failed = evaluate(o.metrics, s, o.stop_reason)
-        return {"scenario": s.name, "params": s.params(), "controller": c, "metrics": o.metrics,
-                "pass": ok, "failed": failed, "stop_reason": o.stop_reason, "wall_s": round(o.wall_s, 4)}
+        row = {"scenario": s.name, "params": s.params(), "controller": c, "metrics": o.metrics,
+               "pass": ok, "failed": failed, "stop_reason": o.stop_reason, "wall_s": round(o.wall_s, 4)}
+        if o.seed_runs:                    # judged on the worst of several noise seeds
+            ms = [r["margin"] for r in o.seed_runs]
+            row["seeds"] = {"worst_seed": o.seed, "margins": ms, "spread": max(ms) - min(ms),
+                            "passes": sum(r["pass"] for r in o.seed_runs)}
+        return row
 
     def rows(self) -> list[dict]:
         """One row per finished (scenario, controller), in study order."""
@@ -313,6 +356,24 @@ class StudyResult:
     def tuned(self) -> str | None:
         """The controller run as hiftc-tuned (its name or an alias such as `hiftc`), else None."""
         return tuned_name(self.controllers)
+
+    def worst_margin(self, c: str) -> dict | None:
+        """Controller c's worst normalised margin over the finished scenarios (rtctl.study.tune.score:
+        min over runs and criteria of 1 - value/bound), where it binds, and the largest spread of
+        a scenario's margin over its noise seeds; None if none finished."""
+        from .tune import score
+        done = [s for s in self.scenarios if (s.name, c) in self.outcomes]
+        if not done:
+            return None
+        sc = score(done, {s.name: self.outcomes[(s.name, c)] for s in done})
+        out = {"margin": sc["margin"], "criterion": sc["binding_criterion"], "scenario": sc["binding_scenario"],
+               "passes": sc["passes"], "runs": sc["runs"]}
+        spread = [(max(r["margin"] for r in o.seed_runs) - min(r["margin"] for r in o.seed_runs), s.name)
+                  for s in done if (o := self.outcomes[(s.name, c)]).seed_runs]
+        if spread:
+            out["largest_seed_spread"], out["largest_spread_scenario"] = max(spread)
+            out["seeds"] = max(s.seeds for s in done)
+        return out
 
     def tuned_all_pass(self) -> bool:
         if self.tuned is None or not self.complete:
@@ -342,16 +403,23 @@ def run_study(scenarios: list[Scenario], controllers: Iterable[str] = CONTROLLER
     for c in controllers:            # bad gains: one line now, not a failed run per scenario
         _check_gains(run_config(scenarios[0], c, faults_dir, params.get(c), config))
     check_plants(scenarios, config)
-    job_list = [(s, c, figures, faults_dir, params.get(c), config) for s in scenarios for c in controllers]
+    job_list = [j for s in scenarios for c in controllers
+                for j in seed_jobs(s, c, figures, faults_dir, params.get(c), config)]
     t0 = time.perf_counter()
     outcomes: dict = {}
+    by_seed: dict = {}
     pending = {s.name: len(controllers) for s in scenarios}
     by_name = {s.name: s for s in scenarios}
     done = 0
 
     def collect(o: RunOutcome) -> None:
         nonlocal done
-        outcomes[(o.scenario, o.controller)] = o
+        s = by_name[o.scenario]
+        runs = by_seed.setdefault((o.scenario, o.controller), [])
+        runs.append(o)
+        if len(runs) < s.seeds:
+            return
+        outcomes[(o.scenario, o.controller)] = worst_of_seeds(s, runs)
         pending[o.scenario] -= 1
         if pending[o.scenario] == 0:
             done += 1
@@ -459,6 +527,15 @@ def table_markdown(study: StudyResult) -> str:
     for c in study.controllers:
         n = sum(1 for r in rows if r["controller"] == c and r["pass"])
         out.append(f"- `{c}`: {n}/{len(study.scenarios)}")
+    out += ["", "## Worst margin", "",
+            "min over the runs and criteria of 1 - value/bound (> 0: every criterion met; a failed run is "
+            f"{WORST_MARGIN:g}); with several noise seeds each scenario is judged on its worst seed.", ""]
+    for c in study.controllers:
+        w = study.worst_margin(c)
+        if w is not None:
+            out.append(f"- `{c}`: {w['margin']:+.4f} ({w['criterion']} on {w['scenario']})"
+                       + (f"; {w['seeds']} noise seeds, largest spread of a scenario's margin over its seeds "
+                          f"{w['largest_seed_spread']:.4f} ({w['largest_spread_scenario']})" if "seeds" in w else ""))
     out += ["", "## Criteria (for hiftc-tuned; the others are judged by the same bounds)", ""]
     out.append("- initial tip < 50 mm: " + ", ".join(f"{k} {op} {b:g}" for k, op, b in SMALL_TIP_BOUNDS))
     out.append("- initial tip >= 50 mm: " + ", ".join(f"{k} {op} {b:g}" for k, op, b in LARGE_TIP_BOUNDS))
@@ -484,7 +561,9 @@ def table_json(study: StudyResult, provenance: dict | None = None) -> dict:
             "config": (study.config or study_config(None)).record(),
             "overrides": study.params,
             **(provenance or {}),
-            "tuned_all_pass": study.tuned_all_pass(), "wall_s": round(study.wall_s, 3),
+            "tuned_all_pass": study.tuned_all_pass(),
+            "worst_margin": {c: study.worst_margin(c) for c in study.controllers},
+            "wall_s": round(study.wall_s, 3),
             "results": rows}
 
 

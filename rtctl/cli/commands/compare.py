@@ -37,6 +37,7 @@ def register(sub) -> None:
     options.add_true_plant(p)
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="override every scenario's duration [s]")
+    options.add_seeds(p)
     options.add_out(p, default="compare-out",
                     help="output directory for table.md, table.json and figures (default: compare-out)")
     options.add_controller(p, metavar="NAME[,NAME...]", old=("--controllers",),
@@ -94,7 +95,7 @@ def main(args) -> int:
     from ...study.study import TUNED, run_study, scenario_line, study_config, write_tables
 
     config = study_config(args.config, options.plant_overrides(args.plant_opt), options.true_plant(args.true_plant))
-    scenarios = [s.with_duration(args.duration) for s in load_scenarios(args.scenario)]
+    scenarios = [s.with_duration(args.duration).with_seeds(args.seeds) for s in load_scenarios(args.scenario)]
     controllers = _controllers(args.controller)
     params = options.controller_params(args.param, controllers, CONTROLLERS)
     spec = parse_spec(args.jobs, args.cluster)
@@ -130,7 +131,10 @@ def main(args) -> int:
     print()
     for c in controllers:
         n = sum(1 for r in rows if r["controller"] == c and r["pass"])
-        print(f"  {c:<12} passes {n}/{len(scenarios)}")
+        w = study.worst_margin(c)
+        print(f"  {c:<12} passes {n}/{len(scenarios)}, worst margin {w['margin']:+.4f} ({w['criterion']} on "
+              f"{w['scenario']})" + (f"; {w['seeds']} noise seeds, largest spread {w['largest_seed_spread']:.4f}"
+                                     if "seeds" in w else ""))
     print(f"wrote {md}, {js}" + (f" and {len(pngs)} figure(s)" if pngs else "")
           + f" in {study.wall_s:.1f} s")
     if study.tuned is None:

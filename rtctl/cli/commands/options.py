@@ -6,6 +6,7 @@
     --param [CONTROLLER.]KEY=VALUE   a controller parameter (TOML value syntax)
     --plant-opt KEY=VALUE            any [plant] key of the config
     --true-plant FILE|KEY=V,...      a study's true plant apart from the config (compare, tune)
+    --seeds K                        sensor-noise seeds each scenario is judged over (compare, tune)
     --quiet, -q                      no progress/status display
 
 An old spelling keeps working for a release (`--record`, `--controllers`, the
@@ -119,6 +120,13 @@ def add_true_plant(p, help: str = "") -> None:
                    help=help or "the plant the simulator runs, apart from the config (the controller's and "
                                 "estimator's view): any simulator [plant] key, absolute (EI=0.15) or relative "
                                 "(EI*=0.9, EI={scale=0.9}), comma-separated, or a TOML file of them")
+
+
+def add_seeds(p) -> None:
+    """--seeds K: each scenario judged over K sensor-noise seeds (rtctl.study.scenarios)."""
+    p.add_argument("--seeds", type=int, default=None, metavar="K",
+                   help="judge each scenario over K sensor-noise seeds (the simulator's seed + 0 .. K-1): the "
+                        "criteria on the worst, the spread reported (default: the scenario's `seeds`, 1)")
 
 
 def add_quiet(p, help: str = "no progress display") -> None:
