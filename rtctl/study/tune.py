@@ -30,6 +30,7 @@ import math
 import os
 import sys
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
@@ -267,6 +268,7 @@ class TuneResult:
     interrupted: bool = False
     reference: dict | None = None  # the config's own set on the scenario set
     validate: dict | None = None   # {"set", "best": score, "reference": score}
+    own: dict | None = None        # trial 0, the config's own set: {"number", "params", "margin"}
 
 
 def tune(*, config, controller: str, scenarios: list[Scenario], space: dict[str, Dim], trials: int,
@@ -279,7 +281,7 @@ def tune(*, config, controller: str, scenarios: list[Scenario], space: dict[str,
     _optuna()
     from optuna.distributions import FloatDistribution
     from optuna.trial import TrialState
-    from .study import run_one
+    from .study import run_one, seed_jobs, worst_of_seeds
 
     if not (isinstance(trials, int) and trials >= 1):
         raise ConfigError(f"--trials = {trials!r}: give at least 1 trial")
@@ -292,6 +294,10 @@ def tune(*, config, controller: str, scenarios: list[Scenario], space: dict[str,
                                   "scenarios": [s.name for s in scenarios], "seed": seed, "sampler": sampler,
                                   "batch": batch, "space": {k: vars(d) for k, d in space.items()}})
     _requeue_unfinished(study)
+    if not study.trials:                 # trial 0: the config's own set, so no trial is judged alone
+        own = own_params(space, controller, config)
+        if own is not None:
+            study.enqueue_trial(own, user_attrs={OWN_SET: True})
     dists = {k: FloatDistribution(d.low, d.high, log=d.log) for k, d in space.items()}
     by_params = {_key(t.params): t for t in study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))}
 
@@ -304,6 +310,8 @@ def tune(*, config, controller: str, scenarios: list[Scenario], space: dict[str,
     interrupted = False
     in_flight: list = []
     results: list[dict] = []
+    seed_runs: list[dict] = []                    # per trial: {scenario: [RunOutcome of each noise seed]}
+    by_name = {s.name: s for s in scenarios}
     reuse: dict[int, Any] = {}
     tasks: dict[int, tuple[int, str]] = {}        # task id → (index in batch, scenario)
 
@@ -334,9 +342,12 @@ def tune(*, config, controller: str, scenarios: list[Scenario], space: dict[str,
         while n_complete() < trials:
             before = n_complete()
             want = min(batch, trials - before)
-            in_flight = [study.ask(dists) for _ in range(want)]
+            with warnings.catch_warnings():   # trial 0 may lie outside the space: it is the config's set
+                warnings.filterwarnings("ignore", message="Fixed parameter .* out of range", category=UserWarning)
+                in_flight = [study.ask(dists) for _ in range(want)]
             tasks = {}
             results = [{} for _ in in_flight]
+            seed_runs = [{} for _ in in_flight]
             reuse = {}
             for i, trial in enumerate(in_flight):
                 old = by_params.get(_key(trial.params))
@@ -344,13 +355,17 @@ def tune(*, config, controller: str, scenarios: list[Scenario], space: dict[str,
                     reuse[i] = old
                     continue
                 for s in scenarios:
-                    job = (s, controller, False, faults_dir, dict(trial.params), config)
-                    tasks[pool.submit(run_one, job)] = (i, s.name)
+                    for job in seed_jobs(s, controller, False, faults_dir, dict(trial.params), config):
+                        tasks[pool.submit(run_one, job)] = (i, s.name)
             finished = len(reuse)
             while tasks:
                 tid, outcome = pool.next_done()
                 i, sname = tasks.pop(tid)
-                results[i][sname] = outcome
+                runs = seed_runs[i].setdefault(sname, [])
+                runs.append(outcome)
+                if len(runs) < by_name[sname].seeds:
+                    continue
+                results[i][sname] = worst_of_seeds(by_name[sname], runs)
                 if len(results[i]) == len(scenarios):
                     finished += 1
                     last = score(scenarios, results[i])["margin"]
@@ -365,7 +380,10 @@ def tune(*, config, controller: str, scenarios: list[Scenario], space: dict[str,
         for tid, outcome in pool.finished():    # runs done but not yet collected
             if tid in tasks:
                 i, sname = tasks[tid]
-                results[i][sname] = outcome
+                runs = seed_runs[i].setdefault(sname, [])
+                runs.append(outcome)
+                if len(runs) == by_name[sname].seeds:
+                    results[i][sname] = worst_of_seeds(by_name[sname], runs)
         pool.close(cancel=True)
         for i, trial in enumerate(in_flight):   # keep what finished; the rest is evaluated on --resume
             if not tell(i):
@@ -376,7 +394,70 @@ def tune(*, config, controller: str, scenarios: list[Scenario], space: dict[str,
     if done:
         b = max(done, key=lambda t: (t.value, -t.number))
         best = {"number": b.number, "params": dict(b.params), "margin": b.value, "attrs": dict(b.user_attrs)}
-    return TuneResult(study, space, best, wall, ran, interrupted)
+    o = own_trial(study)
+    own = None if o is None else {"number": o.number, "params": dict(o.params), "margin": o.value}
+    return TuneResult(study, space, best, wall, ran, interrupted, own=own)
+
+
+OWN_SET = "config_own_set"      # user attr of trial 0: the config's own parameter set
+
+
+def own_params(space: dict[str, Dim], controller: str, config) -> dict | None:
+    """The config's own value of every space key (its [controller.params], else the
+    controller's defaults; estimator keys from the resolved config): trial 0. None when
+    a key has no value to read (then the reference set is the only comparison)."""
+    from ..control.factories import create_controller
+    from .scenarios import load_scenarios
+    from .study import param_path, run_config
+    cfg = run_config(load_scenarios("paper")[0], controller, None, None, config)
+    ctrl = create_controller(controller, cfg.controller.params)
+    own = {}
+    for key in space:
+        path = param_path(key)
+        if path.startswith("controller.params."):
+            name = path[len("controller.params."):]
+            v = cfg.controller.params.get(name)
+            for obj in (getattr(ctrl, "gains", None), getattr(ctrl, "ext", None), ctrl):
+                if v is None and obj is not None:
+                    v = getattr(obj, name, None)
+        else:
+            v = cfg.to_dict()
+            for part in path.split("."):
+                v = v.get(part) if isinstance(v, dict) else None
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            return None
+        own[key] = float(v)
+    return own
+
+
+def own_trial(study):
+    """Trial 0 of the study if it is the config's own set and complete, else None."""
+    from optuna.trial import TrialState
+    for t in study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)):
+        if t.user_attrs.get(OWN_SET):
+            return t
+    return None
+
+
+def verdict(result: "TuneResult") -> dict:
+    """Is the best set better than the config's own? {"better": bool, "why": one line}.
+    Better = strictly above the config's own set on the objective and, when a held-out
+    set was run, on it too; otherwise best.toml is the config's own set, marked."""
+    b, ref, val = result.best, result.own, result.validate
+    if b is None or ref is None:
+        return {"better": False, "why": "no result for the config's own set to compare with"}
+    if b["number"] == ref["number"] or not b["margin"] > ref["margin"]:
+        return {"better": False, "why": f"no trial beat the config's own set (trial {ref['number']}: worst margin "
+                                        f"{ref['margin']:+.4f}) on the objective"}
+    if val is not None and not val["best"]["margin"] > val["reference"]["margin"]:
+        return {"better": False, "why": f"the best trial {b['number']} ({b['margin']:+.4f} against "
+                                        f"{ref['margin']:+.4f}) is no better on {val['set']} (held out"
+                                        f"{', true plant' if val.get('true_plant') else ''}): "
+                                        f"{val['best']['margin']:+.4f} against the config's own "
+                                        f"{val['reference']['margin']:+.4f}"}
+    return {"better": True, "why": f"trial {b['number']} beats the config's own set ({b['margin']:+.4f} against "
+                                   f"{ref['margin']:+.4f}" + (f"; on {val['set']}: {val['best']['margin']:+.4f} "
+                                   f"against {val['reference']['margin']:+.4f})" if val is not None else ")")}
 
 
 def _requeue_unfinished(study) -> None:
@@ -441,19 +522,31 @@ def extends_path(source: str, out_dir: Path | None) -> str:
         return str(target)
 
 
-def best_toml(result: TuneResult, config, controller: str, scen_label: str, out_dir: Path | None = None) -> str:
+def best_toml(result: TuneResult, config, controller: str, scen_label: str, out_dir: Path | None = None,
+              judged: dict | None = None) -> str:
     """A run config that extends the tuned one with the winning params (the
-    estimator's in their own table); `out_dir`: where it is written (see extends_path)."""
+    estimator's in their own table); `out_dir`: where it is written (see extends_path).
+    `judged` (verdict): when the best is not better than the config's own set, the file
+    is the config's own set (trial 0), headed NOT BETTER."""
     from .study import param_path
     b = result.best
     base = extends_path(config.source, out_dir)
-    lines = [f"# rtctl tune: trial {b['number']}, the best of {_n_complete(result)} trials on {scen_label}:",
-             f"# worst normalised margin {b['margin']:+.4f} (binding: {b['attrs'].get('binding_criterion')} "
-             f"on {b['attrs'].get('binding_scenario')}).",
-             "# Use it at once: rtctl run --config best.toml; rtctl compare --config best.toml",
-             f"extends = {json.dumps(base)}", "", "[controller]", f"name = {json.dumps(controller)}"]
+    if judged is not None and not judged["better"]:
+        own = result.own or {"params": {}}
+        lines = [f"# rtctl tune: NOT BETTER -- {judged['why']}.",
+                 "# This file is the config's own set (trial 0), unchanged: keep using your config.",
+                 f"extends = {json.dumps(base)}", "", "[controller]", f"name = {json.dumps(controller)}"]
+        params = own["params"]
+    else:
+        lines = [f"# rtctl tune: trial {b['number']}, the best of {_n_complete(result)} trials on {scen_label}:",
+                 f"# worst normalised margin {b['margin']:+.4f} (binding: {b['attrs'].get('binding_criterion')} "
+                 f"on {b['attrs'].get('binding_scenario')})"
+                 + (f"; {judged['why']}." if judged is not None else "."),
+                 "# Use it at once: rtctl run --config best.toml; rtctl compare --config best.toml",
+                 f"extends = {json.dumps(base)}", "", "[controller]", f"name = {json.dumps(controller)}"]
+        params = b["params"]
     tables: dict[str, list[str]] = {}          # "controller.params" / "estimator.kalman" -> lines
-    for k, v in sorted(b["params"].items()):
+    for k, v in sorted(params.items()):
         table, _, name = param_path(k).rpartition(".")
         tables.setdefault(table, []).append(f"{name} = {float(v)!r}")
     for table, body in tables.items():
@@ -616,6 +709,7 @@ def report(result: TuneResult, *, config, controller: str, scen_label: str, comm
         "storage": str(storage), "study_name": result.study.study_name,
         "space": {k: vars(d) for k, d in result.space.items()},
         "best": result.best, "reference": result.reference, "validate": result.validate,
+        "own_set": result.own, "verdict": verdict(result),
         "importance": importances(result) if len(done) >= 4 else {},
         "top": [{"trial": t.number, "margin": t.value, "passes": t.user_attrs.get("passes"),
                  "binding": f"{t.user_attrs.get('binding_criterion')} on {t.user_attrs.get('binding_scenario')}",
@@ -638,6 +732,10 @@ def report_markdown(rep: dict) -> str:
     if b is None:
         return "\n".join(out + ["No trial completed."]) + "\n"
     a = b["attrs"]
+    v = rep.get("verdict")
+    if v is not None:
+        out += [("**Better than the config's own set:** " if v["better"] else
+                 "**NOT BETTER than the config's own set (best.toml is that set, unchanged):** ") + v["why"] + ".", ""]
     out += ["## Best set", "", f"Trial {b['number']}: worst margin **{b['margin']:+.4f}**, "
             f"{a.get('passes')}/{len(a.get('scenario_margins') or {})} scenarios pass; binding: "
             f"`{a.get('binding_criterion')}` on `{a.get('binding_scenario')}`.", "",

@@ -9,8 +9,12 @@ pool or a Dask cluster (rtctl.study.tune, rtctl.study.executor; docs/tune.md).
 Writes DIR/best.toml (a run config extending --config with the winning
 [controller.params]), report.md, report.json, trials.parquet, history.png,
 slice.png, and the Optuna journal (DIR/study.journal unless --storage).
-Exit code: 0 when the best set meets every criterion of every run (margin > 0),
-1 when it does not, 2 for a usage/config error, 130 after Ctrl-C.
+Trial 0 is the config's own set. best.toml is the best trial only if it beats
+trial 0 on the objective and (with --validate or --true-plant) on the held-out
+set; otherwise it is the config's own set, headed NOT BETTER, and the last line
+says so. Exit code: 0 when the best set is better and meets every criterion of
+every run (margin > 0), 1 when it is not better or does not meet them, 2 for a
+usage/config error, 130 after Ctrl-C.
 """
 
 from __future__ import annotations
@@ -41,6 +45,10 @@ def register(sub) -> None:
     options.add_controller(p, help="the controller to tune (default: the config's; another one starts from "
                                    "its own defaults, not the config's params)")
     options.add_plant_opt(p)
+    options.add_true_plant(p, help="the plant the held-out validation runs on, apart from the config (which "
+                                   "the search tunes on: the controller's and estimator's view): simulator "
+                                   "[plant] keys, absolute (EI=0.15) or relative (EI*=0.9), or a TOML file; "
+                                   "without --validate the validation set is --scenario's")
     p.add_argument("--scenario", default="robust", metavar="SET|FILE",
                    help="the scenario set the objective is taken over (default: robust)")
     p.add_argument("--validate", default=None, metavar="SET|FILE",
@@ -57,6 +65,7 @@ def register(sub) -> None:
                         f"executor (default: {DEFAULT_BATCH})")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="override every scenario's duration [s]")
+    options.add_seeds(p)
     p.add_argument("--storage", default=None, metavar="FILE",
                    help="Optuna journal file of the study (default: DIR/study.journal)")
     p.add_argument("--resume", action="store_true",
@@ -86,8 +95,13 @@ def main(args) -> int:
             overrides["controller.params"] = {}           # the config's params are another controller's
     config = study_config(args.config, overrides)
     controller = config.data["controller"]["name"]
-    scenarios = [s.with_duration(args.duration) for s in load_scenarios(args.scenario)]
-    held_out = [s.with_duration(args.duration) for s in load_scenarios(args.validate)] if args.validate else None
+    truth = options.true_plant(args.true_plant)
+    scenarios = [s.with_duration(args.duration).with_seeds(args.seeds) for s in load_scenarios(args.scenario)]
+    validate = args.validate or (args.scenario if truth else None)
+    held_out = ([s.with_duration(args.duration).with_seeds(args.seeds) for s in load_scenarios(validate)]
+                if validate else None)
+    # the validation's plant: the true plant when one is given, else the config's
+    val_config = study_config(args.config, overrides, truth) if truth else config
     space = T.load_space(args.space, controller)
     T.check_space(space, controller, config)
     spec = parse_spec(args.jobs, args.cluster)
@@ -116,10 +130,11 @@ def main(args) -> int:
                 result.reference = _cached(result.study, "reference", lambda: T.evaluate_set(
                     scenarios, controller, {}, config, pool, faults))
                 if held_out is not None:
-                    result.validate = {"set": args.validate,
-                                       "best": T.evaluate_set(held_out, controller, result.best["params"], config,
-                                                              pool, faults),
-                                       "reference": T.evaluate_set(held_out, controller, {}, config, pool, faults),
+                    result.validate = {"set": validate, "true_plant": truth,
+                                       "best": T.evaluate_set(held_out, controller, result.best["params"],
+                                                              val_config, pool, faults),
+                                       "reference": T.evaluate_set(held_out, controller, {}, val_config, pool,
+                                                                   faults),
                                        "reference_params": own}
             except KeyboardInterrupt:
                 result.interrupted = True
@@ -145,7 +160,8 @@ def _write(result, args, config, controller, label, storage, out) -> int:
     rep = T.report(result, config=config, controller=controller, scen_label=args.scenario,
                    command=rerun_command("tune", args), executor=label, sampler=args.sampler, seed=args.seed,
                    batch=args.batch, trials=args.trials, storage=storage)
-    (out / "best.toml").write_text(T.best_toml(result, config, controller, args.scenario, out), "utf-8")
+    judged = T.verdict(result)
+    (out / "best.toml").write_text(T.best_toml(result, config, controller, args.scenario, out, judged), "utf-8")
     (out / "report.json").write_text(json.dumps(rep, indent=1, default=str) + "\n", "utf-8")
     (out / "report.md").write_text(T.report_markdown(rep), "utf-8")
     pq.write_table(T.trials_table(result), out / "trials.parquet")
@@ -156,12 +172,17 @@ def _write(result, args, config, controller, label, storage, out) -> int:
           f"{b['attrs'].get('passes')}/{len(b['attrs'].get('scenario_margins') or {})} pass"
           + (f"; the config's own set: {result.reference['margin']:+.4f}" if result.reference else ""))
     if result.validate:
-        v = result.validate["best"]
-        print(f"rtctl tune: on {args.validate} (held out): worst margin {v['margin']:+.4f}, "
-              f"{v['passes']}/{v['runs']} pass")
+        v, r = result.validate["best"], result.validate["reference"]
+        print(f"rtctl tune: on {result.validate['set']} (held out"
+              f"{', true plant' if result.validate.get('true_plant') else ''}): worst margin {v['margin']:+.4f}, "
+              f"{v['passes']}/{v['runs']} pass; the config's own set: {r['margin']:+.4f}")
     print(f"wrote {out / 'best.toml'}, report.md, report.json, trials.parquet, history.png, slice.png")
     if result.interrupted:
         print(f"rtctl tune: interrupted; `--resume` with the same options continues the study in {storage}",
               file=sys.stderr)
         return 130
+    if not judged["better"]:
+        print(f"rtctl tune: NOT BETTER: {judged['why']}; best.toml is the config's own set, marked so -- keep "
+              "your config")
+        return 1
     return 0 if b["margin"] > 0 else 1
