@@ -75,3 +75,25 @@ def test_noise_seeds_judge_on_the_worst_and_seed_zero_is_the_single_run():
     row = three.rows()[0]
     assert row["seeds"]["worst_seed"] == o3.seed and row["seeds"]["spread"] == max(ms) - min(ms)
     assert "seeds" not in one.rows()[0] and "seeds" not in s.params()
+
+
+def test_sensitivity_reruns_with_one_plant_parameter_changed(tmp_path, capsys):
+    from rtctl.cli.main import main
+    f = tmp_path / "one.toml"
+    f.write_text('[[scenario]]\nname = "one"\nduration_s = 2.0\nfaults = "none"\ninitial_tip_m = 0.02\n')
+    out = tmp_path / "s"
+    main(["compare", "--config", "rotflex", "--scenario", str(f), "--controller", "hiftc-tuned", "--jobs", "1",
+          "--figures", "off", "--quiet", "--sensitivity", "1e-5", "--out", str(out)])
+    import json
+    sens = json.loads((out / "sensitivity.json").read_text())
+    table = json.loads((out / "table.json").read_text())
+    assert sens["nominal"]["hiftc-tuned"]["margin"] == table["worst_margin"]["hiftc-tuned"]["margin"]
+    keys = [r["key"] for r in sens["keys"]]
+    assert {"EI", "I", "c", "hub_friction_nm_s", "strain_gain_v_per_curvature", "motor_R_m"} <= set(keys)
+    assert "tip_mass_kg" not in keys                     # 0 on the rig: nothing to scale
+    ei = sens["keys"][keys.index("EI")]
+    assert ei["perturbed"] == ei["value"] * (1 + 1e-5)
+    d = ei["controllers"]["hiftc-tuned"]
+    assert d["delta"] == d["margin"] - sens["nominal"]["hiftc-tuned"]["margin"]
+    assert "largest change" in (out / "sensitivity.md").read_text()
+    assert "worst margin moves by up to" in capsys.readouterr().out

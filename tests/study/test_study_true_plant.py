@@ -51,10 +51,17 @@ def test_relative_keys_scale_the_config_and_the_true_plant_is_the_simulators_onl
 def test_stress_and_mismatch_are_relative():
     stress = {s.name: s for s in load_scenarios("stress")}
     assert stress["stress-EI-0.85"].plant == {"EI": {"scale": 0.85}}
-    rig = load_rig("rotflex")
-    mis = load_scenarios(str(RIG / "mismatch.toml"))
-    rc = run_config(mis[0], "hiftc-tuned", base=study_config("rotflex"))
-    assert rc.plant.options["EI"] == 0.1995366990385048 == rig.link.EI * 1.2   # the float it had
+    # docs/rig's mismatch and tuning sets: on rotflex, the floats they had as absolute values
+    was = {"EI": (0.1995366990385048, 0.13302446602566986), "I": (0.0025199999999999997, 0.00168),
+           "c": (0.07719770396506088, 0.05146513597670726)}
+    cfg = study_config("rotflex")
+    for name in ("mismatch.toml", "rotflex-tune.toml"):
+        got = {}
+        for s in load_scenarios(str(RIG / name)):
+            for k, v in run_config(s, "hiftc-tuned", base=cfg).plant.options.items():
+                if k in was:
+                    got.setdefault(k, set()).add(v)
+        assert got == {k: set(v) for k, v in was.items()}
 
 
 def test_a_scenario_plant_the_simulator_refuses_is_one_line_before_any_run():

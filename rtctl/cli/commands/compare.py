@@ -38,6 +38,10 @@ def register(sub) -> None:
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="override every scenario's duration [s]")
     options.add_seeds(p)
+    p.add_argument("--sensitivity", type=float, default=None, metavar="H",
+                   help="after the study, rerun it once per true-plant parameter (EI, rho, L, I, T, c, friction, "
+                        "gauge gain, motor) times (1 + H), e.g. 1e-5: the worst margin's change and the pass/fail "
+                        "flips, in sensitivity.md/json (rtctl.study.sensitivity)")
     options.add_out(p, default="compare-out",
                     help="output directory for table.md, table.json and figures (default: compare-out)")
     options.add_controller(p, metavar="NAME[,NAME...]", old=("--controllers",),
@@ -117,6 +121,16 @@ def main(args) -> int:
         faults = out / "faults" if spec.same_host else None
         study = run_study(scenarios, controllers, figures=figures, faults_dir=faults,
                           on_scenario=progress, params=params, config=config, executor=pool)
+        sens = None
+        if args.sensitivity is not None and study.complete:
+            from ...study import sensitivity
+            print(f"rtctl compare: sensitivity of the worst margin to each true-plant parameter x "
+                  f"(1 + {args.sensitivity:g})", flush=True)
+            try:
+                sens = sensitivity.run(study, args.sensitivity, executor=pool, faults_dir=faults,
+                                       on_key=lambda r: print(sensitivity.key_line(r), flush=True))
+            except KeyboardInterrupt:
+                study.complete = False
     md, js = write_tables(study, out, prov)
     if not study.complete:
         n = len(study.outcomes)
@@ -137,6 +151,12 @@ def main(args) -> int:
                                      if "seeds" in w else ""))
     print(f"wrote {md}, {js}" + (f" and {len(pngs)} figure(s)" if pngs else "")
           + f" in {study.wall_s:.1f} s")
+    if sens is not None:
+        from ...study import sensitivity
+        smd, _ = sensitivity.write(sens, out, args.scenario)
+        for c, w in sens["worst"].items():
+            print(f"  {c:<12} worst margin moves by up to {w['max_abs_delta']:.4f} ({w['key']}) under a "
+                  f"{args.sensitivity:g} change; {w['flips']} pass/fail flip(s) -> {smd}")
     if study.tuned is None:
         print(f"rtctl compare: {TUNED} was not run; exit code 1 (the exit code reports {TUNED})",
               file=sys.stderr)
