@@ -131,6 +131,32 @@ def evaluate(metrics: dict, s: Scenario, stop_reason: str = "completed") -> tupl
     return not failed, failed
 
 
+def score(scenarios: list[Scenario], outcomes: dict) -> dict:
+    """The objective and what it is made of, from {scenario name: RunOutcome}:
+    worst margin, per criterion its worst margin and binding scenario, passes."""
+    per_crit: dict[str, tuple[float, str]] = {}
+    per_scen: dict[str, float] = {}
+    passes = 0
+    for s in scenarios:
+        o = outcomes[s.name]
+        m = margins(o.metrics, s, o.stop_reason)
+        per_scen[s.name] = min(m.values())
+        passes += evaluate(o.metrics, s, o.stop_reason)[0]
+        for k, v in m.items():
+            if k not in per_crit or v < per_crit[k][0]:
+                per_crit[k] = (v, s.name)
+    worst_value = {}                 # the largest value of each criterion's metric (None: never happened)
+    for k in per_crit:
+        vals = [outcomes[s.name].metrics.get(k) for s in scenarios if k in outcomes[s.name].metrics]
+        if vals:
+            worst_value[k] = None if any(v is None for v in vals) else max(vals)
+    crit, (value, scen) = min(per_crit.items(), key=lambda kv: kv[1][0])
+    return {"margin": value, "binding_criterion": crit, "binding_scenario": scen, "passes": passes,
+            "runs": len(scenarios),
+            "criteria": {k: {"margin": v, "scenario": n} for k, (v, n) in per_crit.items()},
+            "scenario_margins": per_scen, "worst_values": worst_value}
+
+
 # -- the run config a study starts from ---------------------------------------
 
 DEFAULT_CONFIG = "paper-sim"
@@ -358,10 +384,9 @@ class StudyResult:
         return tuned_name(self.controllers)
 
     def worst_margin(self, c: str) -> dict | None:
-        """Controller c's worst normalised margin over the finished scenarios (rtctl.study.tune.score:
+        """Controller c's worst normalised margin over the finished scenarios (`score`:
         min over runs and criteria of 1 - value/bound), where it binds, and the largest spread of
         a scenario's margin over its noise seeds; None if none finished."""
-        from .tune import score
         done = [s for s in self.scenarios if (s.name, c) in self.outcomes]
         if not done:
             return None

@@ -131,30 +131,10 @@ def check_space(space: dict[str, Dim], controller: str, config) -> None:
 # -- scoring --------------------------------------------------------------------
 
 def score(scenarios: list[Scenario], outcomes: dict) -> dict:
-    """The objective and what it is made of, from {scenario name: RunOutcome}:
-    worst margin, per criterion its worst margin and binding scenario, passes."""
-    from .study import evaluate, margins
-    per_crit: dict[str, tuple[float, str]] = {}
-    per_scen: dict[str, float] = {}
-    passes = 0
-    for s in scenarios:
-        o = outcomes[s.name]
-        m = margins(o.metrics, s, o.stop_reason)
-        per_scen[s.name] = min(m.values())
-        passes += evaluate(o.metrics, s, o.stop_reason)[0]
-        for k, v in m.items():
-            if k not in per_crit or v < per_crit[k][0]:
-                per_crit[k] = (v, s.name)
-    worst_value = {}                 # the largest value of each criterion's metric (None: never happened)
-    for k in per_crit:
-        vals = [outcomes[s.name].metrics.get(k) for s in scenarios if k in outcomes[s.name].metrics]
-        if vals:
-            worst_value[k] = None if any(v is None for v in vals) else max(vals)
-    crit, (value, scen) = min(per_crit.items(), key=lambda kv: kv[1][0])
-    return {"margin": value, "binding_criterion": crit, "binding_scenario": scen, "passes": passes,
-            "runs": len(scenarios),
-            "criteria": {k: {"margin": v, "scenario": n} for k, (v, n) in per_crit.items()},
-            "scenario_margins": per_scen, "worst_values": worst_value}
+    """The objective of a set from {scenario name: RunOutcome}: rtctl.study.study.score,
+    the worst margin that `rtctl compare` reports too."""
+    from .study import score as study_score
+    return study_score(scenarios, outcomes)
 
 
 # -- the study in its storage -----------------------------------------------------
