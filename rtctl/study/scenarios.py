@@ -38,6 +38,7 @@ quasi-random sequence (rtctl.study.envelope; the shipped `envelope-10` and
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 import re
@@ -228,6 +229,14 @@ def set_names() -> list[str]:
     return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
 
 
+@functools.lru_cache(maxsize=None)
+def _shipped_set(set_name: str) -> tuple[Scenario, ...]:
+    """A shipped set, parsed once per process (an envelope's draws cost ~0.1 s; the
+    scenarios are frozen, a study never changes them)."""
+    return tuple(parse_scenarios(tomllib.loads((SCENARIO_DIR / f"{set_name}.toml").read_text("utf-8")),
+                                 f"scenarios:{set_name}"))
+
+
 def load_scenarios(name_or_file: str) -> list[Scenario]:
     """A shipped set (`paper`, `robust`), a file path, or `SET:NAME` / a
     scenario name from a shipped set (e.g. `fault-mu0.3-tip88-1000hz`)."""
@@ -237,8 +246,7 @@ def load_scenarios(name_or_file: str) -> list[Scenario]:
         return parse_scenarios(data, spec)
     set_name, _, one = spec.partition(":")
     if set_name in set_names():
-        scen = parse_scenarios(tomllib.loads((SCENARIO_DIR / f"{set_name}.toml").read_text("utf-8")),
-                               f"scenarios:{set_name}")
+        scen = list(_shipped_set(set_name))
         if not one:
             return scen
         pick = [s for s in scen if s.name == one]

@@ -68,3 +68,17 @@ def test_better_on_the_objective_but_worse_on_the_true_plant_is_not_better(tmp_p
     assert rep["best"]["margin"] > rep["own_set"]["margin"]                  # better on the model...
     assert v["best"]["margin"] <= v["reference"]["margin"]                  # ...not on the true plant
     assert (out / "best.toml").read_text().startswith("# rtctl tune: NOT BETTER")
+
+
+def test_the_objective_over_noise_seeds_is_compares_worst_margin(tmp_path, capsys):
+    from rtctl.study.scenarios import load_scenarios
+    from rtctl.study.study import run_study, study_config
+    out = tmp_path / "seeds"
+    _tune(tmp_path, SPACE, out, "--trials", "1", "--seeds", "2", "--config", "rotflex")
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["best"]["number"] == 0                       # one trial: the config's own set
+    scen = [s.with_seeds(2) for s in load_scenarios(str(tmp_path / "s.toml"))]
+    st = run_study(scen, ("hiftc-tuned",), jobs=1, config=study_config("rotflex"))
+    assert rep["best"]["margin"] == st.worst_margin("hiftc-tuned")["margin"]
+    assert all(len(st.outcomes[(s.name, "hiftc-tuned")].seed_runs) == 2 for s in scen)
+    capsys.readouterr()
