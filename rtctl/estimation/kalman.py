@@ -278,6 +278,8 @@ class KalmanDesign:
         self.Bc = g * b_tau
         self.Cm = self.Cm @ T
         self.O = O = O @ T
+        if cfg.control_modes:
+            O[:6, self._columns_above(cfg.control_modes, r)] = 0.0
         self.R = np.diag(var)
         self.ny = ny = len(rows)
         # A sensor path one sample late (`sensor_delay_samples = 1`): the sample read at
@@ -419,6 +421,27 @@ class KalmanDesign:
                 raise ConfigError(f"{WHERE}.sensors = {list(self.sensors)}: the mode at "
                                   f"{abs(lam) / (2 * math.pi):.3g} Hz is not observable from these "
                                   f"sensors; fewer {WHERE}.modes or another sensor")
+
+    def _columns_above(self, keep: int, r: int) -> list[int]:
+        """The state columns of the damped flexible modes past the lowest `keep` (control_modes):
+        in the modal basis each is a 2×2 block of Ac (the real columns are the hub's)."""
+        A = self.Ac
+        n1 = 2 * r
+        if self.T is self.Ti or not all(A[i, j] == 0.0 for i in range(n1) for j in range(n1) if abs(i - j) > 1):
+            raise ConfigError(f"{WHERE}.control_modes = {keep}: this model has no modal basis "
+                              "(an undamped or defective hub); use control_modes = 0")
+        cols, pairs, i = [], 0, 0
+        while i < n1:
+            if i + 1 < n1 and A[i, i + 1] != 0.0:
+                pairs += 1
+                if pairs > keep:
+                    cols += [i, i + 1]
+                i += 2
+            else:
+                i += 1
+        if keep > pairs:
+            raise ConfigError(f"{WHERE}.control_modes = {keep} is more than the model's {pairs} flexible modes")
+        return cols
 
     @staticmethod
     def _modal_basis(Ac: np.ndarray, r: int, nd: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -96,6 +96,10 @@ class KalmanSection:
     modes: int = field(default=2, metadata=meta(1, 200, doc="flexible modes in the model"))
     feedback_modes: int = field(default=0, metadata=meta(0, 200,
                                 doc="modes the z''(0) given to the controller is built from; 0 = all"))
+    control_modes: int = field(default=0, metadata=meta(0, 200,
+                               doc="flexible modes of the free-hub link (the filter's damped modes, lowest "
+                                   "first) the controller's theta, theta_dot, z(L), z''(0) are built from: "
+                                   "the modes above are estimated but not fed back; 0 = all"))
     sensors: tuple[str, ...] = field(default=(), metadata=meta(
         doc="fused Measurement fields (theta, strain_v, theta_dot); empty = all the plant has"))
     EI: float | None = field(default=None, metadata=meta(0.0, lo_open=True, doc="[N m^2]; None = the rig's"))
