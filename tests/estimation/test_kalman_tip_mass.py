@@ -110,3 +110,30 @@ def test_no_tip_mass_leaves_the_filter_as_it_was():
     d0 = KalmanDesign(a, info, info.strain, 500.0)
     d1 = KalmanDesign(KalmanSection(**{**a.__dict__, "tip_mass": None}), info, info.strain, 500.0)
     assert np.array_equal(d0.model.M, d1.model.M) and np.array_equal(d0.Ac, d1.Ac)
+
+
+def test_a_closed_loop_run_on_a_payload_rig_needs_the_filter_to_know_it(tmp_path):
+    # rotflex (Kalman estimator, HIFTC) with 10 g at the tip, released from 30 mm: the filter
+    # built from the rig follows z(L) (RMS error 0.27 mm of 6.8 mm, measured); told no payload
+    # (the filter before it carried the tip mass) its f1 is 27 % high (3.29 vs 2.59 Hz) and the run's
+    # safety supervisor stops it (estimator_diverged), or its error is far larger
+    import pyarrow.parquet as pq
+    from rtctl.run.config import load_run_config
+    from rtctl.run.runner import run
+
+    rig = tmp_path / "payload.toml"
+    rig.write_text('extends = "rotflex"\n[link]\ntip_mass = 0.01\n')
+    base = {"rig": str(rig), "run.duration_s": 3.0, "run.pace": "lockstep", "telemetry.enabled": False,
+            "plant.initial_tip_m": 0.03}
+    errs = {}
+    for label, extra in (("known", {}), ("ignored", {"estimator.kalman.tip_mass": 0.0})):
+        cfg = load_run_config("rotflex", {**base, **extra})
+        assert cfg.estimator.kalman.tip_mass == (0.01 if label == "known" else 0.0)
+        r = run(cfg, record_dir=tmp_path / label, telemetry=False)
+        t = pq.read_table(r.run_dir / "ticks.parquet")
+        z, zt = t.column("z_tip").to_numpy(), t.column("true_z_tip").to_numpy()
+        errs[label] = (r, float(np.sqrt(np.mean((z - zt) ** 2))), float(np.sqrt(np.mean(zt ** 2))))
+    r, err, rms = errs["known"]
+    assert r.ok and r.stop_reason == "completed" and err < 0.1 * rms
+    r, err_ignored, _ = errs["ignored"]
+    assert r.stop_reason == "estimator_diverged" or err_ignored > 5.0 * err
