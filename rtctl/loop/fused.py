@@ -36,9 +36,11 @@ from ..core import jit
 from ..core.interfaces import IDENTITY
 from ..core.signals import Block, RowLayout
 
-# the generated kernel's signature: the two slabs, then the controller's inputs
+# the generated kernel's signature: the two slabs, then the controller's inputs (-> v, tau_cmd),
+# or, after a controller without a kernel, the stages' (-> tau_cmd)
 SIGNATURE = ("UniTuple(float64, 2)(float64[::1], float64[::1], float64, float64, float64, float64, "
              "float64, float64, float64, boolean)")
+STAGES_SIGNATURE = "float64(float64[::1], float64[::1], float64, float64, float64)"
 HEAD = 6             # G's head, per block: S from, S to, G from, G to, its signals' copy from, how many
 _compiled: dict = {}     # generated source → its compiled kernel (per process)
 
@@ -64,46 +66,53 @@ def command_chain(controller, path, fuse: bool = True):
         (command, description, signals): command(x, t, dt, fb) -> (v, tau_cmd); what
         runs ("fused: <kernels>" or "per block (<why>)") for the summary; the fused
         blocks' ChainSignals (None per block)."""
-    blocks, why = _kernels(controller, path) if fuse else (None, "asked for")
+    blocks, lead, why = _kernels(controller, path) if fuse else (None, False, "asked for")
     kernels = None if blocks is None else [k for _, k in blocks]
     if kernels is not None:
         try:
-            fn = _compile(kernels)
+            fn = _compile(kernels, lead)
         except OSError as e:          # no writable cache directory for the generated source
             kernels, why = None, f"cannot write the fused kernel: {e}"
         else:
             if not hasattr(fn, "py_func"):     # numba could not compile it (rtctl.core.jit.FALLBACKS)
                 kernels, why = None, "the fused kernel did not compile"
+    step = controller.step
     if kernels is None:
-        step, apply = controller.step, path.apply
+        apply = path.apply
 
         def command(x, t, dt, fb):
             v = step(x, t, dt, fb)
             return v, apply(v, t, dt)
         return command, f"per block ({why})", None
     S, G, R = slabs(kernels)
-
-    def command(x, t, dt, fb, _fn=fn, _S=S, _G=G):
-        return _fn(_S, _G, x.theta, x.theta_dot, x.z_tip, x.zpp0, x.theta_d, t, dt, fb.saturated)
-    return (command, "fused: " + " -> ".join(k.name.rpartition(".")[2] for k in kernels),
-            ChainSignals([b for b, _ in blocks], R))
+    text = "fused: " + " -> ".join(k.name.rpartition(".")[2] for k in kernels)
+    if lead:
+        def command(x, t, dt, fb, _fn=fn, _S=S, _G=G):
+            return _fn(_S, _G, x.theta, x.theta_dot, x.z_tip, x.zpp0, x.theta_d, t, dt, fb.saturated)
+    else:                             # a Python controller, then the stages in one call
+        def command(x, t, dt, fb, _fn=fn, _S=S, _G=G):
+            v = step(x, t, dt, fb)
+            return v, _fn(_S, _G, v, t, dt)
+        text = f"controller {controller.name} per block (no kernel), {text}"
+    return command, text, ChainSignals([b for b, _ in blocks], R)
 
 
 def _kernels(controller, path):
-    """The chain's (block, kernel) in call order, or (None, why not)."""
+    """The chain's (block, kernel) in call order, whether the controller leads it, or
+    (None, False, why not). A controller without a kernel runs before the chain."""
     if not jit.ENABLED:
-        return None, "Python kernels"
+        return None, False, "Python kernels"
     k = controller.kernel()
-    if k is None:
-        return None, f"controller {controller.name} has no kernel"
-    out = [(controller, k)]
+    out = [] if k is None else [(controller, k)]
     for st in path.stages():
         k = st.kernel()
         if k is None:
-            return None, f"actuator stage {type(st).__name__} has no kernel"
+            return None, False, f"actuator stage {type(st).__name__} has no kernel"
         if k is not IDENTITY:
             out.append((st, k))
-    return out, ""
+    if not out:
+        return None, False, f"controller {controller.name} has no kernel, the path is direct"
+    return out, out[0][0] is controller, ""
 
 
 def merged_layout(layout: RowLayout, chain: ChainSignals) -> RowLayout:
@@ -147,21 +156,27 @@ def slabs(kernels):
     return S, G, S[sum(s_sizes):]
 
 
-def source(kernels) -> str:
-    """The generated kernel: each block's kernel on its views, in order."""
+def source(kernels, lead: bool = True) -> str:
+    """The generated kernel: each block's kernel on its views, in order (`lead`: the
+    first is the controller's, else all are stages after a Python controller's v)."""
     lines = ["from rtctl.core.jit import kernel"]
     for i, k in enumerate(kernels):
         mod, _, name = k.name.rpartition(".")
         lines.append(f"from {mod} import {name} as _k{i}")
-    lines += ["", "", f"@kernel({SIGNATURE!r})",
-              "def command(S, G, theta, theta_dot, z_tip, zpp0, theta_d, t, dt, saturated):"]
 
     def views(i):
         o = HEAD * i
         return (f"S[int(G[{o}]):int(G[{o + 1}])], G[int(G[{o + 2}]):int(G[{o + 3}])]")
-    lines.append(f"    v = _k0({views(0)}, theta, theta_dot, z_tip, zpp0, theta_d, t, dt, saturated)")
-    lines.append("    u = v")
-    for i in range(1, len(kernels)):
+    if lead:
+        lines += ["", "", f"@kernel({SIGNATURE!r})",
+                  "def command(S, G, theta, theta_dot, z_tip, zpp0, theta_d, t, dt, saturated):",
+                  f"    v = _k0({views(0)}, theta, theta_dot, z_tip, zpp0, theta_d, t, dt, saturated)",
+                  "    u = v"]
+    else:
+        lines += ["", "", f"@kernel({STAGES_SIGNATURE!r})",
+                  "def command(S, G, v, t, dt):",
+                  "    u = v"]
+    for i in range(1 if lead else 0, len(kernels)):
         lines.append(f"    u = _k{i}({views(i)}, u, t, dt)")
     lines += [f"    for i in range({len(kernels)}):      # the recorded signals, side by side",
               f"        o = {HEAD} * i",
@@ -169,12 +184,12 @@ def source(kernels) -> str:
               "        r0 = int(G[o + 4])",
               "        for j in range(int(G[o + 5])):",
               "            S[r0 + j] = S[s0 + j]",
-              "    return v, u"]
+              "    return v, u" if lead else "    return u"]
     return "\n".join(lines) + "\n"
 
 
-def _compile(kernels):
-    src = source(kernels)
+def _compile(kernels, lead: bool = True):
+    src = source(kernels, lead)
     fn = _compiled.get(src)
     if fn is None:
         digest = hashlib.sha256(src.encode()).hexdigest()[:16]

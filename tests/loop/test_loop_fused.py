@@ -59,11 +59,16 @@ needs_jit = pytest.mark.skipif(not jit.ENABLED, reason="fusion needs compiled ke
     ("paper-sim", {"actuator.hysteresis": False, "actuator.faults": "WINDOWS"}, "hiftc_step -> fault_stage"),
     ("paper-sim", {"actuator.faults": "none", "controller.name": "hiftc"}, "hiftc_step -> bouc_wen_stage"),
     ("paper-sim", {"actuator.hysteresis": False, "actuator.faults": "none"}, "hiftc_step"),
+    # a Python controller: the stages in one call after it
+    ("paper-sim", {"controller.name": "pdc"}, "bouc_wen_stage -> fault_stage"),
+    ("rotflex", {"controller.name": "bc"}, "bouc_wen_stage -> fault_stage"),
 ])
 def test_the_fused_chain_is_the_per_block_chain_to_the_bit(monkeypatch, windows, preset, over, chain):
     over = {k: windows() if v == "WINDOWS" else v for k, v in over.items()}
     a, b = _both(monkeypatch, preset, over)
-    assert a.summary["command_chain"] == "fused: " + chain
+    ctrl = a.summary["controller"]
+    assert a.summary["command_chain"] == ("fused: " if chain.startswith("hiftc") else
+                                          f"controller {ctrl} per block (no kernel), fused: ") + chain
     assert b.summary["command_chain"].startswith("per block")
     assert a.names == b.names
     assert a.stop_reason == b.stop_reason == "completed"
@@ -86,13 +91,15 @@ def test_a_trip_in_the_fused_chain_stops_and_zeroes_as_per_block(monkeypatch):
 
 
 @pytest.mark.parametrize("over, why", [
-    ({"controller.name": "pdc"}, "controller pdc has no kernel"),
+    ({"controller.name": "pdc", "actuator.hysteresis": False, "actuator.faults": "none"},
+     "controller pdc has no kernel, the path is direct"),
     ({"actuator.faults": "random:seed=3,rate=2"}, "actuator stage FaultWrapper has no kernel"),
 ])
 def test_a_block_without_a_kernel_keeps_the_per_block_path(over, why):
     cfg = load_run_config("paper-sim", {"run.pace": "lockstep", "run.duration_s": 0.2, **over})
     b = builder.build(cfg)
     assert b.command_chain == f"per block ({why})" if jit.ENABLED else b.command_chain.startswith("per block")
+    assert not any(type(blk.obj) is fused.ChainSignals for blk in b.layout.blocks)
 
 
 @needs_jit
