@@ -92,6 +92,7 @@ STILL_SPAN = 3.0              # θ within this many encoder counts (or noise spa
 FIRST_WINDOW_S = 2.0          # the first fit's window [s] (then doubled up to the whole record)
 # The multi-start's time-domain screen: (EI, I) factors on BASE's, each scored by one simulation.
 SCREEN_FACTORS = tuple(float(f) for f in np.exp(np.linspace(math.log(0.4), math.log(2.5), 17)))
+PRUNE_SAMPLES = 4000          # the effects' starts compete on the first window only on records longer than this
 SCREEN_STARTS = 3             # the best screened points that become starts (besides BASE, the peaks)
 PROFILE_DELAYS = (0, 1, 2, 3)   # integer input delays [periods] profiled (the rest refitted at each)
 # The quality gate (docs/identify.md "What good numbers look like"): past these the fit is refused.
@@ -588,7 +589,8 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
         # the delay profile around the plain fit's (the effects move it by a fraction of a period)
         d0 = pb.delay_at(x)
         near = tuple(sorted({int(math.floor(d0)), min(int(math.ceil(d0)), int(PROFILE_DELAYS[-1]))}))
-        pb, x, more = fit_records(model, recs, with_fx, fx_starts, progress, stage, delays=near, prune=True)
+        long = sum(len(r.t) for r in recs) > PRUNE_SAMPLES
+        pb, x, more = fit_records(model, recs, with_fx, fx_starts, progress, stage, delays=near, prune=long)
         starts += more
         keys = with_fx
     stage("standard errors")
@@ -822,8 +824,11 @@ def screened_starts(model: RigModel, short: list[Recording], base: dict, keys: l
 
 
 # The levels of each freed effect the effects' screen tries (the low-pass: times the record's rate).
-EFFECT_LEVELS = {"tip_mass_kg": tuple(0.0005 * 2.0 ** i for i in range(7)), "coulomb_friction_nm": (0.001, 0.003, 0.01, 0.03),
-                 "gauge_position_m": (0.003, 0.01, 0.03), "gauge_lowpass_hz": (0.1, 0.3, 1.0)}
+# In this order: Coulomb friction last, so the tip mass's EI x I screens run on the linear model
+# (compiled; with friction each screened point would be a loop in Python).
+EFFECT_LEVELS = {"tip_mass_kg": tuple(0.001 * 2.0 ** i for i in range(5)),
+                 "gauge_position_m": (0.003, 0.01, 0.03), "gauge_lowpass_hz": (0.1, 0.3, 1.0),
+                 "coulomb_friction_nm": (0.001, 0.003, 0.01, 0.03)}
 
 
 def screen_effects(model: RigModel, recs: list[Recording], keys: list[str], plain: dict, base: dict):
@@ -839,7 +844,7 @@ def screen_effects(model: RigModel, recs: list[Recording], keys: list[str], plai
     rate = recs[0].rate_hz
     poles = model_poles_hz(model, plain, rate, 2 if "I" in keys else 1)
     v = dict(plain)
-    for k in (k for k in keys if k in EFFECT_LEVELS):
+    for k in (k for k in EFFECT_LEVELS if k in keys):
         best = (screen_cost(model, v, short, keys), v.get(k, 0.0), v)
         for level in EFFECT_LEVELS[k]:
             c = dict(v)

@@ -148,16 +148,26 @@ def effect_draw(seed: int, effect: str) -> dict:
     return truth
 
 
-def record_kind(truth: dict, root: Path, kind: str, seconds: float, seed: int, signal: str = "multisine") -> Path:
+def record_kind(truth: dict, root: Path, kind: str, seconds: float, seed: int, signal: str = "multisine",
+                held_out: bool = False) -> Path:
     """One record of a hidden rig: an excite run at 500 Hz or 1 kHz, or a closed-loop `rtctl run`
-    of the rotflex preset (HIFTC from its 2 cm tip deflection, its faults and hysteresis)."""
+    of the rotflex preset (HIFTC from its 2 cm tip deflection, its faults and hysteresis; on the
+    model-free estimator when the preset's Kalman filter trips on the hidden link; `held_out`:
+    released from the other side, -1.5 cm, a record of its own with motion to compare)."""
     if kind == "closed-loop":
         from rtctl.run.config import load_run_config
         from rtctl.run.runner import run
 
         o = {"run.duration_s": seconds, "run.pace": "lockstep", "telemetry.enabled": False, "plant.seed": seed}
+        if held_out:
+            o["plant.initial_tip_m"] = -0.015
         o.update({f"plant.{k}": v for k, v in truth.items()})
         r = run(load_run_config("rotflex", o), record_dir=root, telemetry=False)
+        if not r.ok and r.stop_reason == "estimator_diverged":
+            # the preset's Kalman filter carries BASE's link, not the hidden one: the same loop on the
+            # model-free estimator (still a closed-loop record of the same controller)
+            o["estimator.state"] = "filters"
+            r = run(load_run_config("rotflex", o), record_dir=root / "filters", telemetry=False)
         if not r.ok:
             raise RuntimeError(f"closed-loop run stopped: {r.stop_reason} {r.summary.get('stop_detail')}")
         return r.run_dir
@@ -196,7 +206,7 @@ def effect_failures(ident, truth: dict, effect: str) -> list[str]:
 def check_effects(draws: int, seconds: float, first_seed: int, effects=tuple(EFFECT_RANGES),
                   kinds=RECORD_KINDS) -> int:
     """Each effect on, each record kind, `draws` hidden draws: identify with --fit-effects
-    naming the effect, a held-out PRBS record (the closed-loop record: its last third)."""
+    naming the effect, a held-out record of the same kind (PRBS; closed loop: from -1.5 cm)."""
     from .identify import identify
 
     failed = total = 0
@@ -207,15 +217,19 @@ def check_effects(draws: int, seconds: float, first_seed: int, effects=tuple(EFF
                 for seed in range(first_seed, first_seed + draws):
                     truth = effect_draw(seed, effect)
                     root = Path(tmp) / f"{effect}-{kind}-{seed}"
-                    fit_dir = record_kind(truth, root / "fit", kind, seconds, seed)
+                    try:
+                        fit_dir = record_kind(truth, root / "fit", kind, seconds, seed)
+                    except RuntimeError as e:     # the loop itself tripped: no record to identify
+                        print(f"{effect:8s} {kind:11s} draw {seed}: no record ({e}); not counted", flush=True)
+                        continue
+                    try:
+                        hold_dir = record_kind(truth, root / "hold", kind, seconds / 2, seed + 1000, "prbs",
+                                               held_out=True)
+                    except RuntimeError as e:
+                        print(f"{effect:8s} {kind:11s} draw {seed}: no held-out record ({e}); not counted", flush=True)
+                        continue
                     t0 = time.perf_counter()
-                    if kind == "closed-loop":
-                        cut = round(seconds * 2.0 / 3.0, 3)
-                        ident = identify([str(fit_dir)], "rotflex", fit_effects=effect, span=(0.0, cut),
-                                         holdout_span=(cut, seconds))
-                    else:
-                        hold_dir = record_kind(truth, root / "hold", kind, seconds / 2, seed + 1000, "prbs")
-                        ident = identify([str(fit_dir)], "rotflex", fit_effects=effect, holdout=[str(hold_dir)])
+                    ident = identify([str(fit_dir)], "rotflex", fit_effects=effect, holdout=[str(hold_dir)])
                     dt = time.perf_counter() - t0
                     err = effect_errors(ident, truth, effect)
                     bad = effect_failures(ident, truth, effect)

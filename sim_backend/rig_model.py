@@ -83,6 +83,7 @@ class RigModel:
         self.base = base
         self.motor = base.motor_params()
         self._cache: dict = {}
+        self._effects: dict = {}     # the friction law and the gauge at given effect values
         self._traj = None            # the last recorded trajectory (key, record, states, inputs)
 
     # -- parameter values -------------------------------------------------------
@@ -141,9 +142,14 @@ class RigModel:
 
     # -- the effects ---------------------------------------------------------------
     def friction(self, values: dict) -> CoulombFriction | None:
-        """The hub's Coulomb friction at `values` (None: off, the linear model)."""
-        f = self.config({k: values[k] for k in ("coulomb_friction_nm",) if k in values}).friction()
-        return CoulombFriction(f) if f.breakaway_nm > 0.0 else None
+        """The hub's Coulomb friction at `values` (None: off, the linear model), cached."""
+        key = ("friction", float(values.get("coulomb_friction_nm", -1.0)))
+        if key not in self._effects:
+            if len(self._effects) > 256:
+                self._effects.clear()
+            f = self.config({k: values[k] for k in ("coulomb_friction_nm",) if k in values}).friction()
+            self._effects[key] = CoulombFriction(f) if f.breakaway_nm > 0.0 else None
+        return self._effects[key]
 
     def nonlinear(self, values: dict) -> bool:
         """Coulomb friction is on: the response is no longer linear in the initial deflection."""
@@ -152,7 +158,12 @@ class RigModel:
     def gauge_map(self, values: dict, model: LinkModel, rate_hz: float):
         """What the gauge reads of the state: None (z''(0), the paper's), or (row over x
         with z''(y_g) = row · x, the low-pass's (φ, a, γ) of s⁺ = φ·x + a s + γ u or None)."""
-        g = self.config({k: values[k] for k in GAUGE_KEYS if k in values}).gauge()
+        gkey = ("gauge",) + tuple(float(values.get(k, -1.0)) for k in GAUGE_KEYS)
+        g = self._effects.get(gkey)
+        if g is None:
+            if len(self._effects) > 256:
+                self._effects.clear()
+            g = self._effects[gkey] = self.config({k: values[k] for k in GAUGE_KEYS if k in values}).gauge()
         if not (g.position_m > 0.0 or g.lowpass_hz > 0.0):
             return None
         key = ("gauge", id(model), float(g.position_m), float(g.lowpass_hz), float(rate_hz))

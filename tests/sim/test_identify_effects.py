@@ -39,15 +39,12 @@ def records(tmp_path_factory):
         truth = effect_draw(seed, effect)
         root = tmp_path_factory.mktemp(f"{effect}-{kind}")
         fit = record_kind(truth, root / "fit", kind, FIT_S, seed)
-        hold = None if kind == "closed-loop" else record_kind(truth, root / "hold", kind, HOLD_S, seed + 1000, "prbs")
+        hold = record_kind(truth, root / "hold", kind, HOLD_S, seed + 1000, "prbs", held_out=True)
         out[(effect, kind, seed)] = (truth, fit, hold)
     return out
 
 
 def _identify(fit, hold, kind, effects):
-    if kind == "closed-loop":              # the held-out span: the last third of the same record
-        return identify([str(fit)], "rotflex", fit_effects=effects, span=(0.0, FIT_S * 2 / 3),
-                        holdout_span=(FIT_S * 2 / 3, FIT_S))
     return identify([str(fit)], "rotflex", fit_effects=effects, holdout=[str(hold)])
 
 
