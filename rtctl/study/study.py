@@ -342,11 +342,10 @@ def worst_of_seeds(s: Scenario, runs: list[RunOutcome]) -> RunOutcome:
     rows = [{"seed": o.seed, "margin": run_margin(o, s), "pass": evaluate(o.metrics, s, o.stop_reason)[0]}
             for o in runs]
     worst = min(range(len(runs)), key=lambda i: (rows[i]["margin"], i))
-    best_traces = next((o for o in runs if o.traces), None)      # the figures are seed 0's
+    drawn = runs[0]                     # the figures are seed 0's (seed_jobs records its traces only)
     out = runs[worst]
     return RunOutcome(out.scenario, out.controller, out.metrics, out.stop_reason, sum(o.wall_s for o in runs),
-                      traces=best_traces.traces if best_traces else {},
-                      profiles=best_traces.profiles if best_traces else None, error=out.error, seed=out.seed,
+                      traces=drawn.traces, profiles=drawn.profiles, error=out.error, seed=out.seed,
                       seed_runs=rows)
 
 

@@ -7,7 +7,7 @@ study states the truth there, in three layers, each on the one before:
     the config's [plant]  ->  --true-plant FILE|KEY=V,...  ->  a scenario's `plant` table
 
 Every simulator [plant] key is accepted (the link, hub friction, the gauge, the
-motor, the rig effects: `rtctl config show` lists them), absolute or relative
+motor, the rig effects: docs/simulator.md lists them), absolute or relative
 to the layer below:
 
     EI = 0.15                       # absolute [N m^2]

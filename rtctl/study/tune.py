@@ -424,10 +424,13 @@ def verdict(result: "TuneResult") -> dict:
     Better = strictly above the config's own set on the objective and, when a held-out
     set was run, on it too; otherwise best.toml is the config's own set, marked."""
     b, ref, val = result.best, result.own, result.validate
+    if ref is None and result.reference is not None:    # no trial 0 (a space key without a value to read,
+        ref = {"number": None, "margin": result.reference["margin"]}   # a study from before it): the reference
     if b is None or ref is None:
         return {"better": False, "why": "no result for the config's own set to compare with"}
+    own = f"trial {ref['number']}" if ref["number"] is not None else "the reference run"
     if b["number"] == ref["number"] or not b["margin"] > ref["margin"]:
-        return {"better": False, "why": f"no trial beat the config's own set (trial {ref['number']}: worst margin "
+        return {"better": False, "why": f"no trial beat the config's own set ({own}: worst margin "
                                         f"{ref['margin']:+.4f}) on the objective"}
     if val is not None and not val["best"]["margin"] > val["reference"]["margin"]:
         return {"better": False, "why": f"the best trial {b['number']} ({b['margin']:+.4f} against "
@@ -514,7 +517,7 @@ def best_toml(result: TuneResult, config, controller: str, scen_label: str, out_
     if judged is not None and not judged["better"]:
         own = result.own or {"params": {}}
         lines = [f"# rtctl tune: NOT BETTER -- {judged['why']}.",
-                 "# This file is the config's own set (trial 0), unchanged: keep using your config.",
+                 "# This file is the config's own set, unchanged: keep using your config.",
                  f"extends = {json.dumps(base)}", "", "[controller]", f"name = {json.dumps(controller)}"]
         params = own["params"]
     else:
