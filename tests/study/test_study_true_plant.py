@@ -69,3 +69,19 @@ def test_a_scenario_plant_the_simulator_refuses_is_one_line_before_any_run():
     with pytest.raises(ConfigError) as ei:
         run_study([s], ("hiftc-tuned",), config=study_config("rotflex"), jobs=1)
     assert "scenario s" in str(ei.value) and "EI" in str(ei.value)
+
+
+def test_compare_true_plant_is_recorded_and_a_bad_one_is_one_line(tmp_path, capsys):
+    import json
+    from rtctl.cli.main import main
+    f = tmp_path / "one.toml"
+    f.write_text('[[scenario]]\nname = "one"\nduration_s = 0.2\nfaults = "none"\n')
+    common = ["compare", "--config", "rotflex", "--scenario", str(f), "--controller", "hiftc-tuned", "--jobs", "1",
+              "--figures", "off", "--quiet"]
+    assert main([*common, "--true-plant", "EI*=0.9,FOO=1", "--out", str(tmp_path / "bad")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("rtctl: error: --true-plant") and "FOO" in err and err.count("\n") == 1
+    main([*common, "--true-plant", "EI*=0.9", "--out", str(tmp_path / "ok")])
+    cfg = json.loads((tmp_path / "ok" / "table.json").read_text())["config"]
+    assert cfg["true_plant"] == {"EI": {"scale": 0.9}}
+    assert cfg["resolved"]["plant"]["EI"] == load_rig("rotflex").link.EI * 0.9
