@@ -2,6 +2,7 @@
 
     rtctl identify RUN_DIR [RUN_DIR ...] --config BASE --out FILE.toml
                    [--holdout RUN_DIR ...] [--json FILE] [--fit KEY,KEY,...]
+                   [--fit-effects coulomb,tip_mass,gauge|auto]
 
 Output error on the project's own model (`sim_backend.rig_model`: the FD
 link, the motor, the hub friction, the exact ZOH at the record's rate),
@@ -34,6 +35,12 @@ only what the rig measures: θ and the strain-gauge volts.  Steps:
    directions, the fitted modes next to the measured peaks, NRMSE on the
    fitting records and on held-out ones (their θ zero, strain offset and
    initial deflection re-fitted, nothing else).
+6b. The rig effects (`--fit-effects`: hub Coulomb friction, the tip mass, the
+   gauge's position and low-pass; `auto`: those the score test finds after the
+   plain fit): fitted from the plain fit, BASE and a screen of the effects'
+   levels (`screen_effects`), the starts competing on the first window; then a
+   score test (`missed_effects`) of every effect left out — one the records
+   show is warned, a large one refuses the fit.
 7. The quality gate (`quality_gate`): held-out NRMSE above GATE_NRMSE, a
    standard error above GATE_STDERR, a key at its box's edge → the report's
    last line says REFUSED, both files carry `refused_by_identify` (the
@@ -61,16 +68,18 @@ from rtctl.core import paths
 from rtctl.control.gains import NOMINAL_PARAMS
 from rtctl.core.errors import ConfigError
 from rtctl.core.tomlfile import looks_like_path
-from rtctl.rig import Friction, MotorSpec, Rig, rig_toml
+from rtctl.rig import MotorSpec, Rig, rig_toml
 
 from .output_error import (GAIN_KEY, OFFSET_KEY, Nuisance, Problem, Progress,
                            fit_nuisance, nrmse)
 from .recording import RecordError, Recording, load_recording
 from .plant import SimConfig
-from .rig_model import DYNAMIC_KEYS, FIT_KEYS, HELD_KEYS, MOTOR_KEYS, RigModel, base_config
+from .rig_model import (DYNAMIC_KEYS, EFFECT_KEYS, EFFECTS, FIT_KEYS, HELD_KEYS, MOTOR_KEYS, RigModel,
+                        base_config)
 
 UNITS = {"EI": "N m^2", "c": "N s/m^2", "I": "kg m^2", "T": "N", "hub_friction_nm_s": "N m s/rad",
-         "motor_k_t": "N m/A", "motor_R_m": "ohm", GAIN_KEY: "V per 1/m", OFFSET_KEY: "V"}
+         "motor_k_t": "N m/A", "motor_R_m": "ohm", GAIN_KEY: "V per 1/m", OFFSET_KEY: "V",
+         "tip_mass_kg": "kg", "coulomb_friction_nm": "N m", "gauge_position_m": "m", "gauge_lowpass_hz": "Hz"}
 UNIDENTIFIABLE = 1.0          # attainable relative error above this: held at BASE
 HUGE_ERROR = 0.25             # fitted relative standard error above this: warned
 FLAT_CORRELATION = 0.995      # |correlation| of two estimates above this: a flat direction
@@ -88,6 +97,17 @@ PROFILE_DELAYS = (0, 1, 2, 3)   # integer input delays [periods] profiled (the r
 # The quality gate (docs/identify.md "What good numbers look like"): past these the fit is refused.
 GATE_NRMSE = {"theta": 0.10, "strain_v": 0.20}
 GATE_STDERR = HUGE_ERROR      # relative standard error of any fitted key
+# A held-out channel without motion has no NRMSE worth the name (noise over noise): it is judged
+# on the sensor's own scale instead, its RMS residual against this many × its noise floor.
+GATE_STILL_RMS = 3.0
+# An effect left out of the fit that would explain this fraction of the residual (first order, a score
+# test) is named in a warning; from MISSED_REFUSE on the fit is refused (its small errors would lie).
+MISSED_WARN = 0.05
+MISSED_REFUSE = 0.25
+MISSED_LM = 25.0              # ... and only where its score statistic (chi^2, 1 dof) is beyond noise
+# Each effect's probe for the score test: a small amount of it (the low-pass: far above the rate).
+EFFECT_PROBE = {"coulomb_friction_nm": 2e-4, "tip_mass_kg": 2e-4, "gauge_position_m": 1e-3,
+                "gauge_lowpass_hz": None}
 
 
 def default_keys(model: RigModel) -> list[str]:
@@ -114,6 +134,24 @@ def parse_fit_keys(text: str | None, model: RigModel) -> list[str]:
     if not keys:
         raise ConfigError("--fit needs at least one key")
     return keys
+
+
+def parse_effects(text: str | None, keys: list[str]) -> tuple[list[str], bool]:
+    """`--fit-effects`: the effect keys to free (besides `keys`) and whether it is `auto`."""
+    if not text or text.strip() == "none":
+        return [], False
+    if text.strip() == "auto":
+        return [], True
+    out = []
+    for name in (n.strip() for n in text.split(",") if n.strip()):
+        if name not in EFFECTS:
+            raise ConfigError(f"--fit-effects {name}: not an effect; use some of {', '.join(EFFECTS)}, or auto")
+        out += [k for k in EFFECTS[name] if k not in keys and k not in out]
+    return out, False
+
+
+def effect_name(key: str) -> str:
+    return next(n for n, ks in EFFECTS.items() if key in ks)
 
 
 # -- checks ------------------------------------------------------------------------
@@ -290,7 +328,7 @@ def hub_still(rec: Recording, quantum: float) -> bool:
 
 
 # Which key of a flat direction to hold first: the least trusted to fit.
-HOLD_ORDER = ("motor_R_m", "motor_k_t", "T", "hub_friction_nm_s", "c", "I", "EI", GAIN_KEY)
+HOLD_ORDER = ("gauge_lowpass_hz", "gauge_position_m", "tip_mass_kg", "coulomb_friction_nm", "motor_R_m", "motor_k_t", "T", "hub_friction_nm_s", "c", "I", "EI", GAIN_KEY)
 
 
 def unidentifiable(pb: Problem, J: np.ndarray) -> tuple[list[str], list[list[str]]]:
@@ -358,7 +396,8 @@ class Identification:
     refused: list[str] = field(default_factory=list)   # the quality gate's reasons (empty: accepted)
     starts: list[tuple[str, float]] = field(default_factory=list)   # (start, cost) of the multi-start
     strain_unit: str = "V"        # the record's gauge channel: volts, or rad (a deflection angle)
-    unjudged: list[str] = field(default_factory=list)   # held-out channels without motion (not gated)
+    unjudged: list[str] = field(default_factory=list)   # held-out channels without motion (judged by `still`)
+    still: dict = field(default_factory=dict)   # such a channel: (RMS residual, its limit) on the sensor's scale
     correlation: dict = field(default_factory=dict)    # {"names": [...], "matrix": [[...]]} of the estimates
 
     def fitted(self) -> dict:
@@ -375,8 +414,21 @@ class Identification:
 def _pooled_nrmse(recs: list[Recording], preds: list) -> dict:
     """Per channel: rms of the residual over all records / rms of the signal
     about each record's mean (the samples a record excludes left out)."""
+    num, den, _ = _residual_sums(recs, preds)
+    return {c: math.sqrt(num[c] / den[c]) for c in num if den[c] > 0}
+
+
+def _pooled_rms(recs: list[Recording], preds: list) -> dict:
+    """Per channel: rms of the residual over all records (the excluded samples left out)."""
+    num, _, count = _residual_sums(recs, preds)
+    return {c: math.sqrt(num[c] / count[c]) for c in num if count[c] > 0}
+
+
+def _residual_sums(recs: list[Recording], preds: list) -> tuple[dict, dict, dict]:
+    """Per channel: Σ residual², Σ (signal − its record's mean)², the samples counted."""
     num = {"theta": 0.0, "strain_v": 0.0}
     den = {"theta": 0.0, "strain_v": 0.0}
+    count = {"theta": 0, "strain_v": 0}
     for r, (pt, ps) in zip(recs, preds):
         for c, meas, pred, excluded in (("theta", r.theta, pt, r.theta_excluded),
                                         ("strain_v", r.strain, ps, r.strain_excluded)):
@@ -386,7 +438,8 @@ def _pooled_nrmse(recs: list[Recording], preds: list) -> dict:
                 meas, pred = meas[~excluded], pred[~excluded]
             num[c] += float(np.sum((meas - pred) ** 2))
             den[c] += float(np.sum((meas - meas.mean()) ** 2))
-    return {c: math.sqrt(num[c] / den[c]) for c in num if den[c] > 0}
+            count[c] += len(meas)
+    return num, den, count
 
 
 def exclude_clipped(rec: Recording, strain_range: float, command_range: float | None,
@@ -440,9 +493,20 @@ def gauge_still(rec: Recording) -> bool:
     return rec.strain is not None and float(np.ptp(rec.strain)) <= 1e-12 * max(1.0, float(np.abs(rec.strain).max()))
 
 
+def held_still(rec: Recording, channel: str, quantum: float) -> bool:
+    """A held-out record's channel never left its sensor's resolution: θ as
+    `hub_still`; the gauge constant, or spanning at most STILL_SPAN × the
+    peak-to-peak of its white noise (7 σ), as an unquantised θ."""
+    if channel == "theta":
+        return hub_still(rec, quantum)
+    if rec.strain is None:
+        return False
+    return gauge_still(rec) or float(np.ptp(rec.strain)) <= STILL_SPAN * 7.0 * noise_floor(rec, quantum)[1]
+
+
 def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout: list[str] = (),
              progress: Progress | None = None, span: tuple[float, float] | None = None,
-             holdout_span: tuple[float, float] | None = None) -> Identification:
+             holdout_span: tuple[float, float] | None = None, fit_effects: str | None = None) -> Identification:
     """Fit BASE's model to `runs` (see the module doc).
 
     Args:
@@ -456,6 +520,8 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
             (the model starts at rest where the record starts).
         holdout_span: (start, end) [s] of each held-out record compared; the model
             is driven from the record's start.
+        fit_effects: rig effects to fit besides (EFFECTS' names, comma-separated), "auto"
+            (those the score test finds in the records after the plain fit) or None.
     Returns:
         The Identification (its `refused` says whether the quality gate passed)."""
     from rtctl.run.config import load_run_config
@@ -464,6 +530,9 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
     cfg = load_run_config(base_spec)
     model = RigModel(base_config(cfg.plant.factory_config()))
     keys = parse_fit_keys(fit, model)
+    effect_keys, auto = parse_effects(fit_effects, keys)
+    asked = list(effect_keys)
+    keys = [k for k in keys if k not in EFFECT_KEYS] + [k for k in keys if k in EFFECT_KEYS and k not in asked]
     if span is not None and span[0] > 0:
         raise ConfigError(f"--span {span[0]:g}:{span[1]:g}: a fitted span starts at the record's start (the "
                           "model starts at rest there); hold the rest out with --holdout-span")
@@ -495,6 +564,33 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
     keys, held = hold_unidentifiable(model, recs, keys, start, nuis0, base, warnings, progress)
     start.update({k: base[k] for k in held})
     pb, x, starts = fit_records(model, recs, keys, candidate_starts(model, recs, base, start, keys), progress, stage)
+    if auto:
+        stage("effects the records show (score test)")
+        found = [(k, f, lm) for k, f, lm in missed_effects(pb, x, [k for k in EFFECT_KEYS if k not in keys])
+                 if f >= MISSED_WARN and lm >= MISSED_LM]
+        effect_keys = [k for k, _, _ in found]
+        warnings.append("--fit-effects auto: " + (", ".join(f"{k} (explains {_pct(f)} of the plain fit's residual)"
+                                                          for k, f, _ in found) or "no effect in the records"))
+    refused_effects: list[str] = []
+    if effect_keys:
+        plain = pb.values(x)
+        stage("identifiability check (effects)")
+        lin_nus = pb.nuisances(x)
+        with_fx, held_fx = hold_unidentifiable(model, recs, keys + effect_keys,
+                                               Problem(model, recs, keys + effect_keys, plain).start, lin_nus,
+                                               base, warnings, progress)
+        held += held_fx
+        refused_effects = [f"{k} cannot be identified from these records (held)" for k in held_fx if k in asked]
+        fx_starts = [("plain fit + effects", plain), ("BASE + effects", base)]
+        screened = screen_effects(model, recs, with_fx, plain, base)
+        if screened is not None:
+            fx_starts.append(screened)
+        # the delay profile around the plain fit's (the effects move it by a fraction of a period)
+        d0 = pb.delay_at(x)
+        near = tuple(sorted({int(math.floor(d0)), min(int(math.ceil(d0)), int(PROFILE_DELAYS[-1]))}))
+        pb, x, more = fit_records(model, recs, with_fx, fx_starts, progress, stage, delays=near, prune=True)
+        starts += more
+        keys = with_fx
     stage("standard errors")
     values, stderr, delay_se, correlation = statistics(pb, x, keys, warnings)
     delay = pb.delay_at(x)
@@ -516,12 +612,17 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
         hold_preds.append((pt, ps))
     holdout_nrmse = _pooled_nrmse(hold_cmp, hold_preds) if held_out else {}
     q = model.encoder_quantum() or encoder_quantum(recs[0].theta)
-    # a held-out channel that never left its sensor's resolution has no NRMSE to judge (noise over noise)
-    still = ({"theta"} if hold_cmp and all(hub_still(h, q) for h in hold_cmp) else set()) | \
-        ({"strain_v"} if hold_cmp and all(gauge_still(h) for h in hold_cmp) else set())
-    for c in sorted(still & set(holdout_nrmse)):
-        warnings.append(f"held-out {c} never left its sensor's resolution (NRMSE {_pct(holdout_nrmse[c])} is "
-                        "noise over noise): not judged; hold out a span with motion")
+    # a held-out channel that never left its sensor's resolution has no NRMSE to judge (noise over noise):
+    # its RMS residual is judged against GATE_STILL_RMS × the sensor's noise floor instead
+    rms = _pooled_rms(hold_cmp, hold_preds) if hold_cmp else {}   # every channel held out (a constant one too)
+    still = {c for c in rms if all(held_still(h, c, q) for h in hold_cmp)}
+    floor = {c: max(noise_floor(h, q)[0 if c == "theta" else 1] for h in hold_cmp) for c in still}
+    still_rms = {c: (rms[c], GATE_STILL_RMS * floor[c]) for c in sorted(still)}
+    for c, (v, lim) in still_rms.items():
+        warnings.append(f"held-out {c} never left its sensor's resolution (NRMSE {_pct(holdout_nrmse.get(c, math.inf))} is "
+                        f"noise over noise): judged on the sensor's scale instead, RMS residual {v:.3g} against "
+                        f"{lim:.3g} ({GATE_STILL_RMS:g} × its noise floor); hold out a span with motion to check "
+                        "the dynamics")
     if not held_out:
         warnings.append("no held-out run: pass --holdout RUN_DIR (a second excite run) to check that the "
                         "fit predicts a record it has not seen")
@@ -530,11 +631,19 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
         warnings.append(f"the rig's command takes effect {delay:.2f} periods late; the simulator's twin "
                         f"can only be 0 or 1 period late: the rig file written has sensors.delay_samples = "
                         f"{min(twin_delay, 1)}; pass `rtctl replay --delay {delay:.2f}` to replay with it")
-    if progress is not None:
-        progress.end()
     strain_unit = "rad" if _strain_is_angle(recs) else "V"
     refused = quality_gate(nrmse, {c: v for c, v in holdout_nrmse.items() if c not in still}, stderr, values,
-                           keys, warnings)
+                           keys, warnings, still_rms) + refused_effects
+    stage("effects left out (score test)")
+    for k, f, lm in missed_effects(pb, x, [k for k in EFFECT_KEYS if k not in keys]):
+        if f >= MISSED_WARN and lm >= MISSED_LM:
+            said = (f"the records show {effect_name(k)} ({k}) the fit leaves out: fitting it would explain "
+                    f"{_pct(f)} of the residual (score test)")
+            warnings.append(said + f"; fit it (--fit-effects {effect_name(k)} or auto)")
+            if f >= MISSED_REFUSE:
+                refused.append(said)
+    if progress is not None:
+        progress.end()
     return Identification(
         base_name=base_spec, keys=keys, values=values, base=base, stderr=stderr, held=held, delay=delay,
         delay_stderr=delay_se, rate_hz=recs[0].rate_hz, modes_hz=model.modes_hz(values, 2),
@@ -544,20 +653,28 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
         seconds=time.perf_counter() - t_start, samples=sum(len(r.t) for r in recs),
         input_kind=recs[0].input_kind,
         measured={"rho": model.base.link_params().rho, "L": model.base.link_params().L},
-        refused=refused, starts=starts, strain_unit=strain_unit, unjudged=sorted(still & set(holdout_nrmse)),
+        refused=refused, starts=starts, strain_unit=strain_unit, unjudged=sorted(still), still=still_rms,
         correlation=correlation)
 
 
 def quality_gate(nrmse: dict, holdout_nrmse: dict, stderr: dict, values: dict, keys: list[str],
-                 warnings: list[str]) -> list[str]:
+                 warnings: list[str], still: dict | None = None) -> list[str]:
     """Why the fit must not be used (empty: it may): an NRMSE (held out, else
     fitted; a fitted one above it with the held-out within is warned) above GATE_NRMSE, a fitted key's standard error above GATE_STDERR
-    of its value, a key at the edge of its search box."""
+    of its value, a key at the edge of its search box; a held-out channel
+    without motion (`still`: channel → (RMS residual, limit)) whose RMS
+    residual is above its limit on the sensor's scale."""
     out = []
-    label, table = ("held-out", holdout_nrmse) if holdout_nrmse else ("fit (no held-out run)", nrmse)
+    still = still or {}
+    label, table = (("held-out", holdout_nrmse) if holdout_nrmse else
+                    ("fit (held-out run without motion)" if still else "fit (no held-out run)", nrmse))
     for c, v in table.items():
         if not v <= GATE_NRMSE[c]:
             out.append(f"{label} NRMSE {c} {_pct(v)} > {_pct(GATE_NRMSE[c])}")
+    for c, (v, lim) in still.items():
+        if not v <= lim:
+            out.append(f"held-out {c} without motion: RMS residual {v:.3g} > {lim:.3g} ({GATE_STILL_RMS:g} × "
+                       "the sensor's noise floor; the model predicts motion the rig did not make)")
     if holdout_nrmse:
         for c, v in nrmse.items():
             if not v <= GATE_NRMSE[c] and holdout_nrmse.get(c, math.inf) <= GATE_NRMSE[c]:
@@ -572,6 +689,43 @@ def quality_gate(nrmse: dict, holdout_nrmse: dict, stderr: dict, values: dict, k
             out.append(f"{k} standard error {_pct(se / abs(values[k]) if values[k] else math.inf)} > "
                        f"{_pct(GATE_STDERR)}")
     out += [w.split(" (")[0] for w in warnings if "edge of its search box" in w]
+    return out
+
+
+def missed_effects(pb: Problem, x: np.ndarray, candidates: list[str]) -> list[tuple[str, float, float]]:
+    """For each rig effect left out of the fit (BASE has none of it): the score
+    (Lagrange multiplier) test at the fit.  d = how the predictions move with a
+    little of the effect (EFFECT_PROBE), the fitted parameters' directions
+    projected out; fitting it would lower the residual's sum of squares by
+    (dᵀr)²/dᵀd to first order.  Returns (key, that over rᵀr, that over the
+    residual variance: χ² with one degree of freedom when the effect is absent)."""
+    cand = [k for k in candidates if not pb.values(x).get(k, 0.0) > 0]
+    if not cand:
+        return []
+    r = pb.residuals(x)
+    Q, _ = np.linalg.qr(pb.jacobian(x))
+    rr = float(r @ r)
+    s2 = rr / max(1, pb.rows_used - pb.n)
+    values, nus, delay = pb.values(x), pb.nuisances(x), pb.delay_at(x)
+    g = values.get(GAIN_KEY, 1.0)
+    base = pb.predictions(x)
+    out = []
+    for k in cand:
+        v = dict(values)
+        v[k] = EFFECT_PROBE[k] or 20.0 * pb.recs[0].rate_hz
+        parts = []
+        for rec, nu, (pt, ps), (st, ss) in zip(pb.recs, nus, base, pb.sigmas):
+            th, kk = pb.model.simulate(v, rec, delay, nu.tip0)
+            parts.append((th + nu.theta_offset - pt) / st)
+            if ps is not None:
+                parts.append((g * kk + nu.strain_offset - ps) / ss)
+        d = np.concatenate(parts)
+        if pb.row_weight is not None:
+            d = d * pb.row_weight
+        d -= Q @ (Q.T @ d)
+        dd, dr = float(d @ d), float(d @ r)
+        gain = dr * dr / dd if dd > 0 and dr > 0 else 0.0      # dr > 0: more of the effect, not less
+        out.append((k, gain / rr if rr > 0 else 0.0, gain / s2 if s2 > 0 else 0.0))
     return out
 
 
@@ -645,10 +799,16 @@ def candidate_starts(model: RigModel, recs: list[Recording], base: dict, first: 
     starts = [("BASE", dict(base))]
     if any(first[k] != base[k] for k in ("EI", "I") if k in keys):
         starts.append(("spectrum peaks", dict(first)))
+    return starts + [(label, v) for label, v in screened_starts(model, [r.slice(FIRST_WINDOW_S) for r in recs],
+                                                               base, keys) if v != base]
+
+
+def screened_starts(model: RigModel, short: list[Recording], base: dict, keys: list[str]) -> list[tuple[str, dict]]:
+    """The SCREEN_STARTS best points of the EI x I screen around `base` (SCREEN_FACTORS),
+    each scored by `screen_cost` on the records `short`."""
     moved = [k for k in ("EI", "I") if k in keys]
     if not moved:
-        return starts
-    short = [r.slice(FIRST_WINDOW_S) for r in recs]
+        return []
     grid = [(fe, fi) for fe in SCREEN_FACTORS for fi in (SCREEN_FACTORS if "I" in moved else (1.0,))]
     if "EI" not in moved:
         grid = [(1.0, fi) for fi in SCREEN_FACTORS]
@@ -658,20 +818,59 @@ def candidate_starts(model: RigModel, recs: list[Recording], base: dict, first: 
         v["EI"], v["I"] = base["EI"] * fe, base["I"] * fi
         scored.append((screen_cost(model, v, short, keys), fe, fi, v))
     scored.sort(key=lambda c: c[0])
-    for _, fe, fi, v in scored[:SCREEN_STARTS]:
-        if v != base:
-            starts.append((f"screen EI x{fe:.2f} I x{fi:.2f}", v))
-    return starts
+    return [(f"screen EI x{fe:.2f} I x{fi:.2f}", v) for _, fe, fi, v in scored[:SCREEN_STARTS]]
 
 
-def _grown_fit(model, recs, keys, values, nus, progress, stage, label) -> tuple[Problem, object]:
-    """Least squares on growing windows — the first FIRST_WINDOW_S of each
+# The levels of each freed effect the effects' screen tries (the low-pass: times the record's rate).
+EFFECT_LEVELS = {"tip_mass_kg": tuple(0.0005 * 2.0 ** i for i in range(7)), "coulomb_friction_nm": (0.001, 0.003, 0.01, 0.03),
+                 "gauge_position_m": (0.003, 0.01, 0.03), "gauge_lowpass_hz": (0.1, 0.3, 1.0)}
+
+
+def screen_effects(model: RigModel, recs: list[Recording], keys: list[str], plain: dict, base: dict):
+    """A start for the effects' fit: each freed effect in turn at EFFECT_LEVELS, the
+    plain fit's first two poles kept by moving EI and I (`match_peaks`: a tip mass
+    lowers the modes the plain fit found, which a stiffer link gave back) and the EI x I
+    screen around the plain fit and around BASE (the plain fit may have failed), scored by
+    `screen_cost` on the first FIRST_WINDOW_S; the best level of each.  None when
+    no level beats the plain fit's own."""
+    from .output_error import effect_start
+
+    short = [r.slice(FIRST_WINDOW_S) for r in recs]
+    rate = recs[0].rate_hz
+    poles = model_poles_hz(model, plain, rate, 2 if "I" in keys else 1)
+    v = dict(plain)
+    for k in (k for k in keys if k in EFFECT_LEVELS):
+        best = (screen_cost(model, v, short, keys), v.get(k, 0.0), v)
+        for level in EFFECT_LEVELS[k]:
+            c = dict(v)
+            c[k] = level * rate if k == "gauge_lowpass_hz" else level
+            if k == "gauge_position_m":
+                c[k] = min(c[k], 0.5 * model.base.link_params().L)
+            tries = [c]
+            if k in DYNAMIC_KEYS and {"EI", "I"} & set(keys):
+                # the plain fit's modes kept, and (the plain fit may have failed) the EI x I screen
+                around_base = {**base, **{e: v[e] for e in EFFECT_KEYS}, k: c[k]}
+                tries = [match_peaks(model, c, poles, rate)] + [t for _, t in screened_starts(model, short, c, keys)] \
+                    + [t for _, t in screened_starts(model, short, around_base, keys)]
+            for t in tries:
+                cost = screen_cost(model, t, short, keys)
+                if cost < best[0]:
+                    best = (cost, t[k], t)
+        v = best[2]
+        if not v.get(k, 0.0) > 0:
+            v[k] = effect_start(k, rate)
+    return None if v == plain else ("screened effects", v)
+
+
+def _grown_fit(model, recs, keys, values, nus, progress, stage, label,
+               window: float = FIRST_WINDOW_S) -> tuple[Problem, object]:
+    """Least squares on growing windows — the first FIRST_WINDOW_S (`window`) of each
     record, then twice that, ... (a lightly damped mode rings for many cycles
     in a long record, and the basin of the fit around its frequency narrows
     with the cycles fitted), then the whole records; channels scaled by their
     spread, the delay at 0."""
     longest = max(r.duration_s for r in recs)
-    w = FIRST_WINDOW_S
+    w = window
     while w < longest:
         stage(f"start {label}: first {w:g} s of {longest:.1f} s")
         pb = Problem(model, [r.slice(w) for r in recs], keys, values, nuisance=nus, progress=progress)
@@ -683,25 +882,39 @@ def _grown_fit(model, recs, keys, values, nus, progress, stage, label) -> tuple[
     return pb, pb.solve(max_nfev=60, tol=1e-6)
 
 
-def fit_records(model, recs, keys, starts, progress, stage) -> tuple[Problem, np.ndarray, list]:
+def fit_records(model, recs, keys, starts, progress, stage, delays=PROFILE_DELAYS,
+                prune: bool = False) -> tuple[Problem, np.ndarray, list]:
     """Multi-start output error.  From each start (sensor constants solved
-    linearly first) the growing-window fit; the lowest cost wins.  Then the
+    linearly first) the growing-window fit; the lowest cost wins (`prune`: the
+    starts compete on the first window only, the best grows on: the effects'
+    fit, whose simulations with Coulomb friction are a loop in Python).  Then the
     input delay by a profile — the fit repeated at each integer delay of
-    PROFILE_DELAYS with the other parameters refitted — and freed (a real
+    `delays` with the other parameters refitted — and freed (a real
     number) from the best; then channels scaled by their residuals (maximum
     likelihood for white sensor noise) with a robust loss.
     Returns the last problem, its solution and [(start, cost)]."""
     best, costs = None, []
+    longest = max(r.duration_s for r in recs)
     for label, values in starts:
         values, nus, _ = linear_start(model, values, recs, keys)
-        pb, sol = _grown_fit(model, recs, keys, values, nus, progress, stage, label)
-        costs.append((label, float(sol.cost)))
+        if prune and FIRST_WINDOW_S < longest:
+            stage(f"start {label}: first {FIRST_WINDOW_S:g} s of {longest:.1f} s")
+            pb = Problem(model, [r.slice(FIRST_WINDOW_S) for r in recs], keys, values, nuisance=nus,
+                         progress=progress)
+            sol = pb.solve(max_nfev=40, tol=1e-6)
+        else:
+            pb, sol = _grown_fit(model, recs, keys, values, nus, progress, stage, label)
+        costs.append((label + (f" (first {FIRST_WINDOW_S:g} s)" if pb.recs[0] is not recs[0] else ""),
+                      float(sol.cost)))
         if best is None or sol.cost < best[1].cost:
             best = (pb, sol)
     pb, sol = best
+    if pb.recs[0] is not recs[0]:              # pruned: the winner grows to the whole records
+        pb, sol = _grown_fit(model, recs, keys, pb.values(sol.x), pb.nuisances(sol.x), progress, stage, "best",
+                             window=2.0 * FIRST_WINDOW_S)
     values, nus = pb.values(sol.x), pb.nuisances(sol.x)
     prof = None
-    for d in PROFILE_DELAYS:
+    for d in delays:
         stage(f"delay profile: {d} period(s)")
         pd = Problem(model, recs, keys, values, delay=float(d), nuisance=nus, progress=progress)
         sd = pd.solve(max_nfev=30, tol=1e-6)
@@ -858,25 +1071,32 @@ def fitted_rig(ident: Identification, base: SimConfig) -> Rig:
         The identified Rig."""
     v = ident.values
     rig = base.rig_model()
-    link = base.link_params().with_overrides(**{k: v[k] for k in ("EI", "c", "I", "T")})
+    link = base.link_params().with_overrides(**{k: v[k] for k in ("EI", "c", "I", "T")},
+                                             tip_mass=v.get("tip_mass_kg", base.link_params().tip_mass))
     act = base.resolved("actuator")
     motor = rig.motor if act == rig.actuator else MotorSpec(model=act)
     motor = dataclasses.replace(motor, **{k[len("motor_"):]: v[k] for k in MOTOR_KEYS if k in ident.keys})
-    gauge = dataclasses.replace(rig.sensors.gauge, v_per_curvature=v[GAIN_KEY],
+    gauge = dataclasses.replace(base.gauge(), v_per_curvature=v[GAIN_KEY],
                                 offset_v=v.get(OFFSET_KEY, base.resolved("strain_offset_v")),
-                                noise_v=base.resolved("strain_noise_v"))
+                                noise_v=base.resolved("strain_noise_v"),
+                                position_m=v.get("gauge_position_m", base.gauge().position_m),
+                                lowpass_hz=v.get("gauge_lowpass_hz", base.gauge().lowpass_hz))
+    friction = dataclasses.replace(
+        dataclasses.replace(base, coulomb_friction_nm=v.get("coulomb_friction_nm", base.friction().coulomb_nm)).friction(),
+        hub_viscous_nm_s=v["hub_friction_nm_s"])
     sensors = dataclasses.replace(rig.sensors, gauge=gauge,
                                   encoder_counts_per_rev=base.resolved("encoder_counts_per_rev"),
                                   tachometer=base.resolved("tachometer"), tip_sensor=base.resolved("tip_sensor"),
                                   delay_samples=min(int(round(ident.delay)), 1))
-    return Rig(link=link, motor=motor, sensors=sensors, friction=Friction(v["hub_friction_nm_s"]),
+    return Rig(link=link, motor=motor, sensors=sensors, friction=friction,
                description=f"identified from {', '.join(ident.runs)} (BASE {ident.base_name})")
 
 
 # The simulator's [plant] keys that are the rig's: identify writes them into the rig file.
 RIG_PLANT_KEYS = ("EI", "rho", "L", "I", "T", "c", "segments", "hub_friction_nm_s", "motor_k_t", "motor_R_m",
                   "actuator", "encoder_counts_per_rev", GAIN_KEY, OFFSET_KEY, "strain_noise_v",
-                  "tip_sensor", "tachometer")
+                  "tip_sensor", "tachometer", "tip_mass_kg", "coulomb_friction_nm", "gauge_position_m",
+                  "gauge_lowpass_hz")
 
 
 def write_toml(ident: Identification, out: Path) -> Path:
@@ -903,7 +1123,9 @@ def write_toml(ident: Identification, out: Path) -> Path:
     for k in ident.keys:
         se = ident.stderr.get(k, math.nan)
         where = {GAIN_KEY: "sensors.gauge.v_per_curvature", OFFSET_KEY: "sensors.gauge.offset_v",
-                 "hub_friction_nm_s": "friction.hub_viscous_nm_s"}.get(k) \
+                 "hub_friction_nm_s": "friction.hub_viscous_nm_s", "tip_mass_kg": "link.tip_mass",
+                 "coulomb_friction_nm": "friction.coulomb_nm", "gauge_position_m": "sensors.gauge.position_m",
+                 "gauge_lowpass_hz": "sensors.gauge.lowpass_hz"}.get(k) \
             or (f"motor.{k[len('motor_'):]}" if k in MOTOR_KEYS else f"link.{k}")
         comments[where] = f"fitted ± {se:.3g} (base {ident.base[k]:.6g})"
     for k in ident.measured:
@@ -937,7 +1159,9 @@ def write_toml(ident: Identification, out: Path) -> Path:
                     "encoder_counts_per_rev": rig.sensors.encoder_counts_per_rev,
                     GAIN_KEY: rig.sensors.gauge.v_per_curvature, OFFSET_KEY: rig.sensors.gauge.offset_v,
                     "strain_noise_v": rig.sensors.gauge.noise_v, "tip_sensor": rig.sensors.tip_sensor,
-                    "tachometer": rig.sensors.tachometer}
+                    "tachometer": rig.sensors.tachometer, "tip_mass_kg": rig.link.tip_mass,
+                    "coulomb_friction_nm": rig.friction.coulomb_nm,
+                    "gauge_position_m": rig.sensors.gauge.position_m, "gauge_lowpass_hz": rig.sensors.gauge.lowpass_hz}
     if rig.motor_params is not None:
         fitted_plant.update(motor_k_t=rig.motor_params.k_t, motor_R_m=rig.motor_params.R_m)
     opts = cfg.plant.options
@@ -1009,7 +1233,7 @@ def main(args) -> int:
     overlap = set(map(os.path.abspath, args.runs)) & set(map(os.path.abspath, args.holdout))
     if overlap:
         raise ConfigError(f"{sorted(overlap)[0]} is both fitted and held out; a held-out run must be another run")
-    ident = identify(args.runs, args.config, fit=args.fit, holdout=args.holdout,
+    ident = identify(args.runs, args.config, fit=args.fit, holdout=args.holdout, fit_effects=args.fit_effects,
                      progress=None if args.quiet else Progress(), span=parse_span(args.span, "--span"),
                      holdout_span=parse_span(args.holdout_span, "--holdout-span"))
     print(format_report(ident))
@@ -1030,8 +1254,11 @@ def verdict(ident: Identification, out: Path) -> str:
     if ident.refused:
         return (f"rtctl identify: REFUSED — {'; '.join(ident.refused)}: {out} is marked "
                 f"refused_by_identify (the loader refuses it); do not use this fit")
-    hold = ident.holdout_nrmse or ident.nrmse
-    return ("rtctl identify: accepted — " + ("held-out" if ident.holdout_nrmse else "fit (no held-out run)")
-            + " NRMSE " + ", ".join(f"{c} {100 * v:.2f} % <= {100 * GATE_NRMSE[c]:.0f} %" if c not in ident.unjudged
-                                    else f"{c} not judged (no motion held out)" for c, v in hold.items())
+    held_out = bool(ident.holdout_nrmse or ident.still)
+    hold = {**ident.holdout_nrmse, **ident.still} if held_out else ident.nrmse
+    return ("rtctl identify: accepted — " + ("held-out" if held_out else "fit (no held-out run)")
+            + " NRMSE " + ", ".join(f"{c} {100 * v:.2f} % <= {100 * GATE_NRMSE[c]:.0f} %" if c not in ident.still
+                                    else f"{c} without motion: RMS residual {ident.still[c][0]:.3g} <= "
+                                         f"{ident.still[c][1]:.3g} (the sensor's scale)"
+                                    for c, v in sorted(hold.items(), key=lambda kv: kv[0] != "theta"))
             + f", standard errors <= {100 * GATE_STDERR:.0f} %")

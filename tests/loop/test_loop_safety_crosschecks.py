@@ -15,7 +15,7 @@ from rtctl.run.config import SafetySection, load_run_config
 from rtctl.core.plant import StrainCalibration
 from rtctl.rig import load_rig
 from rtctl.run.runner import run
-from rtctl.safety.supervisor import SafetySupervisor
+from rtctl.safety.supervisor import NIS_CAP, SafetySupervisor
 
 RATE = 1000.0
 
@@ -48,6 +48,17 @@ def test_one_spike_of_innovation_does_not_trip():
     for k in range(1, 200):
         sup.limit(0.0, _x(1.0), k, 1e-3)
     assert not sup.tripped
+
+
+def test_one_huge_innovation_counts_at_most_the_cap():
+    """A prediction crossing zero has no model-error allowance: one tick of the serial
+    preset's 88 mm release on the emulated rig gave nis ~250, which at 500 Hz (a 0.05 s
+    window is 25 ticks) alone lifted the moving mean over the bound."""
+    sup = SafetySupervisor(SafetySection(innovation_grace_s=0.0), rate_hz=500.0)
+    for k in range(100):
+        sup.limit(0.0, _x(1e6 if k == 50 else 1.0), k, 2e-3)
+    assert not sup.tripped
+    assert 1.0 < sup.nis_peak <= 1.0 + NIS_CAP / 25.0        # (uncapped: 4e4)
 
 
 def test_no_model_no_innovation_check():
@@ -116,11 +127,12 @@ FAULT_FREE = {"actuator.faults": "none", "actuator.hysteresis": False}
                                    {"plant.EI": 1.3 * RIG.EI, "plant.I": 0.7 * RIG.I},
                                    {"plant.EI": 0.7 * RIG.EI, **FAULT_FREE}, {"plant.EI": 1.3 * RIG.EI, **FAULT_FREE}])
 def test_a_link_30_percent_off_the_filters_model_trips_estimator_diverged(plant):
-    """Today these runs complete with z(L) estimates 10-13 mm off a 20 mm truth; the
-    innovation check trips them within 0.5 s of the first tick whose estimate is off
-    by more than 3 mm (the link released from 20 mm moves from the first tick); with
-    the preset's faults and hysteresis on too, except EI 30 % stiff with them (the
-    faults' own innovation masks part of it: 0.62 s after)."""
+    """Without the check these runs complete with z(L) estimates 10-13 mm off a 20 mm
+    truth; the innovation check trips them within 0.5 s of the start (0.25-0.40 s,
+    docs/loop.md "Trip latencies"), with the preset's faults and hysteresis on and
+    off. (With faults, EI 30 % stiff took 0.69 s when the gauge's allowed model error
+    was 10 % of its prediction: the faults halve the torque, the link swings gently,
+    and the innovation stays within 10 % of the swing; the default is 5 %.)"""
     r = _run("rotflex", **plant, **{"run.duration_s": 2.0})
     s = r.summary
     assert s["stop_reason"] == "estimator_diverged", s["stop_reason"]
@@ -132,8 +144,7 @@ def test_a_link_30_percent_off_the_filters_model_trips_estimator_diverged(plant)
     err = np.abs(ref.ticks[:, n.index("z_tip")] - ref.ticks[:, n.index("true_z_tip")])
     off = int(np.flatnonzero(err > 0.003)[0])
     assert err.max() > 0.008                   # the estimate really is wrong by then
-    late = 0.7 if "actuator.faults" not in plant and plant["plant.EI"] > RIG.EI else 0.5
-    assert (s["stop_tick"] - off) / 1000.0 < late, (s["stop_tick"], off)
+    assert s["stop_tick"] / 1000.0 <= 0.5 and s["stop_tick"] > off, (s["stop_tick"], off)
 
 
 @pytest.mark.parametrize("plant", [{"plant.EI": 1.2 * RIG.EI}, {"plant.EI": 0.8 * RIG.EI, **FAULT_FREE},
@@ -145,10 +156,19 @@ def test_the_20_percent_the_preset_is_robust_to_trips_nothing(plant):
     assert s["stop_reason"] == "completed", (s["stop_reason"], s["stop_detail"])
 
 
+# from rest and from the study's 88 mm, at 1 kHz and 500 Hz, faults + hysteresis on and off;
+# not the preset without its hysteresis at 500 Hz from 88 mm: HIFTC's hysteresis inverse
+# then over-drives (about 3x) and the command bang-bangs between the limits on 2300 of
+# 2500 ticks for the whole run, which chatter rightly trips (docs/loop.md "Trip latencies")
+GOOD = [({"plant.initial_tip_m": tip, "run.rate_hz": rate}, faults)
+        for tip in (0.0, 0.088) for rate in (1000.0, 500.0) for faults in (FAULT_FREE, {})
+        if not (tip and rate == 500.0 and faults)]
+
+
 @pytest.mark.parametrize("preset", ["paper-sim", "rotflex"])
-@pytest.mark.parametrize("faults", [{"actuator.faults": "none", "actuator.hysteresis": False}, {}])
-def test_good_configs_trip_nothing(preset, faults):
-    r = _run(preset, **faults, **{"run.duration_s": 10.0})
+@pytest.mark.parametrize("start, faults", GOOD)
+def test_good_configs_trip_nothing(preset, start, faults):
+    r = _run(preset, **start, **faults, **{"run.duration_s": 10.0})
     s = r.summary
     assert s["stop_reason"] == "completed", (s["stop_reason"], s["stop_detail"])
     sf = s["safety"]
