@@ -22,7 +22,7 @@ from .study import StudyResult, run_study
 # The true plant's parameters perturbed (those with a base value on the rig, true_plant.RIG_FIELDS);
 # a parameter that is 0 on the rig (no tip mass, no Coulomb friction) or absent (no motor) is skipped.
 KEYS = ("EI", "rho", "L", "I", "T", "c", "tip_mass_kg", "hub_friction_nm_s", "coulomb_friction_nm",
-        "strain_gain_v_per_curvature", "motor_k_t", "motor_R_m")
+        "strain_gain_v_per_curvature", "motor_k_t", "motor_R_m", "backlash_rad")
 
 
 def perturbed_values(config, h: float) -> list[tuple[str, float, float]]:

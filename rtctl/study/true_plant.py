@@ -40,7 +40,7 @@ RIG_FIELDS = {
     "strain_gain_v_per_curvature": "sensors.gauge.v_per_curvature", "strain_offset_v": "sensors.gauge.offset_v",
     "strain_noise_v": "sensors.gauge.noise_v", "gauge_position_m": "sensors.gauge.position_m",
     "gauge_lowpass_hz": "sensors.gauge.lowpass_hz", "adc_range_v": "sensors.gauge.adc_range_v",
-    "motor_k_t": "motor_params.k_t", "motor_R_m": "motor_params.R_m",
+    "motor_k_t": "motor_params.k_t", "motor_R_m": "motor_params.R_m", "backlash_rad": "gear.backlash_rad",
 }
 
 
