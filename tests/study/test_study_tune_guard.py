@@ -33,7 +33,9 @@ def test_trial_0_is_the_configs_own_set_and_a_better_set_is_written_as_best(tmp_
     assert _tune(tmp_path, SPACE, out) == 0
     rep = json.loads((out / "report.json").read_text())
     own = rep["own_set"]
-    assert own["number"] == 0 and own["params"] == {"beta2": 100.8216, "alpha": 2.1532}   # presets/gains/tuned.toml
+    from rtctl.control.hiftc_tuned import load_tuned_file
+    shipped = load_tuned_file()                                 # presets/gains/tuned.toml: paper-sim's set
+    assert own["number"] == 0 and own["params"] == {"beta2": shipped["beta2"], "alpha": shipped["alpha"]}
     assert own["margin"] == rep["reference"]["margin"]          # the same runs as the config unchanged
     assert rep["verdict"]["better"] and rep["best"]["margin"] > own["margin"]
     best = (out / "best.toml").read_text()
