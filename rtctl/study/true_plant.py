@@ -7,7 +7,7 @@ study states the truth there, in three layers, each on the one before:
     the config's [plant]  ->  --true-plant FILE|KEY=V,...  ->  a scenario's `plant` table
 
 Every simulator [plant] key is accepted (the link, hub friction, the gauge, the
-motor, the rig effects: `rtctl config show` lists them), absolute or relative
+motor, the rig effects: docs/simulator.md lists them), absolute or relative
 to the layer below:
 
     EI = 0.15                       # absolute [N m^2]
@@ -40,7 +40,7 @@ RIG_FIELDS = {
     "strain_gain_v_per_curvature": "sensors.gauge.v_per_curvature", "strain_offset_v": "sensors.gauge.offset_v",
     "strain_noise_v": "sensors.gauge.noise_v", "gauge_position_m": "sensors.gauge.position_m",
     "gauge_lowpass_hz": "sensors.gauge.lowpass_hz", "adc_range_v": "sensors.gauge.adc_range_v",
-    "motor_k_t": "motor_params.k_t", "motor_R_m": "motor_params.R_m",
+    "motor_k_t": "motor_params.k_t", "motor_R_m": "motor_params.R_m", "backlash_rad": "gear.backlash_rad",
 }
 
 
