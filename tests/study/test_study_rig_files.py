@@ -11,9 +11,10 @@ from rtctl.study.study import param_path, study_config
 from rtctl.study.tune import check_space, load_space
 
 RIG = Path(__file__).resolve().parents[2] / "docs" / "rig"
-SCENARIO_FILES = ("mismatch.toml", "robust-500hz.toml", "rotflex-tune.toml")
-CONFIG_FILES = ("rotflex-delay.toml",)
-SPACE_FILES = ("rotflex-space.toml", "rotflex-space-refine.toml")
+SCENARIO_FILES = ("mismatch.toml", "robust-500hz.toml", "rotflex-tune.toml", "rotflex-envelope-tune.toml",
+                  "rotflex-envelope-10.toml", "rotflex-envelope-20.toml")
+CONFIG_FILES = ("rotflex-delay.toml", "rotflex-robust.toml")
+SPACE_FILES = ("rotflex-space.toml", "rotflex-space-refine.toml", "rotflex-envelope-space.toml")
 
 
 def test_every_file_is_covered():
@@ -50,3 +51,19 @@ def test_spaces_load_and_hold_the_shipped_rotflex_set(name):
             for part in param_path(key).split("."):
                 node = node[part]
             assert d.low <= node <= d.high, key
+
+
+@pytest.mark.parametrize("name, n, spread", [("rotflex-envelope-10.toml", 64, 0.10),
+                                             ("rotflex-envelope-20.toml", 64, 0.20)])
+def test_the_envelope_draws_stay_in_their_envelope(name, n, spread):
+    """docs/study.md "Robust presets": the held-out draws of the rotflex envelope."""
+    from rtctl.rig import load_rig
+    link = load_rig("rotflex").link
+    scen = load_scenarios(str(RIG / name))
+    assert len(scen) == n and all(s.criteria == "study" for s in scen)
+    for s in scen:
+        assert 0.15 <= abs(s.theta_d) <= 0.8 and abs(s.initial_tip_m) <= 0.088
+        assert 0.2 <= s.bouc_wen.mu1 == s.bouc_wen.mu2 <= 0.4 and s.rate_hz in (500.0, 1000.0)
+        for k in ("EI", "I", "c"):
+            assert abs(getattr(s.plant, k) / getattr(link, k) - 1.0) <= spread
+    assert {s.faults_label for s in scen} == {"random", "none"}
