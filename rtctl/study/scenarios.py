@@ -12,9 +12,11 @@ controller does not know — and how the run goes:
     hysteresis = true              # Bouc–Wen on the actuator path (false = off)
     bouc_wen = { mu1 = 0.3, mu2 = 0.3, beta = 1.0, n = 1.2, chi = 0.8 }
     faults = "paper"               # "paper" (42) | "none" | [window tables] | {random = {...}}
-    plant = { EI = 0.157, rho = 0.1, T = 0.1, c = 0.04, I = 0.0038 }   # true-plant overrides
+    plant = { EI = { scale = 0.9 }, hub_friction_nm_s = 0.003 }   # the true plant: any simulator
+                                   # [plant] key, absolute or relative (rtctl.study.true_plant)
     torque_limit_nm = 1.0          # actuator limit the criteria check against
     criteria = "study"             # "completion": judged only on completing without a trip
+    seeds = 3                      # judged over sensor-noise seeds 0, 1, 2: on the worst (default 1)
 
 A `[defaults]` table gives keys every scenario of the file starts from, and a
 `[[matrix]]` table expands a product of lists into scenarios (the `robust`
@@ -29,11 +31,14 @@ set is one matrix of 2 × 3 × 3 × 2 = 36):
 
 Name templates see every axis (numbers formatted with :g) plus `tip_mm`
 (initial_tip_m in mm) and `fault_tag` ("nofault" for faults = "none", "fault"
-otherwise). Any problem is one `ConfigError` line naming the key.
+otherwise). An `[[envelope]]` table draws N scenarios from ranges with a
+quasi-random sequence (rtctl.study.envelope; the shipped `envelope-10` and
+`envelope-20`). Any problem is one `ConfigError` line naming the key.
 """
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 import re
@@ -48,26 +53,13 @@ from ..actuation.hysteresis import BoucWenParams
 from ..run.config import RunSection
 from ..core.errors import ConfigError
 from ..core.schema import from_mapping, meta, to_mapping
+from . import envelope, true_plant
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "presets" / "scenarios"
 _RUN_FIELDS = {f.name: f for f in fields(RunSection)}
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
-_FILE_KEYS = ("defaults", "scenario", "matrix")
+_FILE_KEYS = ("defaults", "scenario", "matrix", "envelope")
 CRITERIA = ("study", "completion")
-
-
-@dataclass(frozen=True)
-class TruePlant:
-    """True-plant overrides of the simulator's paper preset (None = keep)."""
-
-    EI: float | None = field(default=None, metadata=meta(0.0, 100.0, lo_open=True, doc="[N m^2]"))
-    rho: float | None = field(default=None, metadata=meta(0.0, 100.0, lo_open=True, doc="[kg/m]"))
-    T: float | None = field(default=None, metadata=meta(0.0, 100.0, doc="[N]"))
-    c: float | None = field(default=None, metadata=meta(0.0, 100.0, doc="[N s/m^2]"))
-    I: float | None = field(default=None, metadata=meta(0.0, 10.0, lo_open=True, doc="[kg m^2]"))
-
-    def overrides(self) -> dict:
-        return {k: v for k, v in to_mapping(self).items() if v is not None}
 
 
 @dataclass(frozen=True)
@@ -81,12 +73,17 @@ class Scenario:
     hysteresis: bool = True
     bouc_wen: BoucWenParams = field(default_factory=BoucWenParams)
     faults: Any = "paper"
-    plant: TruePlant = field(default_factory=TruePlant)
+    # The true plant's [plant] keys on top of the study's (rtctl.study.true_plant): absolute or
+    # relative ({scale = F}, {add = D}) to the config / --true-plant.
+    plant: dict = field(default_factory=dict)
     torque_limit_nm: float = field(default=1.0, metadata=meta(0.0, 100.0, lo_open=True))
     # What a run is judged by: "study" = the study's criteria (rtctl.study.study), "completion" =
     # only that it completes without a trip (a robustness case, e.g. a mismatched plant,
     # that a tuning set holds to "must not trip" rather than to the step-response bounds).
     criteria: str = field(default="study", metadata=meta(choices=CRITERIA, doc="study | completion"))
+    # Sensor-noise seeds a run of the scenario is judged over (the simulator's plant.seed = the
+    # config's + 0 .. seeds - 1): the criteria on the worst, the spread reported (--seeds K).
+    seeds: int = field(default=1, metadata=meta(1, 1000, doc="noise seeds judged over"))
     description: str = ""
 
     def validate(self) -> None:
@@ -94,6 +91,7 @@ class Scenario:
             raise ConfigError(f"scenario name {self.name!r} is not allowed; use letters, digits, '.', '_' "
                               "and '-' (it names files)")
         fault_schedule_from(self.faults, where="faults")
+        true_plant.check_table(self.plant, "plant")
 
     # -- what the study and the tables need --------------------------------
     @property
@@ -114,9 +112,17 @@ class Scenario:
             "mu1": bw.mu1 if self.hysteresis else None, "mu2": bw.mu2 if self.hysteresis else None,
             "bouc_wen": to_mapping(bw) if self.hysteresis else None,
             "faults": self.faults_label, "fault_spec": to_mapping(self.faults),
-            "plant": self.plant.overrides(), "torque_limit_nm": self.torque_limit_nm,
+            "plant": dict(self.plant), "torque_limit_nm": self.torque_limit_nm,
             "criteria": self.criteria,
+            **({"seeds": self.seeds} if self.seeds != 1 else {}),
         }
+
+    def with_seeds(self, seeds: int | None) -> "Scenario":
+        if seeds is None:
+            return self
+        if isinstance(seeds, bool) or not isinstance(seeds, int) or not 1 <= seeds <= 1000:
+            raise ConfigError(f"--seeds = {seeds!r} is out of range; allowed: an integer in [1, 1000]")
+        return replace(self, seeds=seeds)
 
     def with_duration(self, duration_s: float | None) -> "Scenario":
         if duration_s is None:
@@ -182,10 +188,11 @@ def _expand_matrix(m: Mapping, defaults: Mapping, where: str) -> list[Scenario]:
 
 
 def parse_scenarios(data: Mapping, source: str) -> list[Scenario]:
-    """Scenarios of one parsed TOML document, in file order (scenarios, then matrices)."""
+    """Scenarios of one parsed TOML document, in file order (scenarios, matrices, envelopes)."""
     unknown = [k for k in data if k not in _FILE_KEYS]
     if unknown:
-        raise ConfigError(f"{source}: unknown key {unknown[0]}; allowed: [defaults], [[scenario]], [[matrix]]")
+        raise ConfigError(f"{source}: unknown key {unknown[0]}; allowed: [defaults], [[scenario]], [[matrix]], "
+                          "[[envelope]]")
     defaults = data.get("defaults", {})
     if not isinstance(defaults, Mapping):
         raise ConfigError(f"{source}: defaults must be a table")
@@ -202,8 +209,14 @@ def parse_scenarios(data: Mapping, source: str) -> list[Scenario]:
         raise ConfigError(f"{source}: write matrices as [[matrix]] tables")
     for i, m in enumerate(mats):
         out.extend(_expand_matrix(m, defaults, f"{source}: matrix[{i}]"))
+    envs = data.get("envelope", [])
+    if not isinstance(envs, list):
+        raise ConfigError(f"{source}: write envelopes as [[envelope]] tables")
+    for i, e in enumerate(envs):
+        where = f"{source}: envelope[{i}]"
+        out.extend(_scenario(d, where) for d in envelope.expand(e, defaults, where))
     if not out:
-        raise ConfigError(f"{source}: no scenarios; add [[scenario]] or [[matrix]] tables")
+        raise ConfigError(f"{source}: no scenarios; add [[scenario]], [[matrix]] or [[envelope]] tables")
     seen = set()
     for s in out:
         if s.name in seen:
@@ -216,6 +229,14 @@ def set_names() -> list[str]:
     return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
 
 
+@functools.lru_cache(maxsize=None)
+def _shipped_set(set_name: str) -> tuple[Scenario, ...]:
+    """A shipped set, parsed once per process (an envelope's draws cost ~0.1 s; the
+    scenarios are frozen, a study never changes them)."""
+    return tuple(parse_scenarios(tomllib.loads((SCENARIO_DIR / f"{set_name}.toml").read_text("utf-8")),
+                                 f"scenarios:{set_name}"))
+
+
 def load_scenarios(name_or_file: str) -> list[Scenario]:
     """A shipped set (`paper`, `robust`), a file path, or `SET:NAME` / a
     scenario name from a shipped set (e.g. `fault-mu0.3-tip88-1000hz`)."""
@@ -225,8 +246,7 @@ def load_scenarios(name_or_file: str) -> list[Scenario]:
         return parse_scenarios(data, spec)
     set_name, _, one = spec.partition(":")
     if set_name in set_names():
-        scen = parse_scenarios(tomllib.loads((SCENARIO_DIR / f"{set_name}.toml").read_text("utf-8")),
-                               f"scenarios:{set_name}")
+        scen = list(_shipped_set(set_name))
         if not one:
             return scen
         pick = [s for s in scen if s.name == one]
