@@ -150,9 +150,10 @@ class EmulatedRig:
         self.rng = random.Random(seed)
         self.volts = 0.0
         self.enabled = False
-        # an initial tip is held still (as an operator holds it) until the host's first
-        # START, then let go: the host's filter primes on its first sample as if the
-        # link were released there, so the link must not ring down before it
+        # an initial tip is held still (as an operator holds it) until the output first
+        # carries a host command (Device.tick), then let go: the simulator's t = 0, the
+        # release its twin (`--plant sim`, sensor_delay) runs and the host's filter primes
+        # for -- every sample before it reads the held link, none a ring-down
         self.held_tip: float | None = tip0_m if tip0_m else None
         self.release_at_start = self.held_tip is not None
 
@@ -339,8 +340,6 @@ class Device:
             else:
                 self.period_ticks = msg.period_us // self.base_tick_us
                 self.streaming = True
-                if self.rig.release_at_start:       # the initial tip, held until now
-                    self.rig.hold_tip(None)
                 self._phase = self.ticks
         elif name == "STOP":
             self.streaming = False
@@ -375,6 +374,15 @@ class Device:
                 clipped = max(-self.cmd_limit, min(self.cmd_limit, units))
                 self.saturated = clipped != units
                 self.applied, self.enabled = clipped, True
+                if self.rig.release_at_start:
+                    # the initial tip is let go as the first command reaches the output:
+                    # this tick's physics (and its sample) still saw the held link, the
+                    # next ones move under this command. Released at START instead, the
+                    # link rang two periods (sample 0 comes a period after START, the
+                    # first command a period later) before the host's filter, primed on
+                    # sample 0 as the link at rest "now" (one-period delay), thought it
+                    # moved: its hub angle ran 10-20 mrad off (docs/serial.md "twin").
+                    self.rig.hold_tip(None)
             else:
                 self.saturated = False
                 self._zero()

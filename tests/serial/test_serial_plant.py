@@ -263,10 +263,13 @@ def test_strain_gauge_reads_the_static_tip_deflection():
     assert z_tip == pytest.approx(0.01, rel=0.02)
 
 
-def test_an_initial_tip_is_held_until_the_hosts_start_then_released():
+def test_an_initial_tip_is_held_until_the_hosts_first_command_reaches_the_output():
     """`rtctl emulate --tip M`: the link waits in the static tip-load shape, however
-    long the device runs before the host connects, and rings from the first START
-    (the host's filter primes on its first sample as if released there)."""
+    long the device runs before the host connects, through START and the stream's
+    first sample, and is let go as the host's first command reaches the output (the
+    next sample tick): the simulator twin's t = 0, which the host's filter primes
+    for (released at START, the link rang two periods before the filter thought it
+    moved, docs/serial.md "The emulated rig and its simulator twin")."""
     dev = make_device(tip0_m=0.05)
     x0 = dev.rig.zoh.x.copy()
     for k in range(1, 2001):                 # 2 s of device ticks with no host
@@ -274,10 +277,13 @@ def test_an_initial_tip_is_held_until_the_hosts_start_then_released():
     assert (dev.rig.zoh.x == x0).all()
     plant, _ = open_plant(dev)
     try:
-        plant.read()                          # the stream's START: let go
-        assert dev.rig.held_tip is None
-        _, _, z_tip, _ = dev.rig.model.outputs(dev.rig.zoh.x)
-        assert 0.04 < z_tip < 0.05            # a few ms into the release: still near 50 mm
+        first = plant.read()                  # START; sample 0: still held
+        strain0 = first.strain_v
+        assert dev.rig.held_tip == 0.05 and (dev.rig.zoh.x == x0).all()
+        plant.write(0.05)
+        plant.heartbeat()
+        assert plant.read().strain_v == strain0     # sample 1, the tick the command took effect: held
+        assert dev.rig.held_tip is None and dev.applied != 0 and (dev.rig.zoh.x == x0).all()
         _run(plant, 100)
         _, _, z_tip, _ = dev.rig.model.outputs(dev.rig.zoh.x)
         assert z_tip < 0.04                   # ringing down (first mode ~ 10 Hz)
