@@ -11,8 +11,8 @@ One tick, ros2_control style (rtctl.loop.control_loop):
 
 Optional behaviour is declared, never probed: a class attribute or a method the
 base class provides as a no-op (`Estimator.wants_input`, `Controller.configure_loop`,
-`Plant.held_torque_nm`, `Controller.kernel` / `ActuatorStage.kernel`: a `StepKernel`
-or None). The concrete bases are `rtctl.core.plant.Plant`,
+`Plant.held_torque_nm`, `Controller.kernel` / `ActuatorStage.kernel` / `Estimator.kernel`:
+a `StepKernel` or None). The concrete bases are `rtctl.core.plant.Plant`,
 `rtctl.control.base.Controller`, `rtctl.actuation.base.ActuatorPath`.
 """
 
@@ -44,7 +44,8 @@ class StepKernel:
     `fn(S, G, *inputs) -> output` is the very function the block's own method calls
     (one copy of the logic; its inputs are the role's: a controller's
     (theta, theta_dot, z_tip, zpp0, theta_d, t, dt, saturated) -> command, an
-    actuator stage's (u, t, dt) -> u), compiled with a declared signature
+    actuator stage's (u, t, dt) -> u, an estimator's (theta, strain_v, theta_dot,
+    z_tip, t, dt, u) -> (flag, 8 outputs), see `Estimator`), compiled with a declared signature
     (`rtctl.core.jit.kernel`) and importable as `fn.__module__`.`fn.__name__`.
     S is the block's state (float64, changed in place by fn), G its parameters
     (float64, read only). `rehome(S, G)` copies both into the given buffers (views
@@ -84,6 +85,13 @@ class Estimator(Protocol):
 
     def input(self, applied) -> None:
         """Args: applied, the plant's Applied of this tick (only if wants_input)."""
+
+    # optional (rtctl.loop.fused.tick_chain; without it: the per-block path):
+    # kernel() -> StepKernel | None, fn(S, G, theta, strain_v, theta_dot, z_tip, t, dt, u) ->
+    # (flag, theta, theta_dot, z_tip, z_tip_dot, zpp0, zpp0_dot, nis, extra), the very
+    # kernel update() calls: flag 1.0 = this tick is done (else S is untouched and update()
+    # finishes it in Python); OUTPUTS, where the 8 values go ("x.<State field>", "est.<attr>",
+    # "_"); u, the input the kernel takes (what input() stored).
 
 
 @runtime_checkable

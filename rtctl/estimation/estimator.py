@@ -47,6 +47,8 @@ from __future__ import annotations
 
 import math
 
+from ..core import jit
+from ..core.interfaces import StepKernel
 from ..core.registry import ESTIMATORS
 from ..core.signals import Signal
 from ..core.errors import ConfigError
@@ -59,85 +61,147 @@ _isfinite = math.isfinite
 LONG_STEP = 1.0
 
 
-class FilteredDerivative:
-    """A s/(s+A), Tustin-discretised at each call's measured step `h`."""
+# The filters' steps as kernels on a buffer S at offset o (rtctl.core.jit): the classes below
+# and the estimator's kernel (filters_update) call them, so each filter's arithmetic is written once.
+D_SIZE = 3            # a filtered derivative's S: x_prev, y, primed
+LP_SIZE = 9           # a low-pass's S: x1, x2, y1, y2, primed, h of its coefficients, b0, a1, a2
 
-    __slots__ = ("A", "x_prev", "y", "primed")
+
+@jit.kernel
+def derivative_step(S, o, A, x, h):
+    """A s/(s+A) at the measured step h (Tustin; a long step: the exact ramp response)."""
+    if S[o + 2] == 0.0:              # first sample: no difference yet, output 0
+        S[o] = x
+        S[o + 2] = 1.0
+        return S[o + 1]
+    if h > 0.0:
+        ah = A * h
+        if ah <= LONG_STEP:
+            inv = 1.0 / (2.0 + ah)
+            S[o + 1] = (2.0 - ah) * inv * S[o + 1] + 2.0 * A * inv * (x - S[o])
+        else:
+            # a long step (a host stall, lost samples): Tustin's pole (2 - Ah)/(2 + Ah)
+            # goes negative past Ah = 2 and the estimate rings with alternating sign;
+            # the exact response to x ramping over the step has the pole e^(-Ah)
+            e = math.exp(-ah)
+            S[o + 1] = e * S[o + 1] + (1.0 - e) * (x - S[o]) / h
+        S[o] = x
+    return S[o + 1]                  # h <= 0 (a repeated sample): hold
+
+
+@jit.kernel
+def lowpass_step(S, o, wc, zeta, x, h):
+    """wc²/(s² + 2 zeta wc s + wc²), Tustin at the measured step h (coefficients
+    recomputed only when h changes); starts in steady state at the first sample."""
+    if S[o + 4] == 0.0:
+        S[o] = S[o + 1] = S[o + 2] = S[o + 3] = x
+        S[o + 4] = 1.0
+        return x
+    if not h > 0.0:
+        return S[o + 2]              # a repeated sample: hold
+    if h != S[o + 5]:
+        # s ← K (1 − z⁻¹)/(1 + z⁻¹), K = 2/h; numerator b0 (1 + 2 z⁻¹ + z⁻²)
+        K = 2.0 / h
+        w2 = wc * wc
+        c = 2.0 * zeta * wc * K
+        inv = 1.0 / (K * K + c + w2)
+        S[o + 6] = w2 * inv
+        S[o + 7] = 2.0 * (w2 - K * K) * inv
+        S[o + 8] = (K * K - c + w2) * inv
+        S[o + 5] = h
+    y = S[o + 6] * (x + 2.0 * S[o] + S[o + 1]) - S[o + 7] * S[o + 2] - S[o + 8] * S[o + 3]
+    S[o + 1] = S[o]
+    S[o] = x
+    S[o + 3] = S[o + 2]
+    S[o + 2] = y
+    return y
+
+
+def _reset_filter(S, o: int, n: int, keep: int = 0) -> None:
+    """Zero a filter's state (but its last `keep` entries: a low-pass keeps its coefficients)."""
+    for i in range(o, o + n - keep):
+        S[i] = 0.0
+
+
+class FilteredDerivative:
+    """A s/(s+A), Tustin-discretised at each call's measured step `h` (derivative_step)."""
+
+    __slots__ = ("A", "S")
 
     def __init__(self, cutoff_rad_s: float):
         if not cutoff_rad_s > 0.0:
             raise ValueError("cutoff must be positive")
         self.A = float(cutoff_rad_s)
-        self.reset()
+        self.S = jit.buffer([0.0] * D_SIZE)
 
     def reset(self) -> None:
-        self.x_prev = 0.0
-        self.y = 0.0
-        self.primed = False
+        _reset_filter(self.S, 0, D_SIZE)
 
     def update(self, x: float, h: float) -> float:
-        if not self.primed:          # first sample: no difference yet, output 0
-            self.x_prev = x
-            self.primed = True
-            return self.y
-        if h > 0.0:
-            ah = self.A * h
-            if ah <= LONG_STEP:
-                inv = 1.0 / (2.0 + ah)
-                self.y = (2.0 - ah) * inv * self.y + 2.0 * self.A * inv * (x - self.x_prev)
-            else:
-                # a long step (a host stall, lost samples): Tustin's pole (2 - Ah)/(2 + Ah)
-                # goes negative past Ah = 2 and the estimate rings with alternating sign;
-                # the exact response to x ramping over the step has the pole e^(-Ah)
-                e = math.exp(-ah)
-                self.y = e * self.y + (1.0 - e) * (x - self.x_prev) / h
-            self.x_prev = x
-        return self.y                # h <= 0 (a repeated sample): hold
+        return float(derivative_step(self.S, 0, self.A, float(x), float(h)))
 
 
 class LowPass2:
-    """ωc²/(s² + 2ζωc s + ωc²), ζ = 1/√2 (Butterworth), Tustin at each call's step `h`."""
+    """ωc²/(s² + 2ζωc s + ωc²), ζ = 1/√2 (Butterworth), Tustin at each call's step `h` (lowpass_step)."""
 
-    __slots__ = ("wc", "zeta", "h", "b0", "a1", "a2", "x1", "x2", "y1", "y2", "primed")
+    __slots__ = ("wc", "zeta", "S")
 
     def __init__(self, cutoff_hz: float, zeta: float = math.sqrt(0.5)):
         if not cutoff_hz > 0.0:
             raise ValueError("cutoff must be positive")
         self.wc = 2.0 * math.pi * float(cutoff_hz)
         self.zeta = float(zeta)
-        self.h = -1.0
-        self.reset()
+        self.S = jit.buffer([0.0] * 5 + [-1.0] + [0.0] * 3)
 
     def reset(self) -> None:
-        self.x1 = self.x2 = self.y1 = self.y2 = 0.0
-        self.primed = False
-
-    def _design(self, h: float) -> None:
-        # s ← K (1 − z⁻¹)/(1 + z⁻¹), K = 2/h; numerator b0 (1 + 2 z⁻¹ + z⁻²)
-        K = 2.0 / h
-        w2 = self.wc * self.wc
-        c = 2.0 * self.zeta * self.wc * K
-        inv = 1.0 / (K * K + c + w2)
-        self.b0 = w2 * inv
-        self.a1 = 2.0 * (w2 - K * K) * inv
-        self.a2 = (K * K - c + w2) * inv
-        self.h = h
+        _reset_filter(self.S, 0, LP_SIZE, keep=4)
 
     def update(self, x: float, h: float) -> float:
-        if not self.primed:          # start in steady state at the first sample
-            self.x1 = self.x2 = self.y1 = self.y2 = x
-            self.primed = True
-            return x
-        if not h > 0.0:
-            return self.y1           # a repeated sample: hold
-        if h != self.h:
-            self._design(h)
-        y = self.b0 * (x + 2.0 * self.x1 + self.x2) - self.a1 * self.y1 - self.a2 * self.y2
-        self.x2 = self.x1
-        self.x1 = x
-        self.y2 = self.y1
-        self.y1 = y
-        return y
+        return float(lowpass_step(self.S, 0, self.wc, self.zeta, float(x), float(h)))
+
+
+# filters_update's S: the three derivatives (θ, z(L), z''(0)), then the strain low-pass
+O_THETA, O_TIP, O_ZPP0, O_LP = 0, D_SIZE, 2 * D_SIZE, 3 * D_SIZE
+# its G: the cutoffs [rad/s], switches (1.0 = on), the low-pass's ωc, ζ, the calibration
+(G_A_THETA, G_A_DEFL, G_TACH, G_TIP, G_HAS_DEFL, G_LP, G_LP_ALL, G_WC, G_ZETA,
+ G_OFFSET, G_CPV, G_TPC) = range(12)
+_NAN = math.nan
+
+
+@jit.kernel("UniTuple(float64, 9)(float64[:], float64[:], float64, float64, float64, float64, "
+            "float64, float64, float64)")
+def filters_update(S, G, theta, strain_v, theta_dot, z_tip, t, dt, u):
+    """The filters' tick (`Estimator.update` calls it; the fused chain of rtctl.loop.fused
+    in the same place): θ̇ from the tachometer or the filtered differentiator, the
+    deflection from the tip sensor or the gauge (low-passed), their rates. Returns
+    (1, θ, θ̇, z(L), ż(L), z''(0), ż''(0), NaN, 0): the flag and outputs of an
+    estimator's kernel (the filters finish every tick; no nis, no input u)."""
+    if G[G_TACH] != 0.0:
+        thd = theta_dot
+        S[O_THETA] = theta               # the differentiator's x_prev follows the encoder
+    else:
+        thd = derivative_step(S, O_THETA, G[G_A_THETA], theta, dt)
+    use_tip = G[G_TIP] != 0.0
+    # Deflection: direct tip sensor if it has a finite sample, else strain.
+    if math.isfinite(strain_v):
+        zpp0 = (strain_v - G[G_OFFSET]) * G[G_CPV]
+        zpp0_lp = zpp0 if G[G_LP] == 0.0 else lowpass_step(S, O_LP, G[G_WC], G[G_ZETA], zpp0, dt)
+        if G[G_LP_ALL] != 0.0:
+            zpp0 = zpp0_lp
+        zt = z_tip if (use_tip and math.isfinite(z_tip)) else zpp0_lp * G[G_TPC]
+    elif use_tip and math.isfinite(z_tip):
+        zt = z_tip
+        r = G[G_TPC]
+        zpp0 = zt / r if r != 0.0 else 0.0
+    elif G[G_HAS_DEFL] != 0.0:        # a sensor that should be there returned NaN:
+        zt = _NAN                     # let the safety supervisor see it
+        zpp0 = _NAN
+    else:
+        zt = 0.0
+        zpp0 = 0.0
+    ztd = derivative_step(S, O_TIP, G[G_A_DEFL], zt, dt)
+    zpd = derivative_step(S, O_ZPP0, G[G_A_DEFL], zpp0, dt)
+    return 1.0, theta, thd, zt, ztd, zpp0, zpd, _NAN, 0.0
 
 
 class Estimator:
@@ -170,12 +234,17 @@ class Estimator:
             offset_v=cal.offset_v if cfg.offset_v is None else cfg.offset_v,
             tip_per_curvature=cal.tip_per_curvature if cfg.tip_per_curvature is None else cfg.tip_per_curvature)
         self.has_deflection = bool(sensors & {"z_tip", "strain_v"})
-        self.d_theta = FilteredDerivative(cfg.velocity_cutoff_rad_s)
-        self.d_tip = FilteredDerivative(cfg.deflection_cutoff_rad_s)
-        self.d_zpp0 = FilteredDerivative(cfg.deflection_cutoff_rad_s)
         fc = cfg.strain_lowpass_hz
-        self.lp_strain = LowPass2(fc) if fc > 0.0 and "strain_v" in sensors else None
+        # the filters' cutoffs as the classes check them; their state in one buffer (filters_update)
+        d_theta = FilteredDerivative(cfg.velocity_cutoff_rad_s)
+        d_defl = FilteredDerivative(cfg.deflection_cutoff_rad_s)
+        lp = LowPass2(fc) if fc > 0.0 and "strain_v" in sensors else None
         self.lp_all = cfg.strain_lowpass_scope == "all"
+        self.S = jit.buffer(list(d_theta.S) * 3 + list(LowPass2(1.0).S))
+        c = self.cal
+        self.G = jit.buffer([d_theta.A, d_defl.A, self.use_tach, self.use_tip, self.has_deflection,
+                             lp is not None, self.lp_all, lp.wc if lp else 0.0, lp.zeta if lp else 0.0,
+                             c.offset_v, c.curvature_per_volt, c.tip_per_curvature])
         self.state = State()          # theta_d: written by the reference (rtctl.control.reference)
         self.sources = {
             "theta_dot": "tachometer" if self.use_tach else
@@ -183,55 +252,39 @@ class Estimator:
             "deflection": ("tip sensor, else strain gauge" if self.use_tip and "z_tip" in sensors
                            else "strain gauge" if "strain_v" in sensors else "none (z = 0)"),
         }
-        if self.lp_strain is not None:
+        if lp is not None:
             self.sources["strain_lowpass"] = (
                 f"Butterworth 2nd order {fc:g} Hz (Tustin) on " + ("z(L) and z''(0)" if self.lp_all else "z(L)"))
 
     def reset(self) -> None:
-        self.d_theta.reset()
-        self.d_tip.reset()
-        self.d_zpp0.reset()
-        if self.lp_strain is not None:
-            self.lp_strain.reset()
+        S = self.S
+        for o in (O_THETA, O_TIP, O_ZPP0):
+            _reset_filter(S, o, D_SIZE)
+        _reset_filter(S, O_LP, LP_SIZE, keep=4)
         st = self.state
         st.t = st.theta = st.theta_dot = st.z_tip = st.z_tip_dot = st.zpp0 = st.zpp0_dot = 0.0
 
     def input(self, applied) -> None:
         """The filters need no input (wants_input is False: the loop never calls it)."""
 
+    u = 0.0                  # the input filters_update takes (none)
+    # where filters_update's outputs go (after its flag; "_": none: no nis, no extra)
+    OUTPUTS = ("x.theta", "x.theta_dot", "x.z_tip", "x.z_tip_dot", "x.zpp0", "x.zpp0_dot", "_", "_")
+
+    def kernel(self) -> StepKernel | None:
+        """`filters_update` on S and G (compiled kernels only: the Python path has lists)."""
+        return StepKernel(filters_update, self.S, self.G, self._rehome) if jit.ENABLED else None
+
+    def _rehome(self, S, G) -> None:
+        S[:] = self.S
+        G[:] = self.G
+        self.S, self.G = S, G
+
     def update(self, m: Measurement, t: float, dt: float) -> State:
         st = self.state
         st.t = t
-        theta = m.theta
-        st.theta = theta
-        if self.use_tach:
-            st.theta_dot = m.theta_dot
-            self.d_theta.x_prev = theta
-        else:
-            st.theta_dot = self.d_theta.update(theta, dt)
-        # Deflection: direct tip sensor if it has a finite sample, else strain.
-        cal = self.cal
-        sv = m.strain_v
-        zt = m.z_tip
-        if _isfinite(sv):
-            zpp0 = (sv - cal.offset_v) * cal.curvature_per_volt
-            lp = self.lp_strain
-            zpp0_lp = zpp0 if lp is None else lp.update(zpp0, dt)
-            if self.lp_all:
-                zpp0 = zpp0_lp
-            z_tip = zt if (self.use_tip and _isfinite(zt)) else zpp0_lp * cal.tip_per_curvature
-        elif self.use_tip and _isfinite(zt):
-            z_tip = zt
-            r = cal.tip_per_curvature
-            zpp0 = zt / r if r != 0.0 else 0.0
-        elif self.has_deflection:     # a sensor that should be there returned NaN:
-            z_tip = zpp0 = math.nan   # let the safety supervisor see it
-        else:
-            z_tip = zpp0 = 0.0
-        st.z_tip = z_tip
-        st.zpp0 = zpp0
-        st.z_tip_dot = self.d_tip.update(z_tip, dt)
-        st.zpp0_dot = self.d_zpp0.update(zpp0, dt)
+        (_, st.theta, st.theta_dot, st.z_tip, st.z_tip_dot, st.zpp0, st.zpp0_dot, _, _) = filters_update(
+            self.S, self.G, m.theta, m.strain_v, m.theta_dot, m.z_tip, t, dt, 0.0)
         return st
 
 

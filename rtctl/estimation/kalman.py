@@ -62,6 +62,7 @@ import math
 import numpy as np
 
 from ..core import jit
+from ..core.interfaces import StepKernel
 from ..core.signals import Signal
 from ..core.errors import ConfigError
 from ..rig.modal import ModalModel, modal_model, zoh
@@ -152,6 +153,40 @@ def kalman_step(S, G, y0, y1, y2, u):
     if ny > 2:
         nis += e2 * e2 / (G[iW + 2] + G[iW + 5] * (y2 - e2) * (y2 - e2))
     return S[io], S[io + 1], S[io + 2], S[io + 3], S[io + 4], S[io + 5], nis, S[io + 6]
+
+
+# kalman_update's parameters at the end of G, after kalman_step's (which reads only its own head):
+# θ offset, gauge offset [V], curvature per volt, the three sensor picks, steps per second (÷ 1/64 period)
+TAIL = 7
+PRIMED = -1                   # S's last entry: 1.0 once the first sample primed the filter
+
+
+@jit.kernel("UniTuple(float64, 9)(float64[:], float64[:], float64, float64, float64, float64, "
+            "float64, float64, float64)")
+def kalman_update(S, G, theta, strain_v, theta_dot, z_tip, t, dt, u):
+    """The estimator's tick (`KalmanEstimator.update` calls it first; the fused chain of
+    rtctl.loop.fused calls it in the same place): the measurement vector from the raw
+    sample (θ + offset, the gauge through its calibration, θ̇; in the design's sensor
+    order), then, on a regular tick — primed, every sensor finite, a measured step that
+    matches the loop period to 1/64 — `kalman_step` with the loop period's G.
+
+    Returns (1, θ, θ̇, z(L), ż(L), z''(0), ż''(0), nis, d̂) on such a tick; else S untouched
+    and (0 = finite but irregular: prime or a gap step; −1 = a sensor NaN, y0, y1, y2, 0 ...)
+    for the Python path (KalmanEstimator.update)."""
+    h = len(G) - TAIL
+    v0 = theta + G[h]
+    v1 = (strain_v - G[h + 1]) * G[h + 2]
+    y = (v0, v1, theta_dot, 0.0)
+    y0 = y[int(G[h + 3])]
+    y1 = y[int(G[h + 4])]
+    y2 = y[int(G[h + 5])]
+    if not (math.isfinite(y0) and math.isfinite(y1) and math.isfinite(y2)):
+        return -1.0, y0, y1, y2, 0.0, 0.0, 0.0, 0.0, 0.0
+    x = dt * G[h + 6]                  # round(x) == STEP_RESOLUTION (half to even) exactly when
+    if S[len(S) - 1] == 1.0 and dt > 0.0 and x >= STEP_RESOLUTION - 0.5 and x <= STEP_RESOLUTION + 0.5:
+        th, thd, zt, ztd, zp, zpd, nis, bias = kalman_step(S, G, y0, y1, y2, u)
+        return 1.0, th, thd, zt, ztd, zp, zpd, nis, bias
+    return 0.0, y0, y1, y2, 0.0, 0.0, 0.0, 0.0, 0.0
 
 
 def step_buffer(A, B, K, C, O, Sig, rel2=None) -> "np.ndarray | list":
@@ -545,13 +580,12 @@ class KalmanEstimator:
         self._steps: dict[int, object] = {}
         self._rel2 = [0.0] * self.ny                        # allow_model_error
         self._abs2 = [0.0] * self.ny
-        self._G0 = self._matrices(STEP_RESOLUTION)           # the loop period, offline
-        self.S = jit.buffer([0.0] * (self.io + N_OUT))
         self._per_period = STEP_RESOLUTION / self.period
+        self._G0 = self._period_buffer()                     # the loop period, offline
+        self.S = jit.buffer([0.0] * (self.io + N_OUT + 1))     # + the primed flag (PRIMED)
         self.state = State()          # theta_d: written by the reference (rtctl.control.reference)
         self.u = 0.0
         self.bias = 0.0               # the estimated input torque bias d̂ [N m] (the record's bias_hat)
-        self.primed = False
         self.sources = {"state": d.describe(),
                         "input": "volts written (motor model " + d.cfg.motor + ")" if self.use_volts
                         else "hub torque written"}
@@ -587,7 +621,35 @@ class KalmanEstimator:
         self._rel2 = [0.0 if s == "theta" else float(relative) ** 2 for s in self.design.sensors]
         self._abs2 = [float(theta_rad) ** 2 if s == "theta" else 0.0 for s in self.design.sensors]
         self._steps = {}
-        self._G0 = self._matrices(STEP_RESOLUTION)
+        G0 = self._period_buffer()
+        self._G0[:] = G0              # in place: a fused call's view of it sees the new one
+        self._steps[STEP_RESOLUTION] = self._G0
+
+    def _period_buffer(self):
+        """kalman_update's G: the loop period's kalman_step buffer, then its TAIL."""
+        cal = self.cal
+        tail = [self._theta_offset, cal.offset_v, cal.curvature_per_volt, *self._pick, self._per_period]
+        G = jit.buffer(list(self._matrices(STEP_RESOLUTION)) + tail)
+        self._steps[STEP_RESOLUTION] = G
+        return G
+
+    @property
+    def primed(self) -> bool:
+        return self.S[PRIMED] == 1.0
+
+    def kernel(self) -> StepKernel | None:
+        """`kalman_update` on S and G (compiled kernels only: the Python path has lists);
+        its 9 outputs go to the State and d̂ (OUTPUTS)."""
+        return StepKernel(kalman_update, self.S, self._G0, self._rehome) if jit.ENABLED else None
+
+    # where a regular tick's kalman_update outputs go (after its flag); "" = the State's t
+    OUTPUTS = ("x.theta", "x.theta_dot", "x.z_tip", "x.z_tip_dot", "x.zpp0", "x.zpp0_dot", "x.nis", "est.bias")
+
+    def _rehome(self, S, G) -> None:
+        S[:] = self.S
+        G[:] = self._G0
+        self.S, self._G0 = S, G
+        self._steps[STEP_RESOLUTION] = G
 
     def reset(self) -> None:
         S = self.S
@@ -595,7 +657,6 @@ class KalmanEstimator:
             S[i] = 0.0
         self.u = 0.0
         self.bias = 0.0
-        self.primed = False
         st = self.state
         st.t = st.theta = st.theta_dot = st.z_tip = st.z_tip_dot = st.zpp0 = st.zpp0_dot = 0.0
         st.nis = math.nan
@@ -637,13 +698,17 @@ class KalmanEstimator:
     def update(self, m: Measurement, t: float, dt: float) -> State:
         st = self.state
         st.t = t
-        cal = self.cal             # (θ, z''(0), θ̇) in the design's sensor order; 0 past ny
-        v = (m.theta + self._theta_offset, (m.strain_v - cal.offset_v) * cal.curvature_per_volt,
-             m.theta_dot, 0.0)
-        i0, i1, i2 = self._pick
-        y0, y1, y2 = v[i0], v[i1], v[i2]
-        # one check for the common case (a sum of finite numbers is finite unless it overflows)
-        if _isfinite(y0 + y1 + y2) or (_isfinite(y0) and _isfinite(y1) and _isfinite(y2)):
+        r = kalman_update(self.S, self._G0, m.theta, m.strain_v, m.theta_dot, m.z_tip, t, dt, self.u)
+        if r[0] == 1.0:           # a regular tick: the step is done
+            (_, st.theta, st.theta_dot, st.z_tip, st.z_tip_dot, st.zpp0, st.zpp0_dot, st.nis, self.bias) = r
+            return st
+        return self._irregular(st, m, dt, r)
+
+    def _irregular(self, st: State, m: Measurement, dt: float, r) -> State:
+        """update() on a tick kalman_update left to Python: the first sample (prime), a
+        measured step other than the period (its own matrices), a sensor NaN."""
+        flag, y0, y1, y2 = r[0], r[1], r[2], r[3]   # the measurements in the design's sensor order
+        if flag == 0.0:
             if self.primed and dt > 0.0:
                 key = round(dt * self._per_period)
                 G = self._G0 if key == STEP_RESOLUTION else self._matrices(max(key, 1))
@@ -652,7 +717,7 @@ class KalmanEstimator:
                 return st
             if not self.primed:
                 self._prime([y0, y1, y2][:self.ny])
-                self.primed = True
+                self.S[PRIMED] = 1.0
             st.nis = math.nan
             io = self.io
             (st.theta, st.theta_dot, st.z_tip, st.z_tip_dot, st.zpp0,
@@ -662,4 +727,3 @@ class KalmanEstimator:
             st.theta = m.theta
             st.theta_dot = st.z_tip = st.z_tip_dot = st.zpp0 = st.zpp0_dot = math.nan
         return st
-

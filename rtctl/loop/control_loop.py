@@ -5,7 +5,8 @@
     x   = estimator.update(m)        θ, θ̇ (filtered), z(L), z''(0) in SI
     v, tau = command(x, t, dt, fb)   controller.step (HIFTC: v of (9); BC/PDC: torque), then
                                      path.apply: injected hysteresis (5)–(6) + faults (14) —
-                                     one compiled call when every block has a kernel (rtctl.loop.fused)
+                                     one compiled call when every block has a kernel, with the
+                                     estimator in it when it has one too (rtctl.loop.fused)
     a   = safety.limit(tau, x)       saturation, slew, limits, e-stop; never NaN
     applied = plant.write(a)
     estimator.input(applied)         (if estimator.wants_input: the Kalman filter predicts with it)
@@ -81,7 +82,7 @@ class ControlLoop:
     def __init__(self, *, plant, estimator, controller, path, safety, pacer, telemetry,
                  n_ticks: int, rate_hz: float, status=None, status_hz: float = 0.0,
                  profile_hz: float = 0.0, record_profile_hz: float = 0.0, buffer: RowBuffer | None = None,
-                 room_wait_s: float = 10.0, layout: RowLayout, command=None):
+                 room_wait_s: float = 10.0, layout: RowLayout, command=None, sense=None):
         self.plant = plant
         self.estimator = estimator
         self.controller = controller
@@ -95,6 +96,9 @@ class ControlLoop:
         # controller + actuator path: command(x, t, dt, fb) -> (v, tau_cmd), fused or per block
         # (the builder's, rtctl.run.builder.BuiltLoop.command; else made here)
         self.command = command if command is not None else command_chain(controller, path, fuse=False)[0]
+        # estimator + command chain in one: sense(m, t, dt, fb) -> (x, v, tau_cmd), or None
+        # (estimator.update, then command; rtctl.loop.fused.tick_chain)
+        self.sense = sense
         self.layout = layout        # the run's declared row (rtctl.run.record.record_layout, by the builder)
         self.write_row = row_writer(self.layout, WRITER_ARGS)
         self.buffer = buffer if buffer is not None else RowBuffer(self.layout.n, max(1, self.n_ticks), bounded=False)
@@ -125,7 +129,7 @@ class ControlLoop:
         hardware = pacer.mode == "hardware"
         # Bound methods and column indices, looked up once.
         wait, read, write, heartbeat = pacer.wait, plant.read, plant.write, plant.heartbeat
-        est_update, command = est.update, self.command
+        est_update, command, sense = est.update, self.command, self.sense
         check_sample, limit = safety.check_sample, safety.limit
         # the base's heartbeat does nothing: skip it (judged on the method the loop calls,
         # so a delegating wrapper's inner plant decides, not the wrapper's class)
@@ -178,11 +182,15 @@ class ControlLoop:
                     seq_prev = m.seq
                 # -- update: estimate, control, actuator path, safety ----------------------
                 ok = check_sample(m, k, missed, plant.stop_reason)
-                x = est_update(m, t, dt)
                 if ok:
-                    v, tau_cmd = command(x, t, dt, fb)
+                    if sense is not None:       # the estimator in the command chain's call
+                        x, v, tau_cmd = sense(m, t, dt, fb)
+                    else:
+                        x = est_update(m, t, dt)
+                        v, tau_cmd = command(x, t, dt, fb)
                     tau = limit(tau_cmd, x, k, dt)
                 else:
+                    x = est_update(m, t, dt)
                     v = tau_cmd = tau = 0.0
                 t_comp = _clock()
                 # -- write, and the feedback the next step gets ---------------------------

@@ -41,6 +41,10 @@ from ..core.signals import Block, RowLayout
 SIGNATURE = ("UniTuple(float64, 2)(float64[::1], float64[::1], float64, float64, float64, float64, "
              "float64, float64, float64, boolean)")
 STAGES_SIGNATURE = "float64(float64[::1], float64[::1], float64, float64, float64)"
+# with the estimator first (`tick_chain`): the slabs, the raw sample (or the estimate), t, dt, the
+# estimator's input, theta_d, saturated, given -> the estimator's flag and 8 outputs, v, tau_cmd
+ESTIMATOR_SIGNATURE = ("UniTuple(float64, 11)(float64[::1], float64[::1], float64, float64, float64, float64, "
+                       "float64, float64, float64, float64, boolean, boolean)")
 HEAD = 6             # G's head, per block: S from, S to, G from, G to, its signals' copy from, how many
 _compiled: dict = {}     # generated source → its compiled kernel (per process)
 
@@ -156,17 +160,18 @@ def slabs(kernels):
     return S, G, S[sum(s_sizes):]
 
 
-def source(kernels, lead: bool = True) -> str:
+def source(kernels, lead: bool = True, estimator: bool = False) -> str:
     """The generated kernel: each block's kernel on its views, in order (`lead`: the
-    first is the controller's, else all are stages after a Python controller's v)."""
+    first is the controller's, else all are stages after a Python controller's v;
+    `estimator`: before the controller, the estimator's, see `tick_chain`)."""
+    if estimator:
+        return _estimator_source(kernels)
     lines = ["from rtctl.core.jit import kernel"]
     for i, k in enumerate(kernels):
         mod, _, name = k.name.rpartition(".")
         lines.append(f"from {mod} import {name} as _k{i}")
 
-    def views(i):
-        o = HEAD * i
-        return (f"S[int(G[{o}]):int(G[{o + 1}])], G[int(G[{o + 2}]):int(G[{o + 3}])]")
+    views = _views
     if lead:
         lines += ["", "", f"@kernel({SIGNATURE!r})",
                   "def command(S, G, theta, theta_dot, z_tip, zpp0, theta_d, t, dt, saturated):",
@@ -178,18 +183,54 @@ def source(kernels, lead: bool = True) -> str:
                   "    u = v"]
     for i in range(1 if lead else 0, len(kernels)):
         lines.append(f"    u = _k{i}({views(i)}, u, t, dt)")
-    lines += [f"    for i in range({len(kernels)}):      # the recorded signals, side by side",
-              f"        o = {HEAD} * i",
-              "        s0 = int(G[o])",
-              "        r0 = int(G[o + 4])",
-              "        for j in range(int(G[o + 5])):",
-              "            S[r0 + j] = S[s0 + j]",
-              "    return v, u" if lead else "    return u"]
+    lines += _copy_signals(len(kernels)) + ["    return v, u" if lead else "    return u"]
     return "\n".join(lines) + "\n"
 
 
-def _compile(kernels, lead: bool = True):
-    src = source(kernels, lead)
+def _views(i: int) -> str:
+    o = HEAD * i
+    return f"S[int(G[{o}]):int(G[{o + 1}])], G[int(G[{o + 2}]):int(G[{o + 3}])]"
+
+
+def _copy_signals(n: int) -> list:
+    return [f"    for i in range({n}):      # the recorded signals, side by side",
+            f"        o = {HEAD} * i",
+            "        s0 = int(G[o])",
+            "        r0 = int(G[o + 4])",
+            "        for j in range(int(G[o + 5])):",
+            "            S[r0 + j] = S[s0 + j]"]
+
+
+def _estimator_source(kernels) -> str:
+    """kernels[0] the estimator's (raw sample -> flag and its 8 outputs), then the chain a
+    controller leads. `given`: the estimate is already made (the estimator's Python path
+    ran): a0..a3 are θ, θ̇, z(L), z''(0) and only the chain runs. Else a0..a3 are the raw
+    sample (θ, strain_v, θ̇, z_tip) and the chain runs only on a tick the estimator's
+    kernel completed (flag 1); otherwise nothing changed and the flag says why."""
+    lines = ["from rtctl.core.jit import kernel"]
+    for i, k in enumerate(kernels):
+        mod, _, name = k.name.rpartition(".")
+        lines.append(f"from {mod} import {name} as _k{i}")
+    lines += ["", "", f"@kernel({ESTIMATOR_SIGNATURE!r})",
+              "def command(S, G, a0, a1, a2, a3, t, dt, u_in, theta_d, saturated, given):",
+              "    if given:",
+              "        f, theta, theta_dot, z_tip, zpp0 = 1.0, a0, a1, a2, a3",
+              "        o1 = o2 = o3 = o4 = 0.0",
+              "    else:",
+              f"        f, theta, theta_dot, z_tip, o1, zpp0, o2, o3, o4 = _k0({_views(0)}, a0, a1, a2, a3, t, dt, u_in)",
+              "        if f != 1.0:",
+              "            return f, theta, theta_dot, z_tip, o1, zpp0, o2, o3, o4, 0.0, 0.0",
+              f"    v = _k1({_views(1)}, theta, theta_dot, z_tip, zpp0, theta_d, t, dt, saturated)",
+              "    u = v"]
+    for i in range(2, len(kernels)):
+        lines.append(f"    u = _k{i}({_views(i)}, u, t, dt)")
+    lines += _copy_signals(len(kernels))
+    lines.append("    return f, theta, theta_dot, z_tip, o1, zpp0, o2, o3, o4, v, u")
+    return "\n".join(lines) + "\n"
+
+
+def _compile(kernels, lead: bool = True, estimator: bool = False):
+    src = source(kernels, lead, estimator)
     fn = _compiled.get(src)
     if fn is None:
         digest = hashlib.sha256(src.encode()).hexdigest()[:16]
@@ -226,3 +267,52 @@ def cache_dir() -> Path:
         except OSError:
             continue
     raise OSError("no writable directory for the fused kernels (set RTCTL_CACHE_DIR)")
+
+
+def tick_chain(estimator, controller, path, fuse: bool = True):
+    """The estimator, then the command chain: where every block has a kernel and the
+    controller leads, one compiled call per tick (`sense`); else the command chain
+    alone (`command_chain`) after the estimator's own method.
+
+    Returns:
+        (sense, command, description, signals): sense(m, t, dt, fb) -> (x, v, tau_cmd),
+        or None (the loop calls estimator.update, then command); command(x, t, dt, fb)
+        -> (v, tau_cmd); what runs, for the summary; the fused blocks' ChainSignals."""
+    ek = estimator.kernel() if fuse and jit.ENABLED and hasattr(estimator, "kernel") else None
+    blocks, lead, why = _kernels(controller, path) if ek is not None else (None, False, "")
+    if blocks is not None and lead:
+        kernels = [ek] + [k for _, k in blocks]
+        try:
+            fn = _compile(kernels, True, True)
+        except OSError:
+            fn = None
+        if fn is not None and hasattr(fn, "py_func"):
+            S, G, R = slabs(kernels)
+            text = "fused: " + " -> ".join(k.name.rpartition(".")[2] for k in kernels)
+            sense, command = _fused_sense(fn, S, G, estimator)
+            return sense, command, text, ChainSignals([b for b, _ in blocks], R)
+    command, text, signals = command_chain(controller, path, fuse)
+    return None, command, text, signals
+
+
+def _fused_sense(fn, S, G, est):
+    """sense(m, t, dt, fb) and command(x, t, dt, fb) on the fused kernel: the estimator's
+    regular tick in the call; any other tick (its Python path: prime, a gap, a NaN) is
+    the estimator's own update, then the chain on its estimate (given=True)."""
+    targets = ", ".join(est.OUTPUTS)
+    src = ("def sense(m, t, dt, fb):\n"
+           "    r = fn(S, G, m.theta, m.strain_v, m.theta_dot, m.z_tip, t, dt, est.u, x.theta_d, fb.saturated, False)\n"
+           "    if r[0] == 1.0:\n"
+           "        x.t = t\n"
+           f"        (_, {targets}, v, u) = r\n"
+           "        return x, v, u\n"
+           "    y = update(m, t, dt)\n"
+           "    r = fn(S, G, y.theta, y.theta_dot, y.z_tip, y.zpp0, t, dt, 0.0, y.theta_d, fb.saturated, True)\n"
+           "    return y, r[9], r[10]\n"
+           "\n"
+           "def command(x, t, dt, fb):\n"
+           "    r = fn(S, G, x.theta, x.theta_dot, x.z_tip, x.zpp0, t, dt, 0.0, x.theta_d, fb.saturated, True)\n"
+           "    return r[9], r[10]\n")
+    env = {"fn": fn, "S": S, "G": G, "est": est, "x": est.state, "update": est.update}
+    exec(compile(src, "<fused estimator + command chain>", "exec"), env)   # noqa: S102 - our own text
+    return env["sense"], env["command"]

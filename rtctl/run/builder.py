@@ -25,7 +25,7 @@ from ..control.factories import create_controller
 from ..core.signals import RowLayout
 from ..core.errors import ConfigError
 from ..estimation.estimator import build_estimator
-from ..loop.fused import command_chain, merged_layout
+from ..loop.fused import merged_layout, tick_chain
 from ..loop.pacing import LockstepPacer, make_pacer
 from ..core.plant import PlantInfo, pacing_mode
 from .record import record_layout
@@ -57,6 +57,7 @@ class BuiltLoop:
     n_ticks: int
     wall_clock: bool          # host deadlines: tune the host for them
     command: object = None    # controller + actuator path: command(x, t, dt, fb) -> (v, tau_cmd)
+    sense: object = None      # estimator + command in one call: sense(m, t, dt, fb) -> (x, v, tau_cmd), or None
     command_chain: str = ""   # how it runs: "fused: <kernels>" or "per block (<why>)"
 
 
@@ -105,8 +106,8 @@ def build(cfg: RunConfig, *, plant=None, controller=None, stalls: "StallSpec | N
     ctrl.configure_loop(rc.rate_hz, safety.torque_limit)   # a no-op unless the controller needs them
     ctrl.reset()
     path.reset()
-    # one compiled call for controller + actuator stages when each declares a kernel
-    command, chain, chain_signals = command_chain(ctrl, path)
+    # one compiled call for estimator + controller + actuator stages when each declares a kernel
+    sense, command, chain, chain_signals = tick_chain(est, ctrl, path)
     try:
         layout = record_layout(estimator=est, sensors=info.sensors, controller=ctrl, path=path)
     except ValueError as e:              # two blocks declare one column name: the operator's line
@@ -116,7 +117,7 @@ def build(cfg: RunConfig, *, plant=None, controller=None, stalls: "StallSpec | N
     return BuiltLoop(plant=plant, info=info, mode=mode, pace=pace, controller=ctrl, reference=reference,
                      path=path, estimator=est,
                      safety=safety, pacer=pacer, layout=layout, n_ticks=n_ticks, wall_clock=pace != "lockstep",
-                     command=command, command_chain=chain)
+                     command=command, sense=sense, command_chain=chain)
 
 
 @dataclass(frozen=True)

@@ -1,5 +1,5 @@
-"""The fused command chain (rtctl.loop.fused): one compiled call for controller +
-actuator stages, bit-identical to the per-block path for every block combination
+"""The fused command chain (rtctl.loop.fused): one compiled call for estimator +
+controller + actuator stages, bit-identical to the per-block path for every block combination
 the presets and the study use; a block without a kernel keeps the per-block path."""
 
 from __future__ import annotations
@@ -10,6 +10,7 @@ import pytest
 from rtctl.core import jit
 from rtctl.loop import fused
 from rtctl.run import builder
+from rtctl.run.builder import StallSpec
 from rtctl.run.config import load_run_config
 from rtctl.run.runner import run
 
@@ -30,17 +31,17 @@ def windows(tmp_path):
 
 
 def _per_block(monkeypatch):
-    real = fused.command_chain
-    monkeypatch.setattr(builder, "command_chain", lambda c, p: real(c, p, fuse=False))
+    real = fused.tick_chain
+    monkeypatch.setattr(builder, "tick_chain", lambda e, c, p: real(e, c, p, fuse=False))
 
 
-def _both(monkeypatch, preset, over):
+def _both(monkeypatch, preset, over, stalls=None):
     cfg = load_run_config(preset, {"run.pace": "lockstep", "run.duration_s": 2.0, "telemetry.enabled": False,
                                    **over})
-    a = run(cfg, record_dir=None, telemetry=None)
+    a = run(cfg, record_dir=None, telemetry=None, stalls=stalls)
     with monkeypatch.context() as m:
         _per_block(m)
-        b = run(cfg, record_dir=None, telemetry=None)
+        b = run(cfg, record_dir=None, telemetry=None, stalls=stalls)
     return a, b
 
 
@@ -53,12 +54,21 @@ needs_jit = pytest.mark.skipif(not jit.ENABLED, reason="fusion needs compiled ke
 
 @needs_jit
 @pytest.mark.parametrize("preset, over, chain", [
-    ("paper-sim", {}, "hiftc_step -> bouc_wen_stage -> fault_stage"),          # periodic faults (42)
-    ("rotflex", {}, "hiftc_step -> bouc_wen_stage -> fault_stage"),            # Kalman, motor, gauge noise
-    ("rotflex", {"actuator.faults": "none"}, "hiftc_step -> bouc_wen_stage"),
-    ("paper-sim", {"actuator.hysteresis": False, "actuator.faults": "WINDOWS"}, "hiftc_step -> fault_stage"),
-    ("paper-sim", {"actuator.faults": "none", "controller.name": "hiftc"}, "hiftc_step -> bouc_wen_stage"),
-    ("paper-sim", {"actuator.hysteresis": False, "actuator.faults": "none"}, "hiftc_step"),
+    # the filters (in the call: filters_update), periodic faults (42)
+    ("paper-sim", {}, "filters_update -> hiftc_step -> bouc_wen_stage -> fault_stage"),
+    # the strain low-pass on z(L) and z''(0)
+    ("paper-sim", {"estimator.strain_lowpass_hz": 12.0, "estimator.strain_lowpass_scope": "all"},
+     "filters_update -> hiftc_step -> bouc_wen_stage -> fault_stage"),
+    # Kalman (in the call: kalman_update), motor, gauge noise
+    ("rotflex", {}, "kalman_update -> hiftc_step -> bouc_wen_stage -> fault_stage"),
+    ("rotflex", {"actuator.faults": "none"}, "kalman_update -> hiftc_step -> bouc_wen_stage"),
+    # the robust preset's option: the controller's outputs from the lowest modes (in G, same kernel)
+    ("rotflex", {"estimator.kalman.control_modes": 2}, "kalman_update -> hiftc_step -> bouc_wen_stage -> fault_stage"),
+    ("paper-sim", {"actuator.hysteresis": False, "actuator.faults": "WINDOWS"},
+     "filters_update -> hiftc_step -> fault_stage"),
+    ("paper-sim", {"actuator.faults": "none", "controller.name": "hiftc"},
+     "filters_update -> hiftc_step -> bouc_wen_stage"),
+    ("paper-sim", {"actuator.hysteresis": False, "actuator.faults": "none"}, "filters_update -> hiftc_step"),
     # a Python controller: the stages in one call after it
     ("paper-sim", {"controller.name": "pdc"}, "bouc_wen_stage -> fault_stage"),
     ("rotflex", {"controller.name": "bc"}, "bouc_wen_stage -> fault_stage"),
@@ -67,7 +77,7 @@ def test_the_fused_chain_is_the_per_block_chain_to_the_bit(monkeypatch, windows,
     over = {k: windows() if v == "WINDOWS" else v for k, v in over.items()}
     a, b = _both(monkeypatch, preset, over)
     ctrl = a.summary["controller"]
-    assert a.summary["command_chain"] == ("fused: " if chain.startswith("hiftc") else
+    assert a.summary["command_chain"] == ("fused: " if chain.startswith(("filters", "kalman")) else
                                           f"controller {ctrl} per block (no kernel), fused: ") + chain
     assert b.summary["command_chain"].startswith("per block")
     assert a.names == b.names
@@ -81,11 +91,27 @@ def test_the_fused_chain_is_the_per_block_chain_to_the_bit(monkeypatch, windows,
 
 
 @needs_jit
-def test_a_trip_in_the_fused_chain_stops_and_zeroes_as_per_block(monkeypatch):
-    a, b = _both(monkeypatch, "paper-sim", {"safety.tip_limit_m": 0.05, "plant.initial_tip_m": 0.088})
-    assert a.summary["command_chain"].startswith("fused")
+@pytest.mark.parametrize("preset, chain", [("paper-sim", "fused: filters_update -> hiftc_step"),
+                                           ("rotflex", "fused: kalman_update -> hiftc_step")])   # the estimator too
+def test_a_trip_in_the_fused_chain_stops_and_zeroes_as_per_block(monkeypatch, preset, chain):
+    a, b = _both(monkeypatch, preset, {"safety.tip_limit_m": 0.05, "plant.initial_tip_m": 0.088})
+    assert a.summary["command_chain"].startswith(chain)
     assert a.stop_reason == b.stop_reason == "tip_limit"
     assert a.summary["stop_tick"] == b.summary["stop_tick"] and a.summary["final_command_nm"] == 0.0
+    for n, x in _bits(a).items():
+        assert np.array_equal(x, _bits(b)[n]), n
+
+
+@needs_jit
+@pytest.mark.parametrize("preset, est", [("rotflex", "kalman_update"), ("paper-sim", "filters_update")])
+def test_host_stalls_in_the_fused_chain_are_the_per_block_ticks(monkeypatch, preset, est):
+    # measured steps of whole periods: the Kalman filter's own matrices for each (its Python
+    # path, then the chain on its estimate; the first tick primes it), the differentiators'
+    # long steps (A h > 1: the exact ramp response)
+    a, b = _both(monkeypatch, preset, {}, stalls=StallSpec(probability=0.02, min_periods=1, max_periods=12, seed=5))
+    assert a.summary["command_chain"].startswith(f"fused: {est}")
+    assert a.stop_reason == b.stop_reason
+    assert np.any(np.diff(a.columns["t"]) > 1.5e-3)
     for n, x in _bits(a).items():
         assert np.array_equal(x, _bits(b)[n]), n
 
