@@ -34,7 +34,7 @@ def register(subparsers) -> None:
     p.add_argument("--link-model", default="rotflex",
                    help="the rig whose link is emulated (a rig name: rotflex, paper, ...; or a rig file)")
     p.add_argument("--counts-per-rev", type=int, default=4096)
-    p.add_argument("--tip", type=float, default=0.0, help="initial tip deflection [m], held still until the host's first START, then released")
+    p.add_argument("--tip", type=float, default=0.0, help="initial tip deflection [m], held still until the host's first command reaches the output, then released")
     p.add_argument("--strain-noise", type=float, default=0.002, help="strain-gauge noise sigma [V]")
     p.add_argument("--hub-friction", type=float, default=SRV02_VISCOUS_FRICTION,
                    help="viscous hub friction [N m s/rad] (SRV02 B_eq)")

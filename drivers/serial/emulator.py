@@ -155,13 +155,13 @@ class EmulatedRig:
         # release its twin (`--plant sim`, sensor_delay) runs and the host's filter primes
         # for -- every sample before it reads the held link, none a ring-down
         self.held_tip: float | None = tip0_m if tip0_m else None
-        self.release_at_start = self.held_tip is not None
+        self.release_at_first_command = self.held_tip is not None
 
     def hold_tip(self, tip_m: float | None) -> None:
         """An operator's hand: hold the tip still at tip_m [m] in the static tip-load
         shape, hub at rest where it is (None = let go); `rtctl calibrate` needs it."""
         self.held_tip = tip_m
-        self.release_at_start = False
+        self.release_at_first_command = False
         if tip_m is not None:
             self.zoh.reset(self.model.initial_state(tip=tip_m, theta=float(self.zoh.x[0])))
 
@@ -374,14 +374,15 @@ class Device:
                 clipped = max(-self.cmd_limit, min(self.cmd_limit, units))
                 self.saturated = clipped != units
                 self.applied, self.enabled = clipped, True
-                if self.rig.release_at_start:
+                if self.rig.release_at_first_command:
                     # the initial tip is let go as the first command reaches the output:
                     # this tick's physics (and its sample) still saw the held link, the
                     # next ones move under this command. Released at START instead, the
                     # link rang two periods (sample 0 comes a period after START, the
                     # first command a period later) before the host's filter, primed on
                     # sample 0 as the link at rest "now" (one-period delay), thought it
-                    # moved: its hub angle ran 10-20 mrad off (docs/serial.md "twin").
+                    # moved: its hub angle ran 10-20 mrad off (docs/serial.md "The emulated
+                    # rig and its simulator twin").
                     self.rig.hold_tip(None)
             else:
                 self.saturated = False

@@ -66,13 +66,14 @@ def test_the_serial_preset_meets_its_documented_numbers_on_the_emulated_rig(monk
     r = _run_on_the_emulated_rig(monkeypatch, preset_for_rig(None, "serial"), tip0_m)
     m, safety = r.summary["metrics"], r.summary["safety"]
     assert r.ok
-    # docs/serial.md "The emulated rig in closed loop": overshoot 1.0 % / 4.1 %, settling
-    # 0.60 / 0.77 s at 500 Hz (0 / 88 mm); the bounds below are those documented in the
+    # docs/serial.md "The emulated rig in closed loop": overshoot 1.0 % / 2.9 %, settling
+    # 0.60 / 0.74 s at 500 Hz (0 / 88 mm); the bounds below are those documented in the
     # preset (from the 88 mm release: the robust set's 5 %)
     assert m["overshoot_pct"] <= (3.0 if tip0_m == 0.0 else 5.0) and m["settling_time_s"] <= 1.3
     assert safety["saturated_ticks"] == 0 and (r.col("saturated") > 0).sum() == 0
     # and no cross-check comes near tripping (issue 22; the innovation's moving mean
-    # peaks at 0.57 / 2.75 of the 4.5 bound)
+    # peaks at 0.57 / 0.40 of the 4.5 bound; 2.75 from 88 mm while the emulator let the
+    # tip go at START, docs/serial.md "The emulated rig and its simulator twin")
     assert safety["innovation_mean_peak"] < 0.7 * SafetySection().innovation_bound and safety["reversal_ticks"] == 0
 
 

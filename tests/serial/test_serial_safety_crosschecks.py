@@ -41,7 +41,8 @@ def _run(port, tmp_path, *extra, config='extends = "serial-rotflex"\n'):
 @pytest.mark.parametrize("tip", [(), ("--tip", "0.088")])
 def test_the_serial_preset_on_a_good_rig_trips_nothing(emulator_factory, tmp_path, tip):
     """From rest and released from 88 mm (the emulator holds the tip until START): the
-    innovation's moving mean peaks at 0.53 / 2.96 of the 4.5 bound (500 Hz, 24 Dec)."""
+    innovation's moving mean peaks at 0.53 / 0.23-0.27 of the 4.5 bound (500 Hz, 24 Dec;
+    2.96 from 88 mm while the emulator let the tip go at START)."""
     emu = emulator_factory(*SLOW_VM, *tip)
     r, s = _run(emu.port, tmp_path, "--duration", "2", "--quiet")
     assert s["stop_reason"] == "completed", (s["stop_reason"], s["stop_detail"])
