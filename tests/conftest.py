@@ -60,3 +60,14 @@ def emulator_factory():
     yield start
     for e in started:
         e.stop()
+
+
+def pytest_collection_modifyitems(config, items):
+    """`slow` tests run only when asked for (`python -m pytest -m slow ...`): the default run
+    stays within its few minutes (docs/DEVELOPING.md)."""
+    if "slow" in (config.getoption("markexpr") or ""):
+        return
+    skip = pytest.mark.skip(reason="slow: run with `python -m pytest -m slow`")
+    for item in items:
+        if "slow" in item.keywords:
+            item.add_marker(skip)
