@@ -127,8 +127,9 @@ class ZOHPropagator:
         self.Phi_aug = np.ascontiguousarray(model.zoh_matrix(self.dt))   # [Φ Γ], nx × (nx+1)
         self.Phi = self.Phi_aug[:, :nx]
         self.Gamma = self.Phi_aug[:, nx]
-        self._a = np.zeros(nx + 1)            # [x; u], advanced in place
-        self._tmp = np.zeros(nx + 1)
+        self.w = np.zeros(2 * (nx + 1))        # [x; u | scratch]: one buffer (zoh_sample takes it whole)
+        self._a = self.w[:nx + 1]             # [x; u], advanced in place
+        self._tmp = self.w[nx + 1:]
         self._zpp_scale = model._zpp_scale
         self.k = 0
 
@@ -170,8 +171,12 @@ class ZOHPropagator:
         self.k += 1
         # Φ is dense: a non-finite entry anywhere reaches θ and θ̇ at once.
         if not (_isfinite(out[0]) and _isfinite(out[1])):
-            _check_finite(self.model, self._a, self.k * self.dt, u)
+            self.check_finite(u)
         return out
+
+    def check_finite(self, u: float) -> None:
+        """SimulationDiverged if the state after this period is not finite."""
+        _check_finite(self.model, self._a, self.k * self.dt, u)
 
 
 class ExplicitIntegrator:

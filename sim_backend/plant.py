@@ -37,6 +37,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rtctl.core.errors import ConfigError, PlantError
+from rtctl.core.jit import buffer, kernel
 from rtctl.rig import (DEFAULT_RIG, MOTOR_MODELS, MOTORS, TORQUE_SOURCE, Friction, Gauge, Gear, MotorDrive,
                        MotorParams, Rig, load_rig, rig_names)
 from rtctl.core.plant import Applied, Measurement, Plant, PlantInfo, StrainCalibration
@@ -44,13 +45,14 @@ from rtctl.core.schema import from_mapping, meta
 
 from .backlash import BacklashIntegrator
 from .effects import PlantEffects, effects_on
-from .integrators import PAPER_DT, ExplicitIntegrator, ZOHPropagator
+from .integrators import PAPER_DT, ExplicitIntegrator, ZOHPropagator, zoh_period
 from .model import LinkModel
 from .params import LinkParams
 
 ACTUATORS = MOTOR_MODELS            # "torque" (an ideal source) or a motor of rtctl.rig.motor.MOTORS
 PACINGS = ("lockstep", "realtime")
 RATES_HZ = (1.0, 20_000.0)
+_isfinite = math.isfinite
 NOISE_BLOCK = 128        # strain-gauge noise drawn this many samples at a time (the same sequence)
 
 
@@ -210,6 +212,63 @@ def shared_model(params: LinkParams, input_gain: float, hub_damping: float) -> L
     return LinkModel(params, input_gain=input_gain, hub_damping=hub_damping)
 
 
+# The sensor models' parameters and state (SimPlant._P), for the kernels below
+(P_ZPP_SCALE, P_Q, P_GAIN, P_OFFSET, P_NOISE, P_MOTOR, P_EMF, P_RM, P_ENABLED, P_TACH, P_TIP, P_DELAY,
+ P_FRESH, P_PREV) = range(14)
+P_SIZE = P_PREV + 5           # the delayed sample: theta, strain_v, theta_dot, current_a, z_tip
+_NAN = math.nan
+
+
+@kernel
+def gauge_volts(P, curvature, noise):
+    """The gauge's volts for the root curvature it sees: gain z'' + offset (+ its noise)."""
+    sv = P[P_GAIN] * curvature + P[P_OFFSET]
+    if P[P_NOISE] != 0.0:
+        sv += noise
+    return sv
+
+
+@kernel
+def sensor_outputs(P, th, thd, zl, sv, u, w):
+    """The sample the plant reports: the encoder's floor quantiser, the gauge's volts sv,
+    the tachometer, the motor's current at rotor speed w (volts u held), the tip sensor
+    (NaN where the plant has none), one sample late with the sensor delay."""
+    q = P[P_Q]
+    th_s = math.floor(th / q) * q if q != 0.0 else th
+    cur = _NAN
+    if P[P_MOTOR] != 0.0:
+        cur = (u - P[P_EMF] * w) / P[P_RM] if P[P_ENABLED] != 0.0 else 0.0
+    thd_s = thd if P[P_TACH] != 0.0 else _NAN
+    zl_s = zl if P[P_TIP] != 0.0 else _NAN
+    if P[P_DELAY] != 0.0:                   # report the previous sample, keep this one
+        o = P_PREV
+        if P[P_FRESH] != 0.0:               # first sample after open: nothing older
+            P[P_FRESH] = 0.0
+            P[o] = th_s
+            P[o + 1] = sv
+            P[o + 2] = thd_s
+            P[o + 3] = cur
+            P[o + 4] = zl_s
+        th_s, P[o] = P[o], th_s
+        sv, P[o + 1] = P[o + 1], sv
+        thd_s, P[o + 2] = P[o + 2], thd_s
+        cur, P[o + 3] = P[o + 3], cur
+        zl_s, P[o + 4] = P[o + 4], zl_s
+    return th_s, sv, thd_s, cur, zl_s
+
+
+@kernel("UniTuple(float64, 9)(float64[:, ::1], float64[::1], float64[::1], float64, float64)")
+def zoh_sample(Phi_aug, w, P, u, noise):
+    """A lockstep read in one call: one ZOH period (`zoh_period` on the propagator's
+    buffer w = [x; u | scratch]), then the sensor models; returns the truth
+    (θ, θ̇, z(L), z''(0)) and the sample (θ, strain_v, θ̇, current, z_tip)."""
+    n1 = Phi_aug.shape[0] + 1
+    th, thd, zl, zpp = zoh_period(Phi_aug, w[:n1], w[n1:], u, P[P_ZPP_SCALE])
+    sv = gauge_volts(P, zpp, noise)
+    th_s, sv, thd_s, cur, zl_s = sensor_outputs(P, th, thd, zl, sv, u, thd)
+    return th, thd, zl, zpp, th_s, sv, thd_s, cur, zl_s
+
+
 class SimPlant(Plant):
     name = "sim"
 
@@ -286,8 +345,12 @@ class SimPlant(Plant):
         self._first = True
         self._t0_ns = 0
         self._enabled = True
-        self._prev = [0.0] * 5
-        self._fresh = True
+        mot = self.motor
+        self._P = buffer([self.model._zpp_scale, self._q, self._gain, self._offset, bool(self._noise),
+                          mot is not None, mot.emf_per_rad_s if mot else 0.0, mot.R_m if mot else 1.0,
+                          True, self._tach, self._tip, self._delay, True] + [0.0] * 5)
+        # the lockstep read in one call (zoh_sample) where nothing else acts on the period
+        self._one_call = self._lockstep and self._fx is None and isinstance(self.integ, ZOHPropagator)
         m = self._m
         m.seq = 0
         self._applied.enabled = True
@@ -303,6 +366,8 @@ class SimPlant(Plant):
     def safe_stop(self) -> None:
         self._u = 0.0
         self._enabled = False
+        if self.integ is not None:
+            self._P[P_ENABLED] = 0.0
         off = self._integ_off
         if isinstance(off, BacklashIntegrator) and self.integ is not off:
             off.take_over(self.integ)     # the motor side and the gauge's filter too
@@ -324,6 +389,29 @@ class SimPlant(Plant):
         integ = self.integ
         if integ is None:
             raise PlantError("sim plant read() before open(rate_hz, pacing)")
+        nz = 0.0
+        if self._noise:
+            i = self._noise_i
+            if i == len(self._noise_buf):
+                self._draw_noise()
+                i = 0
+            nz = self._noise_buf[i]
+            self._noise_i = i + 1
+        m = self._m
+        if self._one_call and not self._first:
+            (th, thd, zl, zpp, m.theta, m.strain_v, m.theta_dot, m.current_a, m.z_tip) = zoh_sample(
+                integ.Phi_aug, integ.w, self._P, self._u, nz)
+            k = integ.k = integ.k + 1
+            # Φ is dense: a non-finite entry anywhere reaches θ and θ̇ at once.
+            if not (_isfinite(th) and _isfinite(thd)):
+                integ.check_finite(self._u)
+            self._omega = thd                 # the hub speed write() compensates back-EMF for
+            m.t = k * integ.dt
+            m.seq = k
+            m.true_theta = th
+            m.true_z_tip = zl
+            m.true_zpp0 = zpp
+            return m
         out = None
         fx = self._fx
         if self._first:
@@ -340,47 +428,18 @@ class SimPlant(Plant):
             out = self.model.outputs(integ.x)
         th, thd, zl, zpp = out
         self._omega = thd                 # the hub speed write() compensates back-EMF for
-        m = self._m
         m.t = integ.t
         m.seq = integ.k
         m.true_theta = th
         m.true_z_tip = zl
         m.true_zpp0 = zpp
         # Sensor models.
-        q = self._q
-        th_s = math.floor(th / q) * q if q else th
-        sv = self._gain * (zpp if fx is None else fx.curvature(integ, zpp)) + self._offset
-        if self._noise:
-            i = self._noise_i
-            if i == len(self._noise_buf):
-                self._draw_noise()
-                i = 0
-            sv += self._noise_buf[i]
-            self._noise_i = i + 1
+        P = self._P
+        sv = gauge_volts(P, zpp if fx is None else fx.curvature(integ, zpp), nz)
         if fx is not None:
             sv = fx.adc(sv)
-        cur = math.nan
-        if self.motor is not None:
-            mot = self.motor
-            w = thd if fx is None or fx.backlash is None else integ.motor_speed   # the rotor's speed
-            cur = (self._u - mot.emf_per_rad_s * w) / mot.R_m if self._enabled else 0.0
-        thd_s = thd if self._tach else math.nan
-        zl_s = zl if self._tip else math.nan
-        if self._delay:                   # report the previous sample, keep this one
-            prev = self._prev
-            if self._fresh:               # first sample after open: nothing older
-                self._fresh = False
-                prev[:] = (th_s, sv, thd_s, cur, zl_s)
-            th_s, prev[0] = prev[0], th_s
-            sv, prev[1] = prev[1], sv
-            thd_s, prev[2] = prev[2], thd_s
-            cur, prev[3] = prev[3], cur
-            zl_s, prev[4] = prev[4], zl_s
-        m.theta = th_s
-        m.strain_v = sv
-        m.theta_dot = thd_s
-        m.current_a = cur
-        m.z_tip = zl_s
+        w = thd if fx is None or fx.backlash is None else integ.motor_speed   # the rotor's speed
+        (m.theta, m.strain_v, m.theta_dot, m.current_a, m.z_tip) = sensor_outputs(P, th, thd, zl, sv, self._u, w)
         return m
 
     def _draw_noise(self) -> None:

@@ -151,3 +151,28 @@ def test_the_fused_blocks_are_read_for_the_row_in_one_call_with_the_same_columns
     # before the first tick: the blocks' reset state (rho0, h0, mu0; sigma 1)
     assert merged[0].obj.signal_values() == (b.controller.signal_values() + b.path.inner.signal_values()
                                              + b.path.signal_values())
+
+
+@pytest.mark.parametrize("preset, over", [
+    ("rotflex", {}),                                             # motor current, gauge noise
+    ("rotflex", {"plant.sensor_delay": True, "plant.tachometer": True, "plant.tip_sensor": True}),
+    ("paper-sim", {"plant.encoder_counts_per_rev": 4096}),
+])
+def test_the_simulators_read_in_one_call_is_its_read_per_step_to_the_bit(monkeypatch, preset, over):
+    # zoh_sample (one ZOH period + the sensor models) against integ.advance, then the same
+    # gauge_volts / sensor_outputs from Python (the path of the first read, effects, real time)
+    from sim_backend.plant import SimPlant
+    cfg = load_run_config(preset, {"run.pace": "lockstep", "run.duration_s": 1.0, "telemetry.enabled": False,
+                                   **over})
+    a = run(cfg, record_dir=None, telemetry=None)
+    real = SimPlant._open
+
+    def per_step(self, *args):
+        real(self, *args)
+        assert self._one_call
+        self._one_call = False
+    monkeypatch.setattr(SimPlant, "_open", per_step)
+    b = run(cfg, record_dir=None, telemetry=None)
+    assert a.names == b.names and a.stop_reason == b.stop_reason
+    for n, x in _bits(a).items():
+        assert np.array_equal(x, _bits(b)[n]), n
