@@ -375,7 +375,8 @@ def tune(*, config, controller: str, scenarios: list[Scenario], space: dict[str,
         b = max(done, key=lambda t: (t.value, -t.number))
         best = {"number": b.number, "params": dict(b.params), "margin": b.value, "attrs": dict(b.user_attrs)}
     o = own_trial(study)
-    own = None if o is None else {"number": o.number, "params": dict(o.params), "margin": o.value}
+    own = None if o is None else {"number": o.number, "params": dict(o.params), "margin": o.value,
+                                  "passes": o.user_attrs.get("passes")}
     return TuneResult(study, space, best, wall, ran, interrupted, own=own)
 
 
@@ -419,10 +420,18 @@ def own_trial(study):
     return None
 
 
+def _fewer_passes(best: int | None, own: int | None) -> str | None:
+    """'passes N runs against the config's own M' when the best set passes fewer, else None."""
+    if best is None or own is None or best >= own:
+        return None
+    return f"passes {best} runs against the config's own {own}"
+
+
 def verdict(result: "TuneResult") -> dict:
     """Is the best set better than the config's own? {"better": bool, "why": one line}.
     Better = strictly above the config's own set on the objective and, when a held-out
-    set was run, on it too; otherwise best.toml is the config's own set, marked."""
+    set was run, on it too, passing no fewer runs on either (a higher worst margin bought
+    with runs lost elsewhere is not better); otherwise best.toml is the config's own set, marked."""
     b, ref, val = result.best, result.own, result.validate
     if ref is None and result.reference is not None:    # no trial 0 (a space key without a value to read,
         ref = {"number": None, "margin": result.reference["margin"]}   # a study from before it): the reference
@@ -432,6 +441,14 @@ def verdict(result: "TuneResult") -> dict:
     if b["number"] == ref["number"] or not b["margin"] > ref["margin"]:
         return {"better": False, "why": f"no trial beat the config's own set ({own}: worst margin "
                                         f"{ref['margin']:+.4f}) on the objective"}
+    fewer = _fewer_passes(b.get("attrs", {}).get("passes"), ref.get("passes"))
+    if fewer:
+        return {"better": False, "why": f"the best trial {b['number']} raises the worst margin ({b['margin']:+.4f} "
+                                        f"against {ref['margin']:+.4f}) but {fewer} on the objective's set"}
+    fewer = None if val is None else _fewer_passes(val["best"].get("passes"), val["reference"].get("passes"))
+    if fewer:
+        return {"better": False, "why": f"the best trial {b['number']} {fewer} on {val['set']} (held out"
+                                        f"{', true plant' if val.get('true_plant') else ''})"}
     if val is not None and not val["best"]["margin"] > val["reference"]["margin"]:
         return {"better": False, "why": f"the best trial {b['number']} ({b['margin']:+.4f} against "
                                         f"{ref['margin']:+.4f}) is no better on {val['set']} (held out"

@@ -84,3 +84,22 @@ def test_the_objective_over_noise_seeds_is_compares_worst_margin(tmp_path, capsy
     assert rep["best"]["margin"] == st.worst_margin("hiftc-tuned")["margin"]
     assert all(len(st.outcomes[(s.name, "hiftc-tuned")].seed_runs) == 2 for s in scen)
     capsys.readouterr()
+
+
+def _result(best, own, validate=None):
+    import types
+    return types.SimpleNamespace(best=best, own=own, validate=validate, reference=None)
+
+
+def test_a_higher_worst_margin_that_passes_fewer_runs_is_not_better():
+    # seen on an identified rig: trial 22 raised the worst margin (-0.444 vs -10) and passed 11 of 36
+    # where the config's own set passed 21 -- written as best.toml before this guard
+    from rtctl.study.tune import verdict
+    own = {"number": 0, "margin": -10.0, "passes": 21}
+    best = {"number": 22, "margin": -0.444, "attrs": {"passes": 11}}
+    v = verdict(_result(best, own))
+    assert not v["better"] and "passes 11 runs against the config's own 21" in v["why"]
+    assert verdict(_result({**best, "attrs": {"passes": 21}}, own))["better"]      # as many: better
+    val = {"set": "held.toml", "best": {"margin": 0.1, "passes": 3}, "reference": {"margin": 0.0, "passes": 4}}
+    v = verdict(_result({**best, "attrs": {"passes": 30}}, own, val))
+    assert not v["better"] and "held.toml" in v["why"] and "passes 3 runs against the config's own 4" in v["why"]
