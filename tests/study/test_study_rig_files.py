@@ -65,5 +65,5 @@ def test_the_envelope_draws_stay_in_their_envelope(name, n, spread):
         assert 0.15 <= abs(s.theta_d) <= 0.8 and abs(s.initial_tip_m) <= 0.088
         assert 0.2 <= s.bouc_wen.mu1 == s.bouc_wen.mu2 <= 0.4 and s.rate_hz in (500.0, 1000.0)
         for k in ("EI", "I", "c"):
-            assert abs(getattr(s.plant, k) / getattr(link, k) - 1.0) <= spread
+            assert abs(s.plant[k] / getattr(link, k) - 1.0) <= spread
     assert {s.faults_label for s in scen} == {"random", "none"}
