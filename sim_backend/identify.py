@@ -75,7 +75,7 @@ from .output_error import (GAIN_KEY, OFFSET_KEY, Nuisance, Problem, Progress,
 from .recording import RecordError, Recording, load_recording
 from .plant import SimConfig
 from .rig_model import (DYNAMIC_KEYS, EFFECT_KEYS, EFFECTS, FIT_KEYS, HELD_KEYS, MOTOR_KEYS, RigModel,
-                        base_config)
+                        base_config, stable_friction)
 
 UNITS = {"EI": "N m^2", "c": "N s/m^2", "I": "kg m^2", "T": "N", "hub_friction_nm_s": "N m s/rad",
          "motor_k_t": "N m/A", "motor_R_m": "ohm", GAIN_KEY: "V per 1/m", OFFSET_KEY: "V",
@@ -1086,9 +1086,10 @@ def fitted_rig(ident: Identification, base: SimConfig) -> Rig:
                                 noise_v=base.resolved("strain_noise_v"),
                                 position_m=v.get("gauge_position_m", base.gauge().position_m),
                                 lowpass_hz=v.get("gauge_lowpass_hz", base.gauge().lowpass_hz))
-    friction = dataclasses.replace(
+    # the friction the fit simulated: its sign's smoothing as the record's rate needed it
+    friction = stable_friction(dataclasses.replace(
         dataclasses.replace(base, coulomb_friction_nm=v.get("coulomb_friction_nm", base.friction().coulomb_nm)).friction(),
-        hub_viscous_nm_s=v["hub_friction_nm_s"])
+        hub_viscous_nm_s=v["hub_friction_nm_s"]), v["I"], ident.rate_hz)
     sensors = dataclasses.replace(rig.sensors, gauge=gauge,
                                   encoder_counts_per_rev=base.resolved("encoder_counts_per_rev"),
                                   tachometer=base.resolved("tachometer"), tip_sensor=base.resolved("tip_sensor"),

@@ -36,6 +36,7 @@ from rtctl.core.errors import ConfigError
 from rtctl.core.schema import from_mapping
 
 from rtctl.core.jit import kernel
+from rtctl.rig import Friction
 from rtctl.rig.modal import curvature_row
 
 from .friction import CoulombFriction
@@ -141,19 +142,23 @@ class RigModel:
                 "locked": [float(f) for f in m.natural_frequencies_hz("locked", count)]}
 
     # -- the effects ---------------------------------------------------------------
-    def friction(self, values: dict) -> CoulombFriction | None:
-        """The hub's Coulomb friction at `values` (None: off, the linear model), cached."""
-        key = ("friction", float(values.get("coulomb_friction_nm", -1.0)))
+    def friction(self, values: dict, rate_hz: float) -> CoulombFriction | None:
+        """The hub's Coulomb friction at `values` (None: off, the linear model), its sign's
+        smoothing widened where the rig's would make the held torque overshoot rest at this
+        rate (`stable_friction`), cached."""
+        key = ("friction", float(values.get("coulomb_friction_nm", -1.0)), float(values.get("I", -1.0)),
+               float(rate_hz))
         if key not in self._effects:
             if len(self._effects) > 256:
                 self._effects.clear()
-            f = self.config({k: values[k] for k in ("coulomb_friction_nm",) if k in values}).friction()
-            self._effects[key] = CoulombFriction(f) if f.breakaway_nm > 0.0 else None
+            f = self.config({k: values[k] for k in ("coulomb_friction_nm", "I") if k in values}).friction()
+            hub = float(values.get("I", self.base.link_params().I))
+            self._effects[key] = CoulombFriction(stable_friction(f, hub, rate_hz)) if f.breakaway_nm > 0.0 else None
         return self._effects[key]
 
     def nonlinear(self, values: dict) -> bool:
         """Coulomb friction is on: the response is no longer linear in the initial deflection."""
-        return self.friction(values) is not None
+        return self.config({k: values[k] for k in ("coulomb_friction_nm",) if k in values}).friction().breakaway_nm > 0
 
     def gauge_map(self, values: dict, model: LinkModel, rate_hz: float):
         """What the gauge reads of the state: None (z''(0), the paper's), or (row over x
@@ -207,7 +212,7 @@ class RigModel:
         else:                                  # [the command before, the one after the switch]
             U = np.stack([rec.input_on_grid(d + 1), rec.input_on_grid(d)], axis=1)
         idx = rec.grid
-        friction = self.friction(values)
+        friction = self.friction(values, rec.rate_hz)
         gauge = self.gauge_map(values, model, rec.rate_hz)
         if friction is None and gauge is None:
             out = np.empty((len(U), 3))
@@ -281,6 +286,18 @@ class RigModel:
     def encoder_quantum(self) -> float:
         cpr = self.base.resolved("encoder_counts_per_rev")
         return 2.0 * math.pi / cpr if cpr else 0.0
+
+
+SMOOTHING_MARGIN = 1.05      # the sign's smoothing at least this times the held-torque bound
+
+
+def stable_friction(f: Friction, hub_inertia: float, rate_hz: float) -> Friction:
+    """`f` with its sign's smoothing at least SMOOTHING_MARGIN × dt F_s / I, the bound
+    below which a friction torque held over a period overshoots rest (what
+    `CoulombFriction.check_step` refuses): a fitted Coulomb level on a light hub
+    at a slow rate needs a wider smoothing, and the rig file written carries it."""
+    need = SMOOTHING_MARGIN * f.breakaway_nm / (float(rate_hz) * float(hub_inertia))
+    return f if f.smoothing_rad_s >= need else dataclasses.replace(f, smoothing_rad_s=need)
 
 
 @kernel
