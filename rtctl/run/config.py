@@ -96,6 +96,10 @@ class KalmanSection:
     modes: int = field(default=2, metadata=meta(1, 200, doc="flexible modes in the model"))
     feedback_modes: int = field(default=0, metadata=meta(0, 200,
                                 doc="modes the z''(0) given to the controller is built from; 0 = all"))
+    control_modes: int = field(default=0, metadata=meta(0, 200,
+                               doc="flexible modes of the free-hub link (the filter's damped modes, lowest "
+                                   "first) the controller's theta, theta_dot, z(L), z''(0) are built from: "
+                                   "the modes above are estimated but not fed back; 0 = all"))
     sensors: tuple[str, ...] = field(default=(), metadata=meta(
         doc="fused Measurement fields (theta, strain_v, theta_dot); empty = all the plant has"))
     EI: float | None = field(default=None, metadata=meta(0.0, lo_open=True, doc="[N m^2]; None = the rig's"))
@@ -179,7 +183,7 @@ class EstimatorSection:
 
 # [safety] cross-check defaults (their reasoning: rtctl.safety.supervisor, deploy/RUNBOOK.md)
 INNOVATION_BOUND = 4.5
-INNOVATION_MODEL_ERROR = 0.1
+INNOVATION_MODEL_ERROR = 0.05
 INNOVATION_THETA_ALLOWANCE_RAD = 0.01
 GAUGE_TIP_LOWPASS_HZ = 10.0
 CHATTER_LIMIT_FRACTION = 0.9
