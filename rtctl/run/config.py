@@ -19,7 +19,7 @@ import os
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 from ..control.gains import nominal_params
 from ..core.registry import ESTIMATORS
@@ -447,12 +447,15 @@ def apply_overrides(data: dict, overrides: Mapping[str, Any] | None) -> dict:
     return data
 
 
-def config_from_mapping(data: Mapping, source: str = "", *, written: bool = False) -> RunConfig:
+def config_from_mapping(data: Mapping, source: str = "", *, written: bool = False,
+                        layers: Sequence[tuple[str, Mapping]] = ()) -> RunConfig:
     """Validate a raw mapping (already merged with overrides) into a RunConfig.
 
     `written`: the mapping is what config files say (load_run_config), so keys
     that only repeat the rig's values get a deprecation note; a resolved config
-    (RunConfig.to_dict, e.g. a study's jobs) holds the rig's values by design."""
+    (RunConfig.to_dict, e.g. a study's jobs) holds the rig's values by design.
+    `layers`: the `extends` chain, base first (_load_mapping's trace): a key that
+    overrides a base's other value is needed, not a repeat."""
     if not isinstance(data, Mapping):
         raise ConfigError("a run config must be a table")
     data = dict(data)
@@ -471,7 +474,7 @@ def config_from_mapping(data: Mapping, source: str = "", *, written: bool = Fals
             ("actuator", "controller", "estimator", "extends", "plant", "rig", "run", "safety", "telemetry")))
     cfg = from_mapping(RunConfig, data)
     if written:
-        notes += _repeats_of_the_rig(cfg, source)
+        notes += _repeats_of_the_rig(cfg, source, layers)
     cfg = with_rig(cfg)
     if source:
         object.__setattr__(cfg, "source", source)
@@ -481,9 +484,12 @@ def config_from_mapping(data: Mapping, source: str = "", *, written: bool = Fals
     return cfg
 
 
-def _repeats_of_the_rig(cfg: RunConfig, source: str) -> tuple[str, ...]:
+def _repeats_of_the_rig(cfg: RunConfig, source: str, layers: Sequence[tuple[str, Mapping]] = ()
+                        ) -> tuple[str, ...]:
     """One note per section whose explicit keys only repeat the rig's values
-    (what older files did before the rig supplied them): they can go."""
+    (what older files did before the rig supplied them): they can go. A key that
+    overrides another value of a base it extends (identify's fitted config over
+    rotflex's explicit EI_nom) is needed and gets no note."""
     try:
         rig = load_rig(cfg.rig)
     except ConfigError:
@@ -494,12 +500,31 @@ def _repeats_of_the_rig(cfg: RunConfig, source: str) -> tuple[str, ...]:
               if getattr(k, f) is not None and getattr(k, f) == getattr(filled, f)]
     nominal = nominal_params(cfg.controller.name, rig.link)
     ctrl = [p for p, v in nominal.items() if p in cfg.controller.params and cfg.controller.params[p] == v]
+    kalman = [f for f in kalman if not _overrides_a_base(layers, ("estimator", "kalman", f))]
+    ctrl = [p for p in ctrl if not _overrides_a_base(layers, ("controller", "params", p))]
     where = f"{source}: " if source else ""
     return tuple(f"{where}[{table}] {', '.join(keys)} repeat{'s' if len(keys) == 1 else ''} the rig's "
                  f"value{'s' if len(keys) > 1 else ''} (rig = {cfg.rig!r} supplies "
                  f"{'it' if len(keys) == 1 else 'them'} now): delete {'it' if len(keys) == 1 else 'them'} "
                  "(docs/rig.md)"
                  for table, keys in (("estimator.kalman", kalman), ("controller.params", ctrl)) if keys)
+
+
+def _overrides_a_base(layers: Sequence[tuple[str, Mapping]], path: tuple[str, ...]) -> bool:
+    """The top layer sets `path` and a base under it sets it to another value."""
+    def value(layer):
+        for part in path:
+            if not isinstance(layer, Mapping) or part not in layer:
+                return _MISSING
+            layer = layer[part]
+        return layer
+    if len(layers) < 2:
+        return False
+    top = value(layers[-1][1])
+    return top is not _MISSING and any(value(m) not in (_MISSING, top) for _, m in layers[:-1])
+
+
+_MISSING = object()
 
 
 def with_rig(cfg: RunConfig) -> RunConfig:
@@ -548,5 +573,6 @@ def preset_for_rig(rig: str | None, plant: str | None = None) -> str | None:
 def load_run_config(path_or_preset: str | None = None,
                     overrides: Mapping[str, Any] | None = None) -> RunConfig:
     """A preset name or a TOML path (None = the default preset), then overrides."""
-    data, source = _load_mapping(path_or_preset or DEFAULT_PRESET)
-    return config_from_mapping(apply_overrides(data, overrides), source, written=True)
+    layers: list = []
+    data, source = _load_mapping(path_or_preset or DEFAULT_PRESET, trace=layers)
+    return config_from_mapping(apply_overrides(data, overrides), source, written=True, layers=layers)

@@ -179,3 +179,19 @@ def test_rig_effects_are_off_in_every_shipped_rig_and_load_from_a_file(tmp_path)
     out = tmp_path / "back.toml"
     out.write_text(rig_toml(r))
     assert load_rig(str(out)) == r
+
+
+def test_a_key_that_overrides_its_bases_other_value_is_not_a_repeat(tmp_path, capsys):
+    """identify's fitted config extends rotflex, whose [controller.params] EI_nom (5 digits) is not
+    the rig's; the fitted file sets EI_nom to its rig's link to override it. That is needed: no note.
+    The same key in a file whose bases never set it is a repeat and keeps its note."""
+    rig = load_rig("rotflex")
+    over = tmp_path / "fitted.toml"
+    over.write_text(f'extends = "rotflex"\n[controller.params]\nEI_nom = {rig.link.EI!r}\n', "utf-8")
+    cfg = load_run_config(str(over))
+    assert cfg.controller.params["EI_nom"] == rig.link.EI and cfg.deprecations == ()
+    assert "rtctl: note:" not in capsys.readouterr().err
+    plain = tmp_path / "plain.toml"
+    plain.write_text(f'extends = "rotflex"\n[controller.params]\nI_nom = {rig.link.I!r}\n', "utf-8")
+    notes = load_run_config(str(plain)).deprecations
+    assert len(notes) == 1 and "[controller.params] I_nom repeats the rig's value" in notes[0]
