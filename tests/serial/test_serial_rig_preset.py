@@ -26,10 +26,9 @@ def test_the_serial_plant_and_its_rigs_map_to_presets():
 def test_the_serial_preset_is_rotflex_with_the_serial_plant():
     s, r = load_run_config("serial-rotflex"), load_run_config("rotflex")
     assert s.plant.name == "serial" and s.plant.options["rig"] == "rotflex"
-    # a retune of rotflex's estimator and limits carries over (but the gauge's model
-    # error estimator_diverged allows: the emulated rig is further from the filter's model) ...
-    assert s.safety == dataclasses.replace(r.safety, innovation_model_error=s.safety.innovation_model_error)
-    assert s.safety.innovation_model_error > r.safety.innovation_model_error
+    # a retune of rotflex's estimator and limits carries over, the supervisor's cross-checks
+    # included (the emulated rig runs as its simulator twin: docs/serial.md) ...
+    assert s.safety == r.safety
     assert s.controller.name == r.controller.name
     # ... the filter is told the device's one-period command latency (PROTOCOL.md §3.1),
     # and the gains are tuned for it (the keys rotflex sets, every one), with the filter
