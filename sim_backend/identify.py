@@ -106,6 +106,12 @@ GATE_STILL_RMS = 3.0
 MISSED_WARN = 0.05
 MISSED_REFUSE = 0.25
 MISSED_LM = 25.0              # ... and only where its score statistic (chi^2, 1 dof) is beyond noise
+# The profile over a fitted tip mass (`profile_effect`): the factors on its fitted value tried; the
+# 95 % profile interval (Δχ² of one parameter) must lie within EFFECT_TOLERANCE of the value, else refused.
+PROFILED_EFFECTS = ("tip_mass_kg",)
+PROFILE_FACTORS = (0.85, 1.15)
+PROFILE_CHI2 = 3.84
+EFFECT_TOLERANCE = {"tip_mass_kg": 0.05}
 # Each effect's probe for the score test: a small amount of it (the low-pass: far above the rate).
 EFFECT_PROBE = {"coulomb_friction_nm": 2e-4, "tip_mass_kg": 2e-4, "gauge_position_m": 1e-3,
                 "gauge_lowpass_hz": None}
@@ -400,6 +406,8 @@ class Identification:
     unjudged: list[str] = field(default_factory=list)   # held-out channels without motion (judged by `still`)
     still: dict = field(default_factory=dict)   # such a channel: (RMS residual, its limit) on the sensor's scale
     correlation: dict = field(default_factory=dict)    # {"names": [...], "matrix": [[...]]} of the estimates
+    # a profiled effect key: (lo, hi) factors of its 95 % profile interval, [(factor, Δχ²)] profiled
+    profiles: dict = field(default_factory=dict)
 
     def fitted(self) -> dict:
         return {k: self.values[k] for k in self.keys}
@@ -409,7 +417,8 @@ class Identification:
                 "base": {k: self.base[k] for k in self.keys},
                 "modes_hz": self.modes_hz, "nrmse": self.nrmse, "holdout_nrmse": self.holdout_nrmse,
                 "warnings": self.warnings, "refused": self.refused, "delay_periods": self.delay,
-                "strain_unit": self.strain_unit, "correlation": self.correlation}
+                "strain_unit": self.strain_unit, "correlation": self.correlation,
+                "profiles": {k: {"interval": [lo, hi], "points": pts} for k, (lo, hi, pts) in self.profiles.items()}}
 
 
 def _pooled_nrmse(recs: list[Recording], preds: list) -> dict:
@@ -573,6 +582,8 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
         warnings.append("--fit-effects auto: " + (", ".join(f"{k} (explains {_pct(f)} of the plain fit's residual)"
                                                           for k, f, _ in found) or "no effect in the records"))
     refused_effects: list[str] = []
+    refused: list[str] = []
+    intervals: dict = {}
     if effect_keys:
         plain = pb.values(x)
         stage("identifiability check (effects)")
@@ -593,6 +604,21 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
         pb, x, more = fit_records(model, recs, with_fx, fx_starts, progress, stage, delays=near, prune=long)
         starts += more
         keys = with_fx
+        stage("profile over the fitted tip mass")
+        better, profile = profile_effect(model, recs, keys, pb, x, progress, stage)
+        if better is not None:
+            # the profile found a lower cost than every start: the fit was in a local minimum
+            pb, x, more = fit_records(model, recs, keys, [("profile", better)], progress, stage, delays=near)
+            starts += more
+            better, profile = profile_effect(model, recs, keys, pb, x, progress, stage)
+        for k, pts in profile.items():
+            lo, hi = profile_interval(pts)
+            intervals[k] = (lo, hi, pts)
+            tol = EFFECT_TOLERANCE.get(k)
+            if tol is not None and not (1.0 - lo <= tol and hi - 1.0 <= tol):
+                refused.append(f"{k} not pinned by these records: its 95 % profile interval "
+                               f"{_pct(lo - 1.0)} .. +{_pct(hi - 1.0)} of its value exceeds ±{_pct(tol)} "
+                               "(docs/identify.md \"Rig effects\")")
     stage("standard errors")
     values, stderr, delay_se, correlation = statistics(pb, x, keys, warnings)
     delay = pb.delay_at(x)
@@ -634,7 +660,7 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
                         f"can only be 0 or 1 period late: the rig file written has sensors.delay_samples = "
                         f"{min(twin_delay, 1)}; pass `rtctl replay --delay {delay:.2f}` to replay with it")
     strain_unit = "rad" if _strain_is_angle(recs) else "V"
-    refused = quality_gate(nrmse, {c: v for c, v in holdout_nrmse.items() if c not in still}, stderr, values,
+    refused = refused + quality_gate(nrmse, {c: v for c, v in holdout_nrmse.items() if c not in still}, stderr, values,
                            keys, warnings, still_rms) + refused_effects
     stage("effects left out (score test)")
     for k, f, lm in missed_effects(pb, x, [k for k in EFFECT_KEYS if k not in keys]):
@@ -656,7 +682,7 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
         input_kind=recs[0].input_kind,
         measured={"rho": model.base.link_params().rho, "L": model.base.link_params().L},
         refused=refused, starts=starts, strain_unit=strain_unit, unjudged=sorted(still), still=still_rms,
-        correlation=correlation)
+        correlation=correlation, profiles=intervals)
 
 
 def quality_gate(nrmse: dict, holdout_nrmse: dict, stderr: dict, values: dict, keys: list[str],
@@ -868,22 +894,22 @@ def screen_effects(model: RigModel, recs: list[Recording], keys: list[str], plai
 
 
 def _grown_fit(model, recs, keys, values, nus, progress, stage, label,
-               window: float = FIRST_WINDOW_S) -> tuple[Problem, object]:
+               window: float = FIRST_WINDOW_S, delay: float = 0.0) -> tuple[Problem, object]:
     """Least squares on growing windows — the first FIRST_WINDOW_S (`window`) of each
     record, then twice that, ... (a lightly damped mode rings for many cycles
     in a long record, and the basin of the fit around its frequency narrows
     with the cycles fitted), then the whole records; channels scaled by their
-    spread, the delay at 0."""
+    spread, the delay at `delay` (0: the starts')."""
     longest = max(r.duration_s for r in recs)
     w = window
     while w < longest:
         stage(f"start {label}: first {w:g} s of {longest:.1f} s")
-        pb = Problem(model, [r.slice(w) for r in recs], keys, values, nuisance=nus, progress=progress)
+        pb = Problem(model, [r.slice(w) for r in recs], keys, values, delay=delay, nuisance=nus, progress=progress)
         sol = pb.solve(max_nfev=40, tol=1e-6)
         values, nus = pb.values(sol.x), pb.nuisances(sol.x)
         w *= 2.0
     stage(f"start {label}: {len(recs)} record(s), {sum(r.duration_s for r in recs):.1f} s")
-    pb = Problem(model, recs, keys, values, nuisance=nus, progress=progress)
+    pb = Problem(model, recs, keys, values, delay=delay, nuisance=nus, progress=progress)
     return pb, pb.solve(max_nfev=60, tol=1e-6)
 
 
@@ -939,6 +965,64 @@ def fit_records(model, recs, keys, starts, progress, stage, delays=PROFILE_DELAY
     pb2 = Problem(model, recs, keys, pb.values(sol.x), delay=pb.delay_at(sol.x), sigmas=sig,
                   nuisance=pb.nuisances(sol.x), progress=progress, fit_delay=True)
     return pb2, pb2.solve(loss="soft_l1", max_nfev=40).x, costs
+
+
+def _plain_cost(model, recs, keys, values, nus, delay) -> tuple[float, int]:
+    """½ Σ r² with the channels scaled by their spread (the starts' weighting) and the rows
+    that count, at `values`, `nus` (no iteration): the profile's common scale."""
+    p = Problem(model, recs, keys, values, delay=delay, nuisance=nus)
+    r = p.residuals(p.x0())
+    return 0.5 * float(r @ r), p.rows_used
+
+
+def profile_effect(model, recs, keys, pb, x, progress, stage) -> tuple[dict | None, dict]:
+    """The profile over each fitted tip mass: the key set to PROFILE_FACTORS × its fitted
+    value, EI and I moved so the fit's first two poles stay (`match_peaks`: the mass/length
+    trade a record of the first modes alone leaves nearly flat), every other key refitted
+    (growing windows, the fitted delay held), each scored by `_plain_cost` on the whole
+    records.
+
+    Returns (a better start, or None; {key: [(factor, Δχ²)]}: 2 Δcost / s², s² the fit's
+    residual variance on that scale; χ²(1) below 3.84 is inside the 95 % interval)."""
+    profiled = [k for k in keys if k in PROFILED_EFFECTS]
+    if not profiled or "EI" not in keys:
+        return None, {}
+    values, nus, delay = pb.values(x), pb.nuisances(x), pb.delay_at(x)
+    c0, rows = _plain_cost(model, recs, keys, values, nus, delay)
+    s2 = 2.0 * c0 / max(1, rows - pb.n)
+    rate = recs[0].rate_hz
+    poles = model_poles_hz(model, values, rate, 2 if "I" in keys else 1)
+    better, best, out = None, c0, {}
+    for k in profiled:
+        out[k] = [(1.0, 0.0)]
+        for f in PROFILE_FACTORS:
+            v = dict(values)
+            v[k] = values[k] * f
+            v, nk, _ = linear_start(model, match_peaks(model, v, poles, rate), recs, keys)
+            held = [q for q in keys if q != k]
+            pk, sol = _grown_fit(model, recs, held, v, nk, progress, stage, f"profile {k} x{f:g}", delay=delay)
+            c, _ = _plain_cost(model, recs, keys, pk.values(sol.x), pk.nuisances(sol.x), delay)
+            out[k].append((f, 2.0 * (c - c0) / s2))
+            if c < best:
+                better, best = pk.values(sol.x), c
+        out[k].sort()
+    return better, out
+
+
+def profile_interval(points: list[tuple[float, float]], level: float = PROFILE_CHI2) -> tuple[float, float]:
+    """The factors (lo, hi) on the fitted value inside which the profile's Δχ² stays below
+    `level`: on each side the parabola in log(factor) through the fit (0) and the nearest
+    profiled factor (exact for a quadratic cost; a flatter profile gives a wider interval)."""
+    out = []
+    for side in (-1.0, 1.0):
+        near = min(((f, d) for f, d in points if (f - 1.0) * side > 0), key=lambda p: abs(p[0] - 1.0),
+                   default=None)
+        if near is None or not near[1] > 0:
+            out.append(0.0 if side < 0 else math.inf)
+            continue
+        half = abs(math.log(near[0])) * math.sqrt(level / near[1])
+        out.append(math.exp(side * half))
+    return out[0], out[1]
 
 
 def statistics(pb: Problem, x: np.ndarray, keys: list[str], warnings: list[str]):
@@ -1038,6 +1122,9 @@ def format_report(ident: Identification) -> str:
     lines.append(f"  correlated (|r| > {SHOWN_CORRELATION:g}): "
                  + (";  ".join(f"{a}/{b} {r:+.3f}" for a, b, r in pairs) or "none")
                  + " (the full matrix: --json)")
+    for k, (lo, hi, pts) in ident.profiles.items():
+        lines.append(f"  profile {k}: 95 % interval {_pct(lo - 1.0)} .. +{_pct(hi - 1.0)} of its value (Δχ² "
+                     + ", ".join(f"x{f:g} {d:.3g}" for f, d in pts if f != 1.0) + ", the rest refitted)")
     fit = ", ".join(f"{c} {100 * v:.2f} %" for c, v in ident.nrmse.items())
     hold = ", ".join(f"{c} {100 * v:.2f} %" for c, v in ident.holdout_nrmse.items()) or "-"
     lines.append(f"  NRMSE  fit: {fit};  held-out: {hold}")
