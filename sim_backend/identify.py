@@ -2,7 +2,7 @@
 
     rtctl identify RUN_DIR [RUN_DIR ...] --config BASE --out FILE.toml
                    [--holdout RUN_DIR ...] [--json FILE] [--fit KEY,KEY,...]
-                   [--fit-effects coulomb,tip_mass,gauge|auto]
+                   [--fit-effects coulomb,tip_mass,gauge,backlash|auto]
 
 Output error on the project's own model (`sim_backend.rig_model`: the FD
 link, the motor, the hub friction, the exact ZOH at the record's rate),
@@ -79,7 +79,8 @@ from .rig_model import (DYNAMIC_KEYS, EFFECT_KEYS, EFFECTS, FIT_KEYS, HELD_KEYS,
 
 UNITS = {"EI": "N m^2", "c": "N s/m^2", "I": "kg m^2", "T": "N", "hub_friction_nm_s": "N m s/rad",
          "motor_k_t": "N m/A", "motor_R_m": "ohm", GAIN_KEY: "V per 1/m", OFFSET_KEY: "V",
-         "tip_mass_kg": "kg", "coulomb_friction_nm": "N m", "gauge_position_m": "m", "gauge_lowpass_hz": "Hz"}
+         "tip_mass_kg": "kg", "coulomb_friction_nm": "N m", "gauge_position_m": "m", "gauge_lowpass_hz": "Hz",
+         "backlash_rad": "rad"}
 UNIDENTIFIABLE = 1.0          # attainable relative error above this: held at BASE
 HUGE_ERROR = 0.25             # fitted relative standard error above this: warned
 FLAT_CORRELATION = 0.995      # |correlation| of two estimates above this: a flat direction
@@ -106,15 +107,15 @@ GATE_STILL_RMS = 3.0
 MISSED_WARN = 0.05
 MISSED_REFUSE = 0.25
 MISSED_LM = 25.0              # ... and only where its score statistic (chi^2, 1 dof) is beyond noise
-# The profile over a fitted tip mass (`profile_effect`): the factors on its fitted value tried; the
+# The profile over a fitted tip mass or backlash (`profile_effect`): the factors on its fitted value tried; the
 # 95 % profile interval (Δχ² of one parameter) must lie within EFFECT_TOLERANCE of the value, else refused.
-PROFILED_EFFECTS = ("tip_mass_kg",)
+PROFILED_EFFECTS = ("tip_mass_kg", "backlash_rad")
 PROFILE_FACTORS = (0.85, 1.15)
 PROFILE_CHI2 = 3.84
-EFFECT_TOLERANCE = {"tip_mass_kg": 0.05}
+EFFECT_TOLERANCE = {"tip_mass_kg": 0.05, "backlash_rad": 0.05}
 # Each effect's probe for the score test: a small amount of it (the low-pass: far above the rate).
 EFFECT_PROBE = {"coulomb_friction_nm": 2e-4, "tip_mass_kg": 2e-4, "gauge_position_m": 1e-3,
-                "gauge_lowpass_hz": None}
+                "gauge_lowpass_hz": None, "backlash_rad": 1e-4}
 
 
 def default_keys(model: RigModel) -> list[str]:
@@ -335,7 +336,7 @@ def hub_still(rec: Recording, quantum: float) -> bool:
 
 
 # Which key of a flat direction to hold first: the least trusted to fit.
-HOLD_ORDER = ("gauge_lowpass_hz", "gauge_position_m", "tip_mass_kg", "coulomb_friction_nm", "motor_R_m", "motor_k_t", "T", "hub_friction_nm_s", "c", "I", "EI", GAIN_KEY)
+HOLD_ORDER = ("backlash_rad", "gauge_lowpass_hz", "gauge_position_m", "tip_mass_kg", "coulomb_friction_nm", "motor_R_m", "motor_k_t", "T", "hub_friction_nm_s", "c", "I", "EI", GAIN_KEY)
 
 
 def unidentifiable(pb: Problem, J: np.ndarray) -> tuple[list[str], list[list[str]]]:
@@ -413,12 +414,14 @@ class Identification:
         return {k: self.values[k] for k in self.keys}
 
     def to_json(self) -> dict:
-        return {"params": self.fitted(), "stderr": {k: self.stderr[k] for k in self.keys},
-                "base": {k: self.base[k] for k in self.keys},
-                "modes_hz": self.modes_hz, "nrmse": self.nrmse, "holdout_nrmse": self.holdout_nrmse,
-                "warnings": self.warnings, "refused": self.refused, "delay_periods": self.delay,
-                "strain_unit": self.strain_unit, "correlation": self.correlation,
-                "profiles": {k: {"interval": [lo, hi], "points": pts} for k, (lo, hi, pts) in self.profiles.items()}}
+        out = {"params": self.fitted(), "stderr": {k: self.stderr[k] for k in self.keys},
+               "base": {k: self.base[k] for k in self.keys},
+               "modes_hz": self.modes_hz, "nrmse": self.nrmse, "holdout_nrmse": self.holdout_nrmse,
+               "warnings": self.warnings, "refused": self.refused, "delay_periods": self.delay,
+               "strain_unit": self.strain_unit, "correlation": self.correlation}
+        if self.profiles:            # a profiled effect was fitted (tip mass, backlash)
+            out["profiles"] = {k: {"interval": [lo, hi], "points": pts} for k, (lo, hi, pts) in self.profiles.items()}
+        return out
 
 
 def _pooled_nrmse(recs: list[Recording], preds: list) -> dict:
@@ -600,11 +603,14 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
         # the delay profile around the plain fit's (the effects move it by a fraction of a period)
         d0 = pb.delay_at(x)
         near = tuple(sorted({int(math.floor(d0)), min(int(math.ceil(d0)), int(PROFILE_DELAYS[-1]))}))
+        if "backlash_rad" in with_fx:
+            # the play lags the hub behind the motor: the plain fit reads part of it as delay
+            near = tuple(sorted(set(near) | {max(0, near[0] - 1)}))
         long = sum(len(r.t) for r in recs) > PRUNE_SAMPLES
         pb, x, more = fit_records(model, recs, with_fx, fx_starts, progress, stage, delays=near, prune=long)
         starts += more
         keys = with_fx
-        stage("profile over the fitted tip mass")
+        stage("profile over the fitted tip mass / backlash")
         better, profile = profile_effect(model, recs, keys, pb, x, progress, stage)
         if better is not None:
             # the profile found a lower cost than every start: the fit was in a local minimum
@@ -854,7 +860,7 @@ def screened_starts(model: RigModel, short: list[Recording], base: dict, keys: l
 # (compiled; with friction each screened point would be a loop in Python).
 EFFECT_LEVELS = {"tip_mass_kg": tuple(0.001 * 2.0 ** i for i in range(5)),
                  "gauge_position_m": (0.003, 0.01, 0.03), "gauge_lowpass_hz": (0.1, 0.3, 1.0),
-                 "coulomb_friction_nm": (0.001, 0.003, 0.01, 0.03)}
+                 "coulomb_friction_nm": (0.001, 0.003, 0.01, 0.03), "backlash_rad": (2.5e-4, 1e-3, 4e-3)}
 
 
 def screen_effects(model: RigModel, recs: list[Recording], keys: list[str], plain: dict, base: dict):
@@ -976,7 +982,7 @@ def _plain_cost(model, recs, keys, values, nus, delay) -> tuple[float, int]:
 
 
 def profile_effect(model, recs, keys, pb, x, progress, stage) -> tuple[dict | None, dict]:
-    """The profile over each fitted tip mass: the key set to PROFILE_FACTORS × its fitted
+    """The profile over each fitted tip mass and backlash: the key set to PROFILE_FACTORS × its fitted
     value, EI and I moved so the fit's first two poles stay (`match_peaks`: the mass/length
     trade a record of the first modes alone leaves nearly flat), every other key refitted
     (growing windows, the fitted delay held), each scored by `_plain_cost` on the whole
@@ -1181,7 +1187,8 @@ def fitted_rig(ident: Identification, base: SimConfig) -> Rig:
                                   encoder_counts_per_rev=base.resolved("encoder_counts_per_rev"),
                                   tachometer=base.resolved("tachometer"), tip_sensor=base.resolved("tip_sensor"),
                                   delay_samples=min(int(round(ident.delay)), 1))
-    return Rig(link=link, motor=motor, sensors=sensors, friction=friction,
+    gear = dataclasses.replace(base.gear(), backlash_rad=v.get("backlash_rad", base.gear().backlash_rad))
+    return Rig(link=link, motor=motor, sensors=sensors, friction=friction, gear=gear,
                description=f"identified from {', '.join(ident.runs)} (BASE {ident.base_name})")
 
 
@@ -1189,7 +1196,7 @@ def fitted_rig(ident: Identification, base: SimConfig) -> Rig:
 RIG_PLANT_KEYS = ("EI", "rho", "L", "I", "T", "c", "segments", "hub_friction_nm_s", "motor_k_t", "motor_R_m",
                   "actuator", "encoder_counts_per_rev", GAIN_KEY, OFFSET_KEY, "strain_noise_v",
                   "tip_sensor", "tachometer", "tip_mass_kg", "coulomb_friction_nm", "gauge_position_m",
-                  "gauge_lowpass_hz")
+                  "gauge_lowpass_hz", "backlash_rad")
 
 
 def write_toml(ident: Identification, out: Path) -> Path:
@@ -1218,7 +1225,7 @@ def write_toml(ident: Identification, out: Path) -> Path:
         where = {GAIN_KEY: "sensors.gauge.v_per_curvature", OFFSET_KEY: "sensors.gauge.offset_v",
                  "hub_friction_nm_s": "friction.hub_viscous_nm_s", "tip_mass_kg": "link.tip_mass",
                  "coulomb_friction_nm": "friction.coulomb_nm", "gauge_position_m": "sensors.gauge.position_m",
-                 "gauge_lowpass_hz": "sensors.gauge.lowpass_hz"}.get(k) \
+                 "gauge_lowpass_hz": "sensors.gauge.lowpass_hz", "backlash_rad": "gear.backlash_rad"}.get(k) \
             or (f"motor.{k[len('motor_'):]}" if k in MOTOR_KEYS else f"link.{k}")
         comments[where] = f"fitted ± {se:.3g} (base {ident.base[k]:.6g})"
     for k in ident.measured:
@@ -1254,7 +1261,8 @@ def write_toml(ident: Identification, out: Path) -> Path:
                     "strain_noise_v": rig.sensors.gauge.noise_v, "tip_sensor": rig.sensors.tip_sensor,
                     "tachometer": rig.sensors.tachometer, "tip_mass_kg": rig.link.tip_mass,
                     "coulomb_friction_nm": rig.friction.coulomb_nm,
-                    "gauge_position_m": rig.sensors.gauge.position_m, "gauge_lowpass_hz": rig.sensors.gauge.lowpass_hz}
+                    "gauge_position_m": rig.sensors.gauge.position_m, "gauge_lowpass_hz": rig.sensors.gauge.lowpass_hz,
+                    "backlash_rad": rig.gear.backlash_rad}
     if rig.motor_params is not None:
         fitted_plant.update(motor_k_t=rig.motor_params.k_t, motor_R_m=rig.motor_params.R_m)
     opts = cfg.plant.options

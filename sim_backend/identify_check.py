@@ -131,10 +131,11 @@ def failures(ident, truth: dict) -> list[str]:
 # friction torque held over a 2 ms period on the lightest drawn hub (0.7 x 2.1e-3 kg m^2) overshoots the
 # rig's 0.01 rad/s sign smoothing (sim_backend.friction.check_step refuses it).
 EFFECT_RANGES = {"coulomb": {"coulomb_friction_nm": (0.003, 0.007)}, "tip_mass": {"tip_mass_kg": (0.004, 0.010)},
-                 "gauge": {"gauge_position_m": (0.005, 0.015), "gauge_lowpass_hz": (150.0, 300.0)}}
+                 "gauge": {"gauge_position_m": (0.005, 0.015), "gauge_lowpass_hz": (150.0, 300.0)},
+                 "backlash": {"backlash_rad": (0.0005, 0.002)}}
 # docs/identify.md "Rig effects": the done-when bounds (relative errors) and how they were derived.
 EFFECT_BOUNDS = {"coulomb_friction_nm": 0.05, "tip_mass_kg": 0.05, "gauge_position_m": 0.10,
-                 "gauge_lowpass_hz": 0.30}
+                 "gauge_lowpass_hz": 0.30, "backlash_rad": 0.05}
 EFFECT_MODE_BOUND = 0.02       # the first two hub-locked and hub-free modes
 DELAY_BOUND = 0.2              # periods
 RECORD_KINDS = ("excite-500", "excite-1000", "closed-loop")

@@ -37,13 +37,13 @@ LOG_BOUND = {"EI": math.log(5.0), "I": math.log(5.0), GAIN_KEY: math.log(5.0),
              "c": math.log(1e3), "hub_friction_nm_s": math.log(1e3),
              # the rig effects: from none (the bottom of the box) to far more than a link carries
              "tip_mass_kg": math.log(1e3), "coulomb_friction_nm": math.log(1e3),
-             "gauge_position_m": math.log(1e3), "gauge_lowpass_hz": math.log(1e2)}
+             "gauge_position_m": math.log(1e3), "gauge_lowpass_hz": math.log(1e2), "backlash_rad": math.log(1e3)}
 # Reference value for a key whose base value is 0 (log space needs a scale).
 ZERO_REF = {"c": 1e-3, "hub_friction_nm_s": 1e-3, "T": 1e-2}
 # Where a freed rig effect starts when BASE has none (the low-pass: at the record's rate, i.e. nearly
 # transparent below the Nyquist frequency).
 EFFECT_START = {"tip_mass_kg": 2e-3, "coulomb_friction_nm": 2e-3, "gauge_position_m": 5e-3,
-                "gauge_lowpass_hz": None}
+                "gauge_lowpass_hz": None, "backlash_rad": 5e-4}
 GN_STEPS = 3                   # Gauss-Newton steps of a held-out record's tip0 (Coulomb friction on)
 TIP0_FD_STEP = 1e-4            # forward-difference step in the initial tip [m] (Coulomb friction on)
 

@@ -39,6 +39,7 @@ from rtctl.core.jit import kernel
 from rtctl.rig import Friction
 from rtctl.rig.modal import curvature_row
 
+from .backlash import BacklashIntegrator
 from .friction import CoulombFriction
 from .gauge import GaugeLowpass
 from .integrators import delayed_zoh_matrix, zoh_trajectory
@@ -51,16 +52,16 @@ DYNAMIC_KEYS = ("EI", "c", "I", "hub_friction_nm_s", "motor_k_t", "motor_R_m", "
 # Rig effects the fit may use (docs/simulator.md "Rig effects"): the tip mass is linear (a
 # DYNAMIC_KEY); Coulomb friction acts on the trajectory, the gauge's position and low-pass
 # on what the gauge reads of it.
-EFFECT_KEYS = ("tip_mass_kg", "coulomb_friction_nm", "gauge_position_m", "gauge_lowpass_hz")
+EFFECT_KEYS = ("tip_mass_kg", "coulomb_friction_nm", "gauge_position_m", "gauge_lowpass_hz", "backlash_rad")
 # The effects by the names `rtctl identify --fit-effects` takes, and the keys each frees.
 EFFECTS = {"coulomb": ("coulomb_friction_nm",), "tip_mass": ("tip_mass_kg",),
-           "gauge": ("gauge_position_m", "gauge_lowpass_hz")}
+           "gauge": ("gauge_position_m", "gauge_lowpass_hz"), "backlash": ("backlash_rad",)}
 GAUGE_KEYS = ("gauge_position_m", "gauge_lowpass_hz")     # the output only: no new trajectory
 # Keys whose change needs a new simulation (the rest are linear in the outputs).
-SIMULATED_KEYS = DYNAMIC_KEYS + ("coulomb_friction_nm",) + GAUGE_KEYS
+SIMULATED_KEYS = DYNAMIC_KEYS + ("coulomb_friction_nm", "backlash_rad") + GAUGE_KEYS
 # Parameters of the strain-gauge model strain_v = gain z''(y_g) + offset.
 SENSOR_KEYS = ("strain_gain_v_per_curvature", "strain_offset_v")
-FIT_KEYS = DYNAMIC_KEYS + ("coulomb_friction_nm",) + GAUGE_KEYS + SENSOR_KEYS
+FIT_KEYS = DYNAMIC_KEYS + ("coulomb_friction_nm", "backlash_rad") + GAUGE_KEYS + SENSOR_KEYS
 HELD_KEYS = ("rho", "L", "segments")      # measured with a scale and a ruler: never fitted
 MOTOR_KEYS = ("motor_k_t", "motor_R_m")
 
@@ -101,7 +102,8 @@ class RigModel:
                "strain_offset_v": float(b.resolved("strain_offset_v")),
                "coulomb_friction_nm": float(b.friction().coulomb_nm),
                "gauge_position_m": float(b.resolved("gauge_position_m")),
-               "gauge_lowpass_hz": float(b.resolved("gauge_lowpass_hz"))}
+               "gauge_lowpass_hz": float(b.resolved("gauge_lowpass_hz")),
+               "backlash_rad": float(b.gear().backlash_rad)}
         if self.motor is not None:
             out["motor_k_t"] = self.motor.k_t
             out["motor_R_m"] = self.motor.R_m
@@ -157,8 +159,30 @@ class RigModel:
         return self._effects[key]
 
     def nonlinear(self, values: dict) -> bool:
-        """Coulomb friction is on: the response is no longer linear in the initial deflection."""
-        return self.config({k: values[k] for k in ("coulomb_friction_nm",) if k in values}).friction().breakaway_nm > 0
+        """Coulomb friction or backlash is on: the response is no longer linear in the initial deflection."""
+        return (self.config({k: values[k] for k in ("coulomb_friction_nm",) if k in values}).friction().breakaway_nm > 0
+                or self.gear(values) is not None)
+
+    def gear(self, values: dict):
+        """The rig's gear with `values`' backlash_rad, or None without play (the rigid hub)."""
+        g = self.config({k: values[k] for k in ("backlash_rad",) if k in values}).gear()
+        return g if g.backlash_rad > 0.0 else None
+
+    def backlash(self, values: dict, model: LinkModel, rate_hz: float):
+        """`sim_backend.backlash.BacklashIntegrator` of `model` behind the gear's play at
+        `values` (the gauge's row and low-pass as `PlantEffects` builds it), or None; cached."""
+        gear = self.gear(values)
+        if gear is None:
+            return None
+        g = self.config({k: values[k] for k in GAUGE_KEYS if k in values}).gauge()
+        key = ("backlash", id(model), gear, float(g.position_m), float(g.lowpass_hz), float(rate_hz))
+        hit = self._cache.get(key)
+        if hit is None or hit[0] is not model:
+            row = (np.concatenate([curvature_row(model.params, g.position_m), np.zeros(model.n)])
+                   if g.position_m > 0.0 or g.lowpass_hz > 0.0 else None)
+            hit = (model, BacklashIntegrator(model, gear, 1.0 / rate_hz, row=row, lowpass_hz=g.lowpass_hz), row)
+            self._cache[key] = hit
+        return hit[1], hit[2]
 
     def gauge_map(self, values: dict, model: LinkModel, rate_hz: float):
         """What the gauge reads of the state: None (z''(0), the paper's), or (row over x
@@ -213,6 +237,22 @@ class RigModel:
             U = np.stack([rec.input_on_grid(d + 1), rec.input_on_grid(d)], axis=1)
         idx = rec.grid
         friction = self.friction(values, rec.rate_hz)
+        play = self.backlash(values, model, rec.rate_hz)
+        if play is not None:
+            # the plant's own integrator behind the play (PlantEffects.integrators): the gauge's
+            # low-pass one of its states, settled on the initial curvature
+            integ, row = play
+            x0 = a[:nx].copy()
+            integ.reset(x0, s=float(row @ x0) if row is not None else 0.0)
+            X, _ = integ.trajectory(U if m == 2 else U[:, 0], frac=frac, friction=friction)
+            if integ.filtered:
+                k = X[:, integ.ns - 1]
+            elif row is not None:
+                k = X[:, :nx] @ row
+            else:
+                k = X[:, 1] * model._zpp_scale
+            res = (X[idx, 0].copy(), k[idx])
+            return res + (X[idx, model.N].copy(),) if with_tip else res
         gauge = self.gauge_map(values, model, rec.rate_hz)
         if friction is None and gauge is None:
             out = np.empty((len(U), 3))

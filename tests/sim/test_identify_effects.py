@@ -48,12 +48,15 @@ def _identify(fit, hold, kind, effects):
     return identify([str(fit)], "rotflex", fit_effects=effects, holdout=[str(hold)])
 
 
-def test_the_model_identify_fits_is_the_simulators(tmp_path):
-    """Every effect on at once: RigModel.simulate (the plant's own effect code) gives the
-    record's true θ and its noiseless gauge volts (float32-free columns: the round-off of a
-    different evaluation order only)."""
+@pytest.mark.parametrize("backlash_rad", (0.0, 0.001), ids=("no-play", "backlash"))
+def test_the_model_identify_fits_is_the_simulators(tmp_path, backlash_rad):
+    """Every effect on at once (with and without gear backlash): RigModel.simulate (the plant's
+    own effect code; with backlash its `BacklashIntegrator`) gives the record's true θ and its
+    noiseless gauge volts (float32-free columns: the round-off of a different evaluation order only)."""
     truth = {"coulomb_friction_nm": 0.005, "tip_mass_kg": 0.006, "gauge_position_m": 0.012,
              "gauge_lowpass_hz": 180.0, "strain_noise_v": 0.0}
+    if backlash_rad:
+        truth["backlash_rad"] = backlash_rad
     rec = load_recording(record_sim(truth, tmp_path, 2.0, "multisine", 1, extra={"run.rate_hz": 500.0}))
     model = RigModel(base_config(load_run_config("rotflex").plant.factory_config()))
     values = {**model.base_values(), **{k: v for k, v in truth.items() if k != "strain_noise_v"}}

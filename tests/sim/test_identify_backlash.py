@@ -1,0 +1,51 @@
+"""`rtctl identify --fit-effects backlash`: gear backlash in the fit (issue 21).
+
+The fit's model runs the simulator's own backlash code (`RigModel.simulate` drives
+`sim_backend.backlash.BacklashIntegrator.trajectory`, the integrator `PlantEffects`
+builds; test_identify_effects.py checks it against a record's truth).
+Hidden draw (identify_check.effect_draw(1, "backlash"): the link's ±30 % draw and a
+half-play of 1.23 mrad the fit is not told), a 4 s 500 Hz excite record, 2 s PRBS held out.
+The fit with the effect costs ~1-2 min (a backlash simulation is a loop over 25 substeps a
+period): behind `-m slow`; left out of the fit it is refused (a few seconds).
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from rtctl.rig import load_rig
+from sim_backend.identify import identify, write_toml
+from sim_backend.identify_check import effect_draw, effect_failures, record_kind
+
+SEED = 1
+FIT_S, HOLD_S = 4.0, 2.0
+
+
+@pytest.fixture(scope="module")
+def backlash_records(tmp_path_factory):
+    truth = effect_draw(SEED, "backlash")
+    root = tmp_path_factory.mktemp("backlash")
+    fit = record_kind(truth, root / "fit", "excite-500", FIT_S, SEED)
+    hold = record_kind(truth, root / "hold", "excite-500", HOLD_S, SEED + 1000, "prbs", held_out=True)
+    return truth, fit, hold
+
+
+def test_backlash_left_out_of_the_fit_is_refused(backlash_records, tmp_path):
+    truth, fit, hold = backlash_records
+    ident = identify([str(fit)], "rotflex", holdout=[str(hold)])
+    assert ident.refused, ident.warnings
+    assert any("backlash" in w for w in ident.warnings), ident.warnings
+    # a fitted play is written to the rig file's [gear] (the slow test writes a real fit's)
+    ident.values["backlash_rad"] = 1.25e-3
+    ident.refused = []                 # (a refused file does not load)
+    write_toml(ident, tmp_path / "fitted.toml")
+    assert load_rig(str(tmp_path / "fitted.rig.toml")).gear.backlash_rad == 1.25e-3
+
+
+@pytest.mark.slow
+def test_identify_recovers_the_hidden_backlash(backlash_records, tmp_path):
+    truth, fit, hold = backlash_records
+    ident = identify([str(fit)], "rotflex", fit_effects="backlash", holdout=[str(hold)])
+    assert not effect_failures(ident, truth, "backlash"), effect_failures(ident, truth, "backlash")
+    write_toml(ident, tmp_path / "fitted.toml")
+    assert load_rig(str(tmp_path / "fitted.rig.toml")).gear.backlash_rad == ident.values["backlash_rad"]
