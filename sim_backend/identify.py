@@ -2,7 +2,7 @@
 
     rtctl identify RUN_DIR [RUN_DIR ...] --config BASE --out FILE.toml
                    [--holdout RUN_DIR ...] [--json FILE] [--fit KEY,KEY,...]
-                   [--fit-effects coulomb,tip_mass,gauge|auto]
+                   [--fit-effects coulomb,tip_mass,gauge,backlash|auto]
 
 Output error on the project's own model (`sim_backend.rig_model`: the FD
 link, the motor, the hub friction, the exact ZOH at the record's rate),
@@ -79,7 +79,8 @@ from .rig_model import (DYNAMIC_KEYS, EFFECT_KEYS, EFFECTS, FIT_KEYS, HELD_KEYS,
 
 UNITS = {"EI": "N m^2", "c": "N s/m^2", "I": "kg m^2", "T": "N", "hub_friction_nm_s": "N m s/rad",
          "motor_k_t": "N m/A", "motor_R_m": "ohm", GAIN_KEY: "V per 1/m", OFFSET_KEY: "V",
-         "tip_mass_kg": "kg", "coulomb_friction_nm": "N m", "gauge_position_m": "m", "gauge_lowpass_hz": "Hz"}
+         "tip_mass_kg": "kg", "coulomb_friction_nm": "N m", "gauge_position_m": "m", "gauge_lowpass_hz": "Hz",
+         "backlash_rad": "rad"}
 UNIDENTIFIABLE = 1.0          # attainable relative error above this: held at BASE
 HUGE_ERROR = 0.25             # fitted relative standard error above this: warned
 FLAT_CORRELATION = 0.995      # |correlation| of two estimates above this: a flat direction
@@ -106,9 +107,15 @@ GATE_STILL_RMS = 3.0
 MISSED_WARN = 0.05
 MISSED_REFUSE = 0.25
 MISSED_LM = 25.0              # ... and only where its score statistic (chi^2, 1 dof) is beyond noise
+# The profile over a fitted tip mass or backlash (`profile_effect`): the factors on its fitted value tried; the
+# 95 % profile interval (Δχ² of one parameter) must lie within EFFECT_TOLERANCE of the value, else refused.
+PROFILED_EFFECTS = ("tip_mass_kg", "backlash_rad")
+PROFILE_FACTORS = (0.85, 1.15)
+PROFILE_CHI2 = 3.84
+EFFECT_TOLERANCE = {"tip_mass_kg": 0.05, "backlash_rad": 0.05}
 # Each effect's probe for the score test: a small amount of it (the low-pass: far above the rate).
 EFFECT_PROBE = {"coulomb_friction_nm": 2e-4, "tip_mass_kg": 2e-4, "gauge_position_m": 1e-3,
-                "gauge_lowpass_hz": None}
+                "gauge_lowpass_hz": None, "backlash_rad": 1e-4}
 
 
 def default_keys(model: RigModel) -> list[str]:
@@ -329,7 +336,7 @@ def hub_still(rec: Recording, quantum: float) -> bool:
 
 
 # Which key of a flat direction to hold first: the least trusted to fit.
-HOLD_ORDER = ("gauge_lowpass_hz", "gauge_position_m", "tip_mass_kg", "coulomb_friction_nm", "motor_R_m", "motor_k_t", "T", "hub_friction_nm_s", "c", "I", "EI", GAIN_KEY)
+HOLD_ORDER = ("backlash_rad", "gauge_lowpass_hz", "gauge_position_m", "tip_mass_kg", "coulomb_friction_nm", "motor_R_m", "motor_k_t", "T", "hub_friction_nm_s", "c", "I", "EI", GAIN_KEY)
 
 
 def unidentifiable(pb: Problem, J: np.ndarray) -> tuple[list[str], list[list[str]]]:
@@ -400,16 +407,21 @@ class Identification:
     unjudged: list[str] = field(default_factory=list)   # held-out channels without motion (judged by `still`)
     still: dict = field(default_factory=dict)   # such a channel: (RMS residual, its limit) on the sensor's scale
     correlation: dict = field(default_factory=dict)    # {"names": [...], "matrix": [[...]]} of the estimates
+    # a profiled effect key: (lo, hi) factors of its 95 % profile interval, [(factor, Δχ²)] profiled
+    profiles: dict = field(default_factory=dict)
 
     def fitted(self) -> dict:
         return {k: self.values[k] for k in self.keys}
 
     def to_json(self) -> dict:
-        return {"params": self.fitted(), "stderr": {k: self.stderr[k] for k in self.keys},
-                "base": {k: self.base[k] for k in self.keys},
-                "modes_hz": self.modes_hz, "nrmse": self.nrmse, "holdout_nrmse": self.holdout_nrmse,
-                "warnings": self.warnings, "refused": self.refused, "delay_periods": self.delay,
-                "strain_unit": self.strain_unit, "correlation": self.correlation}
+        out = {"params": self.fitted(), "stderr": {k: self.stderr[k] for k in self.keys},
+               "base": {k: self.base[k] for k in self.keys},
+               "modes_hz": self.modes_hz, "nrmse": self.nrmse, "holdout_nrmse": self.holdout_nrmse,
+               "warnings": self.warnings, "refused": self.refused, "delay_periods": self.delay,
+               "strain_unit": self.strain_unit, "correlation": self.correlation}
+        if self.profiles:            # a profiled effect was fitted (tip mass, backlash)
+            out["profiles"] = {k: {"interval": [lo, hi], "points": pts} for k, (lo, hi, pts) in self.profiles.items()}
+        return out
 
 
 def _pooled_nrmse(recs: list[Recording], preds: list) -> dict:
@@ -573,6 +585,8 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
         warnings.append("--fit-effects auto: " + (", ".join(f"{k} (explains {_pct(f)} of the plain fit's residual)"
                                                           for k, f, _ in found) or "no effect in the records"))
     refused_effects: list[str] = []
+    refused: list[str] = []
+    intervals: dict = {}
     if effect_keys:
         plain = pb.values(x)
         stage("identifiability check (effects)")
@@ -589,10 +603,28 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
         # the delay profile around the plain fit's (the effects move it by a fraction of a period)
         d0 = pb.delay_at(x)
         near = tuple(sorted({int(math.floor(d0)), min(int(math.ceil(d0)), int(PROFILE_DELAYS[-1]))}))
+        if "backlash_rad" in with_fx:
+            # the play lags the hub behind the motor: the plain fit reads part of it as delay
+            near = tuple(sorted(set(near) | {max(0, near[0] - 1)}))
         long = sum(len(r.t) for r in recs) > PRUNE_SAMPLES
         pb, x, more = fit_records(model, recs, with_fx, fx_starts, progress, stage, delays=near, prune=long)
         starts += more
         keys = with_fx
+        stage("profile over the fitted tip mass / backlash")
+        better, profile = profile_effect(model, recs, keys, pb, x, progress, stage)
+        if better is not None:
+            # the profile found a lower cost than every start: the fit was in a local minimum
+            pb, x, more = fit_records(model, recs, keys, [("profile", better)], progress, stage, delays=near)
+            starts += more
+            better, profile = profile_effect(model, recs, keys, pb, x, progress, stage)
+        for k, pts in profile.items():
+            lo, hi = profile_interval(pts)
+            intervals[k] = (lo, hi, pts)
+            tol = EFFECT_TOLERANCE.get(k)
+            if tol is not None and not (1.0 - lo <= tol and hi - 1.0 <= tol):
+                refused.append(f"{k} not pinned by these records: its 95 % profile interval "
+                               f"{_pct(lo - 1.0)} .. +{_pct(hi - 1.0)} of its value exceeds ±{_pct(tol)} "
+                               "(docs/identify.md \"Rig effects\")")
     stage("standard errors")
     values, stderr, delay_se, correlation = statistics(pb, x, keys, warnings)
     delay = pb.delay_at(x)
@@ -634,7 +666,7 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
                         f"can only be 0 or 1 period late: the rig file written has sensors.delay_samples = "
                         f"{min(twin_delay, 1)}; pass `rtctl replay --delay {delay:.2f}` to replay with it")
     strain_unit = "rad" if _strain_is_angle(recs) else "V"
-    refused = quality_gate(nrmse, {c: v for c, v in holdout_nrmse.items() if c not in still}, stderr, values,
+    refused = refused + quality_gate(nrmse, {c: v for c, v in holdout_nrmse.items() if c not in still}, stderr, values,
                            keys, warnings, still_rms) + refused_effects
     stage("effects left out (score test)")
     for k, f, lm in missed_effects(pb, x, [k for k in EFFECT_KEYS if k not in keys]):
@@ -656,7 +688,7 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
         input_kind=recs[0].input_kind,
         measured={"rho": model.base.link_params().rho, "L": model.base.link_params().L},
         refused=refused, starts=starts, strain_unit=strain_unit, unjudged=sorted(still), still=still_rms,
-        correlation=correlation)
+        correlation=correlation, profiles=intervals)
 
 
 def quality_gate(nrmse: dict, holdout_nrmse: dict, stderr: dict, values: dict, keys: list[str],
@@ -828,7 +860,7 @@ def screened_starts(model: RigModel, short: list[Recording], base: dict, keys: l
 # (compiled; with friction each screened point would be a loop in Python).
 EFFECT_LEVELS = {"tip_mass_kg": tuple(0.001 * 2.0 ** i for i in range(5)),
                  "gauge_position_m": (0.003, 0.01, 0.03), "gauge_lowpass_hz": (0.1, 0.3, 1.0),
-                 "coulomb_friction_nm": (0.001, 0.003, 0.01, 0.03)}
+                 "coulomb_friction_nm": (0.001, 0.003, 0.01, 0.03), "backlash_rad": (2.5e-4, 1e-3, 4e-3)}
 
 
 def screen_effects(model: RigModel, recs: list[Recording], keys: list[str], plain: dict, base: dict):
@@ -868,22 +900,22 @@ def screen_effects(model: RigModel, recs: list[Recording], keys: list[str], plai
 
 
 def _grown_fit(model, recs, keys, values, nus, progress, stage, label,
-               window: float = FIRST_WINDOW_S) -> tuple[Problem, object]:
+               window: float = FIRST_WINDOW_S, delay: float = 0.0) -> tuple[Problem, object]:
     """Least squares on growing windows — the first FIRST_WINDOW_S (`window`) of each
     record, then twice that, ... (a lightly damped mode rings for many cycles
     in a long record, and the basin of the fit around its frequency narrows
     with the cycles fitted), then the whole records; channels scaled by their
-    spread, the delay at 0."""
+    spread, the delay at `delay` (0: the starts')."""
     longest = max(r.duration_s for r in recs)
     w = window
     while w < longest:
         stage(f"start {label}: first {w:g} s of {longest:.1f} s")
-        pb = Problem(model, [r.slice(w) for r in recs], keys, values, nuisance=nus, progress=progress)
+        pb = Problem(model, [r.slice(w) for r in recs], keys, values, delay=delay, nuisance=nus, progress=progress)
         sol = pb.solve(max_nfev=40, tol=1e-6)
         values, nus = pb.values(sol.x), pb.nuisances(sol.x)
         w *= 2.0
     stage(f"start {label}: {len(recs)} record(s), {sum(r.duration_s for r in recs):.1f} s")
-    pb = Problem(model, recs, keys, values, nuisance=nus, progress=progress)
+    pb = Problem(model, recs, keys, values, delay=delay, nuisance=nus, progress=progress)
     return pb, pb.solve(max_nfev=60, tol=1e-6)
 
 
@@ -939,6 +971,64 @@ def fit_records(model, recs, keys, starts, progress, stage, delays=PROFILE_DELAY
     pb2 = Problem(model, recs, keys, pb.values(sol.x), delay=pb.delay_at(sol.x), sigmas=sig,
                   nuisance=pb.nuisances(sol.x), progress=progress, fit_delay=True)
     return pb2, pb2.solve(loss="soft_l1", max_nfev=40).x, costs
+
+
+def _plain_cost(model, recs, keys, values, nus, delay) -> tuple[float, int]:
+    """½ Σ r² with the channels scaled by their spread (the starts' weighting) and the rows
+    that count, at `values`, `nus` (no iteration): the profile's common scale."""
+    p = Problem(model, recs, keys, values, delay=delay, nuisance=nus)
+    r = p.residuals(p.x0())
+    return 0.5 * float(r @ r), p.rows_used
+
+
+def profile_effect(model, recs, keys, pb, x, progress, stage) -> tuple[dict | None, dict]:
+    """The profile over each fitted tip mass and backlash: the key set to PROFILE_FACTORS × its fitted
+    value, EI and I moved so the fit's first two poles stay (`match_peaks`: the mass/length
+    trade a record of the first modes alone leaves nearly flat), every other key refitted
+    (growing windows, the fitted delay held), each scored by `_plain_cost` on the whole
+    records.
+
+    Returns (a better start, or None; {key: [(factor, Δχ²)]}: 2 Δcost / s², s² the fit's
+    residual variance on that scale; χ²(1) below 3.84 is inside the 95 % interval)."""
+    profiled = [k for k in keys if k in PROFILED_EFFECTS]
+    if not profiled or "EI" not in keys:
+        return None, {}
+    values, nus, delay = pb.values(x), pb.nuisances(x), pb.delay_at(x)
+    c0, rows = _plain_cost(model, recs, keys, values, nus, delay)
+    s2 = 2.0 * c0 / max(1, rows - pb.n)
+    rate = recs[0].rate_hz
+    poles = model_poles_hz(model, values, rate, 2 if "I" in keys else 1)
+    better, best, out = None, c0, {}
+    for k in profiled:
+        out[k] = [(1.0, 0.0)]
+        for f in PROFILE_FACTORS:
+            v = dict(values)
+            v[k] = values[k] * f
+            v, nk, _ = linear_start(model, match_peaks(model, v, poles, rate), recs, keys)
+            held = [q for q in keys if q != k]
+            pk, sol = _grown_fit(model, recs, held, v, nk, progress, stage, f"profile {k} x{f:g}", delay=delay)
+            c, _ = _plain_cost(model, recs, keys, pk.values(sol.x), pk.nuisances(sol.x), delay)
+            out[k].append((f, 2.0 * (c - c0) / s2))
+            if c < best:
+                better, best = pk.values(sol.x), c
+        out[k].sort()
+    return better, out
+
+
+def profile_interval(points: list[tuple[float, float]], level: float = PROFILE_CHI2) -> tuple[float, float]:
+    """The factors (lo, hi) on the fitted value inside which the profile's Δχ² stays below
+    `level`: on each side the parabola in log(factor) through the fit (0) and the nearest
+    profiled factor (exact for a quadratic cost; a flatter profile gives a wider interval)."""
+    out = []
+    for side in (-1.0, 1.0):
+        near = min(((f, d) for f, d in points if (f - 1.0) * side > 0), key=lambda p: abs(p[0] - 1.0),
+                   default=None)
+        if near is None or not near[1] > 0:
+            out.append(0.0 if side < 0 else math.inf)
+            continue
+        half = abs(math.log(near[0])) * math.sqrt(level / near[1])
+        out.append(math.exp(side * half))
+    return out[0], out[1]
 
 
 def statistics(pb: Problem, x: np.ndarray, keys: list[str], warnings: list[str]):
@@ -1038,6 +1128,9 @@ def format_report(ident: Identification) -> str:
     lines.append(f"  correlated (|r| > {SHOWN_CORRELATION:g}): "
                  + (";  ".join(f"{a}/{b} {r:+.3f}" for a, b, r in pairs) or "none")
                  + " (the full matrix: --json)")
+    for k, (lo, hi, pts) in ident.profiles.items():
+        lines.append(f"  profile {k}: 95 % interval {_pct(lo - 1.0)} .. +{_pct(hi - 1.0)} of its value (Δχ² "
+                     + ", ".join(f"x{f:g} {d:.3g}" for f, d in pts if f != 1.0) + ", the rest refitted)")
     fit = ", ".join(f"{c} {100 * v:.2f} %" for c, v in ident.nrmse.items())
     hold = ", ".join(f"{c} {100 * v:.2f} %" for c, v in ident.holdout_nrmse.items()) or "-"
     lines.append(f"  NRMSE  fit: {fit};  held-out: {hold}")
@@ -1094,7 +1187,8 @@ def fitted_rig(ident: Identification, base: SimConfig) -> Rig:
                                   encoder_counts_per_rev=base.resolved("encoder_counts_per_rev"),
                                   tachometer=base.resolved("tachometer"), tip_sensor=base.resolved("tip_sensor"),
                                   delay_samples=min(int(round(ident.delay)), 1))
-    return Rig(link=link, motor=motor, sensors=sensors, friction=friction,
+    gear = dataclasses.replace(base.gear(), backlash_rad=v.get("backlash_rad", base.gear().backlash_rad))
+    return Rig(link=link, motor=motor, sensors=sensors, friction=friction, gear=gear,
                description=f"identified from {', '.join(ident.runs)} (BASE {ident.base_name})")
 
 
@@ -1102,7 +1196,7 @@ def fitted_rig(ident: Identification, base: SimConfig) -> Rig:
 RIG_PLANT_KEYS = ("EI", "rho", "L", "I", "T", "c", "segments", "hub_friction_nm_s", "motor_k_t", "motor_R_m",
                   "actuator", "encoder_counts_per_rev", GAIN_KEY, OFFSET_KEY, "strain_noise_v",
                   "tip_sensor", "tachometer", "tip_mass_kg", "coulomb_friction_nm", "gauge_position_m",
-                  "gauge_lowpass_hz")
+                  "gauge_lowpass_hz", "backlash_rad")
 
 
 def write_toml(ident: Identification, out: Path) -> Path:
@@ -1131,7 +1225,7 @@ def write_toml(ident: Identification, out: Path) -> Path:
         where = {GAIN_KEY: "sensors.gauge.v_per_curvature", OFFSET_KEY: "sensors.gauge.offset_v",
                  "hub_friction_nm_s": "friction.hub_viscous_nm_s", "tip_mass_kg": "link.tip_mass",
                  "coulomb_friction_nm": "friction.coulomb_nm", "gauge_position_m": "sensors.gauge.position_m",
-                 "gauge_lowpass_hz": "sensors.gauge.lowpass_hz"}.get(k) \
+                 "gauge_lowpass_hz": "sensors.gauge.lowpass_hz", "backlash_rad": "gear.backlash_rad"}.get(k) \
             or (f"motor.{k[len('motor_'):]}" if k in MOTOR_KEYS else f"link.{k}")
         comments[where] = f"fitted ± {se:.3g} (base {ident.base[k]:.6g})"
     for k in ident.measured:
@@ -1167,7 +1261,8 @@ def write_toml(ident: Identification, out: Path) -> Path:
                     "strain_noise_v": rig.sensors.gauge.noise_v, "tip_sensor": rig.sensors.tip_sensor,
                     "tachometer": rig.sensors.tachometer, "tip_mass_kg": rig.link.tip_mass,
                     "coulomb_friction_nm": rig.friction.coulomb_nm,
-                    "gauge_position_m": rig.sensors.gauge.position_m, "gauge_lowpass_hz": rig.sensors.gauge.lowpass_hz}
+                    "gauge_position_m": rig.sensors.gauge.position_m, "gauge_lowpass_hz": rig.sensors.gauge.lowpass_hz,
+                    "backlash_rad": rig.gear.backlash_rad}
     if rig.motor_params is not None:
         fitted_plant.update(motor_k_t=rig.motor_params.k_t, motor_R_m=rig.motor_params.R_m)
     opts = cfg.plant.options
