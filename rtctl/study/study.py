@@ -131,9 +131,19 @@ def evaluate(metrics: dict, s: Scenario, stop_reason: str = "completed") -> tupl
     return not failed, failed
 
 
-def score(scenarios: list[Scenario], outcomes: dict) -> dict:
+OBJECTIVES = ("worst", "mean-clipped")
+MEAN_CLIP = 1.0      # mean-clipped: each run's worst margin clipped to [-1, 1] before the mean
+
+
+def score(scenarios: list[Scenario], outcomes: dict, objective: str = "worst") -> dict:
     """The objective and what it is made of, from {scenario name: RunOutcome}:
-    worst margin, per criterion its worst margin and binding scenario, passes."""
+    worst margin, per criterion its worst margin and binding scenario, passes,
+    and `value`, the objective named: "worst" = the worst margin (min over runs and
+    criteria), "mean-clipped" = the mean over runs of each run's worst margin clipped
+    to [-MEAN_CLIP, MEAN_CLIP] (docs/tune.md "The objective": it rewards passing more
+    runs where one failed run holds the worst margin at WORST_MARGIN)."""
+    if objective not in OBJECTIVES:
+        raise ConfigError(f"objective {objective!r}: use one of {', '.join(OBJECTIVES)}")
     per_crit: dict[str, tuple[float, str]] = {}
     per_scen: dict[str, float] = {}
     passes = 0
@@ -151,7 +161,10 @@ def score(scenarios: list[Scenario], outcomes: dict) -> dict:
         if vals:
             worst_value[k] = None if any(v is None for v in vals) else max(vals)
     crit, (value, scen) = min(per_crit.items(), key=lambda kv: kv[1][0])
+    mean_clipped = sum(min(max(m, -MEAN_CLIP), MEAN_CLIP) for m in per_scen.values()) / len(per_scen)
     return {"margin": value, "binding_criterion": crit, "binding_scenario": scen, "passes": passes,
+            "objective": objective, "value": value if objective == "worst" else mean_clipped,
+            "mean_clipped": mean_clipped,
             "runs": len(scenarios),
             "criteria": {k: {"margin": v, "scenario": n} for k, (v, n) in per_crit.items()},
             "scenario_margins": per_scen, "worst_values": worst_value}

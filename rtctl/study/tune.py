@@ -130,22 +130,36 @@ def check_space(space: dict[str, Dim], controller: str, config) -> None:
 
 # -- scoring --------------------------------------------------------------------
 
-def score(scenarios: list[Scenario], outcomes: dict) -> dict:
-    """The objective of a set from {scenario name: RunOutcome}: rtctl.study.study.score,
-    the worst margin that `rtctl compare` reports too."""
+OBJECTIVE_LABELS = {"worst": "worst margin", "mean-clipped": "mean clipped margin"}
+
+
+def score(scenarios: list[Scenario], outcomes: dict, objective: str = "worst") -> dict:
+    """The objective of a set from {scenario name: RunOutcome}: rtctl.study.study.score;
+    its `value` is the objective named (`worst`: the worst margin that `rtctl compare`
+    reports too; `mean-clipped`: the mean of each run's worst margin clipped to [-1, 1])."""
     from .study import score as study_score
-    return study_score(scenarios, outcomes)
+    return study_score(scenarios, outcomes, objective)
+
+
+def objective_value(sc: dict) -> float:
+    """A score's objective value (a reference stored by an older study has only `margin`)."""
+    return sc.get("value", sc["margin"])
 
 
 # -- the study in its storage -----------------------------------------------------
 
 def fingerprint_parts(config, controller: str, scenarios: list[Scenario], space: dict[str, Dim],
-                      sampler: str, seed: int, batch: int) -> dict:
-    """What a study depends on, part by part ({"config": ..., "scenarios": ..., ...})."""
-    return {"config": config.data, "controller": controller,
-            "scenarios": [{"name": s.name, **s.params()} for s in scenarios],
-            "space": {k: [d.low, d.high, d.log] for k, d in sorted(space.items())},
-            "sampler": sampler, "seed": seed, "batch": batch}
+                      sampler: str, seed: int, batch: int, objective: str = "worst") -> dict:
+    """What a study depends on, part by part ({"config": ..., "scenarios": ..., ...}).
+    The objective is a part only when it is not the default, so a study started
+    before --objective existed keeps its name (and resumes)."""
+    parts = {"config": config.data, "controller": controller,
+             "scenarios": [{"name": s.name, **s.params()} for s in scenarios],
+             "space": {k: [d.low, d.high, d.log] for k, d in sorted(space.items())},
+             "sampler": sampler, "seed": seed, "batch": batch}
+    if objective != "worst":
+        parts["objective"] = objective
+    return parts
 
 
 def _digest(what) -> str:
@@ -153,8 +167,8 @@ def _digest(what) -> str:
 
 
 def fingerprint(config, controller: str, scenarios: list[Scenario], space: dict[str, Dim], sampler: str,
-                seed: int, batch: int) -> str:
-    return _digest(fingerprint_parts(config, controller, scenarios, space, sampler, seed, batch))
+                seed: int, batch: int, objective: str = "worst") -> str:
+    return _digest(fingerprint_parts(config, controller, scenarios, space, sampler, seed, batch, objective))
 
 
 def part_digests(parts: dict) -> dict:
@@ -210,7 +224,7 @@ def open_study(storage_path: Path, name: str, resume: bool, sampler: str, seed: 
     if names and name not in names:
         changed = _changed_parts(optuna, storage, names, digests)
         what = (f"its {changed} differ from these options" if changed else
-                "other config, scenarios, space, sampler, seed or batch")
+                "other config, scenarios, space, sampler, seed, batch or objective")
         raise ConfigError(f"--storage {str(storage_path)!r} holds another study ({', '.join(names)}): {what}; "
                           "give a new --storage file, or the options that study was started with")
     if name in names and not resume:
@@ -249,35 +263,44 @@ class TuneResult:
     reference: dict | None = None  # the config's own set on the scenario set
     validate: dict | None = None   # {"set", "best": score, "reference": score}
     own: dict | None = None        # trial 0, the config's own set: {"number", "params", "margin"}
+    objective: str = "worst"       # what a trial's value ("margin" of best / own) is: OBJECTIVE_LABELS
 
 
 def tune(*, config, controller: str, scenarios: list[Scenario], space: dict[str, Dim], trials: int,
          pool, storage_path: Path, resume: bool = False, sampler: str = "tpe", seed: int = 0,
          batch: int = DEFAULT_BATCH, faults_dir: Path | None = None,
-         progress: Callable[[str], None] | None = None) -> TuneResult:
+         progress: Callable[[str], None] | None = None, objective: str = "worst",
+         enqueue: list[dict] | None = None) -> TuneResult:
     """Run the study until `trials` trials are complete (counting those already in
-    the storage). Ctrl-C stops it cleanly: the finished trials stay, the ones in
-    flight are marked failed and evaluated again on --resume."""
+    the storage), maximising `objective` (study.OBJECTIVES). `enqueue`: parameter
+    sets evaluated right after trial 0 (a new study only). Ctrl-C stops it cleanly:
+    the finished trials stay, the ones in flight are marked failed and evaluated
+    again on --resume."""
     _optuna()
     from optuna.distributions import FloatDistribution
     from optuna.trial import TrialState
-    from .study import run_one, seed_jobs, worst_of_seeds
+    from .study import OBJECTIVES, run_one, seed_jobs, worst_of_seeds
 
+    if objective not in OBJECTIVES:
+        raise ConfigError(f"--objective {objective!r}: use one of {', '.join(OBJECTIVES)}")
     if not (isinstance(trials, int) and trials >= 1):
         raise ConfigError(f"--trials = {trials!r}: give at least 1 trial")
     if not (isinstance(batch, int) and batch >= 1):
         raise ConfigError(f"--batch = {batch!r}: give an integer >= 1")
-    parts = fingerprint_parts(config, controller, scenarios, space, sampler, seed, batch)
+    parts = fingerprint_parts(config, controller, scenarios, space, sampler, seed, batch, objective)
     name = STUDY_PREFIX + _digest(parts)
     study = open_study(storage_path, name, resume, sampler, seed, part_digests(parts))
     study.set_user_attr("rtctl", {"controller": controller, "config": config.source,
                                   "scenarios": [s.name for s in scenarios], "seed": seed, "sampler": sampler,
-                                  "batch": batch, "space": {k: vars(d) for k, d in space.items()}})
+                                  "batch": batch, "objective": objective,
+                                  "space": {k: vars(d) for k, d in space.items()}})
     _requeue_unfinished(study)
     if not study.trials:                 # trial 0: the config's own set, so no trial is judged alone
         own = own_params(space, controller, config)
         if own is not None:
             study.enqueue_trial(own, user_attrs={OWN_SET: True})
+        for params in enqueue or ():
+            study.enqueue_trial(params, user_attrs={"enqueued": True})
     dists = {k: FloatDistribution(d.low, d.high, log=d.log) for k, d in space.items()}
     by_params = {_key(t.params): t for t in study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))}
 
@@ -308,12 +331,13 @@ def tune(*, config, controller: str, scenarios: list[Scenario], space: dict[str,
             return True
         if len(results[i]) < len(scenarios):
             return False
-        sc = score(scenarios, results[i])
+        sc = score(scenarios, results[i], objective)
         for k in ("binding_criterion", "binding_scenario", "passes", "criteria", "scenario_margins",
-                  "worst_values"):
+                  "worst_values", "mean_clipped"):
             trial.set_user_attr(k, sc[k])
+        trial.set_user_attr("worst_margin", sc["margin"])
         trial.set_user_attr("cpu_s", sum(o.wall_s for o in results[i].values()))
-        study.tell(trial, sc["margin"])
+        study.tell(trial, sc["value"])
         by_params[_key(trial.params)] = study.trials[trial.number]
         ran += 1
         return True
@@ -348,7 +372,7 @@ def tune(*, config, controller: str, scenarios: list[Scenario], space: dict[str,
                 results[i][sname] = worst_of_seeds(by_name[sname], runs)
                 if len(results[i]) == len(scenarios):
                     finished += 1
-                    last = score(scenarios, results[i])["margin"]
+                    last = score(scenarios, results[i], objective)["value"]
                     best_seen = max(best_seen, last)
                     if progress is not None:
                         progress(_progress_line(before + finished, trials, best_seen, last, t0, ran + finished))
@@ -377,7 +401,7 @@ def tune(*, config, controller: str, scenarios: list[Scenario], space: dict[str,
     o = own_trial(study)
     own = None if o is None else {"number": o.number, "params": dict(o.params), "margin": o.value,
                                   "passes": o.user_attrs.get("passes")}
-    return TuneResult(study, space, best, wall, ran, interrupted, own=own)
+    return TuneResult(study, space, best, wall, ran, interrupted, own=own, objective=objective)
 
 
 OWN_SET = "config_own_set"      # user attr of trial 0: the config's own parameter set
@@ -433,31 +457,32 @@ def verdict(result: "TuneResult") -> dict:
     set was run, on it too, passing no fewer runs on either (a higher worst margin bought
     with runs lost elsewhere is not better); otherwise best.toml is the config's own set, marked."""
     b, ref, val = result.best, result.own, result.validate
+    what = OBJECTIVE_LABELS[getattr(result, "objective", "worst")]
     if ref is None and result.reference is not None:    # no trial 0 (a space key without a value to read,
-        ref = {"number": None, "margin": result.reference["margin"]}   # a study from before it): the reference
+        ref = {"number": None, "margin": objective_value(result.reference)}   # a study from before it)
     if b is None or ref is None:
         return {"better": False, "why": "no result for the config's own set to compare with"}
     own = f"trial {ref['number']}" if ref["number"] is not None else "the reference run"
     if b["number"] == ref["number"] or not b["margin"] > ref["margin"]:
-        return {"better": False, "why": f"no trial beat the config's own set ({own}: worst margin "
+        return {"better": False, "why": f"no trial beat the config's own set ({own}: {what} "
                                         f"{ref['margin']:+.4f}) on the objective"}
     fewer = _fewer_passes(b.get("attrs", {}).get("passes"), ref.get("passes"))
     if fewer:
-        return {"better": False, "why": f"the best trial {b['number']} raises the worst margin ({b['margin']:+.4f} "
+        return {"better": False, "why": f"the best trial {b['number']} raises the {what} ({b['margin']:+.4f} "
                                         f"against {ref['margin']:+.4f}) but {fewer} on the objective's set"}
     fewer = None if val is None else _fewer_passes(val["best"].get("passes"), val["reference"].get("passes"))
     if fewer:
         return {"better": False, "why": f"the best trial {b['number']} {fewer} on {val['set']} (held out"
                                         f"{', true plant' if val.get('true_plant') else ''})"}
-    if val is not None and not val["best"]["margin"] > val["reference"]["margin"]:
+    if val is not None and not objective_value(val["best"]) > objective_value(val["reference"]):
         return {"better": False, "why": f"the best trial {b['number']} ({b['margin']:+.4f} against "
                                         f"{ref['margin']:+.4f}) is no better on {val['set']} (held out"
                                         f"{', true plant' if val.get('true_plant') else ''}): "
-                                        f"{val['best']['margin']:+.4f} against the config's own "
-                                        f"{val['reference']['margin']:+.4f}"}
+                                        f"{objective_value(val['best']):+.4f} against the config's own "
+                                        f"{objective_value(val['reference']):+.4f}"}
     return {"better": True, "why": f"trial {b['number']} beats the config's own set ({b['margin']:+.4f} against "
-                                   f"{ref['margin']:+.4f}" + (f"; on {val['set']}: {val['best']['margin']:+.4f} "
-                                   f"against {val['reference']['margin']:+.4f})" if val is not None else ")")}
+                                   f"{ref['margin']:+.4f}" + (f"; on {val['set']}: {objective_value(val['best']):+.4f} "
+                                   f"against {objective_value(val['reference']):+.4f})" if val is not None else ")")}
 
 
 def _requeue_unfinished(study) -> None:
@@ -495,14 +520,14 @@ def _hms(s: float) -> str:
 
 
 def evaluate_set(scenarios: list[Scenario], controller: str, params: dict, config, pool,
-                 faults_dir: Path | None) -> dict:
+                 faults_dir: Path | None, objective: str = "worst") -> dict:
     """One parameter set on a scenario set (the reference, --validate): its score."""
     from .study import run_study
     st = run_study(scenarios, (controller,), faults_dir=faults_dir, params={controller: params},
                    config=config, executor=pool)
     if not st.complete:
         raise KeyboardInterrupt
-    return score(scenarios, {s.name: st.outcomes[(s.name, controller)] for s in scenarios})
+    return score(scenarios, {s.name: st.outcomes[(s.name, controller)] for s in scenarios}, objective)
 
 
 # -- outputs ----------------------------------------------------------------------
@@ -539,7 +564,7 @@ def best_toml(result: TuneResult, config, controller: str, scen_label: str, out_
         params = own["params"]
     else:
         lines = [f"# rtctl tune: trial {b['number']}, the best of {_n_complete(result)} trials on {scen_label}:",
-                 f"# worst normalised margin {b['margin']:+.4f} (binding: {b['attrs'].get('binding_criterion')} "
+                 f"# {OBJECTIVE_LABELS[result.objective]} {b['margin']:+.4f} (binding: {b['attrs'].get('binding_criterion')} "
                  f"on {b['attrs'].get('binding_scenario')})"
                  + (f"; {judged['why']}." if judged is not None else "."),
                  "# Use it at once: rtctl run --config best.toml; rtctl compare --config best.toml",
@@ -568,6 +593,7 @@ def trials_table(result: TuneResult):
     for t in result.study.trials:
         a = t.user_attrs
         r = {"trial": t.number, "state": t.state.name, "margin": t.value,
+             "worst_margin": a.get("worst_margin"),
              "passes": a.get("passes"), "binding_criterion": a.get("binding_criterion"),
              "binding_scenario": a.get("binding_scenario"), "same_as_trial": a.get("same_as_trial"),
              "cpu_s": a.get("cpu_s")}
@@ -647,8 +673,8 @@ def write_plots(result: TuneResult, out: Path) -> list[Path]:
     ax.plot(x, y, "o", ms=4, color="0.4", label="trial")
     ax.step(x, best, where="post", color="C0", label="best so far")
     if result.reference is not None:
-        ax.axhline(result.reference["margin"], color="C1", ls="--", label="the config's own set")
-    _margin_axis(ax, y + ([result.reference["margin"]] if result.reference is not None else []))
+        ax.axhline(objective_value(result.reference), color="C1", ls="--", label="the config's own set")
+    _margin_axis(ax, y + ([objective_value(result.reference)] if result.reference is not None else []))
     ax.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(integer=True))
     ax.set_xlim(-0.5, max(x + [0]) + 0.5)
     ax.set_xlabel("trial")
@@ -703,6 +729,7 @@ def report(result: TuneResult, *, config, controller: str, scen_label: str, comm
     return {
         "command": command, "config": config.source, "controller": controller, "scenarios": scen_label,
         "executor": executor, "sampler": sampler, "seed": seed, "batch": batch, "trials_wanted": trials,
+        "objective": result.objective,
         "trials_complete": len(done), "trials_run_now": result.trials_run, "interrupted": result.interrupted,
         "wall_s": round(result.wall_s, 3),
         "trials_per_minute": round(result.trials_run / result.wall_s * 60, 3) if result.wall_s > 0 else None,
@@ -712,6 +739,7 @@ def report(result: TuneResult, *, config, controller: str, scen_label: str, comm
         "own_set": result.own, "verdict": verdict(result),
         "importance": importances(result) if len(done) >= 4 else {},
         "top": [{"trial": t.number, "margin": t.value, "passes": t.user_attrs.get("passes"),
+                 "worst_margin": t.user_attrs.get("worst_margin"),
                  "binding": f"{t.user_attrs.get('binding_criterion')} on {t.user_attrs.get('binding_scenario')}",
                  "params": dict(t.params)} for t in top],
         "versions": versions(),
@@ -727,8 +755,11 @@ def report_markdown(rep: dict) -> str:
            f"{', INTERRUPTED' if rep['interrupted'] else ''}), sampler {rep['sampler']} seed {rep['seed']} batch "
            f"{rep['batch']}, on {rep['executor']}: {rep['wall_s']:.1f} s wall"
            + (f", {rep['trials_per_minute']:.2f} trials/min" if rep["trials_per_minute"] else "") + ".", "",
-           "Objective: the worst normalised margin, min over runs and criteria of (1 - value/bound); "
-           "> 0 means every criterion of every run is met (a failed run counts as -10).", ""]
+           ("Objective: the worst normalised margin, min over runs and criteria of (1 - value/bound); "
+            "> 0 means every criterion of every run is met (a failed run counts as -10)."
+            if rep.get("objective", "worst") == "worst" else
+            "Objective (`--objective mean-clipped`): the mean over runs of each run's worst normalised margin "
+            "min over criteria of (1 - value/bound), clipped to [-1, 1]; 'margin' below is that mean."), ""]
     if b is None:
         return "\n".join(out + ["No trial completed."]) + "\n"
     a = b["attrs"]
@@ -736,7 +767,7 @@ def report_markdown(rep: dict) -> str:
     if v is not None:
         out += [("**Better than the config's own set:** " if v["better"] else
                  "**NOT BETTER than the config's own set (best.toml is that set, unchanged):** ") + v["why"] + ".", ""]
-    out += ["## Best set", "", f"Trial {b['number']}: worst margin **{b['margin']:+.4f}**, "
+    out += ["## Best set", "", f"Trial {b['number']}: {OBJECTIVE_LABELS[rep.get('objective', 'worst')]} **{b['margin']:+.4f}**, "
             f"{a.get('passes')}/{len(a.get('scenario_margins') or {})} scenarios pass; binding: "
             f"`{a.get('binding_criterion')}` on `{a.get('binding_scenario')}`.", "",
             "| key | value | range | scale |", "|---|---|---|---|"]

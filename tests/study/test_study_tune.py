@@ -10,6 +10,7 @@ optuna = pytest.importorskip("optuna")
 pq = pytest.importorskip("pyarrow.parquet")
 
 from rtctl.cli.main import main  # noqa: E402
+from rtctl.core.errors import ConfigError  # noqa: E402
 from rtctl.study.scenarios import Scenario, load_scenarios  # noqa: E402
 from rtctl.study.study import WORST_MARGIN, RunOutcome, margins  # noqa: E402
 from rtctl.study.tune import score  # noqa: E402
@@ -254,3 +255,53 @@ def test_estimator_keys_are_searched_with_the_gains_and_written_to_their_table(t
     run = run_config(load_scenarios_text(SCEN)[0], "hiftc-tuned", None,
                      {"estimator.kalman.mode_noise": 2.5e-8, "beta2": 70.0}, study_config("rotflex"))
     assert run.estimator.kalman.mode_noise == 2.5e-8 and run.controller.params["beta2"] == 70.0
+
+
+def test_mean_clipped_is_the_mean_of_each_runs_worst_margin_clipped_to_one():
+    a, b, c = Scenario(name="a"), Scenario(name="b", initial_tip_m=0.088), Scenario(name="c")
+    good = {"settling_time_s": 0.07, "steady_state_error_rad": 3e-4, "overshoot_pct": 0.2,
+            "max_abs_tip_after_1p5s_m": 5e-4, "max_abs_tip_after_2p5s_m": 1e-4, "peak_abs_torque_nm": 0.1}
+    ob = {**good, "max_abs_tip_after_1p5s_m": 1.5e-3}               # 88 mm bound 2 mm: margin 0.25
+    outs = {"a": RunOutcome("a", "x", good, "completed", 0.0), "b": RunOutcome("b", "x", ob, "completed", 0.0),
+            "c": RunOutcome("c", "x", good, "trip: theta_limit", 0.0)}
+    worst, mean = score([a, b, c], outs), score([a, b, c], outs, "mean-clipped")
+    assert worst["value"] == worst["margin"] == WORST_MARGIN        # the default: unchanged
+    m = worst["scenario_margins"]
+    assert m["c"] == WORST_MARGIN and m["b"] == pytest.approx(0.25)
+    assert mean["value"] == mean["mean_clipped"] == pytest.approx((m["a"] + 0.25 - 1.0) / 3)   # the trip: -1
+    assert {k: v for k, v in mean.items() if k not in ("value", "objective")} == \
+        {k: v for k, v in worst.items() if k not in ("value", "objective")}
+    with pytest.raises(ConfigError, match="objective 'mean'"):
+        score([a], outs, "mean")
+
+
+def test_objective_mean_clipped_tunes_on_it_and_keeps_the_guard(files, tmp_path, capsys):
+    out = tmp_path / "mean"
+    assert _tune(files, out, "--trials", "3", "--objective", "mean-clipped", "--quiet") in (0, 1)
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["objective"] == "mean-clipped"
+    t = pq.read_table(out / "trials.parquet").to_pylist()
+    assert len(t) == 3
+    for r in t:                       # each trial's value: the mean of its runs' margins, clipped
+        runs = [r["scenario_margin.u1"], r["scenario_margin.u2"]]
+        assert r["margin"] == pytest.approx(sum(min(max(m, -1.0), 1.0) for m in runs) / 2)
+        assert r["worst_margin"] == min(runs)
+    own, best = rep["own_set"], rep["best"]
+    assert own["number"] == 0 and best["margin"] >= own["margin"]
+    assert rep["reference"]["value"] == own["margin"]           # the config's set, judged the same way
+    assert rep["verdict"]["better"] == (best["number"] != 0)
+    assert "mean clipped margin" in capsys.readouterr().out
+    # another objective is another study: its storage is refused, naming the part
+    s, sp = files
+    code = main(["tune", "--scenario", str(s), "--space", str(sp), "--jobs", "1", "--batch", "2", "--seed", "5",
+                 "--trials", "3", "--quiet", "--out", str(out), "--resume"])
+    assert code == 2 and "objective" in capsys.readouterr().err
+
+
+def test_enqueue_evaluates_a_configs_set_after_trial_0(files, tmp_path):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text('extends = "paper-sim"\n[controller.params]\nbeta2 = 90.0\nalpha = 1.5\n')
+    out = tmp_path / "enq"
+    _tune(files, out, "--trials", "2", "--enqueue", str(cfg), "--quiet")
+    t = pq.read_table(out / "trials.parquet").to_pylist()
+    assert (t[1]["param.beta2"], t[1]["param.alpha"]) == (90.0, 1.5)

@@ -36,6 +36,7 @@ from .executor_options import add_arguments as add_executor_arguments
 
 
 def register(sub) -> None:
+    from ...study.study import OBJECTIVES
     from ...study.tune import DEFAULT_BATCH, SAMPLERS
     p = sub.add_parser("tune", help="robust gain search with Optuna (local pool or Dask cluster)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -58,6 +59,12 @@ def register(sub) -> None:
     p.add_argument("--space", default=None, metavar="FILE",
                    help="TOML of key = {low = .., high = .., log = true|false} (default: the tuned HIFTC's "
                         "gains and extension keys, docs/tune.md)")
+    p.add_argument("--objective", choices=OBJECTIVES, default="worst",
+                   help="worst: the worst margin over every run and criterion (default); mean-clipped: the "
+                        "mean over runs of each run's worst margin clipped to [-1, 1] (docs/tune.md)")
+    p.add_argument("--enqueue", action="append", default=[], metavar="CONFIG",
+                   help="a run config (preset or TOML) whose value of each space key is evaluated right after "
+                        "trial 0 (repeatable; a new study only)")
     p.add_argument("--sampler", choices=SAMPLERS, default="tpe", help="Optuna sampler (default: tpe)")
     p.add_argument("--seed", type=int, default=0, help="the sampler's seed (default: 0)")
     p.add_argument("--batch", type=int, default=DEFAULT_BATCH, metavar="K",
@@ -104,6 +111,13 @@ def main(args) -> int:
     val_config = study_config(args.config, overrides, truth) if truth else config
     space = T.load_space(args.space, controller)
     T.check_space(space, controller, config)
+    enqueue = []
+    for spec_ in args.enqueue:
+        params = T.own_params(space, controller, study_config(spec_, overrides))
+        if params is None:
+            raise ConfigError(f"--enqueue {spec_}: a space key has no value in that config; give a config "
+                              "with every key of --space")
+        enqueue.append(params)
     spec = parse_spec(args.jobs, args.cluster)
     out = writable_dir(Path(args.out))
     storage = Path(args.storage) if args.storage else out / "study.journal"
@@ -122,19 +136,19 @@ def main(args) -> int:
         result = T.tune(config=config, controller=controller, scenarios=scenarios, space=space,
                         trials=args.trials, pool=pool, storage_path=storage, resume=args.resume,
                         sampler=args.sampler, seed=args.seed, batch=args.batch, faults_dir=faults,
-                        progress=progress)
+                        progress=progress, objective=args.objective, enqueue=enqueue)
         live.end()
         if not result.interrupted and result.best is not None:
             try:
                 own = dict(config.data["controller"]["params"])
                 result.reference = _cached(result.study, "reference", lambda: T.evaluate_set(
-                    scenarios, controller, {}, config, pool, faults))
+                    scenarios, controller, {}, config, pool, faults, args.objective))
                 if held_out is not None:
                     result.validate = {"set": validate, "true_plant": truth,
                                        "best": T.evaluate_set(held_out, controller, result.best["params"],
-                                                              val_config, pool, faults),
+                                                              val_config, pool, faults, args.objective),
                                        "reference": T.evaluate_set(held_out, controller, {}, val_config, pool,
-                                                                   faults),
+                                                                   faults, args.objective),
                                        "reference_params": own}
             except KeyboardInterrupt:
                 result.interrupted = True
@@ -167,15 +181,17 @@ def _write(result, args, config, controller, label, storage, out) -> int:
     pq.write_table(T.trials_table(result), out / "trials.parquet")
     T.write_plots(result, out)
     b = result.best
-    print(f"rtctl tune: best trial {b['number']}: worst margin {b['margin']:+.4f} "
+    what = T.OBJECTIVE_LABELS[result.objective]
+    print(f"rtctl tune: best trial {b['number']}: {what} {b['margin']:+.4f} "
           f"({b['attrs'].get('binding_criterion')} on {b['attrs'].get('binding_scenario')}), "
           f"{b['attrs'].get('passes')}/{len(b['attrs'].get('scenario_margins') or {})} pass"
-          + (f"; the config's own set: {result.reference['margin']:+.4f}" if result.reference else ""))
+          + (f"; the config's own set: {T.objective_value(result.reference):+.4f}" if result.reference else ""))
     if result.validate:
         v, r = result.validate["best"], result.validate["reference"]
         print(f"rtctl tune: on {result.validate['set']} (held out"
-              f"{', true plant' if result.validate.get('true_plant') else ''}): worst margin {v['margin']:+.4f}, "
-              f"{v['passes']}/{v['runs']} pass; the config's own set: {r['margin']:+.4f}")
+              f"{', true plant' if result.validate.get('true_plant') else ''}): {what} "
+              f"{T.objective_value(v):+.4f}, {v['passes']}/{v['runs']} pass; the config's own set: "
+              f"{T.objective_value(r):+.4f}")
     print(f"wrote {out / 'best.toml'}, report.md, report.json, trials.parquet, history.png, slice.png")
     if result.interrupted:
         print(f"rtctl tune: interrupted; `--resume` with the same options continues the study in {storage}",
@@ -185,4 +201,4 @@ def _write(result, args, config, controller, label, storage, out) -> int:
         print(f"rtctl tune: NOT BETTER: {judged['why']}; best.toml is the config's own set, marked so -- keep "
               "your config")
         return 1
-    return 0 if b["margin"] > 0 else 1
+    return 0 if b["attrs"].get("worst_margin", b["margin"]) > 0 else 1
