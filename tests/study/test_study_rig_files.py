@@ -12,9 +12,11 @@ from rtctl.study.tune import check_space, load_space
 
 RIG = Path(__file__).resolve().parents[2] / "docs" / "rig"
 SCENARIO_FILES = ("mismatch.toml", "robust-500hz.toml", "rotflex-tune.toml", "rotflex-envelope-tune.toml",
-                  "rotflex-envelope-10.toml", "rotflex-envelope-20.toml")
+                  "rotflex-envelope-10.toml", "rotflex-envelope-20.toml", "rotflex-robust-envelope-tune.toml")
 CONFIG_FILES = ("rotflex-delay.toml", "rotflex-robust.toml")
-SPACE_FILES = ("rotflex-space.toml", "rotflex-space-refine.toml", "rotflex-envelope-space.toml")
+SPACE_FILES = ("rotflex-space.toml", "rotflex-space-refine.toml", "rotflex-envelope-space.toml",
+               "rotflex-robust-envelope-space.toml", "rotflex-robust-envelope-space-b.toml",
+               "rotflex-robust-envelope-space-c.toml")
 
 
 def test_every_file_is_covered():
@@ -67,3 +69,10 @@ def test_the_envelope_draws_stay_in_their_envelope(name, n, spread):
         for k in ("EI", "I", "c"):
             assert abs(s.plant[k] / getattr(link, k) - 1.0) <= spread
     assert {s.faults_label for s in scen} == {"random", "none"}
+
+
+def test_the_robust_envelope_tuning_set_is_robust_plus_the_envelope_tuning_draws():
+    """docs/study.md "Robust presets" (24 Dec): the set of the search that holds the robust set too."""
+    scen = {s.name: s.params() for s in load_scenarios(str(RIG / "rotflex-robust-envelope-tune.toml"))}
+    parts = load_scenarios("robust") + load_scenarios(str(RIG / "rotflex-envelope-tune.toml"))
+    assert len(scen) == 76 and scen == {s.name: s.params() for s in parts}
