@@ -25,6 +25,8 @@ import math
 import random
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from ..core import jit
 from ..core.interfaces import StepKernel
 from ..core.jit import Slot, kernel
@@ -93,14 +95,7 @@ def window_index(T, cur, c: int, t: float) -> int:
     x = t + EDGE_TOL
     i = int(cur[c])
     if not (i < n and T[2 + i] <= x and (i + 1 == n or T[2 + i + 1] > x)):
-        lo, hi = 0, n            # bisect_right(starts, x) - 1
-        while lo < hi:
-            mid = (lo + hi) // 2
-            if x < T[2 + mid]:
-                hi = mid
-            else:
-                lo = mid + 1
-        i = lo - 1
+        i = int(np.searchsorted(T[2:2 + n], x, side="right")) - 1    # bisect_right(starts, x) - 1
         if i < 0:
             return -1
         cur[c] = i
