@@ -51,12 +51,14 @@ class StepKernel:
     (float64, read only). `rehome(S, G)` copies both into the given buffers (views
     of the fused call's two slabs) and makes the block use them from then on, so
     the per-block methods, the record and the fused call see one state. The block's
-    recorded signals (its `signal_values()`) are the first `signals` entries of S."""
+    recorded signals (its `signal_values()`) are the first `signals` entries of S.
+    `check`: a second kernel on the same buffers that runs first in the tick, on the raw
+    sample (the safety limit's sample checks, `Safety.kernel`), or None."""
 
-    __slots__ = ("fn", "S", "G", "rehome", "signals")
+    __slots__ = ("fn", "S", "G", "rehome", "signals", "check")
 
-    def __init__(self, fn, S, G, rehome, signals: int = 0):
-        self.fn, self.S, self.G, self.rehome, self.signals = fn, S, G, rehome, signals
+    def __init__(self, fn, S, G, rehome, signals: int = 0, check=None):
+        self.fn, self.S, self.G, self.rehome, self.signals, self.check = fn, S, G, rehome, signals, check
 
     @property
     def name(self) -> str:
@@ -169,6 +171,13 @@ class Safety(Protocol):
 
     def trip(self, reason: str, k: int, detail: str = "") -> None:
         """Latch a stop (the first reason is kept)."""
+
+    # optional (rtctl.loop.fused.tick_chain; without it: the per-block path):
+    # kernel() -> StepKernel | None: fn(S, G, tau, theta, theta_dot, z_tip, zpp0, nis, k, dt) ->
+    # (code, tau) the very kernel limit() calls, check(S, G, seq, t, theta, strain_v, missed, k)
+    # -> code the one check_sample() calls after its flags (tripped, e-stop, the plant's stop);
+    # code 0 = OK (check: 1 = OK, nothing more checked), else a trip that sample_trip(code, m, k)
+    # / limit_trip(code, tau, x, k) latch with its detail.
 
 
 @runtime_checkable

@@ -37,11 +37,15 @@ import signal
 import sys
 import threading
 
+from ..core import jit
+from ..core.interfaces import StepKernel
+from ..core.jit import Slot, kernel
 from ..core.signals import Signal
 from ..core.plant import StrainCalibration
 
 _isfinite = math.isfinite
 _INF = math.inf
+_NAN = math.nan
 
 # theta_jump: the measured second difference of θ may exceed the actuator's own
 # (torque_limit / hub_inertia) dt² by this factor (the beam's root moment, sensor
@@ -101,12 +105,178 @@ NIS_CAP = 20.0
 # so a run that never saturates pays one compare.
 
 
+# The supervisor's numeric state (S) and parameters (G): flat float64 buffers its two
+# kernels work on, `sample_check` (check_sample's checks of the raw sample) and
+# `limit_step` (limit's), which the methods below call and the fused tick calls
+# in the same places (rtctl.loop.fused). NaN in S_SEQ / S_T: no sample yet.
+(S_SEQ, S_T, S_TH1, S_TH2, S_DT1, S_STALE, S_MISSED, S_GAUGE, S_NIS_MEAN, S_NIS_PEAK, S_LAST,
+ S_SAT, S_SLEW, S_LIMIT_FRAC, S_REV_FRAC, S_CHAT_K, S_REV_TICKS, S_LIMIT_PEAK, S_REV_PEAK,
+ S_PRED, S_BOUND) = range(21)
+S_SIZE = 21
+(G_LIMIT, G_THETA_MIN, G_THETA_MAX, G_TIP, G_SLEW, G_STALE, G_MISSED, G_JUMP, G_INNOV, G_NIS_A,
+ G_NIS_FROM, G_GAUGE_ON, G_GAUGE_Q, G_GAUGE_B, G_GAUGE_C, G_CHAT_A, G_CHAT_Q, G_REV_BOUND,
+ G_LIMIT_BOUND) = range(19)
+
+# what the kernels return: OK, OK_DONE (check_sample: a stale sample or a time that is not
+# finite, nothing more checked), else the trip
+OK, OK_DONE = 0.0, 1.0
+TRIPS = ("", "", "overrun", "time_backwards", "seq_backwards", "stale_sensor", "gauge_tip_limit",
+         "theta_jump", "nan_guard", "theta_limit", "tip_limit", "estimator_diverged", "chatter", "chatter")
+(T_OVERRUN, T_TIME_BACK, T_SEQ_BACK, T_STALE, T_GAUGE, T_JUMP, T_NAN, T_THETA, T_TIP, T_DIVERGED,
+ T_REVERSAL, T_AT_LIMIT) = (float(i) for i in range(2, 14))
+
+
+@kernel("float64(float64[::1], float64[::1], float64, float64, float64, float64, float64, float64)")
+def sample_check(S, G, seq, t, theta, strain_v, missed, tick):
+    """check_sample's checks of one raw sample (after the flags it checks in Python):
+    the missed deadlines in a row, sequence and time advancing, the gauge's own tip
+    bound, the hub angle's jump. Returns OK, OK_DONE or the trip (S as of the trip)."""
+    if missed != 0.0:
+        r = S[S_MISSED] + missed
+        S[S_MISSED] = r
+        if r >= G[G_MISSED]:
+            return T_OVERRUN
+    else:
+        S[S_MISSED] = 0.0
+    seq0 = S[S_SEQ]
+    t0 = S[S_T]
+    # every tick but the first: sequence and time advanced (t finite); the
+    # other cases (backwards, stale, a wrapped counter, t not finite) decide here
+    if not (t0 == t0 and seq > seq0 and t0 < t and t < _INF):
+        if t0 == t0 and t < t0:
+            return T_TIME_BACK
+        if seq0 == seq0 and seq < seq0 and seq0 - seq < 2147483648.0:   # (a 32-bit counter may wrap)
+            return T_SEQ_BACK
+        if seq == seq0 or (t0 == t0 and not t > t0):
+            n = S[S_STALE] + 1.0
+            S[S_STALE] = n
+            if n >= G[G_STALE]:
+                return T_STALE
+            S[S_SEQ] = seq
+            return OK_DONE
+        if not math.isfinite(t):
+            S[S_STALE] = 0.0
+            S[S_SEQ] = seq
+            return OK_DONE
+    S[S_STALE] = 0.0
+    S[S_SEQ] = seq
+    S[S_T] = t
+    dt = t - t0 if t0 == t0 else 0.0
+    if G[G_GAUGE_ON] != 0.0:      # y <- (1 - a) y + a tip(v): the low-passed tip on the gauge
+        y = G[G_GAUGE_Q] * S[S_GAUGE] + G[G_GAUGE_B] * strain_v - G[G_GAUGE_C]
+        S[S_GAUGE] = y
+        if y > G[G_TIP] or y < -G[G_TIP]:
+            return T_GAUGE
+    if math.isfinite(theta):
+        th1 = S[S_TH1]
+        if th1 == th1 and dt > 0.0:
+            # predicted from the last step's rate; what is left must be the
+            # actuator's doing: |d2 theta| <= margin a_max dt max(dt, dt_prev) + floor
+            dt1 = S[S_DT1]
+            th2 = S[S_TH2]
+            pred = th1 + ((th1 - th2) * dt / dt1 if th2 == th2 and dt1 > 0.0 else 0.0)
+            bound = G[G_JUMP] * dt * (dt1 if dt1 > dt else dt) + JUMP_FLOOR_RAD
+            if abs(theta - pred) > bound:
+                S[S_PRED] = pred
+                S[S_BOUND] = bound
+                return T_JUMP
+        S[S_TH2] = th1
+        S[S_TH1] = theta
+        S[S_DT1] = dt
+    return OK
+
+
+@kernel
+def _at_limit(S, G, u, tick):
+    """A tick clipped at the torque limit: the chatter fractions (decayed since the last
+    such tick in one power); OK or the trip."""
+    k = S[S_CHAT_K]
+    decay = G[G_CHAT_Q] ** (tick - k) if tick > k else 1.0
+    a = G[G_CHAT_A]
+    S[S_CHAT_K] = tick
+    f = S[S_LIMIT_FRAC] * decay + a
+    S[S_LIMIT_FRAC] = f
+    r = S[S_REV_FRAC] * decay
+    if u * S[S_LAST] < 0.0:          # from the other sign: a reversal toward the other limit
+        r += a
+        S[S_REV_TICKS] += 1.0
+    S[S_REV_FRAC] = r
+    if f > S[S_LIMIT_PEAK]:
+        S[S_LIMIT_PEAK] = f
+    if r > S[S_REV_PEAK]:
+        S[S_REV_PEAK] = r
+    if r > G[G_REV_BOUND]:
+        return T_REVERSAL
+    if f > G[G_LIMIT_BOUND]:
+        return T_AT_LIMIT
+    return OK
+
+
+@kernel("UniTuple(float64, 2)(float64[::1], float64[::1], float64, float64, float64, float64, float64, "
+        "float64, float64, float64)")
+def limit_step(S, G, u, theta, theta_dot, z, zpp0, nis, tick, dt):
+    """limit's checks and shaping of command u in the estimate (theta, theta_dot, z(L),
+    z''(0), nis): NaN guard, limits, the innovation's moving mean, saturation with the
+    chatter fractions, slew. Returns (OK, the torque) or (the trip, 0)."""
+    # one check for the common case (a sum of finite numbers is finite unless
+    # it overflows; then the per-value checks decide)
+    if not math.isfinite(u + theta + theta_dot + z + zpp0) and not (
+            math.isfinite(u) and math.isfinite(theta) and math.isfinite(theta_dot) and math.isfinite(z)
+            and math.isfinite(zpp0)):
+        return T_NAN, 0.0
+    if theta < G[G_THETA_MIN] or theta > G[G_THETA_MAX]:
+        return T_THETA, 0.0
+    if abs(z) > G[G_TIP]:
+        return T_TIP, 0.0
+    if nis >= 0.0:                  # a model-based estimate (NaN: none)
+        if nis > NIS_CAP:           # one outlier tick weighs as much as NIS_CAP
+            nis = NIS_CAP
+        w = S[S_NIS_MEAN]
+        w += G[G_NIS_A] * (nis - w)
+        S[S_NIS_MEAN] = w
+        if w > S[S_NIS_PEAK] and tick >= G[G_NIS_FROM]:   # (the bound: only on a new peak)
+            S[S_NIS_PEAK] = w
+            if w > G[G_INNOV]:
+                return T_DIVERGED, 0.0
+    lim = G[G_LIMIT]
+    if u > lim or u < -lim:
+        u = lim if u > lim else -lim
+        S[S_SAT] += 1.0
+        c = _at_limit(S, G, u, tick)
+        if c != OK:
+            return c, 0.0
+    if dt > 0.0:
+        step = G[G_SLEW] * dt
+        last = S[S_LAST]
+        if u > last + step:
+            u = last + step
+            S[S_SLEW] += 1.0
+        elif u < last - step:
+            u = last - step
+            S[S_SLEW] += 1.0
+    S[S_LAST] = u
+    return OK, u
+
+
 class SafetySupervisor:
     """Saturation + slew shaping and latched trips."""
 
     # the record column of what limit() returns: what is commanded to the plant
     output = Signal("tau", "N m", "the command after safety limiting, written to the plant",
                     plot="/control", label="τ (after safety)")
+
+    # the numeric state, in the kernels' buffer S
+    last = Slot("_s", S_LAST)                    # last torque returned
+    saturated_ticks = Slot("_s", S_SAT, int)
+    slew_limited_ticks = Slot("_s", S_SLEW, int)
+    nis_mean = Slot("_s", S_NIS_MEAN)            # estimator_diverged's moving mean (w)
+    nis_peak = Slot("_s", S_NIS_PEAK)            # its largest value this run
+    gauge_tip = Slot("_s", S_GAUGE)              # gauge_tip_limit's low-passed tip [m]
+    limit_frac = Slot("_s", S_LIMIT_FRAC)        # chatter's moving fractions, as of tick S_CHAT_K
+    reversal_frac = Slot("_s", S_REV_FRAC)
+    reversal_ticks = Slot("_s", S_REV_TICKS, int)
+    limit_frac_peak = Slot("_s", S_LIMIT_PEAK)
+    reversal_frac_peak = Slot("_s", S_REV_PEAK)
 
     def __init__(self, cfg, plant_torque_limit_nm: float = math.inf, hub_inertia: float = math.nan,
                  rate_hz: float = math.nan, gauge: StrainCalibration | None = None):
@@ -131,29 +301,38 @@ class SafetySupervisor:
         # largest hub acceleration the actuator can produce [rad/s²] (inf: unknown → no check)
         self.accel_max = (lim / hub_inertia if _isfinite(hub_inertia) and hub_inertia > 0.0 and _isfinite(lim)
                           else math.inf)
-        self._jump_gain = JUMP_MARGIN * self.accel_max      # the theta_jump bound's constant factor
+        jump_gain = JUMP_MARGIN * self.accel_max      # the theta_jump bound's constant factor
         rated = _isfinite(rate_hz) and rate_hz > 0.0
         self.innovation_bound = float(cfg.innovation_bound) if rated and cfg.innovation_bound > 0.0 else _INF
-        self._nis_a = min(1.0, 1.0 / (cfg.innovation_window_s * rate_hz)) if rated else 0.0
+        nis_a = min(1.0, 1.0 / (cfg.innovation_window_s * rate_hz)) if rated else 0.0
         self.innovation_window_s = float(cfg.innovation_window_s)
         # the steady-state Σ holds once the filter has forgotten its start (the prime's prior)
-        self._nis_from = int(math.ceil(cfg.innovation_grace_s * rate_hz)) if rated else 0
+        nis_from = int(math.ceil(cfg.innovation_grace_s * rate_hz)) if rated else 0
         # gauge_tip_limit: the tip per gauge volt k and the low-pass factor a, folded into
         # y ← q y + b v − c (q = 1 − a, b = a k, c = a k offset); off without a gauge
         g = gauge
         k = (g.curvature_per_volt * g.tip_per_curvature * float(cfg.gauge_tip_factor)
              if g is not None and rated else 0.0)
-        self._gauge_on = bool(k) and _isfinite(k)
-        a = (1.0 - math.exp(-2.0 * math.pi * cfg.gauge_tip_lowpass_hz / rate_hz)) if self._gauge_on else 0.0
-        self._gauge_q, self._gauge_b = 1.0 - a, a * k if self._gauge_on else 0.0
-        self._gauge_c = a * k * g.offset_v if self._gauge_on else 0.0
+        gauge_on = bool(k) and _isfinite(k)
+        a = (1.0 - math.exp(-2.0 * math.pi * cfg.gauge_tip_lowpass_hz / rate_hz)) if gauge_on else 0.0
+        gauge_q, gauge_b = 1.0 - a, a * k if gauge_on else 0.0
+        gauge_c = a * k * g.offset_v if gauge_on else 0.0
         # chatter: per-tick weight of the moving fractions and their bounds (inf: off)
-        self._chat_a = min(1.0, 1.0 / (cfg.chatter_window_s * rate_hz)) if rated else 0.0
-        self._chat_q = 1.0 - self._chat_a
+        chat_a = min(1.0, 1.0 / (cfg.chatter_window_s * rate_hz)) if rated else 0.0
         self.chatter_window_s = float(cfg.chatter_window_s)
         self.reversal_bound = (float(cfg.chatter_reversal_fraction)
                                if rated and cfg.chatter_reversal_fraction > 0.0 else _INF)
         self.limit_bound = float(cfg.chatter_limit_fraction) if rated and cfg.chatter_limit_fraction > 0.0 else _INF
+        self._gauge_on = gauge_on
+        G = [0.0] * 19
+        G[G_LIMIT], G[G_THETA_MIN], G[G_THETA_MAX], G[G_TIP] = lim, self.theta_min, self.theta_max, self.tip_limit
+        G[G_SLEW], G[G_STALE], G[G_MISSED], G[G_JUMP] = self.slew, self.stale_ticks, self.max_missed, jump_gain
+        G[G_INNOV], G[G_NIS_A], G[G_NIS_FROM] = self.innovation_bound, nis_a, nis_from
+        G[G_GAUGE_ON], G[G_GAUGE_Q], G[G_GAUGE_B], G[G_GAUGE_C] = gauge_on, gauge_q, gauge_b, gauge_c
+        G[G_CHAT_A], G[G_CHAT_Q] = chat_a, 1.0 - chat_a
+        G[G_REV_BOUND], G[G_LIMIT_BOUND] = self.reversal_bound, self.limit_bound
+        self._g = jit.buffer(G)
+        self._s = jit.buffer([0.0] * S_SIZE)
         self.reset()
 
     def reset(self) -> None:
@@ -161,26 +340,24 @@ class SafetySupervisor:
         self.reason: str | None = None
         self.detail = ""
         self.trip_tick = -1
-        self.last = 0.0              # last torque returned
-        self.saturated_ticks = 0
-        self.slew_limited_ticks = 0
-        self._seq = None
-        self._t = None
-        self._th1 = self._th2 = math.nan   # the two previous raw hub angles
-        self._dt1 = 0.0                     # the step between them [s]
-        self._stale = 0
-        self._missed_run = 0
+        S = self._s
+        for i in range(S_SIZE):
+            S[i] = 0.0
+        S[S_SEQ] = S[S_T] = S[S_TH1] = S[S_TH2] = _NAN   # no sample yet; the two previous raw hub angles
         self.estop: str | None = None   # set asynchronously (signal handler, record writer)
         self.estop_detail = "operator stop"
-        self.nis_mean = 0.0             # estimator_diverged's moving mean (w)
-        self.nis_peak = 0.0             # its largest value this run
-        self.gauge_tip = 0.0            # gauge_tip_limit's low-passed tip [m]
-        self.limit_frac = 0.0           # chatter's moving fractions, as of tick _chat_k
-        self.reversal_frac = 0.0
-        self._chat_k = 0
-        self.reversal_ticks = 0
-        self.limit_frac_peak = 0.0
-        self.reversal_frac_peak = 0.0
+
+    def kernel(self) -> StepKernel | None:
+        """`limit_step` (and, before the estimator, `sample_check`: `check`) on S and G,
+        for the fused tick (rtctl.loop.fused; compiled kernels only)."""
+        if not jit.ENABLED:
+            return None
+        return StepKernel(limit_step, self._s, self._g, self._rehome, check=sample_check)
+
+    def _rehome(self, S, G) -> None:
+        S[:] = self._s
+        G[:] = self._g
+        self._s, self._g = S, G
 
     def trip(self, reason: str, tick: int, detail: str = "") -> float:
         if not self.tripped:
@@ -201,49 +378,11 @@ class SafetySupervisor:
         """Per-tick checks of the raw sample and the pacing; True = still OK."""
         if self.tripped or self.estop is not None or plant_stop is not None:
             return self._refuse(tick, plant_stop)
-        if missed:
-            self._missed_run += missed
-            if self._missed_run >= self.max_missed:
-                self.trip("overrun", tick, f"{self._missed_run} deadlines missed in a row")
-                return False
-        else:
-            self._missed_run = 0
-        seq, t = m.seq, m.t
-        t0 = self._t
-        # every tick but the first: sequence and time advanced (t finite); the
-        # other cases (backwards, stale, a wrapped counter, t not finite) decide here
-        if not (t0 is not None and seq > self._seq and t0 < t < _INF):
-            done = self._irregular_sample(seq, t, tick)
-            if done is not None:
-                return done
-        self._stale = 0
-        self._seq = seq
-        self._t = t
-        dt = t - t0 if t0 is not None else 0.0
-        if self._gauge_on:            # y ← (1 − a) y + a · tip(v): the low-passed tip on the gauge
-            y = self._gauge_q * self.gauge_tip + self._gauge_b * m.strain_v - self._gauge_c
-            self.gauge_tip = y
-            if y > self.tip_limit or y < -self.tip_limit:
-                self.trip("gauge_tip_limit", tick, f"the strain gauge reads a tip of {abs(y) * 1e3:.1f} mm "
-                                                   f"(through its calibration) > tip_limit_m "
-                                                   f"{self.tip_limit * 1e3:g} mm, whatever the estimate says")
-                return False
-        th = m.theta
-        if _isfinite(th):
-            th1 = self._th1
-            if th1 == th1 and dt > 0.0:
-                # predicted from the last step's rate; what is left must be the
-                # actuator's doing: |Δ²θ| <= margin · a_max · dt · max(dt, dt_prev) + floor
-                dt1 = self._dt1
-                th2 = self._th2
-                pred = th1 + ((th1 - th2) * dt / dt1 if th2 == th2 and dt1 > 0.0 else 0.0)
-                bound = self._jump_gain * dt * (dt1 if dt1 > dt else dt) + JUMP_FLOOR_RAD
-                if abs(th - pred) > bound:
-                    self.trip("theta_jump", tick, f"hub angle {th:.4f} rad, {th - pred:+.4f} rad from "
-                                                  f"where the last step led ({th1:.4f} rad); the actuator "
-                                                  f"can move it {bound:.4f} rad at most")
-                    return False
-            self._th2, self._th1, self._dt1 = th1, th, dt
+        c = sample_check(self._s, self._g, m.seq, m.t, m.theta, m.strain_v if self._gauge_on else _NAN,
+                         missed, tick)
+        if c > OK_DONE:
+            self.sample_trip(c, m, tick)
+            return False
         return True
 
     def _refuse(self, tick: int, plant_stop: str | None) -> bool:
@@ -256,121 +395,66 @@ class SafetySupervisor:
             self.trip("plant_fault", tick, str(plant_stop))
         return False
 
-    def _irregular_sample(self, seq, t, tick: int) -> bool | None:
-        """check_sample for a sample that did not advance both sequence and time
-        (or the first one): False = tripped, True = OK and nothing more to check
-        (stale, or a time that is not finite), None = go on with the hub angle."""
-        seq0, t0 = self._seq, self._t
-        if t0 is not None and t < t0:
-            self.trip("time_backwards", tick, f"sample time {t!r} s after {t0!r} s")
-            return False
-        if seq0 is not None and seq < seq0 and seq0 - seq < 1 << 31:   # (a 32-bit counter may wrap)
-            self.trip("seq_backwards", tick, f"sample sequence {seq} after {seq0}")
-            return False
-        if seq == seq0 or (t0 is not None and not t > t0):
-            self._stale += 1
-            if self._stale >= self.stale_ticks:
-                self.trip("stale_sensor", tick, f"sample seq {seq} / t {t!r} not advancing for "
-                                                f"{self._stale} reads")
-                return False
-            self._seq = seq
-            return True
-        if not _isfinite(t):
-            self._stale = 0
-            self._seq = seq
-            return True
-        return None
+    def sample_trip(self, c: float, m, tick: int) -> None:
+        """The trip `sample_check` returned (c), latched with what it saw."""
+        S = self._s
+        seq, t = m.seq, m.t
+        reason = TRIPS[int(c)]
+        if c == T_OVERRUN:
+            detail = f"{int(S[S_MISSED])} deadlines missed in a row"
+        elif c == T_TIME_BACK:
+            detail = f"sample time {t!r} s after {float(S[S_T])!r} s"
+        elif c == T_SEQ_BACK:
+            detail = f"sample sequence {seq} after {int(S[S_SEQ])}"
+        elif c == T_STALE:
+            detail = f"sample seq {seq} / t {t!r} not advancing for {int(S[S_STALE])} reads"
+        elif c == T_GAUGE:
+            y = float(S[S_GAUGE])
+            detail = (f"the strain gauge reads a tip of {abs(y) * 1e3:.1f} mm (through its calibration) > "
+                      f"tip_limit_m {self.tip_limit * 1e3:g} mm, whatever the estimate says")
+        else:
+            th, th1, pred, bound = m.theta, float(S[S_TH1]), float(S[S_PRED]), float(S[S_BOUND])
+            detail = (f"hub angle {th:.4f} rad, {th - pred:+.4f} rad from where the last step led "
+                      f"({th1:.4f} rad); the actuator can move it {bound:.4f} rad at most")
+        self.trip(reason, tick, detail)
 
     def limit(self, u: float, x, tick: int, dt: float) -> float:
         """Torque allowed to reach the plant for command `u` in state `x`."""
         if self.tripped:
             return 0.0
-        theta = x.theta
-        z = x.z_tip
-        # one check for the common case (a sum of finite numbers is finite unless
-        # it overflows; then the per-value checks below decide, as before)
-        if not _isfinite(u + theta + x.theta_dot + z + x.zpp0) and not (
-                _isfinite(u) and _isfinite(theta) and _isfinite(x.theta_dot) and _isfinite(z)
-                and _isfinite(x.zpp0)):
-            return self.trip("nan_guard", tick, f"u={u!r} theta={theta!r} theta_dot={x.theta_dot!r} "
-                                                f"z_tip={z!r} zpp0={x.zpp0!r}")
-        if theta < self.theta_min or theta > self.theta_max:
-            return self.trip("theta_limit", tick, f"theta={theta:.4f} rad outside "
-                                                  f"[{self.theta_min:g}, {self.theta_max:g}]")
-        if abs(z) > self.tip_limit:
-            return self.trip("tip_limit", tick, f"|z(L)|={abs(z):.4f} m > {self.tip_limit:g} m")
-        nis = x.nis
-        if nis >= 0.0:                  # a model-based estimate (NaN: none)
-            if nis > NIS_CAP:           # one outlier tick weighs as much as NIS_CAP (below)
-                nis = NIS_CAP
-            w = self.nis_mean
-            w += self._nis_a * (nis - w)
-            self.nis_mean = w
-            if w > self.nis_peak and tick >= self._nis_from:   # (the bound: only on a new peak)
-                self.nis_peak = w
-                if w > self.innovation_bound:
-                    return self._diverged(x, tick)
-        lim = self.torque_limit
-        if u > lim:
-            u = lim
-            self.saturated_ticks += 1
-            if self._at_limit(u, tick):
-                return 0.0
-        elif u < -lim:
-            u = -lim
-            self.saturated_ticks += 1
-            if self._at_limit(u, tick):
-                return 0.0
-        if dt > 0.0:
-            step = self.slew * dt
-            last = self.last
-            if u > last + step:
-                u = last + step
-                self.slew_limited_ticks += 1
-            elif u < last - step:
-                u = last - step
-                self.slew_limited_ticks += 1
-        self.last = u
-        return u
+        c, tau = limit_step(self._s, self._g, u, x.theta, x.theta_dot, x.z_tip, x.zpp0, x.nis, tick, dt)
+        if c != OK:
+            return self.limit_trip(c, u, x, tick)
+        return tau
 
-    def _diverged(self, x, tick: int) -> float:
-        """Trip estimator_diverged (the moving mean of the normalised innovation is above its bound)."""
-        return self.trip("estimator_diverged", tick,
-                         f"the estimator's sensors disagree with its model: normalised innovation "
-                         f"{self.nis_mean:.3g} x its own covariance over {self.innovation_window_s:g} s "
-                         f"(bound {self.innovation_bound:g}); estimate theta {x.theta:+.4f} rad vs encoder "
-                         f"{self._th1:+.4f} rad, z''(0) {x.zpp0:+.4g} 1/m; check the rig file, the gauge "
-                         "calibration, the delay")
-
-    def _at_limit(self, u: float, tick: int) -> bool:
-        """A tick clipped at the torque limit: the chatter fractions; True = tripped."""
-        k = self._chat_k
-        decay = self._chat_q ** (tick - k) if tick > k else 1.0
-        a = self._chat_a
-        self._chat_k = tick
-        f = self.limit_frac * decay + a
-        self.limit_frac = f
-        r = self.reversal_frac * decay
-        if u * self.last < 0.0:          # from the other sign: a reversal toward the other limit
-            r += a
-            self.reversal_ticks += 1
-        self.reversal_frac = r
-        if f > self.limit_frac_peak:
-            self.limit_frac_peak = f
-        if r > self.reversal_frac_peak:
-            self.reversal_frac_peak = r
-        if r > self.reversal_bound:
-            self.trip("chatter", tick, f"the command reversed between the {self.torque_limit:g} N m limits on "
-                                       f"{100.0 * r:.1f} % of ticks over {self.chatter_window_s:g} s (bound "
-                                       f"{100.0 * self.reversal_bound:g} %): bang-bang; gains too stiff for "
-                                       "the rig or a diverged estimate")
-            return True
-        if f > self.limit_bound:
-            self.trip("chatter", tick, f"the command sat at the {self.torque_limit:g} N m limit on "
-                                       f"{100.0 * f:.1f} % of ticks over {self.chatter_window_s:g} s (bound "
-                                       f"{100.0 * self.limit_bound:g} %)")
-            return True
-        return False
+    def limit_trip(self, c: float, u: float, x, tick: int) -> float:
+        """The trip `limit_step` returned (c) for command u in state x, latched: 0."""
+        reason = TRIPS[int(c)]
+        theta, z = x.theta, x.z_tip
+        if c == T_NAN:
+            detail = f"u={u!r} theta={theta!r} theta_dot={x.theta_dot!r} z_tip={z!r} zpp0={x.zpp0!r}"
+        elif c == T_THETA:
+            detail = f"theta={theta:.4f} rad outside [{self.theta_min:g}, {self.theta_max:g}]"
+        elif c == T_TIP:
+            detail = f"|z(L)|={abs(z):.4f} m > {self.tip_limit:g} m"
+        elif c == T_DIVERGED:
+            detail = (f"the estimator's sensors disagree with its model: normalised innovation "
+                      f"{self.nis_mean:.3g} x its own covariance over {self.innovation_window_s:g} s "
+                      f"(bound {self.innovation_bound:g}); estimate theta {x.theta:+.4f} rad vs encoder "
+                      f"{float(self._s[S_TH1]):+.4f} rad, z''(0) {x.zpp0:+.4g} 1/m; check the rig file, the gauge "
+                      "calibration, the delay")
+        elif c == T_REVERSAL:
+            r = self.reversal_frac
+            detail = (f"the command reversed between the {self.torque_limit:g} N m limits on "
+                      f"{100.0 * r:.1f} % of ticks over {self.chatter_window_s:g} s (bound "
+                      f"{100.0 * self.reversal_bound:g} %): bang-bang; gains too stiff for "
+                      "the rig or a diverged estimate")
+        else:
+            f = self.limit_frac
+            detail = (f"the command sat at the {self.torque_limit:g} N m limit on "
+                      f"{100.0 * f:.1f} % of ticks over {self.chatter_window_s:g} s (bound "
+                      f"{100.0 * self.limit_bound:g} %)")
+        return self.trip(reason, tick, detail)
 
     def summary(self) -> dict:
         return {"tripped": self.tripped, "reason": self.reason, "detail": self.detail,
