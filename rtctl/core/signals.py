@@ -134,41 +134,65 @@ def names_of(signals: Sequence[Signal]) -> tuple[str, ...]:
     return tuple(s.name for s in signals)
 
 
-def row_writer(layout: RowLayout, params: Sequence[str]):
+def row_writer(layout: RowLayout, params: Sequence[str], columns: Iterable[str] | None = None):
     """One generated function `write(buf, offset, *params)` that packs a row.
 
     Args:
         layout: the row.
         params: the writer's arguments after (buf, offset), in order; each
             block's `source` (and each argument signal's name) must be one.
+        columns: write only these columns (None: all), one `pack_into` per run
+            of consecutive ones (the loop writes a row in two parts: what is
+            known before the plant's write, then the rest, rtctl.loop.control_loop);
+            a block read by `signal_values()` is written whole or not at all.
 
     Returns:
         The function. It reads every value as the layout says (an argument,
         `source.attr`, `obj.attr`, or `*obj.signal_values()`) and packs the
         row with one `struct.pack_into` at byte `offset` of `buf`.
     """
-    env: dict = {"_pack": struct.Struct(f"={layout.n}d").pack_into, "NAN": math.nan}
-    exprs: list[str] = []
+    env: dict = {"NAN": math.nan}
+    keep = None if columns is None else set(columns)
+    items: list[tuple[int, int, str]] = []      # (first column, how many, expression)
+    j = 0
     for i, b in enumerate(layout.blocks):
+        wanted = keep is None or any(s.name in keep for s in b.signals)
         if b.args:
             for s in b.signals:
-                if s.source_attr not in params:
+                if s.source_attr not in params and (keep is None or s.name in keep):
                     raise ValueError(f"{b.owner}: {s.name!r} is not an argument of the row writer")
-                exprs.append(s.source_attr)
+            exprs = [(1, s.source_attr) for s in b.signals]
         elif b.source is not None:
-            if b.source not in params:
+            if b.source not in params and wanted:
                 raise ValueError(f"{b.owner}: source {b.source!r} is not an argument of the row writer")
-            exprs += [f"{b.source}.{s.source_attr}" for s in b.signals]
+            exprs = [(1, f"{b.source}.{s.source_attr}") for s in b.signals]
         else:
             name = f"_b{i}"
             env[name] = b.obj
-            values = getattr(b.obj, "signal_values", None)
-            if values is not None:
-                exprs.append(f"*{name}.signal_values()")
+            if getattr(b.obj, "signal_values", None) is not None:
+                exprs = [(len(b.signals), f"*{name}.signal_values()")]
             else:
-                exprs += [f"{name}.{s.source_attr}" for s in b.signals]
-    src = (f"def write(buf, offset, {', '.join(params)}):\n"
-           f"    _pack(buf, offset, {', '.join(exprs)})\n")
+                exprs = [(1, f"{name}.{s.source_attr}") for s in b.signals]
+        for n, e in exprs:
+            names = layout.names[j:j + n]
+            if keep is None or all(c in keep for c in names):
+                items.append((j, n, e))
+            elif any(c in keep for c in names):
+                raise ValueError(f"{b.owner}: its columns {', '.join(names)} are written whole or not at all")
+            j += n
+    runs: list[list] = []                        # [first column, how many, expressions]
+    for c, n, e in items:
+        if runs and runs[-1][0] + runs[-1][1] == c:
+            runs[-1][1] += n
+            runs[-1][2].append(e)
+        else:
+            runs.append([c, n, [e]])
+    lines = []
+    for r, (c, n, exprs) in enumerate(runs):
+        env[f"_pack{r}"] = struct.Struct(f"={n}d").pack_into
+        at = "offset" if c == 0 else f"offset + {8 * c}"
+        lines.append(f"    _pack{r}(buf, {at}, {', '.join(exprs)})\n")
+    src = f"def write(buf, offset, {', '.join(params)}):\n" + ("".join(lines) or "    pass\n")
     exec(compile(src, f"<row writer: {layout.n} columns>", "exec"), env)   # noqa: S102 - generated once
     write = env["write"]
     write.source = src

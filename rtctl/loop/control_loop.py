@@ -44,18 +44,19 @@ import time
 import numpy as np
 
 from ..core.interfaces import Feedback
-from ..core.signals import RowLayout, row_writer
+from ..core.signals import RowLayout
 from ..core.errors import PlantError
 from ..core.plant import Plant
 from .fused import command_chain
 from .row_buffer import RowBuffer
+from .tick import HEAD_ARGS, TAIL_ARGS, make_tick, tail_writer
 from ..telemetry import NullTelemetry
 
 _clock = time.perf_counter_ns
 # The row writer's (rtctl.core.signals.row_writer) arguments after (buffer, offset): the loop's values by column
-# name, and the data objects blocks are read from (x: State, m: Measurement, a: Applied).
-WRITER_ARGS = ("tick", "t", "x", "m", "v_cmd", "tau_cmd", "tau", "a",
-               "wake_latency_us", "compute_us", "missed", "wall_s")
+# name, and the data objects blocks are read from (x: State, m: Measurement, a: Applied); the tick
+# writes the head, the loop the tail after the plant's write (rtctl.loop.tick)
+WRITER_ARGS = HEAD_ARGS + TAIL_ARGS
 NAN = math.nan
 
 
@@ -82,7 +83,7 @@ class ControlLoop:
     def __init__(self, *, plant, estimator, controller, path, safety, pacer, telemetry,
                  n_ticks: int, rate_hz: float, status=None, status_hz: float = 0.0,
                  profile_hz: float = 0.0, record_profile_hz: float = 0.0, buffer: RowBuffer | None = None,
-                 room_wait_s: float = 10.0, layout: RowLayout, command=None, sense=None):
+                 room_wait_s: float = 10.0, layout: RowLayout, command=None, sense=None, tick=None):
         self.plant = plant
         self.estimator = estimator
         self.controller = controller
@@ -100,11 +101,15 @@ class ControlLoop:
         # (estimator.update, then command; rtctl.loop.fused.tick_chain)
         self.sense = sense
         self.layout = layout        # the run's declared row (rtctl.run.record.record_layout, by the builder)
-        self.write_row = row_writer(self.layout, WRITER_ARGS)
         self.buffer = buffer if buffer is not None else RowBuffer(self.layout.n, max(1, self.n_ticks), bounded=False)
         if self.buffer.rows.shape[1] != self.layout.n:
             raise ValueError(f"row buffer of {self.buffer.rows.shape[1]} columns for a {self.layout.n}-column layout")
         self.rows = self.buffer.rows
+        # the tick's compute and the row's head: tick(m, k, missed, t, dt, fb, j) -> (tau_cmd, tau),
+        # one compiled call when the builder fused it (`tick`: rtctl.loop.fused.FusedTick), else per block
+        self.tick = make_tick(plant=plant, estimator=estimator, safety=safety, command=self.command, sense=sense,
+                              fused=tick, layout=layout, rows=self.rows)
+        self.write_tail = tail_writer(self.layout)
         # lockstep (no deadlines): wait this long for the record writer when the ring is full
         self.room_wait_s = float(room_wait_s)
         self.status_every = _every(rate_hz, status_hz) if status is not None else 0
@@ -120,17 +125,16 @@ class ControlLoop:
         cap = buf.capacity
         soft = cap // 2 if buf.bounded else 1 << 62      # next row index at which to see the writer
         wait_room = 0.0 if pacer.has_deadlines or pacer.mode == "hardware" else self.room_wait_s
-        # The row goes into the record by one struct.pack_into on the buffer's bytes
-        # (write_row, generated from the layout): ~2x cheaper than numpy converting a list.
+        # The row goes into the record in two parts: its head by the tick (one compiled call,
+        # or struct.pack_into generated from the layout), its tail by write_tail after the write.
         rows_bytes = memoryview(rows).cast("B")
-        write_row = self.write_row
+        write_tail = self.write_tail
         stride = self.layout.n * 8
         n_grid = self.n_ticks
         hardware = pacer.mode == "hardware"
         # Bound methods and column indices, looked up once.
         wait, read, write, heartbeat = pacer.wait, plant.read, plant.write, plant.heartbeat
-        est_update, command, sense = est.update, self.command, self.sense
-        check_sample, limit = safety.check_sample, safety.limit
+        tick = self.tick
         # the base's heartbeat does nothing: skip it (judged on the method the loop calls,
         # so a delegating wrapper's inner plant decides, not the wrapper's class)
         beat = getattr(heartbeat, "__func__", None) is not Plant.heartbeat
@@ -180,18 +184,15 @@ class ControlLoop:
                         missed = gap if gap > 0 else 0
                         missed_total += missed
                     seq_prev = m.seq
-                # -- update: estimate, control, actuator path, safety ----------------------
-                ok = check_sample(m, k, missed, plant.stop_reason)
-                if ok:
-                    if sense is not None:       # the estimator in the command chain's call
-                        x, v, tau_cmd = sense(m, t, dt, fb)
-                    else:
-                        x = est_update(m, t, dt)
-                        v, tau_cmd = command(x, t, dt, fb)
-                    tau = limit(tau_cmd, x, k, dt)
-                else:
-                    x = est_update(m, t, dt)
-                    v = tau_cmd = tau = 0.0
+                if i >= soft:              # the ring: wake the writer; full → wait (lockstep) or trip
+                    soft, _end = buf.room(i, wait_room)
+                    if soft < 0:
+                        safety.trip("record_failed", k, "the record writer fell "
+                                    f"{cap} rows behind (disk too slow or stuck)")
+                        break
+                j = i % cap
+                # -- update: checks, estimate, control, actuator path, safety; the row's head --
+                tau_cmd, tau = tick(m, k, missed, t, dt, fb, j)
                 t_comp = _clock()
                 # -- write, and the feedback the next step gets ---------------------------
                 try:
@@ -208,18 +209,11 @@ class ControlLoop:
                 if beat:
                     heartbeat()
                 t_prev = t
-                # -- the record row ---------------------------------------------------
+                # -- the record row's tail ---------------------------------------------------
                 lat = pacer.latency_ns
-                if i >= soft:              # the ring: wake the writer; full → wait (lockstep) or trip
-                    soft, _end = buf.room(i, wait_room)
-                    if soft < 0:
-                        safety.trip("record_failed", k, "the record writer fell "
-                                    f"{cap} rows behind (disk too slow or stuck)")
-                        break
-                j = i % cap
-                write_row(rows_bytes, j * stride, k, t, x, m, v, tau_cmd, tau, applied,   # WRITER_ARGS
-                          lat * 1e-3 if lat >= 0 else NAN, (t_comp - t_read) * 1e-3, missed,
-                          (t_read - t_start) * 1e-9)
+                write_tail(rows_bytes, j * stride, applied,          # TAIL_ARGS
+                           lat * 1e-3 if lat >= 0 else NAN, (t_comp - t_read) * 1e-3, missed,
+                           (t_read - t_start) * 1e-9)
                 i += 1
                 buf.n = i
                 if live_tel:

@@ -35,6 +35,7 @@ import numpy as np
 from ..core import jit
 from ..core.interfaces import IDENTITY
 from ..core.signals import Block, RowLayout
+from ..safety.supervisor import T_NAN as T_LIMIT_FIRST    # the first of limit_step's trips
 
 # the generated kernel's signature: the two slabs, then the controller's inputs (-> v, tau_cmd),
 # or, after a controller without a kernel, the stages' (-> tau_cmd)
@@ -45,6 +46,9 @@ STAGES_SIGNATURE = "float64(float64[::1], float64[::1], float64, float64, float6
 # estimator's input, theta_d, saturated, given -> the estimator's flag and 8 outputs, v, tau_cmd
 ESTIMATOR_SIGNATURE = ("UniTuple(float64, 11)(float64[::1], float64[::1], float64, float64, float64, float64, "
                        "float64, float64, float64, float64, boolean, boolean)")
+SYNC = 9             # the fused tick's S ends with a flag (1: newer than the Python objects), the estimate
+ESTIMATOR_PY = -1.0  # the fused tick's code: the estimator left this tick to its Python path
+SAMPLE = ("theta", "strain_v", "theta_dot", "z_tip")   # the raw sample an estimator's kernel takes (a0..a3)
 HEAD = 6             # G's head, per block: S from, S to, G from, G to, its signals' copy from, how many
 _compiled: dict = {}     # generated source → its compiled kernel (per process)
 
@@ -139,15 +143,16 @@ def merged_layout(layout: RowLayout, chain: ChainSignals) -> RowLayout:
     return RowLayout(blocks[:lo] + [merged] + blocks[hi:])
 
 
-def slabs(kernels):
+def slabs(kernels, tail: int = 0):
     """The two slabs of the fused call, each block re-homed onto its views (G's head:
     the offsets), and after the blocks' states in S the copy of their recorded
-    signals (R, as of now). Returns (S, G, R)."""
+    signals (R, as of now), then `tail` more entries (the fused tick's estimate, see
+    `tick_source`). Returns (S, G, R)."""
     n = len(kernels)
     s_sizes = [len(k.S) for k in kernels]
     g_sizes = [len(k.G) for k in kernels]
     r_sizes = [k.signals for k in kernels]
-    S = np.zeros(sum(s_sizes) + sum(r_sizes))
+    S = np.zeros(sum(s_sizes) + sum(r_sizes) + tail)
     G = np.zeros(HEAD * n + sum(g_sizes))
     s0, g0, r0 = 0, HEAD * n, sum(s_sizes)
     for i, k in enumerate(kernels):
@@ -157,7 +162,7 @@ def slabs(kernels):
         s0 += s_sizes[i]
         g0 += g_sizes[i]
         r0 += r_sizes[i]
-    return S, G, S[sum(s_sizes):]
+    return S, G, S[sum(s_sizes):len(S) - tail]
 
 
 def source(kernels, lead: bool = True, estimator: bool = False) -> str:
@@ -230,21 +235,25 @@ def _estimator_source(kernels) -> str:
 
 
 def _compile(kernels, lead: bool = True, estimator: bool = False):
-    src = source(kernels, lead, estimator)
+    return _compile_source(source(kernels, lead, estimator))
+
+
+def _compile_source(src: str, name: str = "command"):
+    """The generated kernel `name` of `src`, compiled (once per process; on disk per machine)."""
     fn = _compiled.get(src)
     if fn is None:
         digest = hashlib.sha256(src.encode()).hexdigest()[:16]
-        name = f"rtctl_fused_{digest}"
-        path = cache_dir() / f"{name}.py"
+        module = f"rtctl_fused_{digest}"
+        path = cache_dir() / f"{module}.py"
         if not (path.exists() and path.read_text("utf-8") == src):
             tmp = path.with_suffix(f".{os.getpid()}.tmp")
             tmp.write_text(src, "utf-8")
             os.replace(tmp, path)           # a concurrent worker writes the same bytes
-        spec = importlib.util.spec_from_file_location(name, path)
+        spec = importlib.util.spec_from_file_location(module, path)
         mod = importlib.util.module_from_spec(spec)
-        sys.modules[name] = mod
+        sys.modules[module] = mod
         spec.loader.exec_module(mod)
-        fn = _compiled[src] = mod.command
+        fn = _compiled[src] = getattr(mod, name)
     return fn
 
 
@@ -269,15 +278,19 @@ def cache_dir() -> Path:
     raise OSError("no writable directory for the fused kernels (set RTCTL_CACHE_DIR)")
 
 
-def tick_chain(estimator, controller, path, fuse: bool = True):
+def tick_chain(estimator, controller, path, safety=None, fuse: bool = True):
     """The estimator, then the command chain: where every block has a kernel and the
     controller leads, one compiled call per tick (`sense`); else the command chain
-    alone (`command_chain`) after the estimator's own method.
+    alone (`command_chain`) after the estimator's own method. With the safety
+    supervisor's kernel too, the whole tick (`FusedTick`: the sample checks, the
+    estimate, the chain, the limit and the row's head) is one call, compiled for the
+    run's row by the builder (`FusedTick.compile`); `sense` stays for its Python path.
 
     Returns:
-        (sense, command, description, signals): sense(m, t, dt, fb) -> (x, v, tau_cmd),
+        (sense, command, description, signals, tick): sense(m, t, dt, fb) -> (x, v, tau_cmd),
         or None (the loop calls estimator.update, then command); command(x, t, dt, fb)
-        -> (v, tau_cmd); what runs, for the summary; the fused blocks' ChainSignals."""
+        -> (v, tau_cmd); what runs, for the summary; the fused blocks' ChainSignals; the
+        FusedTick or None."""
     ek = estimator.kernel() if fuse and jit.ENABLED and hasattr(estimator, "kernel") else None
     blocks, lead, why = _kernels(controller, path) if ek is not None else (None, False, "")
     if blocks is not None and lead:
@@ -287,12 +300,15 @@ def tick_chain(estimator, controller, path, fuse: bool = True):
         except OSError:
             fn = None
         if fn is not None and hasattr(fn, "py_func"):
-            S, G, R = slabs(kernels)
+            sk = safety.kernel() if safety is not None and hasattr(safety, "kernel") else None
+            full = kernels + [sk] if sk is not None else kernels
+            S, G, R = slabs(full, SYNC if sk is not None else 0)
             text = "fused: " + " -> ".join(k.name.rpartition(".")[2] for k in kernels)
             sense, command = _fused_sense(fn, S, G, estimator)
-            return sense, command, text, ChainSignals([b for b, _ in blocks], R)
+            tick = FusedTick(full, S, G, estimator, safety) if sk is not None else None
+            return sense, command, text, ChainSignals([b for b, _ in blocks], R), tick
     command, text, signals = command_chain(controller, path, fuse)
-    return None, command, text, signals
+    return None, command, text, signals, None
 
 
 def _fused_sense(fn, S, G, est):
@@ -316,3 +332,187 @@ def _fused_sense(fn, S, G, est):
     env = {"fn": fn, "S": S, "G": G, "est": est, "x": est.state, "update": est.update}
     exec(compile(src, "<fused estimator + command chain>", "exec"), env)   # noqa: S102 - our own text
     return env["sense"], env["command"]
+
+
+class FusedTick:
+    """The whole tick's compute as one compiled call (see the module's text).
+
+    Args:
+        kernels: the estimator's, the chain's and the supervisor's StepKernels, in that
+            order, already on the slabs S and G (rtctl.loop.fused.slabs, with SYNC more
+            entries at the end of S).
+        estimator, safety: their blocks (the Python paths, the estimate's targets)."""
+
+    def __init__(self, kernels, S, G, estimator, safety):
+        self.kernels = list(kernels)
+        self.S, self.G = S, G
+        self.estimator, self.safety = estimator, safety
+        self.fn = None
+        self.why = ""
+        self.extra: tuple[str, ...] = ()
+
+    def compile(self, layout: RowLayout, skip) -> bool:
+        """Generate and compile the kernel for this row (but the columns `skip`, the
+        loop's after the write); False (and `why`) when a head column is not one the
+        call has (it then stays per block)."""
+        try:
+            src, self.extra = tick_source(self.kernels, self.estimator, layout, skip)
+        except ValueError as e:
+            self.why = str(e)
+            return False
+        try:
+            fn = _compile_source(src, "tick")
+        except OSError as e:
+            self.why = f"cannot write the fused kernel: {e}"
+            return False
+        if not hasattr(fn, "py_func"):
+            self.why = "the fused tick did not compile"
+            return False
+        self.fn = fn
+        return True
+
+    def describe(self) -> str:
+        """What runs, for the summary: the kernels in call order."""
+        names = [k.name.rpartition(".")[2] for k in self.kernels]
+        check = getattr(self.kernels[-1].check, "py_func", self.kernels[-1].check).__name__
+        return "fused: " + " -> ".join([check] + names + ["row"])
+
+    def bind(self, *, plant, rows, view, head, stride, command, per_block):
+        """The loop's tick on this run's ring."""
+        est, sup = self.estimator, self.safety
+        x = est.state
+        S = self.S
+        sync_at = len(S) - SYNC
+        targets = [_target(o, x, est) for o in est.OUTPUTS]
+        est_update, limit = est.update, sup.limit
+
+        def sync():
+            """The Python objects (the State, the estimator's outputs) as the last fused tick left them."""
+            if S[sync_at] == 1.0:
+                S[sync_at] = 0.0
+                for i, tgt in enumerate(targets):
+                    if tgt is not None:
+                        setattr(tgt[0], tgt[1], float(S[sync_at + 1 + i]))
+
+        def slow(c, m, k, missed, t, dt, fb, j, tau, tau_cmd):
+            sync()
+            if c == ESTIMATOR_PY:       # the checks passed; the estimator's Python path, then the chain
+                y = est_update(m, t, dt)
+                v, tau_cmd = command(y, t, dt, fb)
+                tau = limit(tau_cmd, y, k, dt)
+                head(view, j * stride, k, t, y, m, v, tau_cmd, tau)
+                return tau_cmd, tau
+            if c < T_LIMIT_FIRST:       # a trip of the sample checks: the estimator only, as per block
+                sup.sample_trip(c, m, k)
+                head(view, j * stride, k, t, est_update(m, t, dt), m, 0.0, 0.0, 0.0)
+                return 0.0, 0.0
+            sup.limit_trip(c, tau_cmd, x, k)      # a trip of the limit: the row has tau 0
+            return tau_cmd, 0.0
+
+        extra = "".join(f", m.{a}" for a in self.extra)
+        src = ("def tick(m, k, missed, t, dt, fb, j):\n"
+               "    if sup.tripped or sup.estop is not None:\n"
+               "        return per_block(m, k, missed, t, dt, fb, j)\n"
+               "    if plant.stop_reason is not None:\n"
+               "        return per_block(m, k, missed, t, dt, fb, j)\n"
+               "    c, tau, tau_cmd = fn(S, G, rows, j, m.theta, m.strain_v, m.theta_dot, m.z_tip, m.seq, m.t, t, dt,\n"
+               f"                         est.u, x.theta_d, x.nis, fb.saturated, missed, k{extra})\n"
+               "    if c == 0.0:\n"
+               "        return tau_cmd, tau\n"
+               "    return slow(c, m, k, missed, t, dt, fb, j, tau, tau_cmd)\n")
+        env = {"fn": self.fn, "S": S, "G": self.G, "rows": rows, "est": est, "x": x, "sup": sup, "plant": plant,
+               "per_block": _synced(per_block, sync), "slow": slow}
+        exec(compile(src, "<fused tick>", "exec"), env)   # noqa: S102 - our own text
+        return env["tick"]
+
+
+def _synced(per_block, sync):
+    def tick(m, k, missed, t, dt, fb, j):
+        sync()
+        return per_block(m, k, missed, t, dt, fb, j)
+    return tick
+
+
+def _target(out: str, x, est):
+    """Where one of the estimator kernel's outputs goes: (object, attribute) or None ("_")."""
+    obj, _, attr = out.partition(".")
+    return None if obj == "_" else ((x if obj == "x" else est), attr)
+
+
+def tick_source(kernels, estimator, layout: RowLayout, skip) -> tuple[str, tuple[str, ...]]:
+    """The fused tick's generated kernel for this row (but the columns `skip`). kernels:
+    [estimator, controller, stages..., safety]. Returns (source, the sample's fields
+    beyond SAMPLE the row reads, in argument order). Raises ValueError when a head
+    column is none of the call's values."""
+    n = len(kernels)
+    est_vars = {}
+    for i, o in enumerate(estimator.OUTPUTS):
+        if o != "_":
+            est_vars[o] = f"e{i}"
+    extra: list[str] = []
+    tail = set(skip)
+    writes: list[str] = []
+    col = 0
+    for b in layout.blocks:
+        ncol = len(b.signals)
+        if all(s.name in tail for s in b.signals):
+            col += ncol
+            continue
+        if isinstance(b.obj, ChainSignals):
+            writes += [f"    r0 = int(G[4])",
+                       f"    for i in range({ncol}):",
+                       f"        R[row, {col} + i] = S[r0 + i]"]
+            col += ncol
+            continue
+        for s in b.signals:
+            a = s.source_attr
+            if b.args:
+                e = {"tick": "kf", "t": "t", "v_cmd": "v", "tau_cmd": "u", "tau": "tau"}.get(a)
+            elif b.source == "x":
+                e = "theta_d" if a == "theta_d" else est_vars.get(f"x.{a}")
+            elif b.source == "m":
+                if a in SAMPLE:
+                    e = f"a{SAMPLE.index(a)}"
+                else:
+                    if a not in extra:
+                        extra.append(a)
+                    e = f"m_{a}"
+            elif b.obj is estimator and f"est.{a}" in est_vars:
+                e = est_vars[f"est.{a}"]
+            else:
+                e = None
+            if e is None:
+                raise ValueError(f"row column {s.name!r} ({b.owner}) is not in the fused call")
+            writes.append(f"    R[row, {col}] = {e}")
+            col += 1
+    lines = ["from rtctl.core.jit import kernel"]
+    for i, k in enumerate(kernels):
+        mod, _, name = k.name.rpartition(".")
+        lines.append(f"from {mod} import {name} as _k{i}")
+    check = getattr(kernels[-1].check, "py_func", kernels[-1].check)
+    lines.append(f"from {check.__module__} import {check.__name__} as _check")
+    margs = "".join(f", m_{a}" for a in extra)
+    sig = ("UniTuple(float64, 3)(float64[::1], float64[::1], float64[:, ::1], int64, "
+           + ", ".join(["float64"] * 11) + ", boolean, int64, int64" + ", float64" * len(extra) + ")")
+    sv = _views(n - 1)
+    nis = est_vars.get("x.nis", "nis_x")
+    lines += ["", "", f"@kernel({sig!r})",
+              f"def tick(S, G, R, row, a0, a1, a2, a3, seq, t_raw, t, dt, u_in, theta_d, nis_x, saturated, missed, k{margs}):",
+              "    kf = float(k)",
+              f"    c = _check({sv}, seq, t_raw, a0, a1, float(missed), kf)",
+              "    if c > 1.0:",
+              "        return c, 0.0, 0.0",
+              f"    f, e0, e1, e2, e3, e4, e5, e6, e7 = _k0({_views(0)}, a0, a1, a2, a3, t, dt, u_in)",
+              "    if f != 1.0:",
+              f"        return {ESTIMATOR_PY!r}, 0.0, 0.0",
+              f"    v = _k1({_views(1)}, e0, e1, e2, e4, theta_d, t, dt, saturated)",
+              "    u = v"]
+    for i in range(2, n - 1):
+        lines.append(f"    u = _k{i}({_views(i)}, u, t, dt)")
+    lines += _copy_signals(n - 1)
+    lines += [f"    c, tau = _k{n - 1}({sv}, u, e0, e1, e2, e4, {nis}, kf, dt)",
+              f"    q = S.shape[0] - {SYNC}      # the estimate, for the Python objects (FusedTick.sync)",
+              "    S[q] = 1.0"] + [f"    S[q + {i + 1}] = e{i}" for i in range(8)]
+    lines += writes
+    lines.append("    return c, tau, u")
+    return "\n".join(lines) + "\n", tuple(extra)

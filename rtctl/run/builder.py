@@ -26,6 +26,7 @@ from ..core.signals import RowLayout
 from ..core.errors import ConfigError
 from ..estimation.estimator import build_estimator
 from ..loop.fused import merged_layout, tick_chain
+from ..loop.tick import tail_columns
 from ..loop.pacing import LockstepPacer, make_pacer
 from ..core.plant import PlantInfo, pacing_mode
 from .record import record_layout
@@ -59,6 +60,7 @@ class BuiltLoop:
     command: object = None    # controller + actuator path: command(x, t, dt, fb) -> (v, tau_cmd)
     sense: object = None      # estimator + command in one call: sense(m, t, dt, fb) -> (x, v, tau_cmd), or None
     command_chain: str = ""   # how it runs: "fused: <kernels>" or "per block (<why>)"
+    tick: object = None       # the whole tick in one call (rtctl.loop.fused.FusedTick, compiled), or None
 
 
 def build(cfg: RunConfig, *, plant=None, controller=None, stalls: "StallSpec | None" = None) -> BuiltLoop:
@@ -107,17 +109,24 @@ def build(cfg: RunConfig, *, plant=None, controller=None, stalls: "StallSpec | N
     ctrl.reset()
     path.reset()
     # one compiled call for estimator + controller + actuator stages when each declares a kernel
-    sense, command, chain, chain_signals = tick_chain(est, ctrl, path)
+    # (and the whole tick, with the safety checks and the row's head, when the supervisor does too)
+    sense, command, chain, chain_signals, tick = tick_chain(est, ctrl, path, safety)
     try:
         layout = record_layout(estimator=est, sensors=info.sensors, controller=ctrl, path=path)
     except ValueError as e:              # two blocks declare one column name: the operator's line
         raise ConfigError(str(e)) from None
     if chain_signals is not None:        # the fused blocks' columns read in one call (same names, order)
         layout = merged_layout(layout, chain_signals)
+    if tick is not None:
+        if tick.compile(layout, tail_columns(layout)):
+            chain = tick.describe()
+        else:
+            chain += f" (safety and row per block: {tick.why})"
+            tick = None
     return BuiltLoop(plant=plant, info=info, mode=mode, pace=pace, controller=ctrl, reference=reference,
                      path=path, estimator=est,
                      safety=safety, pacer=pacer, layout=layout, n_ticks=n_ticks, wall_clock=pace != "lockstep",
-                     command=command, sense=sense, command_chain=chain)
+                     command=command, sense=sense, command_chain=chain, tick=tick)
 
 
 @dataclass(frozen=True)

@@ -179,7 +179,7 @@ def run(cfg: RunConfig, *, record_dir=_DEFAULT, telemetry=_DEFAULT, status=None,
                                status=status, status_hz=rc.status_hz,
                                profile_hz=TELEMETRY_PROFILE_HZ if live_tel else 0.0,
                                record_profile_hz=record_profile_hz, buffer=buf, layout=layout,
-                               command=b.command, sense=b.sense)
+                               command=b.command, sense=b.sense, tick=b.tick)
             if writer is not None:
                 writer.start()
             with RealtimeSetup(rc.rt_priority, rc.cpu, rc.lock_memory, enabled=tuning) as rt:

@@ -32,7 +32,7 @@ def windows(tmp_path):
 
 def _per_block(monkeypatch):
     real = fused.tick_chain
-    monkeypatch.setattr(builder, "tick_chain", lambda e, c, p: real(e, c, p, fuse=False))
+    monkeypatch.setattr(builder, "tick_chain", lambda *blocks: real(*blocks, fuse=False))
 
 
 def _both(monkeypatch, preset, over, stalls=None):
@@ -77,8 +77,10 @@ def test_the_fused_chain_is_the_per_block_chain_to_the_bit(monkeypatch, windows,
     over = {k: windows() if v == "WINDOWS" else v for k, v in over.items()}
     a, b = _both(monkeypatch, preset, over)
     ctrl = a.summary["controller"]
-    assert a.summary["command_chain"] == ("fused: " if chain.startswith(("filters", "kalman")) else
-                                          f"controller {ctrl} per block (no kernel), fused: ") + chain
+    # the whole tick in one call (the sample checks, the estimator, the chain, the limit, the row's head)
+    assert a.summary["command_chain"] == (f"fused: sample_check -> {chain} -> limit_step -> row"
+                                          if chain.startswith(("filters", "kalman")) else
+                                          f"controller {ctrl} per block (no kernel), fused: {chain}")
     assert b.summary["command_chain"].startswith("per block")
     assert a.names == b.names
     assert a.stop_reason == b.stop_reason == "completed"
@@ -91,8 +93,8 @@ def test_the_fused_chain_is_the_per_block_chain_to_the_bit(monkeypatch, windows,
 
 
 @needs_jit
-@pytest.mark.parametrize("preset, chain", [("paper-sim", "fused: filters_update -> hiftc_step"),
-                                           ("rotflex", "fused: kalman_update -> hiftc_step")])   # the estimator too
+@pytest.mark.parametrize("preset, chain", [("paper-sim", "fused: sample_check -> filters_update -> hiftc_step"),
+                                           ("rotflex", "fused: sample_check -> kalman_update -> hiftc_step")])
 def test_a_trip_in_the_fused_chain_stops_and_zeroes_as_per_block(monkeypatch, preset, chain):
     a, b = _both(monkeypatch, preset, {"safety.tip_limit_m": 0.05, "plant.initial_tip_m": 0.088})
     assert a.summary["command_chain"].startswith(chain)
@@ -109,7 +111,7 @@ def test_host_stalls_in_the_fused_chain_are_the_per_block_ticks(monkeypatch, pre
     # path, then the chain on its estimate; the first tick primes it), the differentiators'
     # long steps (A h > 1: the exact ramp response)
     a, b = _both(monkeypatch, preset, {}, stalls=StallSpec(probability=0.02, min_periods=1, max_periods=12, seed=5))
-    assert a.summary["command_chain"].startswith(f"fused: {est}")
+    assert a.summary["command_chain"].startswith(f"fused: sample_check -> {est}")
     assert a.stop_reason == b.stop_reason
     assert np.any(np.diff(a.columns["t"]) > 1.5e-3)
     for n, x in _bits(a).items():
@@ -174,5 +176,75 @@ def test_the_simulators_read_in_one_call_is_its_read_per_step_to_the_bit(monkeyp
     monkeypatch.setattr(SimPlant, "_open", per_step)
     b = run(cfg, record_dir=None, telemetry=None)
     assert a.names == b.names and a.stop_reason == b.stop_reason
+    for n, x in _bits(a).items():
+        assert np.array_equal(x, _bits(b)[n]), n
+
+
+def _glitch(kind: str, at: int):
+    """plant.read wrapped: from read `at` on, the sample is spoilt as `kind` says."""
+    def wrap(plant):
+        read = plant.read
+        n = [0]
+        held = {}
+
+        def glitched():
+            m = read()
+            n[0] += 1
+            if n[0] == at:
+                held.update(seq=m.seq, t=m.t)
+                if kind == "nan":
+                    m.theta = float("nan")
+                elif kind == "jump":
+                    m.theta += 0.5
+                elif kind == "backwards":
+                    m.t -= 0.5
+                elif kind == "stop":
+                    plant._latch_stop("the device reports a fault")
+            if kind == "stale" and n[0] >= at:
+                m.seq, m.t = held["seq"], held["t"]
+            return m
+        plant.read = glitched
+        return plant
+    return wrap
+
+
+@needs_jit
+@pytest.mark.parametrize("preset, over, glitch, reason", [
+    ("paper-sim", {}, "nan", "nan_guard"),              # the filters pass the NaN on: the call's limit trips
+    ("rotflex", {}, "nan", "nan_guard"),                # the Kalman filter's Python path, then limit
+    ("rotflex", {}, "jump", "theta_jump"),              # the call's sample checks trip
+    ("paper-sim", {}, "backwards", "time_backwards"),
+    ("rotflex", {}, "stale", "stale_sensor"),
+    ("paper-sim", {}, "stop", "plant_fault"),           # the plant's stop reason: per block
+    ("paper-sim", {"safety.theta_max": 0.2625}, None, "theta_limit"),
+    ("rotflex", {"safety.max_consecutive_missed": 2}, "stalls", "overrun"),
+    ("rotflex", {"safety.torque_limit_nm": 0.02, "safety.chatter_limit_fraction": 0.5}, None, "chatter"),
+    ("rotflex", {"safety.innovation_bound": 1e-3, "safety.innovation_grace_s": 0.0}, None, "estimator_diverged"),
+    ("rotflex", {"safety.gauge_tip_factor": 20.0}, None, "gauge_tip_limit"),
+])
+def test_every_safety_exit_of_the_fused_tick_is_the_per_block_one(monkeypatch, preset, over, glitch, reason):
+    # each trip the supervisor's kernels can return, in the fused tick and per block: the same
+    # tick, reason and detail, the same record to the bit, the actuator zeroed, no NaN written
+    from rtctl.core.registry import create_plant
+    cfg = load_run_config(preset, {"run.pace": "lockstep", "run.duration_s": 2.0, "telemetry.enabled": False,
+                                   **over})
+    stalls = StallSpec(probability=0.05, min_periods=3, max_periods=4, seed=2) if glitch == "stalls" else None
+
+    def once():
+        plant = create_plant(cfg.plant.name, cfg.plant.factory_config())
+        if glitch not in (None, "stalls"):
+            plant = _glitch(glitch, 500)(plant)
+        return run(cfg, record_dir=None, telemetry=None, plant=plant, stalls=stalls)
+    a = once()
+    with monkeypatch.context() as m:
+        _per_block(m)
+        b = once()
+    assert a.summary["command_chain"].endswith("limit_step -> row")
+    assert a.stop_reason == b.stop_reason == reason
+    assert a.summary["stop_tick"] == b.summary["stop_tick"] and a.summary["stop_detail"] == b.summary["stop_detail"]
+    assert a.summary["final_command_nm"] == b.summary["final_command_nm"] == 0.0
+    assert np.all(np.isfinite(a.columns["tau"])) and np.all(np.isfinite(a.columns["tau_applied"]))
+    assert a.columns["tau"][-1] == 0.0
+    assert a.names == b.names
     for n, x in _bits(a).items():
         assert np.array_equal(x, _bits(b)[n]), n

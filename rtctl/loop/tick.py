@@ -1,0 +1,84 @@
+"""The tick's compute — the sample checks, the estimate, the command chain, the
+safety limit and the record row's head — as one callable the loop calls,
+`tick(m, k, missed, t, dt, fb, j) -> (tau_cmd, tau)`, per block or as one compiled call.
+
+The row is written in two parts: the head (every column known before the plant's
+write: the tick, the estimate, the sample, the command chain and its blocks'
+signals) by the tick into ring row j, the tail (what the plant applied, the
+loop's timing) by the loop after the write (`tail_writer`). Per block, the head
+is one generated `pack_into` (rtctl.core.signals.row_writer) after the blocks'
+methods: safety.check_sample, estimator.update, the command chain (fused or not,
+rtctl.loop.fused), safety.limit.
+
+Fused (`FusedTick`, when the estimator, the controller, every stage and the
+safety supervisor declare kernels): one generated kernel runs the supervisor's
+`sample_check`, the estimator's kernel, the chain, the supervisor's `limit_step`,
+and writes the row's head into the ring, all on the blocks' own buffers (the
+slabs of rtctl.loop.fused). The same kernels in the same order as per block: the
+record is the per-block record to the bit (tests/loop/test_loop_fused.py). A tick
+the call does not finish goes back to Python where the per-block path would have
+been: a trip of the sample checks (latched with its detail, then the estimator's
+method, as per block), a tick the estimator leaves to its Python path (its
+method, then the chain on its estimate in the chain's own call, then
+safety.limit), a trip of the limit (latched; the call already wrote the row
+with tau 0). The supervisor's flags (tripped, an e-stop request, the plant's
+stop reason) are read in Python before the call; any of them: the per-block
+path (check_sample refuses, trips, and the actuator gets 0).
+"""
+
+from __future__ import annotations
+
+from ..core.signals import RowLayout, row_writer
+
+# the row writer's arguments for the head (the tick's) and the tail (the loop's, after the write)
+HEAD_ARGS = ("tick", "t", "x", "m", "v_cmd", "tau_cmd", "tau")
+TAIL_ARGS = ("a", "wake_latency_us", "compute_us", "missed", "wall_s")
+
+
+def tail_columns(layout: RowLayout) -> list[str]:
+    """The columns written after the plant's write: the Applied's and the loop's timing."""
+    out = []
+    for b in layout.blocks:
+        for s in b.signals:
+            if b.source in TAIL_ARGS or (b.args and s.source_attr in TAIL_ARGS):
+                out.append(s.name)
+    return out
+
+
+def tail_writer(layout: RowLayout):
+    """tail(buf, offset, a, wake_latency_us, compute_us, missed, wall_s): the row's tail."""
+    return row_writer(layout, TAIL_ARGS, tail_columns(layout))
+
+
+def head_writer(layout: RowLayout):
+    """head(buf, offset, tick, t, x, m, v_cmd, tau_cmd, tau): every other column."""
+    tail = set(tail_columns(layout))
+    return row_writer(layout, HEAD_ARGS, [n for n in layout.names if n not in tail])
+
+
+def make_tick(*, plant, estimator, safety, command, sense, fused, layout: RowLayout, rows):
+    """The loop's tick: the fused one where `fused` (a FusedTick) compiled for this layout, else
+    per block. rows: the ring (float64, C order); j below is the row index in it."""
+    head = head_writer(layout)
+    view = memoryview(rows).cast("B")
+    stride = 8 * layout.n
+    est_update, check_sample, limit = estimator.update, safety.check_sample, safety.limit
+
+    def per_block(m, k, missed, t, dt, fb, j):
+        if check_sample(m, k, missed, plant.stop_reason):
+            if sense is not None:       # the estimator in the command chain's call
+                x, v, tau_cmd = sense(m, t, dt, fb)
+            else:
+                x = est_update(m, t, dt)
+                v, tau_cmd = command(x, t, dt, fb)
+            tau = limit(tau_cmd, x, k, dt)
+        else:
+            x = est_update(m, t, dt)
+            v = tau_cmd = tau = 0.0
+        head(view, j * stride, k, t, x, m, v, tau_cmd, tau)
+        return tau_cmd, tau
+
+    if fused is None or fused.fn is None:
+        return per_block
+    return fused.bind(plant=plant, rows=rows, view=view, head=head, stride=stride, command=command,
+                      per_block=per_block)
