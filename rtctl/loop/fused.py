@@ -143,17 +143,17 @@ def merged_layout(layout: RowLayout, chain: ChainSignals) -> RowLayout:
     return RowLayout(blocks[:lo] + [merged] + blocks[hi:])
 
 
-def slabs(kernels, tail: int = 0):
+def slabs(kernels, tail: int = 0, g_tail: int = 0):
     """The two slabs of the fused call, each block re-homed onto its views (G's head:
     the offsets), and after the blocks' states in S the copy of their recorded
-    signals (R, as of now), then `tail` more entries (the fused tick's estimate, see
-    `tick_source`). Returns (S, G, R)."""
+    signals (R, as of now), then `tail` more entries (the fused tick's estimate), and
+    `g_tail` more in G (its theta_d; see `tick_source`). Returns (S, G, R)."""
     n = len(kernels)
     s_sizes = [len(k.S) for k in kernels]
     g_sizes = [len(k.G) for k in kernels]
     r_sizes = [k.signals for k in kernels]
     S = np.zeros(sum(s_sizes) + sum(r_sizes) + tail)
-    G = np.zeros(HEAD * n + sum(g_sizes))
+    G = np.zeros(HEAD * n + sum(g_sizes) + g_tail)
     s0, g0, r0 = 0, HEAD * n, sum(s_sizes)
     for i, k in enumerate(kernels):
         G[HEAD * i:HEAD * i + HEAD] = (s0, s0 + s_sizes[i], g0, g0 + g_sizes[i], r0, r_sizes[i])
@@ -302,7 +302,7 @@ def tick_chain(estimator, controller, path, safety=None, fuse: bool = True):
         if fn is not None and hasattr(fn, "py_func"):
             sk = safety.kernel() if safety is not None and hasattr(safety, "kernel") else None
             full = kernels + [sk] if sk is not None else kernels
-            S, G, R = slabs(full, SYNC if sk is not None else 0)
+            S, G, R = slabs(full, SYNC if sk is not None else 0, 1 if sk is not None else 0)
             text = "fused: " + " -> ".join(k.name.rpartition(".")[2] for k in kernels)
             sense, command = _fused_sense(fn, S, G, estimator)
             tick = FusedTick(full, S, G, estimator, safety) if sk is not None else None
@@ -385,6 +385,7 @@ class FusedTick:
         sync_at = len(S) - SYNC
         targets = [_target(o, x, est) for o in est.OUTPUTS]
         est_update, limit = est.update, sup.limit
+        self.G[len(self.G) - 1] = x.theta_d          # the reference (rtctl.control.reference): once, before the run
 
         def sync():
             """The Python objects (the State, the estimator's outputs) as the last fused tick left them."""
@@ -416,7 +417,7 @@ class FusedTick:
                "    if plant.stop_reason is not None:\n"
                "        return per_block(m, k, missed, t, dt, fb, j)\n"
                "    c, tau, tau_cmd = fn(S, G, rows, j, m.theta, m.strain_v, m.theta_dot, m.z_tip, m.seq, m.t, t, dt,\n"
-               f"                         est.u, x.theta_d, x.nis, fb.saturated, missed, k{extra})\n"
+               f"                         est.u, fb.saturated, missed, k{extra})\n"
                "    if c == 0.0:\n"
                "        return tau_cmd, tau\n"
                "    return slow(c, m, k, missed, t, dt, fb, j, tau, tau_cmd)\n")
@@ -485,7 +486,7 @@ def tick_source(kernels, estimator, layout: RowLayout, skip) -> tuple[str, tuple
                 raise ValueError(f"row column {s.name!r} ({b.owner}) is not in the fused call")
             writes.append(f"    R[row, {col}] = {e}")
             col += 1
-    lines = ["from rtctl.core.jit import kernel"]
+    lines = ["from math import nan as _NAN", "from rtctl.core.jit import kernel"]
     for i, k in enumerate(kernels):
         mod, _, name = k.name.rpartition(".")
         lines.append(f"from {mod} import {name} as _k{i}")
@@ -493,12 +494,13 @@ def tick_source(kernels, estimator, layout: RowLayout, skip) -> tuple[str, tuple
     lines.append(f"from {check.__module__} import {check.__name__} as _check")
     margs = "".join(f", m_{a}" for a in extra)
     sig = ("UniTuple(float64, 3)(float64[::1], float64[::1], float64[:, ::1], int64, "
-           + ", ".join(["float64"] * 11) + ", boolean, int64, int64" + ", float64" * len(extra) + ")")
+           + ", ".join(["float64"] * 9) + ", boolean, int64, int64" + ", float64" * len(extra) + ")")
     sv = _views(n - 1)
-    nis = est_vars.get("x.nis", "nis_x")
+    nis = est_vars.get("x.nis", "_NAN")      # "_": the estimate has no nis (the filters: the State's NaN)
     lines += ["", "", f"@kernel({sig!r})",
-              f"def tick(S, G, R, row, a0, a1, a2, a3, seq, t_raw, t, dt, u_in, theta_d, nis_x, saturated, missed, k{margs}):",
+              f"def tick(S, G, R, row, a0, a1, a2, a3, seq, t_raw, t, dt, u_in, saturated, missed, k{margs}):",
               "    kf = float(k)",
+              "    theta_d = G[G.shape[0] - 1]     # the reference's, written once before the run (FusedTick.bind)",
               f"    c = _check({sv}, seq, t_raw, a0, a1, float(missed), kf)",
               "    if c > 1.0:",
               "        return c, 0.0, 0.0",
