@@ -243,8 +243,9 @@ CONTROLLERS.register("excite", "rtctl.control.factories:excite",
 
 ESTIMATORS.register("filters", "rtctl.estimation.estimator:filters",
                     help="encoder differentiation and strain-gauge filters (docs/loop.md)")
-ESTIMATORS.register("kalman", "rtctl.estimation.kalman:KalmanEstimator",
-                    help="steady-state Kalman filter on the modal model of the link (rtctl.estimation.kalman)")
+ESTIMATORS.register("kalman", "rtctl.estimation.bank:estimator",
+                    help="steady-state Kalman filter on the modal model of the link (rtctl.estimation.kalman; "
+                         "a bank of them with [estimator.kalman] stiffness_bank, rtctl.estimation.bank)")
 
 STAGES.register("hysteresis", "rtctl.actuation.hysteresis:HysteresisWrapper",
                 help="Bouc-Wen hysteresis H(v) (5)")

@@ -86,6 +86,36 @@ def _floats(seq) -> list:
     return seq.tolist() if isinstance(seq, np.ndarray) else seq
 
 
+@jit.kernel
+def innovations(S, G, y0, y1, y2):
+    """The innovations y − C s⁻ of kalman_step's buffers (s⁻ in S after s; Cᵀ in G), the
+    sensors side by side (the one copy kalman_step and the stiffness bank compute)."""
+    ns = int(G[0])
+    ny = int(G[1])
+    iC = 3 + ns + 1 + 2 * int(G[2]) + ns + ns * ny
+    e0, e1, e2 = y0, y1, y2
+    for j in range(ns):
+        sj = S[ns + j]
+        r = iC + j * ny
+        e0 -= G[r] * sj
+        if ny > 1:
+            e1 -= G[r + 1] * sj
+        if ny > 2:
+            e2 -= G[r + 2] * sj
+    return e0, e1, e2
+
+
+@jit.kernel
+def measurements(G, theta, strain_v, theta_dot):
+    """kalman_update's measurement vector from the raw sample (its G's TAIL: θ + offset, the
+    gauge through its calibration, θ̇; in the design's sensor order)."""
+    h = len(G) - TAIL
+    v0 = theta + G[h]
+    v1 = (strain_v - G[h + 1]) * G[h + 2]
+    y = (v0, v1, theta_dot, 0.0)
+    return y[int(G[h + 3])], y[int(G[h + 4])], y[int(G[h + 5])]
+
+
 @jit.kernel("UniTuple(float64, 8)(float64[:], float64[:], float64, float64, float64, float64)")
 def kalman_step(S, G, y0, y1, y2, u):
     """One predict-correct step on flat buffers: the measurements y0..y(ny-1),
@@ -121,15 +151,7 @@ def kalman_step(S, G, y0, y1, y2, u):
         for q in range(int(G[iR + i]), int(G[iR + i + 1])):
             acc += G[iA + q] * S[int(G[iJ + q])]
         S[ns + i] = acc
-    e0, e1, e2 = y0, y1, y2                # innovations y − C s⁻, the sensors side by side
-    for j in range(ns):
-        sj = S[ns + j]
-        r = iC + j * ny
-        e0 -= G[r] * sj
-        if ny > 1:
-            e1 -= G[r + 1] * sj
-        if ny > 2:
-            e2 -= G[r + 2] * sj
+    e0, e1, e2 = innovations(S, G, y0, y1, y2)
     for i in range(ns):                    # s = s⁻ + K e
         r = iK + i * ny
         v = S[ns + i] + G[r] * e0
@@ -173,13 +195,8 @@ def kalman_update(S, G, theta, strain_v, theta_dot, z_tip, t, dt, u):
     Returns (1, θ, θ̇, z(L), ż(L), z''(0), ż''(0), nis, d̂) on such a tick; else S untouched
     and (0 = finite but irregular: prime or a gap step; −1 = a sensor NaN, y0, y1, y2, 0 ...)
     for the Python path (KalmanEstimator.update)."""
+    y0, y1, y2 = measurements(G, theta, strain_v, theta_dot)
     h = len(G) - TAIL
-    v0 = theta + G[h]
-    v1 = (strain_v - G[h + 1]) * G[h + 2]
-    y = (v0, v1, theta_dot, 0.0)
-    y0 = y[int(G[h + 3])]
-    y1 = y[int(G[h + 4])]
-    y2 = y[int(G[h + 5])]
     if not (math.isfinite(y0) and math.isfinite(y1) and math.isfinite(y2)):
         return -1.0, y0, y1, y2, 0.0, 0.0, 0.0, 0.0, 0.0
     x = dt * G[h + 6]                  # round(x) == STEP_RESOLUTION (half to even) exactly when
@@ -535,7 +552,7 @@ class KalmanDesign:
 
 
 _DESIGNS: dict = {}
-MAX_CACHED_DESIGNS = 16
+MAX_CACHED_DESIGNS = 64      # a stiffness bank holds one design per scale and rate
 
 
 def design_for(cfg, info: PlantInfo, cal: StrainCalibration, rate_hz: float) -> KalmanDesign:
@@ -549,6 +566,12 @@ def design_for(cfg, info: PlantInfo, cal: StrainCalibration, rate_hz: float) -> 
             _DESIGNS.clear()
         d = _DESIGNS[key] = KalmanDesign(cfg, info, cal, rate_hz)
     return d
+
+
+def clear_state(st: State) -> None:
+    """The State of a filter reset: zero, no innovation statistic yet."""
+    st.t = st.theta = st.theta_dot = st.z_tip = st.z_tip_dot = st.zpp0 = st.zpp0_dot = 0.0
+    st.nis = math.nan
 
 
 class KalmanEstimator:
@@ -657,9 +680,7 @@ class KalmanEstimator:
             S[i] = 0.0
         self.u = 0.0
         self.bias = 0.0
-        st = self.state
-        st.t = st.theta = st.theta_dot = st.z_tip = st.z_tip_dot = st.zpp0 = st.zpp0_dot = 0.0
-        st.nis = math.nan
+        clear_state(self.state)
 
     def input(self, applied) -> None:
         """What the plant applied over the coming step (called after write)."""

@@ -137,6 +137,18 @@ class KalmanSection:
     disturbance: bool = field(default=True, metadata=meta(doc="estimate an input torque bias"))
     bias_drift_nm_per_sqrt_s: float = field(default=0.1, metadata=meta(0.0, 100.0,
         doc="the bias is a random walk of this intensity [N m/sqrt(s)]"))
+    # A bank of filters on the link's EI x each scale, the controller fed by the likeliest
+    # (rtctl.estimation.bank, docs/loop.md "Stiffness bank"); () = one filter on EI (off).
+    stiffness_bank: tuple[float, ...] = field(default=(), metadata=meta(
+        doc="EI scales of a bank of filters run side by side (e.g. [0.8, 0.85, ..., 1.2]); the "
+            "controller gets the model whose innovations are likeliest; empty = one filter"))
+    stiffness_bank_window_s: float = field(default=0.2, metadata=meta(0.0, 100.0, lo_open=True,
+        doc="time constant of each model's moving mean innovation log-likelihood [s]"))
+    stiffness_bank_hysteresis: float = field(default=1.0, metadata=meta(0.0, 1e9,
+        doc="a model is selected when its mean -2 log-likelihood per tick is this much below the selected's"))
+    stiffness_bank_softer: int = field(default=1, metadata=meta(0, 100,
+        doc="select this many bank scales softer than the likeliest (a filter stiffer than the link "
+            "destabilises its high modes, a softer one does not)"))
 
     def for_rig(self, rig: Rig) -> "KalmanSection":
         """This section with every None taken from the rig.
