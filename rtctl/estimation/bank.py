@@ -51,9 +51,10 @@ from ..core.plant import Measurement, PlantInfo
 from ..rig import load_rig
 from .kalman import WHERE, KalmanEstimator, clear_state, innovations, kalman_update, measurements
 
-HEAD = 4                      # G: K, λ, hysteresis, softer
+SEARCHES = ("likeliest", "neighbour")
+HEAD = 5                      # G: K, λ, hysteresis, softer, search (0 likeliest, 1 neighbour)
 PER = 4 + 9 + 1 + 1           # G per filter: its S and G ranges, Σ⁻¹, ln det Σ, scale
-SCRATCH = 2                   # S after L and nis: the selected index, the number of switches
+SCRATCH = 2                   # S after L and nis: the likeliest model's index, the number of moves
 
 
 @jit.kernel("UniTuple(float64, 9)(float64[:], float64[:], float64, float64, float64, float64, "
@@ -81,21 +82,31 @@ def bank_update(S, G, theta, strain_v, theta_dot, z_tip, t, dt, u):
              + e1 * (G[w + 3] * e0 + G[w + 4] * e1 + G[w + 5] * e2)
              + e2 * (G[w + 6] * e0 + G[w + 7] * e1 + G[w + 8] * e2) + G[w + 9])
         S[k] = lam * S[k] + (1.0 - lam) * q
-    best = 0
-    for k in range(1, K):
-        if S[k] < S[best]:
-            best = k
     isel = 2 * K
-    sel = int(S[isel])
-    cand = max(best - int(G[3]), 0)
-    if cand != sel and S[best] < S[sel] - G[2]:
-        sel = cand
-        S[isel] = sel
+    j = int(S[isel])                  # the model tracked as the likeliest
+    hyst = G[2]
+    if G[4] == 0.0:                   # "likeliest": the bank's best, wherever it is
+        best = 0
+        for k in range(1, K):
+            if S[k] < S[best]:
+                best = k
+        move = best if S[best] < S[j] - hyst else j
+    else:                             # "neighbour": one scale at a time, down the likelihood
+        move = j
+        if j > 0 and S[j - 1] < S[j] - hyst:
+            move = j - 1
+        if j < K - 1 and S[j + 1] < S[move] - hyst:
+            move = j + 1
+    if move != j:
+        j = move
+        S[isel] = j
         S[isel + 1] += 1.0
+    sel = max(j - int(G[3]), 0)       # fed back: `softer` scales below it
     o = HEAD + PER * sel
     Ss = S[int(G[o]):int(G[o + 1])]
     io = 2 * int(G[int(G[o + 2])])
-    return 1.0, Ss[io], Ss[io + 1], Ss[io + 2], Ss[io + 3], Ss[io + 4], Ss[io + 5], S[K + sel], Ss[io + 6]
+    # the supervisor's statistic: the likeliest model's (the bank explains the sensors)
+    return 1.0, Ss[io], Ss[io + 1], Ss[io + 2], Ss[io + 3], Ss[io + 4], Ss[io + 5], S[K + j], Ss[io + 6]
 
 
 def estimator(cfg, info: PlantInfo, rate_hz: float):
@@ -131,12 +142,14 @@ class KalmanBank:
             cfg, kalman=one if s == 1.0 else dataclasses.replace(one, EI=base.EI * s)), info, rate_hz)
             for s in scales]
         nominal = min(range(len(scales)), key=lambda k: (abs(math.log(scales[k])), k))
-        self.start = max(nominal - kc.stiffness_bank_softer, 0)
+        self.start = nominal
         self.design = self.filters[nominal].design      # the rig's model (`rtctl margins`, the docs)
         self.cal = self.filters[0].cal
         self.period = 1.0 / float(rate_hz)
         lam = math.exp(-self.period / kc.stiffness_bank_window_s)
-        self._build_slabs(lam, kc.stiffness_bank_hysteresis, kc.stiffness_bank_softer)
+        self.softer = kc.stiffness_bank_softer
+        self._build_slabs(lam, kc.stiffness_bank_hysteresis, kc.stiffness_bank_softer,
+                          SEARCHES.index(kc.stiffness_bank_search))
         self.state = State()
         self.u = 0.0
         self.bias = 0.0
@@ -145,13 +158,13 @@ class KalmanBank:
                                  f"the likeliest fed back; each: {d.describe()}",
                         "input": self.filters[0].sources["input"]}
 
-    def _build_slabs(self, lam: float, hysteresis: float, softer: int) -> None:
+    def _build_slabs(self, lam: float, hysteresis: float, softer: int, search: int) -> None:
         K = len(self.filters)
         s_sizes = [len(f.S) for f in self.filters]
         g_sizes = [len(f._G0) for f in self.filters]
         S = np.zeros(2 * K + SCRATCH + sum(s_sizes))
         G = np.zeros(HEAD + PER * K + sum(g_sizes))
-        G[:HEAD] = (K, lam, hysteresis, softer)
+        G[:HEAD] = (K, lam, hysteresis, softer, search)
         s0, g0 = 2 * K + SCRATCH, HEAD + PER * K
         for k, f in enumerate(self.filters):
             o = HEAD + PER * k
@@ -187,8 +200,14 @@ class KalmanBank:
 
     # -- what the loop and the record read ------------------------------------------
     @property
-    def selected(self) -> int:
+    def likeliest(self) -> int:
+        """The model tracked as the likeliest (its nis is the State's)."""
         return int(self.S[2 * len(self.filters)])
+
+    @property
+    def selected(self) -> int:
+        """The model fed back: `softer` scales below the likeliest."""
+        return max(self.likeliest - self.softer, 0)
 
     @property
     def switches(self) -> int:
@@ -251,8 +270,9 @@ class KalmanBank:
             f.update(m, t, dt)
         x = self.filters[self.selected]
         y = x.state
-        (st.theta, st.theta_dot, st.z_tip, st.z_tip_dot, st.zpp0, st.zpp0_dot, st.nis) = (
-            y.theta, y.theta_dot, y.z_tip, y.z_tip_dot, y.zpp0, y.zpp0_dot, y.nis)
+        (st.theta, st.theta_dot, st.z_tip, st.z_tip_dot, st.zpp0, st.zpp0_dot) = (
+            y.theta, y.theta_dot, y.z_tip, y.z_tip_dot, y.zpp0, y.zpp0_dot)
+        st.nis = self.filters[self.likeliest].state.nis
         if r[0] == 0.0:               # a NaN leaves d̂ as it was, as one filter does
             self.bias = x.bias
         return st

@@ -146,6 +146,9 @@ class KalmanSection:
         doc="time constant of each model's moving mean innovation log-likelihood [s]"))
     stiffness_bank_hysteresis: float = field(default=1.0, metadata=meta(0.0, 1e9,
         doc="a model is selected when its mean -2 log-likelihood per tick is this much below the selected's"))
+    stiffness_bank_search: str = field(default="neighbour", metadata=meta(choices=("likeliest", "neighbour"),
+        doc="likeliest = move to the bank's likeliest model; neighbour = one scale at a time toward a likelier "
+            "neighbour (the likelihood over the bank is not unimodal: aliased high modes)"))
     stiffness_bank_softer: int = field(default=1, metadata=meta(0, 100,
         doc="select this many bank scales softer than the likeliest (a filter stiffer than the link "
             "destabilises its high modes, a softer one does not)"))
