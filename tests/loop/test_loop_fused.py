@@ -248,3 +248,16 @@ def test_every_safety_exit_of_the_fused_tick_is_the_per_block_one(monkeypatch, p
     assert a.names == b.names
     for n, x in _bits(a).items():
         assert np.array_equal(x, _bits(b)[n]), n
+
+
+@needs_jit
+def test_a_row_column_the_call_does_not_have_keeps_safety_and_the_row_per_block(monkeypatch):
+    # the stiffness bank records ei_scale_hat, which its kernel's outputs do not carry: the
+    # estimator and the chain stay one call, the checks, the limit and the row per block
+    a, b = _both(monkeypatch, "rotflex", {"estimator.kalman.stiffness_bank": [0.95, 1.0, 1.05]})
+    assert a.summary["command_chain"] == ("fused: bank_update -> hiftc_step -> bouc_wen_stage -> fault_stage "
+                                          "(safety and row per block: row column 'ei_scale_hat' "
+                                          "(estimator KalmanBank) is not in the fused call)")
+    assert a.stop_reason == b.stop_reason
+    for n, x in _bits(a).items():
+        assert np.array_equal(x, _bits(b)[n]), n
