@@ -193,7 +193,18 @@ def row_writer(layout: RowLayout, params: Sequence[str], columns: Iterable[str] 
         at = "offset" if c == 0 else f"offset + {8 * c}"
         lines.append(f"    _pack{r}(buf, {at}, {', '.join(exprs)})\n")
     src = f"def write(buf, offset, {', '.join(params)}):\n" + ("".join(lines) or "    pass\n")
-    exec(compile(src, f"<row writer: {layout.n} columns>", "exec"), env)   # noqa: S102 - generated once
+    exec(compiled(src, f"<row writer: {layout.n} columns>"), env)   # noqa: S102 - generated once
     write = env["write"]
     write.source = src
     return write
+
+
+_CODE: dict = {}      # generated source -> its code object (a study builds hundreds of runs)
+
+
+def compiled(src: str, name: str):
+    """`compile(src)`, once per process and source (≈ 1 ms each: four a run otherwise)."""
+    code = _CODE.get(src)
+    if code is None:
+        code = _CODE[src] = compile(src, name, "exec")
+    return code

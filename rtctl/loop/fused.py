@@ -19,6 +19,13 @@ The generated source depends only on which kernels are chained (the offsets are
 data), so it is compiled once per machine and combination and cached on disk
 like every other kernel (a file in `cache_dir()`: numba caches only functions
 that have a source file).
+
+The whole tick (`FusedTick`, when the safety supervisor declares its kernels too):
+its `sample_check` first, then the estimator's kernel and the chain as above, its
+`limit_step`, and the row's head written into the ring — one call a tick
+(rtctl.loop.tick says how the loop calls it and what goes back to Python). Its
+source depends on the chain and on the row's columns (where each value goes), so
+it is compiled once per machine and chain and row.
 """
 
 from __future__ import annotations
@@ -34,7 +41,7 @@ import numpy as np
 
 from ..core import jit
 from ..core.interfaces import IDENTITY
-from ..core.signals import Block, RowLayout
+from ..core.signals import Block, RowLayout, compiled
 from ..safety.supervisor import T_NAN as T_LIMIT_FIRST    # the first of limit_step's trips
 
 # the generated kernel's signature: the two slabs, then the controller's inputs (-> v, tau_cmd),
@@ -330,7 +337,7 @@ def _fused_sense(fn, S, G, est):
            "    r = fn(S, G, x.theta, x.theta_dot, x.z_tip, x.zpp0, t, dt, 0.0, x.theta_d, fb.saturated, True)\n"
            "    return r[9], r[10]\n")
     env = {"fn": fn, "S": S, "G": G, "est": est, "x": est.state, "update": est.update}
-    exec(compile(src, "<fused estimator + command chain>", "exec"), env)   # noqa: S102 - our own text
+    exec(compiled(src, "<fused estimator + command chain>"), env)   # noqa: S102 - our own text
     return env["sense"], env["command"]
 
 
@@ -423,7 +430,7 @@ class FusedTick:
                "    return slow(c, m, k, missed, t, dt, fb, j, tau, tau_cmd)\n")
         env = {"fn": self.fn, "S": S, "G": self.G, "rows": rows, "est": est, "x": x, "sup": sup, "plant": plant,
                "per_block": _synced(per_block, sync), "slow": slow}
-        exec(compile(src, "<fused tick>", "exec"), env)   # noqa: S102 - our own text
+        exec(compiled(src, "<fused tick>"), env)   # noqa: S102 - our own text
         return env["tick"]
 
 
