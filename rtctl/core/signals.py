@@ -194,7 +194,7 @@ def row_writer(layout: RowLayout, params: Sequence[str], columns: Iterable[str] 
         lines.append(f"    _pack{r}(buf, {at}, {', '.join(exprs)})\n")
     src = f"def write(buf, offset, {', '.join(params)}):\n" + ("".join(lines) or "    pass\n")
     exec(compiled(src, f"<row writer: {layout.n} columns>"), env)   # noqa: S102 - generated once
-    write = env["write"]
+    write = env.pop("write")      # (popped: no function <-> globals cycle; a run is freed when dropped)
     write.source = src
     return write
 

@@ -338,7 +338,7 @@ def _fused_sense(fn, S, G, est):
            "    return r[9], r[10]\n")
     env = {"fn": fn, "S": S, "G": G, "est": est, "x": est.state, "update": est.update}
     exec(compiled(src, "<fused estimator + command chain>"), env)   # noqa: S102 - our own text
-    return env["sense"], env["command"]
+    return env.pop("sense"), env.pop("command")     # (popped: no function <-> globals cycle keeps a run alive)
 
 
 class FusedTick:
@@ -431,7 +431,7 @@ class FusedTick:
         env = {"fn": self.fn, "S": S, "G": self.G, "rows": rows, "est": est, "x": x, "sup": sup, "plant": plant,
                "per_block": _synced(per_block, sync), "slow": slow}
         exec(compiled(src, "<fused tick>"), env)   # noqa: S102 - our own text
-        return env["tick"]
+        return env.pop("tick")      # (popped: no cycle through its globals keeps the run's ring alive)
 
 
 def _synced(per_block, sync):
