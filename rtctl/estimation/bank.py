@@ -51,7 +51,7 @@ from ..core.plant import Measurement, PlantInfo
 from ..rig import load_rig
 from .kalman import WHERE, KalmanEstimator, clear_state, innovations, kalman_update, measurements
 
-SEARCHES = ("likeliest", "neighbour")
+SEARCHES = ("likeliest", "neighbour")   # stiffness_bank_search
 HEAD = 5                      # G: K, λ, hysteresis, softer, search (0 likeliest, 1 neighbour)
 PER = 4 + 9 + 1 + 1           # G per filter: its S and G ranges, Σ⁻¹, ln det Σ, scale
 SCRATCH = 2                   # S after L and nis: the likeliest model's index, the number of moves

@@ -144,9 +144,9 @@ class KalmanSection:
             "controller gets the model whose innovations are likeliest; empty = one filter"))
     stiffness_bank_window_s: float = field(default=0.2, metadata=meta(0.0, 100.0, lo_open=True,
         doc="time constant of each model's moving mean innovation log-likelihood [s]"))
-    stiffness_bank_hysteresis: float = field(default=1.0, metadata=meta(0.0, 1e9,
+    stiffness_bank_hysteresis: float = field(default=0.3, metadata=meta(0.0, 1e9,
         doc="a model is selected when its mean -2 log-likelihood per tick is this much below the selected's"))
-    stiffness_bank_search: str = field(default="neighbour", metadata=meta(choices=("likeliest", "neighbour"),
+    stiffness_bank_search: str = field(default="likeliest", metadata=meta(choices=("likeliest", "neighbour"),
         doc="likeliest = move to the bank's likeliest model; neighbour = one scale at a time toward a likelier "
             "neighbour (the likelihood over the bank is not unimodal: aliased high modes)"))
     stiffness_bank_softer: int = field(default=1, metadata=meta(0, 100,
