@@ -23,15 +23,29 @@ METRIC_KEYS = (
 )
 
 
-def _stays_within_after(t: np.ndarray, inside: np.ndarray) -> float | None:
-    """Earliest time after which `inside` holds to the end; None if the last
-    sample is outside (never settled)."""
+def _stays_within_after(t: np.ndarray, dev: np.ndarray, band: float, strict: bool = False) -> float | None:
+    """Earliest time after which |dev| stays within `band` (`strict`: below it) to the
+    end, on the linear interpolant of the samples: the band edge's crossing between the
+    last sample outside and the next one. None if the last sample is outside (never
+    settled).
+
+    Interpolated rather than snapped to the next sample, so the time moves by O(h) when
+    the trajectory moves by O(h): a sample that crosses the edge no longer moves it by a
+    whole period (docs/study.md "Criteria")."""
+    a = np.abs(dev)
+    inside = a < band if strict else a <= band
     if inside.size == 0 or not inside[-1]:
         return None
     outside = np.flatnonzero(~inside)
     if outside.size == 0:
         return float(t[0])
-    return float(t[outside[-1] + 1])
+    i = int(outside[-1])
+    # |dev| = band between sample i (outside) and i + 1 (inside); |dev| is piecewise linear
+    # there, and a sign change inside the period does not reach the edge on the other side
+    d0, d1 = float(dev[i]), float(dev[i + 1])
+    edge = math.copysign(band, d0)
+    frac = (d0 - edge) / (d0 - d1)          # d0 != d1: one is outside, the other inside
+    return float(t[i]) + min(1.0, max(0.0, frac)) * (float(t[i + 1]) - float(t[i]))
 
 
 def _max_abs_after(t: np.ndarray, x: np.ndarray, t0: float) -> float | None:
@@ -64,14 +78,14 @@ def compute_metrics(t, theta, theta_d, z_tip, tau) -> dict:
     else:
         overshoot = 0.0
         band = SETTLING_BAND * max(abs(target), 1e-3)
-    settling = _stays_within_after(t, np.abs(theta - target) <= band)
+    settling = _stays_within_after(t, theta - target, band)
     if settling is not None:
         settling -= float(t[0])
     last = t >= (t[-1] - SSE_WINDOW_S)
     sse = float(np.mean(np.abs(err[last])))
     dt = np.diff(t, prepend=t[0])
     energy = float(np.sum(tau * tau * dt))
-    tip_ok = _stays_within_after(t, np.abs(z_tip) < TIP_BAND_M)
+    tip_ok = _stays_within_after(t, z_tip, TIP_BAND_M, strict=True)
     return {
         "overshoot_pct": overshoot,
         "settling_time_s": settling,
