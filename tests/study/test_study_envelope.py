@@ -95,5 +95,9 @@ def test_sensitivity_reruns_with_one_plant_parameter_changed(tmp_path, capsys):
     assert ei["perturbed"] == ei["value"] * (1 + 1e-5)
     d = ei["controllers"]["hiftc-tuned"]
     assert d["delta"] == d["margin"] - sens["nominal"]["hiftc-tuned"]["margin"]
+    # one scenario: its margin is the worst margin, so its change is the worst margin's
+    from rtctl.study.sensitivity import TARGET
+    assert d["largest_scenario"] == "one" and d["largest_scenario_delta"] == d["delta"]
+    assert d["scenarios_moved"] == (abs(d["delta"]) > TARGET)
     assert "largest change" in (out / "sensitivity.md").read_text()
     assert "worst margin moves by up to" in capsys.readouterr().out
