@@ -75,7 +75,7 @@ def criteria() -> dict:
         "all": {"peak_abs_torque_nm": {"op": "<=", "bound": "scenario torque_limit_nm (default 1.0)"},
                 "stop_reason": {"op": "==", "bound": "completed"}},
         "notes": ("metrics against theta_d from t = 0 (rtctl.run.metrics); settling = 2 % band of the step, "
-                  "held to the end; SSE = mean |theta - theta_d| over the last second; peak torque is "
+                  "held to the end, the band edge's last crossing on the samples' linear interpolant; SSE = mean |theta - theta_d| over the last second; peak torque is "
                   "the actuator path's output before safety limiting"),
     }
 
