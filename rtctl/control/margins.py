@@ -38,6 +38,7 @@ import numpy as np
 from scipy.optimize import brentq
 
 from ..rig.modal import fd_matrices, zoh
+from .lyapunov import effective_gains
 from ..rig import Link, MotorDrive
 
 GRID_POINTS = 4000
@@ -54,6 +55,18 @@ class LinearLaw:
     strain_gain: float = 0.0     # G [1/s]
     strain_corner: float = 1.0   # a [rad/s]
     EI: float = 0.0              # [N m²]
+
+    @classmethod
+    def of_controller(cls, ctrl, theta_d: float) -> "LinearLaw":
+        """A HIFTC controller's law at the goal θ_d (kp = ρ̂₀ z1 β2, kd = ρ̂₀ z1 α), with
+        hiftc-tuned's integral action and strain feedback when it has them."""
+        eff = effective_gains(ctrl.gains, theta_d)["goal"]
+        ext = getattr(ctrl, "ext", None)
+        if ext is None:
+            return cls(kp=eff["kp"], kd=eff["kd"])
+        return cls(kp=eff["kp"], kd=eff["kd"], integral_rate=ext.integral_rate,
+                   strain_gain=ext.strain_gain if ext.strain_feedback else 0.0,
+                   strain_corner=ext.strain_corner_rad_s, EI=ext.EI_nom)
 
 
 @dataclass(frozen=True)
@@ -243,3 +256,38 @@ def margins(ol: OpenLoop) -> Margins:
                    phase_crossover_low_hz=wp_low / (2 * math.pi), phase_margin_deg=pm,
                    gain_crossover_hz=wc / (2 * math.pi), delay_margin_s=delay, period_s=ol.dt,
                    closed_loop_stable=bool(poles.max() < 1.0), max_closed_loop_pole=float(poles.max()))
+
+
+@dataclass(frozen=True)
+class Kick:
+    """What one sensor sample's step does at once: the estimate's jumps and the torque commanded."""
+
+    theta: float        # Δθ̂ [rad]
+    theta_dot: float    # Δθ̂̇ [rad/s]
+    zpp0: float         # Δẑ''(0) [1/m]
+    tau_p: float        # −kp (1 + λ_i T) Δθ̂ [N m]: the proportional and integral terms
+    tau_d: float        # −kd Δθ̂̇
+    tau_strain: float   # EI G T/2 /(1 + a T/2) Δẑ''(0): the strain filter's first output
+
+    @property
+    def tau(self) -> float:
+        return self.tau_p + self.tau_d + self.tau_strain
+
+
+def sample_kick(kalman, law: LinearLaw, rate_hz: float, sensor: str, step: float) -> Kick:
+    """The torque the linear law commands at once when one sample of `sensor` steps by
+    `step` (one encoder count: a quantised hub at rest flips between two counts).
+
+    The steady-state filter's current estimate is linear in the sample,
+    s = (I − K C)(A s⁻ + B u) + K y, so the estimate jumps by O K e step (a period later
+    with a one-sample sensor delay, the same jump); the law's terms as `open_loop` has them.
+    A filter that reads a count as motion (a large K on the encoder) turns every count the
+    hub hunts across into a torque kick (docs/study.md "Why a 1e-5 change moves the margin")."""
+    dt = 1.0 / rate_hz
+    _, _, K, _ = kalman.gains(dt)
+    dy = K[:, list(kalman.sensors).index(sensor)] * step
+    O = kalman.O
+    th, thd, zpp = float(O[0] @ dy), float(O[1] @ dy), float(O[4] @ dy)
+    c, a = 0.5 * dt, law.strain_corner
+    return Kick(theta=th, theta_dot=thd, zpp0=zpp, tau_p=-law.kp * (1.0 + law.integral_rate * dt) * th,
+                tau_d=-law.kd * thd, tau_strain=law.EI * law.strain_gain * c / (1.0 + a * c) * zpp)

@@ -224,3 +224,23 @@ def divergence_report(config_spec: str, scenario: str, key: str = "EI", h: float
     lines += [f"  up to {g['to_s']:>4g} s: max |dz(L)| {g['max_dz_m']:.3g} m, max |dtheta| {g['max_dtheta_rad']:.3g} rad"
               for g in d["growth"]]
     return "\n".join(lines)
+
+
+def count_kick(config_spec: str, overrides: dict | None = None):
+    """`rtctl.control.margins.sample_kick` of one encoder count on a run config's filter and
+    gains (its rig's encoder; `overrides`: run-config keys, e.g. {"estimator.kalman.mode_noise": 0}).
+    None when the config runs no Kalman filter or has no encoder."""
+    from ..control.factories import create_controller
+    from ..control.margins import LinearLaw, sample_kick
+    from ..core.registry import create_plant
+    from ..estimation.estimator import build_estimator
+    from ..run.config import load_run_config
+    cfg = load_run_config(config_spec, overrides or None)
+    count = encoder_count_rad({"rig": cfg.rig, **(cfg.plant.factory_config() if cfg.plant.name == "sim" else {})})
+    if cfg.estimator.state != "kalman" or count is None:
+        return None
+    ctrl = create_controller(cfg.controller.name, dict(cfg.controller.params))
+    spec = cfg.plant.factory_config() if cfg.plant.name == "sim" else {"name": "sim", "rig": cfg.rig}
+    info = create_plant("sim", {k: v for k, v in spec.items() if k != "name"}).describe()
+    kalman = build_estimator(cfg.estimator, info, cfg.run.rate_hz).design
+    return sample_kick(kalman, LinearLaw.of_controller(ctrl, cfg.run.theta_d), cfg.run.rate_hz, "theta", count)

@@ -102,3 +102,44 @@ def test_margins_takes_the_shared_config_option_and_the_old_positional_with_a_no
     assert "--config rotflex" in err and err.count("\n") == 1
     assert cli(["margins"]) == 2
     assert "margins needs a run config" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("mode_noise", [None, 0.0])
+def test_sample_kick_is_the_filters_own_jump_on_one_encoder_count(mode_noise):
+    """rotflex's filter stepped twice from one state, the encoder one count apart: the estimate's
+    difference is sample_kick's (the current-estimate update is linear in the sample)."""
+    from rtctl.core.plant import Measurement
+    from rtctl.core.registry import create_plant
+    from rtctl.estimation.estimator import build_estimator
+    from rtctl.run.config import load_run_config
+    from rtctl.study.sensitivity import count_kick
+    over = None if mode_noise is None else {"estimator.kalman.mode_noise": mode_noise}
+    cfg = load_run_config("rotflex", over)
+    plant = create_plant("sim", {k: v for k, v in cfg.plant.factory_config().items() if k != "name"})
+    est = build_estimator(cfg.estimator, plant.describe(), cfg.run.rate_hz)
+    dt, count = 1.0 / cfg.run.rate_hz, 2 * math.pi / 4096
+    est.reset()
+    est.update(Measurement(theta=0.25, strain_v=0.1), 0.0, 0.0)          # primes the filter
+    est.input(type("A", (), {"volts": 0.3, "torque_nm": 0.0})())
+    saved = np.array(est.S, copy=True)
+    out = []
+    for theta in (0.25, 0.25 + count):
+        est.S[:] = saved
+        st = est.update(Measurement(theta=theta, strain_v=0.1), dt, dt)
+        out.append((st.theta, st.theta_dot, st.zpp0))
+    k = count_kick("rotflex", over)
+    got = [b - a for a, b in zip(*out)]
+    # round-off of each run's predict-correct step and output O s, from its operands
+    # (γ_m times the sizes of the summed terms), twice (two runs), plus the kick's own O K e
+    d = est.design
+    A, B, K, _ = d.gains(dt)
+    s0 = np.abs(saved[:d.ns])
+    pred = np.abs(A) @ s0 + np.abs(B) * 0.3
+    y = np.array([0.25 + count, 0.1])
+    upd = pred + np.abs(K) @ (y + np.abs(d.C) @ pred)
+    gamma = (d.ns + 4) * np.finfo(float).eps
+    for r, g, want in zip((0, 1, 4), got, (k.theta, k.theta_dot, k.zpp0)):
+        Or = np.abs(d.O[r])
+        bound = 2 * gamma * 2 * (Or @ upd) + gamma * (Or @ np.abs(K[:, 0])) * count
+        assert abs(g - want) <= bound
+    assert k.tau == k.tau_p + k.tau_d + k.tau_strain

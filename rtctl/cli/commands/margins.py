@@ -35,7 +35,6 @@ def loop_of_config(config: str, controller: str | None = None):
     """(OpenLoop, description lines) of a run config's linearised loop."""
     from ...run.config import load_run_config
     from ...control.gains import HIFTCGains
-    from ...control.lyapunov import effective_gains
     from ...control.factories import create_controller
     from ...core.registry import create_plant
     from ...estimation.estimator import build_estimator
@@ -47,13 +46,7 @@ def loop_of_config(config: str, controller: str | None = None):
     gains = getattr(ctrl, "gains", None)
     if not isinstance(gains, HIFTCGains):
         raise ConfigError(f"margins linearise a HIFTC law; controller {cfg.controller.name!r} has no HIFTC gains")
-    eff = effective_gains(gains, cfg.run.theta_d)["goal"]
-    ext = getattr(ctrl, "ext", None)
-    law = LinearLaw(kp=eff["kp"], kd=eff["kd"])
-    if ext is not None:
-        law = LinearLaw(kp=eff["kp"], kd=eff["kd"], integral_rate=ext.integral_rate,
-                        strain_gain=ext.strain_gain if ext.strain_feedback else 0.0,
-                        strain_corner=ext.strain_corner_rad_s, EI=ext.EI_nom)
+    law = LinearLaw.of_controller(ctrl, cfg.run.theta_d)
     # the simulator's plant of the config's rig: its link, motor, sensors and gauge calibration
     # (a rig's own driver would open the device)
     spec = cfg.plant.factory_config() if cfg.plant.name == "sim" else {"name": "sim", "rig": cfg.rig}
