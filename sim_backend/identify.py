@@ -409,6 +409,7 @@ class Identification:
     correlation: dict = field(default_factory=dict)    # {"names": [...], "matrix": [[...]]} of the estimates
     # a profiled effect key: (lo, hi) factors of its 95 % profile interval, [(factor, Δχ²)] profiled
     profiles: dict = field(default_factory=dict)
+    delay_sensor_periods: int = 0      # of `delay`, the whole periods that are the sensors' (a late reading)
 
     def fitted(self) -> dict:
         return {k: self.values[k] for k in self.keys}
@@ -418,6 +419,7 @@ class Identification:
                "base": {k: self.base[k] for k in self.keys},
                "modes_hz": self.modes_hz, "nrmse": self.nrmse, "holdout_nrmse": self.holdout_nrmse,
                "warnings": self.warnings, "refused": self.refused, "delay_periods": self.delay,
+               "delay_sensor_periods": self.delay_sensor_periods,
                "strain_unit": self.strain_unit, "correlation": self.correlation}
         if self.profiles:            # a profiled effect was fitted (tip mass, backlash)
             out["profiles"] = {k: {"interval": [lo, hi], "points": pts} for k, (lo, hi, pts) in self.profiles.items()}
@@ -576,7 +578,8 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
     stage("identifiability check")
     keys, held = hold_unidentifiable(model, recs, keys, start, nuis0, base, warnings, progress)
     start.update({k: base[k] for k in held})
-    pb, x, starts = fit_records(model, recs, keys, candidate_starts(model, recs, base, start, keys), progress, stage)
+    pb, x, starts = fit_records(model, recs, keys, candidate_starts(model, recs, base, start, keys), progress, stage,
+                                delay_kind=True)
     if auto:
         stage("effects the records show (score test)")
         found = [(k, f, lm) for k, f, lm in missed_effects(pb, x, [k for k in EFFECT_KEYS if k not in keys])
@@ -600,21 +603,24 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
         screened = screen_effects(model, recs, with_fx, plain, base)
         if screened is not None:
             fx_starts.append(screened)
-        # the delay profile around the plain fit's (the effects move it by a fraction of a period)
-        d0 = pb.delay_at(x)
+        # the delay profile around the plain fit's (the effects move it by a fraction of a period),
+        # the sensors' or the command's chosen again (the plain fit may miss the record too far to tell)
+        d0 = pb.delay_at(x) + model.sensor_periods
         near = tuple(sorted({int(math.floor(d0)), min(int(math.ceil(d0)), int(PROFILE_DELAYS[-1]))}))
         if "backlash_rad" in with_fx:
             # the play lags the hub behind the motor: the plain fit reads part of it as delay
             near = tuple(sorted(set(near) | {max(0, near[0] - 1)}))
         long = sum(len(r.t) for r in recs) > PRUNE_SAMPLES
-        pb, x, more = fit_records(model, recs, with_fx, fx_starts, progress, stage, delays=near, prune=long)
+        pb, x, more = fit_records(model, recs, with_fx, fx_starts, progress, stage, delays=near, prune=long,
+                                  delay_kind=True)
         starts += more
         keys = with_fx
         stage("profile over the fitted tip mass / backlash")
         better, profile = profile_effect(model, recs, keys, pb, x, progress, stage)
         if better is not None:
             # the profile found a lower cost than every start: the fit was in a local minimum
-            pb, x, more = fit_records(model, recs, keys, [("profile", better)], progress, stage, delays=near)
+            pb, x, more = fit_records(model, recs, keys, [("profile", better)], progress, stage, delays=near,
+                                      delay_kind=True)
             starts += more
             better, profile = profile_effect(model, recs, keys, pb, x, progress, stage)
         for k, pts in profile.items():
@@ -627,7 +633,7 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
                                "(docs/identify.md \"Rig effects\")")
     stage("standard errors")
     values, stderr, delay_se, correlation = statistics(pb, x, keys, warnings)
-    delay = pb.delay_at(x)
+    delay = pb.delay_at(x)               # the command's; the model's sensor_periods besides
 
     nrmse = _pooled_nrmse(recs, pb.predictions(x))
     hold_preds, hold_nus, hold_cmp = [], [], []
@@ -660,11 +666,12 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
     if not held_out:
         warnings.append("no held-out run: pass --holdout RUN_DIR (a second excite run) to check that the "
                         "fit predicts a record it has not seen")
-    twin_delay = int(round(delay))
-    if twin_delay >= 2 or abs(delay - twin_delay) > 0.25:
-        warnings.append(f"the rig's command takes effect {delay:.2f} periods late; the simulator's twin "
+    total = delay + model.sensor_periods
+    twin_delay = int(round(total))
+    if twin_delay >= 2 or abs(total - twin_delay) > 0.25:
+        warnings.append(f"the rig's command takes effect {total:.2f} periods late; the simulator's twin "
                         f"can only be 0 or 1 period late: the rig file written has sensors.delay_samples = "
-                        f"{min(twin_delay, 1)}; pass `rtctl replay --delay {delay:.2f}` to replay with it")
+                        f"{min(twin_delay, 1)}; pass `rtctl replay --delay {total:.2f}` to replay with it")
     strain_unit = "rad" if _strain_is_angle(recs) else "V"
     refused = refused + quality_gate(nrmse, {c: v for c, v in holdout_nrmse.items() if c not in still}, stderr, values,
                            keys, warnings, still_rms) + refused_effects
@@ -679,8 +686,8 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
     if progress is not None:
         progress.end()
     return Identification(
-        base_name=base_spec, keys=keys, values=values, base=base, stderr=stderr, held=held, delay=delay,
-        delay_stderr=delay_se, rate_hz=recs[0].rate_hz, modes_hz=model.modes_hz(values, 2),
+        base_name=base_spec, keys=keys, values=values, base=base, stderr=stderr, held=held, delay=total,
+        delay_stderr=delay_se, delay_sensor_periods=model.sensor_periods, rate_hz=recs[0].rate_hz, modes_hz=model.modes_hz(values, 2),
         poles_hz=model_poles_hz(model, values, recs[0].rate_hz, 2), peaks_hz=peaks,
         nrmse=nrmse, holdout_nrmse=holdout_nrmse, warnings=warnings, runs=[str(r.path) for r in recs],
         holdout_runs=[str(r.path) for r in held_out], nuisance=pb.nuisances(x), holdout_nuisance=hold_nus,
@@ -920,7 +927,7 @@ def _grown_fit(model, recs, keys, values, nus, progress, stage, label,
 
 
 def fit_records(model, recs, keys, starts, progress, stage, delays=PROFILE_DELAYS,
-                prune: bool = False) -> tuple[Problem, np.ndarray, list]:
+                prune: bool = False, delay_kind: bool = False) -> tuple[Problem, np.ndarray, list]:
     """Multi-start output error.  From each start (sensor constants solved
     linearly first) the growing-window fit; the lowest cost wins (`prune`: the
     starts compete on the first window only, the best grows on: the effects'
@@ -928,8 +935,13 @@ def fit_records(model, recs, keys, starts, progress, stage, delays=PROFILE_DELAY
     input delay by a profile — the fit repeated at each integer delay of
     `delays` with the other parameters refitted — and freed (a real
     number) from the best; then channels scaled by their residuals (maximum
-    likelihood for white sensor noise) with a robust loss.
+    likelihood for white sensor noise) with a robust loss.  `delay_kind`: where
+    a record does not start at rest (`sensors_or_command`), whether the best
+    integer delay is the sensors' or the command's (`model.sensor_periods`;
+    else the model's is kept).
     Returns the last problem, its solution and [(start, cost)]."""
+    if delay_kind:
+        model.sensor_periods = 0
     best, costs = None, []
     longest = max(r.duration_s for r in recs)
     for label, values in starts:
@@ -958,6 +970,9 @@ def fit_records(model, recs, keys, starts, progress, stage, delays=PROFILE_DELAY
         if prof is None or sd.cost < prof[2].cost:
             prof = (d, pd, sd)
     d, pd, sd = prof
+    if delay_kind and d >= 1:
+        pd, sd = sensors_or_command(model, recs, keys, d, pd, sd, progress, stage)
+        d = 0 if model.sensor_periods else d
     stage("fit with the input delay")
     pb = Problem(model, recs, keys, pd.values(sd.x), delay=float(d), nuisance=pd.nuisances(sd.x),
                  progress=progress, fit_delay=True)
@@ -971,6 +986,32 @@ def fit_records(model, recs, keys, starts, progress, stage, delays=PROFILE_DELAY
     pb2 = Problem(model, recs, keys, pb.values(sol.x), delay=pb.delay_at(sol.x), sigmas=sig,
                   nuisance=pb.nuisances(sol.x), progress=progress, fit_delay=True)
     return pb2, pb2.solve(loss="soft_l1", max_nfev=40).x, costs
+
+
+REST_TIP_M = 1e-3             # a fitted initial tip deflection above this [m]: the record does not start at rest
+
+
+def sensors_or_command(model, recs, keys, d: int, pd: Problem, sd, progress, stage):
+    """Whether the rig's `d` whole periods of delay are the sensors' or the command's.  From rest
+    they are the same; from an initial deflection (a closed-loop record released from a bent
+    link) the sensors' delays the link's free response too, the command's does not.  Where a
+    fitted record starts bent (|tip0| > REST_TIP_M) and the fit at `d` (pd, sd: the command's)
+    describes the records (NRMSE within GATE_NRMSE: on a fit the gate refuses the kind of delay
+    means nothing), it is repeated with the delay at the sensors (`model.sensor_periods` = d, the
+    command's 0), the other keys refitted; the lower cost stays (`model.sensor_periods` says which).
+    Returns the problem and its solution."""
+    if not any(abs(nu.tip0) > REST_TIP_M for nu in pd.nuisances(sd.x)):
+        return pd, sd
+    if not all(v <= GATE_NRMSE[c] for c, v in _pooled_nrmse(recs, pd.predictions(sd.x)).items()):
+        return pd, sd
+    stage(f"delay profile: {d} period(s) at the sensors")
+    model.sensor_periods = d
+    ps = Problem(model, recs, keys, pd.values(sd.x), delay=0.0, nuisance=pd.nuisances(sd.x), progress=progress)
+    ss = ps.solve(max_nfev=30, tol=1e-6)
+    if ss.cost < sd.cost:
+        return ps, ss
+    model.sensor_periods = 0
+    return pd, sd
 
 
 def _plain_cost(model, recs, keys, values, nus, delay) -> tuple[float, int]:
@@ -1104,7 +1145,9 @@ def format_report(ident: Identification) -> str:
     lines = [f"rtctl identify: {len(ident.runs)} record(s), {ident.samples} samples, against "
              f"{ident.base_name}; input {'motor volts' if ident.input_kind == 'volts' else 'torque'}, "
              f"{ident.delay:.3f} ± {ident.delay_stderr:.2g} period(s) late "
-             f"({1e3 * ident.delay / ident.rate_hz:.2f} ms); {ident.seconds:.1f} s",
+             f"({1e3 * ident.delay / ident.rate_hz:.2f} ms"
+             + (f"; {ident.delay_sensor_periods} of them the sensors': a late reading"
+                if ident.delay_sensor_periods else "") + f"); {ident.seconds:.1f} s",
              f"  {'parameter':40s} {'fitted':>12s} {'std error':>12s} {'base':>12s} {'change':>9s}"]
     for k in ident.keys + ident.held:
         v, b = ident.values[k], ident.base[k]

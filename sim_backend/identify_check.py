@@ -141,12 +141,47 @@ DELAY_BOUND = 0.2              # periods
 RECORD_KINDS = ("excite-500", "excite-1000", "closed-loop")
 
 
-def effect_draw(seed: int, effect: str) -> dict:
-    """Seeded truth of a rig with `effect` on: the link's hidden draw and the effect's keys."""
+# The rig's delay [periods] the fit is not told (DELAY_KEY in a draw): 1 is the simulator's sensor delay
+# (`plant.sensor_delay`: the sensors report the previous period's sample), 2 that and a command latched at
+# the next tick (`delay_command`: the record's command one period ahead of what the plant applied).  A
+# closed-loop record gets at most the sensor's period: shifting its command would lose the loop's first one.
+DELAY_KEY = "delay_periods"
+DELAYS = (0, 1, 2)
+
+
+def effect_draw(seed: int, effect: str, delay: bool = True) -> dict:
+    """Seeded truth of a rig with `effect` on: the link's hidden draw, the effect's keys and
+    (`delay`) the rig's delay in periods, DELAY_KEY (its own seeded stream: the levels do not
+    depend on it)."""
     rng = random.Random(7_000_003 * seed + 101)
     truth = hidden_draw(seed)
     truth.update({k: rng.uniform(lo, hi) for k, (lo, hi) in EFFECT_RANGES[effect].items()})
+    if delay:
+        truth[DELAY_KEY] = random.Random(9_000_011 * seed + 7).choice(DELAYS)
     return truth
+
+
+def kind_delay(truth: dict, kind: str) -> int:
+    """The delay [periods] a record of `kind` of rig `truth` has (closed loop: at most the sensor's)."""
+    d = int(truth.get(DELAY_KEY, 0))
+    return min(d, 1) if kind == "closed-loop" else d
+
+
+def delay_command(run_dir: Path, periods: int) -> Path:
+    """Rewrite a run's ticks in place so its recorded command is `periods` ahead of what the
+    plant applied (the plant applies each recorded command that many periods late: a device
+    latching at its next tick); the last `periods` samples dropped."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    if periods <= 0:
+        return run_dir
+    t = pq.read_table(run_dir / "ticks.parquet")
+    cols = {n: t.column(n).to_numpy()[:-periods] for n in t.column_names}
+    for c in ("volts", "tau_applied"):
+        cols[c] = t.column(c).to_numpy()[periods:]
+    pq.write_table(pa.table(cols), run_dir / "ticks.parquet")
+    return run_dir
 
 
 def record_kind(truth: dict, root: Path, kind: str, seconds: float, seed: int, signal: str = "multisine",
@@ -155,6 +190,10 @@ def record_kind(truth: dict, root: Path, kind: str, seconds: float, seed: int, s
     of the rotflex preset (HIFTC from its 2 cm tip deflection, its faults and hysteresis; on the
     model-free estimator when the preset's Kalman filter trips on the hidden link; `held_out`:
     released from the other side, -1.5 cm, a record of its own with motion to compare)."""
+    delay = kind_delay(truth, kind)
+    plant = {k: v for k, v in truth.items() if k != DELAY_KEY}
+    if delay >= 1:
+        plant["sensor_delay"] = True
     if kind == "closed-loop":
         from rtctl.run.config import load_run_config
         from rtctl.run.runner import run
@@ -162,7 +201,7 @@ def record_kind(truth: dict, root: Path, kind: str, seconds: float, seed: int, s
         o = {"run.duration_s": seconds, "run.pace": "lockstep", "telemetry.enabled": False, "plant.seed": seed}
         if held_out:
             o["plant.initial_tip_m"] = -0.015
-        o.update({f"plant.{k}": v for k, v in truth.items()})
+        o.update({f"plant.{k}": v for k, v in plant.items()})
         r = run(load_run_config("rotflex", o), record_dir=root, telemetry=False)
         if not r.ok and r.stop_reason == "estimator_diverged":
             # the preset's Kalman filter carries BASE's link, not the hidden one: the same loop on the
@@ -173,29 +212,29 @@ def record_kind(truth: dict, root: Path, kind: str, seconds: float, seed: int, s
             raise RuntimeError(f"closed-loop run stopped: {r.stop_reason} {r.summary.get('stop_detail')}")
         return r.run_dir
     rate = float(kind.split("-")[1])
-    return record_sim(truth, root, seconds, signal, seed, extra={"run.rate_hz": rate})
+    return delay_command(record_sim(plant, root, seconds, signal, seed, extra={"run.rate_hz": rate}), delay - 1)
 
 
-def effect_errors(ident, truth: dict, effect: str) -> dict:
+def effect_errors(ident, truth: dict, effect: str, kind: str = "excite-500") -> dict:
     """Relative errors of the first two hub-locked and hub-free modes and the effect's keys,
-    and the delay's error in periods (the simulator's is 0)."""
+    and the delay's error in periods (against `kind_delay`: what a record of `kind` has)."""
     from .rig_model import RigModel, base_config
     from rtctl.run.config import load_run_config
 
     model = RigModel(base_config(load_run_config("rotflex").plant.factory_config()))
-    true_modes = model.modes_hz({**model.base_values(), **truth}, 2)
+    true_modes = model.modes_hz({**model.base_values(), **{k: v for k, v in truth.items() if k != DELAY_KEY}}, 2)
     out = {}
     for hub in ("locked", "free"):
         for i, (f, ft) in enumerate(zip(ident.modes_hz[hub], true_modes[hub])):
             out[f"mode{i + 1}_{hub}"] = f / ft - 1.0
     out.update({k: ident.values[k] / truth[k] - 1.0 for k in EFFECT_RANGES[effect]})
-    out["delay_periods"] = ident.delay
+    out["delay_periods"] = ident.delay - kind_delay(truth, kind)
     return out
 
 
-def effect_failures(ident, truth: dict, effect: str) -> list[str]:
+def effect_failures(ident, truth: dict, effect: str, kind: str = "excite-500") -> list[str]:
     bad = []
-    for k, e in effect_errors(ident, truth, effect).items():
+    for k, e in effect_errors(ident, truth, effect, kind).items():
         lim = DELAY_BOUND if k == "delay_periods" else EFFECT_BOUNDS.get(k, EFFECT_MODE_BOUND)
         if not abs(e) <= lim:
             bad.append(f"{k} {e:+.3g} (bound {lim:g})")
@@ -232,8 +271,8 @@ def check_effects(draws: int, seconds: float, first_seed: int, effects=tuple(EFF
                     t0 = time.perf_counter()
                     ident = identify([str(fit_dir)], "rotflex", fit_effects=effect, holdout=[str(hold_dir)])
                     dt = time.perf_counter() - t0
-                    err = effect_errors(ident, truth, effect)
-                    bad = effect_failures(ident, truth, effect)
+                    err = effect_errors(ident, truth, effect, kind)
+                    bad = effect_failures(ident, truth, effect, kind)
                     failed += bool(bad)
                     total += 1
                     for k, e in err.items():

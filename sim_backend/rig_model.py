@@ -87,6 +87,11 @@ class RigModel:
         self._cache: dict = {}
         self._effects: dict = {}     # the friction law and the gauge at given effect values
         self._traj = None            # the last recorded trajectory (key, record, states, inputs)
+        # Whole periods of the rig's delay that are the sensors' (they report the sample that many
+        # periods old, as the simulator's `sensor_delay`), besides the command's delay `simulate`
+        # is given: from rest the two are the same, from an initial deflection the sensors' delays
+        # its free response too (identify chooses, `identify.fit_records`).
+        self.sensor_periods = 0
 
     # -- parameter values -------------------------------------------------------
     @property
@@ -216,7 +221,8 @@ class RigModel:
         """(θ, z''(y_g) as the gauge's amplifier puts it out) the model predicts at
         each recorded sample, driven by the recorded command (or `u` on the grid)
         reaching the plant `delay` periods late (any real number >= 0), from rest
-        with z(L) = tip0; `with_tip` adds z(L) (what a tip sensor would read).
+        with z(L) = tip0, read `sensor_periods` late (the first sample repeated);
+        `with_tip` adds z(L) (what a tip sensor would read).
         With the paper's gauge (at the root, no low-pass) the second is z''(0)."""
         d = int(math.floor(delay + 1e-12))
         frac = max(0.0, float(delay) - d)
@@ -235,7 +241,7 @@ class RigModel:
             U = rec.input_on_grid(d)[:, None]
         else:                                  # [the command before, the one after the switch]
             U = np.stack([rec.input_on_grid(d + 1), rec.input_on_grid(d)], axis=1)
-        idx = rec.grid
+        idx = rec.grid if not self.sensor_periods else np.maximum(rec.grid - self.sensor_periods, 0)
         friction = self.friction(values, rec.rate_hz)
         play = self.backlash(values, model, rec.rate_hz)
         if play is not None:

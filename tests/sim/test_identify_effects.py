@@ -76,7 +76,7 @@ def test_identify_recovers_the_hidden_effect(records, case, tmp_path):
     # the Coulomb excite record through `auto`: the score test must find the effect itself
     auto = case == ("coulomb", "excite-500", 1)
     ident = _identify(fit, hold, kind, "auto" if auto else effect)
-    assert not effect_failures(ident, truth, effect), effect_failures(ident, truth, effect)
+    assert not effect_failures(ident, truth, effect, kind), effect_failures(ident, truth, effect, kind)
     if auto:
         assert "coulomb_friction_nm" in ident.keys and not set(ident.keys) & {"tip_mass_kg", "gauge_position_m"}
     # accepted (exit 0) only within the documented gate

@@ -118,7 +118,7 @@ def test_wrong_structure_fits_visibly_worse(draws):
 def test_cli_writes_a_run_config_and_the_json_the_issue_specifies(identified, capsys):
     truth, toml, data = identified[SEEDS[1]]
     assert set(data) == {"params", "stderr", "base", "modes_hz", "nrmse", "holdout_nrmse", "warnings",
-                         "refused", "delay_periods", "strain_unit", "correlation"}
+                         "refused", "delay_periods", "delay_sensor_periods", "strain_unit", "correlation"}
     assert data["refused"] == [] and data["strain_unit"] == "V"
     keys = {"EI", "c", "I", "hub_friction_nm_s", "motor_k_t", "strain_gain_v_per_curvature", "strain_offset_v"}
     assert set(data["params"]) == set(data["stderr"]) == set(data["base"]) == keys
