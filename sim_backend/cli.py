@@ -143,9 +143,18 @@ def identify_check_main(argv: list[str] | None = None) -> int:
     p.add_argument("--bench", action="store_true", help="time identify on one record of --seconds instead")
     p.add_argument("--effects", action="store_true",
                    help="the rig effects instead: each effect on, 500 Hz / 1 kHz excite and closed-loop records")
+    p.add_argument("--effect", default=",".join(identify_check.EFFECT_RANGES),
+                   help="with --effects: which, comma-separated (default all: %(default)s)")
+    p.add_argument("--kind", default=",".join(identify_check.RECORD_KINDS),
+                   help="with --effects: which record kinds, comma-separated (default all: %(default)s)")
     a = p.parse_args(argv)
     if a.effects:
-        return identify_check.check_effects(a.draws, a.seconds, a.seed)
+        effects, kinds = a.effect.split(","), a.kind.split(",")
+        bad = [e for e in effects if e not in identify_check.EFFECT_RANGES] + \
+            [k for k in kinds if k not in identify_check.RECORD_KINDS]
+        if bad:
+            p.error(f"unknown effect or record kind {bad[0]!r}")
+        return identify_check.check_effects(a.draws, a.seconds, a.seed, effects=tuple(effects), kinds=tuple(kinds))
     if a.bench:
         return identify_check.bench(a.seconds, a.seed)
     return identify_check.check(a.draws, a.seconds, a.holdout_seconds, a.seed)

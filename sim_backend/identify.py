@@ -578,8 +578,7 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
     stage("identifiability check")
     keys, held = hold_unidentifiable(model, recs, keys, start, nuis0, base, warnings, progress)
     start.update({k: base[k] for k in held})
-    pb, x, starts = fit_records(model, recs, keys, candidate_starts(model, recs, base, start, keys), progress, stage,
-                                delay_kind=True)
+    pb, x, starts = fit_records(model, recs, keys, candidate_starts(model, recs, base, start, keys), progress, stage)
     if auto:
         stage("effects the records show (score test)")
         found = [(k, f, lm) for k, f, lm in missed_effects(pb, x, [k for k in EFFECT_KEYS if k not in keys])
@@ -607,20 +606,19 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
         # the sensors' or the command's chosen again (the plain fit may miss the record too far to tell)
         d0 = pb.delay_at(x) + model.sensor_periods
         near = tuple(sorted({int(math.floor(d0)), min(int(math.ceil(d0)), int(PROFILE_DELAYS[-1]))}))
-        if "backlash_rad" in with_fx:
-            # the play lags the hub behind the motor: the plain fit reads part of it as delay
+        if {"backlash_rad", "gauge_lowpass_hz"} & set(with_fx):
+            # the play lags the hub behind the motor, the low-pass the gauge behind the link: the plain
+            # fit reads part of either as delay (a 263 Hz corner at 1 kHz: 0.6 period; it took 2 for 1)
             near = tuple(sorted(set(near) | {max(0, near[0] - 1)}))
         long = sum(len(r.t) for r in recs) > PRUNE_SAMPLES
-        pb, x, more = fit_records(model, recs, with_fx, fx_starts, progress, stage, delays=near, prune=long,
-                                  delay_kind=True)
+        pb, x, more = fit_records(model, recs, with_fx, fx_starts, progress, stage, delays=near, prune=long)
         starts += more
         keys = with_fx
         stage("profile over the fitted tip mass / backlash")
         better, profile = profile_effect(model, recs, keys, pb, x, progress, stage)
         if better is not None:
             # the profile found a lower cost than every start: the fit was in a local minimum
-            pb, x, more = fit_records(model, recs, keys, [("profile", better)], progress, stage, delays=near,
-                                      delay_kind=True)
+            pb, x, more = fit_records(model, recs, keys, [("profile", better)], progress, stage, delays=near)
             starts += more
             better, profile = profile_effect(model, recs, keys, pb, x, progress, stage)
         for k, pts in profile.items():
@@ -927,7 +925,7 @@ def _grown_fit(model, recs, keys, values, nus, progress, stage, label,
 
 
 def fit_records(model, recs, keys, starts, progress, stage, delays=PROFILE_DELAYS,
-                prune: bool = False, delay_kind: bool = False) -> tuple[Problem, np.ndarray, list]:
+                prune: bool = False) -> tuple[Problem, np.ndarray, list]:
     """Multi-start output error.  From each start (sensor constants solved
     linearly first) the growing-window fit; the lowest cost wins (`prune`: the
     starts compete on the first window only, the best grows on: the effects'
@@ -935,13 +933,11 @@ def fit_records(model, recs, keys, starts, progress, stage, delays=PROFILE_DELAY
     input delay by a profile — the fit repeated at each integer delay of
     `delays` with the other parameters refitted — and freed (a real
     number) from the best; then channels scaled by their residuals (maximum
-    likelihood for white sensor noise) with a robust loss.  `delay_kind`: where
-    a record does not start at rest (`sensors_or_command`), whether the best
-    integer delay is the sensors' or the command's (`model.sensor_periods`;
-    else the model's is kept).
+    likelihood for white sensor noise) with a robust loss.  Where a record does
+    not start at rest, each integer delay is profiled as the command's and as the
+    sensors' (`at_the_sensors`; the winner's kind left in `model.sensor_periods`).
     Returns the last problem, its solution and [(start, cost)]."""
-    if delay_kind:
-        model.sensor_periods = 0
+    model.sensor_periods = 0
     best, costs = None, []
     longest = max(r.duration_s for r in recs)
     for label, values in starts:
@@ -965,14 +961,15 @@ def fit_records(model, recs, keys, starts, progress, stage, delays=PROFILE_DELAY
     prof = None
     for d in delays:
         stage(f"delay profile: {d} period(s)")
+        model.sensor_periods = 0
         pd = Problem(model, recs, keys, values, delay=float(d), nuisance=nus, progress=progress)
         sd = pd.solve(max_nfev=30, tol=1e-6)
-        if prof is None or sd.cost < prof[2].cost:
-            prof = (d, pd, sd)
-    d, pd, sd = prof
-    if delay_kind and d >= 1:
-        pd, sd = sensors_or_command(model, recs, keys, d, pd, sd, progress, stage)
-        d = 0 if model.sensor_periods else d
+        tries = [(0, float(d), pd, sd)] + (at_the_sensors(model, recs, keys, d, pd, sd, progress, stage) if d else [])
+        for sp, din, p_, s_ in tries:
+            if prof is None or s_.cost < prof[3].cost:
+                prof = (sp, din, p_, s_)
+    sp, d, pd, sd = prof
+    model.sensor_periods = sp
     stage("fit with the input delay")
     pb = Problem(model, recs, keys, pd.values(sd.x), delay=float(d), nuisance=pd.nuisances(sd.x),
                  progress=progress, fit_delay=True)
@@ -991,27 +988,25 @@ def fit_records(model, recs, keys, starts, progress, stage, delays=PROFILE_DELAY
 REST_TIP_M = 1e-3             # a fitted initial tip deflection above this [m]: the record does not start at rest
 
 
-def sensors_or_command(model, recs, keys, d: int, pd: Problem, sd, progress, stage):
-    """Whether the rig's `d` whole periods of delay are the sensors' or the command's.  From rest
-    they are the same; from an initial deflection (a closed-loop record released from a bent
+def at_the_sensors(model, recs, keys, d: int, pd: Problem, sd, progress, stage) -> list:
+    """The rig's `d` whole periods of delay as the sensors' instead of the command's.  From rest
+    the two are the same; from an initial deflection (a closed-loop record released from a bent
     link) the sensors' delays the link's free response too, the command's does not.  Where a
     fitted record starts bent (|tip0| > REST_TIP_M) and the fit at `d` (pd, sd: the command's)
-    describes the records (NRMSE within GATE_NRMSE: on a fit the gate refuses the kind of delay
-    means nothing), it is repeated with the delay at the sensors (`model.sensor_periods` = d, the
-    command's 0), the other keys refitted; the lower cost stays (`model.sensor_periods` says which).
-    Returns the problem and its solution."""
+    describes the records (NRMSE within GATE_NRMSE: on a fit the gate refuses, the kind of delay
+    means nothing), it is repeated with `model.sensor_periods` = d and the command's delay 0, the
+    other keys refitted (`model.sensor_periods` is left at 0).
+    Returns [(sensor periods, the command's delay, problem, solution)]: that fit, or none."""
     if not any(abs(nu.tip0) > REST_TIP_M for nu in pd.nuisances(sd.x)):
-        return pd, sd
+        return []
     if not all(v <= GATE_NRMSE[c] for c, v in _pooled_nrmse(recs, pd.predictions(sd.x)).items()):
-        return pd, sd
+        return []
     stage(f"delay profile: {d} period(s) at the sensors")
     model.sensor_periods = d
     ps = Problem(model, recs, keys, pd.values(sd.x), delay=0.0, nuisance=pd.nuisances(sd.x), progress=progress)
     ss = ps.solve(max_nfev=30, tol=1e-6)
-    if ss.cost < sd.cost:
-        return ps, ss
     model.sensor_periods = 0
-    return pd, sd
+    return [(d, 0.0, ps, ss)]
 
 
 def _plain_cost(model, recs, keys, values, nus, delay) -> tuple[float, int]:

@@ -277,10 +277,13 @@ def check_effects(draws: int, seconds: float, first_seed: int, effects=tuple(EFF
                     total += 1
                     for k, e in err.items():
                         worst[k] = max(worst.get(k, 0.0), abs(e))
-                    print(f"{effect:8s} {kind:11s} draw {seed}: {dt:5.1f} s  "
+                    print(f"{effect:8s} {kind:11s} draw {seed} (delay {kind_delay(truth, kind)}): {dt:5.1f} s  "
                           + "  ".join(f"{k} {e:+.4f}" if k == "delay_periods" else f"{k} {100 * e:+.2f}%"
                                       for k, e in err.items())
                           + "  held-out NRMSE " + ", ".join(f"{c} {100 * v:.2f}%" for c, v in ident.holdout_nrmse.items())
+                          + f"  exit {1 if ident.refused else 0}"
+                          + "  (link: " + " ".join(f"{k} {100 * (ident.values[k] / truth[k] - 1):+.2f}%"
+                                                   for k in HIDDEN_KEYS) + ")"
                           + (f"  FAIL: {'; '.join(bad)}" if bad else ""), flush=True)
     print("worst |error|: " + ", ".join(f"{k} {v:.4f}" if k == "delay_periods" else f"{k} {100 * v:.3f} %"
                                         for k, v in worst.items()))

@@ -21,15 +21,16 @@ from rtctl.cli.main import main as cli
 from rtctl.rig import load_rig
 from rtctl.run.config import load_run_config
 from sim_backend.identify import GATE_NRMSE, identify, write_toml
-from sim_backend.identify_check import (EFFECT_RANGES, effect_draw, effect_failures, hidden_draw, record_kind,
-                                        record_sim)
+from sim_backend.identify_check import (EFFECT_RANGES, effect_draw, effect_failures, hidden_draw, kind_delay,
+                                        record_kind, record_sim)
 from sim_backend.recording import load_recording
 from sim_backend.rig_model import RigModel, base_config
 
 FIT_S, HOLD_S = 4.0, 2.0
-# (effect, record kind, seed): each effect once, each record kind once
+# (effect, record kind, seed): each effect once, each record kind once; the draws' hidden delays
+# (identify_check.kind_delay): 1, 0, 2 periods on the excite records, 0 and 1 (the sensors') closed loop
 CASES = (("coulomb", "excite-500", 1), ("tip_mass", "excite-1000", 2), ("gauge", "excite-500", 3),
-         ("coulomb", "closed-loop", 2))
+         ("coulomb", "closed-loop", 2), ("gauge", "closed-loop", 1))
 
 
 @pytest.fixture(scope="module")
@@ -79,6 +80,12 @@ def test_identify_recovers_the_hidden_effect(records, case, tmp_path):
     assert not effect_failures(ident, truth, effect, kind), effect_failures(ident, truth, effect, kind)
     if auto:
         assert "coulomb_friction_nm" in ident.keys and not set(ident.keys) & {"tip_mass_kg", "gauge_position_m"}
+    if kind_delay(truth, kind) >= 2:
+        # more than the twin's period: said, with the replay's fix
+        assert any("periods late" in w and "rtctl replay --delay" in w for w in ident.warnings), ident.warnings
+    if kind == "closed-loop" and kind_delay(truth, kind):
+        # released from a bent link: the late reading is the sensors' (the free response read late too)
+        assert ident.delay_sensor_periods == 1
     # accepted (exit 0) only within the documented gate
     assert all(v <= GATE_NRMSE[c] for c, v in ident.holdout_nrmse.items() if c not in ident.unjudged)
     # the rig file written carries the fitted effect
@@ -105,6 +112,44 @@ def test_an_effect_left_out_of_the_fit_is_refused_not_reported(coulomb_left_out,
     assert code == 1
     assert any("coulomb" in r and "score test" in r for r in data["refused"]), data["refused"]
     assert out.read_text().startswith("refused_by_identify")
+
+
+@pytest.mark.parametrize("case", (("tip_mass", "excite-1000", 2), ("gauge", "excite-500", 3)),
+                         ids=lambda c: f"{c[0]}-{c[1]}")
+def test_a_linear_effect_left_out_of_the_fit_is_refused(records, case):
+    """The tip mass (1 kHz, no delay) and the gauge's position and low-pass (500 Hz, 2 periods late) in
+    the record, not in the fit: refused, not reported with small errors.  The gauge is named by the
+    score test; the tip mass is not (the plain fit moves EI, I and reads 0.8 period of delay into it)
+    but its held-out strain NRMSE, 34 %, breaks the gate."""
+    truth, fit, hold = records[case]
+    ident = _identify(fit, hold, case[1], None)
+    assert ident.refused, ident.warnings
+    if case[0] == "gauge":
+        assert any("gauge (gauge_position_m)" in r and "score test" in r for r in ident.refused), ident.refused
+    else:
+        assert any("held-out NRMSE strain_v" in r for r in ident.refused), ident.refused
+
+
+def test_a_late_reading_is_the_models_sensor_periods(tmp_path):
+    """The simulator's sensor delay on a record that starts bent (released from 1 cm): the model
+    read `sensor_periods` = 1 late gives the record's noiseless gauge volts and its encoder θ; the
+    command one period late instead does not (from rest the two are the same)."""
+    rec = load_recording(record_sim({"strain_noise_v": 0.0, "sensor_delay": True}, tmp_path, 2.0, "multisine", 1,
+                                    extra={"run.rate_hz": 500.0, "plant.initial_tip_m": 0.01}))
+    model = RigModel(base_config(load_run_config("rotflex").plant.factory_config()))
+    values = model.base_values()
+
+    def volts(k):
+        return values["strain_gain_v_per_curvature"] * k + values["strain_offset_v"]
+    model.sensor_periods = 1
+    th, k = model.simulate(values, rec, 0.0, 0.01)
+    span = np.ptp(rec.strain)
+    assert np.max(np.abs(volts(k) - rec.strain)) < 1e-5 * span
+    q = 2 * np.pi / 4096
+    assert np.max(np.abs(th - rec.theta)) <= q * (1 + 1e-9)          # the encoder's floor quantiser
+    model.sensor_periods = 0
+    _, k1 = model.simulate(values, rec, 1.0, 0.01)
+    assert np.max(np.abs(volts(k1) - rec.strain)) > 0.01 * span
 
 
 def test_an_asked_effect_the_record_cannot_show_ends_nonzero_with_the_reason(tmp_path, capsys):
