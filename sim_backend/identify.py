@@ -409,6 +409,7 @@ class Identification:
     correlation: dict = field(default_factory=dict)    # {"names": [...], "matrix": [[...]]} of the estimates
     # a profiled effect key: (lo, hi) factors of its 95 % profile interval, [(factor, Δχ²)] profiled
     profiles: dict = field(default_factory=dict)
+    delay_sensor_periods: int = 0      # of `delay`, the whole periods that are the sensors' (a late reading)
 
     def fitted(self) -> dict:
         return {k: self.values[k] for k in self.keys}
@@ -418,6 +419,7 @@ class Identification:
                "base": {k: self.base[k] for k in self.keys},
                "modes_hz": self.modes_hz, "nrmse": self.nrmse, "holdout_nrmse": self.holdout_nrmse,
                "warnings": self.warnings, "refused": self.refused, "delay_periods": self.delay,
+               "delay_sensor_periods": self.delay_sensor_periods,
                "strain_unit": self.strain_unit, "correlation": self.correlation}
         if self.profiles:            # a profiled effect was fitted (tip mass, backlash)
             out["profiles"] = {k: {"interval": [lo, hi], "points": pts} for k, (lo, hi, pts) in self.profiles.items()}
@@ -600,11 +602,13 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
         screened = screen_effects(model, recs, with_fx, plain, base)
         if screened is not None:
             fx_starts.append(screened)
-        # the delay profile around the plain fit's (the effects move it by a fraction of a period)
-        d0 = pb.delay_at(x)
+        # the delay profile around the plain fit's (the effects move it by a fraction of a period),
+        # the sensors' or the command's chosen again (the plain fit may miss the record too far to tell)
+        d0 = pb.delay_at(x) + model.sensor_periods
         near = tuple(sorted({int(math.floor(d0)), min(int(math.ceil(d0)), int(PROFILE_DELAYS[-1]))}))
-        if "backlash_rad" in with_fx:
-            # the play lags the hub behind the motor: the plain fit reads part of it as delay
+        if {"backlash_rad", "gauge_lowpass_hz"} & set(with_fx):
+            # the play lags the hub behind the motor, the low-pass the gauge behind the link: the plain
+            # fit reads part of either as delay (a 263 Hz corner at 1 kHz: 0.6 period; it took 2 for 1)
             near = tuple(sorted(set(near) | {max(0, near[0] - 1)}))
         long = sum(len(r.t) for r in recs) > PRUNE_SAMPLES
         pb, x, more = fit_records(model, recs, with_fx, fx_starts, progress, stage, delays=near, prune=long)
@@ -627,7 +631,7 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
                                "(docs/identify.md \"Rig effects\")")
     stage("standard errors")
     values, stderr, delay_se, correlation = statistics(pb, x, keys, warnings)
-    delay = pb.delay_at(x)
+    delay = pb.delay_at(x)               # the command's; the model's sensor_periods besides
 
     nrmse = _pooled_nrmse(recs, pb.predictions(x))
     hold_preds, hold_nus, hold_cmp = [], [], []
@@ -660,11 +664,12 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
     if not held_out:
         warnings.append("no held-out run: pass --holdout RUN_DIR (a second excite run) to check that the "
                         "fit predicts a record it has not seen")
-    twin_delay = int(round(delay))
-    if twin_delay >= 2 or abs(delay - twin_delay) > 0.25:
-        warnings.append(f"the rig's command takes effect {delay:.2f} periods late; the simulator's twin "
+    total = delay + model.sensor_periods
+    twin_delay = int(round(total))
+    if twin_delay >= 2 or abs(total - twin_delay) > 0.25:
+        warnings.append(f"the rig's command takes effect {total:.2f} periods late; the simulator's twin "
                         f"can only be 0 or 1 period late: the rig file written has sensors.delay_samples = "
-                        f"{min(twin_delay, 1)}; pass `rtctl replay --delay {delay:.2f}` to replay with it")
+                        f"{min(twin_delay, 1)}; pass `rtctl replay --delay {total:.2f}` to replay with it")
     strain_unit = "rad" if _strain_is_angle(recs) else "V"
     refused = refused + quality_gate(nrmse, {c: v for c, v in holdout_nrmse.items() if c not in still}, stderr, values,
                            keys, warnings, still_rms) + refused_effects
@@ -679,8 +684,8 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
     if progress is not None:
         progress.end()
     return Identification(
-        base_name=base_spec, keys=keys, values=values, base=base, stderr=stderr, held=held, delay=delay,
-        delay_stderr=delay_se, rate_hz=recs[0].rate_hz, modes_hz=model.modes_hz(values, 2),
+        base_name=base_spec, keys=keys, values=values, base=base, stderr=stderr, held=held, delay=total,
+        delay_stderr=delay_se, delay_sensor_periods=model.sensor_periods, rate_hz=recs[0].rate_hz, modes_hz=model.modes_hz(values, 2),
         poles_hz=model_poles_hz(model, values, recs[0].rate_hz, 2), peaks_hz=peaks,
         nrmse=nrmse, holdout_nrmse=holdout_nrmse, warnings=warnings, runs=[str(r.path) for r in recs],
         holdout_runs=[str(r.path) for r in held_out], nuisance=pb.nuisances(x), holdout_nuisance=hold_nus,
@@ -928,8 +933,11 @@ def fit_records(model, recs, keys, starts, progress, stage, delays=PROFILE_DELAY
     input delay by a profile — the fit repeated at each integer delay of
     `delays` with the other parameters refitted — and freed (a real
     number) from the best; then channels scaled by their residuals (maximum
-    likelihood for white sensor noise) with a robust loss.
+    likelihood for white sensor noise) with a robust loss.  Where a record does
+    not start at rest, each integer delay is profiled as the command's and as the
+    sensors' (`at_the_sensors`; the winner's kind left in `model.sensor_periods`).
     Returns the last problem, its solution and [(start, cost)]."""
+    model.sensor_periods = 0
     best, costs = None, []
     longest = max(r.duration_s for r in recs)
     for label, values in starts:
@@ -953,11 +961,15 @@ def fit_records(model, recs, keys, starts, progress, stage, delays=PROFILE_DELAY
     prof = None
     for d in delays:
         stage(f"delay profile: {d} period(s)")
+        model.sensor_periods = 0
         pd = Problem(model, recs, keys, values, delay=float(d), nuisance=nus, progress=progress)
         sd = pd.solve(max_nfev=30, tol=1e-6)
-        if prof is None or sd.cost < prof[2].cost:
-            prof = (d, pd, sd)
-    d, pd, sd = prof
+        tries = [(0, float(d), pd, sd)] + (at_the_sensors(model, recs, keys, d, pd, sd, progress, stage) if d else [])
+        for sp, din, p_, s_ in tries:
+            if prof is None or s_.cost < prof[3].cost:
+                prof = (sp, din, p_, s_)
+    sp, d, pd, sd = prof
+    model.sensor_periods = sp
     stage("fit with the input delay")
     pb = Problem(model, recs, keys, pd.values(sd.x), delay=float(d), nuisance=pd.nuisances(sd.x),
                  progress=progress, fit_delay=True)
@@ -971,6 +983,30 @@ def fit_records(model, recs, keys, starts, progress, stage, delays=PROFILE_DELAY
     pb2 = Problem(model, recs, keys, pb.values(sol.x), delay=pb.delay_at(sol.x), sigmas=sig,
                   nuisance=pb.nuisances(sol.x), progress=progress, fit_delay=True)
     return pb2, pb2.solve(loss="soft_l1", max_nfev=40).x, costs
+
+
+REST_TIP_M = 1e-3             # a fitted initial tip deflection above this [m]: the record does not start at rest
+
+
+def at_the_sensors(model, recs, keys, d: int, pd: Problem, sd, progress, stage) -> list:
+    """The rig's `d` whole periods of delay as the sensors' instead of the command's.  From rest
+    the two are the same; from an initial deflection (a closed-loop record released from a bent
+    link) the sensors' delays the link's free response too, the command's does not.  Where a
+    fitted record starts bent (|tip0| > REST_TIP_M) and the fit at `d` (pd, sd: the command's)
+    describes the records (NRMSE within GATE_NRMSE: on a fit the gate refuses, the kind of delay
+    means nothing), it is repeated with `model.sensor_periods` = d and the command's delay 0, the
+    other keys refitted (`model.sensor_periods` is left at 0).
+    Returns [(sensor periods, the command's delay, problem, solution)]: that fit, or none."""
+    if not any(abs(nu.tip0) > REST_TIP_M for nu in pd.nuisances(sd.x)):
+        return []
+    if not all(v <= GATE_NRMSE[c] for c, v in _pooled_nrmse(recs, pd.predictions(sd.x)).items()):
+        return []
+    stage(f"delay profile: {d} period(s) at the sensors")
+    model.sensor_periods = d
+    ps = Problem(model, recs, keys, pd.values(sd.x), delay=0.0, nuisance=pd.nuisances(sd.x), progress=progress)
+    ss = ps.solve(max_nfev=30, tol=1e-6)
+    model.sensor_periods = 0
+    return [(d, 0.0, ps, ss)]
 
 
 def _plain_cost(model, recs, keys, values, nus, delay) -> tuple[float, int]:
@@ -1104,7 +1140,9 @@ def format_report(ident: Identification) -> str:
     lines = [f"rtctl identify: {len(ident.runs)} record(s), {ident.samples} samples, against "
              f"{ident.base_name}; input {'motor volts' if ident.input_kind == 'volts' else 'torque'}, "
              f"{ident.delay:.3f} ± {ident.delay_stderr:.2g} period(s) late "
-             f"({1e3 * ident.delay / ident.rate_hz:.2f} ms); {ident.seconds:.1f} s",
+             f"({1e3 * ident.delay / ident.rate_hz:.2f} ms"
+             + (f"; {ident.delay_sensor_periods} of them the sensors': a late reading"
+                if ident.delay_sensor_periods else "") + f"); {ident.seconds:.1f} s",
              f"  {'parameter':40s} {'fitted':>12s} {'std error':>12s} {'base':>12s} {'change':>9s}"]
     for k in ident.keys + ident.held:
         v, b = ident.values[k], ident.base[k]
