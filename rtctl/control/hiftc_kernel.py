@@ -13,6 +13,7 @@ Per tick (measured dt, time t):
      (22)-(25) frozen for overrun_freeze_s, [tuned] reference bridged from
      the measured state, strain channel softened for hold_s;
   1. errors: θ_e = θ − θ_d, θ̇  [tuned: against the smooth reference θ_r,
+     planned at the first tick (longer from a deflected link, if asked),
      plus λ_i ∫e];
   2. (22)-(25) forward Euler over dt with last tick's rates, then the box
      (26), the floors on ρ̂ and ĥ (p̂'s step and its ball are in `_rates`);
@@ -27,7 +28,7 @@ import math
 
 from ..actuation.hysteresis import advance_input_domain
 from ..core.jit import kernel
-from .reference import R_SIZE, reference_at, reference_bridge, reference_start
+from .reference import R_SIZE, R_T, deflection_time, reference_at, reference_bridge, reference_retime, reference_start
 
 # -- state S ------------------------------------------------------------------
 # The first eight are HIFTC.signals in order, the ninth the tuned controller's
@@ -51,8 +52,9 @@ S_ARRAYS = REF + R_SIZE        # then H[n], p1[n], p2[n]
  OVERRUN_FACTOR, FREEZE_SATURATED, OVERRUN_FREEZE_S, PERIOD, U_LIM,
  # tuned extensions
  TUNED, FF, J, SREF, ZR_PER_ACC, G_STRAIN, A_STRAIN, EI, L_I, I_LIM,
- BRIDGE_S, STRAIN_AFTER_OVERRUN, HOLD_S) = range(51)
-G_ARRAYS = 51                  # then centres c_v[n], c_zeta[n], 1/b²[n]
+ BRIDGE_S, STRAIN_AFTER_OVERRUN, HOLD_S,
+ DEFL_RATIO, DEFL_STRETCH_S, L_LINK) = range(54)
+G_ARRAYS = 54                  # then centres c_v[n], c_zeta[n], 1/b²[n]
 
 
 def state_size(n: int) -> int:
@@ -211,10 +213,13 @@ def _on_overrun(S, G, theta: float, theta_dot: float, t: float) -> None:
 
 
 @kernel
-def _tuned_errors(S, G, theta: float, theta_dot: float, theta_d: float, t: float):
+def _tuned_errors(S, G, theta: float, theta_dot: float, theta_d: float, z_tip: float, t: float):
     """[tuned] (θ − θ_r + λ_i ∫(θ − θ_r), θ̇ − θ̇_r); stores θ̈_r for `_tuned_terms`."""
     if S[STARTED] == 0.0:
         reference_start(S, REF, theta, theta_d)
+        if G[DEFL_RATIO] > 0.0:         # released from a deflected link: a longer plan
+            reference_retime(S, REF, deflection_time(S[REF + R_T], z_tip, G[L_LINK], theta_d - theta,
+                                                     G[DEFL_RATIO], G[DEFL_STRETCH_S]))
         S[STARTED] = 1.0
         S[T_PREV] = t
     th_r, thd_r, acc_r = reference_at(S, REF, t)
@@ -275,7 +280,7 @@ def hiftc_step(S, G, theta: float, theta_dot: float, z_tip: float, zpp0: float,
             _on_overrun(S, G, theta, theta_dot, t)
         dt_laws = period     # stale rates, unobserved interval: one period only
     if tuned:
-        th_e, th_dot = _tuned_errors(S, G, theta, theta_dot, theta_d, t)
+        th_e, th_dot = _tuned_errors(S, G, theta, theta_dot, theta_d, z_tip, t)
     else:
         th_e, th_dot = theta - theta_d, theta_dot
     if not (math.isfinite(th_e) and math.isfinite(th_dot) and math.isfinite(z_tip)):

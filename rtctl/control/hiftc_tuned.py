@@ -23,6 +23,11 @@ or the exact one); the extensions are the kernel's switchable terms
       −20 dB/decade, which keeps modes 3–5 (68–213 Hz) from going unstable
       through the sampled strain channel. Its DC gain G/a is finite, so a
       static strain never shifts the steady state.
+* the plan's duration, from a deflected start (`deflection_plan`, off in the
+  shipped set): a step released from a link whose tip is far off the hub's line
+  relative to the step (ρ = |z(L)| / (L |θ_d − θ0|) > deflection_ratio) gets
+  reference_time_s + deflection_stretch_s · ln(ρ / deflection_ratio), so it
+  arrives after the hub swing of the release has decayed (rtctl.control.reference).
 * after a host stall (overrun): the reference is bridged from the measured
   θ, θ̇ back onto the plan, the integral and the strain filter see one
   period, and the strain channel is softened for a while.
@@ -50,7 +55,7 @@ from ..core.schema import from_mapping, meta
 from . import hiftc_kernel as K
 from .gains import GAINS_DIR, PAPER_LINK, HIFTCGains, load_gains_file
 from .hiftc import HIFTC, _Slot
-from .reference import KINDS, R_SIZE, reference_block
+from .reference import KINDS, R_SIZE, R_T, reference_block
 
 TUNED_PATH = GAINS_DIR / "tuned.toml"
 WHERE = "controller.params"
@@ -63,6 +68,13 @@ class TunedExtensions:
     reference: str = field(default="minjerk", metadata=meta(choices=KINDS,
                            doc="step = the paper's θ_d at t = 0; minjerk = quintic path"))
     reference_time_s: float = field(default=0.5, metadata=meta(0.0, 60.0))
+    deflection_plan: bool = field(default=False, metadata=meta(
+        doc="a start with the link deflected: the plan lasts reference_time_s + deflection_stretch_s "
+            "ln(rho / deflection_ratio), rho = |z(L)| / (L |theta_d - theta|) at the first tick"))
+    deflection_ratio: float = field(default=0.25, metadata=meta(0.0, 1e6, lo_open=True,
+                                    doc="rho up to which the plan keeps reference_time_s"))
+    deflection_stretch_s: float = field(default=0.125, metadata=meta(0.0, 60.0,
+                                        doc="[s] added to the plan per e-fold of rho beyond deflection_ratio"))
     feedforward: bool = True                      # add J θ̈_r
     strain_feedback: bool = True                  # add EI G/(s+a) (z''(0) - z''_r(0))
     strain_gain: float = field(default=300.0, metadata=meta(0.0, 1e5, doc="G [1/s]"))
@@ -109,6 +121,7 @@ class TunedHIFTC(HIFTC):
     tau_ff = _Slot("_s", K.TAU_FF)
     _ie = _Slot("_s", K.IE)                      # ∫(θ − θ_r) dt
     replans = _Slot("_s", K.REPLANS, int)        # reference bridges after overruns
+    plan_time_s = _Slot("_s", K.REF + R_T)        # the plan's duration (set at the first tick)
 
     def __init__(self, gains: HIFTCGains, ext: TunedExtensions | None = None):
         self.ext = e = ext or TunedExtensions()
@@ -139,6 +152,11 @@ class TunedHIFTC(HIFTC):
         G[K.BRIDGE_S] = e.overrun_bridge_s
         G[K.STRAIN_AFTER_OVERRUN] = e.overrun_strain_factor
         G[K.HOLD_S] = e.overrun_hold_s
+        # The release of a deflected link swings the hub by an amount set by the
+        # deflection: a small step planned as usual arrives while the swing lasts.
+        G[K.DEFL_RATIO] = e.deflection_ratio if e.deflection_plan else 0.0
+        G[K.DEFL_STRETCH_S] = e.deflection_stretch_s
+        G[K.L_LINK] = e.L_nom
 
     def reset(self) -> None:
         super().reset()

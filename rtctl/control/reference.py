@@ -17,6 +17,16 @@ quintic over T_b (zero offset, velocity and acceleration at the end):
 
 so θ_r = θ_plan + δ equals the measured θ, θ̇ at t0 and rejoins the plan.
 
+A step released from a deflected link (tip z(L) off the hub's line at t = 0):
+the release swings the hub by an amount set by the deflection, not by the
+step, and the swing decays with the link's first mode. A plan that arrives
+while it lasts overshoots by a share of θ_d that grows as |z(L)| / |θ_d|.
+`deflection_time` lengthens the plan for such a start (off unless asked):
+
+    ρ = |z(L)(0)| / (L |θ_d − θ0|),   T = T0 + τ_s ln(ρ / ρ1)   (ρ > ρ1; else T0)
+
+— each e-fold of ρ beyond ρ1 buys τ_s more seconds of decay before arrival.
+
 with θ̇_r and θ̈_r its exact derivatives (θ̈_r feeds the feedforward
 J θ̈_r and the expected quasi-static root strain). For t ≥ T the reference is
 θ_d itself. Metrics are always taken against θ_d from t = 0, not against
@@ -101,6 +111,29 @@ def reference_bridge(R, o: int, t0: float, theta: float, theta_dot: float, durat
     R[o + R_B_T] = duration_s if duration_s > 0.0 else 0.0
 
 
+@kernel
+def deflection_time(T: float, z_tip: float, L: float, span: float, ratio: float, stretch_s: float) -> float:
+    """The plan's duration for a start with tip deflection z_tip [m] on a link of length L
+    and a step of `span` [rad]: T while ρ = |z_tip| / (L |span|) <= ratio, else
+    T + stretch_s ln(ρ / ratio). A step (T = 0), no step or a non-finite tip keep T."""
+    if T <= 0.0 or ratio <= 0.0 or span == 0.0 or L <= 0.0 or not math.isfinite(z_tip):
+        return T
+    rho = abs(z_tip) / (L * abs(span))
+    if rho <= ratio:
+        return T
+    return T + stretch_s * math.log(rho / ratio)
+
+
+@kernel
+def reference_retime(R, o: int, duration_s: float) -> None:
+    """The plan runs over duration_s from now on (a step stays a step)."""
+    if R[o + R_T] > 0.0 and duration_s > 0.0 and math.isfinite(duration_s):
+        iT = 1.0 / duration_s
+        R[o + R_T] = duration_s
+        R[o + R_IT] = iT
+        R[o + R_IT2] = iT * iT
+
+
 def reference_block(kind: str, duration_s: float) -> list:
     """The initial state block of a reference of `kind` over `duration_s`."""
     if kind not in KINDS:
@@ -133,6 +166,11 @@ class SmoothReference:
 
     def start(self, theta0: float, theta_d: float) -> None:
         reference_start(self._R, 0, float(theta0), float(theta_d))
+
+    def retime(self, duration_s: float) -> None:
+        """Run the plan over duration_s instead (e.g. `deflection_time`'s)."""
+        reference_retime(self._R, 0, float(duration_s))
+        self.T = float(self._R[R_T])
 
     def bridge(self, t0: float, theta: float, theta_dot: float, duration_s: float) -> None:
         """From t0, θ_r starts at (theta, theta_dot) and rejoins the plan over
