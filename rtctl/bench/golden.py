@@ -77,6 +77,33 @@ def provenance() -> str:
                        "jit": os.environ.get("RTCTL_JIT", "1")})
 
 
+# Metrics whose definition changed on purpose since the reference, with the bound the
+# change implies. The band-crossing times are read on the linear interpolant between
+# the last sample outside the band and the next (docs/study.md "Criteria"), no longer
+# snapped to that next sample: the new time is never later and at most one period
+# earlier (2 ms: the slowest rate of the robust set is 500 Hz).
+REDEFINED = {"settling_time_s": 2e-3, "tip_below_1mm_after_s": 2e-3}
+
+
+def _results_differ(want: str, got: str) -> list[str]:
+    """robust/results: equal but for REDEFINED metrics, each within its bound."""
+    a, b = json.loads(want), json.loads(got)
+    if len(a) != len(b):
+        return [f"robust/results: {len(a)} -> {len(b)} results"]
+    bad = []
+    for ra, rb in zip(a, b):
+        where = f"robust/results {ra.get('scenario')} {ra.get('controller')}"
+        for key, bound in REDEFINED.items():
+            old, new = ra["metrics"].pop(key, None), rb["metrics"].pop(key, None)
+            if (old is None) != (new is None) or (old is not None and not 0.0 <= old - new <= bound):
+                bad.append(f"{where}: {key} {old!r} -> {new!r} (redefined: may move earlier by <= {bound} s)")
+        for r in (ra, rb):        # the failure lines quote the redefined values
+            r["failed"] = [f.split(" ")[0] if f.split(" ")[0] in REDEFINED else f for f in r.get("failed", [])]
+        if ra != rb:
+            bad.append(f"{where}: differs")
+    return bad
+
+
 def check(ref: dict, now: dict) -> list[str]:
     """Every difference, one line each (empty: identical)."""
     bad = []
@@ -89,6 +116,8 @@ def check(ref: dict, now: dict) -> list[str]:
             bad.append(f"{key}: missing now")
         elif want.shape != got.shape:
             bad.append(f"{key}: shape {want.shape} -> {got.shape}")
+        elif key == "robust/results":
+            bad.extend(_results_differ(str(want), str(got)))
         elif want.dtype.kind == "U":
             if str(want) != str(got):
                 bad.append(f"{key}: differs")
@@ -120,7 +149,8 @@ def main(argv: list[str] | None = None) -> int:
     if bad:
         print(f"golden: {len(bad)} of {len(ref) - 1} arrays differ (reference made with {made}; here {provenance()})")
         return 1
-    print(f"golden: all {len(ref) - 1} arrays identical to the bit ({a.reference})")
+    print(f"golden: all {len(ref) - 1} arrays identical to the bit ({a.reference}; robust/results but for "
+          f"the redefined {', '.join(REDEFINED)}, each within its bound)")
     return 0
 
 

@@ -21,9 +21,12 @@ array when compiled (numba needs typed memory), a plain list when not
 
 from __future__ import annotations
 
+import hashlib
 import os
 import sys
+import tempfile
 import warnings
+from pathlib import Path
 
 import numpy as np
 
@@ -32,6 +35,54 @@ _WANT = os.environ.get("RTCTL_JIT", "1").strip().lower() not in ("0", "off", "fa
 FALLBACKS: list[str] = []     # kernels this numba could not compile (they run as Python)
 ENABLED = False
 REASON = "disabled by RTCTL_JIT=0" if not _WANT else ""
+
+
+def source_fingerprint() -> str:
+    """A digest of the kernels' source: every module of rtctl, sim_backend and
+    drivers that mentions `kernel`. numba's disk cache keys a compiled function
+    by its own file's time stamp only, so a kernel whose callee in another module
+    changed (or a generated kernel, whose text names its callees only) would load
+    machine code built from the old callee; keying the cache directory by this
+    digest makes every change of kernel source a fresh cache, and two checkouts
+    of different code never share one."""
+    root = Path(__file__).resolve().parents[2]
+    h = hashlib.sha256()
+    for pkg in ("rtctl", "sim_backend", "drivers"):
+        for dirpath, dirnames, filenames in os.walk(root / pkg):
+            dirnames[:] = sorted(d for d in dirnames if d != "__pycache__")
+            for f in sorted(filenames):
+                if f.endswith(".py"):
+                    path = Path(dirpath) / f
+                    data = path.read_bytes()
+                    if b"kernel" in data:
+                        h.update(path.relative_to(root).as_posix().encode())
+                        h.update(data)
+    return h.hexdigest()[:16]
+
+
+def user_cache_dir(*parts: str) -> Path:
+    """A writable directory for rtctl's caches: RTCTL_CACHE_DIR, else the user's
+    cache directory (LOCALAPPDATA on Windows, XDG_CACHE_HOME or ~/.cache), else
+    the temp directory; `parts` below it."""
+    env = os.environ.get("RTCTL_CACHE_DIR")
+    if env:
+        candidates = [Path(env)]
+    else:
+        base = os.environ.get("LOCALAPPDATA") if sys.platform == "win32" else os.environ.get("XDG_CACHE_HOME")
+        candidates = [(Path(base) if base else Path.home() / ".cache") / "rtctl"]
+    candidates.append(Path(tempfile.gettempdir()) / "rtctl-cache")
+    for d in candidates:
+        d = d.joinpath(*parts)
+        try:
+            d.mkdir(parents=True, exist_ok=True)
+            if os.access(d, os.W_OK):
+                return d
+        except OSError:
+            continue
+    raise OSError("no writable directory for rtctl's compiled kernels (set RTCTL_CACHE_DIR)")
+
+
+FINGERPRINT = ""
 if _WANT:
     try:
         import numba as _numba
@@ -39,6 +90,13 @@ if _WANT:
         REASON = f"numba {_numba.__version__}"
     except Exception as e:  # noqa: BLE001 - any import failure means: run as Python
         REASON = f"numba not available ({type(e).__name__}: {e}); kernels run as Python"
+if ENABLED:
+    from numba.core import config as _numba_config
+    FINGERPRINT = source_fingerprint()
+    # NUMBA_CACHE_DIR (a service's cache, deploy/README.md) stays the root; below it, one
+    # directory per kernel source (see source_fingerprint)
+    _root = os.environ.get("NUMBA_CACHE_DIR")
+    _numba_config.CACHE_DIR = str((Path(_root) / FINGERPRINT) if _root else user_cache_dir("numba", FINGERPRINT))
 
 
 def kernel(fn_or_signature):

@@ -34,7 +34,6 @@ import hashlib
 import importlib.util
 import os
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -265,24 +264,10 @@ def _compile_source(src: str, name: str = "command"):
 
 
 def cache_dir() -> Path:
-    """Where the generated kernels live (their numba cache beside them):
-    RTCTL_CACHE_DIR, else the user's cache directory, else the temp directory."""
-    env = os.environ.get("RTCTL_CACHE_DIR")
-    if env:
-        candidates = [Path(env)]
-    else:
-        base = os.environ.get("LOCALAPPDATA") if sys.platform == "win32" else os.environ.get("XDG_CACHE_HOME")
-        candidates = [Path(base) if base else Path.home() / ".cache"]
-        candidates = [c / "rtctl" / "fused" for c in candidates]
-    candidates.append(Path(tempfile.gettempdir()) / "rtctl-fused")
-    for d in candidates:
-        try:
-            d.mkdir(parents=True, exist_ok=True)
-            if os.access(d, os.W_OK):
-                return d
-        except OSError:
-            continue
-    raise OSError("no writable directory for the fused kernels (set RTCTL_CACHE_DIR)")
+    """Where the generated kernels live: beside numba's cache of this kernel source
+    (rtctl.core.jit: a directory per source fingerprint, so a generated module that
+    imports a changed kernel is a new module)."""
+    return jit.user_cache_dir("fused", jit.FINGERPRINT or "python")
 
 
 def tick_chain(estimator, controller, path, safety=None, fuse: bool = True):
