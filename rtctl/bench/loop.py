@@ -186,17 +186,20 @@ def bench_lockstep(config: str | None, seconds: float, rate_hz: float, runs: int
     if controller:
         over["controller.name"] = controller
     cfg = load_run_config(config, over)
-    total, loop, comp = [], [], []
+    total, loop, comp, cpu = [], [], [], []
     for _ in range(runs + 1):                 # the first run warms imports and caches
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         res = run(cfg, record_dir=None, telemetry=None)
         total.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
         loop.append(res.summary["wall_s"])
         comp.append(res.summary["timing"]["compute_us"]["p50"])
-    total, loop, comp = total[1:], loop[1:], comp[1:]
+    total, loop, comp, cpu = total[1:], loop[1:], comp[1:], cpu[1:]
     return {"runs": runs, "ticks": res.summary["ticks"], "controller": res.summary["controller"],
             "command_chain": res.summary.get("command_chain", ""),
             "total_ms": {"min": 1e3 * min(total), "median": 1e3 * float(np.median(total))},
+            # CPU time of run() (this process; steadier than wall on a shared host)
+            "cpu_ms": {"min": 1e3 * min(cpu), "median": 1e3 * float(np.median(cpu))},
             "loop_ms": {"min": 1e3 * min(loop), "median": 1e3 * float(np.median(loop))},
             "us_per_tick_min": 1e6 * min(loop) / res.summary["ticks"],
             "compute_us_p50": float(np.median(comp))}
@@ -209,7 +212,8 @@ def main(a) -> int:
         b = bench_lockstep(a.config, a.seconds, a.rate, a.lockstep, a.controller)
         print(f"bench-loop --lockstep: {b['runs']} runs of {b['ticks']} ticks ({b['controller']}, "
               f"{a.seconds:g} s at {a.rate:g} Hz)\n"
-              f"  run() total   min {b['total_ms']['min']:.1f} ms, median {b['total_ms']['median']:.1f} ms\n"
+              f"  run() total   min {b['total_ms']['min']:.1f} ms, median {b['total_ms']['median']:.1f} ms "
+              f"(CPU min {b['cpu_ms']['min']:.1f} ms)\n"
               f"  loop only     min {b['loop_ms']['min']:.1f} ms, median {b['loop_ms']['median']:.1f} ms "
               f"({b['us_per_tick_min']:.2f} us/tick)\n"
               f"  compute p50   {b['compute_us_p50']:.2f} us/tick (estimation + control + actuator path + safety)\n"
