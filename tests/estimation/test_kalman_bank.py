@@ -92,9 +92,10 @@ def test_a_bank_of_one_in_the_fused_loop_is_the_run_to_the_bit():
 @pytest.mark.parametrize("true_scale, softer, want", [(0.85, 0, 0.85), (1.0, 0, 1.0), (1.05, 0, 1.05),
                                                      (0.85, 1, 0.8)])
 def test_on_a_link_of_known_stiffness_the_bank_selects_it(true_scale, softer, want):
-    """The likeliest model is the true EI's (within the grid); with `softer` the selection
-    sits that many scales below it. The reported nis is the selected filter's: on the
-    right model its mean is the sensors' count's share, ≈ 1 (the statistic is per sensor)."""
+    """The likeliest model is the true EI's (within the grid); with `softer` the filter fed
+    back sits that many scales below it. The reported nis (what estimator_diverged watches)
+    is the likeliest filter's: on the right model its mean is ≈ 1 (per sensor), whichever
+    filter is fed back."""
     bank = _estimator(_bank_cfg(stiffness_bank=SCALES, stiffness_bank_softer=softer))
     nis = []
     orig = bank.update
@@ -107,10 +108,10 @@ def test_on_a_link_of_known_stiffness_the_bank_selects_it(true_scale, softer, wa
     _drive(true_scale, bank)
     assert bank.ei_scale == want
     L = bank.likelihoods
-    assert SCALES[int(np.argmin(L))] == true_scale
-    if softer == 0:
-        tail = np.array(nis[-1000:])
-        assert np.isfinite(tail).all() and tail.mean() < 2.0
+    assert SCALES[int(np.argmin(L))] == true_scale == bank.scales[bank.likeliest]
+    tail = np.array(nis[-1000:])
+    assert np.isfinite(tail).all() and tail.mean() < 2.0
+    assert tail[-1] == bank.S[len(SCALES) + bank.likeliest]
 
 
 def test_a_bank_that_is_not_ascending_is_one_line_naming_the_key():
