@@ -96,9 +96,9 @@ def _unknown_options(parser: argparse.ArgumentParser, args, extras: list[str]) -
 
 
 def main(argv: list[str] | None = None) -> int:
-    if argv is None:            # the command line (not a test calling main([...]))
-        interrupt_on_stop_signals()
     try:
+        if argv is None:        # the command line (not a test calling main([...])); in the try: a
+            interrupt_on_stop_signals()     # stop arriving while it installs is "interrupted" too
         parser = build_parser()
         args, extras = parser.parse_known_args(argv)
         if extras:
