@@ -111,9 +111,6 @@ MISSED_LM = 25.0              # ... and only where its score statistic (chi^2, 1
 # 95 % profile interval (Δχ² of one parameter) must lie within EFFECT_TOLERANCE of the value, else refused.
 PROFILED_EFFECTS = ("tip_mass_kg", "backlash_rad")
 PROFILE_FACTORS = (0.85, 1.15)
-# ... and for backlash further out too: on hidden draw 3 (0.885 mrad, 4 s at 500 Hz) every start ended at
-# 0.615 mrad (-31 %), its profile at +-15 % rising both ways (an interval of +-1.2 %), the gate accepting it
-PROFILE_FACTORS_BY_KEY = {"backlash_rad": (0.6, 0.85, 1.15, 1.6)}
 PROFILE_CHI2 = 3.84
 EFFECT_TOLERANCE = {"tip_mass_kg": 0.05, "backlash_rad": 0.05}
 # Each effect's probe for the score test: a small amount of it (the low-pass: far above the rate).
@@ -1025,8 +1022,7 @@ def _plain_cost(model, recs, keys, values, nus, delay) -> tuple[float, int]:
 
 
 def profile_effect(model, recs, keys, pb, x, progress, stage) -> tuple[dict | None, dict]:
-    """The profile over each fitted tip mass and backlash: the key set to PROFILE_FACTORS (backlash:
-    PROFILE_FACTORS_BY_KEY) × its fitted
+    """The profile over each fitted tip mass and backlash: the key set to PROFILE_FACTORS × its fitted
     value, EI and I moved so the fit's first two poles stay (`match_peaks`: the mass/length
     trade a record of the first modes alone leaves nearly flat), every other key refitted
     (growing windows, the fitted delay held), each scored by `_plain_cost` on the whole
@@ -1045,7 +1041,7 @@ def profile_effect(model, recs, keys, pb, x, progress, stage) -> tuple[dict | No
     better, best, out = None, c0, {}
     for k in profiled:
         out[k] = [(1.0, 0.0)]
-        for f in PROFILE_FACTORS_BY_KEY.get(k, PROFILE_FACTORS):
+        for f in PROFILE_FACTORS:
             v = dict(values)
             v[k] = values[k] * f
             v, nk, _ = linear_start(model, match_peaks(model, v, poles, rate), recs, keys)

@@ -3,6 +3,7 @@
     python -m sim_backend.identify_check --draws 10            # accuracy on 10 hidden draws
     python -m sim_backend.identify_check --bench --seconds 30  # time `identify` on one 30 s record
     python -m sim_backend.identify_check --effects --draws 3   # the rig effects (issue 21), every record kind
+    python -m sim_backend.identify_check --effects --effect gauge --kind closed-loop --draws 3   # a subset
 
 A draw is a rig the fit is not told: EI, c, I, hub friction and the strain
 gain each uniform within ±30 % of the `rotflex` preset (seeded), simulated
