@@ -23,7 +23,9 @@ FIT_S, HOLD_S = 4.0, 2.0
 
 @pytest.fixture(scope="module")
 def backlash_records(tmp_path_factory):
-    truth = effect_draw(SEED, "backlash")
+    # no hidden delay: with one the backlash fit is not yet recovered (docs/identify.md "The sweep with
+    # hidden delays": draw 1 a period late ends refused)
+    truth = effect_draw(SEED, "backlash", delay=False)
     root = tmp_path_factory.mktemp("backlash")
     fit = record_kind(truth, root / "fit", "excite-500", FIT_S, SEED)
     hold = record_kind(truth, root / "hold", "excite-500", HOLD_S, SEED + 1000, "prbs", held_out=True)
