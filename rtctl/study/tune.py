@@ -431,6 +431,13 @@ def own_params(space: dict[str, Dim], controller: str, config) -> dict | None:
                 v = v.get(part) if isinstance(v, dict) else None
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
             return None
+        d = space[key]
+        if d.log and v <= 0.0:
+            # trial 0 must be the config's own set (the never-worse guard compares with it); a
+            # value outside a range is fine (the sampler only warns), but not 0 on a log scale
+            raise ConfigError(f"the config's own {key} = {v:g} cannot be a trial of its log-scale range "
+                              f"[{d.low:g}, {d.high:g}]: give {key} a linear range (log = false), "
+                              f"or set it > 0 in the config")
         own[key] = float(v)
     return own
 

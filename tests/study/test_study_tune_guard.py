@@ -103,3 +103,12 @@ def test_a_higher_worst_margin_that_passes_fewer_runs_is_not_better():
     val = {"set": "held.toml", "best": {"margin": 0.1, "passes": 3}, "reference": {"margin": 0.0, "passes": 4}}
     v = verdict(_result({**best, "attrs": {"passes": 30}}, own, val))
     assert not v["better"] and "held.toml" in v["why"] and "passes 3 runs against the config's own 4" in v["why"]
+
+
+def test_a_config_value_a_log_range_cannot_hold_is_one_error_line(tmp_path, capsys):
+    # trial 0 is the config's own set; paper-sim's tuned set has h_min = 0: not on a log scale
+    space = 'h_min = {low = 1e-3, high = 1.0, log = true}\n'
+    assert _tune(tmp_path, space, tmp_path / "log0") == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("rtctl: error: the config's own h_min = 0 cannot be a trial")
+    assert "log = false" in err[0]
