@@ -20,7 +20,7 @@ of PSD (mode_noise·ω_i²)²: what a stiffness error ε of the model does to mo
 i is a force ε ω_i² η_i, so the filter follows the modes from the gauge rather
 than extrapolating modes its model mis-places (the high ones, aliased at the
 loop rate, move most); it makes the filter complete with the link's EI ±20 %
-off (docs/loop.md).
+off (docs/loop.md).  `mode_noise_modes = k` puts it on the lowest k modes only.
 
 The filter runs in the damped modes of this model (`_modal_basis`): there
 every step's A is 2×2 blocks plus the bias column, and the per-tick prediction
@@ -282,6 +282,13 @@ class KalmanDesign:
         # a white force on each link mode η_i, scaled by its stiffness ω_i² (mode_noise)
         b_modes = np.zeros((ns, r - 1))
         b_modes[r:2 * r] = Minv[:, 1:] * np.diag(mm.K)[1:]
+        if cfg.mode_noise_modes:
+            # on the lowest modes only: the force on the high ones lets one encoder count
+            # read as hub motion, a torque kick (docs/study.md "Mode noise on the low modes")
+            if cfg.mode_noise_modes > cfg.modes:
+                raise ConfigError(f"{WHERE}.mode_noise_modes = {cfg.mode_noise_modes} is more than "
+                                  f"the model's {WHERE}.modes = {cfg.modes}")
+            b_modes = b_modes[:, :cfg.mode_noise_modes]
         self.Bc = g * b_tau
         # outputs; z''(0) for the controller from the first feedback_modes modes
         fb = cfg.feedback_modes or cfg.modes

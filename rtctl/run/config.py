@@ -131,6 +131,9 @@ class KalmanSection:
     mode_noise: float = field(default=0.0, metadata=meta(0.0, 100.0,
         doc="process noise on each link mode i: a white modal force of PSD (mode_noise·ω_i²)², "
             "the force a stiffness error of the model puts on mode i (robustness to EI); 0 = none"))
+    mode_noise_modes: int = field(default=0, metadata=meta(0, 1000,
+        doc="mode_noise on the lowest this many link modes only (on the high ones it reads an "
+            "encoder count as hub motion: a torque kick); 0 = on every mode"))
     sensor_delay_samples: int | None = field(default=None, metadata=meta(0, 1,
         doc="1: the sensors report the previous period's sample (the filter models it); "
             "None = the rig's sensors.delay_samples"))
