@@ -53,7 +53,9 @@ ACTUATORS = MOTOR_MODELS            # "torque" (an ideal source) or a motor of r
 PACINGS = ("lockstep", "realtime")
 RATES_HZ = (1.0, 20_000.0)
 _isfinite = math.isfinite
-NOISE_BLOCK = 128        # strain-gauge noise drawn this many samples at a time (the same sequence)
+NOISE_BLOCK = 64         # gauge noise drawn this many samples at a time (the same sequence; even; a
+                         # block is Python floats the hot path keeps: tests/sim retains < 4 kB)
+_TWOPI = 2.0 * math.pi   # random.TWOPI
 
 
 def rig_defaults(rig: Rig) -> dict:
@@ -219,6 +221,28 @@ P_SIZE = P_PREV + 5           # the delayed sample: theta, strain_v, theta_dot, 
 _NAN = math.nan
 
 
+def python_random_state(seed: int) -> np.random.RandomState:
+    """A numpy MT19937 in the state `random.Random(seed)` starts in: its
+    `random_sample` gives Python's `random()` doubles, bit for bit (both the
+    53-bit (a >> 5, b >> 6) of two 32-bit draws)."""
+    version, internal, gauss_next = random.Random(seed).getstate()
+    rs = np.random.RandomState()
+    rs.set_state(("MT19937", np.array(internal[:-1], dtype=np.uint32), internal[-1]))
+    return rs
+
+
+@kernel("void(float64[::1], float64, float64[::1])")
+def gauss_pairs(u, sigma, out):
+    """`random.Random.gauss(0.0, sigma)` over the uniforms u its `random()` would
+    draw: Box-Muller on each pair, its cosine then its sine (the cached second
+    value), the same libm operations as random.py (len(u) even)."""
+    for k in range(0, u.shape[0], 2):
+        x2pi = u[k] * _TWOPI
+        g2rad = math.sqrt(-2.0 * math.log(1.0 - u[k + 1]))
+        out[k] = 0.0 + math.cos(x2pi) * g2rad * sigma
+        out[k + 1] = 0.0 + math.sin(x2pi) * g2rad * sigma
+
+
 @kernel
 def gauge_volts(P, curvature, noise):
     """The gauge's volts for the root curvature it sees: gain z'' + offset (+ its noise)."""
@@ -302,7 +326,7 @@ class SimPlant(Plant):
             raise ConfigError("plant: backlash needs integrator = \"zoh\" (its regions are exact ZOH steps)")
         self._fx: PlantEffects | None = None
         self._gauge_pos = gauge.position_m
-        self._rng = random.Random(cfg.seed)
+        self._rng = python_random_state(cfg.seed)     # the gauge's noise: random.Random(seed).gauss
         self._noise_buf: list[float] = []
         self._noise_i = 0
         self._m = Measurement()
@@ -444,10 +468,11 @@ class SimPlant(Plant):
 
     def _draw_noise(self) -> None:
         """The gauge's next NOISE_BLOCK noise samples: the seeded sequence one
-        gauss() per sample would give, drawn in one go (a call per tick costs
-        ~0.5 µs more)."""
-        gauss, sd = self._rng.gauss, self._noise
-        self._noise_buf = [gauss(0.0, sd) for _ in range(NOISE_BLOCK)]
+        random.Random(seed).gauss(0, sd) per sample would give, compiled in one
+        go (gauss() costs ~0.25 µs a sample)."""
+        out = np.empty(NOISE_BLOCK)
+        gauss_pairs(self._rng.random_sample(NOISE_BLOCK), float(self._noise), out)
+        self._noise_buf = out.tolist()
 
     def write(self, torque_nm: float) -> Applied:
         a = self._applied

@@ -227,6 +227,19 @@ def test_strain_noise_is_the_seeded_gauss_sequence():
         plant.close()
 
 
+def test_compiled_gauss_is_python_randoms_gauss():
+    """The compiled Box-Muller on a numpy MT19937 in Random(seed)'s state gives
+    random.Random(seed).gauss(0, sd), bit for bit, for small and large seeds."""
+    import random
+    from sim_backend.plant import gauss_pairs, python_random_state
+    for seed in (0, 1, 3, 2 ** 40 + 7):
+        ref = random.Random(seed)
+        rs = python_random_state(seed)
+        out = np.empty(20_000)
+        gauss_pairs(rs.random_sample(out.size), 0.004, out)
+        assert out.tolist() == [ref.gauss(0.0, 0.004) for _ in range(out.size)], seed
+
+
 def test_paper_preset_sensors_are_ideal():
     plant = create_plant({"initial_tip_m": 0.01})
     plant.open(1000.0, "lockstep")
