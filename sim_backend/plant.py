@@ -369,7 +369,9 @@ class SimPlant(Plant):
         self._first = True
         self._t0_ns = 0
         self._enabled = True
-        mot = self.motor
+        mot = self.motor                  # write()'s constants: R_m, torque/A, EMF/(rad/s), volt and current limits
+        self._drive = (mot.R_m, mot.torque_per_amp, mot.emf_per_rad_s, mot.volt_limit,
+                       mot.current_limit) if mot is not None else None
         self._P = buffer([self.model._zpp_scale, self._q, self._gain, self._offset, bool(self._noise),
                           mot is not None, mot.emf_per_rad_s if mot else 0.0, mot.R_m if mot else 1.0,
                           True, self._tach, self._tip, self._delay, True] + [0.0] * 5)
@@ -479,7 +481,7 @@ class SimPlant(Plant):
         if not self._enabled:
             return a                      # after safe_stop the output stays at zero
         tau = float(torque_nm)
-        if not math.isfinite(tau):
+        if not _isfinite(tau):
             self.safe_stop()
             raise PlantError(f"sim plant write() got torque {torque_nm!r}; output set to zero")
         lim = self.torque_limit
@@ -488,18 +490,18 @@ class SimPlant(Plant):
             tau, sat = lim, True
         elif tau < -lim:
             tau, sat = -lim, True
-        mot = self.motor
-        if mot is None:
+        if self.motor is None:
             self._u = tau
             a.torque_nm = tau
         else:
+            # MotorParams.volts_for_torque / torque_for_volts inline, the same operations
+            R, tpa, emf_k, vl, il = self._drive
             omega = self._omega
-            v = mot.volts_for_torque(tau, omega)            # back-EMF compensation
-            vl = mot.volt_limit
-            if mot.current_limit > 0.0:                     # the amplifier's current limit at this speed
-                emf = mot.emf_per_rad_s * omega
-                vl_hi = min(vl, emf + mot.current_limit * mot.R_m)
-                vl_lo = max(-vl, emf - mot.current_limit * mot.R_m)
+            emf = emf_k * omega
+            v = R * tau / tpa + emf                         # back-EMF compensation
+            if il > 0.0:                                    # the amplifier's current limit at this speed
+                vl_hi = min(vl, emf + il * R)
+                vl_lo = max(-vl, emf - il * R)
             else:
                 vl_hi, vl_lo = vl, -vl
             if v > vl_hi:
@@ -508,7 +510,10 @@ class SimPlant(Plant):
                 v, sat = vl_lo, True
             self._u = v
             a.volts = v
-            a.torque_nm = mot.torque_for_volts(v, omega)   # delivered at this instant
+            i = (v - emf) / R
+            if il > 0.0:
+                i = min(max(i, -il), il)
+            a.torque_nm = tpa * i                           # delivered at this instant
         a.saturated = sat
         a.enabled = True
         return a
