@@ -327,8 +327,7 @@ class SimPlant(Plant):
         self._fx: PlantEffects | None = None
         self._gauge_pos = gauge.position_m
         self._rng = python_random_state(cfg.seed)     # the gauge's noise: random.Random(seed).gauss
-        self._noise_buf: list[float] = []
-        self._noise_i = 0
+        self._next_noise = iter(()).__next__     # the current block's next sample (StopIteration: draw)
         self._m = Measurement()
         self._applied = Applied()
         self._z = np.zeros(p.segments + 1)
@@ -377,6 +376,7 @@ class SimPlant(Plant):
                           True, self._tach, self._tip, self._delay, True] + [0.0] * 5)
         # the lockstep read in one call (zoh_sample) where nothing else acts on the period
         self._one_call = self._lockstep and self._fx is None and isinstance(self.integ, ZOHPropagator)
+        self._fast = False                # _one_call after the first read: zoh_sample's path
         m = self._m
         m.seq = 0
         self._applied.enabled = True
@@ -417,14 +417,13 @@ class SimPlant(Plant):
             raise PlantError("sim plant read() before open(rate_hz, pacing)")
         nz = 0.0
         if self._noise:
-            i = self._noise_i
-            if i == len(self._noise_buf):
+            try:
+                nz = self._next_noise()
+            except StopIteration:
                 self._draw_noise()
-                i = 0
-            nz = self._noise_buf[i]
-            self._noise_i = i + 1
+                nz = self._next_noise()
         m = self._m
-        if self._one_call and not self._first:
+        if self._fast:
             (th, thd, zl, zpp, m.theta, m.strain_v, m.theta_dot, m.current_a, m.z_tip) = zoh_sample(
                 integ.Phi_aug, integ.w, self._P, self._u, nz)
             k = integ.k = integ.k + 1
@@ -442,6 +441,7 @@ class SimPlant(Plant):
         fx = self._fx
         if self._first:
             self._first = False
+            self._fast = self._one_call
             self._t0_ns = time.perf_counter_ns()
         elif self._lockstep:
             out = integ.advance(self._u) if fx is None else fx.advance(integ, self._u)
@@ -474,7 +474,7 @@ class SimPlant(Plant):
         go (gauss() costs ~0.25 µs a sample)."""
         out = np.empty(NOISE_BLOCK)
         gauss_pairs(self._rng.random_sample(NOISE_BLOCK), float(self._noise), out)
-        self._noise_buf = out.tolist()
+        self._next_noise = iter(out.tolist()).__next__
 
     def write(self, torque_nm: float) -> Applied:
         a = self._applied
