@@ -326,7 +326,7 @@ class SimPlant(Plant):
             raise ConfigError("plant: backlash needs integrator = \"zoh\" (its regions are exact ZOH steps)")
         self._fx: PlantEffects | None = None
         self._gauge_pos = gauge.position_m
-        self._rng = python_random_state(cfg.seed)     # the gauge's noise: random.Random(seed).gauss
+        self._rng = None                  # the gauge's noise generator, at its first block (~0.1 ms)
         self._next_noise = iter(()).__next__     # the current block's next sample (StopIteration: draw)
         self._m = Measurement()
         self._applied = Applied()
@@ -472,6 +472,8 @@ class SimPlant(Plant):
         """The gauge's next NOISE_BLOCK noise samples: the seeded sequence one
         random.Random(seed).gauss(0, sd) per sample would give, compiled in one
         go (gauss() costs ~0.25 µs a sample)."""
+        if self._rng is None:
+            self._rng = python_random_state(self.config.seed)
         out = np.empty(NOISE_BLOCK)
         gauss_pairs(self._rng.random_sample(NOISE_BLOCK), float(self._noise), out)
         self._next_noise = iter(out.tolist()).__next__
