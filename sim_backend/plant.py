@@ -53,7 +53,9 @@ ACTUATORS = MOTOR_MODELS            # "torque" (an ideal source) or a motor of r
 PACINGS = ("lockstep", "realtime")
 RATES_HZ = (1.0, 20_000.0)
 _isfinite = math.isfinite
-NOISE_BLOCK = 128        # strain-gauge noise drawn this many samples at a time (the same sequence)
+NOISE_BLOCK = 64         # gauge noise drawn this many samples at a time (the same sequence; even; a
+                         # block is Python floats the hot path keeps: tests/sim retains < 4 kB)
+_TWOPI = 2.0 * math.pi   # random.TWOPI
 
 
 def rig_defaults(rig: Rig) -> dict:
@@ -219,6 +221,28 @@ P_SIZE = P_PREV + 5           # the delayed sample: theta, strain_v, theta_dot, 
 _NAN = math.nan
 
 
+def python_random_state(seed: int) -> np.random.RandomState:
+    """A numpy MT19937 in the state `random.Random(seed)` starts in: its
+    `random_sample` gives Python's `random()` doubles, bit for bit (both the
+    53-bit (a >> 5, b >> 6) of two 32-bit draws)."""
+    version, internal, gauss_next = random.Random(seed).getstate()
+    rs = np.random.RandomState()
+    rs.set_state(("MT19937", np.array(internal[:-1], dtype=np.uint32), internal[-1]))
+    return rs
+
+
+@kernel("void(float64[::1], float64, float64[::1])")
+def gauss_pairs(u, sigma, out):
+    """`random.Random.gauss(0.0, sigma)` over the uniforms u its `random()` would
+    draw: Box-Muller on each pair, its cosine then its sine (the cached second
+    value), the same libm operations as random.py (len(u) even)."""
+    for k in range(0, u.shape[0], 2):
+        x2pi = u[k] * _TWOPI
+        g2rad = math.sqrt(-2.0 * math.log(1.0 - u[k + 1]))
+        out[k] = 0.0 + math.cos(x2pi) * g2rad * sigma
+        out[k + 1] = 0.0 + math.sin(x2pi) * g2rad * sigma
+
+
 @kernel
 def gauge_volts(P, curvature, noise):
     """The gauge's volts for the root curvature it sees: gain z'' + offset (+ its noise)."""
@@ -302,9 +326,8 @@ class SimPlant(Plant):
             raise ConfigError("plant: backlash needs integrator = \"zoh\" (its regions are exact ZOH steps)")
         self._fx: PlantEffects | None = None
         self._gauge_pos = gauge.position_m
-        self._rng = random.Random(cfg.seed)
-        self._noise_buf: list[float] = []
-        self._noise_i = 0
+        self._rng = None                  # the gauge's noise generator, at its first block (~0.1 ms)
+        self._next_noise = iter(()).__next__     # the current block's next sample (StopIteration: draw)
         self._m = Measurement()
         self._applied = Applied()
         self._z = np.zeros(p.segments + 1)
@@ -345,12 +368,15 @@ class SimPlant(Plant):
         self._first = True
         self._t0_ns = 0
         self._enabled = True
-        mot = self.motor
+        mot = self.motor                  # write()'s constants: R_m, torque/A, EMF/(rad/s), volt and current limits
+        self._drive = (mot.R_m, mot.torque_per_amp, mot.emf_per_rad_s, mot.volt_limit,
+                       mot.current_limit) if mot is not None else None
         self._P = buffer([self.model._zpp_scale, self._q, self._gain, self._offset, bool(self._noise),
                           mot is not None, mot.emf_per_rad_s if mot else 0.0, mot.R_m if mot else 1.0,
                           True, self._tach, self._tip, self._delay, True] + [0.0] * 5)
         # the lockstep read in one call (zoh_sample) where nothing else acts on the period
         self._one_call = self._lockstep and self._fx is None and isinstance(self.integ, ZOHPropagator)
+        self._fast = False                # _one_call after the first read: zoh_sample's path
         m = self._m
         m.seq = 0
         self._applied.enabled = True
@@ -391,14 +417,13 @@ class SimPlant(Plant):
             raise PlantError("sim plant read() before open(rate_hz, pacing)")
         nz = 0.0
         if self._noise:
-            i = self._noise_i
-            if i == len(self._noise_buf):
+            try:
+                nz = self._next_noise()
+            except StopIteration:
                 self._draw_noise()
-                i = 0
-            nz = self._noise_buf[i]
-            self._noise_i = i + 1
+                nz = self._next_noise()
         m = self._m
-        if self._one_call and not self._first:
+        if self._fast:
             (th, thd, zl, zpp, m.theta, m.strain_v, m.theta_dot, m.current_a, m.z_tip) = zoh_sample(
                 integ.Phi_aug, integ.w, self._P, self._u, nz)
             k = integ.k = integ.k + 1
@@ -416,6 +441,7 @@ class SimPlant(Plant):
         fx = self._fx
         if self._first:
             self._first = False
+            self._fast = self._one_call
             self._t0_ns = time.perf_counter_ns()
         elif self._lockstep:
             out = integ.advance(self._u) if fx is None else fx.advance(integ, self._u)
@@ -444,17 +470,20 @@ class SimPlant(Plant):
 
     def _draw_noise(self) -> None:
         """The gauge's next NOISE_BLOCK noise samples: the seeded sequence one
-        gauss() per sample would give, drawn in one go (a call per tick costs
-        ~0.5 µs more)."""
-        gauss, sd = self._rng.gauss, self._noise
-        self._noise_buf = [gauss(0.0, sd) for _ in range(NOISE_BLOCK)]
+        random.Random(seed).gauss(0, sd) per sample would give, compiled in one
+        go (gauss() costs ~0.25 µs a sample)."""
+        if self._rng is None:
+            self._rng = python_random_state(self.config.seed)
+        out = np.empty(NOISE_BLOCK)
+        gauss_pairs(self._rng.random_sample(NOISE_BLOCK), float(self._noise), out)
+        self._next_noise = iter(out.tolist()).__next__
 
     def write(self, torque_nm: float) -> Applied:
         a = self._applied
         if not self._enabled:
             return a                      # after safe_stop the output stays at zero
         tau = float(torque_nm)
-        if not math.isfinite(tau):
+        if not _isfinite(tau):
             self.safe_stop()
             raise PlantError(f"sim plant write() got torque {torque_nm!r}; output set to zero")
         lim = self.torque_limit
@@ -463,18 +492,18 @@ class SimPlant(Plant):
             tau, sat = lim, True
         elif tau < -lim:
             tau, sat = -lim, True
-        mot = self.motor
-        if mot is None:
+        if self.motor is None:
             self._u = tau
             a.torque_nm = tau
         else:
+            # MotorParams.volts_for_torque / torque_for_volts inline, the same operations
+            R, tpa, emf_k, vl, il = self._drive
             omega = self._omega
-            v = mot.volts_for_torque(tau, omega)            # back-EMF compensation
-            vl = mot.volt_limit
-            if mot.current_limit > 0.0:                     # the amplifier's current limit at this speed
-                emf = mot.emf_per_rad_s * omega
-                vl_hi = min(vl, emf + mot.current_limit * mot.R_m)
-                vl_lo = max(-vl, emf - mot.current_limit * mot.R_m)
+            emf = emf_k * omega
+            v = R * tau / tpa + emf                         # back-EMF compensation
+            if il > 0.0:                                    # the amplifier's current limit at this speed
+                vl_hi = min(vl, emf + il * R)
+                vl_lo = max(-vl, emf - il * R)
             else:
                 vl_hi, vl_lo = vl, -vl
             if v > vl_hi:
@@ -483,7 +512,10 @@ class SimPlant(Plant):
                 v, sat = vl_lo, True
             self._u = v
             a.volts = v
-            a.torque_nm = mot.torque_for_volts(v, omega)   # delivered at this instant
+            i = (v - emf) / R
+            if il > 0.0:
+                i = min(max(i, -il), il)
+            a.torque_nm = tpa * i                           # delivered at this instant
         a.saturated = sat
         a.enabled = True
         return a
