@@ -10,6 +10,7 @@ import math
 import signal
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -313,14 +314,14 @@ def test_a_1_0_emulator_runs_with_the_1_1_host(emulator_factory, tmp_path):
     assert s["plant"]["stats"]["protocol"] == "1.0" and "protocol 1.0" in s["plant"]["notes"]
 
 
-def _until(stream, text, limit=4000):
+def _until(stream, text, limit=4000, check=True):
     got = ""
     while text not in got and len(got) < limit:
         c = stream.read(1)
         if not c:
             break
         got += c
-    assert text in got, got
+    assert text in got or not check, got
     return got
 
 
@@ -338,8 +339,14 @@ def test_rtctl_calibrate_plant_serial_against_the_emulator(emulator_factory, tmp
         p.stdin.write("20\n"); p.stdin.flush()
         _until(p.stdout, "hold it still")
         emu.signal(signal.SIGUSR2)                      # the hand holds the tip at 20 mm
+        # ... and then presses Enter: the emulator takes the signal at its next tick, and a
+        # hold that lands inside calibrate's 100 samples is (rightly) "hold the tip steadier"
+        time.sleep(0.5)
         p.stdin.write("\n"); p.stdin.flush()
-        _until(p.stdout, "Step 3/3")
+        got = _until(p.stdout, "Step 3/3", check=False)
+        if "Step 3/3" not in got:                       # the operator's error is the reason
+            p.kill()
+            raise AssertionError(f"no Step 3/3 after {got!r}; stderr: {p.stderr.read()!r}")
         emu.signal(signal.SIGUSR2)                      # and lets go
         p.stdin.write("\n"); p.stdin.flush()
         rest, err = p.communicate(timeout=60)
