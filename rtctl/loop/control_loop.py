@@ -118,8 +118,7 @@ class ControlLoop:
 
     def run(self) -> LoopOutcome:
         out = LoopOutcome()
-        plant, est, ctrl, path, safety, pacer, tel = (self.plant, self.estimator, self.controller,
-                                                      self.path, self.safety, self.pacer, self.telemetry)
+        plant, est, safety, pacer, tel = self.plant, self.estimator, self.safety, self.pacer, self.telemetry
         rows = self.rows
         buf = self.buffer
         cap = buf.capacity

@@ -83,13 +83,9 @@ def command_chain(controller, path, fuse: bool = True):
     blocks, lead, why = _kernels(controller, path) if fuse else (None, False, "asked for")
     kernels = None if blocks is None else [k for _, k in blocks]
     if kernels is not None:
-        try:
-            fn = _compile(kernels, lead)
-        except OSError as e:          # no writable cache directory for the generated source
-            kernels, why = None, f"cannot write the fused kernel: {e}"
-        else:
-            if not hasattr(fn, "py_func"):     # numba could not compile it (rtctl.core.jit.FALLBACKS)
-                kernels, why = None, "the fused kernel did not compile"
+        fn, why = _compiled_or_why(source(kernels, lead))
+        if fn is None:
+            kernels = None
     step = controller.step
     if kernels is None:
         apply = path.apply
@@ -99,7 +95,7 @@ def command_chain(controller, path, fuse: bool = True):
             return v, apply(v, t, dt)
         return command, f"per block ({why})", None
     S, G, R = slabs(kernels)
-    text = "fused: " + " -> ".join(k.name.rpartition(".")[2] for k in kernels)
+    text = "fused: " + _names(kernels)
     if lead:
         def command(x, t, dt, fb, _fn=fn, _S=S, _G=G):
             return _fn(_S, _G, x.theta, x.theta_dot, x.z_tip, x.zpp0, x.theta_d, t, dt, fb.saturated)
@@ -177,11 +173,7 @@ def source(kernels, lead: bool = True, estimator: bool = False) -> str:
     `estimator`: before the controller, the estimator's, see `tick_chain`)."""
     if estimator:
         return _estimator_source(kernels)
-    lines = ["from rtctl.core.jit import kernel"]
-    for i, k in enumerate(kernels):
-        mod, _, name = k.name.rpartition(".")
-        lines.append(f"from {mod} import {name} as _k{i}")
-
+    lines = _imports(kernels)
     views = _views
     if lead:
         lines += ["", "", f"@kernel({SIGNATURE!r})",
@@ -192,10 +184,28 @@ def source(kernels, lead: bool = True, estimator: bool = False) -> str:
         lines += ["", "", f"@kernel({STAGES_SIGNATURE!r})",
                   "def command(S, G, v, t, dt):",
                   "    u = v"]
-    for i in range(1 if lead else 0, len(kernels)):
-        lines.append(f"    u = _k{i}({views(i)}, u, t, dt)")
+    lines += _stages(1 if lead else 0, len(kernels))
     lines += _copy_signals(len(kernels)) + ["    return v, u" if lead else "    return u"]
     return "\n".join(lines) + "\n"
+
+
+def _imports(kernels) -> list:
+    """The generated module's head: the decorator, and block i's kernel as `_k<i>`."""
+    lines = ["from rtctl.core.jit import kernel"]
+    for i, k in enumerate(kernels):
+        mod, _, name = k.name.rpartition(".")
+        lines.append(f"from {mod} import {name} as _k{i}")
+    return lines
+
+
+def _stages(first: int, stop: int) -> list:
+    """The actuator stages `first` .. `stop` - 1, each on the last one's output u."""
+    return [f"    u = _k{i}({_views(i)}, u, t, dt)" for i in range(first, stop)]
+
+
+def _names(kernels) -> str:
+    """The kernels in call order, for the summary."""
+    return " -> ".join(k.name.rpartition(".")[2] for k in kernels)
 
 
 def _views(i: int) -> str:
@@ -218,10 +228,7 @@ def _estimator_source(kernels) -> str:
     ran): a0..a3 are θ, θ̇, z(L), z''(0) and only the chain runs. Else a0..a3 are the raw
     sample (θ, strain_v, θ̇, z_tip) and the chain runs only on a tick the estimator's
     kernel completed (flag 1); otherwise nothing changed and the flag says why."""
-    lines = ["from rtctl.core.jit import kernel"]
-    for i, k in enumerate(kernels):
-        mod, _, name = k.name.rpartition(".")
-        lines.append(f"from {mod} import {name} as _k{i}")
+    lines = _imports(kernels)
     lines += ["", "", f"@kernel({ESTIMATOR_SIGNATURE!r})",
               "def command(S, G, a0, a1, a2, a3, t, dt, u_in, theta_d, saturated, given):",
               "    if given:",
@@ -233,15 +240,21 @@ def _estimator_source(kernels) -> str:
               "            return f, theta, theta_dot, z_tip, o1, zpp0, o2, o3, o4, 0.0, 0.0",
               f"    v = _k1({_views(1)}, theta, theta_dot, z_tip, zpp0, theta_d, t, dt, saturated)",
               "    u = v"]
-    for i in range(2, len(kernels)):
-        lines.append(f"    u = _k{i}({_views(i)}, u, t, dt)")
+    lines += _stages(2, len(kernels))
     lines += _copy_signals(len(kernels))
     lines.append("    return f, theta, theta_dot, z_tip, o1, zpp0, o2, o3, o4, v, u")
     return "\n".join(lines) + "\n"
 
 
-def _compile(kernels, lead: bool = True, estimator: bool = False):
-    return _compile_source(source(kernels, lead, estimator))
+def _compiled_or_why(src: str, name: str = "command", what: str = "the fused kernel"):
+    """(the compiled kernel `name` of `src`, "") or (None, why it stays per block)."""
+    try:
+        fn = _compile_source(src, name)
+    except OSError as e:          # no writable cache directory for the generated source
+        return None, f"cannot write {what}: {e}"
+    if not hasattr(fn, "py_func"):     # numba could not compile it (rtctl.core.jit.FALLBACKS)
+        return None, f"{what} did not compile"
+    return fn, ""
 
 
 def _compile_source(src: str, name: str = "command"):
@@ -287,15 +300,12 @@ def tick_chain(estimator, controller, path, safety=None, fuse: bool = True):
     blocks, lead, why = _kernels(controller, path) if ek is not None else (None, False, "")
     if blocks is not None and lead:
         kernels = [ek] + [k for _, k in blocks]
-        try:
-            fn = _compile(kernels, True, True)
-        except OSError:
-            fn = None
-        if fn is not None and hasattr(fn, "py_func"):
+        fn, _ = _compiled_or_why(source(kernels, True, True))
+        if fn is not None:
             sk = safety.kernel() if safety is not None and hasattr(safety, "kernel") else None
             full = kernels + [sk] if sk is not None else kernels
             S, G, R = slabs(full, SYNC if sk is not None else 0, 1 if sk is not None else 0)
-            text = "fused: " + " -> ".join(k.name.rpartition(".")[2] for k in kernels)
+            text = "fused: " + _names(kernels)
             sense, command = _fused_sense(fn, S, G, estimator)
             tick = FusedTick(full, S, G, estimator, safety) if sk is not None else None
             return sense, command, text, ChainSignals([b for b, _ in blocks], R), tick
@@ -352,22 +362,13 @@ class FusedTick:
         except ValueError as e:
             self.why = str(e)
             return False
-        try:
-            fn = _compile_source(src, "tick")
-        except OSError as e:
-            self.why = f"cannot write the fused kernel: {e}"
-            return False
-        if not hasattr(fn, "py_func"):
-            self.why = "the fused tick did not compile"
-            return False
-        self.fn = fn
-        return True
+        self.fn, self.why = _compiled_or_why(src, "tick", "the fused tick")
+        return self.fn is not None
 
     def describe(self) -> str:
         """What runs, for the summary: the kernels in call order."""
-        names = [k.name.rpartition(".")[2] for k in self.kernels]
         check = getattr(self.kernels[-1].check, "py_func", self.kernels[-1].check).__name__
-        return "fused: " + " -> ".join([check] + names + ["row"])
+        return f"fused: {check} -> {_names(self.kernels)} -> row"
 
     def bind(self, *, plant, rows, view, head, stride, command, per_block):
         """The loop's tick on this run's ring."""
@@ -404,9 +405,7 @@ class FusedTick:
 
         extra = "".join(f", m.{a}" for a in self.extra)
         src = ("def tick(m, k, missed, t, dt, fb, j):\n"
-               "    if sup.tripped or sup.estop is not None:\n"
-               "        return per_block(m, k, missed, t, dt, fb, j)\n"
-               "    if plant.stop_reason is not None:\n"
+               "    if sup.tripped or sup.estop is not None or plant.stop_reason is not None:\n"
                "        return per_block(m, k, missed, t, dt, fb, j)\n"
                "    c, tau, tau_cmd = fn(S, G, rows, j, m.theta, m.strain_v, m.theta_dot, m.z_tip, m.seq, m.t, t, dt,\n"
                f"                         est.u, fb.saturated, missed, k{extra})\n"
@@ -452,7 +451,7 @@ def tick_source(kernels, estimator, layout: RowLayout, skip) -> tuple[str, tuple
             col += ncol
             continue
         if isinstance(b.obj, ChainSignals):
-            writes += [f"    r0 = int(G[4])",
+            writes += ["    r0 = int(G[4])",
                        f"    for i in range({ncol}):",
                        f"        R[row, {col} + i] = S[r0 + i]"]
             col += ncol
@@ -478,10 +477,7 @@ def tick_source(kernels, estimator, layout: RowLayout, skip) -> tuple[str, tuple
                 raise ValueError(f"row column {s.name!r} ({b.owner}) is not in the fused call")
             writes.append(f"    R[row, {col}] = {e}")
             col += 1
-    lines = ["from math import nan as _NAN", "from rtctl.core.jit import kernel"]
-    for i, k in enumerate(kernels):
-        mod, _, name = k.name.rpartition(".")
-        lines.append(f"from {mod} import {name} as _k{i}")
+    lines = ["from math import nan as _NAN"] + _imports(kernels)
     check = getattr(kernels[-1].check, "py_func", kernels[-1].check)
     lines.append(f"from {check.__module__} import {check.__name__} as _check")
     margs = "".join(f", m_{a}" for a in extra)
@@ -501,8 +497,7 @@ def tick_source(kernels, estimator, layout: RowLayout, skip) -> tuple[str, tuple
               f"        return {ESTIMATOR_PY!r}, 0.0, 0.0",
               f"    v = _k1({_views(1)}, e0, e1, e2, e4, theta_d, t, dt, saturated)",
               "    u = v"]
-    for i in range(2, n - 1):
-        lines.append(f"    u = _k{i}({_views(i)}, u, t, dt)")
+    lines += _stages(2, n - 1)
     lines += _copy_signals(n - 1)
     lines += [f"    c, tau = _k{n - 1}({sv}, u, e0, e1, e2, e4, {nis}, kf, dt)",
               f"    q = S.shape[0] - {SYNC}      # the estimate, for the Python objects (FusedTick.sync)",
