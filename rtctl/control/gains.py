@@ -93,6 +93,8 @@ class HIFTCGains:
                              doc="(22)-(23) leak rho_hat, h_hat toward 0 (paper) or toward rho0, h0"))
     kappa_rho: float = field(default=1.0, metadata=NONNEG)  # leak rate factor: -gamma_rho kappa_rho (rho - target)
     kappa_h: float = field(default=1.0, metadata=NONNEG)
+    kappa_mu: float = field(default=0.0, metadata=meta(0.0, doc="(24) with a leak toward mu0, as (22)-(23) "
+                            "have: Proj{Gamma_mu (u_a p^T H - kappa_mu (mu_hat - mu0))}; 0 = the paper's (24)"))
     h_drive: str = field(default="u_a", metadata=meta(choices=("u_a", "abs_u_a"),
                          doc="(23) driven by u_a (paper, lets h_hat go negative) or |u_a|"))
     rho_min: float | None = None                          # floor on rho_hat (None = none, the paper)

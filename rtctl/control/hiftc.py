@@ -119,6 +119,8 @@ class HIFTC(Controller):
         G[K.H_TARGET] = g.h0 if g.leak_target == "initial" else 0.0
         G[K.ABS_DRIVE] = 1.0 if g.h_drive == "abs_u_a" else 0.0
         G[K.G_MU1], G[K.G_MU2] = g.gamma_mu
+        G[K.K_MU] = g.kappa_mu
+        G[K.MU_TARGET1], G[K.MU_TARGET2] = g.mu0
         G[K.G_P], G[K.P_MAX] = g.gamma_p, g.p_max
         G[K.MU_LO1], G[K.MU_LO2] = g.mu_min
         G[K.MU_HI1], G[K.MU_HI2] = g.mu_max

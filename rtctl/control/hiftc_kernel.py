@@ -17,6 +17,7 @@ Per tick (measured dt, time t):
      plus λ_i ∫e];
   2. (22)-(25) forward Euler over dt with last tick's rates, then the box
      (26), the floors on ρ̂ and ĥ (p̂'s step and its ball are in `_rates`);
+     (24) optionally with a leak toward μ̂(0) (kappa_mu > 0; 0 = the paper);
   3. u_a, z1 (21), u_fd = sgn ρ̂ z1 u_a (20)  [tuned: + J θ̈_r + EI G/(s+a) z''];
   4. the inverse (9)-(11) over the change in u_fd → v;
   5. H(W) (17) and the rates of (22)-(25) for the next interval.
@@ -53,8 +54,10 @@ S_ARRAYS = REF + R_SIZE        # then H[n], p1[n], p2[n]
  # tuned extensions
  TUNED, FF, J, SREF, ZR_PER_ACC, G_STRAIN, A_STRAIN, EI, L_I, I_LIM,
  BRIDGE_S, STRAIN_AFTER_OVERRUN, HOLD_S,
- DEFL_RATIO, DEFL_STRETCH_S, L_LINK) = range(54)
-G_ARRAYS = 54                  # then centres c_v[n], c_zeta[n], 1/b²[n]
+ DEFL_RATIO, DEFL_STRETCH_S, L_LINK,
+ # (24)'s leak toward mu_hat(0) (0 = the paper's (24))
+ K_MU, MU_TARGET1, MU_TARGET2) = range(57)
+G_ARRAYS = 57                  # then centres c_v[n], c_zeta[n], 1/b²[n]
 
 
 def state_size(n: int) -> int:
@@ -173,9 +176,14 @@ def _rates(S, G, u_a: float, z1: float, v: float, zd: float, dt: float) -> None:
     # (24) mu_dot = Proj{Gamma_mu u_a p_hat^T H}
     r1 = G[G_MU1] * u_a * s1
     r2 = G[G_MU2] * u_a * s2
+    mu1, mu2 = S[MU1], S[MU2]
+    kmu = G[K_MU]
+    if kmu != 0.0:
+        # with a leak, as (22)-(23) have: Proj{Gamma_mu (u_a p_hat^T H - kappa_mu (mu_hat - mu_hat(0)))}
+        r1 = G[G_MU1] * (u_a * s1 - kmu * (mu1 - G[MU_TARGET1]))
+        r2 = G[G_MU2] * (u_a * s2 - kmu * (mu2 - G[MU_TARGET2]))
     # (26) on the box with Psi = Gamma_mu (diagonal): at a face with the rate
     # pointing out, the formula removes exactly that component.
-    mu1, mu2 = S[MU1], S[MU2]
     if (mu1 >= G[MU_HI1] and r1 > 0.0) or (mu1 <= G[MU_LO1] and r1 < 0.0):
         r1 = 0.0
     if (mu2 >= G[MU_HI2] and r2 > 0.0) or (mu2 <= G[MU_LO2] and r2 < 0.0):

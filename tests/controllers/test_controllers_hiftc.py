@@ -115,6 +115,39 @@ def test_leakage_variants_and_floors():
     assert ab.h > 0.3    # |u_a| drives h_hat up where (23) would drive it down
 
 
+def test_mu_leak_24_toward_mu0_hand_values_and_off_by_default():
+    # u_a = 0 and p_hat = 0: (24) has no drive, only the leak acts
+    x = _state(theta_dot=0.0, theta=PI12)
+    assert HIFTCGains().kappa_mu == 0.0                     # the paper's (24): no leak
+    paper = HIFTC(HIFTCGains())
+    leak = HIFTC(HIFTCGains(kappa_mu=2.0, mu0=(0.3, 0.35)))
+    for c in (paper, leak):
+        c.mu1, c.mu2 = 0.25, 0.38
+        c.step(x, 0.0, 0.0)
+    assert leak.mu1_rate == pytest.approx(0.5 * -2.0 * (0.25 - 0.3), rel=1e-14)
+    assert leak.mu2_rate == pytest.approx(0.5 * -2.0 * (0.38 - 0.35), rel=1e-14)
+    dt = 1e-3
+    for c in (paper, leak):
+        c.step(x, dt, dt)
+    assert (paper.mu1, paper.mu2) == (0.25, 0.38)           # no drive, no leak: stays
+    assert leak.mu1 == pytest.approx(0.25 + dt * 0.5 * 2.0 * 0.05, rel=1e-14)
+    assert leak.mu2 == pytest.approx(0.38 - dt * 0.5 * 2.0 * 0.03, rel=1e-14)
+
+
+def test_mu_leak_24_with_drive_is_the_drive_minus_the_leak():
+    x = _state()
+    a = HIFTC(HIFTCGains())
+    b = HIFTC(HIFTCGains(kappa_mu=1.5))
+    dt = 1e-3
+    for c in (a, b):
+        for k in range(3):
+            c.step(x, k * dt, dt if k else 0.0)
+    # the same drive u_a p^T H in both; b's rate adds -Gamma_mu kappa (mu_hat - mu0)
+    assert b.mu1 != 0.32
+    drive = a.mu1_rate
+    assert b.mu1_rate == pytest.approx(drive - 0.5 * 1.5 * (b.mu1 - 0.32), rel=1e-9, abs=1e-15)
+
+
 def _proj26(xhat, rate, lo, hi, psi):
     """(26) literally, one face at a time, Psi diagonal, P = box."""
     out = list(rate)
