@@ -12,9 +12,10 @@ from rtctl.study.tune import check_space, load_space
 
 RIG = Path(__file__).resolve().parents[2] / "docs" / "rig"
 SCENARIO_FILES = ("mismatch.toml", "robust-500hz.toml", "rotflex-tune.toml", "rotflex-envelope-tune.toml",
-                  "rotflex-envelope-10.toml", "rotflex-envelope-20.toml", "rotflex-robust-envelope-tune.toml")
+                  "rotflex-envelope-10.toml", "rotflex-envelope-20.toml", "rotflex-robust-envelope-tune.toml",
+                  "paper-sim-envelope-20-s21.toml", "paper-sim-envelope-20-long.toml")
 CONFIG_FILES = ("rotflex-delay.toml", "rotflex-robust.toml", "serial-rotflex-twin.toml",
-                "serial-rotflex-robust.toml")
+                "serial-rotflex-robust.toml", "paper-sim-envelope.toml")
 SPACE_FILES = ("rotflex-space.toml", "rotflex-space-refine.toml", "rotflex-envelope-space.toml",
                "rotflex-robust-envelope-space.toml", "rotflex-robust-envelope-space-b.toml",
                "rotflex-robust-envelope-space-c.toml", "serial-rotflex-envelope-space.toml",
