@@ -127,11 +127,23 @@ class ZOHPropagator:
         self.Phi_aug = np.ascontiguousarray(model.zoh_matrix(self.dt))   # [Φ Γ], nx × (nx+1)
         self.Phi = self.Phi_aug[:, :nx]
         self.Gamma = self.Phi_aug[:, nx]
-        self.w = np.zeros(2 * (nx + 1))        # [x; u | scratch]: one buffer (zoh_sample takes it whole)
+        self.w = np.zeros(self.buffer_size(nx))   # [x; u | scratch]: one buffer (sim_sample takes it whole)
         self._a = self.w[:nx + 1]             # [x; u], advanced in place
         self._tmp = self.w[nx + 1:]
         self._zpp_scale = model._zpp_scale
         self.k = 0
+
+    @staticmethod
+    def buffer_size(nx: int) -> int:
+        """The length of w for a state of nx."""
+        return 2 * (nx + 1)
+
+    def rehome(self, w: np.ndarray) -> None:
+        """Use w (a view of a fused call's slab, rtctl.loop.fused) as the buffer from now on."""
+        w[:] = self.w
+        self.w = w
+        self._a = w[:self.nx + 1]
+        self._tmp = w[self.nx + 1:]
 
     # -- functional API -----------------------------------------------------
     def step(self, x: np.ndarray, u: float) -> np.ndarray:

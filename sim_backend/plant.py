@@ -37,6 +37,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rtctl.core.errors import ConfigError, PlantError
+from rtctl.core import jit
+from rtctl.core.interfaces import PlantKernel
 from rtctl.core.jit import buffer, kernel
 from rtctl.rig import (DEFAULT_RIG, MOTOR_MODELS, MOTORS, TORQUE_SOURCE, Friction, Gauge, Gear, MotorDrive,
                        MotorParams, Rig, load_rig, rig_names)
@@ -53,8 +55,8 @@ ACTUATORS = MOTOR_MODELS            # "torque" (an ideal source) or a motor of r
 PACINGS = ("lockstep", "realtime")
 RATES_HZ = (1.0, 20_000.0)
 _isfinite = math.isfinite
-NOISE_BLOCK = 64         # gauge noise drawn this many samples at a time (the same sequence; even; a
-                         # block is Python floats the hot path keeps: tests/sim retains < 4 kB)
+NOISE_BLOCK = 512        # gauge noise drawn this many samples at a time into P (the same sequence; even;
+                         # a used-up block is a trip to Python: one in 512 ticks)
 _TWOPI = 2.0 * math.pi   # random.TWOPI
 
 
@@ -214,10 +216,18 @@ def shared_model(params: LinkParams, input_gain: float, hub_damping: float) -> L
     return LinkModel(params, input_gain=input_gain, hub_damping=hub_damping)
 
 
-# The sensor models' parameters and state (SimPlant._P), for the kernels below
+# The plant's parameters and hot state (SimPlant._P), for the kernels below: the sensor models',
+# the input held and the periods advanced, write()'s drive, the last sample, the gauge's noise block
 (P_ZPP_SCALE, P_Q, P_GAIN, P_OFFSET, P_NOISE, P_MOTOR, P_EMF, P_RM, P_ENABLED, P_TACH, P_TIP, P_DELAY,
  P_FRESH, P_PREV) = range(14)
-P_SIZE = P_PREV + 5           # the delayed sample: theta, strain_v, theta_dot, current_a, z_tip
+P_U = P_PREV + 5              # (P_PREV..: the delayed sample: theta, strain_v, theta_dot, current_a, z_tip)
+(P_U, P_OMEGA, P_K, P_DT, P_TLIM, P_TPA, P_VL, P_IL, P_NI, P_M) = range(P_U, P_U + 10)
+# sim_sample's outputs after its flag: the Measurement's fields ("_": the true hub speed, not one)
+SAMPLE_OUTPUTS = ("true_theta", "_", "true_z_tip", "true_zpp0", "theta", "strain_v", "theta_dot", "current_a", "z_tip",
+                  "t", "seq")
+SAMPLE_FIELDS = ("true_theta", "true_z_tip", "true_zpp0", "theta", "strain_v", "theta_dot", "current_a", "z_tip")
+P_NZ = P_M + len(SAMPLE_FIELDS)   # the last sample (what sync() gives the Measurement), then the noise block
+P_SIZE = P_NZ + NOISE_BLOCK
 _NAN = math.nan
 
 
@@ -281,16 +291,85 @@ def sensor_outputs(P, th, thd, zl, sv, u, w):
     return th_s, sv, thd_s, cur, zl_s
 
 
-@kernel("UniTuple(float64, 9)(float64[:, ::1], float64[::1], float64[::1], float64, float64)")
-def zoh_sample(Phi_aug, w, P, u, noise):
-    """A lockstep read in one call: one ZOH period (`zoh_period` on the propagator's
-    buffer w = [x; u | scratch]), then the sensor models; returns the truth
-    (θ, θ̇, z(L), z''(0)) and the sample (θ, strain_v, θ̇, current, z_tip)."""
+@kernel
+def keep_sample(P, th, zl, zpp, th_s, sv, thd_s, cur, zl_s):
+    """The sample in P, in SAMPLE_FIELDS' order (SimPlant.sync gives it to the Measurement)."""
+    P[P_M] = th
+    P[P_M + 1] = zl
+    P[P_M + 2] = zpp
+    P[P_M + 3] = th_s
+    P[P_M + 4] = sv
+    P[P_M + 5] = thd_s
+    P[P_M + 6] = cur
+    P[P_M + 7] = zl_s
+
+
+@kernel("UniTuple(float64, 12)(float64[:, ::1], float64[::1], float64[::1])")
+def sim_sample(Phi_aug, w, P):
+    """A lockstep read after the first, in one call: the gauge's next noise sample, one
+    ZOH period with the held input (`zoh_period` on the propagator's buffer w = [x; u |
+    scratch]), the sensor models. Returns (flag, the truth θ, θ̇, z(L), z''(0), the sample
+    θ, strain_v, θ̇, current, z_tip, its time, the periods advanced); flag 1.0: done (the
+    sample also kept in P), 0.0: the noise block is used up (nothing changed: draw one,
+    call again), -1.0: the state is not finite (SimulationDiverged, from Python)."""
+    ni = P[P_NI]
+    nz = 0.0
+    if P[P_NOISE] != 0.0:
+        if ni >= NOISE_BLOCK:
+            return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        nz = P[P_NZ + int(ni)]
+        P[P_NI] = ni + 1.0
     n1 = Phi_aug.shape[0] + 1
+    u = P[P_U]
     th, thd, zl, zpp = zoh_period(Phi_aug, w[:n1], w[n1:], u, P[P_ZPP_SCALE])
-    sv = gauge_volts(P, zpp, noise)
+    k = P[P_K] + 1.0
+    P[P_K] = k
+    P[P_OMEGA] = thd                  # the hub speed write() compensates back-EMF for
+    # Φ is dense: a non-finite entry anywhere reaches θ and θ̇ at once.
+    if not (math.isfinite(th) and math.isfinite(thd)):
+        return -1.0, th, thd, zl, zpp, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, k
+    sv = gauge_volts(P, zpp, nz)
     th_s, sv, thd_s, cur, zl_s = sensor_outputs(P, th, thd, zl, sv, u, thd)
-    return th, thd, zl, zpp, th_s, sv, thd_s, cur, zl_s
+    keep_sample(P, th, zl, zpp, th_s, sv, thd_s, cur, zl_s)
+    return 1.0, th, thd, zl, zpp, th_s, sv, thd_s, cur, zl_s, k * P[P_DT], k
+
+
+@kernel("UniTuple(float64, 3)(float64[::1], float64)")
+def sim_apply(P, tau):
+    """write()'s drive for a finite torque request (nothing on a disabled output): the torque clip, then for a motor
+    the volts for tau at the hub speed of the last sample (back-EMF compensation,
+    MotorParams.volts_for_torque / torque_for_volts, the same operations) within the
+    amplifier's volt and current limits at that speed; the input held over the coming
+    period into P. Returns (the torque delivered at this instant, the volts (NaN: a
+    torque source), 1.0 if clipped)."""
+    if P[P_ENABLED] == 0.0:           # after safe_stop the output stays at zero
+        return 0.0, 0.0 if P[P_MOTOR] != 0.0 else _NAN, 0.0
+    lim = P[P_TLIM]
+    sat = 0.0
+    if tau > lim:
+        tau, sat = lim, 1.0
+    elif tau < -lim:
+        tau, sat = -lim, 1.0
+    if P[P_MOTOR] == 0.0:
+        P[P_U] = tau
+        return tau, _NAN, sat
+    R, tpa, emf_k, vl, il = P[P_RM], P[P_TPA], P[P_EMF], P[P_VL], P[P_IL]
+    emf = emf_k * P[P_OMEGA]
+    v = R * tau / tpa + emf
+    if il > 0.0:                      # the amplifier's current limit at this speed
+        vl_hi = min(vl, emf + il * R)
+        vl_lo = max(-vl, emf - il * R)
+    else:
+        vl_hi, vl_lo = vl, -vl
+    if v > vl_hi:
+        v, sat = vl_hi, 1.0
+    elif v < vl_lo:
+        v, sat = vl_lo, 1.0
+    P[P_U] = v
+    i = (v - emf) / R
+    if il > 0.0:
+        i = min(max(i, -il), il)
+    return tpa * i, v, sat
 
 
 class SimPlant(Plant):
@@ -327,7 +406,6 @@ class SimPlant(Plant):
         self._fx: PlantEffects | None = None
         self._gauge_pos = gauge.position_m
         self._rng = None                  # the gauge's noise generator, at its first block (~0.1 ms)
-        self._next_noise = iter(()).__next__     # the current block's next sample (StopIteration: draw)
         self._m = Measurement()
         self._applied = Applied()
         self._z = np.zeros(p.segments + 1)
@@ -335,7 +413,7 @@ class SimPlant(Plant):
         self._integ_off = None
         self.rate_hz = math.nan
         self.pacing = ""
-        self._u = 0.0                     # model input held: torque [N m] or volts [V]
+        self._P = None                    # the kernels' parameters and hot state (P_*), at open
         self._enabled = False
 
     # -- lifecycle -----------------------------------------------------------
@@ -354,7 +432,6 @@ class SimPlant(Plant):
         self.integ = self._integrator(self.model, period)
         self._integ_off = self._integrator(self._model_off, period) if self.motor is not None else None
         self.integ.reset(self.model.initial_state(self.config.initial_tip_m, self.config.initial_theta))
-        self._omega = self.model.outputs(self.integ.x)[1]
         if self._fx_spec is not None:
             models = (self.model,) + ((self._model_off,) if self.motor is not None else ())
             friction, gauge, gear = self._fx_spec
@@ -364,16 +441,24 @@ class SimPlant(Plant):
                                         self.integ.x)
             if swap is not None:          # backlash: the link behind the gear's play
                 self.integ, self._integ_off = swap
-        self._u = 0.0
         self._first = True
         self._t0_ns = 0
         self._enabled = True
-        mot = self.motor                  # write()'s constants: R_m, torque/A, EMF/(rad/s), volt and current limits
-        self._drive = (mot.R_m, mot.torque_per_amp, mot.emf_per_rad_s, mot.volt_limit,
-                       mot.current_limit) if mot is not None else None
-        self._P = buffer([self.model._zpp_scale, self._q, self._gain, self._offset, bool(self._noise),
-                          mot is not None, mot.emf_per_rad_s if mot else 0.0, mot.R_m if mot else 1.0,
-                          True, self._tach, self._tip, self._delay, True] + [0.0] * 5)
+        mot = self.motor
+        P = [0.0] * P_SIZE
+        P[:P_PREV] = [self.model._zpp_scale, self._q, self._gain, self._offset, bool(self._noise),
+                      mot is not None, mot.emf_per_rad_s if mot else 0.0, mot.R_m if mot else 1.0,
+                      True, self._tach, self._tip, self._delay, True]
+        P[P_U] = 0.0                      # the model's input held: torque [N m] or volts [V]
+        P[P_OMEGA] = self.model.outputs(self.integ.x)[1]
+        P[P_DT] = self.integ.dt
+        P[P_TLIM] = self.torque_limit     # write()'s constants: the clip, torque/A, volt and current limits
+        P[P_TPA], P[P_VL], P[P_IL] = ((mot.torque_per_amp, mot.volt_limit, mot.current_limit)
+                                      if mot is not None else (1.0, 0.0, 0.0))
+        P[P_NI] = NOISE_BLOCK             # no noise block drawn yet
+        if self._P is not None:           # re-opened: the gauge's noise sequence goes on
+            P[P_NI:] = [float(v) for v in self._P[P_NI:P_SIZE]]
+        self._P = buffer(P)
         # the lockstep read in one call (zoh_sample) where nothing else acts on the period
         self._one_call = self._lockstep and self._fx is None and isinstance(self.integ, ZOHPropagator)
         self._fast = False                # _one_call after the first read: zoh_sample's path
@@ -390,16 +475,18 @@ class SimPlant(Plant):
         self._enabled = False
 
     def safe_stop(self) -> None:
-        self._u = 0.0
         self._enabled = False
-        if self.integ is not None:
+        if self._P is not None:
+            self.sync()                   # after fused ticks: the propagator's count
+            self._P[P_U] = 0.0
             self._P[P_ENABLED] = 0.0
         off = self._integ_off
         if isinstance(off, BacklashIntegrator) and self.integ is not off:
             off.take_over(self.integ)     # the motor side and the gauge's filter too
             self.integ = off
-        elif off is not None and self.integ is not off:
-            # Motor: continue on the disabled-amplifier model from the same state/time.
+        elif off is not None and self.integ is not off and np.all(np.isfinite(self.integ.x)):
+            # Motor: continue on the disabled-amplifier model from the same state/time (a
+            # diverged state stays where it is: safe_stop never raises).
             k = self.integ.k
             off.reset(self.integ.x.copy())
             off.k = k
@@ -415,68 +502,84 @@ class SimPlant(Plant):
         integ = self.integ
         if integ is None:
             raise PlantError("sim plant read() before open(rate_hz, pacing)")
-        nz = 0.0
-        if self._noise:
-            try:
-                nz = self._next_noise()
-            except StopIteration:
-                self._draw_noise()
-                nz = self._next_noise()
         m = self._m
+        P = self._P
         if self._fast:
-            (th, thd, zl, zpp, m.theta, m.strain_v, m.theta_dot, m.current_a, m.z_tip) = zoh_sample(
-                integ.Phi_aug, integ.w, self._P, self._u, nz)
-            k = integ.k = integ.k + 1
-            # Φ is dense: a non-finite entry anywhere reaches θ and θ̇ at once.
-            if not (_isfinite(th) and _isfinite(thd)):
-                integ.check_finite(self._u)
-            self._omega = thd                 # the hub speed write() compensates back-EMF for
-            m.t = k * integ.dt
-            m.seq = k
-            m.true_theta = th
-            m.true_z_tip = zl
-            m.true_zpp0 = zpp
+            r = sim_sample(integ.Phi_aug, integ.w, P)
+            if r[0] != 1.0:
+                r = self._sample_again(r)
+            (_, m.true_theta, _, m.true_z_tip, m.true_zpp0, m.theta, m.strain_v, m.theta_dot, m.current_a,
+             m.z_tip, m.t, k) = r
+            integ.k = m.seq = int(k)
             return m
+        nz = self._take_noise() if self._noise else 0.0
         out = None
         fx = self._fx
+        u = P[P_U]
         if self._first:
             self._first = False
             self._fast = self._one_call
             self._t0_ns = time.perf_counter_ns()
         elif self._lockstep:
-            out = integ.advance(self._u) if fx is None else fx.advance(integ, self._u)
+            out = integ.advance(u) if fx is None else fx.advance(integ, u)
         else:
             target = (time.perf_counter_ns() - self._t0_ns) // self._period_ns
-            u = self._u
             while integ.k < target:
                 out = integ.advance(u) if fx is None else fx.advance(integ, u)
         if out is None:                   # the first read, or the explicit integrator
             out = self.model.outputs(integ.x)
         th, thd, zl, zpp = out
-        self._omega = thd                 # the hub speed write() compensates back-EMF for
+        P[P_OMEGA] = thd                  # the hub speed write() compensates back-EMF for
+        P[P_K] = integ.k
         m.t = integ.t
         m.seq = integ.k
         m.true_theta = th
         m.true_z_tip = zl
         m.true_zpp0 = zpp
         # Sensor models.
-        P = self._P
         sv = gauge_volts(P, zpp if fx is None else fx.curvature(integ, zpp), nz)
         if fx is not None:
             sv = fx.adc(sv)
         w = thd if fx is None or fx.backlash is None else integ.motor_speed   # the rotor's speed
-        (m.theta, m.strain_v, m.theta_dot, m.current_a, m.z_tip) = sensor_outputs(P, th, thd, zl, sv, self._u, w)
+        (m.theta, m.strain_v, m.theta_dot, m.current_a, m.z_tip) = s = sensor_outputs(P, th, thd, zl, sv, u, w)
+        keep_sample(P, th, zl, zpp, *s)
         return m
 
+    def _sample_again(self, r):
+        """sim_sample's flag not 1: a new noise block and the sample, or SimulationDiverged."""
+        self._resume()
+        return sim_sample(self.integ.Phi_aug, self.integ.w, self._P)
+
+    def _resume(self) -> None:
+        """After a sim_sample that did not sample: a new noise block (the block was used
+        up: nothing changed), else the state it left is not finite: SimulationDiverged."""
+        P = self._P
+        if P[P_NOISE] != 0.0 and P[P_NI] >= NOISE_BLOCK:
+            self._draw_noise()
+            return
+        self.integ.k = int(P[P_K])
+        self.integ.check_finite(P[P_U])            # raises
+
+    def _take_noise(self) -> float:
+        """The gauge's next noise sample (a new block when this one is used up)."""
+        P = self._P
+        if P[P_NI] >= NOISE_BLOCK:
+            self._draw_noise()
+        i = int(P[P_NI])
+        P[P_NI] = i + 1
+        return float(P[P_NZ + i])
+
     def _draw_noise(self) -> None:
-        """The gauge's next NOISE_BLOCK noise samples: the seeded sequence one
+        """The gauge's next NOISE_BLOCK noise samples, into P: the seeded sequence one
         random.Random(seed).gauss(0, sd) per sample would give, compiled in one
         go (gauss() costs ~0.25 µs a sample)."""
         if self._rng is None:
             self._rng = python_random_state(self.config.seed)
         out = np.empty(NOISE_BLOCK)
         gauss_pairs(self._rng.random_sample(NOISE_BLOCK), float(self._noise), out)
-        self._next_noise = iter(out.tolist()).__next__
+        P = self._P
+        P[P_NZ:P_NZ + NOISE_BLOCK] = out if isinstance(P, np.ndarray) else out.tolist()
+        P[P_NI] = 0
 
     def write(self, torque_nm: float) -> Applied:
         a = self._applied
@@ -486,39 +589,55 @@ class SimPlant(Plant):
         if not _isfinite(tau):
             self.safe_stop()
             raise PlantError(f"sim plant write() got torque {torque_nm!r}; output set to zero")
-        lim = self.torque_limit
-        sat = False
-        if tau > lim:
-            tau, sat = lim, True
-        elif tau < -lim:
-            tau, sat = -lim, True
-        if self.motor is None:
-            self._u = tau
-            a.torque_nm = tau
-        else:
-            # MotorParams.volts_for_torque / torque_for_volts inline, the same operations
-            R, tpa, emf_k, vl, il = self._drive
-            omega = self._omega
-            emf = emf_k * omega
-            v = R * tau / tpa + emf                         # back-EMF compensation
-            if il > 0.0:                                    # the amplifier's current limit at this speed
-                vl_hi = min(vl, emf + il * R)
-                vl_lo = max(-vl, emf - il * R)
-            else:
-                vl_hi, vl_lo = vl, -vl
-            if v > vl_hi:
-                v, sat = vl_hi, True
-            elif v < vl_lo:
-                v, sat = vl_lo, True
-            self._u = v
-            a.volts = v
-            i = (v - emf) / R
-            if il > 0.0:
-                i = min(max(i, -il), il)
-            a.torque_nm = tpa * i                           # delivered at this instant
-        a.saturated = sat
+        a.torque_nm, a.volts, sat = sim_apply(self._P, tau)
+        a.saturated = sat != 0.0
         a.enabled = True
         return a
+
+    @property
+    def held_input(self) -> float:
+        """The model's input held over the coming period: torque [N m] or, with a motor,
+        volts [V] (what write() last set; setting it holds those volts as they are)."""
+        return float(self._P[P_U])
+
+    @held_input.setter
+    def held_input(self, u: float) -> None:
+        self._P[P_U] = float(u)
+
+    # -- the fused tick (rtctl.loop.fused.FusedTick) --------------------------------
+    def kernel(self, pacing: str):
+        """read() and write() as compiled kernels for the fused tick: lockstep on the
+        one-call path (ZOH, no effects), compiled kernels only; else None."""
+        if not (jit.ENABLED and pacing == "lockstep" and self._fx_spec is None and self.config.integrator == "zoh"):
+            return None
+        sizes = (ZOHPropagator.buffer_size(self.model.nx), P_SIZE)
+        return PlantKernel(sim_sample, sim_apply, sizes, self._rehome, self.sync, self._resume, SAMPLE_OUTPUTS)
+
+    def _rehome(self, buf):
+        """Once open on the one-call path: the propagator's buffer and P into buf, used from
+        there on; returns Phi_aug. Else None (per block)."""
+        integ = self.integ
+        if integ is None or not self._one_call or not isinstance(integ, ZOHPropagator):
+            return None
+        nw = len(integ.w)
+        if len(buf) != nw + len(self._P):
+            return None
+        buf[nw:] = self._P
+        integ.rehome(buf[:nw])
+        self._P = buf[nw:]
+        return integ.Phi_aug
+
+    def sync(self) -> Measurement:
+        """The Python objects as the kernels left P: the propagator's count, the
+        Measurement (the sample, its time and sequence)."""
+        P, m = self._P, self._m
+        if self._fast and self.integ.k != int(P[P_K]):
+            k = self.integ.k = int(P[P_K])
+            m.seq = k
+            m.t = k * self.integ.dt
+            (m.true_theta, m.true_z_tip, m.true_zpp0, m.theta, m.strain_v, m.theta_dot, m.current_a,
+             m.z_tip) = (float(P[P_M + i]) for i in range(len(SAMPLE_FIELDS)))
+        return m
 
     # -- description / inspection -------------------------------------------------
     def describe(self) -> PlantInfo:

@@ -66,6 +66,35 @@ class StepKernel:
         return f"{f.__module__}.{f.__name__}"
 
 
+class PlantKernel:
+    """A plant's read() and write() as compiled kernels over its own buffers, which the
+    builder may put first and last in the fused tick (rtctl.loop.fused.FusedTick): one
+    compiled call a tick for read -> update -> write.
+
+    `sample(A, w, P) -> (flag, then `fields`: the Measurement's, with its t and seq)`
+    and `apply(P, tau) -> (torque_nm, volts, saturated)` are the very kernels read() and
+    write() call (flag 1.0: a sample; anything else: that tick goes to the plant's
+    read() in Python); A is read only, w and P its state, `sizes` (len w, len P) long.
+    `rehome(buf)` -> A once the plant is open on the kernels' path: w and P copied into
+    buf (a view of the fused call's slab) and used from there on; else None (per block).
+    `sync()` -> the Measurement, as the kernels left P (a tick that goes back to Python,
+    the end of the run). `resume()`: the Python path of a sample() that did not sample
+    (after it, sample() samples; or it raises, as read() would)."""
+
+    __slots__ = ("sample", "apply", "sizes", "rehome", "sync", "resume", "fields")
+
+    def __init__(self, sample, apply, sizes: tuple[int, int], rehome, sync, resume, fields: tuple[str, ...]):
+        self.sample, self.apply, self.sizes, self.rehome = sample, apply, sizes, rehome
+        self.sync, self.resume = sync, resume
+        self.fields = fields          # sample()'s outputs after its flag: Measurement fields ("_": none)
+
+    @property
+    def names(self) -> tuple[str, str]:
+        """The two kernels as module.name (what the generated tick imports)."""
+        return tuple(f"{getattr(f, 'py_func', f).__module__}.{getattr(f, 'py_func', f).__name__}"
+                     for f in (self.sample, self.apply))
+
+
 @runtime_checkable
 class Estimator(Protocol):
     """Raw sample → the State the controller sees (θ, θ̇, z(L), z''(0) ...)."""

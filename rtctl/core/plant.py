@@ -219,6 +219,12 @@ class Plant(ABC):
     def heartbeat(self) -> None:
         """Called once per tick after write (e.g. reload a watchdog)."""
 
+    def kernel(self, pacing: str):
+        """read() and write() as compiled kernels over the plant's own state for this
+        pacing (`rtctl.core.interfaces.PlantKernel`: the fused tick then runs them in its
+        one call, rtctl.loop.fused), or None (the default: the loop calls read and write)."""
+        return None
+
     def held_torque_nm(self) -> float:
         """What the device holds after a write it refused (PlantError): the
         driver's own report [N m], NaN if it cannot tell (the default)."""

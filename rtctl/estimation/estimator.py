@@ -268,6 +268,7 @@ class Estimator:
         """The filters need no input (wants_input is False: the loop never calls it)."""
 
     u = 0.0                  # the input filters_update takes (none)
+    input_field = None       # (wants_input is False: no Applied field is kept)
     # where filters_update's outputs go (after its flag; "_": none: no nis, no extra)
     OUTPUTS = ("x.theta", "x.theta_dot", "x.z_tip", "x.z_tip_dot", "x.zpp0", "x.zpp0_dot", "_", "_")
 

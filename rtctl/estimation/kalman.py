@@ -693,6 +693,11 @@ class KalmanEstimator:
         """What the plant applied over the coming step (called after write)."""
         self.u = applied.volts if self.use_volts else applied.torque_nm
 
+    @property
+    def input_field(self) -> str:
+        """The Applied field input() keeps as u (the fused tick with the plant in it does the same)."""
+        return "volts" if self.use_volts else "torque_nm"
+
     def _prime(self, y: list[float]) -> None:
         """The first sample: the link at rest, deflected as by a static tip force.
 

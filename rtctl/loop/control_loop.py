@@ -45,11 +45,9 @@ import numpy as np
 
 from ..core.interfaces import Feedback
 from ..core.signals import RowLayout
-from ..core.errors import PlantError
-from ..core.plant import Plant
 from .fused import command_chain
 from .row_buffer import RowBuffer
-from .tick import HEAD_ARGS, TAIL_ARGS, make_tick, tail_writer
+from .tick import HEAD_ARGS, TAIL_ARGS, make_step, make_tick
 from ..telemetry import NullTelemetry
 
 _clock = time.perf_counter_ns
@@ -109,7 +107,7 @@ class ControlLoop:
         # one compiled call when the builder fused it (`tick`: rtctl.loop.fused.FusedTick), else per block
         self.tick = make_tick(plant=plant, estimator=estimator, safety=safety, command=self.command, sense=sense,
                               fused=tick, layout=layout, rows=self.rows)
-        self.write_tail = tail_writer(self.layout)
+        self.fused = tick if tick is not None and tick.fn is not None else None
         # lockstep (no deadlines): wait this long for the record writer when the ring is full
         self.room_wait_s = float(room_wait_s)
         self.status_every = _every(rate_hz, status_hz) if status is not None else 0
@@ -118,29 +116,16 @@ class ControlLoop:
 
     def run(self) -> LoopOutcome:
         out = LoopOutcome()
-        plant, est, safety, pacer, tel = self.plant, self.estimator, self.safety, self.pacer, self.telemetry
+        plant, safety, pacer, tel = self.plant, self.safety, self.pacer, self.telemetry
         rows = self.rows
         buf = self.buffer
         cap = buf.capacity
         soft = cap // 2 if buf.bounded else 1 << 62      # next row index at which to see the writer
         wait_room = 0.0 if pacer.has_deadlines or pacer.mode == "hardware" else self.room_wait_s
-        # The row goes into the record in two parts: its head by the tick (one compiled call,
-        # or struct.pack_into generated from the layout), its tail by write_tail after the write.
-        rows_bytes = memoryview(rows).cast("B")
-        write_tail = self.write_tail
-        stride = self.layout.n * 8
         n_grid = self.n_ticks
-        hardware = pacer.mode == "hardware"
-        # Bound methods and column indices, looked up once.
-        wait, read, write, heartbeat = pacer.wait, plant.read, plant.write, plant.heartbeat
-        tick = self.tick
-        # the base's heartbeat does nothing: skip it (judged on the method the loop calls,
-        # so a delegating wrapper's inner plant decides, not the wrapper's class)
-        beat = getattr(heartbeat, "__func__", None) is not Plant.heartbeat
+        wait = pacer.wait
         push = tel.push
         fb = Feedback()                                    # the last tick, into the next step
-        # a model-based estimator predicts with what the plant applied (rtctl.estimation.kalman)
-        est_input = est.input if est.wants_input else None
         live_tel = not isinstance(tel, NullTelemetry)
         status, status_every = self.status, self.status_every
         view = self.layout.view
@@ -151,13 +136,12 @@ class ControlLoop:
             prof_every = rec_prof_every = 0
 
         i = 0
-        t_first = NAN
-        t_prev = 0.0
-        seq_prev = None
-        missed_total = 0
-        last_written = 0.0
         tick_k = -1
         t_start = _clock()
+        # read -> update -> write and the row, for one grid tick (rtctl.loop.tick.make_step): per
+        # block, or one compiled call with the plant's read and write in it
+        step, st = make_step(plant=plant, pacer=pacer, tick=self.tick, estimator=self.estimator, safety=safety,
+                             fb=fb, fused=self.fused, layout=self.layout, rows=rows, t_start=t_start, clock=_clock)
         pacer.start()
         try:
             while True:
@@ -166,23 +150,6 @@ class ControlLoop:
                 if k >= n_grid:
                     break
                 tick_k = k
-                # -- read ---------------------------------------------------------------
-                m = read()
-                t_read = _clock()
-                if i == 0:
-                    pacer.anchor(t_read)
-                    t_first = m.t
-                    t = 0.0
-                    dt = 0.0
-                else:
-                    t = m.t - t_first
-                    dt = t - t_prev
-                if hardware:
-                    if seq_prev is not None:
-                        gap = m.seq - seq_prev - 1     # the device clock's lost samples
-                        missed = gap if gap > 0 else 0
-                        missed_total += missed
-                    seq_prev = m.seq
                 if i >= soft:              # the ring: wake the writer; full → wait (lockstep) or trip
                     soft, _end = buf.room(i, wait_room)
                     if soft < 0:
@@ -190,29 +157,7 @@ class ControlLoop:
                                     f"{cap} rows behind (disk too slow or stuck)")
                         break
                 j = i % cap
-                # -- update: checks, estimate, control, actuator path, safety; the row's head --
-                tau_cmd, tau = tick(m, k, missed, t, dt, fb, j)
-                t_comp = _clock()
-                # -- write, and the feedback the next step gets ---------------------------
-                try:
-                    applied = write(tau)
-                    last_written = tau
-                    if est_input is not None:
-                        est_input(applied)
-                except PlantError as e:    # the device refused (it may have zeroed itself)
-                    safety.trip("plant_fault", k, str(e))
-                    applied = _FAILED_WRITE
-                    last_written = NAN
-                fb.saturated = tau != tau_cmd or applied.saturated
-                fb.applied_nm = applied.torque_nm
-                if beat:
-                    heartbeat()
-                t_prev = t
-                # -- the record row's tail ---------------------------------------------------
-                lat = pacer.latency_ns
-                write_tail(rows_bytes, j * stride, applied,          # TAIL_ARGS
-                           lat * 1e-3 if lat >= 0 else NAN, (t_comp - t_read) * 1e-3, missed,
-                           (t_read - t_start) * 1e-9)
+                t = step(k, missed, j)
                 i += 1
                 buf.n = i
                 if live_tel:
@@ -229,7 +174,7 @@ class ControlLoop:
                     if p is not None:
                         out.profiles.append((t, np.array(p[0], float), np.array(p[1], float)))
                 if status_every and k % status_every == 0:
-                    status(view(rows[j]), pacer.missed_total if pacer.has_deadlines else missed_total, tel)
+                    status(view(rows[j]), pacer.missed_total if pacer.has_deadlines else st.missed_total, tel)
         except BaseException as e:  # KeyboardInterrupt included: record, then re-raise
             out.exception = e
         finally:
@@ -248,7 +193,6 @@ class ControlLoop:
                     last_written = float(plant.held_torque_nm())
                 except Exception:   # noqa: BLE001 - unknown is reported as unknown
                     last_written = NAN
-            rows_bytes.release()
             out.wall_s = (_clock() - t_start) * 1e-9
             out.n = i
             out.final_command_nm = last_written
@@ -263,17 +207,6 @@ class ControlLoop:
                 out.stop_detail = str(e)
                 out.stop_tick = tick_k
         return out
-
-
-class _FailedWrite:
-    """`Applied` of a write the device refused: nothing known was applied."""
-    torque_nm = NAN
-    volts = NAN
-    saturated = False
-    enabled = False
-
-
-_FAILED_WRITE = _FailedWrite()
 
 
 def _every(rate_hz: float, hz: float) -> int:

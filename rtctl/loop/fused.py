@@ -32,7 +32,9 @@ from __future__ import annotations
 
 import hashlib
 import importlib.util
+import math
 import os
+import struct
 import sys
 from pathlib import Path
 
@@ -52,11 +54,17 @@ STAGES_SIGNATURE = "float64(float64[::1], float64[::1], float64, float64, float6
 # estimator's input, theta_d, saturated, given -> the estimator's flag and 8 outputs, v, tau_cmd
 ESTIMATOR_SIGNATURE = ("UniTuple(float64, 11)(float64[::1], float64[::1], float64, float64, float64, float64, "
                        "float64, float64, float64, float64, boolean, boolean)")
-SYNC = 9             # the fused tick's S ends with a flag (1: newer than the Python objects), the estimate
+G_TAIL = 4           # the fused tick's G ends with the plant's offsets in S (w from, P from, P to), then theta_d
+SYNC = 9             # the fused tick's S ends with a flag (1: newer than the Python objects), the estimate,
+FEEDBACK = 6         # then, with the plant in the call (tick_source), what the next tick takes: the feedback
+                     # (saturated, applied torque), the estimator's input u, a flag (1: newer than the Python
+                     # objects), the first sample's time, the last tick's t
 ESTIMATOR_PY = -1.0  # the fused tick's code: the estimator left this tick to its Python path
 SAMPLE = ("theta", "strain_v", "theta_dot", "z_tip")   # the raw sample an estimator's kernel takes (a0..a3)
 HEAD = 6             # G's head, per block: S from, S to, G from, G to, its signals' copy from, how many
 _compiled: dict = {}     # generated source → its compiled kernel (per process)
+TIMING_COLUMN = "compute_us"     # the one column the loop writes after a fused tick with the plant in it
+NAN = math.nan
 
 
 class ChainSignals:
@@ -283,13 +291,15 @@ def cache_dir() -> Path:
     return jit.user_cache_dir("fused", jit.FINGERPRINT or "python")
 
 
-def tick_chain(estimator, controller, path, safety=None, fuse: bool = True):
+def tick_chain(estimator, controller, path, safety=None, plant=None, fuse: bool = True):
     """The estimator, then the command chain: where every block has a kernel and the
     controller leads, one compiled call per tick (`sense`); else the command chain
     alone (`command_chain`) after the estimator's own method. With the safety
     supervisor's kernel too, the whole tick (`FusedTick`: the sample checks, the
     estimate, the chain, the limit and the row's head) is one call, compiled for the
     run's row by the builder (`FusedTick.compile`); `sense` stays for its Python path.
+    `plant`: the plant's PlantKernel (or None): room for its state in the slab, and its
+    read and write in the tick too.
 
     Returns:
         (sense, command, description, signals, tick): sense(m, t, dt, fb) -> (x, v, tau_cmd),
@@ -304,10 +314,14 @@ def tick_chain(estimator, controller, path, safety=None, fuse: bool = True):
         if fn is not None:
             sk = safety.kernel() if safety is not None and hasattr(safety, "kernel") else None
             full = kernels + [sk] if sk is not None else kernels
-            S, G, R = slabs(full, SYNC if sk is not None else 0, 1 if sk is not None else 0)
+            room = sum(plant.sizes) if plant is not None and sk is not None else 0
+            S, G, R = slabs(full, room + SYNC + FEEDBACK if sk is not None else 0, G_TAIL if sk is not None else 0)
+            if sk is not None:          # the plant's w and P: S[G[-4]:G[-3]], S[G[-3]:G[-2]] (FusedTick.bind_step)
+                p0 = len(S) - SYNC - FEEDBACK - room
+                G[-4:-1] = (p0, p0 + (plant.sizes[0] if room else 0), p0 + room)
             text = "fused: " + _names(kernels)
             sense, command = _fused_sense(fn, S, G, estimator)
-            tick = FusedTick(full, S, G, estimator, safety) if sk is not None else None
+            tick = FusedTick(full, S, G, estimator, safety, plant if room else None) if sk is not None else None
             return sense, command, text, ChainSignals([b for b, _ in blocks], R), tick
     command, text, signals = command_chain(controller, path, fuse)
     return None, command, text, signals, None
@@ -345,48 +359,62 @@ class FusedTick:
             entries at the end of S).
         estimator, safety: their blocks (the Python paths, the estimate's targets)."""
 
-    def __init__(self, kernels, S, G, estimator, safety):
+    def __init__(self, kernels, S, G, estimator, safety, plant=None):
         self.kernels = list(kernels)
         self.S, self.G = S, G
         self.estimator, self.safety = estimator, safety
         self.fn = None
         self.why = ""
         self.extra: tuple[str, ...] = ()
+        self.plant_kernel = plant  # the plant's PlantKernel (its state has room in S), or None
+        self.plant = None         # the same, when its read and write compiled into the call too
+        self.plant_fn = None
+        self.plant_why = ""
+        self.plant_bound = None   # after bind_step: whether this run's plant is in the call
 
     def compile(self, layout: RowLayout, skip) -> bool:
         """Generate and compile the kernel for this row (but the columns `skip`, the
         loop's after the write); False (and `why`) when a head column is not one the
-        call has (it then stays per block)."""
+        call has (it then stays per block). With a plant kernel, also the tick with the
+        plant's read and write in it and the row's tail (`plant_fn`; the loop uses it
+        when the opened plant's state can move into the slab, bind_step)."""
+        plant = self.plant_kernel
         try:
             src, self.extra = tick_source(self.kernels, self.estimator, layout, skip)
         except ValueError as e:
             self.why = str(e)
             return False
         self.fn, self.why = _compiled_or_why(src, "tick", "the fused tick")
+        field = getattr(self.estimator, "input_field", "") if self.estimator.wants_input else None
+        if self.fn is not None and plant is not None and field != "":
+            try:
+                src = tick_source(self.kernels, self.estimator, layout, [TIMING_COLUMN], plant, field)[0]
+                self.plant_fn, self.plant_why = _compiled_or_why(src, "tick", "the fused tick with the plant")
+            except ValueError as e:
+                self.plant_why = str(e)
+            if self.plant_fn is not None:
+                self.plant = plant
         return self.fn is not None
 
     def describe(self) -> str:
         """What runs, for the summary: the kernels in call order."""
         check = getattr(self.kernels[-1].check, "py_func", self.kernels[-1].check).__name__
-        return f"fused: {check} -> {_names(self.kernels)} -> row"
+        text = f"{check} -> {_names(self.kernels)}"
+        if self.plant is not None and self.plant_bound is not False:
+            read, write = (n.rpartition(".")[2] for n in self.plant.names)
+            text = f"{read} -> {text} -> {write}"
+        return f"fused: {text} -> row"
 
     def bind(self, *, plant, rows, view, head, stride, command, per_block):
         """The loop's tick on this run's ring."""
         est, sup = self.estimator, self.safety
         x = est.state
         S = self.S
-        sync_at = len(S) - SYNC
+        sync_at = len(S) - SYNC - FEEDBACK
         targets = [_target(o, x, est) for o in est.OUTPUTS]
         est_update, limit = est.update, sup.limit
         self.G[len(self.G) - 1] = x.theta_d          # the reference (rtctl.control.reference): once, before the run
-
-        def sync():
-            """The Python objects (the State, the estimator's outputs) as the last fused tick left them."""
-            if S[sync_at] == 1.0:
-                S[sync_at] = 0.0
-                for i, tgt in enumerate(targets):
-                    if tgt is not None:
-                        setattr(tgt[0], tgt[1], float(S[sync_at + 1 + i]))
+        self.sync = sync = _syncer(S, sync_at, targets)
 
         def slow(c, m, k, missed, t, dt, fb, j, tau, tau_cmd):
             sync()
@@ -412,10 +440,101 @@ class FusedTick:
                "    if c == 0.0:\n"
                "        return tau_cmd, tau\n"
                "    return slow(c, m, k, missed, t, dt, fb, j, tau, tau_cmd)\n")
+        self.rows, self.stride = rows, stride
         env = {"fn": self.fn, "S": S, "G": self.G, "rows": rows, "est": est, "x": x, "sup": sup, "plant": plant,
                "per_block": _synced(per_block, sync), "slow": slow}
         exec(compiled(src, "<fused tick>"), env)   # noqa: S102 - our own text
+        self.slow = slow
         return env.pop("tick")      # (popped: no cycle through its globals keeps the run's ring alive)
+
+    def bind_step(self, *, plant, fb, per_block_step, finish, st, clock, pacer, t_start, compute_at, view):
+        """The loop's step with the plant's read and write in the call (read -> update ->
+        write and the row, rtctl.loop.tick.make_step), or None when this run's plant is
+        not the kernel's (not compiled with one, not open on its path, a wrapped read or
+        write). Call after bind (it uses bind's sync and slow)."""
+        pk = self.plant
+        S, G = self.S, self.G
+        A = (pk.rehome(S[int(G[-4]):int(G[-2])]) if pk is not None and _own(plant, "read") and _own(plant, "write")
+             else None)
+        self.plant_bound = A is not None
+        if A is None:
+            return None
+        est, sup, sync, slow, fn = self.estimator, self.safety, self.sync, self.slow, self.plant_fn
+        fq = len(S) - FEEDBACK
+        plant_sync = pk.sync
+
+        def to_python():
+            """The Python objects (the estimate, the sample, the feedback, the estimator's
+            input, the last tick's t) as the fused ticks left them: before a tick Python does."""
+            sync()
+            if S[fq + 3] == 1.0:
+                S[fq + 3] = 0.0
+                fb.saturated = S[fq] != 0.0
+                fb.applied_nm = float(S[fq + 1])
+                est.u = float(S[fq + 2])
+                st.t_prev = float(S[fq + 5])
+            return plant_sync()
+
+        def from_python():
+            """What a tick in Python left, for the next fused one."""
+            S[fq] = fb.saturated
+            S[fq + 1] = fb.applied_nm
+            S[fq + 2] = est.u
+            S[fq + 4] = st.t_first
+            S[fq + 5] = st.t_prev
+
+        def in_python(k, missed, j):
+            to_python()
+            t = per_block_step(k, missed, j)
+            from_python()
+            return t
+
+        pack = struct.Struct("=d").pack_into
+
+        def step(k, missed, j):
+            if st.first or sup.tripped or sup.estop is not None or plant.stop_reason is not None:
+                return in_python(k, missed, j)
+            t_read = clock()
+            lat = pacer.latency_ns
+            lat_us, wall_s = lat * 1e-3 if lat >= 0 else NAN, (t_read - t_start) * 1e-9
+            c, t, tau_cmd, tau = fn(S, G, rows, A, j, k, missed, lat_us, wall_s)
+            if c == PLANT_PY:            # its Python path (a new noise block; a diverged state raises)
+                pk.resume()
+                c, t, tau_cmd, tau = fn(S, G, rows, A, j, k, missed, lat_us, wall_s)
+            if c == 0.0:
+                pack(view, j * stride + compute_at, (clock() - t_read) * 1e-3)
+                return t
+            m = to_python()
+            if c >= T_LIMIT_FIRST:       # a trip of the limit: the call wrote tau 0 and the row
+                sup.limit_trip(c, tau_cmd, est.state, k)
+                pack(view, j * stride + compute_at, (clock() - t_read) * 1e-3)
+                return t
+            dt = t - st.t_prev
+            if c != WRITE_PY:            # the sample checks tripped, or the estimator's Python path
+                tau_cmd, tau = slow(c, m, k, missed, t, dt, fb, j, 0.0, 0.0)
+            finish(k, missed, j, t, t_read, tau_cmd, tau)
+            from_python()
+            return t
+
+        rows = self.rows
+        stride = self.stride
+        return step
+
+
+def _syncer(S, at, targets):
+    def sync():
+        """The Python objects (the State, the estimator's outputs) as the last fused tick left them."""
+        if S[at] == 1.0:
+            S[at] = 0.0
+            for i, tgt in enumerate(targets):
+                if tgt is not None:
+                    setattr(tgt[0], tgt[1], float(S[at + 1 + i]))
+    return sync
+
+
+def _own(plant, name: str) -> bool:
+    """The plant's method `name` is its class's own (not one a wrapper put on the instance)."""
+    return getattr(getattr(plant, name), "__func__", None) is getattr(type(plant), name, None)
 
 
 def _synced(per_block, sync):
@@ -431,19 +550,31 @@ def _target(out: str, x, est):
     return None if obj == "_" else ((x if obj == "x" else est), attr)
 
 
-def tick_source(kernels, estimator, layout: RowLayout, skip) -> tuple[str, tuple[str, ...]]:
+# the fused tick's codes besides 0.0 (done), ESTIMATOR_PY and the supervisor's trips
+PLANT_PY = -2.0      # the plant's sample kernel did not sample (its Python path: a new noise block, a diverged state)
+WRITE_PY = -3.0      # the row's head is written; the write is the plant's Python one (a torque it refuses)
+TAIL_VALUES = {"a.torque_nm": "at", "a.volts": "volts", "a.saturated": "sat",
+               "missed": "float(missed)", "wake_latency_us": "lat_us", "wall_s": "wall_s"}
+
+
+def tick_source(kernels, estimator, layout: RowLayout, skip, plant=None,
+                input_field: str | None = None) -> tuple[str, tuple[str, ...]]:
     """The fused tick's generated kernel for this row (but the columns `skip`). kernels:
-    [estimator, controller, stages..., safety]. Returns (source, the sample's fields
-    beyond SAMPLE the row reads, in argument order). Raises ValueError when a head
-    column is none of the call's values."""
+    [estimator, controller, stages..., safety]; `plant` (a PlantKernel): its read first
+    and its write after the limit, the row's tail too (but `skip`), the estimator's
+    input (`input_field` of the Applied, None: none) and the feedback kept in S.
+    Returns (source, the sample's fields beyond SAMPLE the row reads, in argument order:
+    none with the plant). Raises ValueError when a row column is none of the call's values."""
     n = len(kernels)
     est_vars = {}
     for i, o in enumerate(estimator.OUTPUTS):
         if o != "_":
             est_vars[o] = f"e{i}"
+    fields = set(plant.fields) if plant is not None else set()
     extra: list[str] = []
     tail = set(skip)
     writes: list[str] = []
+    applied: list[str] = []        # the write's columns, after it
     col = 0
     for b in layout.blocks:
         ncol = len(b.signals)
@@ -458,10 +589,15 @@ def tick_source(kernels, estimator, layout: RowLayout, skip) -> tuple[str, tuple
             continue
         for s in b.signals:
             a = s.source_attr
+            if s.name in tail:
+                col += 1
+                continue
             if b.args:
-                e = {"tick": "kf", "t": "t", "v_cmd": "v", "tau_cmd": "u", "tau": "tau"}.get(a)
+                e = {"tick": "kf", "t": "t", "v_cmd": "v", "tau_cmd": "u", "tau": "tau"}.get(a, TAIL_VALUES.get(a))
             elif b.source == "x":
                 e = "theta_d" if a == "theta_d" else est_vars.get(f"x.{a}")
+            elif b.source == "m" and plant is not None:
+                e = f"m_{a}" if a in fields else None
             elif b.source == "m":
                 if a in SAMPLE:
                     e = f"a{SAMPLE.index(a)}"
@@ -469,39 +605,80 @@ def tick_source(kernels, estimator, layout: RowLayout, skip) -> tuple[str, tuple
                     if a not in extra:
                         extra.append(a)
                     e = f"m_{a}"
+            elif b.source == "a":
+                e = TAIL_VALUES.get(f"a.{a}")
             elif b.obj is estimator and f"est.{a}" in est_vars:
                 e = est_vars[f"est.{a}"]
             else:
                 e = None
             if e is None:
                 raise ValueError(f"row column {s.name!r} ({b.owner}) is not in the fused call")
-            writes.append(f"    R[row, {col}] = {e}")
+            (applied if b.source == "a" else writes).append(f"    R[row, {col}] = {e}")
             col += 1
-    lines = ["from math import nan as _NAN"] + _imports(kernels)
+    lines = ["from math import nan as _NAN", "from math import isfinite as _isfinite"] + _imports(kernels)
     check = getattr(kernels[-1].check, "py_func", kernels[-1].check)
     lines.append(f"from {check.__module__} import {check.__name__} as _check")
-    margs = "".join(f", m_{a}" for a in extra)
-    sig = ("UniTuple(float64, 3)(float64[::1], float64[::1], float64[:, ::1], int64, "
-           + ", ".join(["float64"] * 9) + ", boolean, int64, int64" + ", float64" * len(extra) + ")")
     sv = _views(n - 1)
     nis = est_vars.get("x.nis", "_NAN")      # "_": the estimate has no nis (the filters: the State's NaN)
-    lines += ["", "", f"@kernel({sig!r})",
-              f"def tick(S, G, R, row, a0, a1, a2, a3, seq, t_raw, t, dt, u_in, saturated, missed, k{margs}):",
-              "    kf = float(k)",
+    q = f"S.shape[0] - {SYNC + FEEDBACK}"
+    if plant is None:
+        margs = "".join(f", m_{a}" for a in extra)
+        sig = ("UniTuple(float64, 3)(float64[::1], float64[::1], float64[:, ::1], int64, "
+               + ", ".join(["float64"] * 9) + ", boolean, int64, int64" + ", float64" * len(extra) + ")")
+        lines += ["", "", f"@kernel({sig!r})",
+                  f"def tick(S, G, R, row, a0, a1, a2, a3, seq, t_raw, t, dt, u_in, saturated, missed, k{margs}):"]
+        fail = "0.0, 0.0"
+    else:
+        for i, name in enumerate(plant.names):
+            mod, _, fn = name.rpartition(".")
+            lines.append(f"from {mod} import {fn} as _p{i}")
+        sig = ("UniTuple(float64, 4)(float64[::1], float64[::1], float64[:, ::1], float64[:, ::1], "
+               "int64, int64, int64, float64, float64)")
+        outs = ", ".join(f"m_{f}" if f != "_" else f"_o{i}" for i, f in enumerate(plant.fields))
+        lines += ["", "", f"@kernel({sig!r})",
+                  "def tick(S, G, R, A, row, k, missed, lat_us, wall_s):",
+                  "    ng = G.shape[0]",
+                  "    w = S[int(G[ng - 4]):int(G[ng - 3])]      # the plant's state, in the slab (tick_chain)",
+                  "    P = S[int(G[ng - 3]):int(G[ng - 2])]",
+                  f"    f, {outs} = _p0(A, w, P)",
+                  "    if f != 1.0:",
+                  f"        return {PLANT_PY!r}, 0.0, 0.0, 0.0",
+                  "    a0, a1, a2, a3, seq, t_raw = m_theta, m_strain_v, m_theta_dot, m_z_tip, m_seq, m_t",
+                  f"    fq = S.shape[0] - {FEEDBACK}      # what the last tick left for this one (FusedTick.bind_step)",
+                  "    t = t_raw - S[fq + 4]",
+                  "    dt = t - S[fq + 5]",
+                  "    saturated = S[fq] != 0.0",
+                  "    u_in = S[fq + 2]"]
+        fail = "t, 0.0, 0.0"
+    lines += ["    kf = float(k)",
               "    theta_d = G[G.shape[0] - 1]     # the reference's, written once before the run (FusedTick.bind)",
               f"    c = _check({sv}, seq, t_raw, a0, a1, float(missed), kf)",
               "    if c > 1.0:",
-              "        return c, 0.0, 0.0",
+              f"        return c, {fail}",
               f"    f, e0, e1, e2, e3, e4, e5, e6, e7 = _k0({_views(0)}, a0, a1, a2, a3, t, dt, u_in)",
               "    if f != 1.0:",
-              f"        return {ESTIMATOR_PY!r}, 0.0, 0.0",
+              f"        return {ESTIMATOR_PY!r}, {fail}",
               f"    v = _k1({_views(1)}, e0, e1, e2, e4, theta_d, t, dt, saturated)",
               "    u = v"]
     lines += _stages(2, n - 1)
     lines += _copy_signals(n - 1)
     lines += [f"    c, tau = _k{n - 1}({sv}, u, e0, e1, e2, e4, {nis}, kf, dt)",
-              f"    q = S.shape[0] - {SYNC}      # the estimate, for the Python objects (FusedTick.sync)",
+              f"    q = {q}      # the estimate, for the Python objects (FusedTick.sync)",
               "    S[q] = 1.0"] + [f"    S[q + {i + 1}] = e{i}" for i in range(8)]
+    if plant is None:
+        lines += writes
+        lines.append("    return c, tau, u")
+        return "\n".join(lines) + "\n", tuple(extra)
     lines += writes
-    lines.append("    return c, tau, u")
-    return "\n".join(lines) + "\n", tuple(extra)
+    lines += ["    if not _isfinite(tau):      # (the limit never gives one) the plant's write refuses it, in Python",
+              f"        return {WRITE_PY!r}, t, u, tau",
+              "    at, volts, sat = _p1(P, tau)",
+              "    S[fq] = 1.0 if (tau != u or sat != 0.0) else 0.0",
+              "    S[fq + 1] = at"]
+    if input_field is not None:
+        lines.append(f"    S[fq + 2] = {TAIL_VALUES['a.' + input_field]}")
+    lines += ["    S[fq + 3] = 1.0",
+              "    S[fq + 5] = t"]
+    lines += applied
+    lines.append("    return c, t, u, tau")
+    return "\n".join(lines) + "\n", ()

@@ -28,7 +28,14 @@ path (check_sample refuses, trips, and the actuator gets 0).
 
 from __future__ import annotations
 
+import math
+import time
+
+from ..core.errors import PlantError
+from ..core.plant import Plant
 from ..core.signals import RowLayout, row_writer
+
+NAN = math.nan
 
 # the row writer's arguments for the head (the tick's) and the tail (the loop's, after the write)
 HEAD_ARGS = ("tick", "t", "x", "m", "v_cmd", "tau_cmd", "tau")
@@ -82,3 +89,95 @@ def make_tick(*, plant, estimator, safety, command, sense, fused, layout: RowLay
         return per_block
     return fused.bind(plant=plant, rows=rows, view=view, head=head, stride=stride, command=command,
                       per_block=per_block)
+
+
+class StepState:
+    """What the steps keep between ticks, and what the loop reads of them."""
+
+    __slots__ = ("first", "t_first", "t_prev", "seq_prev", "missed_total")
+
+    def __init__(self):
+        self.first = True             # no sample yet: the next read is the first
+        self.t_first = NAN            # the first sample's time (t counts from it)
+        self.t_prev = 0.0
+        self.seq_prev = None          # the device clock's last sequence number (hardware pacing)
+        self.missed_total = 0         # the device clock's lost samples so far
+
+
+def make_step(*, plant, pacer, tick, estimator, safety, fb, fused, layout: RowLayout, rows, t_start: int,
+              clock=time.perf_counter_ns):
+    """The loop's step, `step(k, missed, j) -> t`: read -> update -> write for grid tick k
+    into ring row j (`missed`: the pacer's), the row whole; t the sample's time since the
+    first. Per block: plant.read(), `tick` (per block or fused), plant.write(), the
+    estimator's input, the feedback, the plant's heartbeat, the row's tail. With the
+    plant's kernels in the fused tick (FusedTick.bind_step): one compiled call, the
+    per-block step for the ticks it leaves to Python. Returns (step, StepState)."""
+    st = StepState()
+    read, write = plant.read, plant.write
+    hardware = pacer.mode == "hardware"
+    est_input = estimator.input if estimator.wants_input else None
+    # the base's heartbeat does nothing: skip it (judged on the method the loop calls,
+    # so a delegating wrapper's inner plant decides, not the wrapper's class)
+    heartbeat = plant.heartbeat
+    beat = getattr(heartbeat, "__func__", None) is not Plant.heartbeat
+    write_tail = tail_writer(layout)
+    view = memoryview(rows).cast("B")
+    stride = 8 * layout.n
+    trip = safety.trip
+
+    def finish(k, missed, j, t, t_read, tau_cmd, tau):
+        """write, the feedback the next step gets, the row's tail."""
+        t_comp = clock()
+        try:
+            applied = write(tau)
+            if est_input is not None:
+                est_input(applied)
+        except PlantError as e:    # the device refused (it may have zeroed itself)
+            trip("plant_fault", k, str(e))
+            applied = _FAILED_WRITE
+        fb.saturated = tau != tau_cmd or applied.saturated
+        fb.applied_nm = applied.torque_nm
+        if beat:
+            heartbeat()
+        st.t_prev = t
+        lat = pacer.latency_ns
+        write_tail(view, j * stride, applied,          # TAIL_ARGS
+                   lat * 1e-3 if lat >= 0 else NAN, (t_comp - t_read) * 1e-3, missed, (t_read - t_start) * 1e-9)
+
+    def per_block(k, missed, j):
+        m = read()
+        t_read = clock()
+        if st.first:
+            st.first = False
+            pacer.anchor(t_read)
+            st.t_first = m.t
+            t = dt = 0.0
+        else:
+            t = m.t - st.t_first
+            dt = t - st.t_prev
+        if hardware:
+            if st.seq_prev is not None:
+                gap = m.seq - st.seq_prev - 1     # the device clock's lost samples
+                missed = gap if gap > 0 else 0
+                st.missed_total += missed
+            st.seq_prev = m.seq
+        tau_cmd, tau = tick(m, k, missed, t, dt, fb, j)
+        finish(k, missed, j, t, t_read, tau_cmd, tau)
+        return t
+
+    step = None
+    if fused is not None and fused.plant_fn is not None:
+        step = fused.bind_step(plant=plant, fb=fb, per_block_step=per_block, finish=finish, st=st, clock=clock,
+                               pacer=pacer, t_start=t_start, compute_at=8 * layout.index["compute_us"], view=view)
+    return (step or per_block), st
+
+
+class _FailedWrite:
+    """`Applied` of a write the device refused: nothing known was applied."""
+    torque_nm = NAN
+    volts = NAN
+    saturated = False
+    enabled = False
+
+
+_FAILED_WRITE = _FailedWrite()

@@ -35,7 +35,13 @@ DEFAULT_RIG = "paper"
 
 def rig_names() -> list[str]:
     """The shipped rigs (files in rtctl/rig/rigs/)."""
-    return sorted(p.stem for p in RIG_DIR.glob("*.toml"))
+    return list(_shipped())
+
+
+@functools.lru_cache(maxsize=1)
+def _shipped() -> tuple[str, ...]:
+    # once a process: a study resolves its rig ~20 times a run (a directory listing each)
+    return tuple(sorted(p.stem for p in RIG_DIR.glob("*.toml")))
 
 
 def _read(path: Path, where: str) -> dict:

@@ -110,7 +110,8 @@ def build(cfg: RunConfig, *, plant=None, controller=None, stalls: "StallSpec | N
     path.reset()
     # one compiled call for estimator + controller + actuator stages when each declares a kernel
     # (and the whole tick, with the safety checks and the row's head, when the supervisor does too)
-    sense, command, chain, chain_signals, tick = tick_chain(est, ctrl, path, safety)
+    # (and the plant's read and write, where it declares kernels for this pacing)
+    sense, command, chain, chain_signals, tick = tick_chain(est, ctrl, path, safety, plant.kernel(mode))
     try:
         layout = record_layout(estimator=est, sensors=info.sensors, controller=ctrl, path=path)
     except ValueError as e:              # two blocks declare one column name: the operator's line
@@ -212,6 +213,10 @@ class _StallingPlant:
     def get_wrapper_attr(self, name: str):
         """An attribute of the wrapped plant that the Plant interface does not name."""
         return getattr(self._plant, name)
+
+    def kernel(self, pacing: str):
+        """None: this read is its own (the skipped periods first), not the inner plant's kernel."""
+        return None
 
     def read(self):
         p = self._pacer

@@ -217,7 +217,8 @@ def run(cfg: RunConfig, *, record_dir=_DEFAULT, telemetry=_DEFAULT, status=None,
                 record.update(_finish_record(writer, n_run))
                 cols = _record_columns(run_dir, record, layout.names)
             summary = _summary(cfg, info, mode, pace, path, est, safety, out, cols, notes, gc_guard.runs,
-                               tel_stats, started, run_dir, ctrl, _plant_stats(plant), record, b.command_chain)
+                               tel_stats, started, run_dir, ctrl, _plant_stats(plant), record,
+                               b.tick.describe() if b.tick is not None else b.command_chain)
             if run_dir is not None:
                 try:
                     write_summary(run_dir, summary)

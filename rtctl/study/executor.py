@@ -25,6 +25,7 @@ Dask is an optional extra: `pip install 'rtctl[cluster]'`.
 from __future__ import annotations
 
 import concurrent.futures as cf
+import functools
 import logging
 import multiprocessing as mp
 from concurrent.futures.process import BrokenProcessPool
@@ -123,6 +124,7 @@ def _dask():
     return distributed
 
 
+@functools.lru_cache(maxsize=None)     # once: a failed import is not cached by Python (~1 ms a call)
 def _lost_worker_errors() -> tuple:
     errs: list = [BrokenProcessPool]
     try:

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from rtctl.core import jit
+from rtctl.core.errors import RtctlError
 from rtctl.loop import fused
 from rtctl.run import builder
 from rtctl.run.builder import StallSpec
@@ -78,7 +79,8 @@ def test_the_fused_chain_is_the_per_block_chain_to_the_bit(monkeypatch, windows,
     a, b = _both(monkeypatch, preset, over)
     ctrl = a.summary["controller"]
     # the whole tick in one call (the sample checks, the estimator, the chain, the limit, the row's head)
-    assert a.summary["command_chain"] == (f"fused: sample_check -> {chain} -> limit_step -> row"
+    # (with the simulator's read and write in it: sim_sample first, sim_apply after the limit)
+    assert a.summary["command_chain"] == (f"fused: sim_sample -> sample_check -> {chain} -> limit_step -> sim_apply -> row"
                                           if chain.startswith(("filters", "kalman")) else
                                           f"controller {ctrl} per block (no kernel), fused: {chain}")
     assert b.summary["command_chain"].startswith("per block")
@@ -93,8 +95,9 @@ def test_the_fused_chain_is_the_per_block_chain_to_the_bit(monkeypatch, windows,
 
 
 @needs_jit
-@pytest.mark.parametrize("preset, chain", [("paper-sim", "fused: sample_check -> filters_update -> hiftc_step"),
-                                           ("rotflex", "fused: sample_check -> kalman_update -> hiftc_step")])
+@pytest.mark.parametrize("preset, chain", [
+    ("paper-sim", "fused: sim_sample -> sample_check -> filters_update -> hiftc_step"),
+    ("rotflex", "fused: sim_sample -> sample_check -> kalman_update -> hiftc_step")])
 def test_a_trip_in_the_fused_chain_stops_and_zeroes_as_per_block(monkeypatch, preset, chain):
     a, b = _both(monkeypatch, preset, {"safety.tip_limit_m": 0.05, "plant.initial_tip_m": 0.088})
     assert a.summary["command_chain"].startswith(chain)
@@ -111,6 +114,7 @@ def test_host_stalls_in_the_fused_chain_are_the_per_block_ticks(monkeypatch, pre
     # path, then the chain on its estimate; the first tick primes it), the differentiators'
     # long steps (A h > 1: the exact ramp response)
     a, b = _both(monkeypatch, preset, {}, stalls=StallSpec(probability=0.02, min_periods=1, max_periods=12, seed=5))
+    # (the stalls' plant wrapper has no kernels: the plant per block, the rest in one call)
     assert a.summary["command_chain"].startswith(f"fused: sample_check -> {est}")
     assert a.stop_reason == b.stop_reason
     assert np.any(np.diff(a.columns["t"]) > 1.5e-3)
@@ -239,7 +243,8 @@ def test_every_safety_exit_of_the_fused_tick_is_the_per_block_one(monkeypatch, p
     with monkeypatch.context() as m:
         _per_block(m)
         b = once()
-    assert a.summary["command_chain"].endswith("limit_step -> row")
+    # a wrapped read (the glitches) or a wrapping plant (the stalls): the plant per block
+    assert a.summary["command_chain"].endswith("limit_step -> row" if glitch else "limit_step -> sim_apply -> row")
     assert a.stop_reason == b.stop_reason == reason
     assert a.summary["stop_tick"] == b.summary["stop_tick"] and a.summary["stop_detail"] == b.summary["stop_detail"]
     assert a.summary["final_command_nm"] == b.summary["final_command_nm"] == 0.0
@@ -259,5 +264,78 @@ def test_a_row_column_the_call_does_not_have_keeps_safety_and_the_row_per_block(
                                           "(safety and row per block: row column 'ei_scale_hat' "
                                           "(estimator KalmanBank) is not in the fused call)")
     assert a.stop_reason == b.stop_reason
+    for n, x in _bits(a).items():
+        assert np.array_equal(x, _bits(b)[n]), n
+
+
+def _upset(kind: str, plant, safety_of):
+    """A status callback that, from t = 0.5 s on, upsets the simulator (or asks for a stop)
+    the way a fault would: between ticks, so the fused and the per-block run see it alike."""
+    from sim_backend.plant import P_Q
+    done = []
+
+    def status(row, missed, tel):
+        if row["t"] < 0.5 or done:
+            return
+        done.append(1)
+        if kind == "jump":                  # the hub moved further than the actuator can
+            plant.integ.w[0] += 0.5
+        elif kind == "nan":                 # the encoder reads NaN
+            plant._P[P_Q] = float("nan")
+        elif kind == "stop":
+            plant._latch_stop("the device reports a fault")
+        elif kind == "diverged":            # the model's state is no longer finite
+            plant.integ.w[0] = float("inf")
+        elif kind == "estop":
+            safety_of().request_stop("operator_stop", "the operator's stop")
+    return status
+
+
+@needs_jit
+@pytest.mark.parametrize("preset, kind, reason", [
+    ("rotflex", "jump", "theta_jump"),               # the call's sample checks trip: the rest in Python
+    ("paper-sim", "jump", "theta_jump"),
+    ("rotflex", "nan", "nan_guard"),                 # the Kalman filter's Python path, then the limit
+    ("paper-sim", "nan", "nan_guard"),               # the filters pass it on: the call's limit trips
+    ("rotflex", "stop", "plant_fault"),              # the plant's stop reason: the tick per block
+    ("paper-sim", "estop", "operator_stop"),         # an e-stop request: the tick per block
+    ("rotflex", "diverged", "error: SimulationDiverged"),   # the plant's Python path raises, as read() does
+])
+def test_the_plants_read_and_write_in_the_call_leave_every_exit_as_per_block(monkeypatch, preset, kind, reason):
+    from rtctl.core.registry import create_plant
+    from rtctl.run import runner
+    cfg = load_run_config(preset, {"run.pace": "lockstep", "run.duration_s": 1.0, "telemetry.enabled": False,
+                                   "run.status_hz": 50.0})
+    seen = {}
+    real_build = runner.build
+
+    def build(*a, **k):
+        b = real_build(*a, **k)
+        seen["safety"] = b.safety
+        return b
+    monkeypatch.setattr(runner, "build", build)
+
+    def once():
+        plant = create_plant(cfg.plant.name, cfg.plant.factory_config())
+        status = _upset(kind, plant, lambda: seen["safety"])
+        if reason.startswith("error"):      # run() raises the loop's exception, after the record
+            with pytest.raises(RtctlError) as e:
+                run(cfg, record_dir=None, telemetry=None, plant=plant, status=status)
+            return str(e.value), plant
+        return run(cfg, record_dir=None, telemetry=None, plant=plant, status=status), plant
+    (a, pa) = once()
+    with monkeypatch.context() as m:
+        _per_block(m)
+        (b, pb) = once()
+    if reason.startswith("error"):
+        assert a == b and "simulation diverged at t = 0.5" in a
+        assert pa._applied.torque_nm == pb._applied.torque_nm == 0.0 and not pa._applied.enabled
+        return
+    assert a.summary["command_chain"].startswith("fused: sim_sample -> sample_check")
+    assert b.summary["command_chain"].startswith("per block")
+    assert a.stop_reason == b.stop_reason == reason
+    assert a.summary["stop_tick"] == b.summary["stop_tick"] and a.summary["stop_detail"] == b.summary["stop_detail"]
+    assert a.summary["final_command_nm"] == b.summary["final_command_nm"] == 0.0
+    assert np.all(np.isfinite(a.columns["tau"])) and np.all(np.isfinite(a.columns["tau_applied"]))
     for n, x in _bits(a).items():
         assert np.array_equal(x, _bits(b)[n]), n

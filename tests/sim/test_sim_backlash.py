@@ -191,7 +191,7 @@ def test_the_plant_simulates_the_rigs_play(tmp_path):
     # the armature current follows the rotor's speed, not the hub's
     it, mot = plant.integ, plant.motor
     cur = plant.read().current_a
-    assert cur == pytest.approx((plant._u - mot.emf_per_rad_s * it.motor_speed) / mot.R_m, rel=1e-12)
+    assert cur == pytest.approx((plant.held_input - mot.emf_per_rad_s * it.motor_speed) / mot.R_m, rel=1e-12)
     assert abs(it.motor_speed - float(it.x[it.n])) > 1e-6
 
 
@@ -265,7 +265,7 @@ def test_the_trajectory_is_the_plants_steps_to_the_bit():
     theta = []
     for v in u:
         theta.append(plant.read().theta)
-        plant._u = v                      # the volts themselves (write() would compensate back-EMF)
+        plant.held_input = v              # the volts themselves (write() would compensate back-EMF)
     from sim_backend.friction import CoulombFriction
     fresh = BacklashIntegrator(plant.model, cfg.gear(), 1e-3)
     fresh.reset(plant.model.initial_state())
