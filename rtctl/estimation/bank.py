@@ -57,7 +57,7 @@ PER = 4 + 9 + 1 + 1           # G per filter: its S and G ranges, Σ⁻¹, ln de
 SCRATCH = 2                   # S after L and nis: the likeliest model's index, the number of moves
 
 
-@jit.kernel("UniTuple(float64, 9)(float64[:], float64[:], float64, float64, float64, float64, "
+@jit.kernel("UniTuple(float64, 9)(float64[::1], float64[::1], float64, float64, float64, float64, "
             "float64, float64, float64)")
 def bank_update(S, G, theta, strain_v, theta_dot, z_tip, t, dt, u):
     """The bank's tick: each filter's kalman_update on its views, each one's innovation

@@ -168,7 +168,7 @@ O_THETA, O_TIP, O_ZPP0, O_LP = 0, D_SIZE, 2 * D_SIZE, 3 * D_SIZE
 _NAN = math.nan
 
 
-@jit.kernel("UniTuple(float64, 9)(float64[:], float64[:], float64, float64, float64, float64, "
+@jit.kernel("UniTuple(float64, 9)(float64[::1], float64[::1], float64, float64, float64, float64, "
             "float64, float64, float64)")
 def filters_update(S, G, theta, strain_v, theta_dot, z_tip, t, dt, u):
     """The filters' tick (`Estimator.update` calls it; the fused chain of rtctl.loop.fused

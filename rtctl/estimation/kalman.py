@@ -116,7 +116,7 @@ def measurements(G, theta, strain_v, theta_dot):
     return y[int(G[h + 3])], y[int(G[h + 4])], y[int(G[h + 5])]
 
 
-@jit.kernel("UniTuple(float64, 8)(float64[:], float64[:], float64, float64, float64, float64)")
+@jit.kernel("UniTuple(float64, 8)(float64[::1], float64[::1], float64, float64, float64, float64)")
 def kalman_step(S, G, y0, y1, y2, u):
     """One predict-correct step on flat buffers: the measurements y0..y(ny-1),
     the input u held over the step; returns the six outputs (θ, θ̇, z(L),
@@ -183,7 +183,7 @@ TAIL = 7
 PRIMED = -1                   # S's last entry: 1.0 once the first sample primed the filter
 
 
-@jit.kernel("UniTuple(float64, 9)(float64[:], float64[:], float64, float64, float64, float64, "
+@jit.kernel("UniTuple(float64, 9)(float64[::1], float64[::1], float64, float64, float64, float64, "
             "float64, float64, float64)")
 def kalman_update(S, G, theta, strain_v, theta_dot, z_tip, t, dt, u):
     """The estimator's tick (`KalmanEstimator.update` calls it first; the fused chain of

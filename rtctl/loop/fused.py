@@ -56,9 +56,9 @@ ESTIMATOR_SIGNATURE = ("UniTuple(float64, 11)(float64[::1], float64[::1], float6
                        "float64, float64, float64, float64, boolean, boolean)")
 G_TAIL = 4           # the fused tick's G ends with the plant's offsets in S (w from, P from, P to), then theta_d
 SYNC = 9             # the fused tick's S ends with a flag (1: newer than the Python objects), the estimate,
-FEEDBACK = 6         # then, with the plant in the call (tick_source), what the next tick takes: the feedback
+FEEDBACK = 8         # then, with the plant in the call (tick_source), what the next tick takes: the feedback
                      # (saturated, applied torque), the estimator's input u, a flag (1: newer than the Python
-                     # objects), the first sample's time, the last tick's t
+                     # objects), the first sample's time, the last tick's t; this tick's command and torque
 ESTIMATOR_PY = -1.0  # the fused tick's code: the estimator left this tick to its Python path
 SAMPLE = ("theta", "strain_v", "theta_dot", "z_tip")   # the raw sample an estimator's kernel takes (a0..a3)
 HEAD = 6             # G's head, per block: S from, S to, G from, G to, its signals' copy from, how many
@@ -490,34 +490,34 @@ class FusedTick:
             return t
 
         pack = struct.Struct("=d").pack_into
+        rows, stride, nan, plant_py, write_py = self.rows, self.stride, NAN, PLANT_PY, WRITE_PY
 
         def step(k, missed, j):
             if st.first or sup.tripped or sup.estop is not None or plant.stop_reason is not None:
                 return in_python(k, missed, j)
             t_read = clock()
             lat = pacer.latency_ns
-            lat_us, wall_s = lat * 1e-3 if lat >= 0 else NAN, (t_read - t_start) * 1e-9
-            c, t, tau_cmd, tau = fn(S, G, rows, A, j, k, missed, lat_us, wall_s)
-            if c == PLANT_PY:            # its Python path (a new noise block; a diverged state raises)
+            lat_us, wall_s = lat * 1e-3 if lat >= 0 else nan, (t_read - t_start) * 1e-9
+            c, t = fn(S, G, rows, A, j, k, missed, lat_us, wall_s)
+            if c == plant_py:            # its Python path (a new noise block; a diverged state raises)
                 pk.resume()
-                c, t, tau_cmd, tau = fn(S, G, rows, A, j, k, missed, lat_us, wall_s)
+                c, t = fn(S, G, rows, A, j, k, missed, lat_us, wall_s)
             if c == 0.0:
                 pack(view, j * stride + compute_at, (clock() - t_read) * 1e-3)
                 return t
             m = to_python()
+            tau_cmd, tau = float(S[fq + 6]), float(S[fq + 7])
             if c >= T_LIMIT_FIRST:       # a trip of the limit: the call wrote tau 0 and the row
                 sup.limit_trip(c, tau_cmd, est.state, k)
                 pack(view, j * stride + compute_at, (clock() - t_read) * 1e-3)
                 return t
             dt = t - st.t_prev
-            if c != WRITE_PY:            # the sample checks tripped, or the estimator's Python path
+            if c != write_py:            # the sample checks tripped, or the estimator's Python path
                 tau_cmd, tau = slow(c, m, k, missed, t, dt, fb, j, 0.0, 0.0)
             finish(k, missed, j, t, t_read, tau_cmd, tau)
             from_python()
             return t
 
-        rows = self.rows
-        stride = self.stride
         return step
 
 
@@ -632,7 +632,7 @@ def tick_source(kernels, estimator, layout: RowLayout, skip, plant=None,
         for i, name in enumerate(plant.names):
             mod, _, fn = name.rpartition(".")
             lines.append(f"from {mod} import {fn} as _p{i}")
-        sig = ("UniTuple(float64, 4)(float64[::1], float64[::1], float64[:, ::1], float64[:, ::1], "
+        sig = ("UniTuple(float64, 2)(float64[::1], float64[::1], float64[:, ::1], float64[:, ::1], "
                "int64, int64, int64, float64, float64)")
         outs = ", ".join(f"m_{f}" if f != "_" else f"_o{i}" for i, f in enumerate(plant.fields))
         lines += ["", "", f"@kernel({sig!r})",
@@ -642,14 +642,14 @@ def tick_source(kernels, estimator, layout: RowLayout, skip, plant=None,
                   "    P = S[int(G[ng - 3]):int(G[ng - 2])]",
                   f"    f, {outs} = _p0(A, w, P)",
                   "    if f != 1.0:",
-                  f"        return {PLANT_PY!r}, 0.0, 0.0, 0.0",
+                  f"        return {PLANT_PY!r}, 0.0",
                   "    a0, a1, a2, a3, seq, t_raw = m_theta, m_strain_v, m_theta_dot, m_z_tip, m_seq, m_t",
                   f"    fq = S.shape[0] - {FEEDBACK}      # what the last tick left for this one (FusedTick.bind_step)",
                   "    t = t_raw - S[fq + 4]",
                   "    dt = t - S[fq + 5]",
                   "    saturated = S[fq] != 0.0",
                   "    u_in = S[fq + 2]"]
-        fail = "t, 0.0, 0.0"
+        fail = "t"
     lines += ["    kf = float(k)",
               "    theta_d = G[G.shape[0] - 1]     # the reference's, written once before the run (FusedTick.bind)",
               f"    c = _check({sv}, seq, t_raw, a0, a1, float(missed), kf)",
@@ -670,8 +670,10 @@ def tick_source(kernels, estimator, layout: RowLayout, skip, plant=None,
         lines.append("    return c, tau, u")
         return "\n".join(lines) + "\n", tuple(extra)
     lines += writes
-    lines += ["    if not _isfinite(tau):      # (the limit never gives one) the plant's write refuses it, in Python",
-              f"        return {WRITE_PY!r}, t, u, tau",
+    lines += ["    S[fq + 6] = u                # the command and the torque, for a tick Python finishes",
+              "    S[fq + 7] = tau",
+              "    if not _isfinite(tau):      # (the limit never gives one) the plant's write refuses it, in Python",
+              f"        return {WRITE_PY!r}, t",
               "    at, volts, sat = _p1(P, tau)",
               "    S[fq] = 1.0 if (tau != u or sat != 0.0) else 0.0",
               "    S[fq + 1] = at"]
@@ -680,5 +682,5 @@ def tick_source(kernels, estimator, layout: RowLayout, skip, plant=None,
     lines += ["    S[fq + 3] = 1.0",
               "    S[fq + 5] = t"]
     lines += applied
-    lines.append("    return c, t, u, tau")
+    lines.append("    return c, t")
     return "\n".join(lines) + "\n", ()
