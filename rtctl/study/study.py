@@ -317,7 +317,7 @@ def run_one(job: tuple) -> RunOutcome:
         return RunOutcome(s.name, controller, {k: None for k in METRIC_KEYS}, f"error: {e}",
                           time.perf_counter() - t0, error=str(e), seed=noise_seed)
     cols = res.columns
-    metrics = metrics_from_ticks(cols)
+    metrics = res.summary.get("metrics") or metrics_from_ticks(cols)   # (the summary's, from the same columns)
     out = RunOutcome(s.name, controller, metrics, res.stop_reason, time.perf_counter() - t0, seed=noise_seed)
     if figures:
         sl = _decimate(len(cols["t"]))
