@@ -30,8 +30,8 @@ two slabs: each filter's kalman_update buffers are views of them, so the
 filters' own Python paths (prime, gap steps, a sensor NaN) work on the same
 memory. The slabs are numpy arrays with or without numba (slices are views).
 
-    S = [L (K) | nis (K) | selected | switches | filter 0's S | filter 1's S | …]
-    G = [K, λ, hysteresis, softer | per filter: S from, S to, G from, G to (4) |
+    S = [L (K) | nis (K) | likeliest | switches | fed back | filter 0's S | filter 1's S | …]
+    G = [K, λ, hysteresis, softer, search, fed back, tolerance | per filter: S from, S to, G from, G to (4) |
          Σ⁻¹ (9, zero-padded to 3×3) | ln det Σ (1) | scale (1) | filter 0's G | …]
 """
 
@@ -52,9 +52,37 @@ from ..rig import load_rig
 from .kalman import WHERE, KalmanEstimator, clear_state, innovations, kalman_update, measurements
 
 SEARCHES = ("likeliest", "neighbour")   # stiffness_bank_search
-HEAD = 5                      # G: K, λ, hysteresis, softer, search (0 likeliest, 1 neighbour)
+FED_BACK = ("softer", "below")           # stiffness_bank_fed_back
+HEAD = 7                      # G: K, λ, hysteresis, softer, search (0 likeliest, 1 neighbour),
+                              # fed back (0 softer, 1 below), tolerance
 PER = 4 + 9 + 1 + 1           # G per filter: its S and G ranges, Σ⁻¹, ln det Σ, scale
-SCRATCH = 2                   # S after L and nis: the likeliest model's index, the number of moves
+SCRATCH = 3                   # S after L and nis: the likeliest model's index, the number of moves, the fed back's
+
+
+@jit.kernel("int64(float64[:], float64[:], int64, int64, float64)")
+def below(S, G, K, j, hyst):
+    """`stiffness_bank_fed_back = "below"`: the stiffest model at or below the link's
+    stiffness. The scale ŝ is the minimum of the parabola through the tracked model's
+    mean −2 ln-likelihood and its neighbours' (only where that curvature exceeds the
+    hysteresis: at rest every model explains the samples alike and the parabola is
+    noise, so ŝ is the tracked scale); fed back is the largest s_k ≤ ŝ + tolerance."""
+    sj = G[HEAD + PER * j + 14]
+    s_hat = sj
+    if 0 < j < K - 1:
+        lo, mid, hi = S[j - 1], S[j], S[j + 1]
+        curv = lo - 2.0 * mid + hi
+        if curv > hyst:
+            u = 0.5 * (lo - hi) / curv           # the vertex, in steps from model j
+            u = min(max(u, -1.0), 1.0)
+            if u < 0.0:
+                s_hat = sj + u * (sj - G[HEAD + PER * (j - 1) + 14])
+            else:
+                s_hat = sj + u * (G[HEAD + PER * (j + 1) + 14] - sj)
+    top = s_hat + G[6]
+    k = j + 1 if j < K - 1 else j
+    while k > 0 and G[HEAD + PER * k + 14] > top:
+        k -= 1
+    return k
 
 
 @jit.kernel("UniTuple(float64, 9)(float64[:], float64[:], float64, float64, float64, float64, "
@@ -101,7 +129,11 @@ def bank_update(S, G, theta, strain_v, theta_dot, z_tip, t, dt, u):
         j = move
         S[isel] = j
         S[isel + 1] += 1.0
-    sel = max(j - int(G[3]), 0)       # fed back: `softer` scales below it
+    if G[5] == 0.0:
+        sel = max(j - int(G[3]), 0)   # fed back: `softer` scales below it
+    else:
+        sel = below(S, G, K, j, hyst)
+    S[isel + 2] = sel
     o = HEAD + PER * sel
     Ss = S[int(G[o]):int(G[o + 1])]
     io = 2 * int(G[int(G[o + 2])])
@@ -149,7 +181,8 @@ class KalmanBank:
         lam = math.exp(-self.period / kc.stiffness_bank_window_s)
         self.softer = kc.stiffness_bank_softer
         self._build_slabs(lam, kc.stiffness_bank_hysteresis, kc.stiffness_bank_softer,
-                          SEARCHES.index(kc.stiffness_bank_search))
+                          SEARCHES.index(kc.stiffness_bank_search), FED_BACK.index(kc.stiffness_bank_fed_back),
+                          kc.stiffness_bank_tolerance)
         self.state = State()
         self.u = 0.0
         self.bias = 0.0
@@ -158,13 +191,14 @@ class KalmanBank:
                                  f"the likeliest fed back; each: {d.describe()}",
                         "input": self.filters[0].sources["input"]}
 
-    def _build_slabs(self, lam: float, hysteresis: float, softer: int, search: int) -> None:
+    def _build_slabs(self, lam: float, hysteresis: float, softer: int, search: int, fed_back: int = 0,
+                     tolerance: float = 0.0) -> None:
         K = len(self.filters)
         s_sizes = [len(f.S) for f in self.filters]
         g_sizes = [len(f._G0) for f in self.filters]
         S = np.zeros(2 * K + SCRATCH + sum(s_sizes))
         G = np.zeros(HEAD + PER * K + sum(g_sizes))
-        G[:HEAD] = (K, lam, hysteresis, softer, search)
+        G[:HEAD] = (K, lam, hysteresis, softer, search, fed_back, tolerance)
         s0, g0 = 2 * K + SCRATCH, HEAD + PER * K
         for k, f in enumerate(self.filters):
             o = HEAD + PER * k
@@ -181,6 +215,7 @@ class KalmanBank:
             s0 += s_sizes[k]
             g0 += g_sizes[k]
         S[2 * K] = self.start
+        S[2 * K + 2] = self.start if fed_back else max(self.start - softer, 0)
         self.S, self.G = S, G
         self._rehome(S, G)
 
@@ -206,8 +241,9 @@ class KalmanBank:
 
     @property
     def selected(self) -> int:
-        """The model fed back: `softer` scales below the likeliest."""
-        return max(self.likeliest - self.softer, 0)
+        """The model fed back: `softer` scales below the likeliest, or the stiffest at or
+        below the interpolated stiffness (`stiffness_bank_fed_back = "below"`)."""
+        return int(self.S[2 * len(self.filters) + 2])
 
     @property
     def switches(self) -> int:
@@ -248,6 +284,7 @@ class KalmanBank:
         self.S[:2 * K] = 0.0
         self.S[2 * K] = self.start
         self.S[2 * K + 1] = 0.0
+        self.S[2 * K + 2] = self.start if self.G[5] else max(self.start - self.softer, 0)
         self.u = 0.0
         self.bias = 0.0
         clear_state(self.state)

@@ -118,3 +118,25 @@ def test_a_bank_that_is_not_ascending_is_one_line_naming_the_key():
     with pytest.raises(ConfigError) as ei:
         _estimator(_bank_cfg(stiffness_bank=[1.0, 0.9]))
     assert "estimator.kalman.stiffness_bank" in str(ei.value) and "\n" not in str(ei.value)
+
+
+@pytest.mark.parametrize("true_scale, want", [(1.0, 1.0), (0.9625, 0.95), (1.0375, 1.025)])
+def test_fed_back_below_sits_at_or_below_the_links_stiffness(true_scale, want):
+    """`stiffness_bank_fed_back = "below"` on the candidate's 2.5 % grid: the stiffest model
+    at or below the stiffness interpolated from the likelihoods (+ the tolerance, 0.005):
+    never the stiffer grid neighbour of a link midway between two scales (the side that
+    destabilises its high modes), and on a link the grid holds, that scale itself (the
+    nominal link keeps the nominal filter, not `softer`'s neighbour). Measured: the
+    interpolated scale 0.996, 0.960, 1.035 (the likelihood rises faster on the stiff
+    side, so the parabola errs soft)."""
+    grid = [0.9, 0.925, 0.95, 0.975, 1.0, 1.025, 1.05, 1.075, 1.1]
+    bank = _estimator(_bank_cfg(stiffness_bank=grid, stiffness_bank_fed_back="below"))
+    _drive(true_scale, bank)
+    assert bank.ei_scale == want
+    assert abs(bank.scales[bank.likeliest] - true_scale) <= 0.0125 + 1e-12   # a grid neighbour
+
+
+def test_fed_back_is_checked_one_line():
+    with pytest.raises(ConfigError) as ei:
+        _bank_cfg(stiffness_bank=SCALES, stiffness_bank_fed_back="nearest")
+    assert "stiffness_bank_fed_back" in str(ei.value) and "\n" not in str(ei.value)
