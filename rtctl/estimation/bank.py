@@ -31,7 +31,7 @@ filters' own Python paths (prime, gap steps, a sensor NaN) work on the same
 memory. The slabs are numpy arrays with or without numba (slices are views).
 
     S = [L (K) | nis (K) | likeliest | switches | fed back | filter 0's S | filter 1's S | …]
-    G = [K, λ, hysteresis, softer, search, fed back, tolerance | per filter: S from, S to, G from, G to (4) |
+    G = [K, λ, hysteresis, softer, search, fed back, tolerance, nominal | per filter: S from, S to, G from, G to (4) |
          Σ⁻¹ (9, zero-padded to 3×3) | ln det Σ (1) | scale (1) | filter 0's G | …]
 """
 
@@ -52,9 +52,9 @@ from ..rig import load_rig
 from .kalman import WHERE, KalmanEstimator, clear_state, innovations, kalman_update, measurements
 
 SEARCHES = ("likeliest", "neighbour")   # stiffness_bank_search
-FED_BACK = ("softer", "below")           # stiffness_bank_fed_back
-HEAD = 7                      # G: K, λ, hysteresis, softer, search (0 likeliest, 1 neighbour),
-                              # fed back (0 softer, 1 below), tolerance
+FED_BACK = ("softer", "below", "nominal")   # stiffness_bank_fed_back
+HEAD = 8                      # G: K, λ, hysteresis, softer, search (0 likeliest, 1 neighbour),
+                              # fed back (0 softer, 1 below, 2 nominal), tolerance, the nominal's index
 PER = 4 + 9 + 1 + 1           # G per filter: its S and G ranges, Σ⁻¹, ln det Σ, scale
 SCRATCH = 3                   # S after L and nis: the likeliest model's index, the number of moves, the fed back's
 
@@ -129,10 +129,12 @@ def bank_update(S, G, theta, strain_v, theta_dot, z_tip, t, dt, u):
         j = move
         S[isel] = j
         S[isel + 1] += 1.0
-    if G[5] == 0.0:
-        sel = max(j - int(G[3]), 0)   # fed back: `softer` scales below it
-    else:
+    if G[5] == 1.0:
         sel = below(S, G, K, j, hyst)
+    elif G[5] == 2.0 and j == int(G[7]):
+        sel = j                       # "nominal": the nominal model while it is the likeliest
+    else:
+        sel = max(j - int(G[3]), 0)   # fed back: `softer` scales below it
     S[isel + 2] = sel
     o = HEAD + PER * sel
     Ss = S[int(G[o]):int(G[o + 1])]
@@ -198,7 +200,7 @@ class KalmanBank:
         g_sizes = [len(f._G0) for f in self.filters]
         S = np.zeros(2 * K + SCRATCH + sum(s_sizes))
         G = np.zeros(HEAD + PER * K + sum(g_sizes))
-        G[:HEAD] = (K, lam, hysteresis, softer, search, fed_back, tolerance)
+        G[:HEAD] = (K, lam, hysteresis, softer, search, fed_back, tolerance, self.start)
         s0, g0 = 2 * K + SCRATCH, HEAD + PER * K
         for k, f in enumerate(self.filters):
             o = HEAD + PER * k
@@ -215,7 +217,7 @@ class KalmanBank:
             s0 += s_sizes[k]
             g0 += g_sizes[k]
         S[2 * K] = self.start
-        S[2 * K + 2] = self.start if fed_back else max(self.start - softer, 0)
+        S[2 * K + 2] = self.start if fed_back else max(self.start - softer, 0)   # (below, nominal: start)
         self.S, self.G = S, G
         self._rehome(S, G)
 

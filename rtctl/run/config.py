@@ -155,10 +155,11 @@ class KalmanSection:
     stiffness_bank_softer: int = field(default=1, metadata=meta(0, 100,
         doc="select this many bank scales softer than the likeliest (a filter stiffer than the link "
             "destabilises its high modes, a softer one does not)"))
-    stiffness_bank_fed_back: str = field(default="softer", metadata=meta(choices=("softer", "below"),
+    stiffness_bank_fed_back: str = field(default="softer", metadata=meta(choices=("softer", "below", "nominal"),
         doc="softer = feed back stiffness_bank_softer scales below the likeliest; below = the stiffest "
             "model at or below the stiffness interpolated between the likeliest and its neighbours "
-            "(+ stiffness_bank_tolerance)"))
+            "(+ stiffness_bank_tolerance); nominal = the scale nearest 1 while it is the likeliest, "
+            "else as softer"))
     stiffness_bank_tolerance: float = field(default=0.005, metadata=meta(0.0, 1.0,
         doc="below: how far [EI scale] the fed-back model may sit above the interpolated stiffness"))
 

@@ -140,3 +140,13 @@ def test_fed_back_is_checked_one_line():
     with pytest.raises(ConfigError) as ei:
         _bank_cfg(stiffness_bank=SCALES, stiffness_bank_fed_back="nearest")
     assert "stiffness_bank_fed_back" in str(ei.value) and "\n" not in str(ei.value)
+
+
+@pytest.mark.parametrize("true_scale, want", [(1.0, 1.0), (0.85, 0.8), (1.05, 1.0)])
+def test_fed_back_nominal_keeps_the_nominal_filter_only_while_it_is_the_likeliest(true_scale, want):
+    """`stiffness_bank_fed_back = "nominal"`: on the link the config describes the filter fed
+    back is the nominal one (the single filter's run: the nominal robust set unchanged);
+    on a link the bank finds off nominal, `softer` scales below the likeliest."""
+    bank = _estimator(_bank_cfg(stiffness_bank=SCALES, stiffness_bank_fed_back="nominal"))
+    _drive(true_scale, bank)
+    assert bank.scales[bank.likeliest] == true_scale and bank.ei_scale == want
