@@ -12,13 +12,14 @@ from rtctl.study.tune import check_space, load_space
 
 RIG = Path(__file__).resolve().parents[2] / "docs" / "rig"
 SCENARIO_FILES = ("mismatch.toml", "robust-500hz.toml", "rotflex-tune.toml", "rotflex-envelope-tune.toml",
-                  "rotflex-envelope-10.toml", "rotflex-envelope-20.toml", "rotflex-robust-envelope-tune.toml")
+                  "rotflex-envelope-10.toml", "rotflex-envelope-20.toml", "rotflex-robust-envelope-tune.toml",
+                  "rotflex-bank-tune.toml")
 CONFIG_FILES = ("rotflex-delay.toml", "rotflex-robust.toml", "serial-rotflex-twin.toml",
-                "serial-rotflex-robust.toml")
+                "serial-rotflex-robust.toml", "rotflex-bank.toml")
 SPACE_FILES = ("rotflex-space.toml", "rotflex-space-refine.toml", "rotflex-envelope-space.toml",
                "rotflex-robust-envelope-space.toml", "rotflex-robust-envelope-space-b.toml",
                "rotflex-robust-envelope-space-c.toml", "serial-rotflex-envelope-space.toml",
-               "serial-rotflex-envelope-space-b.toml")
+               "serial-rotflex-envelope-space-b.toml", "rotflex-bank-space.toml")
 
 
 def test_every_file_is_covered():
@@ -78,3 +79,20 @@ def test_the_robust_envelope_tuning_set_is_robust_plus_the_envelope_tuning_draws
     scen = {s.name: s.params() for s in load_scenarios(str(RIG / "rotflex-robust-envelope-tune.toml"))}
     parts = load_scenarios("robust") + load_scenarios(str(RIG / "rotflex-envelope-tune.toml"))
     assert len(scen) == 76 and scen == {s.name: s.params() for s in parts}
+
+
+def test_the_bank_tuning_set_is_robust_plus_40_envelope_draws_of_another_seed():
+    """docs/study.md "The bank's remaining misses": the robust set, then 40 draws of the
+    envelope-10 form with Sobol seed 11 (envelope-10, seed 10, stays held out)."""
+    scen = load_scenarios(str(RIG / "rotflex-bank-tune.toml"))
+    robust = load_scenarios("robust")
+    assert [s.params() for s in scen[:36]] == [s.params() for s in robust]
+    drawn = scen[36:]
+    assert len(drawn) == 40 and all(s.name.startswith("t10-") and s.criteria == "study" for s in drawn)
+    held_out = {s.name for s in load_scenarios("envelope-10")}
+    assert not held_out & {s.name for s in drawn}
+
+
+def test_the_bank_candidate_feeds_back_below():
+    k = load_run_config(str(RIG / "rotflex-bank.toml")).estimator.kalman
+    assert len(k.stiffness_bank) == 12 and k.stiffness_bank_fed_back == "below"
