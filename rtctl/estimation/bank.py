@@ -21,8 +21,15 @@ it chatter. It starts on the scale nearest 1 (minus `softer`). Every filter runs
 every tick, so a model selected later has its own converged state: nothing is
 re-initialised when the selection moves.
 
+`stiffness_bank_fed_back` chooses the filter fed back: "softer" (the above),
+"below" (the stiffest scale at or below ŝ + `stiffness_bank_tolerance`, ŝ the
+vertex of the parabola through the tracked model's L and its neighbours', where
+its curvature exceeds the hysteresis: `below`), or "nominal" (the scale nearest 1
+while it is the likeliest, else as "softer"); docs/study.md "The bank's remaining
+misses".
+
 The State's `nis` (what the safety supervisor's estimator_diverged watches) is
-the selected filter's own, so a right model does not trip it.
+the likeliest filter's own, so a right model does not trip it.
 
 One compiled kernel (`bank_update`, the signature of `kalman_update`, so the
 fused tick of rtctl.loop.fused takes it as it takes the single filter) over
