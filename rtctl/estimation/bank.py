@@ -92,7 +92,7 @@ def below(S, G, K, j, hyst):
     return k
 
 
-@jit.kernel("UniTuple(float64, 9)(float64[:], float64[:], float64, float64, float64, float64, "
+@jit.kernel("UniTuple(float64, 9)(float64[::1], float64[::1], float64, float64, float64, float64, "
             "float64, float64, float64)")
 def bank_update(S, G, theta, strain_v, theta_dot, z_tip, t, dt, u):
     """The bank's tick: each filter's kalman_update on its views, each one's innovation
