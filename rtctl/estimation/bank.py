@@ -66,7 +66,7 @@ PER = 4 + 9 + 1 + 1           # G per filter: its S and G ranges, Σ⁻¹, ln de
 SCRATCH = 3                   # S after L and nis: the likeliest model's index, the number of moves, the fed back's
 
 
-@jit.kernel("int64(float64[:], float64[:], int64, int64, float64)")
+@jit.kernel("int64(float64[::1], float64[::1], int64, int64, float64)")
 def below(S, G, K, j, hyst):
     """`stiffness_bank_fed_back = "below"`: the stiffest model at or below the link's
     stiffness. The scale ŝ is the minimum of the parabola through the tracked model's
