@@ -17,11 +17,16 @@ gauge read the hub side.
 
 Each of the three regions is linear (affine: the −σ k b term is a constant
 input), so each has an exact ZOH.  A period is split into `substeps` equal
-steps; each step takes the region where it starts, exactly.  The error is
-the region switch a step late: at most one step of a contact's time, and
-½ k (δ̇ h)² of energy per switch — a fraction (ω_c h)² of the contact's
-energy, ω_c = √(k / J_red).  `substeps` is chosen so that ω_c h <=
-SUBSTEP_PHASE.  Angular momentum J_m φ̇ + M[θ]·q̇ changes only by the
+steps; each step takes the region where it starts, exactly, unless it ends in
+another: then the switch is located inside it (`_locate`: LOCATE finer exact
+steps, the crossing of δ = ±b interpolated linearly inside the finer step it
+falls in, the rest of that step in the new region to first order).  Without
+that the switch came up to a step late and the trajectory jumped wherever a
+parameter moved a switch across a step's boundary: the fit's forward
+differences saw the jumps, not the slope, and its least squares stalled
+(docs/identify.md "Backlash").  The error left is the interpolation inside a
+finer step: at most a fraction (ω_c h / LOCATE)² of a contact's energy,
+ω_c = √(k / J_red).  `substeps` is chosen so that ω_c h <= SUBSTEP_PHASE.  Angular momentum J_m φ̇ + M[θ]·q̇ changes only by the
 input's and the dampers' torques: τ_s is internal, in every region, so the
 law holds to round-off (tests/sim/test_sim_backlash.py).
 
@@ -38,10 +43,13 @@ from rtctl.core.errors import ConfigError
 from rtctl.rig import Gear
 from rtctl.rig.modal import zoh
 
+from rtctl.core.jit import kernel
+
 from .integrators import _check_finite
 from .model import LinkModel
 
 SUBSTEP_PHASE = 0.1      # ω_c h per substep: the contact's oscillation resolved in ~60 steps
+LOCATE = 16              # finer steps of a substep in which the region switches (the switch located in them)
 GAP, PLUS, MINUS = 0, 1, 2   # the regions: in the play, the motor ahead (δ > b), behind (δ < −b)
 
 
@@ -93,17 +101,40 @@ class BacklashIntegrator:
         self.i_phi = nx
         self.filtered = lowpass_hz > 0.0
         ns = self.ns = nx + 2 + (1 if self.filtered else 0)
-        self._maps = [self._map(region, row, lowpass_hz) for region in (GAP, PLUS, MINUS)]
+        self._maps = np.stack([self._map(region, row, lowpass_hz) for region in (GAP, PLUS, MINUS)])
+        self._fine = np.stack([self._map(region, row, lowpass_hz, LOCATE) for region in (GAP, PLUS, MINUS)])
+        self._next = np.zeros(ns)
+        # [contacts, the region, substeps]: the kernel's counters
+        self._counts = np.array([0, GAP, self.substeps], dtype=np.int64)
+        self._one = np.zeros(1)                 # advance's one period: its command, ...
+        self._one_applied = np.zeros(1)
+        self._one_X = np.zeros((1, ns))
+        self._no_friction = np.zeros(5)
         self._a = np.zeros(ns + 2)          # [X; u; 1]
         self._a[ns + 1] = 1.0
         self._tmp = np.zeros(ns)
         self._zpp_scale = model._zpp_scale
         self.k = 0
-        self.contacts = 0                   # gap -> contact switches (impacts), for stats()
-        self._region = GAP
 
-    def _map(self, region: int, row, lowpass_hz: float) -> np.ndarray:
-        """[Φ Γ_u Γ_1] of one region over a substep (exact ZOH of the affine system)."""
+    @property
+    def contacts(self) -> int:
+        """Gap -> contact switches (impacts), for stats()."""
+        return int(self._counts[0])
+
+    @contacts.setter
+    def contacts(self, n: int) -> None:
+        self._counts[0] = n
+
+    @property
+    def _region(self) -> int:
+        return int(self._counts[1])
+
+    @_region.setter
+    def _region(self, r: int) -> None:
+        self._counts[1] = r
+
+    def _map(self, region: int, row, lowpass_hz: float, split: int = 1) -> np.ndarray:
+        """[Φ Γ_u Γ_1] of one region over a substep / `split` (exact ZOH of the affine system)."""
         hub, n, nx, ns = self.hub, self.n, self.nx, self.ns
         k, c, b = self.k_c, self.c_c, self.b
         A = np.zeros((ns, ns))
@@ -127,7 +158,7 @@ class BacklashIntegrator:
             wc = 2.0 * math.pi * float(lowpass_hz)
             A[ns - 1, :nx] = wc * np.asarray(row, dtype=float)
             A[ns - 1, ns - 1] = -wc
-        return np.ascontiguousarray(zoh(A, B, self.dt / self.substeps))
+        return np.ascontiguousarray(zoh(A, B, self.dt / (self.substeps * split)))
 
     # -- the ZOHPropagator's interface ----------------------------------------
     def reset(self, x0, phi: float | None = None, phi_dot: float | None = None, s: float = 0.0) -> None:
@@ -178,22 +209,11 @@ class BacklashIntegrator:
         d = self._a[self.i_phi] - self._a[0]
         return PLUS if d > self.b else MINUS if d < -self.b else GAP
 
-    def _period(self, u: float, before: float = 0.0, first: int = 0) -> None:
-        """One period in place: `before` held over the first `first` substeps, then u;
-        each substep the exact map of the region it starts in."""
-        a, tmp, ns, maps = self._a, self._tmp, self.ns, self._maps
-        b, ip = self.b, self.i_phi
-        a[ns] = before if first else u
-        for j in range(self.substeps):
-            if j == first:
-                a[ns] = u
-            d = a[ip] - a[0]
-            r = PLUS if d > b else MINUS if d < -b else GAP
-            if r != GAP and self._region == GAP:
-                self.contacts += 1
-            self._region = r
-            np.dot(maps[r], a, tmp)
-            a[:ns] = tmp
+    def _period(self, u: float) -> None:
+        """One period in place with u held (`run_periods`)."""
+        self._one[0] = u
+        run_periods(self._maps, self._fine, self._a, self._tmp, self._next, self._one, self._one, 0, 0.0,
+                    self.b, self.i_phi, self._no_friction, self._one_X, self._one_applied, self._counts)
         self.k += 1
 
     def advance(self, u: float):
@@ -211,8 +231,9 @@ class BacklashIntegrator:
         Args:
             U: (K,) the command held over each period; or (K, 2) [the command before,
                 the one after] a switch `frac` of the period in (a command that reaches
-                the rig late, as `integrators.delayed_zoh_matrix`), here at the nearest
-                substep (the switch up to half a substep off).
+                the rig late, as `integrators.delayed_zoh_matrix`); the substep the switch
+                falls in holds the two averaged by their shares of it (continuous in
+                `frac`: the fit's delay has a slope).
             frac: where the command switches inside a period (with a (K, 2) U).
             friction: a `friction.CoulombFriction` (or None): its torque at the motor
                 side's speed at each period's start, held (as the plant's PlantEffects).
@@ -224,15 +245,18 @@ class BacklashIntegrator:
         U = np.asarray(U, dtype=float)
         two = U.ndim == 2
         after = U[:, -1] if two else U
-        first = min(self.substeps, max(0, round(frac * self.substeps))) if two else 0
-        a, ns, ip, gain = self._a, self.ns, self.i_phi, self.model.input_gain
+        pos = min(float(self.substeps), max(0.0, frac * self.substeps)) if two else 0.0
+        first = int(math.floor(pos))
+        part = pos - first
+        a, ns = self._a, self.ns
         X = np.empty((len(U), ns))
         applied = np.empty(len(U))
-        for i in range(len(U)):
-            X[i] = a[:ns]
-            w = friction.torque(float(a[ip + 1])) / gain if friction is not None else 0.0
-            applied[i] = u = float(after[i]) + w
-            self._period(u, float(U[i, 0]) + w if first else 0.0, first)
+        fric = self._no_friction if friction is None else np.array(
+            [self.model.input_gain, friction.coulomb, friction.extra, friction.band, friction.smooth])
+        run_periods(self._maps, self._fine, a, self._tmp, self._next, np.ascontiguousarray(after),
+                    np.ascontiguousarray(U[:, 0]) if two else np.ascontiguousarray(after), first, part,
+                    self.b, self.i_phi, fric, X, applied, self._counts)
+        self.k += len(U)
         if not np.all(np.isfinite(a[:ns])):
             _check_finite(self.model, a[:ns], self.k * self.dt, float(after[-1]))
         return X, applied
@@ -250,3 +274,81 @@ class BacklashIntegrator:
         """H = J_m φ̇ + M_h[θ] · q̇ about the hub's axis."""
         a = self._a
         return self.jm * float(a[self.i_phi + 1]) + float(self.hub.M[0] @ a[self.n:self.nx])
+
+
+@kernel
+def run_periods(maps, fine, a, tmp, nxt, after, before, first, part, b, ip, fric, X, applied, counts):
+    """Periods in place on a = [X; u; 1] (BacklashIntegrator's state): period i holds
+    `before[i]` over the first `first` substeps and `part` of the next (that substep's input
+    the two averaged by their shares), then `after[i]`, both plus the Coulomb friction
+    torque at the motor side's speed at the period's start (fric = [the input gain, F_c,
+    F_s − F_c, ω_st, ω_s] as `friction.CoulombFriction.torque`; gain 0: none); each substep
+    the exact map (maps[region]) of the region it starts in, a switch inside it located
+    (`locate`).  X[i] = the state at period i's start, applied[i] the input after the
+    switch; counts = [contacts, the region, substeps] updated.  Compiled (the loop over
+    25 substeps a period was 85 % of a backlash identification in Python); the same
+    np.dot products compiled or not."""
+    ns = tmp.shape[0]
+    substeps = counts[2]
+    for i in range(after.shape[0]):
+        X[i, :] = a[:ns]
+        w = 0.0
+        if fric[0] != 0.0:
+            om = a[ip + 1]
+            level = fric[1]
+            if fric[2]:
+                q = om / fric[3]
+                level += fric[2] * math.exp(-q * q)
+            w = -level * math.tanh(om / fric[4]) / fric[0]
+        u = after[i] + w
+        applied[i] = u
+        early = before[i] + w
+        a[ns] = early if first else u
+        for j in range(substeps):
+            if j == first:
+                a[ns] = part * early + (1.0 - part) * u if part else u
+            elif j == first + 1:
+                a[ns] = u
+            d = a[ip] - a[0]
+            r = PLUS if d > b else MINUS if d < -b else GAP
+            if r != GAP and counts[1] == GAP:
+                counts[0] += 1
+            np.dot(maps[r], a, tmp)
+            d = tmp[ip] - tmp[0]
+            if r != (PLUS if d > b else MINUS if d < -b else GAP):
+                r = locate(fine, a, nxt, r, b, ip, counts)
+            else:
+                a[:ns] = tmp
+            counts[1] = r
+
+
+@kernel
+def locate(fine, a, nxt, r, b, ip, counts):
+    """The substep from `a` (starting in region `r`, ending in another) in LOCATE finer exact
+    steps: in the finer step where δ crosses ±b the state at the crossing is interpolated
+    linearly and the rest of that step taken in the new region to first order (continuous
+    in the crossing time, so in the parameters), the finer steps after it each in the region
+    where it starts.  Returns the region at the end (counts[0]: the contacts)."""
+    ns = nxt.shape[0]
+    located = False
+    for _ in range(LOCATE):
+        np.dot(fine[r], a, nxt)
+        d0 = a[ip] - a[0]
+        d1 = nxt[ip] - nxt[0]
+        r1 = PLUS if d1 > b else MINUS if d1 < -b else GAP
+        if located or r1 == r:
+            if r1 != GAP and r == GAP:
+                counts[0] += 1
+            a[:ns] = nxt
+            r = r1
+            continue
+        edge = (b if r1 == PLUS else -b) if r == GAP else (b if r == PLUS else -b)
+        s = min(1.0, max(0.0, (edge - d0) / (d1 - d0))) if d1 != d0 else 0.0
+        a[:ns] += s * (nxt - a[:ns])             # the state at the crossing
+        r = GAP if r != GAP else r1
+        if r != GAP:
+            counts[0] += 1
+        np.dot(fine[r], a, nxt)
+        a[:ns] += (1.0 - s) * (nxt - a[:ns])     # the rest of the finer step in the new region
+        located = True
+    return r

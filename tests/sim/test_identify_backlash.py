@@ -11,11 +11,15 @@ period): behind `-m slow`; left out of the fit it is refused (a few seconds).
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from rtctl.rig import load_rig
+from rtctl.run.config import load_run_config
 from sim_backend.identify import identify, write_toml
-from sim_backend.identify_check import effect_draw, effect_failures, record_kind
+from sim_backend.identify_check import DELAY_KEY, effect_draw, effect_failures, record_kind
+from sim_backend.recording import load_recording
+from sim_backend.rig_model import RigModel, base_config
 
 SEED = 1
 FIT_S, HOLD_S = 4.0, 2.0
@@ -51,3 +55,29 @@ def test_identify_recovers_the_hidden_backlash(backlash_records, tmp_path):
     assert not effect_failures(ident, truth, "backlash"), effect_failures(ident, truth, "backlash")
     write_toml(ident, tmp_path / "fitted.toml")
     assert load_rig(str(tmp_path / "fitted.rig.toml")).gear.backlash_rad == ident.values["backlash_rad"]
+
+
+@pytest.mark.parametrize("key", ("backlash_rad", "EI", "c", "delay"))
+def test_the_backlash_model_is_continuous_in_what_the_fit_moves(backlash_records, key):
+    """The fit's forward differences must see the slope: the prediction's derivative in each
+    parameter (log) and in the delay is the same from a step of 1e-7 to 1e-4.  With the region
+    switch taken at the next substep the trajectory jumped wherever a step moved a switch across
+    a substep (EI: 3.9e4 at 1e-6 against 5.1e2 at 1e-3; the delay's slope 0 below a substep) and
+    the least squares stalled in false minima (docs/identify.md "Backlash draw 3")."""
+    truth, fit, _ = backlash_records
+    rec = load_recording(str(fit)).slice(1.5)          # 0.5 s of rest, 1 s of excitation
+    model = RigModel(base_config(load_run_config("rotflex").plant.factory_config()))
+    values = {**model.base_values(), **{k: v for k, v in truth.items() if k != DELAY_KEY}}
+
+    def predict(h):
+        v, delay = dict(values), 0.3
+        if key == "delay":
+            delay += h
+        else:
+            v[key] *= np.exp(h)
+        return np.concatenate(model.simulate(v, rec, delay))
+
+    y0, n = predict(0.0), len(rec.t)
+    scale = np.concatenate([np.full(n, np.std(y0[:n])), np.full(n, np.std(y0[n:]))])
+    slopes = [np.linalg.norm((predict(h) - y0) / scale) / h for h in (1e-7, 1e-6, 1e-5, 1e-4)]
+    assert slopes[0] > 0.0 and max(slopes) / min(slopes) < 1.1, slopes

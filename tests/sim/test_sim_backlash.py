@@ -11,7 +11,7 @@ import pytest
 
 from rtctl.core.errors import ConfigError
 from rtctl.rig import Gear
-from sim_backend.backlash import GAP, BacklashIntegrator, contact, split
+from sim_backend.backlash import GAP, LOCATE, BacklashIntegrator, contact, split
 from sim_backend.integrators import ZOHPropagator
 from sim_backend.model import LinkModel
 from sim_backend.params import PAPER
@@ -31,7 +31,7 @@ def _integ(params, gear, dt=1e-3, substeps=None, model=None):
 def test_free_travel_across_the_play_takes_the_closed_form_time():
     # torque τ0 on the motor side alone (the hub and the link at rest, untouched):
     # φ = τ0 t² / (2 J_m) until the flank at δ = b, t* = √(2 b J_m / τ0); one substep a
-    # period of 10 µs, so the step that first starts past the flank is the contact's
+    # period of 10 µs, the switch located inside it: the contact is the step that holds t*
     tau0, dt = 0.01, 1e-5
     m, it = _integ(P0, Gear(backlash_rad=B), dt=dt, substeps=1)
     jm = it.jm
@@ -42,7 +42,7 @@ def test_free_travel_across_the_play_takes_the_closed_form_time():
         if it.contacts == 0:
             assert it.phi == pytest.approx(tau0 * it.t ** 2 / (2.0 * jm), rel=1e-9, abs=1e-15)
             assert np.all(it.x == 0.0)              # nothing reached the hub
-    assert t_star <= t_prev < t_star + dt
+    assert t_prev < t_star <= t_prev + dt
 
 
 def test_free_travel_with_a_motor_follows_its_back_emf():
@@ -77,16 +77,15 @@ def _one_impact(params, zeta, substeps, speed=1.0):
 def test_the_contact_restitution_is_the_spring_dampers(zeta):
     # rigid sides (a link of negligible mass): the relative speed after the contact is
     # −e × before, e = exp(−ζ π / √(1 − ζ²)) (a linear spring-damper over half its damped
-    # period); the region switch a substep late costs ≤ ~4 ζ ω_c h of e (first order)
+    # period); a region switch a substep late would cost ~4 ζ ω_c h of e (first order), the
+    # switch located inside the substep (LOCATE finer steps, the crossing interpolated) that
+    # over LOCATE² at most
     light = P0.with_overrides(rho=1e-7)
     e = math.exp(-zeta * math.pi / math.sqrt(1.0 - zeta * zeta))
-    errs = []
     for sub in (6, 24, 96):
         m, it, _, _ = _one_impact(light, zeta, sub)
         rel = it.motor_speed - float(it.x[m.n])
-        errs.append(abs(-rel / e - 1.0))
-        assert errs[-1] <= 4.0 * zeta * it.w_c * (1e-3 / sub)
-    assert errs[2] < errs[0] / 8.0
+        assert abs(-rel / e - 1.0) <= 4.0 * zeta * it.w_c * (1e-3 / sub) / LOCATE ** 2
 
 
 @pytest.mark.parametrize("substeps", [6, 24, 96])
@@ -103,18 +102,21 @@ def test_momentum_is_exact_and_an_elastic_contact_keeps_the_energy(substeps):
 @pytest.mark.parametrize("substeps", [6, 24, 96])
 def test_the_energy_lost_is_the_contacts_dissipation(substeps):
     # ζ = 0.2 on the paper's link (c = 0, no input): E0 − E = ∫ c δ̇² dt over the contacts,
-    # summed by the trapezoid rule one substep a step; within (ω_c h)² of E0 (the late switch)
+    # summed by the trapezoid rule one substep a step (a step the contact begins or ends in: its
+    # share in contact, from δ interpolated linearly, as the integrator locates the switch);
+    # within (ω_c h)² of E0
     h = 1e-3 / substeps
     m = LinkModel(P0)
     it = BacklashIntegrator(m, Gear(backlash_rad=B, contact_damping_ratio=0.2), h, substeps=1)
     it.reset(m.initial_state(), phi_dot=1.0)
     e0, lost = it.energy(), 0.0
     for _ in range(40 * substeps):
-        region, v0 = it.region(), it.motor_speed - float(it.x[m.n])
+        p0, v0 = abs(it.phi - float(it.x[0])) - B, it.motor_speed - float(it.x[m.n])
         it.advance(0.0)
-        if region != GAP:
-            v1 = it.motor_speed - float(it.x[m.n])
-            lost += it.c_c * 0.5 * (v0 * v0 + v1 * v1) * h
+        p1, v1 = abs(it.phi - float(it.x[0])) - B, it.motor_speed - float(it.x[m.n])
+        if p0 > 0.0 or p1 > 0.0:            # the penetration: > 0 in contact
+            share = 1.0 if min(p0, p1) > 0.0 else max(p0, p1) / abs(p1 - p0)
+            lost += it.c_c * 0.5 * (v0 * v0 + v1 * v1) * share * h
     assert it.contacts >= 1 and lost > 0.05 * e0
     assert abs(e0 - it.energy() - lost) <= (it.w_c * h) ** 2 * e0
 
