@@ -110,7 +110,10 @@ MISSED_LM = 25.0              # ... and only where its score statistic (chi^2, 1
 # The profile over a fitted tip mass or backlash (`profile_effect`): the factors on its fitted value tried; the
 # 95 % profile interval (Δχ² of one parameter) must lie within EFFECT_TOLERANCE of the value, else refused.
 PROFILED_EFFECTS = ("tip_mass_kg", "backlash_rad")
-PROFILE_FACTORS = (0.85, 1.15)
+# Backlash also further out: less play and more damping (c) is a false minimum 30 % off on draw 3, the
+# nearer points do not reach it; every lower point restarts the fit, up to PROFILE_RESTARTS times.
+PROFILE_FACTORS = {"tip_mass_kg": (0.85, 1.15), "backlash_rad": (0.6, 0.85, 1.15, 1.6)}
+PROFILE_RESTARTS = 3
 PROFILE_CHI2 = 3.84
 EFFECT_TOLERANCE = {"tip_mass_kg": 0.05, "backlash_rad": 0.05}
 # Each effect's probe for the score test: a small amount of it (the low-pass: far above the rate).
@@ -620,9 +623,13 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
         keys = with_fx
         stage("profile over the fitted tip mass / backlash")
         better, profile = profile_effect(model, recs, keys, pb, x, progress, stage)
-        if better is not None:
+        for _ in range(PROFILE_RESTARTS):
+            if better is None:
+                break
             # the profile found a lower cost than every start: the fit was in a local minimum
-            pb, x, more = fit_records(model, recs, keys, [("profile", better)], progress, stage, delays=near)
+            d = pb.delay_at(x) + model.sensor_periods
+            pb, x, more = fit_records(model, recs, keys, [("profile", better)], progress, stage,
+                                      delays=tuple(sorted({int(math.floor(d)), min(int(math.ceil(d)), PROFILE_DELAYS[-1])})))
             starts += more
             better, profile = profile_effect(model, recs, keys, pb, x, progress, stage)
         for k, pts in profile.items():
@@ -1041,7 +1048,7 @@ def profile_effect(model, recs, keys, pb, x, progress, stage) -> tuple[dict | No
     better, best, out = None, c0, {}
     for k in profiled:
         out[k] = [(1.0, 0.0)]
-        for f in PROFILE_FACTORS:
+        for f in PROFILE_FACTORS[k]:
             v = dict(values)
             v[k] = values[k] * f
             v, nk, _ = linear_start(model, match_peaks(model, v, poles, rate), recs, keys)

@@ -245,9 +245,10 @@ def effect_failures(ident, truth: dict, effect: str, kind: str = "excite-500") -
 
 
 def check_effects(draws: int, seconds: float, first_seed: int, effects=tuple(EFFECT_RANGES),
-                  kinds=RECORD_KINDS) -> int:
+                  kinds=RECORD_KINDS, delay: bool = True) -> int:
     """Each effect on, each record kind, `draws` hidden draws: identify with --fit-effects
-    naming the effect, a held-out record of the same kind (PRBS; closed loop: from -1.5 cm)."""
+    naming the effect, a held-out record of the same kind (PRBS; closed loop: from -1.5 cm);
+    `delay` False: the draws without their hidden delay (`effect_draw`)."""
     from .identify import identify
 
     failed = total = 0
@@ -256,7 +257,7 @@ def check_effects(draws: int, seconds: float, first_seed: int, effects=tuple(EFF
         for effect in effects:
             for kind in kinds:
                 for seed in range(first_seed, first_seed + draws):
-                    truth = effect_draw(seed, effect)
+                    truth = effect_draw(seed, effect, delay=delay)
                     root = Path(tmp) / f"{effect}-{kind}-{seed}"
                     try:
                         fit_dir = record_kind(truth, root / "fit", kind, seconds, seed)
@@ -269,16 +270,16 @@ def check_effects(draws: int, seconds: float, first_seed: int, effects=tuple(EFF
                     except RuntimeError as e:
                         print(f"{effect:8s} {kind:11s} draw {seed}: no held-out record ({e}); not counted", flush=True)
                         continue
-                    t0 = time.perf_counter()
+                    t0, c0 = time.perf_counter(), time.process_time()
                     ident = identify([str(fit_dir)], "rotflex", fit_effects=effect, holdout=[str(hold_dir)])
-                    dt = time.perf_counter() - t0
+                    dt, cpu = time.perf_counter() - t0, time.process_time() - c0
                     err = effect_errors(ident, truth, effect, kind)
                     bad = effect_failures(ident, truth, effect, kind)
                     failed += bool(bad)
                     total += 1
                     for k, e in err.items():
                         worst[k] = max(worst.get(k, 0.0), abs(e))
-                    print(f"{effect:8s} {kind:11s} draw {seed} (delay {kind_delay(truth, kind)}): {dt:5.1f} s  "
+                    print(f"{effect:8s} {kind:11s} draw {seed} (delay {kind_delay(truth, kind)}): {dt:5.1f} s ({cpu:.1f} s CPU)  "
                           + "  ".join(f"{k} {e:+.4f}" if k == "delay_periods" else f"{k} {100 * e:+.2f}%"
                                       for k, e in err.items())
                           + "  held-out NRMSE " + ", ".join(f"{c} {100 * v:.2f}%" for c, v in ident.holdout_nrmse.items())
