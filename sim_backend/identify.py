@@ -110,10 +110,10 @@ MISSED_LM = 25.0              # ... and only where its score statistic (chi^2, 1
 # The profile over a fitted tip mass or backlash (`profile_effect`): the factors on its fitted value tried; the
 # 95 % profile interval (Δχ² of one parameter) must lie within EFFECT_TOLERANCE of the value, else refused.
 PROFILED_EFFECTS = ("tip_mass_kg", "backlash_rad")
-# Backlash also further out: less play and more damping (c) is a false minimum 30 % off on draw 3, the
-# nearer points do not reach it; every lower point restarts the fit, up to PROFILE_RESTARTS times.
-PROFILE_FACTORS = {"tip_mass_kg": (0.85, 1.15), "backlash_rad": (0.6, 0.85, 1.15, 1.6)}
-PROFILE_RESTARTS = 3
+# Backlash also further out and nearer in: less play and more damping (c) was a minimum 20-30 % off on
+# draw 3, the truth's basin only ±5-10 % wide; every lower point restarts the fit, up to PROFILE_RESTARTS times.
+PROFILE_FACTORS = {"tip_mass_kg": (0.85, 1.15), "backlash_rad": (0.6, 0.8, 0.95, 1.05, 1.25, 1.6)}
+PROFILE_RESTARTS = 5
 PROFILE_CHI2 = 3.84
 EFFECT_TOLERANCE = {"tip_mass_kg": 0.05, "backlash_rad": 0.05}
 # Each effect's probe for the score test: a small amount of it (the low-pass: far above the rate).

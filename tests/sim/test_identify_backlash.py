@@ -3,10 +3,11 @@
 The fit's model runs the simulator's own backlash code (`RigModel.simulate` drives
 `sim_backend.backlash.BacklashIntegrator.trajectory`, the integrator `PlantEffects`
 builds; test_identify_effects.py checks it against a record's truth).
-Hidden draw (identify_check.effect_draw(1, "backlash"): the link's ±30 % draw and a
-half-play of 1.23 mrad the fit is not told), a 4 s 500 Hz excite record, 2 s PRBS held out.
-The fit with the effect costs ~1-2 min (a backlash simulation is a loop over 25 substeps a
-period): behind `-m slow`; left out of the fit it is refused (a few seconds).
+Hidden draws (identify_check.effect_draw(seed, "backlash"): the link's ±30 % draw and a
+half-play the fit is not told; draw 1 1.23 mrad, draw 3 0.885 mrad), a 4 s 500 Hz excite
+record, 2 s PRBS held out.  The fit with the effect costs 30-60 s of CPU (the profile over
+the play and its restarts): behind `-m slow`; left out of the fit it is refused (a few
+seconds), and the model the fit moves is continuous in what it moves (fast).
 """
 
 from __future__ import annotations
@@ -25,15 +26,17 @@ SEED = 1
 FIT_S, HOLD_S = 4.0, 2.0
 
 
+def _records(root, seed: int):
+    # no hidden delay (docs/identify.md "Backlash with a delay")
+    truth = effect_draw(seed, "backlash", delay=False)
+    fit = record_kind(truth, root / "fit", "excite-500", FIT_S, seed)
+    hold = record_kind(truth, root / "hold", "excite-500", HOLD_S, seed + 1000, "prbs", held_out=True)
+    return truth, fit, hold
+
+
 @pytest.fixture(scope="module")
 def backlash_records(tmp_path_factory):
-    # no hidden delay: with one the backlash fit is not yet recovered (docs/identify.md "The sweep with
-    # hidden delays": draw 1 a period late ends refused)
-    truth = effect_draw(SEED, "backlash", delay=False)
-    root = tmp_path_factory.mktemp("backlash")
-    fit = record_kind(truth, root / "fit", "excite-500", FIT_S, SEED)
-    hold = record_kind(truth, root / "hold", "excite-500", HOLD_S, SEED + 1000, "prbs", held_out=True)
-    return truth, fit, hold
+    return _records(tmp_path_factory.mktemp("backlash"), SEED)
 
 
 def test_backlash_left_out_of_the_fit_is_refused(backlash_records, tmp_path):
@@ -49,8 +52,11 @@ def test_backlash_left_out_of_the_fit_is_refused(backlash_records, tmp_path):
 
 
 @pytest.mark.slow
-def test_identify_recovers_the_hidden_backlash(backlash_records, tmp_path):
-    truth, fit, hold = backlash_records
+@pytest.mark.parametrize("seed", (SEED, 3))
+def test_identify_recovers_the_hidden_backlash(backlash_records, seed, tmp_path):
+    # draw 3 ended at -31 % with c +80 % and held-out strain 7.8 %, accepted (exit 0), while the
+    # integrator's region switch came at the next substep: every start stalled in a false minimum
+    truth, fit, hold = backlash_records if seed == SEED else _records(tmp_path, seed)
     ident = identify([str(fit)], "rotflex", fit_effects="backlash", holdout=[str(hold)])
     assert not effect_failures(ident, truth, "backlash"), effect_failures(ident, truth, "backlash")
     write_toml(ident, tmp_path / "fitted.toml")
