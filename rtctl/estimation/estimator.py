@@ -168,7 +168,7 @@ O_THETA, O_TIP, O_ZPP0, O_LP = 0, D_SIZE, 2 * D_SIZE, 3 * D_SIZE
 _NAN = math.nan
 
 
-@jit.kernel("UniTuple(float64, 9)(float64[:], float64[:], float64, float64, float64, float64, "
+@jit.kernel("UniTuple(float64, 9)(float64[::1], float64[::1], float64, float64, float64, float64, "
             "float64, float64, float64)")
 def filters_update(S, G, theta, strain_v, theta_dot, z_tip, t, dt, u):
     """The filters' tick (`Estimator.update` calls it; the fused chain of rtctl.loop.fused
@@ -268,6 +268,7 @@ class Estimator:
         """The filters need no input (wants_input is False: the loop never calls it)."""
 
     u = 0.0                  # the input filters_update takes (none)
+    input_field = None       # (wants_input is False: no Applied field is kept)
     # where filters_update's outputs go (after its flag; "_": none: no nis, no extra)
     OUTPUTS = ("x.theta", "x.theta_dot", "x.z_tip", "x.z_tip_dot", "x.zpp0", "x.zpp0_dot", "_", "_")
 
