@@ -3,33 +3,40 @@
 The fit's model runs the simulator's own backlash code (`RigModel.simulate` drives
 `sim_backend.backlash.BacklashIntegrator.trajectory`, the integrator `PlantEffects`
 builds; test_identify_effects.py checks it against a record's truth).
-Hidden draw (identify_check.effect_draw(1, "backlash"): the link's ±30 % draw and a
-half-play of 1.23 mrad the fit is not told), a 4 s 500 Hz excite record, 2 s PRBS held out.
-The fit with the effect costs ~1-2 min (a backlash simulation is a loop over 25 substeps a
-period): behind `-m slow`; left out of the fit it is refused (a few seconds).
+Hidden draws (identify_check.effect_draw(seed, "backlash"): the link's ±30 % draw and a
+half-play the fit is not told; draw 1 1.23 mrad, draw 3 0.885 mrad), a 4 s 500 Hz excite
+record, 2 s PRBS held out.  The fit with the effect costs 30-60 s of CPU (the profile over
+the play and its restarts): behind `-m slow`; left out of the fit it is refused (a few
+seconds), and the model the fit moves is continuous in what it moves (fast).
 """
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from rtctl.rig import load_rig
+from rtctl.run.config import load_run_config
 from sim_backend.identify import identify, write_toml
-from sim_backend.identify_check import effect_draw, effect_failures, record_kind
+from sim_backend.identify_check import DELAY_KEY, effect_draw, effect_failures, record_kind
+from sim_backend.recording import load_recording
+from sim_backend.rig_model import RigModel, base_config
 
 SEED = 1
 FIT_S, HOLD_S = 4.0, 2.0
 
 
+def _records(root, seed: int):
+    # no hidden delay (docs/identify.md "Backlash with a delay")
+    truth = effect_draw(seed, "backlash", delay=False)
+    fit = record_kind(truth, root / "fit", "excite-500", FIT_S, seed)
+    hold = record_kind(truth, root / "hold", "excite-500", HOLD_S, seed + 1000, "prbs", held_out=True)
+    return truth, fit, hold
+
+
 @pytest.fixture(scope="module")
 def backlash_records(tmp_path_factory):
-    # no hidden delay: with one the backlash fit is not yet recovered (docs/identify.md "The sweep with
-    # hidden delays": draw 1 a period late ends refused)
-    truth = effect_draw(SEED, "backlash", delay=False)
-    root = tmp_path_factory.mktemp("backlash")
-    fit = record_kind(truth, root / "fit", "excite-500", FIT_S, SEED)
-    hold = record_kind(truth, root / "hold", "excite-500", HOLD_S, SEED + 1000, "prbs", held_out=True)
-    return truth, fit, hold
+    return _records(tmp_path_factory.mktemp("backlash"), SEED)
 
 
 def test_backlash_left_out_of_the_fit_is_refused(backlash_records, tmp_path):
@@ -45,9 +52,38 @@ def test_backlash_left_out_of_the_fit_is_refused(backlash_records, tmp_path):
 
 
 @pytest.mark.slow
-def test_identify_recovers_the_hidden_backlash(backlash_records, tmp_path):
-    truth, fit, hold = backlash_records
+@pytest.mark.parametrize("seed", (SEED, 3))
+def test_identify_recovers_the_hidden_backlash(backlash_records, seed, tmp_path):
+    # draw 3 ended at -31 % with c +80 % and held-out strain 7.8 %, accepted (exit 0), while the
+    # integrator's region switch came at the next substep: every start stalled in a false minimum
+    truth, fit, hold = backlash_records if seed == SEED else _records(tmp_path, seed)
     ident = identify([str(fit)], "rotflex", fit_effects="backlash", holdout=[str(hold)])
     assert not effect_failures(ident, truth, "backlash"), effect_failures(ident, truth, "backlash")
     write_toml(ident, tmp_path / "fitted.toml")
     assert load_rig(str(tmp_path / "fitted.rig.toml")).gear.backlash_rad == ident.values["backlash_rad"]
+
+
+@pytest.mark.parametrize("key", ("backlash_rad", "EI", "c", "delay"))
+def test_the_backlash_model_is_continuous_in_what_the_fit_moves(backlash_records, key):
+    """The fit's forward differences must see the slope: the prediction's derivative in each
+    parameter (log) and in the delay is the same from a step of 1e-7 to 1e-4.  With the region
+    switch taken at the next substep the trajectory jumped wherever a step moved a switch across
+    a substep (EI: 3.9e4 at 1e-6 against 5.1e2 at 1e-3; the delay's slope 0 below a substep) and
+    the least squares stalled in false minima (docs/identify.md "Backlash draw 3")."""
+    truth, fit, _ = backlash_records
+    rec = load_recording(str(fit)).slice(1.5)          # 0.5 s of rest, 1 s of excitation
+    model = RigModel(base_config(load_run_config("rotflex").plant.factory_config()))
+    values = {**model.base_values(), **{k: v for k, v in truth.items() if k != DELAY_KEY}}
+
+    def predict(h):
+        v, delay = dict(values), 0.3
+        if key == "delay":
+            delay += h
+        else:
+            v[key] *= np.exp(h)
+        return np.concatenate(model.simulate(v, rec, delay))
+
+    y0, n = predict(0.0), len(rec.t)
+    scale = np.concatenate([np.full(n, np.std(y0[:n])), np.full(n, np.std(y0[n:]))])
+    slopes = [np.linalg.norm((predict(h) - y0) / scale) / h for h in (1e-7, 1e-6, 1e-5, 1e-4)]
+    assert slopes[0] > 0.0 and max(slopes) / min(slopes) < 1.1, slopes
