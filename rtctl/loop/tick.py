@@ -24,6 +24,13 @@ safety.limit), a trip of the limit (latched; the call already wrote the row
 with tau 0). The supervisor's flags (tripped, an e-stop request, the plant's
 stop reason) are read in Python before the call; any of them: the per-block
 path (check_sample refuses, trips, and the actuator gets 0).
+
+Around the tick, the loop's step (`make_step`, `step(k, missed, j) -> t`): the
+plant's read, the tick, the plant's write, the estimator's input, the feedback
+and the row's tail — per block, or, when the plant declares kernels for its
+read and write too (`Plant.kernel`: the simulator in lockstep), one compiled
+call for all of it (`FusedTick.bind_step`, rtctl.loop.fused), the ticks it
+leaves to Python going through the per-block step or its parts.
 """
 
 from __future__ import annotations
