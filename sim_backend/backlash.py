@@ -43,7 +43,7 @@ from rtctl.core.errors import ConfigError
 from rtctl.rig import Gear
 from rtctl.rig.modal import zoh
 
-from rtctl.core.jit import kernel
+from rtctl.core.jit import Slot, kernel
 
 from .integrators import _check_finite
 from .model import LinkModel
@@ -116,22 +116,8 @@ class BacklashIntegrator:
         self._zpp_scale = model._zpp_scale
         self.k = 0
 
-    @property
-    def contacts(self) -> int:
-        """Gap -> contact switches (impacts), for stats()."""
-        return int(self._counts[0])
-
-    @contacts.setter
-    def contacts(self, n: int) -> None:
-        self._counts[0] = n
-
-    @property
-    def _region(self) -> int:
-        return int(self._counts[1])
-
-    @_region.setter
-    def _region(self, r: int) -> None:
-        self._counts[1] = r
+    contacts = Slot("_counts", 0, int)      # gap -> contact switches (impacts), for stats()
+    _region = Slot("_counts", 1, int)
 
     def _map(self, region: int, row, lowpass_hz: float, split: int = 1) -> np.ndarray:
         """[Φ Γ_u Γ_1] of one region over a substep / `split` (exact ZOH of the affine system)."""

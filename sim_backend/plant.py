@@ -459,9 +459,9 @@ class SimPlant(Plant):
         if self._P is not None:           # re-opened: the gauge's noise sequence goes on
             P[P_NI:] = [float(v) for v in self._P[P_NI:P_SIZE]]
         self._P = buffer(P)
-        # the lockstep read in one call (zoh_sample) where nothing else acts on the period
+        # the lockstep read in one call (sim_sample) where nothing else acts on the period
         self._one_call = self._lockstep and self._fx is None and isinstance(self.integ, ZOHPropagator)
-        self._fast = False                # _one_call after the first read: zoh_sample's path
+        self._fast = False                # _one_call after the first read: sim_sample's path
         m = self._m
         m.seq = 0
         self._applied.enabled = True
@@ -506,8 +506,9 @@ class SimPlant(Plant):
         P = self._P
         if self._fast:
             r = sim_sample(integ.Phi_aug, integ.w, P)
-            if r[0] != 1.0:
-                r = self._sample_again(r)
+            if r[0] != 1.0:               # a new noise block, then the sample (or SimulationDiverged)
+                self._resume()
+                r = sim_sample(integ.Phi_aug, integ.w, P)
             (_, m.true_theta, _, m.true_z_tip, m.true_zpp0, m.theta, m.strain_v, m.theta_dot, m.current_a,
              m.z_tip, m.t, k) = r
             integ.k = m.seq = int(k)
@@ -541,14 +542,8 @@ class SimPlant(Plant):
         if fx is not None:
             sv = fx.adc(sv)
         w = thd if fx is None or fx.backlash is None else integ.motor_speed   # the rotor's speed
-        (m.theta, m.strain_v, m.theta_dot, m.current_a, m.z_tip) = s = sensor_outputs(P, th, thd, zl, sv, u, w)
-        keep_sample(P, th, zl, zpp, *s)
+        (m.theta, m.strain_v, m.theta_dot, m.current_a, m.z_tip) = sensor_outputs(P, th, thd, zl, sv, u, w)
         return m
-
-    def _sample_again(self, r):
-        """sim_sample's flag not 1: a new noise block and the sample, or SimulationDiverged."""
-        self._resume()
-        return sim_sample(self.integ.Phi_aug, self.integ.w, self._P)
 
     def _resume(self) -> None:
         """After a sim_sample that did not sample: a new noise block (the block was used

@@ -44,6 +44,7 @@ from ..core import jit
 from ..core.interfaces import IDENTITY
 from ..core.signals import Block, RowLayout, compiled
 from ..safety.supervisor import T_NAN as T_LIMIT_FIRST    # the first of limit_step's trips
+from .tick import TIMING_COLUMN
 
 # the generated kernel's signature: the two slabs, then the controller's inputs (-> v, tau_cmd),
 # or, after a controller without a kernel, the stages' (-> tau_cmd)
@@ -63,7 +64,6 @@ ESTIMATOR_PY = -1.0  # the fused tick's code: the estimator left this tick to it
 SAMPLE = ("theta", "strain_v", "theta_dot", "z_tip")   # the raw sample an estimator's kernel takes (a0..a3)
 HEAD = 6             # G's head, per block: S from, S to, G from, G to, its signals' copy from, how many
 _compiled: dict = {}     # generated source → its compiled kernel (per process)
-TIMING_COLUMN = "compute_us"     # the one column the loop writes after a fused tick with the plant in it
 NAN = math.nan
 
 
@@ -366,9 +366,8 @@ class FusedTick:
         self.fn = None
         self.why = ""
         self.extra: tuple[str, ...] = ()
-        self.plant_kernel = plant  # the plant's PlantKernel (its state has room in S), or None
-        self.plant = None         # the same, when its read and write compiled into the call too
-        self.plant_fn = None
+        self.plant = plant        # the plant's PlantKernel (its state has room in S), or None
+        self.plant_fn = None      # the tick with the plant's read and write in it, once compiled
         self.plant_why = ""
         self.plant_bound = None   # after bind_step: whether this run's plant is in the call
 
@@ -378,7 +377,7 @@ class FusedTick:
         call has (it then stays per block). With a plant kernel, also the tick with the
         plant's read and write in it and the row's tail (`plant_fn`; the loop uses it
         when the opened plant's state can move into the slab, bind_step)."""
-        plant = self.plant_kernel
+        plant = self.plant
         try:
             src, self.extra = tick_source(self.kernels, self.estimator, layout, skip)
         except ValueError as e:
@@ -392,15 +391,13 @@ class FusedTick:
                 self.plant_fn, self.plant_why = _compiled_or_why(src, "tick", "the fused tick with the plant")
             except ValueError as e:
                 self.plant_why = str(e)
-            if self.plant_fn is not None:
-                self.plant = plant
         return self.fn is not None
 
     def describe(self) -> str:
         """What runs, for the summary: the kernels in call order."""
         check = getattr(self.kernels[-1].check, "py_func", self.kernels[-1].check).__name__
         text = f"{check} -> {_names(self.kernels)}"
-        if self.plant is not None and self.plant_bound is not False:
+        if self.plant_fn is not None and self.plant_bound is not False:
             read, write = (n.rpartition(".")[2] for n in self.plant.names)
             text = f"{read} -> {text} -> {write}"
         return f"fused: {text} -> row"
@@ -454,8 +451,8 @@ class FusedTick:
         write). Call after bind (it uses bind's sync and slow)."""
         pk = self.plant
         S, G = self.S, self.G
-        A = (pk.rehome(S[int(G[-4]):int(G[-2])]) if pk is not None and _own(plant, "read") and _own(plant, "write")
-             else None)
+        A = (pk.rehome(S[int(G[-4]):int(G[-2])])
+             if self.plant_fn is not None and _own(plant, "read") and _own(plant, "write") else None)
         self.plant_bound = A is not None
         if A is None:
             return None

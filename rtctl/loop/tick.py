@@ -44,6 +44,8 @@ from ..core.signals import RowLayout, row_writer
 
 NAN = math.nan
 
+# the one column a step with the plant in the fused call leaves to the loop (its own compute time)
+TIMING_COLUMN = "compute_us"
 # the row writer's arguments for the head (the tick's) and the tail (the loop's, after the write)
 HEAD_ARGS = ("tick", "t", "x", "m", "v_cmd", "tau_cmd", "tau")
 TAIL_ARGS = ("a", "wake_latency_us", "compute_us", "missed", "wall_s")
@@ -175,7 +177,7 @@ def make_step(*, plant, pacer, tick, estimator, safety, fb, fused, layout: RowLa
     step = None
     if fused is not None and fused.plant_fn is not None:
         step = fused.bind_step(plant=plant, fb=fb, per_block_step=per_block, finish=finish, st=st, clock=clock,
-                               pacer=pacer, t_start=t_start, compute_at=8 * layout.index["compute_us"], view=view)
+                               pacer=pacer, t_start=t_start, compute_at=8 * layout.index[TIMING_COLUMN], view=view)
     return (step or per_block), st
 
 
