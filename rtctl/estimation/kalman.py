@@ -178,9 +178,34 @@ def kalman_step(S, G, y0, y1, y2, u):
 
 
 # kalman_update's parameters at the end of G, after kalman_step's (which reads only its own head):
-# θ offset, gauge offset [V], curvature per volt, the three sensor picks, steps per second (÷ 1/64 period)
-TAIL = 7
+# θ offset, gauge offset [V], curvature per volt, the three sensor picks, steps per second (÷ 1/64 period),
+# then the hub-rate observer's (HUB_RATE: on (1/0), ω_c h, h g/I, h/I, h b/I, h EI/(2I))
+HUB = 7
+TAIL = HUB + 6
 PRIMED = -1                   # S's last entry: 1.0 once the first sample primed the filter
+HUB_STATE = 2                 # S after the outputs: the hub-rate observer's θ̇ and last root curvature
+
+
+@jit.kernel
+def hub_rate(S, G, h, strain_v, u, theta_dot, bias):
+    """`hub_rate_corner_rad_s` > 0: the θ̇ given to the controller from the hub's own equation
+    I θ̈ = g u + d − b θ̇ + EI z''(0) (exact for the FD link: the beam acts on the hub through its
+    root moment alone), integrated with the gauge's measured root curvature (trapezoidal over the
+    step) and pulled toward the filter's θ̇ below the corner ω_c:
+
+        q⁺ = q + h (g u + d̂ − b q + EI (κ + κ_prev)/2)/I − ω_c h (q − θ̂̇)
+
+    Above ω_c this is the hub's velocity from the torque written and the moment measured: it needs
+    I and EI but none of the link's modal frequencies, so the damping kd θ̇ puts on a high mode keeps
+    its sign when the model mis-places that mode (docs/study.md "Robust high modes")."""
+    o = len(S) - 1 - HUB_STATE
+    kap = (strain_v - G[h + 1]) * G[h + 2]
+    q = S[o]
+    q += (G[h + HUB + 1] * (theta_dot - q) + G[h + HUB + 2] * u + G[h + HUB + 3] * bias
+          - G[h + HUB + 4] * q + G[h + HUB + 5] * (kap + S[o + 1]))
+    S[o] = q
+    S[o + 1] = kap
+    return q
 
 
 @jit.kernel("UniTuple(float64, 9)(float64[::1], float64[::1], float64, float64, float64, float64, "
@@ -202,6 +227,9 @@ def kalman_update(S, G, theta, strain_v, theta_dot, z_tip, t, dt, u):
     x = dt * G[h + 6]                  # round(x) == STEP_RESOLUTION (half to even) exactly when
     if S[len(S) - 1] == 1.0 and dt > 0.0 and x >= STEP_RESOLUTION - 0.5 and x <= STEP_RESOLUTION + 0.5:
         th, thd, zt, ztd, zp, zpd, nis, bias = kalman_step(S, G, y0, y1, y2, u)
+        if G[h + HUB] != 0.0:
+            thd = hub_rate(S, G, h, strain_v, u, thd, bias)
+            S[2 * int(G[0]) + 1] = thd          # the output block too (the stiffness bank reads it)
         return 1.0, th, thd, zt, ztd, zp, zpd, nis, bias
     return 0.0, y0, y1, y2, 0.0, 0.0, 0.0, 0.0, 0.0
 
@@ -264,7 +292,8 @@ class KalmanDesign:
         # the rig's payload too: (2) with the tip's inertia, the simulator's modes (rtctl.rig.modal)
         link = Link(EI=cfg.EI, rho=cfg.rho, L=cfg.L, I=cfg.I, T=cfg.T, c=cfg.c, segments=cfg.segments,
                     tip_mass=cfg.tip_mass or 0.0)
-        self.model: ModalModel = modal_model(link, cfg.modes, hub_damping=drive.hub_damping(cfg.hub_friction_nm_s))
+        self.hub_damping = drive.hub_damping(cfg.hub_friction_nm_s)
+        self.model: ModalModel = modal_model(link, cfg.modes, hub_damping=self.hub_damping)
         mm = self.model
         r = mm.r
         nd = 1 if cfg.disturbance else 0
@@ -331,6 +360,9 @@ class KalmanDesign:
             raise ConfigError(f"{WHERE}.sensors: no sensor to fuse; plant {info.name!r} has none of "
                               f"{', '.join(SENSOR_NAMES)}")
         self.Cm = np.array(rows)                  # the sensors, on the model's states
+        if cfg.hub_rate_corner_rad_s and "strain_v" not in chosen:
+            raise ConfigError(f"{WHERE}.hub_rate_corner_rad_s needs the strain gauge (the root moment) among "
+                              f"{WHERE}.sensors; add strain_v or set it to 0")
         # everything from here on in the damped modes of the model (modal_basis)
         self.T, self.Ti, self.Ac = self._modal_basis(Ac, r, nd)
         T, Ti = self.T, self.Ti
@@ -356,6 +388,17 @@ class KalmanDesign:
         self._filtered: dict[float, np.ndarray] = {}
         self._gains: dict[float, tuple] = {}
         self._check_observable()
+
+    def hub_rate_params(self, h: float) -> tuple[float, ...]:
+        """kalman_update's hub-rate observer parameters for a period h (hub_rate): (on, ω_c h,
+        h g/I, h/I, h b/I, h EI/(2I)) with the filter's hub inertia, EI, input gain and hub damping;
+        all 0 when off."""
+        cfg = self.cfg
+        wc = cfg.hub_rate_corner_rad_s
+        if not wc:
+            return (0.0,) * 6
+        I = cfg.I
+        return (1.0, wc * h, h * self.input_gain / I, h / I, h * self.hub_damping / I, h * cfg.EI / (2.0 * I))
 
     # -- discretisation and gains -------------------------------------------------
     def _zoh(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -612,7 +655,7 @@ class KalmanEstimator:
         self._abs2 = [0.0] * self.ny
         self._per_period = STEP_RESOLUTION / self.period
         self._G0 = self._period_buffer()                     # the loop period, offline
-        self.S = jit.buffer([0.0] * (self.io + N_OUT + 1))     # + the primed flag (PRIMED)
+        self.S = jit.buffer([0.0] * (self.io + N_OUT + HUB_STATE + 1))     # + the primed flag (PRIMED)
         self.state = State()          # theta_d: written by the reference (rtctl.control.reference)
         self.u = 0.0
         self.bias = 0.0               # the estimated input torque bias d̂ [N m] (the record's bias_hat)
@@ -658,7 +701,8 @@ class KalmanEstimator:
     def _period_buffer(self):
         """kalman_update's G: the loop period's kalman_step buffer, then its TAIL."""
         cal = self.cal
-        tail = [self._theta_offset, cal.offset_v, cal.curvature_per_volt, *self._pick, self._per_period]
+        tail = [self._theta_offset, cal.offset_v, cal.curvature_per_volt, *self._pick, self._per_period,
+                *self.design.hub_rate_params(self.period)]
         G = jit.buffer(list(self._matrices(STEP_RESOLUTION)) + tail)
         self._steps[STEP_RESOLUTION] = G
         return G
@@ -728,6 +772,16 @@ class KalmanEstimator:
         for o in range(N_OUT):
             S[self.io + o] = float(out[o])
 
+    def _restart_hub_rate(self, strain_v: float, theta_dot: float) -> None:
+        """The hub-rate observer (hub_rate_corner_rad_s) after a tick it did not integrate (the
+        first sample, a gap step): from the filter's θ̇ and this sample's root curvature."""
+        G = self._G0
+        h = len(G) - TAIL
+        if G[h + HUB] != 0.0:
+            o = len(self.S) - 1 - HUB_STATE
+            self.S[o] = theta_dot
+            self.S[o + 1] = (strain_v - G[h + 1]) * G[h + 2]
+
     def update(self, m: Measurement, t: float, dt: float) -> State:
         st = self.state
         st.t = t
@@ -747,6 +801,7 @@ class KalmanEstimator:
                 G = self._G0 if key == STEP_RESOLUTION else self._matrices(max(key, 1))
                 (st.theta, st.theta_dot, st.z_tip, st.z_tip_dot, st.zpp0,
                  st.zpp0_dot, st.nis, self.bias) = kalman_step(self.S, G, y0, y1, y2, self.u)
+                self._restart_hub_rate(m.strain_v, st.theta_dot)
                 return st
             if not self.primed:
                 self._prime([y0, y1, y2][:self.ny])
@@ -755,6 +810,7 @@ class KalmanEstimator:
             io = self.io
             (st.theta, st.theta_dot, st.z_tip, st.z_tip_dot, st.zpp0,
              st.zpp0_dot, self.bias) = _floats(self.S[io:io + 7])
+            self._restart_hub_rate(m.strain_v, st.theta_dot)
         else:       # a sensor that should be there returned NaN: let the safety supervisor see it
             st.nis = math.nan
             st.theta = m.theta

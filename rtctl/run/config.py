@@ -134,6 +134,10 @@ class KalmanSection:
     mode_noise_modes: int = field(default=0, metadata=meta(0, 1000,
         doc="mode_noise on the lowest this many link modes only (on the high ones it reads an "
             "encoder count as hub motion: a torque kick); 0 = on every mode"))
+    hub_rate_corner_rad_s: float = field(default=0.0, metadata=meta(0.0, 1e4,
+        doc="the controller's theta_dot from the hub's equation I theta'' = tau + EI z''(0) (the torque "
+            "written, the gauge's root moment) above this corner [rad/s], the filter's below; 0 = the "
+            "filter's theta_dot (docs/study.md \"Robust high modes\")"))
     sensor_delay_samples: int | None = field(default=None, metadata=meta(0, 1,
         doc="1: the sensors report the previous period's sample (the filter models it); "
             "None = the rig's sensors.delay_samples"))
