@@ -125,3 +125,25 @@ def test_on_a_softer_link_the_hub_rate_keeps_the_loop():
     assert _closed_loop(0.0)[0] == "estimator_diverged"
     stop, late = _closed_loop(10.0)
     assert stop == "completed" and late < 0.5e-3
+
+
+def test_the_fd_links_hub_equation_is_exact():
+    """What the observer integrates: for the FD link (rtctl.rig.modal.fd_matrices, the simulator's
+    and the filter's) the hub row of M q̈ = e_θ τ − C q̇ − K q is I θ̈ = τ − b θ̇ + EI z''(0),
+    z''(0) = 2 z_1/h² (the beam acts on the hub through its root moment alone), with the link's
+    damping c and the hub's b in. Bounded by the solve's round-off, cond(M) n ε ‖q̈‖ (a backward-stable
+    solve; 8× for the right-hand side's own sums)."""
+    from rtctl.rig import load_rig
+    from rtctl.rig.modal import fd_matrices
+    link = load_rig("rotflex").link
+    b, tau = 0.02, 0.1
+    M, C, K = fd_matrices(link, b)
+    n = M.shape[0]
+    h = link.L / link.segments
+    rng = np.random.default_rng(0)
+    q, qd = rng.normal(size=n) * 1e-3, rng.normal(size=n) * 1e-2
+    rhs = np.eye(n)[0] * tau - K @ q - C @ qd
+    qdd = np.linalg.solve(M, rhs)
+    want = (tau - b * qd[0] + link.EI * 2.0 * q[1] / h ** 2) / link.I
+    bound = 8 * n * np.finfo(float).eps * np.linalg.cond(M) * np.linalg.norm(qdd)
+    assert abs(qdd[0] - want) <= bound
