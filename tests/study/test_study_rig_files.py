@@ -15,11 +15,12 @@ SCENARIO_FILES = ("mismatch.toml", "robust-500hz.toml", "rotflex-tune.toml", "ro
                   "rotflex-envelope-10.toml", "rotflex-envelope-20.toml", "rotflex-robust-envelope-tune.toml",
                   "paper-sim-envelope-20-s21.toml", "paper-sim-envelope-20-long.toml", "rotflex-bank-tune.toml")
 CONFIG_FILES = ("rotflex-delay.toml", "rotflex-robust.toml", "serial-rotflex-twin.toml",
-                "serial-rotflex-robust.toml", "paper-sim-envelope.toml", "rotflex-bank.toml")
+                "serial-rotflex-robust.toml", "paper-sim-envelope.toml", "rotflex-bank.toml",
+                "rotflex-hub.toml", "rotflex-bank-hub.toml")
 SPACE_FILES = ("rotflex-space.toml", "rotflex-space-refine.toml", "rotflex-envelope-space.toml",
                "rotflex-robust-envelope-space.toml", "rotflex-robust-envelope-space-b.toml",
                "rotflex-robust-envelope-space-c.toml", "serial-rotflex-envelope-space.toml",
-               "serial-rotflex-envelope-space-b.toml", "rotflex-bank-space.toml")
+               "serial-rotflex-envelope-space-b.toml", "rotflex-bank-space.toml", "rotflex-hub-space.toml")
 
 
 def test_every_file_is_covered():
