@@ -93,6 +93,13 @@ STILL_SPAN = 3.0              # θ within this many encoder counts (or noise spa
 FIRST_WINDOW_S = 2.0          # the first fit's window [s] (then doubled up to the whole record)
 # The multi-start's time-domain screen: (EI, I) factors on BASE's, each scored by one simulation.
 SCREEN_FACTORS = tuple(float(f) for f in np.exp(np.linspace(math.log(0.4), math.log(2.5), 17)))
+# A refused fit is repeated with the θ offset held near each record's first reading (the model starts at
+# rest at 0) in every fit but the last: free, a wrong start can trade a hub zero a tenth of a radian off
+# against the motor constant and the gauge gain (closed-loop tip-mass draw 3: θ offset -0.071 rad, k_t
+# +36 %, gauge gain -24 %, refused).  Not the first pass: a real hub that stiction holds drifts from its
+# model and the free offset absorbs it (the gleylaz record: -0.078 rad).  The lower cost wins.
+HUB_ZERO_COUNTS = 2.0
+HUB_ZERO_BAND_RAD = 2e-3
 PRUNE_SAMPLES = 4000          # the effects' starts compete on the first window only on records longer than this
 SCREEN_STARTS = 3             # the best screened points that become starts (besides BASE, the peaks)
 PROFILE_DELAYS = (0, 1, 2, 3)   # integer input delays [periods] profiled (the rest refitted at each)
@@ -413,6 +420,7 @@ class Identification:
     # a profiled effect key: (lo, hi) factors of its 95 % profile interval, [(factor, Δχ²)] profiled
     profiles: dict = field(default_factory=dict)
     delay_sensor_periods: int = 0      # of `delay`, the whole periods that are the sensors' (a late reading)
+    hub_zero_moved: bool = False       # a fitted record's θ offset sits beyond `zero_band` of its first reading
 
     def fitted(self) -> dict:
         return {k: self.values[k] for k in self.keys}
@@ -525,7 +533,32 @@ def held_still(rec: Recording, channel: str, quantum: float) -> bool:
 def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout: list[str] = (),
              progress: Progress | None = None, span: tuple[float, float] | None = None,
              holdout_span: tuple[float, float] | None = None, fit_effects: str | None = None) -> Identification:
-    """Fit BASE's model to `runs` (see the module doc).
+    """Fit BASE's model to `runs` (see the module doc); a refused fit whose hub zero moved from a
+    record's first reading is repeated with it held (`hub_zero_band`), and the pass whose fitted
+    records' Σ NRMSE² is lower is returned.
+    The arguments are `identify_pass`'s."""
+    args = dict(fit=fit, holdout=holdout, progress=progress, span=span, holdout_span=holdout_span,
+                fit_effects=fit_effects)
+    free = identify_pass(runs, base_spec, **args)
+    if not (free.refused and free.hub_zero_moved):
+        return free
+    held = identify_pass(runs, base_spec, hub_zero_pinned=True, **args)
+    cost = {id(i): sum(v * v for v in i.nrmse.values()) for i in (free, held)}
+    won, lost = (held, free) if cost[id(held)] < cost[id(free)] else (free, held)
+    won.warnings.append(
+        f"the fit was repeated with the hub's zero held within {HUB_ZERO_COUNTS:g} encoder counts of each "
+        "record's first reading in the starts' fits (the first, with it free, was refused: "
+        + "; ".join(free.refused) + "); kept the one "
+        + ("with it held" if won is held else "with it free")
+        + f", whose fit NRMSE is lower (sum of squares {cost[id(won)]:.4g} against {cost[id(lost)]:.4g})")
+    return won
+
+
+def identify_pass(runs: list[str], base_spec: str, *, fit: str | None = None, holdout: list[str] = (),
+                  progress: Progress | None = None, span: tuple[float, float] | None = None,
+                  holdout_span: tuple[float, float] | None = None, fit_effects: str | None = None,
+                  hub_zero_pinned: bool = False) -> Identification:
+    """One pass of the fit of BASE's model to `runs` (see the module doc).
 
     Args:
         runs: run directories to fit.
@@ -540,6 +573,8 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
             is driven from the record's start.
         fit_effects: rig effects to fit besides (EFFECTS' names, comma-separated), "auto"
             (those the score test finds in the records after the plain fit) or None.
+        hub_zero_pinned: hold each record's θ offset near its first reading in every fit but the
+            last (`hub_zero_band`).
     Returns:
         The Identification (its `refused` says whether the quality gate passed)."""
     from rtctl.run.config import load_run_config
@@ -547,6 +582,7 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
     t_start = time.perf_counter()
     cfg = load_run_config(base_spec)
     model = RigModel(base_config(cfg.plant.factory_config()))
+    model.hub_zero_pinned = hub_zero_pinned
     keys = parse_fit_keys(fit, model)
     effect_keys, auto = parse_effects(fit_effects, keys)
     asked = list(effect_keys)
@@ -704,7 +740,9 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
         input_kind=recs[0].input_kind,
         measured={"rho": model.base.link_params().rho, "L": model.base.link_params().L},
         refused=refused, starts=starts, strain_unit=strain_unit, unjudged=sorted(still), still=still_rms,
-        correlation=correlation, profiles=intervals)
+        correlation=correlation, profiles=intervals,
+        hub_zero_moved=any(abs(nu.theta_offset - float(r.theta[0])) > zero_band(model, recs)
+                           for r, nu in zip(recs, pb.nuisances(x))))
 
 
 def quality_gate(nrmse: dict, holdout_nrmse: dict, stderr: dict, values: dict, keys: list[str],
@@ -915,6 +953,19 @@ def screen_effects(model: RigModel, recs: list[Recording], keys: list[str], plai
     return None if v == plain else ("screened effects", v)
 
 
+def zero_band(model: RigModel, recs: list[Recording]) -> float:
+    """HUB_ZERO_COUNTS encoder counts (HUB_ZERO_BAND_RAD for an unquantised angle): how far a
+    record's θ offset sits from its first reading when the hub starts at rest where the model does."""
+    q = model.encoder_quantum() or encoder_quantum(recs[0].theta)
+    return HUB_ZERO_COUNTS * q if q > 0 else HUB_ZERO_BAND_RAD
+
+
+def hub_zero_band(model: RigModel, recs: list[Recording]) -> float | None:
+    """The θ offset's band about each record's first reading in a fit: `zero_band` with
+    `model.hub_zero_pinned`, else None (free)."""
+    return zero_band(model, recs) if model.hub_zero_pinned else None
+
+
 def _grown_fit(model, recs, keys, values, nus, progress, stage, label,
                window: float = FIRST_WINDOW_S, delay: float = 0.0) -> tuple[Problem, object]:
     """Least squares on growing windows — the first FIRST_WINDOW_S (`window`) of each
@@ -923,15 +974,17 @@ def _grown_fit(model, recs, keys, values, nus, progress, stage, label,
     with the cycles fitted), then the whole records; channels scaled by their
     spread, the delay at `delay` (0: the starts')."""
     longest = max(r.duration_s for r in recs)
+    band = hub_zero_band(model, recs)
     w = window
     while w < longest:
         stage(f"start {label}: first {w:g} s of {longest:.1f} s")
-        pb = Problem(model, [r.slice(w) for r in recs], keys, values, delay=delay, nuisance=nus, progress=progress)
+        pb = Problem(model, [r.slice(w) for r in recs], keys, values, delay=delay, nuisance=nus, progress=progress,
+                     zero_band=band)
         sol = pb.solve(max_nfev=40, tol=1e-6)
         values, nus = pb.values(sol.x), pb.nuisances(sol.x)
         w *= 2.0
     stage(f"start {label}: {len(recs)} record(s), {sum(r.duration_s for r in recs):.1f} s")
-    pb = Problem(model, recs, keys, values, delay=delay, nuisance=nus, progress=progress)
+    pb = Problem(model, recs, keys, values, delay=delay, nuisance=nus, progress=progress, zero_band=band)
     return pb, pb.solve(max_nfev=60, tol=1e-6)
 
 
@@ -956,7 +1009,7 @@ def fit_records(model, recs, keys, starts, progress, stage, delays=PROFILE_DELAY
         if prune and FIRST_WINDOW_S < longest:
             stage(f"start {label}: first {FIRST_WINDOW_S:g} s of {longest:.1f} s")
             pb = Problem(model, [r.slice(FIRST_WINDOW_S) for r in recs], keys, values, nuisance=nus,
-                         progress=progress)
+                         progress=progress, zero_band=hub_zero_band(model, recs))
             sol = pb.solve(max_nfev=40, tol=1e-6)
         else:
             pb, sol = _grown_fit(model, recs, keys, values, nus, progress, stage, label)
@@ -973,7 +1026,8 @@ def fit_records(model, recs, keys, starts, progress, stage, delays=PROFILE_DELAY
     for d in delays:
         stage(f"delay profile: {d} period(s)")
         model.sensor_periods = 0
-        pd = Problem(model, recs, keys, values, delay=float(d), nuisance=nus, progress=progress)
+        pd = Problem(model, recs, keys, values, delay=float(d), nuisance=nus, progress=progress,
+                     zero_band=hub_zero_band(model, recs))
         sd = pd.solve(max_nfev=30, tol=1e-6)
         tries = [(0, float(d), pd, sd)] + (at_the_sensors(model, recs, keys, d, pd, sd, progress, stage) if d else [])
         for sp, din, p_, s_ in tries:
@@ -983,7 +1037,7 @@ def fit_records(model, recs, keys, starts, progress, stage, delays=PROFILE_DELAY
     model.sensor_periods = sp
     stage("fit with the input delay")
     pb = Problem(model, recs, keys, pd.values(sd.x), delay=float(d), nuisance=pd.nuisances(sd.x),
-                 progress=progress, fit_delay=True)
+                 progress=progress, fit_delay=True, zero_band=hub_zero_band(model, recs))
     sol = pb.solve(max_nfev=40, tol=1e-6)
     sig = []
     for r, (pt, ps), s0 in zip(recs, pb.predictions(sol.x), pb.sigmas):
@@ -1014,7 +1068,8 @@ def at_the_sensors(model, recs, keys, d: int, pd: Problem, sd, progress, stage) 
         return []
     stage(f"delay profile: {d} period(s) at the sensors")
     model.sensor_periods = d
-    ps = Problem(model, recs, keys, pd.values(sd.x), delay=0.0, nuisance=pd.nuisances(sd.x), progress=progress)
+    ps = Problem(model, recs, keys, pd.values(sd.x), delay=0.0, nuisance=pd.nuisances(sd.x), progress=progress,
+                 zero_band=hub_zero_band(model, recs))
     ss = ps.solve(max_nfev=30, tol=1e-6)
     model.sensor_periods = 0
     return [(d, 0.0, ps, ss)]

@@ -61,8 +61,12 @@ class Problem:
 
     def __init__(self, model: RigModel, recs: list[Recording], keys: list[str], start: dict,
                  delay: float = 0.0, sigmas: list[tuple[float, float]] | None = None,
-                 nuisance: list[Nuisance] | None = None, progress=None, fit_delay: bool = False):
+                 nuisance: list[Nuisance] | None = None, progress=None, fit_delay: bool = False,
+                 zero_band: float | None = None):
         self.model, self.recs, self.delay = model, recs, float(delay)
+        # the θ offset within ±zero_band of each record's first reading (the model starts at rest at 0);
+        # None: free (a real hub held by stiction drifts from its model: the offset absorbs it)
+        self.zero_band = zero_band
         self.fit_delay = bool(fit_delay)
         self.keys = list(keys)
         self.start = dict(start)                        # every key's value (fitted or held)
@@ -115,8 +119,10 @@ class Problem:
         if self.fit_delay:
             lo[len(self.log_keys)], hi[len(self.log_keys)] = 0.0, MAX_DELAY
         j = self.n_global
-        for _ in self.recs:
+        for r in self.recs:
             lo[j + 1], hi[j + 1] = -0.2, 0.2              # initial tip within ±0.2 m
+            if self.zero_band is not None:
+                lo[j], hi[j] = float(r.theta[0]) - self.zero_band, float(r.theta[0]) + self.zero_band
             j += self.per_rec
         return lo, hi
 
