@@ -70,8 +70,8 @@ from rtctl.core.errors import ConfigError
 from rtctl.core.tomlfile import looks_like_path
 from rtctl.rig import MotorSpec, Rig, rig_toml
 
-from .output_error import (GAIN_KEY, OFFSET_KEY, Nuisance, Problem, Progress,
-                           fit_nuisance, nrmse)
+from .output_error import (GAIN_KEY, LOG_BOUND, OFFSET_KEY, Nuisance, Problem, Progress,
+                           channel_scales, fit_nuisance, nrmse)
 from .recording import RecordError, Recording, load_recording
 from .plant import SimConfig
 from .rig_model import (DYNAMIC_KEYS, EFFECT_KEYS, EFFECTS, FIT_KEYS, HELD_KEYS, MOTOR_KEYS, RigModel,
@@ -114,6 +114,12 @@ PROFILED_EFFECTS = ("tip_mass_kg", "backlash_rad")
 # draw 3, the truth's basin only ±5-10 % wide; every lower point restarts the fit, up to PROFILE_RESTARTS times.
 PROFILE_FACTORS = {"tip_mass_kg": (0.85, 1.15), "backlash_rad": (0.6, 0.8, 0.95, 1.05, 1.25, 1.6)}
 PROFILE_RESTARTS = 5
+# Backlash's cost is rugged in the play: refitted from a wrong fit's other keys (1 kHz draw 3, the fit 1 period
+# late at the play -9 %) with the play within ±2 % of the truth and the delay 0 the fit reaches the truth, from
+# ±3.5 % it stops in the next minimum, while the cost in the play alone, the rest held, is lowest near the truth
+# at the right delay.  So at the profile's end the play is screened on this grid of factors on its fit (2 %
+# steps) at each integer delay, the best refined (`minimize_scalar`) and refitted (`screen_play`).
+PLAY_GRID = tuple(float(f) for f in np.exp(np.arange(math.log(0.4), math.log(2.5) + 1e-9, 0.02)))
 PROFILE_CHI2 = 3.84
 EFFECT_TOLERANCE = {"tip_mass_kg": 0.05, "backlash_rad": 0.05}
 # Each effect's probe for the score test: a small amount of it (the low-pass: far above the rate).
@@ -593,13 +599,14 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
     refused: list[str] = []
     intervals: dict = {}
     if effect_keys:
-        plain = pb.values(x)
+        plain = within_box(pb.values(x), base, keys)
         stage("identifiability check (effects)")
         lin_nus = pb.nuisances(x)
         with_fx, held_fx = hold_unidentifiable(model, recs, keys + effect_keys,
                                                Problem(model, recs, keys + effect_keys, plain).start, lin_nus,
                                                base, warnings, progress)
         held += held_fx
+        plain.update({k: base[k] for k in held_fx})        # held at BASE, as the warning says
         refused_effects = [f"{k} cannot be identified from these records (held)" for k in held_fx if k in asked]
         fx_starts = [("plain fit + effects", plain), ("BASE + effects", base)]
         screened = screen_effects(model, recs, with_fx, plain, base)
@@ -623,15 +630,22 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
         keys = with_fx
         stage("profile over the fitted tip mass / backlash")
         better, profile = profile_effect(model, recs, keys, pb, x, progress, stage)
+        label, d = "profile", pb.delay_at(x) + model.sensor_periods
         for _ in range(PROFILE_RESTARTS):
+            if better is None and "backlash_rad" in keys:
+                # the profile finds no lower cost: the play's screen at each integer delay (a minimum a
+                # period off, or further than the profile's steps, 1 kHz draw 3)
+                better, d = screen_play(model, recs, keys, pb, x, progress, stage)
+                label = "play screen"
             if better is None:
                 break
-            # the profile found a lower cost than every start: the fit was in a local minimum
-            d = pb.delay_at(x) + model.sensor_periods
-            pb, x, more = fit_records(model, recs, keys, [("profile", better)], progress, stage,
+            # a lower cost than every start: the fit was in a local minimum; the restart grows from that
+            # point at the delay it was found at
+            pb, x, more = fit_records(model, recs, keys, [(label, better)], progress, stage, start_delay=d,
                                       delays=tuple(sorted({int(math.floor(d)), min(int(math.ceil(d)), PROFILE_DELAYS[-1])})))
             starts += more
             better, profile = profile_effect(model, recs, keys, pb, x, progress, stage)
+            label, d = "profile", pb.delay_at(x) + model.sensor_periods
         for k, pts in profile.items():
             lo, hi = profile_interval(pts)
             intervals[k] = (lo, hi, pts)
@@ -936,7 +950,7 @@ def _grown_fit(model, recs, keys, values, nus, progress, stage, label,
 
 
 def fit_records(model, recs, keys, starts, progress, stage, delays=PROFILE_DELAYS,
-                prune: bool = False) -> tuple[Problem, np.ndarray, list]:
+                prune: bool = False, start_delay: float = 0.0) -> tuple[Problem, np.ndarray, list]:
     """Multi-start output error.  From each start (sensor constants solved
     linearly first) the growing-window fit; the lowest cost wins (`prune`: the
     starts compete on the first window only, the best grows on: the effects'
@@ -944,7 +958,8 @@ def fit_records(model, recs, keys, starts, progress, stage, delays=PROFILE_DELAY
     input delay by a profile — the fit repeated at each integer delay of
     `delays` with the other parameters refitted — and freed (a real
     number) from the best; then channels scaled by their residuals (maximum
-    likelihood for white sensor noise) with a robust loss.  Where a record does
+    likelihood for white sensor noise) with a robust loss.  The starts are fitted at
+    `start_delay` (a restart: the delay its point was found at).  Where a record does
     not start at rest, each integer delay is profiled as the command's and as the
     sensors' (`at_the_sensors`; the winner's kind left in `model.sensor_periods`).
     Returns the last problem, its solution and [(start, cost)]."""
@@ -956,10 +971,10 @@ def fit_records(model, recs, keys, starts, progress, stage, delays=PROFILE_DELAY
         if prune and FIRST_WINDOW_S < longest:
             stage(f"start {label}: first {FIRST_WINDOW_S:g} s of {longest:.1f} s")
             pb = Problem(model, [r.slice(FIRST_WINDOW_S) for r in recs], keys, values, nuisance=nus,
-                         progress=progress)
+                         progress=progress, delay=start_delay)
             sol = pb.solve(max_nfev=40, tol=1e-6)
         else:
-            pb, sol = _grown_fit(model, recs, keys, values, nus, progress, stage, label)
+            pb, sol = _grown_fit(model, recs, keys, values, nus, progress, stage, label, delay=start_delay)
         costs.append((label + (f" (first {FIRST_WINDOW_S:g} s)" if pb.recs[0] is not recs[0] else ""),
                       float(sol.cost)))
         if best is None or sol.cost < best[1].cost:
@@ -967,7 +982,7 @@ def fit_records(model, recs, keys, starts, progress, stage, delays=PROFILE_DELAY
     pb, sol = best
     if pb.recs[0] is not recs[0]:              # pruned: the winner grows to the whole records
         pb, sol = _grown_fit(model, recs, keys, pb.values(sol.x), pb.nuisances(sol.x), progress, stage, "best",
-                             window=2.0 * FIRST_WINDOW_S)
+                             window=2.0 * FIRST_WINDOW_S, delay=start_delay)
     values, nus = pb.values(sol.x), pb.nuisances(sol.x)
     prof = None
     for d in delays:
@@ -1060,6 +1075,87 @@ def profile_effect(model, recs, keys, pb, x, progress, stage) -> tuple[dict | No
                 better, best = pk.values(sol.x), c
         out[k].sort()
     return better, out
+
+
+def within_box(values: dict, base: dict, keys: list[str]) -> dict:
+    """`values` with each fitted key that left BASE's search box (LOG_BOUND around BASE: each
+    growing window's box is around its own start, so a key can walk out) back at BASE's.  Such a key
+    absorbed what the plain model lacks (closed-loop backlash draw 1: c at 1e-11 × BASE's), and at
+    that value its own effect on the records vanishes: the effects' identifiability check held it there."""
+    out = dict(values)
+    for k in keys:
+        if k in LOG_BOUND and base.get(k, 0.0) > 0.0 and not abs(math.log(max(values[k], 1e-300) / base[k])) <= LOG_BOUND[k]:
+            out[k] = base[k]
+    return out
+
+
+def play_cost(model, recs, keys, values, nus, delay) -> tuple[float, dict, list]:
+    """`_plain_cost` at `values` with each record's tip0 kept and the rest solved linearly — the
+    θ zeros by their means, the strain gain (if fitted, one for all records) and offsets by least
+    squares: one simulation a record.  Returns (cost, values with the gain, nuisances)."""
+    sims = [model.simulate(values, r, delay, nu.tip0) for r, nu in zip(recs, nus)]
+    v, out = dict(values), []
+    with_gain, with_offset = GAIN_KEY in keys, OFFSET_KEY in keys
+    gauged = [i for i, r in enumerate(recs) if r.strain is not None]
+    if gauged and (with_gain or with_offset):
+        rows, rhs = [], []
+        for j, i in enumerate(gauged):
+            r, (_, k), ss = recs[i], sims[i], channel_scales(recs[i])[1]
+            use = ~r.strain_excluded if r.strain_excluded is not None else slice(None)
+            a = np.zeros((len(k), 1 + len(gauged)))
+            a[:, 0] = k / ss if with_gain else 0.0
+            if with_offset:
+                a[:, 1 + j] = 1.0 / ss
+            b = (r.strain - (0.0 if with_gain else v[GAIN_KEY] * k) - (0.0 if with_offset else nus[i].strain_offset)) / ss
+            rows.append(a[use])
+            rhs.append(b[use])
+        sol = np.linalg.lstsq(np.concatenate(rows), np.concatenate(rhs), rcond=None)[0]
+        if with_gain and sol[0] > 0.0:
+            v[GAIN_KEY] = float(sol[0])
+    for i, (r, (th, _), nu) in enumerate(zip(recs, sims, nus)):
+        use = ~r.theta_excluded if r.theta_excluded is not None else slice(None)
+        so = float(sol[1 + gauged.index(i)]) if with_offset and i in gauged else nu.strain_offset
+        out.append(Nuisance(theta_offset=float(np.mean((r.theta - th)[use])), strain_offset=so, tip0=nu.tip0))
+    return _plain_cost(model, recs, keys, v, out, delay)[0], v, out
+
+
+def screen_play(model, recs, keys, pb, x, progress, stage) -> tuple[dict | None, float]:
+    """At each integer delay of PROFILE_DELAYS (the command's, the fit's sensor periods kept) the play
+    alone on PLAY_GRID × its fit, the rest held (`play_cost`), the grid's best refined by
+    `scipy.optimize.minimize_scalar` between its neighbours and refitted (growing windows, that
+    delay held); the fit's own minimum (its delay, the play within a grid step) is not refitted.
+    Returns (the lowest refit's values, its delay) where its `_plain_cost` is below the fit's, else
+    (None, the fit's delay)."""
+    from scipy.optimize import minimize_scalar
+
+    values, nus, delay = pb.values(x), pb.nuisances(x), pb.delay_at(x)
+    sp = model.sensor_periods
+    c0, _ = _plain_cost(model, recs, keys, values, nus, delay)
+    best, grid = (c0, None, delay + sp), np.log(PLAY_GRID)
+
+    def at(logf, d):
+        v = dict(values)
+        v["backlash_rad"] = values["backlash_rad"] * math.exp(logf)
+        return play_cost(model, recs, keys, v, nus, d)
+
+    for total in PROFILE_DELAYS:
+        d = float(total - sp)
+        if d < 0.0:
+            continue
+        stage(f"screen of the play at {total} period(s)")
+        costs = [at(g, d)[0] for g in grid]
+        i = int(np.argmin(costs))
+        r = minimize_scalar(lambda g: at(g, d)[0], bounds=(grid[max(i - 1, 0)], grid[min(i + 1, len(grid) - 1)]),
+                            method="bounded", options={"xatol": 1e-3})
+        g = float(r.x) if r.fun < costs[i] else float(grid[i])
+        if abs(total - (delay + sp)) < 0.5 and abs(g) < grid[1] - grid[0]:
+            continue                       # the fit's own minimum
+        _, v, nk = at(g, d)
+        pk, sol = _grown_fit(model, recs, keys, v, nk, progress, stage, f"play screen x{math.exp(g):.3f}", delay=d)
+        c, _ = _plain_cost(model, recs, keys, pk.values(sol.x), pk.nuisances(sol.x), d)
+        if c < best[0]:
+            best = (c, pk.values(sol.x), d + sp)
+    return best[1], best[2]
 
 
 def profile_interval(points: list[tuple[float, float]], level: float = PROFILE_CHI2) -> tuple[float, float]:
