@@ -113,7 +113,9 @@ PROFILED_EFFECTS = ("tip_mass_kg", "backlash_rad")
 # Backlash also further out and nearer in: less play and more damping (c) was a minimum 20-30 % off on
 # draw 3, the truth's basin only ±5-10 % wide; every lower point restarts the fit, up to PROFILE_RESTARTS times.
 PROFILE_FACTORS = {"tip_mass_kg": (0.85, 1.15), "backlash_rad": (0.6, 0.8, 0.95, 1.05, 1.25, 1.6)}
-PROFILE_RESTARTS = 5
+# Backlash more: on 1 kHz draw 2 (no delay) each restart lowered the cost a little (the play -60 % ... -41 %)
+# until the profile's 1.6 x point jumped to the truth's basin at the 7th; with 5 the fit ended refused at -45 %.
+PROFILE_RESTARTS = {"tip_mass_kg": 5, "backlash_rad": 10}
 # Backlash's cost is rugged in the play: refitted from a wrong fit's other keys (1 kHz draw 3, the fit 1 period
 # late at the play -9 %) with the play within ±2 % of the truth and the delay 0 the fit reaches the truth, from
 # ±3.5 % it stops in the next minimum, while the cost in the play alone, the rest held, is lowest near the truth
@@ -631,7 +633,7 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
         stage("profile over the fitted tip mass / backlash")
         better, profile = profile_effect(model, recs, keys, pb, x, progress, stage)
         label, d = "profile", pb.delay_at(x) + model.sensor_periods
-        for _ in range(PROFILE_RESTARTS):
+        for _ in range(max((n for k, n in PROFILE_RESTARTS.items() if k in keys), default=0)):
             if better is None and "backlash_rad" in keys:
                 # the profile finds no lower cost: the play's screen at each integer delay (a minimum a
                 # period off, or further than the profile's steps, 1 kHz draw 3)
@@ -1119,8 +1121,8 @@ def play_cost(model, recs, keys, values, nus, delay) -> tuple[float, dict, list]
     return _plain_cost(model, recs, keys, v, out, delay)[0], v, out
 
 
-def screen_play(model, recs, keys, pb, x, progress, stage) -> tuple[dict | None, float]:
-    """At each integer delay of PROFILE_DELAYS (the command's, the fit's sensor periods kept) the play
+def screen_play(model, recs, keys, pb, x, progress, stage, delays=PROFILE_DELAYS) -> tuple[dict | None, float]:
+    """At each integer delay of `delays` (the command's, the fit's sensor periods kept) the play
     alone on PLAY_GRID × its fit, the rest held (`play_cost`), the grid's best refined by
     `scipy.optimize.minimize_scalar` between its neighbours and refitted (growing windows, that
     delay held); the fit's own minimum (its delay, the play within a grid step) is not refitted.
@@ -1138,7 +1140,7 @@ def screen_play(model, recs, keys, pb, x, progress, stage) -> tuple[dict | None,
         v["backlash_rad"] = values["backlash_rad"] * math.exp(logf)
         return play_cost(model, recs, keys, v, nus, d)
 
-    for total in PROFILE_DELAYS:
+    for total in delays:
         d = float(total - sp)
         if d < 0.0:
             continue
