@@ -38,9 +38,11 @@ only what the rig measures: θ and the strain-gauge volts.  Steps:
 6b. The rig effects (`--fit-effects`: hub Coulomb friction, the tip mass, the
    gauge's position and low-pass; `auto`: those the score test finds after the
    plain fit): fitted from the plain fit, BASE and a screen of the effects'
-   levels (`screen_effects`), the starts competing on the first window; then a
-   score test (`missed_effects`) of every effect left out — one the records
-   show is warned, a large one refuses the fit.
+   levels (`screen_effects`), the starts competing on the first window; a fitted
+   tip mass or backlash profiled (`profile_effect`; backlash also screened in the
+   play at each integer delay, `screen_play`), the fit restarted from a lower
+   cost; then a score test (`missed_effects`) of every effect left out — one the
+   records show is warned, a large one refuses the fit.
 7. The quality gate (`quality_gate`): held-out NRMSE above GATE_NRMSE, a
    standard error above GATE_STDERR, a key at its box's edge → the report's
    last line says REFUSED, both files carry `refused_by_identify` (the
@@ -648,6 +650,11 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
             starts += more
             better, profile = profile_effect(model, recs, keys, pb, x, progress, stage)
             label, d = "profile", pb.delay_at(x) + model.sensor_periods
+        if better is not None:
+            # the restarts ran out with a lower cost still found: the fit is known not to be the minimum
+            refused.append(f"the fit is not at the minimum: its profile still finds a lower cost after "
+                           f"{len([s for s in starts if s[0] in ('profile', 'play screen')])} restart(s) "
+                           "(docs/identify.md \"Rig effects\")")
         for k, pts in profile.items():
             lo, hi = profile_interval(pts)
             intervals[k] = (lo, hi, pts)
