@@ -19,7 +19,7 @@ CONFIG_FILES = ("rotflex-delay.toml", "rotflex-robust.toml", "serial-rotflex-twi
 SPACE_FILES = ("rotflex-space.toml", "rotflex-space-refine.toml", "rotflex-envelope-space.toml",
                "rotflex-robust-envelope-space.toml", "rotflex-robust-envelope-space-b.toml",
                "rotflex-robust-envelope-space-c.toml", "serial-rotflex-envelope-space.toml",
-               "serial-rotflex-envelope-space-b.toml", "rotflex-bank-space.toml")
+               "serial-rotflex-envelope-space-b.toml", "rotflex-bank-space.toml", "rig-owner-space.toml")
 
 
 def test_every_file_is_covered():

@@ -2,8 +2,9 @@
 hub and gauge the fit is not told: excite runs on the "unknown rig" -> `rtctl identify` ->
 (`rtctl tune`) -> `rtctl compare --true-plant`, the final set judged on the true plant.
 
-The full path (two drawn rigs, 16 s records, a short tune, the whole robust set) is marked
-`slow` and skipped by the default run: `python -m pytest -m slow tests/study/test_study_rig_owner_path.py`.
+The full path (two drawn rigs, 16 s records, a 150-trial tune on 3 noise seeds, the whole robust
+set on the true plant) is marked `slow` and skipped by the default run (~7 min a rig on an idle
+2-core host): `python -m pytest -m slow tests/study/test_study_rig_owner_path.py`.
 The default run keeps one rig on short records and the robust set's fault-free runs from rest
 and 20 mm (12 of 36): it fails when a step of the path breaks, when the fit misses the rig, or
 when the identified set does not hold those runs on the true plant.
@@ -21,7 +22,9 @@ import pytest
 from rtctl.cli.main import main
 from sim_backend.identify_check import preset_values
 
-ROBUST = Path(__file__).resolve().parents[2] / "rtctl" / "presets" / "scenarios" / "robust.toml"
+ROOT = Path(__file__).resolve().parents[2]
+ROBUST = ROOT / "rtctl" / "presets" / "scenarios" / "robust.toml"
+OWNER_SPACE = ROOT / "docs" / "rig" / "rig-owner-space.toml"   # the space docs/rig-owner.md tunes over
 SPREAD = 0.25                 # each true-plant key within ±25 % of the rotflex preset (#20)
 FIT_REL_ERR = 0.01            # a simulator record fits to ~1 % (docs/identify.md "Limits"); measured <= 0.07 %
 
@@ -127,14 +130,15 @@ def test_rig_owner_path_short_records_fault_free_subset(tmp_path):
 @pytest.mark.parametrize("seed", [1, 2])
 def test_rig_owner_path_ends_passing_the_robust_set_on_the_true_plant(tmp_path, seed):
     """docs/rig-owner.md end to end on a drawn rig: 16 s multisine + 12 s PRBS held out, identify,
-    a short tune (trial 0 is the identified set; best.toml is it unless a trial beats it on the
-    model and on the true plant), then the whole robust set on the true plant must pass."""
+    a 150-trial tune over docs/rig/rig-owner-space.toml judged on 3 noise seeds (trial 0 is the
+    identified set; best.toml is a trial only if it beats it on the model and on the true plant),
+    then the whole robust set on the true plant must pass."""
     truth = draw_rig(seed)
     fitted = identify(tmp_path, truth, 16.0, 12.0)
     out = tmp_path / "tune"
     rc = cli("tune", "--config", fitted, "--scenario", "robust", "--true-plant", tmp_path / "true.toml",
-             "--trials", 8, "--seed", 1, "--out", out, "-q")
-    assert rc in (0, 1) and (out / "best.toml").exists()          # 1: not better, best.toml is the fitted set
+             "--space", OWNER_SPACE, "--seeds", 3, "--trials", 150, "--seed", 1, "--out", out, "-q")
+    assert rc == 0 and (out / "best.toml").exists()          # better than the identified set, every run met
     table = compare_on_true_plant(tmp_path, out / "best.toml", "robust")
     wm = table["worst_margin"]["hiftc-tuned"]
     assert wm["runs"] == 36 and table["complete"]
