@@ -18,7 +18,8 @@ Per tick (measured dt, time t):
   2. (22)-(25) forward Euler over dt with last tick's rates, then the box
      (26), the floors on ρ̂ and ĥ (p̂'s step and its ball are in `_rates`);
      (24) optionally with a leak toward μ̂(0) (kappa_mu > 0; 0 = the paper);
-  3. u_a, z1 (21), u_fd = sgn ρ̂ z1 u_a (20)  [tuned: + J θ̈_r + EI G/(s+a) z''];
+  3. u_a, z1 (21), u_fd = sgn ρ̂ z1 u_a (20)  [tuned: + J θ̈_r + EI G/(s+a) z''
+     + EI k_m BP(z''), the band-pass mode damper, off unless k_m ≠ 0];
   4. the inverse (9)-(11) over the change in u_fd → v;
   5. H(W) (17) and the rates of (22)-(25) for the next interval.
 """
@@ -41,8 +42,9 @@ from .reference import R_SIZE, R_T, deflection_time, reference_at, reference_bri
  OVERRUNS, THAW_T, FROZEN_TICKS,
  # tuned extensions
  STARTED, IE, T_PREV, ACC_R, STRAIN_STATE, S_PREV, TAU_STRAIN, TAU_FF, REPLANS,
- DEGRADED_UNTIL) = range(33)
-REF = 33                       # the reference block (rtctl.control.reference)
+ DEGRADED_UNTIL,
+ TAU_MODE, MODE_Z1, MODE_Z2) = range(36)   # the mode damper's torque and biquad states
+REF = 36                       # the reference block (rtctl.control.reference)
 S_ARRAYS = REF + R_SIZE        # then H[n], p1[n], p2[n]
 
 # -- parameters G --------------------------------------------------------------
@@ -56,8 +58,10 @@ S_ARRAYS = REF + R_SIZE        # then H[n], p1[n], p2[n]
  BRIDGE_S, STRAIN_AFTER_OVERRUN, HOLD_S,
  DEFL_RATIO, DEFL_STRETCH_S, L_LINK,
  # (24)'s leak toward mu_hat(0) (0 = the paper's (24))
- K_MU, MU_TARGET1, MU_TARGET2) = range(57)
-G_ARRAYS = 57                  # then centres c_v[n], c_zeta[n], 1/b²[n]
+ K_MU, MU_TARGET1, MU_TARGET2,
+ # [tuned] the band-pass mode damper (0 = off): gain, biquad b0 b1 b2 a1 a2 at the loop period
+ G_MODE, MODE_B0, MODE_B1, MODE_B2, MODE_A1, MODE_A2) = range(63)
+G_ARRAYS = 63                  # then centres c_v[n], c_zeta[n], 1/b²[n]
 
 
 def state_size(n: int) -> int:
@@ -267,6 +271,18 @@ def _tuned_terms(S, G, zpp0: float, t: float, dt: float) -> bool:
             tau *= G[STRAIN_AFTER_OVERRUN]
         S[TAU_STRAIN] = tau
     S[S_PREV] = s_in
+    gm = G[G_MODE]
+    if gm != 0.0:
+        # the mode damper: TAU_MODE = EI k_m BP(z''(0) − z''_r(0)), a biquad designed at the loop
+        # period (direct form II transposed); zero phase at its centre, so the hub's velocity
+        # (≈ τ/kd there) is in phase with the root moment: energy out of the mode
+        y = G[MODE_B0] * s_in + S[MODE_Z1]
+        S[MODE_Z1] = G[MODE_B1] * s_in - G[MODE_A1] * y + S[MODE_Z2]
+        S[MODE_Z2] = G[MODE_B2] * s_in - G[MODE_A2] * y
+        tau = G[EI] * gm * y
+        if t < S[DEGRADED_UNTIL]:
+            tau *= G[STRAIN_AFTER_OVERRUN]
+        S[TAU_MODE] = tau
     return True
 
 
@@ -309,6 +325,8 @@ def hiftc_step(S, G, theta: float, theta_dot: float, z_tip: float, zpp0: float,
         if not _tuned_terms(S, G, zpp0, t, dt_laws):
             return math.nan
         u_fd = u_fd + S[TAU_FF] + S[TAU_STRAIN]
+        if G[G_MODE] != 0.0:
+            u_fd = u_fd + S[TAU_MODE]
     if not math.isfinite(u_fd):
         return math.nan
     mu1 = S[MU1]

@@ -23,6 +23,10 @@ or the exact one); the extensions are the kernel's switchable terms
       −20 dB/decade, which keeps modes 3–5 (68–213 Hz) from going unstable
       through the sampled strain channel. Its DC gain G/a is finite, so a
       static strain never shifts the steady state.
+    - the mode damper (off unless mode_damping_gain ≠ 0): EI k_m BP(z''(0) −
+      z''_r(0)), a broad band-pass (scipy.signal.iirpeak at the loop rate)
+      around one high mode, in phase with the root moment there — where the
+      strain filter above is in quadrature (G/(jω)) and damps nothing.
 * the plan's duration, from a deflected start (`deflection_plan`, off in the
   shipped set): a step released from a link whose tip is far off the hub's line
   relative to the step (ρ = |z(L)| / (L |θ_d − θ0|) > deflection_ratio) gets
@@ -81,6 +85,13 @@ class TunedExtensions:
     strain_corner_rad_s: float = field(default=10.0, metadata=meta(0.0, 1e4, lo_open=True,
                                        doc="a [rad/s], the filter's corner"))
     strain_reference: bool = True                 # subtract z''_r(0) = -rho L^3 θ̈_r / (3 EI)
+    mode_damping_gain: float = field(default=0.0, metadata=meta(-1e3, 1e3,
+        doc="k_m: adds EI k_m BP(z''(0) - z''_r(0)), a band-pass on the root strain at mode_damping_hz "
+            "(0 = off)"))
+    mode_damping_hz: float = field(default=57.0, metadata=meta(0.0, 1e4, lo_open=True,
+                                   doc="[Hz] the band-pass's centre (the model's mode to damp)"))
+    mode_damping_q: float = field(default=1.0, metadata=meta(0.0, 100.0, lo_open=True,
+                                  doc="the band-pass's Q (low: broad, tolerates a frequency error)"))
     integral_rate: float = field(default=0.0, metadata=meta(0.0, 1e3,
                                  doc="λ_i [1/s]: θ_e in u_a becomes e + λ_i ∫e dt (0 = off, the paper)"))
     integral_limit_rad: float = field(default=0.01, metadata=meta(0.0, 1.0, lo_open=True,
@@ -119,6 +130,7 @@ class TunedHIFTC(HIFTC):
     strain_state = _Slot("_s", K.STRAIN_STATE)   # G/(s+a) filter output [1/m]
     tau_strain = _Slot("_s", K.TAU_STRAIN)
     tau_ff = _Slot("_s", K.TAU_FF)
+    tau_mode = _Slot("_s", K.TAU_MODE)           # the mode damper's torque (mode_damping_gain)
     _ie = _Slot("_s", K.IE)                      # ∫(θ − θ_r) dt
     replans = _Slot("_s", K.REPLANS, int)        # reference bridges after overruns
     plan_time_s = _Slot("_s", K.REF + R_T)        # the plan's duration (set at the first tick)
@@ -142,6 +154,7 @@ class TunedHIFTC(HIFTC):
         G[K.G_STRAIN] = e.strain_gain if e.strain_feedback else 0.0
         G[K.A_STRAIN] = e.strain_corner_rad_s
         G[K.EI] = e.EI_nom
+        G[K.G_MODE] = e.mode_damping_gain      # its biquad is designed in configure_loop
         G[K.L_I] = e.integral_rate
         G[K.I_LIM] = e.integral_limit_rad / e.integral_rate if e.integral_rate > 0.0 else 0.0
         # The plant ran open-loop on the held torque: measured θ, θ̇ are far from
@@ -157,6 +170,19 @@ class TunedHIFTC(HIFTC):
         G[K.DEFL_RATIO] = e.deflection_ratio if e.deflection_plan else 0.0
         G[K.DEFL_STRETCH_S] = e.deflection_stretch_s
         G[K.L_LINK] = e.L_nom
+
+    def configure_loop(self, rate_hz: float, torque_limit_nm: float) -> None:
+        super().configure_loop(rate_hz, torque_limit_nm)
+        e = self.ext
+        if e.mode_damping_gain != 0.0:
+            G = self._g
+            if not 0.0 < e.mode_damping_hz < 0.5 * rate_hz:
+                raise ConfigError(f"{WHERE}.mode_damping_hz = {e.mode_damping_hz} must lie below the loop's "
+                                  f"Nyquist frequency {0.5 * rate_hz:g} Hz; lower it or set mode_damping_gain = 0")
+            from scipy.signal import iirpeak     # unit gain and zero phase at the centre
+            b, a = iirpeak(e.mode_damping_hz, e.mode_damping_q, fs=rate_hz)
+            G[K.MODE_B0], G[K.MODE_B1], G[K.MODE_B2] = (float(v / a[0]) for v in b)
+            G[K.MODE_A1], G[K.MODE_A2] = float(a[1] / a[0]), float(a[2] / a[0])
 
     def reset(self) -> None:
         super().reset()

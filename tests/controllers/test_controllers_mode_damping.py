@@ -1,0 +1,61 @@
+"""hiftc-tuned's band-pass mode damper (`mode_damping_gain`, #20 item 5): off it changes
+nothing; on it adds EI k_m BP(z''(0) - z''_r(0)), BP = scipy.signal.iirpeak at the loop rate."""
+
+import math
+
+import numpy as np
+import pytest
+from scipy.signal import iirpeak, lfilter
+
+from rtctl.control.hiftc_tuned import create
+from rtctl.core.errors import ConfigError
+from rtctl.core.state import State
+
+RATE = 1000.0
+EI = 0.1663
+
+
+def _ticks(n=400, f_hz=57.0):
+    # the hub at rest on its set-point (theta_r = theta_d: no reference strain), a root
+    # curvature oscillating at the damper's centre
+    return [State(theta=0.0, theta_d=0.0, z_tip=0.0, zpp0=0.02 * math.sin(2 * math.pi * f_hz * k / RATE))
+            for k in range(n)]
+
+
+def _run(params):
+    c = create({"EI_nom": EI, **params})
+    c.configure_loop(RATE, 1.0)
+    c.reset()
+    v, tau = [], []
+    for k, x in enumerate(_ticks()):
+        v.append(c.step(x, k / RATE, 1.0 / RATE if k else 0.0))
+        tau.append(c.tau_mode)
+    return c, v, tau
+
+
+def test_off_by_default_and_its_other_keys_change_nothing():
+    c = create()
+    assert c.ext.mode_damping_gain == 0.0                  # the shipped set: off
+    _, v0, tau0 = _run({})
+    _, v1, tau1 = _run({"mode_damping_hz": 80.0, "mode_damping_q": 5.0})
+    assert v0 == v1                                        # to the bit
+    assert tau0 == tau1 == [0.0] * len(tau0)
+
+
+def test_on_it_is_the_scipy_band_pass_of_the_root_strain():
+    k_m, f0, q = 0.8, 57.0, 2.0
+    _, _, tau = _run({"mode_damping_gain": k_m, "mode_damping_hz": f0, "mode_damping_q": q})
+    zpp = np.array([x.zpp0 for x in _ticks()])
+    b, a = iirpeak(f0, q, fs=RATE)
+    want = EI * k_m * lfilter(b, a, zpp)
+    assert np.max(np.abs(np.array(tau) - want)) <= 1e-12 * np.max(np.abs(want))
+    # at its centre, in steady state: unit gain, zero phase — the torque in phase with the strain
+    late = slice(300, None)
+    assert np.array(tau)[late] == pytest.approx(EI * k_m * zpp[late], abs=1e-3 * EI * k_m * 0.02)
+
+
+def test_a_centre_above_nyquist_is_a_one_line_error():
+    c = create({"mode_damping_gain": 1.0, "mode_damping_hz": 300.0})
+    with pytest.raises(ConfigError, match="mode_damping_hz"):
+        c.configure_loop(500.0, 1.0)
+    create({"mode_damping_hz": 300.0}).configure_loop(500.0, 1.0)     # off: not checked
