@@ -251,6 +251,14 @@ def _tuned_errors(S, G, theta: float, theta_dot: float, theta_d: float, z_tip: f
 
 
 @kernel
+def _softened(S, G, tau: float, t: float) -> float:
+    """A strain channel's torque, softer while host stalls are recent (STRAIN_AFTER_OVERRUN)."""
+    if t < S[DEGRADED_UNTIL]:
+        tau *= G[STRAIN_AFTER_OVERRUN]
+    return tau
+
+
+@kernel
 def _tuned_terms(S, G, zpp0: float, t: float, dt: float) -> bool:
     """[tuned] TAU_FF = J θ̈_r and TAU_STRAIN = EI G/(s+a) (z''(0) − z''_r(0)),
     Tustin at the measured dt; False if the strain input is not finite."""
@@ -266,10 +274,7 @@ def _tuned_terms(S, G, zpp0: float, t: float, dt: float) -> bool:
             a = G[A_STRAIN]
             S[STRAIN_STATE] = ((1.0 - a * c) * S[STRAIN_STATE]
                                + gs * c * (s_in + S[S_PREV])) / (1.0 + a * c)
-        tau = G[EI] * S[STRAIN_STATE]
-        if t < S[DEGRADED_UNTIL]:       # host stalls are recent: a softer strain channel
-            tau *= G[STRAIN_AFTER_OVERRUN]
-        S[TAU_STRAIN] = tau
+        S[TAU_STRAIN] = _softened(S, G, G[EI] * S[STRAIN_STATE], t)
     S[S_PREV] = s_in
     gm = G[G_MODE]
     if gm != 0.0:
@@ -279,10 +284,7 @@ def _tuned_terms(S, G, zpp0: float, t: float, dt: float) -> bool:
         y = G[MODE_B0] * s_in + S[MODE_Z1]
         S[MODE_Z1] = G[MODE_B1] * s_in - G[MODE_A1] * y + S[MODE_Z2]
         S[MODE_Z2] = G[MODE_B2] * s_in - G[MODE_A2] * y
-        tau = G[EI] * gm * y
-        if t < S[DEGRADED_UNTIL]:
-            tau *= G[STRAIN_AFTER_OVERRUN]
-        S[TAU_MODE] = tau
+        S[TAU_MODE] = _softened(S, G, G[EI] * gm * y, t)
     return True
 
 
