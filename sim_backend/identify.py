@@ -544,7 +544,7 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
              progress: Progress | None = None, span: tuple[float, float] | None = None,
              holdout_span: tuple[float, float] | None = None, fit_effects: str | None = None) -> Identification:
     """Fit BASE's model to `runs` (see the module doc); a refused fit whose hub zero moved from a
-    record's first reading is repeated with it held (`hub_zero_band`), and the pass whose fitted
+    record's first reading is repeated with it held (`zero_band`), and the pass whose fitted
     records' Σ NRMSE² is lower is returned.
     The arguments are `identify_pass`'s."""
     args = dict(fit=fit, holdout=holdout, progress=progress, span=span, holdout_span=holdout_span,
@@ -553,14 +553,13 @@ def identify(runs: list[str], base_spec: str, *, fit: str | None = None, holdout
     if not (free.refused and free.hub_zero_moved):
         return free
     held = identify_pass(runs, base_spec, hub_zero_pinned=True, **args)
-    cost = {id(i): sum(v * v for v in i.nrmse.values()) for i in (free, held)}
-    won, lost = (held, free) if cost[id(held)] < cost[id(free)] else (free, held)
+    c_free, c_held = (sum(v * v for v in i.nrmse.values()) for i in (free, held))
+    won, how, c_won, c_lost = (held, "held", c_held, c_free) if c_held < c_free else (free, "free", c_free, c_held)
     won.warnings.append(
         f"the fit was repeated with the hub's zero held within {HUB_ZERO_COUNTS:g} encoder counts of each "
         "record's first reading in the starts' fits (the first, with it free, was refused: "
-        + "; ".join(free.refused) + "); kept the one "
-        + ("with it held" if won is held else "with it free")
-        + f", whose fit NRMSE is lower (sum of squares {cost[id(won)]:.4g} against {cost[id(lost)]:.4g})")
+        + "; ".join(free.refused) + f"); kept the one with it {how}, whose fit NRMSE is lower "
+        f"(sum of squares {c_won:.4g} against {c_lost:.4g})")
     return won
 
 
@@ -583,8 +582,8 @@ def identify_pass(runs: list[str], base_spec: str, *, fit: str | None = None, ho
             is driven from the record's start.
         fit_effects: rig effects to fit besides (EFFECTS' names, comma-separated), "auto"
             (those the score test finds in the records after the plain fit) or None.
-        hub_zero_pinned: hold each record's θ offset near its first reading in every fit but the
-            last (`hub_zero_band`).
+        hub_zero_pinned: hold each record's θ offset within `zero_band` of its first reading in
+            every fit but the last (`model.hub_zero_band`).
     Returns:
         The Identification (its `refused` says whether the quality gate passed)."""
     from rtctl.run.config import load_run_config
@@ -592,7 +591,6 @@ def identify_pass(runs: list[str], base_spec: str, *, fit: str | None = None, ho
     t_start = time.perf_counter()
     cfg = load_run_config(base_spec)
     model = RigModel(base_config(cfg.plant.factory_config()))
-    model.hub_zero_pinned = hub_zero_pinned
     keys = parse_fit_keys(fit, model)
     effect_keys, auto = parse_effects(fit_effects, keys)
     asked = list(effect_keys)
@@ -605,6 +603,8 @@ def identify_pass(runs: list[str], base_spec: str, *, fit: str | None = None, ho
     held_out = [load_recording(r) for r in holdout] if holdout else (list(full) if holdout_span else [])
     for r in recs + held_out:
         check_same_rig(r, model, base_spec)
+    band = zero_band(model, recs)
+    model.hub_zero_band = band if hub_zero_pinned else None
     warnings: list[str] = []
     adc = model.base.resolved("adc_range_v") or 0.0
     strain_range = adc if adc > 0 else (DAQ_RANGE_V if not _strain_is_angle(recs) else 0.0)
@@ -764,8 +764,7 @@ def identify_pass(runs: list[str], base_spec: str, *, fit: str | None = None, ho
         measured={"rho": model.base.link_params().rho, "L": model.base.link_params().L},
         refused=refused, starts=starts, strain_unit=strain_unit, unjudged=sorted(still), still=still_rms,
         correlation=correlation, profiles=intervals,
-        hub_zero_moved=any(abs(nu.theta_offset - float(r.theta[0])) > zero_band(model, recs)
-                           for r, nu in zip(recs, pb.nuisances(x))))
+        hub_zero_moved=any(abs(nu.theta_offset - float(r.theta[0])) > band for r, nu in zip(recs, pb.nuisances(x))))
 
 
 def quality_gate(nrmse: dict, holdout_nrmse: dict, stderr: dict, values: dict, keys: list[str],
@@ -983,12 +982,6 @@ def zero_band(model: RigModel, recs: list[Recording]) -> float:
     return HUB_ZERO_COUNTS * q if q > 0 else HUB_ZERO_BAND_RAD
 
 
-def hub_zero_band(model: RigModel, recs: list[Recording]) -> float | None:
-    """The θ offset's band about each record's first reading in a fit: `zero_band` with
-    `model.hub_zero_pinned`, else None (free)."""
-    return zero_band(model, recs) if model.hub_zero_pinned else None
-
-
 def _grown_fit(model, recs, keys, values, nus, progress, stage, label,
                window: float = FIRST_WINDOW_S, delay: float = 0.0) -> tuple[Problem, object]:
     """Least squares on growing windows — the first FIRST_WINDOW_S (`window`) of each
@@ -997,17 +990,17 @@ def _grown_fit(model, recs, keys, values, nus, progress, stage, label,
     with the cycles fitted), then the whole records; channels scaled by their
     spread, the delay at `delay` (0: the starts')."""
     longest = max(r.duration_s for r in recs)
-    band = hub_zero_band(model, recs)
     w = window
     while w < longest:
         stage(f"start {label}: first {w:g} s of {longest:.1f} s")
         pb = Problem(model, [r.slice(w) for r in recs], keys, values, delay=delay, nuisance=nus, progress=progress,
-                     zero_band=band)
+                     zero_band=model.hub_zero_band)
         sol = pb.solve(max_nfev=40, tol=1e-6)
         values, nus = pb.values(sol.x), pb.nuisances(sol.x)
         w *= 2.0
     stage(f"start {label}: {len(recs)} record(s), {sum(r.duration_s for r in recs):.1f} s")
-    pb = Problem(model, recs, keys, values, delay=delay, nuisance=nus, progress=progress, zero_band=band)
+    pb = Problem(model, recs, keys, values, delay=delay, nuisance=nus, progress=progress,
+                 zero_band=model.hub_zero_band)
     return pb, pb.solve(max_nfev=60, tol=1e-6)
 
 
@@ -1033,7 +1026,7 @@ def fit_records(model, recs, keys, starts, progress, stage, delays=PROFILE_DELAY
         if prune and FIRST_WINDOW_S < longest:
             stage(f"start {label}: first {FIRST_WINDOW_S:g} s of {longest:.1f} s")
             pb = Problem(model, [r.slice(FIRST_WINDOW_S) for r in recs], keys, values, nuisance=nus,
-                         progress=progress, delay=start_delay, zero_band=hub_zero_band(model, recs))
+                         progress=progress, delay=start_delay, zero_band=model.hub_zero_band)
             sol = pb.solve(max_nfev=40, tol=1e-6)
         else:
             pb, sol = _grown_fit(model, recs, keys, values, nus, progress, stage, label, delay=start_delay)
@@ -1051,7 +1044,7 @@ def fit_records(model, recs, keys, starts, progress, stage, delays=PROFILE_DELAY
         stage(f"delay profile: {d} period(s)")
         model.sensor_periods = 0
         pd = Problem(model, recs, keys, values, delay=float(d), nuisance=nus, progress=progress,
-                     zero_band=hub_zero_band(model, recs))
+                     zero_band=model.hub_zero_band)
         sd = pd.solve(max_nfev=30, tol=1e-6)
         tries = [(0, float(d), pd, sd)] + (at_the_sensors(model, recs, keys, d, pd, sd, progress, stage) if d else [])
         for sp, din, p_, s_ in tries:
@@ -1061,7 +1054,7 @@ def fit_records(model, recs, keys, starts, progress, stage, delays=PROFILE_DELAY
     model.sensor_periods = sp
     stage("fit with the input delay")
     pb = Problem(model, recs, keys, pd.values(sd.x), delay=float(d), nuisance=pd.nuisances(sd.x),
-                 progress=progress, fit_delay=True, zero_band=hub_zero_band(model, recs))
+                 progress=progress, fit_delay=True, zero_band=model.hub_zero_band)
     sol = pb.solve(max_nfev=40, tol=1e-6)
     sig = []
     for r, (pt, ps), s0 in zip(recs, pb.predictions(sol.x), pb.sigmas):
@@ -1093,7 +1086,7 @@ def at_the_sensors(model, recs, keys, d: int, pd: Problem, sd, progress, stage) 
     stage(f"delay profile: {d} period(s) at the sensors")
     model.sensor_periods = d
     ps = Problem(model, recs, keys, pd.values(sd.x), delay=0.0, nuisance=pd.nuisances(sd.x), progress=progress,
-                 zero_band=hub_zero_band(model, recs))
+                 zero_band=model.hub_zero_band)
     ss = ps.solve(max_nfev=30, tol=1e-6)
     model.sensor_periods = 0
     return [(d, 0.0, ps, ss)]

@@ -92,9 +92,9 @@ class RigModel:
         # is given: from rest the two are the same, from an initial deflection the sensors' delays
         # its free response too (identify chooses, `identify.fit_records`).
         self.sensor_periods = 0
-        # Whether identify's fits but the last hold the hub's zero (θ offset) near each record's first
-        # reading (`identify.hub_zero_band`): its second pass after a refused fit.
-        self.hub_zero_pinned = False
+        # How far identify's fits but the last keep the hub's zero (θ offset) from each record's first
+        # reading [rad] (`identify.zero_band`), or None (free): its second pass after a refused fit.
+        self.hub_zero_band: float | None = None
 
     # -- parameter values -------------------------------------------------------
     @property

@@ -1,5 +1,5 @@
 """The hub's zero in a fit (#21): a refused fit whose θ offset left the record's first reading
-is repeated with it held (`identify.hub_zero_band`), and the pass that fits the records better
+is repeated with it held (`identify.zero_band`), and the pass that fits the records better
 is kept.
 
 The case that needed it: closed-loop tip-mass draw 3 (8 s from 2 cm, the sensors one period
@@ -37,9 +37,8 @@ def test_a_held_zero_bounds_each_records_offset_about_its_first_reading(record):
     model = _model()
     q = model.encoder_quantum()
     assert q > 0
-    assert ident_mod.hub_zero_band(model, [record]) is None          # the first pass: free
-    model.hub_zero_pinned = True
-    band = ident_mod.hub_zero_band(model, [record])
+    assert model.hub_zero_band is None                                # the first pass: free
+    band = ident_mod.zero_band(model, [record])
     assert band == ident_mod.HUB_ZERO_COUNTS * q
     keys = ["EI", "I"]
     free = Problem(model, [record], keys, model.base_values())
