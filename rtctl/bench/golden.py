@@ -83,6 +83,9 @@ def provenance() -> str:
 # snapped to that next sample: the new time is never later and at most one period
 # earlier (2 ms: the slowest rate of the robust set is 500 Hz).
 REDEFINED = {"settling_time_s": 2e-3, "tip_below_1mm_after_s": 2e-3}
+# Metrics added since the reference (new keys, nothing else of a run changes): compared where the
+# reference has them.
+ADDED = ("torque_limit_tick_fraction",)
 
 
 def _results_differ(want: str, got: str) -> list[str]:
@@ -93,6 +96,9 @@ def _results_differ(want: str, got: str) -> list[str]:
     bad = []
     for ra, rb in zip(a, b):
         where = f"robust/results {ra.get('scenario')} {ra.get('controller')}"
+        for key in ADDED:
+            if key not in ra["metrics"]:
+                rb["metrics"].pop(key, None)
         for key, bound in REDEFINED.items():
             old, new = ra["metrics"].pop(key, None), rb["metrics"].pop(key, None)
             if (old is None) != (new is None) or (old is not None and not 0.0 <= old - new <= bound):

@@ -21,6 +21,9 @@ METRIC_KEYS = (
     "tip_below_1mm_after_s", "max_abs_tip_after_1p5s_m", "max_abs_tip_after_2p5s_m",
     "peak_abs_torque_nm", "torque_energy",
 )
+# The fraction of ticks whose command the safety supervisor clipped at its torque limit
+# (`rtctl run`'s "saturated" line); a study's runs carry it (it needs the limit).
+TORQUE_LIMIT_KEY = "torque_limit_tick_fraction"
 
 
 def _stays_within_after(t: np.ndarray, dev: np.ndarray, band: float, strict: bool = False) -> float | None:
@@ -53,21 +56,34 @@ def _max_abs_after(t: np.ndarray, x: np.ndarray, t0: float) -> float | None:
     return float(np.max(np.abs(x[sel]))) if np.any(sel) else None
 
 
-def compute_metrics(t, theta, theta_d, z_tip, tau) -> dict:
+def torque_limit_fraction(tau, torque_limit_nm: float) -> float | None:
+    """The fraction of ticks at the torque limit: |τ| beyond the limit, so clipped to it
+    (the safety supervisor's `saturated_ticks` over the ticks: limit_step counts
+    u > lim or u < -lim on the command before limiting, `tau_cmd`). None: no ticks."""
+    tau = np.asarray(tau, float)
+    if tau.size == 0:
+        return None
+    lim = float(torque_limit_nm)
+    return int(np.count_nonzero((tau > lim) | (tau < -lim))) / tau.size
+
+
+def compute_metrics(t, theta, theta_d, z_tip, tau, torque_limit_nm: float | None = None) -> dict:
     """Metrics of one run.
 
     t, theta, theta_d, z_tip, tau: equal-length 1-D arrays (θ_d may vary, the
     step size is taken from its final value and θ(0)). `tau` is the torque the
     actuator path demanded (before safety limiting), so a run that *needs* more
-    than the actuator limit shows it.
+    than the actuator limit shows it. With `torque_limit_nm` (the supervisor's limit),
+    also TORQUE_LIMIT_KEY: the fraction of ticks at that limit.
     """
     t = np.asarray(t, float)
     theta = np.asarray(theta, float)
     theta_d = np.broadcast_to(np.asarray(theta_d, float), t.shape)
     z_tip = np.asarray(z_tip, float)
     tau = np.asarray(tau, float)
+    limited = {} if torque_limit_nm is None else {TORQUE_LIMIT_KEY: torque_limit_fraction(tau, torque_limit_nm)}
     if t.size < 2:
-        return {k: None for k in METRIC_KEYS}
+        return {**{k: None for k in METRIC_KEYS}, **limited}
     target = float(theta_d[-1])
     step = target - float(theta[0])
     err = theta - theta_d
@@ -96,18 +112,20 @@ def compute_metrics(t, theta, theta_d, z_tip, tau) -> dict:
         "max_abs_tip_after_2p5s_m": _max_abs_after(t, z_tip, t[0] + 2.5),
         "peak_abs_torque_nm": float(np.max(np.abs(tau))),
         "torque_energy": energy,
+        **limited,
     }
 
 
-def metrics_from_ticks(cols: dict) -> dict:
-    """Metrics from recorded tick columns (name → array), preferring truth."""
+def metrics_from_ticks(cols: dict, torque_limit_nm: float | None = None) -> dict:
+    """Metrics from recorded tick columns (name → array), preferring truth; with
+    `torque_limit_nm`, the fraction of ticks at it too (compute_metrics)."""
     def pick(true_name, est_name):
         x = np.asarray(cols[true_name], float) if true_name in cols else None
         if x is not None and x.size and np.all(np.isfinite(x)):
             return x
         return np.asarray(cols[est_name], float)
     return compute_metrics(cols["t"], pick("true_theta", "theta"), cols["theta_d"],
-                           pick("true_z_tip", "z_tip"), cols["tau_cmd"])
+                           pick("true_z_tip", "z_tip"), cols["tau_cmd"], torque_limit_nm)
 
 
 def motor_current(cols: dict, drive) -> dict:

@@ -15,7 +15,8 @@ controller does not know — and how the run goes:
     plant = { EI = { scale = 0.9 }, hub_friction_nm_s = 0.003 }   # the true plant: any simulator
                                    # [plant] key, absolute or relative (rtctl.study.true_plant)
     torque_limit_nm = 1.0          # actuator limit the criteria check against
-    criteria = "study"             # "completion": judged only on completing without a trip
+    criteria = "study"             # the criteria set (rtctl.study.study): study | completion | wide
+    also_judged_by = ["wide"]      # sets reported beside (passes, worst margin), not deciding the pass
     seeds = 3                      # judged over sensor-noise seeds 0, 1, 2: on the worst (default 1)
 
 A `[defaults]` table gives keys every scenario of the file starts from, and a
@@ -59,7 +60,7 @@ SCENARIO_DIR = Path(__file__).resolve().parent.parent / "presets" / "scenarios"
 _RUN_FIELDS = {f.name: f for f in fields(RunSection)}
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
 _FILE_KEYS = ("defaults", "scenario", "matrix", "envelope")
-CRITERIA = ("study", "completion")
+CRITERIA = ("study", "completion", "wide")   # rtctl.study.study.CRITERIA_SETS
 
 
 @dataclass(frozen=True)
@@ -77,10 +78,13 @@ class Scenario:
     # relative ({scale = F}, {add = D}) to the config / --true-plant.
     plant: dict = field(default_factory=dict)
     torque_limit_nm: float = field(default=1.0, metadata=meta(0.0, 100.0, lo_open=True))
-    # What a run is judged by: "study" = the study's criteria (rtctl.study.study), "completion" =
-    # only that it completes without a trip (a robustness case, e.g. a mismatched plant,
-    # that a tuning set holds to "must not trip" rather than to the step-response bounds).
-    criteria: str = field(default="study", metadata=meta(choices=CRITERIA, doc="study | completion"))
+    # The criteria set a run is judged by (rtctl.study.study.CRITERIA_SETS): "study" = the study's
+    # criteria, "completion" = only that it completes without a trip (a robustness case, e.g. a
+    # mismatched plant, that a tuning set holds to "must not trip" rather than to the
+    # step-response bounds), "wide" = #20 item 5's bounds over the +-20 % envelope.
+    criteria: str = field(default="study", metadata=meta(choices=CRITERIA, doc=" | ".join(CRITERIA)))
+    # Criteria sets reported beside it (passes, worst margin) without deciding the pass.
+    also_judged_by: tuple[str, ...] = ()
     # Sensor-noise seeds a run of the scenario is judged over (the simulator's plant.seed = the
     # config's + 0 .. seeds - 1): the criteria on the worst, the spread reported (--seeds K).
     seeds: int = field(default=1, metadata=meta(1, 1000, doc="noise seeds judged over"))
@@ -91,6 +95,9 @@ class Scenario:
             raise ConfigError(f"scenario name {self.name!r} is not allowed; use letters, digits, '.', '_' "
                               "and '-' (it names files)")
         fault_schedule_from(self.faults, where="faults")
+        for c in self.also_judged_by:
+            if c not in CRITERIA:
+                raise ConfigError(f"also_judged_by: unknown criteria set {c!r}; use any of {', '.join(CRITERIA)}")
         true_plant.check_table(self.plant, "plant")
 
     # -- what the study and the tables need --------------------------------
@@ -114,6 +121,7 @@ class Scenario:
             "faults": self.faults_label, "fault_spec": to_mapping(self.faults),
             "plant": dict(self.plant), "torque_limit_nm": self.torque_limit_nm,
             "criteria": self.criteria,
+            **({"also_judged_by": list(self.also_judged_by)} if self.also_judged_by else {}),
             **({"seeds": self.seeds} if self.seeds != 1 else {}),
         }
 
@@ -123,6 +131,16 @@ class Scenario:
         if isinstance(seeds, bool) or not isinstance(seeds, int) or not 1 <= seeds <= 1000:
             raise ConfigError(f"--seeds = {seeds!r} is out of range; allowed: an integer in [1, 1000]")
         return replace(self, seeds=seeds)
+
+    def with_criteria(self, name: str | None) -> "Scenario":
+        """Judged by criteria set `name` (--criteria; None: its own); its own set, if
+        another, is then reported beside (also_judged_by)."""
+        if name is None or name == self.criteria:
+            return self
+        if name not in CRITERIA:
+            raise ConfigError(f"--criteria: unknown criteria set {name!r}; use one of {', '.join(CRITERIA)}")
+        also = tuple(dict.fromkeys(c for c in (self.criteria, *self.also_judged_by) if c != name))
+        return replace(self, criteria=name, also_judged_by=also)
 
     def with_duration(self, duration_s: float | None) -> "Scenario":
         if duration_s is None:

@@ -15,8 +15,13 @@ them against the criteria of issue #3, which are written into table.json:
 * every run: peak |τ| (the torque the actuator path demanded, before safety
   limiting) ≤ the scenario's actuator limit, and the run completed.
 
-A scenario with `criteria = "completion"` is judged on completing alone (no
-trip): the robustness cases a tuning set holds to "must not trip".
+These are the criteria set `study`, one of the named sets of CRITERIA_SETS a
+scenario is judged by (its `criteria` key, or `rtctl compare --criteria NAME`
+for every scenario): `completion` is completing alone (no trip), the robustness
+cases a tuning set holds to "must not trip"; `wide` is issue #20 item 5's bounds
+over the ±20 % envelope (completed, settling ≤ 1.5 s, max |z(L)| after 2.5 s
+< 2 mm, ≤ 5 % of ticks at the torque limit). A scenario's `also_judged_by` sets
+are reported beside (passes, worst margin) without deciding its pass.
 """
 
 from __future__ import annotations
@@ -27,7 +32,7 @@ import math
 import os
 import tempfile
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable, Iterable
 
@@ -40,9 +45,9 @@ from ..control.factories import create_controller
 from ..core import registry
 from ..core.errors import ConfigError, RtctlError
 from .executor import ExecutorSpec, TaskPool, parse_spec
-from ..run.metrics import METRIC_KEYS, metrics_from_ticks
+from ..run.metrics import METRIC_KEYS, TORQUE_LIMIT_KEY, metrics_from_ticks, torque_limit_fraction
 from ..run.runner import run
-from .scenarios import Scenario
+from .scenarios import CRITERIA, Scenario
 from . import true_plant
 
 CONTROLLERS = registry.CONTROLLERS.compare_defaults()   # hiftc-paper, hiftc-tuned, bc, pdc
@@ -57,6 +62,43 @@ SMALL_TIP_BOUNDS = (("settling_time_s", "<=", 0.7), ("steady_state_error_rad", "
 LARGE_TIP_BOUNDS = (("settling_time_s", "<=", 1.2), ("steady_state_error_rad", "<=", 3e-3),
                     ("overshoot_pct", "<=", 5.0), ("max_abs_tip_after_1p5s_m", "<", 2e-3),
                     ("max_abs_tip_after_2p5s_m", "<", 1e-3))
+# A bound given as a string is the scenario's attribute of that name.
+PEAK_TORQUE_BOUND = ("peak_abs_torque_nm", "<=", "torque_limit_nm")
+# #20 item 5: over the ±20 % envelope every run "settles (2 %) within 1.5 s, has |z(L)| < 2 mm
+# after 2.5 s and spends <= 5 % of ticks at the torque limit" (and completes without a trip).
+WIDE_BOUNDS = (("settling_time_s", "<=", 1.5), ("max_abs_tip_after_2p5s_m", "<", 2e-3),
+               (TORQUE_LIMIT_KEY, "<=", 0.05))
+
+
+@dataclass(frozen=True)
+class CriteriaSet:
+    """Bounds (metric, op, bound) a run is judged by besides completing (every set
+    requires that): `bounds` on every run, then by the initial tip deflection
+    `small_tip` (|z(L)(0)| < LARGE_TIP_M) or `large_tip`."""
+
+    doc: str
+    bounds: tuple = ()
+    small_tip: tuple = ()
+    large_tip: tuple = ()
+
+
+CRITERIA_SETS = {
+    "study": CriteriaSet("issue #3's step-response criteria, two tiers by the initial tip deflection",
+                         bounds=(PEAK_TORQUE_BOUND,), small_tip=SMALL_TIP_BOUNDS, large_tip=LARGE_TIP_BOUNDS),
+    "completion": CriteriaSet("completes without a trip (a robustness case: must not trip)"),
+    "wide": CriteriaSet("issue #20 item 5, over the +-20 % envelope: completes without a trip, settles (2 %) "
+                        "within 1.5 s, max |z(L)| after 2.5 s below 2 mm, <= 5 % of ticks at the torque limit",
+                        bounds=WIDE_BOUNDS),
+}
+if tuple(CRITERIA_SETS) != CRITERIA:       # the scenario files' choices (rtctl.study.scenarios)
+    raise AssertionError(f"CRITERIA_SETS {tuple(CRITERIA_SETS)} != scenarios.CRITERIA {CRITERIA}")
+
+
+def criteria_set(name: str, where: str = "--criteria") -> str:
+    """`name` if it names a criteria set, else one ConfigError line naming them."""
+    if name not in CRITERIA_SETS:
+        raise ConfigError(f"{where}: unknown criteria set {name!r}; use one of {', '.join(CRITERIA_SETS)}")
+    return name
 
 
 def tuned_name(controllers: Iterable[str]) -> str | None:
@@ -64,24 +106,31 @@ def tuned_name(controllers: Iterable[str]) -> str | None:
     return next((c for c in controllers if registry.CONTROLLERS.canonical(c) == TUNED), None)
 
 
-def criteria() -> dict:
-    """The criteria as written into table.json."""
+def criteria(name: str = "study") -> dict:
+    """A criteria set as written into table.json (the `study` set: its tiers by
+    the initial tip, then "all")."""
     def table(bounds):
-        return {m: {"op": op, "bound": b} for m, op, b in bounds}
+        return {m: {"op": op, "bound": _bound_text(b)} for m, op, b in bounds}
+    c = CRITERIA_SETS[name]
+    tiers = {"initial_tip_below_0.05m": table(c.small_tip), "initial_tip_0.05m_and_above": table(c.large_tip)} \
+        if c.small_tip or c.large_tip else {}
     return {
-        "applies_to": TUNED,
-        "initial_tip_below_0.05m": table(SMALL_TIP_BOUNDS),
-        "initial_tip_0.05m_and_above": table(LARGE_TIP_BOUNDS),
-        "all": {"peak_abs_torque_nm": {"op": "<=", "bound": "scenario torque_limit_nm (default 1.0)"},
-                "stop_reason": {"op": "==", "bound": "completed"}},
+        "name": name, "doc": c.doc, "applies_to": TUNED, **tiers,
+        "all": {**table(c.bounds), "stop_reason": {"op": "==", "bound": "completed"}},
         "notes": ("metrics against theta_d from t = 0 (rtctl.run.metrics); settling = 2 % band of the step, "
                   "held to the end, the band edge's last crossing on the samples' linear interpolant; SSE = mean |theta - theta_d| over the last second; peak torque is "
-                  "the actuator path's output before safety limiting"),
+                  "the actuator path's output before safety limiting; torque_limit_tick_fraction = the fraction "
+                  "of ticks the safety supervisor clipped at its torque limit"),
     }
 
 
+def _bound_text(b):
+    return f"scenario {b} (default 1.0)" if isinstance(b, str) else b
+
+
 def bounds_for(s: Scenario) -> tuple:
-    return LARGE_TIP_BOUNDS if abs(s.initial_tip_m) >= LARGE_TIP_M else SMALL_TIP_BOUNDS
+    c = CRITERIA_SETS[s.criteria]
+    return c.large_tip if abs(s.initial_tip_m) >= LARGE_TIP_M else c.small_tip
 
 
 # The tip criteria "max |z(L)| after T s": their metric -> T [s] (rtctl.run.metrics)
@@ -94,11 +143,10 @@ def tip_criteria(s: Scenario) -> list[tuple[float, float]]:
 
 
 def checks_for(s: Scenario) -> tuple:
-    """(metric, op, bound) of every criterion a run of `s` is judged by, besides
-    completing (a `criteria = "completion"` scenario: that alone)."""
-    if s.criteria == "completion":
-        return ()
-    return bounds_for(s) + (("peak_abs_torque_nm", "<=", s.torque_limit_nm),)
+    """(metric, op, bound) of every criterion a run of `s` is judged by (its criteria
+    set's), besides completing; a string bound resolved on `s`."""
+    return tuple((m, op, getattr(s, b) if isinstance(b, str) else b)
+                 for m, op, b in bounds_for(s) + CRITERIA_SETS[s.criteria].bounds)
 
 
 WORST_MARGIN = -10.0        # a failed run, a metric that never happened; margins are clipped here
@@ -298,8 +346,8 @@ class RunOutcome:
     profiles: tuple | None = None                   # (t[nt], y[ny], Z[nt, ny])
     error: str = ""
     seed: int = 0                                   # the noise seed of this run (config's + seed)
-    # Judged over several noise seeds: [{"seed", "margin", "pass"}] of every seed; this
-    # outcome is the worst seed's (worst_of_seeds).
+    # Judged over several noise seeds: [{"seed", "margin", "pass", "metrics", "stop_reason"}] of
+    # every seed; this outcome is the worst seed's (worst_of_seeds).
     seed_runs: list = field(default_factory=list)
 
 
@@ -314,10 +362,12 @@ def run_one(job: tuple) -> RunOutcome:
         res = run(cfg, record_dir=None, telemetry=None, realtime_tuning=False,
                   record_profile_hz=PROFILE_HZ if figures else 0.0)
     except RtctlError as e:       # a trip raised from inside the loop, a bad config...
-        return RunOutcome(s.name, controller, {k: None for k in METRIC_KEYS}, f"error: {e}",
+        return RunOutcome(s.name, controller, {k: None for k in (*METRIC_KEYS, TORQUE_LIMIT_KEY)}, f"error: {e}",
                           time.perf_counter() - t0, error=str(e), seed=noise_seed)
     cols = res.columns
-    metrics = res.summary.get("metrics") or metrics_from_ticks(cols)   # (the summary's, from the same columns)
+    metrics = dict(res.summary.get("metrics") or metrics_from_ticks(cols))   # (the summary's, from the same columns)
+    # at the limit the supervisor clipped to (the config's, the scenario's and the plant's least)
+    metrics[TORQUE_LIMIT_KEY] = torque_limit_fraction(cols["tau_cmd"], res.summary["safety"]["torque_limit_nm"])
     out = RunOutcome(s.name, controller, metrics, res.stop_reason, time.perf_counter() - t0, seed=noise_seed)
     if figures:
         sl = _decimate(len(cols["t"]))
@@ -352,14 +402,37 @@ def worst_of_seeds(s: Scenario, runs: list[RunOutcome]) -> RunOutcome:
     if len(runs) == 1:
         return runs[0]
     runs = sorted(runs, key=lambda o: o.seed)
-    rows = [{"seed": o.seed, "margin": run_margin(o, s), "pass": evaluate(o.metrics, s, o.stop_reason)[0]}
-            for o in runs]
+    rows = [{"seed": o.seed, "margin": run_margin(o, s), "pass": evaluate(o.metrics, s, o.stop_reason)[0],
+             "metrics": o.metrics, "stop_reason": o.stop_reason} for o in runs]
     worst = min(range(len(runs)), key=lambda i: (rows[i]["margin"], i))
     drawn = runs[0]                     # the figures are seed 0's (seed_jobs records its traces only)
     out = runs[worst]
     return RunOutcome(out.scenario, out.controller, out.metrics, out.stop_reason, sum(o.wall_s for o in runs),
                       traces=drawn.traces, profiles=drawn.profiles, error=out.error, seed=out.seed,
                       seed_runs=rows)
+
+
+def judged_by(s: Scenario, o: RunOutcome, name: str) -> tuple[Scenario, RunOutcome]:
+    """(s, o) as criteria set `name` judges them: the scenario with that set, the outcome
+    of its worst seed under it (each seed's metrics are in `o.seed_runs`)."""
+    s = replace(s, criteria=name, also_judged_by=())
+    if not o.seed_runs:
+        return s, o
+    runs = [RunOutcome(o.scenario, o.controller, r["metrics"], r["stop_reason"], 0.0, seed=r["seed"])
+            for r in o.seed_runs]
+    worst = worst_of_seeds(s, runs)
+    worst.wall_s, worst.traces, worst.profiles = o.wall_s, o.traces, o.profiles
+    return s, worst
+
+
+def misses(failed_lists: Iterable[list[str]]) -> dict:
+    """{criterion or 'stopped: REASON': how many runs miss it}, from `evaluate`'s failed lists."""
+    out: dict[str, int] = {}
+    for failed in failed_lists:
+        for f in failed:
+            key = f if f.startswith("stopped: ") else f.split(" ")[0]
+            out[key] = out.get(key, 0) + 1
+    return out
 
 
 # -- the study ----------------------------------------------------------------
@@ -382,7 +455,14 @@ class StudyResult:
         if o.seed_runs:                    # judged on the worst of several noise seeds
             ms = [r["margin"] for r in o.seed_runs]
             row["seeds"] = {"worst_seed": o.seed, "margins": ms, "spread": max(ms) - min(ms),
-                            "passes": sum(r["pass"] for r in o.seed_runs)}
+                            "passes": sum(r["pass"] for r in o.seed_runs),
+                            TORQUE_LIMIT_KEY: [r["metrics"].get(TORQUE_LIMIT_KEY) for r in o.seed_runs]}
+        if s.also_judged_by:               # the sets reported beside, each on its own worst seed
+            row["also_judged_by"] = {}
+            for name in s.also_judged_by:
+                s2, o2 = judged_by(s, o, name)
+                ok2, failed2 = evaluate(o2.metrics, s2, o2.stop_reason)
+                row["also_judged_by"][name] = {"pass": ok2, "failed": failed2, "worst_seed": o2.seed}
         return row
 
     def rows(self) -> list[dict]:
@@ -395,14 +475,33 @@ class StudyResult:
         """The controller run as hiftc-tuned (its name or an alias such as `hiftc`), else None."""
         return tuned_name(self.controllers)
 
-    def worst_margin(self, c: str) -> dict | None:
+    def judged_by(self) -> dict:
+        """{criteria set: how many scenarios it judges} (CRITERIA_SETS order)."""
+        n = {name: sum(s.criteria == name for s in self.scenarios) for name in CRITERIA_SETS}
+        return {k: v for k, v in n.items() if v}
+
+    def also_judged_by(self) -> tuple:
+        """The criteria sets some scenario reports beside its own (CRITERIA_SETS order)."""
+        return tuple(name for name in CRITERIA_SETS if any(name in s.also_judged_by for s in self.scenarios))
+
+    def worst_margin(self, c: str, criteria: str | None = None) -> dict | None:
         """Controller c's worst normalised margin over the finished scenarios (`score`:
         min over runs and criteria of 1 - value/bound), where it binds, and the largest spread of
-        a scenario's margin over its noise seeds; None if none finished."""
-        done = [s for s in self.scenarios if (s.name, c) in self.outcomes]
+        a scenario's margin over its noise seeds; None if none finished. `criteria`: under that
+        set, reported beside (also_judged_by), over the scenarios that report it."""
+        done = [s for s in self.scenarios if (s.name, c) in self.outcomes
+                and (criteria is None or criteria in s.also_judged_by)]
         if not done:
             return None
-        sc = score(done, {s.name: self.outcomes[(s.name, c)] for s in done})
+        if criteria is None:
+            sc = score(done, {s.name: self.outcomes[(s.name, c)] for s in done})
+        else:
+            pairs = [judged_by(s, self.outcomes[(s.name, c)], criteria) for s in done]
+            sc = score([p[0] for p in pairs], {p[0].name: p[1] for p in pairs})
+            return {"criteria": criteria, "margin": sc["margin"], "criterion": sc["binding_criterion"],
+                    "scenario": sc["binding_scenario"], "passes": sc["passes"], "runs": sc["runs"],
+                    "worst_values": sc["worst_values"],
+                    "misses": misses([evaluate(o.metrics, s, o.stop_reason)[1] for s, o in pairs])}
         out = {"margin": sc["margin"], "criterion": sc["binding_criterion"], "scenario": sc["binding_scenario"],
                "passes": sc["passes"], "runs": sc["runs"]}
         spread = [(max(r["margin"] for r in o.seed_runs) - min(r["margin"] for r in o.seed_runs), s.name)
@@ -511,7 +610,8 @@ _MD_COLS = (("overshoot_pct", "OS %", "{:.2f}"), ("settling_time_s", "t_s [s]", 
             ("tip_below_1mm_after_s", "abs z(L) < 1 mm after [s]", "{:.3f}"),
             ("max_abs_tip_after_1p5s_m", "max abs z(L) after 1.5 s [mm]", "mm"),
             ("max_abs_tip_after_2p5s_m", "after 2.5 s [mm]", "mm"),
-            ("peak_abs_torque_nm", "peak abs tau [N m]", "{:.3f}"), ("torque_energy", "int tau^2 dt", "{:.4f}"))
+            ("peak_abs_torque_nm", "peak abs tau [N m]", "{:.3f}"),
+            (TORQUE_LIMIT_KEY, "ticks at tau limit [%]", "%"), ("torque_energy", "int tau^2 dt", "{:.4f}"))
 
 
 def _cell(v, fmt: str) -> str:
@@ -519,6 +619,8 @@ def _cell(v, fmt: str) -> str:
         return "never"
     if not math.isfinite(v):
         return str(v)
+    if fmt == "%":
+        return f"{v * 100:.2f}"
     return f"{v * 1000:.3f}" if fmt == "mm" else fmt.format(v)
 
 
@@ -552,18 +654,28 @@ def table_markdown(study: StudyResult) -> str:
     if not study.complete:
         out += [f"**INCOMPLETE (interrupted): {len(rows)} of {len(study.scenarios) * len(study.controllers)} "
                 "runs finished; only those are below.**", ""]
-    header = ["scenario", "controller"] + [h for _, h, _ in _MD_COLS] + ["pass"]
+    also = study.also_judged_by()
+    header = ["scenario", "controller"] + [h for _, h, _ in _MD_COLS] + ["pass"] + [f"pass ({a})" for a in also]
     out.append("| " + " | ".join(header) + " |")
     out.append("|" + "---|" * len(header))
     for r in rows:
         m = r["metrics"]
         cells = [r["scenario"], r["controller"]] + [_cell(m.get(k), f) for k, _, f in _MD_COLS]
         cells.append("PASS" if r["pass"] else "fail")
+        judged = r.get("also_judged_by", {})
+        cells += [("PASS" if judged[a]["pass"] else "fail") if a in judged else "" for a in also]
         out.append("| " + " | ".join(cells) + " |")
-    out += ["", "## Pass count", ""]
+    out += ["", "## Pass count", "", f"judged by {judged_text(study)}", ""]
     for c in study.controllers:
         n = sum(1 for r in rows if r["controller"] == c and r["pass"])
         out.append(f"- `{c}`: {n}/{len(study.scenarios)}")
+    for a in also:
+        out += ["", f"Beside, criteria set `{a}` ({CRITERIA_SETS[a].doc}):", ""]
+        for c in study.controllers:
+            w = study.worst_margin(c, a)
+            if w is not None:
+                out.append(f"- `{c}`: {w['passes']}/{w['runs']}, worst margin {w['margin']:+.4f} "
+                           f"({w['criterion']} on {w['scenario']}); worst values: {worst_values_text(w)}")
     out += ["", "## Worst margin", "",
             "min over the runs and criteria of 1 - value/bound (> 0: every criterion met; a failed run is "
             f"{WORST_MARGIN:g}); with several noise seeds each scenario is judged on its worst seed.", ""]
@@ -574,9 +686,13 @@ def table_markdown(study: StudyResult) -> str:
                        + (f"; {w['seeds']} noise seeds, largest spread of a scenario's margin over its seeds "
                           f"{w['largest_seed_spread']:.4f} ({w['largest_spread_scenario']})" if "seeds" in w else ""))
     out += ["", "## Criteria (for hiftc-tuned; the others are judged by the same bounds)", ""]
-    out.append("- initial tip < 50 mm: " + ", ".join(f"{k} {op} {b:g}" for k, op, b in SMALL_TIP_BOUNDS))
-    out.append("- initial tip >= 50 mm: " + ", ".join(f"{k} {op} {b:g}" for k, op, b in LARGE_TIP_BOUNDS))
-    out.append("- all: peak_abs_torque_nm <= the scenario's torque_limit_nm (1.0 N m by default), run completed")
+    for name in [*study.judged_by(), *also]:
+        c = CRITERIA_SETS[name]
+        out.append(f"- `{name}`: {c.doc}")
+        if c.small_tip or c.large_tip:
+            out.append("  - initial tip < 50 mm: " + _bounds_text(c.small_tip))
+            out.append("  - initial tip >= 50 mm: " + _bounds_text(c.large_tip))
+        out.append("  - all: " + ", ".join([_bounds_text(c.bounds)] * bool(c.bounds) + ["run completed"]))
     note = gains_note(study)
     if note:
         out += ["", "## Effective gains of the HIFTC sets (at u_a = 0, t = 0)", ""] + note
@@ -587,12 +703,45 @@ def table_markdown(study: StudyResult) -> str:
     return "\n".join(out) + "\n"
 
 
+def _bounds_text(bounds) -> str:
+    def b_(b):
+        return f"the scenario's {b} (1.0 N m by default)" if isinstance(b, str) else f"{b:g}"
+    return ", ".join(f"{k} {op} {b_(b)}" for k, op, b in bounds)
+
+
+def judged_text(study: StudyResult) -> str:
+    """Which criteria sets judged the study: `study` (36), or `study` (30), `completion` (6)."""
+    return ", ".join(f"`{k}` ({n})" for k, n in study.judged_by().items())
+
+
+def worst_values_text(w: dict) -> str:
+    """The worst value of each criterion's metric and the misses (StudyResult.worst_margin
+    under a set reported beside)."""
+    def one(k, v):
+        if v is None:
+            return f"{k} never"
+        return f"{k} {v * 100:.2f} %" if k == TORQUE_LIMIT_KEY else f"{k} {v:.4g}"
+    text = ", ".join(one(k, v) for k, v in w.get("worst_values", {}).items())
+    miss = w.get("misses")
+    return text + ("; misses: " + ", ".join(f"{k} {n}" for k, n in miss.items()) if miss else "")
+
+
 def table_json(study: StudyResult, provenance: dict | None = None) -> dict:
     """Everything to rerun the study: the resolved config, the --param overrides,
     each scenario's settings (and, in `provenance`, the command, the scenario
-    file's contents and hash, the versions)."""
+    file's contents and hash, the versions). `criteria` is the set that judged the
+    most scenarios; `judged_by` counts the scenarios each set judged, and
+    `criteria_sets` has every set that judged or was reported beside."""
     rows = study.rows()
-    return {"criteria": criteria(), "controllers": list(study.controllers),
+    judged = study.judged_by()
+    also = study.also_judged_by()
+    extra = {}
+    if also:
+        extra["also_judged_by"] = {a: {c: study.worst_margin(c, a) for c in study.controllers} for a in also}
+    return {"criteria": criteria(max(judged, key=judged.get)), "judged_by": judged,
+            "criteria_sets": {name: criteria(name) for name in dict.fromkeys([*judged, *also])},
+            **extra,
+            "controllers": list(study.controllers),
             "complete": study.complete, "runs_finished": len(rows),
             "runs_total": len(study.scenarios) * len(study.controllers),
             "config": (study.config or study_config(None)).record(),

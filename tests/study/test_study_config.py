@@ -68,7 +68,7 @@ def test_compare_config_runs_what_an_independent_run_config_runs(scen, tmp_path)
         "actuator.bouc_wen": {"mu1": 0.25, "mu2": 0.35, "beta": 1.0, "n": 1.2, "chi": 0.8}})
     res = run(by_hand, record_dir=None, telemetry=None, realtime_tuning=False)
     assert got.stop_reason == res.stop_reason == "completed"
-    assert got.metrics == metrics_from_ticks(res.columns)
+    assert got.metrics == metrics_from_ticks(res.columns, res.summary["safety"]["torque_limit_nm"])   # + at the limit
     cols = res.columns
     assert not all(cols["theta"] == cols["true_theta"])     # 4096-count encoder: metrics use the truth
     plain = run_study(scen, ("hiftc-tuned",), jobs=1).outcomes[("rig", "hiftc-tuned")]

@@ -38,6 +38,7 @@ def register(sub) -> None:
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="override every scenario's duration [s]")
     options.add_seeds(p)
+    options.add_criteria(p)
     p.add_argument("--sensitivity", type=float, default=None, metavar="H",
                    help="after the study, rerun it once per true-plant parameter (EI, rho, L, I, T, c, friction, "
                         "gauge gain, motor) times (1 + H), e.g. 1e-5: the worst margin's change and the pass/fail "
@@ -96,10 +97,12 @@ def main(args) -> int:
     from ...study.executor import TaskPool, parse_spec
     from ...study.figures import write_figures
     from ...study.scenarios import load_scenarios
-    from ...study.study import TUNED, run_study, scenario_line, study_config, write_tables
+    from ...study.study import TUNED, judged_text, run_study, scenario_line, study_config, worst_values_text, \
+        write_tables
 
     config = study_config(args.config, options.plant_overrides(args.plant_opt), options.true_plant(args.true_plant))
-    scenarios = [s.with_duration(args.duration).with_seeds(args.seeds) for s in load_scenarios(args.scenario)]
+    scenarios = [s.with_duration(args.duration).with_seeds(args.seeds).with_criteria(args.criteria)
+                 for s in load_scenarios(args.scenario)]
     controllers = _controllers(args.controller)
     params = options.controller_params(args.param, controllers, CONTROLLERS)
     spec = parse_spec(args.jobs, args.cluster)
@@ -143,6 +146,13 @@ def main(args) -> int:
             pngs += write_figures(s, {c: study.outcomes[(s.name, c)] for c in controllers}, out)
     rows = study.rows()
     print()
+    for a in study.also_judged_by():          # reported beside; the judging set's counts come last
+        print(f"  beside, criteria set {a}:")
+        for c in controllers:
+            w = study.worst_margin(c, a)
+            print(f"  {c:<12} passes {w['passes']}/{w['runs']} under {a}, worst margin {w['margin']:+.4f} "
+                  f"({w['criterion']} on {w['scenario']}); worst {worst_values_text(w)}")
+    print(f"  judged by {judged_text(study).replace('`', '')}:")
     for c in controllers:
         n = sum(1 for r in rows if r["controller"] == c and r["pass"])
         w = study.worst_margin(c)

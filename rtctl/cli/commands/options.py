@@ -7,6 +7,7 @@
     --plant-opt KEY=VALUE            any [plant] key of the config
     --true-plant FILE|KEY=V,...      a study's true plant apart from the config (compare, tune)
     --seeds K                        sensor-noise seeds each scenario is judged over (compare, tune)
+    --criteria NAME                  the criteria set every scenario is judged by (compare, tune)
     --quiet, -q                      no progress/status display
 
 An old spelling keeps working for a release (`--record`, `--controllers`, the
@@ -127,6 +128,15 @@ def add_seeds(p) -> None:
     p.add_argument("--seeds", type=int, default=None, metavar="K",
                    help="judge each scenario over K sensor-noise seeds (the simulator's seed + 0 .. K-1): the "
                         "criteria on the worst, the spread reported (default: the scenario's `seeds`, 1)")
+
+
+def add_criteria(p) -> None:
+    """--criteria NAME: the criteria set every scenario is judged by (rtctl.study.study.CRITERIA_SETS)."""
+    p.add_argument("--criteria", default=None, metavar="NAME",
+                   help="judge every scenario by this criteria set: study (#3's step-response bounds), "
+                        "completion (no trip), wide (#20 item 5: settling <= 1.5 s, |z(L)| < 2 mm after 2.5 s, "
+                        "<= 5 %% of ticks at the torque limit); the scenario's own set is then reported beside "
+                        "(default: each scenario's `criteria`, study)")
 
 
 def add_quiet(p, help: str = "no progress display") -> None:

@@ -73,6 +73,7 @@ def register(sub) -> None:
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="override every scenario's duration [s]")
     options.add_seeds(p)
+    options.add_criteria(p)
     p.add_argument("--storage", default=None, metavar="FILE",
                    help="Optuna journal file of the study (default: DIR/study.journal)")
     p.add_argument("--resume", action="store_true",
@@ -103,10 +104,11 @@ def main(args) -> int:
     config = study_config(args.config, overrides)
     controller = config.data["controller"]["name"]
     truth = options.true_plant(args.true_plant)
-    scenarios = [s.with_duration(args.duration).with_seeds(args.seeds) for s in load_scenarios(args.scenario)]
+    scenarios = [s.with_duration(args.duration).with_seeds(args.seeds).with_criteria(args.criteria)
+                 for s in load_scenarios(args.scenario)]
     validate = args.validate or (args.scenario if truth else None)
-    held_out = ([s.with_duration(args.duration).with_seeds(args.seeds) for s in load_scenarios(validate)]
-                if validate else None)
+    held_out = ([s.with_duration(args.duration).with_seeds(args.seeds).with_criteria(args.criteria)
+                 for s in load_scenarios(validate)] if validate else None)
     # the validation's plant: the true plant when one is given, else the config's
     val_config = study_config(args.config, overrides, truth) if truth else config
     space = T.load_space(args.space, controller)
