@@ -493,17 +493,15 @@ class StudyResult:
                 and (criteria is None or criteria in s.also_judged_by)]
         if not done:
             return None
-        if criteria is None:
-            sc = score(done, {s.name: self.outcomes[(s.name, c)] for s in done})
-        else:
-            pairs = [judged_by(s, self.outcomes[(s.name, c)], criteria) for s in done]
-            sc = score([p[0] for p in pairs], {p[0].name: p[1] for p in pairs})
-            return {"criteria": criteria, "margin": sc["margin"], "criterion": sc["binding_criterion"],
-                    "scenario": sc["binding_scenario"], "passes": sc["passes"], "runs": sc["runs"],
-                    "worst_values": sc["worst_values"],
-                    "misses": misses([evaluate(o.metrics, s, o.stop_reason)[1] for s, o in pairs])}
+        pairs = [(s, self.outcomes[(s.name, c)]) for s in done]
+        if criteria is not None:
+            pairs = [judged_by(s, o, criteria) for s, o in pairs]
+        sc = score([s for s, _ in pairs], {s.name: o for s, o in pairs})
         out = {"margin": sc["margin"], "criterion": sc["binding_criterion"], "scenario": sc["binding_scenario"],
-               "passes": sc["passes"], "runs": sc["runs"]}
+               "passes": sc["passes"], "runs": sc["runs"], "worst_values": sc["worst_values"],
+               "misses": misses([evaluate(o.metrics, s, o.stop_reason)[1] for s, o in pairs])}
+        if criteria is not None:
+            return {"criteria": criteria, **out}
         spread = [(max(r["margin"] for r in o.seed_runs) - min(r["margin"] for r in o.seed_runs), s.name)
                   for s in done if (o := self.outcomes[(s.name, c)]).seed_runs]
         if spread:
@@ -668,7 +666,8 @@ def table_markdown(study: StudyResult) -> str:
     out += ["", "## Pass count", "", f"judged by {judged_text(study)}", ""]
     for c in study.controllers:
         n = sum(1 for r in rows if r["controller"] == c and r["pass"])
-        out.append(f"- `{c}`: {n}/{len(study.scenarios)}")
+        w = study.worst_margin(c)
+        out.append(f"- `{c}`: {n}/{len(study.scenarios)}" + (f"; worst values: {worst_values_text(w)}" if w else ""))
     for a in also:
         out += ["", f"Beside, criteria set `{a}` ({CRITERIA_SETS[a].doc}):", ""]
         for c in study.controllers:

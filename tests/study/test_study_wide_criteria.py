@@ -166,7 +166,8 @@ def test_compare_records_the_set_that_judged(tmp_path, capsys):
     assert main(["compare", "--config", "rotflex", "--scenario", str(f), "--controller", "hiftc-tuned",
                  "--jobs", "1", "--quiet", "--figures", "off", "--criteria", "wide", "--out", str(out)]) == 1
     lines = capsys.readouterr().out.strip().splitlines()
-    assert lines[-3] == "  judged by wide (1):" and lines[-2].startswith("  hiftc-tuned  passes 0/1, worst margin")
+    assert lines[-4] == "  judged by wide (1):" and lines[-3].startswith("  hiftc-tuned  passes 0/1, worst margin")
+    assert "misses: settling_time_s 1" in lines[-2] and "torque_limit_tick_fraction" in lines[-2]
     assert any(x.startswith("  hiftc-tuned  passes ") and "under study" in x for x in lines)
     data = json.loads((out / "table.json").read_text())
     assert data["judged_by"] == {"wide": 1} and data["criteria"]["name"] == "wide"

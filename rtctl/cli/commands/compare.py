@@ -159,6 +159,7 @@ def main(args) -> int:
         print(f"  {c:<12} passes {n}/{len(scenarios)}, worst margin {w['margin']:+.4f} ({w['criterion']} on "
               f"{w['scenario']})" + (f"; {w['seeds']} noise seeds, largest spread {w['largest_seed_spread']:.4f}"
                                      if "seeds" in w else ""))
+        print(f"  {'':<12} worst {worst_values_text(w)}")
     print(f"wrote {md}, {js}" + (f" and {len(pngs)} figure(s)" if pngs else "")
           + f" in {study.wall_s:.1f} s")
     if sens is not None:
