@@ -94,13 +94,6 @@ if tuple(CRITERIA_SETS) != CRITERIA:       # the scenario files' choices (rtctl.
     raise AssertionError(f"CRITERIA_SETS {tuple(CRITERIA_SETS)} != scenarios.CRITERIA {CRITERIA}")
 
 
-def criteria_set(name: str, where: str = "--criteria") -> str:
-    """`name` if it names a criteria set, else one ConfigError line naming them."""
-    if name not in CRITERIA_SETS:
-        raise ConfigError(f"{where}: unknown criteria set {name!r}; use one of {', '.join(CRITERIA_SETS)}")
-    return name
-
-
 def tuned_name(controllers: Iterable[str]) -> str | None:
     """The one of `controllers` that is hiftc-tuned, by its name or an alias (`hiftc`); else None."""
     return next((c for c in controllers if registry.CONTROLLERS.canonical(c) == TUNED), None)
