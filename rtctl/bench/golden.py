@@ -4,8 +4,12 @@ A refactor that claims "behaviour unchanged" must leave every deterministic
 output identical to the bit. This records, through the operator's CLI only
 (so the same script measures any version of rtctl):
 
-* the tick arrays of 10 s lockstep runs of `paper-sim` and `rotflex`, both with
-  the paper's faults (42) and Bouc–Wen hysteresis (the presets' defaults);
+* the tick arrays of 10 s lockstep runs of `paper-sim`, the one-filter `rotflex`
+  of 122927c (preset `rotflex-one-filter`: `rotflex` until #20; case
+  `rotflex`, so references saved before the switch still check) and the
+  `rotflex` preset since #20 (its stiffness bank, hub rate and mode damper; case
+  `rotflex-bank`), each with the paper's faults (42) and Bouc–Wen hysteresis
+  (the presets' defaults);
 * the per-scenario metrics of `rtctl compare --scenario robust` (table.json).
 
     python -m rtctl.bench.golden save REF.npz     # on the reference commit
@@ -34,7 +38,8 @@ import pyarrow.parquet as pq
 
 CASES = {
     "paper-sim": ["--config", "paper-sim"],
-    "rotflex": ["--config", "rotflex"],
+    "rotflex": ["--config", "rotflex-one-filter"],
+    "rotflex-bank": ["--config", "rotflex"],
 }
 HOST_COLUMNS = ("wake_latency_us", "compute_us", "wall_s")
 # Columns renamed since the reference: {name in the reference: name now}.

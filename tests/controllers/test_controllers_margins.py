@@ -114,7 +114,7 @@ def test_sample_kick_is_the_filters_own_jump_on_one_encoder_count(mode_noise):
     from rtctl.run.config import load_run_config
     from rtctl.study.sensitivity import count_kick
     over = None if mode_noise is None else {"estimator.kalman.mode_noise": mode_noise}
-    cfg = load_run_config("rotflex", over)
+    cfg = load_run_config("rotflex-one-filter", over)
     plant = create_plant("sim", {k: v for k, v in cfg.plant.factory_config().items() if k != "name"})
     est = build_estimator(cfg.estimator, plant.describe(), cfg.run.rate_hz)
     dt, count = 1.0 / cfg.run.rate_hz, 2 * math.pi / 4096
@@ -127,7 +127,7 @@ def test_sample_kick_is_the_filters_own_jump_on_one_encoder_count(mode_noise):
         est.S[:] = saved
         st = est.update(Measurement(theta=theta, strain_v=0.1), dt, dt)
         out.append((st.theta, st.theta_dot, st.zpp0))
-    k = count_kick("rotflex", over)
+    k = count_kick("rotflex-one-filter", over)
     got = [b - a for a, b in zip(*out)]
     # round-off of each run's predict-correct step and output O s, from its operands
     # (γ_m times the sizes of the summed terms), twice (two runs), plus the kick's own O K e

@@ -27,7 +27,7 @@ HOST = ("compute_us", "wall_s")     # the host's timing columns, not the run's a
 
 
 def _bank_cfg(**kalman):
-    return load_run_config("rotflex", {f"estimator.kalman.{k}": v for k, v in kalman.items()})
+    return load_run_config("rotflex-one-filter", {f"estimator.kalman.{k}": v for k, v in kalman.items()})
 
 
 def _drive(ei_scale: float, est, seconds: float = 2.5, seed: int = 4):
@@ -55,8 +55,8 @@ def _estimator(cfg):
 
 
 def test_off_by_default_and_a_bank_of_one_is_the_filter_to_the_bit():
-    assert load_run_config("rotflex").estimator.kalman.stiffness_bank == ()
-    one = _estimator(load_run_config("rotflex"))
+    assert load_run_config("rotflex-one-filter").estimator.kalman.stiffness_bank == ()
+    one = _estimator(load_run_config("rotflex-one-filter"))
     bank = _estimator(_bank_cfg(stiffness_bank=[1.0]))
     assert type(one) is KalmanEstimator and type(bank) is KalmanBank
     rng = np.random.default_rng(2)
@@ -80,8 +80,8 @@ def test_off_by_default_and_a_bank_of_one_is_the_filter_to_the_bit():
 def test_a_bank_of_one_in_the_fused_loop_is_the_run_to_the_bit():
     over = {"run.pace": "lockstep", "run.duration_s": 1.0, "telemetry.enabled": False,
             "plant.initial_tip_m": 0.088}
-    a = run(load_run_config("rotflex", over), record_dir=None, telemetry=None)
-    b = run(load_run_config("rotflex", {**over, "estimator.kalman.stiffness_bank": [1.0]}),
+    a = run(load_run_config("rotflex-one-filter", over), record_dir=None, telemetry=None)
+    b = run(load_run_config("rotflex-one-filter", {**over, "estimator.kalman.stiffness_bank": [1.0]}),
             record_dir=None, telemetry=None)
     for n in a.names:
         if n not in HOST:

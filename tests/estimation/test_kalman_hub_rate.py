@@ -24,7 +24,7 @@ KEY = "estimator.kalman.hub_rate_corner_rad_s"
 
 
 def _estimator(over=None):
-    cfg = load_run_config("rotflex", {"run.rate_hz": 1.0 / H, **(over or {})})
+    cfg = load_run_config("rotflex-one-filter", {"run.rate_hz": 1.0 / H, **(over or {})})
     return build_estimator(cfg.estimator, SimPlant(SimConfig(preset="rotflex")).describe(), 1.0 / H)
 
 
@@ -110,7 +110,7 @@ def test_a_stiffness_bank_feeds_back_its_selected_filters_hub_rate():
 def _closed_loop(wc: float):
     """rotflex at 500 Hz, fault-free, no hysteresis, from rest, the link's EI 6 % below the
     filter's and the controller's model (the late mode-3 growth of docs/study.md "Diagnosis")."""
-    cfg = load_run_config("rotflex", {
+    cfg = load_run_config("rotflex-one-filter", {
         "plant.EI": EI * 0.94, "run.rate_hz": 500.0, "run.duration_s": 8.0, "run.pace": "lockstep",
         "actuator.faults": "none", "actuator.hysteresis": False, "plant.initial_tip_m": 0.0,
         "telemetry.enabled": False, "run.rt_priority": 0, "run.lock_memory": False, "run.cpu": -1, KEY: wc})

@@ -16,7 +16,7 @@ KEY = "estimator.kalman.mode_noise_modes"
 
 
 def _design(over=None):
-    cfg = load_run_config("rotflex", over)
+    cfg = load_run_config("rotflex-one-filter", over)
     plant = create_plant("sim", {k: v for k, v in cfg.plant.factory_config().items() if k != "name"})
     return build_estimator(cfg.estimator, plant.describe(), cfg.run.rate_hz).design, 1.0 / cfg.run.rate_hz
 
@@ -33,7 +33,7 @@ def test_the_lowest_modes_only_cut_the_count_kick():
     """rotflex's kick of one encoder count: 0.103 N m with mode noise on all 19 modes, 0.0054 N m on
     the lowest two (measured 24 Dec 2026; 1e-6 relative: the Riccati solution's round-off, ~1e-10,
     with room for another BLAS)."""
-    full, low = count_kick("rotflex"), count_kick("rotflex", {KEY: 2})
+    full, low = count_kick("rotflex-one-filter"), count_kick("rotflex-one-filter", {KEY: 2})
     assert full.tau == pytest.approx(-0.10325377230230257, rel=1e-6)
     assert low.tau == pytest.approx(-0.005360959874958303, rel=1e-6)
     assert abs(low.theta_dot) < 0.02 * abs(full.theta_dot)

@@ -176,7 +176,7 @@ def test_a_long_step_predicts_exactly():
 
 
 def test_rotflex_preset_runs_on_the_kalman_filter():
-    cfg = load_run_config("rotflex", {"run.pace": "lockstep", "run.duration_s": 1.0, "telemetry.enabled": False})
+    cfg = load_run_config("rotflex-one-filter", {"run.pace": "lockstep", "run.duration_s": 1.0, "telemetry.enabled": False})
     from rtctl.run.runner import run
     res = run(cfg, record_dir=None, telemetry=None, realtime_tuning=False)
     assert res.stop_reason == "completed"
@@ -190,7 +190,7 @@ def test_rotflex_preset_runs_on_the_kalman_filter():
 
 def _build(over: dict, plant_over: dict | None = None):
     plant = SimPlant(SimConfig(**{"preset": "rotflex", **(plant_over or {})}))
-    cfg = load_run_config("rotflex", {f"estimator.kalman.{k}": v for k, v in over.items()})
+    cfg = load_run_config("rotflex-one-filter", {f"estimator.kalman.{k}": v for k, v in over.items()})
     return build_estimator(cfg.estimator, plant.describe(), 1000.0)
 
 
@@ -240,7 +240,7 @@ def test_kalman_compiled_and_python_give_the_same_bits(ny):
 
 
 def _rotflex_estimator():
-    cfg = load_run_config("rotflex")
+    cfg = load_run_config("rotflex-one-filter")
     plant = SimPlant(SimConfig(preset="rotflex", actuator="srv02", encoder_counts_per_rev=4096,
                                tip_sensor=False))
     return build_estimator(cfg.estimator, plant.describe(), 1000.0)

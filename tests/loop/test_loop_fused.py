@@ -61,10 +61,10 @@ needs_jit = pytest.mark.skipif(not jit.ENABLED, reason="fusion needs compiled ke
     ("paper-sim", {"estimator.strain_lowpass_hz": 12.0, "estimator.strain_lowpass_scope": "all"},
      "filters_update -> hiftc_step -> bouc_wen_stage -> fault_stage"),
     # Kalman (in the call: kalman_update), motor, gauge noise
-    ("rotflex", {}, "kalman_update -> hiftc_step -> bouc_wen_stage -> fault_stage"),
-    ("rotflex", {"actuator.faults": "none"}, "kalman_update -> hiftc_step -> bouc_wen_stage"),
+    ("rotflex-one-filter", {}, "kalman_update -> hiftc_step -> bouc_wen_stage -> fault_stage"),
+    ("rotflex-one-filter", {"actuator.faults": "none"}, "kalman_update -> hiftc_step -> bouc_wen_stage"),
     # the robust preset's option: the controller's outputs from the lowest modes (in G, same kernel)
-    ("rotflex", {"estimator.kalman.control_modes": 2}, "kalman_update -> hiftc_step -> bouc_wen_stage -> fault_stage"),
+    ("rotflex-one-filter", {"estimator.kalman.control_modes": 2}, "kalman_update -> hiftc_step -> bouc_wen_stage -> fault_stage"),
     ("paper-sim", {"actuator.hysteresis": False, "actuator.faults": "WINDOWS"},
      "filters_update -> hiftc_step -> fault_stage"),
     ("paper-sim", {"actuator.faults": "none", "controller.name": "hiftc"},
@@ -72,7 +72,7 @@ needs_jit = pytest.mark.skipif(not jit.ENABLED, reason="fusion needs compiled ke
     ("paper-sim", {"actuator.hysteresis": False, "actuator.faults": "none"}, "filters_update -> hiftc_step"),
     # a Python controller: the stages in one call after it
     ("paper-sim", {"controller.name": "pdc"}, "bouc_wen_stage -> fault_stage"),
-    ("rotflex", {"controller.name": "bc"}, "bouc_wen_stage -> fault_stage"),
+    ("rotflex-one-filter", {"controller.name": "bc"}, "bouc_wen_stage -> fault_stage"),
 ])
 def test_the_fused_chain_is_the_per_block_chain_to_the_bit(monkeypatch, windows, preset, over, chain):
     over = {k: windows() if v == "WINDOWS" else v for k, v in over.items()}
@@ -97,7 +97,7 @@ def test_the_fused_chain_is_the_per_block_chain_to_the_bit(monkeypatch, windows,
 @needs_jit
 @pytest.mark.parametrize("preset, chain", [
     ("paper-sim", "fused: sim_sample -> sample_check -> filters_update -> hiftc_step"),
-    ("rotflex", "fused: sim_sample -> sample_check -> kalman_update -> hiftc_step")])
+    ("rotflex-one-filter", "fused: sim_sample -> sample_check -> kalman_update -> hiftc_step")])
 def test_a_trip_in_the_fused_chain_stops_and_zeroes_as_per_block(monkeypatch, preset, chain):
     a, b = _both(monkeypatch, preset, {"safety.tip_limit_m": 0.05, "plant.initial_tip_m": 0.088})
     assert a.summary["command_chain"].startswith(chain)
@@ -108,7 +108,7 @@ def test_a_trip_in_the_fused_chain_stops_and_zeroes_as_per_block(monkeypatch, pr
 
 
 @needs_jit
-@pytest.mark.parametrize("preset, est", [("rotflex", "kalman_update"), ("paper-sim", "filters_update")])
+@pytest.mark.parametrize("preset, est", [("rotflex-one-filter", "kalman_update"), ("paper-sim", "filters_update")])
 def test_host_stalls_in_the_fused_chain_are_the_per_block_ticks(monkeypatch, preset, est):
     # measured steps of whole periods: the Kalman filter's own matrices for each (its Python
     # path, then the chain on its estimate; the first tick primes it), the differentiators'
@@ -160,8 +160,8 @@ def test_the_fused_blocks_are_read_for_the_row_in_one_call_with_the_same_columns
 
 
 @pytest.mark.parametrize("preset, over", [
-    ("rotflex", {}),                                             # motor current, gauge noise
-    ("rotflex", {"plant.sensor_delay": True, "plant.tachometer": True, "plant.tip_sensor": True}),
+    ("rotflex-one-filter", {}),                                             # motor current, gauge noise
+    ("rotflex-one-filter", {"plant.sensor_delay": True, "plant.tachometer": True, "plant.tip_sensor": True}),
     ("paper-sim", {"plant.encoder_counts_per_rev": 4096}),
 ])
 def test_the_simulators_read_in_one_call_is_its_read_per_step_to_the_bit(monkeypatch, preset, over):
@@ -215,16 +215,16 @@ def _glitch(kind: str, at: int):
 @needs_jit
 @pytest.mark.parametrize("preset, over, glitch, reason", [
     ("paper-sim", {}, "nan", "nan_guard"),              # the filters pass the NaN on: the call's limit trips
-    ("rotflex", {}, "nan", "nan_guard"),                # the Kalman filter's Python path, then limit
-    ("rotflex", {}, "jump", "theta_jump"),              # the call's sample checks trip
+    ("rotflex-one-filter", {}, "nan", "nan_guard"),                # the Kalman filter's Python path, then limit
+    ("rotflex-one-filter", {}, "jump", "theta_jump"),              # the call's sample checks trip
     ("paper-sim", {}, "backwards", "time_backwards"),
-    ("rotflex", {}, "stale", "stale_sensor"),
+    ("rotflex-one-filter", {}, "stale", "stale_sensor"),
     ("paper-sim", {}, "stop", "plant_fault"),           # the plant's stop reason: per block
     ("paper-sim", {"safety.theta_max": 0.2625}, None, "theta_limit"),
-    ("rotflex", {"safety.max_consecutive_missed": 2}, "stalls", "overrun"),
-    ("rotflex", {"safety.torque_limit_nm": 0.02, "safety.chatter_limit_fraction": 0.5}, None, "chatter"),
-    ("rotflex", {"safety.innovation_bound": 1e-3, "safety.innovation_grace_s": 0.0}, None, "estimator_diverged"),
-    ("rotflex", {"safety.gauge_tip_factor": 20.0}, None, "gauge_tip_limit"),
+    ("rotflex-one-filter", {"safety.max_consecutive_missed": 2}, "stalls", "overrun"),
+    ("rotflex-one-filter", {"safety.torque_limit_nm": 0.02, "safety.chatter_limit_fraction": 0.5}, None, "chatter"),
+    ("rotflex-one-filter", {"safety.innovation_bound": 1e-3, "safety.innovation_grace_s": 0.0}, None, "estimator_diverged"),
+    ("rotflex-one-filter", {"safety.gauge_tip_factor": 20.0}, None, "gauge_tip_limit"),
 ])
 def test_every_safety_exit_of_the_fused_tick_is_the_per_block_one(monkeypatch, preset, over, glitch, reason):
     # each trip the supervisor's kernels can return, in the fused tick and per block: the same
@@ -256,10 +256,14 @@ def test_every_safety_exit_of_the_fused_tick_is_the_per_block_one(monkeypatch, p
 
 
 @needs_jit
-def test_a_row_column_the_call_does_not_have_keeps_safety_and_the_row_per_block(monkeypatch):
+@pytest.mark.parametrize("preset, over", [
+    ("rotflex-one-filter", {"estimator.kalman.stiffness_bank": [0.95, 1.0, 1.05]}),
+    ("rotflex", {}),        # the preset: its 12-filter bank, the hub rate and the mode damper
+])
+def test_a_row_column_the_call_does_not_have_keeps_safety_and_the_row_per_block(monkeypatch, preset, over):
     # the stiffness bank records ei_scale_hat, which its kernel's outputs do not carry: the
     # estimator and the chain stay one call, the checks, the limit and the row per block
-    a, b = _both(monkeypatch, "rotflex", {"estimator.kalman.stiffness_bank": [0.95, 1.0, 1.05]})
+    a, b = _both(monkeypatch, preset, over)
     assert a.summary["command_chain"] == ("fused: bank_update -> hiftc_step -> bouc_wen_stage -> fault_stage "
                                           "(safety and row per block: row column 'ei_scale_hat' "
                                           "(estimator KalmanBank) is not in the fused call)")
@@ -293,13 +297,13 @@ def _upset(kind: str, plant, safety_of):
 
 @needs_jit
 @pytest.mark.parametrize("preset, kind, reason", [
-    ("rotflex", "jump", "theta_jump"),               # the call's sample checks trip: the rest in Python
+    ("rotflex-one-filter", "jump", "theta_jump"),               # the call's sample checks trip: the rest in Python
     ("paper-sim", "jump", "theta_jump"),
-    ("rotflex", "nan", "nan_guard"),                 # the Kalman filter's Python path, then the limit
+    ("rotflex-one-filter", "nan", "nan_guard"),                 # the Kalman filter's Python path, then the limit
     ("paper-sim", "nan", "nan_guard"),               # the filters pass it on: the call's limit trips
-    ("rotflex", "stop", "plant_fault"),              # the plant's stop reason: the tick per block
+    ("rotflex-one-filter", "stop", "plant_fault"),              # the plant's stop reason: the tick per block
     ("paper-sim", "estop", "operator_stop"),         # an e-stop request: the tick per block
-    ("rotflex", "diverged", "error: SimulationDiverged"),   # the plant's Python path raises, as read() does
+    ("rotflex-one-filter", "diverged", "error: SimulationDiverged"),   # the plant's Python path raises, as read() does
 ])
 def test_the_plants_read_and_write_in_the_call_leave_every_exit_as_per_block(monkeypatch, preset, kind, reason):
     from rtctl.core.registry import create_plant

@@ -18,7 +18,7 @@ from sim_backend.plant import SimConfig, SimPlant
 
 def _estimator(**kalman):
     plant = SimPlant(SimConfig(preset="rotflex"))
-    cfg = load_run_config("rotflex", {f"estimator.kalman.{k}": v for k, v in kalman.items()})
+    cfg = load_run_config("rotflex-one-filter", {f"estimator.kalman.{k}": v for k, v in kalman.items()})
     return build_estimator(cfg.estimator, plant.describe(), 1000.0)
 
 

@@ -69,19 +69,19 @@ def test_qube_preset_completes_on_the_fake_hil():
 
 @pytest.mark.parametrize("ei_factor", [1.2, 0.8])
 def test_rotflex_completes_with_the_links_stiffness_20_percent_off_its_model(ei_factor):
-    """The true link's EI ±20 % off the filter's model: with the preset's mode_noise
-    (process noise on each link mode) the run completes and the tip settles; the same
-    filter without it (the design before) trips tip_limit — the mis-placed modes'
+    """The true link's EI ±20 % off the filter's model: the preset (its bank of filters with
+    mode_noise, process noise on each link mode) completes and the tip settles; one filter
+    without mode noise (the design before) trips tip_limit — the mis-placed modes'
     strain fed back through the loop."""
     ei = load_run_config("rotflex").estimator.kalman.EI * ei_factor
     res = _run("rotflex", **{"plant.EI": ei, "run.duration_s": 4.0})
     assert res.summary["stop_reason"] == "completed"
     t, z = res.col("t"), res.col("true_z_tip")
     assert np.max(np.abs(z[t >= 1.5])) < 0.004
-    old = _run("rotflex", **{"plant.EI": ei, "run.duration_s": 4.0, "estimator.kalman.mode_noise": 0.0,
-                             "safety.innovation_bound": 0.0})
+    one = {"plant.EI": ei, "run.duration_s": 4.0, "estimator.kalman.mode_noise": 0.0}
+    old = _run("rotflex-one-filter", **one, **{"safety.innovation_bound": 0.0})
     assert old.summary["stop_reason"] == "tip_limit"
     # the supervisor's innovation check (issue 22) stops that filter earlier, before the tip runs away
-    now = _run("rotflex", **{"plant.EI": ei, "run.duration_s": 4.0, "estimator.kalman.mode_noise": 0.0})
+    now = _run("rotflex-one-filter", **one)
     assert now.summary["stop_reason"] == "estimator_diverged"
     assert now.summary["stop_tick"] < old.summary["stop_tick"]

@@ -135,12 +135,12 @@ def test_a_link_30_percent_off_the_filters_model_trips_estimator_diverged(plant)
     off. (With faults, EI 30 % stiff took 0.69 s when the gauge's allowed model error
     was 10 % of its prediction: the faults halve the torque, the link swings gently,
     and the innovation stays within 10 % of the swing; the default is 5 %.)"""
-    r = _run("rotflex", **plant, **{"run.duration_s": 2.0})
+    r = _run("rotflex-one-filter", **plant, **{"run.duration_s": 2.0})
     s = r.summary
     assert s["stop_reason"] == "estimator_diverged", s["stop_reason"]
     assert "\n" not in s["stop_detail"]
     # how far off the estimate was when it tripped, and since when
-    ref = _run("rotflex", **plant, **{"run.duration_s": 2.0, "safety.innovation_bound": 0.0})
+    ref = _run("rotflex-one-filter", **plant, **{"run.duration_s": 2.0, "safety.innovation_bound": 0.0})
     assert ref.summary["stop_reason"] == "completed"
     n = ref.names
     err = np.abs(ref.ticks[:, n.index("z_tip")] - ref.ticks[:, n.index("true_z_tip")])
@@ -148,6 +148,19 @@ def test_a_link_30_percent_off_the_filters_model_trips_estimator_diverged(plant)
     assert err.max() > 0.008                   # the estimate really is wrong by then
     rate = plant.get("run.rate_hz", 1000.0)
     assert s["stop_tick"] / rate <= 0.5 and s["stop_tick"] > off, (s["stop_tick"], off)
+
+
+@pytest.mark.parametrize("ei, stop", [(0.5, "estimator_diverged"), (0.7, "completed"), (1.3, "completed"),
+                                      (1.6, "estimator_diverged")])
+def test_the_presets_bank_holds_30_percent_and_trips_beyond(ei, stop):
+    """The preset's 12 filters span EI x 0.85-1.125: a link 30 % off is within its softest
+    or stiffest filter's reach (the estimate's |z(L)| error stays under 8 mm, 4 mm after
+    1 s, measured 24 Dec), while 50 % soft or 60 % stiff is beyond every filter, and the
+    innovation check trips it within 0.5 s as it trips the one filter at 30 %."""
+    s = _run("rotflex", **{"plant.EI": ei * RIG.EI, "run.duration_s": 2.0}).summary
+    assert s["stop_reason"] == stop, (s["stop_reason"], s["stop_detail"])
+    if stop != "completed":
+        assert s["stop_tick"] <= 500
 
 
 @pytest.mark.parametrize("plant", [{"plant.EI": 1.2 * RIG.EI}, {"plant.EI": 0.8 * RIG.EI, **FAULT_FREE},

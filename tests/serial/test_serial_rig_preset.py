@@ -24,9 +24,10 @@ def test_the_serial_plant_and_its_rigs_map_to_presets():
 
 
 def test_the_serial_preset_is_rotflex_with_the_serial_plant():
-    s, r = load_run_config("serial-rotflex"), load_run_config("rotflex")
+    # the one-filter rotflex: its bank, hub rate and mode damper were tuned without the delay
+    s, r = load_run_config("serial-rotflex"), load_run_config("rotflex-one-filter")
     assert s.plant.name == "serial" and s.plant.options["rig"] == "rotflex"
-    # a retune of rotflex's estimator and limits carries over, the supervisor's cross-checks
+    # rotflex's limits carry over, the supervisor's cross-checks
     # included (the emulated rig runs as its simulator twin: docs/serial.md) ...
     assert s.safety == r.safety
     assert s.controller.name == r.controller.name
