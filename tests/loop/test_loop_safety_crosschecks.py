@@ -153,14 +153,20 @@ def test_a_link_30_percent_off_the_filters_model_trips_estimator_diverged(plant)
 @pytest.mark.parametrize("ei, stop", [(0.5, "estimator_diverged"), (0.7, "completed"), (1.3, "completed"),
                                       (1.6, "estimator_diverged")])
 def test_the_presets_bank_holds_30_percent_and_trips_beyond(ei, stop):
-    """The preset's 12 filters span EI x 0.85-1.125: a link 30 % off is within its softest
-    or stiffest filter's reach (the estimate's |z(L)| error stays under 8 mm, 4 mm after
-    1 s, measured 24 Dec), while 50 % soft or 60 % stiff is beyond every filter, and the
-    innovation check trips it within 0.5 s as it trips the one filter at 30 %."""
-    s = _run("rotflex", **{"plant.EI": ei * RIG.EI, "run.duration_s": 2.0}).summary
+    """The preset's 15 filters span EI x 0.8-1.2: a link 30 % off is within its softest
+    or stiffest filter's reach (the estimate's |z(L)| error from the 20 mm start: 5.9 and
+    3.7 mm at most, 2.8 and 2.4 mm after 1 s, measured 24 Dec), while 50 % soft or 60 %
+    stiff is beyond every filter, and the innovation check trips it within 0.5 s as it
+    trips the one filter at 30 % (whose estimate is then > 8 mm off, the test above)."""
+    r = _run("rotflex", **{"plant.EI": ei * RIG.EI, "run.duration_s": 2.0})
+    s = r.summary
     assert s["stop_reason"] == stop, (s["stop_reason"], s["stop_detail"])
     if stop != "completed":
         assert s["stop_tick"] <= 500
+        return
+    n = r.names
+    err = np.abs(r.ticks[:, n.index("z_tip")] - r.ticks[:, n.index("true_z_tip")])
+    assert err.max() < 0.008 and err[1000:].max() < 0.004
 
 
 @pytest.mark.parametrize("plant", [{"plant.EI": 1.2 * RIG.EI}, {"plant.EI": 0.8 * RIG.EI, **FAULT_FREE},
