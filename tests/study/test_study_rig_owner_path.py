@@ -36,10 +36,15 @@ def draw_rig(seed: int) -> dict:
     return {k: float(f"{v * rng.uniform(1.0 - SPREAD, 1.0 + SPREAD):.4g}") for k, v in preset_values().items()}
 
 
+# The preset the path was measured on (docs/rig-owner.md): `rotflex` until 24 Dec, the one-filter
+# preset; `rotflex` now runs the stiffness bank, on which this path has not been re-run.
+BASE = "rotflex-one-filter"
+
+
 def write_true_plant(truth: dict, path: Path) -> Path:
     """TRUE.toml: a run config of the simulated rig (`rtctl run --config`) whose [plant] table is
     also a true-plant file (`rtctl compare --true-plant`)."""
-    path.write_text('extends = "rotflex"\n[plant]\n' + "".join(f"{k} = {v!r}\n" for k, v in truth.items()))
+    path.write_text(f'extends = "{BASE}"\n[plant]\n' + "".join(f"{k} = {v!r}\n" for k, v in truth.items()))
     return path
 
 
@@ -63,7 +68,7 @@ def identify(tmp: Path, truth: dict, fit_s: float, held_s: float, excite_param: 
     held = record_excite(true_toml, tmp / "held", held_s, "--param", "signal=prbs", "--param", "seed=1",
                          "--plant-opt", "seed=1", *excite_param)
     fitted = tmp / "fitted.toml"
-    rc = cli("identify", fit, "--holdout", held, "--config", "rotflex", "--out", fitted,
+    rc = cli("identify", fit, "--holdout", held, "--config", BASE, "--out", fitted,
              "--json", tmp / "fitted.json", "-q")
     assert rc == 0                                  # accepted by the quality gate
     got = json.loads((tmp / "fitted.json").read_text())["params"]
