@@ -28,14 +28,14 @@ def test_fraction_at_the_limit_counts_the_clipped_ticks():
 
 
 def test_fraction_is_the_supervisors_saturated_ticks():
-    """On a run the safety supervisor clips (a 0.15 N m limit, a 0.6 rad step): the metric
+    """On a run the safety supervisor clips (a 0.05 N m limit, a 0.6 rad step): the metric
     from the record equals the supervisor's saturated_ticks over the ticks (`rtctl run`'s line)."""
     from rtctl.run.config import load_run_config
     from rtctl.run.metrics import metrics_from_ticks
     from rtctl.run.runner import run
     cfg = load_run_config("rotflex", {"run.duration_s": 0.4, "run.pace": "lockstep", "run.rt_priority": 0,
                                       "run.lock_memory": False, "telemetry.enabled": False, "run.theta_d": 0.6,
-                                      "actuator.faults": "none", "safety.torque_limit_nm": 0.15})
+                                      "actuator.faults": "none", "safety.torque_limit_nm": 0.05})
     res = run(cfg, record_dir=None, telemetry=None, realtime_tuning=False)
     sup = res.summary["safety"]
     assert sup["saturated_ticks"] > 0
