@@ -92,6 +92,9 @@ class TunedExtensions:
                                    doc="[Hz] the band-pass's centre (the model's mode to damp)"))
     mode_damping_q: float = field(default=1.0, metadata=meta(0.0, 100.0, lo_open=True,
                                   doc="the band-pass's Q (low: broad, tolerates a frequency error)"))
+    mode_damping_hold_lead: bool = field(default=False, metadata=meta(
+        doc="drop the band-pass's zero at Nyquist, (1 + 1/z)/2: its phase is the sample-and-hold's "
+            "half-period lag, so the damper leads by it and acts alike at every loop rate"))
     integral_rate: float = field(default=0.0, metadata=meta(0.0, 1e3,
                                  doc="λ_i [1/s]: θ_e in u_a becomes e + λ_i ∫e dt (0 = off, the paper)"))
     integral_limit_rad: float = field(default=0.01, metadata=meta(0.0, 1.0, lo_open=True,
@@ -181,6 +184,10 @@ class TunedHIFTC(HIFTC):
                                   f"Nyquist frequency {0.5 * rate_hz:g} Hz; lower it or set mode_damping_gain = 0")
             from scipy.signal import iirpeak     # unit gain and zero phase at the centre
             b, a = iirpeak(e.mode_damping_hz, e.mode_damping_q, fs=rate_hz)
+            if e.mode_damping_hold_lead:
+                # b0 (1 - 1/z)(1 + 1/z) -> 2 b0 (1 - 1/z): (1 + 1/z)/2 = cos(w h/2) e^(-j w h/2), the
+                # hold's half-period lag, which at 500 Hz turns mode 4 (~110 Hz) from damped to fed
+                b = (2.0 * b[0], -2.0 * b[0], 0.0)
             G[K.MODE_B0], G[K.MODE_B1], G[K.MODE_B2] = (float(v / a[0]) for v in b)
             G[K.MODE_A1], G[K.MODE_A2] = float(a[1] / a[0]), float(a[2] / a[0])
 

@@ -5,7 +5,7 @@ import math
 
 import numpy as np
 import pytest
-from scipy.signal import iirpeak, lfilter
+from scipy.signal import freqz, iirpeak, lfilter
 
 from rtctl.control.hiftc_tuned import create
 from rtctl.core.errors import ConfigError
@@ -37,7 +37,7 @@ def test_off_by_default_and_its_other_keys_change_nothing():
     c = create()
     assert c.ext.mode_damping_gain == 0.0                  # the shipped set: off
     _, v0, tau0 = _run({})
-    _, v1, tau1 = _run({"mode_damping_hz": 80.0, "mode_damping_q": 5.0})
+    _, v1, tau1 = _run({"mode_damping_hz": 80.0, "mode_damping_q": 5.0, "mode_damping_hold_lead": True})
     assert v0 == v1                                        # to the bit
     assert tau0 == tau1 == [0.0] * len(tau0)
 
@@ -52,6 +52,23 @@ def test_on_it_is_the_scipy_band_pass_of_the_root_strain():
     # at its centre, in steady state: unit gain, zero phase — the torque in phase with the strain
     late = slice(300, None)
     assert np.array(tau)[late] == pytest.approx(EI * k_m * zpp[late], abs=1e-3 * EI * k_m * 0.02)
+
+
+def test_hold_lead_drops_the_zero_at_nyquist():
+    # iirpeak's numerator b0 (1 - 1/z)(1 + 1/z) becomes 2 b0 (1 - 1/z): the response is the band-pass's
+    # divided by (1 + 1/z)/2 = cos(w h/2) exp(-j w h/2), i.e. it leads by the hold's half period
+    k_m, f0, q = 0.8, 57.0, 2.0
+    _, _, tau = _run({"mode_damping_gain": k_m, "mode_damping_hz": f0, "mode_damping_q": q,
+                      "mode_damping_hold_lead": True})
+    zpp = np.array([x.zpp0 for x in _ticks()])
+    b, a = iirpeak(f0, q, fs=RATE)
+    assert b[1] == 0.0 and b[2] == -b[0]
+    want = EI * k_m * lfilter([2.0 * b[0], -2.0 * b[0], 0.0], a, zpp)
+    assert np.max(np.abs(np.array(tau) - want)) <= 1e-12 * np.max(np.abs(want))
+    w = 2.0 * np.pi * np.array([20.0, 57.0, 110.0]) / RATE
+    _, h0 = freqz(b, a, worN=w)
+    _, h1 = freqz([2.0 * b[0], -2.0 * b[0], 0.0], a, worN=w)
+    assert h1 * np.cos(w / 2) * np.exp(-0.5j * w) == pytest.approx(h0, rel=1e-12)
 
 
 def test_a_centre_above_nyquist_is_a_one_line_error():
