@@ -13,7 +13,8 @@ from rtctl.study.tune import check_space, load_space
 RIG = Path(__file__).resolve().parents[2] / "docs" / "rig"
 SCENARIO_FILES = ("mismatch.toml", "robust-500hz.toml", "rotflex-tune.toml", "rotflex-envelope-tune.toml",
                   "rotflex-envelope-10.toml", "rotflex-envelope-20.toml", "rotflex-robust-envelope-tune.toml",
-                  "paper-sim-envelope-20-s21.toml", "paper-sim-envelope-20-long.toml", "rotflex-bank-tune.toml")
+                  "paper-sim-envelope-20-s21.toml", "paper-sim-envelope-20-long.toml", "rotflex-bank-tune.toml",
+                  "rotflex-envelope-tune-s41.toml")
 CONFIG_FILES = ("rotflex-delay.toml", "rotflex-robust.toml", "serial-rotflex-twin.toml",
                 "serial-rotflex-robust.toml", "paper-sim-envelope.toml", "rotflex-bank.toml",
                 "rotflex-hub.toml", "rotflex-bank-hub.toml", "rotflex-bank-hub-m3.toml")
@@ -21,7 +22,7 @@ SPACE_FILES = ("rotflex-space.toml", "rotflex-space-refine.toml", "rotflex-envel
                "rotflex-robust-envelope-space.toml", "rotflex-robust-envelope-space-b.toml",
                "rotflex-robust-envelope-space-c.toml", "serial-rotflex-envelope-space.toml",
                "serial-rotflex-envelope-space-b.toml", "rotflex-bank-space.toml", "rotflex-hub-space.toml",
-               "rig-owner-space.toml")
+               "rig-owner-space.toml", "rotflex-m3-envelope-space.toml")
 
 
 def test_every_file_is_covered():
