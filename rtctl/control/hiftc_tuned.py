@@ -63,6 +63,7 @@ from .reference import KINDS, R_SIZE, R_T, reference_block
 
 TUNED_PATH = GAINS_DIR / "tuned.toml"
 WHERE = "controller.params"
+MODE_DAMPING_RATE_HZ = 1000.0      # the loop rate at which the mode damper's gain is mode_damping_gain
 
 
 @dataclass(frozen=True)
@@ -95,6 +96,9 @@ class TunedExtensions:
     mode_damping_hold_lead: bool = field(default=False, metadata=meta(
         doc="drop the band-pass's zero at Nyquist, (1 + 1/z)/2: its phase is the sample-and-hold's "
             "half-period lag, so the damper leads by it and acts alike at every loop rate"))
+    mode_damping_rate_exponent: float = field(default=0.0, metadata=meta(-4.0, 4.0,
+        doc="p: at loop rate f the damper's gain is k_m (f / 1 kHz)^p (p > 0: less at slower loops, whose "
+            "sampling lag bounds it; 0 = k_m at every rate)"))
     integral_rate: float = field(default=0.0, metadata=meta(0.0, 1e3,
                                  doc="λ_i [1/s]: θ_e in u_a becomes e + λ_i ∫e dt (0 = off, the paper)"))
     integral_limit_rad: float = field(default=0.01, metadata=meta(0.0, 1.0, lo_open=True,
@@ -185,11 +189,13 @@ class TunedHIFTC(HIFTC):
             from scipy.signal import iirpeak     # unit gain and zero phase at the centre
             b, a = iirpeak(e.mode_damping_hz, e.mode_damping_q, fs=rate_hz)
             if e.mode_damping_hold_lead:
-                # b0 (1 - 1/z)(1 + 1/z) -> 2 b0 (1 - 1/z): (1 + 1/z)/2 = cos(w h/2) e^(-j w h/2), the
-                # hold's half-period lag, which at 500 Hz turns mode 4 (~110 Hz) from damped to fed
+                # b0 (1 - 1/z)(1 + 1/z) -> 2 b0 (1 - 1/z): (1 + 1/z)/2 = cos(w h/2) e^(-j w h/2) is the
+                # hold's half-period lag (without it, at 500 Hz, the damper grew mode 4, ~110 Hz: docs/study.md)
                 b = (2.0 * b[0], -2.0 * b[0], 0.0)
             G[K.MODE_B0], G[K.MODE_B1], G[K.MODE_B2] = (float(v / a[0]) for v in b)
             G[K.MODE_A1], G[K.MODE_A2] = float(a[1] / a[0]), float(a[2] / a[0])
+            if e.mode_damping_rate_exponent != 0.0:
+                G[K.G_MODE] = e.mode_damping_gain * (rate_hz / MODE_DAMPING_RATE_HZ) ** e.mode_damping_rate_exponent
 
     def reset(self) -> None:
         super().reset()

@@ -1,5 +1,6 @@
 """hiftc-tuned's band-pass mode damper (`mode_damping_gain`, #20 item 5): off it changes
-nothing; on it adds EI k_m BP(z''(0) - z''_r(0)), BP = scipy.signal.iirpeak at the loop rate."""
+nothing; on it adds EI k_m BP(z''(0) - z''_r(0)), BP = scipy.signal.iirpeak at the loop rate
+(optionally without its zero at Nyquist, and with k_m scaled by the loop rate)."""
 
 import math
 
@@ -22,13 +23,13 @@ def _ticks(n=400, f_hz=57.0):
             for k in range(n)]
 
 
-def _run(params):
+def _run(params, rate=RATE):
     c = create({"EI_nom": EI, **params})
-    c.configure_loop(RATE, 1.0)
+    c.configure_loop(rate, 1.0)
     c.reset()
     v, tau = [], []
     for k, x in enumerate(_ticks()):
-        v.append(c.step(x, k / RATE, 1.0 / RATE if k else 0.0))
+        v.append(c.step(x, k / rate, 1.0 / rate if k else 0.0))
         tau.append(c.tau_mode)
     return c, v, tau
 
@@ -37,7 +38,8 @@ def test_off_by_default_and_its_other_keys_change_nothing():
     c = create()
     assert c.ext.mode_damping_gain == 0.0                  # the shipped set: off
     _, v0, tau0 = _run({})
-    _, v1, tau1 = _run({"mode_damping_hz": 80.0, "mode_damping_q": 5.0, "mode_damping_hold_lead": True})
+    _, v1, tau1 = _run({"mode_damping_hz": 80.0, "mode_damping_q": 5.0, "mode_damping_hold_lead": True,
+                        "mode_damping_rate_exponent": 1.0})
     assert v0 == v1                                        # to the bit
     assert tau0 == tau1 == [0.0] * len(tau0)
 
@@ -69,6 +71,15 @@ def test_hold_lead_drops_the_zero_at_nyquist():
     _, h0 = freqz(b, a, worN=w)
     _, h1 = freqz([2.0 * b[0], -2.0 * b[0], 0.0], a, worN=w)
     assert h1 * np.cos(w / 2) * np.exp(-0.5j * w) == pytest.approx(h0, rel=1e-12)
+
+
+def test_the_rate_exponent_scales_the_gain_from_1_khz():
+    # k_m (f / 1 kHz)^p: at 1 kHz k_m itself, at 500 Hz with p = 1 half of it (both exact in binary)
+    on = {"mode_damping_gain": 2.0, "mode_damping_hz": 57.0}
+    assert _run({**on, "mode_damping_rate_exponent": 1.0})[1:] == _run(on)[1:]
+    half = _run({**on, "mode_damping_rate_exponent": 1.0}, rate=500.0)
+    assert half[1:] == _run({**on, "mode_damping_gain": 1.0}, rate=500.0)[1:]
+    assert max(map(abs, half[2])) > 0.0
 
 
 def test_a_centre_above_nyquist_is_a_one_line_error():

@@ -14,7 +14,7 @@ RIG = Path(__file__).resolve().parents[2] / "docs" / "rig"
 SCENARIO_FILES = ("mismatch.toml", "robust-500hz.toml", "rotflex-tune.toml", "rotflex-envelope-tune.toml",
                   "rotflex-envelope-10.toml", "rotflex-envelope-20.toml", "rotflex-robust-envelope-tune.toml",
                   "paper-sim-envelope-20-s21.toml", "paper-sim-envelope-20-long.toml", "rotflex-bank-tune.toml",
-                  "rotflex-envelope-tune-s41.toml")
+                  "rotflex-envelope-tune-s41.toml", "rotflex-envelope-10-s42.toml")
 CONFIG_FILES = ("rotflex-delay.toml", "rotflex-robust.toml", "serial-rotflex-twin.toml",
                 "serial-rotflex-robust.toml", "paper-sim-envelope.toml", "rotflex-bank.toml",
                 "rotflex-hub.toml", "rotflex-bank-hub.toml", "rotflex-bank-hub-m3.toml")
