@@ -93,9 +93,10 @@ class TunedExtensions:
                                    doc="[Hz] the band-pass's centre (the model's mode to damp)"))
     mode_damping_q: float = field(default=1.0, metadata=meta(0.0, 100.0, lo_open=True,
                                   doc="the band-pass's Q (low: broad, tolerates a frequency error)"))
-    mode_damping_hold_lead: bool = field(default=False, metadata=meta(
-        doc="drop the band-pass's zero at Nyquist, (1 + 1/z)/2: its phase is the sample-and-hold's "
-            "half-period lag, so the damper leads by it and acts alike at every loop rate"))
+    mode_damping_hold_lead_rate_hz: float = field(default=0.0, metadata=meta(0.0, 1e6,
+        doc="[Hz] at loop rates from this on, drop the band-pass's zero at Nyquist, (1 + 1/z)/2, whose "
+            "phase is the sample-and-hold's half-period lag: the damper leads by it (0 = never; at slow "
+            "loops the gain it adds near Nyquist feeds the high modes)"))
     mode_damping_rate_exponent: float = field(default=0.0, metadata=meta(-4.0, 4.0,
         doc="p: at loop rate f the damper's gain is k_m (f / 1 kHz)^p (p > 0: less at slower loops, whose "
             "sampling lag bounds it; 0 = k_m at every rate)"))
@@ -188,7 +189,7 @@ class TunedHIFTC(HIFTC):
                                   f"Nyquist frequency {0.5 * rate_hz:g} Hz; lower it or set mode_damping_gain = 0")
             from scipy.signal import iirpeak     # unit gain and zero phase at the centre
             b, a = iirpeak(e.mode_damping_hz, e.mode_damping_q, fs=rate_hz)
-            if e.mode_damping_hold_lead:
+            if 0.0 < e.mode_damping_hold_lead_rate_hz <= rate_hz:
                 # b0 (1 - 1/z)(1 + 1/z) -> 2 b0 (1 - 1/z): (1 + 1/z)/2 = cos(w h/2) e^(-j w h/2) is the
                 # hold's half-period lag (without it, at 500 Hz, the damper grew mode 4, ~110 Hz: docs/study.md)
                 b = (2.0 * b[0], -2.0 * b[0], 0.0)

@@ -38,8 +38,8 @@ def test_off_by_default_and_its_other_keys_change_nothing():
     c = create()
     assert c.ext.mode_damping_gain == 0.0                  # the shipped set: off
     _, v0, tau0 = _run({})
-    _, v1, tau1 = _run({"mode_damping_hz": 80.0, "mode_damping_q": 5.0, "mode_damping_hold_lead": True,
-                        "mode_damping_rate_exponent": 1.0})
+    _, v1, tau1 = _run({"mode_damping_hz": 80.0, "mode_damping_q": 5.0,
+                        "mode_damping_hold_lead_rate_hz": 500.0, "mode_damping_rate_exponent": 1.0})
     assert v0 == v1                                        # to the bit
     assert tau0 == tau1 == [0.0] * len(tau0)
 
@@ -60,8 +60,10 @@ def test_hold_lead_drops_the_zero_at_nyquist():
     # iirpeak's numerator b0 (1 - 1/z)(1 + 1/z) becomes 2 b0 (1 - 1/z): the response is the band-pass's
     # divided by (1 + 1/z)/2 = cos(w h/2) exp(-j w h/2), i.e. it leads by the hold's half period
     k_m, f0, q = 0.8, 57.0, 2.0
-    _, _, tau = _run({"mode_damping_gain": k_m, "mode_damping_hz": f0, "mode_damping_q": q,
-                      "mode_damping_hold_lead": True})
+    on = {"mode_damping_gain": k_m, "mode_damping_hz": f0, "mode_damping_q": q}
+    _, _, tau = _run({**on, "mode_damping_hold_lead_rate_hz": RATE})
+    # below its rate the band-pass keeps the zero
+    assert _run({**on, "mode_damping_hold_lead_rate_hz": 1.5 * RATE})[1:] == _run(on)[1:]
     zpp = np.array([x.zpp0 for x in _ticks()])
     b, a = iirpeak(f0, q, fs=RATE)
     assert b[1] == 0.0 and b[2] == -b[0]
