@@ -16,7 +16,8 @@ SCENARIO_FILES = ("mismatch.toml", "robust-500hz.toml", "rotflex-tune.toml", "ro
                   "paper-sim-envelope-20-s21.toml", "paper-sim-envelope-20-long.toml", "rotflex-bank-tune.toml")
 CONFIG_FILES = ("rotflex-delay.toml", "rotflex-robust.toml", "serial-rotflex-twin.toml",
                 "serial-rotflex-robust.toml", "paper-sim-envelope.toml", "rotflex-bank.toml",
-                "rotflex-hub.toml", "rotflex-bank-hub.toml", "rotflex-bank-hub-m3.toml")
+                "rotflex-hub.toml", "rotflex-bank-hub.toml", "rotflex-bank-hub-m3.toml",
+                "rotflex-sens-bank.toml")
 SPACE_FILES = ("rotflex-space.toml", "rotflex-space-refine.toml", "rotflex-envelope-space.toml",
                "rotflex-robust-envelope-space.toml", "rotflex-robust-envelope-space-b.toml",
                "rotflex-robust-envelope-space-c.toml", "serial-rotflex-envelope-space.toml",
