@@ -4,8 +4,12 @@ A refactor that claims "behaviour unchanged" must leave every deterministic
 output identical to the bit. This records, through the operator's CLI only
 (so the same script measures any version of rtctl):
 
-* the tick arrays of 10 s lockstep runs of `paper-sim` and `rotflex`, both with
-  the paper's faults (42) and Bouc–Wen hysteresis (the presets' defaults);
+* the tick arrays of 10 s lockstep runs of `paper-sim`, the one-filter `rotflex`
+  of 122927c (preset `rotflex-one-filter`: `rotflex` until #20; case
+  `rotflex`, so references saved before the switch still check) and the
+  `rotflex` preset since #20 (its stiffness bank, hub rate and mode damper; case
+  `rotflex-bank`), each with the paper's faults (42) and Bouc–Wen hysteresis
+  (the presets' defaults);
 * the per-scenario metrics of `rtctl compare --scenario robust` (table.json).
 
     python -m rtctl.bench.golden save REF.npz     # on the reference commit
@@ -34,7 +38,8 @@ import pyarrow.parquet as pq
 
 CASES = {
     "paper-sim": ["--config", "paper-sim"],
-    "rotflex": ["--config", "rotflex"],
+    "rotflex": ["--config", "rotflex-one-filter"],
+    "rotflex-bank": ["--config", "rotflex"],
 }
 HOST_COLUMNS = ("wake_latency_us", "compute_us", "wall_s")
 # Columns renamed since the reference: {name in the reference: name now}.
@@ -83,6 +88,9 @@ def provenance() -> str:
 # snapped to that next sample: the new time is never later and at most one period
 # earlier (2 ms: the slowest rate of the robust set is 500 Hz).
 REDEFINED = {"settling_time_s": 2e-3, "tip_below_1mm_after_s": 2e-3}
+# Metrics added since the reference (new keys, nothing else of a run changes): compared where the
+# reference has them.
+ADDED = ("torque_limit_tick_fraction",)
 
 
 def _results_differ(want: str, got: str) -> list[str]:
@@ -93,6 +101,9 @@ def _results_differ(want: str, got: str) -> list[str]:
     bad = []
     for ra, rb in zip(a, b):
         where = f"robust/results {ra.get('scenario')} {ra.get('controller')}"
+        for key in ADDED:
+            if key not in ra["metrics"]:
+                rb["metrics"].pop(key, None)
         for key, bound in REDEFINED.items():
             old, new = ra["metrics"].pop(key, None), rb["metrics"].pop(key, None)
             if (old is None) != (new is None) or (old is not None and not 0.0 <= old - new <= bound):
