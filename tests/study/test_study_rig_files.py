@@ -16,16 +16,20 @@ SCENARIO_FILES = ("mismatch.toml", "robust-500hz.toml", "rotflex-tune.toml", "ro
                   "paper-sim-envelope-20-s21.toml", "paper-sim-envelope-20-long.toml", "rotflex-bank-tune.toml")
 CONFIG_FILES = ("rotflex-delay.toml", "rotflex-robust.toml", "serial-rotflex-twin.toml",
                 "serial-rotflex-robust.toml", "paper-sim-envelope.toml", "rotflex-bank.toml",
-                "rotflex-hub.toml", "rotflex-bank-hub.toml", "rotflex-bank-hub-m3.toml")
+                "rotflex-hub.toml", "rotflex-bank-hub.toml", "rotflex-bank-hub-m3.toml",
+                "serial-rotflex-bank-m3-twin.toml")
+# Run configs of the serial rig itself (`rtctl run --plant serial`; their twins above run the studies).
+SERIAL_CONFIG_FILES = ("serial-rotflex-bank-m3.toml",)
 SPACE_FILES = ("rotflex-space.toml", "rotflex-space-refine.toml", "rotflex-envelope-space.toml",
                "rotflex-robust-envelope-space.toml", "rotflex-robust-envelope-space-b.toml",
                "rotflex-robust-envelope-space-c.toml", "serial-rotflex-envelope-space.toml",
                "serial-rotflex-envelope-space-b.toml", "rotflex-bank-space.toml", "rotflex-hub-space.toml",
-               "rig-owner-space.toml")
+               "rig-owner-space.toml", "serial-rotflex-bank-space.toml")
 
 
 def test_every_file_is_covered():
-    assert {p.name for p in RIG.glob("*.toml")} == {*SCENARIO_FILES, *CONFIG_FILES, *SPACE_FILES}
+    assert {p.name for p in RIG.glob("*.toml")} == {*SCENARIO_FILES, *CONFIG_FILES, *SERIAL_CONFIG_FILES,
+                                                     *SPACE_FILES}
 
 
 @pytest.mark.parametrize("name", SCENARIO_FILES)
@@ -44,6 +48,16 @@ def test_the_rotflex_tuning_set_is_robust_plus_must_complete_mismatch_runs():
     assert [s.name for s in judged] == [s.name for s in load_scenarios("robust")]
     assert all(s.plant for s in scen if s.criteria == "completion")
     assert sum(s.criteria == "completion" for s in scen) == 88
+
+
+@pytest.mark.parametrize("name", SERIAL_CONFIG_FILES)
+def test_serial_configs_load(name):
+    cfg = load_run_config(str(RIG / name))
+    assert cfg.plant.name == "serial" and cfg.estimator.kalman.sensor_delay_samples == 1
+    twin = load_run_config(str(RIG / name.replace(".toml", "-twin.toml"))).to_dict()
+    serial = cfg.to_dict()      # its twin (the studies' config) is it on the simulator with the delay
+    assert twin["plant"]["name"] == "sim" and twin["plant"]["sensor_delay"] is True
+    assert all(twin[k] == serial[k] for k in ("controller", "estimator", "safety"))
 
 
 @pytest.mark.parametrize("name", SPACE_FILES)
