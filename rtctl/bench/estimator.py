@@ -15,7 +15,10 @@ import argparse
 import dataclasses
 import math
 
+import sys
+
 from ..core import jit
+from ..core.errors import RtctlError
 from ..run.config import load_run_config
 from ..estimation.estimator import build_estimator
 from ..core.plant import Applied, Measurement
@@ -43,8 +46,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--config", default="rotflex", help="run config or preset (default rotflex)")
     ap.add_argument("--steps", type=int, default=20_000)
     a = ap.parse_args(argv)
-    cfg = load_run_config(a.config)
-    ms, aps, info = _samples(cfg, a.steps)
+    try:
+        cfg = load_run_config(a.config)
+        if cfg.plant.name != "sim":
+            raise RtctlError(f"{a.config}: plant {cfg.plant.name!r} is a device, and the bench records its samples "
+                             "in lockstep: give the config's simulated twin ([plant] name = \"sim\", e.g. "
+                             "docs/rig/serial-rotflex-twin.toml)")
+        ms, aps, info = _samples(cfg, a.steps)
+    except RtctlError as e:
+        print(f"{ap.prog}: error: {e}", file=sys.stderr)
+        return 2
     h = 1.0 / cfg.run.rate_hz
     print(f"{a.steps} samples of {info.name} ({info.notes}); {jit.describe()}")
     for state in ("filters", "kalman"):

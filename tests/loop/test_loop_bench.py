@@ -25,3 +25,12 @@ def test_parse_cyclictest_histogram():
 def test_parse_cyclictest_rejects_garbage():
     with pytest.raises(ValueError):
         parse_cyclictest("cyclictest: unknown option\n")
+
+
+@pytest.mark.parametrize("config, says", [("serial-rotflex", "plant 'serial' is a device"),
+                                          ("no-such-preset", "unknown preset 'no-such-preset'")])
+def test_the_estimator_bench_refuses_a_device_or_bad_config_in_one_line(capsys, config, says):
+    from rtctl.bench.estimator import main
+    assert main(["--config", config, "--steps", "10"]) == 2
+    err = capsys.readouterr().err
+    assert says in err and err.count("\n") == 1 and "Traceback" not in err
