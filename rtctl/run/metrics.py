@@ -63,8 +63,7 @@ def torque_limit_fraction(tau, torque_limit_nm: float) -> float | None:
     tau = np.asarray(tau, float)
     if tau.size == 0:
         return None
-    lim = float(torque_limit_nm)
-    return int(np.count_nonzero((tau > lim) | (tau < -lim))) / tau.size
+    return int(np.count_nonzero(np.abs(tau) > float(torque_limit_nm))) / tau.size
 
 
 def compute_metrics(t, theta, theta_d, z_tip, tau, torque_limit_nm: float | None = None) -> dict:

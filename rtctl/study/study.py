@@ -405,7 +405,7 @@ def worst_of_seeds(s: Scenario, runs: list[RunOutcome]) -> RunOutcome:
                       seed_runs=rows)
 
 
-def judged_by(s: Scenario, o: RunOutcome, name: str) -> tuple[Scenario, RunOutcome]:
+def rejudged(s: Scenario, o: RunOutcome, name: str) -> tuple[Scenario, RunOutcome]:
     """(s, o) as criteria set `name` judges them: the scenario with that set, the outcome
     of its worst seed under it (each seed's metrics are in `o.seed_runs`)."""
     s = replace(s, criteria=name, also_judged_by=())
@@ -453,7 +453,7 @@ class StudyResult:
         if s.also_judged_by:               # the sets reported beside, each on its own worst seed
             row["also_judged_by"] = {}
             for name in s.also_judged_by:
-                s2, o2 = judged_by(s, o, name)
+                s2, o2 = rejudged(s, o, name)
                 ok2, failed2 = evaluate(o2.metrics, s2, o2.stop_reason)
                 row["also_judged_by"][name] = {"pass": ok2, "failed": failed2, "worst_seed": o2.seed}
         return row
@@ -488,7 +488,7 @@ class StudyResult:
             return None
         pairs = [(s, self.outcomes[(s.name, c)]) for s in done]
         if criteria is not None:
-            pairs = [judged_by(s, o, criteria) for s, o in pairs]
+            pairs = [rejudged(s, o, criteria) for s, o in pairs]
         sc = score([s for s, _ in pairs], {s.name: o for s, o in pairs})
         out = {"margin": sc["margin"], "criterion": sc["binding_criterion"], "scenario": sc["binding_scenario"],
                "passes": sc["passes"], "runs": sc["runs"], "worst_values": sc["worst_values"],

@@ -96,13 +96,11 @@ def provenance(args) -> dict:
 def main(args) -> int:
     from ...study.executor import TaskPool, parse_spec
     from ...study.figures import write_figures
-    from ...study.scenarios import load_scenarios
     from ...study.study import TUNED, judged_text, run_study, scenario_line, study_config, worst_values_text, \
         write_tables
 
     config = study_config(args.config, options.plant_overrides(args.plant_opt), options.true_plant(args.true_plant))
-    scenarios = [s.with_duration(args.duration).with_seeds(args.seeds).with_criteria(args.criteria)
-                 for s in load_scenarios(args.scenario)]
+    scenarios = options.scenarios(args.scenario, args)
     controllers = _controllers(args.controller)
     params = options.controller_params(args.param, controllers, CONTROLLERS)
     spec = parse_spec(args.jobs, args.cluster)

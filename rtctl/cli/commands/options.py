@@ -139,6 +139,14 @@ def add_criteria(p) -> None:
                         "(default: each scenario's `criteria`, study)")
 
 
+def scenarios(spec: str, args) -> list:
+    """The scenario set `spec` (a file or a shipped set) with the command's --duration,
+    --seeds and --criteria applied to every scenario (compare, tune)."""
+    from ...study.scenarios import load_scenarios
+    return [s.with_duration(args.duration).with_seeds(args.seeds).with_criteria(args.criteria)
+            for s in load_scenarios(spec)]
+
+
 def add_quiet(p, help: str = "no progress display") -> None:
     """--quiet/-q."""
     p.add_argument("--quiet", "-q", action="store_true", help=help)

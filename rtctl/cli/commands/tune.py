@@ -87,7 +87,6 @@ def register(sub) -> None:
 def main(args) -> int:
     from ...study import tune as T
     from ...study.executor import TaskPool, parse_spec
-    from ...study.scenarios import load_scenarios
     from ...study.study import study_config
 
     T._optuna()                                   # installed? one line if not
@@ -104,11 +103,9 @@ def main(args) -> int:
     config = study_config(args.config, overrides)
     controller = config.data["controller"]["name"]
     truth = options.true_plant(args.true_plant)
-    scenarios = [s.with_duration(args.duration).with_seeds(args.seeds).with_criteria(args.criteria)
-                 for s in load_scenarios(args.scenario)]
+    scenarios = options.scenarios(args.scenario, args)
     validate = args.validate or (args.scenario if truth else None)
-    held_out = ([s.with_duration(args.duration).with_seeds(args.seeds).with_criteria(args.criteria)
-                 for s in load_scenarios(validate)] if validate else None)
+    held_out = options.scenarios(validate, args) if validate else None
     # the validation's plant: the true plant when one is given, else the config's
     val_config = study_config(args.config, overrides, truth) if truth else config
     space = T.load_space(args.space, controller)
