@@ -37,9 +37,31 @@ two slabs: each filter's kalman_update buffers are views of them, so the
 filters' own Python paths (prime, gap steps, a sensor NaN) work on the same
 memory. The slabs are numpy arrays with or without numba (slices are views).
 
-    S = [L (K) | nis (K) | likeliest | switches | fed back | filter 0's S | filter 1's S | …]
-    G = [K, λ, hysteresis, softer, search, fed back, tolerance, nominal | per filter: S from, S to, G from, G to (4) |
-         Σ⁻¹ (9, zero-padded to 3×3) | ln det Σ (1) | scale (1) | filter 0's G | …]
+A moving window (`stiffness_bank_active = N`, odd, ≤ K; 0 = off, every filter runs): only
+the N consecutive filters w0 … w0 + N − 1 run each tick, the search, the likelihoods and
+the fed-back choice work inside them, and while the tracked model is off the window's centre
+the window shifts by one filter a tick toward it (shifting only once it reaches the edge walks
+too slowly: a link at EI × 0.95 tripped estimator_diverged at 0.29 s feeding back
+0.98875; docs/study.md). The filter entering is started from the neighbour it enters beside:
+its state mapped through the two designs' modal bases,
+
+    s_new = T_new⁻¹ T_old s_old          (the same Craig–Bampton coordinates p = (θ, η))
+
+(the delayed-sample states, the outputs, the hub-rate observer and the primed flag copied;
+its prediction s⁻ is scratch, rewritten by its next step),
+and its likelihood mean and nis the neighbour's, so it takes over only when its own
+innovations earn it (the hysteresis). The filters outside the window keep the state
+they left with; every filter is designed offline when the bank is built (fine grids: a
+0.125 % step holds filters with ~200 times less mode noise, docs/study.md "A moving window
+on the fine grid"). With the window off (or N = K) the kernel's arithmetic is the full
+bank's to the bit.
+
+    S = [L (K) | nis (K) | likeliest | switches | fed back | window start | window shifts |
+         filter 0's S | filter 1's S | …]
+    G = [K, λ, hysteresis, softer, search, fed back, tolerance, nominal, window size N, mapped states n |
+         per filter: S from, S to, G from, G to (4) | Σ⁻¹ (9, zero-padded to 3×3) | ln det Σ (1) |
+         scale (1) | map from the filter below, from the filter above (2: offsets of n × n, row-major) |
+         filter 0's G | … | the maps]
 """
 
 from __future__ import annotations
@@ -60,36 +82,68 @@ from .kalman import WHERE, KalmanEstimator, clear_state, innovations, kalman_upd
 
 SEARCHES = ("likeliest", "neighbour")   # stiffness_bank_search
 FED_BACK = ("softer", "below", "nominal")   # stiffness_bank_fed_back
-HEAD = 8                      # G: K, λ, hysteresis, softer, search (0 likeliest, 1 neighbour),
-                              # fed back (0 softer, 1 below, 2 nominal), tolerance, the nominal's index
-PER = 4 + 9 + 1 + 1           # G per filter: its S and G ranges, Σ⁻¹, ln det Σ, scale
-SCRATCH = 3                   # S after L and nis: the likeliest model's index, the number of moves, the fed back's
+HEAD = 10                     # G: K, λ, hysteresis, softer, search (0 likeliest, 1 neighbour),
+                              # fed back (0 softer, 1 below, 2 nominal), tolerance, the nominal's index,
+                              # the window's size N (K when off), the states a map carries (0 when off)
+PER = 4 + 9 + 1 + 1 + 2       # G per filter: its S and G ranges, Σ⁻¹, ln det Σ, scale, its two entry maps
+SCRATCH = 5                   # S after L and nis: the likeliest model's index, the number of moves, the fed
+                              # back's, the window's first filter, the number of window shifts
 
 
-@jit.kernel("int64(float64[::1], float64[::1], int64, int64, float64)")
-def below(S, G, K, j, hyst):
+@jit.kernel("int64(float64[::1], float64[::1], int64, int64, int64, float64)")
+def below(S, G, lo, hi, j, hyst):
     """`stiffness_bank_fed_back = "below"`: the stiffest model at or below the link's
-    stiffness. The scale ŝ is the minimum of the parabola through the tracked model's
+    stiffness, among the running filters lo … hi − 1 (the window; 0 … K − 1 without one).
+    The scale ŝ is the minimum of the parabola through the tracked model's
     mean −2 ln-likelihood and its neighbours' (only where that curvature exceeds the
     hysteresis: at rest every model explains the samples alike and the parabola is
     noise, so ŝ is the tracked scale); fed back is the largest s_k ≤ ŝ + tolerance."""
     sj = G[HEAD + PER * j + 14]
     s_hat = sj
-    if 0 < j < K - 1:
-        lo, mid, hi = S[j - 1], S[j], S[j + 1]
-        curv = lo - 2.0 * mid + hi
+    if lo < j < hi - 1:
+        lo_, mid, hi_ = S[j - 1], S[j], S[j + 1]
+        curv = lo_ - 2.0 * mid + hi_
         if curv > hyst:
-            u = 0.5 * (lo - hi) / curv           # the vertex, in steps from model j
+            u = 0.5 * (lo_ - hi_) / curv           # the vertex, in steps from model j
             u = min(max(u, -1.0), 1.0)
             if u < 0.0:
                 s_hat = sj + u * (sj - G[HEAD + PER * (j - 1) + 14])
             else:
                 s_hat = sj + u * (G[HEAD + PER * (j + 1) + 14] - sj)
     top = s_hat + G[6]
-    k = j + 1 if j < K - 1 else j
-    while k > 0 and G[HEAD + PER * k + 14] > top:
+    k = j + 1 if j < hi - 1 else j
+    while k > lo and G[HEAD + PER * k + 14] > top:
         k -= 1
     return k
+
+
+@jit.kernel("void(float64[::1], float64[::1], int64, int64)")
+def enter(S, G, k, nb):
+    """Filter k enters the window beside its running neighbour nb: its state s = M s_nb with
+    M = T_k⁻¹ T_nb on the first n states (the modal coordinates; the delayed samples after
+    them are sensor values, copied), its outputs, hub-rate state and primed flag the
+    neighbour's (the same physical quantities; the next tick recomputes them), its
+    likelihood mean and nis the neighbour's."""
+    K = int(G[0])
+    n = int(G[9])
+    o = HEAD + PER * k
+    on = HEAD + PER * nb
+    a, b = int(G[o]), int(G[o + 1])
+    c = int(G[on])
+    ns = int(G[int(G[o + 2])])
+    m = int(G[o + 15]) if nb < k else int(G[o + 16])
+    for i in range(n):
+        acc = 0.0
+        r = m + i * n
+        for q in range(n):
+            acc += G[r + q] * S[c + q]
+        S[a + i] = acc
+    for i in range(n, ns):
+        S[a + i] = S[c + i]
+    for i in range(2 * ns, b - a):       # outputs, the hub-rate observer, the primed flag
+        S[a + i] = S[c + i]
+    S[k] = S[nb]
+    S[K + k] = S[K + nb]
 
 
 @jit.kernel("UniTuple(float64, 9)(float64[::1], float64[::1], float64, float64, float64, float64, "
@@ -102,7 +156,10 @@ def bank_update(S, G, theta, strain_v, theta_dot, z_tip, t, dt, u):
     step) returns filter 0's flag before any filter has moved."""
     K = int(G[0])
     lam = G[1]
-    for k in range(K):
+    isel = 2 * K
+    lo = int(S[isel + 3])             # the running window lo … hi − 1 (0 … K − 1 without one)
+    hi = lo + int(G[8])
+    for k in range(lo, hi):
         o = HEAD + PER * k
         Sk = S[int(G[o]):int(G[o + 1])]
         Gk = G[int(G[o + 2]):int(G[o + 3])]
@@ -117,37 +174,62 @@ def bank_update(S, G, theta, strain_v, theta_dot, z_tip, t, dt, u):
              + e1 * (G[w + 3] * e0 + G[w + 4] * e1 + G[w + 5] * e2)
              + e2 * (G[w + 6] * e0 + G[w + 7] * e1 + G[w + 8] * e2) + G[w + 9])
         S[k] = lam * S[k] + (1.0 - lam) * q
-    isel = 2 * K
     j = int(S[isel])                  # the model tracked as the likeliest
     hyst = G[2]
-    if G[4] == 0.0:                   # "likeliest": the bank's best, wherever it is
-        best = 0
-        for k in range(1, K):
+    if G[4] == 0.0:                   # "likeliest": the window's best, wherever it is
+        best = lo
+        for k in range(lo + 1, hi):
             if S[k] < S[best]:
                 best = k
         move = best if S[best] < S[j] - hyst else j
     else:                             # "neighbour": one scale at a time, down the likelihood
         move = j
-        if j > 0 and S[j - 1] < S[j] - hyst:
+        if j > lo and S[j - 1] < S[j] - hyst:
             move = j - 1
-        if j < K - 1 and S[j + 1] < S[move] - hyst:
+        if j < hi - 1 and S[j + 1] < S[move] - hyst:
             move = j + 1
     if move != j:
         j = move
         S[isel] = j
         S[isel + 1] += 1.0
     if G[5] == 1.0:
-        sel = below(S, G, K, j, hyst)
+        sel = below(S, G, lo, hi, j, hyst)
     elif G[5] == 2.0 and j == int(G[7]):
         sel = j                       # "nominal": the nominal model while it is the likeliest
     else:
-        sel = max(j - int(G[3]), 0)   # fed back: `softer` scales below it
+        sel = max(j - int(G[3]), lo)  # fed back: `softer` scales below it
     S[isel + 2] = sel
     o = HEAD + PER * sel
     Ss = S[int(G[o]):int(G[o + 1])]
     io = 2 * int(G[int(G[o + 2])])
+    # the window follows the tracked model: off its centre, one filter enters on that side (the
+    # one leaving, at the other end, keeps its state); the outputs below are sel's, inside the window
+    mid = lo + (hi - lo) // 2
+    if j < mid and lo > 0:
+        enter(S, G, lo - 1, lo)
+        S[isel + 3] = lo - 1
+        S[isel + 4] += 1.0
+    elif j > mid and hi < K:
+        enter(S, G, hi, hi - 1)
+        S[isel + 3] = lo + 1
+        S[isel + 4] += 1.0
     # the supervisor's statistic: the likeliest model's (the bank explains the sensors)
     return 1.0, Ss[io], Ss[io + 1], Ss[io + 2], Ss[io + 3], Ss[io + 4], Ss[io + 5], S[K + j], Ss[io + 6]
+
+
+def check_window(active: int, filters: int) -> None:
+    """`stiffness_bank_active`: 0 (every filter runs), or an odd number of filters, at least 3
+    (the tracked one and a neighbour on each side) and at most the bank's; one line if not."""
+    key = f"{WHERE}.stiffness_bank_active = {active}"
+    if active == 0:
+        return
+    if not filters:
+        raise ConfigError(f"{key} needs a stiffness bank: list {WHERE}.stiffness_bank's scales or set it to 0")
+    if active < 3 or active % 2 == 0:
+        raise ConfigError(f"{key}: the moving window must be an odd number of filters, at least 3 (the tracked "
+                          "one with a neighbour each side), e.g. 9; or 0 for every filter")
+    if active > filters:
+        raise ConfigError(f"{key} is more than the bank's {filters} filters; use at most {filters} (or 0)")
 
 
 def estimator(cfg, info: PlantInfo, rate_hz: float):
@@ -155,6 +237,7 @@ def estimator(cfg, info: PlantInfo, rate_hz: float):
     `[estimator.kalman] stiffness_bank` lists scales."""
     if cfg.kalman.stiffness_bank:
         return KalmanBank(cfg, info, rate_hz)
+    check_window(cfg.kalman.stiffness_bank_active, 0)
     return KalmanEstimator(cfg, info, rate_hz)
 
 
@@ -176,6 +259,7 @@ class KalmanBank:
         if any(not (s > 0.0 and math.isfinite(s)) for s in scales) or list(scales) != sorted(set(scales)):
             raise ConfigError(f"{WHERE}.stiffness_bank = {list(scales)}: the EI scales must be positive, "
                               "distinct and ascending, e.g. [0.8, 0.85, 0.9, 0.95, 1.0, 1.05, 1.1, 1.15, 1.2]")
+        check_window(kc.stiffness_bank_active, len(scales))
         base = kc if kc.EI is not None else kc.for_rig(load_rig())
         one = dataclasses.replace(base, stiffness_bank=())
         self.scales = scales
@@ -184,6 +268,9 @@ class KalmanBank:
             for s in scales]
         nominal = min(range(len(scales)), key=lambda k: (abs(math.log(scales[k])), k))
         self.start = nominal
+        self.active = active = kc.stiffness_bank_active or len(scales)
+        # the window starts centred on the nominal filter (as far as the grid allows)
+        self.window_start0 = min(max(nominal - active // 2, 0), len(scales) - active)
         self.design = self.filters[nominal].design      # the rig's model (`rtctl margins`, the docs)
         self.cal = self.filters[0].cal
         self.period = 1.0 / float(rate_hz)
@@ -205,10 +292,20 @@ class KalmanBank:
         K = len(self.filters)
         s_sizes = [len(f.S) for f in self.filters]
         g_sizes = [len(f._G0) for f in self.filters]
+        windowed = self.active < K
+        n = self.filters[0].design.nx if windowed else 0      # the modal states a map carries
         S = np.zeros(2 * K + SCRATCH + sum(s_sizes))
-        G = np.zeros(HEAD + PER * K + sum(g_sizes))
-        G[:HEAD] = (K, lam, hysteresis, softer, search, fed_back, tolerance, self.start)
+        G = np.zeros(HEAD + PER * K + sum(g_sizes) + 2 * (K - 1) * n * n)
+        G[:HEAD] = (K, lam, hysteresis, softer, search, fed_back, tolerance, self.start, self.active, n)
         s0, g0 = 2 * K + SCRATCH, HEAD + PER * K
+        m0 = g0 + sum(g_sizes)
+        if windowed:     # T_k⁻¹ T_(k∓1): into filter k from its neighbour, offline
+            for k in range(1, K):
+                lo, hi = self.filters[k - 1].design, self.filters[k].design
+                for into, frm, slot in ((hi, lo, 15), (lo, hi, 16)):
+                    G[m0:m0 + n * n] = (into.Ti @ frm.T).ravel()
+                    G[HEAD + PER * (k if slot == 15 else k - 1) + slot] = m0
+                    m0 += n * n
         for k, f in enumerate(self.filters):
             o = HEAD + PER * k
             d = f.design
@@ -224,7 +321,9 @@ class KalmanBank:
             s0 += s_sizes[k]
             g0 += g_sizes[k]
         S[2 * K] = self.start
-        S[2 * K + 2] = self.start if fed_back else max(self.start - softer, 0)   # (below, nominal: start)
+        # fed back at the start (below, nominal: the nominal)
+        S[2 * K + 2] = self.start if fed_back else max(self.start - softer, self.window_start0)
+        S[2 * K + 3] = self.window_start0
         self.S, self.G = S, G
         self._rehome(S, G)
 
@@ -260,17 +359,29 @@ class KalmanBank:
         return int(self.S[2 * len(self.filters) + 1])
 
     @property
+    def window(self) -> range:
+        """The filters running this tick (every one without `stiffness_bank_active`)."""
+        lo = int(self.S[2 * len(self.filters) + 3])
+        return range(lo, lo + self.active)
+
+    @property
+    def window_shifts(self) -> int:
+        """How often the moving window shifted since reset."""
+        return int(self.S[2 * len(self.filters) + 4])
+
+    @property
     def ei_scale(self) -> float:
         return self.scales[self.selected]
 
     @property
     def likelihoods(self) -> np.ndarray:
-        """Each filter's moving mean of −2 ln N(e; 0, Σ) per tick (lower: likelier)."""
+        """Each filter's moving mean of −2 ln N(e; 0, Σ) per tick (lower: likelier; outside a
+        moving window, the value the filter left with)."""
         return np.array(self.S[:len(self.filters)])
 
     @property
     def primed(self) -> bool:
-        return self.filters[0].primed
+        return self.filters[self.window.start].primed
 
     @property
     def ns(self) -> int:
@@ -293,7 +404,9 @@ class KalmanBank:
         self.S[:2 * K] = 0.0
         self.S[2 * K] = self.start
         self.S[2 * K + 1] = 0.0
-        self.S[2 * K + 2] = self.start if self.G[5] else max(self.start - self.softer, 0)
+        self.S[2 * K + 2] = self.start if self.G[5] else max(self.start - self.softer, self.window_start0)
+        self.S[2 * K + 3] = self.window_start0
+        self.S[2 * K + 4] = 0.0
         self.u = 0.0
         self.bias = 0.0
         clear_state(self.state)
@@ -310,8 +423,9 @@ class KalmanBank:
         if r[0] == 1.0:
             (_, st.theta, st.theta_dot, st.z_tip, st.z_tip_dot, st.zpp0, st.zpp0_dot, st.nis, self.bias) = r
             return st
-        # prime, a gap step or a NaN: each filter's own Python path; the likelihoods wait
-        for f in self.filters:
+        # prime, a gap step or a NaN: each running filter's own Python path; the likelihoods wait
+        for k in self.window:
+            f = self.filters[k]
             f.u = self.u
             f.update(m, t, dt)
         x = self.filters[self.selected]

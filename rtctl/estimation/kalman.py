@@ -58,6 +58,7 @@ The per-tick update is one compiled kernel (rtctl.core.jit) on flat buffers.
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
 
 import numpy as np
 
@@ -69,6 +70,7 @@ from ..rig.modal import ModalModel, modal_model, zoh
 from ..rig import MOTORS, Link, MotorDrive, load_rig, motor_with
 from ..core.plant import Measurement, PlantInfo, StrainCalibration
 from ..core.state import STATE_SIGNALS, State
+from . import riccati
 
 WHERE = "estimator.kalman"
 SENSOR_NAMES = ("theta", "strain_v", "theta_dot")
@@ -455,9 +457,13 @@ class KalmanDesign:
             with np.errstate(all="ignore"):
                 P = scipy.linalg.solve_discrete_are(A.T, C.T, Q, R)
         except (np.linalg.LinAlgError, ValueError) as e:
-            raise ConfigError(f"{WHERE}: the Riccati equation has no stabilising solution at a "
-                              f"{dt * 1e3:.3g} ms step ({str(e).splitlines()[0][:80]}); raise "
-                              f"{WHERE}.torque_noise_nm_sqrt_s or bias_drift_nm_per_sqrt_s") from None
+            # scipy's reordering fails on round-off where the pencil's eigenvalues crowd the unit
+            # circle (little process noise); the doubling iteration, checked by its residual
+            P = riccati.doubling(A, C, Q, R)
+            if P is None:
+                raise ConfigError(f"{WHERE}: the Riccati equation has no stabilising solution at a "
+                                  f"{dt * 1e3:.3g} ms step ({str(e).splitlines()[0][:80]}); raise "
+                                  f"{WHERE}.torque_noise_nm_sqrt_s or bias_drift_nm_per_sqrt_s") from None
         if not np.all(np.isfinite(P)):
             raise ConfigError(f"{WHERE}: the Riccati solution is not finite at a {dt * 1e3:.3g} ms step; "
                               f"raise {WHERE}.torque_noise_nm_sqrt_s or the sensors' noise")
@@ -601,20 +607,34 @@ class KalmanDesign:
                 + f"; fuses {', '.join(self.sensors)}")
 
 
-_DESIGNS: dict = {}
-MAX_CACHED_DESIGNS = 64      # a stiffness bank holds one design per scale and rate
+_DESIGNS: "OrderedDict" = OrderedDict()
+# a stiffness bank holds one design per scale and rate: room for a 169-filter bank at two rates
+# (the robust set's 500 and 1000 Hz) and then some; ~0.1 MB each
+MAX_CACHED_DESIGNS = 512
+
+
+def design_key(cfg, info: PlantInfo, cal: StrainCalibration, rate_hz: float) -> tuple:
+    """What KalmanDesign reads of its inputs: the section, the plant's sensors, whether it
+    reports volts, the gauge's curvature per volt (the gauge noise in curvature) and the
+    rate. The rest of PlantInfo (the true link's length and inertia a study perturbs, its
+    torque limit, notes) is not the filter's: scenarios that differ only there share a design."""
+    return (cfg, tuple(info.sensors), _isfinite(info.volt_limit_v), cal.curvature_per_volt, rate_hz)
 
 
 def design_for(cfg, info: PlantInfo, cal: StrainCalibration, rate_hz: float) -> KalmanDesign:
-    """The design for these (frozen) inputs, built once per process: a study or a
-    tuning trial builds the same filter for every scenario, and its Riccati
-    solution (~10 ms on 41 states) is a function of the config alone."""
-    key = (cfg, info, cal, rate_hz)
+    """The design for these (frozen) inputs, built once per process and kept while it is
+    among the MAX_CACHED_DESIGNS last used: a study or a tuning trial builds the same
+    filters for every scenario, and a Riccati solution (~6 ms on 41 states) is a function
+    of the config alone."""
+    key = design_key(cfg, info, cal, rate_hz)
     d = _DESIGNS.get(key)
     if d is None:
+        d = KalmanDesign(cfg, info, cal, rate_hz)
         if len(_DESIGNS) >= MAX_CACHED_DESIGNS:
-            _DESIGNS.clear()
-        d = _DESIGNS[key] = KalmanDesign(cfg, info, cal, rate_hz)
+            _DESIGNS.popitem(last=False)
+        _DESIGNS[key] = d
+    else:
+        _DESIGNS.move_to_end(key)
     return d
 
 

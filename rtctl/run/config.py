@@ -166,6 +166,10 @@ class KalmanSection:
             "else as softer"))
     stiffness_bank_tolerance: float = field(default=0.005, metadata=meta(0.0, 1.0,
         doc="below: how far [EI scale] the fed-back model may sit above the interpolated stiffness"))
+    stiffness_bank_active: int = field(default=0, metadata=meta(0, 100_000,
+        doc="a moving window: only this many consecutive filters of the bank run each tick (odd, at "
+            "least 3), the window shifting by one a tick while the tracked model is off its centre, the "
+            "filter entering started from its neighbour's state; 0 = every filter runs"))
 
     def for_rig(self, rig: Rig) -> "KalmanSection":
         """This section with every None taken from the rig.

@@ -54,26 +54,43 @@ def _estimator(cfg):
     return build_estimator(cfg.estimator, plant.describe(), 1.0 / H)
 
 
-def test_off_by_default_and_a_bank_of_one_is_the_filter_to_the_bit():
-    assert load_run_config("rotflex-one-filter").estimator.kalman.stiffness_bank == ()
-    one = _estimator(load_run_config("rotflex-one-filter"))
-    bank = _estimator(_bank_cfg(stiffness_bank=[1.0]))
-    assert type(one) is KalmanEstimator and type(bank) is KalmanBank
+def _drive_both(a, b, ticks=1200):
+    """The same samples into two estimators (prime, gap steps, a sensor NaN on the way);
+    asserts their States and d̂ equal to the bit every tick."""
     rng = np.random.default_rng(2)
     m, app = Measurement(), Applied()
-    for k in range(1200):
+    for k in range(ticks):
         m.theta = 0.3 * (1 - math.cos(2e-3 * k)) + 1e-3 * rng.normal()
         m.strain_v = 0.02 * math.sin(0.35 * k) + 0.002 * rng.normal()
         if k == 700:
             m.strain_v = math.nan                   # the Python path of a sensor NaN
         dt = 0.0 if k == 0 else (5e-3 if k % 400 == 0 else H)    # prime, gap steps
-        a, b = one.update(m, k * H, dt), bank.update(m, k * H, dt)
+        x, y = a.update(m, k * H, dt), b.update(m, k * H, dt)
         for name in ("theta", "theta_dot", "z_tip", "z_tip_dot", "zpp0", "zpp0_dot", "nis"):
-            assert np.array_equal(getattr(a, name), getattr(b, name), equal_nan=True), (k, name)
-        assert one.bias == bank.bias
+            assert np.array_equal(getattr(x, name), getattr(y, name), equal_nan=True), (k, name)
+        assert a.bias == b.bias
         app.volts = 0.4 * math.sin(4e-3 * k)
-        one.input(app)
-        bank.input(app)
+        a.input(app)
+        b.input(app)
+
+
+def test_off_by_default_and_a_bank_of_one_is_the_filter_to_the_bit():
+    assert load_run_config("rotflex-one-filter").estimator.kalman.stiffness_bank == ()
+    one = _estimator(load_run_config("rotflex-one-filter"))
+    bank = _estimator(_bank_cfg(stiffness_bank=[1.0]))
+    assert type(one) is KalmanEstimator and type(bank) is KalmanBank
+    _drive_both(one, bank)
+
+
+def test_a_moving_window_over_the_whole_grid_is_the_full_bank_to_the_bit():
+    """`stiffness_bank_active` = the bank's size (tests/estimation/test_kalman_bank_window.py
+    has the window that moves)."""
+    grid = [0.9, 0.925, 0.95, 0.975, 1.0, 1.025, 1.05, 1.075, 1.1]
+    full = _estimator(_bank_cfg(stiffness_bank=grid, stiffness_bank_fed_back="below"))
+    win = _estimator(_bank_cfg(stiffness_bank=grid, stiffness_bank_fed_back="below", stiffness_bank_active=9))
+    assert win.window == range(9)
+    _drive_both(full, win, ticks=1500)
+    assert np.array_equal(full.S, win.S) and win.window_shifts == 0
 
 
 @pytest.mark.skipif(not jit.ENABLED, reason="the fused tick needs compiled kernels")

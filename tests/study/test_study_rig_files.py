@@ -18,7 +18,8 @@ SCENARIO_FILES = ("mismatch.toml", "robust-500hz.toml", "rotflex-tune.toml", "ro
 CONFIG_FILES = ("rotflex-delay.toml", "rotflex-robust.toml", "serial-rotflex-twin.toml",
                 "serial-rotflex-robust.toml", "paper-sim-envelope.toml", "rotflex-bank.toml",
                 "rotflex-hub.toml", "rotflex-bank-hub.toml", "rotflex-bank-hub-m3.toml",
-                "rotflex-bank-hub-m3r.toml", "rotflex-sens-bank.toml", "serial-rotflex-bank-m3-twin.toml")
+                "rotflex-bank-hub-m3r.toml", "rotflex-sens-bank.toml", "serial-rotflex-bank-m3-twin.toml",
+                "rotflex-window.toml")
 # Run configs of the serial rig itself (`rtctl run --plant serial`; their twins above run the studies).
 SERIAL_CONFIG_FILES = ("serial-rotflex-bank-m3.toml",)
 SPACE_FILES = ("rotflex-space.toml", "rotflex-space-refine.toml", "rotflex-envelope-space.toml",
