@@ -82,12 +82,14 @@ from .kalman import WHERE, KalmanEstimator, clear_state, innovations, kalman_upd
 
 SEARCHES = ("likeliest", "neighbour")   # stiffness_bank_search
 FED_BACK = ("softer", "below", "nominal")   # stiffness_bank_fed_back
-HEAD = 10                     # G: K, λ, hysteresis, softer, search (0 likeliest, 1 neighbour),
+HEAD = 12                     # G: K, λ, hysteresis, softer, search (0 likeliest, 1 neighbour),
                               # fed back (0 softer, 1 below, 2 nominal), tolerance, the nominal's index,
-                              # the window's size N (K when off), the states a map carries (0 when off)
-PER = 4 + 9 + 1 + 1 + 2       # G per filter: its S and G ranges, Σ⁻¹, ln det Σ, scale, its two entry maps
-SCRATCH = 5                   # S after L and nis: the likeliest model's index, the number of moves, the fed
-                              # back's, the window's first filter, the number of window shifts
+                              # the window's size N (K when off), the states a map carries (0 when off),
+                              # the number of scouts, where their indices start
+PER = 4 + 9 + 1 + 1 + 3       # G per filter: its S and G ranges, Σ⁻¹, ln det Σ, scale, where its T and
+                              # T⁻¹ start (n × n, row-major), 1 if it is a scout
+SCRATCH = 6                   # S after L and nis: the likeliest model's index, the number of moves, the fed
+                              # back's, the window's first filter, the number of window shifts, of jumps
 
 
 @jit.kernel("int64(float64[::1], float64[::1], int64, int64, int64, float64)")
@@ -119,24 +121,32 @@ def below(S, G, lo, hi, j, hyst):
 
 @jit.kernel("void(float64[::1], float64[::1], int64, int64)")
 def enter(S, G, k, nb):
-    """Filter k enters the window beside its running neighbour nb: its state s = M s_nb with
-    M = T_k⁻¹ T_nb on the first n states (the modal coordinates; the delayed samples after
-    them are sensor values, copied), its outputs, hub-rate state and primed flag the
-    neighbour's (the same physical quantities; the next tick recomputes them), its
-    likelihood mean and nis the neighbour's."""
+    """Filter k enters the window from the running filter nb (its neighbour on a walk, the
+    scout on a jump): its state s = T_k⁻¹ T_nb s_nb on the first n states (the modal
+    coordinates; the delayed samples after them are sensor values, copied), its outputs,
+    hub-rate state and primed flag nb's (the same physical quantities; its next step
+    recomputes them), its likelihood mean and nis nb's. A scout keeps its own (it runs)."""
     K = int(G[0])
     n = int(G[9])
     o = HEAD + PER * k
+    if G[o + 17] == 1.0:
+        return
     on = HEAD + PER * nb
     a, b = int(G[o]), int(G[o + 1])
     c = int(G[on])
     ns = int(G[int(G[o + 2])])
-    m = int(G[o + 15]) if nb < k else int(G[o + 16])
+    x = len(S) - n                    # scratch: the Craig–Bampton state T_nb s_nb
+    t0 = int(G[on + 15])
     for i in range(n):
         acc = 0.0
-        r = m + i * n
         for q in range(n):
-            acc += G[r + q] * S[c + q]
+            acc += G[t0 + i * n + q] * S[c + q]
+        S[x + i] = acc
+    ti = int(G[o + 16])
+    for i in range(n):
+        acc = 0.0
+        for q in range(n):
+            acc += G[ti + i * n + q] * S[x + q]
         S[a + i] = acc
     for i in range(n, ns):
         S[a + i] = S[c + i]
@@ -144,6 +154,27 @@ def enter(S, G, k, nb):
         S[a + i] = S[c + i]
     S[k] = S[nb]
     S[K + k] = S[K + nb]
+
+
+@jit.kernel
+def filter_tick(S, G, k, K, lam, theta, strain_v, theta_dot, z_tip, t, dt, u):
+    """Filter k's kalman_update on its views, its nis and its innovation's −2 ln-likelihood
+    into its moving mean; kalman_update's return."""
+    o = HEAD + PER * k
+    Sk = S[int(G[o]):int(G[o + 1])]
+    Gk = G[int(G[o + 2]):int(G[o + 3])]
+    r = kalman_update(Sk, Gk, theta, strain_v, theta_dot, z_tip, t, dt, u)
+    if r[0] != 1.0:
+        return r
+    S[K + k] = r[7]
+    # this filter's innovation e = y − C s⁻
+    e0, e1, e2 = innovations(Sk, Gk, *measurements(Gk, theta, strain_v, theta_dot))
+    w = o + 4                     # Σ⁻¹, row-major 3×3 (zero outside ny × ny)
+    q = (e0 * (G[w] * e0 + G[w + 1] * e1 + G[w + 2] * e2)
+         + e1 * (G[w + 3] * e0 + G[w + 4] * e1 + G[w + 5] * e2)
+         + e2 * (G[w + 6] * e0 + G[w + 7] * e1 + G[w + 8] * e2) + G[w + 9])
+    S[k] = lam * S[k] + (1.0 - lam) * q
+    return r
 
 
 @jit.kernel("UniTuple(float64, 9)(float64[::1], float64[::1], float64, float64, float64, float64, "
@@ -160,20 +191,15 @@ def bank_update(S, G, theta, strain_v, theta_dot, z_tip, t, dt, u):
     lo = int(S[isel + 3])             # the running window lo … hi − 1 (0 … K − 1 without one)
     hi = lo + int(G[8])
     for k in range(lo, hi):
-        o = HEAD + PER * k
-        Sk = S[int(G[o]):int(G[o + 1])]
-        Gk = G[int(G[o + 2]):int(G[o + 3])]
-        r = kalman_update(Sk, Gk, theta, strain_v, theta_dot, z_tip, t, dt, u)
+        r = filter_tick(S, G, k, K, lam, theta, strain_v, theta_dot, z_tip, t, dt, u)
         if r[0] != 1.0:
             return r
-        S[K + k] = r[7]
-        # this filter's innovation e = y − C s⁻
-        e0, e1, e2 = innovations(Sk, Gk, *measurements(Gk, theta, strain_v, theta_dot))
-        w = o + 4                     # Σ⁻¹, row-major 3×3 (zero outside ny × ny)
-        q = (e0 * (G[w] * e0 + G[w + 1] * e1 + G[w + 2] * e2)
-             + e1 * (G[w + 3] * e0 + G[w + 4] * e1 + G[w + 5] * e2)
-             + e2 * (G[w + 6] * e0 + G[w + 7] * e1 + G[w + 8] * e2) + G[w + 9])
-        S[k] = lam * S[k] + (1.0 - lam) * q
+    nsc = int(G[10])
+    sc0 = int(G[11])
+    for i in range(nsc):              # the scouts outside the window
+        k = int(G[sc0 + i])
+        if k < lo or k >= hi:
+            filter_tick(S, G, k, K, lam, theta, strain_v, theta_dot, z_tip, t, dt, u)
     j = int(S[isel])                  # the model tracked as the likeliest
     hyst = G[2]
     if G[4] == 0.0:                   # "likeliest": the window's best, wherever it is
@@ -188,6 +214,23 @@ def bank_update(S, G, theta, strain_v, theta_dot, z_tip, t, dt, u):
             move = j - 1
         if j < hi - 1 and S[j + 1] < S[move] - hyst:
             move = j + 1
+    # a scout outside the window likelier by the hysteresis: the window jumps onto it, its
+    # filters entering from the scout
+    b = -1
+    for i in range(nsc):
+        k = int(G[sc0 + i])
+        if (k < lo or k >= hi) and S[k] < S[move] - hyst and (b < 0 or S[k] < S[b]):
+            b = k
+    jumped = b >= 0
+    if jumped:
+        move = b
+        lo = min(max(b - (hi - lo) // 2, 0), K - (hi - lo))
+        hi = lo + int(G[8])
+        for k in range(lo, hi):
+            if k != b:
+                enter(S, G, k, b)
+        S[isel + 3] = lo
+        S[isel + 5] += 1.0
     if move != j:
         j = move
         S[isel] = j
@@ -205,7 +248,9 @@ def bank_update(S, G, theta, strain_v, theta_dot, z_tip, t, dt, u):
     # the window follows the tracked model: off its centre, one filter enters on that side (the
     # one leaving, at the other end, keeps its state); the outputs below are sel's, inside the window
     mid = lo + (hi - lo) // 2
-    if j < mid and lo > 0:
+    if jumped:
+        pass
+    elif j < mid and lo > 0:
         enter(S, G, lo - 1, lo)
         S[isel + 3] = lo - 1
         S[isel + 4] += 1.0
@@ -217,10 +262,17 @@ def bank_update(S, G, theta, strain_v, theta_dot, z_tip, t, dt, u):
     return 1.0, Ss[io], Ss[io + 1], Ss[io + 2], Ss[io + 3], Ss[io + 4], Ss[io + 5], S[K + j], Ss[io + 6]
 
 
-def check_window(active: int, filters: int) -> None:
+def check_window(active: int, filters: int, scouts: int = 0) -> None:
     """`stiffness_bank_active`: 0 (every filter runs), or an odd number of filters, at least 3
-    (the tracked one and a neighbour on each side) and at most the bank's; one line if not."""
+    (the tracked one and a neighbour on each side) and at most the bank's; `stiffness_bank_scouts`
+    only with a window, at least 2 (the grid's ends) and at most the bank's. One line if not."""
     key = f"{WHERE}.stiffness_bank_active = {active}"
+    if scouts and not active:
+        raise ConfigError(f"{WHERE}.stiffness_bank_scouts = {scouts} needs a moving window "
+                          f"({WHERE}.stiffness_bank_active = N); or set it to 0")
+    if scouts and not 2 <= scouts <= filters:
+        raise ConfigError(f"{WHERE}.stiffness_bank_scouts = {scouts}: from 2 (the grid's ends) to the bank's "
+                          f"{filters} filters, or 0")
     if active == 0:
         return
     if not filters:
@@ -237,7 +289,7 @@ def estimator(cfg, info: PlantInfo, rate_hz: float):
     `[estimator.kalman] stiffness_bank` lists scales."""
     if cfg.kalman.stiffness_bank:
         return KalmanBank(cfg, info, rate_hz)
-    check_window(cfg.kalman.stiffness_bank_active, 0)
+    check_window(cfg.kalman.stiffness_bank_active, 0, cfg.kalman.stiffness_bank_scouts)
     return KalmanEstimator(cfg, info, rate_hz)
 
 
@@ -259,7 +311,7 @@ class KalmanBank:
         if any(not (s > 0.0 and math.isfinite(s)) for s in scales) or list(scales) != sorted(set(scales)):
             raise ConfigError(f"{WHERE}.stiffness_bank = {list(scales)}: the EI scales must be positive, "
                               "distinct and ascending, e.g. [0.8, 0.85, 0.9, 0.95, 1.0, 1.05, 1.1, 1.15, 1.2]")
-        check_window(kc.stiffness_bank_active, len(scales))
+        check_window(kc.stiffness_bank_active, len(scales), kc.stiffness_bank_scouts)
         base = kc if kc.EI is not None else kc.for_rig(load_rig())
         one = dataclasses.replace(base, stiffness_bank=())
         self.scales = scales
@@ -271,6 +323,8 @@ class KalmanBank:
         self.active = active = kc.stiffness_bank_active or len(scales)
         # the window starts centred on the nominal filter (as far as the grid allows)
         self.window_start0 = min(max(nominal - active // 2, 0), len(scales) - active)
+        m = kc.stiffness_bank_scouts          # spread evenly over the grid, its ends included
+        self.scouts = tuple(sorted({round(i * (len(scales) - 1) / (m - 1)) for i in range(m)})) if m else ()
         self.design = self.filters[nominal].design      # the rig's model (`rtctl margins`, the docs)
         self.cal = self.filters[0].cal
         self.period = 1.0 / float(rate_hz)
@@ -283,7 +337,8 @@ class KalmanBank:
         self.u = 0.0
         self.bias = 0.0
         d = self.design
-        self.sources = {"state": f"{len(scales)} filters on EI x {', '.join(f'{s:g}' for s in scales)}, "
+        window = f", a moving window of {self.active} running" if self.active < len(scales) else ""
+        self.sources = {"state": f"{len(scales)} filters on EI x {', '.join(f'{s:g}' for s in scales)}{window}, "
                                  f"the likeliest fed back; each: {d.describe()}",
                         "input": self.filters[0].sources["input"]}
 
@@ -294,18 +349,22 @@ class KalmanBank:
         g_sizes = [len(f._G0) for f in self.filters]
         windowed = self.active < K
         n = self.filters[0].design.nx if windowed else 0      # the modal states a map carries
-        S = np.zeros(2 * K + SCRATCH + sum(s_sizes))
-        G = np.zeros(HEAD + PER * K + sum(g_sizes) + 2 * (K - 1) * n * n)
-        G[:HEAD] = (K, lam, hysteresis, softer, search, fed_back, tolerance, self.start, self.active, n)
-        s0, g0 = 2 * K + SCRATCH, HEAD + PER * K
+        scouts = self.scouts
+        S = np.zeros(2 * K + SCRATCH + sum(s_sizes) + n)     # + the maps' scratch
+        G = np.zeros(HEAD + PER * K + sum(g_sizes) + 2 * K * n * n + len(scouts))
+        g0 = HEAD + PER * K
         m0 = g0 + sum(g_sizes)
-        if windowed:     # T_k⁻¹ T_(k∓1): into filter k from its neighbour, offline
-            for k in range(1, K):
-                lo, hi = self.filters[k - 1].design, self.filters[k].design
-                for into, frm, slot in ((hi, lo, 15), (lo, hi, 16)):
-                    G[m0:m0 + n * n] = (into.Ti @ frm.T).ravel()
-                    G[HEAD + PER * (k if slot == 15 else k - 1) + slot] = m0
-                    m0 += n * n
+        G[:HEAD] = (K, lam, hysteresis, softer, search, fed_back, tolerance, self.start, self.active, n,
+                    len(scouts), m0 + 2 * K * n * n)
+        G[m0 + 2 * K * n * n:] = scouts
+        if windowed:     # each design's T and T⁻¹, offline: T_k⁻¹ T_j carries filter j's state into k's
+            for k, f in enumerate(self.filters):
+                o = HEAD + PER * k
+                G[o + 15], G[o + 16], G[o + 17] = m0, m0 + n * n, float(k in scouts)
+                G[m0:m0 + n * n] = f.design.T.ravel()
+                G[m0 + n * n:m0 + 2 * n * n] = f.design.Ti.ravel()
+                m0 += 2 * n * n
+        s0 = 2 * K + SCRATCH
         for k, f in enumerate(self.filters):
             o = HEAD + PER * k
             d = f.design
@@ -360,14 +419,25 @@ class KalmanBank:
 
     @property
     def window(self) -> range:
-        """The filters running this tick (every one without `stiffness_bank_active`)."""
+        """The moving window's filters (every one without `stiffness_bank_active`)."""
         lo = int(self.S[2 * len(self.filters) + 3])
         return range(lo, lo + self.active)
 
     @property
+    def running(self) -> list[int]:
+        """The filters running this tick: the window's and the scouts outside it."""
+        w = self.window
+        return list(w) + [k for k in self.scouts if k not in w]
+
+    @property
     def window_shifts(self) -> int:
-        """How often the moving window shifted since reset."""
+        """How often the moving window shifted by one since reset."""
         return int(self.S[2 * len(self.filters) + 4])
+
+    @property
+    def window_jumps(self) -> int:
+        """How often the moving window jumped onto a scout since reset."""
+        return int(self.S[2 * len(self.filters) + 5])
 
     @property
     def ei_scale(self) -> float:
@@ -407,6 +477,7 @@ class KalmanBank:
         self.S[2 * K + 2] = self.start if self.G[5] else max(self.start - self.softer, self.window_start0)
         self.S[2 * K + 3] = self.window_start0
         self.S[2 * K + 4] = 0.0
+        self.S[2 * K + 5] = 0.0
         self.u = 0.0
         self.bias = 0.0
         clear_state(self.state)
@@ -424,7 +495,7 @@ class KalmanBank:
             (_, st.theta, st.theta_dot, st.z_tip, st.z_tip_dot, st.zpp0, st.zpp0_dot, st.nis, self.bias) = r
             return st
         # prime, a gap step or a NaN: each running filter's own Python path; the likelihoods wait
-        for k in self.window:
+        for k in self.running:
             f = self.filters[k]
             f.u = self.u
             f.update(m, t, dt)

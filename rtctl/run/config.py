@@ -170,6 +170,10 @@ class KalmanSection:
         doc="a moving window: only this many consecutive filters of the bank run each tick (odd, at "
             "least 3), the window shifting by one a tick while the tracked model is off its centre, the "
             "filter entering started from its neighbour's state; 0 = every filter runs"))
+    stiffness_bank_scouts: int = field(default=0, metadata=meta(0, 100_000,
+        doc="with a moving window: this many filters spread evenly over the bank (its ends included) run "
+            "every tick too; one likelier than the tracked model by the hysteresis moves the window onto "
+            "it (the window walks one filter a tick; a link far from its start needs the jump); 0 = none"))
 
     def for_rig(self, rig: Rig) -> "KalmanSection":
         """This section with every None taken from the rig.

@@ -28,6 +28,7 @@ EI = 0.16628058          # rotflex's link
 WINDOW = str(Path(__file__).resolve().parents[2] / "docs" / "rig" / "rotflex-window.toml")
 GRID = load_run_config(WINDOW).estimator.kalman.stiffness_bank      # 169 scales, 0.125 % steps
 STEP = 0.00125
+NO_SCOUTS = {"estimator.kalman.stiffness_bank_scouts": 0}
 HOST = ("wake_latency_us", "compute_us", "wall_s")
 needs_jit = pytest.mark.skipif(not jit.ENABLED, reason="fusion needs compiled kernels")
 
@@ -65,15 +66,14 @@ def test_a_filter_entering_the_window_continues_its_neighbours_estimate():
 
 
 def test_on_a_link_off_the_grids_centre_the_window_walks_to_its_stiffness():
-    """EI × 0.95 with a window of 9 on the 169-grid (the window starts on 0.995 … 1.005, 40 grid
-    steps above the link): the run completes, the window has shifted at least the 36 steps
-    that put 0.95 in it, and the likeliest and the fed-back filters are within one grid step
-    of the link. One step: the likelihoods resolve the grid (the test of the 2.5 % bank holds
-    the likeliest to a neighbour of the truth), and `below` feeds back the stiffest scale at
-    or below the interpolated one + half a step. Measured: fed back 0.95, the window 0.945 …
-    0.955 after 2 s."""
+    """EI × 0.95 with the candidate's window of 7 on the 169-grid and no scouts (the window
+    starts on 0.99625 … 1.00375, 40 grid steps above the link): the run completes and the
+    fed-back filter ends, and stays from 2 s on, within one grid step of the link. One step:
+    the likelihoods resolve the grid (the test of the 2.5 % bank holds the likeliest to a
+    neighbour of the truth), and `below` feeds back the stiffest scale at or below the
+    interpolated one + half a step. Measured: fed back 0.95 from 2 s on."""
     cfg = load_run_config(WINDOW, {"run.pace": "lockstep", "run.duration_s": 3.0, "telemetry.enabled": False,
-                                   "plant.EI": EI * 0.95})
+                                   "plant.EI": EI * 0.95, **NO_SCOUTS})
     res = run(cfg, record_dir=None, telemetry=None)
     assert res.stop_reason == "completed"
     ei = res.columns["ei_scale_hat"]
@@ -81,27 +81,46 @@ def test_on_a_link_off_the_grids_centre_the_window_walks_to_its_stiffness():
     assert np.all(np.abs(ei[res.columns["t"] >= 2.0] - 0.95) <= STEP + 1e-12)
 
 
-def test_the_estimator_walks_and_reports_its_window():
-    b = _estimator(load_run_config(WINDOW))
-    plant = SimPlant(SimConfig(preset="rotflex", EI=EI * 0.95, initial_tip_m=0.06, seed=4))
+def _walk(cfg, ei_scale, ticks=2000):
+    """The estimator alone on the simulator with the link's EI × ei_scale, released from 60 mm
+    and driven open loop by a swept voltage."""
+    b = _estimator(cfg)
+    plant = SimPlant(SimConfig(preset="rotflex", EI=EI * ei_scale, initial_tip_m=0.06, seed=4))
     plant.open(1.0 / H, "lockstep")
     try:
-        for k in range(2000):
+        for k in range(ticks):
             m = plant.read()
             b.update(m, k * H, H if k else 0.0)
             t = k * H
             b.input(plant.write(1.5 * math.sin(2 * math.pi * (1.0 + 8.0 * t) * t)))
     finally:
         plant.close()
+    return b
+
+
+def test_the_estimator_walks_and_reports_its_window():
+    b = _walk(load_run_config(WINDOW, NO_SCOUTS), 0.95)
     i95 = GRID.index(0.95)
-    assert i95 in b.window and b.window_shifts >= 36
+    assert i95 in b.window and b.window_shifts >= 36 and b.window_jumps == 0
     assert abs(b.scales[b.likeliest] - 0.95) <= STEP + 1e-12
+
+
+def test_scouts_take_the_window_to_a_link_its_walk_would_not_reach_in_time():
+    """EI × 1.09, 72 grid steps above the window's start: one filter a tick is too slow for the
+    start-up (the innovation check trips at 0.2 s in the closed loop, docs/study.md); the
+    candidate's 8 scouts (every 24th filter, 3 % apart) see the stiffer link and the window
+    jumps onto the likeliest, then walks the last steps."""
+    b = _walk(load_run_config(WINDOW), 1.09)
+    assert b.scouts == tuple(range(0, 169, 24))
+    assert set(b.running) == set(b.window) | set(b.scouts)
+    assert b.window_jumps >= 1 and GRID.index(1.09) in b.window
+    assert abs(b.scales[b.likeliest] - 1.09) <= STEP + 1e-12
 
 
 @needs_jit
 def test_a_window_in_the_fused_loop_is_the_per_block_run_to_the_bit(monkeypatch):
     cfg = load_run_config(WINDOW, {"run.pace": "lockstep", "run.duration_s": 1.5, "telemetry.enabled": False,
-                                   "plant.EI": EI * 0.98})
+                                   "plant.EI": EI * 0.9})
     a = run(cfg, record_dir=None, telemetry=None)
     real = fused.tick_chain
     with monkeypatch.context() as m:
@@ -113,19 +132,22 @@ def test_a_window_in_the_fused_loop_is_the_per_block_run_to_the_bit(monkeypatch)
     for n in a.names:
         if n not in HOST:
             assert np.array_equal(a.columns[n].view(np.int64), b.columns[n].view(np.int64)), n
-    assert a.columns["ei_scale_hat"].min() < 0.995     # fed back from outside the window it started on
+    assert a.columns["ei_scale_hat"].min() < 0.91      # the window jumped onto a scout and walked
 
 
-@pytest.mark.parametrize("active, bank, words", [
-    (8, GRID, "odd number"), (1, GRID, "odd number"), (171, GRID, "more than the bank's 169"),
-    (9, (), "needs a stiffness bank")])
-def test_bad_windows_are_one_line_naming_the_key(active, bank, words):
+@pytest.mark.parametrize("active, scouts, bank, key, words", [
+    (8, 0, GRID, "active", "odd number"), (1, 0, GRID, "active", "odd number"),
+    (171, 0, GRID, "active", "more than the bank's 169"), (9, 0, (), "active", "needs a stiffness bank"),
+    (0, 8, GRID, "scouts", "needs a moving window"), (9, 1, GRID, "scouts", "from 2"),
+    (9, 170, GRID, "scouts", "from 2")])
+def test_bad_windows_are_one_line_naming_the_key(active, scouts, bank, key, words):
     cfg = load_run_config("rotflex", {"estimator.kalman.stiffness_bank": list(bank),
-                                      "estimator.kalman.stiffness_bank_active": active})
+                                      "estimator.kalman.stiffness_bank_active": active,
+                                      "estimator.kalman.stiffness_bank_scouts": scouts})
     with pytest.raises(ConfigError) as ei:
         _estimator(cfg)
     msg = str(ei.value)
-    assert "estimator.kalman.stiffness_bank_active" in msg and words in msg and "\n" not in msg
+    assert f"estimator.kalman.stiffness_bank_{key}" in msg and words in msg and "\n" not in msg
 
 
 def test_a_negative_window_is_a_schema_error():
