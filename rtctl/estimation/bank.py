@@ -119,6 +119,16 @@ def below(S, G, lo, hi, j, hyst):
     return k
 
 
+@jit.kernel
+def matvec(S, G, m, src, dst, n):
+    """S[dst:dst + n] = M S[src:src + n], M the n × n matrix at G[m] (row-major)."""
+    for i in range(n):
+        acc = 0.0
+        for q in range(n):
+            acc += G[m + i * n + q] * S[src + q]
+        S[dst + i] = acc
+
+
 @jit.kernel("void(float64[::1], float64[::1], int64, int64)")
 def enter(S, G, k, nb):
     """Filter k enters the window from the running filter nb (its neighbour on a walk, the
@@ -136,18 +146,8 @@ def enter(S, G, k, nb):
     c = int(G[on])
     ns = int(G[int(G[o + 2])])
     x = len(S) - n                    # scratch: the Craig–Bampton state T_nb s_nb
-    t0 = int(G[on + 15])
-    for i in range(n):
-        acc = 0.0
-        for q in range(n):
-            acc += G[t0 + i * n + q] * S[c + q]
-        S[x + i] = acc
-    ti = int(G[o + 16])
-    for i in range(n):
-        acc = 0.0
-        for q in range(n):
-            acc += G[ti + i * n + q] * S[x + q]
-        S[a + i] = acc
+    matvec(S, G, int(G[on + 15]), c, x, n)
+    matvec(S, G, int(G[o + 16]), x, a, n)
     for i in range(n, ns):
         S[a + i] = S[c + i]
     for i in range(2 * ns, b - a):       # outputs, the hub-rate observer, the primed flag
