@@ -51,17 +51,24 @@ its state mapped through the two designs' modal bases,
 its prediction s⁻ is scratch, rewritten by its next step),
 and its likelihood mean and nis the neighbour's, so it takes over only when its own
 innovations earn it (the hysteresis). The filters outside the window keep the state
-they left with; every filter is designed offline when the bank is built (fine grids: a
-0.125 % step holds filters with ~200 times less mode noise, docs/study.md "A moving window
-on the fine grid"). With the window off (or N = K) the kernel's arithmetic is the full
-bank's to the bit.
+they left with. One filter a tick is too slow for a link far from the window's start (a
+link 9 % stiff trips estimator_diverged at 0.2 s, when the check's grace ends, the window
+2.75 % on its way), so `stiffness_bank_scouts = M` adds M filters spread evenly over the
+grid (its ends included) that run every tick with their own state, as in the full bank: a
+scout outside the window likelier than the tracked model by the hysteresis takes the
+window there (re-centred on it, its other filters entering from the scout the same way),
+and the walk does the rest. A scout inside the window is one of its filters; a window
+passing over it does not restart it. Every filter is designed offline when the bank is
+built (fine grids: a 0.125 % step holds filters with ~200 times less mode noise,
+docs/study.md "A moving window on the fine grid"). With the window off (or N = K) the
+kernel's arithmetic is the full bank's to the bit.
 
     S = [L (K) | nis (K) | likeliest | switches | fed back | window start | window shifts |
-         filter 0's S | filter 1's S | …]
-    G = [K, λ, hysteresis, softer, search, fed back, tolerance, nominal, window size N, mapped states n |
-         per filter: S from, S to, G from, G to (4) | Σ⁻¹ (9, zero-padded to 3×3) | ln det Σ (1) |
-         scale (1) | map from the filter below, from the filter above (2: offsets of n × n, row-major) |
-         filter 0's G | … | the maps]
+         window jumps | filter 0's S | filter 1's S | … | scratch for the maps (n)]
+    G = [K, λ, hysteresis, softer, search, fed back, tolerance, nominal, window size N, mapped states n,
+         scouts M, where their indices start | per filter: S from, S to, G from, G to (4) |
+         Σ⁻¹ (9, zero-padded to 3×3) | ln det Σ (1) | scale (1) | where its T and T⁻¹ start, scout (3) |
+         filter 0's G | … | T_0, T_0⁻¹, T_1, … (n × n each, row-major) | the scouts' indices (M)]
 """
 
 from __future__ import annotations
@@ -337,7 +344,8 @@ class KalmanBank:
         self.u = 0.0
         self.bias = 0.0
         d = self.design
-        window = f", a moving window of {self.active} running" if self.active < len(scales) else ""
+        window = (f", a moving window of {self.active} running" + (f" and {len(self.scouts)} scouts" if self.scouts else "")
+                  if self.active < len(scales) else "")
         self.sources = {"state": f"{len(scales)} filters on EI x {', '.join(f'{s:g}' for s in scales)}{window}, "
                                  f"the likeliest fed back; each: {d.describe()}",
                         "input": self.filters[0].sources["input"]}
