@@ -89,10 +89,10 @@ from .kalman import WHERE, KalmanEstimator, clear_state, innovations, kalman_upd
 
 SEARCHES = ("likeliest", "neighbour")   # stiffness_bank_search
 FED_BACK = ("softer", "below", "nominal")   # stiffness_bank_fed_back
-HEAD = 12                     # G: K, λ, hysteresis, softer, search (0 likeliest, 1 neighbour),
+HEAD = 13                     # G: K, λ, hysteresis, softer, search (0 likeliest, 1 neighbour),
                               # fed back (0 softer, 1 below, 2 nominal), tolerance, the nominal's index,
                               # the window's size N (K when off), the states a map carries (0 when off),
-                              # the number of scouts, where their indices start
+                              # the number of scouts, where their indices start, a jump's margin
 PER = 4 + 9 + 1 + 1 + 3       # G per filter: its S and G ranges, Σ⁻¹, ln det Σ, scale, where its T and
                               # T⁻¹ start (n × n, row-major), 1 if it is a scout
 SCRATCH = 6                   # S after L and nis: the likeliest model's index, the number of moves, the fed
@@ -226,7 +226,7 @@ def bank_update(S, G, theta, strain_v, theta_dot, z_tip, t, dt, u):
     b = -1
     for i in range(nsc):
         k = int(G[sc0 + i])
-        if (k < lo or k >= hi) and S[k] < S[move] - hyst and (b < 0 or S[k] < S[b]):
+        if (k < lo or k >= hi) and S[k] < S[move] - G[12] and (b < 0 or S[k] < S[b]):
             b = k
     jumped = b >= 0
     if jumped:
@@ -330,6 +330,7 @@ class KalmanBank:
         self.active = active = kc.stiffness_bank_active or len(scales)
         # the window starts centred on the nominal filter (as far as the grid allows)
         self.window_start0 = min(max(nominal - active // 2, 0), len(scales) - active)
+        self.jump_margin = kc.stiffness_bank_jump_margin or kc.stiffness_bank_hysteresis
         m = kc.stiffness_bank_scouts          # spread evenly over the grid, its ends included
         self.scouts = tuple(sorted({round(i * (len(scales) - 1) / (m - 1)) for i in range(m)})) if m else ()
         self.design = self.filters[nominal].design      # the rig's model (`rtctl margins`, the docs)
@@ -363,7 +364,7 @@ class KalmanBank:
         g0 = HEAD + PER * K
         m0 = g0 + sum(g_sizes)
         G[:HEAD] = (K, lam, hysteresis, softer, search, fed_back, tolerance, self.start, self.active, n,
-                    len(scouts), m0 + 2 * K * n * n)
+                    len(scouts), m0 + 2 * K * n * n, self.jump_margin)
         G[m0 + 2 * K * n * n:] = scouts
         if windowed:     # each design's T and T⁻¹, offline: T_k⁻¹ T_j carries filter j's state into k's
             for k, f in enumerate(self.filters):

@@ -174,6 +174,9 @@ class KalmanSection:
         doc="with a moving window: this many filters spread evenly over the bank (its ends included) run "
             "every tick too; one likelier than the tracked model by the hysteresis moves the window onto "
             "it (the window walks one filter a tick; a link far from its start needs the jump); 0 = none"))
+    stiffness_bank_jump_margin: float = field(default=0.0, metadata=meta(0.0, 1e9,
+        doc="a scout takes the window when its mean -2 log-likelihood per tick is this much below the "
+            "tracked model's; 0 = stiffness_bank_hysteresis"))
 
     def for_rig(self, rig: Rig) -> "KalmanSection":
         """This section with every None taken from the rig.
