@@ -166,6 +166,17 @@ class KalmanSection:
             "else as softer"))
     stiffness_bank_tolerance: float = field(default=0.005, metadata=meta(0.0, 1.0,
         doc="below: how far [EI scale] the fed-back model may sit above the interpolated stiffness"))
+    stiffness_bank_active: int = field(default=0, metadata=meta(0, 100_000,
+        doc="a moving window: only this many consecutive filters of the bank run each tick (odd, at "
+            "least 3), the window shifting by one a tick while the tracked model is off its centre, the "
+            "filter entering started from its neighbour's state; 0 = every filter runs"))
+    stiffness_bank_scouts: int = field(default=0, metadata=meta(0, 100_000,
+        doc="with a moving window: this many filters spread evenly over the bank (its ends included) run "
+            "every tick too; one likelier than the tracked model by the hysteresis moves the window onto "
+            "it (the window walks one filter a tick; a link far from its start needs the jump); 0 = none"))
+    stiffness_bank_jump_margin: float = field(default=0.0, metadata=meta(0.0, 1e9,
+        doc="a scout takes the window when its mean -2 log-likelihood per tick is this much below the "
+            "tracked model's; 0 = stiffness_bank_hysteresis"))
 
     def for_rig(self, rig: Rig) -> "KalmanSection":
         """This section with every None taken from the rig.
