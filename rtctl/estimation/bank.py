@@ -388,12 +388,17 @@ class KalmanBank:
             G[g0:g0 + g_sizes[k]] = f._G0
             s0 += s_sizes[k]
             g0 += g_sizes[k]
-        S[2 * K] = self.start
-        # fed back at the start (below, nominal: the nominal)
-        S[2 * K + 2] = self.start if fed_back else max(self.start - softer, self.window_start0)
-        S[2 * K + 3] = self.window_start0
         self.S, self.G = S, G
+        self._home_selection()
         self._rehome(S, G)
+
+    def _home_selection(self) -> None:
+        """The selection's scratch (S after L and nis) at the start: tracking the nominal
+        filter, no moves, fed back the nominal (below, nominal) or `softer` below it, the
+        window centred on the nominal as far as the grid allows, no shifts, no jumps."""
+        K = len(self.filters)
+        fed = self.start if self.G[5] else max(self.start - self.softer, self.window_start0)
+        self.S[2 * K:2 * K + SCRATCH] = (self.start, 0.0, fed, self.window_start0, 0.0, 0.0)
 
     def _rehome(self, S, G) -> None:
         """Onto the given slabs (the fused call's views, or this bank's own): every filter
@@ -481,12 +486,7 @@ class KalmanBank:
             f.reset()
         K = len(self.filters)
         self.S[:2 * K] = 0.0
-        self.S[2 * K] = self.start
-        self.S[2 * K + 1] = 0.0
-        self.S[2 * K + 2] = self.start if self.G[5] else max(self.start - self.softer, self.window_start0)
-        self.S[2 * K + 3] = self.window_start0
-        self.S[2 * K + 4] = 0.0
-        self.S[2 * K + 5] = 0.0
+        self._home_selection()
         self.u = 0.0
         self.bias = 0.0
         clear_state(self.state)
