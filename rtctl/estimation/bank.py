@@ -347,7 +347,10 @@ class KalmanBank:
         d = self.design
         window = (f", a moving window of {self.active} running" + (f" and {len(self.scouts)} scouts" if self.scouts else "")
                   if self.active < len(scales) else "")
-        self.sources = {"state": f"{len(scales)} filters on EI x {', '.join(f'{s:g}' for s in scales)}{window}, "
+        shown = [f"{s:g}" for s in scales]
+        if len(shown) > 16:             # a fine grid: its ends (the config file has every scale)
+            shown = shown[:3] + ["..."] + shown[-3:]
+        self.sources = {"state": f"{len(scales)} filters on EI x {', '.join(shown)}{window}, "
                                  f"the likeliest fed back; each: {d.describe()}",
                         "input": self.filters[0].sources["input"]}
 

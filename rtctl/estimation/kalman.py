@@ -181,11 +181,23 @@ def kalman_step(S, G, y0, y1, y2, u):
 
 # kalman_update's parameters at the end of G, after kalman_step's (which reads only its own head):
 # θ offset, gauge offset [V], curvature per volt, the three sensor picks, steps per second (÷ 1/64 period),
-# then the hub-rate observer's (HUB_RATE: on (1/0), ω_c h, h g/I, h/I, h b/I, h EI/(2I))
+# then the hub-rate observer's (HUB_RATE: on (1/0), ω_c h, h g/I, h/I, h b/I, h EI/(2I)), the gauge-offset state's index
 HUB = 7
-TAIL = HUB + 6
+GAUGE = HUB + 6               # then the gauge-offset state's index in S (−1: none)
+TAIL = GAUGE + 1
 PRIMED = -1                   # S's last entry: 1.0 once the first sample primed the filter
 HUB_STATE = 2                 # S after the outputs: the hub-rate observer's θ̇ and last root curvature
+
+
+@jit.kernel
+def root_curvature(S, G, h, strain_v):
+    """The gauge's root curvature through its calibration, less the filter's estimate of its
+    zero error where it has one (`gauge_offset_v`)."""
+    kap = (strain_v - G[h + 1]) * G[h + 2]
+    ig = int(G[h + GAUGE])
+    if ig >= 0:
+        kap -= S[ig]
+    return kap
 
 
 @jit.kernel
@@ -201,7 +213,7 @@ def hub_rate(S, G, h, strain_v, u, theta_dot, bias):
     I and EI but none of the link's modal frequencies, so the damping kd θ̇ puts on a high mode keeps
     its sign when the model mis-places that mode (docs/study.md "Robust high modes")."""
     o = len(S) - 1 - HUB_STATE
-    kap = (strain_v - G[h + 1]) * G[h + 2]
+    kap = root_curvature(S, G, h, strain_v)
     q = S[o]
     q += (G[h + HUB + 1] * (theta_dot - q) + G[h + HUB + 2] * u + G[h + HUB + 3] * bias
           - G[h + HUB + 4] * q + G[h + HUB + 5] * (kap + S[o + 1]))
@@ -299,7 +311,14 @@ class KalmanDesign:
         mm = self.model
         r = mm.r
         nd = 1 if cfg.disturbance else 0
-        self.nx = ns = 2 * r + nd                 # the model's states
+        ng = 1 if cfg.gauge_offset_v > 0.0 else 0
+        if ng and "strain_v" not in chosen:
+            raise ConfigError(f"{WHERE}.gauge_offset_v = {cfg.gauge_offset_v:g} estimates the gauge's zero, but "
+                              f"strain_v is not among {WHERE}.sensors; add it or set gauge_offset_v = 0")
+        self.nx = ns = 2 * r + nd + ng            # the model's states
+        self.i_bias = 2 * r if nd else -1
+        self.i_gauge = 2 * r + nd if ng else -1   # the gauge's zero error [1/m], a random walk
+        self.curvature_per_volt = cal.curvature_per_volt
         Minv = np.linalg.inv(mm.M)
         Ac = np.zeros((ns, ns))
         Ac[:r, r:2 * r] = np.eye(r)
@@ -333,7 +352,7 @@ class KalmanDesign:
         O[4, :r] = mm.zpp0_row * keep
         O[5, r:2 * r] = mm.zpp0_row * keep
         if nd:
-            O[6, 2 * r] = 1.0
+            O[6, self.i_bias] = 1.0
         self.O = O
         # measurements
         rows, var = [], []
@@ -347,6 +366,8 @@ class KalmanDesign:
                 key = "encoder_counts_per_rev / theta_noise_rad"
             elif s == "strain_v":
                 row[:r] = mm.zpp0_row
+                if ng:
+                    row[self.i_gauge] = 1.0           # the gauge reads z''(0) + its zero error
                 v = (cfg.strain_noise_v * cal.curvature_per_volt) ** 2
                 key = "strain_noise_v"
             else:
@@ -426,7 +447,9 @@ class KalmanDesign:
         if cfg.mode_noise:
             Q += (cfg.mode_noise ** 2 / dt) * (b_modes @ b_modes.T)
         if cfg.disturbance:
-            Q[nx - 1, nx - 1] += cfg.bias_drift_nm_per_sqrt_s ** 2 * dt
+            Q[self.i_bias, self.i_bias] += cfg.bias_drift_nm_per_sqrt_s ** 2 * dt
+        if self.i_gauge >= 0:
+            Q[self.i_gauge, self.i_gauge] += (cfg.gauge_offset_drift_v_per_sqrt_s * self.curvature_per_volt) ** 2 * dt
         if not self.delay:
             return A, self.input_gain * b_tau, Q
         # m⁺ = C s(t + dt − h): exact for a one-period step (m⁺ = C s); over a longer
@@ -602,6 +625,7 @@ class KalmanDesign:
         f = ", ".join(f"{x:.3g}" for x in self.model.cantilever_hz)
         return (f"steady-state Kalman filter: rigid hub + {self.cfg.modes} hub-locked modes ({f} Hz)"
                 + (", input bias" if self.cfg.disturbance else "")
+                + (", gauge offset" if self.i_gauge >= 0 else "")
                 + (f", motor {self.cfg.motor}" if self.motor is not None else "")
                 + (", sensors one sample late" if self.delay else "")
                 + f"; fuses {', '.join(self.sensors)}")
@@ -722,7 +746,7 @@ class KalmanEstimator:
         """kalman_update's G: the loop period's kalman_step buffer, then its TAIL."""
         cal = self.cal
         tail = [self._theta_offset, cal.offset_v, cal.curvature_per_volt, *self._pick, self._per_period,
-                *self.design.hub_rate_params(self.period)]
+                *self.design.hub_rate_params(self.period), float(self.design.i_gauge)]
         G = jit.buffer(list(self._matrices(STEP_RESOLUTION)) + tail)
         self._steps[STEP_RESOLUTION] = G
         return G
@@ -780,6 +804,8 @@ class KalmanEstimator:
         w2 = np.diag(mm.K)[1:] / np.diag(mm.M)[1:]        # ω_i² of the link shapes
         for i in range(1, r):
             Pi[i, i] += 1e-6 * (w2[0] / w2[i - 1]) ** 2 / max(mm.tip_row[1] ** 2, 1e-30)
+        if d.i_gauge >= 0:                                # the gauge's zero error [1/m]
+            Pi[d.i_gauge, d.i_gauge] = (d.cfg.gauge_offset_v * d.curvature_per_volt) ** 2
         Pi = d.Ti @ Pi @ d.Ti.T                           # to the model's modal basis
         C = d.Cm
         s0 = Pi @ C.T @ np.linalg.solve(C @ Pi @ C.T + d.R, np.asarray(y))
@@ -800,7 +826,7 @@ class KalmanEstimator:
         if G[h + HUB] != 0.0:
             o = len(self.S) - 1 - HUB_STATE
             self.S[o] = theta_dot
-            self.S[o + 1] = (strain_v - G[h + 1]) * G[h + 2]
+            self.S[o + 1] = root_curvature(self.S, G, h, strain_v)
 
     def update(self, m: Measurement, t: float, dt: float) -> State:
         st = self.state

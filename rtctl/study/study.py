@@ -240,7 +240,8 @@ def study_config(spec: str | None = None, overrides: dict | None = None,
     --plant-opt), validated; its plant must be the simulator: the study's metrics are on
     the simulator's true θ and z(L). `truth` (--true-plant, rtctl.study.true_plant): the
     simulator's [plant] keys, absolute or relative to the config's, that make the true
-    plant; the controller and the estimator keep the config's view."""
+    plant; the controller and the estimator keep the config's view, the gauge's calibration
+    too (`true_plant.pin_gauge_view`)."""
     cfg = load_run_config(spec or DEFAULT_CONFIG, overrides or None)
     if cfg.plant.name != "sim":
         raise ConfigError(f"--config {spec}: its plant is {cfg.plant.name!r}, but a study runs on the "
@@ -248,6 +249,7 @@ def study_config(spec: str | None = None, overrides: dict | None = None,
                           "name = \"sim\" (e.g. rotflex, paper-sim)")
     data = cfg.to_dict()
     data.pop("source", None)
+    true_plant.pin_gauge_view(data)
     if truth:
         data["plant"] = {**data["plant"], **true_plant.resolve(truth, data["plant"], "--true-plant")}
         true_plant.check(data["plant"], "--true-plant")

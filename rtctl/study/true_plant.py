@@ -116,6 +116,44 @@ def resolve(table: Mapping, plant: Mapping, where: str = "plant") -> dict:
     return out
 
 
+GAUGE_VIEW = ("curvature_per_volt", "offset_v", "tip_per_curvature")   # [estimator] keys
+
+
+def pin_gauge_view(data: dict) -> None:
+    """The estimator's gauge calibration, pinned to what the config's own plant reports.
+
+    A simulator tells the estimator its gauge's gain and zero (PlantInfo.strain), as a
+    rig's profile or `rtctl calibrate` does. In a study that report is the true plant's:
+    a true gauge 5 % off, or a zero 20 mV off, would reach the estimator as a calibration
+    it was given, and not as an error. So the `[estimator]` keys left unset (GAUGE_VIEW)
+    are set here from the config's [plant], before any --true-plant or scenario layer.
+    What the config sets itself is kept."""
+    est = data["estimator"]
+    if all(est.get(k) is not None for k in GAUGE_VIEW):
+        return
+    items = tuple(sorted(data["plant"].items(), key=lambda kv: kv[0]))
+    try:
+        hash(items)
+    except TypeError:                          # a list or table value: not cached
+        cal = _reported_gauge.__wrapped__(items)
+    else:
+        cal = _reported_gauge(items)
+    for k, v in zip(GAUGE_VIEW, cal):
+        if est.get(k) is None:
+            est[k] = v
+
+
+@functools.lru_cache(maxsize=64)
+def _reported_gauge(items: tuple) -> tuple:
+    opts = dict(items)
+    name = opts.pop("name", "sim")
+    try:
+        strain = registry.create_plant(name, opts).describe().strain
+    except ConfigError as e:
+        raise ConfigError(f"plant: {e}") from None
+    return tuple(float(getattr(strain, k)) for k in GAUGE_VIEW)
+
+
 def check(plant: Mapping, where: str) -> None:
     """The simulator's own check of a [plant] table (unknown key, a value out of range): one line."""
     opts = dict(plant)

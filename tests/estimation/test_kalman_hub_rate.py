@@ -63,7 +63,7 @@ def test_off_by_default_and_the_filters_theta_dot_to_the_bit():
     est = _estimator()
     assert est.design.cfg.hub_rate_corner_rad_s == 0.0
     G = np.asarray(est._G0)
-    assert list(G[len(G) - TAIL + HUB:]) == [0.0] * 6
+    assert list(G[len(G) - TAIL + HUB:len(G) - TAIL + HUB + 6]) == [0.0] * 6
     for before, y, u, got in _drive(est):
         assert got == _filters_step(est, before, y, u)
 

@@ -1,5 +1,6 @@
 """`rtctl compare --config`: the study on any run config, scenario keys on top."""
 
+import dataclasses
 import json
 import math
 
@@ -14,6 +15,7 @@ from rtctl.core.errors import ConfigError
 from rtctl.run.metrics import metrics_from_ticks
 from rtctl.study.scenarios import load_scenarios
 from rtctl.study.study import run_config, run_study, study_config
+from rtctl.study.true_plant import pin_gauge_view
 
 SCEN = '''
 [[scenario]]
@@ -43,7 +45,10 @@ def test_config_keeps_its_plant_estimator_safety_and_gains_under_the_scenario(sc
     opts = cfg.plant.options
     # the config's rig realism ...
     assert cfg.rig == rot.rig == "rotflex" and opts["rig"] == rot.plant.options["rig"]
-    assert cfg.estimator == rot.estimator
+    # (the gauge's calibration pinned to what the config's simulator reports: rotflex's gauge)
+    gauge = load_rig("rotflex").sensors.gauge
+    assert cfg.estimator == dataclasses.replace(rot.estimator, curvature_per_volt=1.0 / gauge.v_per_curvature,
+                                                offset_v=gauge.offset_v, tip_per_curvature=load_rig("rotflex").link.L ** 2 / 3.0)
     assert (cfg.safety.theta_min, cfg.safety.tip_limit_m) == (rot.safety.theta_min, rot.safety.tip_limit_m)
     # ... with the scenario's keys on top
     assert (opts["initial_tip_m"], opts["EI"], opts["c"]) == (0.03, 0.15, 0.05)
@@ -85,7 +90,9 @@ def test_cli_records_the_resolved_config(scen, tmp_path, capsys):
     data = json.loads((out / "table.json").read_text())
     rec = data["config"]
     assert rec["source"] == "preset:rotflex" and rec["given"] is True
-    assert rec["resolved"] == {k: v for k, v in load_run_config("rotflex").to_dict().items() if k != "source"}
+    want = {k: v for k, v in load_run_config("rotflex").to_dict().items() if k != "source"}
+    pin_gauge_view(want)
+    assert rec["resolved"] == want
     assert rec["resolved"]["rig"] == "rotflex" and rec["resolved"]["plant"]["rig"] == "rotflex"
     assert "config preset:rotflex" in capsys.readouterr().out
 

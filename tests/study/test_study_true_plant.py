@@ -48,6 +48,29 @@ def test_relative_keys_scale_the_config_and_the_true_plant_is_the_simulators_onl
     assert rc.plant.options["EI"] == rig.link.EI * 0.9 * 1.1 and rc.plant.options["c"] == 0.05
 
 
+def test_the_estimator_keeps_the_configs_gauge_calibration():
+    """A true gauge 5 % off and 20 mV off its zero is an error the estimator is not told: its
+    calibration is the config's plant's (what the simulator of the config reports), in the
+    study's config and in every run built on it, scenario layers included."""
+    own = study_config("rotflex")
+    e = own.data["estimator"]
+    gauge = load_rig("rotflex").sensors.gauge
+    assert e["curvature_per_volt"] == pytest.approx(1.0 / gauge.v_per_curvature, rel=1e-15)
+    assert e["offset_v"] == gauge.offset_v
+    truth = {"strain_gain_v_per_curvature": {"scale": 1.05}, "strain_offset_v": {"add": 0.02}}
+    cfg = study_config("rotflex", truth=truth)
+    assert cfg.data["estimator"] == e
+    s = Scenario(name="s", plant={"strain_gain_v_per_curvature": {"scale": 0.9}})
+    rc = run_config(s, "hiftc-tuned", base=cfg)
+    assert rc.plant.options["strain_gain_v_per_curvature"] == pytest.approx(gauge.v_per_curvature * 1.05 * 0.9)
+    assert rc.plant.options["strain_offset_v"] == pytest.approx(gauge.offset_v + 0.02)
+    assert (rc.estimator.curvature_per_volt, rc.estimator.offset_v) == (e["curvature_per_volt"], e["offset_v"])
+    # what a config sets itself is its own
+    mine = study_config("rotflex", {"estimator.offset_v": 0.003}, truth)
+    assert mine.data["estimator"]["offset_v"] == 0.003
+    assert mine.data["estimator"]["curvature_per_volt"] == e["curvature_per_volt"]
+
+
 def test_stress_and_mismatch_are_relative():
     stress = {s.name: s for s in load_scenarios("stress")}
     assert stress["stress-EI-0.85"].plant == {"EI": {"scale": 0.85}}
