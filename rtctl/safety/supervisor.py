@@ -442,7 +442,7 @@ class SafetySupervisor:
                       f"{self.nis_mean:.3g} x its own covariance over {self.innovation_window_s:g} s "
                       f"(bound {self.innovation_bound:g}); estimate theta {x.theta:+.4f} rad vs encoder "
                       f"{float(self._s[S_TH1]):+.4f} rad, z''(0) {x.zpp0:+.4g} 1/m; check the rig file, the gauge "
-                      "calibration, the delay")
+                      "calibration (its zero: `rtctl calibrate`, or [estimator.kalman] gauge_offset_v), the delay")
         elif c == T_REVERSAL:
             r = self.reversal_frac
             detail = (f"the command reversed between the {self.torque_limit:g} N m limits on "
