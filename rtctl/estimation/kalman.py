@@ -230,10 +230,11 @@ PRIMED = -1                   # S's last entry: 1.0 once the first sample primed
 HUB_STATE = 2                 # S after the outputs: the hub-rate observer's θ̇ and last root curvature
 
 
-@jit.kernel
+@jit.kernel("float64(float64[::1], float64[::1], int64, float64)")
 def root_curvature(S, G, h, strain_v):
     """The gauge's root curvature through its calibration, less the filter's estimate of its
-    zero error where it has one (`gauge_offset_v`)."""
+    zero error where it has one (`gauge_offset_v`). Declared: the Python path (a filter's first
+    sample, a gap step) calls it too, and a lazy kernel would compile on that tick."""
     kap = (strain_v - G[h + 1]) * G[h + 2]
     ig = int(G[h + GAUGE])
     if ig >= 0:
