@@ -36,10 +36,6 @@ fused tick of rtctl.loop.fused takes it as it takes the single filter) over
 two slabs: each filter's kalman_update buffers are views of them, so the
 filters' own Python paths (prime, gap steps, a sensor NaN) work on the same
 memory. The slabs are numpy arrays with or without numba (slices are views).
-Each filter's regular tick is kalman_update's arithmetic (`member_update`: the same
-bits) less its output block, which only the filter fed back needs: that one's is
-written after the selection (`member_outputs`), so a filter costs its state update
-and innovations (a 41-state filter's tick 380 → 244 ns alone; docs/loop.md "Cost").
 
 A moving window (`stiffness_bank_active = N`, odd, ≤ K; 0 = off, every filter runs): only
 the N consecutive filters w0 … w0 + N − 1 run each tick, the search, the likelihoods and
@@ -89,7 +85,7 @@ from ..core.signals import Signal
 from ..core.state import STATE_SIGNALS, State
 from ..core.plant import Measurement, PlantInfo
 from ..rig import load_rig
-from .kalman import WHERE, KalmanEstimator, clear_state, member_outputs, member_update
+from .kalman import WHERE, KalmanEstimator, clear_state, innovations, kalman_update, measurements
 
 SEARCHES = ("likeliest", "neighbour")   # stiffness_bank_search
 FED_BACK = ("softer", "below", "nominal")   # stiffness_bank_fed_back
@@ -168,28 +164,30 @@ def enter(S, G, k, nb):
 
 
 @jit.kernel
-def filter_tick(S, G, k, K, lam, theta, strain_v, theta_dot, dt, u):
-    """Filter k's step on its views (member_update), its nis and its innovation's −2 ln-likelihood
-    into its moving mean; member_update's flag."""
+def filter_tick(S, G, k, K, lam, theta, strain_v, theta_dot, z_tip, t, dt, u):
+    """Filter k's kalman_update on its views, its nis and its innovation's −2 ln-likelihood
+    into its moving mean; kalman_update's return."""
     o = HEAD + PER * k
     Sk = S[int(G[o]):int(G[o + 1])]
     Gk = G[int(G[o + 2]):int(G[o + 3])]
-    flag, nis, e0, e1, e2 = member_update(Sk, Gk, theta, strain_v, theta_dot, dt, u)
-    if flag != 1.0:
-        return flag
-    S[K + k] = nis
+    r = kalman_update(Sk, Gk, theta, strain_v, theta_dot, z_tip, t, dt, u)
+    if r[0] != 1.0:
+        return r
+    S[K + k] = r[7]
+    # this filter's innovation e = y − C s⁻
+    e0, e1, e2 = innovations(Sk, Gk, *measurements(Gk, theta, strain_v, theta_dot))
     w = o + 4                     # Σ⁻¹, row-major 3×3 (zero outside ny × ny)
     q = (e0 * (G[w] * e0 + G[w + 1] * e1 + G[w + 2] * e2)
          + e1 * (G[w + 3] * e0 + G[w + 4] * e1 + G[w + 5] * e2)
          + e2 * (G[w + 6] * e0 + G[w + 7] * e1 + G[w + 8] * e2) + G[w + 9])
     S[k] = lam * S[k] + (1.0 - lam) * q
-    return flag
+    return r
 
 
 @jit.kernel("UniTuple(float64, 9)(float64[::1], float64[::1], float64, float64, float64, float64, "
             "float64, float64, float64)")
 def bank_update(S, G, theta, strain_v, theta_dot, z_tip, t, dt, u):
-    """The bank's tick: each running filter's member_update on its views, each one's innovation
+    """The bank's tick: each filter's kalman_update on its views, each one's innovation
     log-likelihood into its moving mean, the selection, and the selected filter's
     outputs (the return of kalman_update). A tick kalman_update leaves to Python
     (prime, a gap step, a NaN: the same for every filter, they see the same sample and
@@ -200,15 +198,15 @@ def bank_update(S, G, theta, strain_v, theta_dot, z_tip, t, dt, u):
     lo = int(S[isel + 3])             # the running window lo … hi − 1 (0 … K − 1 without one)
     hi = lo + int(G[8])
     for k in range(lo, hi):
-        flag = filter_tick(S, G, k, K, lam, theta, strain_v, theta_dot, dt, u)
-        if flag != 1.0:
-            return flag, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        r = filter_tick(S, G, k, K, lam, theta, strain_v, theta_dot, z_tip, t, dt, u)
+        if r[0] != 1.0:
+            return r
     nsc = int(G[10])
     sc0 = int(G[11])
     for i in range(nsc):              # the scouts outside the window
         k = int(G[sc0 + i])
         if k < lo or k >= hi:
-            filter_tick(S, G, k, K, lam, theta, strain_v, theta_dot, dt, u)
+            filter_tick(S, G, k, K, lam, theta, strain_v, theta_dot, z_tip, t, dt, u)
     j = int(S[isel])                  # the model tracked as the likeliest
     hyst = G[2]
     if G[4] == 0.0:                   # "likeliest": the window's best, wherever it is
@@ -253,8 +251,6 @@ def bank_update(S, G, theta, strain_v, theta_dot, z_tip, t, dt, u):
     S[isel + 2] = sel
     o = HEAD + PER * sel
     Ss = S[int(G[o]):int(G[o + 1])]
-    Gs = G[int(G[o + 2]):int(G[o + 3])]
-    member_outputs(Ss, Gs)            # the fed-back filter's outputs (the others' are not read)
     io = 2 * int(G[int(G[o + 2])])
     # the window follows the tracked model: off its centre, one filter enters on that side (the
     # one leaving, at the other end, keeps its state); the outputs below are sel's, inside the window

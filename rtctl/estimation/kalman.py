@@ -118,82 +118,6 @@ def measurements(G, theta, strain_v, theta_dot):
     return y[int(G[h + 3])], y[int(G[h + 4])], y[int(G[h + 5])]
 
 
-@jit.kernel
-def kalman_correct(S, G, y0, y1, y2, u):
-    """kalman_step's state: s⁻ = A s + B u (A sparse, row by row), then s = s⁻ + K e;
-    returns the innovations e = y − C s⁻ (the layout: kalman_step)."""
-    ns = int(G[0])
-    ny = int(G[1])
-    nnz = int(G[2])
-    iR = 3
-    iJ = iR + ns + 1
-    iA = iJ + nnz
-    iB = iA + nnz
-    iK = iB + ns
-    for i in range(ns):                    # s⁻ = A s + B u
-        acc = G[iB + i] * u
-        for q in range(int(G[iR + i]), int(G[iR + i + 1])):
-            acc += G[iA + q] * S[int(G[iJ + q])]
-        S[ns + i] = acc
-    e0, e1, e2 = innovations(S, G, y0, y1, y2)
-    for i in range(ns):                    # s = s⁻ + K e
-        r = iK + i * ny
-        v = S[ns + i] + G[r] * e0
-        if ny > 1:
-            v += G[r + 1] * e1
-        if ny > 2:
-            v += G[r + 2] * e2
-        S[i] = v
-    return e0, e1, e2
-
-
-@jit.kernel
-def _out_start(G):
-    """Where Oᵀ starts in kalman_step's G."""
-    ns = int(G[0])
-    ny = int(G[1])
-    return 3 + ns + 1 + 2 * int(G[2]) + ns + 2 * ns * ny
-
-
-@jit.kernel
-def kalman_outputs(S, G):
-    """kalman_step's outputs O s into S's output block (O stored by columns)."""
-    ns = int(G[0])
-    iO = _out_start(G)
-    io = 2 * ns
-    for o in range(N_OUT):
-        S[io + o] = 0.0
-    for j in range(ns):
-        sj = S[j]
-        r = iO + j * N_OUT
-        for o in range(N_OUT):
-            S[io + o] += G[r + o] * sj
-
-
-@jit.kernel
-def kalman_output(S, G, o):
-    """Output o of O s alone, summed as kalman_outputs sums it (the same bits)."""
-    iO = _out_start(G)
-    acc = 0.0
-    for j in range(int(G[0])):
-        acc += G[iO + j * N_OUT + o] * S[j]
-    return acc
-
-
-@jit.kernel
-def kalman_nis(G, y0, y1, y2, e0, e1, e2):
-    """kalman_step's normalised innovation squared: e_j² / (Σ_jj + ε_j² ŷ_j²) per sensor, ŷ = y − e
-    the prediction (stored × ny)."""
-    ny = int(G[1])
-    iW = _out_start(G) + int(G[0]) * N_OUT
-    nis = e0 * e0 / (G[iW] + G[iW + 3] * (y0 - e0) * (y0 - e0))
-    if ny > 1:
-        nis += e1 * e1 / (G[iW + 1] + G[iW + 4] * (y1 - e1) * (y1 - e1))
-    if ny > 2:
-        nis += e2 * e2 / (G[iW + 2] + G[iW + 5] * (y2 - e2) * (y2 - e2))
-    return nis
-
-
 @jit.kernel("UniTuple(float64, 8)(float64[::1], float64[::1], float64, float64, float64, float64)")
 def kalman_step(S, G, y0, y1, y2, u):
     """One predict-correct step on flat buffers: the measurements y0..y(ny-1),
@@ -213,10 +137,45 @@ def kalman_step(S, G, y0, y1, y2, u):
     G = [ns, ny, nnz | row starts (ns + 1) | column per nonzero (nnz) |
          A nonzeros (nnz) | B (ns) | K (ns × ny) | Cᵀ (ns × ny) | Oᵀ (ns × N_OUT) | ny Σ_jj (3) | ny ε_j² (3) | 0 (3)]
     """
-    e0, e1, e2 = kalman_correct(S, G, y0, y1, y2, u)
-    kalman_outputs(S, G)
-    nis = kalman_nis(G, y0, y1, y2, e0, e1, e2)
-    io = 2 * int(G[0])
+    ns = int(G[0])
+    ny = int(G[1])
+    nnz = int(G[2])
+    iR = 3
+    iJ = iR + ns + 1
+    iA = iJ + nnz
+    iB = iA + nnz
+    iK = iB + ns
+    iC = iK + ns * ny
+    iO = iC + ny * ns
+    iW = iO + ns * N_OUT
+    for i in range(ns):                    # s⁻ = A s + B u
+        acc = G[iB + i] * u
+        for q in range(int(G[iR + i]), int(G[iR + i + 1])):
+            acc += G[iA + q] * S[int(G[iJ + q])]
+        S[ns + i] = acc
+    e0, e1, e2 = innovations(S, G, y0, y1, y2)
+    for i in range(ns):                    # s = s⁻ + K e
+        r = iK + i * ny
+        v = S[ns + i] + G[r] * e0
+        if ny > 1:
+            v += G[r + 1] * e1
+        if ny > 2:
+            v += G[r + 2] * e2
+        S[i] = v
+    io = 2 * ns
+    for o in range(N_OUT):                 # outputs = O s (O stored by columns)
+        S[io + o] = 0.0
+    for j in range(ns):
+        sj = S[j]
+        r = iO + j * N_OUT
+        for o in range(N_OUT):
+            S[io + o] += G[r + o] * sj
+    # e_j² / (Σ_jj + ε_j² ŷ_j²) per sensor, ŷ = y − e the prediction (stored × ny)
+    nis = e0 * e0 / (G[iW] + G[iW + 3] * (y0 - e0) * (y0 - e0))
+    if ny > 1:
+        nis += e1 * e1 / (G[iW + 1] + G[iW + 4] * (y1 - e1) * (y1 - e1))
+    if ny > 2:
+        nis += e2 * e2 / (G[iW + 2] + G[iW + 5] * (y2 - e2) * (y2 - e2))
     return S[io], S[io + 1], S[io + 2], S[io + 3], S[io + 4], S[io + 5], nis, S[io + 6]
 
 
@@ -264,14 +223,6 @@ def hub_rate(S, G, h, strain_v, u, theta_dot, bias):
     return q
 
 
-@jit.kernel
-def regular_tick(S, G, h, dt):
-    """Primed, and a measured step that matches the loop period to 1/64 (round(dt · steps per
-    second) == STEP_RESOLUTION, half to even, exactly when this holds)."""
-    x = dt * G[h + 6]
-    return S[len(S) - 1] == 1.0 and dt > 0.0 and x >= STEP_RESOLUTION - 0.5 and x <= STEP_RESOLUTION + 0.5
-
-
 @jit.kernel("UniTuple(float64, 9)(float64[::1], float64[::1], float64, float64, float64, float64, "
             "float64, float64, float64)")
 def kalman_update(S, G, theta, strain_v, theta_dot, z_tip, t, dt, u):
@@ -288,42 +239,14 @@ def kalman_update(S, G, theta, strain_v, theta_dot, z_tip, t, dt, u):
     h = len(G) - TAIL
     if not (math.isfinite(y0) and math.isfinite(y1) and math.isfinite(y2)):
         return -1.0, y0, y1, y2, 0.0, 0.0, 0.0, 0.0, 0.0
-    if regular_tick(S, G, h, dt):
+    x = dt * G[h + 6]                  # round(x) == STEP_RESOLUTION (half to even) exactly when
+    if S[len(S) - 1] == 1.0 and dt > 0.0 and x >= STEP_RESOLUTION - 0.5 and x <= STEP_RESOLUTION + 0.5:
         th, thd, zt, ztd, zp, zpd, nis, bias = kalman_step(S, G, y0, y1, y2, u)
         if G[h + HUB] != 0.0:
             thd = hub_rate(S, G, h, strain_v, u, thd, bias)
-            S[2 * int(G[0]) + 1] = thd          # the output block too
+            S[2 * int(G[0]) + 1] = thd          # the output block too (the stiffness bank reads it)
         return 1.0, th, thd, zt, ztd, zp, zpd, nis, bias
     return 0.0, y0, y1, y2, 0.0, 0.0, 0.0, 0.0, 0.0
-
-
-@jit.kernel
-def member_update(S, G, theta, strain_v, theta_dot, dt, u):
-    """kalman_update for one filter of a stiffness bank (rtctl.estimation.bank), which reads of
-    every filter only its nis and innovations and of the one fed back its outputs: the step's
-    state, and of the outputs only θ̇ and d̂ when the hub-rate observer needs them (its θ̇ into
-    the block); `member_outputs` writes the rest for the filter fed back. The same bits as
-    kalman_update. Returns (kalman_update's flag, nis, e0, e1, e2)."""
-    y0, y1, y2 = measurements(G, theta, strain_v, theta_dot)
-    h = len(G) - TAIL
-    if not (math.isfinite(y0) and math.isfinite(y1) and math.isfinite(y2)):
-        return -1.0, 0.0, 0.0, 0.0, 0.0
-    if not regular_tick(S, G, h, dt):
-        return 0.0, 0.0, 0.0, 0.0, 0.0
-    e0, e1, e2 = kalman_correct(S, G, y0, y1, y2, u)
-    nis = kalman_nis(G, y0, y1, y2, e0, e1, e2)
-    if G[h + HUB] != 0.0:
-        S[2 * int(G[0]) + 1] = hub_rate(S, G, h, strain_v, u, kalman_output(S, G, 1), kalman_output(S, G, 6))
-    return 1.0, nis, e0, e1, e2
-
-
-@jit.kernel
-def member_outputs(S, G):
-    """The output block of a filter member_update stepped, as kalman_update leaves it: O s, with
-    θ̇ the hub-rate observer's when it is on."""
-    kalman_outputs(S, G)
-    if G[len(G) - TAIL + HUB] != 0.0:
-        S[2 * int(G[0]) + 1] = S[len(S) - 1 - HUB_STATE]
 
 
 def step_buffer(A, B, K, C, O, Sig, rel2=None) -> "np.ndarray | list":
