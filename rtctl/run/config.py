@@ -148,9 +148,9 @@ class KalmanSection:
     gauge_offset_v: float = field(default=0.0, metadata=meta(0.0, 10.0,
         doc="estimate the strain gauge's zero error: the prior std [V] of a gauge-offset state (what the "
             "calibration's zero may be off by: a bridge's drift, a link zeroed while bent); 0 = no such state"))
-    gauge_offset_drift_v_per_sqrt_s: float = field(default=0.01, metadata=meta(0.0, 100.0, lo_open=True,
+    gauge_offset_drift_v_per_sqrt_s: float = field(default=1e-3, metadata=meta(0.0, 100.0, lo_open=True,
         doc="the gauge offset is a random walk of this intensity [V/sqrt(s)]: how fast the filter "
-            "follows a zero error (gauge_offset_v > 0)"))
+            "follows a zero error (gauge_offset_v > 0; 1e-3 learns 21 mV in ~1 s on rotflex)"))
     # A bank of filters on the link's EI x each scale, the controller fed by the likeliest
     # (rtctl.estimation.bank, docs/loop.md "Stiffness bank"); () = one filter on EI (off).
     stiffness_bank: tuple[float, ...] = field(default=(), metadata=meta(
