@@ -283,8 +283,11 @@ SLOW_VM = ("--watchdog-ms", "500")
 
 def _run(port, tmp_path, *extra):
     cfg = tmp_path / "slow_vm.toml"
-    # this shared VM stalls the host for 100s of ms under load: loosen the loop's own limits
-    cfg.write_text("[safety]\nstale_ticks = 100\nmax_consecutive_missed = 2000\n")
+    # this shared VM stalls the host for 100s of ms under load: loosen the loop's own limits. The tip
+    # limit too: these tests are about the link's accounting, and pdc's paper gains swing the tip to
+    # 0.10 m here, 0.151 m once when the full suite loaded the host (CI of af49c8b, 24 Dec 21:02 UTC;
+    # the tip limit's own tests are tests/loop/test_loop_safety*.py)
+    cfg.write_text("[safety]\nstale_ticks = 100\nmax_consecutive_missed = 2000\ntip_limit_m = 0.25\n")
     cmd = [sys.executable, "-m", "rtctl", "run", "--config", str(cfg), "--plant", "serial", "--port", port,
            "--pace", "hardware", "--rate", "500", "--controller", "pdc", "--record", str(tmp_path),
            "--plant-opt", "watchdog_ms=400", "--plant-opt", "stale_ms=300", *extra]
