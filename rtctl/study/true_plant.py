@@ -71,13 +71,21 @@ def check_table(table: Any, where: str) -> dict:
                               f"(relative keys: {', '.join(RIG_FIELDS)}); give it as an absolute value")
     absolute = {k: v for k, v in table.items() if not is_relative(v)}
     if absolute:
-        items = tuple(sorted(absolute.items(), key=lambda kv: kv[0]))
-        try:
-            hash(items)
-        except TypeError:                      # a list or table value: the simulator says what is wrong
+        items = _cache_key(absolute)
+        if items is None:                      # a list or table value: the simulator says what is wrong
             return check({"name": "sim", **absolute}, where) or dict(table)
         _check_cached(items, where)
     return dict(table)
+
+
+def _cache_key(table: Mapping) -> tuple | None:
+    """A plant table's items, sorted, as an lru_cache key; None if a value is a list or a table."""
+    items = tuple(sorted(table.items(), key=lambda kv: kv[0]))
+    try:
+        hash(items)
+    except TypeError:
+        return None
+    return items
 
 
 @functools.lru_cache(maxsize=256)
@@ -131,13 +139,8 @@ def pin_gauge_view(data: dict) -> None:
     est = data["estimator"]
     if all(est.get(k) is not None for k in GAUGE_VIEW):
         return
-    items = tuple(sorted(data["plant"].items(), key=lambda kv: kv[0]))
-    try:
-        hash(items)
-    except TypeError:                          # a list or table value: not cached
-        cal = _reported_gauge.__wrapped__(items)
-    else:
-        cal = _reported_gauge(items)
+    items = _cache_key(data["plant"])
+    cal = _reported_gauge(items) if items is not None else _reported_gauge.__wrapped__(tuple(data["plant"].items()))
     for k, v in zip(GAUGE_VIEW, cal):
         if est.get(k) is None:
             est[k] = v

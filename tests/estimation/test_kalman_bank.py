@@ -76,8 +76,8 @@ def _drive_both(a, b, ticks=1200):
 
 @pytest.mark.parametrize("extra", [{}, {"hub_rate_corner_rad_s": 10.0, "gauge_offset_v": 0.05}])
 def test_off_by_default_and_a_bank_of_one_is_the_filter_to_the_bit(extra):
-    """The bank's filter tick (member_update, the fed-back one's member_outputs) against
-    kalman_update: the same bits, with the hub-rate observer and the gauge-offset state too."""
+    """The bank's tick (bank_update over one filter) against the filter's own kalman_update:
+    the same bits, with the hub-rate observer and the gauge-offset state too."""
     assert load_run_config("rotflex-one-filter").estimator.kalman.stiffness_bank == ()
     one = _estimator(_bank_cfg(**extra))
     bank = _estimator(_bank_cfg(stiffness_bank=[1.0], **extra))
