@@ -4,7 +4,7 @@ import pytest
 
 from rtctl.core.errors import ConfigError
 from rtctl.study.scenarios import load_scenarios, parse_scenarios
-from rtctl.study.study import run_one, run_study, study_config
+from rtctl.study.study import check_plants, run_one, run_study, study_config
 
 TINY = {"envelope": [{
     "name": "e", "n": 8, "seed": 3, "fault_free": 0.5, "duration_s": 0.3,
@@ -101,3 +101,22 @@ def test_sensitivity_reruns_with_one_plant_parameter_changed(tmp_path, capsys):
     assert d["scenarios_moved"] == (abs(d["delta"]) > TARGET)
     assert "largest change" in (out / "sensitivity.md").read_text()
     assert "worst margin moves by up to" in capsys.readouterr().out
+
+
+def test_the_effects_envelope_draws_what_the_model_leaves_out():
+    """envelope-effects: the identified envelope's ranges plus Coulomb friction, a tip payload and
+    the gauge's position and low-pass, each drawn over its whole range (absolute, untold)."""
+    scen = load_scenarios("envelope-effects")
+    assert len(scen) == 100 and all(s.seeds == 3 for s in scen)
+    assert sum(s.faults == "none" for s in scen) == 25
+    assert {s.rate_hz for s in scen} == {500.0, 1000.0}
+    assert all(abs(s.theta_d) <= 0.8 and abs(s.initial_tip_m) <= 0.088 and s.duration_s <= 20.0 for s in scen)
+    for key, t in (("EI", 0.1), ("I", 0.1), ("c", 0.1)):
+        scales = [s.plant[key]["scale"] for s in scen]
+        assert 1 - t <= min(scales) < 1 - 0.8 * t and 1 + 0.8 * t < max(scales) <= 1 + t
+    for key, high in (("coulomb_friction_nm", 0.01), ("tip_mass_kg", 0.006), ("gauge_position_m", 0.04)):
+        v = [s.plant[key] for s in scen]
+        assert 0.0 <= min(v) < 0.1 * high and 0.9 * high < max(v) <= high
+    assert {s.plant["gauge_lowpass_hz"] for s in scen} == {0.0, 200.0, 400.0}
+    cfg = study_config("rotflex")
+    check_plants(scen, cfg)                     # every draw is a plant the simulator accepts
