@@ -418,7 +418,7 @@ class FusedTick:
             if c == ESTIMATOR_PY:       # the checks passed; the estimator's Python path, then the chain
                 y = est_update(m, t, dt)
                 v, tau_cmd = command(y, t, dt, fb)
-                tau = limit(tau_cmd, y, k, dt)
+                tau = limit(tau_cmd, y, k, dt, getattr(est, "bias", math.nan))
                 head(view, j * stride, k, t, y, m, v, tau_cmd, tau)
                 return tau_cmd, tau
             if c < T_LIMIT_FIRST:       # a trip of the sample checks: the estimator only, as per block
@@ -617,6 +617,7 @@ def tick_source(kernels, estimator, layout: RowLayout, skip, plant=None,
     lines.append(f"from {check.__module__} import {check.__name__} as _check")
     sv = _views(n - 1)
     nis = est_vars.get("x.nis", "_NAN")      # "_": the estimate has no nis (the filters: the State's NaN)
+    bias = est_vars.get("est.bias", "_NAN")  # d̂, for the supervisor's bias bound (none: NaN)
     q = f"S.shape[0] - {SYNC + FEEDBACK}"
     if plant is None:
         margs = "".join(f", m_{a}" for a in extra)
@@ -659,7 +660,7 @@ def tick_source(kernels, estimator, layout: RowLayout, skip, plant=None,
               "    u = v"]
     lines += _stages(2, n - 1)
     lines += _copy_signals(n - 1)
-    lines += [f"    c, tau = _k{n - 1}({sv}, u, e0, e1, e2, e4, {nis}, kf, dt)",
+    lines += [f"    c, tau = _k{n - 1}({sv}, u, e0, e1, e2, e4, {nis}, {bias}, kf, dt)",
               f"    q = {q}      # the estimate, for the Python objects (FusedTick.sync)",
               "    S[q] = 1.0"] + [f"    S[q + {i + 1}] = e{i}" for i in range(8)]
     if plant is None:

@@ -87,7 +87,7 @@ def make_tick(*, plant, estimator, safety, command, sense, fused, layout: RowLay
             else:
                 x = est_update(m, t, dt)
                 v, tau_cmd = command(x, t, dt, fb)
-            tau = limit(tau_cmd, x, k, dt)
+            tau = limit(tau_cmd, x, k, dt, getattr(estimator, "bias", NAN))     # d̂, for the bias bound
         else:
             x = est_update(m, t, dt)
             v = tau_cmd = tau = 0.0

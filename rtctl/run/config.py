@@ -260,6 +260,9 @@ class SafetySection:
     innovation_theta_allowance_rad: float = field(default=INNOVATION_THETA_ALLOWANCE_RAD, metadata=meta(0.0, 10.0,
         doc="estimator_diverged: the hub angle's model error allowed [rad] (added in quadrature to the "
             "encoder's innovation)"))
+    bias_limit_nm: float = field(default=0.0, metadata=meta(0.0, 1e3,
+        doc="estimator_diverged: trip when the filter's input torque bias abs(d_hat) exceeds this [N m] "
+            "(a filter that explains a dead gauge with its own states needs the root moment there); 0 = off"))
     gauge_tip_factor: float = field(default=1.0, metadata=meta(0.0, 100.0,
         doc="tip_limit on the gauge: the gauge's tip through its calibration times this (the "
             "calibration's uncertainty: how far low it may read); 0 = the estimate only"))

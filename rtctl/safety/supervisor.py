@@ -22,7 +22,8 @@ Trip reasons (summary.json `stop_reason`; see docs/loop.md for what to do):
     overrun          max_consecutive_missed deadlines missed in a row
     record_failed    the record could not be written (disk full, I/O error, writer stuck)
     estimator_diverged  the model-based estimator's sensors disagree with its own
-                     prediction for longer than its noise explains (below)
+                     prediction for longer than its noise explains, or its input torque
+                     bias d̂ leaves the bound the rig's disturbances allow (below)
     gauge_tip_limit  the tip bound on the strain gauge itself (its calibration, no model)
     chatter          the command reverses between the torque limits, or sits at
                      the limit, on too many ticks of a sliding window
@@ -98,6 +99,15 @@ NIS_CAP = 20.0
 # bend the root far more per mm of tip), times gauge_tip_factor (how far low the
 # calibration may read), against tip_limit_m.
 #
+# estimator_diverged on the bias (bias_limit_nm > 0).  A filter with modal process noise on
+# every mode and an encoder it trusts little (docs/rig/serial-rotflex-bank-m3.toml) explains a
+# wrong gauge with its own states: the innovation stays small. What it cannot hide is the torque
+# it needs for that: the random-walk bias d̂ (the friction and faults the model lacks) carries the
+# root moment a dead gauge no longer shows. |d̂| above bias_limit_nm (after innovation_grace_s)
+# trips. Measured on that file's twin (docs/study.md "Rig effects the model leaves out"): |d̂|
+# peaks at 0.006 N m on the robust set, 0.07 on envelope-20's draws, 0.11 on envelope-effects',
+# and at 0.29-0.69 N m with a dead gauge (calibration x 0.01) from 88 mm.
+#
 # chatter.  Two moving fractions of ticks (exponential window, chatter_window_s):
 # ticks whose command is clipped at the torque limit, and of those the ones whose
 # previous command had the other sign (a reversal: bang-bang between the limits).
@@ -111,19 +121,20 @@ NIS_CAP = 20.0
 # in the same places (rtctl.loop.fused). NaN in S_SEQ / S_T: no sample yet.
 (S_SEQ, S_T, S_TH1, S_TH2, S_DT1, S_STALE, S_MISSED, S_GAUGE, S_NIS_MEAN, S_NIS_PEAK, S_LAST,
  S_SAT, S_SLEW, S_LIMIT_FRAC, S_REV_FRAC, S_CHAT_K, S_REV_TICKS, S_LIMIT_PEAK, S_REV_PEAK,
- S_PRED, S_BOUND) = range(21)
-S_SIZE = 21
+ S_PRED, S_BOUND, S_BIAS_PEAK) = range(22)
+S_SIZE = 22
 (G_LIMIT, G_THETA_MIN, G_THETA_MAX, G_TIP, G_SLEW, G_STALE, G_MISSED, G_JUMP, G_INNOV, G_NIS_A,
  G_NIS_FROM, G_GAUGE_ON, G_GAUGE_Q, G_GAUGE_B, G_GAUGE_C, G_CHAT_A, G_CHAT_Q, G_REV_BOUND,
- G_LIMIT_BOUND) = range(19)
+ G_LIMIT_BOUND, G_BIAS) = range(20)
 
 # what the kernels return: OK, OK_DONE (check_sample: a stale sample or a time that is not
 # finite, nothing more checked), else the trip
 OK, OK_DONE = 0.0, 1.0
 TRIPS = ("", "", "overrun", "time_backwards", "seq_backwards", "stale_sensor", "gauge_tip_limit",
-         "theta_jump", "nan_guard", "theta_limit", "tip_limit", "estimator_diverged", "chatter", "chatter")
+         "theta_jump", "nan_guard", "theta_limit", "tip_limit", "estimator_diverged", "chatter", "chatter",
+         "estimator_diverged")
 (T_OVERRUN, T_TIME_BACK, T_SEQ_BACK, T_STALE, T_GAUGE, T_JUMP, T_NAN, T_THETA, T_TIP, T_DIVERGED,
- T_REVERSAL, T_AT_LIMIT) = (float(i) for i in range(2, 14))
+ T_REVERSAL, T_AT_LIMIT, T_BIAS) = (float(i) for i in range(2, 15))
 
 
 @kernel("float64(float64[::1], float64[::1], float64, float64, float64, float64, float64, float64)")
@@ -213,11 +224,12 @@ def _at_limit(S, G, u, tick):
 
 
 @kernel("UniTuple(float64, 2)(float64[::1], float64[::1], float64, float64, float64, float64, float64, "
-        "float64, float64, float64)")
-def limit_step(S, G, u, theta, theta_dot, z, zpp0, nis, tick, dt):
+        "float64, float64, float64, float64)")
+def limit_step(S, G, u, theta, theta_dot, z, zpp0, nis, bias, tick, dt):
     """limit's checks and shaping of command u in the estimate (theta, theta_dot, z(L),
-    z''(0), nis): NaN guard, limits, the innovation's moving mean, saturation with the
-    chatter fractions, slew. Returns (OK, the torque) or (the trip, 0)."""
+    z''(0), nis, the input torque bias d̂; NaN: none): NaN guard, limits, the innovation's
+    moving mean and the bias bound, saturation with the chatter fractions, slew. Returns
+    (OK, the torque) or (the trip, 0)."""
     # one check for the common case (a sum of finite numbers is finite unless
     # it overflows; then the per-value checks decide)
     if not math.isfinite(u + theta + theta_dot + z + zpp0) and not (
@@ -238,6 +250,11 @@ def limit_step(S, G, u, theta, theta_dot, z, zpp0, nis, tick, dt):
             S[S_NIS_PEAK] = w
             if w > G[G_INNOV]:
                 return T_DIVERGED, 0.0
+    b = abs(bias)                   # (NaN: no bias estimate, never above the bound)
+    if b > S[S_BIAS_PEAK]:
+        S[S_BIAS_PEAK] = b
+        if b > G[G_BIAS] and tick >= G[G_NIS_FROM]:
+            return T_BIAS, 0.0
     lim = G[G_LIMIT]
     if u > lim or u < -lim:
         u = lim if u > lim else -lim
@@ -277,6 +294,7 @@ class SafetySupervisor:
     reversal_ticks = Slot("_s", S_REV_TICKS, int)
     limit_frac_peak = Slot("_s", S_LIMIT_PEAK)
     reversal_frac_peak = Slot("_s", S_REV_PEAK)
+    bias_peak = Slot("_s", S_BIAS_PEAK)          # the largest abs(d̂) the bias bound saw [N m]
 
     def __init__(self, cfg, plant_torque_limit_nm: float = math.inf, hub_inertia: float = math.nan,
                  rate_hz: float = math.nan, gauge: StrainCalibration | None = None):
@@ -323,14 +341,15 @@ class SafetySupervisor:
         self.reversal_bound = (float(cfg.chatter_reversal_fraction)
                                if rated and cfg.chatter_reversal_fraction > 0.0 else _INF)
         self.limit_bound = float(cfg.chatter_limit_fraction) if rated and cfg.chatter_limit_fraction > 0.0 else _INF
+        self.bias_limit = float(cfg.bias_limit_nm) if cfg.bias_limit_nm > 0.0 else _INF
         self._gauge_on = gauge_on
-        G = [0.0] * 19
+        G = [0.0] * 20
         G[G_LIMIT], G[G_THETA_MIN], G[G_THETA_MAX], G[G_TIP] = lim, self.theta_min, self.theta_max, self.tip_limit
         G[G_SLEW], G[G_STALE], G[G_MISSED], G[G_JUMP] = self.slew, self.stale_ticks, self.max_missed, jump_gain
         G[G_INNOV], G[G_NIS_A], G[G_NIS_FROM] = self.innovation_bound, nis_a, nis_from
         G[G_GAUGE_ON], G[G_GAUGE_Q], G[G_GAUGE_B], G[G_GAUGE_C] = gauge_on, gauge_q, gauge_b, gauge_c
         G[G_CHAT_A], G[G_CHAT_Q] = chat_a, 1.0 - chat_a
-        G[G_REV_BOUND], G[G_LIMIT_BOUND] = self.reversal_bound, self.limit_bound
+        G[G_REV_BOUND], G[G_LIMIT_BOUND], G[G_BIAS] = self.reversal_bound, self.limit_bound, self.bias_limit
         self._g = jit.buffer(G)
         self._s = jit.buffer([0.0] * S_SIZE)
         self.reset()
@@ -418,11 +437,12 @@ class SafetySupervisor:
                       f"({th1:.4f} rad); the actuator can move it {bound:.4f} rad at most")
         self.trip(reason, tick, detail)
 
-    def limit(self, u: float, x, tick: int, dt: float) -> float:
-        """Torque allowed to reach the plant for command `u` in state `x`."""
+    def limit(self, u: float, x, tick: int, dt: float, bias: float = _NAN) -> float:
+        """Torque allowed to reach the plant for command `u` in state `x` (`bias`: the
+        estimator's input torque bias d̂, NaN if it has none)."""
         if self.tripped:
             return 0.0
-        c, tau = limit_step(self._s, self._g, u, x.theta, x.theta_dot, x.z_tip, x.zpp0, x.nis, tick, dt)
+        c, tau = limit_step(self._s, self._g, u, x.theta, x.theta_dot, x.z_tip, x.zpp0, x.nis, bias, tick, dt)
         if c != OK:
             return self.limit_trip(c, u, x, tick)
         return tau
@@ -443,6 +463,11 @@ class SafetySupervisor:
                       f"(bound {self.innovation_bound:g}); estimate theta {x.theta:+.4f} rad vs encoder "
                       f"{float(self._s[S_TH1]):+.4f} rad, z''(0) {x.zpp0:+.4g} 1/m; check the rig file, the gauge "
                       "calibration (its zero: `rtctl calibrate`, or [estimator.kalman] gauge_offset_v), the delay")
+        elif c == T_BIAS:
+            detail = (f"the estimator needs an input torque bias of {float(self._s[S_BIAS_PEAK]):.3f} N m "
+                      f"(bias_limit_nm {self.bias_limit:g}) to explain the sensors: a dead or mis-calibrated "
+                      "gauge (check it: `rtctl calibrate`), a rig far off its model, or a fault larger than "
+                      "the limit allows")
         elif c == T_REVERSAL:
             r = self.reversal_frac
             detail = (f"the command reversed between the {self.torque_limit:g} N m limits on "
@@ -462,7 +487,8 @@ class SafetySupervisor:
                 "saturated_ticks": self.saturated_ticks, "slew_limited_ticks": self.slew_limited_ticks,
                 "reversal_ticks": self.reversal_ticks,
                 "limit_fraction_peak": self.limit_frac_peak, "reversal_fraction_peak": self.reversal_frac_peak,
-                "innovation_mean_peak": self.nis_peak, "gauge_tip_last_m": self.gauge_tip}
+                "innovation_mean_peak": self.nis_peak, "gauge_tip_last_m": self.gauge_tip,
+                "bias_peak_nm": self.bias_peak}
 
 
 STOP_SIGNALS = tuple(s for s in (getattr(signal, n, None) for n in ("SIGINT", "SIGTERM", "SIGHUP", "SIGBREAK"))

@@ -68,6 +68,50 @@ def test_no_model_no_innovation_check():
     assert not sup.tripped and sup.summary()["innovation_mean_peak"] == 0.0
 
 
+def test_the_bias_bound_trips_on_the_estimators_torque_bias_after_the_grace():
+    """[safety] bias_limit_nm: |d_hat| above it trips estimator_diverged with one line naming the
+    bias and the gauge; not in the grace (the filter's start-up), never on NaN (no bias estimate),
+    and off by default."""
+    sup = SafetySupervisor(SafetySection(bias_limit_nm=0.2), rate_hz=RATE)     # grace 0.2 s: 200 ticks
+    for k in range(200):
+        assert sup.limit(0.1, _x(1.0), k, 1e-3, 0.5) == 0.1           # start-up: not judged
+    assert not sup.tripped
+    sup = SafetySupervisor(SafetySection(bias_limit_nm=0.2), rate_hz=RATE)
+    for k in range(1000):
+        assert sup.limit(0.1, _x(1.0), k, 1e-3, 0.199 if k % 2 else math.nan) == 0.1
+    assert not sup.tripped and sup.summary()["bias_peak_nm"] == 0.199
+    assert sup.limit(0.1, _x(1.0), 1000, 1e-3, -0.201) == 0.0
+    assert sup.reason == "estimator_diverged" and sup.trip_tick == 1000
+    assert "\n" not in sup.detail and "bias of 0.201 N m" in sup.detail and "gauge" in sup.detail
+    off = SafetySupervisor(SafetySection(), rate_hz=RATE)
+    for k in range(300):
+        off.limit(0.1, _x(1.0), k, 1e-3, 10.0)
+    assert not off.tripped and off.summary()["bias_peak_nm"] == 10.0
+
+
+def test_a_dead_gauge_under_the_quiet_serial_bank_trips_the_bias_bound():
+    """docs/rig/serial-rotflex-bank-m3.toml's filters (modal noise on every mode, the encoder
+    trusted less) explain a dead gauge with their own states, so the innovation check stays quiet
+    and, released from 88 mm at 500 Hz, the true tip swings out to > 150 mm; the bias bound stops
+    it while the tip is still near its start (docs/study.md "Rig effects the model leaves out")."""
+    from pathlib import Path
+    from rtctl.study import study as st
+    from rtctl.study.scenarios import load_scenarios
+    twin = str(Path(__file__).resolve().parents[2] / "docs" / "rig" / "serial-rotflex-bank-m3-twin.toml")
+    scen = next(s for s in load_scenarios("robust") if s.name == "nofault-mu0.2-tip88-500hz")
+    dead = {"estimator.curvature_per_volt": 0.001}           # the host reads 1 % of the gauge
+    tips = {}
+    for bound in (0.2, 0.0):
+        base = st.study_config(twin, {"safety.bias_limit_nm": bound})
+        r = run(st.run_config(scen, "hiftc-tuned", params=dead, base=base), record_dir=None, telemetry=None)
+        tips[bound] = float(np.abs(r.col("true_z_tip")).max())
+        if bound:
+            s = r.summary
+            assert s["stop_reason"] == "estimator_diverged" and "bias" in s["stop_detail"], s["stop_detail"]
+            assert s["final_command_nm"] == 0.0
+    assert tips[0.2] < 0.1 < 0.15 < tips[0.0], tips
+
+
 def test_bang_bang_between_the_limits_trips_chatter_within_0_5_s():
     sup = SafetySupervisor(SafetySection(), rate_hz=500.0)
     for k in range(500):
