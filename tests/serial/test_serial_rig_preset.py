@@ -122,13 +122,14 @@ def test_rtctl_run_plant_serial_starts_from_the_preset_of_the_rig_the_device_nam
 
 
 @pytest.mark.parametrize("tip0_m", [0.0, 0.088])
-def test_the_serial_candidate_file_meets_the_presets_bounds_on_the_emulated_rig(monkeypatch, tip0_m):
-    """docs/rig/serial-rotflex-bank-cm2.toml (the bank fed back two modes; docs/study.md "Rig effects
-    the model leaves out") in device time on the emulator's own physics: it completes within the
-    preset's documented bounds without a saturated tick (measured 24 Dec: overshoot 0.94 / 1.76 %,
-    settling 0.67 / 0.66 s at 500 Hz from 0 / 88 mm)."""
+@pytest.mark.parametrize("name", ["serial-rotflex-bank-cm2.toml", "serial-rotflex-bank-cm2t.toml"])
+def test_the_serial_candidate_files_meet_the_presets_bounds_on_the_emulated_rig(monkeypatch, name, tip0_m):
+    """docs/rig/serial-rotflex-bank-cm2.toml (the bank fed back two modes) and -cm2t (its gains
+    retuned; docs/study.md "Rig effects the model leaves out") in device time on the emulator's own
+    physics: each completes within the preset's documented bounds without a saturated tick (measured
+    24 Dec at 500 Hz from 0 / 88 mm: cm2 overshoot 0.94 / 1.76 %, settling 0.67 / 0.66 s)."""
     from pathlib import Path
-    cand = str(Path(__file__).resolve().parents[2] / "docs" / "rig" / "serial-rotflex-bank-cm2.toml")
+    cand = str(Path(__file__).resolve().parents[2] / "docs" / "rig" / name)
     r = _run_on_the_emulated_rig(monkeypatch, cand, tip0_m)
     m, safety = r.summary["metrics"], r.summary["safety"]
     assert r.ok and r.summary["stop_reason"] == "completed"

@@ -14,15 +14,16 @@ RIG = Path(__file__).resolve().parents[2] / "docs" / "rig"
 SCENARIO_FILES = ("mismatch.toml", "robust-500hz.toml", "rotflex-tune.toml", "rotflex-envelope-tune.toml",
                   "rotflex-envelope-10.toml", "rotflex-envelope-20.toml", "rotflex-robust-envelope-tune.toml",
                   "paper-sim-envelope-20-s21.toml", "paper-sim-envelope-20-long.toml", "rotflex-bank-tune.toml",
-                  "rotflex-envelope-tune-s41.toml", "rotflex-envelope-10-s42.toml")
+                  "rotflex-envelope-tune-s41.toml", "rotflex-envelope-10-s42.toml", "serial-rotflex-cm2-tune.toml")
 CONFIG_FILES = ("rotflex-delay.toml", "rotflex-robust.toml", "serial-rotflex-twin.toml",
                 "serial-rotflex-robust.toml", "paper-sim-envelope.toml", "rotflex-bank.toml",
                 "rotflex-hub.toml", "rotflex-bank-hub.toml", "rotflex-bank-hub-m3.toml",
                 "rotflex-bank-hub-m3r.toml", "rotflex-sens-bank.toml", "serial-rotflex-bank-m3-twin.toml",
                 "rotflex-theta-noise.toml", "rotflex-window.toml",
-                "rotflex-window-wide.toml", "rotflex-window-gauge.toml", "serial-rotflex-bank-cm2-twin.toml")
+                "rotflex-window-wide.toml", "rotflex-window-gauge.toml", "serial-rotflex-bank-cm2-twin.toml",
+                "serial-rotflex-bank-cm2t-twin.toml")
 # Run configs of the serial rig itself (`rtctl run --plant serial`; their twins above run the studies).
-SERIAL_CONFIG_FILES = ("serial-rotflex-bank-m3.toml", "serial-rotflex-bank-cm2.toml")
+SERIAL_CONFIG_FILES = ("serial-rotflex-bank-m3.toml", "serial-rotflex-bank-cm2.toml", "serial-rotflex-bank-cm2t.toml")
 SPACE_FILES = ("rotflex-space.toml", "rotflex-space-refine.toml", "rotflex-envelope-space.toml",
                "rotflex-robust-envelope-space.toml", "rotflex-robust-envelope-space-b.toml",
                "rotflex-robust-envelope-space-c.toml", "serial-rotflex-envelope-space.toml",
