@@ -251,9 +251,9 @@ def limit_step(S, G, u, theta, theta_dot, z, zpp0, nis, bias, tick, dt):
             if w > G[G_INNOV]:
                 return T_DIVERGED, 0.0
     b = abs(bias)                   # (NaN: no bias estimate, never above the bound)
-    if b > S[S_BIAS_PEAK]:
+    if b > S[S_BIAS_PEAK] and tick >= G[G_NIS_FROM]:   # as the innovation's: judged from the grace on
         S[S_BIAS_PEAK] = b
-        if b > G[G_BIAS] and tick >= G[G_NIS_FROM]:
+        if b > G[G_BIAS]:
             return T_BIAS, 0.0
     lim = G[G_LIMIT]
     if u > lim or u < -lim:

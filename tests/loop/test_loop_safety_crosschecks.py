@@ -76,6 +76,8 @@ def test_the_bias_bound_trips_on_the_estimators_torque_bias_after_the_grace():
     for k in range(200):
         assert sup.limit(0.1, _x(1.0), k, 1e-3, 0.5) == 0.1           # start-up: not judged
     assert not sup.tripped
+    assert sup.limit(0.1, _x(1.0), 200, 1e-3, 0.5) == 0.0             # the same bias, once judged
+    assert sup.reason == "estimator_diverged" and sup.trip_tick == 200
     sup = SafetySupervisor(SafetySection(bias_limit_nm=0.2), rate_hz=RATE)
     for k in range(1000):
         assert sup.limit(0.1, _x(1.0), k, 1e-3, 0.199 if k % 2 else math.nan) == 0.1
