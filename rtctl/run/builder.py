@@ -98,7 +98,8 @@ def build(cfg: RunConfig, *, plant=None, controller=None, stalls: "StallSpec | N
     if est.model_based:
         est.allow_model_error(cfg.safety.innovation_model_error, cfg.safety.innovation_theta_allowance_rad)
     safety = SafetySupervisor(cfg.safety, info.torque_limit_nm, info.hub_inertia, rate_hz=rc.rate_hz,
-                              gauge=est.cal if est.model_based and "strain_v" in info.sensors else None)
+                              gauge=est.cal if est.model_based and "strain_v" in info.sensors else None,
+                              link_model=est.design.model if est.model_based else None)
     pacer = make_pacer(pace, rc.rate_hz, rc.spin_us)
     if stalls is not None:
         if pace != "lockstep":

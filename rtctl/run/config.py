@@ -263,6 +263,16 @@ class SafetySection:
     bias_limit_nm: float = field(default=0.0, metadata=meta(0.0, 1e3,
         doc="estimator_diverged: trip when the filter's input torque bias abs(d_hat) exceeds this [N m] "
             "(a filter that explains a dead gauge with its own states needs the root moment there); 0 = off"))
+    gauge_scale_min: float = field(default=0.0, metadata=meta(0.0, 1e3,
+        doc="estimator_diverged: trip when the gauge reads below this fraction of the root curvature the "
+            "encoder's hub motion implies through the link model, judged over gauge_scale_from_s .. "
+            "gauge_scale_until_s (a mis-entered calibration, a wrong amplifier gain); 0 = off"))
+    gauge_scale_max: float = field(default=0.0, metadata=meta(0.0, 1e3,
+        doc="estimator_diverged: ... or above this fraction; 0 = no upper bound"))
+    gauge_scale_from_s: float = field(default=0.35, metadata=meta(0.0, 100.0,
+        doc="the gauge scale is judged from this time on (its early ticks weigh the start-up's errors)"))
+    gauge_scale_until_s: float = field(default=1.0, metadata=meta(0.0, 100.0,
+        doc="... until this time (the reduced model's phase error grows with time: a start-up check)"))
     gauge_tip_factor: float = field(default=1.0, metadata=meta(0.0, 100.0,
         doc="tip_limit on the gauge: the gauge's tip through its calibration times this (the "
             "calibration's uncertainty: how far low it may read); 0 = the estimate only"))
@@ -277,6 +287,12 @@ class SafetySection:
         doc="chatter: trip when this fraction of ticks are at the torque limit; 0 = off"))
 
     def validate(self) -> None:
+        if self.gauge_scale_min > 0.0 and not self.gauge_scale_from_s < self.gauge_scale_until_s:
+            raise ConfigError(f"safety.gauge_scale_from_s ({self.gauge_scale_from_s:g}) must be below "
+                              f"safety.gauge_scale_until_s ({self.gauge_scale_until_s:g})")
+        if self.gauge_scale_max > 0.0 and not self.gauge_scale_min < self.gauge_scale_max:
+            raise ConfigError(f"safety.gauge_scale_max ({self.gauge_scale_max:g}) must be above "
+                              f"safety.gauge_scale_min ({self.gauge_scale_min:g}), or 0 for no upper bound")
         if not self.theta_min < self.theta_max:
             raise ConfigError(f"safety.theta_min ({self.theta_min:g}) must be below "
                               f"safety.theta_max ({self.theta_max:g})")

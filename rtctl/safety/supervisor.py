@@ -23,7 +23,9 @@ Trip reasons (summary.json `stop_reason`; see docs/loop.md for what to do):
     record_failed    the record could not be written (disk full, I/O error, writer stuck)
     estimator_diverged  the model-based estimator's sensors disagree with its own
                      prediction for longer than its noise explains, or its input torque
-                     bias d̂ leaves the bound the rig's disturbances allow (below)
+                     bias d̂ leaves the bound the rig's disturbances allow (below), or the
+                     gauge reads a scale of the root curvature the hub's motion implies
+                     outside its bounds (rtctl.safety.gauge_scale)
     gauge_tip_limit  the tip bound on the strain gauge itself (its calibration, no model)
     chatter          the command reverses between the torque limits, or sits at
                      the limit, on too many ticks of a sliding window
@@ -43,6 +45,8 @@ from ..core.interfaces import StepKernel
 from ..core.jit import Slot, kernel
 from ..core.signals import Signal
 from ..core.plant import StrainCalibration
+from . import gauge_scale
+from .gauge_scale import gauge_scale_step
 
 _isfinite = math.isfinite
 _INF = math.inf
@@ -108,6 +112,14 @@ NIS_CAP = 20.0
 # peaks at 0.006 N m on the robust set, 0.07 on envelope-20's draws, 0.11 on envelope-effects',
 # and at 0.29-0.69 N m with a dead gauge (calibration x 0.01) from 88 mm.
 #
+# estimator_diverged on the gauge's scale (gauge_scale_min > 0; rtctl.safety.gauge_scale). The
+# encoder predicts, through the link model alone, the root curvature the hub's motion bends the
+# link by; the gauge regressed on it over the first second must read a scale within
+# [gauge_scale_min, gauge_scale_max]. It catches the calibration the bias bound and the innovation
+# miss when the filter explains the gauge away (a gauge read 0.3x: 0.27-0.34 from rest, a good
+# gauge 0.63-1.65 over the serial twin's envelopes). Its state and parameters follow S_SIZE and
+# G_SIZE in the buffers; sample_check steps it on every raw sample.
+#
 # chatter.  Two moving fractions of ticks (exponential window, chatter_window_s):
 # ticks whose command is clipped at the torque limit, and of those the ones whose
 # previous command had the other sign (a reversal: bang-bang between the limits).
@@ -122,26 +134,29 @@ NIS_CAP = 20.0
 (S_SEQ, S_T, S_TH1, S_TH2, S_DT1, S_STALE, S_MISSED, S_GAUGE, S_NIS_MEAN, S_NIS_PEAK, S_LAST,
  S_SAT, S_SLEW, S_LIMIT_FRAC, S_REV_FRAC, S_CHAT_K, S_REV_TICKS, S_LIMIT_PEAK, S_REV_PEAK,
  S_PRED, S_BOUND, S_BIAS_PEAK) = range(22)
-S_SIZE = 22
+S_SIZE = 22                     # (then the gauge-scale check's state, rtctl.safety.gauge_scale)
 (G_LIMIT, G_THETA_MIN, G_THETA_MAX, G_TIP, G_SLEW, G_STALE, G_MISSED, G_JUMP, G_INNOV, G_NIS_A,
  G_NIS_FROM, G_GAUGE_ON, G_GAUGE_Q, G_GAUGE_B, G_GAUGE_C, G_CHAT_A, G_CHAT_Q, G_REV_BOUND,
- G_LIMIT_BOUND, G_BIAS) = range(20)
+ G_LIMIT_BOUND, G_BIAS, G_SCALE_S0, G_SCALE_G0) = range(22)
+G_SIZE = 22                     # (then the gauge-scale check's parameters; G_SCALE_G0 = 0: off)
 
 # what the kernels return: OK, OK_DONE (check_sample: a stale sample or a time that is not
 # finite, nothing more checked), else the trip
 OK, OK_DONE = 0.0, 1.0
+# (sample_check's trips first, then limit_step's from T_NAN on: the fused tick tells them apart so)
 TRIPS = ("", "", "overrun", "time_backwards", "seq_backwards", "stale_sensor", "gauge_tip_limit",
-         "theta_jump", "nan_guard", "theta_limit", "tip_limit", "estimator_diverged", "chatter", "chatter",
-         "estimator_diverged")
-(T_OVERRUN, T_TIME_BACK, T_SEQ_BACK, T_STALE, T_GAUGE, T_JUMP, T_NAN, T_THETA, T_TIP, T_DIVERGED,
- T_REVERSAL, T_AT_LIMIT, T_BIAS) = (float(i) for i in range(2, 15))
+         "theta_jump", "estimator_diverged", "nan_guard", "theta_limit", "tip_limit", "estimator_diverged",
+         "chatter", "chatter", "estimator_diverged")
+(T_OVERRUN, T_TIME_BACK, T_SEQ_BACK, T_STALE, T_GAUGE, T_JUMP, T_SCALE, T_NAN, T_THETA, T_TIP, T_DIVERGED,
+ T_REVERSAL, T_AT_LIMIT, T_BIAS) = (float(i) for i in range(2, 16))
 
 
 @kernel("float64(float64[::1], float64[::1], float64, float64, float64, float64, float64, float64)")
 def sample_check(S, G, seq, t, theta, strain_v, missed, tick):
     """check_sample's checks of one raw sample (after the flags it checks in Python):
     the missed deadlines in a row, sequence and time advancing, the gauge's own tip
-    bound, the hub angle's jump. Returns OK, OK_DONE or the trip (S as of the trip)."""
+    bound and its scale, the hub angle's jump. Returns OK, OK_DONE or the trip (S as of
+    the trip)."""
     if missed != 0.0:
         r = S[S_MISSED] + missed
         S[S_MISSED] = r
@@ -178,6 +193,9 @@ def sample_check(S, G, seq, t, theta, strain_v, missed, tick):
         S[S_GAUGE] = y
         if y > G[G_TIP] or y < -G[G_TIP]:
             return T_GAUGE
+    g0 = int(G[G_SCALE_G0])
+    if g0 != 0 and gauge_scale_step(S, G, int(G[G_SCALE_S0]), g0, theta, strain_v, dt, tick) != 0.0:
+        return T_SCALE
     if math.isfinite(theta):
         th1 = S[S_TH1]
         if th1 == th1 and dt > 0.0:
@@ -297,7 +315,7 @@ class SafetySupervisor:
     bias_peak = Slot("_s", S_BIAS_PEAK)          # the largest abs(d̂) the bias bound saw [N m]
 
     def __init__(self, cfg, plant_torque_limit_nm: float = math.inf, hub_inertia: float = math.nan,
-                 rate_hz: float = math.nan, gauge: StrainCalibration | None = None):
+                 rate_hz: float = math.nan, gauge: StrainCalibration | None = None, link_model=None):
         """Args:
             cfg: an `rtctl.run.config.SafetySection`.
             plant_torque_limit_nm: the plant's own torque limit (PlantInfo.torque_limit_nm).
@@ -305,7 +323,9 @@ class SafetySupervisor:
             rate_hz: the loop rate (NaN: no estimator_diverged or chatter check).
             gauge: the strain gauge's calibration the estimator uses (None: no
                 gauge_tip_limit check: the plant has no gauge, or the estimate is the
-                sensors' own, not a model's)."""
+                sensors' own, not a model's).
+            link_model: the estimator's reduced link model (rtctl.rig.modal.ModalModel), for
+                the gauge-scale check (None: no check; it needs `gauge` too)."""
         lim = float(cfg.torque_limit_nm)
         if _isfinite(plant_torque_limit_nm) and plant_torque_limit_nm > 0.0:
             lim = min(lim, float(plant_torque_limit_nm))
@@ -342,16 +362,27 @@ class SafetySupervisor:
                                if rated and cfg.chatter_reversal_fraction > 0.0 else _INF)
         self.limit_bound = float(cfg.chatter_limit_fraction) if rated and cfg.chatter_limit_fraction > 0.0 else _INF
         self.bias_limit = float(cfg.bias_limit_nm) if cfg.bias_limit_nm > 0.0 else _INF
+        scale_on = (cfg.gauge_scale_min > 0.0 and g is not None and link_model is not None and rated
+                    and link_model.r > 1)
+        self.gauge_scale_bounds = (float(cfg.gauge_scale_min), float(cfg.gauge_scale_max) or _INF)
+        self.gauge_scale_window_s = (float(cfg.gauge_scale_from_s), float(cfg.gauge_scale_until_s))
         self._gauge_on = gauge_on
-        G = [0.0] * 20
+        self._strain_in = gauge_on or scale_on        # check_sample hands the gauge's volts in
+        G = [0.0] * G_SIZE
         G[G_LIMIT], G[G_THETA_MIN], G[G_THETA_MAX], G[G_TIP] = lim, self.theta_min, self.theta_max, self.tip_limit
         G[G_SLEW], G[G_STALE], G[G_MISSED], G[G_JUMP] = self.slew, self.stale_ticks, self.max_missed, jump_gain
         G[G_INNOV], G[G_NIS_A], G[G_NIS_FROM] = self.innovation_bound, nis_a, nis_from
         G[G_GAUGE_ON], G[G_GAUGE_Q], G[G_GAUGE_B], G[G_GAUGE_C] = gauge_on, gauge_q, gauge_b, gauge_c
         G[G_CHAT_A], G[G_CHAT_Q] = chat_a, 1.0 - chat_a
         G[G_REV_BOUND], G[G_LIMIT_BOUND], G[G_BIAS] = self.reversal_bound, self.limit_bound, self.bias_limit
+        s_size = S_SIZE
+        if scale_on:
+            G[G_SCALE_S0], G[G_SCALE_G0] = S_SIZE, G_SIZE
+            G += gauge_scale.parameters(link_model, rate_hz, g, *self.gauge_scale_bounds, *self.gauge_scale_window_s)
+            s_size += gauge_scale.state_size(link_model)
+        self._s_size = s_size
         self._g = jit.buffer(G)
-        self._s = jit.buffer([0.0] * S_SIZE)
+        self._s = jit.buffer([0.0] * s_size)
         self.reset()
 
     def reset(self) -> None:
@@ -360,7 +391,7 @@ class SafetySupervisor:
         self.detail = ""
         self.trip_tick = -1
         S = self._s
-        for i in range(S_SIZE):
+        for i in range(self._s_size):
             S[i] = 0.0
         S[S_SEQ] = S[S_T] = S[S_TH1] = S[S_TH2] = _NAN   # no sample yet; the two previous raw hub angles
         self.estop: str | None = None   # set asynchronously (signal handler, record writer)
@@ -397,7 +428,7 @@ class SafetySupervisor:
         """Per-tick checks of the raw sample and the pacing; True = still OK."""
         if self.tripped or self.estop is not None or plant_stop is not None:
             return self._refuse(tick, plant_stop)
-        c = sample_check(self._s, self._g, m.seq, m.t, m.theta, m.strain_v if self._gauge_on else _NAN,
+        c = sample_check(self._s, self._g, m.seq, m.t, m.theta, m.strain_v if self._strain_in else _NAN,
                          missed, tick)
         if c > OK_DONE:
             self.sample_trip(c, m, tick)
@@ -431,6 +462,11 @@ class SafetySupervisor:
             y = float(S[S_GAUGE])
             detail = (f"the strain gauge reads a tip of {abs(y) * 1e3:.1f} mm (through its calibration) > "
                       f"tip_limit_m {self.tip_limit * 1e3:g} mm, whatever the estimate says")
+        elif c == T_SCALE:
+            lo, hi = self.gauge_scale_bounds
+            detail = (f"the strain gauge reads {self.gauge_scale:.2f} x the root curvature the hub's motion "
+                      f"implies through the link model (bounds {lo:g} .. {hi:g}): check the gauge's "
+                      "calibration ([estimator] curvature_per_volt, `rtctl calibrate`) and its amplifier gain")
         else:
             th, th1, pred, bound = m.theta, float(S[S_TH1]), float(S[S_PRED]), float(S[S_BOUND])
             detail = (f"hub angle {th:.4f} rad, {th - pred:+.4f} rad from where the last step led "
@@ -488,7 +524,26 @@ class SafetySupervisor:
                 "reversal_ticks": self.reversal_ticks,
                 "limit_fraction_peak": self.limit_frac_peak, "reversal_fraction_peak": self.reversal_frac_peak,
                 "innovation_mean_peak": self.nis_peak, "gauge_tip_last_m": self.gauge_tip,
-                "bias_peak_nm": self.bias_peak}
+                "bias_peak_nm": self.bias_peak, "gauge_scale": self.gauge_scale,
+                "gauge_scale_range": self.gauge_scale_range}
+
+    @property
+    def gauge_scale(self) -> float:
+        """The gauge's scale over what the hub's motion implies, as last judged (NaN: the
+        check is off or has not judged yet)."""
+        g0 = int(self._g[G_SCALE_G0])
+        if g0 == 0:
+            return _NAN
+        s0 = int(self._g[G_SCALE_S0])
+        return float(self._s[s0 + gauge_scale.X_S]) if self._s[s0 + gauge_scale.X_INIT] else _NAN
+
+    @property
+    def gauge_scale_range(self) -> list[float]:
+        """The lowest and highest scale judged this run ([NaN, NaN]: none)."""
+        s0 = int(self._g[G_SCALE_S0])
+        lo, hi = ((float(self._s[s0 + gauge_scale.X_MIN]), float(self._s[s0 + gauge_scale.X_MAX]))
+                  if int(self._g[G_SCALE_G0]) else (_INF, -_INF))
+        return [lo, hi] if lo <= hi else [_NAN, _NAN]
 
 
 STOP_SIGNALS = tuple(s for s in (getattr(signal, n, None) for n in ("SIGINT", "SIGTERM", "SIGHUP", "SIGBREAK"))

@@ -90,7 +90,7 @@ def test_late_sensors_the_filter_models_are_late_in_the_plant_too():
     """serial-rotflex's filter reads its sensors one period late: linearised with the plant's
     samples a period late as well, the loop is stable (without them it would not be: the
     filter's model and the plant would disagree by a period)."""
-    ol, lines = loop_of_config("serial-rotflex")
+    ol, lines = loop_of_config("serial-rotflex-one-filter")     # (the serial preset until 25 Dec 2026)
     m = margins(ol)
     assert "sensors one sample late" in lines[1] and m.closed_loop_stable
     assert 0.0 < m.phase_margin_deg < 90.0 and 0.0 < m.delay_margin_periods < 2.0

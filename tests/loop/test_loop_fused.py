@@ -4,6 +4,8 @@ the presets and the study use; a block without a kernel keeps the per-block path
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -16,6 +18,7 @@ from rtctl.run.config import load_run_config
 from rtctl.run.runner import run
 
 HOST = ("wake_latency_us", "compute_us", "wall_s")
+SERIAL_TWIN = str(Path(__file__).resolve().parents[2] / "docs" / "rig" / "serial-rotflex-twin.toml")
 # back-to-back windows, a decaying bias, one that closes before the run ends
 WINDOWS = ("[[window]]\nstart = 0.3\nend = 0.7\nsigma = 0.4\nbias = -0.05\nbias_decay = 0.5\n"
            "[[window]]\nstart = 0.7\nend = 1.1\nsigma = 0.8\nbias = 0.02\n"
@@ -225,6 +228,9 @@ def _glitch(kind: str, at: int):
     ("rotflex-one-filter", {"safety.torque_limit_nm": 0.02, "safety.chatter_limit_fraction": 0.5}, None, "chatter"),
     ("rotflex-one-filter", {"safety.innovation_bound": 1e-3, "safety.innovation_grace_s": 0.0}, None, "estimator_diverged"),
     ("rotflex-one-filter", {"safety.gauge_tip_factor": 20.0}, None, "gauge_tip_limit"),
+    # the gauge-scale check, in the call's sample checks (bounds no gauge meets: it trips when judged)
+    ("rotflex-one-filter", {"safety.gauge_scale_min": 0.999, "safety.gauge_scale_max": 1.0001}, None,
+     "estimator_diverged"),
 ])
 def test_every_safety_exit_of_the_fused_tick_is_the_per_block_one(monkeypatch, preset, over, glitch, reason):
     # each trip the supervisor's kernels can return, in the fused tick and per block: the same
@@ -259,6 +265,7 @@ def test_every_safety_exit_of_the_fused_tick_is_the_per_block_one(monkeypatch, p
 @pytest.mark.parametrize("preset, over", [
     ("rotflex-one-filter", {"estimator.kalman.stiffness_bank": [0.95, 1.0, 1.05]}),
     ("rotflex", {}),        # the preset: its 12-filter bank, the hub rate and the mode damper
+    (SERIAL_TWIN, {}),      # the serial preset: its bank, the bias bound and the gauge-scale check on
 ])
 def test_a_row_column_the_call_does_not_have_keeps_safety_and_the_row_per_block(monkeypatch, preset, over):
     # the stiffness bank records ei_scale_hat, which its kernel's outputs do not carry: the

@@ -6,6 +6,7 @@ the emulator's own device and physics in simulated device time
 next sample tick, strain noise as `rtctl emulate`), so it is deterministic."""
 
 import dataclasses
+from pathlib import Path
 
 import pytest
 
@@ -23,9 +24,10 @@ def test_the_serial_plant_and_its_rigs_map_to_presets():
     assert preset_for_rig(None, "sim") is None                          # -> the default paper-sim
 
 
-def test_the_serial_preset_is_rotflex_with_the_serial_plant():
-    # the one-filter rotflex: its bank, hub rate and mode damper were tuned without the delay
-    s, r = load_run_config("serial-rotflex"), load_run_config("rotflex-one-filter")
+def test_the_one_filter_serial_preset_is_rotflex_with_the_serial_plant():
+    # the serial preset until 25 Dec 2026 (session 15), kept to the bit: the one-filter rotflex
+    # (its bank, hub rate and mode damper were tuned without the delay) with the serial plant
+    s, r = load_run_config("serial-rotflex-one-filter"), load_run_config("rotflex-one-filter")
     assert s.plant.name == "serial" and s.plant.options["rig"] == "rotflex"
     # rotflex's limits carry over, the supervisor's cross-checks
     # included (the emulated rig runs as its simulator twin: docs/serial.md) ...
@@ -40,6 +42,31 @@ def test_the_serial_preset_is_rotflex_with_the_serial_plant():
                   "bias_drift_nm_per_sqrt_s": 0.26808, "mode_noise": 0.0}
     told = dataclasses.replace(r.estimator, kalman=dataclasses.replace(r.estimator.kalman, **tuned_with))
     assert s.estimator == told
+    assert s.run.rigs == ()                 # `--plant serial` without --config: serial-rotflex
+
+
+def test_the_serial_preset_is_the_one_filter_preset_with_the_bank_told_the_delay_and_two_cross_checks():
+    """serial-rotflex (since session 15, #20): the one-filter serial preset's plant, limits and
+    filter noise intensities, with the stiffness bank (every filter told the one-period delay, in
+    rtctl.estimation.bank), two fed-back modes, the hub rate, modal noise with the encoder trusted
+    less, the 110 Hz mode damper and gains retuned with them (docs/study.md "Rig effects the model
+    leaves out"); the bias bound and the gauge-scale check on."""
+    s, o = load_run_config("serial-rotflex"), load_run_config("serial-rotflex-one-filter")
+    assert s.plant == o.plant and s.rig == o.rig
+    assert s.safety == dataclasses.replace(o.safety, bias_limit_nm=0.2, gauge_scale_min=0.5, gauge_scale_max=2.5)
+    robust = {"stiffness_bank": (0.8, 0.85, 0.875, 0.9, 0.925, 0.95, 0.975, 1.0, 1.025, 1.05, 1.075, 1.1, 1.125,
+                                 1.16, 1.2),
+              "stiffness_bank_fed_back": "below", "stiffness_bank_tolerance": 0.005, "control_modes": 2,
+              "hub_rate_corner_rad_s": 10.0, "mode_noise": 1e-7, "theta_noise_rad": 0.01}
+    assert s.estimator == dataclasses.replace(o.estimator, kalman=dataclasses.replace(o.estimator.kalman, **robust))
+    assert s.estimator.kalman.sensor_delay_samples == 1
+    assert set(s.controller.params) == set(o.controller.params) | {"mode_damping_gain", "mode_damping_hz",
+                                                                    "mode_damping_q"}
+    assert (s.controller.params["mode_damping_gain"], s.controller.params["mode_damping_hz"]) == (1.0, 110.0)
+    # the candidate file it was measured as, with the gauge-scale check on
+    c = load_run_config(str(Path(__file__).resolve().parents[2] / "docs" / "rig" / "serial-rotflex-bank-cm2t.toml"))
+    assert s.controller == c.controller and s.estimator == c.estimator
+    assert s.safety == dataclasses.replace(c.safety, gauge_scale_min=0.5, gauge_scale_max=2.5)
 
 
 def _loopback_factory(tip0_m: float):
@@ -75,6 +102,9 @@ def test_the_serial_preset_meets_its_documented_numbers_on_the_emulated_rig(monk
     # peaks at 0.57 / 0.40 of the 4.5 bound; 2.75 from 88 mm while the emulator let the
     # tip go at START, docs/serial.md "The emulated rig and its simulator twin")
     assert safety["innovation_mean_peak"] < 0.7 * SafetySection().innovation_bound and safety["reversal_ticks"] == 0
+    # the gauge-scale check judged the emulator's gauge (its own link model, its own 2 V per 1/m
+    # reported over protocol 1.1) near 1, well inside the preset's 0.5 .. 2.5 (rtctl.safety.gauge_scale)
+    assert 0.75 < safety["gauge_scale"] < 1.35, safety["gauge_scale"]
 
 
 def test_the_console_summary_says_when_ticks_saturated(monkeypatch):
@@ -122,13 +152,12 @@ def test_rtctl_run_plant_serial_starts_from_the_preset_of_the_rig_the_device_nam
 
 
 @pytest.mark.parametrize("tip0_m", [0.0, 0.088])
-@pytest.mark.parametrize("name", ["serial-rotflex-bank-cm2.toml", "serial-rotflex-bank-cm2t.toml"])
+@pytest.mark.parametrize("name", ["serial-rotflex-bank-cm2.toml"])    # (-cm2t: the preset, above)
 def test_the_serial_candidate_files_meet_the_presets_bounds_on_the_emulated_rig(monkeypatch, name, tip0_m):
     """docs/rig/serial-rotflex-bank-cm2.toml (the bank fed back two modes) and -cm2t (its gains
     retuned; docs/study.md "Rig effects the model leaves out") in device time on the emulator's own
     physics: each completes within the preset's documented bounds without a saturated tick (measured
     24 Dec at 500 Hz from 0 / 88 mm: cm2 overshoot 0.94 / 1.76 %, settling 0.67 / 0.66 s)."""
-    from pathlib import Path
     cand = str(Path(__file__).resolve().parents[2] / "docs" / "rig" / name)
     r = _run_on_the_emulated_rig(monkeypatch, cand, tip0_m)
     m, safety = r.summary["metrics"], r.summary["safety"]

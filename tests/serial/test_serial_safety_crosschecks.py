@@ -53,8 +53,9 @@ def test_the_serial_preset_on_a_good_rig_trips_nothing(emulator_factory, tmp_pat
 
 
 def test_a_gauge_read_0_3x_trips_estimator_diverged(emulator_factory, tmp_path):
-    """Within 0.5 s of the start (0.24 s at 500 Hz, 0.28 s at 1 kHz, docs/loop.md "Trip
-    latencies"): the filter's hub angle walks off the encoder (36 mrad at the trip)."""
+    """Within 0.5 s of the start: the gauge-scale check's first judged tick, 0.35 s (docs/loop.md
+    "Gauge scale"; the one-filter preset until 25 Dec tripped on its innovation at 0.24 s, its
+    hub angle 36 mrad off the encoder; the bank's filters explain the gauge away)."""
     # the host's calibration 0.3x the device's gauge (protocol 1.1 reports the device's,
     # so the mis-set one is the config's override, as an operator's wrong entry would be)
     cal = f'extends = "serial-rotflex"\n[estimator]\ncurvature_per_volt = {0.3 / GAUGE_V_PER_CURVATURE!r}\n'
@@ -64,6 +65,7 @@ def test_a_gauge_read_0_3x_trips_estimator_diverged(emulator_factory, tmp_path):
     assert s["stop_tick"] / RATE <= 0.5, s["stop_tick"]
     (line,) = [x for x in r.stderr.splitlines() if "estimator_diverged" in x]
     assert line.startswith("rtctl: stopped: estimator_diverged") and "Traceback" not in r.stderr
+    assert s["stop_detail"].startswith("the strain gauge reads 0.") and 0.2 < s["safety"]["gauge_scale"] < 0.4
     assert s["final_command_nm"] == 0.0
 
 
