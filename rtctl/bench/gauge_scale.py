@@ -11,6 +11,12 @@ the scale the check judged, the runs it stopped, and the runs a bound would catc
 
 With `--open` the config's bounds are widened to 0.01 .. 100 so every run shows its full
 judged range (what the bounds were chosen from); without it the runs are the config's own.
+
+`--record DIR` judges a recorded run instead (its `theta_meas` and `strain_v` columns from
+the record's first sample, through the config's model and gauge calibration: a real rig's
+record, e.g. one `rtctl import` made, against the config `rtctl identify` fitted to it):
+
+    python -m rtctl.bench.gauge_scale --config FITTED.toml --record runs/gleylaz
 """
 
 from __future__ import annotations
@@ -52,6 +58,32 @@ def _runs(config: str, sets: list[str], seeds: int, seconds: float, gauge: float
     return rows
 
 
+def judge_record(config: str, record: str, gauge: float = 1.0) -> dict:
+    """The check's judged scale over a record's first second (bounds opened): the range, the
+    last value, the excitation Σ f² dt, and the rate the record was sampled at."""
+    import numpy as np
+
+    from ..core import jit
+    from ..run.config import load_run_config
+    from ..run.recorder import read_ticks
+    from ..safety import gauge_scale as gs
+    c = read_ticks(record, ["t", "theta_meas", "strain_v"])
+    rate = float(round(1.0 / float(np.median(np.diff(c["t"])))))
+    est = build(load_run_config(config, {"run.rate_hz": rate})).estimator
+    if not est.model_based:
+        raise ValueError(f"{config}: the estimator is not model-based (the check needs its link model)")
+    cal = est.cal
+    G = jit.buffer([0.0, 0.0] + [float(x) for x in gs.parameters(est.design.model, rate, cal, 0.01, 100.0,
+                                                                   0.35, 1.0)])
+    S = jit.buffer([0.0] * gs.state_size(est.design.model))
+    th, v = c["theta_meas"], c["strain_v"]
+    for k in range(min(len(th), int(rate) + 1)):
+        gs.gauge_scale_step(S, G, 0, 2, float(th[k]), gauge * float(v[k]), 1.0 / rate, float(k))
+    lo, hi = float(S[gs.X_MIN]), float(S[gs.X_MAX])
+    return {"rate_hz": rate, "range": [lo, hi] if lo <= hi else [math.nan, math.nan], "last": float(S[gs.X_S]),
+            "excitation": float(S[gs.X_FF]) / rate}
+
+
 def _table(rows: list[dict], lo: float, hi: float) -> list[str]:
     out = [f"{'set':18s} {'gauge':>5s} {'runs':>5s} {'judged scale':>15s} {'stopped':>8s} {'by the scale':>12s} "
            f"{'outside [%g, %g]' % (lo, hi):>18s}"]
@@ -75,7 +107,24 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--gauge", default="", help="comma-separated calibration factors to run besides 1")
     ap.add_argument("--open", action="store_true", help="widen the bounds to 0.01 .. 100 (see every range)")
     ap.add_argument("--json", default="", help="write every run's row to this file")
+    ap.add_argument("--record", default="", help="judge this recorded run (its first second) instead")
     a = ap.parse_args(argv)
+    if a.record:
+        try:
+            for g in [1.0] + [float(x) for x in a.gauge.split(",") if x.strip()]:
+                r = judge_record(a.config, a.record, g)
+                print(f"{a.record} through {a.config}, gauge x {g:g}: judged {r['range'][0]:.3f}..{r['range'][1]:.3f} "
+                      f"over 0.35-1 s (last {r['last']:.3f}; excitation {r['excitation']:.3g} (1/m)^2 s, "
+                      f"{r['rate_hz']:g} Hz)")
+        except FileNotFoundError:
+            print(f"rtctl.bench.gauge_scale: {a.record}: no record there; give a run directory with "
+                  "ticks.parquet (`rtctl run --record`, `rtctl import`)", file=sys.stderr)
+            return 2
+        except (OSError, KeyError, ValueError) as e:
+            print(f"rtctl.bench.gauge_scale: {a.record}: {type(e).__name__}: {e} (the record needs t, "
+                  "theta_meas and strain_v columns)", file=sys.stderr)
+            return 2
+        return 0
     try:
         factors = [1.0] + [float(x) for x in a.gauge.split(",") if x.strip()]
     except ValueError:
@@ -86,8 +135,8 @@ def main(argv: list[str] | None = None) -> int:
     lo, hi = safety.gauge_scale_min, safety.gauge_scale_max or math.inf
     if not lo:
         print(f"rtctl.bench.gauge_scale: {a.config} has the check off ([safety] gauge_scale_min = 0): "
-              "the table's last column uses 0.5 .. 2.5", file=sys.stderr)
-        lo, hi = 0.5, 2.5
+              "the table's last column uses 0.45 .. 4", file=sys.stderr)
+        lo, hi = 0.45, 4.0
     rows = [r for g in factors for r in _runs(a.config, sets, a.seeds, a.seconds, g, a.open)]
     print("\n".join(_table(rows, lo, hi)))
     if a.json:

@@ -104,7 +104,8 @@ def test_the_check_is_off_unless_asked_and_its_bounds_are_validated():
     r = _twin({"safety.gauge_scale_min": 0.0}, seconds=0.4)
     assert math.isnan(r.summary["safety"]["gauge_scale"])
     assert all(math.isnan(x) for x in r.summary["safety"]["gauge_scale_range"])
-    assert load_run_config("rotflex").safety.gauge_scale_min == 0.0
+    assert load_run_config("paper-sim").safety.gauge_scale_min == load_run_config("rotflex-one-filter").safety.gauge_scale_min == 0.0
+    assert load_run_config("rotflex").safety.gauge_scale_min == 0.45           # the SRV02 preset sets it
     base = load_run_config(TWIN).safety
     with pytest.raises(ConfigError, match="gauge_scale_max .* must be above"):
         dataclasses.replace(base, gauge_scale_max=0.4).validate()
@@ -126,3 +127,19 @@ def test_missed_periods_step_the_check_by_the_samples_clock(probability):
     lo, hi = r.summary["safety"]["gauge_scale_range"]
     assert r.summary["timing"]["missed_deadlines"] > 0
     assert r.summary["stop_reason"] == "completed" and 0.9 < lo <= hi < 1.1, (lo, hi)
+
+
+def test_a_record_is_judged_as_the_run_judged_it(tmp_path):
+    """`python -m rtctl.bench.gauge_scale --record DIR` (how a real rig's record is checked,
+    docs/loop.md "Gauge scale"): a recorded twin run's theta_meas and strain_v through the same
+    config judge the range the run's own supervisor reported, and 0.3x of it for a gauge 0.3x."""
+    from rtctl.bench.gauge_scale import judge_record, main
+    cfg = load_run_config(TWIN, {"run.pace": "lockstep", "run.duration_s": 1.2, "run.rate_hz": 500.0,
+                                 "telemetry.enabled": False})
+    r = run(cfg, record_dir=tmp_path, telemetry=False)
+    (rec,) = [p for p in tmp_path.iterdir() if p.is_dir()]
+    judged = judge_record(TWIN, str(rec))
+    assert judged["rate_hz"] == 500.0
+    assert judged["range"] == pytest.approx(r.summary["safety"]["gauge_scale_range"], rel=1e-9)
+    assert judge_record(TWIN, str(rec), 0.3)["range"] == pytest.approx([0.3 * x for x in judged["range"]], rel=1e-9)
+    assert main(["--config", TWIN, "--record", str(tmp_path / "none")]) == 2

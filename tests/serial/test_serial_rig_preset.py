@@ -53,7 +53,7 @@ def test_the_serial_preset_is_the_one_filter_preset_with_the_bank_told_the_delay
     leaves out"); the bias bound and the gauge-scale check on."""
     s, o = load_run_config("serial-rotflex"), load_run_config("serial-rotflex-one-filter")
     assert s.plant == o.plant and s.rig == o.rig
-    assert s.safety == dataclasses.replace(o.safety, bias_limit_nm=0.2, gauge_scale_min=0.5, gauge_scale_max=2.5)
+    assert s.safety == dataclasses.replace(o.safety, bias_limit_nm=0.2, gauge_scale_min=0.45, gauge_scale_max=4.0)
     robust = {"stiffness_bank": (0.8, 0.85, 0.875, 0.9, 0.925, 0.95, 0.975, 1.0, 1.025, 1.05, 1.075, 1.1, 1.125,
                                  1.16, 1.2),
               "stiffness_bank_fed_back": "below", "stiffness_bank_tolerance": 0.005, "control_modes": 2,
@@ -66,7 +66,7 @@ def test_the_serial_preset_is_the_one_filter_preset_with_the_bank_told_the_delay
     # the candidate file it was measured as, with the gauge-scale check on
     c = load_run_config(str(Path(__file__).resolve().parents[2] / "docs" / "rig" / "serial-rotflex-bank-cm2t.toml"))
     assert s.controller == c.controller and s.estimator == c.estimator
-    assert s.safety == dataclasses.replace(c.safety, gauge_scale_min=0.5, gauge_scale_max=2.5)
+    assert s.safety == dataclasses.replace(c.safety, gauge_scale_min=0.45, gauge_scale_max=4.0)
 
 
 def _loopback_factory(tip0_m: float):
@@ -103,7 +103,7 @@ def test_the_serial_preset_meets_its_documented_numbers_on_the_emulated_rig(monk
     # tip go at START, docs/serial.md "The emulated rig and its simulator twin")
     assert safety["innovation_mean_peak"] < 0.7 * SafetySection().innovation_bound and safety["reversal_ticks"] == 0
     # the gauge-scale check judged the emulator's gauge (its own link model, its own 2 V per 1/m
-    # reported over protocol 1.1) near 1, well inside the preset's 0.5 .. 2.5 (rtctl.safety.gauge_scale)
+    # reported over protocol 1.1) near 1, well inside the preset's 0.45 .. 4 (rtctl.safety.gauge_scale)
     assert 0.75 < safety["gauge_scale"] < 1.35, safety["gauge_scale"]
 
 
