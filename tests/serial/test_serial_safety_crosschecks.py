@@ -69,12 +69,20 @@ def test_a_gauge_read_0_3x_trips_estimator_diverged(emulator_factory, tmp_path):
     assert s["final_command_nm"] == 0.0
 
 
-def test_a_config_that_chatters_at_the_limit_trips_chatter(emulator_factory, tmp_path):
+@pytest.mark.parametrize("preset", ["serial-rotflex-one-filter", "serial-rotflex"])
+def test_a_config_that_chatters_at_the_limit_trips_chatter(emulator_factory, tmp_path, preset):
     """PD with a derivative gain too stiff for the device's one-period delay: bang-bang
-    between the 1 N m limits from the first ticks (> 5 % of the ticks of a 1 s window)."""
+    between the 1 N m limits from the first ticks (> 5 % of the ticks of a 1 s window).
+    On the bank preset (since 25 Dec) the bang-bang swings the link harder: over a pty the
+    gauge's own tip bound (130 mm > 120) came first once in a fresh-clone CI run, chatter in
+    the local runs; either stops the run within 0.5 s with the output zeroed."""
     emu = emulator_factory(*SLOW_VM)
     r, s = _run(emu.port, tmp_path, "--duration", "1", "--controller", "pdc", "--param", "kd=6",
-                "--param", "kp=8", "--faults", "none", "--hysteresis", "off")
+                "--param", "kp=8", "--faults", "none", "--hysteresis", "off", config=f'extends = "{preset}"\n')
+    if preset == "serial-rotflex" and s["stop_reason"] == "gauge_tip_limit":
+        assert s["stop_tick"] / RATE < 0.5 and s["final_command_nm"] == 0.0
+        assert "the strain gauge reads a tip of" in s["stop_detail"]
+        return
     assert s["stop_reason"] == "chatter", (s["stop_reason"], s["stop_detail"])
     assert s["stop_tick"] / RATE < 0.5
     assert "reversed between the 1 N m limits" in s["stop_detail"]
