@@ -59,8 +59,8 @@ def _runs(config: str, sets: list[str], seeds: int, seconds: float, gauge: float
 
 
 def judge_record(config: str, record: str, gauge: float = 1.0) -> dict:
-    """The check's judged scale over a record's first second (bounds opened): the range, the
-    last value, the excitation Σ f² dt, and the rate the record was sampled at."""
+    """The check's judged scale over a record's start, on the config's judging window (bounds
+    opened): the range, the last value, the excitation Σ f² dt, and the record's rate."""
     import numpy as np
 
     from ..core import jit
@@ -69,16 +69,16 @@ def judge_record(config: str, record: str, gauge: float = 1.0) -> dict:
     from ..safety import gauge_scale as gs
     c = read_ticks(record, ["t", "theta_meas", "strain_v"])
     rate = float(round(1.0 / float(np.median(np.diff(c["t"])))))
-    est = build(load_run_config(config, {"run.rate_hz": rate})).estimator
+    cfg = load_run_config(config, {"run.rate_hz": rate})
+    est = build(cfg).estimator
     if not est.model_based:
         raise ValueError(f"{config}: the estimator is not model-based (the check needs its link model)")
-    cal = est.cal
-    G = jit.buffer([0.0, 0.0] + [float(x) for x in gs.parameters(est.design.model, rate, cal, 0.01, 100.0,
-                                                                   0.35, 1.0)])
+    window = (cfg.safety.gauge_scale_from_s, cfg.safety.gauge_scale_until_s)
+    G = jit.buffer([float(x) for x in gs.parameters(est.design.model, rate, est.cal, 0.01, 100.0, *window)])
     S = jit.buffer([0.0] * gs.state_size(est.design.model))
     th, v = c["theta_meas"], c["strain_v"]
-    for k in range(min(len(th), int(rate) + 1)):
-        gs.gauge_scale_step(S, G, 0, 2, float(th[k]), gauge * float(v[k]), 1.0 / rate, float(k))
+    for k in range(min(len(th), int(G[gs.P_UNTIL]) + 1)):
+        gs.gauge_scale_step(S, G, 0, 0, float(th[k]), gauge * float(v[k]), 1.0 / rate, float(k))
     lo, hi = float(S[gs.X_MIN]), float(S[gs.X_MAX])
     return {"rate_hz": rate, "range": [lo, hi] if lo <= hi else [math.nan, math.nan], "last": float(S[gs.X_S]),
             "excitation": float(S[gs.X_FF]) / rate}

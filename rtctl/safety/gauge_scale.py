@@ -52,7 +52,7 @@ import scipy.linalg
 import scipy.signal
 
 from ..core.jit import kernel
-from ..rig.modal import ModalModel, zoh
+from ..rig.modal import ModalModel
 
 MODES = 2               # the lowest hub-locked modes: what the hub's motion at these rates excites
 LOWPASS_HZ = 20.0       # second-order Butterworth on both sides of the regression (above mode 2's
@@ -68,7 +68,7 @@ MIN_EXCITATION = 5e-4   # Σ κ_forced² dt [(1/m)² s] before s is judged (a 2 
 def parameters(model: ModalModel, rate_hz: float, calibration, lo: float, hi: float,
                from_s: float, until_s: float) -> list[float]:
     """The check's parameter block for the estimator's reduced model `model` at `rate_hz`
-    (the gauge's `calibration`: curvature_per_volt, offset_v)."""
+    (the gauge's `calibration`: curvature_per_volt, offset_v; `hi` inf: no upper bound)."""
     nm = min(MODES, model.r - 1)
     e = slice(1, nm + 1)
     M, C, K = model.M, model.C, model.K
@@ -79,23 +79,21 @@ def parameters(model: ModalModel, rate_hz: float, calibration, lo: float, hi: fl
     A[:nm, nm:] = np.eye(nm)
     A[nm:, :nm] = -Mi @ K[e, e]
     A[nm:, nm:] = -Mi @ C[e, e]
-    B = np.zeros((n, 2))
-    B[nm:, 0] = Mi @ (K[e, e] @ gamma - K[e, 0])
-    B[nm:, 1] = Mi @ (C[e, e] @ gamma - C[e, 0])
     dt = 1.0 / rate_hz
-    # x⁺ = Φ x + P0 θ_k + P1 (θ_k+1 − θ_k) + Q0 θ̇ for θ linear over the period (Van Loan: the
-    # blocks of expm([[A, B, 0], [0, 0, 1/dt], [0, 0, 0]] dt); θ̇ = (θ_k+1 − θ_k)/dt held
-    aug = np.zeros((n + 2, n + 2))
+    # x⁺ = Φ x + P0 θ_k + P1 (θ_k+1 − θ_k) + Q0 θ̇ for θ linear over the period and θ̇ =
+    # (θ_k+1 − θ_k)/dt held, in one Van Loan exponential: the inputs (θ, its ramp, θ̇) are
+    # states with θ' = ramp/dt, ramp' = θ̇' = 0
+    aug = np.zeros((n + 3, n + 3))
     aug[:n, :n] = A
-    aug[:n, n] = B[:, 0]
+    aug[nm:n, n] = Mi @ (K[e, e] @ gamma - K[e, 0])           # θ
+    aug[nm:n, n + 2] = Mi @ (C[e, e] @ gamma - C[e, 0])       # θ̇
     aug[n, n + 1] = 1.0 / dt
     F = scipy.linalg.expm(aug * dt)
-    Ad = F[:n, :n]
-    Bd = np.column_stack([F[:n, n], F[:n, n + 1], zoh(A, B[:, 1:], dt)[:, n:][:, 0]])
+    Ad, Bd = F[:n, :n], F[:n, n:]
     b, a = scipy.signal.butter(2, LOWPASS_HZ, fs=rate_hz)
     crow = model.zpp0_row[e]
     static = model.tip_load_shape[e] / float(crow @ model.tip_load_shape[e])   # κ(0) = 1
-    head = [float(n), float(nm), lo, hi if hi > 0.0 else math.inf, math.ceil(from_s * rate_hz),
+    head = [float(n), float(nm), lo, hi, math.ceil(from_s * rate_hz),
             math.floor(until_s * rate_hz), MIN_EXCITATION * rate_hz, calibration.curvature_per_volt,
             calibration.offset_v, rate_hz, b[0], b[1], b[2], a[1], a[2]]
     return head + [float(v) for v in (*Ad.ravel(), *Bd.ravel(), *gamma, *crow, *static)]

@@ -527,22 +527,24 @@ class SafetySupervisor:
                 "bias_peak_nm": self.bias_peak, "gauge_scale": self.gauge_scale,
                 "gauge_scale_range": self.gauge_scale_range}
 
+    def _scale_at(self, slot: int) -> float:
+        """The gauge-scale check's state `slot` (gauge_scale.X_*), NaN while the check is off or
+        has seen no sample."""
+        if not int(self._g[G_SCALE_G0]):
+            return _NAN
+        s0 = int(self._g[G_SCALE_S0])
+        return float(self._s[s0 + slot]) if self._s[s0 + gauge_scale.X_INIT] else _NAN
+
     @property
     def gauge_scale(self) -> float:
         """The gauge's scale over what the hub's motion implies, as last judged (NaN: the
         check is off or has not judged yet)."""
-        g0 = int(self._g[G_SCALE_G0])
-        if g0 == 0:
-            return _NAN
-        s0 = int(self._g[G_SCALE_S0])
-        return float(self._s[s0 + gauge_scale.X_S]) if self._s[s0 + gauge_scale.X_INIT] else _NAN
+        return self._scale_at(gauge_scale.X_S)
 
     @property
     def gauge_scale_range(self) -> list[float]:
         """The lowest and highest scale judged this run ([NaN, NaN]: none)."""
-        s0 = int(self._g[G_SCALE_S0])
-        lo, hi = ((float(self._s[s0 + gauge_scale.X_MIN]), float(self._s[s0 + gauge_scale.X_MAX]))
-                  if int(self._g[G_SCALE_G0]) else (_INF, -_INF))
+        lo, hi = self._scale_at(gauge_scale.X_MIN), self._scale_at(gauge_scale.X_MAX)
         return [lo, hi] if lo <= hi else [_NAN, _NAN]
 
 
