@@ -29,7 +29,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import signal
 
 from .integrators import delayed_zoh_matrix
 from .linear_model import link_model, state_space
@@ -68,6 +67,7 @@ def empirical(rec: Recording, nperseg: int | None = None) -> Empirical:
         nperseg: Welch segment length in samples (default `segment_length`).
     Returns:
         An `Empirical`; strain is missing on a rig without a gauge."""
+    from scipy import signal          # here: scipy.signal costs every `rtctl` start ~0.6 s
     n = len(rec.t)
     seg = nperseg or segment_length(n, rec.rate_hz)
     u = rec.command - np.mean(rec.command)

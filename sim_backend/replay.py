@@ -22,7 +22,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy import signal
 
 from rtctl.core import paths
 from rtctl.core.errors import ConfigError
@@ -53,6 +52,7 @@ class Replay:
 
     def spectra(self) -> dict:
         """channel -> (f, {source: PSD}) (Welch, the mean removed)."""
+        from scipy import signal          # here: scipy.signal costs every `rtctl` start ~0.6 s
         n = len(self.t)
         seg = min(WELCH_SEGMENT, 2 ** int(math.floor(math.log2(max(n // 4, 16)))))
         out = {}
@@ -147,6 +147,7 @@ def write_png(rp: Replay, path: Path) -> Path:
 def _residual_panel(rp: Replay, chans: list, ax, sx) -> None:
     """measured − model per fitted channel, each relative to its measured RMS (one axis for all),
     and the residuals' spectra: what the model leaves unexplained, and at which frequencies."""
+    from scipy import signal
     ax.axhline(0.0, color="0.6", lw=0.6)
     for ch, colour in zip(chans, ("tab:purple", "tab:red")):
         tr = rp.traces[ch]

@@ -28,9 +28,7 @@ import numpy as np
 from ..run.config import load_run_config
 from ..core.errors import ConfigError
 from ..loop.pacing import RealtimePacer
-from ..run.recorder import _jsonable
 from ..loop.rt import GcGuard, RealtimeSetup
-from ..run.runner import run
 from ..run.timing import timing_stats
 
 HIST_MAX_US = 100_000
@@ -162,6 +160,7 @@ def run_full_loop(config: str | None, seconds: float, rate_hz: float, priority: 
             "run.rt_priority": priority, "telemetry.enabled": False}
     if controller:
         over["controller.name"] = controller
+    from ..run.runner import run          # here: the command's parser is built on every `rtctl` start
     cfg = load_run_config(config, over)
     res = run(cfg, record_dir=None, telemetry=None, install_signals=True)
     t = dict(res.summary["timing"])
@@ -185,6 +184,7 @@ def bench_lockstep(config: str | None, seconds: float, rate_hz: float, runs: int
             "telemetry.enabled": False}
     if controller:
         over["controller.name"] = controller
+    from ..run.runner import run
     cfg = load_run_config(config, over)
     total, loop, comp, cpu = [], [], [], []
     for _ in range(runs + 1):                 # the first run warms imports and caches
@@ -206,6 +206,7 @@ def bench_lockstep(config: str | None, seconds: float, rate_hz: float, runs: int
 
 
 def main(a) -> int:
+    from ..run.recorder import _jsonable
     if not a.seconds > 0 or not 1 <= a.rate <= 10_000:
         raise ConfigError("bench-loop: --seconds must be > 0 and --rate within 1..10000 Hz")
     if a.lockstep:

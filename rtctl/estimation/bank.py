@@ -85,7 +85,7 @@ from ..core.signals import Signal
 from ..core.state import STATE_SIGNALS, State
 from ..core.plant import Measurement, PlantInfo
 from ..rig import load_rig
-from .kalman import WHERE, KalmanEstimator, clear_state, innovations, kalman_update, measurements
+from .kalman import N_OUT, WHERE, KalmanEstimator, clear_state, outputs, regular_tick
 
 SEARCHES = ("likeliest", "neighbour")   # stiffness_bank_search
 FED_BACK = ("softer", "below", "nominal")   # stiffness_bank_fed_back
@@ -164,24 +164,35 @@ def enter(S, G, k, nb):
 
 
 @jit.kernel
-def filter_tick(S, G, k, K, lam, theta, strain_v, theta_dot, z_tip, t, dt, u):
-    """Filter k's kalman_update on its views, its nis and its innovation's −2 ln-likelihood
-    into its moving mean; kalman_update's return."""
+def filter_tick(S, G, k, K, lam, theta, strain_v, theta_dot, dt, u):
+    """Filter k's regular_tick on its views (its output block only as far as its own next tick
+    needs it: `complete` does the rest for the one fed back), its nis, and its innovation's
+    −2 ln-likelihood into its moving mean; regular_tick's flag."""
     o = HEAD + PER * k
     Sk = S[int(G[o]):int(G[o + 1])]
     Gk = G[int(G[o + 2]):int(G[o + 3])]
-    r = kalman_update(Sk, Gk, theta, strain_v, theta_dot, z_tip, t, dt, u)
+    r = regular_tick(Sk, Gk, theta, strain_v, theta_dot, dt, u, False)
     if r[0] != 1.0:
         return r
-    S[K + k] = r[7]
-    # this filter's innovation e = y − C s⁻
-    e0, e1, e2 = innovations(Sk, Gk, *measurements(Gk, theta, strain_v, theta_dot))
+    e0, e1, e2 = r[1], r[2], r[3]
+    S[K + k] = r[4]
     w = o + 4                     # Σ⁻¹, row-major 3×3 (zero outside ny × ny)
     q = (e0 * (G[w] * e0 + G[w + 1] * e1 + G[w + 2] * e2)
          + e1 * (G[w + 3] * e0 + G[w + 4] * e1 + G[w + 5] * e2)
          + e2 * (G[w + 6] * e0 + G[w + 7] * e1 + G[w + 8] * e2) + G[w + 9])
     S[k] = lam * S[k] + (1.0 - lam) * q
     return r
+
+
+@jit.kernel
+def complete(S, G, k):
+    """The rest of filter k's output block after its filter_tick (θ, z(L), ż(L), z''(0), ż''(0)):
+    what the loop reads from the filter fed back, and what a filter entering from it copies."""
+    o = HEAD + PER * k
+    Sk = S[int(G[o]):int(G[o + 1])]
+    Gk = G[int(G[o + 2]):int(G[o + 3])]
+    outputs(Sk, Gk, 0, 1)
+    outputs(Sk, Gk, 2, N_OUT - 1)
 
 
 @jit.kernel("UniTuple(float64, 9)(float64[::1], float64[::1], float64, float64, float64, float64, "
@@ -198,15 +209,15 @@ def bank_update(S, G, theta, strain_v, theta_dot, z_tip, t, dt, u):
     lo = int(S[isel + 3])             # the running window lo … hi − 1 (0 … K − 1 without one)
     hi = lo + int(G[8])
     for k in range(lo, hi):
-        r = filter_tick(S, G, k, K, lam, theta, strain_v, theta_dot, z_tip, t, dt, u)
+        r = filter_tick(S, G, k, K, lam, theta, strain_v, theta_dot, dt, u)
         if r[0] != 1.0:
-            return r
+            return r[0], r[1], r[2], r[3], 0.0, 0.0, 0.0, 0.0, 0.0
     nsc = int(G[10])
     sc0 = int(G[11])
     for i in range(nsc):              # the scouts outside the window
         k = int(G[sc0 + i])
         if k < lo or k >= hi:
-            filter_tick(S, G, k, K, lam, theta, strain_v, theta_dot, z_tip, t, dt, u)
+            filter_tick(S, G, k, K, lam, theta, strain_v, theta_dot, dt, u)
     j = int(S[isel])                  # the model tracked as the likeliest
     hyst = G[2]
     if G[4] == 0.0:                   # "likeliest": the window's best, wherever it is
@@ -231,6 +242,7 @@ def bank_update(S, G, theta, strain_v, theta_dot, z_tip, t, dt, u):
     jumped = b >= 0
     if jumped:
         move = b
+        complete(S, G, b)             # the filters entering copy its outputs
         lo = min(max(b - (hi - lo) // 2, 0), K - (hi - lo))
         hi = lo + int(G[8])
         for k in range(lo, hi):
@@ -249,6 +261,8 @@ def bank_update(S, G, theta, strain_v, theta_dot, z_tip, t, dt, u):
     else:
         sel = max(j - int(G[3]), lo)  # fed back: `softer` scales below it
     S[isel + 2] = sel
+    if not jumped:                    # (on a jump sel is the scout or entered from it: complete)
+        complete(S, G, sel)
     o = HEAD + PER * sel
     Ss = S[int(G[o]):int(G[o + 1])]
     io = 2 * int(G[int(G[o + 2])])
@@ -496,8 +510,7 @@ class KalmanBank:
 
     def input(self, applied) -> None:
         self.u = applied.volts if self.filters[0].use_volts else applied.torque_nm
-        for f in self.filters:
-            f.u = self.u
+        # (the filters' own u is set where their Python path runs: update's irregular tick)
 
     def update(self, m: Measurement, t: float, dt: float) -> State:
         st = self.state

@@ -118,6 +118,69 @@ def measurements(G, theta, strain_v, theta_dot):
     return y[int(G[h + 3])], y[int(G[h + 4])], y[int(G[h + 5])]
 
 
+@jit.kernel
+def predict_correct(S, G, y0, y1, y2, u):
+    """kalman_step's filter: s⁻ = A s + B u (A's nonzeros only), e = y − C s⁻, s = s⁻ + K e;
+    returns e (the bank's likelihoods read it too)."""
+    ns = int(G[0])
+    ny = int(G[1])
+    nnz = int(G[2])
+    iR = 3
+    iJ = iR + ns + 1
+    iA = iJ + nnz
+    iB = iA + nnz
+    iK = iB + ns
+    q = 0
+    for i in range(ns):                    # s⁻ = A s + B u (row i's nonzeros end at G[iR + i + 1])
+        acc = G[iB + i] * u
+        end = int(G[iR + i + 1])
+        while q < end:
+            acc += G[iA + q] * S[int(G[iJ + q])]
+            q += 1
+        S[ns + i] = acc
+    e0, e1, e2 = innovations(S, G, y0, y1, y2)
+    for i in range(ns):                    # s = s⁻ + K e
+        r = iK + i * ny
+        v = S[ns + i] + G[r] * e0
+        if ny > 1:
+            v += G[r + 1] * e1
+        if ny > 2:
+            v += G[r + 2] * e2
+        S[i] = v
+    return e0, e1, e2
+
+
+@jit.kernel
+def outputs(S, G, lo, hi):
+    """The output block's entries lo … hi − 1 from s: out_o = Σ_j O_oj s_j, j in order (so
+    a subset is the whole block's arithmetic to the bit)."""
+    ns = int(G[0])
+    ny = int(G[1])
+    iO = 3 + ns + 1 + 2 * int(G[2]) + ns + 2 * ns * ny
+    io = 2 * ns
+    for o in range(lo, hi):
+        S[io + o] = 0.0
+    for j in range(ns):
+        sj = S[j]
+        r = iO + j * N_OUT
+        for o in range(lo, hi):
+            S[io + o] += G[r + o] * sj
+
+
+@jit.kernel
+def step_nis(G, y0, y1, y2, e0, e1, e2):
+    """e_j² / (Σ_jj + ε_j² ŷ_j²) per sensor, ŷ = y − e the prediction (stored × ny)."""
+    ns = int(G[0])
+    ny = int(G[1])
+    iW = 3 + ns + 1 + 2 * int(G[2]) + ns + 2 * ns * ny + ns * N_OUT
+    nis = e0 * e0 / (G[iW] + G[iW + 3] * (y0 - e0) * (y0 - e0))
+    if ny > 1:
+        nis += e1 * e1 / (G[iW + 1] + G[iW + 4] * (y1 - e1) * (y1 - e1))
+    if ny > 2:
+        nis += e2 * e2 / (G[iW + 2] + G[iW + 5] * (y2 - e2) * (y2 - e2))
+    return nis
+
+
 @jit.kernel("UniTuple(float64, 8)(float64[::1], float64[::1], float64, float64, float64, float64)")
 def kalman_step(S, G, y0, y1, y2, u):
     """One predict-correct step on flat buffers: the measurements y0..y(ny-1),
@@ -137,45 +200,10 @@ def kalman_step(S, G, y0, y1, y2, u):
     G = [ns, ny, nnz | row starts (ns + 1) | column per nonzero (nnz) |
          A nonzeros (nnz) | B (ns) | K (ns × ny) | Cᵀ (ns × ny) | Oᵀ (ns × N_OUT) | ny Σ_jj (3) | ny ε_j² (3) | 0 (3)]
     """
-    ns = int(G[0])
-    ny = int(G[1])
-    nnz = int(G[2])
-    iR = 3
-    iJ = iR + ns + 1
-    iA = iJ + nnz
-    iB = iA + nnz
-    iK = iB + ns
-    iC = iK + ns * ny
-    iO = iC + ny * ns
-    iW = iO + ns * N_OUT
-    for i in range(ns):                    # s⁻ = A s + B u
-        acc = G[iB + i] * u
-        for q in range(int(G[iR + i]), int(G[iR + i + 1])):
-            acc += G[iA + q] * S[int(G[iJ + q])]
-        S[ns + i] = acc
-    e0, e1, e2 = innovations(S, G, y0, y1, y2)
-    for i in range(ns):                    # s = s⁻ + K e
-        r = iK + i * ny
-        v = S[ns + i] + G[r] * e0
-        if ny > 1:
-            v += G[r + 1] * e1
-        if ny > 2:
-            v += G[r + 2] * e2
-        S[i] = v
-    io = 2 * ns
-    for o in range(N_OUT):                 # outputs = O s (O stored by columns)
-        S[io + o] = 0.0
-    for j in range(ns):
-        sj = S[j]
-        r = iO + j * N_OUT
-        for o in range(N_OUT):
-            S[io + o] += G[r + o] * sj
-    # e_j² / (Σ_jj + ε_j² ŷ_j²) per sensor, ŷ = y − e the prediction (stored × ny)
-    nis = e0 * e0 / (G[iW] + G[iW + 3] * (y0 - e0) * (y0 - e0))
-    if ny > 1:
-        nis += e1 * e1 / (G[iW + 1] + G[iW + 4] * (y1 - e1) * (y1 - e1))
-    if ny > 2:
-        nis += e2 * e2 / (G[iW + 2] + G[iW + 5] * (y2 - e2) * (y2 - e2))
+    e0, e1, e2 = predict_correct(S, G, y0, y1, y2, u)
+    outputs(S, G, 0, N_OUT)
+    io = 2 * int(G[0])
+    nis = step_nis(G, y0, y1, y2, e0, e1, e2)
     return S[io], S[io + 1], S[io + 2], S[io + 3], S[io + 4], S[io + 5], nis, S[io + 6]
 
 
@@ -223,30 +251,51 @@ def hub_rate(S, G, h, strain_v, u, theta_dot, bias):
     return q
 
 
+@jit.kernel
+def regular_tick(S, G, theta, strain_v, theta_dot, dt, u, full):
+    """kalman_update's work: the measurement vector from the raw sample (θ + offset, the
+    gauge through its calibration, θ̇; in the design's sensor order), then, on a regular
+    tick — primed, every sensor finite, a measured step that matches the loop period to
+    1/64 — the filter's step with the loop period's G and the hub-rate observer.
+
+    Returns (1, e0, e1, e2, nis) on such a tick, the output block in S: all of it when
+    `full`, else only what the filter's own next tick needs, θ̇ and d̂ (the stiffness bank
+    completes the one it feeds back: `outputs`); else S untouched and (0 = finite but
+    irregular: prime or a gap step; −1 = a sensor NaN, y0, y1, y2, 0)."""
+    y0, y1, y2 = measurements(G, theta, strain_v, theta_dot)
+    h = len(G) - TAIL
+    if not (math.isfinite(y0) and math.isfinite(y1) and math.isfinite(y2)):
+        return -1.0, y0, y1, y2, 0.0
+    x = dt * G[h + 6]                  # round(x) == STEP_RESOLUTION (half to even) exactly when
+    if S[len(S) - 1] == 1.0 and dt > 0.0 and x >= STEP_RESOLUTION - 0.5 and x <= STEP_RESOLUTION + 0.5:
+        e0, e1, e2 = predict_correct(S, G, y0, y1, y2, u)
+        if full:
+            outputs(S, G, 0, N_OUT)
+        else:
+            outputs(S, G, 1, 2)
+            outputs(S, G, N_OUT - 1, N_OUT)
+        nis = step_nis(G, y0, y1, y2, e0, e1, e2)
+        if G[h + HUB] != 0.0:
+            io = 2 * int(G[0])
+            S[io + 1] = hub_rate(S, G, h, strain_v, u, S[io + 1], S[io + N_OUT - 1])
+        return 1.0, e0, e1, e2, nis
+    return 0.0, y0, y1, y2, 0.0
+
+
 @jit.kernel("UniTuple(float64, 9)(float64[::1], float64[::1], float64, float64, float64, float64, "
             "float64, float64, float64)")
 def kalman_update(S, G, theta, strain_v, theta_dot, z_tip, t, dt, u):
     """The estimator's tick (`KalmanEstimator.update` calls it first; the fused chain of
-    rtctl.loop.fused calls it in the same place): the measurement vector from the raw
-    sample (θ + offset, the gauge through its calibration, θ̇; in the design's sensor
-    order), then, on a regular tick — primed, every sensor finite, a measured step that
-    matches the loop period to 1/64 — `kalman_step` with the loop period's G.
+    rtctl.loop.fused calls it in the same place): `regular_tick` with every output.
 
-    Returns (1, θ, θ̇, z(L), ż(L), z''(0), ż''(0), nis, d̂) on such a tick; else S untouched
+    Returns (1, θ, θ̇, z(L), ż(L), z''(0), ż''(0), nis, d̂) on a regular tick; else S untouched
     and (0 = finite but irregular: prime or a gap step; −1 = a sensor NaN, y0, y1, y2, 0 ...)
     for the Python path (KalmanEstimator.update)."""
-    y0, y1, y2 = measurements(G, theta, strain_v, theta_dot)
-    h = len(G) - TAIL
-    if not (math.isfinite(y0) and math.isfinite(y1) and math.isfinite(y2)):
-        return -1.0, y0, y1, y2, 0.0, 0.0, 0.0, 0.0, 0.0
-    x = dt * G[h + 6]                  # round(x) == STEP_RESOLUTION (half to even) exactly when
-    if S[len(S) - 1] == 1.0 and dt > 0.0 and x >= STEP_RESOLUTION - 0.5 and x <= STEP_RESOLUTION + 0.5:
-        th, thd, zt, ztd, zp, zpd, nis, bias = kalman_step(S, G, y0, y1, y2, u)
-        if G[h + HUB] != 0.0:
-            thd = hub_rate(S, G, h, strain_v, u, thd, bias)
-            S[2 * int(G[0]) + 1] = thd          # the output block too (the stiffness bank reads it)
-        return 1.0, th, thd, zt, ztd, zp, zpd, nis, bias
-    return 0.0, y0, y1, y2, 0.0, 0.0, 0.0, 0.0, 0.0
+    r = regular_tick(S, G, theta, strain_v, theta_dot, dt, u, True)
+    if r[0] == 1.0:
+        io = 2 * int(G[0])
+        return 1.0, S[io], S[io + 1], S[io + 2], S[io + 3], S[io + 4], S[io + 5], r[4], S[io + 6]
+    return r[0], r[1], r[2], r[3], 0.0, 0.0, 0.0, 0.0, 0.0
 
 
 def step_buffer(A, B, K, C, O, Sig, rel2=None) -> "np.ndarray | list":

@@ -48,8 +48,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import scipy.linalg
-import scipy.signal
 
 from ..core.jit import kernel
 from ..rig.modal import ModalModel
@@ -88,6 +86,8 @@ def parameters(model: ModalModel, rate_hz: float, calibration, lo: float, hi: fl
     aug[nm:n, n] = Mi @ (K[e, e] @ gamma - K[e, 0])           # θ
     aug[nm:n, n + 2] = Mi @ (C[e, e] @ gamma - C[e, 0])       # θ̇
     aug[n, n + 1] = 1.0 / dt
+    import scipy.linalg
+    import scipy.signal       # here, offline: at module level it cost every CLI start ~1.5 s
     F = scipy.linalg.expm(aug * dt)
     Ad, Bd = F[:n, :n], F[:n, n:]
     b, a = scipy.signal.butter(2, LOWPASS_HZ, fs=rate_hz)

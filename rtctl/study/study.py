@@ -48,6 +48,7 @@ from .executor import ExecutorSpec, TaskPool, parse_spec
 from ..run.metrics import METRIC_KEYS, TORQUE_LIMIT_KEY, metrics_from_ticks, torque_limit_fraction
 from ..run.runner import run
 from .scenarios import CRITERIA, Scenario
+from .objective import MEAN_CLIP, OBJECTIVES
 from . import true_plant
 
 CONTROLLERS = registry.CONTROLLERS.compare_defaults()   # hiftc-paper, hiftc-tuned, bc, pdc
@@ -172,8 +173,6 @@ def evaluate(metrics: dict, s: Scenario, stop_reason: str = "completed") -> tupl
     return not failed, failed
 
 
-OBJECTIVES = ("worst", "mean-clipped")
-MEAN_CLIP = 1.0      # mean-clipped: each run's worst margin clipped to [-1, 1] before the mean
 
 
 def score(scenarios: list[Scenario], outcomes: dict, objective: str = "worst") -> dict:

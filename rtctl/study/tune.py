@@ -33,11 +33,14 @@ import time
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import TYPE_CHECKING, Any, Callable
 
 from ..core.errors import ConfigError
-from .scenarios import Scenario
 from ..core.schema import from_mapping, meta
+from .objective import OBJECTIVES
+
+if TYPE_CHECKING:               # (annotations only: scenarios loads the kernels, and `rtctl tune --help` must not)
+    from .scenarios import Scenario
 
 SAMPLERS = ("tpe", "cmaes")
 DEFAULT_BATCH = 4
@@ -279,7 +282,7 @@ def tune(*, config, controller: str, scenarios: list[Scenario], space: dict[str,
     _optuna()
     from optuna.distributions import FloatDistribution
     from optuna.trial import TrialState
-    from .study import OBJECTIVES, run_one, seed_jobs, worst_of_seeds
+    from .study import run_one, seed_jobs, worst_of_seeds
 
     if objective not in OBJECTIVES:
         raise ConfigError(f"--objective {objective!r}: use one of {', '.join(OBJECTIVES)}")

@@ -154,3 +154,37 @@ def test_a_negative_window_is_a_schema_error():
     with pytest.raises(ConfigError) as ei:
         load_run_config("rotflex", {"estimator.kalman.stiffness_bank_active": -1})
     assert "stiffness_bank_active" in str(ei.value) and "\n" not in str(ei.value)
+
+
+def test_the_fed_back_outputs_are_its_whole_output_block_on_walks_and_jumps():
+    """Each filter's tick computes only the outputs its own next tick reads (θ̇, d̂); the bank
+    completes the block of the one it feeds back (`complete`). So on every tick the estimate
+    the loop reads is O s of the fed-back filter, in the kernel's order, to the bit — and on a
+    jump tick, where it entered from the scout, the scout's (its state is the scout's mapped,
+    its outputs copied). EI × 1.09 with the candidate's scouts: the window jumps, then walks."""
+    from rtctl.estimation.kalman import N_OUT, outputs
+    b = _estimator(load_run_config(WINDOW))
+    plant = SimPlant(SimConfig(preset="rotflex", EI=EI * 1.09, initial_tip_m=0.06, seed=4))
+    plant.open(1.0 / H, "lockstep")
+    checked = jumps = 0
+    try:
+        for k in range(1500):
+            m = plant.read()
+            was = b.window_jumps
+            st = b.update(m, k * H, H if k else 0.0)
+            if k:
+                sel = b.filters[b.selected]
+                S = np.array(sel.S)
+                if b.window_jumps == was:
+                    outputs(S, sel._G0, 0, N_OUT)       # O s from its state, as kalman_step writes it
+                else:
+                    jumps += 1
+                io = 2 * sel.ns
+                got = (st.theta, st.z_tip, st.z_tip_dot, st.zpp0, st.zpp0_dot)
+                want = (S[io], S[io + 2], S[io + 3], S[io + 4], S[io + 5])
+                assert np.array_equal(np.array(got).view(np.int64), np.array(want).view(np.int64)), k
+                checked += 1
+            b.input(plant.write(1.5 * math.sin(2 * math.pi * (1.0 + 8.0 * k * H) * k * H)))
+    finally:
+        plant.close()
+    assert checked == 1499 and jumps >= 1 and b.window_shifts >= 1

@@ -36,7 +36,7 @@ from .executor_options import add_arguments as add_executor_arguments
 
 
 def register(sub) -> None:
-    from ...study.study import OBJECTIVES
+    from ...study.objective import OBJECTIVES
     from ...study.tune import DEFAULT_BATCH, SAMPLERS
     p = sub.add_parser("tune", help="robust gain search with Optuna (local pool or Dask cluster)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
