@@ -7,15 +7,21 @@ Registered through the `rtctl.commands` entry points (pyproject.toml); each
 from __future__ import annotations
 
 import argparse
+import importlib
 
 from rtctl.cli.commands import options
 
-from . import identify, identify_check, importer, replay
-from .bench import cmd_bench
-from .commands import cmd_check, cmd_modes, cmd_response
-from .export import FORMATS, cmd_export
-from .output_error import GAIN_KEY, OFFSET_KEY
-from .rig_model import FIT_KEYS
+from . import importer
+from .keys import EFFECTS, FIT_KEYS, FORMATS, GAIN_KEY, OFFSET_KEY
+
+
+def _later(module: str, name: str):
+    """A command's func that imports its module when the command runs: `rtctl` builds every
+    parser on each start, and identify, replay, export and the model commands load scipy and the
+    simulator's kernels (~0.7 s of each start when imported here)."""
+    def call(args):
+        return getattr(importlib.import_module(f"sim_backend.{module}"), name)(args)
+    return call
 
 
 def _model_args(p: argparse.ArgumentParser) -> None:
@@ -35,18 +41,18 @@ def register_model(subparsers) -> None:
     m.add_argument("--hub", default="free", help="free (rigid mode excluded) or locked")
     m.add_argument("--tension", default=None, help="axial tension T [N] (default: the preset's)")
     m.add_argument("--count", default="5", help="how many frequencies (default 5)")
-    m.set_defaults(func=cmd_modes)
+    m.set_defaults(func=_later("commands", "cmd_modes"))
     r = sub.add_parser("response", help="theta and z(L) for a torque held from rest")
     _model_args(r)
     r.add_argument("--torque", required=True, help="hub torque [N m]")
     r.add_argument("--duration", required=True, help="simulated duration [s]")
     r.add_argument("--times", required=True, help="comma-separated sample times [s] within the duration")
-    r.set_defaults(func=cmd_response)
+    r.set_defaults(func=_later("commands", "cmd_response"))
     c = sub.add_parser("check", help="energy conservation and ZOH-vs-explicit agreement")
     _model_args(c)
     c.add_argument("--energy-duration", default="10", help="seconds for the energy check (default 10)")
     c.add_argument("--agree-duration", default="2", help="seconds for the agreement check (default 2)")
-    c.set_defaults(func=cmd_check)
+    c.set_defaults(func=_later("commands", "cmd_check"))
     e = sub.add_parser("export", help="write the rig's linear model (A, B, C, D, names, units) for "
                                       "MATLAB / numpy / python-control",
                        description="The linear model the simulator steps and the Kalman filter predicts "
@@ -59,7 +65,7 @@ def register_model(subparsers) -> None:
     when = e.add_mutually_exclusive_group()
     when.add_argument("--rate", metavar="HZ", help="ZOH-discretise at this rate (default run.rate_hz)")
     when.add_argument("--continuous", action="store_true", help="the continuous model (dt = 0)")
-    e.set_defaults(func=cmd_export)
+    e.set_defaults(func=_later("export", "cmd_export"))
 
 
 def register_bench(subparsers) -> None:
@@ -67,7 +73,7 @@ def register_bench(subparsers) -> None:
     p.add_argument("--quick", action="store_true", help="short run (1 s batch, 1 s explicit)")
     p.add_argument("--scenarios", default="1000", help="batch size (default 1000)")
     p.add_argument("--json", action="store_true", help="print JSON")
-    p.set_defaults(func=cmd_bench)
+    p.set_defaults(func=_later("bench", "cmd_bench"))
 
 
 def register_identify(subparsers) -> None:
@@ -92,11 +98,11 @@ def register_identify(subparsers) -> None:
                    help=f"which [plant] keys to fit (default EI,c,I,hub_friction_nm_s,[motor_k_t,]"
                         f"{GAIN_KEY},{OFFSET_KEY}); allowed: {', '.join(FIT_KEYS)}")
     p.add_argument("--fit-effects", metavar="EFFECT,...|auto",
-                   help="also fit these rig effects: " + ", ".join(identify.EFFECTS) + " (gauge = its position "
+                   help="also fit these rig effects: " + ", ".join(EFFECTS) + " (gauge = its position "
                         "and low-pass), or auto: those the records show (a score test after the plain fit); "
                         "default none, with a warning naming any effect the records show")
     options.add_quiet(p)
-    p.set_defaults(func=identify.main)
+    p.set_defaults(func=_later("identify", "main"))
 
 
 def register_replay(subparsers) -> None:
@@ -112,7 +118,7 @@ def register_replay(subparsers) -> None:
     p.add_argument("--delay", type=float, metavar="PERIODS",
                    help="the command reaches the plant this many periods late (what `rtctl identify` "
                         "reported; default 1 if the config has plant.sensor_delay or its rig sensors.delay_samples = 1, else 0)")
-    p.set_defaults(func=replay.main)
+    p.set_defaults(func=_later("replay", "main"))
 
 
 def register_import(subparsers) -> None:
@@ -135,6 +141,7 @@ def register_import(subparsers) -> None:
 
 def identify_check_main(argv: list[str] | None = None) -> int:
     """`python -m sim_backend.identify_check`: identify on hidden simulated rigs (sim_backend.identify_check)."""
+    from . import identify_check
     p = argparse.ArgumentParser(prog="python -m sim_backend.identify_check", description=identify_check.__doc__.splitlines()[0])
     p.add_argument("--draws", type=int, default=10, help="hidden draws to check (default 10)")
     p.add_argument("--seconds", type=float, default=16.0, help="length of each excite record [s]")

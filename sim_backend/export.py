@@ -24,11 +24,9 @@ from rtctl.run.config import load_run_config
 from rtctl.core.errors import ConfigError
 
 from .commands import number
-
+from .keys import FORMATS
 from .linear_model import StateSpace, state_space
 from .rig_model import base_config
-
-FORMATS = ("npz", "mat", "python-control")
 
 
 def config_state_space(config: str, rate_hz: float | None = None) -> StateSpace:

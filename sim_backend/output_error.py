@@ -24,10 +24,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from .recording import Recording
+from .keys import GAIN_KEY, OFFSET_KEY
 from .rig_model import DYNAMIC_KEYS, SIMULATED_KEYS, RigModel
 
-GAIN_KEY = "strain_gain_v_per_curvature"
-OFFSET_KEY = "strain_offset_v"
 FD_STEP = 1e-6                 # forward-difference step in log(parameter)
 DELAY_FD_STEP = 1e-4           # ... and in the input delay [periods]
 MAX_DELAY = 3.0                # longest input delay fitted [periods]

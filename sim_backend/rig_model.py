@@ -47,23 +47,8 @@ from .model import LinkModel
 from .plant import SimConfig, driven_model
 from .recording import Recording
 
-# Parameters inside the ZOH matrix (changing one means a new expm).
-DYNAMIC_KEYS = ("EI", "c", "I", "hub_friction_nm_s", "motor_k_t", "motor_R_m", "T", "tip_mass_kg")
-# Rig effects the fit may use (docs/simulator.md "Rig effects"): the tip mass is linear (a
-# DYNAMIC_KEY); Coulomb friction acts on the trajectory, the gauge's position and low-pass
-# on what the gauge reads of it.
-EFFECT_KEYS = ("tip_mass_kg", "coulomb_friction_nm", "gauge_position_m", "gauge_lowpass_hz", "backlash_rad")
-# The effects by the names `rtctl identify --fit-effects` takes, and the keys each frees.
-EFFECTS = {"coulomb": ("coulomb_friction_nm",), "tip_mass": ("tip_mass_kg",),
-           "gauge": ("gauge_position_m", "gauge_lowpass_hz"), "backlash": ("backlash_rad",)}
-GAUGE_KEYS = ("gauge_position_m", "gauge_lowpass_hz")     # the output only: no new trajectory
-# Keys whose change needs a new simulation (the rest are linear in the outputs).
-SIMULATED_KEYS = DYNAMIC_KEYS + ("coulomb_friction_nm", "backlash_rad") + GAUGE_KEYS
-# Parameters of the strain-gauge model strain_v = gain z''(y_g) + offset.
-SENSOR_KEYS = ("strain_gain_v_per_curvature", "strain_offset_v")
-FIT_KEYS = DYNAMIC_KEYS + ("coulomb_friction_nm", "backlash_rad") + GAUGE_KEYS + SENSOR_KEYS
-HELD_KEYS = ("rho", "L", "segments")      # measured with a scale and a ruler: never fitted
-MOTOR_KEYS = ("motor_k_t", "motor_R_m")
+from .keys import (DYNAMIC_KEYS, EFFECT_KEYS, EFFECTS, FIT_KEYS, GAUGE_KEYS, HELD_KEYS,  # noqa: F401
+                   MOTOR_KEYS, SENSOR_KEYS, SIMULATED_KEYS)
 
 
 def base_config(plant_section: dict) -> SimConfig:

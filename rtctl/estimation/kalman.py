@@ -153,18 +153,18 @@ def predict_correct(S, G, y0, y1, y2, u):
 @jit.kernel
 def outputs(S, G, lo, hi):
     """The output block's entries lo … hi − 1 from s: out_o = Σ_j O_oj s_j, j in order (so
-    a subset is the whole block's arithmetic to the bit)."""
+    a subset is the whole block's arithmetic to the bit; O row by row, so a subset reads only
+    its rows)."""
     ns = int(G[0])
     ny = int(G[1])
     iO = 3 + ns + 1 + 2 * int(G[2]) + ns + 2 * ns * ny
     io = 2 * ns
     for o in range(lo, hi):
-        S[io + o] = 0.0
-    for j in range(ns):
-        sj = S[j]
-        r = iO + j * N_OUT
-        for o in range(lo, hi):
-            S[io + o] += G[r + o] * sj
+        r = iO + o * ns
+        acc = 0.0
+        for j in range(ns):
+            acc += G[r + j] * S[j]
+        S[io + o] = acc
 
 
 @jit.kernel
@@ -198,7 +198,7 @@ def kalman_step(S, G, y0, y1, y2, u):
 
     S = [s (ns) | s⁻ (ns) | out (N_OUT)]                           state, scratch, outputs
     G = [ns, ny, nnz | row starts (ns + 1) | column per nonzero (nnz) |
-         A nonzeros (nnz) | B (ns) | K (ns × ny) | Cᵀ (ns × ny) | Oᵀ (ns × N_OUT) | ny Σ_jj (3) | ny ε_j² (3) | 0 (3)]
+         A nonzeros (nnz) | B (ns) | K (ns × ny) | Cᵀ (ns × ny) | O (N_OUT × ns) | ny Σ_jj (3) | ny ε_j² (3) | 0 (3)]
     """
     e0, e1, e2 = predict_correct(S, G, y0, y1, y2, u)
     outputs(S, G, 0, N_OUT)
@@ -312,7 +312,7 @@ def step_buffer(A, B, K, C, O, Sig, rel2=None) -> "np.ndarray | list":
     starts = np.concatenate([[0], np.cumsum(keep.sum(axis=1))])
     cols = np.nonzero(keep)[1]
     return jit.buffer(np.concatenate([[ns, ny, cols.size], starts, cols, A[keep], B, K.ravel(),
-                                      C.T.ravel(), O.T.ravel(), W]))
+                                      C.T.ravel(), O.ravel(), W]))
 
 
 class KalmanDesign:
