@@ -24,7 +24,7 @@ or the exact one); the extensions are the kernel's switchable terms
       through the sampled strain channel. Its DC gain G/a is finite, so a
       static strain never shifts the steady state.
     - the mode damper (off unless mode_damping_gain ≠ 0): EI k_m BP(z''(0) −
-      z''_r(0)), a broad band-pass (scipy.signal.iirpeak at the loop rate)
+      z''_r(0)), a broad band-pass (scipy.signal.iirpeak's peak at the loop rate: rtctl.core.biquad)
       around one high mode, in phase with the root moment there — where the
       strain filter above is in quadrature (G/(jω)) and damps nothing.
 * the plan's duration, from a deflected start (`deflection_plan`, off in the
@@ -53,6 +53,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Mapping
 
+from ..core.biquad import peak
 from ..core.signals import Signal
 from ..core.errors import ConfigError
 from ..core.schema import from_mapping, meta
@@ -187,8 +188,7 @@ class TunedHIFTC(HIFTC):
             if not 0.0 < e.mode_damping_hz < 0.5 * rate_hz:
                 raise ConfigError(f"{WHERE}.mode_damping_hz = {e.mode_damping_hz} must lie below the loop's "
                                   f"Nyquist frequency {0.5 * rate_hz:g} Hz; lower it or set mode_damping_gain = 0")
-            from scipy.signal import iirpeak     # unit gain and zero phase at the centre
-            b, a = iirpeak(e.mode_damping_hz, e.mode_damping_q, fs=rate_hz)
+            b, a = peak(e.mode_damping_hz, e.mode_damping_q, rate_hz)     # unit gain, zero phase at the centre
             if 0.0 < e.mode_damping_hold_lead_rate_hz <= rate_hz:
                 # b0 (1 - 1/z)(1 + 1/z) -> 2 b0 (1 - 1/z): (1 + 1/z)/2 = cos(w h/2) e^(-j w h/2) is the
                 # hold's half-period lag (without it, at 500 Hz, the damper grew mode 4, ~110 Hz: docs/study.md)

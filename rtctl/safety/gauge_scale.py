@@ -49,6 +49,7 @@ import math
 
 import numpy as np
 
+from ..core.biquad import butterworth_lowpass
 from ..core.jit import kernel
 from ..rig.modal import ModalModel
 
@@ -87,10 +88,9 @@ def parameters(model: ModalModel, rate_hz: float, calibration, lo: float, hi: fl
     aug[nm:n, n + 2] = Mi @ (C[e, e] @ gamma - C[e, 0])       # θ̇
     aug[n, n + 1] = 1.0 / dt
     import scipy.linalg
-    import scipy.signal       # here, offline: at module level it cost every CLI start ~1.5 s
     F = scipy.linalg.expm(aug * dt)
     Ad, Bd = F[:n, :n], F[:n, n:]
-    b, a = scipy.signal.butter(2, LOWPASS_HZ, fs=rate_hz)
+    b, a = butterworth_lowpass(LOWPASS_HZ, rate_hz)
     crow = model.zpp0_row[e]
     static = model.tip_load_shape[e] / float(crow @ model.tip_load_shape[e])   # κ(0) = 1
     head = [float(n), float(nm), lo, hi, math.ceil(from_s * rate_hz),

@@ -143,3 +143,4 @@ def test_a_record_is_judged_as_the_run_judged_it(tmp_path):
     assert judged["range"] == pytest.approx(r.summary["safety"]["gauge_scale_range"], rel=1e-9)
     assert judge_record(TWIN, str(rec), 0.3)["range"] == pytest.approx([0.3 * x for x in judged["range"]], rel=1e-9)
     assert main(["--config", TWIN, "--record", str(tmp_path / "none")]) == 2
+
