@@ -70,12 +70,18 @@ def test_exception_inside_a_tick(qh):
 
 
 def test_sigint(qh):
+    # Python's own handler raises KeyboardInterrupt; set it here, since a process started in the
+    # background by a non-interactive shell inherits SIGINT ignored (and then nothing is raised)
+    prev = signal.signal(signal.SIGINT, signal.default_int_handler)
     plant, board = _opened(qh)
-    with pytest.raises(KeyboardInterrupt):
-        with plant:
-            _ticks(plant, 50)
-            signal.raise_signal(signal.SIGINT)      # the default handler raises KeyboardInterrupt
-            _ticks(plant, 1000)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            with plant:
+                _ticks(plant, 50)
+                signal.raise_signal(signal.SIGINT)
+                _ticks(plant, 1000)
+    finally:
+        signal.signal(signal.SIGINT, prev)
     _safe_final_state(plant, board)
     assert plant.exit_reason == "interrupted (SIGINT)"
 
