@@ -217,12 +217,16 @@ def test_bad_kalman_configs_are_one_line_naming_the_key(over, plant_over, key):
 
 
 @pytest.mark.parametrize("ny", [1, 2, 3])
-def test_kalman_compiled_and_python_give_the_same_bits(ny):
-    """The per-tick kernel on one buffer (a sparse A), compiled and as Python (`.py_func`)."""
+def test_kalman_compiled_and_python_give_the_same_bits(ny, monkeypatch):
+    """The per-tick kernel on one buffer (a sparse A), compiled and as Python (`.py_func`, its
+    callees' too: a compiled callee handed lists would be compiled code on reflected lists)."""
     from rtctl.core import jit
+    from rtctl.estimation import kalman
     from rtctl.estimation.kalman import kalman_step, step_buffer
     if not jit.ENABLED:
         pytest.skip(jit.REASON)
+    for name in ("predict_correct", "innovations", "outputs", "step_nis"):
+        monkeypatch.setattr(kalman, name, getattr(kalman, name).py_func)
     rng = np.random.default_rng(1)
     ns = 9
     A = 0.1 * rng.normal(size=(ns, ns)) * (rng.random((ns, ns)) < 0.4)     # |A| < 1: stays finite

@@ -42,12 +42,22 @@ def _run(port, tmp_path, *extra, config='extends = "serial-rotflex"\n'):
 def test_the_serial_preset_on_a_good_rig_trips_nothing(emulator_factory, tmp_path, tip):
     """From rest and released from 88 mm (the emulator holds the tip until START): the
     innovation's moving mean peaks at 0.53 / 0.23-0.27 of the 4.5 bound (500 Hz, 24 Dec;
-    2.96 from 88 mm while the emulator let the tip go at START)."""
+    2.96 from 88 mm while the emulator let the tip go at START), and no tick reaches the torque
+    limit. Unless the host stalls: on this shared VM 2 runs of 12 from 88 mm (25 Dec) missed
+    117 / 148 deadlines, up to 31 periods in a row, while the device held the last torque; those
+    put 1-2 ticks at the limit, and a longer one may swing the tip past the 120 mm bound (once, a
+    121.7 mm stop, its timing unrecorded). With a stall the run must complete or stop on a tip
+    bound with 0 N m written."""
     emu = emulator_factory(*SLOW_VM, *tip)
     r, s = _run(emu.port, tmp_path, "--duration", "2", "--quiet")
+    safety, missed = SafetySection(), s["timing"]["missed_deadlines"]
+    if missed:
+        assert s["stop_reason"] in ("completed", "gauge_tip_limit", "tip_limit"), (s["stop_reason"], s["stop_detail"])
+        assert s["final_command_nm"] == 0.0 and s["safety"]["reversal_fraction_peak"] < safety.chatter_reversal_fraction
+        return
     assert s["stop_reason"] == "completed", (s["stop_reason"], s["stop_detail"])
-    assert s["safety"]["innovation_mean_peak"] < 0.8 * SafetySection().innovation_bound
-    assert s["safety"]["reversal_ticks"] == 0
+    assert s["safety"]["innovation_mean_peak"] < 0.8 * safety.innovation_bound
+    assert s["safety"]["reversal_ticks"] == 0 and s["safety"]["saturated_ticks"] == 0, s["safety"]
     if tip:                                   # released at START: the run saw the 88 mm
         assert s["metrics"]["max_abs_tip_m"] > 0.08
 
@@ -74,14 +84,16 @@ def test_a_config_that_chatters_at_the_limit_trips_chatter(emulator_factory, tmp
     """PD with a derivative gain too stiff for the device's one-period delay: bang-bang
     between the 1 N m limits from the first ticks (> 5 % of the ticks of a 1 s window).
     On the bank preset (since 25 Dec) the bang-bang swings the link harder: over a pty the
-    gauge's own tip bound (130 mm > 120) came first once in a fresh-clone CI run, chatter in
-    the local runs; either stops the run within 0.5 s with the output zeroed."""
+    gauge's own tip bound (130 mm > 120) came first once in a fresh-clone CI run, the estimate's
+    (132 mm) once under load, chatter in the local runs; each stops the run within 0.5 s with the
+    output zeroed."""
     emu = emulator_factory(*SLOW_VM)
     r, s = _run(emu.port, tmp_path, "--duration", "1", "--controller", "pdc", "--param", "kd=6",
                 "--param", "kp=8", "--faults", "none", "--hysteresis", "off", config=f'extends = "{preset}"\n')
-    if preset == "serial-rotflex" and s["stop_reason"] == "gauge_tip_limit":
+    if preset == "serial-rotflex" and s["stop_reason"] in ("gauge_tip_limit", "tip_limit"):
+        # the gauge's tip bound, or the estimate's (|z(L)| = 132 mm, once under load, 25 Dec)
         assert s["stop_tick"] / RATE < 0.5 and s["final_command_nm"] == 0.0
-        assert "the strain gauge reads a tip of" in s["stop_detail"]
+        assert "the strain gauge reads a tip of" in s["stop_detail"] or "m > 0.12 m" in s["stop_detail"]
         return
     assert s["stop_reason"] == "chatter", (s["stop_reason"], s["stop_detail"])
     assert s["stop_tick"] / RATE < 0.5
