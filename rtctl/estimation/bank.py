@@ -85,7 +85,7 @@ from ..core.signals import Signal
 from ..core.state import STATE_SIGNALS, State
 from ..core.plant import Measurement, PlantInfo
 from ..rig import load_rig
-from .kalman import N_OUT, WHERE, KalmanEstimator, clear_state, outputs, regular_tick
+from .kalman import WHERE, KalmanEstimator, clear_state, other_outputs, regular_tick
 
 SEARCHES = ("likeliest", "neighbour")   # stiffness_bank_search
 FED_BACK = ("softer", "below", "nominal")   # stiffness_bank_fed_back
@@ -189,10 +189,7 @@ def complete(S, G, k):
     """The rest of filter k's output block after its filter_tick (θ, z(L), ż(L), z''(0), ż''(0)):
     what the loop reads from the filter fed back, and what a filter entering from it copies."""
     o = HEAD + PER * k
-    Sk = S[int(G[o]):int(G[o + 1])]
-    Gk = G[int(G[o + 2]):int(G[o + 3])]
-    outputs(Sk, Gk, 0, 1)
-    outputs(Sk, Gk, 2, N_OUT - 1)
+    other_outputs(S[int(G[o]):int(G[o + 1])], G[int(G[o + 2]):int(G[o + 3])])
 
 
 @jit.kernel("UniTuple(float64, 9)(float64[::1], float64[::1], float64, float64, float64, float64, "

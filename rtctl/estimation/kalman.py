@@ -89,12 +89,28 @@ def _floats(seq) -> list:
 
 
 @jit.kernel
-def innovations(S, G, y0, y1, y2):
-    """The innovations y − C s⁻ of kalman_step's buffers (s⁻ in S after s; Cᵀ in G), the
-    sensors side by side (the one copy kalman_step and the stiffness bank compute)."""
+def layout(G):
+    """Where kalman_step's G keeps each part (kalman_step's docstring draws it): ns, ny, and the
+    starts of the row starts, the columns, A's nonzeros, B, K, Cᵀ, O and the nis slots."""
     ns = int(G[0])
     ny = int(G[1])
-    iC = 3 + ns + 1 + 2 * int(G[2]) + ns + ns * ny
+    nnz = int(G[2])
+    iR = 3
+    iJ = iR + ns + 1
+    iA = iJ + nnz
+    iB = iA + nnz
+    iK = iB + ns
+    iC = iK + ns * ny
+    iO = iC + ns * ny
+    iW = iO + ns * N_OUT
+    return ns, ny, iR, iJ, iA, iB, iK, iC, iO, iW
+
+
+@jit.kernel
+def innovations(S, G, y0, y1, y2):
+    """The innovations y − C s⁻ of kalman_step's buffers (s⁻ in S after s; Cᵀ in G), the
+    sensors side by side (predict_correct; the stiffness bank reads them from it)."""
+    ns, ny, _, _, _, _, _, iC, _, _ = layout(G)
     e0, e1, e2 = y0, y1, y2
     for j in range(ns):
         sj = S[ns + j]
@@ -122,14 +138,7 @@ def measurements(G, theta, strain_v, theta_dot):
 def predict_correct(S, G, y0, y1, y2, u):
     """kalman_step's filter: s⁻ = A s + B u (A's nonzeros only), e = y − C s⁻, s = s⁻ + K e;
     returns e (the bank's likelihoods read it too)."""
-    ns = int(G[0])
-    ny = int(G[1])
-    nnz = int(G[2])
-    iR = 3
-    iJ = iR + ns + 1
-    iA = iJ + nnz
-    iB = iA + nnz
-    iK = iB + ns
+    ns, ny, iR, iJ, iA, iB, iK, _, _, _ = layout(G)
     q = 0
     for i in range(ns):                    # s⁻ = A s + B u (row i's nonzeros end at G[iR + i + 1])
         acc = G[iB + i] * u
@@ -155,9 +164,7 @@ def outputs(S, G, lo, hi):
     """The output block's entries lo … hi − 1 from s: out_o = Σ_j O_oj s_j, j in order (so
     a subset is the whole block's arithmetic to the bit; O row by row, so a subset reads only
     its rows)."""
-    ns = int(G[0])
-    ny = int(G[1])
-    iO = 3 + ns + 1 + 2 * int(G[2]) + ns + 2 * ns * ny
+    ns, _, _, _, _, _, _, _, iO, _ = layout(G)
     io = 2 * ns
     for o in range(lo, hi):
         r = iO + o * ns
@@ -168,11 +175,23 @@ def outputs(S, G, lo, hi):
 
 
 @jit.kernel
+def own_outputs(S, G):
+    """The outputs a filter's next tick reads itself: θ̇ (the hub-rate observer's input) and d̂."""
+    outputs(S, G, 1, 2)
+    outputs(S, G, N_OUT - 1, N_OUT)
+
+
+@jit.kernel
+def other_outputs(S, G):
+    """The rest of the block after own_outputs: θ, z(L), ż(L), z''(0), ż''(0)."""
+    outputs(S, G, 0, 1)
+    outputs(S, G, 2, N_OUT - 1)
+
+
+@jit.kernel
 def step_nis(G, y0, y1, y2, e0, e1, e2):
     """e_j² / (Σ_jj + ε_j² ŷ_j²) per sensor, ŷ = y − e the prediction (stored × ny)."""
-    ns = int(G[0])
-    ny = int(G[1])
-    iW = 3 + ns + 1 + 2 * int(G[2]) + ns + 2 * ns * ny + ns * N_OUT
+    _, ny, _, _, _, _, _, _, _, iW = layout(G)
     nis = e0 * e0 / (G[iW] + G[iW + 3] * (y0 - e0) * (y0 - e0))
     if ny > 1:
         nis += e1 * e1 / (G[iW + 1] + G[iW + 4] * (y1 - e1) * (y1 - e1))
@@ -259,8 +278,8 @@ def regular_tick(S, G, theta, strain_v, theta_dot, dt, u, full):
     1/64 — the filter's step with the loop period's G and the hub-rate observer.
 
     Returns (1, e0, e1, e2, nis) on such a tick, the output block in S: all of it when
-    `full`, else only what the filter's own next tick needs, θ̇ and d̂ (the stiffness bank
-    completes the one it feeds back: `outputs`); else S untouched and (0 = finite but
+    `full`, else only what the filter's own next tick needs (own_outputs; the stiffness bank
+    completes the one it feeds back with other_outputs); else S untouched and (0 = finite but
     irregular: prime or a gap step; −1 = a sensor NaN, y0, y1, y2, 0)."""
     y0, y1, y2 = measurements(G, theta, strain_v, theta_dot)
     h = len(G) - TAIL
@@ -272,8 +291,7 @@ def regular_tick(S, G, theta, strain_v, theta_dot, dt, u, full):
         if full:
             outputs(S, G, 0, N_OUT)
         else:
-            outputs(S, G, 1, 2)
-            outputs(S, G, N_OUT - 1, N_OUT)
+            own_outputs(S, G)
         nis = step_nis(G, y0, y1, y2, e0, e1, e2)
         if G[h + HUB] != 0.0:
             io = 2 * int(G[0])

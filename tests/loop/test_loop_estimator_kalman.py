@@ -225,7 +225,7 @@ def test_kalman_compiled_and_python_give_the_same_bits(ny, monkeypatch):
     from rtctl.estimation.kalman import kalman_step, step_buffer
     if not jit.ENABLED:
         pytest.skip(jit.REASON)
-    for name in ("predict_correct", "innovations", "outputs", "step_nis"):
+    for name in ("layout", "predict_correct", "innovations", "outputs", "step_nis"):
         monkeypatch.setattr(kalman, name, getattr(kalman, name).py_func)
     rng = np.random.default_rng(1)
     ns = 9
