@@ -81,7 +81,7 @@ def judge_record(config: str, record: str, gauge: float = 1.0) -> dict:
         gs.gauge_scale_step(S, G, 0, 0, float(th[k]), gauge * float(v[k]), 1.0 / rate, float(k))
     lo, hi = float(S[gs.X_MIN]), float(S[gs.X_MAX])
     return {"rate_hz": rate, "range": [lo, hi] if lo <= hi else [math.nan, math.nan], "last": float(S[gs.X_S]),
-            "excitation": float(S[gs.X_FF]) / rate}
+            "excitation": float(S[gs.X_FF]) / rate, "window_s": list(window)}
 
 
 def _table(rows: list[dict], lo: float, hi: float) -> list[str]:
@@ -114,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
             for g in [1.0] + [float(x) for x in a.gauge.split(",") if x.strip()]:
                 r = judge_record(a.config, a.record, g)
                 print(f"{a.record} through {a.config}, gauge x {g:g}: judged {r['range'][0]:.3f}..{r['range'][1]:.3f} "
-                      f"over 0.35-1 s (last {r['last']:.3f}; excitation {r['excitation']:.3g} (1/m)^2 s, "
+                      f"over {r['window_s'][0]:g}-{r['window_s'][1]:g} s (last {r['last']:.3f}; excitation {r['excitation']:.3g} (1/m)^2 s, "
                       f"{r['rate_hz']:g} Hz)")
         except FileNotFoundError:
             print(f"rtctl.bench.gauge_scale: {a.record}: no record there; give a run directory with "

@@ -173,8 +173,6 @@ def evaluate(metrics: dict, s: Scenario, stop_reason: str = "completed") -> tupl
     return not failed, failed
 
 
-
-
 def score(scenarios: list[Scenario], outcomes: dict, objective: str = "worst") -> dict:
     """The objective and what it is made of, from {scenario name: RunOutcome}:
     worst margin, per criterion its worst margin and binding scenario, passes,
