@@ -1,6 +1,7 @@
 """Shared fixtures. `emulator_factory`: a real `rtctl emulate` subprocess on a
 pty or TCP port, for the serial tests and the identification through the
-serial driver. (The in-process device double lives in drivers/serial/loopback.py.)"""
+serial driver. (The in-process device double lives in drivers/serial/loopback.py.)
+`stall_free`: a real-time run repeated until the host missed no deadline in it."""
 
 from __future__ import annotations
 
@@ -60,6 +61,24 @@ def emulator_factory():
     yield start
     for e in started:
         e.stop()
+
+
+STALL_TRIES = 3
+
+
+def stall_free(attempt, tries: int = STALL_TRIES):
+    """`attempt()` -> (result, missed deadlines), repeated up to `tries` times until the host
+    missed no deadline; returns (the last result, whether every attempt missed one).
+
+    A real-time run on this shared VM misses deadlines in ~1 of 6 tries (25 Dec: up to 31 periods
+    in a row, host stalls from other tenants), and the device holds the last command meanwhile:
+    such a run is evidence about the host, not about the controller or the fit it records. A test
+    judges the controller on a run without a stall, and only the safe ending on a run with one."""
+    for _ in range(tries):
+        result, missed = attempt()
+        if not missed:
+            return result, False
+    return result, True
 
 
 def pytest_collection_modifyitems(config, items):

@@ -99,6 +99,17 @@ if ENABLED:
     _numba_config.CACHE_DIR = str((Path(_root) / FINGERPRINT) if _root else user_cache_dir("numba", FINGERPRINT))
 
 
+def inline(fn):
+    """A small kernel compiled into each kernel that calls it (numba's inline="always": at the
+    call there is no call, and no array arguments are passed or reference-counted); for the
+    helpers of a per-tick kernel that calls them many times a tick, where the calls cost more
+    than the arithmetic (the stiffness bank, docs/study.md "The bank's tick, inlined"). Each caller
+    compiles its own copy, so it costs compile time: not for large kernels."""
+    if not ENABLED:
+        return fn
+    return _numba.njit(inline="always", cache=True, nogil=True, fastmath=False, error_model="python")(fn)
+
+
 def kernel(fn_or_signature):
     """Compile a function with numba (nopython, cached, no fast-math) if available.
 
@@ -134,13 +145,13 @@ def kernel(fn_or_signature):
     return decorate
 
 
-COLD_CACHE_NOTE = "rtctl: compiling kernels once, ~10 s (cached on disk for later runs)"
+COLD_CACHE_NOTE = "rtctl: compiling kernels once, ~30 s (cached on disk for later runs)"
 _announced = False
 
 
 def _announce_if_cold(disp) -> None:
     """Say so before the first compilation on a machine: a cold cache makes the
-    first command silent for ~10 s otherwise. Looks at numba's cache index (a
+    first command silent for ~30 s otherwise. Looks at numba's cache index (a
     private API: if it changed, say nothing rather than fail)."""
     global _announced
     if _announced:

@@ -126,7 +126,7 @@ def below(S, G, lo, hi, j, hyst):
     return k
 
 
-@jit.kernel
+@jit.inline
 def matvec(S, G, m, src, dst, n):
     """S[dst:dst + n] = M S[src:src + n], M the n × n matrix at G[m] (row-major)."""
     for i in range(n):
@@ -163,7 +163,7 @@ def enter(S, G, k, nb):
     S[K + k] = S[K + nb]
 
 
-@jit.kernel
+@jit.inline
 def filter_tick(S, G, k, K, lam, theta, strain_v, theta_dot, dt, u):
     """Filter k's regular_tick on its views (its output block only as far as its own next tick
     needs it: `complete` does the rest for the one fed back), its nis, and its innovation's
@@ -184,7 +184,7 @@ def filter_tick(S, G, k, K, lam, theta, strain_v, theta_dot, dt, u):
     return r
 
 
-@jit.kernel
+@jit.inline
 def complete(S, G, k):
     """The rest of filter k's output block after its filter_tick (θ, z(L), ż(L), z''(0), ż''(0)):
     what the loop reads from the filter fed back, and what a filter entering from it copies."""
@@ -205,16 +205,17 @@ def bank_update(S, G, theta, strain_v, theta_dot, z_tip, t, dt, u):
     isel = 2 * K
     lo = int(S[isel + 3])             # the running window lo … hi − 1 (0 … K − 1 without one)
     hi = lo + int(G[8])
-    for k in range(lo, hi):
-        r = filter_tick(S, G, k, K, lam, theta, strain_v, theta_dot, dt, u)
-        if r[0] != 1.0:
-            return r[0], r[1], r[2], r[3], 0.0, 0.0, 0.0, 0.0, 0.0
     nsc = int(G[10])
     sc0 = int(G[11])
-    for i in range(nsc):              # the scouts outside the window
-        k = int(G[sc0 + i])
-        if k < lo or k >= hi:
-            filter_tick(S, G, k, K, lam, theta, strain_v, theta_dot, dt, u)
+    for n in range(hi - lo + nsc):    # the window's filters, then the scouts outside it (one call
+        k = lo + n                    # site: filter_tick is compiled into it, jit.inline)
+        if n >= hi - lo:
+            k = int(G[sc0 + n - (hi - lo)])
+            if lo <= k < hi:
+                continue
+        r = filter_tick(S, G, k, K, lam, theta, strain_v, theta_dot, dt, u)
+        if r[0] != 1.0 and n < hi - lo:
+            return r[0], r[1], r[2], r[3], 0.0, 0.0, 0.0, 0.0, 0.0
     j = int(S[isel])                  # the model tracked as the likeliest
     hyst = G[2]
     if G[4] == 0.0:                   # "likeliest": the window's best, wherever it is

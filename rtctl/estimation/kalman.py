@@ -52,7 +52,10 @@ prediction and the gain of that one step from the steady-state covariance
 filtered covariance (`KalmanDesign.filtered_covariance`, `output_covariance`)
 is what tests/loop check against Monte-Carlo errors on the simulator.
 
-The per-tick update is one compiled kernel (rtctl.core.jit) on flat buffers.
+The per-tick update is one compiled kernel (rtctl.core.jit) on flat buffers, its helpers
+compiled into it (`jit.inline`: a bank calls them for 15 filters a tick, and the calls with their
+array arguments cost more than the arithmetic). A, C and O are kept sparse (`sparse_block`):
+the exact zeros add ±0 to each sum, so leaving them out is the dense sum to the bit.
 """
 
 from __future__ import annotations
@@ -88,42 +91,37 @@ def _floats(seq) -> list:
     return seq.tolist() if isinstance(seq, np.ndarray) else seq
 
 
-@jit.kernel
+@jit.inline
 def layout(G):
     """Where kalman_step's G keeps each part (kalman_step's docstring draws it): ns, ny, and the
-    starts of the row starts, the columns, A's nonzeros, B, K, Cᵀ, O and the nis slots."""
-    ns = int(G[0])
-    ny = int(G[1])
-    nnz = int(G[2])
-    iR = 3
-    iJ = iR + ns + 1
-    iA = iJ + nnz
-    iB = iA + nnz
-    iK = iB + ns
-    iC = iK + ns * ny
-    iO = iC + ns * ny
-    iW = iO + ns * N_OUT
-    return ns, ny, iR, iJ, iA, iB, iK, iC, iO, iW
+    starts of A (sparse), B, K, −C (sparse), O (sparse) and the nis slots."""
+    return int(G[0]), int(G[1]), int(G[2]), int(G[3]), int(G[4]), int(G[5]), int(G[6]), int(G[7])
 
 
-@jit.kernel
+@jit.inline
+def sparse_row(G, m, rows, i, S, off, acc):
+    """acc + Σ_q M_iq S[off + q] over row i's nonzeros, q in order, M the rows-row sparse matrix
+    at G[m]: [row starts (rows + 1) | column per nonzero | the nonzeros] (sparse_block). The
+    exact zeros left out add ±0 to a sum, so for finite S this is the dense row's sum to the bit."""
+    jc = m + rows + 1
+    jv = jc + int(G[m + rows])
+    for q in range(int(G[m + i]), int(G[m + i + 1])):
+        acc += G[jv + q] * S[off + int(G[jc + q])]
+    return acc
+
+
+@jit.inline
 def innovations(S, G, y0, y1, y2):
-    """The innovations y − C s⁻ of kalman_step's buffers (s⁻ in S after s; Cᵀ in G), the
-    sensors side by side (predict_correct; the stiffness bank reads them from it)."""
-    ns, ny, _, _, _, _, _, iC, _, _ = layout(G)
-    e0, e1, e2 = y0, y1, y2
-    for j in range(ns):
-        sj = S[ns + j]
-        r = iC + j * ny
-        e0 -= G[r] * sj
-        if ny > 1:
-            e1 -= G[r + 1] * sj
-        if ny > 2:
-            e2 -= G[r + 2] * sj
+    """The innovations y − C s⁻ of kalman_step's buffers (s⁻ in S after s; −C in G), each
+    sensor's sum over its row's nonzeros in column order."""
+    ns, ny, _, _, _, iC, _, _ = layout(G)
+    e0 = sparse_row(G, iC, ny, 0, S, ns, y0)
+    e1 = sparse_row(G, iC, ny, 1, S, ns, y1) if ny > 1 else y1
+    e2 = sparse_row(G, iC, ny, 2, S, ns, y2) if ny > 2 else y2
     return e0, e1, e2
 
 
-@jit.kernel
+@jit.inline
 def measurements(G, theta, strain_v, theta_dot):
     """kalman_update's measurement vector from the raw sample (its G's TAIL: θ + offset, the
     gauge through its calibration, θ̇; in the design's sensor order)."""
@@ -134,17 +132,19 @@ def measurements(G, theta, strain_v, theta_dot):
     return y[int(G[h + 3])], y[int(G[h + 4])], y[int(G[h + 5])]
 
 
-@jit.kernel
+@jit.inline
 def predict_correct(S, G, y0, y1, y2, u):
     """kalman_step's filter: s⁻ = A s + B u (A's nonzeros only), e = y − C s⁻, s = s⁻ + K e;
     returns e (the bank's likelihoods read it too)."""
-    ns, ny, iR, iJ, iA, iB, iK, _, _, _ = layout(G)
+    ns, ny, iA, iB, iK, _, _, _ = layout(G)
+    jc = iA + ns + 1                       # s⁻ = A s + B u over A's nonzeros: sparse_row's sums, in
+    jv = jc + int(G[iA + ns])              # one pass over the rows
     q = 0
-    for i in range(ns):                    # s⁻ = A s + B u (row i's nonzeros end at G[iR + i + 1])
+    for i in range(ns):
         acc = G[iB + i] * u
-        end = int(G[iR + i + 1])
+        end = int(G[iA + i + 1])
         while q < end:
-            acc += G[iA + q] * S[int(G[iJ + q])]
+            acc += G[jv + q] * S[int(G[jc + q])]
             q += 1
         S[ns + i] = acc
     e0, e1, e2 = innovations(S, G, y0, y1, y2)
@@ -159,39 +159,34 @@ def predict_correct(S, G, y0, y1, y2, u):
     return e0, e1, e2
 
 
-@jit.kernel
+@jit.inline
 def outputs(S, G, lo, hi):
-    """The output block's entries lo … hi − 1 from s: out_o = Σ_j O_oj s_j, j in order (so
-    a subset is the whole block's arithmetic to the bit; O row by row, so a subset reads only
-    its rows)."""
-    ns, _, _, _, _, _, _, _, iO, _ = layout(G)
+    """The output block's entries lo … hi − 1 from s: out_o = Σ_j O_oj s_j over row o's nonzeros,
+    j in order (so a subset is the whole block's arithmetic to the bit, and reads only its rows)."""
+    ns, _, _, _, _, _, iO, _ = layout(G)
     io = 2 * ns
     for o in range(lo, hi):
-        r = iO + o * ns
-        acc = 0.0
-        for j in range(ns):
-            acc += G[r + j] * S[j]
-        S[io + o] = acc
+        S[io + o] = sparse_row(G, iO, N_OUT, o, S, 0, 0.0)
 
 
-@jit.kernel
+@jit.inline
 def own_outputs(S, G):
     """The outputs a filter's next tick reads itself: θ̇ (the hub-rate observer's input) and d̂."""
     outputs(S, G, 1, 2)
     outputs(S, G, N_OUT - 1, N_OUT)
 
 
-@jit.kernel
+@jit.inline
 def other_outputs(S, G):
     """The rest of the block after own_outputs: θ, z(L), ż(L), z''(0), ż''(0)."""
     outputs(S, G, 0, 1)
     outputs(S, G, 2, N_OUT - 1)
 
 
-@jit.kernel
+@jit.inline
 def step_nis(G, y0, y1, y2, e0, e1, e2):
     """e_j² / (Σ_jj + ε_j² ŷ_j²) per sensor, ŷ = y − e the prediction (stored × ny)."""
-    _, ny, _, _, _, _, _, _, _, iW = layout(G)
+    _, ny, _, _, _, _, _, iW = layout(G)
     nis = e0 * e0 / (G[iW] + G[iW + 3] * (y0 - e0) * (y0 - e0))
     if ny > 1:
         nis += e1 * e1 / (G[iW + 1] + G[iW + 4] * (y1 - e1) * (y1 - e1))
@@ -204,9 +199,11 @@ def step_nis(G, y0, y1, y2, e0, e1, e2):
 def kalman_step(S, G, y0, y1, y2, u):
     """One predict-correct step on flat buffers: the measurements y0..y(ny-1),
     the input u held over the step; returns the six outputs (θ, θ̇, z(L),
-    ż(L), z''(0), ż''(0)).  A is stored sparse, row by row (in the design's
-    modal basis it is 2×2 blocks plus the bias column and the delayed-sample
-    rows); its indices are floats in G so the call passes two buffers (each
+    ż(L), z''(0), ż''(0)).  A, C and O are stored sparse, row by row (sparse_block:
+    in the design's modal basis A is 2×2 blocks plus the bias column and the
+    delayed-sample rows; C of a delayed sensor path reads only the delayed
+    states; O's rows read the hub and the modes the controller is given, d̂ one
+    state); their indices are floats in G so the call passes two buffers (each
     argument costs the dispatcher ~0.1 µs).  The seventh value is the normalised
     innovation squared per sensor of this step, Σ_j e_j² / (Σ_jj + ε_j² ŷ_j²) / ny
     (Σ = C P⁻ Cᵀ + R, the filter's own innovation covariance; ŷ = C s⁻ the
@@ -216,8 +213,9 @@ def kalman_step(S, G, y0, y1, y2, u):
     record reads a float, not a buffer element, each tick.
 
     S = [s (ns) | s⁻ (ns) | out (N_OUT)]                           state, scratch, outputs
-    G = [ns, ny, nnz | row starts (ns + 1) | column per nonzero (nnz) |
-         A nonzeros (nnz) | B (ns) | K (ns × ny) | Cᵀ (ns × ny) | O (N_OUT × ns) | ny Σ_jj (3) | ny ε_j² (3) | 0 (3)]
+    G = [ns, ny, where A, B, K, −C, O and the nis slots start (6) | A (sparse, ns rows) | B (ns) |
+         K (ns × ny) | −C (sparse, ny rows) | O (sparse, N_OUT rows) | ny Σ_jj (3) | ny ε_j² (3) | 0 (3)]
+    sparse: [row starts (rows + 1) | column per nonzero (nnz) | the nonzeros (nnz)]
     """
     e0, e1, e2 = predict_correct(S, G, y0, y1, y2, u)
     outputs(S, G, 0, N_OUT)
@@ -248,7 +246,7 @@ def root_curvature(S, G, h, strain_v):
     return kap
 
 
-@jit.kernel
+@jit.inline
 def hub_rate(S, G, h, strain_v, u, theta_dot, bias):
     """`hub_rate_corner_rad_s` > 0: the θ̇ given to the controller from the hub's own equation
     I θ̈ = g u + d − b θ̇ + EI z''(0) (exact for the FD link: the beam acts on the hub through its
@@ -270,7 +268,7 @@ def hub_rate(S, G, h, strain_v, u, theta_dot, bias):
     return q
 
 
-@jit.kernel
+@jit.inline
 def regular_tick(S, G, theta, strain_v, theta_dot, dt, u, full):
     """kalman_update's work: the measurement vector from the raw sample (θ + offset, the
     gauge through its calibration, θ̇; in the design's sensor order), then, on a regular
@@ -316,9 +314,16 @@ def kalman_update(S, G, theta, strain_v, theta_dot, z_tip, t, dt, u):
     return r[0], r[1], r[2], r[3], 0.0, 0.0, 0.0, 0.0, 0.0
 
 
+def sparse_block(M: np.ndarray) -> np.ndarray:
+    """sparse_row's form of M, its exact zeros left out: [row starts | columns | nonzeros]."""
+    keep = M != 0.0
+    starts = np.concatenate([[0], np.cumsum(keep.sum(axis=1))])
+    return np.concatenate([starts, np.nonzero(keep)[1], M[keep]]).astype(float)
+
+
 def step_buffer(A, B, K, C, O, Sig, rel2=None) -> "np.ndarray | list":
-    """The G buffer of kalman_step for one step's matrices (A's exact zeros left out);
-    `Sig` the step's innovation covariance C P⁻ Cᵀ + R, `rel2` the squared relative
+    """The G buffer of kalman_step for one step's matrices (A's, C's and O's exact zeros left
+    out); `Sig` the step's innovation covariance C P⁻ Cᵀ + R, `rel2` the squared relative
     model error allowed per sensor (None: 0)."""
     ns, ny = A.shape[0], C.shape[0]
     W = np.zeros(9)                        # the kernel's fixed slots, 3 sensors at most
@@ -326,11 +331,9 @@ def step_buffer(A, B, K, C, O, Sig, rel2=None) -> "np.ndarray | list":
     W[:ny] = np.diag(Sig) * ny
     if rel2 is not None:
         W[3:3 + ny] = np.asarray(rel2) * ny
-    keep = A != 0.0
-    starts = np.concatenate([[0], np.cumsum(keep.sum(axis=1))])
-    cols = np.nonzero(keep)[1]
-    return jit.buffer(np.concatenate([[ns, ny, cols.size], starts, cols, A[keep], B, K.ravel(),
-                                      C.T.ravel(), O.ravel(), W]))
+    parts = [sparse_block(A), np.asarray(B, float), np.asarray(K, float).ravel(), sparse_block(-C), sparse_block(O), W]
+    starts = 8 + np.cumsum([0] + [p.size for p in parts[:-1]])
+    return jit.buffer(np.concatenate([[ns, ny], starts, *parts]))
 
 
 class KalmanDesign:

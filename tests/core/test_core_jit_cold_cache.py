@@ -1,4 +1,4 @@
-"""The first import on a machine compiles the kernels (~10 s): say so, once,
+"""The first import on a machine compiles the kernels (~30 s): say so, once,
 and only when numba's on-disk cache has nothing for them (issue 13)."""
 
 import subprocess

@@ -225,7 +225,7 @@ def test_kalman_compiled_and_python_give_the_same_bits(ny, monkeypatch):
     from rtctl.estimation.kalman import kalman_step, step_buffer
     if not jit.ENABLED:
         pytest.skip(jit.REASON)
-    for name in ("layout", "predict_correct", "innovations", "outputs", "step_nis"):
+    for name in ("layout", "sparse_row", "predict_correct", "innovations", "outputs", "step_nis"):
         monkeypatch.setattr(kalman, name, getattr(kalman, name).py_func)
     rng = np.random.default_rng(1)
     ns = 9
@@ -250,6 +250,13 @@ def _rotflex_estimator():
     return build_estimator(cfg.estimator, plant.describe(), 1000.0)
 
 
+def _nonzeros_of_A(G) -> int:
+    """The nonzeros kalman_step's G keeps of A (its sparse block's last row start)."""
+    from rtctl.estimation.kalman import layout
+    ns, _, iA = layout(np.asarray(G, float))[:3]
+    return int(G[iA + ns])
+
+
 def test_the_modal_basis_makes_each_step_sparse_and_is_the_same_filter(monkeypatch):
     """In the damped-mode basis each step's A is 2×2 blocks + the bias column
     (≤ 3 nonzeros a row + one), at the loop period and over a stall; and the filter
@@ -261,12 +268,12 @@ def test_the_modal_basis_makes_each_step_sparse_and_is_the_same_filter(monkeypat
     for key in (64, 7 * 64):
         A, _, _ = est.design.gap_gains(key / 64 * 1e-3, 1e-3) if key != 64 else est.design.gains(1e-3)[:3]
         assert np.count_nonzero(A) <= 3 * ns + ns
-    assert int(est._matrices(7 * 64)[2]) <= 4 * ns
+    assert _nonzeros_of_A(est._matrices(7 * 64)) <= 4 * ns
     from rtctl.estimation import kalman
     monkeypatch.setattr(kalman, "_DESIGNS", {})          # not the design built above
     monkeypatch.setattr(KalmanDesign, "_modal_basis", staticmethod(lambda Ac, r, nd: (np.eye(len(Ac)),) * 2 + (Ac,)))
     ref = _rotflex_estimator()
-    assert int(ref._G0[2]) > ns * ns // 2            # dense there
+    assert _nonzeros_of_A(ref._G0) > ns * ns // 2            # dense there
     rng = np.random.default_rng(0)
     m, app = Measurement(), Applied()
     out, out_ref = [], []

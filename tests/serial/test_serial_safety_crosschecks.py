@@ -21,6 +21,7 @@ from sim_backend.identify_check import excite_overrides, record_sim
 from sim_backend.recording import load_recording
 from sim_backend.replay import replay
 from sim_backend.rig_model import RigModel, base_config
+from tests.conftest import STALL_TRIES, stall_free
 
 SLOW_VM = ("--watchdog-ms", "500")
 ROBUST = ("--plant-opt", "watchdog_ms=400", "--plant-opt", "stale_ms=150")
@@ -46,13 +47,23 @@ def test_the_serial_preset_on_a_good_rig_trips_nothing(emulator_factory, tmp_pat
     limit. Unless the host stalls: on this shared VM 2 runs of 12 from 88 mm (25 Dec) missed
     117 / 148 deadlines, up to 31 periods in a row, while the device held the last torque; those
     put 1-2 ticks at the limit, and a longer one may swing the tip past the 120 mm bound (once, a
-    121.7 mm stop, its timing unrecorded). With a stall the run must complete or stop on a tip
-    bound with 0 N m written."""
-    emu = emulator_factory(*SLOW_VM, *tip)
-    r, s = _run(emu.port, tmp_path, "--duration", "2", "--quiet")
-    safety, missed = SafetySection(), s["timing"]["missed_deadlines"]
-    if missed:
-        assert s["stop_reason"] in ("completed", "gauge_tip_limit", "tip_limit"), (s["stop_reason"], s["stop_detail"])
+    121.7 mm stop, its timing unrecorded; once, a stop at the hub's 1.2 rad bound). So the run is
+    repeated until one has no stall (tests/conftest.py stall_free); if every one had, the run must
+    end safely: completed, or a limit stop (the tip's, the hub angle's) with 0 N m written."""
+    tries = iter(range(STALL_TRIES))
+
+    def attempt():
+        emu = emulator_factory(*SLOW_VM, *tip)
+        out = tmp_path / f"try{next(tries)}"
+        out.mkdir()
+        s = _run(emu.port, out, "--duration", "2", "--quiet")[1]
+        emu.stop()
+        return s, s["timing"]["missed_deadlines"]
+    s, stalled = stall_free(attempt)
+    safety = SafetySection()
+    if stalled:
+        assert s["stop_reason"] in ("completed", "gauge_tip_limit", "tip_limit", "theta_limit"), (
+            s["stop_reason"], s["stop_detail"])
         assert s["final_command_nm"] == 0.0 and s["safety"]["reversal_fraction_peak"] < safety.chatter_reversal_fraction
         return
     assert s["stop_reason"] == "completed", (s["stop_reason"], s["stop_detail"])

@@ -17,6 +17,7 @@ import json
 
 from sim_backend.identify import identify
 from sim_backend.identify_check import BOUNDS, MODE_BOUND, NRMSE_BOUND, errors, record_fake_quanser
+from tests.conftest import STALL_TRIES, stall_free
 
 RATE = 500.0      # the serial rig's loop and device tick [Hz]
 
@@ -59,6 +60,10 @@ def _serial_run(port: str, root, duration: float, signal: str, seed: int):
     return r.run_dir
 
 
+def _missed(run_dir) -> int:
+    return json.loads((run_dir / "summary.json").read_text())["timing"]["missed_deadlines"]
+
+
 def test_serial_driver_with_emulator(emulator_factory, tmp_path):
     truth = {"EI": 0.15, "c": 0.075, "I": 0.0026, "hub_friction_nm_s": 0.018,
              "strain_gain_v_per_curvature": 2.4}
@@ -68,8 +73,14 @@ def test_serial_driver_with_emulator(emulator_factory, tmp_path):
                    "--link-param", f"EI={truth['EI']},c={truth['c']},I={truth['I']}",
                    "--hub-friction", str(truth["hub_friction_nm_s"]),
                    "--strain-gain", str(truth["strain_gain_v_per_curvature"]))
-    fit = _serial_run(emu.port, tmp_path / "fit", 4.0, "multisine", 5)
-    hold = _serial_run(emu.port, tmp_path / "hold", 2.0, "chirp", 6)
+    tries = iter(range(STALL_TRIES))
+
+    def attempt():        # a record the host stalled in holds stale commands: made again (stall_free)
+        n = next(tries)
+        fit = _serial_run(emu.port, tmp_path / f"fit{n}", 4.0, "multisine", 5)
+        hold = _serial_run(emu.port, tmp_path / f"hold{n}", 2.0, "chirp", 6)
+        return (fit, hold), sum(_missed(d) for d in (fit, hold))
+    (fit, hold), _ = stall_free(attempt)
     ident = identify([str(fit)], "rotflex", holdout=[str(hold)])
     # the device latches a command at its next tick: one period late, later when
     # the host was slow to answer a sample (never earlier)
