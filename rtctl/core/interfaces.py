@@ -123,6 +123,8 @@ class Estimator(Protocol):
     # kernel update() calls: flag 1.0 = this tick is done (else S is untouched and update()
     # finishes it in Python); OUTPUTS, where the 8 values go ("x.<State field>", "est.<attr>",
     # "_"); u, the input the kernel takes (what input() stored).
+    # prepare_stalls(periods) -> None: a real-time run calls it before the plant opens, so a step
+    # of up to that many periods (a host stall) costs the tick it ends no design work.
 
 
 @runtime_checkable

@@ -496,6 +496,11 @@ class KalmanBank:
         for f in self.filters:
             f.allow_model_error(relative, theta_rad)
 
+    def prepare_stalls(self, periods: int) -> None:
+        """Each filter's (KalmanEstimator.prepare_stalls): a stall runs every filter's gap step."""
+        for f in self.filters:
+            f.prepare_stalls(periods)
+
     def reset(self) -> None:
         for f in self.filters:
             f.reset()

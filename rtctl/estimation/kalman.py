@@ -45,10 +45,12 @@ applied in the current-estimate form
 
 so θ, θ̇ for this tick's control use this tick's sample.  The loop period's
 matrices are computed at construction (offline, from the config); a measured
-step that differs (a host stall, lost samples: a whole number of periods; or
-a device whose step jitters, to 1/64 of a period) gets its own exact
-prediction and the gain of that one step from the steady-state covariance
-(`KalmanDesign.gap_gains`), computed once and cached.  The steady-state
+step that differs gets its own: a host stall or lost samples, n whole periods,
+are n predictions of the one-period model and then the correction
+(`KalmanDesign.whole_periods`; a real-time run builds them before its first
+tick, `prepare_stalls`), a device whose step jitters (to 1/64 of a period) its
+own exact prediction and the gain of that one step from the steady-state
+covariance (`KalmanDesign.gap_gains`); each computed once and cached.  The steady-state
 filtered covariance (`KalmanDesign.filtered_covariance`, `output_covariance`)
 is what tests/loop check against Monte-Carlo errors on the simulator.
 
@@ -481,6 +483,8 @@ class KalmanDesign:
         self.period = 1.0 / rate_hz
         self._filtered: dict[float, np.ndarray] = {}
         self._gains: dict[float, tuple] = {}
+        self._whole: list = []                      # whole_periods' (A, B, K, Σ) for n = 1, 2, …
+        self._whole_next: tuple = ()
         self._check_observable()
 
     def hub_rate_params(self, h: float) -> tuple[float, ...]:
@@ -583,6 +587,32 @@ class KalmanDesign:
         C = self.C
         K = Pm @ C.T @ np.linalg.inv(C @ Pm @ C.T + self.R)
         return A, B, K
+
+    def whole_periods(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(A, B, K, Σ) for one step of n whole loop periods (n = 1: the steady-state step; n ≥ 2:
+        a host stall, samples lost): the one-period model predicted n times without a sample, then
+        corrected, which is what the time-varying filter does over samples it did not get,
+
+            Aₙ = A Aₙ₋₁,  Bₙ = A Bₙ₋₁ + B,  Pₙ = A Pₙ₋₁ Aᵀ + Q   (P₁ the steady-state prior P⁻)
+            K = Pₙ Cᵀ (C Pₙ Cᵀ + R)⁻¹,  Σ = C Pₙ Cᵀ + R
+
+        Aₙ and Bₙ are the exact ZOH over n periods (to round-off). Each n is a few matrix products
+        from n − 1's, cached: a stall of a new length costs the tick it ends ~0.1 ms a filter, where
+        the matrix exponentials of gap_gains cost ~3.5 ms (a 15-filter bank: 54 ms, 27 more periods
+        missed at 500 Hz, and the next stall a new length again; docs/loop.md "Host stalls")."""
+        C, R, steps = self.C, self.R, self._whole
+        if not steps:
+            A, B, K, P = self.gains(self.period)
+            steps.append((A, B, K, C @ P @ C.T + R))
+            self._whole_next = (*self.discrete(self.period), A, B, P)   # one period's A, B, Q; the last n's
+        A1, B1, Q1, A, B, P = self._whole_next
+        while len(steps) < n:
+            A, B, P = A1 @ A, A1 @ B + B1, A1 @ P @ A1.T + Q1
+            P = 0.5 * (P + P.T)
+            Sig = C @ P @ C.T + R
+            steps.append((A, B, P @ C.T @ np.linalg.inv(Sig), Sig))
+            self._whole_next = (A1, B1, Q1, A, B, P)
+        return steps[n - 1]
 
     def innovation_covariance(self, dt: float, period: float) -> np.ndarray:
         """Σ = C P⁻ Cᵀ + R of the innovation y − C s⁻ at a step of dt (P⁻ the
@@ -766,6 +796,7 @@ class KalmanEstimator:
         self._theta_offset = d.theta_offset
         self.io = 2 * self.ns
         self._steps: dict[int, object] = {}
+        self._kept = {STEP_RESOLUTION}                       # keys the cache keeps (prepare_stalls)
         self._rel2 = [0.0] * self.ny                        # allow_model_error
         self._abs2 = [0.0] * self.ny
         self._per_period = STEP_RESOLUTION / self.period
@@ -779,18 +810,19 @@ class KalmanEstimator:
                         else "hub torque written"}
 
     def _matrices(self, key: int):
-        """The flat G buffer for a step of key/STEP_RESOLUTION periods (cached)."""
+        """The flat G buffer for a step of key/STEP_RESOLUTION periods (cached; the prepared
+        stalls' are kept when the cache is full)."""
         G = self._steps.get(key)
         if G is None:
-            if len(self._steps) >= MAX_CACHED_STEPS:
-                self._steps = {STEP_RESOLUTION: self._G0}
-            dt = key * self.period / STEP_RESOLUTION
-            if key == STEP_RESOLUTION:
-                A, B, K, _ = self.design.gains(dt)
-            else:
+            if len(self._steps) >= MAX_CACHED_STEPS + len(self._kept):
+                self._steps = {k: self._steps[k] for k in self._kept}
+            if key % STEP_RESOLUTION == 0:     # whole periods: the loop's, or a stall's
+                A, B, K, Sig = self.design.whole_periods(key // STEP_RESOLUTION)
+            else:                              # a step that jitters: its own exact ZOH
+                dt = key * self.period / STEP_RESOLUTION
                 A, B, K = self.design.gap_gains(dt, self.period)
-            Sig = self.design.innovation_covariance(dt, self.period) + np.diag(self._abs2)
-            G = step_buffer(A, B, K, self.design.C, self.design.O, Sig, self._rel2)
+                Sig = self.design.innovation_covariance(dt, self.period)
+            G = step_buffer(A, B, K, self.design.C, self.design.O, Sig + np.diag(self._abs2), self._rel2)
             self._steps[key] = G
         return G
 
@@ -812,6 +844,16 @@ class KalmanEstimator:
         G0 = self._period_buffer()
         self._G0[:] = G0              # in place: a fused call's view of it sees the new one
         self._steps[STEP_RESOLUTION] = self._G0
+        for key in sorted(self._kept - {STEP_RESOLUTION}):
+            self._matrices(key)
+
+    def prepare_stalls(self, periods: int) -> None:
+        """Build the steps of 2 … `periods` whole periods now (KalmanDesign.whole_periods), and
+        keep them: a real-time run does this before its first tick, so the tick a host stall
+        ends on does no design work."""
+        for n in range(2, periods + 1):
+            self._matrices(n * STEP_RESOLUTION)
+        self._kept |= {n * STEP_RESOLUTION for n in range(1, periods + 1)}
 
     def _period_buffer(self):
         """kalman_update's G: the loop period's kalman_step buffer, then its TAIL."""

@@ -14,6 +14,7 @@ runs what this builds and summarises it.
 
 from __future__ import annotations
 
+import math
 import random
 from dataclasses import dataclass, replace
 
@@ -37,6 +38,9 @@ from ..core.schema import from_mapping
 
 # run.pace → the plant's pacing. "paced" is a lockstep plant on host deadlines
 # (rtctl.loop.pacing.PacedPacer): simulated time that looks real time.
+# a real-time run builds its estimator's steps for host stalls up to this long before the first
+# tick (the longest seen on the shared VM: 110 ms; docs/study.md "Host stalls")
+PREPARED_STALL_S = 0.12
 PACE_TO_PLANT = {"realtime": "realtime", "paced": "lockstep", "lockstep": "lockstep", "hardware": "hardware"}
 
 
@@ -97,6 +101,10 @@ def build(cfg: RunConfig, *, plant=None, controller=None, stalls: "StallSpec | N
                           f"{info.name!r} does not have (it has {', '.join(info.sensors) or 'none'})")
     if est.model_based:
         est.allow_model_error(cfg.safety.innovation_model_error, cfg.safety.innovation_theta_allowance_rad)
+    if pace != "lockstep" and hasattr(est, "prepare_stalls"):
+        # a host stall's step, built now rather than on the tick it ends (on the 15-filter bank
+        # that tick took 54 ms, 27 more periods at 500 Hz; docs/loop.md "Host stalls")
+        est.prepare_stalls(math.ceil(PREPARED_STALL_S * rc.rate_hz))
     safety = SafetySupervisor(cfg.safety, info.torque_limit_nm, info.hub_inertia, rate_hz=rc.rate_hz,
                               gauge=est.cal if est.model_based and "strain_v" in info.sensors else None,
                               link_model=est.design.model if est.model_based else None)

@@ -173,6 +173,41 @@ def test_a_long_step_predicts_exactly():
     _, _, K1, _ = est.design.gains(H)
     O = est.design.O                       # the gain from the encoder's innovation to θ̂
     assert abs((O @ K7)[0, 0]) > abs((O @ K1)[0, 0])
+    # the whole-period step a stall takes (n predictions, then the correction): the same
+    # exact ZOH as the matrix exponential over 7 h, and a prior that grows with the gap
+    W7 = est.design.whole_periods(7)
+    assert np.abs(W7[0] - A7).max() < 1e-9 * np.abs(A7).max()
+    assert np.abs(W7[1] - B7).max() < 1e-9 * np.abs(B7).max()
+    W1 = est.design.whole_periods(1)
+    assert W1[0] is A1 or np.array_equal(W1[0], est.design.gains(H)[0])
+    assert np.array_equal(W1[2], K1)
+    sig = [np.diag(est.design.whole_periods(n)[3]) for n in (1, 2, 7, 30)]
+    assert all(np.all(b > a) for a, b in zip(sig, sig[1:]))
+    assert abs((O @ W7[2])[0, 0]) > abs((O @ K1)[0, 0])
+
+
+def test_a_real_time_run_builds_the_stall_steps_before_its_first_tick(monkeypatch):
+    """A stall of up to PREPARED_STALL_S ends on a tick without design work: the steps are built
+    when the loop is (rtctl.run.builder, any pace but lockstep); a longer one is built then."""
+    from rtctl.estimation import kalman
+    from rtctl.run.builder import PREPARED_STALL_S
+    est = _rotflex_estimator()
+    est.allow_model_error(0.1, 0.01)
+    n = math.ceil(PREPARED_STALL_S * 1000.0)
+    est.prepare_stalls(n)
+    est.allow_model_error(0.1, 0.01)             # the builder's order either way: still kept
+
+    def no_design_work(*a):
+        raise AssertionError("design work on the tick")
+    monkeypatch.setattr(kalman.KalmanDesign, "whole_periods", no_design_work)
+    m = Measurement()
+    m.theta, m.strain_v = 0.0, est.cal.offset_v
+    est.update(m, 0.0, 0.0)
+    for k, gap in enumerate((1, 2, 17, n, 1)):
+        est.update(m, (k + 1) * H, gap * H)
+        assert math.isfinite(est.state.theta_dot)
+    with pytest.raises(AssertionError, match="design work"):
+        est.update(m, 1.0, (n + 1) * H)
 
 
 def test_rotflex_preset_runs_on_the_kalman_filter():
