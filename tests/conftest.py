@@ -70,10 +70,12 @@ def stall_free(attempt, tries: int = STALL_TRIES):
     """`attempt()` -> (result, missed deadlines), repeated up to `tries` times until the host
     missed no deadline; returns (the last result, whether every attempt missed one).
 
-    A real-time run on this shared VM misses deadlines in ~1 of 6 tries (25 Dec: up to 31 periods
-    in a row, host stalls from other tenants), and the device holds the last command meanwhile:
-    such a run is evidence about the host, not about the controller or the fit it records. A test
-    judges the controller on a run without a stall, and only the safe ending on a run with one."""
+    A real-time run on this shared VM sometimes misses a deadline or two (3 of 16 runs of the
+    serial good-rig case, 25 Dec; until session 17 the Kalman bank rebuilt its gap step on the tick
+    after, which grew those into 30-period outages, docs/loop.md "Host stalls"), and the device
+    holds the last command meanwhile: such a run is evidence about the host, not about the
+    controller or the fit it records. A test judges the controller on a run without a stall, and
+    only the safe ending on a run with one."""
     for _ in range(tries):
         result, missed = attempt()
         if not missed:

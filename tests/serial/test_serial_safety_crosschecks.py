@@ -44,11 +44,11 @@ def test_the_serial_preset_on_a_good_rig_trips_nothing(emulator_factory, tmp_pat
     """From rest and released from 88 mm (the emulator holds the tip until START): the
     innovation's moving mean peaks at 0.53 / 0.23-0.27 of the 4.5 bound (500 Hz, 24 Dec;
     2.96 from 88 mm while the emulator let the tip go at START), and no tick reaches the torque
-    limit. Unless the host stalls: on this shared VM 2 runs of 12 from 88 mm (25 Dec) missed
-    117 / 148 deadlines, up to 31 periods in a row, while the device held the last torque; those
-    put 1-2 ticks at the limit, and a longer one may swing the tip past the 120 mm bound (once, a
-    121.7 mm stop, its timing unrecorded; once, a stop at the hub's 1.2 rad bound). So the run is
-    repeated until one has no stall (tests/conftest.py stall_free); if every one had, the run must
+    limit. Unless the host stalls: until session 17 a missed deadline made the bank rebuild its
+    gap step on the next tick (54 ms), and runs from 88 mm missed 86-227 deadlines, up to 34
+    periods in a row, while the device held the last torque; those put 1-2 ticks at the limit or
+    stopped at a tip or hub bound (docs/loop.md "Host stalls"). Now 3 of 16 runs miss 1-2. A run
+    with a stall is repeated (tests/conftest.py stall_free); if every one had one, the run must
     end safely: completed, or a limit stop (the tip's, the hub angle's) with 0 N m written."""
     tries = iter(range(STALL_TRIES))
 
