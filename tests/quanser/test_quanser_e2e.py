@@ -57,6 +57,7 @@ def test_run_fake_qube3_5s_lockstep_completes_with_the_simulator_summary_format(
     assert s["watchdog_reloads"] == 5001 and not s["watchdog_expired"]
 
 
+@pytest.mark.realtime          # on the wall clock: alone, after the parallel pass (pyproject)
 def test_run_fake_qube3_5s_realtime_the_literal_command(tmp_path, sim_reference):
     """`rtctl run --plant quanser --rig fake-qube3 --duration 5` (real time, monotonic clock).
     It completes on a quiet machine; on an overloaded one (load 6-8 on 2 cores) the default

@@ -23,6 +23,9 @@ from sim_backend.replay import replay
 from sim_backend.rig_model import RigModel, base_config
 from tests.conftest import STALL_TRIES, stall_free
 
+# judged against the wall clock (an emulator process in real time) on what a loaded host changes:
+# the README's test command runs these alone, after the parallel pass (pyproject `realtime`)
+pytestmark = pytest.mark.realtime
 SLOW_VM = ("--watchdog-ms", "500")
 ROBUST = ("--plant-opt", "watchdog_ms=400", "--plant-opt", "stale_ms=150")
 RATE = 500

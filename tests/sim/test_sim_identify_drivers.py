@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 
 from sim_backend.identify import identify
 from sim_backend.identify_check import BOUNDS, MODE_BOUND, NRMSE_BOUND, errors, record_fake_quanser
@@ -64,6 +66,7 @@ def _missed(run_dir) -> int:
     return json.loads((run_dir / "summary.json").read_text())["timing"]["missed_deadlines"]
 
 
+@pytest.mark.realtime          # its fitted delay is the host's timing: alone, after the parallel pass
 def test_serial_driver_with_emulator(emulator_factory, tmp_path):
     truth = {"EI": 0.15, "c": 0.075, "I": 0.0026, "hub_friction_nm_s": 0.018,
              "strain_gain_v_per_curvature": 2.4}
