@@ -851,9 +851,9 @@ class KalmanEstimator:
         """Build the steps of 2 … `periods` whole periods now (KalmanDesign.whole_periods), and
         keep them: a real-time run does this before its first tick, so the tick a host stall
         ends on does no design work."""
+        self._kept |= {n * STEP_RESOLUTION for n in range(1, periods + 1)}    # first: none is evicted
         for n in range(2, periods + 1):
             self._matrices(n * STEP_RESOLUTION)
-        self._kept |= {n * STEP_RESOLUTION for n in range(1, periods + 1)}
 
     def _period_buffer(self):
         """kalman_update's G: the loop period's kalman_step buffer, then its TAIL."""

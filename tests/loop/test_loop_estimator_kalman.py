@@ -191,23 +191,27 @@ def test_a_real_time_run_builds_the_stall_steps_before_its_first_tick(monkeypatc
     when the loop is (rtctl.run.builder, any pace but lockstep); a longer one is built then."""
     from rtctl.estimation import kalman
     from rtctl.run.builder import PREPARED_STALL_S
-    est = _rotflex_estimator()
-    est.allow_model_error(0.1, 0.01)
     n = math.ceil(PREPARED_STALL_S * 1000.0)
-    est.prepare_stalls(n)
-    est.allow_model_error(0.1, 0.01)             # the builder's order either way: still kept
+    real = kalman.KalmanDesign.whole_periods
+    for again in (False, True):
+        monkeypatch.setattr(kalman.KalmanDesign, "whole_periods", real)
+        est = _rotflex_estimator()
+        est.allow_model_error(0.1, 0.01)           # the builder's order
+        est.prepare_stalls(n)
+        if again:
+            est.allow_model_error(0.2, 0.01)       # a later allowance rebuilds them, still kept
 
-    def no_design_work(*a):
-        raise AssertionError("design work on the tick")
-    monkeypatch.setattr(kalman.KalmanDesign, "whole_periods", no_design_work)
-    m = Measurement()
-    m.theta, m.strain_v = 0.0, est.cal.offset_v
-    est.update(m, 0.0, 0.0)
-    for k, gap in enumerate((1, 2, 17, n, 1)):
-        est.update(m, (k + 1) * H, gap * H)
-        assert math.isfinite(est.state.theta_dot)
-    with pytest.raises(AssertionError, match="design work"):
-        est.update(m, 1.0, (n + 1) * H)
+        def no_design_work(*a):
+            raise AssertionError("design work on the tick")
+        monkeypatch.setattr(kalman.KalmanDesign, "whole_periods", no_design_work)
+        m = Measurement()
+        m.theta, m.strain_v = 0.0, est.cal.offset_v
+        est.update(m, 0.0, 0.0)
+        for k, gap in enumerate((1, *range(2, n + 1), 1)):
+            est.update(m, (k + 1) * H, gap * H)
+            assert math.isfinite(est.state.theta_dot)
+        with pytest.raises(AssertionError, match="design work"):
+            est.update(m, 1.0, (n + 1) * H)
 
 
 def test_rotflex_preset_runs_on_the_kalman_filter():
