@@ -76,8 +76,9 @@ def stall_free(attempt, tries: int = STALL_TRIES):
     holds the last command meanwhile: such a run is evidence about the host, not about the
     controller or the fit it records. A test judges the controller on a run without a stall, and
     only the safe ending on a run with one."""
-    for _ in range(tries):
+    for i in range(tries):
         result, missed = attempt()
+        print(f"stall_free: attempt {i + 1} of {tries}: {missed} missed deadlines")   # shown on a failure
         if not missed:
             return result, False
     return result, True
