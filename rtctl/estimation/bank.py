@@ -392,7 +392,7 @@ class KalmanBank:
         for k, f in enumerate(self.filters):
             o = HEAD + PER * k
             d = f.design
-            Sig = d.innovation_covariance(self.period, self.period)
+            Sig = d.whole_periods(1)[3]                  # the loop period's innovation covariance
             Si = np.zeros((3, 3))
             Si[:d.ny, :d.ny] = np.linalg.inv(Sig)
             G[o:o + 4] = (s0, s0 + s_sizes[k], g0, g0 + g_sizes[k])

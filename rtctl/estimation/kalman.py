@@ -572,21 +572,22 @@ class KalmanDesign:
                               f"raise {WHERE}.torque_noise_nm_sqrt_s")
         return A, B, K, P
 
-    def gap_gains(self, dt: float, period: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(A, B, K) for one step of dt between steady-state steps of `period`
+    def gap_gains(self, dt: float, period: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(A, B, K, Σ) for one step of dt between steady-state steps of `period`
         (a host stall, lost samples): the exact prediction over dt, and the
         Kalman gain of that one step from the steady-state filtered covariance,
-        P⁻ = A P_f Aᵀ + Q(dt), K = P⁻Cᵀ(C P⁻ Cᵀ + R)⁻¹ — what the time-varying
-        filter does at an irregular step (a DARE at dt would be the gain for a
-        loop running at dt, and fails where dt aliases the model's modes)."""
+        P⁻ = A P_f Aᵀ + Q(dt), K = P⁻Cᵀ(C P⁻ Cᵀ + R)⁻¹, and the innovation's
+        covariance Σ = C P⁻ Cᵀ + R — what the time-varying filter does at an
+        irregular step (a DARE at dt would be the gain for a loop running at dt,
+        and fails where dt aliases the model's modes)."""
         A, B, Q = self.discrete(dt)
         Pf = self._filtered.get(period)
         if Pf is None:
             Pf = self._filtered[period] = self.filtered_covariance(period)
         Pm = A @ Pf @ A.T + Q
         C = self.C
-        K = Pm @ C.T @ np.linalg.inv(C @ Pm @ C.T + self.R)
-        return A, B, K
+        Sig = C @ Pm @ C.T + self.R
+        return A, B, Pm @ C.T @ np.linalg.inv(Sig), Sig
 
     def whole_periods(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(A, B, K, Σ) for one step of n whole loop periods (n = 1: the steady-state step; n ≥ 2:
@@ -604,28 +605,17 @@ class KalmanDesign:
         if not steps:
             A, B, K, P = self.gains(self.period)
             steps.append((A, B, K, C @ P @ C.T + R))
-            self._whole_next = (*self.discrete(self.period), A, B, P)   # one period's A, B, Q; the last n's
-        A1, B1, Q1, A, B, P = self._whole_next
+        if len(steps) < n and not self._whole_next:     # one period's A, B, Q, then the last n's A, B, P
+            A, B, _, P = self.gains(self.period)
+            self._whole_next = (*self.discrete(self.period), A, B, P)
         while len(steps) < n:
+            A1, B1, Q1, A, B, P = self._whole_next
             A, B, P = A1 @ A, A1 @ B + B1, A1 @ P @ A1.T + Q1
             P = 0.5 * (P + P.T)
             Sig = C @ P @ C.T + R
             steps.append((A, B, P @ C.T @ np.linalg.inv(Sig), Sig))
             self._whole_next = (A1, B1, Q1, A, B, P)
         return steps[n - 1]
-
-    def innovation_covariance(self, dt: float, period: float) -> np.ndarray:
-        """Σ = C P⁻ Cᵀ + R of the innovation y − C s⁻ at a step of dt (P⁻ the
-        steady-state prior for dt = period, else one gap step's, as gap_gains)."""
-        if dt == period:
-            P = self.gains(dt)[3]
-        else:
-            A, _, Q = self.discrete(dt)
-            Pf = self._filtered.get(period)
-            if Pf is None:
-                Pf = self._filtered[period] = self.filtered_covariance(period)
-            P = A @ Pf @ A.T + Q
-        return self.C @ P @ self.C.T + self.R
 
     def filtered_covariance(self, dt: float) -> np.ndarray:
         """Steady-state covariance of s − ŝ after the correction (what the loop uses)."""
@@ -820,8 +810,7 @@ class KalmanEstimator:
                 A, B, K, Sig = self.design.whole_periods(key // STEP_RESOLUTION)
             else:                              # a step that jitters: its own exact ZOH
                 dt = key * self.period / STEP_RESOLUTION
-                A, B, K = self.design.gap_gains(dt, self.period)
-                Sig = self.design.innovation_covariance(dt, self.period)
+                A, B, K, Sig = self.design.gap_gains(dt, self.period)
             G = step_buffer(A, B, K, self.design.C, self.design.O, Sig + np.diag(self._abs2), self._rel2)
             self._steps[key] = G
         return G

@@ -164,7 +164,7 @@ def test_a_long_step_predicts_exactly():
                                                                           encoder_counts_per_rev=4096)),
                           plant.describe(), 1000.0)
     A1, B1, _ = est.design.discrete(H)
-    A7, B7, K7 = est.design.gap_gains(7 * H, H)
+    A7, B7, K7, _ = est.design.gap_gains(7 * H, H)
     An = np.linalg.matrix_power(A1, 7)
     Bn = sum(np.linalg.matrix_power(A1, j) @ B1 for j in range(7))
     assert np.abs(A7 - An).max() < 1e-9 * np.abs(An).max()
@@ -305,7 +305,7 @@ def test_the_modal_basis_makes_each_step_sparse_and_is_the_same_filter(monkeypat
     est = _rotflex_estimator()
     ns = est.ns
     for key in (64, 7 * 64):
-        A, _, _ = est.design.gap_gains(key / 64 * 1e-3, 1e-3) if key != 64 else est.design.gains(1e-3)[:3]
+        A = est.design.gap_gains(key / 64 * 1e-3, 1e-3)[0] if key != 64 else est.design.gains(1e-3)[0]
         assert np.count_nonzero(A) <= 3 * ns + ns
     assert _nonzeros_of_A(est._matrices(7 * 64)) <= 4 * ns
     from rtctl.estimation import kalman
