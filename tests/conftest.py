@@ -67,8 +67,8 @@ STALL_TRIES = 3
 
 
 def stall_free(attempt, tries: int = STALL_TRIES):
-    """`attempt()` -> (result, missed deadlines), repeated up to `tries` times until the host
-    missed no deadline; returns (the last result, whether every attempt missed one).
+    """`attempt(i)` -> (result, missed deadlines) for i = 0, 1, …, repeated up to `tries` times
+    until the host missed no deadline; returns (the last result, whether every attempt missed one).
 
     A real-time run on this shared VM sometimes misses a deadline or two (3 of 16 runs of the
     serial good-rig case, 25 Dec; until session 17 the Kalman bank rebuilt its gap step on the tick
@@ -77,7 +77,7 @@ def stall_free(attempt, tries: int = STALL_TRIES):
     controller or the fit it records. A test judges the controller on a run without a stall, and
     only the safe ending on a run with one."""
     for i in range(tries):
-        result, missed = attempt()
+        result, missed = attempt(i)
         print(f"stall_free: attempt {i + 1} of {tries}: {missed} missed deadlines")   # shown on a failure
         if not missed:
             return result, False

@@ -21,7 +21,7 @@ from sim_backend.identify_check import excite_overrides, record_sim
 from sim_backend.recording import load_recording
 from sim_backend.replay import replay
 from sim_backend.rig_model import RigModel, base_config
-from tests.conftest import STALL_TRIES, stall_free
+from tests.conftest import stall_free
 
 # judged against the wall clock (an emulator process in real time) on what a loaded host changes:
 # the README's test command runs these alone, after the parallel pass (pyproject `realtime`)
@@ -53,11 +53,9 @@ def test_the_serial_preset_on_a_good_rig_trips_nothing(emulator_factory, tmp_pat
     stopped at a tip or hub bound (docs/loop.md "Host stalls"). Now 3 of 16 runs miss 1-2. A run
     with a stall is repeated (tests/conftest.py stall_free); if every one had one, the run must
     end safely: completed, or a limit stop (the tip's, the hub angle's) with 0 N m written."""
-    tries = iter(range(STALL_TRIES))
-
-    def attempt():
+    def attempt(i):
         emu = emulator_factory(*SLOW_VM, *tip)
-        out = tmp_path / f"try{next(tries)}"
+        out = tmp_path / f"try{i}"
         out.mkdir()
         s = _run(emu.port, out, "--duration", "2", "--quiet")[1]
         emu.stop()

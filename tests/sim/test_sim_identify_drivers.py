@@ -19,7 +19,7 @@ import pytest
 
 from sim_backend.identify import identify
 from sim_backend.identify_check import BOUNDS, MODE_BOUND, NRMSE_BOUND, errors, record_fake_quanser
-from tests.conftest import STALL_TRIES, stall_free
+from tests.conftest import stall_free
 
 RATE = 500.0      # the serial rig's loop and device tick [Hz]
 
@@ -76,12 +76,9 @@ def test_serial_driver_with_emulator(emulator_factory, tmp_path):
                    "--link-param", f"EI={truth['EI']},c={truth['c']},I={truth['I']}",
                    "--hub-friction", str(truth["hub_friction_nm_s"]),
                    "--strain-gain", str(truth["strain_gain_v_per_curvature"]))
-    tries = iter(range(STALL_TRIES))
-
-    def attempt():        # a record the host stalled in holds stale commands: made again (stall_free)
-        n = next(tries)
-        fit = _serial_run(emu.port, tmp_path / f"fit{n}", 4.0, "multisine", 5)
-        hold = _serial_run(emu.port, tmp_path / f"hold{n}", 2.0, "chirp", 6)
+    def attempt(i):       # a record the host stalled in holds stale commands: made again (stall_free)
+        fit = _serial_run(emu.port, tmp_path / f"fit{i}", 4.0, "multisine", 5)
+        hold = _serial_run(emu.port, tmp_path / f"hold{i}", 2.0, "chirp", 6)
         return (fit, hold), sum(_missed(d) for d in (fit, hold))
     (fit, hold), _ = stall_free(attempt)
     ident = identify([str(fit)], "rotflex", holdout=[str(hold)])
