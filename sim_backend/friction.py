@@ -20,7 +20,22 @@ from __future__ import annotations
 import math
 
 from rtctl.core.errors import ConfigError
+from rtctl.core.jit import inline
 from rtctl.rig import Friction
+
+
+def coulomb_torque(omega: float, coulomb: float, extra: float, band: float, smooth: float) -> float:
+    """τ_f(ω) [N m] of the module's formula: F_c = `coulomb`, F_s − F_c = `extra`,
+    ω_st = `band`, ω_s = `smooth` (the one formula; `CoulombFriction.torque` and the
+    compiled trajectory of `sim_backend.rig_model` both evaluate it)."""
+    level = coulomb
+    if extra != 0.0:
+        r = omega / band
+        level += extra * math.exp(-r * r)
+    return -level * math.tanh(omega / smooth)
+
+
+compiled_coulomb_torque = inline(coulomb_torque)     # the same function, for kernels to call
 
 
 class CoulombFriction:
@@ -34,11 +49,7 @@ class CoulombFriction:
 
     def torque(self, omega: float) -> float:
         """The friction torque [N m] on the hub at hub speed `omega` [rad/s]."""
-        level = self.coulomb
-        if self.extra:
-            r = omega / self.band
-            level += self.extra * math.exp(-r * r)
-        return -level * math.tanh(omega / self.smooth)
+        return coulomb_torque(omega, self.coulomb, self.extra, self.band, self.smooth)
 
     def check_step(self, dt: float, hub_inertia: float) -> None:
         """Refuse a period over which the held friction torque would overshoot rest.

@@ -40,6 +40,7 @@ from rtctl.rig import Friction
 from rtctl.rig.modal import curvature_row
 
 from .backlash import BacklashIntegrator
+from .friction import compiled_coulomb_torque
 from .friction import CoulombFriction
 from .gauge import GaugeLowpass
 from .integrators import delayed_zoh_matrix, zoh_trajectory
@@ -286,18 +287,11 @@ class RigModel:
         else:
             # PlantEffects.advance: the friction torque at the period's start, held with the command
             applied = np.empty(len(U))
-            torque, gain, n, tmp = friction.torque, model.input_gain, model.n, np.empty(nx)
-            cmd = [float(v) for v in U[:, m - 1]]
-            early = [float(v) for v in U[:, 0]] if m == 2 else None
-            for i in range(len(U)):
-                X[i] = a[:nx]
-                w = torque(float(a[n])) / gain
-                a[nx + m - 1] = cmd[i] + w
-                if early is not None:
-                    a[nx] = early[i] + w
-                np.dot(phi, a, out=tmp)
-                a[:nx] = tmp
-                applied[i] = cmd[i] + w
+            cmd = np.ascontiguousarray(U[:, m - 1], dtype=float)
+            early = np.ascontiguousarray(U[:, 0], dtype=float)        # read only when m == 2
+            friction_state_trajectory(phi, cmd, early, a, np.zeros(nx + m), X, applied, friction.coulomb,
+                                      friction.extra, friction.band, friction.smooth, float(model.input_gain),
+                                      model.n)
         if u is None:
             self._traj = (key, rec, X, applied)
         return X, applied
@@ -346,3 +340,22 @@ def state_trajectory(Phi_aug, U, a, tmp, X):
             a[nx + j] = U[k, j]
         np.dot(Phi_aug, a, tmp[:nx])
         a[:nx] = tmp[:nx]
+
+
+@kernel
+def friction_state_trajectory(Phi_aug, cmd, early, a, tmp, X, applied, coulomb, extra, band, smooth, gain, n):
+    """`state_trajectory` with the hub's Coulomb friction (PlantEffects.advance): the
+    friction torque at each period's start (hub speed a[n]) held with the command, in
+    input units; applied[k] = the input over period k. With two inputs (a command a
+    fraction of a period late) `early` is the command before the switch."""
+    nx = Phi_aug.shape[0]
+    m = a.shape[0] - nx
+    for k in range(cmd.shape[0]):
+        X[k, :] = a[:nx]
+        w = compiled_coulomb_torque(a[n], coulomb, extra, band, smooth) / gain
+        a[nx + m - 1] = cmd[k] + w
+        if m == 2:
+            a[nx] = early[k] + w
+        np.dot(Phi_aug, a, tmp[:nx])
+        a[:nx] = tmp[:nx]
+        applied[k] = cmd[k] + w
