@@ -63,11 +63,29 @@ built (fine grids: a 0.125 % step holds filters with ~200 times less mode noise,
 docs/study.md "A moving window on the fine grid"). With the window off (or N = K) the
 kernel's arithmetic is the full bank's to the bit.
 
+Loud filters (`stiffness_bank_loud = [s_1, …]`, off by default): filters with the mode noise
+`stiffness_bank_loud_mode_noise` (a one-filter preset's, ~200 times the fine grid's) appended after
+the grid, running every tick, never in the window. Quiet filters keep an encoder count from
+kicking the torque, but each holds only ±0.1 % of EI and nothing it does not model (the hub's
+inertia, the gauge's gain, a link off the grid); a loud one holds ±3 % and absorbs the rest.
+The loud filters share one noise, so their likelihoods compare among themselves: their likeliest,
+when it is not the loud filter nearest the window's tracked scale and beats that one by the jump
+margin, takes the window to the grid filter nearest it (entering from it, as from a scout; not
+when the window holds that filter already). A quiet and a loud likelihood do not compare (the
+quiet ln det Σ is ~10 lower on rotflex: the quiet filter stays likelier until the supervisor has
+nearly tripped on it), so what is fed back follows the supervisor's statistic: each filter's mean
+normalised innovation r = (L − ln det Σ)/n_y. The loud likeliest is fed back while the tracked
+quiet filter's r is over `stiffness_bank_loud_enter` and over the loud one's, until it is under
+`stiffness_bank_loud_leave`; while fed back it moves one loud scale at a time by the hysteresis.
+With loud filters every L starts at ln det Σ + n_y (r = 1, a right model; without them at 0, as
+before), and the State's nis is the fed-back filter's.
+
     S = [L (K) | nis (K) | likeliest | switches | fed back | window start | window shifts |
-         window jumps | filter 0's S | filter 1's S | … | scratch for the maps (n)]
+         window jumps | the loud filter fed back (0: none) | filter 0's S | filter 1's S | … | scratch for the maps (n)]
     G = [K, λ, hysteresis, softer, search, fed back, tolerance, nominal, window size N, mapped states n,
-         scouts M, where their indices start | per filter: S from, S to, G from, G to (4) |
-         Σ⁻¹ (9, zero-padded to 3×3) | ln det Σ (1) | scale (1) | where its T and T⁻¹ start, scout (3) |
+         scouts M, where their indices start, jump margin, grid size Kq, loud enter, loud leave |
+         per filter: S from, S to, G from, G to (4) | Σ⁻¹ (9, zero-padded to 3×3) | ln det Σ (1) |
+         scale (1) | where its T and T⁻¹ start, scout (3) | a loud one's nearest grid filter (1) |
          filter 0's G | … | T_0, T_0⁻¹, T_1, … (n × n each, row-major) | the scouts' indices (M)]
 """
 
@@ -89,14 +107,18 @@ from .kalman import WHERE, KalmanEstimator, clear_state, other_outputs, regular_
 
 SEARCHES = ("likeliest", "neighbour")   # stiffness_bank_search
 FED_BACK = ("softer", "below", "nominal")   # stiffness_bank_fed_back
-HEAD = 13                     # G: K, λ, hysteresis, softer, search (0 likeliest, 1 neighbour),
+HEAD = 16                     # G: K, λ, hysteresis, softer, search (0 likeliest, 1 neighbour),
                               # fed back (0 softer, 1 below, 2 nominal), tolerance, the nominal's index,
                               # the window's size N (K when off), the states a map carries (0 when off),
-                              # the number of scouts, where their indices start, a jump's margin
-PER = 4 + 9 + 1 + 1 + 3       # G per filter: its S and G ranges, Σ⁻¹, ln det Σ, scale, where its T and
-                              # T⁻¹ start (n × n, row-major), 1 if it is a scout
-SCRATCH = 6                   # S after L and nis: the likeliest model's index, the number of moves, the fed
-                              # back's, the window's first filter, the number of window shifts, of jumps
+                              # the number of scouts, where their indices start, a jump's margin, the
+                              # grid's filters Kq (the loud ones are Kq … K − 1), the margins by which a
+                              # loud filter takes the feedback and gives it back
+PER = 4 + 9 + 1 + 1 + 3 + 1   # G per filter: its S and G ranges, Σ⁻¹, ln det Σ, scale, where its T and
+                              # T⁻¹ start (n × n, row-major), 1 if it is a scout (or loud), and for a loud
+                              # filter the grid's filter nearest its scale
+SCRATCH = 7                   # S after L and nis: the likeliest model's index, the number of moves, the fed
+                              # back's, the window's first filter, the number of window shifts, of jumps,
+                              # the loud filter tracked while one is fed back (0 while none is)
 
 
 @jit.kernel("int64(float64[::1], float64[::1], int64, int64, int64, float64)")
@@ -201,6 +223,7 @@ def bank_update(S, G, theta, strain_v, theta_dot, z_tip, t, dt, u):
     (prime, a gap step, a NaN: the same for every filter, they see the same sample and
     step) returns filter 0's flag before any filter has moved."""
     K = int(G[0])
+    Kq = int(G[13])
     lam = G[1]
     isel = 2 * K
     lo = int(S[isel + 3])             # the running window lo … hi − 1 (0 … K − 1 without one)
@@ -235,13 +258,13 @@ def bank_update(S, G, theta, strain_v, theta_dot, z_tip, t, dt, u):
     b = -1
     for i in range(nsc):
         k = int(G[sc0 + i])
-        if (k < lo or k >= hi) and S[k] < S[move] - G[12] and (b < 0 or S[k] < S[b]):
+        if k < Kq and (k < lo or k >= hi) and S[k] < S[move] - G[12] and (b < 0 or S[k] < S[b]):
             b = k
     jumped = b >= 0
     if jumped:
         move = b
         complete(S, G, b)             # the filters entering copy its outputs
-        lo = min(max(b - (hi - lo) // 2, 0), K - (hi - lo))
+        lo = min(max(b - (hi - lo) // 2, 0), Kq - (hi - lo))
         hi = lo + int(G[8])
         for k in range(lo, hi):
             if k != b:
@@ -252,14 +275,65 @@ def bank_update(S, G, theta, strain_v, theta_dot, z_tip, t, dt, u):
         j = move
         S[isel] = j
         S[isel + 1] += 1.0
-    if G[5] == 1.0:
+    # the loud filters (one noise: their likelihoods compare among themselves). Their likeliest
+    # in another region than the window's tracked scale (not the loud filter nearest it), by the
+    # jump margin, takes the window to the grid's filter nearest it (unless the window holds that
+    # one already: a link off the grid), its filters entering from it. It is fed back while the
+    # tracked model's mean normalised innovation is over `loud enter` (and over its own), until it
+    # is under `loud leave` (the safety supervisor trips on that statistic's mean over its bound).
+    loud = -1
+    loud_jumped = False
+    if Kq < K:
+        was = S[isel + 6] != 0.0      # the loud filter tracked (its index) while one is fed back
+        bl = Kq
+        near = Kq
+        sj = G[HEAD + PER * j + 14]
+        for k in range(Kq + 1, K):
+            if S[k] < S[bl]:
+                bl = k
+            if abs(G[HEAD + PER * k + 14] - sj) < abs(G[HEAD + PER * near + 14] - sj):
+                near = k
+        if was:                       # fed back already: one loud scale at a time (at rest every
+            prev = int(S[isel + 6])   # model explains the samples alike: no leap across the range)
+            bl = prev
+            if prev > Kq and S[prev - 1] < S[bl] - hyst:
+                bl = prev - 1
+            if prev < K - 1 and S[prev + 1] < S[bl] - hyst:
+                bl = prev + 1
+        g = int(G[HEAD + PER * bl + 18])
+        if bl != near and S[bl] < S[near] - G[12] and not jumped and (g < lo or g >= hi):
+            complete(S, G, bl)
+            lo = min(max(g - (hi - lo) // 2, 0), Kq - (hi - lo))
+            hi = lo + int(G[8])
+            for k in range(lo, hi):
+                enter(S, G, k, bl)
+            S[isel + 3] = lo
+            S[isel + 5] += 1.0
+            j = g
+            S[isel] = j
+            S[isel + 1] += 1.0
+            jumped = True
+            loud_jumped = True
+        # each one's mean normalised innovation, e'Σ⁻¹e / n_y over the likelihood's window (L − ln det Σ)
+        oj, ob = HEAD + PER * j, HEAD + PER * bl
+        rj = (S[j] - G[oj + 13]) / G[int(G[oj + 2]) + 1]
+        rb = (S[bl] - G[ob + 13]) / G[int(G[ob + 2]) + 1]
+        if (rj > G[14] and rb < rj) if not was else not rj < G[15]:
+            loud = bl
+        S[isel + 6] = loud if loud >= 0 else 0.0
+    if loud >= 0:                     # (its `below` fed back a softer loud one: more stops, measured)
+        sel = loud
+    elif G[5] == 1.0:
         sel = below(S, G, lo, hi, j, hyst)
     elif G[5] == 2.0 and j == int(G[7]):
         sel = j                       # "nominal": the nominal model while it is the likeliest
     else:
         sel = max(j - int(G[3]), lo)  # fed back: `softer` scales below it
     S[isel + 2] = sel
-    if not jumped:                    # (on a jump sel is the scout or entered from it: complete)
+    if loud >= 0:
+        if not loud_jumped:           # (a jump completed the one it jumped to: sel)
+            complete(S, G, sel)
+    elif not jumped:                  # (on a jump sel is the scout or entered from it: complete)
         complete(S, G, sel)
     o = HEAD + PER * sel
     Ss = S[int(G[o]):int(G[o + 1])]
@@ -273,12 +347,13 @@ def bank_update(S, G, theta, strain_v, theta_dot, z_tip, t, dt, u):
         enter(S, G, lo - 1, lo)
         S[isel + 3] = lo - 1
         S[isel + 4] += 1.0
-    elif j > mid and hi < K:
+    elif j > mid and hi < Kq:
         enter(S, G, hi, hi - 1)
         S[isel + 3] = lo + 1
         S[isel + 4] += 1.0
     # the supervisor's statistic: the likeliest model's (the bank explains the sensors)
-    return 1.0, Ss[io], Ss[io + 1], Ss[io + 2], Ss[io + 3], Ss[io + 4], Ss[io + 5], S[K + j], Ss[io + 6]
+    nis = S[K + sel] if loud >= 0 else S[K + j]
+    return 1.0, Ss[io], Ss[io + 1], Ss[io + 2], Ss[io + 3], Ss[io + 4], Ss[io + 5], nis, Ss[io + 6]
 
 
 def check_window(active: int, filters: int, scouts: int = 0) -> None:
@@ -331,20 +406,29 @@ class KalmanBank:
             raise ConfigError(f"{WHERE}.stiffness_bank = {list(scales)}: the EI scales must be positive, "
                               "distinct and ascending, e.g. [0.8, 0.85, 0.9, 0.95, 1.0, 1.05, 1.1, 1.15, 1.2]")
         check_window(kc.stiffness_bank_active, len(scales), kc.stiffness_bank_scouts)
+        loud = tuple(float(s) for s in kc.stiffness_bank_loud)
+        if any(not (s > 0.0 and math.isfinite(s)) for s in loud) or list(loud) != sorted(set(loud)):
+            raise ConfigError(f"{WHERE}.stiffness_bank_loud = {list(loud)}: the loud filters' EI scales must be "
+                              "positive, distinct and ascending, e.g. [0.8, 0.85, 0.9, 0.95, 1.0, 1.05, 1.1, 1.15, 1.2]")
         base = kc if kc.EI is not None else kc.for_rig(load_rig())
-        one = dataclasses.replace(base, stiffness_bank=())
-        self.scales = scales
+        one = dataclasses.replace(base, stiffness_bank=(), stiffness_bank_loud=())
+        loud_one = (dataclasses.replace(one, mode_noise=kc.stiffness_bank_loud_mode_noise)
+                    if kc.stiffness_bank_loud_mode_noise > 0.0 else one)
+        self.grid = Kq = len(scales)           # the grid's filters; the loud ones follow
+        self.scales = scales + loud
         self.filters = [KalmanEstimator(dataclasses.replace(
-            cfg, kalman=one if s == 1.0 else dataclasses.replace(one, EI=base.EI * s)), info, rate_hz)
-            for s in scales]
-        nominal = min(range(len(scales)), key=lambda k: (abs(math.log(scales[k])), k))
+            cfg, kalman=sec if s == 1.0 else dataclasses.replace(sec, EI=base.EI * s)), info, rate_hz)
+            for s, sec in [(s, one) for s in scales] + [(s, loud_one) for s in loud]]
+        nominal = min(range(Kq), key=lambda k: (abs(math.log(scales[k])), k))
         self.start = nominal
-        self.active = active = kc.stiffness_bank_active or len(scales)
+        self.active = active = kc.stiffness_bank_active or Kq
         # the window starts centred on the nominal filter (as far as the grid allows)
-        self.window_start0 = min(max(nominal - active // 2, 0), len(scales) - active)
+        self.window_start0 = min(max(nominal - active // 2, 0), Kq - active)
         self.jump_margin = kc.stiffness_bank_jump_margin or kc.stiffness_bank_hysteresis
+        self.loud_enter, self.loud_leave = kc.stiffness_bank_loud_enter, kc.stiffness_bank_loud_leave
         m = kc.stiffness_bank_scouts          # spread evenly over the grid, its ends included
-        self.scouts = tuple(sorted({round(i * (len(scales) - 1) / (m - 1)) for i in range(m)})) if m else ()
+        self.scouts = (tuple(sorted({round(i * (Kq - 1) / (m - 1)) for i in range(m)})) if m else ()) + tuple(
+            range(Kq, Kq + len(loud)))        # the loud filters run every tick too
         self.design = self.filters[nominal].design      # the rig's model (`rtctl margins`, the docs)
         self.cal = self.filters[0].cal
         self.period = 1.0 / float(rate_hz)
@@ -357,8 +441,11 @@ class KalmanBank:
         self.u = 0.0
         self.bias = 0.0
         d = self.design
-        window = (f", a moving window of {self.active} running" + (f" and {len(self.scouts)} scouts" if self.scouts else "")
-                  if self.active < len(scales) else "")
+        quiet_scouts = len(self.scouts) - len(loud)
+        window = (f", a moving window of {self.active} running" + (f" and {quiet_scouts} scouts" if quiet_scouts else "")
+                  if self.active < Kq else "")
+        if loud:
+            window += f", beside {len(loud)} loud filters (mode_noise {loud_one.mode_noise:g})"
         shown = [f"{s:g}" for s in scales]
         if len(shown) > 16:             # a fine grid: its ends (the config file has every scale)
             shown = shown[:3] + ["..."] + shown[-3:]
@@ -379,12 +466,15 @@ class KalmanBank:
         g0 = HEAD + PER * K
         m0 = g0 + sum(g_sizes)
         G[:HEAD] = (K, lam, hysteresis, softer, search, fed_back, tolerance, self.start, self.active, n,
-                    len(scouts), m0 + 2 * K * n * n, self.jump_margin)
+                    len(scouts), m0 + 2 * K * n * n, self.jump_margin, self.grid, self.loud_enter,
+                    self.loud_leave)
         G[m0 + 2 * K * n * n:] = scouts
         if windowed:     # each design's T and T⁻¹, offline: T_k⁻¹ T_j carries filter j's state into k's
             for k, f in enumerate(self.filters):
                 o = HEAD + PER * k
                 G[o + 15], G[o + 16], G[o + 17] = m0, m0 + n * n, float(k in scouts)
+                if k >= self.grid:        # a loud filter: the grid's filter nearest its scale
+                    G[o + 18] = min(range(self.grid), key=lambda q: abs(self.scales[q] - self.scales[k]))
                 G[m0:m0 + n * n] = f.design.T.ravel()
                 G[m0 + n * n:m0 + 2 * n * n] = f.design.Ti.ravel()
                 m0 += 2 * n * n
@@ -413,7 +503,10 @@ class KalmanBank:
         window centred on the nominal as far as the grid allows, no shifts, no jumps."""
         K = len(self.filters)
         fed = self.start if self.G[5] else max(self.start - self.softer, self.window_start0)
-        self.S[2 * K:2 * K + SCRATCH] = (self.start, 0.0, fed, self.window_start0, 0.0, 0.0)
+        self.S[2 * K:2 * K + SCRATCH] = (self.start, 0.0, fed, self.window_start0, 0.0, 0.0, 0.0)
+        if self.grid < K:             # with loud filters each mean starts at a right model's value,
+            for k, f in enumerate(self.filters):       # ln det Σ + n_y: the normalised innovation 1
+                self.S[k] = self.G[HEAD + PER * k + 13] + f.ny
 
     def _rehome(self, S, G) -> None:
         """Onto the given slabs (the fused call's views, or this bank's own): every filter
@@ -467,6 +560,11 @@ class KalmanBank:
     def window_jumps(self) -> int:
         """How often the moving window jumped onto a scout since reset."""
         return int(self.S[2 * len(self.filters) + 5])
+
+    @property
+    def loud_fed_back(self) -> bool:
+        """A loud filter (`stiffness_bank_loud`) is fed back this tick."""
+        return self.S[2 * len(self.filters) + 6] != 0.0
 
     @property
     def ei_scale(self) -> float:
@@ -531,7 +629,7 @@ class KalmanBank:
         y = x.state
         (st.theta, st.theta_dot, st.z_tip, st.z_tip_dot, st.zpp0, st.zpp0_dot) = (
             y.theta, y.theta_dot, y.z_tip, y.z_tip_dot, y.zpp0, y.zpp0_dot)
-        st.nis = self.filters[self.likeliest].state.nis
+        st.nis = self.filters[self.selected if self.loud_fed_back else self.likeliest].state.nis
         if r[0] == 0.0:               # a NaN leaves d̂ as it was, as one filter does
             self.bias = x.bias
         return st

@@ -185,6 +185,22 @@ class KalmanSection:
         doc="a scout takes the window when its mean -2 log-likelihood per tick is this much below the "
             "tracked model's; 0 = stiffness_bank_hysteresis"))
 
+    # Loud filters beside a quiet grid (rtctl.estimation.bank "Loud filters"): off by default.
+    stiffness_bank_loud: tuple[float, ...] = field(default=(), metadata=meta(
+        doc="EI scales of loud filters that run every tick beside the bank's grid, with "
+            "stiffness_bank_loud_mode_noise: their likeliest takes the moving window to its region (by "
+            "stiffness_bank_jump_margin over the loud filter nearest the window) and is fed back while "
+            "the grid's filter does not explain the sensors (stiffness_bank_loud_enter): a link off the "
+            "grid, or an error the quiet filters do not model; empty = none"))
+    stiffness_bank_loud_mode_noise: float = field(default=0.0, metadata=meta(0.0, 100.0,
+        doc="the loud filters' mode_noise (the grid's filters keep mode_noise); 0 = mode_noise"))
+    stiffness_bank_loud_enter: float = field(default=2.5, metadata=meta(0.0, 1e9,
+        doc="a loud filter is fed back while the grid's tracked filter's mean normalised innovation "
+            "(e' S^-1 e / n_y over stiffness_bank_window_s) is over this and over the loud one's; the "
+            "safety supervisor trips estimator_diverged on the fed-back filter's mean over its bound"))
+    stiffness_bank_loud_leave: float = field(default=1.5, metadata=meta(0.0, 1e9,
+        doc="the grid's tracked filter is fed back again once its mean normalised innovation is under this"))
+
     def for_rig(self, rig: Rig) -> "KalmanSection":
         """This section with every None taken from the rig.
 

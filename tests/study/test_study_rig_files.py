@@ -22,7 +22,7 @@ CONFIG_FILES = ("rotflex-delay.toml", "rotflex-robust.toml", "serial-rotflex-twi
                 "rotflex-theta-noise.toml", "rotflex-window.toml",
                 "rotflex-window-wide.toml", "rotflex-window-gauge.toml", "serial-rotflex-bank-cm2-twin.toml",
                 "serial-rotflex-bank-cm2t-twin.toml", "serial-rotflex-one-filter-twin.toml",
-                "serial-rotflex-bank9-twin.toml")
+                "serial-rotflex-bank9-twin.toml", "rotflex-loud.toml")
 # Run configs of the serial rig itself (`rtctl run --plant serial`; their twins above run the studies).
 SERIAL_CONFIG_FILES = ("serial-rotflex-bank-m3.toml", "serial-rotflex-bank-cm2.toml", "serial-rotflex-bank-cm2t.toml")
 SPACE_FILES = ("rotflex-space.toml", "rotflex-space-refine.toml", "rotflex-envelope-space.toml",
