@@ -76,7 +76,8 @@ quiet ln det Σ is ~10 lower on rotflex: the quiet filter stays likelier until t
 nearly tripped on it), so what is fed back follows the supervisor's statistic: each filter's mean
 normalised innovation r = (L − ln det Σ)/n_y. The loud likeliest is fed back while the tracked
 quiet filter's r is over `stiffness_bank_loud_enter` and over the loud one's, until it is under
-`stiffness_bank_loud_leave`; while fed back it moves one loud scale at a time by the hysteresis.
+`stiffness_bank_loud_leave`; while fed back it moves one loud scale at a time by the hysteresis,
+or to the loud likeliest when that one beats it by the jump margin.
 With loud filters every L starts at ln det Σ + n_y (r = 1, a right model; without them at 0, as
 before), and the State's nis is the fed-back filter's.
 
@@ -293,13 +294,16 @@ def bank_update(S, G, theta, strain_v, theta_dot, z_tip, t, dt, u):
                 bl = k
             if abs(G[HEAD + PER * k + 14] - sj) < abs(G[HEAD + PER * near + 14] - sj):
                 near = k
-        if was:                       # fed back already: one loud scale at a time (at rest every
-            prev = int(S[isel + 6])   # model explains the samples alike: no leap across the range)
+        if was:                       # fed back already: one loud scale at a time by the hysteresis
+            prev = int(S[isel + 6])   # (at rest every model explains the samples alike), a leap to
+            best = bl                 # their likeliest only by the jump margin (a wrong first pick)
             bl = prev
             if prev > Kq and S[prev - 1] < S[bl] - hyst:
                 bl = prev - 1
             if prev < K - 1 and S[prev + 1] < S[bl] - hyst:
                 bl = prev + 1
+            if S[best] < S[bl] - G[12]:
+                bl = best
         g = int(G[HEAD + PER * bl + 18])
         if bl != near and S[bl] < S[near] - G[12] and not jumped and (g < lo or g >= hi):
             complete(S, G, bl)

@@ -126,3 +126,23 @@ def test_open_loop_a_link_off_the_grid_keeps_a_loud_filter_and_the_window_at_the
     b, loud_ticks = _open_loop(ei_scale)
     assert b.loud_fed_back and b.ei_scale == ei_scale and loud_ticks > 2500
     assert range(b.grid)[edge] in b.window and 1 <= b.window_jumps <= 100
+
+
+def test_a_wrong_first_loud_pick_leaps_to_the_likeliest_by_the_jump_margin():
+    """The mismatch set's EI × 1.2 (500 Hz, 20 mm, no fault) on docs/rig/rotflex-loud.toml: at
+    16 ms the loud 0.8 is the first one fed back. Walking one loud scale at a time (a jump
+    margin no filter beats) trips estimator_diverged at 0.22 s, 0.9 fed back. With the
+    candidate's margin (3) the choice leaps to the loud 1.2 and the run completes on it."""
+    import dataclasses
+    from rtctl.study import study
+    from rtctl.study.scenarios import load_scenarios
+    rig = Path(WINDOW).parent
+    (s,) = [s for s in load_scenarios(str(rig / "mismatch.toml")) if s.name == "EIp20-nofault-mu0.4-tip20-500hz"]
+    s = dataclasses.replace(s, duration_s=1.0)
+    base = study.study_config(str(rig / "rotflex-loud.toml"))
+    walk = run(study.run_config(s, "hiftc-tuned", base=base,
+                                params={"estimator.kalman.stiffness_bank_jump_margin": 1e9}),
+               record_dir=None, telemetry=None)
+    assert walk.stop_reason == "estimator_diverged" and walk.columns["t"][-1] < 0.5
+    leap = run(study.run_config(s, "hiftc-tuned", base=base), record_dir=None, telemetry=None)
+    assert leap.stop_reason == "completed" and leap.columns["ei_scale_hat"][-1] == 1.2
