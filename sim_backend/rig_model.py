@@ -40,8 +40,7 @@ from rtctl.rig import Friction
 from rtctl.rig.modal import curvature_row
 
 from .backlash import BacklashIntegrator
-from .friction import compiled_coulomb_torque
-from .friction import CoulombFriction
+from .friction import CoulombFriction, compiled_coulomb_torque
 from .gauge import GaugeLowpass
 from .integrators import delayed_zoh_matrix, zoh_trajectory
 from .model import LinkModel

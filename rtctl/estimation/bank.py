@@ -86,7 +86,7 @@ before), and the State's nis is the fed-back filter's.
     G = [K, λ, hysteresis, softer, search, fed back, tolerance, nominal, window size N, mapped states n,
          scouts M, where their indices start, jump margin, grid size Kq, loud enter, loud leave |
          per filter: S from, S to, G from, G to (4) | Σ⁻¹ (9, zero-padded to 3×3) | ln det Σ (1) |
-         scale (1) | where its T and T⁻¹ start, scout (3) | a loud one's nearest grid filter (1) |
+         scale (1) | where its T and T⁻¹ start, scout (3) | the nearest of the other kind (1) |
          filter 0's G | … | T_0, T_0⁻¹, T_1, … (n × n each, row-major) | the scouts' indices (M)]
 """
 
@@ -115,8 +115,8 @@ HEAD = 16                     # G: K, λ, hysteresis, softer, search (0 likelies
                               # grid's filters Kq (the loud ones are Kq … K − 1), the margins by which a
                               # loud filter takes the feedback and gives it back
 PER = 4 + 9 + 1 + 1 + 3 + 1   # G per filter: its S and G ranges, Σ⁻¹, ln det Σ, scale, where its T and
-                              # T⁻¹ start (n × n, row-major), 1 if it is a scout (or loud), and for a loud
-                              # filter the grid's filter nearest its scale
+                              # T⁻¹ start (n × n, row-major), 1 if it is a scout (or loud), and with loud
+                              # filters the nearest filter of the other kind (grid ↔ loud)
 SCRATCH = 7                   # S after L and nis: the likeliest model's index, the number of moves, the fed
                               # back's, the window's first filter, the number of window shifts, of jumps,
                               # the loud filter tracked while one is fed back (0 while none is)
@@ -287,13 +287,10 @@ def bank_update(S, G, theta, strain_v, theta_dot, z_tip, t, dt, u):
     if Kq < K:
         was = S[isel + 6] != 0.0      # the loud filter tracked (its index) while one is fed back
         bl = Kq
-        near = Kq
-        sj = G[HEAD + PER * j + 14]
         for k in range(Kq + 1, K):
             if S[k] < S[bl]:
                 bl = k
-            if abs(G[HEAD + PER * k + 14] - sj) < abs(G[HEAD + PER * near + 14] - sj):
-                near = k
+        near = int(G[HEAD + PER * j + 18])      # the loud filter nearest the tracked scale
         if was:                       # fed back already: one loud scale at a time by the hysteresis
             prev = int(S[isel + 6])   # (at rest every model explains the samples alike), a leap to
             best = bl                 # their likeliest only by the jump margin (a wrong first pick)
@@ -334,11 +331,8 @@ def bank_update(S, G, theta, strain_v, theta_dot, z_tip, t, dt, u):
     else:
         sel = max(j - int(G[3]), lo)  # fed back: `softer` scales below it
     S[isel + 2] = sel
-    if loud >= 0:
-        if not loud_jumped:           # (a jump completed the one it jumped to: sel)
-            complete(S, G, sel)
-    elif not jumped:                  # (on a jump sel is the scout or entered from it: complete)
-        complete(S, G, sel)
+    if not jumped or (loud >= 0 and not loud_jumped):
+        complete(S, G, sel)           # (on a jump sel is the one jumped to or entered from it: complete)
     o = HEAD + PER * sel
     Ss = S[int(G[o]):int(G[o + 1])]
     io = 2 * int(G[int(G[o + 2])])
@@ -382,6 +376,15 @@ def check_window(active: int, filters: int, scouts: int = 0) -> None:
         raise ConfigError(f"{key} is more than the bank's {filters} filters; use at most {filters} (or 0)")
 
 
+def ascending_scales(key: str, values, what: str) -> tuple[float, ...]:
+    """`[estimator.kalman] key` as floats: positive, distinct and ascending, or one line saying so."""
+    scales = tuple(float(s) for s in values)
+    if any(not (s > 0.0 and math.isfinite(s)) for s in scales) or list(scales) != sorted(set(scales)):
+        raise ConfigError(f"{WHERE}.{key} = {list(scales)}: {what} must be positive, distinct and ascending, "
+                          "e.g. [0.8, 0.85, 0.9, 0.95, 1.0, 1.05, 1.1, 1.15, 1.2]")
+    return scales
+
+
 def estimator(cfg, info: PlantInfo, rate_hz: float):
     """The estimator `kalman` of rtctl.core.registry: one filter, or the bank when
     `[estimator.kalman] stiffness_bank` lists scales."""
@@ -405,15 +408,9 @@ class KalmanBank:
 
     def __init__(self, cfg, info: PlantInfo, rate_hz: float):
         kc = cfg.kalman
-        scales = tuple(float(s) for s in kc.stiffness_bank)
-        if any(not (s > 0.0 and math.isfinite(s)) for s in scales) or list(scales) != sorted(set(scales)):
-            raise ConfigError(f"{WHERE}.stiffness_bank = {list(scales)}: the EI scales must be positive, "
-                              "distinct and ascending, e.g. [0.8, 0.85, 0.9, 0.95, 1.0, 1.05, 1.1, 1.15, 1.2]")
+        scales = ascending_scales("stiffness_bank", kc.stiffness_bank, "the EI scales")
         check_window(kc.stiffness_bank_active, len(scales), kc.stiffness_bank_scouts)
-        loud = tuple(float(s) for s in kc.stiffness_bank_loud)
-        if any(not (s > 0.0 and math.isfinite(s)) for s in loud) or list(loud) != sorted(set(loud)):
-            raise ConfigError(f"{WHERE}.stiffness_bank_loud = {list(loud)}: the loud filters' EI scales must be "
-                              "positive, distinct and ascending, e.g. [0.8, 0.85, 0.9, 0.95, 1.0, 1.05, 1.1, 1.15, 1.2]")
+        loud = ascending_scales("stiffness_bank_loud", kc.stiffness_bank_loud, "the loud filters' EI scales")
         base = kc if kc.EI is not None else kc.for_rig(load_rig())
         one = dataclasses.replace(base, stiffness_bank=(), stiffness_bank_loud=())
         loud_one = (dataclasses.replace(one, mode_noise=kc.stiffness_bank_loud_mode_noise)
@@ -477,8 +474,11 @@ class KalmanBank:
             for k, f in enumerate(self.filters):
                 o = HEAD + PER * k
                 G[o + 15], G[o + 16], G[o + 17] = m0, m0 + n * n, float(k in scouts)
-                if k >= self.grid:        # a loud filter: the grid's filter nearest its scale
-                    G[o + 18] = min(range(self.grid), key=lambda q: abs(self.scales[q] - self.scales[k]))
+                # a loud filter: the grid's filter nearest its scale; a grid filter, with loud ones:
+                # the loud filter nearest its (the first of equals, as a scan would find)
+                near = range(self.grid) if k >= self.grid else range(self.grid, K)
+                if near:
+                    G[o + 18] = min(near, key=lambda q: abs(self.scales[q] - self.scales[k]))
                 G[m0:m0 + n * n] = f.design.T.ravel()
                 G[m0 + n * n:m0 + 2 * n * n] = f.design.Ti.ravel()
                 m0 += 2 * n * n

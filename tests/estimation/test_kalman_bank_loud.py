@@ -7,14 +7,20 @@ filters take the feedback back once their innovations are small again."""
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from rtctl.core.errors import ConfigError
+from rtctl.estimation.estimator import build_estimator
 from rtctl.run.config import load_run_config
 from rtctl.run.runner import run
+from rtctl.study import study
+from rtctl.study.scenarios import load_scenarios
+from sim_backend.plant import SimConfig, SimPlant
 
 EI = 0.16628058          # rotflex's link
 WINDOW = str(Path(__file__).resolve().parents[2] / "docs" / "rig" / "rotflex-window.toml")
@@ -73,8 +79,6 @@ def test_a_loud_filter_takes_the_window_to_the_link_and_the_quiet_ones_take_over
 
 @pytest.mark.parametrize("loud", ([1.0, 0.9], [0.9, 0.9], [0.9, -1.0]))
 def test_bad_loud_scales_are_one_line(loud):
-    from rtctl.estimation.estimator import build_estimator
-    from sim_backend.plant import SimConfig, SimPlant
     cfg = load_run_config(WINDOW, {"estimator.kalman.stiffness_bank_loud": loud})
     with pytest.raises(ConfigError) as ei:
         build_estimator(cfg.estimator, SimPlant(SimConfig(preset="rotflex")).describe(), 1000.0)
@@ -85,9 +89,6 @@ def test_bad_loud_scales_are_one_line(loud):
 def _open_loop(ei_scale, ticks=3000):
     """The estimator alone on the link's EI × ei_scale, released from 60 mm and driven by a swept
     voltage (as test_kalman_bank_window's walks); how many ticks a loud filter was fed back."""
-    import math
-    from rtctl.estimation.estimator import build_estimator
-    from sim_backend.plant import SimConfig, SimPlant
     cfg = load_run_config(WINDOW, {"estimator.kalman.stiffness_bank_scouts": 0,
                                    **{f"estimator.kalman.stiffness_bank_{k}": v for k, v in _loud().items()}})
     plant = SimPlant(SimConfig(preset="rotflex", EI=EI * ei_scale, initial_tip_m=0.06, seed=4))
@@ -133,9 +134,6 @@ def test_a_wrong_first_loud_pick_leaps_to_the_likeliest_by_the_jump_margin():
     16 ms the loud 0.8 is the first one fed back. Walking one loud scale at a time (a jump
     margin no filter beats) trips estimator_diverged at 0.22 s, 0.9 fed back. With the
     candidate's margin (3) the choice leaps to the loud 1.2 and the run completes on it."""
-    import dataclasses
-    from rtctl.study import study
-    from rtctl.study.scenarios import load_scenarios
     rig = Path(WINDOW).parent
     (s,) = [s for s in load_scenarios(str(rig / "mismatch.toml")) if s.name == "EIp20-nofault-mu0.4-tip20-500hz"]
     s = dataclasses.replace(s, duration_s=1.0)
