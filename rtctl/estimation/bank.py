@@ -77,7 +77,10 @@ nearly tripped on it), so what is fed back follows the supervisor's statistic: e
 normalised innovation r = (L − ln det Σ)/n_y. The loud likeliest is fed back while the tracked
 quiet filter's r is over `stiffness_bank_loud_enter` and over the loud one's, until it is under
 `stiffness_bank_loud_leave`; while fed back it moves one loud scale at a time by the hysteresis,
-or to the loud likeliest when that one beats it by the jump margin.
+or to the loud likeliest when that one beats it by the jump margin. Before the loud likelihoods
+have evidence (their likeliest beats the loud filter nearest the window by less than the jump
+margin), the first one fed back is the loud scale just softer than that nearest one (a filter
+tolerates a link stiffer than its model, above): their ln det Σ alone would pick the softest.
 With loud filters every L starts at ln det Σ + n_y (r = 1, a right model; without them at 0, as
 before), and the State's nis is the fed-back filter's.
 
@@ -301,6 +304,10 @@ def bank_update(S, G, theta, strain_v, theta_dot, z_tip, t, dt, u):
                 bl = prev + 1
             if S[best] < S[bl] - G[12]:
                 bl = best
+        elif not S[bl] < S[near] - G[12]:
+            bl = near - 1 if near > Kq else near    # no evidence yet: the loud scale just softer than
+                                      # the window's (the side a filter tolerates; their ln det Σ
+                                      # alone would pick the softest of all)
         g = int(G[HEAD + PER * bl + 18])
         if bl != near and S[bl] < S[near] - G[12] and not jumped and (g < lo or g >= hi):
             complete(S, G, bl)

@@ -129,11 +129,13 @@ def test_open_loop_a_link_off_the_grid_keeps_a_loud_filter_and_the_window_at_the
     assert range(b.grid)[edge] in b.window and 1 <= b.window_jumps <= 100
 
 
-def test_a_wrong_first_loud_pick_leaps_to_the_likeliest_by_the_jump_margin():
-    """The mismatch set's EI × 1.2 (500 Hz, 20 mm, no fault) on docs/rig/rotflex-loud.toml: at
-    16 ms the loud 0.8 is the first one fed back. Walking one loud scale at a time (a jump
-    margin no filter beats) trips estimator_diverged at 0.22 s, 0.9 fed back. With the
-    candidate's margin (3) the choice leaps to the loud 1.2 and the run completes on it."""
+def test_the_first_loud_filter_fed_back_is_the_one_just_softer_than_the_window():
+    """The mismatch set's EI × 1.2 (500 Hz, 20 mm, no fault) on docs/rig/rotflex-loud.toml. Before
+    the loud likelihoods have evidence their ln det Σ alone ranks them, softest first: the loud 0.8
+    used to be the first fed back (at 16 ms), and walking one loud scale at a time from there (a
+    jump margin no filter beats) tripped estimator_diverged at 0.22 s. Now the first is the loud
+    scale just softer than the window's (0.95), and the walk alone climbs to 1.2 and completes,
+    never feeding back a softer loud scale."""
     rig = Path(WINDOW).parent
     (s,) = [s for s in load_scenarios(str(rig / "mismatch.toml")) if s.name == "EIp20-nofault-mu0.4-tip20-500hz"]
     s = dataclasses.replace(s, duration_s=1.0)
@@ -141,6 +143,5 @@ def test_a_wrong_first_loud_pick_leaps_to_the_likeliest_by_the_jump_margin():
     walk = run(study.run_config(s, "hiftc-tuned", base=base,
                                 params={"estimator.kalman.stiffness_bank_jump_margin": 1e9}),
                record_dir=None, telemetry=None)
-    assert walk.stop_reason == "estimator_diverged" and walk.columns["t"][-1] < 0.5
-    leap = run(study.run_config(s, "hiftc-tuned", base=base), record_dir=None, telemetry=None)
-    assert leap.stop_reason == "completed" and leap.columns["ei_scale_hat"][-1] == 1.2
+    ei = np.asarray(walk.columns["ei_scale_hat"])
+    assert walk.stop_reason == "completed" and ei[-1] == 1.2 and ei.min() >= 0.95
