@@ -86,11 +86,13 @@ def test_bad_loud_scales_are_one_line(loud):
     assert "estimator.kalman.stiffness_bank_loud" in msg and "ascending" in msg and "\n" not in msg
 
 
-def _open_loop(ei_scale, ticks=3000):
+def _open_loop(ei_scale, ticks=3000, at=None, **keys):
     """The estimator alone on the link's EI × ei_scale, released from 60 mm and driven by a swept
-    voltage (as test_kalman_bank_window's walks); how many ticks a loud filter was fed back."""
+    voltage (as test_kalman_bank_window's walks); how many ticks a loud filter was fed back.
+    `at = (tick, scale)`: before that tick the bank is made to believe it feeds back the loud
+    filter on that scale (its tracked loud index in the kernel's scratch)."""
     cfg = load_run_config(WINDOW, {"estimator.kalman.stiffness_bank_scouts": 0,
-                                   **{f"estimator.kalman.stiffness_bank_{k}": v for k, v in _loud().items()}})
+                                   **{f"estimator.kalman.stiffness_bank_{k}": v for k, v in _loud(**keys).items()}})
     plant = SimPlant(SimConfig(preset="rotflex", EI=EI * ei_scale, initial_tip_m=0.06, seed=4))
     b = build_estimator(cfg.estimator, plant.describe(), 1000.0)
     assert b.scales[b.grid:] == tuple(LOUD) and set(b.running) == set(b.window) | set(range(b.grid, len(b.scales)))
@@ -100,6 +102,8 @@ def _open_loop(ei_scale, ticks=3000):
     try:
         for k in range(ticks):
             t = k * 1e-3
+            if at is not None and k == at[0]:
+                b.S[2 * len(b.scales) + 6] = b.scales.index(at[1], b.grid)
             b.update(plant.read(), t, 1e-3 if k else 0.0)
             loud_ticks += b.loud_fed_back
             assert b.loud_fed_back == (b.selected >= b.grid)
@@ -145,3 +149,14 @@ def test_the_first_loud_filter_fed_back_is_the_one_just_softer_than_the_window()
                record_dir=None, telemetry=None)
     ei = np.asarray(walk.columns["ei_scale_hat"])
     assert walk.stop_reason == "completed" and ei[-1] == 1.2 and ei.min() >= 0.95
+
+
+@pytest.mark.parametrize("margin, leaps", ((3.0, True), (1e9, False)))
+def test_a_fed_back_loud_choice_leaps_to_the_likeliest_by_the_jump_margin(margin, leaps):
+    """Open loop on EI × 0.85 (the loud 0.85 fed back from the first half second on), the bank
+    told at 2 s that it feeds back the loud 1.2: with the jump margin the next tick's choice leaps
+    to the loud likeliest, 0.85; without it (a margin no filter beats) it walks by the hysteresis,
+    one loud scale at a time, and is still on the stiff side the next tick."""
+    b, _ = _open_loop(0.85, ticks=2001, at=(2000, 1.2), jump_margin=margin)
+    assert b.loud_fed_back
+    assert (b.ei_scale == 0.85) if leaps else (b.ei_scale >= 1.15)
