@@ -218,6 +218,29 @@ def complete(S, G, k):
     other_outputs(S[int(G[o]):int(G[o + 1])], G[int(G[o + 2]):int(G[o + 3])])
 
 
+@jit.inline
+def jump(S, G, src, centre, Kq):
+    """The window re-centred on grid filter `centre` (as far as the grid allows), its filters
+    entering from the running filter `src` (a scout keeps its own state: `enter`), src's outputs
+    completed first for them to copy; counted as a jump. Returns the window's first filter."""
+    n = int(G[8])
+    complete(S, G, src)
+    lo = min(max(centre - n // 2, 0), Kq - n)
+    for k in range(lo, lo + n):
+        enter(S, G, k, src)
+    isel = 2 * int(G[0])
+    S[isel + 3] = lo
+    S[isel + 5] += 1.0
+    return lo
+
+
+@jit.inline
+def mean_nis(S, G, k):
+    """Filter k's mean normalised innovation over the likelihood's window, e'Σ⁻¹e / n_y = (L − ln det Σ)/n_y."""
+    o = HEAD + PER * k
+    return (S[k] - G[o + 13]) / G[int(G[o + 2]) + 1]
+
+
 @jit.kernel("UniTuple(float64, 9)(float64[::1], float64[::1], float64, float64, float64, float64, "
             "float64, float64, float64)")
 def bank_update(S, G, theta, strain_v, theta_dot, z_tip, t, dt, u):
@@ -267,14 +290,8 @@ def bank_update(S, G, theta, strain_v, theta_dot, z_tip, t, dt, u):
     jumped = b >= 0
     if jumped:
         move = b
-        complete(S, G, b)             # the filters entering copy its outputs
-        lo = min(max(b - (hi - lo) // 2, 0), Kq - (hi - lo))
+        lo = jump(S, G, b, b, Kq)
         hi = lo + int(G[8])
-        for k in range(lo, hi):
-            if k != b:
-                enter(S, G, k, b)
-        S[isel + 3] = lo
-        S[isel + 5] += 1.0
     if move != j:
         j = move
         S[isel] = j
@@ -310,22 +327,14 @@ def bank_update(S, G, theta, strain_v, theta_dot, z_tip, t, dt, u):
                                       # alone would pick the softest of all)
         g = int(G[HEAD + PER * bl + 18])
         if bl != near and S[bl] < S[near] - G[12] and not jumped and (g < lo or g >= hi):
-            complete(S, G, bl)
-            lo = min(max(g - (hi - lo) // 2, 0), Kq - (hi - lo))
+            lo = jump(S, G, bl, g, Kq)
             hi = lo + int(G[8])
-            for k in range(lo, hi):
-                enter(S, G, k, bl)
-            S[isel + 3] = lo
-            S[isel + 5] += 1.0
             j = g
             S[isel] = j
             S[isel + 1] += 1.0
             jumped = True
             loud_jumped = True
-        # each one's mean normalised innovation, e'Σ⁻¹e / n_y over the likelihood's window (L − ln det Σ)
-        oj, ob = HEAD + PER * j, HEAD + PER * bl
-        rj = (S[j] - G[oj + 13]) / G[int(G[oj + 2]) + 1]
-        rb = (S[bl] - G[ob + 13]) / G[int(G[ob + 2]) + 1]
+        rj, rb = mean_nis(S, G, j), mean_nis(S, G, bl)
         if (rj > G[14] and rb < rj) if not was else not rj < G[15]:
             loud = bl
         S[isel + 6] = loud if loud >= 0 else 0.0
