@@ -323,17 +323,19 @@ def sparse_block(M: np.ndarray) -> np.ndarray:
     return np.concatenate([starts, np.nonzero(keep)[1], M[keep]]).astype(float)
 
 
-def step_buffer(A, B, K, C, O, Sig, rel2=None) -> "np.ndarray | list":
+def step_buffer(A, B, K, C, O, Sig, rel2=None, CO=None) -> "np.ndarray | list":
     """The G buffer of kalman_step for one step's matrices (A's, C's and O's exact zeros left
     out); `Sig` the step's innovation covariance C P⁻ Cᵀ + R, `rel2` the squared relative
-    model error allowed per sensor (None: 0)."""
+    model error allowed per sensor (None: 0); `CO` = (sparse_block(−C), sparse_block(O)) if the
+    caller has them (every step of a design shares C and O)."""
     ns, ny = A.shape[0], C.shape[0]
     W = np.zeros(9)                        # the kernel's fixed slots, 3 sensors at most
     W[:3] = 1.0
     W[:ny] = np.diag(Sig) * ny
     if rel2 is not None:
         W[3:3 + ny] = np.asarray(rel2) * ny
-    parts = [sparse_block(A), np.asarray(B, float), np.asarray(K, float).ravel(), sparse_block(-C), sparse_block(O), W]
+    Cb, Ob = CO if CO is not None else (sparse_block(-C), sparse_block(O))
+    parts = [sparse_block(A), np.asarray(B, float), np.asarray(K, float).ravel(), Cb, Ob, W]
     starts = 8 + np.cumsum([0] + [p.size for p in parts[:-1]])
     return jit.buffer(np.concatenate([[ns, ny], starts, *parts]))
 
@@ -483,8 +485,9 @@ class KalmanDesign:
         self.period = 1.0 / rate_hz
         self._filtered: dict[float, np.ndarray] = {}
         self._gains: dict[float, tuple] = {}
-        self._whole: list = []                      # whole_periods' (A, B, K, Σ) for n = 1, 2, …
-        self._whole_next: tuple = ()
+        self._whole_one: tuple = ()                 # whole_periods(1): (A, B, K, Σ)
+        self._whole_next: tuple = ()                # its recursion: one period's A, B, Q, then n's A, B, P
+        self._whole_n = 0                           # the n of _whole_next
         self._check_observable()
 
     def hub_rate_params(self, h: float) -> tuple[float, ...]:
@@ -598,24 +601,29 @@ class KalmanDesign:
             K = Pₙ Cᵀ (C Pₙ Cᵀ + R)⁻¹,  Σ = C Pₙ Cᵀ + R
 
         Aₙ and Bₙ are the exact ZOH over n periods (to round-off). Each n is a few matrix products
-        from n − 1's, cached: a stall of a new length costs the tick it ends ~0.1 ms a filter, where
-        the matrix exponentials of gap_gains cost ~3.5 ms (a 15-filter bank: 54 ms, 27 more periods
-        missed at 500 Hz, and the next stall a new length again; docs/loop.md "Host stalls")."""
-        C, R, steps = self.C, self.R, self._whole
-        if not steps:
+        from n − 1's: a stall of a new length costs the tick it ends ~0.1 ms a filter, where the matrix
+        exponentials of gap_gains cost ~3.5 ms (a 15-filter bank: 54 ms, 27 more periods missed at
+        500 Hz, and the next stall a new length again; docs/loop.md "Host stalls"). Only n = 1 and
+        the recursion's last step are kept (the caller keeps the buffer it builds from them: a 41-state
+        filter's dense Aₙ is 13 kB an n, 120 periods of 182 filters ~0.3 GB); an n below the
+        last one asked restarts the recursion at one period, the same products in the same order."""
+        C, R = self.C, self.R
+        if not self._whole_one:
             A, B, K, P = self.gains(self.period)
-            steps.append((A, B, K, C @ P @ C.T + R))
-        if len(steps) < n and not self._whole_next:     # one period's A, B, Q, then the last n's A, B, P
+            self._whole_one = (A, B, K, C @ P @ C.T + R)
+        if n == 1:
+            return self._whole_one
+        if not self._whole_next or self._whole_n >= n:
             A, B, _, P = self.gains(self.period)
-            self._whole_next = (*self.discrete(self.period), A, B, P)
-        while len(steps) < n:
-            A1, B1, Q1, A, B, P = self._whole_next
+            self._whole_next, self._whole_n = (*self.discrete(self.period), A, B, P), 1
+        A1, B1, Q1, A, B, P = self._whole_next
+        while self._whole_n < n:
             A, B, P = A1 @ A, A1 @ B + B1, A1 @ P @ A1.T + Q1
             P = 0.5 * (P + P.T)
-            Sig = C @ P @ C.T + R
-            steps.append((A, B, P @ C.T @ np.linalg.inv(Sig), Sig))
-            self._whole_next = (A1, B1, Q1, A, B, P)
-        return steps[n - 1]
+            self._whole_n += 1
+        self._whole_next = (A1, B1, Q1, A, B, P)
+        Sig = C @ P @ C.T + R
+        return A, B, P @ C.T @ np.linalg.inv(Sig), Sig
 
     def filtered_covariance(self, dt: float) -> np.ndarray:
         """Steady-state covariance of s − ŝ after the correction (what the loop uses)."""
@@ -786,6 +794,7 @@ class KalmanEstimator:
         self._theta_offset = d.theta_offset
         self.io = 2 * self.ns
         self._steps: dict[int, object] = {}
+        self._CO = None                                      # the design's C and O, sparse (step_buffer)
         self._kept = {STEP_RESOLUTION}                       # keys the cache keeps (prepare_stalls)
         self._rel2 = [0.0] * self.ny                        # allow_model_error
         self._abs2 = [0.0] * self.ny
@@ -811,7 +820,9 @@ class KalmanEstimator:
             else:                              # a step that jitters: its own exact ZOH
                 dt = key * self.period / STEP_RESOLUTION
                 A, B, K, Sig = self.design.gap_gains(dt, self.period)
-            G = step_buffer(A, B, K, self.design.C, self.design.O, Sig + np.diag(self._abs2), self._rel2)
+            if self._CO is None:
+                self._CO = (sparse_block(-self.design.C), sparse_block(self.design.O))
+            G = step_buffer(A, B, K, self.design.C, self.design.O, Sig + np.diag(self._abs2), self._rel2, self._CO)
             self._steps[key] = G
         return G
 
