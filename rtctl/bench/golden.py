@@ -7,8 +7,9 @@ output identical to the bit. This records, through the operator's CLI only
 * the tick arrays of 10 s lockstep runs of `paper-sim`, the one-filter `rotflex`
   of 122927c (preset `rotflex-one-filter`: `rotflex` until #20; case
   `rotflex`, so references saved before the switch still check) and the
-  `rotflex` preset since #20 (its stiffness bank, hub rate and mode damper; case
-  `rotflex-bank`), each with the paper's faults (42) and Bouc–Wen hysteresis
+  `rotflex` preset from #20 to 25 Dec 2026 (preset `rotflex-bank15`: its stiffness bank,
+  hub rate and mode damper; case `rotflex-bank`) and the `rotflex` preset since (the quiet
+  window with loud filters; case `rotflex-loud`), each with the paper's faults (42) and Bouc–Wen hysteresis
   (the presets' defaults);
 * the per-scenario metrics of `rtctl compare --scenario robust` (table.json).
 
@@ -39,7 +40,8 @@ import pyarrow.parquet as pq
 CASES = {
     "paper-sim": ["--config", "paper-sim"],
     "rotflex": ["--config", "rotflex-one-filter"],
-    "rotflex-bank": ["--config", "rotflex"],
+    "rotflex-bank": ["--config", "rotflex-bank15"],
+    "rotflex-loud": ["--config", "rotflex"],
 }
 HOST_COLUMNS = ("wake_latency_us", "compute_us", "wall_s")
 # Columns renamed since the reference: {name in the reference: name now}.

@@ -39,9 +39,9 @@ def _estimator(cfg):
 
 
 def test_off_by_default_the_bank_runs_every_filter():
-    kc = load_run_config("rotflex").estimator.kalman
+    kc = load_run_config("rotflex-bank15").estimator.kalman
     assert kc.stiffness_bank_active == 0
-    b = _estimator(load_run_config("rotflex"))
+    b = _estimator(load_run_config("rotflex-bank15"))
     assert b.window == range(len(kc.stiffness_bank)) and b.window_shifts == 0
     assert len(b.G) == bank_mod.HEAD + bank_mod.PER * len(b.filters) + sum(len(f._G0) for f in b.filters)
 

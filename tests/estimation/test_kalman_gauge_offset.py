@@ -89,10 +89,10 @@ def test_a_constant_zero_error_is_learned(delta):
 
 
 def _quiet_closed_loop(over):
-    """The rotflex preset's bank of 15 filters made quiet, at 500 Hz for 3 s from rest, the gauge's
+    """rotflex-bank15's 15 filters (the rotflex preset's bank until 25 Dec 2026) made quiet, at 500 Hz for 3 s from rest, the gauge's
     true zero 21 mV below what it was told. The zero error is in every filter's gauge innovations,
     so it makes a wrong stiffness the likeliest (one quiet filter alone completes)."""
-    cfg = load_run_config("rotflex", {
+    cfg = load_run_config("rotflex-bank15", {
         **QUIET, **over, "plant.strain_offset_v": -0.021, "estimator.offset_v": 0.0, "plant.initial_tip_m": 0.0,
         "run.rate_hz": 500.0, "run.duration_s": 3.0, "run.pace": "lockstep", "telemetry.enabled": False,
         "run.rt_priority": 0, "run.lock_memory": False, "run.cpu": -1})

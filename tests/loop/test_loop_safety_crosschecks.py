@@ -196,15 +196,22 @@ def test_a_link_30_percent_off_the_filters_model_trips_estimator_diverged(plant)
     assert s["stop_tick"] / rate <= 0.5 and s["stop_tick"] > off, (s["stop_tick"], off)
 
 
-@pytest.mark.parametrize("ei, stop", [(0.5, "estimator_diverged"), (0.7, "completed"), (1.3, "completed"),
-                                      (1.6, "estimator_diverged")])
-def test_the_presets_bank_holds_30_percent_and_trips_beyond(ei, stop):
-    """The preset's 15 filters span EI x 0.8-1.2: a link 30 % off is within its softest
-    or stiffest filter's reach (the estimate's |z(L)| error from the 20 mm start: 5.9 and
-    3.7 mm at most, 2.8 and 2.4 mm after 1 s, measured 24 Dec), while 50 % soft or 60 %
-    stiff is beyond every filter, and the innovation check trips it within 0.5 s as it
-    trips the one filter at 30 % (whose estimate is then > 8 mm off, the test above)."""
-    r = _run("rotflex", **{"plant.EI": ei * RIG.EI, "run.duration_s": 2.0})
+@pytest.mark.parametrize("config, ei, stop, err_max", [
+    ("rotflex-bank15", 0.5, "estimator_diverged", 0.0), ("rotflex-bank15", 0.7, "completed", 0.008),
+    ("rotflex-bank15", 1.3, "completed", 0.008), ("rotflex-bank15", 1.6, "estimator_diverged", 0.0),
+    ("rotflex", 0.4, "estimator_diverged", 0.0), ("rotflex", 0.5, "completed", 0.013),
+    ("rotflex", 1.4, "completed", 0.013), ("rotflex", 1.6, "estimator_diverged", 0.0)])
+def test_the_presets_bank_holds_its_reach_and_trips_beyond(config, ei, stop, err_max):
+    """A link within the bank's reach completes with the estimate's |z(L)| error bounded (from the
+    20 mm start; after 1 s under 4 mm), one beyond every filter trips on the innovation check within
+    0.5 s, as it trips the one filter at 30 % (whose estimate is then > 8 mm off, the test above).
+    `rotflex-bank15` (15 filters on EI x 0.8-1.2): 30 % off is within its softest or stiffest
+    filter's reach (error 5.9 and 3.7 mm at most, 2.8 and 2.4 mm after 1 s, measured 24 Dec);
+    50 % soft or 60 % stiff is beyond. `rotflex` (the quiet window on EI x 0.895-1.105 and loud
+    filters on 0.6-1.2): 0.5 and 1.4 complete (12.3 and 11.1 mm at most, while the quiet window is
+    fed back before the loud filters' evidence; 3.4 and 3.6 mm after 1 s, measured 25 Dec); 0.4 and
+    1.6 trip at 0.29 and 0.20 s."""
+    r = _run(config, **{"plant.EI": ei * RIG.EI, "run.duration_s": 2.0})
     s = r.summary
     assert s["stop_reason"] == stop, (s["stop_reason"], s["stop_detail"])
     if stop != "completed":
@@ -212,7 +219,7 @@ def test_the_presets_bank_holds_30_percent_and_trips_beyond(ei, stop):
         return
     n = r.names
     err = np.abs(r.ticks[:, n.index("z_tip")] - r.ticks[:, n.index("true_z_tip")])
-    assert err.max() < 0.008 and err[1000:].max() < 0.004
+    assert err.max() < err_max and err[1000:].max() < 0.004
 
 
 @pytest.mark.parametrize("plant", [{"plant.EI": 1.2 * RIG.EI}, {"plant.EI": 0.8 * RIG.EI, **FAULT_FREE},

@@ -133,11 +133,11 @@ GAUGE_STATE = 'gauge_offset_v = 0.05\ngauge_offset_drift_v_per_sqrt_s = 1e-3\n'
 @pytest.mark.parametrize("state_on", [False, True])
 def test_the_fake_gauges_zero_error_trips_a_quiet_bank_unless_it_estimates_the_zero(tmp_path, state_on):
     """The fake SRV02's gauge reads 21 mV off the zero its profile gives the driver (no `rtctl
-    calibrate` run): the rotflex bank made quiet explains that constant as the link's modes, a
+    calibrate` run): rotflex-bank15's 15 filters made quiet explain that constant as the link's modes, a
     wrong stiffness wins, and the supervisor stops the run on estimator_diverged with the output at
     0 V; with the gauge-offset state (docs/loop.md "The gauge's zero") the same run completes."""
     cfg = tmp_path / "quiet.toml"
-    cfg.write_text('extends = "rotflex"\n' + QUIET_BANK + (GAUGE_STATE if state_on else ""))
+    cfg.write_text('extends = "rotflex-bank15"\n' + QUIET_BANK + (GAUGE_STATE if state_on else ""))
     state = tmp_path / "state.json"
     p = _run(["run", "--config", str(cfg), "--plant", "quanser", "--rig", "fake-srv02", "--duration", "2",
               "--pace", "lockstep", "--out", str(tmp_path / "runs")], tmp_path, state)

@@ -71,8 +71,8 @@ def test_spaces_load_and_hold_the_shipped_rotflex_set(name):
     space = load_space(str(RIG / name), "hiftc-tuned")
     cfg = study_config("rotflex")
     check_space(space, "hiftc-tuned", cfg)
-    if name == "rotflex-space-refine.toml":       # the study the preset's set came from
-        data = load_run_config("rotflex").to_dict()
+    if name == "rotflex-space-refine.toml":       # the study the preset's set came from (its gains;
+        data = load_run_config("rotflex-bank15").to_dict()      # its mode noise is rotflex-bank15's)
         for key, d in space.items():
             node = data
             for part in param_path(key).split("."):
@@ -118,3 +118,24 @@ def test_the_bank_tuning_set_is_robust_plus_40_envelope_draws_of_another_seed():
 def test_the_bank_candidate_feeds_back_below():
     k = load_run_config(str(RIG / "rotflex-bank.toml")).estimator.kalman
     assert len(k.stiffness_bank) == 12 and k.stiffness_bank_fed_back == "below"
+
+
+def test_the_loud_window_file_is_the_rotflex_preset_key_for_key():
+    """docs/rig/rotflex-loud.toml, built on rotflex-bank15, is the rotflex preset since 25 Dec 2026
+    (docs/study.md "The `rotflex` preset since 25 Dec 2026" quotes that file's measurements as the
+    preset's); rotflex-bank15 is the preset before it with only its estimator's bank keys apart."""
+    def flat(d, pre=""):
+        out = {}
+        for k, v in d.items():
+            out.update(flat(v, f"{pre}{k}.") if isinstance(v, dict) else {pre + k: v})
+        return out
+    preset = flat(load_run_config("rotflex").to_dict())
+    loud = flat(load_run_config(str(RIG / "rotflex-loud.toml")).to_dict())
+    same = lambda c: {k: v for k, v in c.items() if k not in ("source", "run.rigs")}   # rigs: which --rig starts here
+    assert same(preset) == same(loud)
+    old = flat(load_run_config("rotflex-bank15").to_dict())
+    apart = {k for k in preset if preset[k] != old.get(k)}
+    assert apart == {"source", "run.rigs", "estimator.kalman.mode_noise", "estimator.kalman.stiffness_bank",
+                     "estimator.kalman.stiffness_bank_tolerance", "estimator.kalman.stiffness_bank_active",
+                     "estimator.kalman.stiffness_bank_jump_margin", "estimator.kalman.stiffness_bank_loud",
+                     "estimator.kalman.stiffness_bank_loud_mode_noise"}, apart
