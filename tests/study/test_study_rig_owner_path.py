@@ -37,8 +37,9 @@ def draw_rig(seed: int) -> dict:
 
 
 # The preset the path was measured on (docs/rig-owner.md): `rotflex` until 24 Dec, the one-filter
-# preset. The path with a tune has not been re-run on today's `rotflex` (the quiet window with loud
-# filters, 25 Dec 2026); the identified set without a tune has (the last test below).
+# preset. On today's `rotflex` (the quiet window with loud filters, 25 Dec 2026) the path with the
+# tune was run once by hand, on rig 2 (docs/rig-owner.md: 36/36 on the true rig), not as this test;
+# the identified set without a tune is the last test below.
 BASE = "rotflex-one-filter"
 
 
