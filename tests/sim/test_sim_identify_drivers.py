@@ -57,7 +57,10 @@ def _serial_run(port: str, root, duration: float, signal: str, seed: int):
     o.update({"plant.name": "serial", "plant.port": port, "plant.watchdog_ms": 400, "plant.stale_ms": 150,
               "run.pace": "hardware", "run.rate_hz": RATE,
               "safety.stale_ticks": 100})          # this shared VM stalls: loosen the stale limits
-    r = run(load_run_config("rotflex", o), record_dir=root, telemetry=False)
+    # rotflex-bank15, the preset these records were made with until 25 Dec 2026: with today's rotflex
+    # (182 designs, 20 filters a tick) the fitted delay came out 0.65 and 0.82 periods in 2 of 5 CI
+    # runs (never alone, six reruns 1.00-1.33); the record's estimator is not what identify fits
+    r = run(load_run_config("rotflex-bank15", o), record_dir=root, telemetry=False)
     assert r.ok, r.summary["stop_reason"]
     return r.run_dir
 
